@@ -1,0 +1,1 @@
+"""Simulated cloth scenes: mesh states (state.py), physics (sim.py), rendering (render.py), labels."""

@@ -1,0 +1,126 @@
+"""The mesh state of one settled towel: the format every cloth stage shares.
+
+World frame: metres, z up, the table top is the plane z = 0, the towel lies roughly centred on x = y = 0.
+A towel is a regular grid of particles, row-major over `grid_shape`; its triangles follow from the grid
+(`grid_faces`), so a stored scene needs only its vertices, its grid shape, and the seed and config that
+made it (so it can be re-simulated, and re-rendered on demand).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class ClothState:
+    """One towel at rest on the table.
+
+    Attributes:
+        vertices: [V, 3] float32 particle positions in metres (world frame, table at z = 0, z up),
+            row-major over `grid_shape`.
+        grid_shape: (rows, cols) particles per side; V = rows * cols.
+        seed: the seed that made it.
+        config: everything else that made it (towel size, mass, stiffness, drop kind, steps, ...);
+            JSON-serialisable.
+        scene_id: a short unique name, e.g. "s0042".
+    """
+
+    vertices: np.ndarray
+    grid_shape: tuple[int, int]
+    seed: int = 0
+    config: dict = dataclasses.field(default_factory=dict)
+    scene_id: str = ""
+
+    def __post_init__(self):
+        v = np.asarray(self.vertices, dtype=np.float32)
+        rows, cols = (int(n) for n in self.grid_shape)
+        if rows < 2 or cols < 2:
+            raise ValueError(f"grid_shape must be at least (2, 2), got {self.grid_shape}.")
+        if v.shape != (rows * cols, 3):
+            raise ValueError(
+                f"vertices must have shape [rows*cols, 3] = [{rows * cols}, 3] for grid_shape "
+                f"{(rows, cols)}, got {v.shape}."
+            )
+        if not np.all(np.isfinite(v)):
+            raise ValueError("vertices contain NaN or inf; a settled towel has finite positions.")
+        v.setflags(write=False)
+        object.__setattr__(self, "vertices", v)
+        object.__setattr__(self, "grid_shape", (rows, cols))
+
+    @property
+    def faces(self) -> np.ndarray:
+        """[F, 3] int32 triangles, counter-clockwise seen from +z for an unfolded towel."""
+        return grid_faces(*self.grid_shape)
+
+    @property
+    def grid(self) -> np.ndarray:
+        """[rows, cols, 3] view of the vertices."""
+        return self.vertices.reshape(*self.grid_shape, 3)
+
+
+def grid_faces(rows: int, cols: int) -> np.ndarray:
+    """[2 (rows-1) (cols-1), 3] int32 triangles of a row-major particle grid."""
+    idx = np.arange(rows * cols, dtype=np.int32).reshape(rows, cols)
+    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
+    c, d = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    # rows grow along +y, cols along +x: (a, b, d) and (a, d, c) are counter-clockwise from +z.
+    return np.concatenate([np.stack([a, b, d], 1), np.stack([a, d, c], 1)]).astype(np.int32)
+
+
+def heightfield_state(height, *, size=(0.4, 0.4), grid_shape=(48, 48), seed=0, scene_id="hf",
+                      config=None) -> ClothState:
+    """A towel draped over a height field, no physics: for tests and constructed scenes.
+
+    Args:
+        height: callable (x, y) -> z in metres (arrays in, array out), evaluated on the grid.
+        size: (x extent, y extent) of the towel in metres, centred on the origin.
+        grid_shape: (rows, cols) particles.
+    """
+    rows, cols = grid_shape
+    x = np.linspace(-size[0] / 2, size[0] / 2, cols)
+    y = np.linspace(-size[1] / 2, size[1] / 2, rows)
+    xx, yy = np.meshgrid(x, y)
+    zz = np.broadcast_to(np.asarray(height(xx, yy), dtype=np.float64), xx.shape)
+    v = np.stack([xx, yy, zz], -1).reshape(-1, 3)
+    cfg = {"kind": "heightfield", "size": list(size)}
+    cfg.update(config or {})
+    return ClothState(v, (rows, cols), seed=seed, config=cfg, scene_id=scene_id)
+
+
+def save_states(states, path) -> Path:
+    """Write states to one compressed .npz (float16 offsets from each towel's centre, ~1e-4 m error).
+
+    float16 keeps a 40 cm towel to about 0.1 mm, well under the Kinect's depth step at 0.7 m (~1 mm).
+    """
+    path = Path(path)
+    states = list(states)
+    if not states:
+        raise ValueError("save_states needs at least one state.")
+    shapes = {s.grid_shape for s in states}
+    if len(shapes) != 1:
+        raise ValueError(f"all states in one file must share grid_shape, got {sorted(shapes)}.")
+    verts = np.stack([s.vertices for s in states]).astype(np.float64)
+    centre = verts.mean(axis=1, keepdims=True)
+    offsets = (verts - centre).astype(np.float16)
+    meta = [{"seed": int(s.seed), "config": s.config, "scene_id": s.scene_id} for s in states]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, offsets=offsets, centre=centre[:, 0].astype(np.float32),
+                        grid_shape=np.asarray(states[0].grid_shape, np.int32),
+                        meta=np.asarray(json.dumps(meta)))
+    return path
+
+
+def load_states(path) -> list[ClothState]:
+    """Read states written by `save_states`."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no scene file at {path}; generate it with benchmarks/make_scenes.py.")
+    with np.load(path, allow_pickle=False) as f:
+        offsets, centre = f["offsets"].astype(np.float32), f["centre"]
+        grid_shape = tuple(int(n) for n in f["grid_shape"])
+        meta = json.loads(str(f["meta"]))
+    return [ClothState(offsets[i] + centre[i], grid_shape, seed=m["seed"], config=m["config"],
+                       scene_id=m["scene_id"]) for i, m in enumerate(meta)]
