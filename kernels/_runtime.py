@@ -11,6 +11,7 @@ images arrives as one [B * N, H, W] launch; stencils never cross images.
 """
 from __future__ import annotations
 
+import os
 import sys
 
 import numpy as np
@@ -111,3 +112,44 @@ def jitted(fn, static_argnums):
 
         _JITTED[key] = jax.jit(fn, static_argnums=static_argnums)
     return _JITTED[key]
+
+
+# CPU: Warp runs the threads of a launch one after another, on one core. The heavy stages (normals,
+# entropy) cut a frame into up to CPU_THREADS row bands and launch them at once from Python threads
+# (Warp's ctypes call releases the GIL). None: all cores, at most 8.
+CPU_THREADS = None
+_POOL = None
+
+
+def cpu_threads():
+    return max(1, CPU_THREADS or min(os.cpu_count() or 1, 8))
+
+
+def run_concurrently(device, calls):
+    """Run the zero-argument callables (kernel launches) at once from a thread pool; waits for all."""
+    global _POOL
+    if len(calls) == 1:
+        calls[0]()
+        return
+    import concurrent.futures
+
+    if _POOL is None or _POOL._max_workers < len(calls):
+        _POOL = concurrent.futures.ThreadPoolExecutor(max_workers=len(calls))
+    for f in [_POOL.submit(c) for c in calls]:
+        f.result()
+
+
+def launch_rows(kernel, shape, inputs, outputs, device):
+    """wp.launch of a per-pixel kernel over [N, H, W] whose last input is a row offset (tid row + offset
+    = image row). On CPU the rows are cut into cpu_threads() bands launched at once; elsewhere one launch."""
+    n, h, w = shape
+    p = min(cpu_threads(), h) if device.is_cpu else 1
+    if p == 1:
+        wp.launch(kernel, dim=shape, inputs=list(inputs) + [0], outputs=outputs, device=device)
+        return
+    kernel.module.load(device)  # compile once, not in every thread
+    edges = [h * i // p for i in range(p + 1)]
+    run_concurrently(device, [
+        (lambda r0=r0, r1=r1: wp.launch(kernel, dim=(n, r1 - r0, w), inputs=list(inputs) + [r0], outputs=outputs,
+                                        device=device))
+        for r0, r1 in zip(edges[:-1], edges[1:]) if r1 > r0])

@@ -7,30 +7,38 @@ Mirrors reference/entropy.py. For a window holding counts c_b (total S = number 
 so a window needs only S and Q = sum_b c_b log c_b, and both change by O(1) when one vote enters
 or leaves. The kernels slide the window instead of rebuilding it:
 
-* `hard_votes_kernel` / `soft_votes_kernel`: one thread per pixel writes its K vote slots
-  (code, weight), K = 1 or 2 hard, 4 soft (+1 polar cap); code -1 = no vote (angles.py).
-* `entropy_hard_kernel` / `entropy_soft_kernel`: a thread owns one strip of an output row at a
-  time and one private histogram, column t of a scratch array [n_codes, threads]. Moving one output
-  column along its row it adds the pixel columns entering the window and removes those leaving
-  (window rows clipped to the image: outside pixels cast no vote), updating each touched count and
-  Q in O(1). Work per output pixel O(stride * window * K); memory O(n_codes) per thread, never
-  O(window^2 * n_codes).
-* `entropy_soft_backward_kernel` + `soft_chain_kernel`: the gradient, with the same sliding pass
-  (see `entropy_soft_backward_kernel`).
+* `column_votes_kernel`: one thread per image column writes the column's voting pixels, compacted
+  in row order (K vote slots each: K = 1 or 2 hard, 4 soft, +1 polar cap; angles.py), and a prefix
+  count per row, so the votes of any run of rows of a column are one contiguous run: holes and
+  masked pixels cost nothing later.
+* `hard_kernel` / `soft_kernel`: a thread owns one private histogram (n_codes counts) and runs
+  tasks; a task is a tile of output pixels visited in snake order, each step removing the image
+  columns (or, at a row's end, rows) leaving the window and adding those entering (window clipped
+  to the image: outside pixels cast no vote), each touched count and Q updated in O(1). Work per
+  output pixel O(stride * K * voting pixels of a window column); memory O(n_codes) per thread,
+  never O(window^2 * n_codes). CPU: one thread per launch (Warp's CPU launches are serial), the
+  frame cut into row bands launched from Python threads (_runtime.CPU_THREADS); CUDA: small tiles, one
+  thread each (CUDA_TILES, SCRATCH_BYTES).
+* `backward_kernel` + `soft_chain_kernel`: the gradient, with the same sliding pass (see
+  `backward_kernel`).
 
-Exactness: hard counts are int32 and Q is an int64 sum of c log c in fixed point (a lookup table,
-unit 2^-k with k ~ 40..57 by window size), so a hard map is exact to float64 rounding and does not
-depend on the order of the updates (identical on every device and thread layout).
-Soft counts are float64; when a bin's last vote leaves, its count is set to exactly 0 (a per-bin
-vote counter tracks this), so no round-off survives a bin's emptying; c log c is taken as 0 below
-1e-9, the reference's threshold. A thread's scratch column is all zero again when its strip ends,
-so it serves the thread's next strip without clearing.
+Exactness: hard counts are int32; soft counts are int64 multiples of 2^-40 (or finer units for
+windows above 90: count_unit), each weight rounded once by <= 2^-41; Q is an int64 sum of c log c
+in fixed point (unit q_unit(window), 2^-49 at window 33; a table for hard counts). So a window's
+state after any sequence of updates is exact, nothing accumulates along a row, and hard and soft
+maps do not depend on the order of the updates or the thread layout (bit-identical on the CPU for
+every layout; on CUDA up to the last ulp of its log). c log c is taken as 0 below c = 1e-9, the
+reference's threshold. A task leaves its histogram all zero, so it serves the thread's next task
+without clearing.
 """
 import math
+import os
+import sys
 from typing import Any
 
 import numpy as np
 
+from . import _runtime as rt
 from . import angles as ang
 from ._runtime import FLOATS, check_jax_device, float_dtype, is_jax, jax_callable, resolve_device, to_warp, wp
 
@@ -91,27 +99,269 @@ def soft_votes_kernel(inc: wp.array3d(dtype=Any), az: wp.array3d(dtype=Any), ok:
         weights[n, r, c, k] = wp.float64(wgt)
 
 
+# --------------------------------------------------------------------------- column vote lists
+
+
+@wp.kernel
+def column_votes_kernel(inc: wp.array3d(dtype=Any), az: wp.array3d(dtype=Any), ok: wp.array3d(dtype=wp.uint8),
+                        bn: Any, n_phi: int, n_theta: int, joint: int, has_cap: int, soft: int, k_slots: int,
+                        count_unit: wp.float64, prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int32),
+                        wq: wp.array(dtype=wp.int64)):
+    """One thread per image column: the column's voting pixels, compacted in row order.
+
+    prefix[(n W + c) (H + 1) + r] = number of voting pixels of column c above row r, so the votes of
+    rows y0..y1-1 are one contiguous run. Slot k of the i-th voting pixel is at (n W + c) H K + i K + k
+    in codes and (soft) wq, its weight as an integer multiple of 1 / count_unit.
+    """
+    n, c = wp.tid()
+    height = inc.shape[1]
+    col = n * inc.shape[2] + c
+    pbase = col * (height + 1)
+    vbase = col * height * k_slots
+    i = int(0)
+    for r in range(height):
+        prefix[pbase + r] = i
+        if votes(inc, az, ok, n, r, c):
+            v = vbase + i * k_slots
+            if soft == 0:
+                hi, hj, in_cap = ang.hard_vote(inc[n, r, c], az[n, r, c], bn, n_phi, n_theta, has_cap)
+                if joint != 0:
+                    code = hi * n_theta + hj
+                    if in_cap:
+                        code = n_phi * n_theta
+                    codes[v] = code
+                else:
+                    codes[v] = hi
+                    code = n_phi + hj
+                    if in_cap:
+                        code = n_phi + n_theta
+                    codes[v + 1] = code
+            else:
+                i0, i1, f, phi_free, j0, j1, g, cw, cap_free = ang.soft_coordinates(inc[n, r, c], az[n, r, c], bn,
+                                                                                    n_phi, n_theta, has_cap)
+                for k in range(k_slots):
+                    code, wgt = ang.soft_slot(k, joint, n_phi, n_theta, i0, i1, f, j0, j1, g, cw)
+                    codes[v + k] = code
+                    wq[v + k] = wp.int64(wp.round(wp.float64(wgt) * count_unit))
+            i += 1
+    prefix[pbase + height] = i
+
+
+def count_unit(window):
+    """Fixed-point unit 2^k of the soft counts: a bin holds at most S = window^2 votes of weight <= 1,
+    so counts stay below 2^53 (exact as float64) with k <= 40: a weight is rounded by <= 2^-41."""
+    s = window * window
+    return 2.0 ** min(40, 52 - math.ceil(math.log2(s + 1)))
+
+
 # ------------------------------------------------------------------------------- sliding windows
 
+HARD = wp.constant(0)  # Window.mode
+SOFT = wp.constant(1)
+BACKWARD = wp.constant(2)
 
-@wp.func
-def task_rows(task: int, n_rows_out: int, n_strips: int, stride: int, radius: int, height: int):
-    """(image, output row, strip, first window row, end window row) of one task.
 
-    Output rows vary fastest, so neighbouring threads slide neighbouring rows in step: their
-    windows overlap, they touch the same bins, and the scratch layout [n_codes, threads] makes
-    those accesses coalesce on CUDA.
+@wp.struct
+class Window:
+    """One sliding pass: the column vote lists (column_votes_kernel) and the per-thread scratch.
+
+    Scratch element of bin b of thread t: t * t_stride + b * b_stride. Hard: counts32. Soft:
+    counts (int64 fixed point) and, if cached, fcache (fixed-point c log c of each count).
+    Backward: bstate (4 float64 per bin, see backward_rect) and the cotangents adj_w (one per vote
+    slot). Arrays a mode does not use are of size 1.
     """
-    per_image = n_rows_out * n_strips
-    n = task // per_image
-    rest = task - n * per_image
-    s = rest // n_rows_out
-    oy = rest - s * n_rows_out
+    prefix: wp.array(dtype=wp.int32)
+    codes: wp.array(dtype=wp.int32)
+    wq: wp.array(dtype=wp.int64)
+    qtable: wp.array(dtype=wp.int64)
+    counts32: wp.array(dtype=wp.int32)
+    counts: wp.array(dtype=wp.int64)
+    fcache: wp.array(dtype=wp.int64)
+    bstate: wp.array(dtype=wp.float64)
+    adj_w: wp.array(dtype=wp.float64)
+    mode: int
+    cached: int
+    height: int
+    width: int
+    k_slots: int
+    split: int
+    t_stride: int
+    b_stride: int
+    unit: wp.float64
+    inv_cunit: wp.float64
+
+
+@wp.func(inline=True)
+def clogc_fixed(m: wp.int64, inv_cunit: wp.float64, unit: wp.float64):
+    """Fixed-point c log c of the fixed-point count m (c = m / count_unit); 0 below c = 1e-9, the
+    reference's threshold. Truncated, not rounded (a libm call on CPU): any fixed function of m
+    keeps Q exact; the error is below one unit (2^-40 or finer)."""
+    c = wp.float64(m) * inv_cunit
+    if c > wp.float64(1.0e-9):
+        return wp.int64(c * wp.log(c) * unit)
+    return wp.int64(0)
+
+
+@wp.func(inline=True)
+def hard_rect(prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int32), counts: wp.array(dtype=wp.int32),
+              qtable: wp.array(dtype=wp.int64), hb: int, bs: int, split: int, height: int, k_slots: int, c0: int,
+              xa: int, xb: int, ya: int, yb: int, sign: int):
+    """Hard votes of image columns xa..xb-1 x rows ya..yb-1 (image columns c0 + x) enter (sign 1) or
+    leave (-1): (dS, dQ1, dQ2). Each column is one contiguous run of its vote list."""
+    ds = int(0)
+    dq1 = wp.int64(0)
+    dq2 = wp.int64(0)
+    if ya >= yb:  # empty row range (most of a step's rectangles)
+        xb = xa
+    for x in range(xa, xb):
+        col = c0 + x
+        pb = col * (height + 1)
+        a = int(prefix[pb + ya])
+        e = int(prefix[pb + yb])
+        vb = col * height * k_slots
+        ds += sign * (e - a)
+        for v in range(vb + a * k_slots, vb + e * k_slots):
+            b = codes[v]
+            ci = hb + b * bs
+            old = counts[ci]
+            new = old + sign
+            counts[ci] = new
+            dq = qtable[new] - qtable[old]
+            if b < split:
+                dq1 += dq
+            else:
+                dq2 += dq
+    return ds, dq1, dq2
+
+
+@wp.func(inline=True)
+def soft_rect(prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int32), wq: wp.array(dtype=wp.int64),
+              counts: wp.array(dtype=wp.int64), fcache: wp.array(dtype=wp.int64), cached: int, inv_cunit: wp.float64,
+              unit: wp.float64, hb: int, bs: int, split: int, height: int, k_slots: int, c0: int, xa: int, xb: int,
+              ya: int, yb: int, sign: int):
+    """Soft votes of a rectangle enter or leave (as hard_rect): counts +- the fixed-point weight, Q
+    from the fixed-point c log c of the new and the old count (cached in fcache, or recomputed:
+    half the scratch, for CUDA where memory is the limit)."""
+    ds = int(0)
+    dq1 = wp.int64(0)
+    dq2 = wp.int64(0)
+    sgn = wp.int64(sign)
+    if ya >= yb:  # empty row range (most of a step's rectangles)
+        xb = xa
+    for x in range(xa, xb):
+        col = c0 + x
+        pb = col * (height + 1)
+        a = int(prefix[pb + ya])
+        e = int(prefix[pb + yb])
+        vb = col * height * k_slots
+        ds += sign * (e - a)
+        for v in range(vb + a * k_slots, vb + e * k_slots):
+            m = wq[v]
+            if m != wp.int64(0):
+                b = codes[v]
+                ci = hb + b * bs
+                old = counts[ci]
+                new = old + sgn * m
+                counts[ci] = new
+                fn = clogc_fixed(new, inv_cunit, unit)
+                fo = wp.int64(0)
+                if cached != 0:
+                    fo = fcache[ci]
+                    fcache[ci] = fn
+                else:
+                    fo = clogc_fixed(old, inv_cunit, unit)
+                if b < split:
+                    dq1 += fn - fo
+                else:
+                    dq2 += fn - fo
+    return ds, dq1, dq2
+
+
+@wp.func(inline=True)
+def backward_rect(prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int32), wq: wp.array(dtype=wp.int64),
+                  state: wp.array(dtype=wp.float64), adj_w: wp.array(dtype=wp.float64), inv_cunit: wp.float64,
+                  gp: wp.float64, hb: int, bs: int, height: int, k_slots: int, c0: int, xa: int, xb: int, ya: int,
+                  yb: int, sign: int):
+    """Votes of a rectangle enter (sign 1) or leave (-1) in the backward pass (backward_kernel): each
+    touched bin's running integral is brought up to date (tsum += lcache * (gp - gplast)) and
+    recorded into the vote's cotangent, + at entry and - at exit. Returns dS.
+
+    A bin's state is 4 float64 side by side (one 32-byte memory sector): count (the fixed-point
+    integer, exact in float64 below 2^53), lcache = log c + 1 (0 for an empty bin), tsum, gplast.
+    """
+    ds = int(0)
+    if ya >= yb:  # empty row range (most of a step's rectangles)
+        xb = xa
+    for x in range(xa, xb):
+        col = c0 + x
+        pb = col * (height + 1)
+        a = int(prefix[pb + ya])
+        e = int(prefix[pb + yb])
+        vb = col * height * k_slots
+        ds += sign * (e - a)
+        for v in range(vb + a * k_slots, vb + e * k_slots):
+            b = codes[v]
+            ci = 4 * (hb + b * bs)
+            tv = state[ci + 2] + state[ci + 1] * (gp - state[ci + 3])
+            wp.atomic_add(adj_w, v, wp.float64(sign) * tv)  # atomic: several tasks share a pixel
+            state[ci + 2] = tv
+            state[ci + 3] = gp
+            m = wq[v]
+            if m != wp.int64(0):
+                cnt = state[ci] + wp.float64(wp.int64(sign) * m)
+                state[ci] = cnt
+                c = cnt * inv_cunit
+                lc = wp.float64(0.0)
+                if c > wp.float64(1.0e-9):
+                    lc = wp.log(c) + wp.float64(1.0)
+                state[ci + 1] = lc
+    return ds
+
+
+@wp.func(inline=True)
+def rect_minus(al: int, ar: int, at: int, ab: int, bl: int, br: int, bt: int, bb: int):
+    """A - B (set difference) for windows A = [al, ar) x [at, ab), B = [bl, br) x [bt, bb) (columns x rows) as four
+    disjoint rectangles: rows [at, m0) and [m1, ab) over A's columns, and rows [m0, m1) over
+    columns [al, l1) and [r0, ar). Returns (m0, m1, l1, r0); disjoint windows give all of A."""
+    m0 = wp.clamp(bt, at, ab)
+    m1 = wp.clamp(bb, m0, ab)
+    l1 = wp.clamp(bl, al, ar)
+    r0 = wp.clamp(br, l1, ar)
+    return m0, m1, l1, r0
+
+
+@wp.func(inline=True)
+def tile_of(task: int, n_rows_out: int, n_cols_out: int, tile_rows: int, tile_cols: int):
+    """(image, first and end output row, first and end output column) of a task's tile."""
+    n_tr = (n_rows_out + tile_rows - 1) // tile_rows
+    n_tc = (n_cols_out + tile_cols - 1) // tile_cols
+    n = task // (n_tr * n_tc)
+    rest = task - n * n_tr * n_tc
+    ty = rest // n_tc
+    tx = rest - ty * n_tc
+    r0 = ty * tile_rows
+    x0 = tx * tile_cols
+    return n, r0, wp.min(r0 + tile_rows, n_rows_out), x0, wp.min(x0 + tile_cols, n_cols_out)
+
+
+@wp.func(inline=True)
+def window_at(oy: int, ox: int, stride: int, radius: int, height: int, width: int):
+    """Image columns [nl, nr) x rows [nt, nb) of the window of output pixel (oy, ox), clipped."""
     y = oy * stride
-    return n, oy, s, wp.max(y - radius, 0), wp.min(y + radius + 1, height)
+    x = ox * stride
+    return (wp.max(x - radius, 0), wp.min(x + radius + 1, width), wp.max(y - radius, 0),
+            wp.min(y + radius + 1, height))
 
 
-@wp.func
+@wp.func(inline=True)
+def snake_col(oy: int, r0: int, j: int, x0: int, x1: int):
+    """Output column of step j of output row oy in a tile's snake order (odd rows right to left)."""
+    if (oy - r0) % 2 == 1:
+        return x1 - 1 - j
+    return x0 + j
+
+
+@wp.func(inline=True)
 def entropy_value(total: int, q1: wp.float64, q2: wp.float64, marginal: int, log_base: wp.float64):
     """Sum over the one (joint) or two (marginal) histograms of max(log S - Q / S, 0) / log(base)."""
     zero = wp.float64(0.0)
@@ -123,30 +373,6 @@ def entropy_value(total: int, q1: wp.float64, q2: wp.float64, marginal: int, log
     if marginal != 0:
         h = h + wp.max(ls - q2 / s, zero) / log_base
     return h
-
-
-@wp.func
-def hard_column(codes: wp.array4d(dtype=wp.int32), counts: wp.array2d(dtype=wp.int32),
-                qtable: wp.array(dtype=wp.int64), t: int, n: int, y0: int, y1: int, col: int, sign: int,
-                split: int):
-    """Add (sign 1) or remove (sign -1) the votes of pixels (y0..y1-1, col); returns (dS, dQ1, dQ2)."""
-    ds = int(0)
-    dq1 = wp.int64(0)
-    dq2 = wp.int64(0)
-    for yy in range(y0, y1):
-        if codes[n, yy, col, 0] >= 0:
-            ds += sign
-            for k in range(codes.shape[3]):
-                b = codes[n, yy, col, k]
-                old = counts[b, t]
-                new = old + sign
-                counts[b, t] = new
-                dq = qtable[new] - qtable[old]
-                if b < split:
-                    dq1 += dq
-                else:
-                    dq2 += dq
-    return ds, dq1, dq2
 
 
 @wp.kernel
@@ -161,269 +387,265 @@ def qtable_kernel(unit: wp.float64, qtable: wp.array(dtype=wp.int64)):
 
 
 def q_unit(window):
-    """Fixed-point unit 2^k of the hard Q: the largest with S log S * 2^k < 2^62 for S <= window^2,
+    """Fixed-point unit 2^k of Q: the largest with S log S * 2^k < 2^62 for S <= window^2,
     so the int64 sums never overflow and c log c keeps float64's 53 bits."""
     s = float(window * window)
     return 2.0 ** math.floor(62 - math.log2(max(s * math.log(s), 1.0)))
 
 
-@wp.kernel
-def entropy_hard_kernel(codes: wp.array4d(dtype=wp.int32), qtable: wp.array(dtype=wp.int64), unit: wp.float64,
-                        radius: int, stride: int, split: int, marginal: int, strip: int, n_strips: int,
-                        log_base: wp.float64, counts: wp.array2d(dtype=wp.int32), out: wp.array3d(dtype=Any)):
-    """Windowed entropy of hard votes, sliding along output rows.
+# Sliding kernels. Thread t of T = threads runs the tasks task0 + t, task0 + t + T, ... below task1;
+# a task is a tile of tile_rows x tile_cols output pixels of one image, visited in snake order (rows
+# alternately left to right and right to left), so each step moves the window by `stride` columns,
+# or at a row's end by `stride` rows, and a window is built from scratch once per tile. A step
+# removes old - new and adds new - old (rect_minus): work per output pixel O(stride * K * voting
+# pixels of one window column), holes free. Thread t's scratch element of bin b: t * t_stride +
+# b * b_stride (Window); the scratch is all zero again when a task ends.
 
-    Thread t owns the histogram counts[:, t] (int32, n_codes) and runs the tasks t, t + T, t + 2T, ...
-    (T = counts.shape[1] threads); a task is a strip of `strip` output columns of one output row of
-    one image. Each step to the next output column removes and adds `stride` pixel columns of the
-    window's rows: O(stride * window * K) work per output pixel, K = 1 (joint) or 2 (marginal).
-    """
+
+@wp.kernel
+def hard_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: int, tile_cols: int, task0: int,
+                task1: int, threads: int, log_base: wp.float64, out: wp.array3d(dtype=Any)):
+    """Windowed entropy of hard votes: int32 counts, Q an int64 sum of fixed-point c log c (qtable)."""
     t = wp.tid()
-    height = codes.shape[1]
-    width = codes.shape[2]
-    n_rows_out = out.shape[1]
-    n_cols_out = out.shape[2]
-    n_tasks = codes.shape[0] * n_rows_out * n_strips
-    task = t
-    while task < n_tasks:
-        n, oy, s, y0, y1 = task_rows(task, n_rows_out, n_strips, stride, radius, height)
-        cl = int(0)  # the histogram holds pixel columns [cl, cr)
+    prefix, codes, counts, qtable = h.prefix, h.codes, h.counts32, h.qtable
+    height, width, k_slots, split = h.height, h.width, h.k_slots, h.split
+    hb = t * h.t_stride
+    bs = h.b_stride
+    unit = h.unit
+    task = task0 + t
+    while task < task1:
+        n, r0, r1, x0, x1 = tile_of(task, out.shape[1], out.shape[2], tile_rows, tile_cols)
+        c0 = n * width
+        cl = int(0)  # the window holds image columns [cl, cr) x rows [yt, yb)
         cr = int(0)
+        yt = int(0)
+        yb = int(0)
         total = int(0)
         q1 = wp.int64(0)
         q2 = wp.int64(0)
-        for ox in range(s * strip, wp.min(s * strip + strip, n_cols_out)):
-            x = ox * stride
-            nl = wp.max(x - radius, 0)
-            nr = wp.min(x + radius + 1, width)
-            while cl < wp.min(nl, cr):
-                ds, d1, d2 = hard_column(codes, counts, qtable, t, n, y0, y1, cl, -1, split)
-                total += ds
-                q1 += d1
-                q2 += d2
-                cl += 1
-            if cr < nl:  # stride > window: the new window starts past the old one
-                cl = nl
-                cr = nl
-            while cr < nr:
-                ds, d1, d2 = hard_column(codes, counts, qtable, t, n, y0, y1, cr, 1, split)
-                total += ds
-                q1 += d1
-                q2 += d2
-                cr += 1
-            h = entropy_value(total, wp.float64(q1) / unit, wp.float64(q2) / unit, marginal, log_base)
-            out[n, oy, ox] = out.dtype(h)
-        while cl < cr:  # leave the histogram all zero for the next task
-            ds, d1, d2 = hard_column(codes, counts, qtable, t, n, y0, y1, cl, -1, split)
-            cl += 1
-        task += counts.shape[1]
-
-
-@wp.func
-def clogc(c: wp.float64):
-    if c > wp.float64(1.0e-9):
-        return c * wp.log(c)
-    return wp.float64(0.0)
-
-
-@wp.func
-def soft_column(codes: wp.array4d(dtype=wp.int32), weights: wp.array4d(dtype=wp.float64),
-                hist: wp.array2d(dtype=wp.float64), fcache: wp.array2d(dtype=wp.float64),
-                nvotes: wp.array2d(dtype=wp.int32), t: int, n: int, y0: int, y1: int, col: int, sign: int,
-                split: int):
-    """Add (sign 1) or remove (sign -1) the soft votes of pixels (y0..y1-1, col): (dS, dQ1, dQ2).
-
-    fcache[b, t] holds c_b log c_b of the current count, so each update costs one log.
-    """
-    ds = int(0)
-    dq1 = wp.float64(0.0)
-    dq2 = wp.float64(0.0)
-    for yy in range(y0, y1):
-        if codes[n, yy, col, 0] >= 0:
-            ds += sign
-            for k in range(codes.shape[3]):
-                b = codes[n, yy, col, k]
-                w = weights[n, yy, col, k]
-                m = nvotes[b, t] + sign
-                nvotes[b, t] = m
-                if w != wp.float64(0.0) or m == 0:
-                    c = wp.float64(0.0)
-                    if m > 0:
-                        c = hist[b, t] + wp.float64(sign) * w
-                    hist[b, t] = c
-                    fc = clogc(c)
-                    dq = fc - fcache[b, t]
-                    fcache[b, t] = fc
-                    if b < split:
-                        dq1 += dq
-                    else:
-                        dq2 += dq
-    return ds, dq1, dq2
+        for oy in range(r0, r1):
+            for j in range(x1 - x0):
+                ox = snake_col(oy, r0, j, x0, x1)
+                nl, nr, nt, nb = window_at(oy, ox, stride, radius, height, width)
+                if nt == yt and nb == yb and nl < cr and nr > cl:  # a step along the row: columns only
+                    ra, rb, aa, ab = cl, nl, cr, nr
+                    if nl < cl or nr < cr:  # leftwards (at the left border only nr moves)
+                        ra, rb, aa, ab = nr, cr, nl, cl
+                    ds, d1, d2 = hard_rect(prefix, codes, counts, qtable, hb, bs, split, height, k_slots, c0, ra, rb,
+                                           yt, yb, -1)
+                    total += ds
+                    q1 += d1
+                    q2 += d2
+                    ds, d1, d2 = hard_rect(prefix, codes, counts, qtable, hb, bs, split, height, k_slots, c0, aa, ab,
+                                           yt, yb, 1)
+                    total += ds
+                    q1 += d1
+                    q2 += d2
+                else:
+                    m0, m1, l1, r0_ = rect_minus(cl, cr, yt, yb, nl, nr, nt, nb)
+                    for i in range(4):
+                        xa, xb, ya, yb_ = cl, cr, yt, m0
+                        if i == 1:
+                            ya, yb_ = m1, yb
+                        elif i == 2:
+                            xa, xb, ya, yb_ = cl, l1, m0, m1
+                        elif i == 3:
+                            xa, xb, ya, yb_ = r0_, cr, m0, m1
+                        ds, d1, d2 = hard_rect(prefix, codes, counts, qtable, hb, bs, split, height, k_slots, c0, xa,
+                                               xb,
+                                               ya, yb_, -1)
+                        total += ds
+                        q1 += d1
+                        q2 += d2
+                    m0, m1, l1, r0_ = rect_minus(nl, nr, nt, nb, cl, cr, yt, yb)
+                    for i in range(4):
+                        xa, xb, ya, yb_ = nl, nr, nt, m0
+                        if i == 1:
+                            ya, yb_ = m1, nb
+                        elif i == 2:
+                            xa, xb, ya, yb_ = nl, l1, m0, m1
+                        elif i == 3:
+                            xa, xb, ya, yb_ = r0_, nr, m0, m1
+                        ds, d1, d2 = hard_rect(prefix, codes, counts, qtable, hb, bs, split, height, k_slots, c0, xa,
+                                               xb,
+                                               ya, yb_, 1)
+                        total += ds
+                        q1 += d1
+                        q2 += d2
+                cl, cr, yt, yb = nl, nr, nt, nb
+                hv = entropy_value(total, wp.float64(q1) / unit, wp.float64(q2) / unit, marginal, log_base)
+                out[n, oy, ox] = out.dtype(hv)
+        hard_rect(prefix, codes, counts, qtable, hb, bs, split, height, k_slots, c0, cl, cr, yt, yb, -1)
+        task += threads
 
 
 @wp.kernel
-def entropy_soft_kernel(codes: wp.array4d(dtype=wp.int32), weights: wp.array4d(dtype=wp.float64), radius: int,
-                        stride: int, split: int, marginal: int, strip: int, n_strips: int, log_base: wp.float64,
-                        hist: wp.array2d(dtype=wp.float64), fcache: wp.array2d(dtype=wp.float64),
-                        nvotes: wp.array2d(dtype=wp.int32), out: wp.array3d(dtype=Any)):
-    """Windowed entropy of soft votes, sliding along output rows.
-
-    Thread t owns column t of the scratch arrays hist (float64 counts), fcache (c log c of each count)
-    and nvotes (votes held per bin, so an emptied bin is reset to exactly 0), and runs the tasks
-    t, t + T, ... as `entropy_hard_kernel` does. Work per output pixel O(stride * window * K),
-    K = 4 (+1 polar cap) votes a pixel, one log per vote update.
-    """
+def soft_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: int, tile_cols: int, task0: int,
+                task1: int, threads: int, log_base: wp.float64, out: wp.array3d(dtype=Any)):
+    """Windowed entropy of soft votes: int64 fixed-point counts (multiples of 1 / count_unit) and Q
+    an int64 sum of fixed-point c log c, so the window's state after any sequence of updates is
+    exact: nothing accumulates along the path, and the map does not depend on the update order or
+    the thread layout."""
     t = wp.tid()
-    height = codes.shape[1]
-    width = codes.shape[2]
-    n_rows_out = out.shape[1]
-    n_cols_out = out.shape[2]
-    n_tasks = codes.shape[0] * n_rows_out * n_strips
-    task = t
-    while task < n_tasks:
-        n, oy, s, y0, y1 = task_rows(task, n_rows_out, n_strips, stride, radius, height)
+    prefix, codes, wq, counts, fcache = h.prefix, h.codes, h.wq, h.counts, h.fcache
+    height, width, k_slots, split, cached = h.height, h.width, h.k_slots, h.split, h.cached
+    hb = t * h.t_stride
+    bs = h.b_stride
+    unit = h.unit
+    inv_cunit = h.inv_cunit
+    task = task0 + t
+    while task < task1:
+        n, r0, r1, x0, x1 = tile_of(task, out.shape[1], out.shape[2], tile_rows, tile_cols)
+        c0 = n * width
         cl = int(0)
         cr = int(0)
+        yt = int(0)
+        yb = int(0)
         total = int(0)
-        q1 = wp.float64(0.0)
-        q2 = wp.float64(0.0)
-        for ox in range(s * strip, wp.min(s * strip + strip, n_cols_out)):
-            x = ox * stride
-            nl = wp.max(x - radius, 0)
-            nr = wp.min(x + radius + 1, width)
-            while cl < wp.min(nl, cr):
-                ds, d1, d2 = soft_column(codes, weights, hist, fcache, nvotes, t, n, y0, y1, cl, -1, split)
-                total += ds
-                q1 += d1
-                q2 += d2
-                cl += 1
-            if cr < nl:  # stride > window: the new window starts past the old one
-                cl = nl
-                cr = nl
-                q1 = wp.float64(0.0)
-                q2 = wp.float64(0.0)
-            while cr < nr:
-                ds, d1, d2 = soft_column(codes, weights, hist, fcache, nvotes, t, n, y0, y1, cr, 1, split)
-                total += ds
-                q1 += d1
-                q2 += d2
-                cr += 1
-            out[n, oy, ox] = out.dtype(entropy_value(total, q1, q2, marginal, log_base))
-        while cl < cr:
-            ds, d1, d2 = soft_column(codes, weights, hist, fcache, nvotes, t, n, y0, y1, cl, -1, split)
-            cl += 1
-        task += hist.shape[1]
-
-
-# --------------------------------------------------------------------------------------- backward
-
-
-@wp.func
-def soft_column_backward(codes: wp.array4d(dtype=wp.int32), weights: wp.array4d(dtype=wp.float64),
-                         hist: wp.array2d(dtype=wp.float64), lcache: wp.array2d(dtype=wp.float64),
-                         tsum: wp.array2d(dtype=wp.float64), gplast: wp.array2d(dtype=wp.float64),
-                         nvotes: wp.array2d(dtype=wp.int32), adj_w: wp.array4d(dtype=wp.float64), t: int, n: int,
-                         y0: int, y1: int, col: int, sign: int, gp: wp.float64):
-    """Votes of pixels (y0..y1-1, col) enter (sign 1) or leave (sign -1) the window; returns dS.
-
-    Brings each touched bin's running integral up to date (tsum += lcache * (gp - gplast)), and
-    records it into the vote's cotangent: + at entry, - at exit, so a vote ends up with
-    T_b(entry) - T_b(exit) = -sum over the windows that held it of g'(x) (log c_b(x) + 1).
-    """
-    ds = int(0)
-    for yy in range(y0, y1):
-        if codes[n, yy, col, 0] >= 0:
-            ds += sign
-            for k in range(codes.shape[3]):
-                b = codes[n, yy, col, k]
-                w = weights[n, yy, col, k]
-                tv = tsum[b, t] + lcache[b, t] * (gp - gplast[b, t])
-                adj_w[n, yy, col, k] += wp.float64(sign) * tv  # atomic: several row tasks share a pixel
-                m = nvotes[b, t] + sign
-                nvotes[b, t] = m
-                if m == 0:
-                    hist[b, t] = wp.float64(0.0)
-                    lcache[b, t] = wp.float64(0.0)
-                    tsum[b, t] = wp.float64(0.0)
-                    gplast[b, t] = wp.float64(0.0)
+        q1 = wp.int64(0)
+        q2 = wp.int64(0)
+        for oy in range(r0, r1):
+            for j in range(x1 - x0):
+                ox = snake_col(oy, r0, j, x0, x1)
+                nl, nr, nt, nb = window_at(oy, ox, stride, radius, height, width)
+                if nt == yt and nb == yb and nl < cr and nr > cl:  # a step along the row: columns only
+                    ra, rb, aa, ab = cl, nl, cr, nr
+                    if nl < cl or nr < cr:  # leftwards (at the left border only nr moves)
+                        ra, rb, aa, ab = nr, cr, nl, cl
+                    ds, d1, d2 = soft_rect(prefix, codes, wq, counts, fcache, cached, inv_cunit, unit, hb, bs, split,
+                                           height, k_slots, c0, ra, rb, yt, yb, -1)
+                    total += ds
+                    q1 += d1
+                    q2 += d2
+                    ds, d1, d2 = soft_rect(prefix, codes, wq, counts, fcache, cached, inv_cunit, unit, hb, bs, split,
+                                           height, k_slots, c0, aa, ab, yt, yb, 1)
+                    total += ds
+                    q1 += d1
+                    q2 += d2
                 else:
-                    tsum[b, t] = tv
-                    gplast[b, t] = gp
-                    if w != wp.float64(0.0):
-                        c = hist[b, t] + wp.float64(sign) * w
-                        hist[b, t] = c
-                        lc = wp.float64(0.0)
-                        if c > wp.float64(1.0e-9):
-                            lc = wp.log(c) + wp.float64(1.0)
-                        lcache[b, t] = lc
-    return ds
+                    m0, m1, l1, r0_ = rect_minus(cl, cr, yt, yb, nl, nr, nt, nb)
+                    for i in range(4):
+                        xa, xb, ya, yb_ = cl, cr, yt, m0
+                        if i == 1:
+                            ya, yb_ = m1, yb
+                        elif i == 2:
+                            xa, xb, ya, yb_ = cl, l1, m0, m1
+                        elif i == 3:
+                            xa, xb, ya, yb_ = r0_, cr, m0, m1
+                        ds, d1, d2 = soft_rect(prefix, codes, wq, counts, fcache, cached, inv_cunit, unit, hb, bs,
+                                               split,
+                                               height, k_slots, c0, xa, xb, ya, yb_, -1)
+                        total += ds
+                        q1 += d1
+                        q2 += d2
+                    m0, m1, l1, r0_ = rect_minus(nl, nr, nt, nb, cl, cr, yt, yb)
+                    for i in range(4):
+                        xa, xb, ya, yb_ = nl, nr, nt, m0
+                        if i == 1:
+                            ya, yb_ = m1, nb
+                        elif i == 2:
+                            xa, xb, ya, yb_ = nl, l1, m0, m1
+                        elif i == 3:
+                            xa, xb, ya, yb_ = r0_, nr, m0, m1
+                        ds, d1, d2 = soft_rect(prefix, codes, wq, counts, fcache, cached, inv_cunit, unit, hb, bs,
+                                               split,
+                                               height, k_slots, c0, xa, xb, ya, yb_, 1)
+                        total += ds
+                        q1 += d1
+                        q2 += d2
+                cl, cr, yt, yb = nl, nr, nt, nb
+                hv = entropy_value(total, wp.float64(q1) / unit, wp.float64(q2) / unit, marginal, log_base)
+                out[n, oy, ox] = out.dtype(hv)
+        soft_rect(prefix, codes, wq, counts, fcache, cached, inv_cunit, unit, hb, bs, split, height, k_slots, c0, cl,
+                  cr, yt, yb, -1)
+        task += threads
 
 
 @wp.kernel
-def entropy_soft_backward_kernel(codes: wp.array4d(dtype=wp.int32), weights: wp.array4d(dtype=wp.float64),
-                                 grad: wp.array3d(dtype=Any), radius: int, stride: int, strip: int, n_strips: int,
-                                 log_base: wp.float64, hist: wp.array2d(dtype=wp.float64),
-                                 lcache: wp.array2d(dtype=wp.float64), tsum: wp.array2d(dtype=wp.float64),
-                                 gplast: wp.array2d(dtype=wp.float64), nvotes: wp.array2d(dtype=wp.int32),
-                                 adj_w: wp.array4d(dtype=wp.float64)):
-    """Cotangent of every vote weight, by the forward's sliding pass run again.
+def backward_kernel(h: Window, radius: int, stride: int, tile_rows: int, tile_cols: int, task0: int, task1: int,
+                    threads: int, log_base: wp.float64, grad: wp.array3d(dtype=Any)):
+    """Cotangent of every vote weight (h.adj_w), by the forward's sliding pass run again.
 
     With S(x) independent of the angles, dH(x)/dc_b(x) = -(log c_b(x) + 1) / (S(x) log base), so a
-    vote (p, b) of weight w gets sum over the windows x holding p of -g(x)(log c_b(x) + 1)/(S log base)
-    (g = the output's cotangent; c_b(x) = 0 bins contribute 0, as the JAX backend's double where;
-    the max(H, 0) clamp is taken as the identity). Along one output row, with
-    g'(x) = g(x) / (S(x) log base) and its prefix sum Gp over the row's output columns, that sum is a
-    difference of a per-bin running integral T_b = sum g'(x) (log c_b(x) + 1) at the vote's entry
-    and exit. Between two updates of bin b its count is constant, so T_b is kept lazily: the value
-    tsum[b, t] at the bin's last update and Gp then (gplast), and T_b now = tsum + (log c_b + 1)(Gp -
-    gplast). Each vote entering or leaving costs O(1), so the backward's work per output pixel is
-    O(stride * window * K), as the forward's; memory O(n_codes) per thread. Thread t owns column t of
-    the scratch arrays (hist, lcache = log c + 1, tsum, gplast, nvotes) and the tasks t, t + T, ...
-    The window rows of different tasks overlap, so adj_w is accumulated atomically (serial on CPU,
-    and so deterministic there; on CUDA the float64 sums may differ in the last bits run to run).
+    vote (p, b) of weight w gets sum over the windows x holding p of -g(x)(log c_b(x) + 1)/(S log
+    base) (g = the output's cotangent; c_b(x) = 0 bins contribute 0, as the JAX backend's double
+    where; the max(H, 0) clamp is taken as the identity). Along the tile's path of windows, with
+    g'(x) = g(x) / (S(x) log base) and its running sum Gp, that sum is a sum of differences of a
+    per-bin running integral T_b = sum g'(x) (log c_b(x) + 1) at the vote's entries and exits
+    (recorded + at entry, - at exit; a vote may leave and re-enter along the snake). Between two
+    updates of bin b its count is constant, so T_b is kept lazily: tsum at the bin's last update and
+    Gp then (gplast), and T_b now = tsum + (log c_b + 1)(Gp - gplast). Only differences of T_b
+    within a task matter: a bin is empty (lcache 0) between tasks, so what tsum holds from earlier
+    tasks is a constant offset (its size, ~ the thread's windows times |g| / S, costs ~1e-12 of
+    relative precision at most). Work as the forward's. Tiles
+    share pixels, so adj_w is accumulated atomically (serial on CPU, and so deterministic there; on
+    CUDA the float64 sums may differ in the last bits run to run).
     """
     t = wp.tid()
-    height = codes.shape[1]
-    width = codes.shape[2]
-    n_rows_out = grad.shape[1]
-    n_cols_out = grad.shape[2]
-    n_tasks = codes.shape[0] * n_rows_out * n_strips
-    task = t
-    while task < n_tasks:
-        n, oy, s, y0, y1 = task_rows(task, n_rows_out, n_strips, stride, radius, height)
+    prefix, codes, wq, state, adj_w = h.prefix, h.codes, h.wq, h.bstate, h.adj_w
+    height, width, k_slots = h.height, h.width, h.k_slots
+    hb = t * h.t_stride
+    bs = h.b_stride
+    inv_cunit = h.inv_cunit
+    task = task0 + t
+    while task < task1:
+        n, r0, r1, x0, x1 = tile_of(task, grad.shape[1], grad.shape[2], tile_rows, tile_cols)
+        c0 = n * width
         cl = int(0)
         cr = int(0)
+        yt = int(0)
+        yb = int(0)
         total = int(0)
         gp = wp.float64(0.0)
-        for ox in range(s * strip, wp.min(s * strip + strip, n_cols_out)):
-            x = ox * stride
-            nl = wp.max(x - radius, 0)
-            nr = wp.min(x + radius + 1, width)
-            while cl < wp.min(nl, cr):
-                total += soft_column_backward(codes, weights, hist, lcache, tsum, gplast, nvotes, adj_w, t, n,
-                                              y0, y1, cl, -1, gp)
-                cl += 1
-            if cr < nl:
-                cl = nl
-                cr = nl
-            while cr < nr:
-                total += soft_column_backward(codes, weights, hist, lcache, tsum, gplast, nvotes, adj_w, t, n,
-                                              y0, y1, cr, 1, gp)
-                cr += 1
-            if total > 0:
-                gp = gp + wp.float64(grad[n, oy, ox]) / (wp.float64(total) * log_base)
-        while cl < cr:
-            total += soft_column_backward(codes, weights, hist, lcache, tsum, gplast, nvotes, adj_w, t, n,
-                                          y0, y1, cl, -1, gp)
-            cl += 1
-        task += hist.shape[1]
+        for oy in range(r0, r1):
+            for j in range(x1 - x0):
+                ox = snake_col(oy, r0, j, x0, x1)
+                nl, nr, nt, nb = window_at(oy, ox, stride, radius, height, width)
+                if nt == yt and nb == yb and nl < cr and nr > cl:  # a step along the row: columns only
+                    ra, rb, aa, ab = cl, nl, cr, nr
+                    if nl < cl or nr < cr:  # leftwards (at the left border only nr moves)
+                        ra, rb, aa, ab = nr, cr, nl, cl
+                    total += backward_rect(prefix, codes, wq, state, adj_w, inv_cunit, gp, hb, bs, height, k_slots,
+                                           c0, ra, rb, yt, yb, -1)
+                    total += backward_rect(prefix, codes, wq, state, adj_w, inv_cunit, gp, hb, bs, height, k_slots,
+                                           c0, aa, ab, yt, yb, 1)
+                else:
+                    m0, m1, l1, r0_ = rect_minus(cl, cr, yt, yb, nl, nr, nt, nb)
+                    for i in range(4):
+                        xa, xb, ya, yb_ = cl, cr, yt, m0
+                        if i == 1:
+                            ya, yb_ = m1, yb
+                        elif i == 2:
+                            xa, xb, ya, yb_ = cl, l1, m0, m1
+                        elif i == 3:
+                            xa, xb, ya, yb_ = r0_, cr, m0, m1
+                        total += backward_rect(prefix, codes, wq, state, adj_w, inv_cunit,
+                                               gp, hb, bs, height, k_slots, c0, xa, xb, ya, yb_, -1)
+                    m0, m1, l1, r0_ = rect_minus(nl, nr, nt, nb, cl, cr, yt, yb)
+                    for i in range(4):
+                        xa, xb, ya, yb_ = nl, nr, nt, m0
+                        if i == 1:
+                            ya, yb_ = m1, nb
+                        elif i == 2:
+                            xa, xb, ya, yb_ = nl, l1, m0, m1
+                        elif i == 3:
+                            xa, xb, ya, yb_ = r0_, nr, m0, m1
+                        total += backward_rect(prefix, codes, wq, state, adj_w, inv_cunit,
+                                               gp, hb, bs, height, k_slots, c0, xa, xb, ya, yb_, 1)
+                cl, cr, yt, yb = nl, nr, nt, nb
+                if total > 0:
+                    gp = gp + wp.float64(grad[n, oy, ox]) / (wp.float64(total) * log_base)
+        backward_rect(prefix, codes, wq, state, adj_w, inv_cunit, gp, hb, bs,
+                      height, k_slots, c0, cl, cr, yt, yb, -1)
+        task += threads
 
 
 @wp.kernel
 def soft_chain_kernel(inc: wp.array3d(dtype=Any), az: wp.array3d(dtype=Any), ok: wp.array3d(dtype=wp.uint8),
                       bn: Any, n_phi: int, n_theta: int, joint: int, has_cap: int, du_dinc: wp.float64,
-                      dv_daz: wp.float64, dcw_dinc: wp.float64, adj_w: wp.array4d(dtype=wp.float64),
-                      adj_inc: wp.array3d(dtype=Any), adj_az: wp.array3d(dtype=Any)):
+                      dv_daz: wp.float64, dcw_dinc: wp.float64, k_slots: int, prefix: wp.array(dtype=wp.int32),
+                      adj_w: wp.array(dtype=wp.float64), adj_inc: wp.array3d(dtype=Any),
+                      adj_az: wp.array3d(dtype=Any)):
     """One thread per pixel: adj_angle = sum over its K slots of adj_w * d weight / d angle."""
     n, r, c = wp.tid()
     i = inc[n, r, c]
@@ -432,14 +654,17 @@ def soft_chain_kernel(inc: wp.array3d(dtype=Any), az: wp.array3d(dtype=Any), ok:
         adj_inc[n, r, c] = type(i)(0.0)
         adj_az[n, r, c] = type(i)(0.0)
         return
+    height = inc.shape[1]
+    col = n * inc.shape[2] + c
+    v = col * height * k_slots + int(prefix[col * (height + 1) + r]) * k_slots
     i0, i1, f, phi_free, j0, j1, g, cw, cap_free = ang.soft_coordinates(i, a, bn, n_phi, n_theta, has_cap)
     gi = wp.float64(0.0)
     ga = wp.float64(0.0)
-    for k in range(adj_w.shape[3]):
+    for k in range(k_slots):
         di, da = ang.soft_slot_derivatives(k, joint, wp.float64(f), phi_free, wp.float64(g), wp.float64(cw),
                                            cap_free, du_dinc, dv_daz, dcw_dinc)
-        gi += adj_w[n, r, c, k] * di
-        ga += adj_w[n, r, c, k] * da
+        gi += adj_w[v + k] * di
+        ga += adj_w[v + k] * da
     adj_inc[n, r, c] = type(i)(gi)
     adj_az[n, r, c] = type(i)(ga)
 
@@ -449,44 +674,77 @@ for _t, _b in ((wp.float32, ang.Binning32), (wp.float64, ang.Binning64)):
     _u8 = wp.array3d(dtype=wp.uint8)
     _i4 = wp.array4d(dtype=wp.int32)
     _d4 = wp.array4d(dtype=wp.float64)
-    _d2 = wp.array2d(dtype=wp.float64)
-    _i2 = wp.array2d(dtype=wp.int32)
+    _i1 = wp.array(dtype=wp.int32)
+    _l1 = wp.array(dtype=wp.int64)
+    _d1 = wp.array(dtype=wp.float64)
     _f64 = wp.float64
     wp.overload(hard_votes_kernel, [_f3, _f3, _u8, _b, int, int, int, int, _i4])
     wp.overload(soft_votes_kernel, [_f3, _f3, _u8, _b, int, int, int, int, _i4, _d4])
-    _q = wp.array(dtype=wp.int64)
-    wp.overload(entropy_hard_kernel, [_i4, _q, _f64, int, int, int, int, int, int, _f64, _i2, _f3])
-    wp.overload(entropy_soft_kernel, [_i4, _d4, int, int, int, int, int, int, _f64, _d2, _d2, _i2, _f3])
-    wp.overload(entropy_soft_backward_kernel, [_i4, _d4, _f3, int, int, int, int, _f64, _d2, _d2, _d2, _d2, _i2, _d4])
-    wp.overload(soft_chain_kernel, [_f3, _f3, _u8, _b, int, int, int, int, _f64, _f64, _f64, _d4, _f3, _f3])
+    wp.overload(column_votes_kernel, [_f3, _f3, _u8, _b, int, int, int, int, int, int, _f64, _i1, _i1, _l1])
+    wp.overload(hard_kernel, [Window] + [int] * 8 + [_f64, _f3])
+    wp.overload(soft_kernel, [Window] + [int] * 8 + [_f64, _f3])
+    wp.overload(backward_kernel, [Window] + [int] * 7 + [_f64, _f3])
+    wp.overload(soft_chain_kernel, [_f3, _f3, _u8, _b, int, int, int, int, _f64, _f64, _f64, int, _i1, _d1, _f3, _f3])
 
 
 # ----------------------------------------------------------------------------------- host side
 
-SCRATCH_BYTES = 512 * 2**20  # histogram scratch of one launch on CUDA (threads x n_codes)
-# (strip, threads) forced on every device, or None for the rule in _plan. For tests (CPU runs of the
-# CUDA layout: many strips, threads sharing tasks) and tuning.
+SCRATCH_BYTES = 768 * 2**20  # histogram scratch of one launch on CUDA (threads x n_codes)
+# (tile_rows, tile_cols, threads) forced on every device, or None for the rule in _plan. For tests
+# (CPU runs of the CUDA layout: many tiles, threads sharing tasks) and tuning.
 FORCE_PLAN = None
+# CUDA tuning: tiles of output pixels a task slides over, largest first: the first giving at least
+# CUDA_MIN_TASKS tasks is used (small batches need smaller tiles for parallelism, at the cost of more
+# window rebuilds); whether the soft forward caches c log c per bin (one log per update, twice the
+# scratch) or recomputes it (two logs); and the scratch layout: "thread" (each thread's histogram
+# contiguous, so the 2 x 2 bins of a soft vote share memory sectors) or "bin" ([n_codes, threads]).
+# Measured on an H200, 32 frames 480x640, window 33, 64 x 64 bins (benchmarks/warp_kernels.py): tile
+# (8, 32), no cache and "thread" were the fastest of the variants tried.
+CUDA_TILES = ((8, 32), (4, 16), (2, 8))
+CUDA_MIN_TASKS = 16384
+CUDA_SOFT_CACHE = False
+SCRATCH_LAYOUT = "thread"
+def _plan(device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_code):
+    """(tile_rows, tile_cols, tasks, threads) of one sliding launch.
 
-
-def _plan(device, n_tasks_rows, n_cols_out, n_codes, bytes_per_code, window, stride):
-    """(strip width in output columns, strips per row, threads) of one sliding launch.
-
-    CPU: Warp runs a launch's threads one after another, so one thread and one strip per row (the
-    cheapest: a strip's first window costs window^2 K). CUDA: strips about two windows wide for
-    parallelism, and as many threads as tasks while the scratch fits in SCRATCH_BYTES.
+    CPU: Warp runs the threads of a launch one after another, so one thread, and tiles as large as
+    possible (a tile's first window costs a whole window of updates): the whole image, or one row
+    band per CPU thread. CUDA: tiles from CUDA_TILES for parallelism, and as many threads as tasks
+    while the scratch fits in SCRATCH_BYTES.
     """
+    def count(tr, tc):
+        return n_images * -(-n_rows_out // tr) * -(-n_cols_out // tc)
+
     if FORCE_PLAN is not None:
-        strip, threads = FORCE_PLAN
-        n_strips = -(-n_cols_out // strip)
-        return strip, n_strips, max(1, min(threads, n_tasks_rows * n_strips))
-    if device.is_cpu:
-        return n_cols_out, 1, 1
-    strip = max(16, 2 * -(-window // stride))
-    n_strips = -(-n_cols_out // strip)
-    tasks = n_tasks_rows * n_strips
-    threads = max(1, min(tasks, SCRATCH_BYTES // (n_codes * bytes_per_code)))
-    return strip, n_strips, threads
+        tr, tc, threads = FORCE_PLAN
+    elif device.is_cpu:
+        p = min(rt.cpu_threads(), n_rows_out)
+        tr, tc, threads = -(-n_rows_out // p), n_cols_out, 1
+    else:
+        tr, tc = next((t for t in CUDA_TILES if count(*t) >= CUDA_MIN_TASKS), CUDA_TILES[-1])
+        threads = None
+    tasks = count(tr, tc)
+    if threads is None:
+        threads = SCRATCH_BYTES // (n_codes * bytes_per_code)
+    return tr, tc, tasks, max(1, min(threads, tasks))
+
+
+def _bands(device, tasks, threads):
+    """Task ranges [(task0, task1)] of the launches of one pass: on CPU (single-threaded launches)
+    up to _runtime.CPU_THREADS contiguous ranges, run at once; otherwise one launch."""
+    p = rt.cpu_threads()
+    if not device.is_cpu or threads != 1 or p == 1 or tasks == 1:
+        return [(0, tasks)]
+    p = min(p, tasks)
+    edges = [tasks * i // p for i in range(p + 1)]
+    return list(zip(edges[:-1], edges[1:]))
+
+
+def _run_bands(device, bands, launch):
+    """launch(band index, task0, task1) for every band; concurrently (CPU row bands) when several."""
+    if len(bands) > 1:
+        wp.load_module(sys.modules[__name__], device=device)  # compile once, before the threads race to it
+    rt.run_concurrently(device, [(lambda i=i, b=b: launch(i, *b)) for i, b in enumerate(bands)])
 
 
 def _layout(shape, window, bins, voting, joint, polar_cap, stride):
@@ -501,6 +759,77 @@ def _vote_args(inc, az, ok, bins, joint, inclination_range, polar_cap):
     return [inc, az, ok, bn, int(bins[0]), int(bins[1]), int(bool(joint)), int(polar_cap > 0)]
 
 
+def column_votes(inc, az, ok, *, window, bins, voting, joint, inclination_range, polar_cap):
+    """(prefix, codes, weights) of column_votes_kernel for [N, H, W] wp.arrays; weights is None for
+    hard votes, else int64 multiples of 1 / count_unit(window)."""
+    dev = inc.device
+    n, h, w = inc.shape
+    k, _, _ = ang.vote_layout(bins, voting, joint, polar_cap)
+    soft = voting != "hard"
+    prefix = wp.empty(n * w * (h + 1), dtype=wp.int32, device=dev)
+    codes = wp.empty(max(n * w * h * k, 1), dtype=wp.int32, device=dev)
+    wq = wp.empty(max(n * w * h * k, 1) if soft else 1, dtype=wp.int64, device=dev)
+    wp.launch(column_votes_kernel, dim=(n, w),
+              inputs=_vote_args(inc, az, ok, bins, joint, inclination_range, polar_cap)
+              + [int(soft), k, wp.float64(count_unit(window))],
+              outputs=[prefix, codes, wq], device=dev)
+    return prefix, codes, (wq if soft else None)
+
+
+def _window(dev, mode, prefix, codes, wq, k, n_codes, split, h, w, window, threads, cached=0):
+    """A Window struct for one band of a pass, with its zeroed scratch."""
+    win = Window()
+    size = n_codes * threads
+    one = lambda dt: wp.zeros(1, dtype=dt, device=dev)  # noqa: E731
+    zeros = lambda dt, used: wp.zeros(size, dtype=dt, device=dev) if used else one(dt)  # noqa: E731
+    win.prefix, win.codes = prefix, codes
+    win.wq = wq if wq is not None else one(wp.int64)
+    win.qtable = one(wp.int64)
+    win.counts32 = zeros(wp.int32, mode == HARD)
+    win.counts = zeros(wp.int64, mode == SOFT)
+    win.fcache = zeros(wp.int64, mode == SOFT and cached)
+    win.bstate = wp.zeros(4 * size, dtype=wp.float64, device=dev) if mode == BACKWARD else one(wp.float64)
+    win.adj_w = wp.zeros(codes.shape, dtype=wp.float64, device=dev) if mode == BACKWARD else one(wp.float64)
+    win.mode, win.cached, win.height, win.width, win.k_slots, win.split = mode, int(cached), h, w, k, split
+    if SCRATCH_LAYOUT == "thread":
+        win.t_stride, win.b_stride = n_codes, 1
+    else:
+        win.t_stride, win.b_stride = 1, threads
+    win.unit = wp.float64(q_unit(window))
+    win.inv_cunit = wp.float64(1.0 / count_unit(window))
+    return win
+
+
+def _sliding(dev, mode, inc, grad, out, prefix, codes, wq, *, window, bins, voting, joint, base, stride, polar_cap):
+    """One sliding pass (forward into out, or backward from grad); returns the Window structs."""
+    k, n_codes, split, ho, wo = _layout(inc.shape, window, bins, voting, joint, polar_cap, stride)
+    n, h, w = inc.shape
+    bytes_per_code = {HARD: 4, SOFT: 16 if (CUDA_SOFT_CACHE or dev.is_cpu) else 8, BACKWARD: 32}[mode]
+    tr, tc, tasks, threads = _plan(dev, n, ho, wo, n_codes, bytes_per_code)
+    bands = _bands(dev, tasks, threads)
+    cached = 1 if (dev.is_cpu or CUDA_SOFT_CACHE) else 0
+    wins = [_window(dev, mode, prefix, codes, wq, k, n_codes, split, h, w, window, threads, cached) for _ in bands]
+    if mode == HARD:
+        qtable = wp.empty(window * window + 1, dtype=wp.int64, device=dev)
+        wp.launch(qtable_kernel, dim=qtable.shape, inputs=[wins[0].unit], outputs=[qtable], device=dev)
+        for win in wins:
+            win.qtable = qtable
+    marginal = 0 if joint else 1
+    log_base = wp.float64(math.log(base))
+
+    def launch(i, task0, task1):
+        if mode == BACKWARD:
+            wp.launch(backward_kernel, dim=threads,
+                      inputs=[wins[i], window // 2, stride, tr, tc, task0, task1, threads, log_base, grad], device=dev)
+        else:
+            wp.launch(hard_kernel if mode == HARD else soft_kernel, dim=threads,
+                      inputs=[wins[i], window // 2, stride, marginal, tr, tc, task0, task1, threads, log_base],
+                      outputs=[out], device=dev)
+
+    _run_bands(dev, bands, launch)
+    return wins
+
+
 def entropy_map(inc, az, ok, *, window, bins, voting, joint, base, stride, inclination_range, polar_cap,
                 out=None):
     """Entropy map of [N, H, W] wp.arrays (angles, uint8 validity) -> [N, ceil(H/s), ceil(W/s)]."""
@@ -509,31 +838,10 @@ def entropy_map(inc, az, ok, *, window, bins, voting, joint, base, stride, incli
     n = inc.shape[0]
     if out is None:
         out = wp.empty((n, ho, wo), dtype=inc.dtype, device=dev)
-    codes = wp.empty(inc.shape + (k,), dtype=wp.int32, device=dev)
-    vote_args = _vote_args(inc, az, ok, bins, joint, inclination_range, polar_cap)
-    marginal = 0 if joint else 1
-    log_base = wp.float64(math.log(base))
-    r = window // 2
-    if voting == "hard":
-        wp.launch(hard_votes_kernel, dim=inc.shape, inputs=vote_args, outputs=[codes], device=dev)
-        qtable = wp.empty(window * window + 1, dtype=wp.int64, device=dev)
-        unit = wp.float64(q_unit(window))
-        wp.launch(qtable_kernel, dim=qtable.shape, inputs=[unit], outputs=[qtable], device=dev)
-        strip, n_strips, threads = _plan(dev, n * ho, wo, n_codes, 4, window, stride)
-        counts = wp.zeros((n_codes, threads), dtype=wp.int32, device=dev)
-        wp.launch(entropy_hard_kernel, dim=threads,
-                  inputs=[codes, qtable, unit, r, stride, split, marginal, strip, n_strips, log_base],
-                  outputs=[counts, out], device=dev)
-    else:
-        weights = wp.empty(inc.shape + (k,), dtype=wp.float64, device=dev)
-        wp.launch(soft_votes_kernel, dim=inc.shape, inputs=vote_args, outputs=[codes, weights], device=dev)
-        strip, n_strips, threads = _plan(dev, n * ho, wo, n_codes, 20, window, stride)
-        hist = wp.zeros((n_codes, threads), dtype=wp.float64, device=dev)
-        fcache = wp.zeros((n_codes, threads), dtype=wp.float64, device=dev)
-        nvotes = wp.zeros((n_codes, threads), dtype=wp.int32, device=dev)
-        wp.launch(entropy_soft_kernel, dim=threads,
-                  inputs=[codes, weights, r, stride, split, marginal, strip, n_strips, log_base],
-                  outputs=[hist, fcache, nvotes, out], device=dev)
+    prefix, codes, wq = column_votes(inc, az, ok, window=window, bins=bins, voting=voting, joint=joint,
+                                     inclination_range=inclination_range, polar_cap=polar_cap)
+    _sliding(dev, HARD if voting == "hard" else SOFT, inc, out, out, prefix, codes, wq, window=window, bins=bins,
+             voting=voting, joint=joint, base=base, stride=stride, polar_cap=polar_cap)
     return out
 
 
@@ -541,28 +849,26 @@ def entropy_map_backward(inc, az, ok, grad, *, window, bins, voting, joint, base
                          polar_cap, adj_inc=None, adj_az=None):
     """Cotangents of the angles of a soft-voted entropy map, given the map's cotangent `grad`."""
     dev = inc.device
-    k, n_codes, split, ho, wo = _layout(inc.shape, window, bins, voting, joint, polar_cap, stride)
-    n = inc.shape[0]
+    k = ang.vote_layout(bins, voting, joint, polar_cap)[0]
     if adj_inc is None:
         adj_inc = wp.empty(inc.shape, dtype=inc.dtype, device=dev)
         adj_az = wp.empty(inc.shape, dtype=inc.dtype, device=dev)
-    codes = wp.empty(inc.shape + (k,), dtype=wp.int32, device=dev)
-    weights = wp.empty(inc.shape + (k,), dtype=wp.float64, device=dev)
-    vote_args = _vote_args(inc, az, ok, bins, joint, inclination_range, polar_cap)
-    wp.launch(soft_votes_kernel, dim=inc.shape, inputs=vote_args, outputs=[codes, weights], device=dev)
-    strip, n_strips, threads = _plan(dev, n * ho, wo, n_codes, 36, window, stride)
-    scratch = [wp.zeros((n_codes, threads), dtype=wp.float64, device=dev) for _ in range(4)]
-    nvotes = wp.zeros((n_codes, threads), dtype=wp.int32, device=dev)
-    adj_w = wp.zeros(inc.shape + (k,), dtype=wp.float64, device=dev)
-    wp.launch(entropy_soft_backward_kernel, dim=threads,
-              inputs=[codes, weights, grad, window // 2, stride, strip, n_strips, wp.float64(math.log(base))],
-              outputs=[*scratch, nvotes, adj_w], device=dev)
+    prefix, codes, wq = column_votes(inc, az, ok, window=window, bins=bins, voting=voting, joint=joint,
+                                     inclination_range=inclination_range, polar_cap=polar_cap)
+    # Bands run at once share the pixels of their boundary rows: one cotangent buffer each, summed.
+    wins = _sliding(dev, BACKWARD, inc, grad, grad, prefix, codes, wq, window=window, bins=bins, voting=voting,
+                    joint=joint, base=base, stride=stride, polar_cap=polar_cap)
+    adj_w = wins[0].adj_w
+    if len(wins) > 1:
+        acc = adj_w.numpy()  # CPU arrays: a view of the same memory
+        for win in wins[1:]:
+            acc += win.adj_w.numpy()
     n_phi = bins[0]
     lo, hi = inclination_range
     du_dinc = n_phi / (hi - lo)
     wp.launch(soft_chain_kernel, dim=inc.shape,
-              inputs=vote_args + [wp.float64(du_dinc), wp.float64(bins[1] / (2 * math.pi)), wp.float64(-du_dinc),
-                                  adj_w],
+              inputs=_vote_args(inc, az, ok, bins, joint, inclination_range, polar_cap)
+              + [wp.float64(du_dinc), wp.float64(bins[1] / (2 * math.pi)), wp.float64(-du_dinc), k, prefix, adj_w],
               outputs=[adj_inc, adj_az], device=dev)
     return adj_inc, adj_az
 

@@ -4,7 +4,8 @@ Mirrors reference/normals.py (same methods, names and border policy; see there f
   gradient   - `gradient_derivatives_kernel` (central differences and their validity), then
                `gradient_normals_kernel` (window average over same-surface neighbours, cross product);
   covariance - `covariance_normals_kernel` (window covariance, smallest eigenvector via wp.eig3).
-One thread per pixel; work per pixel O(window^2). Sums run in the reference's order (rows outer,
+One thread per pixel; work per pixel O(window^2); on CPU the rows run in bands on several cores
+(_runtime.launch_rows). Sums run in the reference's order (rows outer,
 columns inner) in the input's float type, so float32 normals match the reference to rounding.
 """
 from typing import Any
@@ -12,7 +13,8 @@ from typing import Any
 import numpy as np
 
 from . import camera
-from ._runtime import FLOATS, check_jax_device, float_dtype, is_jax, jax_callable, jitted, resolve_device, to_warp, wp
+from ._runtime import (FLOATS, check_jax_device, float_dtype, is_jax, jax_callable, jitted, launch_rows,
+                       resolve_device, to_warp, wp)
 
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
@@ -65,6 +67,7 @@ def gradient_derivatives_kernel(
     points: wp.array3d(dtype=Any),
     valid: wp.array3d(dtype=wp.uint8),
     factor: Any,
+    row0: int,
     du: wp.array3d(dtype=Any),
     dv: wp.array3d(dtype=Any),
     ok_d: wp.array3d(dtype=wp.uint8),
@@ -72,6 +75,7 @@ def gradient_derivatives_kernel(
     """Central differences of the point grid along columns (du) and rows (dv), and whether both
     neighbours of each are on the centre's surface (ok_d). One thread per pixel, O(1) work."""
     n, r, c = wp.tid()
+    r += row0
     half = type(factor)(0.5)
     du[n, r, c] = (point_or_zero(points, n, r, c + 1) - point_or_zero(points, n, r, c - 1)) * half
     dv[n, r, c] = (point_or_zero(points, n, r + 1, c) - point_or_zero(points, n, r - 1, c)) * half
@@ -89,12 +93,19 @@ def gradient_normals_kernel(
     ok_d: wp.array3d(dtype=wp.uint8),
     half_window: int,
     factor: Any,
+    row0: int,
     normals: wp.array3d(dtype=Any),
 ):
     """Sum du, dv over the (2 half_window + 1)^2 neighbours that have differences and lie on the
     centre's surface, cross them, orient and normalise. half_window 0 = plain central differences.
-    One thread per pixel, O(window^2) work."""
+    One thread per pixel, O(window^2) work.
+
+    The window is clipped to the image once, and `continuous` is unrolled for the window: a
+    neighbour with differences (ok_d) is valid, the centre's validity and its depth tolerance
+    factor * z are taken once (the same float operations, so the same result as `continuous`).
+    """
     n, r, c = wp.tid()
+    r += row0
     p = points[n, r, c]
     if half_window == 0:
         normals[n, r, c] = orient_and_normalize(wp.cross(du[n, r, c], dv[n, r, c]), p, ok_d[n, r, c] != wp.uint8(0))
@@ -103,22 +114,21 @@ def gradient_normals_kernel(
     su = type(p)(zero, zero, zero)
     sv = type(p)(zero, zero, zero)
     count = int(0)
-    h = valid.shape[1]
-    w = valid.shape[2]
-    for dr in range(-half_window, half_window + 1):
-        for dc in range(-half_window, half_window + 1):
-            rr = r + dr
-            cc = c + dc
-            if rr >= 0 and rr < h and cc >= 0 and cc < w:
-                take = ok_d[n, rr, cc] != wp.uint8(0)
-                if take and (dr != 0 or dc != 0):
-                    take = continuous(points, valid, n, r, c, dr, dc, factor)
-                if take:
-                    su = su + du[n, rr, cc]
-                    sv = sv + dv[n, rr, cc]
-                    count += 1
-    ok = valid[n, r, c] != wp.uint8(0) and count > 0
-    normals[n, r, c] = orient_and_normalize(wp.cross(su, sv), p, ok)
+    if valid[n, r, c] != wp.uint8(0):
+        z = p[2]
+        fz = factor * z
+        for rr in range(wp.max(r - half_window, 0), wp.min(r + half_window + 1, valid.shape[1])):
+            for cc in range(wp.max(c - half_window, 0), wp.min(c + half_window + 1, valid.shape[2])):
+                if ok_d[n, rr, cc] != wp.uint8(0):
+                    take = rr == r and cc == c
+                    if not take:
+                        dist = wp.max(wp.abs(rr - r), wp.abs(cc - c))
+                        take = wp.abs(points[n, rr, cc][2] - z) <= fz * type(z)(dist)
+                    if take:
+                        su = su + du[n, rr, cc]
+                        sv = sv + dv[n, rr, cc]
+                        count += 1
+    normals[n, r, c] = orient_and_normalize(wp.cross(su, sv), p, count > 0)
 
 
 @wp.kernel
@@ -127,6 +137,7 @@ def covariance_normals_kernel(
     valid: wp.array3d(dtype=wp.uint8),
     half_window: int,
     factor: Any,
+    row0: int,
     normals: wp.array3d(dtype=Any),
 ):
     """Smallest eigenvector of the covariance of the window's same-surface points (>= 3 needed).
@@ -135,6 +146,7 @@ def covariance_normals_kernel(
     in float64 (wp.eig3, Jacobi). One thread per pixel, O(window^2) work.
     """
     n, r, c = wp.tid()
+    r += row0
     p = points[n, r, c]
     zero = type(factor)(0.0)
     s1 = type(p)(zero, zero, zero)
@@ -175,9 +187,9 @@ def covariance_normals_kernel(
 for _t, _v in ((wp.float32, wp.vec3f), (wp.float64, wp.vec3d)):
     _pts = wp.array3d(dtype=_v)
     _u8 = wp.array3d(dtype=wp.uint8)
-    wp.overload(gradient_derivatives_kernel, [_pts, _u8, _t, _pts, _pts, _u8])
-    wp.overload(gradient_normals_kernel, [_pts, _u8, _pts, _pts, _u8, int, _t, _pts])
-    wp.overload(covariance_normals_kernel, [_pts, _u8, int, _t, _pts])
+    wp.overload(gradient_derivatives_kernel, [_pts, _u8, _t, int, _pts, _pts, _u8])
+    wp.overload(gradient_normals_kernel, [_pts, _u8, _pts, _pts, _u8, int, _t, int, _pts])
+    wp.overload(covariance_normals_kernel, [_pts, _u8, int, _t, int, _pts])
 
 
 def normals_from_points(points, valid, method, window, depth_change_factor, normals=None):
@@ -194,13 +206,11 @@ def normals_from_points(points, valid, method, window, depth_change_factor, norm
         du = wp.empty_like(points)
         dv = wp.empty_like(points)
         ok_d = wp.empty(points.shape, dtype=wp.uint8, device=dev)
-        wp.launch(gradient_derivatives_kernel, dim=points.shape, inputs=[points, valid, factor],
-                  outputs=[du, dv, ok_d], device=dev)
-        wp.launch(gradient_normals_kernel, dim=points.shape,
-                  inputs=[points, valid, du, dv, ok_d, window // 2, factor], outputs=[normals], device=dev)
+        launch_rows(gradient_derivatives_kernel, points.shape, [points, valid, factor], [du, dv, ok_d], dev)
+        launch_rows(gradient_normals_kernel, points.shape, [points, valid, du, dv, ok_d, window // 2, factor],
+                    [normals], dev)
     else:
-        wp.launch(covariance_normals_kernel, dim=points.shape, inputs=[points, valid, window // 2, factor],
-                  outputs=[normals], device=dev)
+        launch_rows(covariance_normals_kernel, points.shape, [points, valid, window // 2, factor], [normals], dev)
     return normals
 
 

@@ -261,10 +261,9 @@ def test_cuda_matches_cpu(voting):
                 stride=2, inclination_range=(0.0, math.pi / 2), polar_cap=0.1)
     cpu = kernels.angle_entropy(inc, az, device="cpu", **opts)
     gpu = kernels.angle_entropy(inc, az, device="cuda:0", **opts)
-    if voting == "hard":
-        np.testing.assert_array_equal(gpu, cpu)  # fixed-point Q: independent of the thread layout
-    else:
-        np.testing.assert_allclose(gpu, cpu, atol=1e-12)
+    # Integer counts and fixed-point Q: independent of the thread layout; CUDA's log may differ from
+    # the CPU's by an ulp, which moves a fixed-point c log c by one unit (2^-40 or finer).
+    np.testing.assert_allclose(gpu, cpu, atol=1e-12, rtol=0)
 
 
 @needs_cuda
@@ -291,10 +290,11 @@ def test_import_wrinkle_jax_does_not_import_warp_and_missing_warp_says_how_to_in
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
-@pytest.mark.parametrize("plan", [(4, 3), (7, 1000), (1, 2)])
+@pytest.mark.parametrize("plan", [(3, 4, 3, "thread"), (2, 7, 1000, "bin"), (1, 1, 2, "thread"), (5, 3, 1, "bin")])
 def test_cuda_layout_on_cpu(plan, x64, monkeypatch):
-    """The CUDA launch layout (row strips, threads sharing tasks and scratch columns), run on the
-    CPU: forward and backward must not depend on it."""
+    """The CUDA launch layout (tiles, threads sharing tasks and scratch, both scratch layouts), run
+    on the CPU: forward and backward must not depend on it. Hard and soft maps are exact (integer
+    counts, fixed-point Q), so they are bit-identical whatever the layout."""
     from wrinkle_jax.kernels import entropy as kentropy
 
     inc, az = _angles((2, 23, 29), 11)
@@ -302,15 +302,39 @@ def test_cuda_layout_on_cpu(plan, x64, monkeypatch):
     cot = np.random.default_rng(12).normal(size=(2, 12, 15))
     results = {}
     for forced in (None, plan):
-        monkeypatch.setattr(kentropy, "FORCE_PLAN", forced)
+        monkeypatch.setattr(kentropy, "FORCE_PLAN", None if forced is None else forced[:3])
+        monkeypatch.setattr(kentropy, "SCRATCH_LAYOUT", "thread" if forced is None else forced[3])
         res = [wj.angle_entropy(inc, az, voting=v, joint=j, backend="warp", **opts)
                for v in ("hard", "soft") for j in (True, False)]
         res.append(jax.grad(lambda i, a: jnp.sum(wj.angle_entropy(i, a, voting="soft", backend="warp", **opts) * cot),
                             argnums=(0, 1))(jnp.asarray(inc), jnp.asarray(az)))
         results[forced] = res
-    for a, b in zip(results[None][:2], results[plan][:2]):
-        np.testing.assert_array_equal(a, b)  # hard votes: exact whatever the layout
-    for a, b in zip(results[None][2:4], results[plan][2:4]):
-        np.testing.assert_allclose(a, b, atol=1e-12)
+    for a, b in zip(results[None][:4], results[plan][:4]):
+        np.testing.assert_array_equal(a, b)
     for a, b in zip(results[None][4], results[plan][4]):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-12)
+
+
+@pytest.mark.parametrize("n_threads", [2, 3])
+def test_cpu_row_bands_run_from_threads(n_threads, x64, monkeypatch):
+    """_runtime.CPU_THREADS > 1: the frame is cut into row bands launched concurrently from Python threads;
+    the maps are bit-identical to one band, the gradient equal up to the order of its float sums."""
+    from wrinkle_jax.kernels import _runtime
+
+    inc, az = _angles((2, 31, 26), 13)
+    opts = dict(window=7, bins=(8, 9), polar_cap=0.1)
+    cot = np.random.default_rng(14).normal(size=inc.shape)
+    results = []
+    for p in (1, n_threads):
+        monkeypatch.setattr(_runtime, "CPU_THREADS", p)
+        res = [wj.angle_entropy(inc[0], az[0], voting=v, joint=j, backend="warp", **opts)
+               for v in ("hard", "soft") for j in (True, False)]
+        res.append(wj.angle_entropy(inc, az, voting="soft", backend="warp", **opts))
+        res.append(jax.grad(lambda i, a: jnp.sum(wj.angle_entropy(i, a, voting="soft", backend="warp", **opts) * cot),
+                            argnums=(0, 1))(jnp.asarray(inc), jnp.asarray(az)))
+        results.append(res)
+    for a, b in zip(results[0][:5], results[1][:5]):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(results[0][5], results[1][5]):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-12)
+        assert float(jnp.max(jnp.abs(a))) > 0.1

@@ -3,9 +3,11 @@
 The paper ends with what would make its measure robust (paper.md sections 1.1, 2, 3); each is built
 here in the NumPy reference and in JAX, with the same stage names side by side
 (reference/{multiscale,descriptors,concavity,continuity,graspability}.py and jax_impl/ the same).
-Public functions validate once, statically (jit-safe), then dispatch on `backend=`; the JAX stage
-compositions are jitted with their options static. `backend="warp"` has no kernels for these yet
-and raises NotImplementedError.
+Public functions validate once, statically (jit-safe; the option blocks shared with
+`wrinkledness` are validation.normal_options / entropy_options), then dispatch on `backend=`; the
+JAX stage compositions are jitted with their options static. `backend="warp"` runs the Warp kernels
+of the same stage names (kernels/{multiscale,descriptors,concavity,continuity}.py), on Warp's CPU
+device for NumPy inputs and where the arrays live for JAX inputs (differentiable there as well).
 """
 from __future__ import annotations
 
@@ -78,13 +80,6 @@ class Graspability(NamedTuple):
 # ------------------------------------------------------------------------------------------ helpers
 
 
-def _no_warp(name):
-    raise NotImplementedError(
-        f"{name} has no Warp kernels yet (backend='warp'). Use backend='jax' (which runs on a GPU "
-        f"through JAX where one is installed) or backend='numpy'."
-    )
-
-
 def _mods(xp):
     """The stage modules of one backend, by stage name."""
     import types
@@ -101,31 +96,27 @@ def _xp(backend):
     return api._np_or_jax(backend)
 
 
-def _check_bool(name, value):
-    if not isinstance(value, (bool, np.bool_)):
-        raise TypeError(f"{name} must be True or False, got {value!r}.")
-    return bool(value)
-
-
-def _normal_opts(shape, normal_method, normal_window, depth_change_factor, intrinsics):
-    v.check_choice("normal_method", normal_method, v.NORMAL_METHODS)
-    nwin = v.check_window(normal_window, shape[-2:], name="normal_window",
-                          minimum=1 if normal_method == "gradient" else 3)
-    factor = v.check_positive_float("depth_change_factor", depth_change_factor)
-    intr = tuple(v.check_intrinsics(intrinsics, shape[-2:]))
-    return dict(intr=intr, method=normal_method, nwindow=nwin, factor=factor)
+_check_bool = v.check_bool
+_normal_opts = v.normal_options
 
 
 def _entropy_opts(shape, window, bins, voting, joint, polar_cap, inclination_range, base, stride, default_cap):
-    window = v.check_window(window, shape[-2:])
-    joint = _check_bool("joint", joint)
-    nb = v.check_bins(bins, "joint" if joint else "marginal")
-    v.check_choice("voting", voting, v.VOTINGS)
-    inc_range = api._check_inclination_range(inclination_range)
-    cap = math.radians(DEFAULT_POLAR_CAP_DEG) if (polar_cap is None and default_cap) else (polar_cap or 0.0)
-    cap = api._check_polar_cap(cap, inc_range)
-    return dict(window=window, bins=nb, voting=voting, joint=joint, base=v.check_base(base),
-                stride=v.check_positive_int("stride", stride), inclination_range=inc_range, polar_cap=cap)
+    """validation.entropy_options; polar_cap None means 5 degrees when default_cap (as `wrinkledness`), else 0."""
+    return v.entropy_options(shape, window, bins, voting, joint, polar_cap, inclination_range, base, stride,
+                             math.radians(DEFAULT_POLAR_CAP_DEG) if default_cap else 0.0)
+
+
+def _kernels(module):
+    """A Warp stage module, imported only now (importing wrinkle_jax never imports Warp)."""
+    import importlib
+
+    api._warp()  # the clear ImportError when Warp is missing
+    return importlib.import_module(f"wrinkle_jax.kernels.{module}")
+
+
+def _warp_normal_kw(nopts):
+    return dict(intrinsics=nopts["intr"], normal_method=nopts["method"], normal_window=nopts["nwindow"],
+                depth_change_factor=nopts["factor"])
 
 
 def _mask_array(xp, mask, shape):
@@ -243,7 +234,8 @@ def multiscale_wrinkledness(
         W / 2^level); the map is read back at the output grid. Much cheaper for large windows
         (README "Beyond the paper" has the timings); the effective windows are reported.
       min_window: smallest window side on a pyramid level (odd, >= 3).
-      backend: "numpy" or "jax" ("warp" raises NotImplementedError).
+      backend: "numpy", "jax" or "warp" (one sliding-window entropy pass per window; for JAX input
+        differentiable in the depth).
 
     Returns:
       Multiscale(maps [S, H', W'] (or [N, S, H', W']), windows, levels, bounds).
@@ -254,8 +246,6 @@ def multiscale_wrinkledness(
     ((2, 40, 40), (5, 9))
     """
     v.check_backend(backend)
-    if backend == "warp":
-        _no_warp("multiscale_wrinkledness")
     shape, _ = v.check_depth(depth)
     nopts = _normal_opts(shape, normal_method, normal_window, depth_change_factor, intrinsics)
     if not isinstance(windows, (tuple, list)) or not windows:
@@ -272,10 +262,14 @@ def multiscale_wrinkledness(
     plan = tuple(pyramid_plan(wins, pyramid, min_window))
     ncodes, nvotes = _n_codes(eopts["bins"], eopts["joint"], eopts["polar_cap"], eopts["voting"])
     bounds = tuple(entropy_bound(ncodes, nvotes, w, eopts["base"]) for _, w in plan)
-    xp = _xp(backend)
-    m = _mask_array(xp, mask, shape)
-    maps = _run(_multiscale_core, backend, (depth, m),
-                dict(plan=plan, chunk=chunk, **{k: nopts[k] for k in nopts}, **eopts))
+    if backend == "warp":
+        maps = _kernels("multiscale").multiscale_wrinkledness(depth, mask=mask, plan=plan, **_warp_normal_kw(nopts),
+                                                              **eopts)
+    else:
+        xp = _xp(backend)
+        m = _mask_array(xp, mask, shape)
+        maps = _run(_multiscale_core, backend, (depth, m),
+                    dict(plan=plan, chunk=chunk, **{k: nopts[k] for k in nopts}, **eopts))
     return Multiscale(maps=maps, windows=tuple(w * 2**lv for lv, w in plan),
                       levels=tuple(lv for lv, _ in plan), bounds=bounds)
 
@@ -299,14 +293,12 @@ def combine_scales(stack, *, method: str = "geometric", weights=None, bounds=Non
       method: "geometric", "mean" or "max".
       weights: S non-negative weights (normalised to sum 1); None = equal.
       bounds: S positive numbers to divide the scales by.
-      backend: "numpy" or "jax".
+      backend: "numpy", "jax" or "warp".
 
     Returns:
       [..., H, W] combined map, in [0, 1] when the bounds are the scales' largest entropies.
     """
     v.check_backend(backend)
-    if backend == "warp":
-        _no_warp("combine_scales")
     v.check_choice("method", method, COMBINE_METHODS)
     if isinstance(stack, Multiscale):
         maps = stack.maps
@@ -320,6 +312,8 @@ def combine_scales(stack, *, method: str = "geometric", weights=None, bounds=Non
     bounds = (1.0,) * s if bounds is None else tuple(float(b) for b in bounds)
     if len(bounds) != s or not all(b > 0 and math.isfinite(b) for b in bounds):
         raise ValueError(f"bounds must be {s} positive numbers (one per scale), got {bounds!r}.")
+    if backend == "warp":
+        return _kernels("multiscale").combine_scales(maps, method=method, weights=weights, bounds=bounds)
     return _run(_combine_core, backend, (maps,), dict(method=method, weights=weights, bounds=bounds))
 
 
@@ -411,10 +405,11 @@ def angle_descriptors(
       normalize: "none" (vote counts), "l1", "l2" or "hellinger" (sqrt of l1: unit L2 norm whose
         Euclidean distances are Hellinger distances); an empty window stays 0.
       stride, inclination_range, polar_cap: as `angle_entropy`; chunk: bins per JAX scan step.
-      backend: "numpy" or "jax".
+      backend: "numpy", "jax" or "warp".
 
     Returns:
-      [..., H', W', cells^2 n_codes] descriptor field (float64 for numpy, the angles' dtype for jax).
+      [..., H', W', cells^2 n_codes] descriptor field (float64 for numpy, the angles' dtype for jax and
+      warp).
 
     >>> import numpy as np
     >>> d = angle_descriptors(np.zeros((9, 9)), np.zeros((9, 9)), window=5, cells=2, bins=2)
@@ -422,12 +417,13 @@ def angle_descriptors(
     (9, 9, 16)
     """
     v.check_backend(backend)
-    if backend == "warp":
-        _no_warp("angle_descriptors")
     shape = v.check_angle_maps(inclination, azimuth)
     opts = _descriptor_opts(shape, window, cells, bins, voting, normalize, stride, inclination_range,
                             polar_cap, False, chunk)
     v.check_mask("valid", valid, shape)
+    if backend == "warp":
+        opts.pop("chunk")
+        return _kernels("descriptors").angle_descriptors(inclination, azimuth, valid=valid, **opts)
     xp = _xp(backend)
     m = _mask_array(xp, valid, shape)
     return _run(_descriptor_core, backend, (inclination, azimuth, m), opts)
@@ -459,13 +455,14 @@ def depth_descriptors(
       [..., H', W', cells^2 n_codes] descriptor field.
     """
     v.check_backend(backend)
-    if backend == "warp":
-        _no_warp("depth_descriptors")
     shape, _ = v.check_depth(depth)
     nopts = _normal_opts(shape, normal_method, normal_window, depth_change_factor, intrinsics)
     opts = _descriptor_opts(shape, window, cells, bins, voting, normalize, stride, inclination_range,
                             polar_cap, True, chunk)
     v.check_mask("mask", mask, shape)
+    if backend == "warp":
+        opts.pop("chunk")
+        return _kernels("descriptors").depth_descriptors(depth, mask=mask, **_warp_normal_kw(nopts), **opts)
     xp = _xp(backend)
     return _run(_depth_descriptor_core, backend, (depth, _mask_array(xp, mask, shape)), dict(**nopts, **opts))
 
@@ -487,11 +484,9 @@ def descriptor_entropy(descriptors, *, cells: int, mode: str = "mean", base: flo
         entropy of the whole descriptor as one histogram: H(cell) + H(bin | cell)). With cells=1 all
         three equal `angle_entropy` (joint mode) on the same votes.
       base: logarithm base (None = e, nats).
-      backend: "numpy" or "jax".
+      backend: "numpy", "jax" or "warp".
     """
     v.check_backend(backend)
-    if backend == "warp":
-        _no_warp("descriptor_entropy")
     v.check_choice("mode", mode, ENTROPY_MODES)
     if isinstance(cells, bool) or not isinstance(cells, (int, np.integer)) or not 1 <= int(cells) <= 4:
         raise ValueError(f"cells must be 1, 2, 3 or 4, got {cells!r}.")
@@ -500,6 +495,9 @@ def descriptor_entropy(descriptors, *, cells: int, mode: str = "mean", base: flo
             f"descriptors must be [..., cells^2 * n_codes]; a last axis divisible by {cells * cells} "
             f"for cells={cells}, got shape {getattr(descriptors, 'shape', None)}."
         )
+    if backend == "warp":
+        return _kernels("descriptors").descriptor_entropy(descriptors, cells=int(cells), mode=mode,
+                                                          base=v.check_base(base))
     return _run(_descriptor_entropy_core, backend, (descriptors,),
                 dict(cells=int(cells), mode=mode, base=v.check_base(base)))
 
@@ -539,7 +537,7 @@ def concavity(depth, *, intrinsics=None, mask=None, sigma: float = DEFAULT_CONCA
       intrinsics: as `estimate_normals`; mask: optional cloth mask [H, W].
       sigma: Gaussian sigma in pixels (default 33 / 5 = 6.6: a fifth of the paper's window, the
         support scale that `reweighted_wrinkledness` uses by default).
-      backend: "numpy" or "jax".
+      backend: "numpy", "jax" or "warp".
 
     Returns:
       [..., H, W] curvature in 1/m, NaN where undefined (the smoothed surface or a neighbour missing).
@@ -550,12 +548,12 @@ def concavity(depth, *, intrinsics=None, mask=None, sigma: float = DEFAULT_CONCA
     True
     """
     v.check_backend(backend)
-    if backend == "warp":
-        _no_warp("concavity")
     shape, _ = v.check_depth(depth)
     intr = tuple(v.check_intrinsics(intrinsics, shape[-2:]))
     sigma = v.check_positive_float("sigma", sigma)
     v.check_mask("mask", mask, shape)
+    if backend == "warp":
+        return _kernels("concavity").concavity(depth, intrinsics=intr, mask=mask, sigma=sigma)
     xp = _xp(backend)
     return _run(_concavity_core, backend, (depth, _mask_array(xp, mask, shape)), dict(intr=intr, sigma=sigma))
 
@@ -573,14 +571,14 @@ def concavity_weight(curvature, *, scale: float = DEFAULT_CONCAVITY_SCALE, backe
     Args:
       curvature: [...] 1/m, as `concavity` returns.
       scale: 1/m (default 20: a 5 cm radius of curvature changes the weight by e).
-      backend: "numpy" or "jax".
+      backend: "numpy", "jax" or "warp".
     """
     v.check_backend(backend)
-    if backend == "warp":
-        _no_warp("concavity_weight")
     if not hasattr(curvature, "dtype") or np.dtype(curvature.dtype).kind != "f":
         raise TypeError(f"curvature must be a float array (1/m), got {type(curvature).__name__}.")
     scale = v.check_positive_float("scale", scale)
+    if backend == "warp":
+        return _kernels("concavity").concavity_weight(curvature, scale=scale)
     return _run(_weight_core, backend, (curvature,), dict(scale=scale))
 
 
@@ -597,6 +595,15 @@ def _reweighted_core(xp, depth, mask, *, intr, method, nwindow, factor, sigma, s
         return w * wt[::stride, ::stride].astype(w.dtype)
 
     return api._batched(single, "numpy" if xp is np else "jax", depth.ndim == 3, (depth, mask))
+
+
+def _reweighted_warp(depth, mask, nopts, eopts, sigma, scale):
+    """Warp wrinkledness x the Warp concavity weight (NaN curvature: weight 0.5, as the reference)."""
+    kc = _kernels("concavity")
+    w = _kernels("pipeline").wrinkledness(depth, mask=mask, **_warp_normal_kw(nopts), **eopts)
+    wt = kc.concavity_weight(kc.concavity(depth, intrinsics=nopts["intr"], mask=mask, sigma=sigma), scale=scale)
+    s = eopts["stride"]
+    return w * wt[..., ::s, ::s].astype(w.dtype)
 
 
 def reweighted_wrinkledness(
@@ -627,14 +634,12 @@ def reweighted_wrinkledness(
         depth_change_factor, polar_cap, inclination_range, base, stride, chunk: as `wrinkledness`.
       concavity_sigma: pixels; the curvature's support scale (None = window / 5).
       concavity_scale: 1/m, as `concavity_weight`.
-      backend: "numpy" or "jax".
+      backend: "numpy", "jax" or "warp".
 
     Returns:
       [..., H', W'] map in [0, the wrinkledness) (nats times a weight in (0, 1)).
     """
     v.check_backend(backend)
-    if backend == "warp":
-        _no_warp("reweighted_wrinkledness")
     shape, _ = v.check_depth(depth)
     nopts = _normal_opts(shape, normal_method, normal_window, depth_change_factor, intrinsics)
     eopts = _entropy_opts(shape, window, bins, voting, joint, polar_cap, inclination_range, base, stride, True)
@@ -642,6 +647,8 @@ def reweighted_wrinkledness(
              else v.check_positive_float("concavity_sigma", concavity_sigma))
     scale = v.check_positive_float("concavity_scale", concavity_scale)
     v.check_mask("mask", mask, shape)
+    if backend == "warp":
+        return _reweighted_warp(depth, mask, nopts, eopts, sigma, scale)
     xp = _xp(backend)
     return _run(_reweighted_core, backend, (depth, _mask_array(xp, mask, shape)),
                 dict(**nopts, **eopts, sigma=sigma, scale=scale, chunk=v.check_positive_int("chunk", chunk)))
@@ -717,19 +724,22 @@ def continuous_wrinkledness(
       continuity_factor: relative depth jump that separates layers ("connected").
       continuity_tolerance: metres ("depth").
       block: centre rows per step (memory K w^2 x block x W').
-      backend: "numpy" or "jax".
+      backend: "numpy", "jax" or "warp" (a breadth-first search per centre; for JAX input
+        differentiable through soft votes, the layers carrying no gradient).
 
     Returns:
       [..., H', W'] entropy map.
     """
     v.check_backend(backend)
-    if backend == "warp":
-        _no_warp("continuous_wrinkledness")
     shape, _ = v.check_depth(depth)
     nopts = _normal_opts(shape, normal_method, normal_window, depth_change_factor, intrinsics)
     eopts = _entropy_opts(shape, window, bins, voting, joint, polar_cap, inclination_range, base, stride, True)
     copts = _continuity_opts(continuity, continuity_factor, continuity_tolerance, nopts["factor"], block)
     v.check_mask("mask", mask, shape)
+    if backend == "warp":
+        copts.pop("block")
+        return _kernels("continuity").continuous_wrinkledness(depth, mask=mask, **_warp_normal_kw(nopts), **eopts,
+                                                              **copts)
     xp = _xp(backend)
     return _run(_continuous_core, backend, (depth, _mask_array(xp, mask, shape)), dict(**nopts, **eopts, **copts))
 
@@ -847,8 +857,8 @@ def graspability(
       concavity_sigma, concavity_scale: as `reweighted_wrinkledness`.
       continuity, continuity_factor, continuity_tolerance: None, or the entropy cue from
         `continuous_wrinkledness` with these options.
-      backend: "numpy" or "jax"; "warp" computes the entropy cue with the Warp `wrinkledness` and
-        the other cues with NumPy (no continuity).
+      backend: "numpy" or "jax"; "warp" computes the entropy cue with the Warp `wrinkledness` (or
+        `continuous_wrinkledness`) and the other cues with NumPy.
 
     Returns:
       Graspability(score, entropy, convexity, height, volume, raw_entropy, curvature, raw_height,
@@ -859,8 +869,6 @@ def graspability(
     nopts = _normal_opts(shape, normal_method, normal_window, depth_change_factor, intrinsics)
     eopts = _entropy_opts(shape, window, bins, voting, joint, polar_cap, DEFAULT_INCLINATION_RANGE, None,
                           stride, True)
-    if backend == "warp" and continuity is not None:
-        _no_warp("graspability with continuity")
     sigma = (eopts["window"] / 5 if concavity_sigma is None
              else v.check_positive_float("concavity_sigma", concavity_sigma))
     scale = v.check_positive_float("concavity_scale", concavity_scale)
@@ -892,9 +900,13 @@ def graspability(
             raise TypeError(f"plane must be (normal [3], offset), as fit_table_plane returns, got {plane!r}.") from None
     given = None
     if backend == "warp":
-        given = np.asarray(api.wrinkledness(depth, intrinsics=nopts["intr"], mask=mask, normal_method=normal_method,
-                                            normal_window=nopts["nwindow"], depth_change_factor=nopts["factor"],
-                                            backend="warp", **eopts))
+        if copts is None:
+            given = _kernels("pipeline").wrinkledness(np.asarray(depth), mask=mask, **_warp_normal_kw(nopts), **eopts)
+        else:
+            c = dict(copts)
+            c.pop("block")
+            given = _kernels("continuity").continuous_wrinkledness(np.asarray(depth), mask=mask,
+                                                                   **_warp_normal_kw(nopts), **eopts, **c)
         backend = "numpy"
     xp = _xp(backend)
     normal = xp.asarray(normal, dtype=float)

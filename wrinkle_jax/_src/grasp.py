@@ -10,7 +10,13 @@ Strategies (paper section 2, its baselines, and the cues its conclusions propose
   "volume"       - the most cloth volume above the table within the hand's reach;
   "highest"      - the highest point of the cloth above the table (the usual heuristic [3, 6]);
   "centroid"     - the cloth's centroid (the initial grasp of [3] and [6]), moved onto the cloth if the
-                   centroid falls outside it.
+                   centroid falls outside it;
+  "learned"      - the peak of a small convolutional network's graspability (wrinkle_jax.nn, issue 7)
+                   on depth and the learnable wrinkledness features, module parameters trained with it;
+  "learned_frozen", "learned_nofeatures" - its ablations: the features at their default parameters,
+                   and no features (depth, validity and mask only). Weights in wrinkle_jax/data/
+                   scorer_<variant>.npz (docs/learned_scorer.md); the frame must be a whole multiple
+                   of the training resolution.
 """
 from __future__ import annotations
 
@@ -25,7 +31,9 @@ from . import validation as v
 from .api import wrinkledness
 from .reference.camera import depth_to_metres, depth_to_points
 
-STRATEGIES = ("graspability", "wrinkledness", "reweighted", "convexity", "highest", "volume", "centroid")
+STRATEGIES = ("graspability", "wrinkledness", "reweighted", "convexity", "highest", "volume", "centroid", "learned",
+              "learned_frozen", "learned_nofeatures")
+LEARNED_STRATEGIES = {"learned": "learned", "learned_frozen": "frozen", "learned_nofeatures": "nofeatures"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,14 +54,15 @@ class GraspResult:
       point: (x, y, z) in metres in the camera frame (OpenCV: x right, y down, z forward).
       score: the strategy's score at the pixel (nats for "wrinkledness", nats times a weight in (0, 1)
         for "reweighted", [0, 1] for "graspability", "convexity" and "volume", metres above the
-        table for "highest", 0 for "centroid").
+        table for "highest", 0 for "centroid", the network's probability in (0, 1) for the "learned" ones).
       strategy: the strategy's name.
       candidates: up to top_k candidates, best first, separated by at least nms_radius pixels.
       maps: the full-resolution maps it used: "score" [H, W] (NaN outside the cloth), "mask" [H, W],
         "height" [H, W] metres above the table (NaN at holes), "depth" [H, W] metres (NaN at holes),
         for the entropy-based strategies the raw map "wrinkledness" [H', W'] on its stride grid,
         for "reweighted" also "reweighted", and for "graspability", "convexity" and "volume" the
-        cues "graspability", "convexity", "volume" and "curvature" (1/m) on the stride grid.
+        cues "graspability", "convexity", "volume" and "curvature" (1/m) on the stride grid, for the
+        "learned" strategies "learned", the network's probability [H, W].
       params: the options that produced it.
     """
 
@@ -270,6 +279,15 @@ def select_grasp(
             grid = np.zeros(shape, bool)
             grid[::stride, ::stride] = True
             allowed = allowed & grid if (allowed & grid).any() else allowed
+    if strategy in LEARNED_STRATEGIES:
+        from .nn.scorer import load_variant, score_map
+
+        model = load_variant(LEARNED_STRATEGIES[strategy])
+        logits = score_map(model, np.where(valid, z, 0).astype(np.float32), mask=mask,
+                           plane=(np.asarray(plane[0], float), float(plane[1])), intrinsics=intr)
+        score = 1.0 / (1.0 + np.exp(-logits))
+        maps["learned"] = score
+        params.update(weights_file=f"scorer_{LEARNED_STRATEGIES[strategy]}.npz", trained_shape=list(model.shape))
     if strategy == "highest":
         score = np.where(valid, height, np.nan)
     elif strategy == "centroid":

@@ -234,3 +234,57 @@ def check_rgb(rgb: Any, hw: tuple[int, int]) -> None:
             f"rgb must have the depth's size {tuple(hw)}, got {shape[:2]}. "
             f"Register and resize the colour image to the depth image first."
         )
+
+
+# ------------------------------------------------------------------ option blocks shared by stages
+# The checks every wrinkledness-like function repeats (api.wrinkledness and the functions of
+# extensions.py), in one place: each returns the validated, normalised options.
+
+
+def check_bool(name: str, value: Any) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be True or False, got {value!r}.")
+    return bool(value)
+
+
+def check_inclination_range(inclination_range: Any) -> tuple[float, float]:
+    try:
+        lo, hi = (float(x) for x in inclination_range)
+    except (TypeError, ValueError):
+        raise TypeError(f"inclination_range must be a pair (lo, hi) of radians, got {inclination_range!r}.") from None
+    if not (0 <= lo < hi <= math.pi):
+        raise ValueError(f"inclination_range must satisfy 0 <= lo < hi <= pi, got {inclination_range!r}.")
+    return lo, hi
+
+
+def check_polar_cap(polar_cap: Any, inclination_range: tuple[float, float]) -> float:
+    cap = check_positive_float("polar_cap", polar_cap, allow_zero=True)
+    if cap >= inclination_range[1]:
+        raise ValueError(f"polar_cap must be smaller than the inclination range's top {inclination_range[1]:.3f}, "
+                         f"got {cap}.")
+    return cap
+
+
+def normal_options(shape: tuple[int, ...], normal_method: Any, normal_window: Any, depth_change_factor: Any,
+                   intrinsics: Any) -> dict:
+    """The normals options of a depth-taking function: dict(intr, method, nwindow, factor)."""
+    check_choice("normal_method", normal_method, NORMAL_METHODS)
+    nwin = check_window(normal_window, shape[-2:], name="normal_window",
+                        minimum=1 if normal_method == "gradient" else 3)
+    factor = check_positive_float("depth_change_factor", depth_change_factor)
+    intr = tuple(check_intrinsics(intrinsics, shape[-2:]))
+    return dict(intr=intr, method=normal_method, nwindow=nwin, factor=factor)
+
+
+def entropy_options(shape: tuple[int, ...], window: Any, bins: Any, voting: Any, joint: Any, polar_cap: Any,
+                    inclination_range: Any, base: Any, stride: Any, default_cap: float = 0.0) -> dict:
+    """The windowed-entropy options: dict(window, bins, voting, joint, base, stride, inclination_range,
+    polar_cap), polar_cap None meaning `default_cap` radians."""
+    window = check_window(window, shape[-2:])
+    joint = check_bool("joint", joint)
+    nb = check_bins(bins, "joint" if joint else "marginal")
+    check_choice("voting", voting, VOTINGS)
+    inc_range = check_inclination_range(inclination_range)
+    cap = check_polar_cap(default_cap if polar_cap is None else polar_cap, inc_range)
+    return dict(window=window, bins=nb, voting=voting, joint=joint, base=check_base(base),
+                stride=check_positive_int("stride", stride), inclination_range=inc_range, polar_cap=cap)

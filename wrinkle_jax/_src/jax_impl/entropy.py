@@ -1,11 +1,25 @@
 """Histograms/entropy stage, JAX: votes -> windowed histogram -> Shannon entropy map.
 
-Mirrors reference/entropy.py: H = log S - (1 / S) sum_b c_b log c_b per window. The bins are visited in
-chunks (a `lax.scan`), so at most [chunk, H, W] vote images exist at once, never [bins, H, W]; the
-chunk body is rematerialised in the backward pass (`jax.checkpoint`), so `jax.grad` keeps the same
-memory bound instead of saving every chunk's residuals.
+Mirrors reference/entropy.py: H = log S - (1 / S) sum_b c_b log c_b per window, and like the reference
+it only works where a bin can be non-zero. The output map is cut into tiles; a tile's windows read the
+votes of its support region (the tile grown by the window radius). Only (tile, bin) pairs whose region
+holds a vote of that bin can give c_b > 0, and on cloth those are few: at 480 x 640, window 33, 64 x 64
+bins, the sample scene has ~42 k (hard) or ~63 k (soft) occupied pairs of 64 x 64-pixel regions, about
+1/5 of the dense (pixel, bin) work of one-hot box sums over all 4096 bins. The occupied pairs are listed
+(a static-size `nonzero`) and visited in chunks by a `lax.while_loop` whose trip count is their number,
+so empty bins and empty image areas cost nothing.
+
+Per pair: the region's one-hot vote image, its window sums by doubling (log2(window) slice-adds per
+axis, pairwise summation, no prefix-sum subtraction, so float32 soft counts keep full precision and the
+cost barely depends on the window), c log c (from a table for hard counts), added into the tile.
+`jax.grad` goes through a custom VJP that re-walks the same pairs (a while_loop has no reverse-mode
+rule, and a scan would store every chunk): d/dw(q, b) of sum_b c log c is the adjoint window sum of
+g * (log c_b + 1).
 """
 from __future__ import annotations
+
+import functools
+import math
 
 import jax
 import jax.numpy as jnp
@@ -18,11 +32,7 @@ def strided_grid(n, stride):
 
 def box_sum(img, window, stride):
     """[..., H, W] -> [..., ceil(H / stride), ceil(W / stride)] sums over the window centred on every
-    stride-th pixel (zero outside the image).
-
-    A direct windowed sum (`lax.reduce_window`, one axis at a time) rather than differences of prefix
-    sums: measured faster on XLA's CPU backend than `cumsum`, and it never subtracts large partial
-    sums, so float32 soft counts keep full precision.
+    stride-th pixel (zero outside the image). (Used by the issue-4 stages; the entropy uses the tiles.)
     """
     r = window // 2
     nd = img.ndim
@@ -38,43 +48,287 @@ def box_sum(img, window, stride):
     return img
 
 
+def window_sums(x, window, axis):
+    """Valid sums of `window` consecutive entries along `axis` (length L -> L - window + 1).
+
+    By doubling: p_e holds sums of 2^e entries, p_{e+1} = p_e + p_e shifted by 2^e, and the window is
+    the sum of the p_e of its set bits. About 2 log2(window) adds per entry, pairwise (exact for
+    integers, tight for floats).
+    """
+    n = x.shape[axis]
+    n_out = n - window + 1
+
+    def sl(a, start, length):
+        return jax.lax.slice_in_dim(a, start, start + length, axis=axis)
+
+    # Each level is read twice by the next: without the barrier XLA fuses the levels into one loop
+    # and recomputes every level (and the vote image feeding it) 2^e times.
+    out, off, p, size = None, 0, jax.lax.optimization_barrier(x), 1
+    while True:
+        if window & size:
+            piece = sl(p, off, n_out)
+            out = piece if out is None else out + piece
+            off += size
+        if 2 * size > window:
+            return out
+        p = jax.lax.optimization_barrier(sl(p, 0, p.shape[axis] - size) + sl(p, size, p.shape[axis] - size))
+        size *= 2
+
+
+def _tile_sums(v, window, stride, out_hw):
+    """[..., Ry, Rx] region -> [..., Ty, Tx] window sums at every stride-th window start."""
+    for axis, t in ((-2, out_hw[0]), (-1, out_hw[1])):
+        axis = v.ndim + axis
+        v = window_sums(v, window, axis)
+        v = jax.lax.slice_in_dim(v, 0, (t - 1) * stride + 1, stride=stride, axis=axis)
+    return v
+
+
+def _tile_sums_adjoint(g, window, stride, region_hw):
+    """Adjoint of _tile_sums: [..., Ty, Tx] -> [..., Ry, Rx]."""
+    for axis, rlen in ((-2, region_hw[0]), (-1, region_hw[1])):
+        axis = g.ndim + axis
+        if stride > 1:  # zeros between the strided entries
+            t = g.shape[axis]
+            g = jnp.stack([g] + [jnp.zeros_like(g)] * (stride - 1), axis=axis + 1)
+            shape = list(g.shape[:axis]) + [t * stride] + list(g.shape[axis + 2:])
+            g = jax.lax.slice_in_dim(g.reshape(shape), 0, (t - 1) * stride + 1, axis=axis)
+        pad = [(0, 0)] * g.ndim
+        pad[axis] = (window - 1, window - 1)
+        g = window_sums(jnp.pad(g, pad), window, axis)
+        assert g.shape[axis] == rlen
+    return g
+
+
+TILE_SIDE = None  # override of the input-space tile side (benchmarks)
+
+
+class _Plan:
+    """Static tiling of one [H, W] frame for a window and stride."""
+
+    def __init__(self, h, w, window, stride, n_votes, n_codes, chunk):
+        self.h, self.w, self.window, self.stride, self.n_codes = h, w, window, stride, n_codes
+        self.r = window // 2
+        ho, wo = -(-h // stride), -(-w // stride)
+        self.out_hw = (ho, wo)
+        # Input-space tile side: a power of two >= max(32, window) (measured on the sample scene: fewer,
+        # larger tiles win once the regions' overlap (window - 1) is comparable to the tile).
+        side = TILE_SIDE or 1 << max(5, math.ceil(math.log2(window)))
+        to = max(1, side // stride)
+        self.tile = (min(to, ho), min(to, wo))  # output pixels per tile
+        self.n_tiles_hw = (-(-ho // self.tile[0]), -(-wo // self.tile[1]))
+        self.n_tiles = self.n_tiles_hw[0] * self.n_tiles_hw[1]
+        self.step = (self.tile[0] * stride, self.tile[1] * stride)  # input pixels between tile origins
+        self.region = ((self.tile[0] - 1) * stride + window, (self.tile[1] - 1) * stride + window)
+        # The padded frame: r zeros before, and enough after for the last tile's region.
+        self.padded = ((self.n_tiles_hw[0] - 1) * self.step[0] + self.region[0],
+                       (self.n_tiles_hw[1] - 1) * self.step[1] + self.region[1])
+        # Regions a pixel belongs to: its block (padded coordinates // step) and the `reach` before it.
+        self.reach = ((self.region[0] - 1) // self.step[0], (self.region[1] - 1) // self.step[1])
+        self.n_blocks_hw = (-(-self.padded[0] // self.step[0]), -(-self.padded[1] // self.step[1]))
+        # Pairs per chunk, from the API's memory knob `chunk`. A GPU wants few, large while-loop steps
+        # (each costs launches and a predicate read): chunk x H x W vote entries per step. On CPU the
+        # step's region images must stay in cache: chunk x 4096 entries (measured on the 2-core CPU:
+        # 1 MB steps run 5-10x faster than 5 MB ones).
+        self.gpu = jax.default_backend() in ("gpu", "cuda", "rocm")
+        area = self.region[0] * self.region[1]
+        per = chunk * h * w // (n_votes * area) if self.gpu else chunk * 4096 // area
+        self.pairs_per_chunk = int(max(1, min(per, self.n_tiles * n_codes)))
+        self.max_chunks = -(-self.n_tiles * n_codes // self.pairs_per_chunk)
+
+
+def _pad(plan, a, fill):
+    # With a stride beyond the window, the last rows and columns may lie in no window: crop them.
+    r = plan.r
+    a = jnp.pad(a, ((0, 0), (r, max(0, plan.padded[0] - r - plan.h)), (r, max(0, plan.padded[1] - r - plan.w))),
+                constant_values=fill)
+    return a[:, : plan.padded[0], : plan.padded[1]]
+
+
+def _occupied_pairs(plan, codes_p, live_p):
+    """Static-size list of (tile, code) pairs whose region holds a vote, tile-major, and their number."""
+    by, bx = plan.n_blocks_hw
+    rows = np.arange(plan.padded[0]) // plan.step[0]
+    cols = np.arange(plan.padded[1]) // plan.step[1]
+    block = (rows[:, None] * bx + cols[None, :]).astype(np.int32)
+    idx = jnp.where(live_p, block[None] * plan.n_codes + codes_p, by * bx * plan.n_codes)
+    occ = jnp.zeros(by * bx * plan.n_codes, jnp.int32).at[idx.reshape(-1)].max(1, mode="drop")
+    occ = occ.reshape(by, bx, plan.n_codes)
+    # A tile's region spans its own block and `reach` blocks after it (per axis).
+    ry, rx = plan.reach
+    occ = jax.lax.reduce_window(occ, np.array(0, jnp.int32), jax.lax.max, (ry + 1, rx + 1, 1), (1, 1, 1),
+                                ((0, ry), (0, rx), (0, 0)))
+    ty, tx = plan.n_tiles_hw
+    flat = occ[:ty, :tx].reshape(-1)
+    n_pairs = jnp.sum(flat)
+    size = plan.max_chunks * plan.pairs_per_chunk
+    (pairs,) = jnp.nonzero(flat, size=size, fill_value=flat.size)
+    return pairs.astype(jnp.int32), n_pairs.astype(jnp.int32)
+
+
+def _chunk_regions(plan, pairs, i, codes_p, weights_p):
+    """The i-th chunk's pairs -> (tile index, code, region codes [C, K, Ry, Rx], weights, live)."""
+    c = plan.pairs_per_chunk
+    p = jax.lax.dynamic_slice_in_dim(pairs, i * c, c)
+    live = p < plan.n_tiles * plan.n_codes
+    tile = jnp.where(live, p // plan.n_codes, plan.n_tiles)
+    code = p % plan.n_codes
+    ty, tx = jnp.minimum(tile, plan.n_tiles - 1) // plan.n_tiles_hw[1], jnp.minimum(tile, plan.n_tiles - 1) % plan.n_tiles_hw[1]
+    k = codes_p.shape[0]
+
+    def region(a, y, x):
+        return jax.lax.dynamic_slice(a, (jnp.zeros_like(y), y, x), (k,) + plan.region)
+
+    ys, xs = ty * plan.step[0], tx * plan.step[1]
+    if plan.gpu:
+        rc = jax.vmap(region, (None, 0, 0))(codes_p, ys, xs)
+        rw = None if weights_p is None else jax.vmap(region, (None, 0, 0))(weights_p, ys, xs)
+        return tile, code, rc, rw, live
+    # XLA's CPU gather goes element by element (~10 ns each); a loop of slab copies is much faster.
+    arrays = (codes_p,) if weights_p is None else (codes_p, weights_p)
+
+    def copy(j, bufs):
+        return tuple(jax.lax.dynamic_update_index_in_dim(b, region(a, ys[j], xs[j]), j, 0)
+                     for a, b in zip(arrays, bufs))
+
+    bufs = tuple(jnp.zeros((c, k) + plan.region, a.dtype) for a in arrays)
+    bufs = jax.lax.fori_loop(0, c, copy, bufs)
+    return tile, code, bufs[0], (None if weights_p is None else bufs[1]), live
+
+
+def _accumulate(plan, acc, tile, val, live):
+    """acc[tile[c]] += val[c] for the live pairs of a chunk (tile indices repeat)."""
+    if plan.gpu:
+        return acc.at[tile].add(val, mode="drop")
+    # XLA's CPU scatter goes element by element (9 ms for 33 x 64 x 64 values); a loop of
+    # slab-sized dynamic updates is ~30x faster there.
+    tile = jnp.minimum(tile, plan.n_tiles - 1)
+    val = jnp.where(live.reshape((-1,) + (1,) * (val.ndim - 1)), val, 0)
+    zeros = (0,) * (val.ndim - 1)
+
+    def add(c, a):
+        t = tile[c]
+        idx = (t,) + tuple(jnp.zeros_like(t) for _ in zeros)
+        cur = jax.lax.dynamic_slice(a, idx, (1,) + val.shape[1:])
+        return jax.lax.dynamic_update_slice(a, cur + val[c][None], idx)
+
+    return jax.lax.fori_loop(0, val.shape[0], add, acc)
+
+
+def _untile(plan, acc):
+    ty, tx = plan.n_tiles_hw
+    sy, sx = plan.tile
+    out = acc.reshape(ty, tx, sy, sx).transpose(0, 2, 1, 3).reshape(ty * sy, tx * sx)
+    return out[: plan.out_hw[0], : plan.out_hw[1]]
+
+
+def _tile(plan, m):
+    ty, tx = plan.n_tiles_hw
+    sy, sx = plan.tile
+    m = jnp.pad(m, ((0, ty * sy - m.shape[0]), (0, tx * sx - m.shape[1])))
+    return m.reshape(ty, sy, tx, sx).transpose(0, 2, 1, 3).reshape(plan.n_tiles, sy, sx)
+
+
+def _loop(n_pairs, plan, body, init):
+    n_chunks = (n_pairs + plan.pairs_per_chunk - 1) // plan.pairs_per_chunk
+
+    def cond(state):
+        return state[0] < n_chunks
+
+    def step(state):
+        return (state[0] + 1,) + body(state[0], *state[1:])
+
+    return jax.lax.while_loop(cond, step, (jnp.int32(0),) + init)[1:]
+
+
+def _sum_clogc_hard(plan, codes_p, dtype):
+    live_p = codes_p >= 0
+    pairs, n_pairs = _occupied_pairs(plan, codes_p, live_p)
+
+    def body(i, acc):
+        tile, code, rc, _, live = _chunk_regions(plan, pairs, i, codes_p, None)
+        hit = (rc[:, 0] == code[:, None, None]).astype(dtype)
+        # Whole counts (< 2^24, exact in float32); a log per count is cheaper than a table gather on CPU.
+        c = _tile_sums(hit, plan.window, plan.stride, plan.tile)
+        return (_accumulate(plan, acc, tile, c * jnp.log(jnp.maximum(c, 1)), live),)
+
+    (acc,) = _loop(n_pairs, plan, body, (jnp.zeros((plan.n_tiles,) + plan.tile, dtype),))
+    return _untile(plan, acc)
+
+
+def _soft_counts(plan, code, rc, rw):
+    hit = rc == code[:, None, None, None]
+    v = jnp.sum(jnp.where(hit, rw, 0), axis=1)
+    return hit, _tile_sums(v, plan.window, plan.stride, plan.tile)
+
+
+def _clogc(c):
+    pos = c > 0
+    # Double where: d(c log c)/dc = log c + 1 is -inf at c = 0.
+    return jnp.where(pos, c * jnp.log(jnp.where(pos, c, 1)), 0)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _sum_clogc_soft(plan, codes_p, weights_p):
+    return _soft_fwd(plan, codes_p, weights_p)[0]
+
+
+def _soft_fwd(plan, codes_p, weights_p):
+    pairs, n_pairs = _occupied_pairs(plan, codes_p, weights_p != 0)
+
+    def body(i, acc):
+        tile, code, rc, rw, live = _chunk_regions(plan, pairs, i, codes_p, weights_p)
+        _, c = _soft_counts(plan, code, rc, rw)
+        return (_accumulate(plan, acc, tile, _clogc(c), live),)
+
+    (acc,) = _loop(n_pairs, plan, body, (jnp.zeros((plan.n_tiles,) + plan.tile, weights_p.dtype),))
+    return _untile(plan, acc), (codes_p, weights_p, pairs, n_pairs)
+
+
+def _soft_bwd(plan, res, g):
+    codes_p, weights_p, pairs, n_pairs = res
+    gt = _tile(plan, g)
+    k = codes_p.shape[0]
+    ry, rx = plan.region
+
+    def body(i, acc):
+        tile, code, rc, rw, live = _chunk_regions(plan, pairs, i, codes_p, weights_p)
+        hit, c = _soft_counts(plan, code, rc, rw)
+        pos = c > 0
+        dc = jnp.where(pos, jnp.log(jnp.where(pos, c, 1)) + 1, 0) * gt[jnp.minimum(tile, plan.n_tiles - 1)]
+        dv = _tile_sums_adjoint(dc * live[:, None, None], plan.window, plan.stride, plan.region)
+        return (_accumulate(plan, acc, tile, jnp.where(hit, dv[:, None], 0), live),)
+
+    (acc,) = _loop(n_pairs, plan, body, (jnp.zeros((plan.n_tiles, k, ry, rx), weights_p.dtype),))
+    # Fold the (overlapping) regions back onto the padded frame.
+    ty, tx = plan.n_tiles_hw
+    oy = (np.arange(ty) * plan.step[0])[:, None, None, None] + np.arange(ry)[None, None, :, None]
+    ox = (np.arange(tx) * plan.step[1])[None, :, None, None] + np.arange(rx)[None, None, None, :]
+    oy, ox = np.broadcast_arrays(oy, ox)
+    acc = acc.reshape(ty, tx, k, ry, rx).transpose(2, 0, 1, 3, 4)
+    gw = jnp.zeros((k,) + plan.padded, weights_p.dtype).at[:, oy, ox].add(acc)
+    return (None, gw)
+
+
+_sum_clogc_soft.defvjp(_soft_fwd, _soft_bwd)
+
+
 def sum_clogc(codes, weights, n_codes, window, stride, chunk):
     """sum over bins of c log c for the window histogram at every stride-th pixel.
 
     Args:
-      codes: [K, H, W] int32 in [0, n_codes); weights: [K, H, W] (0 = no vote).
-      chunk: bins per scan step.
+      codes: [K, H, W] int32 in [0, n_codes) (K = 1: hard votes, whole counts); weights: [K, H, W]
+        (0 = no vote).
+      chunk: memory knob: a chunk of (tile, bin) pairs holds about chunk x H x W one-vote entries.
     """
     k, h, w = codes.shape
-    chunk = int(min(chunk, n_codes))
-    n_chunks = -(-n_codes // chunk)
-    hard = k == 1
-    out_shape = (len(strided_grid(h, stride)), len(strided_grid(w, stride)))
-    dtype = weights.dtype
-
-    # Hard votes are whole counts (at most window^2): c log c comes from a table, exactly and
-    # without a logarithm per bin and pixel, which dominates the time otherwise.
-    table = jnp.arange(window * window + 1, dtype=dtype)
-    table = table * jnp.log(jnp.maximum(table, 1))
-
-    @jax.checkpoint
-    def body(acc, start):
-        b = start + jnp.arange(chunk, dtype=codes.dtype)
-        hit = codes[:, None] == b[None, :, None, None]  # [K, chunk, H, W]
-        if hard:
-            c = box_sum(hit[0].astype(jnp.int32), window, stride)
-            clogc = table[c]
-        else:
-            votes = jnp.sum(jnp.where(hit, weights[:, None], 0), axis=0)
-            c = box_sum(votes, window, stride)
-            pos = c > 0
-            # Double where: d(c log c)/dc = log c + 1 is -inf at c = 0.
-            clogc = jnp.where(pos, c * jnp.log(jnp.where(pos, c, 1)), 0)
-        return acc + jnp.sum(clogc, axis=0), None
-
-    starts = jnp.arange(n_chunks, dtype=codes.dtype) * chunk
-    acc, _ = jax.lax.scan(body, jnp.zeros(out_shape, dtype), starts)
-    return acc
+    plan = _Plan(h, w, window, stride, k, n_codes, chunk)
+    if k == 1:
+        codes_p = _pad(plan, jnp.where(weights > 0, codes, -1), -1)
+        return _sum_clogc_hard(plan, codes_p, weights.dtype)
+    # Zero-weight votes keep their code: their gradient is that bin's.
+    codes_p = _pad(plan, codes, 0)
+    return _sum_clogc_soft(plan, codes_p, _pad(plan, weights, 0))
 
 
 def entropy_from_sums(total, clogc, base):
@@ -90,8 +344,5 @@ def windowed_entropy(vote_sets, valid, window, stride, base, chunk=64):
     total = box_sum(valid.astype(jnp.int32), window, stride).astype(dtype)
     out = 0
     for (codes, weights), n_codes in vote_sets:
-        # Hard votes at invalid pixels must not be counted: send them to no bin.
-        if codes.shape[0] == 1:
-            codes = jnp.where(weights > 0, codes, -1)
         out = out + entropy_from_sums(total, sum_clogc(codes, weights, n_codes, window, stride, chunk), base)
     return out

@@ -1,0 +1,189 @@
+"""Timings of the beyond-the-paper functions on the Warp backend against NumPy and JAX.
+
+    python benchmarks/extensions_warp.py                              # this CPU, 480 x 640, window 33
+    python benchmarks/extensions_warp.py --device cuda:0 --backends warp
+    python benchmarks/extensions_warp.py --backends warp numpy --only continuity_connected
+
+Warp runs NumPy inputs on `--device` (Warp's "cpu" is one thread; "cuda:0" a GPU) through the stage
+functions of wrinkle_jax.kernels with the options the public functions validate to; NumPy and JAX
+run through the public functions (JAX on its default device). Each case runs once to warm up (JAX and
+Warp compile then), then `--repeat` times; the median is kept (results are synchronous: Warp copies
+its output back to NumPy, JAX results are blocked on). The `default` sample scene, 64 x 64 bins,
+hard votes, mask from the scene. Results go to benchmarks/results/extensions_warp_<device>_<H>x<W>.json
+with the machine and the commit.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+
+def timed(fn, repeat):
+    import jax
+
+    def run():
+        out = fn()
+        leaves = out if isinstance(out, (tuple, list)) else [out]
+        for x in leaves:
+            if isinstance(x, jax.Array):
+                x.block_until_ready()
+        return out
+
+    run()
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        run()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), times
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--device", default="cpu", help="Warp device for the warp backend: cpu, cuda:0, ...")
+    ap.add_argument("--backends", nargs="+", default=["warp", "numpy", "jax"], choices=("warp", "numpy", "jax"))
+    ap.add_argument("--shape", type=int, nargs=2, default=(480, 640))
+    ap.add_argument("--window", type=int, default=33)
+    ap.add_argument("--bins", type=int, default=64)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--only", nargs="*", default=None, help="case names to run")
+    ap.add_argument("--out", default=None, help="JSON path (default benchmarks/results/...)")
+    args = ap.parse_args()
+
+    import jax
+
+    jax.config.update("jax_enable_x64", False)
+    import jax.numpy as jnp
+    import numpy as np
+
+    import wrinkle_jax as wj
+    from wrinkle_jax._src.reference.multiscale import pyramid_plan
+
+    sc = wj.sample_scene("default", seed=0, shape=tuple(args.shape))
+    depth, mask = sc.depth, sc.mask
+    intr = tuple(wj.Intrinsics.kinect_v1(tuple(args.shape)))
+    w = args.window
+    scale = args.shape[0] / 480
+    odd = lambda x: max(3, int(round(x * scale)) // 2 * 2 + 1)  # noqa: E731
+    windows = (odd(15), odd(33), odd(65))
+    bins = (args.bins, args.bins)
+    cap = math.radians(5.0)
+    common = dict(intrinsics=intr, mask=mask, bins=args.bins)
+    # The options the public functions validate to, for the Warp stage functions.
+    kw_norm = dict(intrinsics=intr, normal_method="gradient", normal_window=9, depth_change_factor=0.02)
+    kw_ent = dict(bins=bins, voting="hard", joint=True, base=math.e, stride=1, inclination_range=(0.0, math.pi / 2),
+                  polar_cap=cap)
+    kw_cont = dict(continuity_factor=0.02, continuity_tolerance=0.01)
+
+    cases = {}
+
+    def case(name):
+        def deco(fn):
+            cases[name] = fn
+            return fn
+        return deco
+
+    dev = args.device
+
+    def warp_mod(name):
+        import importlib
+
+        return importlib.import_module(f"wrinkle_jax.kernels.{name}")
+
+    @case("wrinkledness")
+    def _(backend, d):
+        if backend == "warp":
+            return warp_mod("pipeline").wrinkledness(d, mask=mask, window=w, device=dev, **kw_norm, **kw_ent)
+        return wj.wrinkledness(d, window=w, backend=backend, **common)
+
+    @case("multiscale_windows")
+    def _(backend, d):
+        if backend == "warp":
+            return warp_mod("multiscale").multiscale_wrinkledness(d, mask=mask, plan=tuple((0, x) for x in windows),
+                                                                  device=dev, **kw_norm, **kw_ent)
+        return wj.multiscale_wrinkledness(d, windows=windows, backend=backend, **common).maps
+
+    @case("multiscale_pyramid")
+    def _(backend, d):
+        plan = tuple(pyramid_plan(windows, True, windows[0]))
+        if backend == "warp":
+            return warp_mod("multiscale").multiscale_wrinkledness(d, mask=mask, plan=plan, device=dev, **kw_norm,
+                                                                  **kw_ent)
+        return wj.multiscale_wrinkledness(d, windows=windows, pyramid=True, min_window=windows[0], backend=backend,
+                                          **common).maps
+
+    for mode in ("connected", "depth"):
+        @case(f"continuity_{mode}")
+        def _(backend, d, mode=mode):
+            if backend == "warp":
+                return warp_mod("continuity").continuous_wrinkledness(d, mask=mask, window=w, continuity=mode,
+                                                                      device=dev, **kw_norm, **kw_ent, **kw_cont)
+            return wj.continuous_wrinkledness(d, window=w, continuity=mode, backend=backend, **common)
+
+    @case("concavity")
+    def _(backend, d):
+        if backend == "warp":
+            return warp_mod("concavity").concavity(d, intrinsics=intr, mask=mask, sigma=w / 5, device=dev)
+        return wj.concavity(d, intrinsics=intr, mask=mask, sigma=w / 5, backend=backend)
+
+    @case("reweighted")
+    def _(backend, d):
+        if backend == "warp":
+            kc = warp_mod("concavity")
+            ent = warp_mod("pipeline").wrinkledness(d, mask=mask, window=w, device=dev, **kw_norm, **kw_ent)
+            c = kc.concavity(d, intrinsics=intr, mask=mask, sigma=w / 5, device=dev)
+            return ent * kc.concavity_weight(c, scale=20.0, device=dev)
+        return wj.reweighted_wrinkledness(d, window=w, backend=backend, **common)
+
+    @case("depth_descriptors")
+    def _(backend, d):
+        o = dict(window=w, cells=2, bins=(8, 8), voting="soft", normalize="l2", stride=4)
+        if backend == "warp":
+            return warp_mod("descriptors").depth_descriptors(d, mask=mask, device=dev, inclination_range=(0.0, math.pi / 2),
+                                                             polar_cap=cap, **kw_norm, **o)
+        o["bins"] = 8
+        return wj.depth_descriptors(d, intrinsics=intr, mask=mask, backend=backend, **o)
+
+    names = args.only or list(cases)
+    machine = dict(platform=platform.platform(), processor=platform.processor(), cpus=os.cpu_count(),
+                   python=platform.python_version(), jax=jax.__version__, jax_backend=jax.default_backend())
+    try:
+        import warp as wp
+
+        machine["warp"] = wp.__version__
+        machine["warp_device"] = str(wp.get_device(dev)) if "warp" in args.backends else None
+        if dev.startswith("cuda"):
+            machine["gpu"] = wp.get_device(dev).name
+    except Exception as e:  # noqa: BLE001 - the numpy/jax timings stand without Warp
+        machine["warp"] = f"unavailable: {e}"
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                                cwd=os.path.dirname(__file__)).stdout.strip()
+    except OSError:
+        commit = None
+    results = {}
+    for name in names:
+        for backend in args.backends:
+            d = jnp.asarray(depth) if backend == "jax" else depth
+            med, times = timed(lambda: cases[name](backend, d), args.repeat)
+            results.setdefault(name, {})[backend] = dict(median_s=med, runs_s=times)
+            print(f"{name:22s} {backend:6s} {med:9.3f} s  (runs {', '.join(f'{t:.3f}' for t in times)})", flush=True)
+    out = args.out or os.path.join(os.path.dirname(__file__), "results",
+                                   f"extensions_warp_{dev.replace(':', '')}_{args.shape[0]}x{args.shape[1]}.json")
+    with open(out, "w") as f:
+        json.dump(dict(machine=machine, commit=commit, shape=list(args.shape), window=w, windows=list(windows),
+                       bins=args.bins, repeat=args.repeat, device=dev, results=results), f, indent=1)
+    print("wrote", out)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,129 @@
+"""Generate the stored cloth scene set: seeded towels dropped and settled with newton (VBD, self-contact).
+
+    python benchmarks/make_scenes.py --count 256 --batch 64 --device cuda:0        # GPU machine
+    python benchmarks/make_scenes.py --count 8 --batch 2 --workers 2 --particles 24 # CPU, parallel processes
+
+Seeds are `--first-seed` .. `--first-seed + count - 1`; each batch of `--batch` seeds is one newton model
+(towels side by side on one table, see wrinkle_jax/_src/cloth/sim.py). With `--workers N` the batches run
+in N processes (CPU). The set is written after every batch (so a run stopped by `--budget-s` or a timeout
+keeps what it has), as `save_states` npz, together with a JSON summary: per scene the max height above
+the table, the share of particles above 1 cm, frames simulated and whether it came to rest, and the
+distribution of those over the set. Scenes with any particle below the table (z < 0) are not stored; the
+summary counts them.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+
+
+def scene_stats(state) -> dict:
+    z = state.vertices[:, 2].astype(np.float64)
+    return {"scene_id": state.scene_id, "seed": state.seed, "z_min": float(z.min()), "z_max": float(z.max()),
+            "frac_above_1cm": float(np.mean(z > 0.01)), "frac_above_2cm": float(np.mean(z > 0.02)),
+            "frames": state.config["sim"]["frames"], "at_rest": state.config["sim"]["at_rest"],
+            "final_max_speed": state.config["sim"]["max_speed"]}
+
+
+def summarise(stats: list[dict]) -> dict:
+    def dist(key):
+        a = np.array([s[key] for s in stats], float)
+        return {q: float(np.percentile(a, p)) for q, p in
+                (("min", 0), ("p10", 10), ("p25", 25), ("median", 50), ("p75", 75), ("p90", 90), ("max", 100))}
+    return {"count": len(stats), "at_rest": int(sum(s["at_rest"] for s in stats)),
+            "z_max_m": dist("z_max"), "z_min_m": dist("z_min"), "frac_above_1cm": dist("frac_above_1cm"),
+            "frac_above_2cm": dist("frac_above_2cm"), "frames": dist("frames"),
+            "z_max_histogram_cm": np.histogram([s["z_max"] * 100 for s in stats],
+                                               bins=[0, 1, 2, 3, 4, 5, 6, 8, 10, 15, np.inf])[0].tolist()}
+
+
+_SIMS = {}
+
+
+def _run_batch(args):
+    """One batch of seeds; each process builds its simulator once and re-uses it for every batch."""
+    seeds, slots, cfg_kw, device, verbose = args
+    from wrinkle_jax._src.cloth.sim import DropSimulator, TowelConfig
+    key = (slots, tuple(sorted(cfg_kw.items())), device)
+    if key not in _SIMS:
+        _SIMS[key] = DropSimulator(slots, TowelConfig(**cfg_kw), device=device)
+    return _SIMS[key].run(seeds, verbose=verbose)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--count", type=int, default=256)
+    ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--batch", type=int, default=64, help="towels per newton model")
+    ap.add_argument("--workers", type=int, default=1, help="CPU processes (batches run in parallel)")
+    ap.add_argument("--device", default=None, help="warp device: cpu, cuda:0 (default: warp's default)")
+    ap.add_argument("--particles", type=int, default=None, help="particles per side (default TowelConfig)")
+    ap.add_argument("--max-frames", type=int, default=None)
+    ap.add_argument("--substeps", type=int, default=None, help="per frame (even, for graph capture)")
+    ap.add_argument("--iterations", type=int, default=None, help="VBD iterations per substep")
+    ap.add_argument("--verbose", action="store_true", help="print progress every 20 frames")
+    ap.add_argument("--budget-s", type=float, default=None, help="start no new batch after this many seconds")
+    ap.add_argument("--out", default=os.path.join(os.path.dirname(HERE), "wrinkle_jax", "data",
+                                                  "cloth_scenes_default.npz"))
+    args = ap.parse_args(argv)
+
+    import warp as wp
+    from wrinkle_jax._src.cloth.state import save_states
+
+    cfg_kw = {}
+    if args.particles:
+        cfg_kw["particles"] = args.particles
+    for key in ("max_frames", "substeps", "iterations"):
+        if getattr(args, key) is not None:
+            cfg_kw[key] = getattr(args, key)
+    seeds = list(range(args.first_seed, args.first_seed + args.count))
+    batches = [seeds[i:i + args.batch] for i in range(0, len(seeds), args.batch)]
+    t0 = time.perf_counter()
+    kept, stats, rejected = [], [], []
+    summary_path = os.path.splitext(args.out)[0] + "_summary.json"
+
+    def take(states):
+        for s in states:
+            st = scene_stats(s)
+            if st["z_min"] < 0.0:
+                rejected.append(st)
+            else:
+                kept.append(s)
+                stats.append(st)
+        save_states(kept, args.out)
+        info = {"command": " ".join(sys.argv), "machine": platform.node(), "device": str(wp.get_device(args.device)),
+                "wall_s": round(time.perf_counter() - t0, 1), "requested": args.count, "stored": len(kept),
+                "rejected_under_table": rejected, "summary": summarise(stats), "scenes": stats}
+        if wp.get_device(args.device).is_cuda:
+            info["gpu"] = wp.get_device(args.device).name
+        with open(summary_path, "w") as f:
+            json.dump(info, f, indent=1)
+        print(f"[{time.perf_counter() - t0:.0f} s] stored {len(kept)} scenes ({len(rejected)} rejected) -> "
+              f"{args.out} ({os.path.getsize(args.out) / 1e6:.2f} MB)", flush=True)
+
+    if args.workers > 1:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(args.workers) as pool:
+            for states in pool.imap(_run_batch, [(b, args.batch, cfg_kw, args.device, args.verbose) for b in batches]):
+                take(states)
+    else:
+        for b in batches:
+            if args.budget_s and time.perf_counter() - t0 > args.budget_s:
+                print(f"budget of {args.budget_s} s spent; stopping before seeds {b[0]}..", flush=True)
+                break
+            take(_run_batch((b, args.batch, cfg_kw, args.device, args.verbose)))
+    print(json.dumps(summarise(stats), indent=1))
+
+
+if __name__ == "__main__":
+    main()

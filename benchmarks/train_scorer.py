@@ -1,0 +1,100 @@
+"""Train the learned grasp scorer (issue 7) on the stored scene set, three variants, and store the weights.
+
+    python benchmarks/train_scorer.py                                   # CPU, 96 x 128, minutes
+    python benchmarks/train_scorer.py --device gpu --shape 480 640      # the GPU machine, full resolution
+
+Variants (wrinkle_jax/_src/nn/train.py): "frozen" (the module's features at its default parameters,
+precomputed once per scene and cached in a temporary directory), "nofeatures" (depth, validity and
+mask only: the ablation), "learned" (starts from the frozen model and trains the module's
+parameters with the scorer; features are recomputed every step). Split by scene (split_scene_set,
+seed 0: 60 / 20 / 20 %). Writes wrinkle_jax/data/scorer_<variant>.npz (float32, compressed; the
+"learned", "learned_frozen" and "learned_nofeatures" strategies of select_grasp load them) and a
+JSON record in benchmarks/results/ with timings, losses, model sizes and val / test success rates.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--device", choices=("cpu", "gpu"), default="cpu")
+    ap.add_argument("--shape", type=int, nargs=2, default=(96, 128), metavar=("H", "W"))
+    ap.add_argument("--scenes", default="default", help="stored scene set name (load_scene_set)")
+    ap.add_argument("--limit", type=int, default=None, help="use only the first N scenes (quick runs)")
+    ap.add_argument("--variants", nargs="+", default=["frozen", "nofeatures", "learned"])
+    ap.add_argument("--epochs", type=int, default=40)
+    ap.add_argument("--batch", type=int, default=4)
+    ap.add_argument("--lr", type=float, default=3e-3)
+    ap.add_argument("--width", type=int, default=16)
+    ap.add_argument("--learn-steps", type=int, default=60, help="optimisation steps of the 'learned' variant")
+    ap.add_argument("--learn-lr", type=float, default=1e-3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--cache-dir", default=None, help="feature / render cache (default: a temp dir)")
+    ap.add_argument("--out-dir", default=os.path.join(os.path.dirname(HERE), "wrinkle_jax", "data"))
+    ap.add_argument("--results", default=None)
+    args = ap.parse_args(argv)
+    if args.device == "cpu":
+        os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+    import jax
+
+    from wrinkle_jax._src.cloth.sceneset import load_scene_set, split_scene_set
+    from wrinkle_jax._src.nn import train as T
+    from wrinkle_jax._src.nn.scorer import save_scorer
+
+    if args.device == "gpu" and jax.devices()[0].platform != "gpu":
+        raise SystemExit(f"--device gpu but JAX sees {jax.devices()}")
+    states = load_scene_set(args.scenes)
+    if args.limit:
+        states = states[: args.limit]
+    splits = split_scene_set(states, seed=0)
+    shape = tuple(args.shape)
+    command = "python benchmarks/train_scorer.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    record = dict(command=command, machine=platform.node(), processor=platform.processor(),
+                  jax=jax.__version__, device=str(jax.devices()[0]), scenes=args.scenes,
+                  n_scenes=len(states), started=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), runs={})
+    results = args.results or os.path.join(HERE, "results", f"train_scorer-{args.device}-{shape[0]}x{shape[1]}.json")
+    models = {}
+    for variant in args.variants:
+        init = None
+        kw = dict(epochs=args.epochs, lr=args.lr)
+        if variant == "learned":
+            init = models.get("frozen")
+            if init is None:
+                init, rep0 = T.train(splits, variant="frozen", shape=shape, epochs=args.epochs, batch=args.batch,
+                                     lr=args.lr, width=args.width, seed=args.seed, cache_dir=args.cache_dir)
+            kw = dict(learn_steps=args.learn_steps, lr=args.learn_lr)
+        print(f"== {variant}", flush=True)
+        model, rep = T.train(splits, variant=variant, shape=shape, batch=args.batch, width=args.width,
+                             seed=args.seed, cache_dir=args.cache_dir, init=init,
+                             log=lambda s: print("  " + s, flush=True), **kw)
+        models[variant] = model
+        path = os.path.join(args.out_dir, f"scorer_{variant}.npz")
+        meta = dict(command=command, variant=variant, shape=list(shape), metrics=rep["metrics"],
+                    device=rep["device"])
+        model.meta = json.dumps(meta)
+        save_scorer(model, path)
+        rep["weights"] = os.path.relpath(path, os.path.dirname(HERE))
+        rep["weights_bytes"] = os.path.getsize(path)
+        record["runs"][variant] = rep
+        print(json.dumps({k: rep[k] for k in ("variant", "n_params", "weights_bytes", "prepare_s", "features_s",
+                                              "train_s", "loss_first", "loss_last")}), flush=True)
+        print("  val", {k: rep["metrics"]["val"][k] for k in ("success_rate", "n")},
+              "test", {k: rep["metrics"]["test"][k] for k in ("success_rate", "n")}, flush=True)
+        os.makedirs(os.path.dirname(results), exist_ok=True)
+        with open(results, "w") as f:
+            json.dump(record, f, indent=1)
+    print("wrote", results)
+
+
+if __name__ == "__main__":
+    main()

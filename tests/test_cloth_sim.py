@@ -1,0 +1,130 @@
+"""Cloth simulation (newton VBD) on a small towel, the seeded start poses, and the stored scene set."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from wrinkle_jax._src.cloth import sceneset
+from wrinkle_jax._src.cloth.sim import TowelConfig, flat_towel, fold, initial_pose
+from wrinkle_jax._src.cloth.state import load_states, save_states
+
+SMALL = TowelConfig(particles=12, max_frames=12, min_frames=12, substeps=2, iterations=3)
+
+
+def test_fold_in_half_is_analytic():
+    cfg = TowelConfig(particles=9, size=0.4)
+    p = flat_towel(cfg)
+    gap = 0.02
+    out = fold(p, (0.0, 0.0), (1.0, 0.0), gap)
+    r = gap / 2
+    x = p[:, 0]
+    flat = x <= 0
+    np.testing.assert_allclose(out[flat], p[flat])
+    beyond = x > np.pi * r
+    # past the hinge the sheet lies flat, gap above the table, mirrored back by (x - pi r)
+    np.testing.assert_allclose(out[beyond, 2], gap, atol=1e-12)
+    np.testing.assert_allclose(out[beyond, 0], -(x[beyond] - np.pi * r), atol=1e-12)
+    np.testing.assert_allclose(out[:, 1], p[:, 1])
+
+
+def test_initial_pose_is_seeded_above_table_and_keeps_lengths():
+    cfg = TowelConfig(particles=16)
+    a, info_a = initial_pose(5, cfg)
+    b, info_b = initial_pose(5, cfg)
+    c, _ = initial_pose(6, cfg)
+    np.testing.assert_array_equal(a, b)
+    assert info_a == info_b
+    assert not np.allclose(a, c)
+    assert a[:, 2].min() >= cfg.particle_radius - 1e-12
+    assert 1 <= len(info_a["folds"]) <= 2
+    # edge lengths: folding keeps them, pushing together shortens them at most to the compression
+    g = a.reshape(16, 16, 3)
+    edges = np.concatenate([np.linalg.norm(np.diff(g, axis=0), axis=-1).ravel(),
+                            np.linalg.norm(np.diff(g, axis=1), axis=-1).ravel()])
+    assert edges.min() > 0.3 * cfg.cell and edges.max() < 3.0 * cfg.cell
+
+
+@pytest.fixture(scope="module")
+def small_drop():
+    pytest.importorskip("newton")
+    from wrinkle_jax._src.cloth.sim import DropSimulator
+    sim = DropSimulator(2, SMALL, device="cpu")
+    first = sim.run([3, 4])
+    again = sim.run([3])  # the simulator resets positions and velocities between batches
+    return first, again
+
+
+def test_small_towel_falls_and_ends_above_table(small_drop):
+    first, _ = small_drop
+    for st in first:
+        start, _ = initial_pose(st.seed, SMALL)
+        v = st.vertices
+        assert np.all(np.isfinite(v))
+        assert v[:, 2].min() >= 0.0, "a particle ended under the table"
+        assert v[:, 2].mean() < start[:, 2].mean() - 0.005, "the towel did not fall"
+        assert st.grid_shape == (12, 12)
+        assert st.config["sim"]["frames"] == SMALL.max_frames
+        # the cloth holds together: neighbouring particles stay about a cell apart
+        g = st.grid
+        d = np.linalg.norm(np.diff(g, axis=1), axis=-1)
+        assert d.max() < 1.5 * SMALL.cell
+
+
+def test_simulator_reuse_resets(small_drop):
+    first, again = small_drop
+    np.testing.assert_allclose(again[0].vertices, first[0].vertices, atol=2e-3)
+
+
+def test_sim_states_round_trip(small_drop, tmp_path):
+    first, _ = small_drop
+    path = save_states(first, tmp_path / "s.npz")
+    back = load_states(path)
+    assert [s.scene_id for s in back] == [s.scene_id for s in first]
+    for a, b in zip(first, back):
+        np.testing.assert_allclose(b.vertices, a.vertices, atol=2e-4)
+        assert b.config == a.config and b.seed == a.seed
+
+
+def test_stored_scene_set_is_valid():
+    states = sceneset.load_scene_set("default")
+    assert len(states) >= 200
+    ids = [s.scene_id for s in states]
+    assert len(set(ids)) == len(ids)
+    shapes = {s.grid_shape for s in states}
+    assert len(shapes) == 1
+    rows, cols = shapes.pop()
+    assert rows >= 2 and cols >= 2
+    z = np.stack([s.vertices[:, 2] for s in states])
+    assert np.all(np.isfinite(z))
+    assert z.min() >= -2e-4, "a stored towel has a particle under the table (beyond float16 storage error)"
+    for s in states[:5]:
+        assert s.config["kind"] == "newton_drop"
+        # re-simulatable: the stored config rebuilds the start pose
+        cfg = TowelConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in s.config.items()
+                             if k in TowelConfig.__dataclass_fields__})
+        _, info = initial_pose(s.seed, cfg)
+        assert info == s.config["pose"]
+    # the set is wrinkled: most towels stand more than 2 cm off the table somewhere
+    assert np.mean(z.max(1) > 0.02) > 0.5
+
+
+def test_split_scene_set():
+    states = sceneset.load_scene_set("default")
+    parts = sceneset.split_scene_set(states, seed=0)
+    ids = {k: {s.scene_id for s in v} for k, v in parts.items()}
+    assert set(ids) == {"train", "val", "test"}
+    assert not (ids["train"] & ids["val"] or ids["train"] & ids["test"] or ids["val"] & ids["test"])
+    assert sum(len(v) for v in ids.values()) == len(states)
+    assert abs(len(ids["test"]) - 0.2 * len(states)) <= 1
+    again = sceneset.split_scene_set(list(reversed(states)), seed=0)
+    assert {s.scene_id for s in again["test"]} == ids["test"]
+    assert {s.scene_id for s in sceneset.split_scene_set(states, seed=1)["test"]} != ids["test"]
+    with pytest.raises(ValueError, match="fractions"):
+        sceneset.split_scene_set(states, fractions=(0.5, 0.5, 0.5))
+
+
+def test_load_scene_set_errors():
+    with pytest.raises(FileNotFoundError, match="make_scenes"):
+        sceneset.load_scene_set("no_such_set")
+    with pytest.raises(ValueError, match="plain"):
+        sceneset.load_scene_set("../x")

@@ -1,0 +1,61 @@
+"""Every notebook runs top to bottom at a reduced size (parameters injected after the cell tagged
+"parameters", as papermill does), and the committed notebooks carry no outputs."""
+from pathlib import Path
+
+import pytest
+
+nbformat = pytest.importorskip("nbformat")
+nbclient = pytest.importorskip("nbclient")
+
+NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
+TINY = {
+    "tour.ipynb": dict(shape=(60, 80), scenes=("center_wrinkle",), backend="numpy", bins=16, windows=(15, 65)),
+    "sweep.ipynb": dict(scene_source="sample", sample_names=("center_wrinkle", "high_flat"), seeds=1,
+                        shape=(60, 80), backend="numpy", windows=(33,), votings=("hard",), joints=(True, False),
+                        bins=16, other_strategies=("highest",)),
+    "learned_vs_hand.ipynb": dict(scene_source="sample", seeds=1, limit=2, shape=(60, 80), backend="numpy",
+                                  strategies=("highest", "convexity")),
+}
+
+
+def all_notebooks():
+    return sorted(p.name for p in NOTEBOOKS.glob("*.ipynb"))
+
+
+def test_every_notebook_has_a_reduced_size_and_a_parameters_cell():
+    assert set(all_notebooks()) == set(TINY), "add the new notebook's tiny parameters to TINY"
+    for name in all_notebooks():
+        nb = nbformat.read(NOTEBOOKS / name, as_version=4)
+        tagged = [i for i, c in enumerate(nb.cells) if "parameters" in c.metadata.get("tags", [])]
+        assert len(tagged) == 1, f"{name}: exactly one cell tagged 'parameters'"
+        first_code = next(i for i, c in enumerate(nb.cells) if c.cell_type == "code")
+        assert tagged[0] == first_code, f"{name}: the parameters cell must be the first code cell"
+        params = {}
+        exec(nb.cells[tagged[0]].source, {}, params)  # plain assignments only
+        assert set(TINY[name]) <= set(params), f"{name}: TINY sets unknown parameters {set(TINY[name]) - set(params)}"
+
+
+@pytest.mark.parametrize("name", all_notebooks())
+def test_committed_notebook_has_no_outputs(name):
+    nb = nbformat.read(NOTEBOOKS / name, as_version=4)
+    for c in nb.cells:
+        if c.cell_type == "code":
+            assert c.outputs == [] and c.execution_count is None, f"{name}: strip outputs before committing"
+
+
+@pytest.mark.parametrize("name", all_notebooks())
+def test_notebook_runs_at_reduced_size(name, tmp_path):
+    nb = nbformat.read(NOTEBOOKS / name, as_version=4)
+    i = next(i for i, c in enumerate(nb.cells) if "parameters" in c.metadata.get("tags", []))
+    inject = dict(TINY[name])
+    if "out" in [line.split("=")[0].strip() for line in nb.cells[i].source.splitlines()]:
+        inject["out"] = str(tmp_path / "table.csv")
+    cell = nbformat.v4.new_code_cell("\n".join(f"{k} = {v!r}" for k, v in inject.items()))
+    cell.metadata["tags"] = ["injected-parameters"]
+    nb.cells.insert(i + 1, cell)
+    client = nbclient.NotebookClient(nb, timeout=240, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}})
+    client.execute()  # raises CellExecutionError on any error
+    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"]
+    assert not errors
+    images = sum(1 for c in nb.cells if c.cell_type == "code" for o in c.outputs if "image/png" in o.get("data", {}))
+    assert images >= 1, f"{name}: no figure was drawn"

@@ -1,0 +1,333 @@
+"""The beyond-the-paper functions on the Warp backend: reference equivalence, JAX jit / vmap, gradients.
+
+Warp runs on its "cpu" device here; the CUDA tests skip without a GPU. Frames are small (<= 20 x 24)
+so that hypothesis examples stay cheap on the CI's 2 cores.
+"""
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+wp = pytest.importorskip("warp")
+jax = pytest.importorskip("jax")
+import jax.numpy as jnp  # noqa: E402
+
+import wrinkle_jax as wj  # noqa: E402
+from tolerances import ENTROPY, GRAD_FD, assert_close  # noqa: E402
+from tolerances_warp_extensions import CURVATURE, DESCRIPTORS, GRASP  # noqa: E402
+from wrinkle_jax.kernels import concavity as kconc  # noqa: E402
+from wrinkle_jax.kernels import continuity as kcont  # noqa: E402
+from wrinkle_jax.kernels import multiscale as kms  # noqa: E402
+
+HAS_CUDA = any(d.is_cuda for d in wp.get_devices())
+needs_cuda = pytest.mark.skipif(not HAS_CUDA, reason="needs a CUDA device")
+SHAPE = (16, 18)
+INTR = (525.0, 525.0, 8.5, 7.5)
+
+
+def layered(seed, shape=SHAPE, holes=0.04):
+    """Wavy cloth with a raised rectangle (a second layer 2 to 3 cm up) and a few holes."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[: shape[0], : shape[1]]
+    d = 0.7 + 0.004 * np.sin(xx / rng.uniform(1.2, 2.5)) * np.cos(yy / rng.uniform(1.2, 2.5))
+    r0, c0 = rng.integers(0, shape[0] - 5), rng.integers(0, shape[1] - 5)
+    d[r0 : r0 + rng.integers(3, 8), c0 : c0 + rng.integers(3, 8)] -= rng.uniform(0.02, 0.03)
+    d = d + 0.0003 * rng.standard_normal(shape)
+    d[rng.random(shape) < holes] = 0
+    return d
+
+
+def close_from_depth(actual, expected, dtype, voting, table=ENTROPY):
+    """float32 arccos / atan2 in Warp may differ from NumPy's by an ulp and move a hard vote across a bin
+    edge (as tests/test_warp_pipeline.py notes): then a few windows differ by O(1 / window^2) nats."""
+    if np.dtype(dtype) == np.float32 and voting == "hard":
+        assert np.mean(np.abs(np.asarray(actual) - expected) > 1e-4) < 0.05
+    else:
+        assert_close(table, dtype, "warp", actual, expected)
+
+
+@pytest.fixture
+def x64():
+    old = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", True)
+    yield
+    jax.config.update("jax_enable_x64", old)
+
+
+# --------------------------------------------------------------------------------------- continuity
+
+
+@settings(max_examples=12)
+@given(seed=st.integers(0, 10_000), mode=st.sampled_from(["connected", "depth"]),
+       voting=st.sampled_from(["hard", "soft"]), joint=st.booleans(), stride=st.sampled_from([1, 2]),
+       window=st.sampled_from([5, 7]), dtype=st.sampled_from([np.float64, np.float32]), masked=st.booleans())
+def test_continuity_matches_reference(seed, mode, voting, joint, stride, window, dtype, masked):
+    d = layered(seed).astype(dtype)
+    mask = (np.random.default_rng(seed).random(SHAPE) < 0.9) if masked else None
+    opts = dict(intrinsics=INTR, mask=mask, window=window, bins=(6, 8), voting=voting, joint=joint, stride=stride,
+                continuity=mode, continuity_tolerance=0.004, normal_window=3)
+    ref = wj.continuous_wrinkledness(d, **opts)
+    out = wj.continuous_wrinkledness(d, backend="warp", **opts)
+    assert isinstance(out, np.ndarray) and out.dtype == dtype and out.shape == ref.shape
+    close_from_depth(out, ref, dtype, voting)
+
+
+def test_continuity_goes_around_a_wall_but_not_across():
+    # A 3 cm wall of depth with a gap in the top row: members of a window beyond the wall come through the
+    # gap only (the fixed point of the reference's steps = the breadth-first search's set), and the whole
+    # windows the kernel takes from the plain map (no hole, no cut step) sit far from the wall.
+    yy, xx = np.mgrid[:20, :24].astype(float)
+    d = 0.7 + 0.003 * np.sin(xx / 1.3) * np.cos(yy / 1.7)
+    d[2:, 12:14] -= 0.03
+    for voting in ("hard", "soft"):
+        opts = dict(intrinsics=INTR, window=9, bins=8, voting=voting, normal_window=3)
+        ref = wj.continuous_wrinkledness(d, **opts)
+        out = wj.continuous_wrinkledness(d, backend="warp", **opts)
+        assert_close(ENTROPY, np.float64, "warp", out, ref)
+        plain = wj.wrinkledness(d, **opts)
+        assert np.abs(ref - plain).max() > 0.1  # the wall changes the windows beside it
+        np.testing.assert_allclose(out[:, :4], plain[:, :4], atol=1e-9)
+
+
+def test_continuity_hard_votes_are_exact_and_jax_input_is_the_same_kernels():
+    d = layered(3)
+    opts = dict(intrinsics=INTR, window=7, bins=(6, 8), normal_window=3, stride=2)
+    a = wj.continuous_wrinkledness(d, backend="warp", **opts)
+    b = wj.continuous_wrinkledness(jnp.asarray(d), backend="warp", **opts)
+    if jax.default_backend() == "cpu":
+        np.testing.assert_array_equal(np.asarray(b), a)
+    assert_close(ENTROPY, np.float64, "warp", a, wj.continuous_wrinkledness(d, **opts))
+
+
+def flap_scene():
+    """Four small wrinkles on the lower layer around a flat flap of cloth lying 2 cm above it."""
+    yy, xx = np.mgrid[:48, :48].astype(float)
+    h = np.full((48, 48), 0.003)
+    bumps = [(24 + dy, 24 + dx) for dy, dx in ((0, 7), (0, -7), (7, 0), (-7, 0))]
+    for cy, cx in bumps:
+        h += 0.006 * np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * 2.5**2))
+    flap = (abs(yy - 24) <= 2) & (abs(xx - 24) <= 2)
+    return 0.7 - np.where(flap, 0.023, h), flap, bumps
+
+
+def test_two_layers_the_flap_stops_winning():
+    d, flap, bumps = flap_scene()
+    opts = dict(intrinsics=(525.0, 525.0, 23.5, 23.5), window=17, normal_window=3, backend="warp")
+    plain = wj.wrinkledness(d, **opts)
+    cont = wj.continuous_wrinkledness(d, **opts)
+    p = np.unravel_index(np.argmax(plain), plain.shape)
+    c = np.unravel_index(np.argmax(cont), cont.shape)
+    assert flap[p] and not flap[c] and cont[flap].max() == 0
+    assert min(max(abs(c[0] - b[0]), abs(c[1] - b[1])) for b in bumps) <= 4
+    assert wj.continuous_wrinkledness(d, continuity="depth", continuity_tolerance=0.01, **opts)[flap].max() == 0
+
+
+def test_continuity_batch_jit_vmap():
+    d = np.stack([layered(0), layered(1)])
+    opts = dict(intrinsics=INTR, window=5, bins=6, voting="soft", normal_window=3, backend="warp")
+    ref = np.stack([wj.continuous_wrinkledness(x, **{**opts, "backend": "numpy"}) for x in d])
+    assert_close(ENTROPY, np.float64, "warp", wj.continuous_wrinkledness(d, **opts), ref)
+    f = jax.jit(jax.vmap(lambda x: wj.continuous_wrinkledness(x, **opts)))
+    assert_close(ENTROPY, np.float64, "warp", f(jnp.asarray(d)), ref)
+
+
+# --------------------------------------------------------------------------------------- multiscale
+
+
+def wavy(seed, shape=SHAPE, holes=0.05):
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[: shape[0], : shape[1]]
+    d = 0.7 + 0.004 * np.sin(xx / rng.uniform(1.2, 2.5) + rng.uniform(0, 6)) * np.cos(yy / rng.uniform(1.2, 2.5))
+    d = d + 0.0004 * rng.standard_normal(shape)
+    d[rng.random(shape) < holes] = 0
+    return d
+
+
+@settings(max_examples=10)
+@given(seed=st.integers(0, 10_000), windows=st.sampled_from([(3, 7), (5, 9, 13)]), pyramid=st.booleans(),
+       voting=st.sampled_from(["hard", "soft"]), joint=st.booleans(), stride=st.sampled_from([1, 2]),
+       dtype=st.sampled_from([np.float64, np.float32]), masked=st.booleans())
+def test_multiscale_matches_reference(seed, windows, pyramid, voting, joint, stride, dtype, masked):
+    d = wavy(seed).astype(dtype)
+    mask = None
+    if masked:
+        mask = np.ones(SHAPE, bool)
+        mask[:, -4:] = False
+    opts = dict(intrinsics=INTR, mask=mask, windows=windows, pyramid=pyramid, min_window=3, bins=(6, 8),
+                voting=voting, joint=joint, stride=stride)
+    ref = wj.multiscale_wrinkledness(d, **opts)
+    out = wj.multiscale_wrinkledness(d, backend="warp", **opts)
+    assert (out.windows, out.levels, out.bounds) == (ref.windows, ref.levels, ref.bounds)
+    assert out.maps.dtype == dtype and out.maps.shape == ref.maps.shape
+    close_from_depth(out.maps, ref.maps, dtype, voting)
+    if dtype == np.float64 or voting == "soft":
+        for method in ("geometric", "mean", "max"):
+            assert_close(ENTROPY, dtype, "warp", wj.combine_scales(out, method=method, backend="warp"),
+                         wj.combine_scales(ref, method=method))
+
+
+def test_combine_scales_on_an_array_and_weights():
+    rng = np.random.default_rng(0)
+    maps = rng.uniform(0, 3, (2, 3, 6, 7))
+    maps[0, 1, 2, 3] = 0
+    for method in ("geometric", "mean", "max"):
+        for w in (None, (0, 1, 2)):
+            ref = wj.combine_scales(maps, method=method, weights=w, bounds=(3.0, 4.0, 5.0))
+            out = wj.combine_scales(maps, method=method, weights=w, bounds=(3.0, 4.0, 5.0), backend="warp")
+            assert out.shape == (2, 6, 7)
+            np.testing.assert_allclose(out, ref, atol=1e-12)
+    assert wj.combine_scales(maps, method="geometric", backend="warp")[0, 2, 3] == 0
+
+
+def test_multiscale_jax_input_batch_under_jit():
+    d = np.stack([wavy(0), wavy(1)])
+    opts = dict(intrinsics=INTR, windows=(3, 7), pyramid=True, min_window=3, bins=6, voting="soft")
+    ref = wj.multiscale_wrinkledness(d, **opts)
+    out = jax.jit(lambda x: wj.multiscale_wrinkledness(x, backend="warp", **opts).maps)(jnp.asarray(d))
+    assert out.shape == (2, 2) + SHAPE
+    assert_close(ENTROPY, np.float64, "warp", out, ref.maps)
+
+
+# -------------------------------------------------------------------------------------- descriptors
+
+
+@settings(max_examples=12)
+@given(seed=st.integers(0, 10_000), cells=st.integers(1, 4), voting=st.sampled_from(["hard", "soft"]),
+       normalize=st.sampled_from(["none", "l1", "l2", "hellinger"]), stride=st.sampled_from([1, 3]),
+       cap=st.sampled_from([0.0, 0.2]), dtype=st.sampled_from([np.float64, np.float32]), window=st.sampled_from([5, 7]))
+def test_descriptors_match_reference(seed, cells, voting, normalize, stride, cap, dtype, window):
+    rng = np.random.default_rng(seed)
+    shape = (12, 14)
+    inc = rng.uniform(0, 1.6, shape).astype(dtype)
+    az = rng.uniform(-np.pi, np.pi, shape).astype(dtype)
+    inc[rng.random(shape) < 0.1] = np.nan
+    valid = rng.random(shape) > 0.1
+    opts = dict(window=window, cells=cells, bins=(3, 4), voting=voting, valid=valid, normalize=normalize,
+                stride=stride, polar_cap=cap)
+    ref = wj.angle_descriptors(inc, az, **opts)
+    out = wj.angle_descriptors(inc, az, backend="warp", **opts)
+    assert out.shape == ref.shape and out.dtype == dtype
+    assert_close(DESCRIPTORS, dtype, "warp", out, ref)
+    if normalize != "hellinger":
+        for mode in ("cells", "mean", "concat"):
+            e = wj.descriptor_entropy(out, cells=cells, mode=mode, backend="warp")
+            assert e.dtype == dtype
+            assert_close(ENTROPY, dtype, "warp", e, wj.descriptor_entropy(ref, cells=cells, mode=mode))
+
+
+def test_depth_descriptors_and_jax_input():
+    d = wavy(2, shape=(12, 14))
+    opts = dict(intrinsics=(525.0, 525.0, 6.5, 5.5), window=5, cells=2, bins=3, voting="soft", normal_window=3)
+    ref = wj.depth_descriptors(d, **opts)
+    assert_close(DESCRIPTORS, np.float64, "warp", wj.depth_descriptors(d, backend="warp", **opts), ref)
+    assert_close(DESCRIPTORS, np.float64, "warp", wj.depth_descriptors(jnp.asarray(d), backend="warp", **opts), ref)
+
+
+# ---------------------------------------------------------------------------------------- concavity
+
+
+@settings(max_examples=10)
+@given(seed=st.integers(0, 10_000), sigma=st.sampled_from([1.0, 2.0, 3.3]), masked=st.booleans(),
+       dtype=st.sampled_from([np.float64, np.float32]))
+def test_concavity_matches_reference(seed, sigma, masked, dtype):
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[:20, :24]
+    d = 0.7 + 0.01 * np.sin(xx / rng.uniform(2, 5)) * np.cos(yy / rng.uniform(2, 5)) + 3e-4 * rng.standard_normal((20, 24))
+    d[rng.random(d.shape) < 0.05] = 0
+    d = d.astype(dtype)
+    mask = rng.random(d.shape) < 0.9 if masked else None
+    intr = (525.0, 525.0, 11.5, 9.5)
+    ref = wj.concavity(d, intrinsics=intr, mask=mask, sigma=sigma)
+    out = wj.concavity(d, intrinsics=intr, mask=mask, sigma=sigma, backend="warp")
+    assert out.dtype == dtype
+    np.testing.assert_array_equal(np.isnan(out), np.isnan(ref))
+    assert_close(CURVATURE, dtype, "warp", out, ref)
+    w = wj.concavity_weight(ref, backend="warp")
+    np.testing.assert_allclose(w, wj.concavity_weight(ref), atol=1e-15 if dtype == np.float64 else 1e-6)
+
+
+def test_reweighted_matches_reference():
+    d = wavy(7, shape=(14, 16))
+    opts = dict(intrinsics=(525.0, 525.0, 7.5, 6.5), window=5, bins=6, voting="soft", normal_window=3, stride=2)
+    ref = wj.reweighted_wrinkledness(d, **opts)
+    assert_close(ENTROPY, np.float64, "warp", wj.reweighted_wrinkledness(d, backend="warp", **opts), ref)
+
+
+def test_graspability_warp_with_continuity():
+    d = layered(5, (18, 22))
+    mask = np.ones(d.shape, bool)
+    plane = (np.array([0.0, 0.0, -1.0]), 0.71)
+    opts = dict(intrinsics=(525.0, 525.0, 10.5, 8.5), mask=mask, plane=plane, reference_depth=0.7, reach=0.004,
+                window=5, bins=6, normal_window=3, voting="soft")
+    for cont in (None, "connected"):
+        ref = wj.graspability(d, continuity=cont, **opts)
+        out = wj.graspability(d, continuity=cont, backend="warp", **opts)
+        for a, b in zip(out, ref):
+            assert_close(GRASP, np.float64, "warp", a, b)
+
+
+# ---------------------------------------------------------------------------------------- gradients
+# One frame shape and one set of normal options for every case, so the JAX-stage VJPs (normals,
+# angles) compile once. The continuity and descriptor-field backward passes are Warp kernels; the
+# finite differences check them (and the rest of each chain) in float64.
+GRAD_SHAPE = (10, 12)
+GRAD_INTR = (525.0, 525.0, 5.5, 4.5)
+GRAD_CASES = {
+    "continuity-connected": lambda x: wj.continuous_wrinkledness(x, window=5, continuity="connected", **GRAD_OPTS),
+    "continuity-depth": lambda x: wj.continuous_wrinkledness(x, window=5, continuity="depth", continuity_tolerance=0.004,
+                                                             **GRAD_OPTS),
+    "multiscale-pyramid-geometric": lambda x: wj.combine_scales(
+        wj.multiscale_wrinkledness(x, windows=(3, 7), pyramid=True, min_window=3, **GRAD_OPTS), method="geometric",
+        backend="warp"),
+    "descriptors-hellinger-entropy": lambda x: wj.descriptor_entropy(
+        wj.depth_descriptors(x, window=5, cells=2, normalize="hellinger", **GRAD_OPTS) ** 2, cells=2, mode="concat",
+        backend="warp"),
+    "reweighted": lambda x: wj.reweighted_wrinkledness(x, window=5, concavity_sigma=1.5, **GRAD_OPTS),
+}
+GRAD_OPTS = dict(intrinsics=GRAD_INTR, bins=5, voting="soft", normal_window=3, backend="warp")
+
+
+@pytest.mark.parametrize("case", sorted(GRAD_CASES))
+def test_gradients_finite_and_checked(case, x64):
+    from jax.test_util import check_grads
+
+    d = jnp.asarray(np.where(layered(4, GRAD_SHAPE) > 0, layered(4, GRAD_SHAPE), 0.7))
+    f = GRAD_CASES[case]
+    g = jax.grad(lambda x: jnp.sum(f(x)))(d)
+    assert bool(jnp.all(jnp.isfinite(g))) and float(jnp.max(jnp.abs(g))) > 1.0
+    check_grads(f, (d,), order=1, modes=["rev"], **GRAD_FD)
+
+
+def test_hard_votes_have_zero_gradient(x64):
+    d = jnp.asarray(np.where(layered(4, GRAD_SHAPE) > 0, layered(4, GRAD_SHAPE), 0.7))
+    g = jax.grad(lambda x: jnp.sum(wj.continuous_wrinkledness(x, window=5, **{**GRAD_OPTS, "voting": "hard"})))(d)
+    assert np.all(np.asarray(g) == 0)
+
+
+# ------------------------------------------------------------------------------------------- devices
+
+
+@needs_cuda
+def test_cuda_matches_cpu():
+    d = layered(8, (40, 48))
+    base = dict(intrinsics=(525.0, 525.0, 23.5, 19.5), normal_method="gradient", normal_window=3,
+                depth_change_factor=0.02, bins=(8, 8), joint=True, base=math.e, inclination_range=(0.0, math.pi / 2),
+                polar_cap=0.1)
+    for voting in ("hard", "soft"):
+        for mode in ("connected", "depth"):
+            o = dict(base, window=9, voting=voting, stride=1, continuity=mode, continuity_factor=0.02,
+                     continuity_tolerance=0.004)
+            cpu = kcont.continuous_wrinkledness(d, device="cpu", **o)
+            gpu = kcont.continuous_wrinkledness(d, device="cuda:0", **o)
+            if voting == "hard":
+                np.testing.assert_array_equal(gpu, cpu)  # fixed-point Q: independent of the thread layout
+            else:
+                np.testing.assert_allclose(gpu, cpu, atol=1e-12)
+    o = dict(base, plan=((0, 5), (1, 5)), voting="soft", stride=1)
+    np.testing.assert_allclose(kms.multiscale_wrinkledness(d, device="cuda:0", **o),
+                               kms.multiscale_wrinkledness(d, device="cpu", **o), atol=1e-12)
+    o = dict(intrinsics=base["intrinsics"], sigma=2.0)
+    np.testing.assert_allclose(kconc.concavity(d, device="cuda:0", **o),
+                               kconc.concavity(d, device="cpu", **o), atol=1e-6)

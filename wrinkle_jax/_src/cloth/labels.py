@@ -1,0 +1,242 @@
+"""Geometric grasp labels: where a three-finger hand descending from above can close on a fold.
+
+The label is a function of the towel's mesh, never of the (noisy) depth image. On a world grid
+(`Hand.resolution`, 2.5 mm) vertical rays (Warp mesh queries, kernels/render.py) give the mesh's top
+surface h(x, y) (0 on the table) and the number of mesh surfaces on each vertical line (layers). The
+hand model, centred on a point p of the top surface:
+
+* The hand comes down vertically with its three fingers on a circle of radius R = opening / 2
+  (7 cm across: the fingertip span) around p, 120 degrees apart, and closes them radially towards
+  p. Finger k, along the horizontal direction phi_k, can get under the fold if the cloth along its
+  path falls at least `min_height` (1 cm: what fingertips need to close on) below h(p) somewhere
+  within R:  drop_k = h(p) - min(h along phi_k within R).
+  ridge_height(p) = max over the hand's rotation (fingers at a, a + 120, a + 240 degrees; the
+  `n_directions` = 24 directions phi_k every 15 degrees) of the smallest drop of its three fingers:
+  how far the fold at p stands above its surroundings as this hand sees it. Three fingers, not two,
+  so the flank of a wide mound (whose inward side keeps rising) or the corner of a flat stack is not
+  a fold: one of three fingers 120 degrees apart always points into it. A straight ridge is
+  graspable if the finger at 60 degrees to it still gets past its side within R, i.e. if its
+  cross-section at min_height below p is at most about R wide.
+* width(p) = min over opposite directions of s(phi) + s(phi + pi), s the distance from p to where the
+  top surface first falls to h(p) - min_height (searched up to `opening` per side; inf if no pair
+  finds it): the fold's width at the fingertips' level, to compare with the opening.
+* Reachable from above: the palm, `finger_length` above the fingertips at h(p) - min_height, must
+  clear the cloth inside the opening: max h within R <= h(p) - min_height + finger_length.
+* graspable(p) = p on the cloth, ridge_height(p) >= min_height, reachable, and, when
+  `max_layers` is set, layers(p) <= max_layers (default: any; a fold lying on a lower layer can still
+  be lifted, but the caller may want single-layer grasps).
+
+So flat cloth (drop 0) is never graspable, a tall narrow fold is on its crest and its upper flanks, a
+fold wider than the opening is not, a dent (negative drop) is not, and a point on the flank of a
+narrow fold is as long as the fold lies within the hand's reach. Pixels take the label of the grid
+cell under their true world point (`RenderedScene.world_points`).
+
+`judge(labels, pixel)` scores a chosen pixel: success when it is graspable, or within
+`JUDGE_TOLERANCE` (5 mm, about 3.5 pixels at 0.75 m and 640x480: a robot's positioning error),
+measured horizontally, of a graspable pixel's world point.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from .render import RenderedScene, _check_pixel, cloth_mesh, warp_mesh
+from .state import ClothState
+
+__all__ = ["Hand", "GraspLabels", "LabelGrid", "grasp_labels", "mesh_labels", "judge", "JUDGE_TOLERANCE"]
+
+JUDGE_TOLERANCE = 0.005  # metres
+
+
+@dataclasses.dataclass(frozen=True)
+class Hand:
+    """A three-finger hand approaching from above (lengths in metres).
+
+    Attributes:
+        opening: fingertip separation when open; the fold must lie within opening / 2 of the hand's
+            axis on both sides (7 cm: the brief's 6-8 cm).
+        finger_length: fingertip to palm; the palm must clear the cloth inside the opening.
+        min_height: how far the cloth must fall below the grasp point on both sides within the opening.
+        max_layers: highest allowed count of mesh surfaces on the vertical line at the grasp point
+            (None: any).
+        n_directions: finger directions sampled over [0, 2 pi), a multiple of 6 (so that the
+            three fingers and opposite directions fall on samples), at most 48.
+        resolution: spacing of the world grid on which the label is computed.
+    """
+
+    opening: float = 0.07
+    finger_length: float = 0.08
+    min_height: float = 0.01
+    max_layers: int | None = None
+    n_directions: int = 24
+    resolution: float = 0.0025
+
+    def __post_init__(self):
+        for name in ("opening", "finger_length", "min_height", "resolution"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"Hand.{name} must be a positive number of metres, got {v!r}.")
+        if self.resolution > self.opening / 8:
+            raise ValueError(f"Hand.resolution ({self.resolution} m) must be at most opening / 8 "
+                             f"({self.opening / 8} m) to resolve the fold inside the opening.")
+        if not (isinstance(self.n_directions, int) and 6 <= self.n_directions <= 48
+                and self.n_directions % 6 == 0):
+            raise ValueError(f"Hand.n_directions must be a multiple of 6 in 6..48, got {self.n_directions!r}.")
+        if self.max_layers is not None and not (isinstance(self.max_layers, int) and self.max_layers >= 1):
+            raise ValueError(f"Hand.max_layers must be None or an int >= 1, got {self.max_layers!r}.")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class LabelGrid:
+    """The label on the world grid (cell (i, j) at x = x0 + j res, y = y0 + i res), arrays [Ny, Nx]."""
+
+    x0: float
+    y0: float
+    res: float
+    top: np.ndarray  # float32 height of the top mesh surface, 0 on the table
+    layers: np.ndarray  # int32 mesh surfaces on the vertical line
+    ridge_height: np.ndarray  # float32 metres
+    width: np.ndarray  # float32 metres, inf where the cloth does not fall min_height within opening
+    reachable: np.ndarray  # bool
+    graspable: np.ndarray  # bool
+    hand: Hand
+
+    def cell(self, x, y):
+        """Nearest cell indices (i, j) of world points, clipped to the grid."""
+        j = np.clip(np.rint((np.asarray(x) - self.x0) / self.res), 0, self.top.shape[1] - 1).astype(np.int64)
+        i = np.clip(np.rint((np.asarray(y) - self.y0) / self.res), 0, self.top.shape[0] - 1).astype(np.int64)
+        return i, j
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class GraspLabels:
+    """Per-pixel geometric grasp labels of a `RenderedScene` ([H, W] arrays, read-only).
+
+    Attributes:
+        graspable: bool, the hand (`Hand`) closes on a fold when centred at the pixel's world point.
+        ridge_height: float32 metres the fold stands above its surroundings for the three fingers
+            (module docstring); NaN off the cloth.
+        width: float32 metres, the fold's narrowest width at min_height below the point; inf where the
+            cloth does not fall that far within `opening` on two opposite sides; NaN off the cloth.
+        layers: int32 mesh surfaces on the vertical line at the pixel's world point (0 off the cloth).
+        height: float32 metres of the top mesh surface above the table there (0 off the cloth).
+        cloth_mask: bool, the pixel sees the cloth (candidates).
+        world_points: [H, W, 3] float32 true world points (for distances in metres).
+        hand: the `Hand`.
+        grid: the `LabelGrid` the pixels were read from.
+    """
+
+    graspable: np.ndarray
+    ridge_height: np.ndarray
+    width: np.ndarray
+    layers: np.ndarray
+    height: np.ndarray
+    cloth_mask: np.ndarray
+    world_points: np.ndarray
+    hand: Hand
+    grid: LabelGrid
+
+
+def mesh_labels(state: ClothState, hand: Hand = Hand(), *, subdivision: int = 3, device=None) -> LabelGrid:
+    """The geometric label of a towel on a world grid around it (see the module docstring)."""
+    if not isinstance(state, ClothState):
+        raise TypeError(f"state must be a ClothState, got {type(state).__name__}.")
+    if not isinstance(hand, Hand):
+        raise TypeError(f"hand must be a Hand, got {type(hand).__name__}.")
+    from wrinkle_jax.kernels import render as _k  # Warp: imported only when labelling
+
+    points = cloth_mesh(state, subdivision)[0]
+    res = float(hand.resolution)
+    margin = hand.opening + 2 * res
+    lo = points[:, :2].min(0) - margin
+    hi = points[:, :2].max(0) + margin
+    # an irrational offset keeps the vertical rays off the regular mesh's edges
+    x0, y0 = lo + 0.3183 * res
+    nx = int(math.ceil((hi[0] - x0) / res)) + 1
+    ny = int(math.ceil((hi[1] - y0) / res)) + 1
+    mesh = warp_mesh(state, subdivision, device)
+    top, layers = _k.cast_vertical_rays(mesh, x0, y0, res, (ny, nx), float(points[:, 2].max()) + 0.05)
+    reach = int(math.floor(hand.opening / 2 / res + 1e-9))
+    search = int(math.ceil(hand.opening / res))
+    ridge, width, disk_max = _k.ridge_profiles(top, hand.n_directions, reach, search, 1.0, hand.min_height,
+                                              device=mesh.device)
+    width = np.where(width < 0, np.inf, width * res).astype(np.float32)
+    cloth = layers > 0
+    reachable = disk_max <= top - hand.min_height + hand.finger_length
+    ok = cloth & (ridge >= hand.min_height) & reachable
+    if hand.max_layers is not None:
+        ok &= layers <= hand.max_layers
+    return LabelGrid(x0=float(x0), y0=float(y0), res=res, top=top, layers=layers,
+                     ridge_height=ridge.astype(np.float32), width=width, reachable=reachable, graspable=ok,
+                     hand=hand)
+
+
+def grasp_labels(scene: RenderedScene, hand: Hand = Hand(), *, grid: LabelGrid | None = None) -> GraspLabels:
+    """Per-pixel geometric grasp labels of a rendered scene, from its mesh (module docstring).
+
+    Args:
+        scene: a `RenderedScene` (render.render).
+        hand: the hand model.
+        grid: a `LabelGrid` of the same state and hand from `mesh_labels`, to reuse across renders of
+            one towel (other resolutions, noise seeds); None computes it.
+
+    Returns:
+        `GraspLabels`.
+
+    Example:
+        >>> import numpy as np
+        >>> from wrinkle_jax._src.cloth.state import heightfield_state
+        >>> from wrinkle_jax._src.cloth.render import render
+        >>> ridge = heightfield_state(lambda x, y: 0.002 + 0.03 * np.exp(-0.5 * (x / 0.008) ** 2))
+        >>> lab = grasp_labels(render(ridge, shape=(96, 128), noise=False))
+        >>> bool(lab.graspable[48, 64]), bool(lab.graspable[48, 80])
+        (True, False)
+    """
+    if not isinstance(scene, RenderedScene):
+        raise TypeError(f"scene must be a RenderedScene (render.render), got {type(scene).__name__}.")
+    if grid is None:
+        grid = mesh_labels(scene.state, hand, subdivision=scene.subdivision)
+    elif grid.hand != hand:
+        raise ValueError(f"grid was computed for {grid.hand}, not for the hand given ({hand}).")
+    mask = scene.cloth_mask
+    wp_ = scene.world_points
+    i, j = grid.cell(np.nan_to_num(wp_[..., 0]), np.nan_to_num(wp_[..., 1]))
+    graspable = mask & grid.graspable[i, j]
+    ridge = np.where(mask, grid.ridge_height[i, j], np.nan).astype(np.float32)
+    width = np.where(mask, grid.width[i, j], np.nan).astype(np.float32)
+    layers = np.where(mask, grid.layers[i, j], 0).astype(np.int32)
+    height = np.where(mask, grid.top[i, j], 0.0).astype(np.float32)
+    out = dict(graspable=graspable, ridge_height=ridge, width=width, layers=layers, height=height)
+    for a in out.values():
+        a.setflags(write=False)
+    return GraspLabels(cloth_mask=mask, world_points=wp_, hand=hand, grid=grid, **out)
+
+
+def judge(labels: GraspLabels, pixel, *, tolerance: float = JUDGE_TOLERANCE) -> dict:
+    """Score a chosen grasp pixel against the labels.
+
+    Args:
+        labels: `GraspLabels` of the scene.
+        pixel: (row, col) the strategy chose (fractional values round to the nearest pixel).
+        tolerance: metres; within this distance of a graspable pixel's world point counts as success.
+
+    Returns:
+        dict(success=bool, distance_px=float, distance_m=float): distances from the pixel to the
+        nearest graspable pixel, in pixels and in metres (horizontal, between their true world points:
+        the hand descends vertically); 0 on a graspable pixel, inf when the scene has none.
+    """
+    if not isinstance(labels, GraspLabels):
+        raise TypeError(f"labels must be GraspLabels (grasp_labels), got {type(labels).__name__}.")
+    r, c = _check_pixel(pixel, labels.graspable.shape)
+    rows, cols = np.nonzero(labels.graspable)
+    if rows.size == 0:
+        return dict(success=False, distance_px=math.inf, distance_m=math.inf)
+    if labels.graspable[r, c]:
+        return dict(success=True, distance_px=0.0, distance_m=0.0)
+    d_px = float(np.sqrt(((rows - r) ** 2 + (cols - c) ** 2).min()))
+    p = labels.world_points[r, c, :2].astype(np.float64)
+    q = labels.world_points[rows, cols, :2].astype(np.float64)
+    d_m = float(np.sqrt(((q - p) ** 2).sum(-1)).min()) if np.all(np.isfinite(p)) else math.inf
+    return dict(success=bool(d_m <= tolerance), distance_px=d_px, distance_m=d_m)

@@ -1,0 +1,357 @@
+"""Grasp-strategy evaluation over a scene set (issue 6, item 5), on top of the sweep runner.
+
+Every strategy `select_grasp` offers (read from `STRATEGIES` at run time, so later strategies such as
+"learned" join by themselves) plus the paper's variants of its measure (1-D vs 2-D histograms, hard vs
+soft votes, windows 15 / 33 / 65 given for 480 x 640 and scaled to the frames) -> per strategy: the
+grasp success rate with a 95 % Wilson interval, the distance from the chosen point to the nearest
+graspable one (median and mean, pixels and metres), and the time per scene. `python -m
+wrinkle_jax.evaluate` runs it, writes the tidy table (CSV, resumable), a JSON summary, a Markdown table,
+a figure, and the paper's five cases with each strategy's choice drawn (its figure 4).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import sweep as sw
+
+# The paper's variants of its measure (section 2 and figures 2-3): label -> options of "wrinkledness".
+# Windows are the paper's pixels at 480 x 640.
+PAPER_VARIANTS = (
+    ("2D hard w33", dict(joint=True, voting="hard", window=33)),
+    ("2D soft w33", dict(joint=True, voting="soft", window=33)),
+    ("1D hard w33", dict(joint=False, voting="hard", window=33)),
+    ("1D soft w33", dict(joint=False, voting="soft", window=33)),
+    ("2D hard w15", dict(joint=True, voting="hard", window=15)),
+    ("2D hard w65", dict(joint=True, voting="hard", window=65)),
+)
+# Strategies whose score needs no entropy map: the backend is irrelevant to them.
+_NO_MAP = ("highest", "centroid")
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion (95 % for the default z).
+
+    >>> [round(x, 4) for x in wilson_interval(8, 10)]
+    [0.4902, 0.9433]
+    """
+    if n <= 0:
+        return (float("nan"), float("nan"))
+    if not 0 <= successes <= n:
+        raise ValueError(f"successes must be in [0, n], got {successes} of {n}.")
+    p = successes / n
+    den = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def _probe_backend(strategy, backend, item):
+    """The backend a strategy runs on: `backend` if it offers it, else "jax", else "numpy"."""
+    from .grasp import select_grasp
+
+    for be in dict.fromkeys((backend, "jax", "numpy")):
+        try:
+            select_grasp(item.depth, rgb=item.rgb, intrinsics=item.intrinsics, strategy=strategy, backend=be,
+                         window=min(9, min(np.shape(item.depth)) // 2 * 2 - 1))
+            return be
+        except NotImplementedError:
+            continue
+        except ValueError as e:
+            if "backend" in str(e):
+                continue
+            return be  # a scene-level failure: the backend itself is fine
+    return "numpy"
+
+
+def strategy_settings(shape=(240, 320), *, backend="warp", probe_item=None, strategies=None) -> list[dict]:
+    """The evaluation's settings: every strategy of STRATEGIES (window 33 at 480 x 640 scaled to `shape`),
+    with "wrinkledness" replaced by the paper's six variants (PAPER_VARIANTS).
+
+    Args:
+      shape: the frames' (H, W); windows scale with the width.
+      backend: the preferred backend; a strategy that does not offer it (found by running it once on
+        `probe_item`) falls back to "jax", then "numpy". Without probe_item: taken as given.
+      strategies: None = wrinkle_jax.STRATEGIES (at call time).
+    """
+    from .grasp import STRATEGIES
+
+    strategies = STRATEGIES if strategies is None else tuple(strategies)
+    w33 = sw.scale_window(33, shape)
+    out = []
+    for s in strategies:
+        if s == "wrinkledness":
+            for label, opts in PAPER_VARIANTS:
+                o = dict(opts, window=sw.scale_window(opts["window"], shape))
+                out.append(dict(label=f"wrinkledness {label}", strategy="wrinkledness", backend=backend, **o))
+            continue
+        if s in _NO_MAP:
+            out.append(dict(label=s, strategy=s, backend="numpy"))
+            continue
+        be = backend if probe_item is None else _probe_backend(s, backend, probe_item)
+        out.append(dict(label=s, strategy=s, backend=be, window=w33))
+    return out
+
+
+def summarize(rows) -> list[dict]:
+    """Per setting (in first-seen order): n, successes, success rate and its 95 % Wilson interval,
+    distances to the nearest graspable point (median / mean over scenes with a graspable point; pixels
+    and metres), time per scene (median, mean, seconds) and the number of scenes without a grasp."""
+    groups: dict[str, list[dict]] = {}
+    for r in rows:
+        groups.setdefault(r["setting_id"], []).append(r)
+    out = []
+    for sid, rs in groups.items():
+        n = len(rs)
+        k = sum(bool(r["success"]) for r in rs)
+        lo, hi = wilson_interval(k, n)
+        dpx = np.array([r["distance_px"] for r in rs], float)
+        dm = np.array([r["distance_m"] for r in rs], float)
+        t = np.array([r["time_s"] for r in rs], float)
+        fin = np.isfinite(dm)
+        out.append(dict(
+            setting_id=sid, label=rs[0]["label"], strategy=rs[0].get("strategy"), backend=rs[0].get("backend"),
+            window=rs[0].get("window"), n=n, successes=k, success_rate=k / n, ci_low=lo, ci_high=hi,
+            distance_px_median=float(np.median(dpx[fin])) if fin.any() else float("nan"),
+            distance_m_median=float(np.median(dm[fin])) if fin.any() else float("nan"),
+            distance_m_mean=float(np.mean(dm[fin])) if fin.any() else float("nan"),
+            time_s_median=float(np.median(t)), time_s_mean=float(np.mean(t)),
+            no_grasp=sum(1 for r in rs if r.get("error")),
+        ))
+    return out
+
+
+def markdown_table(summary) -> str:
+    """The summary as a Markdown table (success %, 95 % CI, distances, time per scene)."""
+    lines = ["| strategy | backend | window | success | 95 % CI | distance to graspable, median (mm) | "
+             "mean (mm) | time per scene (s) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for s in summary:
+        lines.append(
+            f"| {s['label']} | {s['backend']} | {s['window'] if s['window'] is not None else '-'} | "
+            f"{s['successes']}/{s['n']} = {100 * s['success_rate']:.1f} % | "
+            f"{100 * s['ci_low']:.1f} - {100 * s['ci_high']:.1f} % | {1000 * s['distance_m_median']:.1f} | "
+            f"{1000 * s['distance_m_mean']:.1f} | {s['time_s_median']:.3f} |")
+    return "\n".join(lines)
+
+
+def plot_summary(summary, path=None, *, title=None):
+    """Success rate with its 95 % interval per strategy, and success against time per scene."""
+    import matplotlib
+
+    if path is not None:
+        matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    order = sorted(range(len(summary)), key=lambda i: summary[i]["success_rate"])
+    fig, (a, b) = plt.subplots(1, 2, figsize=(13, 0.35 * len(summary) + 2.2), constrained_layout=True,
+                               gridspec_kw=dict(width_ratios=(1.3, 1)))
+    y = np.arange(len(order))
+    rate = np.array([summary[i]["success_rate"] for i in order])
+    lo = np.array([summary[i]["ci_low"] for i in order])
+    hi = np.array([summary[i]["ci_high"] for i in order])
+    a.barh(y, 100 * rate, color="tab:blue", alpha=0.75)
+    a.errorbar(100 * rate, y, xerr=[100 * (rate - lo), 100 * (hi - rate)], fmt="none", ecolor="k", capsize=3)
+    a.set_yticks(y, [summary[i]["label"] for i in order])
+    a.set_xlabel("grasp success (%), 95 % Wilson interval")
+    a.set_xlim(0, 100)
+    for i in order:
+        s = summary[i]
+        b.errorbar(s["time_s_median"], 100 * s["success_rate"],
+                   yerr=[[100 * (s["success_rate"] - s["ci_low"])], [100 * (s["ci_high"] - s["success_rate"])]],
+                   fmt="o", capsize=2)
+        b.annotate(s["label"], (s["time_s_median"], 100 * s["success_rate"]), fontsize=7, xytext=(4, 2),
+                   textcoords="offset points")
+    b.set_xscale("log")
+    b.set_xlabel("time per scene (s, median)")
+    b.set_ylabel("grasp success (%)")
+    b.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return None
+    return fig
+
+
+def paper_case_items(shape=(240, 320)):
+    """The paper's five cases as sweep items: `cloth.cases.paper_cases()` rendered and labelled when that
+    module exists, else the procedural sample scenes built after the same five experiments.
+
+    Returns:
+      (items, source) with source "cloth.cases" or "sample_scene".
+    """
+    try:
+        from .cloth import cases
+    except ImportError:
+        cases = None
+    if cases is not None and hasattr(cases, "paper_cases"):
+        states = cases.paper_cases()
+        items = sw.cloth_scene_items(list(states.values()), shape=shape)
+        for it, name in zip(items, states):
+            it.scene_id = name
+        return items, "cloth.cases"
+    names = ("center_wrinkle", "corner_wrinkle", "high_flat", "two_layers", "concave")
+    return sw.sample_scene_items(names, seeds=[0], shape=shape), "sample_scene"
+
+
+_MARKERS = "o^sDv<>pP*hX"
+
+
+def plot_cases(items, settings, path=None, *, results=None):
+    """The paper's figure 4 for every strategy: each case's image with each strategy's grasp (filled
+    marker: success, open: failure); the graspable pixels tinted where labels exist.
+
+    Args:
+      items: SceneItems (e.g. `paper_case_items()`); settings: the strategies' settings.
+      results: optional rows of a sweep on these items (else computed here).
+    Returns:
+      (figure or None when saved, rows).
+    """
+    import matplotlib
+
+    if path is not None:
+        matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    rows = results if results is not None else sw.run_sweep(items, settings, progress=False, warmup=False)
+    by = {(r["scene_id"], r["setting_id"]): r for r in rows}
+    n = len(items)
+    fig, axes = plt.subplots(1, n, figsize=(4.0 * n, 4.6), constrained_layout=True, squeeze=False)
+    cmap = plt.get_cmap("tab20")
+    handles = {}
+    for ax, it in zip(axes[0], items):
+        ax.imshow(it.rgb)
+        labels = it._get("labels") if hasattr(it, "_get") else None
+        if labels is not None:
+            g = np.zeros(labels.graspable.shape + (4,))
+            g[labels.graspable] = (0.0, 1.0, 1.0, 0.35)
+            ax.imshow(g)
+        feats = it._get("features") if hasattr(it, "_get") else None
+        if feats is not None and labels is None:  # sample scenes: the graspable feature points
+            name = it.scene_id.rsplit("-", 1)[0]
+            pts = sw._feature_points(feats, sw.SAMPLE_GRASPABLE.get(name, ()))
+            if len(pts):
+                ax.plot(pts[:, 1], pts[:, 0], "x", color="cyan", ms=10, mew=2.5, linestyle="none", zorder=5)
+        ok = 0
+        for j, s in enumerate(settings):
+            r = by.get((it.scene_id, sw.setting_id(s)))
+            if r is None or r["row"] is None:
+                continue
+            ok += bool(r["success"])
+            colour = cmap(j % 20)
+            h, = ax.plot(r["col"], r["row"], _MARKERS[j % len(_MARKERS)], ms=9, mec=colour, mew=1.8,
+                         mfc=colour if r["success"] else "none", linestyle="none")
+            handles.setdefault(sw.setting_label(s), h)
+        if it.mask is not None and np.any(it.mask):  # zoom onto the towel
+            rr, cc = np.nonzero(it.mask)
+            pad = max(4, int(0.06 * max(np.shape(it.mask))))
+            ax.set_xlim(max(cc.min() - pad, 0) - 0.5, min(cc.max() + pad, it.mask.shape[1] - 1) + 0.5)
+            ax.set_ylim(min(rr.max() + pad, it.mask.shape[0] - 1) + 0.5, max(rr.min() - pad, 0) - 0.5)
+        ax.set_title(f"{it.scene_id}: {ok}/{len(settings)} succeed", fontsize=10)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=min(6, len(handles)), fontsize=8,
+               bbox_to_anchor=(0.5, -0.02))
+    fig.get_layout_engine().set(rect=(0, 0.1, 1, 0.9))
+    for it in items:
+        it.release()
+    if path is not None:
+        fig.savefig(path, dpi=110, bbox_inches="tight")
+        plt.close(fig)
+        return None, rows
+    return fig, rows
+
+
+def scene_items(source="default", *, shape=(240, 320), split=None, limit=None, seeds=None):
+    """Scene items for the evaluation: a stored cloth scene set by name (optionally one split), or
+    "sample" (the procedural scenes, seeds 0..seeds-1)."""
+    if source == "sample":
+        items = sw.sample_scene_items(seeds=range(4 if seeds is None else int(seeds)), shape=shape)
+    else:
+        from .cloth.sceneset import load_scene_set, split_scene_set
+
+        states = load_scene_set(source)
+        if split not in (None, "all"):
+            states = split_scene_set(states)[split]
+        items = sw.cloth_scene_items(states, shape=shape)
+    return items if limit is None else items[: int(limit)]
+
+
+def evaluate(items, settings, *, out=None, progress=True, resume=True) -> tuple[list[dict], list[dict]]:
+    """Run the settings over the items (run_sweep) and summarise: returns (rows, summary)."""
+    rows = sw.run_sweep(items, settings, out=out, progress=progress, resume=resume)
+    return rows, summarize(rows)
+
+
+def build_parser():
+    p = argparse.ArgumentParser(
+        prog="python -m wrinkle_jax.evaluate",
+        description="Evaluate every grasp strategy of select_grasp over a scene set: success rate (95 % "
+        "Wilson interval), distance to the nearest graspable point, time per scene; and the paper's "
+        "five cases with each strategy's choice.")
+    p.add_argument("--scenes", default="default",
+                   help="stored cloth scene set name (wrinkle_jax/data/cloth_scenes_<name>.npz) or 'sample' "
+                   "(the procedural sample scenes); default: default")
+    p.add_argument("--split", default="all", choices=("all", "train", "val", "test"),
+                   help="part of the stored set to evaluate on (default all)")
+    p.add_argument("--seeds", type=int, default=4, help="seeds per sample scene variant (--scenes sample)")
+    p.add_argument("--limit", type=int, default=None, help="evaluate the first N scenes only")
+    p.add_argument("--shape", type=int, nargs=2, default=(240, 320), metavar=("H", "W"))
+    p.add_argument("--backend", default="warp", choices=("numpy", "jax", "warp"),
+                   help="backend of the entropy maps (default warp; strategies without it fall back)")
+    p.add_argument("--strategies", nargs="+", default=None, help="subset of STRATEGIES (default: all)")
+    p.add_argument("--out", default="benchmarks/results/evaluation", help="folder for the table, summary, figures")
+    p.add_argument("--tag", default=None, help="file name stem (default evaluation-<scenes>-<H>x<W>)")
+    p.add_argument("--no-cases", action="store_true", help="skip the five paper cases figure")
+    p.add_argument("--no-resume", action="store_true", help="start the table afresh")
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    shape = tuple(args.shape)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    tag = args.tag or f"evaluation-{args.scenes}-{shape[0]}x{shape[1]}"
+    backend = args.backend
+    if backend == "warp":
+        try:
+            import warp  # noqa: F401
+        except ImportError:
+            print("warp is not installed: using backend numpy", file=sys.stderr)
+            backend = "numpy"
+    t0 = time.perf_counter()
+    items = scene_items(args.scenes, shape=shape, split=args.split, limit=args.limit, seeds=args.seeds)
+    settings = strategy_settings(shape, backend=backend, probe_item=items[0], strategies=args.strategies)
+    rows, summary = evaluate(items, settings, out=out / f"{tag}.csv", progress=not args.no_progress,
+                             resume=not args.no_resume)
+    wall = time.perf_counter() - t0
+    table = markdown_table(summary)
+    plot_summary(summary, out / f"{tag}.png",
+                 title=f"{len(items)} scenes ({args.scenes}, {args.split}), {shape[0]} x {shape[1]}, backend {backend}")
+    record = {"scenes": args.scenes, "split": args.split, "n_scenes": len(items), "shape": list(shape),
+              "backend": backend, "wall_s": wall, "summary": summary, "settings": settings,
+              "machine": sw.machine_info(), "command": " ".join(["python -m wrinkle_jax.evaluate"] + list(argv or sys.argv[1:]))}
+    if not args.no_cases:
+        citems, source = paper_case_items(shape)
+        _, crow = plot_cases(citems, settings, out / f"{tag}-cases.png")
+        record["cases"] = {"source": source, "rows": [
+            {k: r[k] for k in ("scene_id", "label", "row", "col", "success", "distance_m")} for r in crow]}
+    (out / f"{tag}.json").write_text(json.dumps(record, indent=1, default=str))
+    (out / f"{tag}.md").write_text(table + "\n")
+    print(table)
+    print(f"\n{len(items)} scenes x {len(settings)} strategies in {wall:.1f} s (rows: {out / (tag + '.csv')})")
+    return 0
+
+
+__all__ = ["PAPER_VARIANTS", "evaluate", "main", "markdown_table", "paper_case_items", "plot_cases",
+           "plot_summary", "scene_items", "strategy_settings", "summarize", "wilson_interval"]
