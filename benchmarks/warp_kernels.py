@@ -167,7 +167,8 @@ def main(argv=None):
 
             codes = peers.codes_hard(inc, az, valid, (64, 64), True)
             t = timed(lambda: peers.skimage_entropy(codes, valid, 33), lambda x: None, 1)
-            row(scene=scene_name, valid=frac, impl="skimage", voting="hard", window=33, per_frame_ms=t * 1e3)
+            row(scene=scene_name, valid=frac, impl="skimage", voting="hard", window=33, per_frame_ms=t * 1e3,
+                cpu_ms=CPU_TIMES[-1] * 1e3)
         for voting in args.votings.split(","):
             for window in windows:
                 o = opts_of(window, voting)

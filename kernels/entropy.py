@@ -174,6 +174,7 @@ class Window:
     codes: wp.array(dtype=wp.int32)
     wq: wp.array(dtype=wp.int64)
     qtable: wp.array(dtype=wp.int64)
+    logs: wp.array(dtype=wp.float64)
     counts32: wp.array(dtype=wp.int32)
     counts: wp.array(dtype=wp.int64)
     fcache: wp.array(dtype=wp.int64)
@@ -362,17 +363,28 @@ def snake_col(oy: int, r0: int, j: int, x0: int, x1: int):
 
 
 @wp.func(inline=True)
-def entropy_value(total: int, q1: wp.float64, q2: wp.float64, marginal: int, log_base: wp.float64):
-    """Sum over the one (joint) or two (marginal) histograms of max(log S - Q / S, 0) / log(base)."""
+def entropy_value(total: int, logs: wp.array(dtype=wp.float64), q1: wp.float64, q2: wp.float64, marginal: int,
+                  log_base: wp.float64):
+    """Sum over the one (joint) or two (marginal) histograms of max(log S - Q / S, 0) / log(base);
+    logs[S] = log S (logs_kernel)."""
     zero = wp.float64(0.0)
     if total <= 0:
         return zero
     s = wp.float64(total)
-    ls = wp.log(s)
+    ls = logs[total]
     h = wp.max(ls - q1 / s, zero) / log_base
     if marginal != 0:
         h = h + wp.max(ls - q2 / s, zero) / log_base
     return h
+
+
+@wp.kernel
+def logs_kernel(logs: wp.array(dtype=wp.float64)):
+    """logs[s] = log s, the log S of entropy_value, once per launch instead of once per output pixel."""
+    s = wp.tid()
+    logs[s] = wp.float64(0.0)
+    if s > 0:
+        logs[s] = wp.log(wp.float64(s))
 
 
 @wp.kernel
@@ -407,7 +419,7 @@ def hard_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
                 task1: int, threads: int, log_base: wp.float64, out: wp.array3d(dtype=Any)):
     """Windowed entropy of hard votes: int32 counts, Q an int64 sum of fixed-point c log c (qtable)."""
     t = wp.tid()
-    prefix, codes, counts, qtable = h.prefix, h.codes, h.counts32, h.qtable
+    prefix, codes, counts, qtable, logs = h.prefix, h.codes, h.counts32, h.qtable, h.logs
     height, width, k_slots, split = h.height, h.width, h.k_slots, h.split
     hb = t * h.t_stride
     bs = h.b_stride
@@ -473,7 +485,7 @@ def hard_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
                         q1 += d1
                         q2 += d2
                 cl, cr, yt, yb = nl, nr, nt, nb
-                hv = entropy_value(total, wp.float64(q1) / unit, wp.float64(q2) / unit, marginal, log_base)
+                hv = entropy_value(total, logs, wp.float64(q1) / unit, wp.float64(q2) / unit, marginal, log_base)
                 out[n, oy, ox] = out.dtype(hv)
         hard_rect(prefix, codes, counts, qtable, hb, bs, split, height, k_slots, c0, cl, cr, yt, yb, -1)
         task += threads
@@ -487,7 +499,7 @@ def soft_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
     exact: nothing accumulates along the path, and the map does not depend on the update order or
     the thread layout."""
     t = wp.tid()
-    prefix, codes, wq, counts, fcache = h.prefix, h.codes, h.wq, h.counts, h.fcache
+    prefix, codes, wq, counts, fcache, logs = h.prefix, h.codes, h.wq, h.counts, h.fcache, h.logs
     height, width, k_slots, split, cached = h.height, h.width, h.k_slots, h.split, h.cached
     hb = t * h.t_stride
     bs = h.b_stride
@@ -554,7 +566,7 @@ def soft_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
                         q1 += d1
                         q2 += d2
                 cl, cr, yt, yb = nl, nr, nt, nb
-                hv = entropy_value(total, wp.float64(q1) / unit, wp.float64(q2) / unit, marginal, log_base)
+                hv = entropy_value(total, logs, wp.float64(q1) / unit, wp.float64(q2) / unit, marginal, log_base)
                 out[n, oy, ox] = out.dtype(hv)
         soft_rect(prefix, codes, wq, counts, fcache, cached, inv_cunit, unit, hb, bs, split, height, k_slots, c0, cl,
                   cr, yt, yb, -1)
@@ -699,9 +711,11 @@ FORCE_PLAN = None
 # scratch) or recomputes it (two logs); and the scratch layout: "thread" (each thread's histogram
 # contiguous, so the 2 x 2 bins of a soft vote share memory sectors) or "bin" ([n_codes, threads]).
 # Measured on an H200, 32 frames 480x640, window 33, 64 x 64 bins (benchmarks/warp_kernels.py): tile
-# (8, 32), no cache and "thread" were the fastest of the variants tried.
+# (8, 32), no cache and "thread" were the fastest of the variants tried; one frame with (8, 32) tiles
+# (1200 tasks) was slower than the previous strip kernels (4800 threads), hence smaller tiles for
+# small batches: one 480x640 frame gets (4, 16) (not measured yet).
 CUDA_TILES = ((8, 32), (4, 16), (2, 8))
-CUDA_MIN_TASKS = 16384
+CUDA_MIN_TASKS = 4096
 CUDA_SOFT_CACHE = False
 SCRATCH_LAYOUT = "thread"
 def _plan(device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_code):
@@ -785,6 +799,7 @@ def _window(dev, mode, prefix, codes, wq, k, n_codes, split, h, w, window, threa
     win.prefix, win.codes = prefix, codes
     win.wq = wq if wq is not None else one(wp.int64)
     win.qtable = one(wp.int64)
+    win.logs = one(wp.float64)
     win.counts32 = zeros(wp.int32, mode == HARD)
     win.counts = zeros(wp.int64, mode == SOFT)
     win.fcache = zeros(wp.int64, mode == SOFT and cached)
@@ -809,6 +824,10 @@ def _sliding(dev, mode, inc, grad, out, prefix, codes, wq, *, window, bins, voti
     bands = _bands(dev, tasks, threads)
     cached = 1 if (dev.is_cpu or CUDA_SOFT_CACHE) else 0
     wins = [_window(dev, mode, prefix, codes, wq, k, n_codes, split, h, w, window, threads, cached) for _ in bands]
+    logs = wp.empty(window * window + 1, dtype=wp.float64, device=dev)
+    wp.launch(logs_kernel, dim=logs.shape, outputs=[logs], device=dev)
+    for win in wins:
+        win.logs = logs
     if mode == HARD:
         qtable = wp.empty(window * window + 1, dtype=wp.int64, device=dev)
         wp.launch(qtable_kernel, dim=qtable.shape, inputs=[wins[0].unit], outputs=[qtable], device=dev)
