@@ -63,8 +63,6 @@ def main():
 
     jax.config.update("jax_enable_x64", False)
     import jax.numpy as jnp
-    import numpy as np
-
     import wrinkle_jax as wj
     from wrinkle_jax._src.reference.multiscale import pyramid_plan
 
@@ -148,8 +146,8 @@ def main():
     def _(backend, d):
         o = dict(window=w, cells=2, bins=(8, 8), voting="soft", normalize="l2", stride=4)
         if backend == "warp":
-            return warp_mod("descriptors").depth_descriptors(d, mask=mask, device=dev, inclination_range=(0.0, math.pi / 2),
-                                                             polar_cap=cap, **kw_norm, **o)
+            return warp_mod("descriptors").depth_descriptors(d, mask=mask, device=dev, polar_cap=cap,
+                                                             inclination_range=(0.0, math.pi / 2), **kw_norm, **o)
         o["bins"] = 8
         return wj.depth_descriptors(d, intrinsics=intr, mask=mask, backend=backend, **o)
 

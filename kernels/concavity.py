@@ -211,7 +211,8 @@ def weight_kernel(curvature: wp.array(dtype=Any), scale: Any, out: wp.array(dtyp
 
 
 for _t in (wp.float32, wp.float64):
-    _f3, _u8, _s, _k = wp.array3d(dtype=_t), wp.array3d(dtype=wp.uint8), wp.array2d(dtype=wp.float64), wp.array(dtype=_t)
+    _f3, _u8, _k = wp.array3d(dtype=_t), wp.array3d(dtype=wp.uint8), wp.array(dtype=_t)
+    _s = wp.array2d(dtype=wp.float64)
     wp.overload(valid_sum_kernel, [_f3, _u8, _s])
     wp.overload(centre_kernel, [_f3, _u8, _s, _f3, _f3])
     wp.overload(moments_rows_kernel, [_f3, _u8, _s, _k, _k, _k, _f3, _f3, _f3, _f3, _f3, _f3, _f3])

@@ -6,8 +6,13 @@ Mirrors reference/continuity.py. A pixel q of the window of centre p votes in p'
   depth     - |z_q - z_p| <= tolerance.
 A centre that casts no vote scores 0.
 
-`continuity_kernel`: a thread owns one centre at a time and private scratch: a queue of w^2 window
-offsets, a w^2 "seen" map and a histogram. Connected mode is a breadth-first search from the centre
+`continuity_kernel`: a centre whose window (clipped to the image) has no pixel without a vote and no
+cut step inside it (connected mode), or whose window depths all lie within the tolerance (depth
+mode), has the whole window as its layer: it takes the plain windowed entropy (entropy.py's sliding
+pass, O(w) per pixel), found by integral images of the holes and cut steps (`defects_kernel`) and a
+separable window range of the depth (`window_range_kernel`). On the sample scene (480 x 640, window
+33, no mask) that is 88 % of the centres. Every other centre gets a thread that owns one centre at a
+time and private scratch: a queue of w^2 window offsets, a w^2 "seen" map and a histogram. Connected mode is a breadth-first search from the centre
 (the least fixed point that the reference reaches by repeated 4-neighbour steps: the same set); its
 queue is then the member list, which builds the histogram, sums c log c over the bins it touched and
 clears the scratch again (so each centre costs O(w^2 K), whatever the bin count). Hard counts are
@@ -25,7 +30,6 @@ from typing import Any
 
 import numpy as np
 
-from . import angles as ang
 from . import entropy
 from ._runtime import FLOATS, check_jax_device, float_dtype, is_jax, jax_callable, resolve_device, to_warp, wp
 from .descriptors import chain_to_angles, out_shape, vote_slots

@@ -148,7 +148,5 @@ def test_batch_and_errors():
     np.testing.assert_allclose(np.asarray(out), ref, atol=1e-7, equal_nan=True)
     with pytest.raises(ValueError, match="sigma"):
         wj.concavity(d, sigma=0)
-    with pytest.raises(NotImplementedError, match="Warp"):
-        wj.concavity(d, backend="warp")
     with pytest.raises(TypeError, match="curvature"):
         wj.concavity_weight(np.zeros(3, int))

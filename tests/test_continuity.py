@@ -138,5 +138,3 @@ def test_errors():
         wj.continuous_wrinkledness(d, window=5, continuity="layers")
     with pytest.raises(ValueError, match="continuity_tolerance"):
         wj.continuous_wrinkledness(d, window=5, continuity="depth", continuity_tolerance=-1)
-    with pytest.raises(NotImplementedError, match="Warp"):
-        wj.continuous_wrinkledness(d, window=5, backend="warp")

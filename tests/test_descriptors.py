@@ -160,5 +160,3 @@ def test_batch_and_errors():
         wj.descriptor_entropy(ref, cells=2, mode="sum")
     with pytest.raises(ValueError, match="divisible"):
         wj.descriptor_entropy(ref[..., :-1], cells=2)
-    with pytest.raises(NotImplementedError, match="Warp"):
-        wj.angle_descriptors(inc, az, window=5, backend="warp")

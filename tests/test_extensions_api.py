@@ -39,17 +39,21 @@ D = np.full((20, 24), 0.7)
 
 
 @pytest.mark.parametrize("call", [
-    lambda: wj.multiscale_wrinkledness(D, windows=(3,), backend="warp"),
-    lambda: wj.angle_descriptors(D, D, window=3, backend="warp"),
-    lambda: wj.depth_descriptors(D, window=3, backend="warp"),
-    lambda: wj.concavity(D, backend="warp"),
-    lambda: wj.reweighted_wrinkledness(D, window=3, backend="warp"),
-    lambda: wj.continuous_wrinkledness(D, window=3, backend="warp"),
-    lambda: wj.graspability(D, window=3, continuity="connected", backend="warp"),
+    lambda b: wj.multiscale_wrinkledness(D, windows=(3,), backend=b).maps,
+    lambda b: wj.angle_descriptors(D, D, window=3, backend=b),
+    lambda b: wj.depth_descriptors(D, window=3, backend=b),
+    lambda b: wj.concavity(D, backend=b),
+    lambda b: wj.reweighted_wrinkledness(D, window=3, backend=b),
+    lambda b: wj.continuous_wrinkledness(D, window=3, backend=b),
+    lambda b: wj.graspability(D, window=3, continuity="connected", backend=b).score,
 ])
-def test_warp_says_what_to_do_instead(call):
-    with pytest.raises(NotImplementedError, match="backend='jax'"):
-        call()
+def test_every_extension_has_a_warp_backend(call):
+    # Equality over random inputs is test_warp_extensions.py's job; here: each entry point takes
+    # backend="warp" and gives the reference's shape and values on a flat frame.
+    pytest.importorskip("warp")
+    ref, out = np.asarray(call("numpy")), np.asarray(call("warp"))
+    assert out.shape == ref.shape
+    np.testing.assert_allclose(out, ref, atol=1e-5, equal_nan=True)
 
 
 def test_bad_backend_and_depth_are_rejected_like_the_core():

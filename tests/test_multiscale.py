@@ -152,5 +152,3 @@ def test_batch_is_vmapped_and_errors_are_clear():
         wj.combine_scales(ref, method="median")
     with pytest.raises(ValueError, match="weights"):
         wj.combine_scales(ref.maps[0], weights=(1, 2, 3))
-    with pytest.raises(NotImplementedError, match="Warp"):
-        wj.multiscale_wrinkledness(d[0], windows=(3,), backend="warp")

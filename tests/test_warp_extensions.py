@@ -234,7 +234,8 @@ def test_depth_descriptors_and_jax_input():
 def test_concavity_matches_reference(seed, sigma, masked, dtype):
     rng = np.random.default_rng(seed)
     yy, xx = np.mgrid[:20, :24]
-    d = 0.7 + 0.01 * np.sin(xx / rng.uniform(2, 5)) * np.cos(yy / rng.uniform(2, 5)) + 3e-4 * rng.standard_normal((20, 24))
+    d = 0.7 + 0.01 * np.sin(xx / rng.uniform(2, 5)) * np.cos(yy / rng.uniform(2, 5))
+    d = d + 3e-4 * rng.standard_normal((20, 24))
     d[rng.random(d.shape) < 0.05] = 0
     d = d.astype(dtype)
     mask = rng.random(d.shape) < 0.9 if masked else None
@@ -276,8 +277,8 @@ GRAD_SHAPE = (10, 12)
 GRAD_INTR = (525.0, 525.0, 5.5, 4.5)
 GRAD_CASES = {
     "continuity-connected": lambda x: wj.continuous_wrinkledness(x, window=5, continuity="connected", **GRAD_OPTS),
-    "continuity-depth": lambda x: wj.continuous_wrinkledness(x, window=5, continuity="depth", continuity_tolerance=0.004,
-                                                             **GRAD_OPTS),
+    "continuity-depth": lambda x: wj.continuous_wrinkledness(x, window=5, continuity="depth",
+                                                             continuity_tolerance=0.004, **GRAD_OPTS),
     "multiscale-pyramid-geometric": lambda x: wj.combine_scales(
         wj.multiscale_wrinkledness(x, windows=(3, 7), pyramid=True, min_window=3, **GRAD_OPTS), method="geometric",
         backend="warp"),

@@ -25,10 +25,9 @@ def window_view(field, rows, cols, window, fill):
     r = window // 2
     pad = [(r, r), (r, r)] + [(0, 0)] * (field.ndim - 2)
     fp = np.pad(field, pad, constant_values=fill)
-    offs = np.arange(window)
-    ri = rows[None, :] + offs[:, None]  # [w, len(rows)] padded row of (row + dr)
-    ci = cols[None, :] + offs[:, None]
-    return fp[ri[:, None, :, None], ci[None, :, None, :]]
+    windows = np.lib.stride_tricks.sliding_window_view(fp, (window, window), axis=(0, 1))  # [H, W, ..., w, w]
+    picked = windows[rows[:, None], cols[None, :]]  # [len(rows), len(cols), ..., w, w]
+    return np.ascontiguousarray(np.moveaxis(picked, (-2, -1), (0, 1)))
 
 
 def links(z, vote, factor):
@@ -96,19 +95,19 @@ def windowed_entropy_continuous(vote_sets, vote, z, window, stride, base, mode, 
         else:
             member = members_depth(vote_v, window_view(z, rows, cols, window, 0), window, tolerance)
         total = member.sum(axis=(0, 1)).astype(np.float64)
-        centre = np.arange(len(rows) * len(cols)).reshape(len(rows), len(cols))
+        centre = np.broadcast_to(np.arange(len(rows) * len(cols)).reshape(len(rows), len(cols)), member.shape)
         acc = 0.0
         for (codes, weights), n_codes in vote_sets:
+            # hist[centre * n_codes + bin]: the members' votes of every centre of the block.
+            hist = np.zeros(total.size * n_codes, np.float64)
             for k in range(codes.shape[0]):
                 c_v = window_view(codes[k], rows, cols, window, 0)
-                w_v = np.where(member, window_view(weights[k], rows, cols, window, 0), 0)
-                key = (centre[None, None] * n_codes + c_v).ravel()
-                if k == 0:
-                    hist = np.bincount(key, w_v.ravel().astype(np.float64), minlength=centre.size * n_codes)
-                else:
-                    hist += np.bincount(key, w_v.ravel().astype(np.float64), minlength=centre.size * n_codes)
-            hist = hist.reshape(centre.size, n_codes)
-            clogc = np.sum(hist * np.log(np.where(hist > 0, hist, 1)), axis=1)
+                w_v = window_view(weights[k], rows, cols, window, 0)
+                key = centre[member] * n_codes + c_v[member]
+                hist += np.bincount(key, w_v[member].astype(np.float64), minlength=hist.size)
+            # c log c over the bins that hold votes only: most (centre, bin) pairs are empty.
+            held = np.flatnonzero(hist > 0)
+            clogc = np.bincount(held // n_codes, hist[held] * np.log(hist[held]), minlength=total.size)
             acc = acc + entropy_from_sums(total, clogc.reshape(total.shape), base)
         out[b0 : b0 + len(rows)] = acc
     return out
