@@ -81,3 +81,52 @@ def plain_jax_port(window, bins, voting, joint=True, chunk=64):
         return sum(hist_entropy(c, w, n, total) for (c, w), n in sets)
 
     return f
+
+
+def dense_jax_backend(window, bins, voting, joint=True, chunk=64):
+    """The JAX backend as it was before issue 5: every bin, in chunks of `chunk`, one-hot vote images
+    and `lax.reduce_window` box sums (kept here for before/after numbers in one run)."""
+    import jax
+    import jax.numpy as jnp
+
+    from wrinkle_jax._src.jax_impl import angles
+    from wrinkle_jax._src.jax_impl.entropy import box_sum, entropy_from_sums
+
+    def sum_clogc(codes, weights, n_codes):
+        k, h, w = codes.shape
+        ch = int(min(chunk, n_codes))
+        hard = k == 1
+        table = jnp.arange(window * window + 1, dtype=weights.dtype)
+        table = table * jnp.log(jnp.maximum(table, 1))
+
+        @jax.checkpoint
+        def body(acc, start):
+            b = start + jnp.arange(ch, dtype=codes.dtype)
+            hit = codes[:, None] == b[None, :, None, None]
+            if hard:
+                clogc = table[box_sum(hit[0].astype(jnp.int32), window, 1)]
+            else:
+                c = box_sum(jnp.sum(jnp.where(hit, weights[:, None], 0), axis=0), window, 1)
+                pos = c > 0
+                clogc = jnp.where(pos, c * jnp.log(jnp.where(pos, c, 1)), 0)
+            return acc + jnp.sum(clogc, axis=0), None
+
+        starts = jnp.arange(-(-n_codes // ch), dtype=codes.dtype) * ch
+        return jax.lax.scan(body, jnp.zeros((h, w), weights.dtype), starts)[0]
+
+    @jax.jit
+    def f(inc, az, valid):
+        total = box_sum(valid.astype(jnp.int32), window, 1).astype(inc.dtype)
+        if joint:
+            sets = [angles.joint_votes(inc, az, valid, bins, (0.0, math.pi / 2), voting, 0.0)]
+            sets = [((c, w), n) for c, w, n in sets]
+        else:
+            sets = angles.marginal_votes(inc, az, valid, bins, (0.0, math.pi / 2), voting, 0.0)
+        out = 0
+        for (c, w), n in sets:
+            if c.shape[0] == 1:
+                c = jnp.where(w > 0, c, -1)
+            out = out + entropy_from_sums(total, sum_clogc(c, w, n), math.e)
+        return out
+
+    return f

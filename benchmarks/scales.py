@@ -1,14 +1,37 @@
-"""How the wrinkledness entropy stage scales: time against pixels, window and bins, per backend.
+"""How the wrinkledness entropy stage scales, against its peers, and whether issue 5's targets are met.
 
-    python benchmarks/scales.py                 # CPU defaults, about five minutes on 2 cores
-    python benchmarks/scales.py --device gpu --batch 32 --voting soft --grad
+    python benchmarks/scales.py                       # CPU defaults, about five minutes on 2 cores
+    python benchmarks/scales.py --device gpu          # the GPU preset (batch 32, soft, up to 960x1280)
+    python benchmarks/scales.py --sections targets --voting soft --grad ...
 
-Each measurement: one warm-up call (compilation), then repeats until `--budget` seconds or
-`--repeats` calls, each waited for (`block_until_ready` / results copied back), and the median kept.
-Peers run in the same process on the same angle maps: skimage's rank entropy (joint: on the code image,
-an exact oracle for hard votes; marginal: two calls), the plain JAX port (one-hot, cumsum integral
-images, chunked over bins) and the NumPy reference. Results go to benchmarks/results/ as JSON (with
-machine, card, versions and commit) and a log-log plot with fitted scaling exponents.
+Sections (`--sections`, comma list):
+  pixels   time against image size (--sizes), at --window, --bins, --voting, --mode
+  window   time against window side (--windows) at --sweep-size
+  bins     time against bins per axis (--bins-sweep) at --sweep-size
+  targets  the issue's target cases at --target-size (480x640): hard / soft / marginal, forward and
+           value_and_grad, windows 15 and 65, skimage on the masked and on the full frame
+  memory   peak memory for one 960x1280 frame, window 65, 64 x 64 bins
+  stride   the `stride` trade: time of select_grasp(strategy="wrinkledness") and how far its grasp
+           lands from the dense map's (seeds --stride-seeds)
+
+Each timing: one warm-up call (compilation), then repeats until `--budget` seconds or `--repeats`
+calls, each synchronised (`block_until_ready`, results copied back), the median kept. Rows:
+  numpy      the NumPy reference (the specification; skips empty bins, works in each bin's bounding box)
+  jax        the JAX backend (sparse (tile, bin) walk, see wrinkle_jax/_src/jax_impl/entropy.py)
+  warp       the Warp backend through the public API (skipped with a note when Warp is missing)
+  skimage    skimage.filters.rank.entropy on the hard-vote code image (joint; an exact oracle) or two
+             calls on the bin images (marginal), CPU, hard votes only; `scene` says on which frame:
+             "masked" = the cloth only (skimage skips masked pixels, so this is its cheap case),
+             "full" = every pixel with a normal (table included), the frame skimage usually gets
+  plain-jax  the obvious port: one-hot bins, cumsum integral images, a scan over 64-bin chunks
+  jax-dense  the JAX backend before issue 5 (dense over all bins, reduce_window box sums), for
+             before/after numbers in one run (peer, off by default: --peers skimage,plain-jax,jax-dense)
+Peak memory: host peak traced by tracemalloc for numpy/skimage (NumPy reports its buffers to it); for
+JAX on CPU the compiled program's buffers (XLA memory_analysis: arguments + outputs + temporaries);
+on GPU the device's peak_bytes_in_use, reset per row where the runtime allows (else a running peak,
+which rows are ordered to keep meaningful); warp rows add the process's peak RSS growth on CPU.
+Results go to benchmarks/results/ as JSON (machine, CPU/GPU, versions, commit) and a log-log plot
+with fitted scaling exponents.
 """
 from __future__ import annotations
 
@@ -18,6 +41,7 @@ import json
 import math
 import os
 import platform
+import resource
 import statistics
 import subprocess
 import sys
@@ -29,6 +53,8 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
+
+SECTIONS = ("pixels", "window", "bins", "targets", "memory", "stride")
 
 
 def parse_size(s):
@@ -44,6 +70,10 @@ def machine_info():
     except OSError:
         info["cpu"] = platform.processor()
     try:
+        info["loadavg_at_start"] = os.getloadavg()
+    except OSError:
+        pass
+    try:
         import jax
 
         info["jax"] = jax.__version__
@@ -56,7 +86,7 @@ def machine_info():
     for mod in ("numpy", "skimage", "warp"):
         try:
             m = __import__(mod)
-            info[mod] = getattr(m, "__version__", getattr(m, "config", None) and m.config.version)
+            info[mod] = getattr(m, "__version__", None) or getattr(getattr(m, "config", None), "version", None)
         except Exception:
             info[mod] = None
     try:
@@ -68,15 +98,25 @@ def machine_info():
     return info
 
 
-def scene_angles(shape, seed=0):
-    """Angles and validity of the sample scene rendered at `shape` (realistic cloth statistics)."""
+_SCENES = {}
+
+
+def scene_angles(shape, seed=0, scene="masked"):
+    """Angles and validity of the sample scene rendered at `shape` (realistic cloth statistics).
+
+    scene "masked": only the cloth votes (the sample's mask); "full": every pixel with a normal.
+    """
     import wrinkle_jax as wj
 
-    sc = wj.sample_scene("default", seed=seed, shape=shape)
-    n = wj.estimate_normals(sc.depth, intrinsics=sc.intrinsics)
-    inc, az = wj.normal_angles(n)
-    valid = np.isfinite(inc) & sc.mask
-    return np.nan_to_num(inc).astype(np.float32), np.nan_to_num(az).astype(np.float32), valid
+    key = (tuple(shape), seed)
+    if key not in _SCENES:
+        sc = wj.sample_scene("default", seed=seed, shape=tuple(shape))
+        n = wj.estimate_normals(sc.depth, intrinsics=sc.intrinsics)
+        inc, az = wj.normal_angles(n)
+        _SCENES[key] = (np.nan_to_num(inc).astype(np.float32), np.nan_to_num(az).astype(np.float32),
+                        np.isfinite(inc), sc.mask)
+    inc, az, finite, mask = _SCENES[key]
+    return inc, az, (finite & mask) if scene == "masked" else finite
 
 
 def timed(fn, sync, repeats, budget):
@@ -86,85 +126,91 @@ def timed(fn, sync, repeats, budget):
     first = time.perf_counter() - t0
     times = []
     start = time.perf_counter()
-    while len(times) < repeats and (not times or time.perf_counter() - start < budget):
+    while len(times) < repeats and (not times or time.perf_counter() - start + times[-1] < budget):
         t = time.perf_counter()
         sync(fn())
         times.append(time.perf_counter() - t)
-    return {"first_s": first, "median_s": statistics.median(times), "repeats": len(times),
-            "min_s": min(times)}
+    return {"first_s": first, "median_s": statistics.median(times), "repeats": len(times), "min_s": min(times)}
 
 
-def run_case(case, args, cache):
-    """One row: backend or peer on one configuration. Returns a dict, or None when skipped."""
+def _rss_bytes():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def run_case(case, args):
+    """One row: a backend or peer on one configuration. Returns a dict, or None when it does not apply."""
     import jax
     import jax.numpy as jnp
 
-    import wrinkle_jax as wj
     import peers
+    import wrinkle_jax as wj
 
     (h, w), window, bins, voting, joint, backend = (case[k] for k in ("size", "window", "bins", "voting", "joint", "backend"))
-    key = (h, w)
-    if key not in cache:
-        cache[key] = scene_angles((h, w))
-    inc, az, valid = cache[key]
-    n = args.batch
+    grad, n, scene = case.get("grad", False), case.get("batch", 1), case.get("scene", "masked")
+    gpu = args.device == "gpu"
+    if backend in ("numpy", "skimage") and (gpu or n > 1 or grad):
+        return None
+    if backend == "skimage" and voting != "hard":
+        return None
+    if backend == "numpy" and h * w > args.numpy_max_pixels:
+        return None
+    if backend in ("plain-jax", "jax-dense") and (h * w > args.plain_max_pixels or
+                                                  case["section"] not in args.plain_sections.split(",")):
+        return None
+    if grad and voting != "soft":
+        return None
+    inc, az, valid = scene_angles((h, w), scene=scene)
     if n > 1:
         inc, az, valid = (np.stack([a] * n) for a in (inc, az, valid))
-    gpu = args.device == "gpu"
-    dev = jax.devices("gpu")[0] if gpu else jax.devices("cpu")[0]
     opts = dict(window=window, bins=bins, voting=voting, joint=joint)
-    mem = None
-
-    def jsync(x):
-        jax.block_until_ready(x)
+    mem, mem_kind = None, None
 
     if backend in ("numpy", "skimage"):
-        if gpu:
-            return None
         if backend == "skimage":
-            if voting != "hard" or n > 1:
-                return None
             codes = peers.codes_hard(inc, az, valid, bins, joint)
             fn = lambda: peers.skimage_entropy(codes, valid, window)  # noqa: E731
         else:
             fn = lambda: wj.angle_entropy(inc, az, valid=valid, **opts)  # noqa: E731
         tracemalloc.start()
         r = timed(fn, lambda x: None, args.repeats, args.budget)
-        mem = tracemalloc.get_traced_memory()[1]
+        mem, mem_kind = tracemalloc.get_traced_memory()[1], "tracemalloc peak"
         tracemalloc.stop()
     else:
+        dev = jax.devices("gpu")[0] if gpu else jax.devices("cpu")[0]
         ji, ja, jv = (jax.device_put(jnp.asarray(a), dev) for a in (inc, az, valid))
-        if backend == "plain-jax":
-            f1 = peers.plain_jax_port(window, bins, voting, joint)
-            f = jax.vmap(f1) if n > 1 else f1
+        if backend in ("plain-jax", "jax-dense"):
+            port = peers.plain_jax_port if backend == "plain-jax" else peers.dense_jax_backend
+            f1 = port(window, bins, voting, joint)
+            f = jax.jit(jax.vmap(f1)) if n > 1 else f1
         else:
-            def f(i, a, v):
-                return wj.angle_entropy(i, a, valid=v, backend=backend, **opts)
-            f = jax.jit(f)
-        if args.grad:
-            if voting != "soft":
-                return None
-            g = jax.jit(jax.value_and_grad(lambda i, a, v: jnp.sum(f(i, a, v)), argnums=(0, 1)))
-            fn = lambda: g(ji, ja, jv)  # noqa: E731
-        else:
-            fn = lambda: f(ji, ja, jv)  # noqa: E731
+            f = jax.jit(lambda i, a, v: wj.angle_entropy(i, a, valid=v, backend=backend, **opts))
+        target = f
+        if grad:
+            target = jax.jit(jax.value_and_grad(lambda i, a, v: jnp.sum(f(i, a, v)), argnums=(0, 1)))
+        if gpu:
+            try:
+                dev.reset_memory_stats() if hasattr(dev, "reset_memory_stats") else None
+            except Exception:
+                pass
+        rss0 = _rss_bytes()
         try:
-            r = timed(fn, jsync, args.repeats, args.budget)
+            r = timed(lambda: target(ji, ja, jv), jax.block_until_ready, args.repeats, args.budget)
         except Exception as e:  # a backend that cannot run this case says why in the results
-            return {**case, "error": f"{type(e).__name__}: {e}"[:300]}
+            return {**case, "error": f"{type(e).__name__}: {e}"[:400]}
         if gpu:
             stats = dev.memory_stats() or {}
-            mem = stats.get("peak_bytes_in_use")
+            mem, mem_kind = stats.get("peak_bytes_in_use"), "device peak_bytes_in_use"
+        elif backend == "warp":
+            mem, mem_kind = _rss_bytes() - rss0, "process peak RSS growth (0 = below an earlier peak)"
         else:
             try:
-                target = g if args.grad else f
                 ma = target.lower(ji, ja, jv).compile().memory_analysis()
                 mem = int(ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes)
+                mem_kind = "XLA memory_analysis (args + outputs + temps)"
             except Exception:
                 mem = None
-    row = {**case, **r, "per_frame_s": r["median_s"] / n, "peak_bytes": mem, "batch": n,
-           "device": args.device, "grad": bool(args.grad)}
-    return row
+    return {**case, **r, "per_frame_s": r["median_s"] / n, "peak_bytes": mem, "peak_kind": mem_kind,
+            "device": args.device, "process_max_rss_bytes": _rss_bytes()}
 
 
 def fit_exponent(xs, ys):
@@ -175,87 +221,279 @@ def fit_exponent(xs, ys):
     return float(np.polyfit(np.log(xs[ok]), np.log(ys[ok]), 1)[0])
 
 
+def label(r):
+    return r["backend"] + ("/full" if r.get("scene") == "full" else "")
+
+
+def print_row(r):
+    c = r
+    if "error" in r:
+        print(f"{r['section']:8s} {label(r):13s} {c['size'][0]:4d}x{c['size'][1]:<4d} error: {r['error']}")
+        return
+    mb = "" if r.get("peak_bytes") is None else f"{r['peak_bytes'] / 2**20:.0f}"
+    extra = " grad" if r.get("grad") else ""
+    print(f"{r['section']:8s} {label(r):13s} {c['size'][0]:4d}x{c['size'][1]:<4d} {c['window']:4d} "
+          f"{c['bins'][0]:3d}x{c['bins'][1]:<3d} {c['voting']:4s} {'joint' if c['joint'] else 'marg':5s} "
+          f"{c.get('batch', 1):3d}{extra:5s} {r['median_s']*1e3:10.1f} {r['per_frame_s']*1e3:10.2f} "
+          f"{r['first_s']:7.1f} {mb:>8s}", flush=True)
+
+
+def stride_trade(args, backend, log):
+    """Time of select_grasp(strategy="wrinkledness") per stride, and the grasp's distance to dense."""
+    import wrinkle_jax as wj
+
+    h, w = parse_size(args.target_size)
+    out = []
+    for seed in [int(s) for s in args.stride_seeds.split(",") if s]:
+        sc = wj.sample_scene("default", seed=seed, shape=(h, w))
+        dense = None
+        for k in [int(s) for s in args.strides.split(",")]:
+            def fn():
+                return wj.select_grasp(sc.depth, mask=sc.mask, intrinsics=sc.intrinsics, strategy="wrinkledness",
+                                       window=args.window, bins=args.bins, voting=args.voting, stride=k,
+                                       backend=backend)
+            r = timed(fn, lambda x: None, args.repeats, args.budget)
+            g = fn()
+            if dense is None:
+                dense = g.pixel
+            d = float(math.hypot(g.pixel[0] - dense[0], g.pixel[1] - dense[1]))
+            row = {"section": "stride", "backend": backend, "seed": seed, "stride": k, "size": [h, w],
+                   "window": args.window, "bins": [args.bins, args.bins], "voting": args.voting,
+                   "median_s": r["median_s"], "first_s": r["first_s"], "repeats": r["repeats"],
+                   "pixel": [int(g.pixel[0]), int(g.pixel[1])], "distance_to_dense_px": d}
+            out.append(row)
+            log(f"stride   {backend:13s} seed {seed} stride {k}: {r['median_s']*1e3:8.1f} ms, grasp {row['pixel']}, "
+                f"{d:5.1f} px from the dense map's")
+    summary = {}
+    for k in sorted({r["stride"] for r in out}):
+        rs = [r for r in out if r["stride"] == k]
+        summary[k] = {"median_time_s": statistics.median(r["median_s"] for r in rs),
+                      "within_12px": sum(r["distance_to_dense_px"] <= 12 for r in rs), "frames": len(rs),
+                      "max_distance_px": max(r["distance_to_dense_px"] for r in rs)}
+    return out, summary
+
+
+def find(rows, **kw):
+    for r in rows:
+        if "median_s" in r and all((tuple(r.get(k)) if isinstance(r.get(k), list) else r.get(k)) == v
+                                   for k, v in kw.items()):
+            return r
+    return None
+
+
+def target_checks(rows, args):
+    """Each target of issue 5: the measured ratio, pass or miss, and by how much."""
+    gpu = args.device == "gpu"
+    size = parse_size(args.target_size)
+    b64 = (64, 64)
+    checks = []
+
+    def add(name, num, den, limit, kind, note=""):
+        if num is None or den is None:
+            checks.append({"target": name, "status": "not measured", "note": note})
+            return
+        ratio = num["per_frame_s"] / den["per_frame_s"] if kind != "bytes" else num["peak_bytes"] / den
+        if kind == "faster":  # num = peer, den = ours: ratio = speed-up, needs >= limit
+            ok = ratio >= limit
+            miss = "" if ok else f"{limit / ratio:.1f}x short"
+        else:  # ratio must be <= limit
+            ok = ratio <= limit
+            miss = "" if ok else f"{ratio / limit:.2f}x over"
+        checks.append({"target": name, "ratio": ratio, "limit": limit, "status": "pass" if ok else "miss",
+                       "by": miss, "note": note})
+
+    base = dict(size=size, window=33, bins=b64, joint=True)
+    if not gpu:
+        for be in ("jax", "warp"):
+            for scene in ("masked", "full"):
+                add(f"CPU hard joint: {be} >= 50x faster than skimage ({scene} frame)",
+                    find(rows, section="targets", backend="skimage", voting="hard", scene=scene, **base),
+                    find(rows, section="targets", backend=be, voting="hard", scene=scene, grad=False, **base), 50, "faster")
+            add(f"CPU soft <= 3x hard: {be}",
+                find(rows, section="targets", backend=be, voting="soft", scene="masked", grad=False, **base),
+                find(rows, section="targets", backend=be, voting="hard", scene="masked", grad=False, **base), 3, "ratio")
+            add(f"CPU marginal: {be} >= 2x faster than two skimage calls",
+                find(rows, section="targets", backend="skimage", voting="hard", scene="masked", size=size, window=33, bins=b64, joint=False),
+                find(rows, section="targets", backend=be, voting="hard", scene="masked", grad=False, size=size, window=33, bins=b64, joint=False), 2, "faster")
+    for be in ("jax", "warp"):
+        w15 = find(rows, section="targets", backend=be, voting=args.voting, scene="masked", grad=False, size=size, window=15, bins=b64, joint=True)
+        w65 = find(rows, section="targets", backend=be, voting=args.voting, scene="masked", grad=False, size=size, window=65, bins=b64, joint=True)
+        add(f"{args.device.upper()} window 65 <= 2x window 15: {be}", w65, w15, 2, "ratio")
+        fwd = find(rows, section="targets", backend=be, voting="soft", scene="masked", grad=False, **base)
+        vg = find(rows, section="targets", backend=be, voting="soft", scene="masked", grad=True, **base)
+        add(f"{args.device.upper()} value_and_grad soft <= 3x forward: {be}", vg, fwd, 3, "ratio")
+    if gpu:
+        plain = find(rows, section="targets", backend="plain-jax", voting="soft", scene="masked", grad=False, **base)
+        warp = find(rows, section="targets", backend="warp", voting="soft", scene="masked", grad=False, **base)
+        jaxr = find(rows, section="targets", backend="jax", voting="soft", scene="masked", grad=False, **base)
+        add("GPU warp >= 50x faster than the plain JAX port (soft, batch)", plain, warp, 50, "faster")
+        add("GPU pure JAX >= 5x faster than the plain JAX port (soft, batch)", plain, jaxr, 5, "faster")
+        if warp is not None:
+            ms = warp["per_frame_s"] * 1e3
+            checks.append({"target": "GPU warp <= 0.5 ms per frame (soft, batch)", "ratio": ms / 0.5, "limit": 1.0,
+                           "status": "pass" if ms <= 0.5 else "miss", "by": "" if ms <= 0.5 else f"{ms / 0.5:.2f}x over",
+                           "note": f"{ms:.3f} ms per frame at batch {warp.get('batch')}"})
+    for r in rows:
+        if r.get("section") == "memory" and "median_s" in r and r.get("peak_bytes") is not None:
+            add(f"peak memory <= 1.5 GB, 960x1280 w65 64x64 {r['voting']}: {label(r)} ({r.get('peak_kind')})",
+                r, 1.5e9, 1.0, "bytes")
+    return checks
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--device", default="cpu", choices=("cpu", "gpu"))
+    p.add_argument("--sections", default=None, help=f"comma list of {', '.join(SECTIONS)} (default: all)")
     p.add_argument("--backends", default="numpy,jax,warp", help="comma list of numpy, jax, warp")
     p.add_argument("--peers", default="skimage,plain-jax", help="comma list of skimage, plain-jax ('' for none)")
-    p.add_argument("--device", default="cpu", choices=("cpu", "gpu"))
-    p.add_argument("--sizes", default="120x160,240x320,480x640", help="pixel sweep (HxW, comma list)")
+    p.add_argument("--sizes", default=None, help="pixel sweep, HxW comma list (CPU 120x160,240x320,480x640; "
+                   "GPU adds 960x1280)")
     p.add_argument("--windows", default="15,33,65", help="window sweep (at --sweep-size)")
     p.add_argument("--bins-sweep", default="16,32,64", help="bins per axis sweep (at --sweep-size)")
-    p.add_argument("--sweep-size", default="240x320")
+    p.add_argument("--sweep-size", default=None, help="size of the window and bins sweeps (CPU 240x320, GPU 480x640)")
+    p.add_argument("--target-size", default="480x640")
+    p.add_argument("--memory-size", default="960x1280")
     p.add_argument("--window", type=int, default=33)
     p.add_argument("--bins", type=int, default=64)
-    p.add_argument("--voting", default="hard", choices=("hard", "soft"))
+    p.add_argument("--voting", default=None, choices=("hard", "soft"), help="CPU default hard, GPU soft")
     p.add_argument("--mode", default="joint", choices=("joint", "marginal"))
-    p.add_argument("--batch", type=int, default=1)
-    p.add_argument("--grad", action="store_true", help="time jax.value_and_grad (soft voting only)")
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--budget", type=float, default=10.0, help="seconds of repeats per measurement")
-    p.add_argument("--max-slow", type=float, default=60.0,
-                   help="skip a backend's larger cases once one of its calls took longer than this")
+    p.add_argument("--batch", type=int, default=None, help="frames per call (CPU default 1, GPU 32)")
+    p.add_argument("--grad", action="store_true", help="time jax.value_and_grad in the sweeps (soft voting only)")
+    p.add_argument("--strides", default="1,2,4,8")
+    p.add_argument("--stride-seeds", default="0,1,2")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--budget", type=float, default=3.0, help="seconds of repeats per measurement")
+    p.add_argument("--numpy-max-pixels", type=int, default=1280 * 960)
+    p.add_argument("--plain-max-pixels", type=int, default=None,
+                   help="largest frame for the plain JAX port (CPU default 240x320: 32 s a call at 480x640)")
+    p.add_argument("--plain-sections", default=None,
+                   help="sections where the plain port (and jax-dense) run (CPU default pixels: a 240x320 call "
+                        "takes 11-30 s there; GPU default pixels,window,bins,targets)")
     p.add_argument("--out", default=os.path.join(HERE, "results"))
     p.add_argument("--tag", default="")
     args = p.parse_args(argv)
+    gpu = args.device == "gpu"
+    args.sizes = args.sizes or ("120x160,240x320,480x640,960x1280" if gpu else "120x160,240x320,480x640")
+    args.sweep_size = args.sweep_size or ("480x640" if gpu else "240x320")
+    args.voting = args.voting or ("soft" if gpu else "hard")
+    args.batch = args.batch or (32 if gpu else 1)
+    if args.plain_sections is None:
+        args.plain_sections = "pixels,window,bins,targets" if gpu else "pixels"
+    if args.plain_max_pixels is None:
+        args.plain_max_pixels = 10**9 if gpu else 240 * 320
+    sections = SECTIONS if not args.sections else tuple(s for s in args.sections.split(",") if s)
+    t_start = time.perf_counter()
+    notes = []
+
+    def log(s):
+        print(s, flush=True)
 
     backends = [b for b in args.backends.split(",") if b]
     peer_list = [b for b in args.peers.split(",") if b]
+    if gpu:
+        import jax
+
+        if not any(d.platform == "gpu" for d in jax.devices()):
+            p.error("--device gpu: JAX sees no GPU (jax.devices() = %s)" % jax.devices())
+        backends = [b for b in backends if b != "numpy"]
+        peer_list = [b for b in peer_list if b != "skimage"]
     if "warp" in backends:
         try:
             import warp  # noqa: F401
-        except ImportError:
-            print("warp-lang not installed: skipping backend warp")
+            from wrinkle_jax import kernels  # noqa: F401
+        except ImportError as e:
+            notes.append(f"warp rows skipped: Warp not importable ({e})")
+            log(notes[-1])
             backends.remove("warp")
-    joint = args.mode == "joint"
-    base = dict(window=args.window, bins=(args.bins, args.bins), voting=args.voting, joint=joint)
+    mode_joint = args.mode == "joint"
+    bins2 = (args.bins, args.bins)
+    base = dict(window=args.window, bins=bins2, voting=args.voting, joint=mode_joint, batch=args.batch,
+                grad=args.grad, scene="masked")
+    everyone = backends + peer_list
     cases = []
-    for s in args.sizes.split(","):
-        cases.append(("pixels", dict(base, size=parse_size(s))))
-    for wdw in args.windows.split(","):
-        cases.append(("window", dict(base, size=parse_size(args.sweep_size), window=int(wdw))))
-    for b in args.bins_sweep.split(","):
-        cases.append(("bins", dict(base, size=parse_size(args.sweep_size), bins=(int(b), int(b)))))
+    if "pixels" in sections:
+        for s in args.sizes.split(","):
+            cases += [dict(base, section="pixels", size=parse_size(s), backend=b) for b in everyone]
+    if "window" in sections:
+        for wdw in args.windows.split(","):
+            cases += [dict(base, section="window", size=parse_size(args.sweep_size), window=int(wdw), backend=b)
+                      for b in everyone]
+    if "bins" in sections:
+        for b_ in args.bins_sweep.split(","):
+            cases += [dict(base, section="bins", size=parse_size(args.sweep_size), bins=(int(b_), int(b_)), backend=b)
+                      for b in everyone]
+    if "targets" in sections:
+        t = dict(section="targets", size=parse_size(args.target_size), window=33, bins=(64, 64), joint=True,
+                 batch=args.batch, grad=False, scene="masked")
+        ours = [b for b in backends if b != "numpy"]
+        if gpu:
+            cases += [dict(t, voting="soft", backend=b) for b in ours + [x for x in peer_list if x in ("plain-jax", "jax-dense")]]
+        else:
+            for scene in ("masked", "full"):
+                cases += [dict(t, voting="hard", scene=scene, backend=b) for b in ours + [x for x in peer_list if x == "skimage"]]
+            cases += [dict(t, voting="soft", backend=b) for b in ours]
+            cases += [dict(t, voting="hard", joint=False, backend=b) for b in ours + [x for x in peer_list if x == "skimage"]]
+        cases += [dict(t, voting="soft", grad=True, backend=b) for b in ours]
+        for wdw in (15, 65):
+            cases += [dict(t, voting=args.voting, window=wdw, backend=b) for b in ours]
+    if "memory" in sections:
+        cases += [dict(section="memory", size=parse_size(args.memory_size), window=65, bins=(64, 64), voting=args.voting,
+                       joint=True, batch=1, grad=False, scene="masked", backend=b) for b in backends]
 
     info = machine_info()
-    print(f"machine: {info.get('cpu')} x{info.get('cores')}, gpu: {info.get('gpu')}, jax {info.get('jax')}, "
-          f"warp {info.get('warp')}, commit {str(info.get('commit'))[:10]}")
-    rows, cache, too_slow = [], {}, {}
-    header = f"{'sweep':7s} {'backend':10s} {'size':>9s} {'win':>4s} {'bins':>6s} {'median':>10s} {'per frame':>10s} {'peak MB':>8s}"
-    print(header)
-    for sweep, case in cases:
-        for backend in backends + peer_list:
-            c = dict(case, backend=backend)
-            px = c["size"][0] * c["size"][1]
-            if backend in too_slow and px * c["window"] * c["bins"][0] * c["bins"][1] > too_slow[backend]:
-                rows.append({**c, "sweep": sweep, "skipped": f"slower than --max-slow {args.max_slow}s at a smaller case"})
-                continue
-            row = run_case(c, args, cache)
+    log(f"machine: {info.get('cpu')} x{info.get('cores')}, load {info.get('loadavg_at_start')}, gpu: {info.get('gpu')}, "
+        f"jax {info.get('jax')}, warp {info.get('warp')}, commit {str(info.get('commit'))[:10]}"
+        f"{' (dirty)' if info.get('dirty') else ''}")
+    log(f"{'section':8s} {'backend':13s} {'size':>9s} {'win':>4s} {'bins':>7s} {'vote':4s} {'mode':5s} {'N':>3s}"
+        f"{'':5s} {'median ms':>10s} {'ms/frame':>10s} {'first s':>7s} {'peak MB':>8s}")
+    rows = []
+    done = {}
+    for c in cases:
+        key = json.dumps({k: v for k, v in c.items() if k != "section"}, sort_keys=True, default=str)
+        if key in done:  # the same measurement in another section: reuse it
+            row = dict(done[key], section=c["section"], reused=True)
+        else:
+            row = run_case(c, args)
             if row is None:
                 continue
-            row["sweep"] = sweep
-            rows.append(row)
-            if "error" in row:
-                print(f"{sweep:7s} {backend:10s} error: {row['error']}")
-                continue
-            if row["first_s"] > args.max_slow:
-                too_slow[backend] = px * c["window"] * c["bins"][0] * c["bins"][1]
-            mb = "" if row["peak_bytes"] is None else f"{row['peak_bytes'] / 2**20:.0f}"
-            print(f"{sweep:7s} {backend:10s} {c['size'][0]:4d}x{c['size'][1]:<4d} {c['window']:4d} "
-                  f"{c['bins'][0]:3d}x{c['bins'][1]:<2d} {row['median_s']*1e3:9.1f}ms {row['per_frame_s']*1e3:9.2f}ms {mb:>8s}")
+            done[key] = row
+        rows.append(row)
+        print_row(row)
 
-    # Scaling exponents: time ~ x^k per backend and sweep.
+    stride_rows, stride_summary = [], {}
+    if "stride" in sections:
+        sb = next((b for b in ("warp", "jax", "numpy") if b in backends), None)
+        if sb is not None:
+            stride_rows, stride_summary = stride_trade(args, sb, log)
+            log("stride trade (select_grasp strategy='wrinkledness', %s, %s): %s" % (
+                sb, args.target_size, {k: {"ms": round(v["median_time_s"] * 1e3, 1), "within 12 px": f"{v['within_12px']}/{v['frames']}",
+                                           "max px": round(v["max_distance_px"], 1)} for k, v in stride_summary.items()}))
+
     fits = {}
     for sweep, xkey in (("pixels", lambda r: r["size"][0] * r["size"][1]), ("window", lambda r: r["window"]),
                         ("bins", lambda r: r["bins"][0] * r["bins"][1])):
-        for backend in backends + peer_list:
-            rs = [r for r in rows if r.get("sweep") == sweep and r["backend"] == backend and "median_s" in r]
-            fits[f"{sweep}/{backend}"] = fit_exponent([xkey(r) for r in rs], [r["median_s"] for r in rs])
-    print("scaling exponents (time ~ x^k):", {k: (round(v, 2) if v is not None else None) for k, v in fits.items()})
+        for b in everyone:
+            rs = [r for r in rows if r.get("section") == sweep and r["backend"] == b and "median_s" in r]
+            if rs:
+                fits[f"{sweep}/{b}"] = fit_exponent([xkey(r) for r in rs], [r["median_s"] for r in rs])
+    log("scaling exponents (time ~ x^k): " + str({k: (round(v, 2) if v is not None else None) for k, v in fits.items()}))
+
+    checks = target_checks(rows, args)
+    log("\ntargets (issue 5; ratios from this run):")
+    for ch in checks:
+        if "ratio" in ch:
+            log(f"  {ch['status']:4s}  {ch['target']}: {ch['ratio']:.3g} (limit {ch['limit']}) {ch['by']} {ch.get('note', '')}")
+        else:
+            log(f"  ----  {ch['target']}: {ch['status']} {ch.get('note', '')}")
+    wall = time.perf_counter() - t_start
+    log(f"wall time {wall:.0f} s; load average now {os.getloadavg()}")
 
     os.makedirs(args.out, exist_ok=True)
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     name = f"scales-{args.device}{'-' + args.tag if args.tag else ''}-{stamp}"
-    out = {"machine": info, "args": vars(args), "rows": rows, "exponents": fits}
+    info["loadavg_at_end"] = os.getloadavg()
+    out = {"machine": info, "args": vars(args), "wall_s": wall, "notes": notes, "rows": rows, "exponents": fits,
+           "stride": {"rows": stride_rows, "summary": stride_summary}, "targets": checks}
     with open(os.path.join(args.out, name + ".json"), "w") as f:
         json.dump(out, f, indent=1, default=str)
     try:
@@ -264,27 +502,39 @@ def main(argv=None):
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, axes = plt.subplots(1, 3, figsize=(15, 4.2), constrained_layout=True)
+        fig, axes = plt.subplots(1, 4, figsize=(20, 4.4), constrained_layout=True)
         for ax, (sweep, xlabel, xkey) in zip(axes, (
                 ("pixels", "pixels", lambda r: r["size"][0] * r["size"][1]),
                 ("window", "window side", lambda r: r["window"]),
                 ("bins", "joint bins", lambda r: r["bins"][0] * r["bins"][1]))):
-            for backend in backends + peer_list:
-                rs = [r for r in rows if r.get("sweep") == sweep and r["backend"] == backend and "median_s" in r]
+            for b in everyone:
+                rs = [r for r in rows if r.get("section") == sweep and r["backend"] == b and "median_s" in r]
                 if rs:
-                    k = fits[f"{sweep}/{backend}"]
+                    k = fits.get(f"{sweep}/{b}")
                     ax.loglog([xkey(r) for r in rs], [r["per_frame_s"] for r in rs], "o-",
-                              label=f"{backend} (k={k:.2f})" if k is not None else backend)
+                              label=f"{b} (k={k:.2f})" if k is not None else b)
             ax.set_xlabel(xlabel)
             ax.set_ylabel("seconds per frame")
             ax.set_title(f"time vs {xlabel}")
             ax.legend(fontsize=8)
+        ax = axes[3]
+        if stride_summary:
+            ks = sorted(stride_summary)
+            ax.loglog(ks, [stride_summary[k]["median_time_s"] for k in ks], "o-", label="select_grasp time")
+            ax.set_xlabel("stride")
+            ax.set_ylabel("seconds")
+            ax2 = ax.twinx()
+            ax2.plot(ks, [stride_summary[k]["max_distance_px"] for k in ks], "s--", color="C3", label="max px from dense grasp")
+            ax2.set_ylabel("px from the dense grasp (max over seeds)")
+            ax.set_title("stride trade")
+            ax.legend(fontsize=8, loc="upper center")
+            ax2.legend(fontsize=8, loc="upper right")
         fig.suptitle(f"{args.device}: {info.get('gpu') or info.get('cpu')}, {args.voting}, {args.mode}"
-                     f"{', value_and_grad' if args.grad else ''}, batch {args.batch}")
-        fig.savefig(os.path.join(args.out, name + ".png"), dpi=90)
+                     f"{', value_and_grad' if args.grad else ''}, batch {args.batch} (masked sample scene)")
+        fig.savefig(os.path.join(args.out, name + ".png"), dpi=80)
     except Exception as e:  # pragma: no cover
-        print("plot skipped:", e)
-    print("wrote", os.path.join(args.out, name + ".json"))
+        log(f"plot skipped: {e}")
+    log("wrote " + os.path.join(args.out, name + ".json"))
     return 0
 
 

@@ -220,3 +220,33 @@ def test_jax_jit_and_vmap_batch():
     assert_close(ENTROPY, np.float64, "jax", out, ref)
     per = jax.vmap(lambda i, a: wj.angle_entropy(i, a, window=5, bins=6, voting="soft", backend="jax"))
     assert_close(ENTROPY, np.float64, "jax", per(jnp.asarray(inc), jnp.asarray(az)), ref)
+
+
+def test_jax_soft_gradient_matches_finite_differences():
+    # The sparse (tile, bin) walk has a hand-written VJP: check it against central differences in
+    # float64, with holes, a polar cap and more than one tile and chunk.
+    from jax.test_util import check_grads
+
+    from tolerances import GRAD_FD
+
+    rng = np.random.default_rng(8)
+    inc = rng.uniform(0.02, math.pi / 2 - 0.02, (14, 40))
+    az = rng.uniform(-math.pi + 0.02, math.pi - 0.02, (14, 40))
+    valid = rng.random((14, 40)) > 0.15
+    # Marginal mode (two histograms) with a stride: both VJP paths and the strided adjoint.
+    opts = dict(window=5, bins=(4, 6), voting="soft", joint=False, stride=2, polar_cap=0.1, chunk=1)
+    cot = jnp.asarray(rng.normal(size=wj.angle_entropy(inc, az, **opts).shape))
+
+    @jax.jit
+    def f(i, a):
+        return jnp.sum(wj.angle_entropy(i, a, valid=valid, backend="jax", **opts) * cot)
+
+    check_grads(f, (jnp.asarray(inc), jnp.asarray(az)), order=1, modes=["rev"], **GRAD_FD)
+    # Batched gradients (vmap of the custom VJP) equal the per-frame ones.
+    g = jax.jit(jax.grad(lambda i, a: jnp.sum(wj.angle_entropy(i, a, backend="jax", **opts)), argnums=(0, 1)))
+    bi, ba = jnp.stack([inc, inc[::-1]]), jnp.stack([az, az[::-1]])
+    gb = jax.jit(jax.vmap(g))(bi, ba)
+    for n in range(2):
+        g1 = g(bi[n], ba[n])
+        for x, y in zip(gb, g1):
+            np.testing.assert_allclose(np.asarray(x[n]), np.asarray(y), atol=1e-10)

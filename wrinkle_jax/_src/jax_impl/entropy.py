@@ -180,39 +180,14 @@ def _chunk_regions(plan, pairs, i, codes_p, weights_p):
         return jax.lax.dynamic_slice(a, (jnp.zeros_like(y), y, x), (k,) + plan.region)
 
     ys, xs = ty * plan.step[0], tx * plan.step[1]
-    if plan.gpu:
-        rc = jax.vmap(region, (None, 0, 0))(codes_p, ys, xs)
-        rw = None if weights_p is None else jax.vmap(region, (None, 0, 0))(weights_p, ys, xs)
-        return tile, code, rc, rw, live
-    # XLA's CPU gather goes element by element (~10 ns each); a loop of slab copies is much faster.
-    arrays = (codes_p,) if weights_p is None else (codes_p, weights_p)
-
-    def copy(j, bufs):
-        return tuple(jax.lax.dynamic_update_index_in_dim(b, region(a, ys[j], xs[j]), j, 0)
-                     for a, b in zip(arrays, bufs))
-
-    bufs = tuple(jnp.zeros((c, k) + plan.region, a.dtype) for a in arrays)
-    bufs = jax.lax.fori_loop(0, c, copy, bufs)
-    return tile, code, bufs[0], (None if weights_p is None else bufs[1]), live
+    rc = jax.vmap(region, (None, 0, 0))(codes_p, ys, xs)
+    rw = None if weights_p is None else jax.vmap(region, (None, 0, 0))(weights_p, ys, xs)
+    return tile, code, rc, rw, live
 
 
-def _accumulate(plan, acc, tile, val, live):
-    """acc[tile[c]] += val[c] for the live pairs of a chunk (tile indices repeat)."""
-    if plan.gpu:
-        return acc.at[tile].add(val, mode="drop")
-    # XLA's CPU scatter goes element by element (9 ms for 33 x 64 x 64 values); a loop of
-    # slab-sized dynamic updates is ~30x faster there.
-    tile = jnp.minimum(tile, plan.n_tiles - 1)
-    val = jnp.where(live.reshape((-1,) + (1,) * (val.ndim - 1)), val, 0)
-    zeros = (0,) * (val.ndim - 1)
-
-    def add(c, a):
-        t = tile[c]
-        idx = (t,) + tuple(jnp.zeros_like(t) for _ in zeros)
-        cur = jax.lax.dynamic_slice(a, idx, (1,) + val.shape[1:])
-        return jax.lax.dynamic_update_slice(a, cur + val[c][None], idx)
-
-    return jax.lax.fori_loop(0, val.shape[0], add, acc)
+def _accumulate(acc, tile, val):
+    """acc[tile[c]] += val[c] (tile indices repeat; dead pairs point past the end and drop)."""
+    return acc.at[tile].add(val, mode="drop")
 
 
 def _untile(plan, acc):
@@ -246,11 +221,11 @@ def _sum_clogc_hard(plan, codes_p, dtype):
     pairs, n_pairs = _occupied_pairs(plan, codes_p, live_p)
 
     def body(i, acc):
-        tile, code, rc, _, live = _chunk_regions(plan, pairs, i, codes_p, None)
+        tile, code, rc, _, _ = _chunk_regions(plan, pairs, i, codes_p, None)
         hit = (rc[:, 0] == code[:, None, None]).astype(dtype)
         # Whole counts (< 2^24, exact in float32); a log per count is cheaper than a table gather on CPU.
         c = _tile_sums(hit, plan.window, plan.stride, plan.tile)
-        return (_accumulate(plan, acc, tile, c * jnp.log(jnp.maximum(c, 1)), live),)
+        return (_accumulate(acc, tile, c * jnp.log(jnp.maximum(c, 1))),)
 
     (acc,) = _loop(n_pairs, plan, body, (jnp.zeros((plan.n_tiles,) + plan.tile, dtype),))
     return _untile(plan, acc)
@@ -277,9 +252,9 @@ def _soft_fwd(plan, codes_p, weights_p):
     pairs, n_pairs = _occupied_pairs(plan, codes_p, weights_p != 0)
 
     def body(i, acc):
-        tile, code, rc, rw, live = _chunk_regions(plan, pairs, i, codes_p, weights_p)
+        tile, code, rc, rw, _ = _chunk_regions(plan, pairs, i, codes_p, weights_p)
         _, c = _soft_counts(plan, code, rc, rw)
-        return (_accumulate(plan, acc, tile, _clogc(c), live),)
+        return (_accumulate(acc, tile, _clogc(c)),)
 
     (acc,) = _loop(n_pairs, plan, body, (jnp.zeros((plan.n_tiles,) + plan.tile, weights_p.dtype),))
     return _untile(plan, acc), (codes_p, weights_p, pairs, n_pairs)
@@ -297,7 +272,7 @@ def _soft_bwd(plan, res, g):
         pos = c > 0
         dc = jnp.where(pos, jnp.log(jnp.where(pos, c, 1)) + 1, 0) * gt[jnp.minimum(tile, plan.n_tiles - 1)]
         dv = _tile_sums_adjoint(dc * live[:, None, None], plan.window, plan.stride, plan.region)
-        return (_accumulate(plan, acc, tile, jnp.where(hit, dv[:, None], 0), live),)
+        return (_accumulate(acc, tile, jnp.where(hit, dv[:, None], 0)),)
 
     (acc,) = _loop(n_pairs, plan, body, (jnp.zeros((plan.n_tiles, k, ry, rx), weights_p.dtype),))
     # Fold the (overlapping) regions back onto the padded frame.
