@@ -71,6 +71,8 @@ def main(argv=None):
     ap.add_argument("--max-frames", type=int, default=None)
     ap.add_argument("--substeps", type=int, default=None, help="per frame (even, for graph capture)")
     ap.add_argument("--iterations", type=int, default=None, help="VBD iterations per substep")
+    ap.add_argument("--config", default=None,
+                    help='more TowelConfig fields as JSON, e.g. \'{"buckle_wavelength": [0.08, 0.16]}\'')
     ap.add_argument("--verbose", action="store_true", help="print progress every 20 frames")
     ap.add_argument("--budget-s", type=float, default=None, help="start no new batch after this many seconds")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(HERE), "wrinkle_jax", "data",
@@ -86,6 +88,8 @@ def main(argv=None):
     for key in ("max_frames", "substeps", "iterations"):
         if getattr(args, key) is not None:
             cfg_kw[key] = getattr(args, key)
+    if args.config:
+        cfg_kw.update({k: (tuple(v) if isinstance(v, list) else v) for k, v in json.loads(args.config).items()})
     seeds = list(range(args.first_seed, args.first_seed + args.count))
     batches = [seeds[i:i + args.batch] for i in range(0, len(seeds), args.batch)]
     t0 = time.perf_counter()

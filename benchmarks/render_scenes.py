@@ -5,8 +5,9 @@
     python benchmarks/render_scenes.py --no-figure --n-set 20 --repeats 3
 
 Timing: per scene and image size, `render` (mesh upsampling, Warp BVH, camera / projector / lamp
-rays, Kinect noise, RGB) and `grasp_labels` (vertical rays, three-finger profiles on the 2 mm grid,
-lookup per pixel; it reuses the mesh the render built). One warm-up scene first (Warp kernel load),
+rays, Kinect noise, RGB) and `grasp_labels` (vertical rays, three-finger profiles on the 2.5 mm
+grid, lookup per pixel; it reuses the mesh and BVH the render built). The caches are cleared before
+each repeat, so every call costs what a new scene does. One warm-up scene first (Warp kernel load),
 then the median over scenes of the median of `--repeats` calls. Results go to
 benchmarks/results/render_scenes-<machine>-<date>.json with the machine and commit.
 """
@@ -93,6 +94,16 @@ def scenes(n_set):
     return out
 
 
+def clear_caches():
+    """Forget the meshes, BVHs and label grids kept for the last towels: each call then costs what a
+    new scene costs."""
+    from wrinkle_jax._src.cloth import labels, render
+
+    render._MESH_CACHE.clear()
+    render._WARP_MESHES.clear()
+    labels._GRID_CACHE.clear()
+
+
 def time_scenes(states, shapes, repeats):
     from wrinkle_jax._src.cloth.labels import grasp_labels
     from wrinkle_jax._src.cloth.render import render
@@ -103,6 +114,7 @@ def time_scenes(states, shapes, repeats):
         for st in states:
             tr, tl = [], []
             for k in range(repeats):
+                clear_caches()
                 t0 = time.perf_counter()
                 s = render(st, shape=shape, seed=k)
                 t1 = time.perf_counter()
@@ -212,7 +224,7 @@ def cases_figure(shape, window, path, backend):
 
     cases = paper_cases()
     strategies = list(wj.STRATEGIES)
-    markers = "ovs^DPX*"
+    markers = "ovs^DPX*h<>"
     fig, axes = plt.subplots(2, len(cases), figsize=(3.6 * len(cases), 6.4))
     table = {}
     for k, (name, st) in enumerate(cases.items()):
@@ -224,8 +236,12 @@ def cases_figure(shape, window, path, backend):
         _label_img(axes[1, k], s, lab)
         table[name] = {}
         for m, strat in zip(markers, strategies):
-            g = wj.select_grasp(s.depth, rgb=s.rgb, intrinsics=s.intrinsics, strategy=strat, window=window,
-                                backend=backend)
+            try:
+                g = wj.select_grasp(s.depth, rgb=s.rgb, intrinsics=s.intrinsics, strategy=strat, window=window,
+                                    backend=backend)
+            except FileNotFoundError as e:  # e.g. a learned strategy whose weights are not trained yet
+                print(f"{name:>15} {strat:>13}: skipped ({e})")
+                continue
             j = judge(lab, g.pixel)
             table[name][strat] = {"pixel": list(map(int, g.pixel)), **j}
             for row, a in enumerate(axes[:, k]):

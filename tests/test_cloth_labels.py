@@ -205,3 +205,16 @@ def test_case5_concavity_is_not_graspable_but_outscores_the_wrinkle(cases):
     g = wj.select_grasp(s.depth, rgb=s.rgb, intrinsics=s.intrinsics, strategy="wrinkledness", window=33)
     assert np.hypot(*(s.world_points[g.pixel][:2] - (dx, dy))) < 0.015
     assert not judge(lab, g.pixel)["success"]
+
+
+def test_max_layers_excludes_a_fold_lying_on_a_lower_layer():
+    base = folded_state(lambda x, y: np.full_like(x, THICKNESS), fold_x=0.05, size=(0.24, 0.24), grid_shape=(25, 97))
+    v = base.vertices.copy()
+    flap = v[:, 2] > THICKNESS + 0.005  # the folded part, 6 mm up
+    v[flap, 2] += 0.03 * np.exp(-0.5 * ((v[flap, 0] - 0.02) / 0.007) ** 2)  # the flap spans x = -1 to 5 cm
+    st = ClothState(v, base.grid_shape, scene_id="ridge_on_flap")
+    s = render(st, shape=SMALL, noise=False)
+    lab = grasp_labels(s)
+    assert lab.graspable.any() and np.all(lab.layers[lab.graspable] == 2)
+    assert not grasp_labels(s, Hand(max_layers=1)).graspable.any()
+    assert np.array_equal(grasp_labels(s, Hand(max_layers=2)).graspable, lab.graspable)

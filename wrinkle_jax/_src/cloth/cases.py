@@ -10,11 +10,11 @@ with the geometric label (`labels.grasp_labels`, default `Hand`):
    low to grasp, run out from it). Graspable only around the peak.
 2. ``corner_wrinkle``: a similar but smaller wrinkle across one corner (+x, +y), with little cloth
    around it. Graspable only there.
-3. ``high_flat``: the highest cloth is a broad, almost flat mound (a 14 x 12 cm ellipse, 4.5 cm high: too
-   wide to close on); a lower, narrow fold elsewhere is graspable.
-4. ``two_layers``: the +x part of the towel is folded over onto the rest (fold line x = 4 cm), so the
-   flap covers two thirds of what is seen; two small wrinkles lie in the uncovered strip. Every
-   graspable pixel is in that strip, on one layer; the flap is two layers.
+3. ``high_flat``: the highest cloth is a broad, almost flat mound (a 14 x 12 cm ellipse, 4.5 cm
+   high: too wide to close on); a lower, narrow fold elsewhere is graspable.
+4. ``two_layers``: the +x part of the towel is folded over onto the rest (fold line x = 4 cm), so
+   the flap covers about two thirds of what is seen (64 %); two small wrinkles lie in the uncovered
+   strip. Every graspable pixel is in that strip, on one layer; the flap is two layers.
 5. ``concave``: a dent (9 mm below its rim, the rim 2.7 cm from its centre) in the top of a 3 cm
    mound, next to a convex 1.6 cm wrinkle. The dent is not graspable (and no graspable point lies
    within `labels.JUDGE_TOLERANCE` of its centre); the wrinkle is. The paper's measure rates the

@@ -130,7 +130,10 @@ def simulate_grasps(states, points, gripper: Gripper = Gripper(), *, device=None
         model.soft_contact_ke = cfg.contact_ke
         model.soft_contact_kd = cfg.contact_kd
         model.soft_contact_mu = cfg.self_friction
-        pipeline = newton.CollisionPipeline(model, soft_contact_gap=cfg.particle_radius)
+        # full-surface contact: the fingers meet the cloth's faces and edges, not only its particles, which
+        # lie farther apart than a finger is thick
+        pipeline = newton.CollisionPipeline(model, soft_contact_gap=cfg.particle_radius,
+                                            enable_rigid_soft_full_surface_contact=True)
         solver = newton.solvers.SolverVBD(
             model, iterations=cfg.iterations, particle_enable_self_contact=True,
             particle_self_contact_margin=cfg.self_contact_margin,

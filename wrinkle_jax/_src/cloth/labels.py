@@ -27,8 +27,8 @@ hand model, centred on a point p of the top surface:
   be lifted, but the caller may want single-layer grasps).
 
 So flat cloth (drop 0) is never graspable, a tall narrow fold is on its crest and its upper flanks, a
-fold wider than the opening is not, a dent (negative drop) is not, and a point on the flank of a
-narrow fold is as long as the fold lies within the hand's reach. Pixels take the label of the grid
+fold wider than the opening is not, a dent (no finger gets below it: drop 0) is not, and a point on
+the flank of a narrow fold is as long as the fold lies within the hand's reach. Pixels take the label of the grid
 cell under their true world point (`RenderedScene.world_points`).
 
 `judge(labels, pixel)` scores a chosen pixel: success when it is graspable, or within
@@ -168,9 +168,24 @@ def mesh_labels(state: ClothState, hand: Hand = Hand(), *, subdivision: int = 3,
     ok = cloth & (ridge >= hand.min_height) & reachable
     if hand.max_layers is not None:
         ok &= layers <= hand.max_layers
+    for a in (top, layers, ridge, width, reachable, ok):
+        a.setflags(write=False)
     return LabelGrid(x0=float(x0), y0=float(y0), res=res, top=top, layers=layers,
                      ridge_height=ridge.astype(np.float32), width=width, reachable=reachable, graspable=ok,
                      hand=hand)
+
+
+_GRID_CACHE: list = []  # [(state, hand, subdivision, LabelGrid)]: the last two towels labelled
+
+
+def _cached_grid(state, hand, subdivision):
+    for st, h, sub, grid in _GRID_CACHE:
+        if st is state and h == hand and sub == subdivision:
+            return grid
+    grid = mesh_labels(state, hand, subdivision=subdivision)
+    _GRID_CACHE.insert(0, (state, hand, subdivision, grid))
+    del _GRID_CACHE[2:]
+    return grid
 
 
 def grasp_labels(scene: RenderedScene, hand: Hand = Hand(), *, grid: LabelGrid | None = None) -> GraspLabels:
@@ -179,8 +194,8 @@ def grasp_labels(scene: RenderedScene, hand: Hand = Hand(), *, grid: LabelGrid |
     Args:
         scene: a `RenderedScene` (render.render).
         hand: the hand model.
-        grid: a `LabelGrid` of the same state and hand from `mesh_labels`, to reuse across renders of
-            one towel (other resolutions, noise seeds); None computes it.
+        grid: a `LabelGrid` of the same state and hand from `mesh_labels`; None computes it (the last
+            two towels' grids are kept, so other renders of one towel reuse it).
 
     Returns:
         `GraspLabels`.
@@ -197,7 +212,7 @@ def grasp_labels(scene: RenderedScene, hand: Hand = Hand(), *, grid: LabelGrid |
     if not isinstance(scene, RenderedScene):
         raise TypeError(f"scene must be a RenderedScene (render.render), got {type(scene).__name__}.")
     if grid is None:
-        grid = mesh_labels(scene.state, hand, subdivision=scene.subdivision)
+        grid = _cached_grid(scene.state, hand, scene.subdivision)
     elif grid.hand != hand:
         raise ValueError(f"grid was computed for {grid.hand}, not for the hand given ({hand}).")
     mask = scene.cloth_mask

@@ -5,8 +5,13 @@ loose rounded hinge and a gap between the layers, pushed together in the plane b
 the slack taken up as smooth random buckles (as a hand pushes a towel together), turned and tilted at
 random, and released a few centimetres above the table. newton then settles it: gravity, stretch and
 bending of the cloth, self-contact between layers, friction on the table, until every particle is at
-rest. Many towels share one model, spaced apart on one big table, so one simulation settles a whole batch
-(they never touch; on a GPU a batch of 64 costs little more than one towel).
+rest (max speed under `rest_speed` for `rest_frames` frames) or `max_frames` have passed; the record
+of each scene says which. Many towels share one model, spaced apart on one big table, so one simulation
+settles a whole batch (they never touch); `DropSimulator` builds that model once and re-uses it.
+
+Cost (measured, newton 1.8 / Warp 1.19): on an H200, 100 towels of 48x48 at 10 substeps x 8 iterations
+took 1.26 s per simulated frame, after 2-4 minutes of kernel compilation and model building on a fresh
+machine; on this 2-core CPU (shared, load ~10) 4 towels of 24x24 at 4 x 5 took 1.4 s per frame.
 
 Material (a mid-weight cotton hand towel; `TowelConfig` holds the numbers):
 - 0.40 x 0.40 m, 0.45 kg/m^2 (bath and hand towels are sold at 400-600 g/m^2), 2.5 mm particle radius
@@ -48,9 +53,9 @@ class TowelConfig:
     contact_ke: float = 1e4
     contact_kd: float = 1e-2
     fps: int = 60
-    substeps: int = 10
-    iterations: int = 8
-    max_frames: int = 240
+    substeps: int = 4                  # even (graph capture swaps two states per substep)
+    iterations: int = 5
+    max_frames: int = 120
     min_frames: int = 60
     rest_speed: float = 0.02           # [m/s]; at rest when every particle is slower ...
     rest_frames: int = 10              # ... for this many frames in a row
@@ -289,6 +294,12 @@ class DropSimulator:
                 if frames % 10 == 0:
                     trace.append(speed)
                 if verbose and frames % 20 == 0:
+                    sp = np.linalg.norm(qd, axis=-1)
+                    k = int(np.argmax(sp.max(1)))
+                    j = int(np.argmax(sp[k]))
+                    r, c = divmod(j, cfg.particles)
+                    print(f"  rms {np.sqrt(np.mean(sp ** 2, 1)).max():.4f} p99 {np.percentile(sp, 99, axis=1).max():.4f}"
+                          f" fastest: towel {k} particle ({r},{c}) z {self.s0.particle_q.numpy()[k * n_per + j, 2]:.4f}")
                     print(f"frame {frames}: max speed {speed.max():.4f} m/s, at rest "
                           f"{np.sum(rest_run >= cfg.rest_frames)}/{n}  ({time.perf_counter() - t0:.1f} s)",
                           flush=True)
