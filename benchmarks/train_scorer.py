@@ -1,6 +1,6 @@
 """Train the learned grasp scorer (issue 7) on the stored scene set, three variants, and store the weights.
 
-    python benchmarks/train_scorer.py                                   # CPU, 96 x 128, minutes
+    python benchmarks/train_scorer.py                                   # CPU, 120 x 160, minutes
     python benchmarks/train_scorer.py --device gpu --shape 480 640      # the GPU machine, full resolution
 
 Variants (wrinkle_jax/_src/nn/train.py): "frozen" (the module's features at its default parameters,
@@ -27,7 +27,7 @@ sys.path.insert(0, os.path.dirname(HERE))
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--device", choices=("cpu", "gpu"), default="cpu")
-    ap.add_argument("--shape", type=int, nargs=2, default=(96, 128), metavar=("H", "W"))
+    ap.add_argument("--shape", type=int, nargs=2, default=(120, 160), metavar=("H", "W"))
     ap.add_argument("--scenes", default="default", help="stored scene set name (load_scene_set)")
     ap.add_argument("--limit", type=int, default=None, help="use only the first N scenes (quick runs)")
     ap.add_argument("--variants", nargs="+", default=["frozen", "nofeatures", "learned"])
@@ -36,8 +36,11 @@ def main(argv=None):
     ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument("--width", type=int, default=16)
     ap.add_argument("--learn-steps", type=int, default=60, help="optimisation steps of the 'learned' variant")
-    ap.add_argument("--learn-lr", type=float, default=1e-3)
+    ap.add_argument("--learn-lr", type=float, default=1e-3, help="the network's step in the 'learned' variant")
+    ap.add_argument("--module-lr", type=float, default=3e-2, help="the module parameters' step ('learned')")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--baselines", nargs="*", default=["graspability", "wrinkledness"],
+                    help="hand-designed strategies judged on the same val / test scenes, for comparison")
     ap.add_argument("--cache-dir", default=None, help="feature / render cache (default: a temp dir)")
     ap.add_argument("--out-dir", default=os.path.join(os.path.dirname(HERE), "wrinkle_jax", "data"))
     ap.add_argument("--results", default=None)
@@ -65,6 +68,8 @@ def main(argv=None):
     results = args.results or os.path.join(HERE, "results", f"train_scorer-{args.device}-{shape[0]}x{shape[1]}.json")
     models = {}
     for variant in args.variants:
+        if variant == "learned" and "baselines" not in record:
+            run_baselines(args, T, splits, shape, record, results)  # before the slow variant
         init = None
         kw = dict(epochs=args.epochs, lr=args.lr)
         if variant == "learned":
@@ -72,7 +77,7 @@ def main(argv=None):
             if init is None:
                 init, rep0 = T.train(splits, variant="frozen", shape=shape, epochs=args.epochs, batch=args.batch,
                                      lr=args.lr, width=args.width, seed=args.seed, cache_dir=args.cache_dir)
-            kw = dict(learn_steps=args.learn_steps, lr=args.learn_lr)
+            kw = dict(learn_steps=args.learn_steps, lr=args.learn_lr, module_lr=args.module_lr)
         print(f"== {variant}", flush=True)
         model, rep = T.train(splits, variant=variant, shape=shape, batch=args.batch, width=args.width,
                              seed=args.seed, cache_dir=args.cache_dir, init=init,
@@ -93,7 +98,22 @@ def main(argv=None):
         os.makedirs(os.path.dirname(results), exist_ok=True)
         with open(results, "w") as f:
             json.dump(record, f, indent=1)
+    if "baselines" not in record:
+        run_baselines(args, T, splits, shape, record, results)
     print("wrote", results)
+
+
+def run_baselines(args, T, splits, shape, record, results):
+    record["baselines"] = {}
+    if not args.baselines:
+        return
+    data = {k: [T.prepare(st, shape, cache_dir=args.cache_dir) for st in splits[k]] for k in ("val", "test")}
+    for name in args.baselines:
+        r = {k: T.baseline(v, name) for k, v in data.items()}
+        record["baselines"][name] = r
+        print(f"baseline {name}: val {r['val']['success_rate']:.3f} test {r['test']['success_rate']:.3f}", flush=True)
+    with open(results, "w") as f:
+        json.dump(record, f, indent=1)
 
 
 if __name__ == "__main__":

@@ -51,11 +51,13 @@ def test_summarize_counts_and_distances():
     rows = [dict(setting_id="a", label="A", strategy="highest", backend="numpy", window=None, success=s,
                  distance_px=d, distance_m=d / 1000, time_s=t, error=None)
             for s, d, t in [(True, 0.0, 0.1), (False, 10.0, 0.3), (True, 0.0, 0.2), (False, math.inf, 0.2)]]
+    for r in rows:
+        r["cpu_s"] = r["time_s"] / 2
     (s,) = evaluate.summarize(rows)
     assert (s["n"], s["successes"], s["success_rate"]) == (4, 2, 0.5)
     assert (s["ci_low"], s["ci_high"]) == evaluate.wilson_interval(2, 4)
     assert s["distance_m_median"] == pytest.approx(0.0) and s["distance_m_mean"] == pytest.approx(10 / 3000)
-    assert s["time_s_median"] == pytest.approx(0.2)
+    assert s["time_s_median"] == pytest.approx(0.2) and s["cpu_s_median"] == pytest.approx(0.1)
     assert "2/4 = 50.0 %" in evaluate.markdown_table([s])
 
 
@@ -96,11 +98,27 @@ def test_grasps_on_rendered_towels_are_judged_by_the_mesh_labels():
 def test_cli_writes_table_summary_and_figures(tmp_path, capsys):
     rc = evaluate.main(["--scenes", "sample", "--seeds", "1", "--limit", "3", "--shape", "60", "80",
                         "--backend", "numpy", "--strategies", "highest", "centroid", "--out", str(tmp_path),
-                        "--tag", "t", "--no-progress"])
+                        "--tag", "t", "--no-progress", "--no-cases"])
     assert rc == 0
-    rec = json.loads((tmp_path / "t.json").read_text())
+    rec = json.loads((tmp_path / "t-summary.json").read_text())
     assert rec["n_scenes"] == 3 and [s["label"] for s in rec["summary"]] == ["highest", "centroid"]
     assert len(sweep.read_results(tmp_path / "t.csv")) == 6
-    assert (tmp_path / "t.png").stat().st_size > 0 and (tmp_path / "t-cases.png").stat().st_size > 0
-    assert len(rec["cases"]["rows"]) == 5 * 2
+    assert (tmp_path / "t.png").stat().st_size > 0
     assert "| highest |" in (tmp_path / "t.md").read_text() and "| centroid |" in capsys.readouterr().out
+
+
+def test_cases_figure_draws_every_strategy_choice(tmp_path):
+    items = sweep.sample_scene_items(("high_flat", "concave"), seeds=[0], shape=(60, 80))
+    settings = evaluate.strategy_settings((60, 80), strategies=("highest", "centroid"), backend="numpy")
+    fig, rows = evaluate.plot_cases(items, settings, tmp_path / "cases.png")
+    assert fig is None and (tmp_path / "cases.png").stat().st_size > 0
+    assert sorted((r["scene_id"], r["label"]) for r in rows) == [
+        ("concave-0", "centroid"), ("concave-0", "highest"), ("high_flat-0", "centroid"), ("high_flat-0", "highest")]
+    assert [r["success"] for r in rows if r["scene_id"] == "high_flat-0" and r["label"] == "highest"] == [False]
+
+
+def test_paper_case_items_are_the_five_cases():
+    items, source = evaluate.paper_case_items((60, 80))
+    assert [it.scene_id for it in items] == ["center_wrinkle", "corner_wrinkle", "high_flat", "two_layers",
+                                             "concave"]
+    assert source in ("cloth.cases", "sample_scene")

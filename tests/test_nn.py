@@ -71,6 +71,11 @@ def test_tent_vote_reduces_to_bilinear_sums_to_one_and_matches_jax():
     az.flat[:6] = [-np.pi, np.pi - 1e-12, 0.0, np.pi / 2, -np.pi / 4, 3.0]
     valid = rng.random(shape) > 0.2
     bins, rng_inc, cap = (5, 6), (0.0, np.pi / 2), np.radians(5)
+
+    @jax.jit
+    def jax_votes(i, z, ok, tau):  # one compilation for every tau: the width may be traced (learned)
+        votes, _ = tempered.joint_votes(i, z, ok, bins, rng_inc, tau, cap)
+        return (votes, *tempered.joint_density(i, z, ok, bins, rng_inc, tau, cap))
     (c1, w1), n1 = tref.joint_votes(inc, az, valid, bins, rng_inc, 1.0, cap)
     c0, w0, n0 = rangles.joint_votes(inc, az, valid, bins, rng_inc, "soft", cap)
     assert n1 == n0 == 31
@@ -80,11 +85,8 @@ def test_tent_vote_reduces_to_bilinear_sums_to_one_and_matches_jax():
         hist = dense(c, w, n)
         np.testing.assert_allclose(hist.sum(0), valid.astype(float), atol=1e-12)
         assert hist.min() >= 0
-        (cj, wj_), nj = tempered.joint_votes(jnp.asarray(inc), jnp.asarray(az), jnp.asarray(valid), bins, rng_inc,
-                                             tau, cap)
-        np.testing.assert_allclose(dense(np.asarray(cj), np.asarray(wj_), nj), hist, atol=1e-12)
-        a, b, capw = tempered.joint_density(jnp.asarray(inc), jnp.asarray(az), jnp.asarray(valid), bins, rng_inc,
-                                            tau, cap)
+        (cj, wj_), a, b, capw = jax_votes(jnp.asarray(inc), jnp.asarray(az), jnp.asarray(valid), jnp.asarray(tau))
+        np.testing.assert_allclose(dense(np.asarray(cj), np.asarray(wj_), n), hist, atol=1e-12)
         outer = (np.asarray(a)[:, None] * np.asarray(b)[None]).reshape((-1,) + shape)
         np.testing.assert_allclose(np.concatenate([outer, np.asarray(capw)[None]]), hist, atol=1e-12)
     # Continuous in tau (the learnable width), and a wider tent spreads the votes: higher entropy.
@@ -194,84 +196,94 @@ def towel(i):
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
-    """Two rendered towels (Kinect noise, holes) at H x W with labels, a small model, its jitted loss."""
+    """Three rendered towels (Kinect noise and holes) at H x W with their grasp labels."""
     cache = tmp_path_factory.mktemp("nn_cache")
-    samples = [T.prepare(towel(i), (H, W), cache_dir=cache) for i in range(2)]
-    model = nn.build_scorer(CFG, (H, W), width=4, dilations=(1, 2), seed=0, intrinsics=INTR)
-    gdef, state = nnx.split(model)
-    state = jax.tree_util.tree_map(lambda a: a.astype(jnp.float64), state)
-    b = {k: jnp.asarray(a) for k, a in T.batch_arrays(samples).items()}
-    b["plane_n"], b["plane_d"] = b["plane_n"].astype(jnp.float64), b["plane_d"].astype(jnp.float64)
-    loss = T.make_loss(gdef, INTR, 3.0)
+    return dict(samples=[T.prepare(towel(i), (H, W), cache_dir=cache) for i in range(3)], cache=cache)
+
+
+def module_loss(gdef):
+    """Brier score of the module's own "score" channel (its cue mixing) against the grasp labels."""
 
     @jax.jit
-    def f(st, depth, holes):
-        return loss(st, {**b, "depth": jnp.where(holes, 0.0, depth)})
+    def f(state, depth, holes, label, mask):
+        out = nnx.merge(gdef, state)(jnp.where(holes, 0.0, depth), mask=mask, plane=PLANE)
+        w = mask.astype(out.dtype)
+        return jnp.sum((out[..., -1] - label) ** 2 * w) / jnp.sum(w) + 0.01 * jnp.mean(out[..., :-1] ** 2)
 
-    return dict(samples=samples, model=model, gdef=gdef, state=state, batch=b, f=f, cache=cache)
-
-
-def test_gradients_checked_and_finite_on_holes_and_flat_cloth(tiny):
-    f, state = tiny["f"], tiny["state"]
-    (d0, h0), (d1, h1) = wavy(0), wavy(2)
-    depth, holes = jnp.asarray(np.stack([d0, d1])), jnp.asarray(np.stack([h0, h1]))
-    # Depth and every learnable parameter (module: temperatures, scale weights, concavity scale, mix;
-    # the network's kernels and biases) at once, against central differences.
-    check_grads(lambda s, x: f(s, x, holes), (state, depth), order=1, modes=["rev"], **GRAD_FD)
-    # Rendered scenes: Kinect holes, and table and cloth seen exactly face-on (normals at the pole).
-    rd = tiny["batch"]["depth"].astype(jnp.float64)
-    none = jnp.zeros(rd.shape, bool)
-    flat = rd.at[0, 2:10, 2:12].set(0.75)
-    for x in (rd, flat):
-        _, pull = jax.vjp(lambda s, x: f(s, x, none), state, x)
-        gs, gx = pull(jnp.ones(()))
-        assert all(bool(jnp.all(jnp.isfinite(a))) for a in jax.tree_util.tree_leaves(gs))
-        assert bool(jnp.all(jnp.isfinite(gx)))
-        assert float(jnp.abs(gs["module"]["temperature"][...])) > 0
+    return f
 
 
-def test_training_steps_lower_the_loss_and_move_every_parameter(tiny):
+def test_gradients_checked_finite_on_holes_and_flat_cloth_and_training_steps(tiny):
     import optax
 
-    f, state = tiny["f"], tiny["state"]
-    x = tiny["batch"]["depth"].astype(jnp.float64)
-    none = jnp.zeros(x.shape, bool)
-    tx = optax.adam(2e-2)
-    opt = tx.init(state)
-    losses = []
-    s = state
-    for _ in range(4):
-        val, pull = jax.vjp(lambda st: f(st, x, none), s)
-        (g,) = pull(jnp.ones(()))
-        upd, opt = tx.update(g, opt, s)
-        s = optax.apply_updates(s, upd)
-        losses.append(float(val))
-    assert float(f(s, x, none)) < losses[0]
-    before = nnx.to_flat_state(state)
-    after = dict(nnx.to_flat_state(s))
-    for path, var in before:
+    mod = nn.WrinkleFeatures(CFG, intrinsics=INTR, temperature=1.2, descriptor_temperature=0.9,
+                             scale_weights=(0.3, 0.7), mix=(0.4, 0.4, 0.1, 0.1), param_dtype=jnp.float64)
+    gdef, state = nnx.split(mod)
+    f = module_loss(gdef)
+    s0 = tiny["samples"][0]
+    label, m = jnp.asarray(s0.graspable, jnp.float64), jnp.asarray(s0.mask)
+    d, holes = wavy(0)
+    # Depth and every learnable parameter (temperatures, scale weights, concavity scale, mix) against
+    # central differences; the loss reads every output channel.
+    check_grads(lambda st, x: f(st, x, holes, label, m), (state, jnp.asarray(d)), order=1, modes=["rev"], **GRAD_FD)
+    # Rendered scenes: Kinect holes, and table and cloth seen exactly face-on (normals at the pole).
+    none = jnp.zeros((H, W), bool)
+    rd = jnp.asarray(s0.depth, jnp.float64)
+    for x in (rd, rd.at[2:10, 2:12].set(0.75)):
+        _, pull = jax.vjp(lambda st, x: f(st, x, none, label, m), state, x)
+        gs, gx = pull(jnp.ones(()))
+        assert all(bool(jnp.all(jnp.isfinite(a))) for a in jax.tree_util.tree_leaves(gs))
+        assert bool(jnp.all(jnp.isfinite(gx))) and float(jnp.abs(gx).max()) > 0
+    # A few Adam steps over the tiny scene set lower the loss and move every parameter.
+    data = [(jnp.asarray(s.depth, jnp.float64), jnp.asarray(s.graspable, jnp.float64), jnp.asarray(s.mask))
+            for s in tiny["samples"]]
+
+    def total(st):
+        return sum(float(f(st, x, none, y, mm)) for x, y, mm in data)
+
+    tx = optax.adam(5e-2)
+    opt, st = tx.init(state), state
+    start = total(state)
+    for k in range(6):
+        x, y, mm = data[k % len(data)]
+        # The same VJP as above (state and depth): compiled once.
+        _, pull = jax.vjp(lambda s_, x_: f(s_, x_, none, y, mm), st, x)
+        g, _ = pull(jnp.ones(()))
+        upd, opt = tx.update(g, opt, st)
+        st = optax.apply_updates(st, upd)
+    assert total(st) < start
+    after = dict(nnx.to_flat_state(st))
+    for path, var in nnx.to_flat_state(state):
         assert np.abs(np.asarray(after[path][...]) - np.asarray(var[...])).max() > 0, path
 
 
-def test_save_load_round_trip(tiny, tmp_path):
-    model = tiny["model"]
-    s = tiny["samples"][0]
-    model.module.temperature[...] = jnp.asarray(0.3, jnp.float32)  # not the default: the file must carry it
+def test_train_and_save_load_round_trip(tiny, tmp_path):
+    samples = tiny["samples"]
+    states = [towel(i) for i in range(3)]
+    splits = dict(train=states[:2], val=states[2:], test=states[2:])
+    model, rep = nn.train(splits, variant="nofeatures", shape=(H, W), epochs=4, batch=2, width=4, lr=1e-2,
+                          cache_dir=tiny["cache"], log=lambda s: None)
+    assert rep["loss_last"] < rep["loss_first"] and rep["n_train"] == 2
+    assert set(rep["metrics"]) == {"val", "test"} and rep["metrics"]["val"]["n"] == 1
     path = tmp_path / "scorer.npz"
     nn.save_scorer(model, path)
     back = nn.load_scorer(path)
-    assert back.shape == model.shape and back.uses_features
+    assert back.shape == model.shape and not back.uses_features
     for (p, a), (q, b) in zip(nnx.to_flat_state(nnx.state(model, nnx.Param)),
                               nnx.to_flat_state(nnx.state(back, nnx.Param))):
         assert p == q
         np.testing.assert_array_equal(np.asarray(a[...]), np.asarray(b[...]))
-    args = (s.depth.astype(np.float64), s.mask, (s.plane_n, s.plane_d), INTR)
+    s = samples[0]
+    args = (s.depth, s.mask, (s.plane_n, s.plane_d), INTR)
     np.testing.assert_array_equal(np.asarray(model(*args)), np.asarray(back(*args)))
     assert path.stat().st_size < 100_000
-    nn.save_features_module(model.module, tmp_path / "module.npz")
-    mod = nn.load_features_module(tmp_path / "module.npz")
-    assert float(nn.raw_to_temperature(mod.temperature[...])) == pytest.approx(
-        float(nn.raw_to_temperature(jnp.asarray(0.3))), abs=1e-7)
+    # The feature module: parameters away from their defaults survive the file.
+    mod = nn.WrinkleFeatures(CFG, intrinsics=INTR, temperature=1.3, scale_weights=(0.2, 0.8), param_dtype=jnp.float64)
+    nn.save_features_module(mod, tmp_path / "module.npz")
+    mod2 = nn.load_features_module(tmp_path / "module.npz")
+    d, _ = wavy(1)
+    np.testing.assert_allclose(np.asarray(mod2(d, mask=mask_of(), plane=PLANE)),
+                               np.asarray(mod(d, mask=mask_of(), plane=PLANE)), atol=1e-6)
     with pytest.raises(ValueError, match="does not hold a LearnedScorer"):
         nn.load_scorer(tmp_path / "module.npz")
     with pytest.raises(FileNotFoundError, match="train_scorer"):

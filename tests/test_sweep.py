@@ -197,7 +197,8 @@ def test_sharded_frames_identical_on_four_host_devices():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
     atol, rtol = ENTROPY[("float32", "jax")]
     assert ENTROPY[("float32", "warp")] == (atol, rtol)
-    proc = subprocess.run([sys.executable, "-c", _SHARDED_SCRIPT, str(atol), str(rtol)], env=env, capture_output=True, text=True,
+    proc = subprocess.run([sys.executable, "-c", _SHARDED_SCRIPT, str(atol), str(rtol)], env=env,
+                          capture_output=True, text=True,
                           timeout=300, cwd=ROOT)
     res = _result(proc)
     for be in ("jax", "warp"):
@@ -245,3 +246,17 @@ def test_grid_split_across_two_processes_on_loopback(tmp_path):
     assert sweep.comparable(merged) == sweep.comparable(single)
     key = lambda r: (r["scene_id"], r["setting_id"])  # noqa: E731
     assert [key(r) for r in merged] == [key(r) for r in single]  # the merge restores the single-run order
+
+
+def test_sharded_warp_maps_equal_the_numpy_input_path_for_uint16_depth():
+    pytest.importorskip("warp")
+    # at this frame, window and seed, uint16 / 1000 computed by XLA on the device (a multiplication by
+    # 0.001) moved the map by up to 0.07 nats: the sweep converts on the host, as the NumPy paths do
+    its = sweep.sample_scene_items(("center_wrinkle",), seeds=(3,), shape=(240, 320))
+    depth = np.stack([it.depth for it in its])
+    mask = np.stack([it.mask for it in its])
+    assert depth.dtype == np.uint16
+    got = sweep.sharded_wrinkledness(depth, mask=mask, intrinsics=its[0].intrinsics, devices=1, backend="warp",
+                                     window=33)
+    want = wj.wrinkledness(depth, mask=mask, intrinsics=its[0].intrinsics, backend="warp", window=33)
+    np.testing.assert_array_equal(got, want)

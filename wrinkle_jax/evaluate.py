@@ -7,6 +7,7 @@ import sys
 
 from ._src.evaluate import (
     PAPER_VARIANTS,
+    Unavailable,
     evaluate,
     main,
     markdown_table,
@@ -21,6 +22,7 @@ from ._src.evaluate import (
 
 __all__ = [
     "PAPER_VARIANTS",
+    "Unavailable",
     "evaluate",
     "main",
     "markdown_table",

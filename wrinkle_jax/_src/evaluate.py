@@ -5,8 +5,9 @@ Every strategy `select_grasp` offers (read from `STRATEGIES` at run time, so lat
 soft votes, windows 15 / 33 / 65 given for 480 x 640 and scaled to the frames) -> per strategy: the
 grasp success rate with a 95 % Wilson interval, the distance from the chosen point to the nearest
 graspable one (median and mean, pixels and metres), and the time per scene. `python -m
-wrinkle_jax.evaluate` runs it, writes the tidy table (CSV, resumable), a JSON summary, a Markdown table,
-a figure, and the paper's five cases with each strategy's choice drawn (its figure 4).
+wrinkle_jax.evaluate` runs it, writes the tidy table (CSV, resumable, with the sweep's sidecar JSON),
+a JSON summary (`-summary.json`), a Markdown table, a figure, and the paper's five cases with each
+strategy's choice drawn (its figure 4).
 """
 from __future__ import annotations
 
@@ -49,11 +50,21 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
     den = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    # exact ends at k = 0 and k = n (rounding would leave them a hair inside [0, 1])
+    return (0.0 if successes == 0 else max(0.0, centre - half), 1.0 if successes == n else min(1.0, centre + half))
+
+
+class Unavailable(Exception):
+    """A strategy that cannot run in this install (e.g. a learned scorer whose weights are not trained)."""
 
 
 def _probe_backend(strategy, backend, item):
-    """The backend a strategy runs on: `backend` if it offers it, else "jax", else "numpy"."""
+    """The backend a strategy runs on: `backend` if it offers it, else "jax", else "numpy".
+
+    Raises:
+      Unavailable: the strategy fails for another reason than the backend or the scene (missing
+        weights, a missing optional package).
+    """
     from .grasp import select_grasp
 
     for be in dict.fromkeys((backend, "jax", "numpy")):
@@ -67,10 +78,13 @@ def _probe_backend(strategy, backend, item):
             if "backend" in str(e):
                 continue
             return be  # a scene-level failure: the backend itself is fine
+        except (FileNotFoundError, ImportError, OSError) as e:
+            raise Unavailable(f"{type(e).__name__}: {e}") from e
     return "numpy"
 
 
-def strategy_settings(shape=(240, 320), *, backend="warp", probe_item=None, strategies=None) -> list[dict]:
+def strategy_settings(shape=(240, 320), *, backend="warp", probe_item=None, strategies=None,
+                      skipped: dict | None = None) -> list[dict]:
     """The evaluation's settings: every strategy of STRATEGIES (window 33 at 480 x 640 scaled to `shape`),
     with "wrinkledness" replaced by the paper's six variants (PAPER_VARIANTS).
 
@@ -79,6 +93,8 @@ def strategy_settings(shape=(240, 320), *, backend="warp", probe_item=None, stra
       backend: the preferred backend; a strategy that does not offer it (found by running it once on
         `probe_item`) falls back to "jax", then "numpy". Without probe_item: taken as given.
       strategies: None = wrinkle_jax.STRATEGIES (at call time).
+      skipped: a dict that receives {strategy: reason} for strategies the probe found unavailable in
+        this install (e.g. learned scorers without trained weights); they are left out.
     """
     from .grasp import STRATEGIES
 
@@ -94,7 +110,13 @@ def strategy_settings(shape=(240, 320), *, backend="warp", probe_item=None, stra
         if s in _NO_MAP:
             out.append(dict(label=s, strategy=s, backend="numpy"))
             continue
-        be = backend if probe_item is None else _probe_backend(s, backend, probe_item)
+        try:
+            be = backend if probe_item is None else _probe_backend(s, backend, probe_item)
+        except Unavailable as e:
+            if skipped is not None:
+                skipped[s] = str(e)
+            print(f"strategy {s!r} left out: {e}", file=sys.stderr)
+            continue
         out.append(dict(label=s, strategy=s, backend=be, window=w33))
     return out
 
@@ -102,7 +124,8 @@ def strategy_settings(shape=(240, 320), *, backend="warp", probe_item=None, stra
 def summarize(rows) -> list[dict]:
     """Per setting (in first-seen order): n, successes, success rate and its 95 % Wilson interval,
     distances to the nearest graspable point (median / mean over scenes with a graspable point; pixels
-    and metres), time per scene (median, mean, seconds) and the number of scenes without a grasp."""
+    and metres), time per scene (wall and CPU; median, mean, seconds) and the number of scenes without
+    a grasp."""
     groups: dict[str, list[dict]] = {}
     for r in rows:
         groups.setdefault(r["setting_id"], []).append(r)
@@ -114,6 +137,7 @@ def summarize(rows) -> list[dict]:
         dpx = np.array([r["distance_px"] for r in rs], float)
         dm = np.array([r["distance_m"] for r in rs], float)
         t = np.array([r["time_s"] for r in rs], float)
+        c = np.array([np.nan if r.get("cpu_s") is None else r["cpu_s"] for r in rs], float)
         fin = np.isfinite(dm)
         out.append(dict(
             setting_id=sid, label=rs[0]["label"], strategy=rs[0].get("strategy"), backend=rs[0].get("backend"),
@@ -122,6 +146,7 @@ def summarize(rows) -> list[dict]:
             distance_m_median=float(np.median(dm[fin])) if fin.any() else float("nan"),
             distance_m_mean=float(np.mean(dm[fin])) if fin.any() else float("nan"),
             time_s_median=float(np.median(t)), time_s_mean=float(np.mean(t)),
+            cpu_s_median=float(np.median(c)), cpu_s_mean=float(np.mean(c)),
             no_grasp=sum(1 for r in rs if r.get("error")),
         ))
     return out
@@ -130,14 +155,15 @@ def summarize(rows) -> list[dict]:
 def markdown_table(summary) -> str:
     """The summary as a Markdown table (success %, 95 % CI, distances, time per scene)."""
     lines = ["| strategy | backend | window | success | 95 % CI | distance to graspable, median (mm) | "
-             "mean (mm) | time per scene (s) |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "mean (mm) | time per scene, wall (s) | CPU (s) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for s in summary:
         lines.append(
             f"| {s['label']} | {s['backend']} | {s['window'] if s['window'] is not None else '-'} | "
             f"{s['successes']}/{s['n']} = {100 * s['success_rate']:.1f} % | "
             f"{100 * s['ci_low']:.1f} - {100 * s['ci_high']:.1f} % | {1000 * s['distance_m_median']:.1f} | "
-            f"{1000 * s['distance_m_mean']:.1f} | {s['time_s_median']:.3f} |")
+            f"{1000 * s['distance_m_mean']:.1f} | {s['time_s_median']:.3f} | "
+            f"{s.get('cpu_s_median', float('nan')):.3f} |")
     return "\n".join(lines)
 
 
@@ -157,14 +183,16 @@ def plot_summary(summary, path=None, *, title=None):
     lo = np.array([summary[i]["ci_low"] for i in order])
     hi = np.array([summary[i]["ci_high"] for i in order])
     a.barh(y, 100 * rate, color="tab:blue", alpha=0.75)
-    a.errorbar(100 * rate, y, xerr=[100 * (rate - lo), 100 * (hi - rate)], fmt="none", ecolor="k", capsize=3)
+    a.errorbar(100 * rate, y, xerr=[100 * np.maximum(rate - lo, 0), 100 * np.maximum(hi - rate, 0)], fmt="none",
+               ecolor="k", capsize=3)
     a.set_yticks(y, [summary[i]["label"] for i in order])
     a.set_xlabel("grasp success (%), 95 % Wilson interval")
     a.set_xlim(0, 100)
     for i in order:
         s = summary[i]
         b.errorbar(s["time_s_median"], 100 * s["success_rate"],
-                   yerr=[[100 * (s["success_rate"] - s["ci_low"])], [100 * (s["ci_high"] - s["success_rate"])]],
+                   yerr=[[100 * max(s["success_rate"] - s["ci_low"], 0)],
+                         [100 * max(s["ci_high"] - s["success_rate"], 0)]],
                    fmt="o", capsize=2)
         b.annotate(s["label"], (s["time_s_median"], 100 * s["success_rate"]), fontsize=7, xytext=(4, 2),
                    textcoords="offset points")
@@ -271,14 +299,15 @@ def plot_cases(items, settings, path=None, *, results=None):
 
 
 def scene_items(source="default", *, shape=(240, 320), split=None, limit=None, seeds=None):
-    """Scene items for the evaluation: a stored cloth scene set by name (optionally one split), or
-    "sample" (the procedural scenes, seeds 0..seeds-1)."""
+    """Scene items for the evaluation: a stored cloth scene set by name or a `.npz` path written by
+    `save_states` (optionally one split), or "sample" (the procedural scenes, seeds 0..seeds-1)."""
     if source == "sample":
         items = sw.sample_scene_items(seeds=range(4 if seeds is None else int(seeds)), shape=shape)
     else:
         from .cloth.sceneset import load_scene_set, split_scene_set
+        from .cloth.state import load_states
 
-        states = load_scene_set(source)
+        states = load_states(source) if str(source).endswith(".npz") else load_scene_set(source)
         if split not in (None, "all"):
             states = split_scene_set(states)[split]
         items = sw.cloth_scene_items(states, shape=shape)
@@ -298,7 +327,8 @@ def build_parser():
         "Wilson interval), distance to the nearest graspable point, time per scene; and the paper's "
         "five cases with each strategy's choice.")
     p.add_argument("--scenes", default="default",
-                   help="stored cloth scene set name (wrinkle_jax/data/cloth_scenes_<name>.npz) or 'sample' "
+                   help="stored cloth scene set name (wrinkle_jax/data/cloth_scenes_<name>.npz), a .npz path, "
+                   "or 'sample' "
                    "(the procedural sample scenes); default: default")
     p.add_argument("--split", default="all", choices=("all", "train", "val", "test"),
                    help="part of the stored set to evaluate on (default all)")
@@ -321,7 +351,7 @@ def main(argv=None):
     shape = tuple(args.shape)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    tag = args.tag or f"evaluation-{args.scenes}-{shape[0]}x{shape[1]}"
+    tag = args.tag or f"evaluation-{Path(args.scenes).stem}-{shape[0]}x{shape[1]}"
     backend = args.backend
     if backend == "warp":
         try:
@@ -331,7 +361,9 @@ def main(argv=None):
             backend = "numpy"
     t0 = time.perf_counter()
     items = scene_items(args.scenes, shape=shape, split=args.split, limit=args.limit, seeds=args.seeds)
-    settings = strategy_settings(shape, backend=backend, probe_item=items[0], strategies=args.strategies)
+    skipped: dict = {}
+    settings = strategy_settings(shape, backend=backend, probe_item=items[0], strategies=args.strategies,
+                                 skipped=skipped)
     rows, summary = evaluate(items, settings, out=out / f"{tag}.csv", progress=not args.no_progress,
                              resume=not args.no_resume)
     wall = time.perf_counter() - t0
@@ -339,19 +371,20 @@ def main(argv=None):
     plot_summary(summary, out / f"{tag}.png",
                  title=f"{len(items)} scenes ({args.scenes}, {args.split}), {shape[0]} x {shape[1]}, backend {backend}")
     record = {"scenes": args.scenes, "split": args.split, "n_scenes": len(items), "shape": list(shape),
-              "backend": backend, "wall_s": wall, "summary": summary, "settings": settings,
-              "machine": sw.machine_info(), "command": " ".join(["python -m wrinkle_jax.evaluate"] + list(argv or sys.argv[1:]))}
+              "backend": backend, "wall_s": wall, "summary": summary, "settings": settings, "unavailable": skipped,
+              "machine": sw.machine_info(),
+              "command": " ".join(["python -m wrinkle_jax.evaluate"] + list(argv or sys.argv[1:]))}
     if not args.no_cases:
         citems, source = paper_case_items(shape)
         _, crow = plot_cases(citems, settings, out / f"{tag}-cases.png")
         record["cases"] = {"source": source, "rows": [
             {k: r[k] for k in ("scene_id", "label", "row", "col", "success", "distance_m")} for r in crow]}
-    (out / f"{tag}.json").write_text(json.dumps(record, indent=1, default=str))
+    (out / f"{tag}-summary.json").write_text(json.dumps(record, indent=1, default=str))
     (out / f"{tag}.md").write_text(table + "\n")
     print(table)
     print(f"\n{len(items)} scenes x {len(settings)} strategies in {wall:.1f} s (rows: {out / (tag + '.csv')})")
     return 0
 
 
-__all__ = ["PAPER_VARIANTS", "evaluate", "main", "markdown_table", "paper_case_items", "plot_cases",
+__all__ = ["PAPER_VARIANTS", "Unavailable", "evaluate", "main", "markdown_table", "paper_case_items", "plot_cases",
            "plot_summary", "scene_items", "strategy_settings", "summarize", "wilson_interval"]

@@ -6,8 +6,10 @@ settings, the package version and the machine. Columns: `setting_id` (a stable h
 `setting_index`, `label`, one column per setting key (the union over the grid; empty where a setting
 does not set it), `scene_id`, `scene_index`, the grasp (`row`, `col`, `x`, `y`, `z` in metres in the
 camera frame, `score`), the judgement (`success`, `distance_px`, `distance_m`: from the chosen pixel to
-the nearest graspable one), `time_s` (the grasp selection's wall time for this scene), `error`
-(`select_grasp`'s message when it found no grasp; such a row counts as a failure) and `version`.
+the nearest graspable one), `time_s` (the grasp selection's wall time for this scene), `cpu_s` (its CPU
+time, all threads of the process: on a shared machine the honest cost, as wall time there includes
+waiting for a core), `error` (`select_grasp`'s message when it found no grasp; such a row counts as a
+failure) and `version`.
 
 A setting is a dict of `select_grasp` options plus two keys of its own: `label` (a display name) and
 `mask` ("rgb": segment the cloth from the colour image, as the paper does, the default; "true": the
@@ -25,24 +27,22 @@ Scale-out (the same code on a laptop, one GPU or several):
 from __future__ import annotations
 
 import csv
-import dataclasses
 import hashlib
 import itertools
 import json
-import math
 import os
 import platform
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Callable, Iterable
 
 import numpy as np
 
 OWN_KEYS = ("label", "mask")
 MASK_SOURCES = ("rgb", "true", "depth")
 RESULT_COLUMNS = ("scene_id", "scene_index", "row", "col", "x", "y", "z", "score", "success", "distance_px",
-                  "distance_m", "time_s", "error", "version")
+                  "distance_m", "time_s", "cpu_s", "error", "version")
 # select_grasp's defaults for the options the batched path reads (kept equal by tests/test_sweep.py).
 _PICK_DEFAULTS = dict(top_k=5, nms_radius=None, window=33, stride=1, margin=3)
 _SHARDABLE_OPTS = ("window", "bins", "voting", "joint", "stride", "polar_cap", "normal_method", "normal_window")
@@ -402,16 +402,16 @@ def grasp_one(item, setting) -> dict:
     from .grasp import select_grasp
 
     kw = _grasp_kwargs(item, setting)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         g = select_grasp(item.depth, **kw)
     except ValueError as e:  # no cloth found, no candidate inside the mask: a failed grasp
         out = _failed(str(e))
-        out["time_s"] = time.perf_counter() - t0
+        out.update(time_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0)
         return out
-    dt = time.perf_counter() - t0
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
     out = {"row": g.pixel[0], "col": g.pixel[1], "x": g.point[0], "y": g.point[1], "z": g.point[2],
-           "score": g.score, "time_s": dt, "error": None}
+           "score": g.score, "time_s": dt, "cpu_s": dc, "error": None}
     out.update(_judge(item, g.pixel, g))
     return out
 
@@ -526,8 +526,12 @@ def sharded_wrinkledness(depth, *, mask=None, intrinsics=None, devices=None, bac
     depth = np.asarray(depth)
     if depth.ndim != 3:
         raise ValueError(f"depth must be a batch [N, H, W], got shape {depth.shape}.")
-    if depth.dtype.kind == "f":
-        depth = np.where(np.isfinite(depth), depth, 0).astype(np.float32 if depth.dtype != np.float64 else depth.dtype)
+    # Metres on the host, as the NumPy paths convert them: on the device XLA rewrites uint16 / 1000 as a
+    # multiplication by 0.001, one ulp apart, which moves hard votes across bin edges (measured: up to
+    # 0.07 nats at 240 x 320, window 33, through backend="warp" with JAX uint16 input).
+    from .reference.camera import depth_to_metres
+
+    depth = depth_to_metres(depth)[0]
     mask = np.ones(depth.shape, bool) if mask is None else np.broadcast_to(np.asarray(mask, bool), depth.shape)
     devs = local_devices(devices)
     n, d = depth.shape[0], len(devs)
@@ -577,24 +581,25 @@ def _batched_rows(items, setting, devices, masks_cache=None):
     for i, it in enumerate(items):
         key = (it.scene_id, source)
         if key not in cache:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             try:
-                cache[key] = (cloth_mask(it, source, intrinsics=intr[0]), None, time.perf_counter() - t0)
+                m, err = cloth_mask(it, source, intrinsics=intr[0]), None
             except ValueError as e:
-                cache[key] = (None, str(e), time.perf_counter() - t0)
+                m, err = None, str(e)
+            cache[key] = (m, err, (time.perf_counter() - t0, time.process_time() - c0))
         m, err, ts = cache[key]
         if err is not None:
             errors[i] = err
         masks.append(np.ones(np.shape(it.depth), bool) if m is None else m)
         seg_t.append(ts)
     depth = np.stack([np.asarray(it.depth) for it in items])
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     maps = sharded_wrinkledness(depth, mask=np.stack(masks), intrinsics=intr[0], devices=devices,
                                 backend=setting["backend"], **opts)
-    t_map = (time.perf_counter() - t0) / len(items)
+    t_map, c_map = (time.perf_counter() - t0) / len(items), (time.process_time() - c0) / len(items)
     rows = []
     for i, it in enumerate(items):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         if i in errors:
             r = _failed(errors[i])
         else:
@@ -605,7 +610,8 @@ def _batched_rows(items, setting, devices, masks_cache=None):
                 r = {"row": px[0], "col": px[1], "x": pt[0], "y": pt[1], "z": pt[2], "score": sc, "error": None}
             except ValueError as e:
                 r = _failed(str(e))
-        r["time_s"] = seg_t[i] + t_map + (time.perf_counter() - t0)
+        r["time_s"] = seg_t[i][0] + t_map + (time.perf_counter() - t0)
+        r["cpu_s"] = seg_t[i][1] + c_map + (time.process_time() - c0)
         if r["row"] is not None:
             r.update(_judge(it, (r["row"], r["col"]), None))
         rows.append(r)
@@ -669,9 +675,11 @@ def run_sweep(scenes: Iterable, settings: Iterable[dict], *, out=None, resume: b
       progress: a tqdm bar (or plain progress lines on stderr without tqdm).
       warmup: run each setting once, untimed, on the first scene before timing it (JIT compilation and
         Warp module loads then stay out of time_s).
-      devices: None: every row through select_grasp, one scene at a time. Otherwise (None/"all" is not
-        this: pass "all", an int or a device list): `shardable` settings run in batches across these
-        local devices (`sharded_wrinkledness`); time_s is then the batch's time over its frames.
+      devices: None (the default): every row through select_grasp, one scene at a time. "all", a count
+        or a list of local JAX devices: `shardable` settings run in batches across those devices
+        (`sharded_wrinkledness`), the others still one scene at a time; a batched row's time_s is its
+        frame's segmentation and pick plus the batch's map time over its frames. On a GPU machine
+        pass devices="all": select_grasp's backend="warp" on NumPy frames runs Warp on the CPU.
       batch_size: frames per batched step (default 4 per device).
       process_index, process_count: this process's share of the grid (default: from jax.distributed;
         1 process when it is not initialised). With several processes, process p writes the settings
@@ -811,7 +819,7 @@ def init_distributed(coordinator_address=None, num_processes=None, process_id=No
     return jax.process_index(), jax.process_count()
 
 
-def comparable(rows, *, drop=("time_s", "version")) -> list[tuple]:
+def comparable(rows, *, drop=("time_s", "cpu_s", "version")) -> list[tuple]:
     """Rows as sorted tuples without the timing columns: for checking that two runs agree exactly."""
     out = []
     for r in rows:
@@ -826,7 +834,7 @@ def build_parser():
         prog="python -m wrinkle_jax.sweep",
         description="Run the default sweep grid (windows 15/33/65 scaled to the frames, hard/soft votes, "
         "1D/2D histograms; strategy wrinkledness) over a scene set into a resumable CSV table.")
-    p.add_argument("--scenes", default="default", help="stored cloth scene set name, or 'sample'")
+    p.add_argument("--scenes", default="default", help="stored cloth scene set name, a .npz path, or 'sample'")
     p.add_argument("--seeds", type=int, default=4, help="seeds per sample scene variant (--scenes sample)")
     p.add_argument("--limit", type=int, default=None, help="first N scenes only")
     p.add_argument("--shape", type=int, nargs=2, default=(240, 320), metavar=("H", "W"))
@@ -835,7 +843,8 @@ def build_parser():
                    help="shard frames across local devices: 'all' or a count (default: one scene at a time "
                    "through select_grasp; on a GPU pass --devices all so the maps run there)")
     p.add_argument("--batch-size", type=int, default=None, help="frames per sharded step (default 4 per device)")
-    p.add_argument("--out", default=None, help="CSV path (default benchmarks/results/sweep-<scenes>-<H>x<W>-<backend>.csv)")
+    p.add_argument("--out", default=None,
+                   help="CSV path (default benchmarks/results/sweep-<scenes>-<H>x<W>-<backend>.csv)")
     p.add_argument("--no-resume", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--distributed", action="store_true",
@@ -853,12 +862,15 @@ def main(argv=None):
         items = sample_scene_items(seeds=range(args.seeds), shape=shape)
     else:
         from .cloth.sceneset import load_scene_set
+        from .cloth.state import load_states
 
-        items = cloth_scene_items(load_scene_set(args.scenes), shape=shape)
+        states = load_states(args.scenes) if args.scenes.endswith(".npz") else load_scene_set(args.scenes)
+        items = cloth_scene_items(states, shape=shape)
     if args.limit is not None:
         items = items[: args.limit]
     devices = None if args.devices is None else ("all" if args.devices == "all" else int(args.devices))
-    out = Path(args.out or f"benchmarks/results/sweep-{args.scenes}-{shape[0]}x{shape[1]}-{args.backend}.csv")
+    stem = f"sweep-{Path(args.scenes).stem}-{shape[0]}x{shape[1]}-{args.backend}"
+    out = Path(args.out or f"benchmarks/results/{stem}.csv")
     t0 = time.perf_counter()
     rows = run_sweep(items, default_grid(shape, backend=args.backend), out=out, resume=not args.no_resume,
                      progress=not args.no_progress, devices=devices, batch_size=args.batch_size)

@@ -64,7 +64,8 @@ class GraspScorer(nnx.Module):
             raise ValueError(f"the scorer takes {self.in_channels} input channels, got {x.shape[-1]}.")
         for conv in self.hidden:
             x = jax.nn.relu(conv(x))
-        y = self.out(x)[..., 0].astype(jnp.float32)
+        y = self.out(x)[..., 0]
+        y = y.astype(jnp.promote_types(y.dtype, jnp.float32))  # logits (and the loss) in >= float32
         return y[0] if squeeze else y
 
 

@@ -146,7 +146,9 @@ def make_loss(gdef, intrinsics, pos_weight):
 def _trainable_labels(state, learn_module):
     def lab(path, _):
         top = str(getattr(path[0], "key", path[0]))
-        return "train" if (top == "scorer" or learn_module) else "freeze"
+        if top == "scorer":
+            return "scorer"
+        return "module" if learn_module else "freeze"
 
     return jax.tree_util.tree_map_with_path(lab, state)
 
@@ -185,8 +187,8 @@ def evaluate(model: LearnedScorer, samples, raw=None, *, margin=1, batch=4):
                 successes=[int(x) for x in succ])
 
 
-def train(splits, *, variant="frozen", shape=(96, 128), config=None, epochs=30, batch=4, lr=3e-3,
-          width=16, seed=0, cache_dir=None, init=None, log=print, learn_steps=None):
+def train(splits, *, variant="frozen", shape=(120, 160), config=None, epochs=30, batch=4, lr=3e-3,
+          width=16, seed=0, cache_dir=None, init=None, log=print, learn_steps=None, module_lr=3e-2):
     """Train a LearnedScorer on splits = dict(train=[ClothState], val=[...], test=[...]).
 
     Args:
@@ -197,6 +199,9 @@ def train(splits, *, variant="frozen", shape=(96, 128), config=None, epochs=30, 
       init: a LearnedScorer to start from (e.g. the frozen one, for "learned").
       learn_steps: for "learned", the number of optimisation steps (features are recomputed every
         step, so this is the expensive variant); None = epochs over the training set.
+      module_lr: Adam step of the module's parameters ("learned"): a handful of interpretable
+        scalars (temperatures, scale weights, concavity scale, mix), which move too slowly at the
+        network's step.
 
     Returns:
       (model, report dict with timings, losses and val/test metrics).
@@ -226,7 +231,8 @@ def train(splits, *, variant="frozen", shape=(96, 128), config=None, epochs=30, 
     gdef, state = nnx.split(model)
     loss_fn = make_loss(gdef, intr, pos_weight)
     labels = _trainable_labels(state, variant == "learned")
-    tx = optax.multi_transform({"train": optax.adam(lr), "freeze": optax.set_to_zero()}, labels)
+    tx = optax.multi_transform({"scorer": optax.adam(lr), "module": optax.adam(module_lr),
+                                "freeze": optax.set_to_zero()}, labels)
     opt = tx.init(state)
 
     @jax.jit
@@ -259,6 +265,7 @@ def train(splits, *, variant="frozen", shape=(96, 128), config=None, epochs=30, 
     n_params = sum(int(np.prod(a.shape)) for a in jax.tree_util.tree_leaves(nnx.state(model, nnx.Param)))
     report = dict(variant=variant, shape=list(shape), n_train=len(tr), n_val=len(data.get("val", [])),
                   n_test=len(data.get("test", [])), epochs=epochs, batch=batch, lr=lr, steps=total,
+                  module_lr=module_lr if variant == "learned" else None,
                   pos_weight=pos_weight, n_params=n_params, prepare_s=round(t_prep, 1),
                   features_s=round(t_feat, 1), train_s=round(t_train, 1), loss_first=losses[0],
                   loss_last=float(np.mean(losses[-steps_per_epoch:])), metrics=metrics,
@@ -272,15 +279,33 @@ def train(splits, *, variant="frozen", shape=(96, 128), config=None, epochs=30, 
     return model, report
 
 
+def baseline(samples, strategy="graspability", *, window=None):
+    """Success rate of a hand-designed select_grasp strategy on the same samples (same masks, planes)."""
+    import wrinkle_jax as wj
+
+    from ..cloth.labels import judge
+
+    h = samples[0].depth.shape[0]
+    win = default_config(samples[0].depth.shape).scales[1] if window is None else window
+    succ = []
+    for s in samples:
+        g = wj.select_grasp(s.depth, mask=s.mask, intrinsics=s.intrinsics, strategy=strategy, window=win,
+                            margin=max(1, round(3 * h / 480)))
+        succ.append(bool(judge(s.labels(), g.pixel)["success"]))
+    return dict(success_rate=float(np.mean(succ)), n=len(succ), window=win, successes=[int(x) for x in succ])
+
+
 def default_config(shape) -> F.FeatureConfig:
     """Feature options for a training resolution: the paper's windows (15, 33, 65 at 480 x 640) scaled
-    to the image, 16 x 16 entropy bins (a 5 x 5 window holds 25 votes: 64 x 64 bins add nothing but
-    cost), a 9 x 9 normal window scaled likewise (at least 3)."""
+    to the image, 64 x 64 entropy bins at 480 x 640 (the paper's), 32 x 32 from 240 rows, 16 x 16 below
+    (a 3 x 3 or 7 x 7 window holds 9 or 49 votes: more bins add cost, not information), a 9 x 9 normal
+    window scaled likewise (at least 3)."""
     h = int(shape[0])
     k = 480 / h
 
     def odd(x, lo=3):
         return max(lo, int(2 * round((x - 1) / 2) + 1))
 
-    return F.FeatureConfig(scales=tuple(odd(w / k) for w in (15, 33, 65)), bins=(16, 16), descriptor_bins=(8, 8),
+    nb = 64 if h >= 480 else 32 if h >= 240 else 16
+    return F.FeatureConfig(scales=tuple(odd(w / k) for w in (15, 33, 65)), bins=(nb, nb), descriptor_bins=(8, 8),
                            normal_window=odd(9 / k), rows_per_step=4)
