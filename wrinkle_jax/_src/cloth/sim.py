@@ -277,9 +277,13 @@ class DropSimulator:
             if self.capture and self.graph is None:
                 self._frame()  # the first frame runs outside capture (allocations, first launches)
                 done = 1
-                with wp.ScopedCapture() as cap:
-                    self._frame()  # records, does not run; even substeps leave s0 where it was
-                self.graph = cap.graph
+                try:
+                    with wp.ScopedCapture() as cap:
+                        self._frame()  # records, does not run; even substeps leave s0 where it was
+                    self.graph = cap.graph
+                except Exception as e:  # a solver path that cannot be captured: step without a graph
+                    print(f"graph capture failed ({type(e).__name__}: {e}); stepping without it", flush=True)
+                    self.capture, self.graph = False, None
             rest_run = np.zeros(n, int)
             frames, speed, trace = 0, np.full(n, np.inf), []
             for frames in range(1, cfg.max_frames + 1):
