@@ -152,3 +152,23 @@ def test_load_scene_set_errors():
         sceneset.load_scene_set("no_such_set")
     with pytest.raises(ValueError, match="plain"):
         sceneset.load_scene_set("../x")
+
+
+def test_gripper_lifts_a_fold_and_not_flat_cloth():
+    # A kinematic three-finger hand closing on the loop of a 2 cm fold carries cloth up; on flat cloth,
+    # and on the flat part beside the fold, it closes on nothing. (32 x 32 particles, one model.)
+    pytest.importorskip("newton")
+    from wrinkle_jax._src.cloth.cases import folded_state
+    from wrinkle_jax._src.cloth.gripper import Gripper, simulate_grasps
+    from wrinkle_jax._src.cloth.state import heightfield_state
+
+    n = 32
+    flat = heightfield_state(lambda x, y: 0.0025 + 0 * x, size=(0.4, 0.4), grid_shape=(n, n), scene_id="flat")
+    fold = folded_state(lambda x, y: 0.0025 + 0 * x, fold_x=0.05, loop_radius=0.01, grid_shape=(n, n),
+                        scene_id="fold")
+    out = simulate_grasps([flat, fold, fold], [(0.0, 0.0), (0.055, 0.0), (-0.1, 0.0)], Gripper(), device="cpu")
+    on_flat, on_fold, beside = out
+    assert all(o["finite"] for o in out)
+    assert on_fold["success"] and on_fold["max_rise"] > Gripper().lift * 0.8
+    assert not on_flat["success"] and on_flat["max_rise"] < 0.005
+    assert not beside["success"] and beside["max_rise"] < 0.005

@@ -104,6 +104,8 @@ def simulate_grasps(states, points, gripper: Gripper = Gripper(), *, device=None
     fields = TowelConfig.__dataclass_fields__
     kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in states[0].config.items() if k in fields}
     kw["particles"] = states[0].grid_shape[0]
+    if isinstance(kw.get("size"), tuple):  # constructed states store (width, height); towels are square
+        kw["size"] = float(kw["size"][0])
     if substeps:
         kw["substeps"] = substeps
     if iterations:
@@ -181,6 +183,7 @@ def simulate_grasps(states, points, gripper: Gripper = Gripper(), *, device=None
         frac = float(np.mean(rise[i] > gripper.lift / 2))
         out.append({"scene_id": states[i].scene_id, "point": list(points[i]), "top": tops[i],
                     "tip_grip": tip_grip[i], "lifted_fraction": frac, "max_rise": float(rise[i].max()),
+                    "min_rise": float(rise[i].min()),
                     "success": bool(frac >= gripper.min_lifted), "finite": bool(np.all(np.isfinite(q))),
                     "wall_s": round(time.perf_counter() - t0, 1)})
     return out
