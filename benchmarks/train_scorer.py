@@ -87,6 +87,7 @@ def main(argv=None):
         meta = dict(command=command, variant=variant, shape=list(shape), metrics=rep["metrics"],
                     device=rep["device"])
         model.meta = json.dumps(meta)
+        os.makedirs(args.out_dir, exist_ok=True)
         save_scorer(model, path)
         rep["weights"] = os.path.relpath(path, os.path.dirname(HERE))
         rep["weights_bytes"] = os.path.getsize(path)
