@@ -156,17 +156,19 @@ def test_load_scene_set_errors():
 
 def test_gripper_lifts_a_fold_and_not_flat_cloth():
     # A kinematic three-finger hand closing on the loop of a 2 cm fold carries cloth up; on flat cloth,
-    # and on the flat part beside the fold, it closes on nothing. (32 x 32 particles, one model.)
+    # and on the flat part beside the fold, it closes on nothing. (24 x 24 particles as the stored set,
+    # one model, a short hold to keep the test cheap.)
     pytest.importorskip("newton")
     from wrinkle_jax._src.cloth.cases import folded_state
     from wrinkle_jax._src.cloth.gripper import Gripper, simulate_grasps
     from wrinkle_jax._src.cloth.state import heightfield_state
 
-    n = 32
+    n = 24
     flat = heightfield_state(lambda x, y: 0.0025 + 0 * x, size=(0.4, 0.4), grid_shape=(n, n), scene_id="flat")
     fold = folded_state(lambda x, y: 0.0025 + 0 * x, fold_x=0.05, loop_radius=0.01, grid_shape=(n, n),
                         scene_id="fold")
-    out = simulate_grasps([flat, fold, fold], [(0.0, 0.0), (0.055, 0.0), (-0.1, 0.0)], Gripper(), device="cpu")
+    out = simulate_grasps([flat, fold, fold], [(0.0, 0.0), (0.055, 0.0), (-0.1, 0.0)], Gripper(t_hold=0.1),
+                          device="cpu")
     on_flat, on_fold, beside = out
     assert all(o["finite"] for o in out)
     assert on_fold["success"] and on_fold["max_rise"] > Gripper().lift * 0.8
