@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import multiprocessing as mp
 import os
 import platform
@@ -25,16 +24,6 @@ import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
-
-
-def wilson(k, n, z=1.96):
-    if n == 0:
-        return (float("nan"), float("nan"))
-    p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (max(0.0, c - h), min(1.0, c + h))
 
 
 def choose_points(states, per_scene, rng):
@@ -82,6 +71,7 @@ def main(argv=None):
 
     from wrinkle_jax._src.cloth.gripper import Gripper
     from wrinkle_jax._src.cloth.sceneset import load_scene_set
+    from wrinkle_jax._src.evaluate import wilson_interval
 
     rng = np.random.default_rng(args.seed)
     if args.scenes_file:
@@ -117,7 +107,7 @@ def main(argv=None):
     kappa = (agree / n - pe) / (1 - pe) if n and pe < 1 else float("nan")
     summary = {
         "grasps": n, "scenes": len(states), "agreement": agree / n if n else float("nan"),
-        "agreement_ci95": wilson(agree, n), "cohen_kappa": kappa,
+        "agreement_ci95": wilson_interval(agree, n), "cohen_kappa": kappa,
         "confusion": {"label_yes_sim_yes": tp, "label_yes_sim_no": fp, "label_no_sim_yes": fn,
                       "label_no_sim_no": tn},
         "sim_success_given_label_yes": tp / max(tp + fp, 1), "sim_success_given_label_no": fn / max(fn + tn, 1),

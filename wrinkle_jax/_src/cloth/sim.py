@@ -11,7 +11,8 @@ settles a whole batch (they never touch); `DropSimulator` builds that model once
 
 Cost (measured, newton 1.8 / Warp 1.19): on an H200, 100 towels of 48x48 at 10 substeps x 8 iterations
 took 1.26 s per simulated frame, after 2-4 minutes of kernel compilation and model building on a fresh
-machine; on this 2-core CPU (shared, load ~10) 4 towels of 24x24 at 4 x 5 took 1.4 s per frame.
+machine; on a 2-core CPU at 4 x 5, one process costs about 195 us per particle and frame (0.45 s per
+frame for a 48x48 towel; the stored 24x24 set of 242 seeds took 2787 + 969 s in two processes).
 
 Material (a mid-weight cotton hand towel; `TowelConfig` holds the numbers):
 - 0.40 x 0.40 m, 0.45 kg/m^2 (bath and hand towels are sold at 400-600 g/m^2), 2.5 mm particle radius
@@ -277,13 +278,9 @@ class DropSimulator:
             if self.capture and self.graph is None:
                 self._frame()  # the first frame runs outside capture (allocations, first launches)
                 done = 1
-                try:
-                    with wp.ScopedCapture() as cap:
-                        self._frame()  # records, does not run; even substeps leave s0 where it was
-                    self.graph = cap.graph
-                except Exception as e:  # a solver path that cannot be captured: step without a graph
-                    print(f"graph capture failed ({type(e).__name__}: {e}); stepping without it", flush=True)
-                    self.capture, self.graph = False, None
+                with wp.ScopedCapture() as cap:
+                    self._frame()  # records, does not run; even substeps leave s0 where it was
+                self.graph = cap.graph
             rest_run = np.zeros(n, int)
             frames, speed, trace = 0, np.full(n, np.inf), []
             for frames in range(1, cfg.max_frames + 1):
