@@ -3,20 +3,29 @@
 # ../shared/device/README.md; newton's wheel comes in .device/ with the last part). Writes under $OUT.
 #   bash benchmarks/device_session.sh scenes   # unpack Warp + newton, simulate the stored scene set
 #   bash benchmarks/device_session.sh grasps   # the simulated-gripper check of the labels, on those scenes
-#   bash benchmarks/device_session.sh bench    # issue 5 GPU timings (Warp micro-benchmark + scales.py)
+#   bash benchmarks/device_session.sh bench    # issue 5 GPU timings (scales.py targets; WARPK=1 adds warp_kernels.py)
+#   bash benchmarks/device_session.sh sweep    # issue 8: the default sweep grid over the stored set, on the GPU
+#   bash benchmarks/device_session.sh train    # issue 7: the learned scorer at full resolution, on the GPU
+# Pure-Python wheels that the GPU image lacks (flax, optax and their deps, for `train`) come in
+# .device/wheels/ with the last part: python3 -m pip download --no-deps --only-binary=:all: \
+#   --platform manylinux2014_x86_64 --python-version 3.12 --implementation cp -d .device/wheels \
+#   flax optax msgpack PyYAML rich pygments markdown-it-py mdurl treescope typing_extensions absl-py etils
 set -u
-stage=${1:?stage: scenes, grasps or bench}
+stage=${1:?stage: scenes, grasps, bench, sweep or train}
 mkdir -p /root/site
 if [ ! -d /root/site/warp ]; then cat /root/wparts/warp.part* | xz -d -T0 | tar -x -C /root/site; fi
 if [ ! -d /root/site/newton ] && ls .device/newton-*.whl >/dev/null 2>&1; then
   python3 -m pip install -q --no-index --no-deps --target /root/site .device/newton-*.whl
+fi
+if [ ! -d /root/site/flax ] && ls .device/wheels/*.whl >/dev/null 2>&1; then
+  python3 -m pip install -q --no-index --no-deps --target /root/site .device/wheels/*.whl
 fi
 export PYTHONPATH=/root/site:$PWD NCCL_NVLS_ENABLE=0
 ln -sfn ../kernels wrinkle_jax/kernels
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$OUT/gpu-$stage.txt" 2>&1
 case $stage in
 scenes)
-  timeout 560 python3 benchmarks/make_scenes.py --count "${COUNT:-240}" --batch "${BATCH:-120}" --device cuda:0 \
+  timeout "${SCENES_S:-560}" python3 benchmarks/make_scenes.py --count "${COUNT:-240}" --batch "${BATCH:-120}" --device cuda:0 \
     --budget-s "${BUDGET:-300}" --verbose --out "$OUT/cloth_scenes_default.npz" > "$OUT/make_scenes.txt" 2>&1
   echo "make_scenes rc=$?" >> "$OUT/make_scenes.txt"
   cp "$OUT/cloth_scenes_default.npz" /root/scenes.npz
@@ -27,15 +36,31 @@ grasps)
   echo "grasp_check rc=$?" >> "$OUT/grasp_check.txt"
   grep -v "^Module" "$OUT/grasp_check.txt" | tail -20 ;;
 bench)
-  timeout 240 python3 benchmarks/warp_kernels.py --device cuda --batch 32 --windows 15,33,65 --scenes masked \
-    --json "$OUT/warp_kernels_cuda_b32.json" > "$OUT/warp_kernels_b32.txt" 2>&1
-  echo "warp_kernels b32 rc=$?" >> "$OUT/warp_kernels_b32.txt"
-  timeout 90 python3 benchmarks/warp_kernels.py --device cuda --batch 1 --windows 33 --scenes masked --no-check \
-    --json "$OUT/warp_kernels_cuda_b1.json" > "$OUT/warp_kernels_b1.txt" 2>&1
-  echo "warp_kernels b1 rc=$?" >> "$OUT/warp_kernels_b1.txt"
-  timeout 230 python3 benchmarks/scales.py --device gpu --sections targets,memory --backends jax,warp \
+  if [ "${WARPK:-0}" = 1 ]; then
+    timeout 240 python3 benchmarks/warp_kernels.py --device cuda --batch 32 --windows 15,33,65 --scenes masked \
+      --json "$OUT/warp_kernels_cuda_b32.json" > "$OUT/warp_kernels_b32.txt" 2>&1
+    echo "warp_kernels b32 rc=$?" >> "$OUT/warp_kernels_b32.txt"; tail -30 "$OUT/warp_kernels_b32.txt"
+  fi
+  timeout "${BENCH_S:-300}" python3 benchmarks/scales.py --device gpu --sections targets,memory --backends jax,warp \
     --peers plain-jax --voting soft --batch 32 --repeats 5 --budget 3 --out "$OUT" --tag gpu-targets \
     > "$OUT/scales_gpu.txt" 2>&1
   echo "scales rc=$?" >> "$OUT/scales_gpu.txt"
-  tail -30 "$OUT/warp_kernels_b32.txt"; tail -8 "$OUT/warp_kernels_b1.txt"; tail -40 "$OUT/scales_gpu.txt" ;;
+  tail -45 "$OUT/scales_gpu.txt" ;;
+sweep)
+  timeout "${SWEEP_S:-300}" python3 -m wrinkle_jax.sweep --scenes default --devices all --backend warp --shape 240 320 \
+    --out "$OUT/sweep-default-240x320-warp-gpu.csv" --no-progress > "$OUT/sweep_gpu.txt" 2>&1
+  rc=$?; echo "sweep rc=$rc" >> "$OUT/sweep_gpu.txt"
+  if [ $rc != 0 ] && [ $rc != 124 ]; then  # the sharded path failed: one scene at a time through select_grasp
+    timeout "${SWEEP_S:-300}" python3 -m wrinkle_jax.sweep --scenes default --backend warp --shape 240 320 \
+      --out "$OUT/sweep-default-240x320-warp-gpu-unsharded.csv" --no-progress >> "$OUT/sweep_gpu.txt" 2>&1
+    echo "unsharded sweep rc=$?" >> "$OUT/sweep_gpu.txt"
+  fi
+  tail -16 "$OUT/sweep_gpu.txt" ;;
+train)
+  python3 -c "import flax, optax; print('flax', flax.__version__, 'optax', optax.__version__)" > "$OUT/train_gpu.txt" 2>&1
+  timeout "${TRAIN_S:-400}" python3 benchmarks/train_scorer.py --device gpu --shape 480 640 --epochs "${EPOCHS:-20}" \
+    --learn-steps "${LEARN_STEPS:-30}" --cache-dir /root/tcache --out-dir "$OUT/weights" \
+    --results "$OUT/train_scorer-gpu-480x640.json" >> "$OUT/train_gpu.txt" 2>&1
+  echo "train rc=$?" >> "$OUT/train_gpu.txt"
+  grep -v "^Module" "$OUT/train_gpu.txt" | tail -30 ;;
 esac
