@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import os
 import platform
 import sys
@@ -24,6 +23,8 @@ import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
+sys.path.insert(0, HERE)
+from _parallel import run_tasks  # noqa: E402
 
 
 def choose_points(states, per_scene, rng):
@@ -88,11 +89,9 @@ def main(argv=None):
     t_label = time.perf_counter() - t0
     jobs = [picks[i:i + args.batch] for i in range(0, len(picks), args.batch)]
     tasks = [([states[si] for si, _, _ in job], [p for _, p, _ in job], args.device) for job in jobs]
-    if args.workers > 1:
-        with mp.get_context("spawn").Pool(args.workers) as pool:
-            results = pool.map(_run, tasks)
-    else:
-        results = [_run(t) for t in tasks]
+    results = [None] * len(tasks)
+    for i, r in run_tasks(_run, tasks, workers=args.workers):
+        results[i] = r
     sims = [r for batch in results for r in batch]
     rows = []
     for (si, p, lab), sim in zip(picks, sims):

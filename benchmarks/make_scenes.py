@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import os
 import platform
 import sys
@@ -25,6 +24,8 @@ import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
+sys.path.insert(0, HERE)
+from _parallel import run_tasks  # noqa: E402
 
 
 def scene_stats(state) -> dict:
@@ -74,7 +75,7 @@ def main(argv=None):
     ap.add_argument("--config", default=None,
                     help='more TowelConfig fields as JSON, e.g. \'{"buckle_wavelength": [0.08, 0.16]}\'')
     ap.add_argument("--verbose", action="store_true", help="print progress every 20 frames")
-    ap.add_argument("--budget-s", type=float, default=None, help="start no new batch after this many seconds")
+    ap.add_argument("--budget-s", type=float, default=None, help="start no new batch after this many seconds (with any --workers)")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(HERE), "wrinkle_jax", "data",
                                                   "cloth_scenes_default.npz"))
     args = ap.parse_args(argv)
@@ -104,6 +105,8 @@ def main(argv=None):
             else:
                 kept.append(s)
                 stats.append(st)
+        kept.sort(key=lambda s: s.seed)  # batches may finish out of order with several workers
+        stats.sort(key=lambda s: s["seed"])
         save_states(kept, args.out)
         info = {"command": " ".join(sys.argv), "machine": platform.node(), "device": str(wp.get_device(args.device)),
                 "wall_s": round(time.perf_counter() - t0, 1), "requested": args.count, "stored": len(kept),
@@ -115,17 +118,10 @@ def main(argv=None):
         print(f"[{time.perf_counter() - t0:.0f} s] stored {len(kept)} scenes ({len(rejected)} rejected) -> "
               f"{args.out} ({os.path.getsize(args.out) / 1e6:.2f} MB)", flush=True)
 
-    if args.workers > 1:
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(args.workers) as pool:
-            for states in pool.imap(_run_batch, [(b, args.batch, cfg_kw, args.device, args.verbose) for b in batches]):
-                take(states)
-    else:
-        for b in batches:
-            if args.budget_s and time.perf_counter() - t0 > args.budget_s:
-                print(f"budget of {args.budget_s} s spent; stopping before seeds {b[0]}..", flush=True)
-                break
-            take(_run_batch((b, args.batch, cfg_kw, args.device, args.verbose)))
+    tasks = [(b, args.batch, cfg_kw, args.device, args.verbose) for b in batches]
+    for _, states in run_tasks(_run_batch, tasks, workers=args.workers, budget_s=args.budget_s,
+                               log=lambda s: print(s, flush=True)):
+        take(states)
     print(json.dumps(summarise(stats), indent=1))
 
 

@@ -44,6 +44,10 @@ def main(argv=None):
     ap.add_argument("--cache-dir", default=None, help="feature / render cache (default: a temp dir)")
     ap.add_argument("--out-dir", default=os.path.join(os.path.dirname(HERE), "wrinkle_jax", "data"))
     ap.add_argument("--results", default=None)
+    ap.add_argument("--eval-only", action="store_true",
+                    help="no training: load the stored weights of --variants from --out-dir and write their val / "
+                    "test metrics (peak success, per-scene average precision, top-1%% precision) and the "
+                    "baselines' to --results (default results/train_scorer-<device>-<H>x<W>-eval.json)")
     args = ap.parse_args(argv)
     if args.device == "cpu":
         os.environ.setdefault("JAX_PLATFORMS", "cpu")
@@ -52,7 +56,7 @@ def main(argv=None):
 
     from wrinkle_jax._src.cloth.sceneset import load_scene_set, split_scene_set
     from wrinkle_jax._src.nn import train as T
-    from wrinkle_jax._src.nn.scorer import save_scorer
+    from wrinkle_jax._src.nn.scorer import load_scorer, save_scorer
 
     if args.device == "gpu" and jax.devices()[0].platform != "gpu":
         raise SystemExit(f"--device gpu but JAX sees {jax.devices()}")
@@ -65,7 +69,23 @@ def main(argv=None):
     record = dict(command=command, machine=platform.node(), processor=platform.processor(),
                   jax=jax.__version__, device=str(jax.devices()[0]), scenes=args.scenes,
                   n_scenes=len(states), started=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), runs={})
-    results = args.results or os.path.join(HERE, "results", f"train_scorer-{args.device}-{shape[0]}x{shape[1]}.json")
+    stem = f"train_scorer-{args.device}-{shape[0]}x{shape[1]}" + ("-eval" if args.eval_only else "")
+    results = args.results or os.path.join(HERE, "results", stem + ".json")
+    if args.eval_only:
+        for variant in args.variants:
+            model = load_scorer(os.path.join(args.out_dir, f"scorer_{variant}.npz"))
+            if tuple(model.shape) != shape:
+                raise SystemExit(f"scorer_{variant}.npz was trained at {tuple(model.shape)}, not --shape {shape}.")
+            t0 = time.perf_counter()
+            data = {k: [T.prepare(st, shape, cache_dir=args.cache_dir) for st in splits[k]] for k in ("val", "test")}
+            m = {k: T.evaluate(model, v) for k, v in data.items()}
+            record["runs"][variant] = dict(weights_meta=json.loads(model.meta), metrics=m,
+                                           eval_s=round(time.perf_counter() - t0, 1))
+            print(variant, {k: {q: m[k][q] for q in ("success_rate", "mean_ap", "precision_top1pct")} for k in m},
+                  flush=True)
+        run_baselines(args, T, splits, shape, record, results)
+        print("wrote", results)
+        return
     models = {}
     for variant in args.variants:
         if variant == "learned" and "baselines" not in record:
@@ -112,7 +132,8 @@ def run_baselines(args, T, splits, shape, record, results):
     for name in args.baselines:
         r = {k: T.baseline(v, name) for k, v in data.items()}
         record["baselines"][name] = r
-        print(f"baseline {name}: val {r['val']['success_rate']:.3f} test {r['test']['success_rate']:.3f}", flush=True)
+        print(f"baseline {name}: val {r['val']['success_rate']:.3f} test {r['test']['success_rate']:.3f} "
+              f"test mean AP {r['test']['mean_ap']:.3f}", flush=True)
     with open(results, "w") as f:
         json.dump(record, f, indent=1)
 

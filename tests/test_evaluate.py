@@ -4,6 +4,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import wrinkle_jax as wj
 from wrinkle_jax import evaluate, sweep
@@ -34,6 +36,33 @@ def test_wilson_interval_edges_and_errors():
     assert evaluate.wilson_interval(0, 7)[1] == pytest.approx(z * z / (7 + z * z))  # closed form at k = 0
     with pytest.raises(ValueError, match="successes must be in"):
         evaluate.wilson_interval(11, 10)
+
+
+@given(st.lists(st.booleans(), min_size=1, max_size=40), st.integers(0, 2**31 - 1))
+@settings(max_examples=60, deadline=None)
+def test_average_precision_is_the_mean_precision_at_each_positive(labels, seed):
+    # with distinct scores, AP is the mean over positives of the precision at that positive's rank
+    y = np.array(labels)
+    scores = np.random.default_rng(seed).permutation(y.size).astype(float)
+    ap = evaluate.average_precision(scores, y)
+    if not y.any():
+        assert math.isnan(ap)
+        return
+    ranked = y[np.argsort(-scores)]
+    hits = np.cumsum(ranked)
+    expected = np.mean([hits[i] / (i + 1) for i in np.nonzero(ranked)[0]])
+    assert ap == pytest.approx(expected, abs=1e-12)
+    # a monotone transform of the scores ranks the same; reversing a perfect ranking is worse
+    assert evaluate.average_precision(np.exp(scores / 10), y) == pytest.approx(ap, abs=1e-12)
+
+
+def test_average_precision_ties_nans_and_errors():
+    assert evaluate.average_precision([1, 1, 1, 1], [True, False, False, False]) == pytest.approx(0.25)
+    assert evaluate.average_precision([3, 2, 2, 1], [True, True, False, False]) == pytest.approx((1 + 2 / 3) / 2)
+    assert evaluate.average_precision([np.nan, 0.5], [True, False]) == pytest.approx(0.5)  # NaN ranks last
+    assert evaluate.average_precision([0.2, 0.1], [True, True]) == 1.0
+    with pytest.raises(ValueError, match="one size"):
+        evaluate.average_precision([1, 2, 3], [True, False])
 
 
 def test_strategy_settings_cover_every_strategy_and_the_paper_variants():

@@ -257,6 +257,29 @@ def test_gradients_checked_finite_on_holes_and_flat_cloth_and_training_steps(tin
         assert np.abs(np.asarray(after[path][...]) - np.asarray(var[...])).max() > 0, path
 
 
+def test_pixel_metrics_rank_the_graspable_pixels():
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(0)
+    mask = np.zeros((20, 30), bool)
+    mask[3:17, 4:26] = True
+    grasp = mask & (rng.random(mask.shape) < 0.2)
+    s = SimpleNamespace(mask=mask, graspable=grasp)
+    share = grasp[mask].mean()
+    good = T.pixel_metrics([s], [np.where(grasp, 2.0, 1.0)])
+    assert good["mean_ap"] == 1.0 and good["precision_top1pct"] == 1.0 and good["n_ap"] == 1
+    assert good["graspable_share"] == pytest.approx(share)
+    # the reverse ranking: every negative first, so AP = the share of positives (one threshold holds them)
+    bad = T.pixel_metrics([s], [np.where(grasp, 1.0, 2.0)])
+    assert bad["mean_ap"] == pytest.approx(share) and bad["precision_top1pct"] == 0.0
+    # outside the mask and NaN do not count; a scene without a graspable pixel is left out of the AP
+    noisy = np.where(mask, np.where(grasp, 2.0, 1.0), 99.0)
+    assert T.pixel_metrics([s], [noisy])["mean_ap"] == 1.0
+    empty = SimpleNamespace(mask=mask, graspable=np.zeros_like(mask))
+    both = T.pixel_metrics([s, empty], [noisy, noisy])
+    assert both["n_ap"] == 1 and both["mean_ap"] == 1.0
+
+
 def test_train_and_save_load_round_trip(tiny, tmp_path):
     samples = tiny["samples"]
     states = [towel(i) for i in range(3)]
@@ -265,6 +288,7 @@ def test_train_and_save_load_round_trip(tiny, tmp_path):
                           cache_dir=tiny["cache"], log=lambda s: None)
     assert rep["loss_last"] < rep["loss_first"] and rep["n_train"] == 2
     assert set(rep["metrics"]) == {"val", "test"} and rep["metrics"]["val"]["n"] == 1
+    assert {"mean_ap", "precision_top1pct", "graspable_share"} <= set(rep["metrics"]["val"])
     path = tmp_path / "scorer.npz"
     nn.save_scorer(model, path)
     back = nn.load_scorer(path)

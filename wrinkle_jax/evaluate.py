@@ -8,6 +8,7 @@ import sys
 from ._src.evaluate import (
     PAPER_VARIANTS,
     Unavailable,
+    average_precision,
     evaluate,
     main,
     markdown_table,
@@ -23,6 +24,7 @@ from ._src.evaluate import (
 __all__ = [
     "PAPER_VARIANTS",
     "Unavailable",
+    "average_precision",
     "evaluate",
     "main",
     "markdown_table",

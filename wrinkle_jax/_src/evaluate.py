@@ -54,6 +54,35 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
     return (0.0 if successes == 0 else max(0.0, centre - half), 1.0 if successes == n else min(1.0, centre + half))
 
 
+def average_precision(scores, labels) -> float:
+    """Average precision of a score map against boolean labels (the area under the precision-recall
+    step curve, thresholds at the distinct scores, ties ranked together): sum over thresholds t, from
+    the highest, of (recall(t) - recall(t_prev)) * precision(t). NaN where there is no positive label;
+    scores that are NaN rank last. A ranking measure of the whole map, where the success of its peak
+    only asks about one pixel.
+
+    >>> round(average_precision([0.9, 0.8, 0.7, 0.6], [True, False, True, False]), 4)  # (1 + 2/3) / 2
+    0.8333
+    >>> average_precision([1.0, 1.0], [True, False])   # a tie: both ranked at once, precision 1/2
+    0.5
+    """
+    s = np.asarray(scores, np.float64).ravel()
+    y = np.asarray(labels, bool).ravel()
+    if s.shape != y.shape:
+        raise ValueError(f"average_precision needs scores and labels of one size, got {s.size} and {y.size}.")
+    n_pos = int(y.sum())
+    if n_pos == 0:
+        return float("nan")
+    s = np.where(np.isnan(s), -np.inf, s)
+    order = np.argsort(-s, kind="stable")
+    s, y = s[order], y[order]
+    last = np.r_[np.nonzero(s[1:] != s[:-1])[0], s.size - 1]  # the last index of each run of equal scores
+    tp = np.cumsum(y)[last]
+    precision = tp / (last + 1)
+    recall_step = np.diff(np.r_[0, tp]) / n_pos
+    return float(np.sum(recall_step * precision))
+
+
 class Unavailable(Exception):
     """A strategy that cannot run in this install (e.g. a learned scorer whose weights are not trained)."""
 

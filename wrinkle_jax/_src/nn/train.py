@@ -184,7 +184,33 @@ def evaluate(model: LearnedScorer, samples, raw=None, *, margin=1, batch=4):
     has = [bool(s.graspable.any()) for s in samples]
     return dict(success_rate=float(np.mean(succ)) if succ else float("nan"), n=len(samples),
                 n_with_graspable=int(sum(has)), median_distance_m=float(np.median(dist)) if dist else float("nan"),
-                successes=[int(x) for x in succ])
+                successes=[int(x) for x in succ], **pixel_metrics(samples, logits_all))
+
+
+def pixel_metrics(samples, maps) -> dict:
+    """How well a whole score map ranks the graspable pixels of the segmented cloth, per scene: the
+    average precision (`evaluate.average_precision`; mean over scenes with a graspable pixel, and its
+    spread) and the share of the top 1 % of cloth pixels that are graspable (mean over scenes). The
+    peak's success rate saturates when a set is easy; these still separate the models."""
+    from ..evaluate import average_precision
+
+    ap, top = [], []
+    for s, m in zip(samples, maps):
+        m = np.asarray(m, np.float64)
+        sel = s.mask & np.isfinite(m)
+        y = s.graspable[sel]
+        if not y.any():
+            continue
+        v = m[sel]
+        ap.append(average_precision(v, y))
+        k = max(1, int(round(0.01 * v.size)))
+        top.append(float(np.mean(y[np.argsort(-v, kind="stable")[:k]])))
+    pos = [float(np.mean(s.graspable[s.mask])) for s in samples if s.mask.any()]
+    return dict(mean_ap=float(np.mean(ap)) if ap else float("nan"),
+                ap_p25_p75=[float(np.percentile(ap, 25)), float(np.percentile(ap, 75))] if ap else None,
+                precision_top1pct=float(np.mean(top)) if top else float("nan"),
+                graspable_share=float(np.mean(pos)) if pos else float("nan"), n_ap=len(ap),
+                ap=[round(a, 5) for a in ap])
 
 
 def train(splits, *, variant="frozen", shape=(120, 160), config=None, epochs=30, batch=4, lr=3e-3,
@@ -287,12 +313,14 @@ def baseline(samples, strategy="graspability", *, window=None):
 
     h = samples[0].depth.shape[0]
     win = default_config(samples[0].depth.shape).scales[1] if window is None else window
-    succ = []
+    succ, maps = [], []
     for s in samples:
         g = wj.select_grasp(s.depth, mask=s.mask, intrinsics=s.intrinsics, strategy=strategy, window=win,
                             margin=max(1, round(3 * h / 480)))
         succ.append(bool(judge(s.labels(), g.pixel)["success"]))
-    return dict(success_rate=float(np.mean(succ)), n=len(succ), window=win, successes=[int(x) for x in succ])
+        maps.append(g.maps["score"])
+    return dict(success_rate=float(np.mean(succ)), n=len(succ), window=win, successes=[int(x) for x in succ],
+                **pixel_metrics(samples, maps))
 
 
 def default_config(shape) -> F.FeatureConfig:
