@@ -84,6 +84,12 @@ def main(argv=None):
             print(variant, {k: {q: m[k][q] for q in ("success_rate", "mean_ap", "precision_top1pct")} for k in m},
                   flush=True)
         run_baselines(args, T, splits, shape, record, results)
+        record["paired_test_ap"] = paired_ap(record)
+        for row in record["paired_test_ap"]:
+            print("test AP {a} - {b}: {mean_diff:+.4f} (95 % bootstrap {ci95[0]:+.4f} .. {ci95[1]:+.4f}), "
+                  "{a} better on {wins} of {n} scenes".format(**row), flush=True)
+        with open(results, "w") as f:
+            json.dump(record, f, indent=1)
         print("wrote", results)
         return
     models = {}
@@ -122,6 +128,25 @@ def main(argv=None):
     if "baselines" not in record:
         run_baselines(args, T, splits, shape, record, results)
     print("wrote", results)
+
+
+def paired_ap(record, n_boot=4000, seed=0):
+    """Per-scene test AP differences between every two models (variants and baselines) with a paired
+    bootstrap 95 % interval of the mean difference (the same test scenes under both)."""
+    import numpy as np
+
+    aps = {v: r["metrics"]["test"]["ap"] for v, r in record["runs"].items()}
+    aps.update({f"baseline:{k}": b["test"]["ap"] for k, b in record.get("baselines", {}).items()})
+    names, rows, rng = list(aps), [], np.random.default_rng(seed)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            if len(aps[a]) != len(aps[b]):
+                continue
+            d = np.asarray(aps[a]) - np.asarray(aps[b])
+            boot = d[rng.integers(0, d.size, (n_boot, d.size))].mean(1)
+            rows.append(dict(a=a, b=b, n=int(d.size), mean_diff=float(d.mean()),
+                             ci95=[float(x) for x in np.percentile(boot, [2.5, 97.5])], wins=int((d > 0).sum())))
+    return rows
 
 
 def run_baselines(args, T, splits, shape, record, results):
