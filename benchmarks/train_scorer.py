@@ -48,6 +48,8 @@ def main(argv=None):
                     help="no training: load the stored weights of --variants from --out-dir and write their val / "
                     "test metrics (peak success, per-scene average precision, top-1%% precision) and the "
                     "baselines' to --results (default results/train_scorer-<device>-<H>x<W>-eval.json)")
+    ap.add_argument("--eval-splits", nargs="+", default=["val", "test"], choices=("train", "val", "test", "all"),
+                    help="--eval-only: the splits to evaluate ('all': every scene, for a set the weights never saw)")
     args = ap.parse_args(argv)
     if args.device == "cpu":
         os.environ.setdefault("JAX_PLATFORMS", "cpu")
@@ -69,7 +71,8 @@ def main(argv=None):
     record = dict(command=command, machine=platform.node(), processor=platform.processor(),
                   jax=jax.__version__, device=str(jax.devices()[0]), scenes=args.scenes,
                   n_scenes=len(states), started=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), runs={})
-    stem = f"train_scorer-{args.device}-{shape[0]}x{shape[1]}" + ("-eval" if args.eval_only else "")
+    stem = f"train_scorer-{args.device}-{shape[0]}x{shape[1]}" + (
+        ("-eval" if args.scenes == "default" else f"-eval-{os.path.basename(args.scenes)}") if args.eval_only else "")
     results = args.results or os.path.join(HERE, "results", stem + ".json")
     if args.eval_only:
         for variant in args.variants:
@@ -77,16 +80,19 @@ def main(argv=None):
             if tuple(model.shape) != shape:
                 raise SystemExit(f"scorer_{variant}.npz was trained at {tuple(model.shape)}, not --shape {shape}.")
             t0 = time.perf_counter()
-            data = {k: [T.prepare(st, shape, cache_dir=args.cache_dir) for st in splits[k]] for k in ("val", "test")}
+            parts = dict(splits, all=states)
+            data = {k: [T.prepare(st, shape, cache_dir=args.cache_dir) for st in parts[k]] for k in args.eval_splits}
             m = {k: T.evaluate(model, v) for k, v in data.items()}
             record["runs"][variant] = dict(weights_meta=json.loads(model.meta), metrics=m,
                                            eval_s=round(time.perf_counter() - t0, 1))
             print(variant, {k: {q: m[k][q] for q in ("success_rate", "mean_ap", "precision_top1pct")} for k in m},
                   flush=True)
         run_baselines(args, T, splits, shape, record, results)
-        record["paired_test_ap"] = paired_ap(record)
-        for row in record["paired_test_ap"]:
-            print("test AP {a} - {b}: {mean_diff:+.4f} (95 % bootstrap {ci95[0]:+.4f} .. {ci95[1]:+.4f}), "
+        split = "test" if "test" in args.eval_splits else args.eval_splits[-1]
+        record["paired_ap_split"] = split
+        record["paired_ap"] = paired_ap(record, split)
+        for row in record["paired_ap"]:
+            print(split + " AP {a} - {b}: {mean_diff:+.4f} (95 % bootstrap {ci95[0]:+.4f} .. {ci95[1]:+.4f}), "
                   "{a} better on {wins} of {n} scenes".format(**row), flush=True)
         with open(results, "w") as f:
             json.dump(record, f, indent=1)
@@ -130,13 +136,13 @@ def main(argv=None):
     print("wrote", results)
 
 
-def paired_ap(record, n_boot=4000, seed=0):
-    """Per-scene test AP differences between every two models (variants and baselines) with a paired
-    bootstrap 95 % interval of the mean difference (the same test scenes under both)."""
+def paired_ap(record, split="test", n_boot=4000, seed=0):
+    """Per-scene AP differences on one split between every two models (variants and baselines) with a
+    paired bootstrap 95 % interval of the mean difference (the same scenes under both)."""
     import numpy as np
 
-    aps = {v: r["metrics"]["test"]["ap"] for v, r in record["runs"].items()}
-    aps.update({f"baseline:{k}": b["test"]["ap"] for k, b in record.get("baselines", {}).items()})
+    aps = {v: r["metrics"][split]["ap"] for v, r in record["runs"].items()}
+    aps.update({f"baseline:{k}": b[split]["ap"] for k, b in record.get("baselines", {}).items()})
     names, rows, rng = list(aps), [], np.random.default_rng(seed)
     for i, a in enumerate(names):
         for b in names[i + 1:]:
@@ -153,12 +159,14 @@ def run_baselines(args, T, splits, shape, record, results):
     record["baselines"] = {}
     if not args.baselines:
         return
-    data = {k: [T.prepare(st, shape, cache_dir=args.cache_dir) for st in splits[k]] for k in ("val", "test")}
+    keys = args.eval_splits if args.eval_only else ("val", "test")
+    parts = dict(splits, all=[s for k in ("train", "val", "test") for s in splits[k]])
+    data = {k: [T.prepare(st, shape, cache_dir=args.cache_dir) for st in parts[k]] for k in keys}
     for name in args.baselines:
         r = {k: T.baseline(v, name) for k, v in data.items()}
         record["baselines"][name] = r
-        print(f"baseline {name}: val {r['val']['success_rate']:.3f} test {r['test']['success_rate']:.3f} "
-              f"test mean AP {r['test']['mean_ap']:.3f}", flush=True)
+        print(f"baseline {name}: " + " ".join(f"{k} {r[k]['success_rate']:.3f} (mean AP {r[k]['mean_ap']:.3f})"
+                                              for k in keys), flush=True)
     with open(results, "w") as f:
         json.dump(record, f, indent=1)
 

@@ -109,9 +109,12 @@ def test_sim_states_round_trip(small_drop, tmp_path):
         assert b.config == a.config and b.seed == a.seed
 
 
-def test_stored_scene_set_is_valid():
-    states = sceneset.load_scene_set("default")
-    assert len(states) >= 200
+@pytest.mark.parametrize("name, min_count, particles", [("default", 200, 24), ("p48", 30, 48)])
+def test_stored_scene_set_is_valid(name, min_count, particles):
+    states = sceneset.load_scene_set(name)
+    assert len(states) >= min_count
+    assert all(s.grid_shape == (particles, particles) and s.config["particles"] == particles for s in states)
+    assert [s.seed for s in states] == sorted(s.seed for s in states)
     ids = [s.scene_id for s in states]
     assert len(set(ids)) == len(ids)
     shapes = {s.grid_shape for s in states}
