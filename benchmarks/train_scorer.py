@@ -75,19 +75,19 @@ def main(argv=None):
         ("-eval" if args.scenes == "default" else f"-eval-{os.path.basename(args.scenes)}") if args.eval_only else "")
     results = args.results or os.path.join(HERE, "results", stem + ".json")
     if args.eval_only:
+        parts = dict(splits, all=states)
+        data = {k: [T.prepare(st, shape, cache_dir=args.cache_dir) for st in parts[k]] for k in args.eval_splits}
         for variant in args.variants:
             model = load_scorer(os.path.join(args.out_dir, f"scorer_{variant}.npz"))
             if tuple(model.shape) != shape:
                 raise SystemExit(f"scorer_{variant}.npz was trained at {tuple(model.shape)}, not --shape {shape}.")
             t0 = time.perf_counter()
-            parts = dict(splits, all=states)
-            data = {k: [T.prepare(st, shape, cache_dir=args.cache_dir) for st in parts[k]] for k in args.eval_splits}
             m = {k: T.evaluate(model, v) for k, v in data.items()}
             record["runs"][variant] = dict(weights_meta=json.loads(model.meta), metrics=m,
                                            eval_s=round(time.perf_counter() - t0, 1))
             print(variant, {k: {q: m[k][q] for q in ("success_rate", "mean_ap", "precision_top1pct")} for k in m},
                   flush=True)
-        run_baselines(args, T, splits, shape, record, results)
+        run_baselines(args, T, data, record, results)
         split = "test" if "test" in args.eval_splits else args.eval_splits[-1]
         record["paired_ap_split"] = split
         record["paired_ap"] = paired_ap(record, split)
@@ -99,9 +99,14 @@ def main(argv=None):
         print("wrote", results)
         return
     models = {}
+
+    def baselines():  # on the val / test samples the scorers are judged on
+        data = {k: [T.prepare(st, shape, cache_dir=args.cache_dir) for st in splits[k]] for k in ("val", "test")}
+        run_baselines(args, T, data, record, results)
+
     for variant in args.variants:
         if variant == "learned" and "baselines" not in record:
-            run_baselines(args, T, splits, shape, record, results)  # before the slow variant
+            baselines()  # before the slow variant
         init = None
         kw = dict(epochs=args.epochs, lr=args.lr)
         if variant == "learned":
@@ -132,7 +137,7 @@ def main(argv=None):
         with open(results, "w") as f:
             json.dump(record, f, indent=1)
     if "baselines" not in record:
-        run_baselines(args, T, splits, shape, record, results)
+        baselines()
     print("wrote", results)
 
 
@@ -141,32 +146,31 @@ def paired_ap(record, split="test", n_boot=4000, seed=0):
     paired bootstrap 95 % interval of the mean difference (the same scenes under both)."""
     import numpy as np
 
-    aps = {v: r["metrics"][split]["ap"] for v, r in record["runs"].items()}
+    aps = {v: r["metrics"][split]["ap"] for v, r in record["runs"].items()}  # {scene_id: AP}
     aps.update({f"baseline:{k}": b[split]["ap"] for k, b in record.get("baselines", {}).items()})
     names, rows, rng = list(aps), [], np.random.default_rng(seed)
     for i, a in enumerate(names):
         for b in names[i + 1:]:
-            if len(aps[a]) != len(aps[b]):
+            ids = sorted(set(aps[a]) & set(aps[b]))
+            if not ids:
                 continue
-            d = np.asarray(aps[a]) - np.asarray(aps[b])
+            d = np.array([aps[a][k] - aps[b][k] for k in ids])
             boot = d[rng.integers(0, d.size, (n_boot, d.size))].mean(1)
             rows.append(dict(a=a, b=b, n=int(d.size), mean_diff=float(d.mean()),
                              ci95=[float(x) for x in np.percentile(boot, [2.5, 97.5])], wins=int((d > 0).sum())))
     return rows
 
 
-def run_baselines(args, T, splits, shape, record, results):
+def run_baselines(args, T, data, record, results):
+    """The hand-designed --baselines on data = {split: [Sample]} (the scorers' own samples)."""
     record["baselines"] = {}
     if not args.baselines:
         return
-    keys = args.eval_splits if args.eval_only else ("val", "test")
-    parts = dict(splits, all=[s for k in ("train", "val", "test") for s in splits[k]])
-    data = {k: [T.prepare(st, shape, cache_dir=args.cache_dir) for st in parts[k]] for k in keys}
     for name in args.baselines:
         r = {k: T.baseline(v, name) for k, v in data.items()}
         record["baselines"][name] = r
         print(f"baseline {name}: " + " ".join(f"{k} {r[k]['success_rate']:.3f} (mean AP {r[k]['mean_ap']:.3f})"
-                                              for k in keys), flush=True)
+                                              for k in data), flush=True)
     with open(results, "w") as f:
         json.dump(record, f, indent=1)
 

@@ -45,3 +45,14 @@ def test_make_scenes_cli_tiny_set(tmp_path):
     assert [s.seed for s in states] == sorted(s.seed for s in states)  # seed order, whatever finished first
     assert all(s.grid_shape == (6, 6) for s in states)
     assert [st["seed"] for st in info["scenes"]] == [s.seed for s in states]
+
+
+def test_paired_ap_pairs_scenes_by_id_not_by_position():
+    from train_scorer import paired_ap
+
+    record = {"runs": {"a": {"metrics": {"test": {"ap": {"s1": 0.9, "s2": 0.5, "s3": 0.7}}}}},
+              "baselines": {"b": {"test": {"ap": {"s3": 0.6, "s1": 0.8, "s2": 0.5}}}}}
+    (row,) = paired_ap(record, "test", n_boot=200)
+    assert (row["a"], row["b"], row["n"], row["wins"]) == ("a", "baseline:b", 3, 2)
+    assert row["mean_diff"] == pytest.approx(0.2 / 3)
+    assert row["ci95"][0] <= row["mean_diff"] <= row["ci95"][1]

@@ -264,7 +264,7 @@ def test_pixel_metrics_rank_the_graspable_pixels():
     mask = np.zeros((20, 30), bool)
     mask[3:17, 4:26] = True
     grasp = mask & (rng.random(mask.shape) < 0.2)
-    s = SimpleNamespace(mask=mask, graspable=grasp)
+    s = SimpleNamespace(mask=mask, graspable=grasp, scene_id="a")
     share = grasp[mask].mean()
     good = T.pixel_metrics([s], [np.where(grasp, 2.0, 1.0)])
     assert good["mean_ap"] == 1.0 and good["precision_top1pct"] == 1.0 and good["n_ap"] == 1
@@ -275,9 +275,9 @@ def test_pixel_metrics_rank_the_graspable_pixels():
     # outside the mask and NaN do not count; a scene without a graspable pixel is left out of the AP
     noisy = np.where(mask, np.where(grasp, 2.0, 1.0), 99.0)
     assert T.pixel_metrics([s], [noisy])["mean_ap"] == 1.0
-    empty = SimpleNamespace(mask=mask, graspable=np.zeros_like(mask))
+    empty = SimpleNamespace(mask=mask, graspable=np.zeros_like(mask), scene_id="b")
     both = T.pixel_metrics([s, empty], [noisy, noisy])
-    assert both["n_ap"] == 1 and both["mean_ap"] == 1.0
+    assert both["n_ap"] == 1 and both["mean_ap"] == 1.0 and both["ap"] == {"a": 1.0}
 
 
 def test_train_and_save_load_round_trip(tiny, tmp_path):

@@ -189,12 +189,12 @@ def evaluate(model: LearnedScorer, samples, raw=None, *, margin=1, batch=4):
 
 def pixel_metrics(samples, maps) -> dict:
     """How well a whole score map ranks the graspable pixels of the segmented cloth, per scene: the
-    average precision (`evaluate.average_precision`; mean over scenes with a graspable pixel, and its
-    spread) and the share of the top 1 % of cloth pixels that are graspable (mean over scenes). The
+    average precision (`evaluate.average_precision`; per scene_id in "ap", their mean over scenes with a
+    graspable pixel and spread) and the share of the top 1 % of cloth pixels that are graspable (mean over scenes). The
     peak's success rate saturates when a set is easy; these still separate the models."""
     from ..evaluate import average_precision
 
-    ap, top = [], []
+    ap, top = {}, []
     for s, m in zip(samples, maps):
         m = np.asarray(m, np.float64)
         sel = s.mask & np.isfinite(m)
@@ -202,15 +202,16 @@ def pixel_metrics(samples, maps) -> dict:
         if not y.any():
             continue
         v = m[sel]
-        ap.append(average_precision(v, y))
+        ap[s.scene_id] = average_precision(v, y)
         k = max(1, int(round(0.01 * v.size)))
         top.append(float(np.mean(y[np.argsort(-v, kind="stable")[:k]])))
     pos = [float(np.mean(s.graspable[s.mask])) for s in samples if s.mask.any()]
-    return dict(mean_ap=float(np.mean(ap)) if ap else float("nan"),
-                ap_p25_p75=[float(np.percentile(ap, 25)), float(np.percentile(ap, 75))] if ap else None,
+    a = list(ap.values())
+    return dict(mean_ap=float(np.mean(a)) if a else float("nan"),
+                ap_p25_p75=[float(np.percentile(a, 25)), float(np.percentile(a, 75))] if a else None,
                 precision_top1pct=float(np.mean(top)) if top else float("nan"),
-                graspable_share=float(np.mean(pos)) if pos else float("nan"), n_ap=len(ap),
-                ap=[round(a, 5) for a in ap])
+                graspable_share=float(np.mean(pos)) if pos else float("nan"), n_ap=len(a),
+                ap={k: round(v, 5) for k, v in ap.items()})
 
 
 def train(splits, *, variant="frozen", shape=(120, 160), config=None, epochs=30, batch=4, lr=3e-3,
