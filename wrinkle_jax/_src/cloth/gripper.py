@@ -4,8 +4,14 @@ The physical check of the geometric grasp label (`labels.py`). The hand matches 
 vertical fingers (capsules, 6 mm radius, rubber friction) 120 degrees apart on a circle of radius
 opening / 2 around the grasp point. Its path, prescribed (kinematic: the cloth cannot push it back):
 
-1. descend: fingertips from 3 cm above the cloth at the point to `depth` below the top surface there
-   (never lower than 4 mm above the table: a real hand stops on the table);
+1. descend: fingertips from 3 cm above the cloth at the point to `depth` below the top surface there,
+   but never lower than one cloth thickness (2 particle radii) plus `tip_clearance` (1 mm) above the
+   table: the hand stops above the cloth that lies flat on the table. (The fingers are kinematic, so a
+   fingertip pressed into cloth on the rigid table meets the penalty contact's full stiffness, a force
+   no real, force-limited hand applies; its friction then drags flat cloth into a bunch that the
+   closing fingers carry off. With the earlier fixed 4 mm floor, 1 mm into a single layer, that lifted
+   13 of 16 grasps the label calls ungraspable, and at 8 substeps even a grasp on flat double-layer
+   cloth beside a fold; see docs/cloth_scenes.md.);
 2. close: the fingers move radially in to 7.5 mm from the axis (their surfaces 1.5 mm from touching);
 3. lift: up by `lift` (10 cm); 4. hold.
 
@@ -36,7 +42,9 @@ class Gripper:
     finger_length: float = 0.08    # capsule length, tip to top (labels.Hand.finger_length)
     closed_radius: float = 0.0075  # finger axis distance from the hand's axis when closed
     depth: float = 0.015           # fingertips this far below the top surface at the point
-    min_tip_height: float = 0.004  # ... but never lower than this above the table
+    min_tip_height: float | None = None  # ... but never lower than this above the table [m]; None: one
+                                         # cloth thickness (2 particle radii) + tip_clearance
+    tip_clearance: float = 0.001
     approach: float = 0.03         # fingertips start this far above the top surface
     lift: float = 0.10
     rotation: float = 0.0          # angle of the first finger [rad]
@@ -114,7 +122,10 @@ def simulate_grasps(states, points, gripper: Gripper = Gripper(), *, device=None
     t0 = time.perf_counter()
     tops = [top_height(s, *p) for s, p in zip(states, points)]
     tip_start = [h + gripper.approach for h in tops]
-    tip_grip = [max(h - gripper.depth, gripper.min_tip_height) for h in tops]
+    floor = gripper.min_tip_height
+    if floor is None:
+        floor = 2 * cfg.particle_radius + gripper.tip_clearance
+    tip_grip = [max(h - gripper.depth, floor) for h in tops]
     half = gripper.finger_length / 2 - gripper.finger_radius  # capsule half-height of the cylinder
     with wp.ScopedDevice(device):
         builder_model = build_model([s.vertices.astype(np.float64) for s in states], cfg, spacing=spacing,

@@ -13,8 +13,9 @@ Cost (measured, newton 1.8 / Warp 1.19): on an H200, 100 towels of 48x48 at 10 s
 took 1.26 s per simulated frame, after 2-4 minutes of kernel compilation and model building on a fresh
 machine; on a 2-core CPU at 4 x 5, one process costs about 195 us per particle and frame (0.45 s per
 frame for a 48x48 towel; the stored 24x24 set of 242 seeds took 2787 + 969 s in two processes; with two
-processes and 10 towels a model, 48x48 cost about 600 us per particle and frame). New sets should be
-made with 8 substeps (`make_scenes.py --substeps 8`), twice those costs (docs/cloth_scenes.md says why).
+processes and 10 towels a model, 48x48 cost about 600 us per particle and frame). Those were 4
+substeps; the default is now 8 (docs/cloth_scenes.md says why), twice the cost: one 48x48 towel alone
+in one CPU process, 527 us per particle and frame (1.2 s a frame; 2026-12-17, Warp 1.20.1).
 
 Material (a mid-weight cotton hand towel; `TowelConfig` holds the numbers):
 - 0.40 x 0.40 m, 0.45 kg/m^2 (bath and hand towels are sold at 400-600 g/m^2), 2.5 mm particle radius
@@ -56,9 +57,10 @@ class TowelConfig:
     contact_ke: float = 1e4
     contact_kd: float = 1e-2
     fps: int = 60
-    substeps: int = 4                  # even (graph capture swaps two states per substep); at 4 a falling
-                                       # particle moves more than its radius per substep and 6-20 % of the
-                                       # drops sank a particle below the table: make new sets with 8
+    substeps: int = 8                  # even (graph capture swaps two states per substep). The stored
+                                       # sets were made with 4 (their configs say so): a falling particle
+                                       # then moves more than its radius per substep and 6-20 % of the
+                                       # drops sank a particle below the table (docs/cloth_scenes.md)
     iterations: int = 5
     max_frames: int = 120
     min_frames: int = 60
