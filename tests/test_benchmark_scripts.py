@@ -1,5 +1,6 @@
-"""The benchmark scripts' shared parts: the task runner of make_scenes.py / grasp_check.py, and a tiny
-scene-set run of make_scenes.py through its command line (two worker processes, a budget)."""
+"""The benchmark scripts' shared parts: the task runner of make_scenes.py / grasp_check.py, a tiny
+scene-set run of make_scenes.py through its command line (two worker processes, a budget), and the
+seed-by-seed comparison of two scene sets."""
 import json
 import math
 import os
@@ -7,6 +8,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -56,3 +58,22 @@ def test_paired_ap_pairs_scenes_by_id_not_by_position():
     assert (row["a"], row["b"], row["n"], row["wins"]) == ("a", "baseline:b", 3, 2)
     assert row["mean_diff"] == pytest.approx(0.2 / 3)
     assert row["ci95"][0] <= row["mean_diff"] <= row["ci95"][1]
+
+
+def test_compare_scene_sets_pairs_by_seed():
+    from compare_scene_sets import compare
+
+    def row(seed, z_min, z_max):
+        return {"seed": seed, "z_min": z_min, "z_max": z_max, "frac_above_1cm": z_max / 10}
+
+    a = {"scenes": [row(0, 0.001, 0.02), row(2, 0.001, 0.03)], "rejected_under_table": [row(1, -0.001, 0.02)]}
+    b = {"scenes": [row(2, 0.002, 0.05), row(1, 0.002, 0.04), row(0, 0.002, 0.01)],  # other order, one more seed
+         "rejected_under_table": [row(3, -0.002, 0.01)]}
+    res = compare(a, b)
+    assert res["seeds"] == 3 and res["seed_range"] == [0, 2]  # seed 3 is only in B
+    assert res["rejected"] == {"a": 1, "b": 0} and res["rejected_seeds"]["a"] == [1]
+    assert res["kept_by_both"] == 2
+    assert res["z_max"]["b_higher"] == 2 and np.isclose(res["z_max"]["median_b_minus_a"], 0.02)
+    assert [r["seed"] for r in res["per_seed"]] == [0, 1, 2]
+    with pytest.raises(ValueError, match="share no seed"):
+        compare(a, {"scenes": [row(9, 0.0, 0.0)], "rejected_under_table": []})
