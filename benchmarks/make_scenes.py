@@ -10,6 +10,12 @@ keeps what it has), as `save_states` npz, together with a JSON summary: per scen
 the table, the share of particles above 1 cm, frames simulated and whether it came to rest, and the
 distribution of those over the set. Scenes with any particle below the table (z < 0) are not stored; the
 summary counts them.
+
+    python benchmarks/make_scenes.py --merge a.npz b.npz --out c.npz  # sets of runs over other seeds
+
+merges sets made by separate runs (other seed ranges, other machines) into one, in seed order, with one
+summary (the runs' commands, every stored and rejected scene, the distributions recomputed); a seed in
+more than one set is an error.
 """
 from __future__ import annotations
 
@@ -48,6 +54,37 @@ def summarise(stats: list[dict]) -> dict:
                                                bins=[0, 1, 2, 3, 4, 5, 6, 8, 10, 15, np.inf])[0].tolist()}
 
 
+def merge_sets(paths, out):
+    """One set (and summary) from the sets at `paths`, each made by make_scenes.py; returns the summary."""
+    from wrinkle_jax._src.cloth.state import load_states, save_states
+
+    states, stats, rejected, commands, wall, machines, devices = [], [], [], [], 0.0, set(), set()
+    for p in paths:
+        with open(os.path.splitext(p)[0] + "_summary.json") as f:
+            info = json.load(f)
+        states += load_states(p)
+        stats += info["scenes"]
+        rejected += info["rejected_under_table"]
+        commands += info.get("commands", [info.get("command", "")])
+        wall += float(info.get("wall_s", 0.0))
+        machines.add(info.get("machine", "?"))
+        devices.add(info.get("device", "?"))
+    seeds = [s.seed for s in states] + [r["seed"] for r in rejected]
+    dup = sorted({x for x in seeds if seeds.count(x) > 1})
+    if dup:
+        raise ValueError(f"seeds {dup} are in more than one of the sets {paths}; merge sets of distinct seeds.")
+    states.sort(key=lambda s: s.seed)
+    stats.sort(key=lambda s: s["seed"])
+    rejected.sort(key=lambda s: s["seed"])
+    save_states(states, out)
+    info = {"commands": commands, "merged_from": list(paths), "machine": ", ".join(sorted(machines)),
+            "device": ", ".join(sorted(devices)), "wall_s": round(wall, 1), "requested": len(seeds),
+            "stored": len(states), "rejected_under_table": rejected, "summary": summarise(stats), "scenes": stats}
+    with open(os.path.splitext(out)[0] + "_summary.json", "w") as f:
+        json.dump(info, f, indent=1)
+    return info
+
+
 _SIMS = {}
 
 
@@ -78,7 +115,14 @@ def main(argv=None):
     ap.add_argument("--budget-s", type=float, default=None, help="start no new batch after this many seconds (with any --workers)")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(HERE), "wrinkle_jax", "data",
                                                   "cloth_scenes_default.npz"))
+    ap.add_argument("--merge", nargs="+", default=None, metavar="NPZ",
+                    help="merge these sets (each with its _summary.json) into --out instead of simulating")
     args = ap.parse_args(argv)
+    if args.merge:
+        info = merge_sets(args.merge, args.out)
+        print(f"merged {len(args.merge)} sets: {info['stored']} scenes ({len(info['rejected_under_table'])} rejected) "
+              f"-> {args.out}")
+        return
 
     import warp as wp
     from wrinkle_jax._src.cloth.state import save_states

@@ -77,3 +77,22 @@ def test_compare_scene_sets_pairs_by_seed():
     assert [r["seed"] for r in res["per_seed"]] == [0, 1, 2]
     with pytest.raises(ValueError, match="share no seed"):
         compare(a, {"scenes": [row(9, 0.0, 0.0)], "rejected_under_table": []})
+
+
+def test_make_scenes_merge_keeps_seed_order_and_refuses_shared_seeds(tmp_path):
+    from make_scenes import main as make_scenes
+
+    base = ["--batch", "1", "--particles", "6", "--max-frames", "3", "--device", "cpu", "--config", '{"min_frames": 1}']
+    make_scenes(["--first-seed", "2", "--count", "2", "--out", str(tmp_path / "b.npz")] + base)
+    make_scenes(["--first-seed", "0", "--count", "2", "--out", str(tmp_path / "a.npz")] + base)
+    from wrinkle_jax._src.cloth.state import load_states
+
+    make_scenes(["--merge", str(tmp_path / "b.npz"), str(tmp_path / "a.npz"), "--out", str(tmp_path / "m.npz")])
+    info = json.loads((tmp_path / "m_summary.json").read_text())
+    states = load_states(tmp_path / "m.npz")
+    kept = [s.seed for s in states]
+    assert kept == sorted(kept) and set(kept) | {r["seed"] for r in info["rejected_under_table"]} == {0, 1, 2, 3}
+    assert [st["seed"] for st in info["scenes"]] == kept and info["summary"]["count"] == len(kept)
+    assert len(info["commands"]) == 2
+    with pytest.raises(ValueError, match="more than one"):
+        make_scenes(["--merge", str(tmp_path / "a.npz"), str(tmp_path / "m.npz"), "--out", str(tmp_path / "x.npz")])
