@@ -109,7 +109,7 @@ def test_sim_states_round_trip(small_drop, tmp_path):
         assert b.config == a.config and b.seed == a.seed
 
 
-@pytest.mark.parametrize("name, min_count, particles", [("default", 200, 24), ("p48", 30, 48)])
+@pytest.mark.parametrize("name, min_count, particles", [("default", 200, 24), ("p48", 30, 48), ("p48s8", 30, 48)])
 def test_stored_scene_set_is_valid(name, min_count, particles):
     states = sceneset.load_scene_set(name)
     assert len(states) >= min_count
