@@ -5,8 +5,9 @@
 
 Reads the JSON summaries that make_scenes.py writes beside each set (stored scenes and the ones rejected
 because a particle ended under the table, each with its seed) and, on the seeds both sets simulated,
-reports: how many each rejected, and for the seeds both kept the paired differences of the lowest and
-highest particle and of the share of the towel above 1 cm (median and the seeds where B is higher).
+reports: how many each rejected, how many both kept, and over all shared seeds (rejected ones too: their
+lowest particle is the depth they sank to) the paired differences of the lowest and highest particle and
+of the share of the towel above 1 cm (median and the seeds where B is higher).
 """
 from __future__ import annotations
 

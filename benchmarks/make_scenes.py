@@ -20,6 +20,7 @@ more than one set is an error.
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import os
 import platform
@@ -54,13 +55,18 @@ def summarise(stats: list[dict]) -> dict:
                                                bins=[0, 1, 2, 3, 4, 5, 6, 8, 10, 15, np.inf])[0].tolist()}
 
 
+def summary_path(npz: str) -> str:
+    """The JSON summary written beside a set."""
+    return os.path.splitext(npz)[0] + "_summary.json"
+
+
 def merge_sets(paths, out):
     """One set (and summary) from the sets at `paths`, each made by make_scenes.py; returns the summary."""
     from wrinkle_jax._src.cloth.state import load_states, save_states
 
     states, stats, rejected, commands, wall, machines, devices = [], [], [], [], 0.0, set(), set()
     for p in paths:
-        with open(os.path.splitext(p)[0] + "_summary.json") as f:
+        with open(summary_path(p)) as f:
             info = json.load(f)
         states += load_states(p)
         stats += info["scenes"]
@@ -70,7 +76,7 @@ def merge_sets(paths, out):
         machines.add(info.get("machine", "?"))
         devices.add(info.get("device", "?"))
     seeds = [s.seed for s in states] + [r["seed"] for r in rejected]
-    dup = sorted({x for x in seeds if seeds.count(x) > 1})
+    dup = sorted(x for x, n in collections.Counter(seeds).items() if n > 1)
     if dup:
         raise ValueError(f"seeds {dup} are in more than one of the sets {paths}; merge sets of distinct seeds.")
     states.sort(key=lambda s: s.seed)
@@ -80,7 +86,7 @@ def merge_sets(paths, out):
     info = {"commands": commands, "merged_from": list(paths), "machine": ", ".join(sorted(machines)),
             "device": ", ".join(sorted(devices)), "wall_s": round(wall, 1), "requested": len(seeds),
             "stored": len(states), "rejected_under_table": rejected, "summary": summarise(stats), "scenes": stats}
-    with open(os.path.splitext(out)[0] + "_summary.json", "w") as f:
+    with open(summary_path(out), "w") as f:
         json.dump(info, f, indent=1)
     return info
 
@@ -139,7 +145,7 @@ def main(argv=None):
     batches = [seeds[i:i + args.batch] for i in range(0, len(seeds), args.batch)]
     t0 = time.perf_counter()
     kept, stats, rejected = [], [], []
-    summary_path = os.path.splitext(args.out)[0] + "_summary.json"
+    summary = summary_path(args.out)
 
     def take(states):
         for s in states:
@@ -157,7 +163,7 @@ def main(argv=None):
                 "rejected_under_table": rejected, "summary": summarise(stats), "scenes": stats}
         if wp.get_device(args.device).is_cuda:
             info["gpu"] = wp.get_device(args.device).name
-        with open(summary_path, "w") as f:
+        with open(summary, "w") as f:
             json.dump(info, f, indent=1)
         print(f"[{time.perf_counter() - t0:.0f} s] stored {len(kept)} scenes ({len(rejected)} rejected) -> "
               f"{args.out} ({os.path.getsize(args.out) / 1e6:.2f} MB)", flush=True)
