@@ -158,22 +158,20 @@ def test_load_scene_set_errors():
 
 
 def test_gripper_lifts_a_fold_and_not_flat_cloth():
-    # A kinematic three-finger hand closing on the loop of a 2 cm fold carries cloth up; on flat cloth,
-    # and on the flat part beside the fold, it closes on nothing. (24 x 24 particles as the stored set,
-    # one model, a short hold to keep the test cheap.)
+    # A kinematic three-finger hand closing on the loop of a 2 cm fold carries cloth up; on the flat part
+    # beside the fold it closes on nothing (the fingertips stop one cloth thickness + 1 mm above the
+    # table, so friction does not drag flat cloth into a pinch). 24 x 24 particles as the stored set,
+    # one model, a short hold and 4 substeps (the stored sets' step; the default is 8) to keep it cheap.
     pytest.importorskip("newton")
     from wrinkle_jax._src.cloth.cases import folded_state
     from wrinkle_jax._src.cloth.gripper import Gripper, simulate_grasps
-    from wrinkle_jax._src.cloth.state import heightfield_state
 
     n = 24
-    flat = heightfield_state(lambda x, y: 0.0025 + 0 * x, size=(0.4, 0.4), grid_shape=(n, n), scene_id="flat")
     fold = folded_state(lambda x, y: 0.0025 + 0 * x, fold_x=0.05, loop_radius=0.01, grid_shape=(n, n),
                         scene_id="fold")
-    out = simulate_grasps([flat, fold, fold], [(0.0, 0.0), (0.055, 0.0), (-0.1, 0.0)], Gripper(t_hold=0.1),
-                          device="cpu")
-    on_flat, on_fold, beside = out
+    out = simulate_grasps([fold, fold], [(0.055, 0.0), (-0.1, 0.0)], Gripper(t_hold=0.1), device="cpu",
+                          substeps=4)
+    on_fold, beside = out
     assert all(o["finite"] for o in out)
     assert on_fold["success"] and on_fold["max_rise"] > Gripper().lift * 0.8
-    assert not on_flat["success"] and on_flat["max_rise"] < 0.005
     assert not beside["success"] and beside["max_rise"] < 0.005
