@@ -127,8 +127,8 @@ def test_stored_scene_set_is_valid(name, min_count, particles):
     for s in states[:5]:
         assert s.config["kind"] == "newton_drop"
         # re-simulatable: the stored config rebuilds the start pose
-        cfg = TowelConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in s.config.items()
-                             if k in TowelConfig.__dataclass_fields__})
+        cfg = TowelConfig.from_dict(s.config)
+        assert cfg.to_dict() == {k: s.config[k] for k in cfg.to_dict()}
         _, info = initial_pose(s.seed, cfg)
         assert info == s.config["pose"]
     # the set is wrinkled: most towels stand more than 2 cm off the table somewhere

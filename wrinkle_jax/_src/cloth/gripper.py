@@ -109,16 +109,15 @@ def simulate_grasps(states, points, gripper: Gripper = Gripper(), *, device=None
     shapes = {s.grid_shape for s in states}
     if len(shapes) != 1 or shapes.pop()[0] != states[0].grid_shape[1]:
         raise ValueError("simulate_grasps needs square towels of one grid shape.")
-    fields = TowelConfig.__dataclass_fields__
-    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in states[0].config.items() if k in fields}
-    kw["particles"] = states[0].grid_shape[0]
-    if isinstance(kw.get("size"), tuple):  # constructed states store (width, height); towels are square
-        kw["size"] = float(kw["size"][0])
+    kw = {"particles": states[0].grid_shape[0]}
+    size = states[0].config.get("size")
+    if isinstance(size, (list, tuple)):  # constructed states store (width, height); towels are square
+        kw["size"] = float(size[0])
     if substeps:
         kw["substeps"] = substeps
     if iterations:
         kw["iterations"] = iterations
-    cfg = TowelConfig(**kw)
+    cfg = TowelConfig.from_dict(states[0].config, **kw)
     t0 = time.perf_counter()
     tops = [top_height(s, *p) for s, p in zip(states, points)]
     tip_start = [h + gripper.approach for h in tops]

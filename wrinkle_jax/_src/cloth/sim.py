@@ -78,6 +78,14 @@ class TowelConfig:
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()}
 
+    @classmethod
+    def from_dict(cls, d: dict, **overrides) -> "TowelConfig":
+        """The config back from `to_dict` or from a scene's `ClothState.config` (whose other keys, such
+        as "pose" and "sim", are not part of the material and are skipped); lists become tuples."""
+        kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in cls.__dataclass_fields__}
+        kw.update(overrides)
+        return cls(**kw)
+
     @property
     def cell(self) -> float:
         return self.size / (self.particles - 1)
