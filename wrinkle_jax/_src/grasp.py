@@ -151,7 +151,7 @@ def select_grasp(
     weights: dict | None = None,
     reach: float = 0.03,
     concavity_sigma: float | None = None,
-    concavity_scale: float = 20.0,
+    concavity_scale: float = extensions.DEFAULT_CONCAVITY_SCALE,
     continuity: str | None = None,
     backend: str = "numpy",
 ) -> GraspResult:
