@@ -34,6 +34,12 @@ def items(n_seeds=1, names=("center_wrinkle", "corner_wrinkle", "high_flat")):
     return sweep.sample_scene_items(names, seeds=range(n_seeds), shape=SHAPE)
 
 
+def test_public_module_exports_the_runner():
+    assert sweep.__all__ == _sw.__all__
+    missing = [n for n in sweep.__all__ if getattr(sweep, n, None) is not getattr(_sw, n)]
+    assert not missing, missing
+
+
 def test_grid_is_the_cartesian_product_and_ids_are_stable():
     g = sweep.grid(strategy="wrinkledness", window=(5, 9), voting=["hard", "soft"])
     assert g == [dict(strategy="wrinkledness", window=5, voting="hard"),

@@ -11,6 +11,7 @@ See `wrinkle_jax._src.sweep` for the table's columns, resuming, and the scale-ou
 """
 import sys
 
+from ._src import sweep as _impl
 from ._src.sweep import (
     MASK_SOURCES,
     SAMPLE_GRASPABLE,
@@ -37,31 +38,7 @@ from ._src.sweep import (
     sharded_wrinkledness,
 )
 
-__all__ = [
-    "MASK_SOURCES",
-    "SAMPLE_GRASPABLE",
-    "SceneItem",
-    "cloth_mask",
-    "cloth_scene_items",
-    "comparable",
-    "default_grid",
-    "feature_judge",
-    "grasp_one",
-    "grid",
-    "init_distributed",
-    "local_devices",
-    "machine_info",
-    "main",
-    "merge_results",
-    "pick_grasp",
-    "read_results",
-    "run_sweep",
-    "sample_scene_items",
-    "scale_window",
-    "setting_id",
-    "shardable",
-    "sharded_wrinkledness",
-]
+__all__ = list(_impl.__all__)  # the same names as imported above (test_api checks they exist)
 
 if __name__ == "__main__":
     sys.exit(main())
