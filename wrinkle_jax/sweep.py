@@ -38,7 +38,7 @@ from ._src.sweep import (
     sharded_wrinkledness,
 )
 
-__all__ = list(_impl.__all__)  # the same names as imported above (test_api checks they exist)
+__all__ = list(_impl.__all__)  # the names imported above (tests/test_sweep.py checks)
 
 if __name__ == "__main__":
     sys.exit(main())
