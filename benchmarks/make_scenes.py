@@ -61,8 +61,13 @@ def summary_path(npz: str) -> str:
 
 
 def merge_sets(paths, out):
-    """One set (and summary) from the sets at `paths`, each made by make_scenes.py; returns the summary."""
-    from wrinkle_jax._src.cloth.state import load_states, save_states
+    """One set (and summary) from the sets at `paths`, each made by make_scenes.py; returns the summary.
+
+    The states' stored arrays are copied (merge_state_files), so every scene keeps its bits and what was
+    measured on it still holds (re-encoding decoded states moved vertices by ~3e-7 m per merge, enough to
+    move a few grasps of the evaluation).
+    """
+    from wrinkle_jax._src.cloth.state import load_states, merge_state_files
 
     states, stats, rejected, commands, wall, machines, devices = [], [], [], [], 0.0, set(), set()
     for p in paths:
@@ -79,10 +84,9 @@ def merge_sets(paths, out):
     dup = sorted(x for x, n in collections.Counter(seeds).items() if n > 1)
     if dup:
         raise ValueError(f"seeds {dup} are in more than one of the sets {paths}; merge sets of distinct seeds.")
-    states.sort(key=lambda s: s.seed)
     stats.sort(key=lambda s: s["seed"])
     rejected.sort(key=lambda s: s["seed"])
-    save_states(states, out)
+    merge_state_files(paths, out)
     info = {"commands": commands, "merged_from": list(paths), "machine": ", ".join(sorted(machines)),
             "device": ", ".join(sorted(devices)), "wall_s": round(wall, 1), "requested": len(seeds),
             "stored": len(states), "rejected_under_table": rejected, "summary": summarise(stats), "scenes": stats}

@@ -6,7 +6,8 @@ import pytest
 
 from wrinkle_jax._src.cloth import sceneset
 from wrinkle_jax._src.cloth.sim import TowelConfig, flat_towel, fold, initial_pose
-from wrinkle_jax._src.cloth.state import load_states, save_states
+from wrinkle_jax._src.cloth import state as state_mod
+from wrinkle_jax._src.cloth.state import ClothState, load_states, save_states
 
 SMALL = TowelConfig(particles=12, max_frames=12, min_frames=12, substeps=2, iterations=3)
 
@@ -107,6 +108,48 @@ def test_sim_states_round_trip(small_drop, tmp_path):
     for a, b in zip(first, back):
         np.testing.assert_allclose(b.vertices, a.vertices, atol=2e-4)
         assert b.config == a.config and b.seed == a.seed
+
+
+def _towels(seed, n=3, rows=9, cols=11):
+    """Towel-like states: a wavy sheet of about 40 cm at a random place on the table."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        x, y = np.meshgrid(np.linspace(-0.2, 0.2, cols), np.linspace(-0.2, 0.2, rows))
+        z = 0.03 * np.abs(np.sin(7 * x + rng.uniform(0, 6))) + rng.uniform(0, 1e-3, x.shape)
+        v = np.stack([x, y, z], -1).reshape(-1, 3) + [rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), 0.0]
+        out.append(ClothState(v + rng.normal(0, 1e-4, v.shape), (rows, cols), seed=int(seed * 10 + i),
+                              scene_id=f"t{seed}-{i}"))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_saving_loaded_states_changes_no_bit(seed, tmp_path):
+    first = load_states(save_states(_towels(seed), tmp_path / "a.npz"))
+    again = load_states(save_states(first, tmp_path / "b.npz"))
+    for a, b in zip(first, again):
+        assert a.vertices.tobytes() == b.vertices.tobytes()
+    with np.load(tmp_path / "a.npz") as fa, np.load(tmp_path / "b.npz") as fb:
+        assert all(np.array_equal(fa[k], fb[k]) for k in ("offsets", "centre", "grid_shape", "meta"))
+
+
+def test_merge_state_files_copies_stored_states(tmp_path):
+    """Merging keeps every state's bits, also of a file whose centres are off the grid (files written
+    before it), sorts by seed, and may write over one of its inputs."""
+    old = _towels(7)
+    verts = np.stack([s.vertices for s in old]).astype(np.float64)
+    centre = verts.mean(axis=1).astype(np.float32)  # the earlier encoding: exact means
+    meta = [{"seed": s.seed, "config": {}, "scene_id": s.scene_id} for s in old]
+    state_mod._write(tmp_path / "old.npz", (verts - centre[:, None]).astype(np.float16), centre, (9, 11), meta)
+    save_states(_towels(3), tmp_path / "new.npz")
+    before = {s.scene_id: s.vertices.tobytes() for p in ("old", "new") for s in load_states(tmp_path / f"{p}.npz")}
+    state_mod.merge_state_files([tmp_path / "old.npz", tmp_path / "new.npz"], tmp_path / "old.npz")
+    merged = load_states(tmp_path / "old.npz")
+    assert [s.seed for s in merged] == sorted(s.seed for s in merged) and len(merged) == 6
+    assert {s.scene_id: s.vertices.tobytes() for s in merged} == before
+    with pytest.raises(ValueError, match="grid_shape"):
+        save_states([ClothState(np.zeros((4, 3)), (2, 2))], tmp_path / "small.npz")
+        state_mod.merge_state_files([tmp_path / "small.npz", tmp_path / "new.npz"], tmp_path / "x.npz")
 
 
 @pytest.mark.parametrize("name, min_count, particles", [("default", 200, 24), ("p48", 30, 48), ("p48s8", 30, 48)])

@@ -90,37 +90,92 @@ def heightfield_state(height, *, size=(0.4, 0.4), grid_shape=(48, 48), seed=0, s
     return ClothState(v, (rows, cols), seed=seed, config=cfg, scene_id=scene_id)
 
 
+# Stored centres lie on this grid (metres, a power of two): a towel's float16 offsets plus such a centre
+# add exactly in float32 (for |x| < 1 m), so a loaded state re-encodes to the very same bytes.
+_CENTRE_STEP = 2.0 ** -6
+
+
+def _decode(offsets, centre):
+    """[..., V, 3] float32 vertices of stored float16 offsets and float32 centres ([..., 3])."""
+    return np.asarray(offsets).astype(np.float32) + np.asarray(centre, np.float32)[..., None, :]
+
+
+def _encode(vertices):
+    """(float16 offsets [V, 3], float32 centre [3]) of one towel's float32 vertices.
+
+    The centre is the vertices' mean rounded to _CENTRE_STEP; of that grid point and its neighbours the
+    one that decodes back to exactly `vertices` is taken (there is one whenever `vertices` came from
+    `_decode`, e.g. a state read by load_states), so load -> save -> load changes no bit. Otherwise the
+    rounded mean (error: float16's, ~1e-4 m).
+    """
+    v = np.asarray(vertices, np.float32)
+    base = np.round(v.astype(np.float64).mean(axis=0) / _CENTRE_STEP)
+    first = None
+    for d in ((0, 0, 0),) + tuple((i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)
+                                   if (i, j, k) != (0, 0, 0)):
+        centre = ((base + d) * _CENTRE_STEP).astype(np.float32)
+        offsets = (v.astype(np.float64) - centre).astype(np.float16)
+        if np.array_equal(_decode(offsets, centre), v):
+            return offsets, centre
+        first = first or (offsets, centre)
+    return first
+
+
+def _write(path, offsets, centre, grid_shape, meta) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, offsets=np.asarray(offsets, np.float16), centre=np.asarray(centre, np.float32),
+                        grid_shape=np.asarray(grid_shape, np.int32), meta=np.asarray(json.dumps(meta)))
+    return path
+
+
+def _read(path):
+    """The stored arrays of a file written by save_states: (offsets, centre, grid_shape, meta)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no scene file at {path}; generate it with benchmarks/make_scenes.py.")
+    with np.load(path, allow_pickle=False) as f:
+        return f["offsets"], f["centre"], tuple(int(n) for n in f["grid_shape"]), json.loads(str(f["meta"]))
+
+
 def save_states(states, path) -> Path:
-    """Write states to one compressed .npz (float16 offsets from each towel's centre, ~1e-4 m error).
+    """Write states to one compressed .npz (float16 offsets from a centre near each towel's mean, ~1e-4 m
+    error; states read by `load_states` are written back bit for bit).
 
     float16 keeps a 40 cm towel to about 0.1 mm, well under the Kinect's depth step at 0.7 m (~1 mm).
     """
-    path = Path(path)
     states = list(states)
     if not states:
         raise ValueError("save_states needs at least one state.")
     shapes = {s.grid_shape for s in states}
     if len(shapes) != 1:
         raise ValueError(f"all states in one file must share grid_shape, got {sorted(shapes)}.")
-    verts = np.stack([s.vertices for s in states]).astype(np.float64)
-    centre = verts.mean(axis=1, keepdims=True)
-    offsets = (verts - centre).astype(np.float16)
+    enc = [_encode(s.vertices) for s in states]
     meta = [{"seed": int(s.seed), "config": s.config, "scene_id": s.scene_id} for s in states]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, offsets=offsets, centre=centre[:, 0].astype(np.float32),
-                        grid_shape=np.asarray(states[0].grid_shape, np.int32),
-                        meta=np.asarray(json.dumps(meta)))
-    return path
+    return _write(path, np.stack([o for o, _ in enc]), np.stack([c for _, c in enc]), states[0].grid_shape, meta)
+
+
+def merge_state_files(paths, out) -> Path:
+    """One file of the states of the files at `paths` (written by save_states), in seed order (stable),
+    by copying their stored arrays: no state is decoded and re-encoded, so every one keeps its bits
+    whatever wrote it (files from before the centre grid included). Reads every input before writing,
+    so `out` may be one of `paths`."""
+    parts = [_read(p) for p in paths]
+    if not parts:
+        raise ValueError("merge_state_files needs at least one file.")
+    shapes = {g for _, _, g, _ in parts}
+    if len(shapes) != 1:
+        raise ValueError(f"all files to merge must share grid_shape, got {sorted(shapes)} in {list(paths)}.")
+    offsets = np.concatenate([o for o, _, _, _ in parts])
+    centre = np.concatenate([c for _, c, _, _ in parts])
+    meta = [m for _, _, _, ms in parts for m in ms]
+    order = sorted(range(len(meta)), key=lambda i: meta[i]["seed"])
+    return _write(out, offsets[order], centre[order], shapes.pop(), [meta[i] for i in order])
 
 
 def load_states(path) -> list[ClothState]:
     """Read states written by `save_states`."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"no scene file at {path}; generate it with benchmarks/make_scenes.py.")
-    with np.load(path, allow_pickle=False) as f:
-        offsets, centre = f["offsets"].astype(np.float32), f["centre"]
-        grid_shape = tuple(int(n) for n in f["grid_shape"])
-        meta = json.loads(str(f["meta"]))
-    return [ClothState(offsets[i] + centre[i], grid_shape, seed=m["seed"], config=m["config"],
-                       scene_id=m["scene_id"]) for i, m in enumerate(meta)]
+    offsets, centre, grid_shape, meta = _read(path)
+    verts = _decode(offsets, centre)
+    return [ClothState(verts[i], grid_shape, seed=m["seed"], config=m["config"], scene_id=m["scene_id"])
+            for i, m in enumerate(meta)]
