@@ -15,7 +15,8 @@ summary counts them.
 
 merges sets made by separate runs (other seed ranges, other machines) into one, in seed order, with one
 summary (the runs' commands, every stored and rejected scene, the distributions recomputed); a seed in
-more than one set is an error.
+more than one set is an error. The stored states are copied, not re-encoded: every scene keeps its bits,
+so results measured on a set still hold for its scenes in the merged one. `--out` may be one of the inputs.
 """
 from __future__ import annotations
 
