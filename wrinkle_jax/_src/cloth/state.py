@@ -8,6 +8,7 @@ made it (so it can be re-simulated, and re-rendered on demand).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 from pathlib import Path
 
@@ -104,21 +105,21 @@ def _encode(vertices):
     """(float16 offsets [V, 3], float32 centre [3]) of one towel's float32 vertices.
 
     The centre is the vertices' mean rounded to _CENTRE_STEP; of that grid point and its neighbours the
-    one that decodes back to exactly `vertices` is taken (there is one whenever `vertices` came from
-    `_decode`, e.g. a state read by load_states), so load -> save -> load changes no bit. Otherwise the
-    rounded mean (error: float16's, ~1e-4 m).
+    one that decodes back to exactly `vertices` is taken (there is one whenever `vertices` were read by
+    load_states from a file written so, |x| < 1 m), so load -> save -> load changes no bit. Otherwise the
+    rounded mean (error: float16's, ~1e-4 m). Files from before the grid re-encode once; merge them with
+    merge_state_files, which copies.
     """
     v = np.asarray(vertices, np.float32)
     base = np.round(v.astype(np.float64).mean(axis=0) / _CENTRE_STEP)
-    first = None
-    for d in ((0, 0, 0),) + tuple((i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)
-                                   if (i, j, k) != (0, 0, 0)):
+    candidates = []
+    for d in sorted(itertools.product((-1, 0, 1), repeat=3), key=lambda d: sum(map(abs, d))):  # (0, 0, 0) first
         centre = ((base + d) * _CENTRE_STEP).astype(np.float32)
         offsets = (v.astype(np.float64) - centre).astype(np.float16)
         if np.array_equal(_decode(offsets, centre), v):
             return offsets, centre
-        first = first or (offsets, centre)
-    return first
+        candidates.append((offsets, centre))
+    return candidates[0]
 
 
 def _write(path, offsets, centre, grid_shape, meta) -> Path:
