@@ -147,8 +147,8 @@ def test_merge_state_files_copies_stored_states(tmp_path):
     merged = load_states(tmp_path / "old.npz")
     assert [s.seed for s in merged] == sorted(s.seed for s in merged) and len(merged) == 6
     assert {s.scene_id: s.vertices.tobytes() for s in merged} == before
+    save_states([ClothState(np.zeros((4, 3)), (2, 2))], tmp_path / "small.npz")
     with pytest.raises(ValueError, match="grid_shape"):
-        save_states([ClothState(np.zeros((4, 3)), (2, 2))], tmp_path / "small.npz")
         state_mod.merge_state_files([tmp_path / "small.npz", tmp_path / "new.npz"], tmp_path / "x.npz")
 
 

@@ -112,14 +112,16 @@ def _encode(vertices):
     """
     v = np.asarray(vertices, np.float32)
     base = np.round(v.astype(np.float64).mean(axis=0) / _CENTRE_STEP)
-    candidates = []
-    for d in sorted(itertools.product((-1, 0, 1), repeat=3), key=lambda d: sum(map(abs, d))):  # (0, 0, 0) first
+
+    def at(d):
         centre = ((base + d) * _CENTRE_STEP).astype(np.float32)
-        offsets = (v.astype(np.float64) - centre).astype(np.float16)
+        return (v.astype(np.float64) - centre).astype(np.float16), centre
+
+    for d in sorted(itertools.product((-1, 0, 1), repeat=3), key=lambda d: sum(map(abs, d))):  # (0, 0, 0) first
+        offsets, centre = at(d)
         if np.array_equal(_decode(offsets, centre), v):
             return offsets, centre
-        candidates.append((offsets, centre))
-    return candidates[0]
+    return at((0, 0, 0))
 
 
 def _write(path, offsets, centre, grid_shape, meta) -> Path:
