@@ -21,6 +21,9 @@ or leaves. The kernels slide the window instead of rebuilding it:
   thread each (CUDA_TILES, SCRATCH_BYTES).
 * `backward_kernel` + `soft_chain_kernel`: the gradient, with the same sliding pass (see
   `backward_kernel`).
+* The innermost loops (one rectangle of votes entering or leaving) exist twice: in Warp's
+  language (hard_rect, soft_rect, backward_rect) and as C++ snippets (wp.func_native) that do the
+  same on raw pointers, 1.3-2.8x faster on the CPU; NATIVE_LOOPS picks (default: native on CPU).
 
 Exactness: hard counts are int32; soft counts are int64 multiples of 2^-40 (or finer units for
 windows above 90: count_unit), each weight rounded once by <= 2^-41; Q is an int64 sum of c log c
@@ -168,7 +171,9 @@ class Window:
     Scratch element of bin b of thread t: t * t_stride + b * b_stride. Hard: counts32. Soft:
     counts (int64 fixed point) and, if cached, fcache (fixed-point c log c of each count).
     Backward: bstate (4 float64 per bin, see backward_rect) and the cotangents adj_w (one per vote
-    slot). Arrays a mode does not use are of size 1.
+    slot). native: the rectangles run the native loops (hard_rect_native, soft_rect_native,
+    backward_rect_native); the forward's hand their sums back through acc (3 int64 per thread). Arrays a mode
+    does not use are of size 1.
     """
     prefix: wp.array(dtype=wp.int32)
     codes: wp.array(dtype=wp.int32)
@@ -180,7 +185,9 @@ class Window:
     fcache: wp.array(dtype=wp.int64)
     bstate: wp.array(dtype=wp.float64)
     adj_w: wp.array(dtype=wp.float64)
+    acc: wp.array(dtype=wp.int64)
     mode: int
+    native: int
     cached: int
     height: int
     width: int
@@ -203,16 +210,172 @@ def clogc_fixed(m: wp.int64, inv_cunit: wp.float64, unit: wp.float64):
     return wp.int64(0)
 
 
+# Native inner loops (wp.func_native, plain C++ that compiles for CPU and CUDA): the same updates as
+# the Warp-language loops of hard_rect / soft_rect / backward_rect, on raw pointers. Warp's array
+# indexing emits a negative-index wrap and a stride multiply on every access, which the compiler
+# cannot hoist out of the vote loop (about 50 instructions an update on x86-64 against about 12
+# here). Measured on the 2-core development VM (process CPU time, one thread, 480 x 640, window 33,
+# 64 x 64 bins, under jax.jit, Warp-language -> native): hard 137 -> 49 ms full frame, 32 -> 18 ms
+# on the cloth mask; soft 1307 -> 1036 / 223 -> 169 ms (a libm log per update stays); soft
+# value_and_grad 2573 -> 1854 / 461 -> 346 ms. Results are bit-identical to the Warp-language
+# loops (tests/test_warp_entropy.py), which stay as the readable definition and the path where
+# NATIVE_LOOPS is off. The arrays are the module's own contiguous 1-D scratch and vote lists. The
+# forward's (dS, dQ1, dQ2) come back through acc[slot .. slot + 2]: a native function returns one
+# value.
+
+_HARD_RECT_NATIVE = """
+long long ds = 0, d1 = 0, d2 = 0;
+if (ya < yb) {
+    const int* pf = prefix.data;
+    const int* cp = codes.data;
+    int* cnt = counts.data + hb;
+    const long long* qt = qtable.data;
+    for (int x = xa; x < xb; ++x) {
+        const int col = c0 + x;
+        const int a = pf[col * (height + 1) + ya];
+        const int e = pf[col * (height + 1) + yb];
+        ds += e - a;
+        const int vb = col * height * k_slots;
+        const int v1 = vb + e * k_slots;
+        for (int v = vb + a * k_slots; v < v1; ++v) {
+            const int b = cp[v];
+            int* q = cnt + b * bs;
+            const int old = *q;
+            const int nw = old + sign;
+            *q = nw;
+            const long long dq = qt[nw] - qt[old];
+            if (b < split) d1 += dq; else d2 += dq;
+        }
+    }
+}
+acc.data[slot] = ds * sign;
+acc.data[slot + 1] = d1;
+acc.data[slot + 2] = d2;
+"""
+
+_SOFT_RECT_NATIVE = """
+long long ds = 0, d1 = 0, d2 = 0;
+if (ya < yb) {
+    const int* pf = prefix.data;
+    const int* cp = codes.data;
+    const long long* wv = wq.data;
+    long long* cnt = counts.data + hb;
+    long long* fc = fcache.data + hb;
+    const long long sg = sign;
+    for (int x = xa; x < xb; ++x) {
+        const int col = c0 + x;
+        const int a = pf[col * (height + 1) + ya];
+        const int e = pf[col * (height + 1) + yb];
+        ds += e - a;
+        const int vb = col * height * k_slots;
+        const int v1 = vb + e * k_slots;
+        for (int v = vb + a * k_slots; v < v1; ++v) {
+            const long long m = wv[v];
+            if (m != 0) {
+                const int b = cp[v];
+                const int ci = b * bs;
+                const long long old = cnt[ci];
+                const long long nw = old + sg * m;
+                cnt[ci] = nw;
+                const double c = double(nw) * inv_cunit;
+                const long long fn = c > 1.0e-9 ? (long long)(c * wp::log(c) * unit) : 0;
+                long long fo = 0;
+                if (cached != 0) {
+                    fo = fc[ci];
+                    fc[ci] = fn;
+                } else {
+                    const double co = double(old) * inv_cunit;
+                    fo = co > 1.0e-9 ? (long long)(co * wp::log(co) * unit) : 0;
+                }
+                if (b < split) d1 += fn - fo; else d2 += fn - fo;
+            }
+        }
+    }
+}
+acc.data[slot] = ds * sign;
+acc.data[slot + 1] = d1;
+acc.data[slot + 2] = d2;
+"""
+
+
+_BACKWARD_RECT_NATIVE = """
+int ds = 0;
+if (ya < yb) {
+    const int* pf = prefix.data;
+    const int* cp = codes.data;
+    const long long* wv = wq.data;
+    double* st = state.data;
+    double* aw = adj_w.data;
+    const double sg = double(sign);
+    const long long sgi = sign;
+    for (int x = xa; x < xb; ++x) {
+        const int col = c0 + x;
+        const int a = pf[col * (height + 1) + ya];
+        const int e = pf[col * (height + 1) + yb];
+        ds += e - a;
+        const int vb = col * height * k_slots;
+        const int v1 = vb + e * k_slots;
+        for (int v = vb + a * k_slots; v < v1; ++v) {
+            const int b = cp[v];
+            double* s4 = st + 4 * (hb + b * bs);
+            const double tv = s4[2] + s4[1] * (gp - s4[3]);
+            wp::atomic_add(aw + v, sg * tv);
+            s4[2] = tv;
+            s4[3] = gp;
+            const long long m = wv[v];
+            if (m != 0) {
+                const double cnt = s4[0] + double(sgi * m);
+                s4[0] = cnt;
+                const double c = cnt * inv_cunit;
+                s4[1] = c > 1.0e-9 ? wp::log(c) + 1.0 : 0.0;
+            }
+        }
+    }
+}
+return ds * sign;
+"""
+
+
+@wp.func_native(_HARD_RECT_NATIVE)
+def hard_rect_native(prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int32),
+                     counts: wp.array(dtype=wp.int32), qtable: wp.array(dtype=wp.int64), hb: int, bs: int,
+                     split: int, height: int, k_slots: int, c0: int, xa: int, xb: int, ya: int, yb: int, sign: int,
+                     acc: wp.array(dtype=wp.int64), slot: int): ...
+
+
+@wp.func_native(_SOFT_RECT_NATIVE)
+def soft_rect_native(prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int32),
+                     wq: wp.array(dtype=wp.int64), counts: wp.array(dtype=wp.int64),
+                     fcache: wp.array(dtype=wp.int64), cached: int, inv_cunit: wp.float64, unit: wp.float64,
+                     hb: int, bs: int, split: int, height: int, k_slots: int, c0: int, xa: int, xb: int, ya: int,
+                     yb: int, sign: int, acc: wp.array(dtype=wp.int64), slot: int): ...
+
+
+@wp.func_native(_BACKWARD_RECT_NATIVE)
+def backward_rect_native(prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int32),
+                         wq: wp.array(dtype=wp.int64), state: wp.array(dtype=wp.float64),
+                         adj_w: wp.array(dtype=wp.float64), inv_cunit: wp.float64, gp: wp.float64, hb: int, bs: int,
+                         height: int, k_slots: int, c0: int, xa: int, xb: int, ya: int, yb: int, sign: int) -> int: ...
+
+
 @wp.func(inline=True)
 def hard_rect(prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int32), counts: wp.array(dtype=wp.int32),
               qtable: wp.array(dtype=wp.int64), hb: int, bs: int, split: int, height: int, k_slots: int, c0: int,
-              xa: int, xb: int, ya: int, yb: int, sign: int):
+              xa: int, xb: int, ya: int, yb: int, sign: int, native: int, acc: wp.array(dtype=wp.int64),
+              slot: int):
     """Hard votes of image columns xa..xb-1 x rows ya..yb-1 (image columns c0 + x) enter (sign 1) or
-    leave (-1): (dS, dQ1, dQ2). Each column is one contiguous run of its vote list."""
+    leave (-1): (dS, dQ1, dQ2). Each column is one contiguous run of its vote list. native != 0:
+    the same loop in C++ (hard_rect_native), its result through acc[slot .. slot + 2]."""
     ds = int(0)
     dq1 = wp.int64(0)
     dq2 = wp.int64(0)
-    if ya >= yb:  # empty row range (most of a step's rectangles)
+    if native != 0:
+        hard_rect_native(prefix, codes, counts, qtable, hb, bs, split, height, k_slots, c0, xa, xb, ya, yb, sign,
+                         acc, slot)
+        ds = int(acc[slot])
+        dq1 = acc[slot + 1]
+        dq2 = acc[slot + 2]
+    if ya >= yb or native != 0:  # empty row range (most of a step's rectangles), or done natively
         xb = xa
     for x in range(xa, xb):
         col = c0 + x
@@ -239,15 +402,21 @@ def hard_rect(prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int32),
 def soft_rect(prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int32), wq: wp.array(dtype=wp.int64),
               counts: wp.array(dtype=wp.int64), fcache: wp.array(dtype=wp.int64), cached: int, inv_cunit: wp.float64,
               unit: wp.float64, hb: int, bs: int, split: int, height: int, k_slots: int, c0: int, xa: int, xb: int,
-              ya: int, yb: int, sign: int):
+              ya: int, yb: int, sign: int, native: int, acc: wp.array(dtype=wp.int64), slot: int):
     """Soft votes of a rectangle enter or leave (as hard_rect): counts +- the fixed-point weight, Q
     from the fixed-point c log c of the new and the old count (cached in fcache, or recomputed:
-    half the scratch, for CUDA where memory is the limit)."""
+    half the scratch, for CUDA where memory is the limit). native != 0: soft_rect_native."""
     ds = int(0)
     dq1 = wp.int64(0)
     dq2 = wp.int64(0)
     sgn = wp.int64(sign)
-    if ya >= yb:  # empty row range (most of a step's rectangles)
+    if native != 0:
+        soft_rect_native(prefix, codes, wq, counts, fcache, cached, inv_cunit, unit, hb, bs, split, height, k_slots,
+                         c0, xa, xb, ya, yb, sign, acc, slot)
+        ds = int(acc[slot])
+        dq1 = acc[slot + 1]
+        dq2 = acc[slot + 2]
+    if ya >= yb or native != 0:  # empty row range (most of a step's rectangles), or done natively
         xb = xa
     for x in range(xa, xb):
         col = c0 + x
@@ -282,16 +451,20 @@ def soft_rect(prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int32),
 def backward_rect(prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int32), wq: wp.array(dtype=wp.int64),
                   state: wp.array(dtype=wp.float64), adj_w: wp.array(dtype=wp.float64), inv_cunit: wp.float64,
                   gp: wp.float64, hb: int, bs: int, height: int, k_slots: int, c0: int, xa: int, xb: int, ya: int,
-                  yb: int, sign: int):
+                  yb: int, sign: int, native: int):
     """Votes of a rectangle enter (sign 1) or leave (-1) in the backward pass (backward_kernel): each
     touched bin's running integral is brought up to date (tsum += lcache * (gp - gplast)) and
-    recorded into the vote's cotangent, + at entry and - at exit. Returns dS.
+    recorded into the vote's cotangent, + at entry and - at exit. Returns dS. native != 0: the
+    same loop in C++ (backward_rect_native).
 
     A bin's state is 4 float64 side by side (one 32-byte memory sector): count (the fixed-point
     integer, exact in float64 below 2^53), lcache = log c + 1 (0 for an empty bin), tsum, gplast.
     """
     ds = int(0)
-    if ya >= yb:  # empty row range (most of a step's rectangles)
+    if native != 0:
+        ds = backward_rect_native(prefix, codes, wq, state, adj_w, inv_cunit, gp, hb, bs, height, k_slots, c0, xa,
+                                  xb, ya, yb, sign)
+    if ya >= yb or native != 0:  # empty row range (most of a step's rectangles), or done natively
         xb = xa
     for x in range(xa, xb):
         col = c0 + x
@@ -424,6 +597,7 @@ def hard_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
     hb = t * h.t_stride
     bs = h.b_stride
     unit = h.unit
+    native = h.native
     task = task0 + t
     while task < task1:
         n, r0, r1, x0, x1 = tile_of(task, out.shape[1], out.shape[2], tile_rows, tile_cols)
@@ -444,12 +618,12 @@ def hard_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
                     if nl < cl or nr < cr:  # leftwards (at the left border only nr moves)
                         ra, rb, aa, ab = nr, cr, nl, cl
                     ds, d1, d2 = hard_rect(prefix, codes, counts, qtable, hb, bs, split, height, k_slots, c0, ra, rb,
-                                           yt, yb, -1)
+                                           yt, yb, -1, native, h.acc, 3 * t)
                     total += ds
                     q1 += d1
                     q2 += d2
                     ds, d1, d2 = hard_rect(prefix, codes, counts, qtable, hb, bs, split, height, k_slots, c0, aa, ab,
-                                           yt, yb, 1)
+                                           yt, yb, 1, native, h.acc, 3 * t)
                     total += ds
                     q1 += d1
                     q2 += d2
@@ -465,7 +639,7 @@ def hard_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
                             xa, xb, ya, yb_ = r0_, cr, m0, m1
                         ds, d1, d2 = hard_rect(prefix, codes, counts, qtable, hb, bs, split, height, k_slots, c0, xa,
                                                xb,
-                                               ya, yb_, -1)
+                                               ya, yb_, -1, native, h.acc, 3 * t)
                         total += ds
                         q1 += d1
                         q2 += d2
@@ -480,14 +654,15 @@ def hard_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
                             xa, xb, ya, yb_ = r0_, nr, m0, m1
                         ds, d1, d2 = hard_rect(prefix, codes, counts, qtable, hb, bs, split, height, k_slots, c0, xa,
                                                xb,
-                                               ya, yb_, 1)
+                                               ya, yb_, 1, native, h.acc, 3 * t)
                         total += ds
                         q1 += d1
                         q2 += d2
                 cl, cr, yt, yb = nl, nr, nt, nb
                 hv = entropy_value(total, logs, wp.float64(q1) / unit, wp.float64(q2) / unit, marginal, log_base)
                 out[n, oy, ox] = out.dtype(hv)
-        hard_rect(prefix, codes, counts, qtable, hb, bs, split, height, k_slots, c0, cl, cr, yt, yb, -1)
+        hard_rect(prefix, codes, counts, qtable, hb, bs, split, height, k_slots, c0, cl, cr, yt, yb, -1, native, h.acc,
+                  3 * t)
         task += threads
 
 
@@ -505,6 +680,7 @@ def soft_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
     bs = h.b_stride
     unit = h.unit
     inv_cunit = h.inv_cunit
+    native = h.native
     task = task0 + t
     while task < task1:
         n, r0, r1, x0, x1 = tile_of(task, out.shape[1], out.shape[2], tile_rows, tile_cols)
@@ -525,12 +701,12 @@ def soft_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
                     if nl < cl or nr < cr:  # leftwards (at the left border only nr moves)
                         ra, rb, aa, ab = nr, cr, nl, cl
                     ds, d1, d2 = soft_rect(prefix, codes, wq, counts, fcache, cached, inv_cunit, unit, hb, bs, split,
-                                           height, k_slots, c0, ra, rb, yt, yb, -1)
+                                           height, k_slots, c0, ra, rb, yt, yb, -1, native, h.acc, 3 * t)
                     total += ds
                     q1 += d1
                     q2 += d2
                     ds, d1, d2 = soft_rect(prefix, codes, wq, counts, fcache, cached, inv_cunit, unit, hb, bs, split,
-                                           height, k_slots, c0, aa, ab, yt, yb, 1)
+                                           height, k_slots, c0, aa, ab, yt, yb, 1, native, h.acc, 3 * t)
                     total += ds
                     q1 += d1
                     q2 += d2
@@ -546,7 +722,7 @@ def soft_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
                             xa, xb, ya, yb_ = r0_, cr, m0, m1
                         ds, d1, d2 = soft_rect(prefix, codes, wq, counts, fcache, cached, inv_cunit, unit, hb, bs,
                                                split,
-                                               height, k_slots, c0, xa, xb, ya, yb_, -1)
+                                               height, k_slots, c0, xa, xb, ya, yb_, -1, native, h.acc, 3 * t)
                         total += ds
                         q1 += d1
                         q2 += d2
@@ -561,7 +737,7 @@ def soft_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
                             xa, xb, ya, yb_ = r0_, nr, m0, m1
                         ds, d1, d2 = soft_rect(prefix, codes, wq, counts, fcache, cached, inv_cunit, unit, hb, bs,
                                                split,
-                                               height, k_slots, c0, xa, xb, ya, yb_, 1)
+                                               height, k_slots, c0, xa, xb, ya, yb_, 1, native, h.acc, 3 * t)
                         total += ds
                         q1 += d1
                         q2 += d2
@@ -569,7 +745,7 @@ def soft_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
                 hv = entropy_value(total, logs, wp.float64(q1) / unit, wp.float64(q2) / unit, marginal, log_base)
                 out[n, oy, ox] = out.dtype(hv)
         soft_rect(prefix, codes, wq, counts, fcache, cached, inv_cunit, unit, hb, bs, split, height, k_slots, c0, cl,
-                  cr, yt, yb, -1)
+                  cr, yt, yb, -1, native, h.acc, 3 * t)
         task += threads
 
 
@@ -599,6 +775,7 @@ def backward_kernel(h: Window, radius: int, stride: int, tile_rows: int, tile_co
     hb = t * h.t_stride
     bs = h.b_stride
     inv_cunit = h.inv_cunit
+    native = h.native
     task = task0 + t
     while task < task1:
         n, r0, r1, x0, x1 = tile_of(task, grad.shape[1], grad.shape[2], tile_rows, tile_cols)
@@ -618,9 +795,9 @@ def backward_kernel(h: Window, radius: int, stride: int, tile_rows: int, tile_co
                     if nl < cl or nr < cr:  # leftwards (at the left border only nr moves)
                         ra, rb, aa, ab = nr, cr, nl, cl
                     total += backward_rect(prefix, codes, wq, state, adj_w, inv_cunit, gp, hb, bs, height, k_slots,
-                                           c0, ra, rb, yt, yb, -1)
+                                           c0, ra, rb, yt, yb, -1, native)
                     total += backward_rect(prefix, codes, wq, state, adj_w, inv_cunit, gp, hb, bs, height, k_slots,
-                                           c0, aa, ab, yt, yb, 1)
+                                           c0, aa, ab, yt, yb, 1, native)
                 else:
                     m0, m1, l1, r0_ = rect_minus(cl, cr, yt, yb, nl, nr, nt, nb)
                     for i in range(4):
@@ -632,7 +809,7 @@ def backward_kernel(h: Window, radius: int, stride: int, tile_rows: int, tile_co
                         elif i == 3:
                             xa, xb, ya, yb_ = r0_, cr, m0, m1
                         total += backward_rect(prefix, codes, wq, state, adj_w, inv_cunit,
-                                               gp, hb, bs, height, k_slots, c0, xa, xb, ya, yb_, -1)
+                                               gp, hb, bs, height, k_slots, c0, xa, xb, ya, yb_, -1, native)
                     m0, m1, l1, r0_ = rect_minus(nl, nr, nt, nb, cl, cr, yt, yb)
                     for i in range(4):
                         xa, xb, ya, yb_ = nl, nr, nt, m0
@@ -643,12 +820,12 @@ def backward_kernel(h: Window, radius: int, stride: int, tile_rows: int, tile_co
                         elif i == 3:
                             xa, xb, ya, yb_ = r0_, nr, m0, m1
                         total += backward_rect(prefix, codes, wq, state, adj_w, inv_cunit,
-                                               gp, hb, bs, height, k_slots, c0, xa, xb, ya, yb_, 1)
+                                               gp, hb, bs, height, k_slots, c0, xa, xb, ya, yb_, 1, native)
                 cl, cr, yt, yb = nl, nr, nt, nb
                 if total > 0:
                     gp = gp + wp.float64(grad[n, oy, ox]) / (wp.float64(total) * log_base)
         backward_rect(prefix, codes, wq, state, adj_w, inv_cunit, gp, hb, bs,
-                      height, k_slots, c0, cl, cr, yt, yb, -1)
+                      height, k_slots, c0, cl, cr, yt, yb, -1, native)
         task += threads
 
 
@@ -718,6 +895,10 @@ CUDA_TILES = ((8, 32), (4, 16), (2, 8))
 CUDA_MIN_TASKS = 4096
 CUDA_SOFT_CACHE = False
 SCRATCH_LAYOUT = "thread"
+# Where the sliding kernels use the native inner loops (*_rect_native): "cpu"
+# (default: measured there), "all", or "none" (the Warp-language loops everywhere). CUDA keeps the
+# Warp-language loops until the native ones are measured on a GPU.
+NATIVE_LOOPS = "cpu"
 def _plan(device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_code):
     """(tile_rows, tile_cols, tasks, threads) of one sliding launch.
 
@@ -805,6 +986,8 @@ def _window(dev, mode, prefix, codes, wq, k, n_codes, split, h, w, window, threa
     win.fcache = zeros(wp.int64, mode == SOFT and cached)
     win.bstate = wp.zeros(4 * size, dtype=wp.float64, device=dev) if mode == BACKWARD else one(wp.float64)
     win.adj_w = wp.zeros(codes.shape, dtype=wp.float64, device=dev) if mode == BACKWARD else one(wp.float64)
+    win.native = int(NATIVE_LOOPS == "all" or (NATIVE_LOOPS == "cpu" and dev.is_cpu))
+    win.acc = wp.zeros(3 * threads, dtype=wp.int64, device=dev) if win.native and mode != BACKWARD else one(wp.int64)
     win.mode, win.cached, win.height, win.width, win.k_slots, win.split = mode, int(cached), h, w, k, split
     if SCRATCH_LAYOUT == "thread":
         win.t_stride, win.b_stride = n_codes, 1
