@@ -3,7 +3,7 @@
 # ../shared/device/README.md; newton's wheel comes in .device/ with the last part). Writes under $OUT.
 #   bash benchmarks/device_session.sh scenes   # unpack Warp + newton, simulate the stored scene set
 #   bash benchmarks/device_session.sh grasps   # the simulated-gripper check of the labels, on those scenes
-#   bash benchmarks/device_session.sh bench    # issue 5 GPU timings (scales.py targets; WARPK=1 adds warp_kernels.py)
+#   bash benchmarks/device_session.sh bench    # issue 5 GPU timings (native loops check, scales.py targets; WARPK=1 adds warp_kernels.py)
 #   bash benchmarks/device_session.sh sweep    # issue 8: the default sweep grid over the stored set, on the GPU
 #   bash benchmarks/device_session.sh train    # issue 7: the learned scorer at full resolution, on the GPU
 # Pure-Python wheels that the GPU image lacks (flax, optax and their deps, for `train`) come in
@@ -36,6 +36,12 @@ grasps)
   echo "grasp_check rc=$?" >> "$OUT/grasp_check.txt"
   grep -v "^Module" "$OUT/grasp_check.txt" | tail -20 ;;
 bench)
+  if [ "${NATIVEK:-1}" = 1 ]; then  # the native inner loops on CUDA: checked against the reference, timed beside the Warp-language ones
+    WRINKLE_JAX_NATIVE_LOOPS=all timeout 150 python3 benchmarks/warp_kernels.py --device cuda --batch 32 --windows 33 \
+      --scenes masked --no-jax --native none,all --repeats 3 --json "$OUT/warp_kernels_cuda_native.json" \
+      > "$OUT/warp_kernels_native.txt" 2>&1
+    echo "warp_kernels native rc=$?" >> "$OUT/warp_kernels_native.txt"; grep -v "^Module" "$OUT/warp_kernels_native.txt" | tail -14
+  fi
   if [ "${WARPK:-0}" = 1 ]; then
     timeout 240 python3 benchmarks/warp_kernels.py --device cuda --batch 32 --windows 15,33,65 --scenes masked \
       --json "$OUT/warp_kernels_cuda_b32.json" > "$OUT/warp_kernels_b32.txt" 2>&1

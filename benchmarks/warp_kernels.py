@@ -117,6 +117,8 @@ def main(argv=None):
     p.add_argument("--no-jax", action="store_true", help="skip the jax.jit / value_and_grad timings")
     p.add_argument("--variants", action="store_true", help="CUDA: also time strip / cache / scratch variants")
     p.add_argument("--cpu-threads", default=None, help="comma list of CPU_THREADS values to time (CPU)")
+    p.add_argument("--native", default=None,
+                   help="comma list of NATIVE_LOOPS values to time (none, cpu, all): the native inner loops or not")
     p.add_argument("--json", default=None, help="write the rows here")
     args = p.parse_args(argv)
 
@@ -185,14 +187,17 @@ def main(argv=None):
                                     for c in ((False, True) if voting == "soft" else (False,))
                                     for lay in ("thread", "bin")]
                         variants.append(("tile=(8, 32) scratch=2048M", {"SCRATCH_BYTES": 2048 * 2**20}))
+                    if name == "after" and args.native:
+                        variants = [((lab + " " if lab else "") + f"native={v}", {**setting, "NATIVE_LOOPS": v})
+                                    for lab, setting in variants for v in args.native.split(",")]
                     for label, setting in variants:
-                        target = rt if "CPU_THREADS" in setting else mod
-                        old = {k: getattr(target, k) for k in setting}
+                        targets = {k: rt if k == "CPU_THREADS" else mod for k in setting}
+                        old = {k: getattr(targets[k], k) for k in setting}
                         for k, v in setting.items():
-                            setattr(target, k, v)
+                            setattr(targets[k], k, v)
                         t = timed(lambda: mod.entropy_map(*wargs, **o), sync, args.repeats)
                         for k, v in old.items():
-                            setattr(target, k, v)
+                            setattr(targets[k], k, v)
                         row(scene=scene_name, valid=frac, impl=name, voting=voting, window=window, batch=b,
                             variant=label, per_frame_ms=t * 1e3 / b, cpu_ms=CPU_TIMES[-1] * 1e3 / b)
         if args.no_jax:

@@ -895,10 +895,11 @@ CUDA_TILES = ((8, 32), (4, 16), (2, 8))
 CUDA_MIN_TASKS = 4096
 CUDA_SOFT_CACHE = False
 SCRATCH_LAYOUT = "thread"
-# Where the sliding kernels use the native inner loops (*_rect_native): "cpu"
-# (default: measured there), "all", or "none" (the Warp-language loops everywhere). CUDA keeps the
-# Warp-language loops until the native ones are measured on a GPU.
-NATIVE_LOOPS = "cpu"
+# Where the sliding kernels use the native inner loops (*_rect_native): "cpu" (the default: measured
+# there), "all", or "none" (the Warp-language loops everywhere); environment variable
+# WRINKLE_JAX_NATIVE_LOOPS. CUDA keeps the Warp-language loops until the native ones are measured on
+# a GPU (benchmarks/device_session.sh bench times both).
+NATIVE_LOOPS = os.environ.get("WRINKLE_JAX_NATIVE_LOOPS", "cpu")
 def _plan(device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_code):
     """(tile_rows, tile_cols, tasks, threads) of one sliding launch.
 
@@ -986,6 +987,9 @@ def _window(dev, mode, prefix, codes, wq, k, n_codes, split, h, w, window, threa
     win.fcache = zeros(wp.int64, mode == SOFT and cached)
     win.bstate = wp.zeros(4 * size, dtype=wp.float64, device=dev) if mode == BACKWARD else one(wp.float64)
     win.adj_w = wp.zeros(codes.shape, dtype=wp.float64, device=dev) if mode == BACKWARD else one(wp.float64)
+    if NATIVE_LOOPS not in ("cpu", "all", "none"):
+        raise ValueError(f"NATIVE_LOOPS (or WRINKLE_JAX_NATIVE_LOOPS) must be 'cpu', 'all' or 'none', got "
+                         f"{NATIVE_LOOPS!r}; unset it for the default 'cpu'")
     win.native = int(NATIVE_LOOPS == "all" or (NATIVE_LOOPS == "cpu" and dev.is_cpu))
     win.acc = wp.zeros(3 * threads, dtype=wp.int64, device=dev) if win.native and mode != BACKWARD else one(wp.int64)
     win.mode, win.cached, win.height, win.width, win.k_slots, win.split = mode, int(cached), h, w, k, split
