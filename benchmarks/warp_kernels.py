@@ -191,7 +191,7 @@ def main(argv=None):
                         variants = [((lab + " " if lab else "") + f"native={v}", {**setting, "NATIVE_LOOPS": v})
                                     for lab, setting in variants for v in args.native.split(",")]
                     for label, setting in variants:
-                        targets = {k: rt if k == "CPU_THREADS" else mod for k in setting}
+                        targets = {k: rt if k in ("CPU_THREADS", "NATIVE_LOOPS") else mod for k in setting}
                         old = {k: getattr(targets[k], k) for k in setting}
                         for k, v in setting.items():
                             setattr(targets[k], k, v)

@@ -125,6 +125,22 @@ def cpu_threads():
     return max(1, CPU_THREADS or min(os.cpu_count() or 1, 8))
 
 
+# Native inner loops (wp.func_native C++ snippets, bit-identical to the Warp-language loops they
+# stand beside; kernels/entropy.py and kernels/normals.py say why): "cpu" (the default: measured
+# there), "all", or "none" (the Warp-language loops everywhere). Environment variable
+# WRINKLE_JAX_NATIVE_LOOPS. CUDA keeps the Warp-language loops until the native ones are measured on
+# a GPU (benchmarks/device_session.sh bench times both).
+NATIVE_LOOPS = os.environ.get("WRINKLE_JAX_NATIVE_LOOPS", "cpu")
+
+
+def native_loops(device):
+    """1 if the kernels launched on `device` run their native inner loops, else 0."""
+    if NATIVE_LOOPS not in ("cpu", "all", "none"):
+        raise ValueError(f"NATIVE_LOOPS (or WRINKLE_JAX_NATIVE_LOOPS) must be 'cpu', 'all' or 'none', got "
+                         f"{NATIVE_LOOPS!r}; unset it for the default 'cpu'")
+    return int(NATIVE_LOOPS == "all" or (NATIVE_LOOPS == "cpu" and device.is_cpu))
+
+
 def run_concurrently(device, calls):
     """Run the zero-argument callables (kernel launches) at once from a thread pool; waits for all."""
     global _POOL

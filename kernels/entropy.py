@@ -23,7 +23,7 @@ or leaves. The kernels slide the window instead of rebuilding it:
   `backward_kernel`).
 * The innermost loops (one rectangle of votes entering or leaving) exist twice: in Warp's
   language (hard_rect, soft_rect, backward_rect) and as C++ snippets (wp.func_native) that do the
-  same on raw pointers, 1.3-2.8x faster on the CPU; NATIVE_LOOPS picks (default: native on CPU).
+  same on raw pointers, 1.3-2.8x faster on the CPU; _runtime.NATIVE_LOOPS picks (default: native on CPU).
 
 Exactness: hard counts are int32; soft counts are int64 multiples of 2^-40 (or finer units for
 windows above 90: count_unit), each weight rounded once by <= 2^-41; Q is an int64 sum of c log c
@@ -219,7 +219,7 @@ def clogc_fixed(m: wp.int64, inv_cunit: wp.float64, unit: wp.float64):
 # on the cloth mask; soft 1307 -> 1036 / 223 -> 169 ms (a libm log per update stays); soft
 # value_and_grad 2573 -> 1854 / 461 -> 346 ms. Results are bit-identical to the Warp-language
 # loops (tests/test_warp_entropy.py), which stay as the readable definition and the path where
-# NATIVE_LOOPS is off. The arrays are the module's own contiguous 1-D scratch and vote lists. The
+# _runtime.NATIVE_LOOPS is off. The arrays are the module's own contiguous 1-D scratch and vote lists. The
 # forward's (dS, dQ1, dQ2) come back through acc[slot .. slot + 2]: a native function returns one
 # value.
 
@@ -895,11 +895,6 @@ CUDA_TILES = ((8, 32), (4, 16), (2, 8))
 CUDA_MIN_TASKS = 4096
 CUDA_SOFT_CACHE = False
 SCRATCH_LAYOUT = "thread"
-# Where the sliding kernels use the native inner loops (*_rect_native): "cpu" (the default: measured
-# there), "all", or "none" (the Warp-language loops everywhere); environment variable
-# WRINKLE_JAX_NATIVE_LOOPS. CUDA keeps the Warp-language loops until the native ones are measured on
-# a GPU (benchmarks/device_session.sh bench times both).
-NATIVE_LOOPS = os.environ.get("WRINKLE_JAX_NATIVE_LOOPS", "cpu")
 def _plan(device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_code):
     """(tile_rows, tile_cols, tasks, threads) of one sliding launch.
 
@@ -987,10 +982,7 @@ def _window(dev, mode, prefix, codes, wq, k, n_codes, split, h, w, window, threa
     win.fcache = zeros(wp.int64, mode == SOFT and cached)
     win.bstate = wp.zeros(4 * size, dtype=wp.float64, device=dev) if mode == BACKWARD else one(wp.float64)
     win.adj_w = wp.zeros(codes.shape, dtype=wp.float64, device=dev) if mode == BACKWARD else one(wp.float64)
-    if NATIVE_LOOPS not in ("cpu", "all", "none"):
-        raise ValueError(f"NATIVE_LOOPS (or WRINKLE_JAX_NATIVE_LOOPS) must be 'cpu', 'all' or 'none', got "
-                         f"{NATIVE_LOOPS!r}; unset it for the default 'cpu'")
-    win.native = int(NATIVE_LOOPS == "all" or (NATIVE_LOOPS == "cpu" and dev.is_cpu))
+    win.native = rt.native_loops(dev)
     win.acc = wp.zeros(3 * threads, dtype=wp.int64, device=dev) if win.native and mode != BACKWARD else one(wp.int64)
     win.mode, win.cached, win.height, win.width, win.k_slots, win.split = mode, int(cached), h, w, k, split
     if SCRATCH_LAYOUT == "thread":

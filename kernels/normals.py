@@ -14,7 +14,7 @@ import numpy as np
 
 from . import camera
 from ._runtime import (FLOATS, check_jax_device, float_dtype, is_jax, jax_callable, jitted, launch_rows,
-                       resolve_device, to_warp, wp)
+                       native_loops, resolve_device, to_warp, wp)
 
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
@@ -62,6 +62,61 @@ def orient_and_normalize(v: Any, p: Any, ok: bool):
     return u
 
 
+# The window sum of gradient_normals_kernel as a C++ snippet (wp.func_native) on raw pointers: the
+# same float operations in the same order, so the normals are bit-identical (tests/test_warp_normals.py);
+# Warp's indexing of 3-D arrays (a negative-index wrap and three stride multiplies per access, four
+# arrays a neighbour) is most of that kernel's time on the CPU: estimate_normals(backend="warp") of
+# the 480 x 640 sample scene, window 9, one thread, 2-core development VM: 132 -> 85 ms of process
+# CPU time (the rest is the points, the differences and the transfers). Returns cross(sum du, sum dv), the
+# zero vector when no neighbour is taken (which orient_and_normalize turns into NaN, as for count 0).
+# _runtime.NATIVE_LOOPS picks: "cpu" (default), "all" or "none"; env WRINKLE_JAX_NATIVE_LOOPS.
+_GRADIENT_SUM_NATIVE = """
+typedef decltype(fz) S;
+typedef wp::vec_t<3, S> V;
+V su(S(0.0)), sv(S(0.0));
+const int height = ok_d.shape[1], width = ok_d.shape[2];
+const int r0 = r - half_window > 0 ? r - half_window : 0;
+const int r1 = r + half_window + 1 < height ? r + half_window + 1 : height;
+const int c0 = c - half_window > 0 ? c - half_window : 0;
+const int c1 = c + half_window + 1 < width ? c + half_window + 1 : width;
+for (int rr = r0; rr < r1; ++rr) {
+    const char* prow = (const char*)points.data + n * points.strides[0] + rr * points.strides[1];
+    const char* urow = (const char*)du.data + n * du.strides[0] + rr * du.strides[1];
+    const char* vrow = (const char*)dv.data + n * dv.strides[0] + rr * dv.strides[1];
+    const char* orow = (const char*)ok_d.data + n * ok_d.strides[0] + rr * ok_d.strides[1];
+    const int adr = rr - r < 0 ? r - rr : rr - r;
+    for (int cc = c0; cc < c1; ++cc) {
+        if (*(const wp::uint8*)(orow + cc * ok_d.strides[2]) != 0) {
+            bool take = rr == r && cc == c;
+            if (!take) {
+                const int adc = cc - c < 0 ? c - cc : cc - c;
+                const int dist = adr > adc ? adr : adc;
+                take = wp::abs((*(const V*)(prow + cc * points.strides[2]))[2] - z) <= fz * S(dist);
+            }
+            if (take) {
+                su = su + *(const V*)(urow + cc * du.strides[2]);
+                sv = sv + *(const V*)(vrow + cc * dv.strides[2]);
+            }
+        }
+    }
+}
+return wp::cross(su, sv);
+"""
+
+
+
+@wp.func_native(_GRADIENT_SUM_NATIVE)
+def gradient_sum_native(points: wp.array3d(dtype=wp.vec3f), du: wp.array3d(dtype=wp.vec3f),
+                        dv: wp.array3d(dtype=wp.vec3f), ok_d: wp.array3d(dtype=wp.uint8), n: int, r: int, c: int,
+                        half_window: int, fz: wp.float32, z: wp.float32) -> wp.vec3f: ...
+
+
+@wp.func_native(_GRADIENT_SUM_NATIVE)
+def gradient_sum_native(points: wp.array3d(dtype=wp.vec3d), du: wp.array3d(dtype=wp.vec3d),  # noqa: F811
+                        dv: wp.array3d(dtype=wp.vec3d), ok_d: wp.array3d(dtype=wp.uint8), n: int, r: int, c: int,
+                        half_window: int, fz: wp.float64, z: wp.float64) -> wp.vec3d: ...
+
+
 @wp.kernel
 def gradient_derivatives_kernel(
     points: wp.array3d(dtype=Any),
@@ -93,12 +148,13 @@ def gradient_normals_kernel(
     ok_d: wp.array3d(dtype=wp.uint8),
     half_window: int,
     factor: Any,
+    native: int,
     row0: int,
     normals: wp.array3d(dtype=Any),
 ):
     """Sum du, dv over the (2 half_window + 1)^2 neighbours that have differences and lie on the
     centre's surface, cross them, orient and normalise. half_window 0 = plain central differences.
-    One thread per pixel, O(window^2) work.
+    One thread per pixel, O(window^2) work; native != 0: the sum by gradient_sum_native.
 
     The window is clipped to the image once, and `continuous` is unrolled for the window: a
     neighbour with differences (ok_d) is valid, the centre's validity and its depth tolerance
@@ -114,6 +170,11 @@ def gradient_normals_kernel(
     su = type(p)(zero, zero, zero)
     sv = type(p)(zero, zero, zero)
     count = int(0)
+    if valid[n, r, c] != wp.uint8(0) and native != 0:
+        z = p[2]
+        normals[n, r, c] = orient_and_normalize(gradient_sum_native(points, du, dv, ok_d, n, r, c, half_window,
+                                                                    factor * z, z), p, True)
+        return
     if valid[n, r, c] != wp.uint8(0):
         z = p[2]
         fz = factor * z
@@ -188,7 +249,7 @@ for _t, _v in ((wp.float32, wp.vec3f), (wp.float64, wp.vec3d)):
     _pts = wp.array3d(dtype=_v)
     _u8 = wp.array3d(dtype=wp.uint8)
     wp.overload(gradient_derivatives_kernel, [_pts, _u8, _t, int, _pts, _pts, _u8])
-    wp.overload(gradient_normals_kernel, [_pts, _u8, _pts, _pts, _u8, int, _t, int, _pts])
+    wp.overload(gradient_normals_kernel, [_pts, _u8, _pts, _pts, _u8, int, _t, int, int, _pts])
     wp.overload(covariance_normals_kernel, [_pts, _u8, int, _t, int, _pts])
 
 
@@ -207,8 +268,8 @@ def normals_from_points(points, valid, method, window, depth_change_factor, norm
         dv = wp.empty_like(points)
         ok_d = wp.empty(points.shape, dtype=wp.uint8, device=dev)
         launch_rows(gradient_derivatives_kernel, points.shape, [points, valid, factor], [du, dv, ok_d], dev)
-        launch_rows(gradient_normals_kernel, points.shape, [points, valid, du, dv, ok_d, window // 2, factor],
-                    [normals], dev)
+        launch_rows(gradient_normals_kernel, points.shape,
+                    [points, valid, du, dv, ok_d, window // 2, factor, native_loops(dev)], [normals], dev)
     else:
         launch_rows(covariance_normals_kernel, points.shape, [points, valid, window // 2, factor], [normals], dev)
     return normals

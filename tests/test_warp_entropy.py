@@ -293,9 +293,10 @@ def test_import_wrinkle_jax_does_not_import_warp_and_missing_warp_says_how_to_in
 @settings(max_examples=40, deadline=None)
 @given(entropy_case(), st.sampled_from([None, (3, 4, 3, "thread"), (2, 7, 5, "bin")]))
 def test_native_loops_equal_warp_language_loops(case, plan):
-    """The sliding kernels' native inner loops (kernels/entropy.py NATIVE_LOOPS, C++ on raw pointers)
+    """The sliding kernels' native inner loops (kernels/_runtime.NATIVE_LOOPS, C++ on raw pointers)
     and the Warp-language loops they replace give bit-identical maps, hard and soft, and (soft)
     bit-identical gradients, with any layout."""
+    from wrinkle_jax.kernels import _runtime
     from wrinkle_jax.kernels import entropy as kentropy
 
     inc, az, opts = case
@@ -306,18 +307,18 @@ def test_native_loops_equal_warp_language_loops(case, plan):
             return jnp.sum(wj.angle_entropy(i, a, backend="warp", **opts) * cot)
         return [np.asarray(g) for g in jax.grad(loss, argnums=(0, 1))(jnp.asarray(inc), jnp.asarray(az))]
 
-    saved = kentropy.NATIVE_LOOPS, kentropy.FORCE_PLAN, kentropy.SCRATCH_LAYOUT
+    saved = _runtime.NATIVE_LOOPS, kentropy.FORCE_PLAN, kentropy.SCRATCH_LAYOUT
     try:
         kentropy.FORCE_PLAN = None if plan is None else plan[:3]
         kentropy.SCRATCH_LAYOUT = "thread" if plan is None else plan[3]
         out = {}
         for loops in ("none", "cpu"):
-            kentropy.NATIVE_LOOPS = loops
+            _runtime.NATIVE_LOOPS = loops
             out[loops] = [wj.angle_entropy(inc, az, backend="warp", **opts)]
             if opts["voting"] == "soft":
                 out[loops] += grads()
     finally:
-        kentropy.NATIVE_LOOPS, kentropy.FORCE_PLAN, kentropy.SCRATCH_LAYOUT = saved
+        _runtime.NATIVE_LOOPS, kentropy.FORCE_PLAN, kentropy.SCRATCH_LAYOUT = saved
     for a, b in zip(out["none"], out["cpu"], strict=True):
         np.testing.assert_array_equal(a, b)
 

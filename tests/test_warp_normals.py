@@ -64,6 +64,27 @@ def _degenerate(depth, opts):
     return (ev[..., 1] - ev[..., 0]) <= 1e-3 * np.maximum(ev[..., 2], 1e-30)
 
 
+@settings(max_examples=40, deadline=None)
+@given(depth_case(), st.sampled_from([1, 2]))
+def test_native_window_sum_equals_warp_language_loop(case, threads):
+    """gradient_normals_kernel's native window sum (kernels/_runtime.NATIVE_LOOPS) and its
+    Warp-language loop give bit-identical normals (NaN where the same), on one or two row bands."""
+    from wrinkle_jax.kernels import _runtime
+
+    depth, opts = case
+    opts = dict(opts, method="gradient")
+    saved = _runtime.NATIVE_LOOPS, _runtime.CPU_THREADS
+    try:
+        _runtime.CPU_THREADS = threads
+        out = {}
+        for loops in ("none", "cpu"):
+            _runtime.NATIVE_LOOPS = loops
+            out[loops] = wj.estimate_normals(depth, backend="warp", **opts)
+    finally:
+        _runtime.NATIVE_LOOPS, _runtime.CPU_THREADS = saved
+    np.testing.assert_array_equal(out["none"], out["cpu"])
+
+
 @settings(max_examples=50)
 @given(depth_case())
 def test_normals_match_reference(case):
