@@ -535,6 +535,50 @@ def snake_col(oy: int, r0: int, j: int, x0: int, x1: int):
     return x0 + j
 
 
+@wp.func
+def column_empty(prefix: wp.array(dtype=wp.int32), height: int, col: int, ya: int, yb: int):
+    """Whether image column col (c0 + x) has no vote in rows [ya, yb)."""
+    pb = col * (height + 1)
+    return prefix[pb + ya] == prefix[pb + yb]
+
+
+@wp.func
+def skip_empty(prefix: wp.array(dtype=wp.int32), height: int, width: int, c0: int, n: int, oy: int, r0: int, j: int,
+               x0: int, x1: int, stride: int, radius: int, cl: int, cr: int, yt: int, yb: int, write: int,
+               out: wp.array3d(dtype=Any)):
+    """The window [cl, cr) x [yt, yb) holds no vote: the next steps of the row whose windows hold none
+    either (all their columns empty, found from the prefix counts) get entropy 0 (if write) without
+    any update, since the counts stay all zero. Returns the next step and the window's columns after
+    the last step taken, so the state is what the steps one by one would have left."""
+    right = (oy - r0) % 2 == 0
+    q = int(0)  # the first column with a vote beyond the window, in the direction of travel
+    if right:
+        q = cr
+        while q < width:
+            if not column_empty(prefix, height, c0 + q, yt, yb):
+                break
+            q += 1
+    else:
+        q = cl - 1
+        while q >= 0:
+            if not column_empty(prefix, height, c0 + q, yt, yb):
+                break
+            q -= 1
+    while j < x1 - x0:
+        ox = snake_col(oy, r0, j, x0, x1)
+        nl, nr, nt, nb = window_at(oy, ox, stride, radius, height, width)
+        if right and nr > q:
+            break
+        if (not right) and nl <= q:
+            break
+        if write != 0:
+            out[n, oy, ox] = out.dtype(0.0)
+        cl = nl
+        cr = nr
+        j += 1
+    return j, cl, cr
+
+
 @wp.func(inline=True)
 def entropy_value(total: int, logs: wp.array(dtype=wp.float64), q1: wp.float64, q2: wp.float64, marginal: int,
                   log_base: wp.float64):
@@ -610,7 +654,8 @@ def hard_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
         q1 = wp.int64(0)
         q2 = wp.int64(0)
         for oy in range(r0, r1):
-            for j in range(x1 - x0):
+            j = int(0)
+            while j < x1 - x0:
                 ox = snake_col(oy, r0, j, x0, x1)
                 nl, nr, nt, nb = window_at(oy, ox, stride, radius, height, width)
                 if nt == yt and nb == yb and nl < cr and nr > cl:  # a step along the row: columns only
@@ -661,6 +706,10 @@ def hard_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
                 cl, cr, yt, yb = nl, nr, nt, nb
                 hv = entropy_value(total, logs, wp.float64(q1) / unit, wp.float64(q2) / unit, marginal, log_base)
                 out[n, oy, ox] = out.dtype(hv)
+                j += 1
+                if total == 0:  # holes and masked areas: jump over the steps whose windows stay empty
+                    j, cl, cr = skip_empty(prefix, height, width, c0, n, oy, r0, j, x0, x1, stride, radius, cl, cr,
+                                           yt, yb, 1, out)
         hard_rect(prefix, codes, counts, qtable, hb, bs, split, height, k_slots, c0, cl, cr, yt, yb, -1, native, h.acc,
                   3 * t)
         task += threads
@@ -693,7 +742,8 @@ def soft_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
         q1 = wp.int64(0)
         q2 = wp.int64(0)
         for oy in range(r0, r1):
-            for j in range(x1 - x0):
+            j = int(0)
+            while j < x1 - x0:
                 ox = snake_col(oy, r0, j, x0, x1)
                 nl, nr, nt, nb = window_at(oy, ox, stride, radius, height, width)
                 if nt == yt and nb == yb and nl < cr and nr > cl:  # a step along the row: columns only
@@ -744,6 +794,10 @@ def soft_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
                 cl, cr, yt, yb = nl, nr, nt, nb
                 hv = entropy_value(total, logs, wp.float64(q1) / unit, wp.float64(q2) / unit, marginal, log_base)
                 out[n, oy, ox] = out.dtype(hv)
+                j += 1
+                if total == 0:  # holes and masked areas: jump over the steps whose windows stay empty
+                    j, cl, cr = skip_empty(prefix, height, width, c0, n, oy, r0, j, x0, x1, stride, radius, cl, cr,
+                                           yt, yb, 1, out)
         soft_rect(prefix, codes, wq, counts, fcache, cached, inv_cunit, unit, hb, bs, split, height, k_slots, c0, cl,
                   cr, yt, yb, -1, native, h.acc, 3 * t)
         task += threads
@@ -787,7 +841,8 @@ def backward_kernel(h: Window, radius: int, stride: int, tile_rows: int, tile_co
         total = int(0)
         gp = wp.float64(0.0)
         for oy in range(r0, r1):
-            for j in range(x1 - x0):
+            j = int(0)
+            while j < x1 - x0:
                 ox = snake_col(oy, r0, j, x0, x1)
                 nl, nr, nt, nb = window_at(oy, ox, stride, radius, height, width)
                 if nt == yt and nb == yb and nl < cr and nr > cl:  # a step along the row: columns only
@@ -824,6 +879,10 @@ def backward_kernel(h: Window, radius: int, stride: int, tile_rows: int, tile_co
                 cl, cr, yt, yb = nl, nr, nt, nb
                 if total > 0:
                     gp = gp + wp.float64(grad[n, oy, ox]) / (wp.float64(total) * log_base)
+                j += 1
+                if total == 0:  # as the forward: empty windows add nothing to gp
+                    j, cl, cr = skip_empty(prefix, height, width, c0, n, oy, r0, j, x0, x1, stride, radius, cl, cr,
+                                           yt, yb, 0, grad)
         backward_rect(prefix, codes, wq, state, adj_w, inv_cunit, gp, hb, bs,
                       height, k_slots, c0, cl, cr, yt, yb, -1, native)
         task += threads

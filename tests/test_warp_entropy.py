@@ -69,7 +69,15 @@ def entropy_case(draw, min_side=9, max_side=40):
     holes = rng.random((h, w)) < draw(st.sampled_from([0.0, 0.1, 0.5]))
     inc[holes] = np.nan
     az[holes & (rng.random((h, w)) < 0.5)] = np.nan
-    valid = (rng.random((h, w)) < 0.8) if draw(st.booleans()) else None
+    masking = draw(st.sampled_from(["none", "random", "blobs"]))
+    valid = None
+    if masking == "random":
+        valid = rng.random((h, w)) < 0.8
+    elif masking == "blobs":  # a cloth-like mask: large empty areas, where the kernels skip empty windows
+        valid = np.zeros((h, w), bool)
+        for _ in range(int(rng.integers(1, 4))):
+            y0, x0 = rng.integers(0, h), rng.integers(0, w)
+            valid[y0:y0 + int(rng.integers(1, h // 2 + 2)), x0:x0 + int(rng.integers(1, w // 2 + 2))] = True
     voting = draw(st.sampled_from(["hard", "soft"]))
     opts = dict(
         window=window,
@@ -188,10 +196,15 @@ GRAD_CASES = [
 ]
 
 
+@pytest.mark.parametrize("mask", ["random", "blobs"])
 @pytest.mark.parametrize("opts", GRAD_CASES)
-def test_soft_gradient_matches_jax_backend(opts, x64):
+def test_soft_gradient_matches_jax_backend(opts, mask, x64):
     inc, az = _angles((15, 19), 3)
     valid = np.random.default_rng(3).random(inc.shape) > 0.1
+    if mask == "blobs":  # large empty areas, where the kernels skip empty windows
+        valid = np.zeros(inc.shape, bool)
+        valid[2:7, 3:9] = True
+        valid[10:14, 12:17] = True
     cot = np.random.default_rng(4).normal(size=wj.angle_entropy(inc, az, voting="soft", **opts).shape)
 
     def loss(i, a, backend):
