@@ -223,54 +223,56 @@ def clogc_fixed(m: wp.int64, inv_cunit: wp.float64, unit: wp.float64):
 # forward's (dS, dQ1, dQ2) come back through acc[slot .. slot + 2]: a native function returns one
 # value.
 
-_HARD_RECT_NATIVE = """
-long long ds = 0, d1 = 0, d2 = 0;
-if (ya < yb) {
+def _rect_snippet(declare, setup, update, finish):
+    """C++ of one rectangle of votes entering or leaving (the loops of hard_rect and its kin):
+    image columns xa..xb-1 (image column c0 + x), rows ya..yb-1, each column one contiguous run
+    of its vote list; `update` runs once per vote slot v."""
+    return f"""
+{declare}
+if (ya < yb) {{
     const int* pf = prefix.data;
     const int* cp = codes.data;
-    int* cnt = counts.data + hb;
-    const long long* qt = qtable.data;
-    for (int x = xa; x < xb; ++x) {
+{setup}
+    for (int x = xa; x < xb; ++x) {{
         const int col = c0 + x;
         const int a = pf[col * (height + 1) + ya];
         const int e = pf[col * (height + 1) + yb];
         ds += e - a;
         const int vb = col * height * k_slots;
         const int v1 = vb + e * k_slots;
-        for (int v = vb + a * k_slots; v < v1; ++v) {
-            const int b = cp[v];
+        for (int v = vb + a * k_slots; v < v1; ++v) {{
+{update}
+        }}
+    }}
+}}
+{finish}
+"""
+
+
+_FORWARD_FINISH = """acc.data[slot] = ds * sign;
+acc.data[slot + 1] = d1;
+acc.data[slot + 2] = d2;"""
+
+_HARD_RECT_NATIVE = _rect_snippet(
+    "long long ds = 0, d1 = 0, d2 = 0;",
+    """    int* cnt = counts.data + hb;
+    const long long* qt = qtable.data;""",
+    """            const int b = cp[v];
             int* q = cnt + b * bs;
             const int old = *q;
             const int nw = old + sign;
             *q = nw;
             const long long dq = qt[nw] - qt[old];
-            if (b < split) d1 += dq; else d2 += dq;
-        }
-    }
-}
-acc.data[slot] = ds * sign;
-acc.data[slot + 1] = d1;
-acc.data[slot + 2] = d2;
-"""
+            if (b < split) d1 += dq; else d2 += dq;""",
+    _FORWARD_FINISH)
 
-_SOFT_RECT_NATIVE = """
-long long ds = 0, d1 = 0, d2 = 0;
-if (ya < yb) {
-    const int* pf = prefix.data;
-    const int* cp = codes.data;
-    const long long* wv = wq.data;
+_SOFT_RECT_NATIVE = _rect_snippet(
+    "long long ds = 0, d1 = 0, d2 = 0;",
+    """    const long long* wv = wq.data;
     long long* cnt = counts.data + hb;
     long long* fc = fcache.data + hb;
-    const long long sg = sign;
-    for (int x = xa; x < xb; ++x) {
-        const int col = c0 + x;
-        const int a = pf[col * (height + 1) + ya];
-        const int e = pf[col * (height + 1) + yb];
-        ds += e - a;
-        const int vb = col * height * k_slots;
-        const int v1 = vb + e * k_slots;
-        for (int v = vb + a * k_slots; v < v1; ++v) {
-            const long long m = wv[v];
+    const long long sg = sign;""",
+    """            const long long m = wv[v];
             if (m != 0) {
                 const int b = cp[v];
                 const int ci = b * bs;
@@ -288,35 +290,17 @@ if (ya < yb) {
                     fo = co > 1.0e-9 ? (long long)(co * wp::log(co) * unit) : 0;
                 }
                 if (b < split) d1 += fn - fo; else d2 += fn - fo;
-            }
-        }
-    }
-}
-acc.data[slot] = ds * sign;
-acc.data[slot + 1] = d1;
-acc.data[slot + 2] = d2;
-"""
+            }""",
+    _FORWARD_FINISH)
 
-
-_BACKWARD_RECT_NATIVE = """
-int ds = 0;
-if (ya < yb) {
-    const int* pf = prefix.data;
-    const int* cp = codes.data;
-    const long long* wv = wq.data;
+_BACKWARD_RECT_NATIVE = _rect_snippet(
+    "int ds = 0;",
+    """    const long long* wv = wq.data;
     double* st = state.data;
     double* aw = adj_w.data;
     const double sg = double(sign);
-    const long long sgi = sign;
-    for (int x = xa; x < xb; ++x) {
-        const int col = c0 + x;
-        const int a = pf[col * (height + 1) + ya];
-        const int e = pf[col * (height + 1) + yb];
-        ds += e - a;
-        const int vb = col * height * k_slots;
-        const int v1 = vb + e * k_slots;
-        for (int v = vb + a * k_slots; v < v1; ++v) {
-            const int b = cp[v];
+    const long long sgi = sign;""",
+    """            const int b = cp[v];
             double* s4 = st + 4 * (hb + b * bs);
             const double tv = s4[2] + s4[1] * (gp - s4[3]);
             wp::atomic_add(aw + v, sg * tv);
@@ -328,12 +312,8 @@ if (ya < yb) {
                 s4[0] = cnt;
                 const double c = cnt * inv_cunit;
                 s4[1] = c > 1.0e-9 ? wp::log(c) + 1.0 : 0.0;
-            }
-        }
-    }
-}
-return ds * sign;
-"""
+            }""",
+    "return ds * sign;")
 
 
 @wp.func_native(_HARD_RECT_NATIVE)

@@ -67,8 +67,9 @@ def orient_and_normalize(v: Any, p: Any, ok: bool):
 # Warp's indexing of 3-D arrays (a negative-index wrap and three stride multiplies per access, four
 # arrays a neighbour) is most of that kernel's time on the CPU: estimate_normals(backend="warp") of
 # the 480 x 640 sample scene, window 9, one thread, 2-core development VM: 132 -> 85 ms of process
-# CPU time (the rest is the points, the differences and the transfers). Returns cross(sum du, sum dv), the
-# zero vector when no neighbour is taken (which orient_and_normalize turns into NaN, as for count 0).
+# CPU time (the rest is the points, the differences and the transfers). Returns cross(sum du,
+# sum dv), the zero vector when no neighbour is taken (which orient_and_normalize turns into NaN, as
+# for count 0).
 # _runtime.NATIVE_LOOPS picks: "cpu" (default), "all" or "none"; env WRINKLE_JAX_NATIVE_LOOPS.
 _GRADIENT_SUM_NATIVE = """
 typedef decltype(fz) S;
@@ -102,7 +103,6 @@ for (int rr = r0; rr < r1; ++rr) {
 }
 return wp::cross(su, sv);
 """
-
 
 
 @wp.func_native(_GRADIENT_SUM_NATIVE)
