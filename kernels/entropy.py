@@ -531,25 +531,19 @@ def skip_empty(prefix: wp.array(dtype=wp.int32), height: int, width: int, c0: in
     any update, since the counts stay all zero. Returns the next step and the window's columns after
     the last step taken, so the state is what the steps one by one would have left."""
     right = (oy - r0) % 2 == 0
-    q = int(0)  # the first column with a vote beyond the window, in the direction of travel
-    if right:
-        q = cr
-        while q < width:
-            if not column_empty(prefix, height, c0 + q, yt, yb):
-                break
-            q += 1
-    else:
+    step = 1
+    q = cr  # the first column with a vote beyond the window, in the direction of travel
+    if not right:
+        step = -1
         q = cl - 1
-        while q >= 0:
-            if not column_empty(prefix, height, c0 + q, yt, yb):
-                break
-            q -= 1
+    while q >= 0 and q < width:
+        if not column_empty(prefix, height, c0 + q, yt, yb):
+            break
+        q += step
     while j < x1 - x0:
         ox = snake_col(oy, r0, j, x0, x1)
         nl, nr, nt, nb = window_at(oy, ox, stride, radius, height, width)
-        if right and nr > q:
-            break
-        if (not right) and nl <= q:
+        if (right and nr > q) or ((not right) and nl <= q):
             break
         if write != 0:
             out[n, oy, ox] = out.dtype(0.0)
@@ -622,6 +616,7 @@ def hard_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
     bs = h.b_stride
     unit = h.unit
     native = h.native
+    slot = 3 * t  # this thread's (dS, dQ1, dQ2) of the native loops in h.acc
     task = task0 + t
     while task < task1:
         n, r0, r1, x0, x1 = tile_of(task, out.shape[1], out.shape[2], tile_rows, tile_cols)
@@ -643,12 +638,12 @@ def hard_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
                     if nl < cl or nr < cr:  # leftwards (at the left border only nr moves)
                         ra, rb, aa, ab = nr, cr, nl, cl
                     ds, d1, d2 = hard_rect(prefix, codes, counts, qtable, hb, bs, split, height, k_slots, c0, ra, rb,
-                                           yt, yb, -1, native, h.acc, 3 * t)
+                                           yt, yb, -1, native, h.acc, slot)
                     total += ds
                     q1 += d1
                     q2 += d2
                     ds, d1, d2 = hard_rect(prefix, codes, counts, qtable, hb, bs, split, height, k_slots, c0, aa, ab,
-                                           yt, yb, 1, native, h.acc, 3 * t)
+                                           yt, yb, 1, native, h.acc, slot)
                     total += ds
                     q1 += d1
                     q2 += d2
@@ -664,7 +659,7 @@ def hard_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
                             xa, xb, ya, yb_ = r0_, cr, m0, m1
                         ds, d1, d2 = hard_rect(prefix, codes, counts, qtable, hb, bs, split, height, k_slots, c0, xa,
                                                xb,
-                                               ya, yb_, -1, native, h.acc, 3 * t)
+                                               ya, yb_, -1, native, h.acc, slot)
                         total += ds
                         q1 += d1
                         q2 += d2
@@ -679,7 +674,7 @@ def hard_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
                             xa, xb, ya, yb_ = r0_, nr, m0, m1
                         ds, d1, d2 = hard_rect(prefix, codes, counts, qtable, hb, bs, split, height, k_slots, c0, xa,
                                                xb,
-                                               ya, yb_, 1, native, h.acc, 3 * t)
+                                               ya, yb_, 1, native, h.acc, slot)
                         total += ds
                         q1 += d1
                         q2 += d2
@@ -691,7 +686,7 @@ def hard_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
                     j, cl, cr = skip_empty(prefix, height, width, c0, n, oy, r0, j, x0, x1, stride, radius, cl, cr,
                                            yt, yb, 1, out)
         hard_rect(prefix, codes, counts, qtable, hb, bs, split, height, k_slots, c0, cl, cr, yt, yb, -1, native, h.acc,
-                  3 * t)
+                  slot)
         task += threads
 
 
@@ -710,6 +705,7 @@ def soft_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
     unit = h.unit
     inv_cunit = h.inv_cunit
     native = h.native
+    slot = 3 * t  # this thread's (dS, dQ1, dQ2) of the native loops in h.acc
     task = task0 + t
     while task < task1:
         n, r0, r1, x0, x1 = tile_of(task, out.shape[1], out.shape[2], tile_rows, tile_cols)
@@ -731,12 +727,12 @@ def soft_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
                     if nl < cl or nr < cr:  # leftwards (at the left border only nr moves)
                         ra, rb, aa, ab = nr, cr, nl, cl
                     ds, d1, d2 = soft_rect(prefix, codes, wq, counts, fcache, cached, inv_cunit, unit, hb, bs, split,
-                                           height, k_slots, c0, ra, rb, yt, yb, -1, native, h.acc, 3 * t)
+                                           height, k_slots, c0, ra, rb, yt, yb, -1, native, h.acc, slot)
                     total += ds
                     q1 += d1
                     q2 += d2
                     ds, d1, d2 = soft_rect(prefix, codes, wq, counts, fcache, cached, inv_cunit, unit, hb, bs, split,
-                                           height, k_slots, c0, aa, ab, yt, yb, 1, native, h.acc, 3 * t)
+                                           height, k_slots, c0, aa, ab, yt, yb, 1, native, h.acc, slot)
                     total += ds
                     q1 += d1
                     q2 += d2
@@ -752,7 +748,7 @@ def soft_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
                             xa, xb, ya, yb_ = r0_, cr, m0, m1
                         ds, d1, d2 = soft_rect(prefix, codes, wq, counts, fcache, cached, inv_cunit, unit, hb, bs,
                                                split,
-                                               height, k_slots, c0, xa, xb, ya, yb_, -1, native, h.acc, 3 * t)
+                                               height, k_slots, c0, xa, xb, ya, yb_, -1, native, h.acc, slot)
                         total += ds
                         q1 += d1
                         q2 += d2
@@ -767,7 +763,7 @@ def soft_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
                             xa, xb, ya, yb_ = r0_, nr, m0, m1
                         ds, d1, d2 = soft_rect(prefix, codes, wq, counts, fcache, cached, inv_cunit, unit, hb, bs,
                                                split,
-                                               height, k_slots, c0, xa, xb, ya, yb_, 1, native, h.acc, 3 * t)
+                                               height, k_slots, c0, xa, xb, ya, yb_, 1, native, h.acc, slot)
                         total += ds
                         q1 += d1
                         q2 += d2
@@ -779,7 +775,7 @@ def soft_kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: i
                     j, cl, cr = skip_empty(prefix, height, width, c0, n, oy, r0, j, x0, x1, stride, radius, cl, cr,
                                            yt, yb, 1, out)
         soft_rect(prefix, codes, wq, counts, fcache, cached, inv_cunit, unit, hb, bs, split, height, k_slots, c0, cl,
-                  cr, yt, yb, -1, native, h.acc, 3 * t)
+                  cr, yt, yb, -1, native, h.acc, slot)
         task += threads
 
 
