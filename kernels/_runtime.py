@@ -155,17 +155,32 @@ def run_concurrently(device, calls):
         f.result()
 
 
-def launch_rows(kernel, shape, inputs, outputs, device):
-    """wp.launch of a per-pixel kernel over [N, H, W] whose last input is a row offset (tid row + offset
-    = image row). On CPU the rows are cut into cpu_threads() bands launched at once; elsewhere one launch."""
-    n, h, w = shape
-    p = min(cpu_threads(), h) if device.is_cpu else 1
+def _launch_split(kernel, shape, axis, inputs, outputs, device):
+    """wp.launch of a kernel over `shape` whose last input is an offset along `axis` (tid + offset =
+    image index). On CPU that axis is cut into cpu_threads() bands launched at once; elsewhere one launch."""
+    size = shape[axis]
+    p = min(cpu_threads(), size) if device.is_cpu else 1
     if p == 1:
         wp.launch(kernel, dim=shape, inputs=list(inputs) + [0], outputs=outputs, device=device)
         return
     kernel.module.load(device)  # compile once, not in every thread
-    edges = [h * i // p for i in range(p + 1)]
+    edges = [size * i // p for i in range(p + 1)]
+
+    def dim(a, b):
+        return tuple(b - a if i == axis else d for i, d in enumerate(shape))
+
     run_concurrently(device, [
-        (lambda r0=r0, r1=r1: wp.launch(kernel, dim=(n, r1 - r0, w), inputs=list(inputs) + [r0], outputs=outputs,
-                                        device=device))
-        for r0, r1 in zip(edges[:-1], edges[1:]) if r1 > r0])
+        (lambda a=a, b=b: wp.launch(kernel, dim=dim(a, b), inputs=list(inputs) + [a], outputs=outputs, device=device))
+        for a, b in zip(edges[:-1], edges[1:]) if b > a])
+
+
+def launch_rows(kernel, shape, inputs, outputs, device):
+    """wp.launch of a per-pixel kernel over [N, H, W] whose last input is a row offset (tid row + offset
+    = image row). On CPU the rows are cut into cpu_threads() bands launched at once; elsewhere one launch."""
+    _launch_split(kernel, shape, 1, inputs, outputs, device)
+
+
+def launch_cols(kernel, shape, inputs, outputs, device):
+    """wp.launch over (N, W) for images [N, H, W] of a per-column kernel whose last input is a column
+    offset (tid column + offset = image column); on CPU cut into cpu_threads() column bands at once."""
+    _launch_split(kernel, (shape[0], shape[2]), 1, inputs, outputs, device)

@@ -108,15 +108,17 @@ def soft_votes_kernel(inc: wp.array3d(dtype=Any), az: wp.array3d(dtype=Any), ok:
 @wp.kernel
 def column_votes_kernel(inc: wp.array3d(dtype=Any), az: wp.array3d(dtype=Any), ok: wp.array3d(dtype=wp.uint8),
                         bn: Any, n_phi: int, n_theta: int, joint: int, has_cap: int, soft: int, k_slots: int,
-                        count_unit: wp.float64, prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int32),
-                        wq: wp.array(dtype=wp.int64)):
-    """One thread per image column: the column's voting pixels, compacted in row order.
+                        count_unit: wp.float64, c_off: int, prefix: wp.array(dtype=wp.int32),
+                        codes: wp.array(dtype=wp.int32), wq: wp.array(dtype=wp.int64)):
+    """One thread per image column (column c_off + the thread's; _runtime.launch_cols): the column's
+    voting pixels, compacted in row order.
 
     prefix[(n W + c) (H + 1) + r] = number of voting pixels of column c above row r, so the votes of
     rows y0..y1-1 are one contiguous run. Slot k of the i-th voting pixel is at (n W + c) H K + i K + k
     in codes and (soft) wq, its weight as an integer multiple of 1 / count_unit.
     """
     n, c = wp.tid()
+    c += c_off
     height = inc.shape[1]
     col = n * inc.shape[2] + c
     pbase = col * (height + 1)
@@ -904,7 +906,7 @@ for _t, _b in ((wp.float32, ang.Binning32), (wp.float64, ang.Binning64)):
     _f64 = wp.float64
     wp.overload(hard_votes_kernel, [_f3, _f3, _u8, _b, int, int, int, int, _i4])
     wp.overload(soft_votes_kernel, [_f3, _f3, _u8, _b, int, int, int, int, _i4, _d4])
-    wp.overload(column_votes_kernel, [_f3, _f3, _u8, _b, int, int, int, int, int, int, _f64, _i1, _i1, _l1])
+    wp.overload(column_votes_kernel, [_f3, _f3, _u8, _b, int, int, int, int, int, int, _f64, int, _i1, _i1, _l1])
     wp.overload(hard_kernel, [Window] + [int] * 8 + [_f64, _f3])
     wp.overload(soft_kernel, [Window] + [int] * 8 + [_f64, _f3])
     wp.overload(backward_kernel, [Window] + [int] * 7 + [_f64, _f3])
@@ -930,13 +932,21 @@ CUDA_TILES = ((8, 32), (4, 16), (2, 8))
 CUDA_MIN_TASKS = 4096
 CUDA_SOFT_CACHE = False
 SCRATCH_LAYOUT = "thread"
+# CPU: a pass is cut into up to _runtime.CPU_THREADS contiguous task ranges (row bands) run at once,
+# each of about equal estimated cost (_band_costs), from tiles of about 1 / CPU_TILES_PER_BAND of a
+# band: a tile's first window costs a window of updates, so tiles stay large; finer tiles balance
+# better where the cloth (the votes) lies unevenly over the rows. Measured on the 2-core VM (sample
+# scene, 480 x 640, w33, CPU time per band): equal row bands 5.5 + 8.7 ms (hard), 89 + 147 ms (soft).
+CPU_TILES_PER_BAND = 64
+
+
 def _plan(device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_code):
     """(tile_rows, tile_cols, tasks, threads) of one sliding launch.
 
-    CPU: Warp runs the threads of a launch one after another, so one thread, and tiles as large as
-    possible (a tile's first window costs a whole window of updates): the whole image, or one row
-    band per CPU thread. CUDA: tiles from CUDA_TILES for parallelism, and as many threads as tasks
-    while the scratch fits in SCRATCH_BYTES.
+    CPU: Warp runs the threads of a launch one after another, so one thread, and tiles of whole
+    rows: the whole image, or about CPU_TILES_PER_BAND tiles per CPU thread (_bands groups them).
+    CUDA: tiles from CUDA_TILES for parallelism, and as many threads as tasks while the scratch fits
+    in SCRATCH_BYTES.
     """
     def count(tr, tc):
         return n_images * -(-n_rows_out // tr) * -(-n_cols_out // tc)
@@ -945,7 +955,8 @@ def _plan(device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_code):
         tr, tc, threads = FORCE_PLAN
     elif device.is_cpu:
         p = min(rt.cpu_threads(), n_rows_out)
-        tr, tc, threads = -(-n_rows_out // p), n_cols_out, 1
+        tiles = 1 if p == 1 else p * CPU_TILES_PER_BAND
+        tr, tc, threads = max(1, -(-n_rows_out // tiles)), n_cols_out, 1
     else:
         tr, tc = next((t for t in CUDA_TILES if count(*t) >= CUDA_MIN_TASKS), CUDA_TILES[-1])
         threads = None
@@ -955,15 +966,40 @@ def _plan(device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_code):
     return tr, tc, tasks, max(1, min(threads, tasks))
 
 
-def _bands(device, tasks, threads):
+def _band_costs(ok, k_slots, window, stride, tile_rows, n_rows_out, n_cols_out):
+    """Estimated cost of each task (a tile of whole output rows; task order of tile_of): every vote
+    of the window's rows enters and leaves once along an output row (k_slots updates each), plus a
+    few updates' worth per output pixel whose window holds a vote (skip_empty jumps over the rest)."""
+    v = ok.numpy().reshape(ok.shape[0], ok.shape[1], -1).sum(axis=2, dtype=np.int64)  # votes per image row
+    n, h = v.shape
+    c = np.concatenate([np.zeros((n, 1), np.int64), np.cumsum(v, axis=1)], axis=1)
+    y = np.arange(n_rows_out) * stride
+    r = window // 2
+    rows = c[:, np.minimum(y + r + 1, h)] - c[:, np.maximum(y - r, 0)]  # votes in each output row's window rows
+    cost = 2 * k_slots * rows + 4 * n_cols_out * (rows > 0) + n_cols_out // 8
+    n_tr = -(-n_rows_out // tile_rows)
+    pad = np.zeros((n, n_tr * tile_rows), np.int64)
+    pad[:, :n_rows_out] = cost
+    return pad.reshape(n, n_tr, tile_rows).sum(axis=2).ravel()
+
+
+def _bands(device, tasks, threads, costs=None):
     """Task ranges [(task0, task1)] of the launches of one pass: on CPU (single-threaded launches)
-    up to _runtime.CPU_THREADS contiguous ranges, run at once; otherwise one launch."""
+    up to _runtime.CPU_THREADS contiguous ranges of about equal cost (costs per task; equal counts
+    of tasks without), run at once; otherwise one launch."""
     p = rt.cpu_threads()
     if not device.is_cpu or threads != 1 or p == 1 or tasks == 1:
         return [(0, tasks)]
     p = min(p, tasks)
-    edges = [tasks * i // p for i in range(p + 1)]
-    return list(zip(edges[:-1], edges[1:]))
+    if costs is None or len(costs) != tasks or costs.sum() <= 0:
+        edges = [tasks * i // p for i in range(p + 1)]
+    else:
+        cum = np.concatenate([[0.0], np.cumsum(costs, dtype=np.float64)])  # cost of tasks [0, e)
+        goal = cum[-1] * np.arange(1, p) / p
+        cuts = np.clip(np.searchsorted(cum, goal), 1, tasks)  # cum[cut - 1] < goal <= cum[cut]
+        cuts = np.where(cum[cuts] - goal > goal - cum[cuts - 1], cuts - 1, cuts)  # the nearer edge
+        edges = [0] + [int(e) for e in np.clip(cuts, 1, tasks - 1)] + [tasks]
+    return [(a, b) for a, b in zip(edges[:-1], edges[1:]) if b > a]
 
 
 def _run_bands(device, bands, launch):
@@ -995,10 +1031,10 @@ def column_votes(inc, az, ok, *, window, bins, voting, joint, inclination_range,
     prefix = wp.empty(n * w * (h + 1), dtype=wp.int32, device=dev)
     codes = wp.empty(max(n * w * h * k, 1), dtype=wp.int32, device=dev)
     wq = wp.empty(max(n * w * h * k, 1) if soft else 1, dtype=wp.int64, device=dev)
-    wp.launch(column_votes_kernel, dim=(n, w),
-              inputs=_vote_args(inc, az, ok, bins, joint, inclination_range, polar_cap)
-              + [int(soft), k, wp.float64(count_unit(window))],
-              outputs=[prefix, codes, wq], device=dev)
+    rt.launch_cols(column_votes_kernel, (n, h, w),
+                   _vote_args(inc, az, ok, bins, joint, inclination_range, polar_cap)
+                   + [int(soft), k, wp.float64(count_unit(window))],
+                   [prefix, codes, wq], dev)
     return prefix, codes, (wq if soft else None)
 
 
@@ -1029,13 +1065,16 @@ def _window(dev, mode, prefix, codes, wq, k, n_codes, split, h, w, window, threa
     return win
 
 
-def _sliding(dev, mode, inc, grad, out, prefix, codes, wq, *, window, bins, voting, joint, base, stride, polar_cap):
+def _sliding(dev, mode, inc, ok, grad, out, prefix, codes, wq, *, window, bins, voting, joint, base, stride, polar_cap):
     """One sliding pass (forward into out, or backward from grad); returns the Window structs."""
     k, n_codes, split, ho, wo = _layout(inc.shape, window, bins, voting, joint, polar_cap, stride)
     n, h, w = inc.shape
     bytes_per_code = {HARD: 4, SOFT: 16 if (CUDA_SOFT_CACHE or dev.is_cpu) else 8, BACKWARD: 32}[mode]
     tr, tc, tasks, threads = _plan(dev, n, ho, wo, n_codes, bytes_per_code)
-    bands = _bands(dev, tasks, threads)
+    costs = None
+    if dev.is_cpu and threads == 1 and tc == wo and rt.cpu_threads() > 1 and tasks > 1:
+        costs = _band_costs(ok, k, window, stride, tr, ho, wo)
+    bands = _bands(dev, tasks, threads, costs)
     cached = 1 if (dev.is_cpu or CUDA_SOFT_CACHE) else 0
     wins = [_window(dev, mode, prefix, codes, wq, k, n_codes, split, h, w, window, threads, cached) for _ in bands]
     logs = wp.empty(window * window + 1, dtype=wp.float64, device=dev)
@@ -1073,7 +1112,7 @@ def entropy_map(inc, az, ok, *, window, bins, voting, joint, base, stride, incli
         out = wp.empty((n, ho, wo), dtype=inc.dtype, device=dev)
     prefix, codes, wq = column_votes(inc, az, ok, window=window, bins=bins, voting=voting, joint=joint,
                                      inclination_range=inclination_range, polar_cap=polar_cap)
-    _sliding(dev, HARD if voting == "hard" else SOFT, inc, out, out, prefix, codes, wq, window=window, bins=bins,
+    _sliding(dev, HARD if voting == "hard" else SOFT, inc, ok, out, out, prefix, codes, wq, window=window, bins=bins,
              voting=voting, joint=joint, base=base, stride=stride, polar_cap=polar_cap)
     return out
 
@@ -1089,7 +1128,7 @@ def entropy_map_backward(inc, az, ok, grad, *, window, bins, voting, joint, base
     prefix, codes, wq = column_votes(inc, az, ok, window=window, bins=bins, voting=voting, joint=joint,
                                      inclination_range=inclination_range, polar_cap=polar_cap)
     # Bands run at once share the pixels of their boundary rows: one cotangent buffer each, summed.
-    wins = _sliding(dev, BACKWARD, inc, grad, grad, prefix, codes, wq, window=window, bins=bins, voting=voting,
+    wins = _sliding(dev, BACKWARD, inc, ok, grad, grad, prefix, codes, wq, window=window, bins=bins, voting=voting,
                     joint=joint, base=base, stride=stride, polar_cap=polar_cap)
     adj_w = wins[0].adj_w
     if len(wins) > 1:

@@ -361,6 +361,72 @@ def test_cuda_layout_on_cpu(plan, x64, monkeypatch):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-12)
 
 
+def test_cpu_bands_balance_estimated_cost():
+    """_bands cuts the tasks into contiguous ranges covering all of them, of about equal cost where the
+    costs are uneven, and into equal counts without costs."""
+    from wrinkle_jax.kernels import _runtime
+    from wrinkle_jax.kernels import entropy as kentropy
+
+    cpu = wp.get_device("cpu")
+    old = _runtime.CPU_THREADS
+    try:
+        _runtime.CPU_THREADS = 3
+        costs = np.array([0, 0, 0, 0, 50, 50, 10, 10, 10, 10, 10, 10, 0, 0, 0, 0], np.int64)
+        bands = kentropy._bands(cpu, len(costs), 1, costs)
+        assert bands[0][0] == 0 and bands[-1][1] == len(costs)
+        assert all(a[1] == b[0] for a, b in zip(bands[:-1], bands[1:]))
+        # goals 53.3 and 106.7 of 160: the nearer edges hold 50 and 110
+        assert [int(costs[a:b].sum()) for a, b in bands] == [50, 60, 50]
+        assert kentropy._bands(cpu, 9, 1) == [(0, 3), (3, 6), (6, 9)]
+        assert kentropy._bands(cpu, 2, 1, np.array([5, 0])) == [(0, 1), (1, 2)]
+        _runtime.CPU_THREADS = 1
+        assert kentropy._bands(cpu, len(costs), 1, costs) == [(0, len(costs))]
+    finally:
+        _runtime.CPU_THREADS = old
+
+
+@pytest.mark.parametrize("n_threads", [2, 3])
+def test_cpu_bands_follow_the_votes(n_threads, x64, monkeypatch):
+    """Votes only in a few rows (a cloth in one part of the frame): the bands are cut by estimated
+    cost, not into equal row counts, and the maps (hard and soft, stride 1 and 2, a batch whose frames
+    differ) and the gradient equal one band's."""
+    from wrinkle_jax.kernels import _runtime
+    from wrinkle_jax.kernels import entropy as kentropy
+
+    inc, az = _angles((2, 40, 23), 21)
+    valid = np.zeros(inc.shape, bool)
+    valid[0, 3:12, 4:20] = True
+    valid[1, 30:38, :] = True
+    cot = np.random.default_rng(22).normal(size=inc.shape)
+    seen = []
+    real_bands = kentropy._bands
+
+    def spy(device, tasks, threads, costs=None):
+        bands = real_bands(device, tasks, threads, costs)
+        seen.append(bands)
+        return bands
+
+    monkeypatch.setattr(kentropy, "_bands", spy)
+    results = []
+    for p in (1, n_threads):
+        monkeypatch.setattr(_runtime, "CPU_THREADS", p)
+        res = [wj.angle_entropy(inc, az, valid=valid, voting=v, window=w, stride=s, bins=(8, 9), backend="warp")
+               for v in ("hard", "soft") for w, s in ((7, 1), (5, 2))]
+        res.append(jax.grad(lambda i, a: jnp.sum(wj.angle_entropy(i, a, valid=jnp.asarray(valid), voting="soft",
+                                                                  window=7, bins=(8, 9), backend="warp") * cot),
+                            argnums=(0, 1))(jnp.asarray(inc), jnp.asarray(az)))
+        results.append(res)
+    cut = [b for b in seen if len(b) > 1]
+    equal = [[(t * i // len(b), t * (i + 1) // len(b)) for i in range(len(b))] for b in cut for t in [b[-1][1]]]
+    assert cut and all(b != e for b, e in zip(cut, equal)), cut  # not the equal-count split
+    for a, b in zip(results[0][:4], results[1][:4]):
+        np.testing.assert_array_equal(a, b)
+        assert np.max(a) > 0.5
+    for a, b in zip(results[0][4], results[1][4]):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-12)
+        assert float(jnp.max(jnp.abs(a))) > 0.1
+
+
 @pytest.mark.parametrize("n_threads", [2, 3])
 def test_cpu_row_bands_run_from_threads(n_threads, x64, monkeypatch):
     """_runtime.CPU_THREADS > 1: the frame is cut into row bands launched concurrently from Python threads;
