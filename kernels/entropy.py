@@ -201,14 +201,56 @@ class Window:
     inv_cunit: wp.float64
 
 
+# A table-driven natural log for the CPU (the c log c of every soft update and the log c + 1 of every
+# backward update): x = 2^e m, m in [1, 2), log x = e log 2 - log t_i + log1p(m t_i - 1) with t_i
+# ~ 1 / (1 + (i + 1/2) / 128) from the top 7 bits of m (|m t_i - 1| < 2^-8), log1p by its series to
+# r^7. For normal positive x; error below 4e-15 absolute, 1e-13 relative (tests/test_warp_entropy.py),
+# far inside the float64 tolerance (1e-9). libm's log costs a call and its special cases: this one
+# made the soft forward 12 % faster on one CPU thread (245 -> 216 ms, 480 x 640 sample, w33, 64 x 64,
+# measured beside a running simulation). CUDA keeps wp::log (__CUDA_ARCH__). The same C++ serves the
+# native loops (as the lambda flog) and the Warp-language ones (fast_log), so both stay bit-identical.
+_LOG_BITS = 7
+_LOG_INV = [1.0 / (1.0 + (i + 0.5) / 2**_LOG_BITS) for i in range(2**_LOG_BITS)]
+_LOG_TAB = [-math.log(t) for t in _LOG_INV]
+_LN2_HI = float.fromhex("0x1.62e42fefa3800p-1")  # log 2 to 43 bits: e * _LN2_HI is exact for |e| < 1024
+_LN2_LO = math.log(2.0) - _LN2_HI
+_FAST_LOG = f"""
+#if defined(__CUDA_ARCH__)
+    auto flog = [](double x) {{ return wp::log(x); }};
+#else
+    static const double flog_inv[{2**_LOG_BITS}] = {{{", ".join(map(repr, _LOG_INV))}}};
+    static const double flog_tab[{2**_LOG_BITS}] = {{{", ".join(map(repr, _LOG_TAB))}}};
+    auto flog = [](double x) {{
+        unsigned long long b;
+        __builtin_memcpy(&b, &x, 8);
+        const int e = (int)(b >> 52) - 1023;
+        const int i = (int)((b >> {52 - _LOG_BITS}) & {2**_LOG_BITS - 1});
+        b = (b & 0x000fffffffffffffULL) | 0x3ff0000000000000ULL;
+        double m;
+        __builtin_memcpy(&m, &b, 8);
+        const double r = m * flog_inv[i] - 1.0;
+        const double p = r * (1.0 + r * (-0.5 + r * ({1 / 3!r} + r * (-0.25 + r * (0.2 + r * ({-1 / 6!r}
+                         + r * {1 / 7!r}))))));
+        return (double(e) * {_LN2_HI!r} + flog_tab[i]) + (p + double(e) * {_LN2_LO!r});
+    }};
+#endif
+"""
+
+
+@wp.func_native(_FAST_LOG + "return flog(x);")
+def fast_log(x: wp.float64) -> wp.float64:
+    """Natural log of a normal positive float64 (the C++ above; wp.log on CUDA)."""
+    ...
+
+
 @wp.func(inline=True)
 def clogc_fixed(m: wp.int64, inv_cunit: wp.float64, unit: wp.float64):
     """Fixed-point c log c of the fixed-point count m (c = m / count_unit); 0 below c = 1e-9, the
-    reference's threshold. Truncated, not rounded (a libm call on CPU): any fixed function of m
+    reference's threshold. Truncated, not rounded (fast_log on CPU): any fixed function of m
     keeps Q exact; the error is below one unit (2^-40 or finer)."""
     c = wp.float64(m) * inv_cunit
     if c > wp.float64(1.0e-9):
-        return wp.int64(c * wp.log(c) * unit)
+        return wp.int64(c * fast_log(c) * unit)
     return wp.int64(0)
 
 
@@ -269,7 +311,7 @@ _HARD_RECT_NATIVE = _rect_snippet(
     _FORWARD_FINISH)
 
 _SOFT_RECT_NATIVE = _rect_snippet(
-    "long long ds = 0, d1 = 0, d2 = 0;",
+    _FAST_LOG + "long long ds = 0, d1 = 0, d2 = 0;",
     """    const long long* wv = wq.data;
     long long* cnt = counts.data + hb;
     long long* fc = fcache.data + hb;
@@ -282,21 +324,21 @@ _SOFT_RECT_NATIVE = _rect_snippet(
                 const long long nw = old + sg * m;
                 cnt[ci] = nw;
                 const double c = double(nw) * inv_cunit;
-                const long long fn = c > 1.0e-9 ? (long long)(c * wp::log(c) * unit) : 0;
+                const long long fn = c > 1.0e-9 ? (long long)(c * flog(c) * unit) : 0;
                 long long fo = 0;
                 if (cached != 0) {
                     fo = fc[ci];
                     fc[ci] = fn;
                 } else {
                     const double co = double(old) * inv_cunit;
-                    fo = co > 1.0e-9 ? (long long)(co * wp::log(co) * unit) : 0;
+                    fo = co > 1.0e-9 ? (long long)(co * flog(co) * unit) : 0;
                 }
                 if (b < split) d1 += fn - fo; else d2 += fn - fo;
             }""",
     _FORWARD_FINISH)
 
 _BACKWARD_RECT_NATIVE = _rect_snippet(
-    "int ds = 0;",
+    _FAST_LOG + "int ds = 0;",
     """    const long long* wv = wq.data;
     double* st = state.data;
     double* aw = adj_w.data;
@@ -313,7 +355,7 @@ _BACKWARD_RECT_NATIVE = _rect_snippet(
                 const double cnt = s4[0] + double(sgi * m);
                 s4[0] = cnt;
                 const double c = cnt * inv_cunit;
-                s4[1] = c > 1.0e-9 ? wp::log(c) + 1.0 : 0.0;
+                s4[1] = c > 1.0e-9 ? flog(c) + 1.0 : 0.0;
             }""",
     "return ds * sign;")
 
@@ -469,7 +511,7 @@ def backward_rect(prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int
                 c = cnt * inv_cunit
                 lc = wp.float64(0.0)
                 if c > wp.float64(1.0e-9):
-                    lc = wp.log(c) + wp.float64(1.0)
+                    lc = fast_log(c) + wp.float64(1.0)
                 state[ci + 1] = lc
     return ds
 

@@ -361,6 +361,32 @@ def test_cuda_layout_on_cpu(plan, x64, monkeypatch):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-12)
 
 
+def test_fast_log_matches_libm():
+    """The CPU kernels' table-driven log (kernels/entropy.py fast_log) against NumPy's log over the
+    counts it meets (1e-9 up to window^2 of the largest windows), at powers of two, table edges and
+    next to 1: within 4e-15 absolute and 1e-13 relative."""
+    from wrinkle_jax.kernels import entropy as kentropy
+
+    @wp.kernel
+    def logs(x: wp.array(dtype=wp.float64), out: wp.array(dtype=wp.float64)):
+        i = wp.tid()
+        out[i] = kentropy.fast_log(x[i])
+
+    rng = np.random.default_rng(3)
+    edges = np.ldexp(1.0 + np.arange(129) / 128.0, rng.integers(-30, 16, 129))
+    x = np.concatenate([np.exp(rng.uniform(math.log(1e-9), math.log(1e5), 200_000)), np.arange(1.0, 5000.0),
+                        np.ldexp(1.0, np.arange(-30, 17)), edges, np.nextafter(edges, 0), np.nextafter(edges, 3e5),
+                        [1.0 - 2**-53, 1.0 + 2**-52, 1e-9, 4225.0, 66049.0]])
+    out = wp.zeros(len(x), dtype=wp.float64, device="cpu")
+    wp.launch(logs, dim=len(x), inputs=[wp.array(x, dtype=wp.float64, device="cpu")], outputs=[out], device="cpu")
+    got, ref = out.numpy(), np.log(x)
+    err = np.abs(got - ref)
+    assert err.max() <= 4e-15, (err.max(), x[np.argmax(err)])
+    rel = err[np.abs(ref) > 1e-2] / np.abs(ref[np.abs(ref) > 1e-2])
+    assert rel.max() <= 1e-13, rel.max()
+    assert got[np.flatnonzero(x == 1.0)[0]] == 0.0
+
+
 def test_cpu_bands_balance_estimated_cost():
     """_bands cuts the tasks into contiguous ranges covering all of them, of about equal cost where the
     costs are uneven, and into equal counts without costs."""
