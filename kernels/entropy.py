@@ -17,13 +17,15 @@ or leaves. The kernels slide the window instead of rebuilding it:
   to the image: outside pixels cast no vote), each touched count and Q updated in O(1). Work per
   output pixel O(stride * K * voting pixels of a window column); memory O(n_codes) per thread,
   never O(window^2 * n_codes). CPU: one thread per launch (Warp's CPU launches are serial), the
-  frame cut into row bands launched from Python threads (_runtime.CPU_THREADS); CUDA: small tiles, one
-  thread each (CUDA_TILES, SCRATCH_BYTES).
+  frame cut into row bands of about equal estimated cost (_band_costs: the votes near each row)
+  launched from Python threads (_runtime.CPU_THREADS); CUDA: small tiles, one thread each
+  (CUDA_TILES, SCRATCH_BYTES).
 * `backward_kernel` + `soft_chain_kernel`: the gradient, with the same sliding pass (see
   `backward_kernel`).
 * The innermost loops (one rectangle of votes entering or leaving) exist twice: in Warp's
   language (hard_rect, soft_rect, backward_rect) and as C++ snippets (wp.func_native) that do the
   same on raw pointers, 1.3-2.8x faster on the CPU; _runtime.NATIVE_LOOPS picks (default: native on CPU).
+  Both take the logs of soft counts from fast_log on the CPU (a table-driven log, 12 % off the soft pass).
 
 Exactness: hard counts are int32; soft counts are int64 multiples of 2^-40 (or finer units for
 windows above 90: count_unit), each weight rounded once by <= 2^-41; Q is an int64 sum of c log c
