@@ -1010,10 +1010,13 @@ def _plan(device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_code):
     return tr, tc, tasks, max(1, min(threads, tasks))
 
 
-def _band_costs(ok, k_slots, window, stride, tile_rows, n_rows_out, n_cols_out):
+def _band_costs(ok, k_slots, window, stride, tile_rows, tile_cols, n_rows_out, n_cols_out):
     """Estimated cost of each task (a tile of whole output rows; task order of tile_of): every vote
     of the window's rows enters and leaves once along an output row (k_slots updates each), plus a
-    few updates' worth per output pixel whose window holds a vote (skip_empty jumps over the rest)."""
+    few updates' worth per output pixel whose window holds a vote (skip_empty jumps over the rest).
+    None for tiles narrower than a row (the CUDA plans, which _bands does not split)."""
+    if tile_cols < n_cols_out:
+        return None
     v = ok.numpy().reshape(ok.shape[0], ok.shape[1], -1).sum(axis=2, dtype=np.int64)  # votes per image row
     n, h = v.shape
     c = np.concatenate([np.zeros((n, 1), np.int64), np.cumsum(v, axis=1)], axis=1)
@@ -1029,12 +1032,15 @@ def _band_costs(ok, k_slots, window, stride, tile_rows, n_rows_out, n_cols_out):
 
 def _bands(device, tasks, threads, costs=None):
     """Task ranges [(task0, task1)] of the launches of one pass: on CPU (single-threaded launches)
-    up to _runtime.CPU_THREADS contiguous ranges of about equal cost (costs per task; equal counts
-    of tasks without), run at once; otherwise one launch."""
+    up to _runtime.CPU_THREADS contiguous ranges of about equal cost, run at once; otherwise one
+    launch. costs: per-task costs, or a callable giving them (or None), called only when the pass is
+    split; without costs, equal counts of tasks."""
     p = rt.cpu_threads()
     if not device.is_cpu or threads != 1 or p == 1 or tasks == 1:
         return [(0, tasks)]
     p = min(p, tasks)
+    if callable(costs):
+        costs = costs()
     if costs is None or len(costs) != tasks or costs.sum() <= 0:
         edges = [tasks * i // p for i in range(p + 1)]
     else:
@@ -1115,10 +1121,7 @@ def _sliding(dev, mode, inc, ok, grad, out, prefix, codes, wq, *, window, bins, 
     n, h, w = inc.shape
     bytes_per_code = {HARD: 4, SOFT: 16 if (CUDA_SOFT_CACHE or dev.is_cpu) else 8, BACKWARD: 32}[mode]
     tr, tc, tasks, threads = _plan(dev, n, ho, wo, n_codes, bytes_per_code)
-    costs = None
-    if dev.is_cpu and threads == 1 and tc == wo and rt.cpu_threads() > 1 and tasks > 1:
-        costs = _band_costs(ok, k, window, stride, tr, ho, wo)
-    bands = _bands(dev, tasks, threads, costs)
+    bands = _bands(dev, tasks, threads, lambda: _band_costs(ok, k, window, stride, tr, tc, ho, wo))
     cached = 1 if (dev.is_cpu or CUDA_SOFT_CACHE) else 0
     wins = [_window(dev, mode, prefix, codes, wq, k, n_codes, split, h, w, window, threads, cached) for _ in bands]
     logs = wp.empty(window * window + 1, dtype=wp.float64, device=dev)

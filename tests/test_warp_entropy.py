@@ -405,8 +405,18 @@ def test_cpu_bands_balance_estimated_cost():
         assert [int(costs[a:b].sum()) for a, b in bands] == [50, 60, 50]
         assert kentropy._bands(cpu, 9, 1) == [(0, 3), (3, 6), (6, 9)]
         assert kentropy._bands(cpu, 2, 1, np.array([5, 0])) == [(0, 1), (1, 2)]
+        assert kentropy._bands(cpu, len(costs), 1, lambda: costs) == bands  # costs computed on demand
+        assert kentropy._bands(cpu, 9, 1, lambda: None) == [(0, 3), (3, 6), (6, 9)]
+
+        def never():
+            raise AssertionError("costs computed for a pass that is not split")
+
+        assert kentropy._bands(cpu, 1, 1, never) == [(0, 1)]
+        assert kentropy._bands(cpu, 9, 4, never) == [(0, 9)]  # a multi-threaded launch is one band
+        assert kentropy._band_costs(None, 1, 7, 1, 4, 5, 8, 10) is None  # tiles narrower than a row
         _runtime.CPU_THREADS = 1
         assert kentropy._bands(cpu, len(costs), 1, costs) == [(0, len(costs))]
+        assert kentropy._bands(cpu, len(costs), 1, never) == [(0, len(costs))]
     finally:
         _runtime.CPU_THREADS = old
 
