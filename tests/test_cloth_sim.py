@@ -70,10 +70,15 @@ def test_release_pose_strain_is_bounded():
 
 
 @pytest.fixture(scope="module")
-def small_drop():
+def small_sim():
     pytest.importorskip("newton")
     from wrinkle_jax._src.cloth.sim import DropSimulator
-    sim = DropSimulator(2, SMALL, device="cpu")
+    return DropSimulator(2, SMALL, device="cpu")
+
+
+@pytest.fixture(scope="module")
+def small_drop(small_sim):
+    sim = small_sim
     first = sim.run([3, 4])
     again = sim.run([3])  # the simulator resets positions and velocities between batches
     return first, again
@@ -98,6 +103,30 @@ def test_small_towel_falls_and_ends_above_table(small_drop):
 def test_simulator_reuse_resets(small_drop):
     first, again = small_drop
     np.testing.assert_allclose(again[0].vertices, first[0].vertices, atol=2e-3)
+
+
+def test_resume_goes_on_from_stored_states(small_sim, small_drop):
+    """resume restarts stored towels at zero velocity (benchmarks/settle_check.py): frame 0 is the
+    stored state, and the towel goes on from there (SMALL's 12 frames leave it in the air: it falls
+    on from rest, slowly at first)."""
+    first, _ = small_drop
+    q, speed = small_sim.resume(first[:1], 6)
+    assert q.shape == (7, 1, SMALL.particles ** 2, 3) and speed.shape == (7, 1)
+    np.testing.assert_array_equal(q[0, 0], first[0].vertices)
+    assert np.all(np.isfinite(q))
+    assert speed[0, 0] == 0 and np.all(speed[1:] > 0)
+    z = q[:, 0, :, 2].mean(axis=1)
+    assert np.all(np.diff(z) < 0), z  # falling
+    drop = z[0] - z
+    assert drop[1] < drop[6] / 6, drop  # from rest: accelerating, not a jump
+    again, _ = small_sim.resume(first, 2)  # both slots, and the simulator is re-usable
+    assert again.shape == (3, 2, SMALL.particles ** 2, 3)
+    np.testing.assert_array_equal(again[0, 1], first[1].vertices)
+    wrong = ClothState(np.zeros((16, 3), np.float32), (4, 4), seed=0, config={}, scene_id="x")
+    with pytest.raises(ValueError, match="16 vertices"):
+        small_sim.resume([wrong], 1)
+    with pytest.raises(ValueError, match="1 to 2 states"):
+        small_sim.resume(first * 2, 1)
 
 
 def test_sim_states_round_trip(small_drop, tmp_path):

@@ -150,7 +150,8 @@ def simulate_grasps(states, points, gripper: Gripper = Gripper(), *, device=None
             model, iterations=cfg.iterations, particle_enable_self_contact=True,
             particle_self_contact_margin=cfg.self_contact_margin,
             particle_self_contact_gap=cfg.self_contact_margin,
-            integrate_with_external_rigid_solver=True, collision_pipeline=pipeline)
+            friction_epsilon=cfg.friction_epsilon, integrate_with_external_rigid_solver=True,
+            collision_pipeline=pipeline)
         s0, s1, control = model.state(), model.state(), model.control()
         dt = 1.0 / (cfg.fps * cfg.substeps)
         n_steps = int(round(gripper.duration * cfg.fps)) * cfg.substeps

@@ -54,6 +54,9 @@ class TowelConfig:
     self_contact_margin: float = 0.003  # self-contact interaction distance [m]
     table_friction: float = 0.8
     self_friction: float = 0.5
+    friction_epsilon: float = 1e-2     # [m/s]; newton's smoothed Coulomb friction is viscous below this
+                                       # slip speed, so a towel under a steady sideways load creeps at up to
+                                       # about it (benchmarks/settle_check.py; the stored sets used 1e-2)
     contact_ke: float = 1e4
     contact_kd: float = 1e-2
     fps: int = 60
@@ -259,7 +262,7 @@ class DropSimulator:
                 self.model, iterations=cfg.iterations, particle_enable_self_contact=True,
                 particle_self_contact_margin=cfg.self_contact_margin,
                 particle_self_contact_gap=cfg.self_contact_margin,
-                collision_pipeline=pipeline)
+                friction_epsilon=cfg.friction_epsilon, collision_pipeline=pipeline)
             self.s0, self.s1, self.control = self.model.state(), self.model.state(), self.model.control()
         self.dt = 1.0 / (cfg.fps * cfg.substeps)
         self.capture, self.graph = capture, None
@@ -276,6 +279,56 @@ class DropSimulator:
             st.particle_q.assign(q)
             st.particle_qd.zero_()
 
+    def _ensure_graph(self):
+        """Capture one frame as a CUDA graph (first call, when `capture`); returns frames it ran (0 or 1)."""
+        _, wp = _import_newton()
+        if not (self.capture and self.graph is None):
+            return 0
+        self._frame()  # the first frame runs outside capture (allocations, first launches)
+        with wp.ScopedCapture() as cap:
+            self._frame()  # records, does not run; even substeps leave s0 where it was
+        self.graph = cap.graph
+        return 1
+
+    def resume(self, states, frames: int) -> np.ndarray:
+        """Go on simulating stored towels from their vertices, at zero velocity, for `frames` frames.
+
+        The continuation check of a stored set (benchmarks/settle_check.py): does a towel that is
+        settled in shape still move if simulated longer? Returns (positions, speeds): the positions of
+        every frame, float64 [frames + 1, len(states), particles, 3] (index 0: the stored vertices), in each towel's frame
+        (the model's offsets removed; not re-centred), and the max particle speed of every frame,
+        [frames + 1, len(states)] (0 at index 0).
+        """
+        _, wp = _import_newton()
+        states = list(states)
+        n, n_per = len(states), self.cfg.particles ** 2
+        if not 1 <= n <= self.slots:
+            raise ValueError(f"resume takes 1 to {self.slots} states (the simulator's slots), got {n}.")
+        for st in states:
+            if st.vertices.shape != (n_per, 3):
+                raise ValueError(f"scene {st.scene_id}: {st.vertices.shape[0]} vertices, this simulator's "
+                                 f"towels have {n_per} ({self.cfg.particles} a side); build it with that "
+                                 f"scene's TowelConfig (TowelConfig.from_dict(state.config)).")
+        poses = [np.asarray(st.vertices, np.float64) for st in states]
+        poses += [poses[0]] * (self.slots - n)
+        offsets = np.stack(self.offsets[:n])[:, None, :]
+        q_all = np.empty((frames + 1, n, n_per, 3))
+        speed = np.zeros((frames + 1, n))
+        q_all[0] = np.stack(poses[:n])
+        with wp.ScopedDevice(self.device):
+            self._set(poses)
+            done = self._ensure_graph()
+            for f in range(1, frames + 1):
+                if f > done:
+                    if self.graph is not None:
+                        wp.capture_launch(self.graph)
+                    else:
+                        self._frame()
+                q_all[f] = self.s0.particle_q.numpy()[: n * n_per].reshape(n, n_per, 3) - offsets
+                qd = self.s0.particle_qd.numpy()[: n * n_per].reshape(n, n_per, 3)
+                speed[f] = np.linalg.norm(qd, axis=-1).max(1)
+        return q_all, speed
+
     def run(self, seeds, *, verbose=False, scene_prefix="s") -> list[ClothState]:
         newton, wp = _import_newton()
         cfg = self.cfg
@@ -288,13 +341,7 @@ class DropSimulator:
         n, n_per = len(seeds), cfg.particles ** 2
         with wp.ScopedDevice(self.device):
             self._set(poses)
-            done = 0
-            if self.capture and self.graph is None:
-                self._frame()  # the first frame runs outside capture (allocations, first launches)
-                done = 1
-                with wp.ScopedCapture() as cap:
-                    self._frame()  # records, does not run; even substeps leave s0 where it was
-                self.graph = cap.graph
+            done = self._ensure_graph()
             rest_run = np.zeros(n, int)
             frames, speed, trace = 0, np.full(n, np.inf), []
             for frames in range(1, cfg.max_frames + 1):
