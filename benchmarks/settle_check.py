@@ -45,11 +45,10 @@ def _batch(task):
     """One batch of scenes in one worker: resume, then measure (returns one dict per scene)."""
     set_name, seeds, frames, slots, device, overrides = task
     from wrinkle_jax._src.cloth.labels import mesh_labels
-    from wrinkle_jax._src.cloth.sceneset import load_scene_set
     from wrinkle_jax._src.cloth.sim import DropSimulator, TowelConfig
     from wrinkle_jax._src.cloth.state import ClothState
 
-    by_seed = {s.seed: s for s in load_scene_set(set_name)}
+    by_seed = {s.seed: s for s in _load(set_name)}
     states = [by_seed[s] for s in seeds]
     cfg = TowelConfig.from_dict(states[0].config, **overrides)
     key = (cfg, slots, device)
@@ -92,8 +91,20 @@ def _batch(task):
         row["top1pct_moved_on_border"] = float(border[top].mean())  # the border is 4 / n of the particles
         row["disp_max_m_trace_every_10"] = [round(float(disp[f].max()), 5) for f in range(10, frames + 1, 10)]
         row["max_speed_trace_every_10"] = [round(float(speed[f, i]), 4) for f in range(10, frames + 1, 10)]
-        out.append(row)
+        config = {**st.config, "resumed": {"frames": frames, "overrides": overrides,
+                                           "max_speed": float(speed[-1, i])}}
+        out.append((row, ClothState(q[-1, i].astype(np.float32), st.grid_shape, seed=st.seed, config=config,
+                                    scene_id=st.scene_id)))
     return out
+
+
+def _load(scenes):
+    """A stored set by name (load_scene_set) or an .npz file of save_states."""
+    if scenes.endswith(".npz"):
+        from wrinkle_jax._src.cloth.state import load_states
+        return load_states(scenes)
+    from wrinkle_jax._src.cloth.sceneset import load_scene_set
+    return load_scene_set(scenes)
 
 
 def _label_overlap(a, b):
@@ -128,7 +139,7 @@ def _dist(rows, key):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--scenes", default="p48s8", help="stored scene set name (load_scene_set)")
+    ap.add_argument("--scenes", default="p48s8", help="stored scene set name (load_scene_set), or an .npz")
     ap.add_argument("--count", type=int, default=8, help="scenes, chosen evenly over the set")
     ap.add_argument("--seeds", type=int, nargs="*", help="these seeds instead of --count")
     ap.add_argument("--frames", type=int, default=120)
@@ -140,12 +151,15 @@ def main(argv=None):
     ap.add_argument("--iterations", type=int, default=None,
                     help="go on with this many VBD iterations instead of the scene's own")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--save", default=None, metavar="NPZ",
+                    help="also write the continued states there (save_states; e.g. for python -m "
+                         "wrinkle_jax.evaluate --scenes NPZ), and the same scenes as stored beside it "
+                         "(NPZ with _stored before the suffix)")
     args = ap.parse_args(argv)
     if args.frames < 1:
         ap.error(f"--frames must be at least 1, got {args.frames}")
 
-    from wrinkle_jax._src.cloth.sceneset import load_scene_set
-    all_seeds = [s.seed for s in load_scene_set(args.scenes)]
+    all_seeds = [s.seed for s in _load(args.scenes)]
     if args.seeds:
         missing = sorted(set(args.seeds) - set(all_seeds))
         if missing:
@@ -159,16 +173,23 @@ def main(argv=None):
     tasks = [(args.scenes, seeds[i:i + args.batch], args.frames, args.batch, args.device, overrides)
              for i in range(0, len(seeds), args.batch)]
     t0 = time.perf_counter()
-    rows = []
+    rows, after = [], []
     for _, res in run_tasks(_batch, tasks, workers=args.workers):
-        rows += res
-        for r in res:
+        rows += [r for r, _ in res]
+        after += [a for _, a in res]
+        for r, _ in res:
             print(f"{r['scene_id']}: speed median {r['max_speed_median']:.3f} m/s, moved max "
                   f"{r[f'disp_max_m_{args.frames}'] * 1e3:.2f} mm (p99 {r[f'disp_p99_m_{args.frames}'] * 1e3:.2f}),"
                   f" last 10 frames {r['last10_net_max_m'] * 1e3:.2f} mm of {r['last10_speed_bound_m'] * 1e3:.2f},"
                   f" labels flipped {100 * r['label_cells_flipped']:.2f} % (IoU {r['graspable_iou']:.3f})",
                   flush=True)
     rows.sort(key=lambda r: r["seed"])
+    if args.save:
+        from wrinkle_jax._src.cloth.state import save_states
+        after.sort(key=lambda st: st.seed)
+        by_seed = {st.seed: st for st in _load(args.scenes)}
+        save_states(after, args.save)
+        save_states([by_seed[st.seed] for st in after], os.path.splitext(args.save)[0] + "_stored.npz")
     try:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                                 cwd=os.path.dirname(HERE)).stdout.strip()
@@ -187,7 +208,8 @@ def main(argv=None):
               "strict_rest_reached": sum(r["strict_rest_frame"] is not None for r in rows),
               "summary": {k: _dist(rows, k) for k in keys}, "per_scene": rows}
     tag = "".join(f"-{k.replace('_', '')}{v:g}" for k, v in overrides.items())
-    out = args.out or os.path.join(HERE, "results", f"settle_check-{args.scenes}{tag}-"
+    name = os.path.splitext(os.path.basename(args.scenes))[0]
+    out = args.out or os.path.join(HERE, "results", f"settle_check-{name}{tag}-"
                                    f"{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}.json")
     with open(out, "w") as f:
         json.dump(result, f, indent=1)

@@ -96,3 +96,29 @@ def test_make_scenes_merge_keeps_seed_order_and_refuses_shared_seeds(tmp_path):
     assert len(info["commands"]) == 2
     with pytest.raises(ValueError, match="more than one"):
         make_scenes(["--merge", str(tmp_path / "a.npz"), str(tmp_path / "m.npz"), "--out", str(tmp_path / "x.npz")])
+
+
+def test_settle_check_goes_on_from_a_tiny_set(tmp_path):
+    """settle_check.py on a tiny set made by make_scenes.py (6 x 6 towels in the air after 3 frames):
+    the continued states come back with the record, the stored ones beside them unchanged, and the
+    JSON measures the motion (the towels are still falling, so they move and do not rest)."""
+    from make_scenes import main as make_scenes
+    from settle_check import main as settle_check
+    from wrinkle_jax._src.cloth.state import load_states
+
+    sets = tmp_path / "tiny.npz"
+    make_scenes(["--count", "2", "--batch", "2", "--particles", "6", "--max-frames", "3", "--device", "cpu",
+                 "--config", '{"min_frames": 1}', "--out", str(sets)])
+    stored = load_states(sets)
+    res = settle_check(["--scenes", str(sets), "--frames", "12", "--batch", "2", "--out", str(tmp_path / "r.json"),
+                        "--save", str(tmp_path / "after.npz"), "--iterations", "3"])
+    assert json.loads((tmp_path / "r.json").read_text())["seeds"] == res["seeds"] == [s.seed for s in stored]
+    assert res["overrides"] == {"iterations": 3} and res["strict_rest_reached"] == 0
+    after, again = load_states(tmp_path / "after.npz"), load_states(tmp_path / "after_stored.npz")
+    for a, b, row in zip(stored, again, res["per_scene"]):
+        np.testing.assert_allclose(b.vertices, a.vertices, atol=2e-4)
+        assert row["disp_max_m_12"] > row["disp_max_m_10"] > 0.001  # still falling
+        assert row["disp_p99_m_12"] <= row["disp_max_m_12"] and 0 <= row["graspable_iou"] <= 1
+    for a, st, row in zip(after, stored, res["per_scene"]):
+        assert a.seed == st.seed and a.config["resumed"]["frames"] == 12
+        assert np.linalg.norm(a.vertices - st.vertices, axis=1).max() == pytest.approx(row["disp_max_m_12"], abs=2e-4)
