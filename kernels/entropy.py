@@ -982,13 +982,19 @@ SCRATCH_LAYOUT = "thread"
 # better where the cloth (the votes) lies unevenly over the rows. Measured on the 2-core VM (sample
 # scene, 480 x 640, w33, CPU time per band): equal row bands 5.5 + 8.7 ms (hard), 89 + 147 ms (soft).
 CPU_TILES_PER_BAND = 64
+# ... but no tile so short that rebuilding its first window (window^2 updates) costs more than this
+# share of sliding it (2 window W updates a row): tiles of at least window / (2 share W) rows. Without
+# the bound a 160-wide frame at window 65 got one-row tiles, 20 % extra work.
+CPU_TILE_REBUILD_SHARE = 0.02
 
 
-def _plan(device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_code):
+def _plan(device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_code, window=1, width=None):
     """(tile_rows, tile_cols, tasks, threads) of one sliding launch.
 
     CPU: Warp runs the threads of a launch one after another, so one thread, and tiles of whole
-    rows: the whole image, or about CPU_TILES_PER_BAND tiles per CPU thread (_bands groups them).
+    rows: the whole image, or about CPU_TILES_PER_BAND tiles per CPU thread (_bands groups them),
+    none shorter than CPU_TILE_REBUILD_SHARE allows for this window and image width unless that
+    would leave fewer than 4 tiles a thread.
     CUDA: tiles from CUDA_TILES for parallelism, and as many threads as tasks while the scratch fits
     in SCRATCH_BYTES.
     """
@@ -1000,7 +1006,9 @@ def _plan(device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_code):
     elif device.is_cpu:
         p = min(rt.cpu_threads(), n_rows_out)
         tiles = 1 if p == 1 else p * CPU_TILES_PER_BAND
-        tr, tc, threads = max(1, -(-n_rows_out // tiles)), n_cols_out, 1
+        min_rows = math.ceil(window / (2 * CPU_TILE_REBUILD_SHARE * (width or n_cols_out)))
+        min_rows = min(min_rows, -(-n_rows_out // (4 * p)))  # small frames: still 4 tiles a band
+        tr, tc, threads = min(n_rows_out, max(1, -(-n_rows_out // tiles), min_rows)), n_cols_out, 1
     else:
         tr, tc = next((t for t in CUDA_TILES if count(*t) >= CUDA_MIN_TASKS), CUDA_TILES[-1])
         threads = None
@@ -1120,7 +1128,7 @@ def _sliding(dev, mode, inc, ok, grad, out, prefix, codes, wq, *, window, bins, 
     k, n_codes, split, ho, wo = _layout(inc.shape, window, bins, voting, joint, polar_cap, stride)
     n, h, w = inc.shape
     bytes_per_code = {HARD: 4, SOFT: 16 if (CUDA_SOFT_CACHE or dev.is_cpu) else 8, BACKWARD: 32}[mode]
-    tr, tc, tasks, threads = _plan(dev, n, ho, wo, n_codes, bytes_per_code)
+    tr, tc, tasks, threads = _plan(dev, n, ho, wo, n_codes, bytes_per_code, window, w)
     bands = _bands(dev, tasks, threads, lambda: _band_costs(ok, k, window, stride, tr, tc, ho, wo))
     cached = 1 if (dev.is_cpu or CUDA_SOFT_CACHE) else 0
     wins = [_window(dev, mode, prefix, codes, wq, k, n_codes, split, h, w, window, threads, cached) for _ in bands]

@@ -421,6 +421,31 @@ def test_cpu_bands_balance_estimated_cost():
         _runtime.CPU_THREADS = old
 
 
+def test_cpu_plan_bounds_the_window_rebuild():
+    """CPU tiles are whole rows, about CPU_TILES_PER_BAND a thread, but none so short that rebuilding a
+    tile's first window (w^2) costs more than CPU_TILE_REBUILD_SHARE of sliding it (2 w W a row),
+    unless the frame is so small that fewer than 4 tiles a thread would be left."""
+    from wrinkle_jax.kernels import _runtime
+    from wrinkle_jax.kernels import entropy as kentropy
+
+    cpu = wp.get_device("cpu")
+    old = _runtime.CPU_THREADS
+    try:
+        _runtime.CPU_THREADS = 2
+        share = kentropy.CPU_TILE_REBUILD_SHARE
+        for (h, w, window), want in {(480, 640, 33): 4, (120, 160, 65): 11, (240, 320, 65): 6,
+                                     (40, 23, 7): 5}.items():
+            tr, tc, tasks, threads = kentropy._plan(cpu, 1, h, w, 4096, 4, window, w)
+            assert (tr, tc, threads) == (want, w, 1), (h, w, window, tr)
+            assert tasks == -(-h // tr) and tasks >= 8
+            if tasks > 8 * 2:  # not held back by the 4 tiles a thread
+                assert window / (2 * tr * w) <= share
+        _runtime.CPU_THREADS = 1
+        assert kentropy._plan(cpu, 1, 480, 640, 4096, 4, 33, 640)[:3] == (480, 640, 1)
+    finally:
+        _runtime.CPU_THREADS = old
+
+
 @pytest.mark.parametrize("n_threads", [2, 3])
 def test_cpu_bands_follow_the_votes(n_threads, x64, monkeypatch):
     """Votes only in a few rows (a cloth in one part of the frame): the bands are cut by estimated
