@@ -7,7 +7,9 @@ random, and released a few centimetres above the table. newton then settles it: 
 bending of the cloth, self-contact between layers, friction on the table, until every particle is at
 rest (max speed under `rest_speed` for `rest_frames` frames) or `max_frames` have passed; the record
 of each scene says which. Many towels share one model, spaced apart on one big table, so one simulation
-settles a whole batch (they never touch); `DropSimulator` builds that model once and re-uses it.
+settles a whole batch (they never touch); `DropSimulator` builds that model once and re-uses it, and
+`DropSimulator.resume` goes on from stored states (benchmarks/settle_check.py: the stored towels are
+settled in shape, not at rest; docs/cloth_scenes.md says how much they still move).
 
 Cost (measured, newton 1.8 / Warp 1.19): on an H200, 100 towels of 48x48 at 10 substeps x 8 iterations
 took 1.26 s per simulated frame, after 2-4 minutes of kernel compilation and model building on a fresh
@@ -55,8 +57,8 @@ class TowelConfig:
     table_friction: float = 0.8
     self_friction: float = 0.5
     friction_epsilon: float = 1e-2     # [m/s]; newton's smoothed Coulomb friction is viscous below this
-                                       # slip speed, so a towel under a steady sideways load creeps at up to
-                                       # about it (benchmarks/settle_check.py; the stored sets used 1e-2)
+                                       # slip speed (newton's default; the stored sets used it). 1e-3 and
+                                       # 1e-4 did not stop their creep (docs/cloth_scenes.md)
     contact_ke: float = 1e4
     contact_kd: float = 1e-2
     fps: int = 60
