@@ -9,6 +9,8 @@ from wrinkle_jax._src.cloth.sim import TowelConfig, flat_towel, fold, initial_po
 from wrinkle_jax._src.cloth import state as state_mod
 from wrinkle_jax._src.cloth.state import ClothState, load_states, save_states
 
+# TowelConfig fields the stored sets' configs may lack, with the value those sets were made with
+ADDED_LATER = {"friction_epsilon": 1e-2}  # newton's SolverVBD default, passed explicitly since 2026-12-18
 SMALL = TowelConfig(particles=12, max_frames=12, min_frames=12, substeps=2, iterations=3)
 
 
@@ -127,6 +129,8 @@ def test_resume_goes_on_from_stored_states(small_sim, small_drop):
         small_sim.resume([wrong], 1)
     with pytest.raises(ValueError, match="1 to 2 states"):
         small_sim.resume(first * 2, 1)
+    with pytest.raises(ValueError, match="whole number of frames"):
+        small_sim.resume(first, -1)
 
 
 def test_sim_states_round_trip(small_drop, tmp_path):
@@ -200,7 +204,9 @@ def test_stored_scene_set_is_valid(name, min_count, particles):
         assert s.config["kind"] == "newton_drop"
         # re-simulatable: the stored config rebuilds the start pose
         cfg = TowelConfig.from_dict(s.config)
-        assert cfg.to_dict() == {k: s.config[k] for k in cfg.to_dict()}
+        # fields added after a set was made take their default, which must be what the set used
+        later = {k: v for k, v in ADDED_LATER.items() if k not in s.config}
+        assert cfg.to_dict() == {k: s.config[k] if k in s.config else later[k] for k in cfg.to_dict()}
         _, info = initial_pose(s.seed, cfg)
         assert info == s.config["pose"]
     # the set is wrinkled: most towels stand more than 2 cm off the table somewhere

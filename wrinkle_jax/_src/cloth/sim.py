@@ -292,16 +292,19 @@ class DropSimulator:
         self.graph = cap.graph
         return 1
 
-    def resume(self, states, frames: int) -> np.ndarray:
+    def resume(self, states, frames: int) -> tuple[np.ndarray, np.ndarray]:
         """Go on simulating stored towels from their vertices, at zero velocity, for `frames` frames.
 
         The continuation check of a stored set (benchmarks/settle_check.py): does a towel that is
-        settled in shape still move if simulated longer? Returns (positions, speeds): the positions of
-        every frame, float64 [frames + 1, len(states), particles, 3] (index 0: the stored vertices), in each towel's frame
-        (the model's offsets removed; not re-centred), and the max particle speed of every frame,
-        [frames + 1, len(states)] (0 at index 0).
+        settled in shape still move if simulated longer? Returns (positions, speeds): the positions
+        of every frame, float64 [frames + 1, len(states), particles, 3] (index 0: the stored
+        vertices), in each towel's frame (the model's offsets removed; not re-centred), and the max
+        particle speed of every frame, [frames + 1, len(states)] (0 at index 0).
         """
         _, wp = _import_newton()
+        if int(frames) != frames or frames < 0:
+            raise ValueError(f"resume needs a whole number of frames >= 0, got {frames!r}.")
+        frames = int(frames)
         states = list(states)
         n, n_per = len(states), self.cfg.particles ** 2
         if not 1 <= n <= self.slots:
