@@ -41,7 +41,8 @@ def scene_stats(state) -> dict:
     return {"scene_id": state.scene_id, "seed": state.seed, "z_min": float(z.min()), "z_max": float(z.max()),
             "frac_above_1cm": float(np.mean(z > 0.01)), "frac_above_2cm": float(np.mean(z > 0.02)),
             "frames": state.config["sim"]["frames"], "at_rest": state.config["sim"]["at_rest"],
-            "final_max_speed": state.config["sim"]["max_speed"]}
+            "final_max_speed": state.config["sim"]["max_speed"],
+            "net_motion_m": state.config["sim"].get("net_motion_m")}  # sets made before 2026-12-18 12:30: None
 
 
 def summarise(stats: list[dict]) -> dict:

@@ -96,6 +96,11 @@ def test_small_towel_falls_and_ends_above_table(small_drop):
         assert v[:, 2].mean() < start[:, 2].mean() - 0.005, "the towel did not fall"
         assert st.grid_shape == (12, 12)
         assert st.config["sim"]["frames"] == SMALL.max_frames
+        # net motion of the last rest_frames frames: the towel is still falling after SMALL's 12 frames,
+        # so it is large, and bounded by the motion since the start
+        sim = st.config["sim"]
+        assert sim["net_motion_frames"] == SMALL.rest_frames
+        assert 0.005 < sim["net_motion_m"] <= np.linalg.norm(v - start, axis=1).max() + 0.05
         # the cloth holds together: neighbouring particles stay about a cell apart
         g = st.grid
         d = np.linalg.norm(np.diff(g, axis=1), axis=-1)

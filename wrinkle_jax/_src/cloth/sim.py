@@ -32,6 +32,7 @@ checks that none ends below z = 0.
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 import time
@@ -349,6 +350,7 @@ class DropSimulator:
             done = self._ensure_graph()
             rest_run = np.zeros(n, int)
             frames, speed, trace = 0, np.full(n, np.inf), []
+            recent = collections.deque(maxlen=cfg.rest_frames + 1)  # positions of the last frames
             for frames in range(1, cfg.max_frames + 1):
                 if frames > done:
                     if self.graph is not None:
@@ -358,6 +360,7 @@ class DropSimulator:
                 qd = self.s0.particle_qd.numpy()[: n * n_per].reshape(n, n_per, 3)
                 speed = np.linalg.norm(qd, axis=-1).max(1)
                 rest_run = np.where(speed < cfg.rest_speed, rest_run + 1, 0)
+                recent.append(self.s0.particle_q.numpy()[: n * n_per].reshape(n, n_per, 3).copy())  # CPU: a view
                 if frames % 10 == 0:
                     trace.append(speed)
                 if verbose and frames % 20 == 0:
@@ -374,6 +377,9 @@ class DropSimulator:
                     break
             q = self.s0.particle_q.numpy()[: n * n_per].reshape(n, n_per, 3).astype(np.float64)
         wall = time.perf_counter() - t0
+        # net motion over the last rest_frames frames (the largest particle's): creep shows here, the
+        # solver's velocity spikes (which keep max_speed up) do not (docs/cloth_scenes.md)
+        net = np.linalg.norm(recent[-1] - recent[0], axis=-1).max(1) if len(recent) > 1 else np.full(n, np.nan)
         states = []
         for i, (seed, info) in enumerate(zip(seeds, infos)):
             v = q[i] - self.offsets[i]
@@ -381,7 +387,8 @@ class DropSimulator:
             config = {"kind": "newton_drop", **cfg.to_dict(), "pose": info,
                       "sim": {"frames": frames, "max_speed": float(speed[i]),
                               "max_speed_every_10_frames": [round(float(t[i]), 4) for t in trace],
-                              "at_rest": bool(rest_run[i] >= cfg.rest_frames), "batch": n,
+                              "at_rest": bool(rest_run[i] >= cfg.rest_frames),
+                              "net_motion_m": float(net[i]), "net_motion_frames": len(recent) - 1, "batch": n,
                               "device": str(wp.get_device(self.device)), "wall_s": round(wall, 2),
                               "newton": newton.__version__, "warp": wp.__version__}}
             states.append(ClothState(v.astype(np.float32), (cfg.particles, cfg.particles), seed=seed,
