@@ -62,7 +62,9 @@ def _batch(task):
     for i, st in enumerate(states):
         disp = np.linalg.norm(q[:, i] - q[0, i], axis=-1)          # [frames + 1, particles]
         last10 = np.linalg.norm(q[-1, i] - q[-11, i], axis=-1) if frames >= 10 else np.zeros(1)
-        after = ClothState(q[-1, i].astype(np.float32), st.grid_shape, seed=st.seed, config=st.config,
+        config = {**st.config, "resumed": {"frames": frames, "overrides": overrides,
+                                           "max_speed": float(speed[-1, i])}}
+        after = ClothState(q[-1, i].astype(np.float32), st.grid_shape, seed=st.seed, config=config,
                            scene_id=st.scene_id)
         inter, n_a, n_b, n_cloth = _label_overlap(mesh_labels(st), mesh_labels(after))
         union = n_a + n_b - inter
@@ -91,10 +93,7 @@ def _batch(task):
         row["top1pct_moved_on_border"] = float(border[top].mean())  # the border is 4 / n of the particles
         row["disp_max_m_trace_every_10"] = [round(float(disp[f].max()), 5) for f in range(10, frames + 1, 10)]
         row["max_speed_trace_every_10"] = [round(float(speed[f, i]), 4) for f in range(10, frames + 1, 10)]
-        config = {**st.config, "resumed": {"frames": frames, "overrides": overrides,
-                                           "max_speed": float(speed[-1, i])}}
-        out.append((row, ClothState(q[-1, i].astype(np.float32), st.grid_shape, seed=st.seed, config=config,
-                                    scene_id=st.scene_id)))
+        out.append((row, after))
     return out
 
 

@@ -282,6 +282,14 @@ class DropSimulator:
             st.particle_q.assign(q)
             st.particle_qd.zero_()
 
+    def _step(self):
+        """One frame: the captured graph if there is one, else the substeps."""
+        _, wp = _import_newton()
+        if self.graph is not None:
+            wp.capture_launch(self.graph)
+        else:
+            self._frame()
+
     def _ensure_graph(self):
         """Capture one frame as a CUDA graph (first call, when `capture`); returns frames it ran (0 or 1)."""
         _, wp = _import_newton()
@@ -326,10 +334,7 @@ class DropSimulator:
             done = self._ensure_graph()
             for f in range(1, frames + 1):
                 if f > done:
-                    if self.graph is not None:
-                        wp.capture_launch(self.graph)
-                    else:
-                        self._frame()
+                    self._step()
                 q_all[f] = self.s0.particle_q.numpy()[: n * n_per].reshape(n, n_per, 3) - offsets
                 qd = self.s0.particle_qd.numpy()[: n * n_per].reshape(n, n_per, 3)
                 speed[f] = np.linalg.norm(qd, axis=-1).max(1)
@@ -353,10 +358,7 @@ class DropSimulator:
             recent = collections.deque(maxlen=cfg.rest_frames + 1)  # positions of the last frames
             for frames in range(1, cfg.max_frames + 1):
                 if frames > done:
-                    if self.graph is not None:
-                        wp.capture_launch(self.graph)
-                    else:
-                        self._frame()
+                    self._step()
                 qd = self.s0.particle_qd.numpy()[: n * n_per].reshape(n, n_per, 3)
                 speed = np.linalg.norm(qd, axis=-1).max(1)
                 rest_run = np.where(speed < cfg.rest_speed, rest_run + 1, 0)
