@@ -42,7 +42,8 @@ def scene_stats(state) -> dict:
             "frac_above_1cm": float(np.mean(z > 0.01)), "frac_above_2cm": float(np.mean(z > 0.02)),
             "frames": state.config["sim"]["frames"], "at_rest": state.config["sim"]["at_rest"],
             "final_max_speed": state.config["sim"]["max_speed"],
-            "net_motion_m": state.config["sim"].get("net_motion_m")}  # sets made before 2026-12-18 12:30: None
+            "net_motion_m": state.config["sim"].get("net_motion_m"),  # sets made before 2026-12-18 12:30: None
+            "at_rest_motion": state.config["sim"].get("at_rest_motion")}  # made before 2026-12-18 14:00: None
 
 
 def summarise(stats: list[dict]) -> dict:
@@ -51,6 +52,7 @@ def summarise(stats: list[dict]) -> dict:
         return {q: float(np.percentile(a, p)) for q, p in
                 (("min", 0), ("p10", 10), ("p25", 25), ("median", 50), ("p75", 75), ("p90", 90), ("max", 100))}
     return {"count": len(stats), "at_rest": int(sum(s["at_rest"] for s in stats)),
+            "at_rest_by_motion": int(sum(bool(s.get("at_rest_motion")) for s in stats)),
             "z_max_m": dist("z_max"), "z_min_m": dist("z_min"), "frac_above_1cm": dist("frac_above_1cm"),
             "frac_above_2cm": dist("frac_above_2cm"), "frames": dist("frames"),
             "z_max_histogram_cm": np.histogram([s["z_max"] * 100 for s in stats],

@@ -13,7 +13,9 @@ per towel:
 * the fastest particle's speed over the run (median over frames, and the last frame's),
 * displacement from the stored state after 10, 30, 60 and `--frames` frames (largest and 99th
   percentile over particles) and the highest point's change,
-* the net displacement over the last 10 frames against what the fastest particle's speed would carry
+* the net displacement over the last 10 frames (largest, 99th percentile, median over particles, and
+  how many particles moved more than 1 mm: a few particles far is a flap sagging or a jump, all of
+  them a little is the whole towel creeping) against what the fastest particle's speed would carry
   it in that time (speed x 10 frames): a ratio near 1 is steady motion, near 0 jitter,
 * the grasp labels of the mesh (`mesh_labels`, the evaluation's label) before and after: the share of
   label cells that flip and the intersection over union of the graspable sets.
@@ -76,6 +78,10 @@ def _batch(task):
                "z_max_before": float(q[0, i, :, 2].max()), "z_max_after": float(q[-1, i, :, 2].max()),
                "z_min_after": float(q[-1, i, :, 2].min()),
                "last10_net_max_m": float(last10.max()),
+               "last10_net_p99_m": float(np.percentile(last10, 99)),
+               "last10_net_median_m": float(np.median(last10)),
+               "last10_particles_over_1mm": int(np.sum(last10 > 1e-3)),
+               "max_speed_max": float(speed[1:, i].max()),
                "last10_speed_bound_m": float(speed[-10:, i].max() * 10 * dt),
                "label_cells_flipped": float((union - inter) / n_cloth),
                "graspable_before": n_a, "graspable_after": n_b,
@@ -197,7 +203,8 @@ def main(argv=None):
     import newton
     import warp as wp
     keys = ["max_speed_median", "max_speed_last", f"disp_max_m_{args.frames}", f"disp_p99_m_{args.frames}",
-            "last10_net_max_m", "last10_speed_bound_m", "label_cells_flipped", "graspable_iou"]
+            "last10_net_max_m", "last10_net_p99_m", "last10_net_median_m", "last10_particles_over_1mm",
+            "max_speed_max", "last10_speed_bound_m", "label_cells_flipped", "graspable_iou"]
     result = {"command": "python benchmarks/settle_check.py " + " ".join(argv if argv is not None else sys.argv[1:]),
               "scenes": args.scenes, "seeds": seeds, "frames": args.frames, "overrides": overrides,
               "wall_s": round(time.perf_counter() - t0, 1), "machine": platform.node(),

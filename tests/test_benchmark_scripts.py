@@ -119,6 +119,10 @@ def test_settle_check_goes_on_from_a_tiny_set(tmp_path):
         np.testing.assert_allclose(b.vertices, a.vertices, atol=2e-4)
         assert row["disp_max_m_12"] > row["disp_max_m_10"] > 0.001  # still falling
         assert row["disp_p99_m_12"] <= row["disp_max_m_12"] and 0 <= row["graspable_iou"] <= 1
+        assert 0 < row["last10_net_median_m"] <= row["last10_net_p99_m"] <= row["last10_net_max_m"]
+        assert 0 < row["last10_particles_over_1mm"] <= 36  # 6 x 6 particles, falling or landing
+        assert (row["last10_particles_over_1mm"] >= 18) == (row["last10_net_median_m"] > 1e-3)
+        assert row["max_speed_max"] >= row["max_speed_last"] > 0
     for a, st, row in zip(after, stored, res["per_scene"]):
         assert a.seed == st.seed and a.config["resumed"]["frames"] == 12
         assert np.linalg.norm(a.vertices - st.vertices, axis=1).max() == pytest.approx(row["disp_max_m_12"], abs=2e-4)

@@ -8,9 +8,8 @@ from wrinkle_jax._src.cloth import sceneset
 from wrinkle_jax._src.cloth.sim import TowelConfig, flat_towel, fold, initial_pose
 from wrinkle_jax._src.cloth import state as state_mod
 from wrinkle_jax._src.cloth.state import ClothState, load_states, save_states
+from wrinkle_jax._src.cloth.sim import ADDED_LATER
 
-# TowelConfig fields the stored sets' configs may lack, with the value those sets were made with
-ADDED_LATER = {"friction_epsilon": 1e-2}  # newton's SolverVBD default, passed explicitly since 2026-12-18
 SMALL = TowelConfig(particles=12, max_frames=12, min_frames=12, substeps=2, iterations=3)
 
 
@@ -138,6 +137,37 @@ def test_resume_goes_on_from_stored_states(small_sim, small_drop):
         small_sim.resume(first, -1)
 
 
+def test_run_stops_by_net_motion():
+    """The net-motion rest rule: a run stops once no particle moved `rest_motion` or more over the last
+    `rest_frames` frames (here a 1 m bound, which the first full window after min_frames meets), and with
+    the rule off (0) and the speed rule unreachable (rest_speed 0) it goes on to max_frames."""
+    pytest.importorskip("newton")
+    import dataclasses
+
+    from wrinkle_jax._src.cloth.sim import DropSimulator
+
+    cfg = dataclasses.replace(SMALL, max_frames=16, min_frames=12, rest_speed=0.0, rest_motion=1.0)
+    sim = DropSimulator(1, cfg, device="cpu")
+    rec = sim.run([3])[0].config["sim"]
+    assert rec["frames"] == cfg.min_frames
+    assert rec["at_rest"] and rec["at_rest_motion"] and not rec["at_rest_speed"]
+    assert 0 < rec["net_motion_p99_m"] <= rec["net_motion_m"] < cfg.rest_motion
+    sim.cfg = dataclasses.replace(cfg, rest_motion=0.0)  # run-time fields only; the model is the same
+    rec = sim.run([3])[0].config["sim"]
+    assert rec["frames"] == cfg.max_frames
+    assert not (rec["at_rest"] or rec["at_rest_motion"] or rec["at_rest_speed"])
+
+
+def test_config_from_older_records_takes_the_values_they_were_made_with():
+    cfg = TowelConfig()
+    assert TowelConfig.from_dict(cfg.to_dict()) == cfg
+    old = {k: v for k, v in cfg.to_dict().items() if k not in ADDED_LATER}
+    back = TowelConfig.from_dict(old)
+    assert back.rest_motion == 0.0 and cfg.rest_motion > 0  # made before the net-motion rule: off
+    assert TowelConfig.from_dict(old, rest_motion=1e-3).rest_motion == 1e-3  # overrides win
+    assert {k for k in cfg.to_dict() if getattr(back, k) != getattr(cfg, k)} <= set(ADDED_LATER)
+
+
 def test_sim_states_round_trip(small_drop, tmp_path):
     first, _ = small_drop
     path = save_states(first, tmp_path / "s.npz")
@@ -209,9 +239,9 @@ def test_stored_scene_set_is_valid(name, min_count, particles):
         assert s.config["kind"] == "newton_drop"
         # re-simulatable: the stored config rebuilds the start pose
         cfg = TowelConfig.from_dict(s.config)
-        # fields added after a set was made take their default, which must be what the set used
-        later = {k: v for k, v in ADDED_LATER.items() if k not in s.config}
-        assert cfg.to_dict() == {k: s.config[k] if k in s.config else later[k] for k in cfg.to_dict()}
+        # every field is the stored one, or (added after the set was made) the value it was made with
+        assert set(cfg.to_dict()) - set(s.config) <= set(ADDED_LATER)
+        assert cfg.to_dict() == {k: s.config.get(k, ADDED_LATER.get(k)) for k in cfg.to_dict()}
         _, info = initial_pose(s.seed, cfg)
         assert info == s.config["pose"]
     # the set is wrinkled: most towels stand more than 2 cm off the table somewhere

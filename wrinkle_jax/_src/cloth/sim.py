@@ -5,8 +5,8 @@ loose rounded hinge and a gap between the layers, pushed together in the plane b
 the slack taken up as smooth random buckles (as a hand pushes a towel together), turned and tilted at
 random, and released a few centimetres above the table. newton then settles it: gravity, stretch and
 bending of the cloth, self-contact between layers, friction on the table, until every particle is at
-rest (max speed under `rest_speed` for `rest_frames` frames) or `max_frames` have passed; the record
-of each scene says which. Many towels share one model, spaced apart on one big table, so one simulation
+rest (max speed under `rest_speed` for `rest_frames` frames, or no particle's net displacement over
+those frames as large as `rest_motion`) or `max_frames` have passed; the record of each scene says which. Many towels share one model, spaced apart on one big table, so one simulation
 settles a whole batch (they never touch); `DropSimulator` builds that model once and re-uses it, and
 `DropSimulator.resume` goes on from stored states (benchmarks/settle_check.py: the stored towels are
 settled in shape, not at rest; docs/cloth_scenes.md says how much they still move).
@@ -71,7 +71,12 @@ class TowelConfig:
     max_frames: int = 120
     min_frames: int = 60
     rest_speed: float = 0.02           # [m/s]; at rest when every particle is slower ...
-    rest_frames: int = 10              # ... for this many frames in a row
+    rest_frames: int = 10              # ... for this many frames in a row,
+    rest_motion: float = 5e-4          # [m] or when no particle's net displacement over the last
+                                       # rest_frames frames is as large as this (0: off, the speed rule
+                                       # only, as the stored sets were made). Less than the Kinect's
+                                       # depth step at 0.7 m; the solver's speed spikes, which keep the
+                                       # speed rule from ever holding, barely move a particle net
     # initial pose
     folds: tuple = (1, 2)              # number of folds drawn from these
     corner_fold_prob: float = 0.4
@@ -87,14 +92,24 @@ class TowelConfig:
     @classmethod
     def from_dict(cls, d: dict, **overrides) -> "TowelConfig":
         """The config back from `to_dict` or from a scene's `ClothState.config` (whose other keys, such
-        as "pose" and "sim", are not part of the material and are skipped); lists become tuples."""
+        as "pose" and "sim", are not part of the material and are skipped); lists become tuples. A field
+        added after a config was written takes the value that config's scenes were made with
+        (`ADDED_LATER`), not today's default, so a stored scene re-simulates as it was made."""
         kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in cls.__dataclass_fields__}
+        kw = {**{k: v for k, v in ADDED_LATER.items() if k not in kw}, **kw}
         kw.update(overrides)
         return cls(**kw)
 
     @property
     def cell(self) -> float:
         return self.size / (self.particles - 1)
+
+
+# TowelConfig fields newer than some stored configs, with the value those configs' scenes were made with
+ADDED_LATER = {
+    "friction_epsilon": 1e-2,  # newton's SolverVBD default, passed explicitly since 2026-12-18
+    "rest_motion": 0.0,        # the net-motion rest rule came 2026-12-18; before, the speed rule only
+}
 
 
 def flat_towel(cfg: TowelConfig) -> np.ndarray:
@@ -353,7 +368,7 @@ class DropSimulator:
         with wp.ScopedDevice(self.device):
             self._set(poses)
             done = self._ensure_graph()
-            rest_run = np.zeros(n, int)
+            rest_run, still = np.zeros(n, int), np.zeros(n, bool)
             frames, speed, trace = 0, np.full(n, np.inf), []
             recent = collections.deque(maxlen=cfg.rest_frames + 1)  # positions of the last frames
             for frames in range(1, cfg.max_frames + 1):
@@ -363,6 +378,10 @@ class DropSimulator:
                 speed = np.linalg.norm(qd, axis=-1).max(1)
                 rest_run = np.where(speed < cfg.rest_speed, rest_run + 1, 0)
                 recent.append(self.s0.particle_q.numpy()[: n * n_per].reshape(n, n_per, 3).copy())  # CPU: a view
+                if len(recent) > cfg.rest_frames:
+                    net = np.linalg.norm(recent[-1] - recent[0], axis=-1).max(1)
+                    still = net < cfg.rest_motion
+                rest = (rest_run >= cfg.rest_frames) | still
                 if frames % 10 == 0:
                     trace.append(speed)
                 if verbose and frames % 20 == 0:
@@ -372,16 +391,15 @@ class DropSimulator:
                     r, c = divmod(j, cfg.particles)
                     print(f"  rms {np.sqrt(np.mean(sp ** 2, 1)).max():.4f} p99 {np.percentile(sp, 99, axis=1).max():.4f}"
                           f" fastest: towel {k} particle ({r},{c}) z {self.s0.particle_q.numpy()[k * n_per + j, 2]:.4f}")
-                    print(f"frame {frames}: max speed {speed.max():.4f} m/s, at rest "
-                          f"{np.sum(rest_run >= cfg.rest_frames)}/{n}  ({time.perf_counter() - t0:.1f} s)",
-                          flush=True)
-                if frames >= cfg.min_frames and np.all(rest_run >= cfg.rest_frames):
+                    print(f"frame {frames}: max speed {speed.max():.4f} m/s, at rest {np.sum(rest)}/{n}"
+                          f"  ({time.perf_counter() - t0:.1f} s)", flush=True)
+                if frames >= cfg.min_frames and np.all(rest):
                     break
             q = self.s0.particle_q.numpy()[: n * n_per].reshape(n, n_per, 3).astype(np.float64)
         wall = time.perf_counter() - t0
         # net motion over the last rest_frames frames (the largest particle's): creep shows here, the
         # solver's velocity spikes (which keep max_speed up) do not (docs/cloth_scenes.md)
-        net = np.linalg.norm(recent[-1] - recent[0], axis=-1).max(1) if len(recent) > 1 else np.full(n, np.nan)
+        net = np.linalg.norm(recent[-1] - recent[0], axis=-1) if len(recent) > 1 else np.full((n, 1), np.nan)
         states = []
         for i, (seed, info) in enumerate(zip(seeds, infos)):
             v = q[i] - self.offsets[i]
@@ -389,8 +407,12 @@ class DropSimulator:
             config = {"kind": "newton_drop", **cfg.to_dict(), "pose": info,
                       "sim": {"frames": frames, "max_speed": float(speed[i]),
                               "max_speed_every_10_frames": [round(float(t[i]), 4) for t in trace],
-                              "at_rest": bool(rest_run[i] >= cfg.rest_frames),
-                              "net_motion_m": float(net[i]), "net_motion_frames": len(recent) - 1, "batch": n,
+                              "at_rest": bool(rest_run[i] >= cfg.rest_frames) or bool(still[i]),
+                              "at_rest_speed": bool(rest_run[i] >= cfg.rest_frames),
+                              "at_rest_motion": bool(still[i]),
+                              "net_motion_m": float(net[i].max()),
+                              "net_motion_p99_m": float(np.percentile(net[i], 99)),
+                              "net_motion_frames": len(recent) - 1, "batch": n,
                               "device": str(wp.get_device(self.device)), "wall_s": round(wall, 2),
                               "newton": newton.__version__, "warp": wp.__version__}}
             states.append(ClothState(v.astype(np.float32), (cfg.particles, cfg.particles), seed=seed,
