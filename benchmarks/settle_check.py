@@ -99,6 +99,10 @@ def _batch(task):
         row["top1pct_moved_on_border"] = float(border[top].mean())  # the border is 4 / n of the particles
         row["disp_max_m_trace_every_10"] = [round(float(disp[f].max()), 5) for f in range(10, frames + 1, 10)]
         row["max_speed_trace_every_10"] = [round(float(speed[f, i]), 4) for f in range(10, frames + 1, 10)]
+        # net motion over each block of 10 frames (does the creep die down?): largest, 99th pct, median
+        net10 = [np.linalg.norm(q[f, i] - q[f - 10, i], axis=-1) for f in range(10, frames + 1, 10)]
+        for name, fn in (("max", np.max), ("p99", lambda a: np.percentile(a, 99)), ("median", np.median)):
+            row[f"net10_{name}_m_trace"] = [round(float(fn(d)), 6) for d in net10]
         out.append((row, after))
     return out
 

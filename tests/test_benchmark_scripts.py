@@ -123,6 +123,9 @@ def test_settle_check_goes_on_from_a_tiny_set(tmp_path):
         assert 0 < row["last10_particles_over_1mm"] <= 36  # 6 x 6 particles, falling or landing
         assert (row["last10_particles_over_1mm"] >= 18) == (row["last10_net_median_m"] > 1e-3)
         assert row["max_speed_max"] >= row["max_speed_last"] > 0
+        # one block of 10 frames in 12: frames 0-10, i.e. the displacement at frame 10
+        assert row["net10_max_m_trace"] == [pytest.approx(row["disp_max_m_10"], abs=1e-6)]
+        assert row["net10_median_m_trace"] == [pytest.approx(row["disp_median_m_10"], abs=1e-6)]
     for a, st, row in zip(after, stored, res["per_scene"]):
         assert a.seed == st.seed and a.config["resumed"]["frames"] == 12
         assert np.linalg.norm(a.vertices - st.vertices, axis=1).max() == pytest.approx(row["disp_max_m_12"], abs=2e-4)
