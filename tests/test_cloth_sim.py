@@ -1,6 +1,8 @@
 """Cloth simulation (newton VBD) on a small towel, the seeded start poses, and the stored scene set."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -138,12 +140,10 @@ def test_resume_goes_on_from_stored_states(small_sim, small_drop):
 
 
 def test_run_stops_by_net_motion():
-    """The net-motion rest rule: a run stops once no particle moved `rest_motion` or more over the last
-    `rest_frames` frames (here a 1 m bound, which the first full window after min_frames meets), and with
+    """The net-motion rest rule: a run stops once 99 % of the particles moved less than `rest_motion` over
+    the last `rest_frames` frames (here a 1 m bound, which the first full window after min_frames meets), and with
     the rule off (0) and the speed rule unreachable (rest_speed 0) it goes on to max_frames."""
     pytest.importorskip("newton")
-    import dataclasses
-
     from wrinkle_jax._src.cloth.sim import DropSimulator
 
     cfg = dataclasses.replace(SMALL, max_frames=16, min_frames=12, rest_speed=0.0, rest_motion=1.0)
@@ -156,6 +156,20 @@ def test_run_stops_by_net_motion():
     rec = sim.run([3])[0].config["sim"]
     assert rec["frames"] == cfg.max_frames
     assert not (rec["at_rest"] or rec["at_rest_motion"] or rec["at_rest_speed"])
+
+
+def test_rest_by_motion_ignores_a_few_jumping_particles():
+    from wrinkle_jax._src.cloth.sim import at_rest_by_motion
+
+    cfg = TowelConfig()
+    net = np.full((3, 48 * 48), 1e-4)    # every particle crept 0.1 mm in the last rest_frames frames
+    net[1, :10] = 4e-3                   # towel 1: ten particles (0.4 %) jumped 4 mm, as the solver's do
+    net[2, :100] = 1e-3                  # towel 2: a flap of 100 particles (4 %) sagged 1 mm
+    np.testing.assert_array_equal(at_rest_by_motion(net, cfg), [True, True, False])
+    strict = dataclasses.replace(cfg, rest_quantile=1.0)
+    np.testing.assert_array_equal(at_rest_by_motion(net, strict), [True, False, False])
+    off = dataclasses.replace(cfg, rest_motion=0.0)  # the stored sets' value: never at rest this way
+    assert not at_rest_by_motion(np.zeros((1, 4)), off).any()
 
 
 def test_config_from_older_records_takes_the_values_they_were_made_with():

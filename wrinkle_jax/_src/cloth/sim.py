@@ -4,9 +4,10 @@ One scene: a flat towel is folded once or twice (in half along a random line, or
 loose rounded hinge and a gap between the layers, pushed together in the plane by a random amount with
 the slack taken up as smooth random buckles (as a hand pushes a towel together), turned and tilted at
 random, and released a few centimetres above the table. newton then settles it: gravity, stretch and
-bending of the cloth, self-contact between layers, friction on the table, until every particle is at
-rest (max speed under `rest_speed` for `rest_frames` frames, or no particle's net displacement over
-those frames as large as `rest_motion`) or `max_frames` have passed; the record of each scene says which. Many towels share one model, spaced apart on one big table, so one simulation
+bending of the cloth, self-contact between layers, friction on the table, until every towel is at
+rest (max speed under `rest_speed` for `rest_frames` frames, or 99 % of the particles moved less than
+`rest_motion` net over those frames) or `max_frames` have passed; the record of each scene says which.
+Many towels share one model, spaced apart on one big table, so one simulation
 settles a whole batch (they never touch); `DropSimulator` builds that model once and re-uses it, and
 `DropSimulator.resume` goes on from stored states (benchmarks/settle_check.py: the stored towels are
 settled in shape, not at rest; docs/cloth_scenes.md says how much they still move).
@@ -72,11 +73,12 @@ class TowelConfig:
     min_frames: int = 60
     rest_speed: float = 0.02           # [m/s]; at rest when every particle is slower ...
     rest_frames: int = 10              # ... for this many frames in a row,
-    rest_motion: float = 5e-4          # [m] or when no particle's net displacement over the last
-                                       # rest_frames frames is as large as this (0: off, the speed rule
-                                       # only, as the stored sets were made). Less than the Kinect's
-                                       # depth step at 0.7 m; the solver's speed spikes, which keep the
-                                       # speed rule from ever holding, barely move a particle net
+    rest_motion: float = 5e-4          # [m] or when the net displacement of the particles over the
+    rest_quantile: float = 0.99        # last rest_frames frames is under rest_motion at this quantile
+                                       # (0.5 mm: under the Kinect's depth step at 0.7 m; rest_motion 0:
+                                       # off, the speed rule only, as the stored sets were made). Not the
+                                       # largest (quantile 1): the solver keeps a few particles jumping
+                                       # by 0.3-4 mm per 10 frames for at least 6 s (docs/cloth_scenes.md)
     # initial pose
     folds: tuple = (1, 2)              # number of folds drawn from these
     corner_fold_prob: float = 0.4
@@ -109,7 +111,14 @@ class TowelConfig:
 ADDED_LATER = {
     "friction_epsilon": 1e-2,  # newton's SolverVBD default, passed explicitly since 2026-12-18
     "rest_motion": 0.0,        # the net-motion rest rule came 2026-12-18; before, the speed rule only
+    "rest_quantile": 0.99,     # (with it; no effect while rest_motion is 0)
 }
+
+
+def at_rest_by_motion(net: np.ndarray, cfg: TowelConfig) -> np.ndarray:
+    """The net-motion rest rule: `net` [towels, particles] each particle's net displacement over the last
+    `rest_frames` frames; a towel is at rest when its `rest_quantile` quantile is under `rest_motion`."""
+    return np.quantile(np.asarray(net), cfg.rest_quantile, axis=-1) < cfg.rest_motion
 
 
 def flat_towel(cfg: TowelConfig) -> np.ndarray:
@@ -379,8 +388,7 @@ class DropSimulator:
                 rest_run = np.where(speed < cfg.rest_speed, rest_run + 1, 0)
                 recent.append(self.s0.particle_q.numpy()[: n * n_per].reshape(n, n_per, 3).copy())  # CPU: a view
                 if len(recent) > cfg.rest_frames:
-                    net = np.linalg.norm(recent[-1] - recent[0], axis=-1).max(1)
-                    still = net < cfg.rest_motion
+                    still = at_rest_by_motion(np.linalg.norm(recent[-1] - recent[0], axis=-1), cfg)
                 rest = (rest_run >= cfg.rest_frames) | still
                 if frames % 10 == 0:
                     trace.append(speed)
@@ -412,6 +420,7 @@ class DropSimulator:
                               "at_rest_motion": bool(still[i]),
                               "net_motion_m": float(net[i].max()),
                               "net_motion_p99_m": float(np.percentile(net[i], 99)),
+                              "net_motion_median_m": float(np.median(net[i])),
                               "net_motion_frames": len(recent) - 1, "batch": n,
                               "device": str(wp.get_device(self.device)), "wall_s": round(wall, 2),
                               "newton": newton.__version__, "warp": wp.__version__}}
