@@ -25,8 +25,8 @@ ln -sfn ../kernels wrinkle_jax/kernels
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$OUT/gpu-$stage.txt" 2>&1
 case $stage in
 scenes)
-  timeout "${SCENES_S:-560}" python3 benchmarks/make_scenes.py --count "${COUNT:-300}" --batch "${BATCH:-150}" --device cuda:0 \
-    --substeps "${SUBSTEPS:-8}" --iterations "${ITERATIONS:-5}" --max-frames "${MAX_FRAMES:-120}" --budget-s "${BUDGET:-300}" --verbose --out "$OUT/cloth_scenes_default.npz" > "$OUT/make_scenes.txt" 2>&1
+  timeout "${SCENES_S:-560}" python3 benchmarks/make_scenes.py --count "${COUNT:-300}" --batch "${BATCH:-100}" --device cuda:0 \
+    --substeps "${SUBSTEPS:-8}" --iterations "${ITERATIONS:-5}" --max-frames "${MAX_FRAMES:-360}" --budget-s "${BUDGET:-300}" --verbose --out "$OUT/cloth_scenes_default.npz" > "$OUT/make_scenes.txt" 2>&1
   echo "make_scenes rc=$?" >> "$OUT/make_scenes.txt"
   cp "$OUT/cloth_scenes_default.npz" /root/scenes.npz
   grep -v "^Module" "$OUT/make_scenes.txt" | tail -60 ;;

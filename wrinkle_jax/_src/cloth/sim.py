@@ -69,7 +69,8 @@ class TowelConfig:
                                        # then moves more than its radius per substep and 6-20 % of the
                                        # drops sank a particle below the table (docs/cloth_scenes.md)
     iterations: int = 5
-    max_frames: int = 120
+    max_frames: int = 480              # 8 s; the rest rules stop a batch earlier. The stored sets ran a
+                                       # fixed 120 (their configs say so), not enough to come to rest
     min_frames: int = 60
     rest_speed: float = 0.02           # [m/s]; at rest when every particle is slower ...
     rest_frames: int = 10              # ... for this many frames in a row,
