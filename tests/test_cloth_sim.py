@@ -158,6 +158,35 @@ def test_run_stops_by_net_motion():
     assert not (rec["at_rest"] or rec["at_rest_motion"] or rec["at_rest_speed"])
 
 
+def test_each_towel_is_kept_when_it_comes_to_rest(monkeypatch):
+    """take_at_rest: a towel laid flat on the table rests at once and is kept at min_frames, while the
+    towel dropped beside it is still falling and runs on to max_frames; with take_at_rest off (the
+    stored sets) both are kept at the batch's end."""
+    pytest.importorskip("newton")
+    from wrinkle_jax._src.cloth import sim as sim_mod
+
+    cfg = dataclasses.replace(SMALL, max_frames=18, min_frames=12, rest_motion=0.0)  # the speed rule
+    real = sim_mod.initial_pose
+
+    def pose(seed, c):
+        if seed == 0:
+            flat = sim_mod.flat_towel(c)
+            flat[:, 2] = c.particle_radius
+            return flat, {"flat": True}
+        return real(seed, c)
+
+    monkeypatch.setattr(sim_mod, "initial_pose", pose)
+    sim = sim_mod.DropSimulator(2, cfg, device="cpu")
+    flat, dropped = (st.config["sim"] for st in sim.run([0, 3]))
+    assert flat["at_rest_speed"] and flat["frames"] == cfg.min_frames
+    assert not dropped["at_rest"] and dropped["frames"] == cfg.max_frames
+    assert flat["batch_frames"] == dropped["batch_frames"] == cfg.max_frames
+    assert len(flat["max_speed_every_10_frames"]) == 1 and len(dropped["max_speed_every_10_frames"]) == 1
+    sim.cfg = dataclasses.replace(cfg, take_at_rest=False)
+    flat, dropped = (st.config["sim"] for st in sim.run([0, 3]))
+    assert flat["frames"] == dropped["frames"] == cfg.max_frames and flat["at_rest"]
+
+
 def test_rest_by_motion_ignores_a_few_jumping_particles():
     from wrinkle_jax._src.cloth.sim import at_rest_by_motion
 

@@ -80,6 +80,8 @@ class TowelConfig:
                                        # off, the speed rule only, as the stored sets were made). Not the
                                        # largest (quantile 1): the solver keeps a few particles jumping
                                        # by 0.3-4 mm per 10 frames for at least 6 s (docs/cloth_scenes.md)
+    take_at_rest: bool = True          # keep each towel as it was when it first came to rest (False: all
+                                       # at the batch's end, when the last one rests, as the stored sets)
     # initial pose
     folds: tuple = (1, 2)              # number of folds drawn from these
     corner_fold_prob: float = 0.4
@@ -113,6 +115,7 @@ ADDED_LATER = {
     "friction_epsilon": 1e-2,  # newton's SolverVBD default, passed explicitly since 2026-12-18
     "rest_motion": 0.0,        # the net-motion rest rule came 2026-12-18; before, the speed rule only
     "rest_quantile": 0.99,     # (with it; no effect while rest_motion is 0)
+    "take_at_rest": False,     # before it, every towel of a batch was kept at the batch's last frame
 }
 
 
@@ -365,7 +368,22 @@ class DropSimulator:
                 speed[f] = np.linalg.norm(qd, axis=-1).max(1)
         return q_all, speed
 
+    def _record(self, i, frames, q, speed, net, rest_run, still) -> dict:
+        """Towel i's positions (its model offset still in) and sim record at this frame."""
+        at_speed = bool(rest_run[i] >= self.cfg.rest_frames)
+        return {"q": q[i].copy(), "frames": int(frames), "max_speed": float(speed[i]),
+                "at_rest": at_speed or bool(still[i]), "at_rest_speed": at_speed, "at_rest_motion": bool(still[i]),
+                "net_motion_m": float(np.max(net[i])), "net_motion_p99_m": float(np.percentile(net[i], 99)),
+                "net_motion_median_m": float(np.median(net[i]))}
+
     def run(self, seeds, *, verbose=False, scene_prefix="s") -> list[ClothState]:
+        """Drop one towel per seed (slots beyond them idle) and settle; one ClothState per seed.
+
+        With `cfg.take_at_rest` each towel is kept as it was at the first frame (from `min_frames`) at
+        which it was at rest by either rule, and the batch ends once every towel is kept (or at
+        `max_frames`, where the rest are kept as they are); so a towel's scene does not depend on the
+        towels beside it. Its record's `frames` is that frame, `batch_frames` how long the batch ran.
+        """
         newton, wp = _import_newton()
         cfg = self.cfg
         seeds = [int(s) for s in seeds]
@@ -381,6 +399,8 @@ class DropSimulator:
             rest_run, still = np.zeros(n, int), np.zeros(n, bool)
             frames, speed, trace = 0, np.full(n, np.inf), []
             recent = collections.deque(maxlen=cfg.rest_frames + 1)  # positions of the last frames
+            net = np.full((n, n_per), np.nan)
+            taken = {}  # towel -> its record at the first frame at rest (take_at_rest)
             for frames in range(1, cfg.max_frames + 1):
                 if frames > done:
                     self._step()
@@ -389,10 +409,17 @@ class DropSimulator:
                 rest_run = np.where(speed < cfg.rest_speed, rest_run + 1, 0)
                 recent.append(self.s0.particle_q.numpy()[: n * n_per].reshape(n, n_per, 3).copy())  # CPU: a view
                 if len(recent) > cfg.rest_frames:
-                    still = at_rest_by_motion(np.linalg.norm(recent[-1] - recent[0], axis=-1), cfg)
+                    # net motion over the last rest_frames frames: creep shows here, the solver's
+                    # velocity spikes (which keep max_speed up) hardly (docs/cloth_scenes.md)
+                    net = np.linalg.norm(recent[-1] - recent[0], axis=-1)
+                    still = at_rest_by_motion(net, cfg)
                 rest = (rest_run >= cfg.rest_frames) | still
                 if frames % 10 == 0:
                     trace.append(speed)
+                if cfg.take_at_rest and frames >= cfg.min_frames:
+                    for i in np.flatnonzero(rest):
+                        if i not in taken:
+                            taken[i] = self._record(i, frames, recent[-1], speed, net, rest_run, still)
                 if verbose and frames % 20 == 0:
                     sp = np.linalg.norm(qd, axis=-1)
                     k = int(np.argmax(sp.max(1)))
@@ -400,29 +427,19 @@ class DropSimulator:
                     r, c = divmod(j, cfg.particles)
                     print(f"  rms {np.sqrt(np.mean(sp ** 2, 1)).max():.4f} p99 {np.percentile(sp, 99, axis=1).max():.4f}"
                           f" fastest: towel {k} particle ({r},{c}) z {self.s0.particle_q.numpy()[k * n_per + j, 2]:.4f}")
-                    print(f"frame {frames}: max speed {speed.max():.4f} m/s, at rest {np.sum(rest)}/{n}"
-                          f"  ({time.perf_counter() - t0:.1f} s)", flush=True)
-                if frames >= cfg.min_frames and np.all(rest):
+                    print(f"frame {frames}: max speed {speed.max():.4f} m/s, at rest now {np.sum(rest)}/{n}, "
+                          f"taken {len(taken)}  ({time.perf_counter() - t0:.1f} s)", flush=True)
+                if frames >= cfg.min_frames and (len(taken) == n if cfg.take_at_rest else np.all(rest)):
                     break
-            q = self.s0.particle_q.numpy()[: n * n_per].reshape(n, n_per, 3).astype(np.float64)
         wall = time.perf_counter() - t0
-        # net motion over the last rest_frames frames (the largest particle's): creep shows here, the
-        # solver's velocity spikes (which keep max_speed up) do not (docs/cloth_scenes.md)
-        net = np.linalg.norm(recent[-1] - recent[0], axis=-1) if len(recent) > 1 else np.full((n, 1), np.nan)
         states = []
         for i, (seed, info) in enumerate(zip(seeds, infos)):
-            v = q[i] - self.offsets[i]
+            rec = taken.get(i) or self._record(i, frames, recent[-1], speed, net, rest_run, still)
+            v = rec.pop("q").astype(np.float64) - self.offsets[i]
             v[:, :2] -= v[:, :2].mean(0)
+            rec["max_speed_every_10_frames"] = [round(float(t[i]), 4) for t in trace[: rec["frames"] // 10]]
             config = {"kind": "newton_drop", **cfg.to_dict(), "pose": info,
-                      "sim": {"frames": frames, "max_speed": float(speed[i]),
-                              "max_speed_every_10_frames": [round(float(t[i]), 4) for t in trace],
-                              "at_rest": bool(rest_run[i] >= cfg.rest_frames) or bool(still[i]),
-                              "at_rest_speed": bool(rest_run[i] >= cfg.rest_frames),
-                              "at_rest_motion": bool(still[i]),
-                              "net_motion_m": float(net[i].max()),
-                              "net_motion_p99_m": float(np.percentile(net[i], 99)),
-                              "net_motion_median_m": float(np.median(net[i])),
-                              "net_motion_frames": len(recent) - 1, "batch": n,
+                      "sim": {**rec, "batch_frames": frames, "net_motion_frames": len(recent) - 1, "batch": n,
                               "device": str(wp.get_device(self.device)), "wall_s": round(wall, 2),
                               "newton": newton.__version__, "warp": wp.__version__}}
             states.append(ClothState(v.astype(np.float32), (cfg.particles, cfg.particles), seed=seed,
