@@ -75,6 +75,7 @@ def _batch(task):
                "max_speed_median": float(np.median(speed[1:, i])), "max_speed_last": float(speed[-1, i]),
                "max_speed_min": float(speed[1:, i].min()),
                "strict_rest_frame": _rest_frame(speed[1:, i], cfg.rest_speed, cfg.rest_frames),
+               **_motion_rest(q[:, i], cfg),
                "z_max_before": float(q[0, i, :, 2].max()), "z_max_after": float(q[-1, i, :, 2].max()),
                "z_min_after": float(q[-1, i, :, 2].min()),
                "last10_net_max_m": float(last10.max()),
@@ -138,6 +139,26 @@ def _rest_frame(speed, rest_speed, rest_frames):
         if run >= rest_frames:
             return f
     return None
+
+
+def _motion_rest(q, cfg):
+    """The net-motion rest rule of DropSimulator.run (sim.at_rest_by_motion, with the default rest_motion
+    when the scene's config predates it) at every frame of one towel's continuation q [frames + 1, P, 3]:
+    the first frame it holds (None if never) and the share of the frames from then on where it holds."""
+    import dataclasses
+
+    from wrinkle_jax._src.cloth.sim import TowelConfig, at_rest_by_motion
+
+    if cfg.rest_motion <= 0:
+        cfg = dataclasses.replace(cfg, rest_motion=TowelConfig().rest_motion, rest_quantile=TowelConfig().rest_quantile)
+    k = cfg.rest_frames
+    if len(q) <= k:
+        return {"motion_rest_frame": None, "motion_rest_share_after": None}
+    ok = at_rest_by_motion(np.linalg.norm(q[k:] - q[:-k], axis=-1), cfg)  # frames k .. len(q) - 1
+    if not ok.any():
+        return {"motion_rest_frame": None, "motion_rest_share_after": None}
+    first = int(np.argmax(ok))
+    return {"motion_rest_frame": first + k, "motion_rest_share_after": float(ok[first:].mean())}
 
 
 def _dist(rows, key):
@@ -216,6 +237,7 @@ def main(argv=None):
               "newton": newton.__version__, "warp": wp.__version__,
               "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
               "strict_rest_reached": sum(r["strict_rest_frame"] is not None for r in rows),
+              "motion_rest_reached": sum(r["motion_rest_frame"] is not None for r in rows),
               "summary": {k: _dist(rows, k) for k in keys}, "per_scene": rows}
     tag = "".join(f"-{k.replace('_', '')}{v:g}" for k, v in overrides.items())
     name = os.path.splitext(os.path.basename(args.scenes))[0]
@@ -223,7 +245,8 @@ def main(argv=None):
                                    f"{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}.json")
     with open(out, "w") as f:
         json.dump(result, f, indent=1)
-    print(f"{len(rows)} scenes, {result['wall_s']} s; strict rest reached by {result['strict_rest_reached']}; "
+    print(f"{len(rows)} scenes, {result['wall_s']} s; strict rest reached by {result['strict_rest_reached']}, "
+          f"net-motion rest by {result['motion_rest_reached']}; "
           f"wrote {out}")
     for k in keys:
         d = result["summary"][k]

@@ -114,6 +114,7 @@ def test_settle_check_goes_on_from_a_tiny_set(tmp_path):
                         "--save", str(tmp_path / "after.npz"), "--iterations", "3"])
     assert json.loads((tmp_path / "r.json").read_text())["seeds"] == res["seeds"] == [s.seed for s in stored]
     assert res["overrides"] == {"iterations": 3} and res["strict_rest_reached"] == 0
+    assert res["motion_rest_reached"] == 0  # falling
     after, again = load_states(tmp_path / "after.npz"), load_states(tmp_path / "after_stored.npz")
     for a, b, row in zip(stored, again, res["per_scene"]):
         np.testing.assert_allclose(b.vertices, a.vertices, atol=2e-4)
@@ -129,3 +130,22 @@ def test_settle_check_goes_on_from_a_tiny_set(tmp_path):
     for a, st, row in zip(after, stored, res["per_scene"]):
         assert a.seed == st.seed and a.config["resumed"]["frames"] == 12
         assert np.linalg.norm(a.vertices - st.vertices, axis=1).max() == pytest.approx(row["disp_max_m_12"], abs=2e-4)
+
+
+def test_settle_check_motion_rest_frame():
+    """The net-motion rest rule over a continuation: a towel that falls until frame 14 and then lies
+    still is at rest from frame 24 (10 frames later), and one particle of 16 jumping at frame 25 breaks
+    it for that frame only."""
+    from settle_check import _motion_rest
+    from wrinkle_jax._src.cloth.sim import TowelConfig
+
+    cfg = TowelConfig(particles=4)
+    q = np.zeros((31, 16, 3))
+    q[:15, :, 2] = np.linspace(0.1, 0.0, 15)[:, None]
+    assert _motion_rest(q, cfg) == {"motion_rest_frame": 24, "motion_rest_share_after": 1.0}
+    q[25, 0, 0] = 0.01
+    assert _motion_rest(q, cfg) == {"motion_rest_frame": 24, "motion_rest_share_after": pytest.approx(6 / 7)}
+    # a stored config (rest_motion 0: made before the rule) is judged by today's default rule
+    assert _motion_rest(q, TowelConfig(particles=4, rest_motion=0.0))["motion_rest_frame"] == 24
+    q[:, :, 2] = np.linspace(0.1, 0.0, 31)[:, None]  # falling all the time
+    assert _motion_rest(q, cfg)["motion_rest_frame"] is None
