@@ -417,7 +417,7 @@ class DropSimulator:
                 if frames % 10 == 0:
                     trace.append(speed)
                 if cfg.take_at_rest and frames >= cfg.min_frames:
-                    for i in np.flatnonzero(rest):
+                    for i in map(int, np.flatnonzero(rest)):
                         if i not in taken:
                             taken[i] = self._record(i, frames, recent[-1], speed, net, rest_run, still)
                 if verbose and frames % 20 == 0:
