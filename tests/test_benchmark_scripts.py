@@ -110,6 +110,10 @@ def test_settle_check_goes_on_from_a_tiny_set(tmp_path):
     make_scenes(["--count", "2", "--batch", "2", "--particles", "6", "--max-frames", "3", "--device", "cpu",
                  "--config", '{"min_frames": 1}', "--out", str(sets)])
     stored = load_states(sets)
+    for st in stored:  # 3 frames, fewer than rest_frames: the net motion is over the 2 frames there were
+        rec = st.config["sim"]
+        assert rec["net_motion_frames"] == 2 and 0 < rec["net_motion_median_m"] <= rec["net_motion_m"]
+        assert rec["frames"] == rec["batch_frames"] == 3 and not rec["at_rest"]
     res = settle_check(["--scenes", str(sets), "--frames", "12", "--batch", "2", "--out", str(tmp_path / "r.json"),
                         "--save", str(tmp_path / "after.npz"), "--iterations", "3"])
     assert json.loads((tmp_path / "r.json").read_text())["seeds"] == res["seeds"] == [s.seed for s in stored]

@@ -408,11 +408,12 @@ class DropSimulator:
                 speed = np.linalg.norm(qd, axis=-1).max(1)
                 rest_run = np.where(speed < cfg.rest_speed, rest_run + 1, 0)
                 recent.append(self.s0.particle_q.numpy()[: n * n_per].reshape(n, n_per, 3).copy())  # CPU: a view
-                if len(recent) > cfg.rest_frames:
-                    # net motion over the last rest_frames frames: creep shows here, the solver's
-                    # velocity spikes (which keep max_speed up) hardly (docs/cloth_scenes.md)
+                if len(recent) > 1:
+                    # net motion over the last rest_frames frames (fewer at first): creep shows here, the
+                    # solver's velocity spikes (which keep max_speed up) hardly (docs/cloth_scenes.md)
                     net = np.linalg.norm(recent[-1] - recent[0], axis=-1)
-                    still = at_rest_by_motion(net, cfg)
+                    if len(recent) > cfg.rest_frames:
+                        still = at_rest_by_motion(net, cfg)
                 rest = (rest_run >= cfg.rest_frames) | still
                 if frames % 10 == 0:
                     trace.append(speed)
