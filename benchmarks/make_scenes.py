@@ -12,6 +12,12 @@ distribution of those over the set. Scenes with any particle below the table (z 
 summary counts them.
 
     python benchmarks/make_scenes.py --merge a.npz b.npz --out c.npz  # sets of runs over other seeds
+    python benchmarks/make_scenes.py --resettle p48s8 --batch 102 --device cuda:0 --out p48s8r.npz
+
+`--resettle` goes on from a stored set's towels (`DropSimulator.settle`, the set's own config) until each
+is at rest by the net-motion rule (the stored sets were stopped at a fixed 120 frames, before the rule
+existed) and writes them as a new set: same seeds and ids, each config's `sim` the drop's record and
+`settle` the continuation's.
 
 merges sets made by separate runs (other seed ranges, other machines) into one, in seed order, with one
 summary (the runs' commands, every stored and rejected scene, the distributions recomputed); a seed in
@@ -37,13 +43,15 @@ from _parallel import run_tasks  # noqa: E402
 
 
 def scene_stats(state) -> dict:
+    """One scene's row of the summary (the settle record for a re-settled set, else the drop's)."""
     z = state.vertices[:, 2].astype(np.float64)
+    rec = state.config.get("settle") or state.config["sim"]
     return {"scene_id": state.scene_id, "seed": state.seed, "z_min": float(z.min()), "z_max": float(z.max()),
             "frac_above_1cm": float(np.mean(z > 0.01)), "frac_above_2cm": float(np.mean(z > 0.02)),
-            "frames": state.config["sim"]["frames"], "at_rest": state.config["sim"]["at_rest"],
-            "final_max_speed": state.config["sim"]["max_speed"],
-            "net_motion_m": state.config["sim"].get("net_motion_m"),  # sets made before 2026-12-18 12:30: None
-            "at_rest_motion": state.config["sim"].get("at_rest_motion")}  # made before 2026-12-18 14:00: None
+            "frames": rec["frames"], "at_rest": rec["at_rest"], "final_max_speed": rec["max_speed"],
+            "net_motion_m": rec.get("net_motion_m"),  # sets made before 2026-12-18 12:30: None
+            "net_motion_p99_m": rec.get("net_motion_p99_m"),  # and before 14:00
+            "at_rest_motion": rec.get("at_rest_motion")}
 
 
 def summarise(stats: list[dict]) -> dict:
@@ -102,6 +110,31 @@ def merge_sets(paths, out):
 _SIMS = {}
 
 
+def _settle_batch(args):
+    """One batch of stored scenes (by seed, from a set by name or npz) settled on until at rest."""
+    scenes, seeds, slots, cfg_kw, device, verbose = args
+    from wrinkle_jax._src.cloth.sim import DropSimulator, TowelConfig
+    by_seed = {s.seed: s for s in _load_set(scenes)}
+    states = [by_seed[s] for s in seeds]
+    own = {TowelConfig.from_dict(s.config) for s in states}
+    if len(own) != 1:
+        raise ValueError(f"--resettle: the scenes of one batch ({seeds}) were made with different configs; "
+                         f"re-settle such sets part by part.")
+    cfg = TowelConfig.from_dict(states[0].config, **cfg_kw)
+    key = ("settle", slots, cfg, device)
+    if key not in _SIMS:
+        _SIMS[key] = DropSimulator(slots, cfg, device=device)
+    return _SIMS[key].settle(states, verbose=verbose)
+
+
+def _load_set(scenes):
+    if scenes.endswith(".npz"):
+        from wrinkle_jax._src.cloth.state import load_states
+        return load_states(scenes)
+    from wrinkle_jax._src.cloth.sceneset import load_scene_set
+    return load_scene_set(scenes)
+
+
 def _run_batch(args):
     """One batch of seeds; each process builds its simulator once and re-uses it for every batch."""
     seeds, slots, cfg_kw, device, verbose = args
@@ -129,6 +162,10 @@ def main(argv=None):
     ap.add_argument("--budget-s", type=float, default=None, help="start no new batch after this many seconds (with any --workers)")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(HERE), "wrinkle_jax", "data",
                                                   "cloth_scenes_default.npz"))
+    ap.add_argument("--resettle", default=None, metavar="SET",
+                    help="go on from a stored set (name or npz) until each towel is at rest by the net-motion "
+                         "rule (TowelConfig defaults, or --config), instead of dropping new towels; --count "
+                         "and --first-seed are ignored, --max-frames counts the frames added")
     ap.add_argument("--merge", nargs="+", default=None, metavar="NPZ",
                     help="merge these sets (each with its _summary.json) into --out instead of simulating")
     args = ap.parse_args(argv)
@@ -149,7 +186,21 @@ def main(argv=None):
             cfg_kw[key] = getattr(args, key)
     if args.config:
         cfg_kw.update({k: (tuple(v) if isinstance(v, list) else v) for k, v in json.loads(args.config).items()})
-    seeds = list(range(args.first_seed, args.first_seed + args.count))
+    if args.resettle:
+        from wrinkle_jax._src.cloth.sim import TowelConfig
+        d = TowelConfig()
+        stored = _load_set(args.resettle)
+        shapes = {s.grid_shape for s in stored}
+        if len(shapes) != 1:
+            ap.error(f"--resettle needs a set of one towel size, {args.resettle!r} has {sorted(shapes)}")
+        # the stored config's material and time step; today's rest rules (their configs have them off)
+        cfg_kw = {"rest_motion": d.rest_motion, "rest_quantile": d.rest_quantile, "take_at_rest": True,
+                  "min_frames": d.rest_frames + 1, "max_frames": d.max_frames, **cfg_kw}
+        cfg_kw.pop("particles", None)
+        seeds = [s.seed for s in stored]
+        args.count = len(seeds)
+    else:
+        seeds = list(range(args.first_seed, args.first_seed + args.count))
     batches = [seeds[i:i + args.batch] for i in range(0, len(seeds), args.batch)]
     t0 = time.perf_counter()
     kept, stats, rejected = [], [], []
@@ -176,8 +227,11 @@ def main(argv=None):
         print(f"[{time.perf_counter() - t0:.0f} s] stored {len(kept)} scenes ({len(rejected)} rejected) -> "
               f"{args.out} ({os.path.getsize(args.out) / 1e6:.2f} MB)", flush=True)
 
-    tasks = [(b, args.batch, cfg_kw, args.device, args.verbose) for b in batches]
-    for _, states in run_tasks(_run_batch, tasks, workers=args.workers, budget_s=args.budget_s,
+    if args.resettle:
+        fn, tasks = _settle_batch, [(args.resettle, b, args.batch, cfg_kw, args.device, args.verbose) for b in batches]
+    else:
+        fn, tasks = _run_batch, [(b, args.batch, cfg_kw, args.device, args.verbose) for b in batches]
+    for _, states in run_tasks(fn, tasks, workers=args.workers, budget_s=args.budget_s,
                                log=lambda s: print(s, flush=True)):
         take(states)
     print(json.dumps(summarise(stats), indent=1))

@@ -136,6 +136,30 @@ def test_settle_check_goes_on_from_a_tiny_set(tmp_path):
         assert np.linalg.norm(a.vertices - st.vertices, axis=1).max() == pytest.approx(row["disp_max_m_12"], abs=2e-4)
 
 
+def test_make_scenes_resettles_a_stored_set(tmp_path):
+    """make_scenes.py --resettle goes on from a stored set (6 x 6 towels in the air after 3 frames) with
+    the net-motion rule: same seeds and ids, the drop's record kept, a settle record with the rule's
+    fields as overrides, and the towels moved on (they fall)."""
+    from make_scenes import main as make_scenes
+    from wrinkle_jax._src.cloth.state import load_states
+
+    sets, out = tmp_path / "tiny.npz", tmp_path / "again.npz"
+    make_scenes(["--count", "2", "--batch", "2", "--particles", "6", "--max-frames", "3", "--device", "cpu",
+                 "--config", '{"min_frames": 1, "rest_motion": 0.0, "take_at_rest": false}', "--out", str(sets)])
+    make_scenes(["--resettle", str(sets), "--batch", "2", "--max-frames", "14", "--device", "cpu", "--out", str(out)])
+    before, after = load_states(sets), load_states(out)
+    assert [s.scene_id for s in after] == [s.scene_id for s in before]
+    for a, b in zip(after, before):
+        assert a.config["sim"] == b.config["sim"] and a.seed == b.seed
+        rec = a.config["settle"]
+        assert rec["overrides"] == {"max_frames": 14, "min_frames": 11, "rest_motion": 5e-4, "take_at_rest": True}
+        assert 11 <= rec["frames"] <= 14 and rec["batch_frames"] <= 14
+        assert a.vertices[:, 2].mean() < b.vertices[:, 2].mean() - 1e-3  # falling on
+    summary = json.loads((tmp_path / "again_summary.json").read_text())
+    assert summary["stored"] + len(summary["rejected_under_table"]) == 2
+    assert [r["frames"] for r in summary["scenes"]] == [a.config["settle"]["frames"] for a in after]
+
+
 def test_settle_check_motion_rest_frame():
     """The net-motion rest rule over a continuation: a towel that falls until frame 14 and then lies
     still is at rest from frame 24 (10 frames later), and one particle of 16 jumping at frame 25 breaks

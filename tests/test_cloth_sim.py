@@ -139,6 +139,37 @@ def test_resume_goes_on_from_stored_states(small_sim, small_drop):
         small_sim.resume(first, -1)
 
 
+def test_settle_goes_on_from_stored_states_until_rest(small_sim, small_drop):
+    """settle: stored towels go on (as resume does) until at rest by the simulator's rules; each keeps
+    its seed, id and drop record, and gains a `settle` record with the fields that differ."""
+    first, _ = small_drop
+    sim = small_sim
+    base = sim.cfg
+    try:
+        # rules that cannot hold: the towels (in the air after SMALL's 12 frames) fall for max_frames,
+        # exactly as resume moves them
+        sim.cfg = dataclasses.replace(base, rest_speed=0.0, rest_motion=0.0, max_frames=8, min_frames=1)
+        out = sim.settle(first)
+        q, _ = sim.resume(first, 8)
+        for i, (a, st) in enumerate(zip(out, first)):
+            want = q[-1, i].copy()
+            want[:, :2] -= want[:, :2].mean(0)
+            np.testing.assert_allclose(a.vertices, want, atol=1e-6)
+            assert (a.seed, a.scene_id, a.grid_shape) == (st.seed, st.scene_id, st.grid_shape)
+            assert a.config["sim"] == st.config["sim"] and a.config["pose"] == st.config["pose"]
+            rec = a.config["settle"]
+            assert rec["frames"] == rec["batch_frames"] == 8 and not rec["at_rest"]
+            assert rec["overrides"] == {"rest_speed": 0.0, "rest_motion": 0.0, "max_frames": 8, "min_frames": 1}
+        # a rule that holds at once: kept at the first full window (rest_frames + 1 frames)
+        sim.cfg = dataclasses.replace(base, rest_motion=1.0, max_frames=30, min_frames=1)
+        rec = sim.settle(first[:1])[0].config["settle"]
+        assert rec["frames"] == base.rest_frames + 1 and rec["at_rest_motion"]
+    finally:
+        sim.cfg = base
+    with pytest.raises(ValueError, match="vertices"):
+        sim.settle([ClothState(np.zeros((9, 3), np.float32), (3, 3), seed=0, config={}, scene_id="x")])
+
+
 def test_run_stops_by_net_motion():
     """The net-motion rest rule: a run stops once 99 % of the particles moved less than `rest_motion` over
     the last `rest_frames` frames (here a 1 m bound, which the first full window after min_frames meets), and with

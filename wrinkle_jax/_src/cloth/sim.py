@@ -329,6 +329,20 @@ class DropSimulator:
         self.graph = cap.graph
         return 1
 
+    def _stored_poses(self, states, what):
+        """The stored states as start poses for every slot (spare slots repeat the first), checked."""
+        states = list(states)
+        n, n_per = len(states), self.cfg.particles ** 2
+        if not 1 <= n <= self.slots:
+            raise ValueError(f"{what} takes 1 to {self.slots} states (the simulator's slots), got {n}.")
+        for st in states:
+            if st.vertices.shape != (n_per, 3):
+                raise ValueError(f"scene {st.scene_id}: {st.vertices.shape[0]} vertices, this simulator's "
+                                 f"towels have {n_per} ({self.cfg.particles} a side); build it with that "
+                                 f"scene's TowelConfig (TowelConfig.from_dict(state.config)).")
+        poses = [np.asarray(st.vertices, np.float64) for st in states]
+        return states, poses + [poses[0]] * (self.slots - n)
+
     def resume(self, states, frames: int) -> tuple[np.ndarray, np.ndarray]:
         """Go on simulating stored towels from their vertices, at zero velocity, for `frames` frames.
 
@@ -342,17 +356,8 @@ class DropSimulator:
         if int(frames) != frames or frames < 0:
             raise ValueError(f"resume needs a whole number of frames >= 0, got {frames!r}.")
         frames = int(frames)
-        states = list(states)
+        states, poses = self._stored_poses(states, "resume")
         n, n_per = len(states), self.cfg.particles ** 2
-        if not 1 <= n <= self.slots:
-            raise ValueError(f"resume takes 1 to {self.slots} states (the simulator's slots), got {n}.")
-        for st in states:
-            if st.vertices.shape != (n_per, 3):
-                raise ValueError(f"scene {st.scene_id}: {st.vertices.shape[0]} vertices, this simulator's "
-                                 f"towels have {n_per} ({self.cfg.particles} a side); build it with that "
-                                 f"scene's TowelConfig (TowelConfig.from_dict(state.config)).")
-        poses = [np.asarray(st.vertices, np.float64) for st in states]
-        poses += [poses[0]] * (self.slots - n)
         offsets = np.stack(self.offsets[:n])[:, None, :]
         q_all = np.empty((frames + 1, n, n_per, 3))
         speed = np.zeros((frames + 1, n))
@@ -384,15 +389,56 @@ class DropSimulator:
         `max_frames`, where the rest are kept as they are); so a towel's scene does not depend on the
         towels beside it. Its record's `frames` is that frame, `batch_frames` how long the batch ran.
         """
-        newton, wp = _import_newton()
         cfg = self.cfg
         seeds = [int(s) for s in seeds]
         if not 1 <= len(seeds) <= self.slots:
             raise ValueError(f"run takes 1 to {self.slots} seeds (the simulator's slots), got {len(seeds)}.")
         poses, infos = zip(*(initial_pose(s, cfg) for s in seeds))
         poses = list(poses) + [poses[0]] * (self.slots - len(seeds))  # spare slots repeat a pose, unused
+        records, extra = self._until_rest(poses, len(seeds), verbose)
+        states = []
+        for i, (seed, info, rec) in enumerate(zip(seeds, infos, records)):
+            v = self._vertices(i, rec)
+            config = {"kind": "newton_drop", **cfg.to_dict(), "pose": info, "sim": {**rec, **extra}}
+            states.append(ClothState(v, (cfg.particles, cfg.particles), seed=seed, config=config,
+                                     scene_id=f"{scene_prefix}{seed:04d}"))
+        return states
+
+    def settle(self, states, *, verbose=False) -> list[ClothState]:
+        """Go on from stored towels (at zero velocity) until each is at rest by this simulator's rules.
+
+        For sets made before the net-motion rule (their configs: rest_motion 0, a fixed number of
+        frames): build the simulator with the scene's config and the rule, e.g.
+        `TowelConfig.from_dict(state.config, rest_motion=5e-4, take_at_rest=True, min_frames=11)`
+        (`benchmarks/make_scenes.py --resettle SET` does). Each returned state keeps its seed, scene id
+        and config (`sim` stays the drop's record, so the scene still re-simulates as it was dropped),
+        plus `settle`: the continuation's record as `run` writes it, and the config fields the
+        simulator had that differ from the scene's own (`overrides`).
+        """
+        states, poses = self._stored_poses(states, "settle")
+        records, extra = self._until_rest(poses, len(states), verbose)
+        out = []
+        for i, (st, rec) in enumerate(zip(states, records)):
+            v = self._vertices(i, rec)
+            own = TowelConfig.from_dict(st.config).to_dict()
+            overrides = {k: x for k, x in self.cfg.to_dict().items() if own.get(k) != x}
+            config = {**st.config, "settle": {**rec, **extra, "overrides": overrides}}
+            out.append(ClothState(v, st.grid_shape, seed=st.seed, config=config, scene_id=st.scene_id))
+        return out
+
+    def _vertices(self, i, rec):
+        """Towel i's kept positions (popped from its record) in its own frame, re-centred on x = y = 0."""
+        v = rec.pop("q").astype(np.float64) - self.offsets[i]
+        v[:, :2] -= v[:, :2].mean(0)
+        return v.astype(np.float32)
+
+    def _until_rest(self, poses, n, verbose):
+        """Simulate from `poses` (every slot) until the first n towels are at rest (see `run`) or
+        max_frames; returns one record per towel (with its positions under "q") and the batch's fields."""
+        newton, wp = _import_newton()
+        cfg = self.cfg
+        n_per = cfg.particles ** 2
         t0 = time.perf_counter()
-        n, n_per = len(seeds), cfg.particles ** 2
         with wp.ScopedDevice(self.device):
             self._set(poses)
             done = self._ensure_graph()
@@ -433,19 +479,15 @@ class DropSimulator:
                 if frames >= cfg.min_frames and (len(taken) == n if cfg.take_at_rest else np.all(rest)):
                     break
         wall = time.perf_counter() - t0
-        states = []
-        for i, (seed, info) in enumerate(zip(seeds, infos)):
+        records = []
+        for i in range(n):
             rec = taken.get(i) or self._record(i, frames, recent[-1], speed, net, rest_run, still)
-            v = rec.pop("q").astype(np.float64) - self.offsets[i]
-            v[:, :2] -= v[:, :2].mean(0)
             rec["max_speed_every_10_frames"] = [round(float(t[i]), 4) for t in trace[: rec["frames"] // 10]]
-            config = {"kind": "newton_drop", **cfg.to_dict(), "pose": info,
-                      "sim": {**rec, "batch_frames": frames, "net_motion_frames": len(recent) - 1, "batch": n,
-                              "device": str(wp.get_device(self.device)), "wall_s": round(wall, 2),
-                              "newton": newton.__version__, "warp": wp.__version__}}
-            states.append(ClothState(v.astype(np.float32), (cfg.particles, cfg.particles), seed=seed,
-                                     config=config, scene_id=f"{scene_prefix}{seed:04d}"))
-        return states
+            records.append(rec)
+        extra = {"batch_frames": frames, "net_motion_frames": len(recent) - 1, "batch": n,
+                 "device": str(wp.get_device(self.device)), "wall_s": round(wall, 2),
+                 "newton": newton.__version__, "warp": wp.__version__}
+        return records, extra
 
 
 def simulate_grasp(state, point, gripper=None, **kw):
