@@ -2,6 +2,7 @@
 # One stage of a GPU-machine session (after the Warp parts are in /root/wparts, see
 # ../shared/device/README.md; newton's wheel comes in .device/ with the last part). Writes under $OUT.
 #   bash benchmarks/device_session.sh scenes   # unpack Warp + newton, simulate the stored scene set
+#   bash benchmarks/device_session.sh resettle # the stored p48s8 set settled on until at rest (SET=name)
 #   bash benchmarks/device_session.sh grasps   # the simulated-gripper check of the labels, on those scenes
 #   bash benchmarks/device_session.sh bench    # issue 5 GPU timings (native loops check, scales.py targets; WARPK=1 adds warp_kernels.py)
 #   bash benchmarks/device_session.sh sweep    # issue 8: the default sweep grid over the stored set, on the GPU
@@ -11,7 +12,7 @@
 #   --platform manylinux2014_x86_64 --python-version 3.12 --implementation cp -d .device/wheels \
 #   flax optax msgpack PyYAML rich pygments markdown-it-py mdurl treescope typing_extensions absl-py etils
 set -u
-stage=${1:?stage: scenes, grasps, bench, sweep or train}
+stage=${1:?stage: scenes, resettle, grasps, bench, sweep or train}
 mkdir -p /root/site
 if [ ! -d /root/site/warp ]; then cat /root/wparts/warp.part* | xz -d -T0 | tar -x -C /root/site; fi
 if [ ! -d /root/site/newton ] && ls .device/newton-*.whl >/dev/null 2>&1; then
@@ -30,6 +31,12 @@ scenes)
   echo "make_scenes rc=$?" >> "$OUT/make_scenes.txt"
   cp "$OUT/cloth_scenes_default.npz" /root/scenes.npz
   grep -v "^Module" "$OUT/make_scenes.txt" | tail -60 ;;
+resettle)  # issue 6: the stored 48 x 48 set settled on until each towel is at rest (net-motion rule)
+  timeout "${RESETTLE_S:-560}" python3 benchmarks/make_scenes.py --resettle "${SET:-p48s8}" --batch "${BATCH:-102}" \
+    --device cuda:0 --max-frames "${MAX_FRAMES:-360}" --budget-s "${BUDGET:-300}" --verbose \
+    --out "$OUT/cloth_scenes_${SET:-p48s8}_rested.npz" > "$OUT/resettle.txt" 2>&1
+  echo "resettle rc=$?" >> "$OUT/resettle.txt"
+  grep -v "^Module" "$OUT/resettle.txt" | tail -40 ;;
 grasps)
   timeout "${GRASP_S:-300}" python3 benchmarks/grasp_check.py --scenes-file /root/scenes.npz --set default \
     --scenes "${SCENES:-24}" --per-scene 3 --batch 72 --device cuda:0 --out "$OUT" > "$OUT/grasp_check.txt" 2>&1
