@@ -113,8 +113,9 @@ _SIMS = {}
 def _settle_batch(args):
     """One batch of stored scenes (by seed, from a set by name or npz) settled on until at rest."""
     scenes, seeds, slots, cfg_kw, device, verbose = args
+    from wrinkle_jax._src.cloth.sceneset import load_scenes
     from wrinkle_jax._src.cloth.sim import DropSimulator, TowelConfig
-    by_seed = {s.seed: s for s in _load_set(scenes)}
+    by_seed = {s.seed: s for s in load_scenes(scenes)}
     states = [by_seed[s] for s in seeds]
     own = {TowelConfig.from_dict(s.config) for s in states}
     if len(own) != 1:
@@ -125,14 +126,6 @@ def _settle_batch(args):
     if key not in _SIMS:
         _SIMS[key] = DropSimulator(slots, cfg, device=device)
     return _SIMS[key].settle(states, verbose=verbose)
-
-
-def _load_set(scenes):
-    if scenes.endswith(".npz"):
-        from wrinkle_jax._src.cloth.state import load_states
-        return load_states(scenes)
-    from wrinkle_jax._src.cloth.sceneset import load_scene_set
-    return load_scene_set(scenes)
 
 
 def _run_batch(args):
@@ -187,9 +180,10 @@ def main(argv=None):
     if args.config:
         cfg_kw.update({k: (tuple(v) if isinstance(v, list) else v) for k, v in json.loads(args.config).items()})
     if args.resettle:
+        from wrinkle_jax._src.cloth.sceneset import load_scenes
         from wrinkle_jax._src.cloth.sim import TowelConfig
         d = TowelConfig()
-        stored = _load_set(args.resettle)
+        stored = load_scenes(args.resettle)
         shapes = {s.grid_shape for s in stored}
         if len(shapes) != 1:
             ap.error(f"--resettle needs a set of one towel size, {args.resettle!r} has {sorted(shapes)}")

@@ -110,11 +110,8 @@ def _batch(task):
 
 def _load(scenes):
     """A stored set by name (load_scene_set) or an .npz file of save_states."""
-    if scenes.endswith(".npz"):
-        from wrinkle_jax._src.cloth.state import load_states
-        return load_states(scenes)
-    from wrinkle_jax._src.cloth.sceneset import load_scene_set
-    return load_scene_set(scenes)
+    from wrinkle_jax._src.cloth.sceneset import load_scenes
+    return load_scenes(scenes)
 
 
 def _label_overlap(a, b):

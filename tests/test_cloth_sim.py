@@ -362,3 +362,14 @@ def test_gripper_lifts_a_fold_and_not_flat_cloth():
     assert all(o["finite"] for o in out)
     assert on_fold["success"] and on_fold["max_rise"] > Gripper().lift * 0.8
     assert not beside["success"] and beside["max_rise"] < 0.005
+
+
+def test_load_scenes_takes_a_set_name_or_an_npz(tmp_path):
+    states = sceneset.load_scene_set("p48s8")
+    assert [s.scene_id for s in sceneset.load_scenes("p48s8")] == [s.scene_id for s in states]
+    save_states(states[:2], tmp_path / "two.npz")
+    two, again = sceneset.load_scenes(str(tmp_path / "two.npz")), load_states(tmp_path / "two.npz")
+    assert [s.scene_id for s in two] == [s.scene_id for s in states[:2]]
+    np.testing.assert_array_equal(two[1].vertices, again[1].vertices)
+    with pytest.raises(FileNotFoundError, match="make_scenes"):
+        sceneset.load_scenes("no_such_set")

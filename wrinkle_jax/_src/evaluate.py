@@ -333,10 +333,9 @@ def scene_items(source="default", *, shape=(240, 320), split=None, limit=None, s
     if source == "sample":
         items = sw.sample_scene_items(seeds=range(4 if seeds is None else int(seeds)), shape=shape)
     else:
-        from .cloth.sceneset import load_scene_set, split_scene_set
-        from .cloth.state import load_states
+        from .cloth.sceneset import load_scenes, split_scene_set
 
-        states = load_states(source) if str(source).endswith(".npz") else load_scene_set(source)
+        states = load_scenes(source)
         if split not in (None, "all"):
             states = split_scene_set(states)[split]
         items = sw.cloth_scene_items(states, shape=shape)

@@ -861,10 +861,9 @@ def main(argv=None):
     if args.scenes == "sample":
         items = sample_scene_items(seeds=range(args.seeds), shape=shape)
     else:
-        from .cloth.sceneset import load_scene_set
-        from .cloth.state import load_states
+        from .cloth.sceneset import load_scenes
 
-        states = load_states(args.scenes) if args.scenes.endswith(".npz") else load_scene_set(args.scenes)
+        states = load_scenes(args.scenes)
         items = cloth_scene_items(states, shape=shape)
     if args.limit is not None:
         items = items[: args.limit]

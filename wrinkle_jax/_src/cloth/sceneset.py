@@ -36,6 +36,11 @@ def load_scene_set(name: str = "default") -> list[ClothState]:
     return load_states(path)
 
 
+def load_scenes(source) -> list[ClothState]:
+    """Scenes from a stored set by name (`load_scene_set`) or from an .npz file of `save_states`."""
+    return load_states(source) if str(source).endswith(".npz") else load_scene_set(source)
+
+
 def split_scene_set(states, seed: int = 0, fractions=(0.6, 0.2, 0.2)) -> dict[str, list[ClothState]]:
     """Split scenes (whole scenes, never pixels of one scene across parts) into train / val / test.
 
