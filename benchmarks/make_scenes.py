@@ -181,15 +181,14 @@ def main(argv=None):
         cfg_kw.update({k: (tuple(v) if isinstance(v, list) else v) for k, v in json.loads(args.config).items()})
     if args.resettle:
         from wrinkle_jax._src.cloth.sceneset import load_scenes
-        from wrinkle_jax._src.cloth.sim import TowelConfig
+        from wrinkle_jax._src.cloth.sim import TowelConfig, rest_rule_defaults
         d = TowelConfig()
         stored = load_scenes(args.resettle)
         shapes = {s.grid_shape for s in stored}
         if len(shapes) != 1:
             ap.error(f"--resettle needs a set of one towel size, {args.resettle!r} has {sorted(shapes)}")
         # the stored config's material and time step; today's rest rules (their configs have them off)
-        cfg_kw = {"rest_motion": d.rest_motion, "rest_quantile": d.rest_quantile, "take_at_rest": True,
-                  "min_frames": d.rest_frames + 1, "max_frames": d.max_frames, **cfg_kw}
+        cfg_kw = {**rest_rule_defaults(), "min_frames": d.rest_frames + 1, "max_frames": d.max_frames, **cfg_kw}
         cfg_kw.pop("particles", None)
         seeds = [s.seed for s in stored]
         args.count = len(seeds)

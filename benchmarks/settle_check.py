@@ -144,10 +144,10 @@ def _motion_rest(q, cfg):
     the first frame it holds (None if never) and the share of the frames from then on where it holds."""
     import dataclasses
 
-    from wrinkle_jax._src.cloth.sim import TowelConfig, at_rest_by_motion
+    from wrinkle_jax._src.cloth.sim import at_rest_by_motion, rest_rule_defaults
 
     if cfg.rest_motion <= 0:
-        cfg = dataclasses.replace(cfg, rest_motion=TowelConfig().rest_motion, rest_quantile=TowelConfig().rest_quantile)
+        cfg = dataclasses.replace(cfg, **rest_rule_defaults())
     k = cfg.rest_frames
     if len(q) <= k:
         return {"motion_rest_frame": None, "motion_rest_share_after": None}

@@ -119,6 +119,13 @@ ADDED_LATER = {
 }
 
 
+def rest_rule_defaults() -> dict:
+    """Today's net-motion rest rule (TowelConfig's defaults of the fields ADDED_LATER turns off for
+    configs made before it), to judge or settle on a scene made before the rule."""
+    d = TowelConfig()
+    return {k: getattr(d, k) for k in ("rest_motion", "rest_quantile", "take_at_rest")}
+
+
 def at_rest_by_motion(net: np.ndarray, cfg: TowelConfig) -> np.ndarray:
     """The net-motion rest rule: `net` [towels, particles] each particle's net displacement over the last
     `rest_frames` frames; a towel is at rest when its `rest_quantile` quantile is under `rest_motion`."""
@@ -409,7 +416,7 @@ class DropSimulator:
 
         For sets made before the net-motion rule (their configs: rest_motion 0, a fixed number of
         frames): build the simulator with the scene's config and the rule, e.g.
-        `TowelConfig.from_dict(state.config, rest_motion=5e-4, take_at_rest=True, min_frames=11)`
+        `TowelConfig.from_dict(state.config, **rest_rule_defaults(), min_frames=11)`
         (`benchmarks/make_scenes.py --resettle SET` does). Each returned state keeps its seed, scene id
         and config (`sim` stays the drop's record, so the scene still re-simulates as it was dropped),
         plus `settle`: the continuation's record as `run` writes it, and the config fields the
