@@ -140,7 +140,8 @@ def _run_batch(args):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--count", type=int, default=256)
+    ap.add_argument("--count", type=int, default=None, help="towels to drop (default 256); with --resettle, "
+                    "the first COUNT stored towels from --first-seed on (default all)")
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--batch", type=int, default=64, help="towels per newton model")
     ap.add_argument("--workers", type=int, default=1, help="CPU processes (batches run in parallel)")
@@ -158,7 +159,7 @@ def main(argv=None):
     ap.add_argument("--resettle", default=None, metavar="SET",
                     help="go on from a stored set (name or npz) until each towel is at rest by the net-motion "
                          "rule (TowelConfig defaults, or --config), instead of dropping new towels; --count "
-                         "and --first-seed are ignored, --max-frames counts the frames added")
+                         "and --first-seed pick a part of the set, --max-frames counts the frames added")
     ap.add_argument("--merge", nargs="+", default=None, metavar="NPZ",
                     help="merge these sets (each with its _summary.json) into --out instead of simulating")
     args = ap.parse_args(argv)
@@ -190,9 +191,12 @@ def main(argv=None):
         # the stored config's material and time step; today's rest rules (their configs have them off)
         cfg_kw = {**rest_rule_defaults(), "min_frames": d.rest_frames + 1, "max_frames": d.max_frames, **cfg_kw}
         cfg_kw.pop("particles", None)
-        seeds = [s.seed for s in stored]
+        seeds = sorted(s.seed for s in stored if s.seed >= args.first_seed)[:args.count]
+        if not seeds:
+            ap.error(f"--resettle {args.resettle!r}: no stored towel with seed >= {args.first_seed}")
         args.count = len(seeds)
     else:
+        args.count = 256 if args.count is None else args.count
         seeds = list(range(args.first_seed, args.first_seed + args.count))
     batches = [seeds[i:i + args.batch] for i in range(0, len(seeds), args.batch)]
     t0 = time.perf_counter()

@@ -158,6 +158,14 @@ def test_make_scenes_resettles_a_stored_set(tmp_path):
     summary = json.loads((tmp_path / "again_summary.json").read_text())
     assert summary["stored"] + len(summary["rejected_under_table"]) == 2
     assert [r["frames"] for r in summary["scenes"]] == [a.config["settle"]["frames"] for a in after]
+    part = tmp_path / "part.npz"  # a part of the set: the stored towels from seed 1 on, one of them
+    make_scenes(["--resettle", str(sets), "--first-seed", "1", "--count", "1", "--batch", "2", "--max-frames", "14",
+                 "--device", "cpu", "--out", str(part)])
+    (p,) = load_states(part)
+    assert p.seed == before[1].seed == 1 and p.config["settle"]["batch"] == 1  # (another slot, so other rounding)
+    assert p.vertices[:, 2].mean() < before[1].vertices[:, 2].mean() - 1e-3
+    with pytest.raises(SystemExit):
+        make_scenes(["--resettle", str(sets), "--first-seed", "5", "--device", "cpu", "--out", str(part)])
 
 
 def test_settle_check_motion_rest_frame():
