@@ -275,6 +275,23 @@ def test_saving_loaded_states_changes_no_bit(seed, tmp_path):
         assert all(np.array_equal(fa[k], fb[k]) for k in ("offsets", "centre", "grid_shape", "meta"))
 
 
+def test_resaving_the_stored_set_moves_only_towels_written_before_the_centre_grid(tmp_path):
+    """p48s8 holds towels written before the centre grid (centres off it) and after: a re-save keeps the
+    latter's bits, re-encodes the former once (within float16's half step at 0.25 m, 6.1e-5 m), and a
+    second re-save changes no bit."""
+    path = sceneset.scene_set_path("p48s8")
+    with np.load(path) as f:
+        centre = f["centre"].astype(np.float64)
+    on_grid = np.all(centre / state_mod._CENTRE_STEP == np.round(centre / state_mod._CENTRE_STEP), axis=1)
+    assert 0 < on_grid.sum() < len(on_grid)
+    stored = load_states(path)
+    once = load_states(save_states(stored, tmp_path / "once.npz"))
+    twice = load_states(save_states(once, tmp_path / "twice.npz"))
+    moved = np.array([np.abs(a.vertices - b.vertices).max() for a, b in zip(stored, once)])
+    assert np.all(moved[on_grid] == 0) and moved[~on_grid].max() <= 2.0 ** -14
+    assert all(a.vertices.tobytes() == b.vertices.tobytes() for a, b in zip(once, twice))
+
+
 def test_merge_state_files_copies_stored_states(tmp_path):
     """Merging keeps every state's bits, also of a file whose centres are off the grid (files written
     before it), sorts by seed, and may write over one of its inputs."""
