@@ -79,6 +79,41 @@ def test_compare_scene_sets_pairs_by_seed():
         compare(a, {"scenes": [row(9, 0.0, 0.0)], "rejected_under_table": []})
 
 
+def test_compare_evaluations_pairs_by_strategy_and_scene(tmp_path):
+    """Paired by (label, scene id) over the rows both tables have; errors left out; McNemar exact."""
+    from compare_evaluations import compare, main, mcnemar_p
+
+    assert mcnemar_p(0, 0) == 1.0 and mcnemar_p(0, 5) == pytest.approx(2 / 32) and mcnemar_p(3, 3) == 1.0
+    assert mcnemar_p(1, 6) == pytest.approx(2 * 8 / 128)
+
+    def row(label, scene, ok, rc=(10, 10), error=None):
+        return {"label": label, "scene_id": scene, "success": ok, "row": rc[0], "col": rc[1], "error": error}
+
+    a = [row("hi", "s0", True), row("hi", "s1", False), row("hi", "s2", True), row("c", "s0", False),
+         row("c", "s1", True, error="boom")]
+    b = [row("c", "s0", True, (13, 14)), row("hi", "s1", True, (10, 12)), row("hi", "s0", True),
+         row("hi", "s3", False), row("c", "s1", True)]
+    res = compare(a, b)
+    assert res["scenes"] == 2 and [s["label"] for s in res["strategies"]] == ["hi", "c"]
+    hi, c = res["strategies"]
+    assert (hi["scenes"], hi["success_a"], hi["success_b"], hi["a_only"], hi["b_only"]) == (2, 1, 2, 0, 1)
+    assert hi["b_only_scenes"] == ["s1"] and hi["same_pixel"] == 1 and hi["move_px_max"] == 2.0
+    assert (c["scenes"], c["b_only"], c["move_px_median"]) == (1, 1, 5.0)  # s1's A row has an error
+    with pytest.raises(ValueError, match="share no"):
+        compare(a, [row("hi", "s9", True)])
+    import csv
+    paths = []
+    for name, rows in (("a", a), ("b", b)):
+        paths.append(tmp_path / f"{name}.csv")
+        with open(paths[-1], "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows([{k: ("" if v is None else str(v).lower() if isinstance(v, bool) else v)
+                          for k, v in r.items()} for r in rows])
+    assert main([str(paths[0]), str(paths[1]), "--out", str(tmp_path / "c.json")])["strategies"] == res["strategies"]
+    assert json.loads((tmp_path / "c.json").read_text())["strategies"][0]["b_only"] == 1
+
+
 def test_make_scenes_merge_keeps_seed_order_and_refuses_shared_seeds(tmp_path):
     from make_scenes import main as make_scenes
 
