@@ -314,7 +314,8 @@ def test_merge_state_files_copies_stored_states(tmp_path):
         state_mod.merge_state_files([tmp_path / "small.npz", tmp_path / "new.npz"], tmp_path / "x.npz")
 
 
-@pytest.mark.parametrize("name, min_count, particles", [("default", 200, 24), ("p48", 30, 48), ("p48s8", 200, 48)])
+@pytest.mark.parametrize("name, min_count, particles", [("default", 200, 24), ("p48", 30, 48), ("p48s8", 200, 48),
+                                                        ("p48s8_rested", 30, 48)])
 def test_stored_scene_set_is_valid(name, min_count, particles):
     states = sceneset.load_scene_set(name)
     assert len(states) >= min_count
@@ -340,6 +341,37 @@ def test_stored_scene_set_is_valid(name, min_count, particles):
         assert info == s.config["pose"]
     # the set is wrinkled: most towels stand more than 2 cm off the table somewhere
     assert np.mean(z.max(1) > 0.02) > 0.5
+
+
+def test_rested_set_goes_on_from_p48s8():
+    """`p48s8_rested` (make_scenes.py --resettle, part of p48s8 so far): each towel is a p48s8 towel (same
+    seed, id and config) simulated on by today's rest rule and kept at its first frame at rest, or at
+    the frame cap; its summary says the same."""
+    import json
+
+    from wrinkle_jax._src.cloth.sim import rest_rule_defaults
+
+    base = {s.seed: s for s in sceneset.load_scene_set("p48s8")}
+    rested = sceneset.load_scene_set("p48s8_rested")
+    rule = rest_rule_defaults()
+    for r in rested:
+        b = base[r.seed]
+        assert r.scene_id == b.scene_id and {k: v for k, v in r.config.items() if k != "settle"} == b.config
+        rec = r.config["settle"]
+        made = TowelConfig.from_dict(b.config)  # the rule's fields as the drop had them, unless overridden
+        assert {k: rec["overrides"].get(k, getattr(made, k)) for k in rule} == rule
+        assert rec["overrides"]["min_frames"] == 11
+        assert rec["frames"] <= rec["overrides"]["max_frames"]
+        assert rec["at_rest"] == (rec["at_rest_motion"] or rec["at_rest_speed"])
+        if rec["at_rest_motion"]:
+            assert rec["net_motion_p99_m"] < rule["rest_motion"]
+        if not rec["at_rest"]:
+            assert rec["frames"] == rec["overrides"]["max_frames"]
+        assert not np.array_equal(r.vertices, b.vertices)
+    summary = json.loads(sceneset.scene_set_path("p48s8_rested").with_name(
+        "cloth_scenes_p48s8_rested_summary.json").read_text())
+    assert [row["seed"] for row in summary["scenes"]] == [r.seed for r in rested]
+    assert [row["frames"] for row in summary["scenes"]] == [r.config["settle"]["frames"] for r in rested]
 
 
 def test_split_scene_set():
