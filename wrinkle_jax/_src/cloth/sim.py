@@ -394,7 +394,8 @@ class DropSimulator:
         With `cfg.take_at_rest` each towel is kept as it was at the first frame (from `min_frames`) at
         which it was at rest by either rule, and the batch ends once every towel is kept (or at
         `max_frames`, where the rest are kept as they are); so a towel's scene does not depend on the
-        towels beside it. Its record's `frames` is that frame, `batch_frames` how long the batch ran.
+        towels beside it (bit for bit in the same slot; another slot is another place on the table, so
+        other rounding). Its record's `frames` is that frame, `batch_frames` how long the batch ran.
         """
         cfg = self.cfg
         seeds = [int(s) for s in seeds]
