@@ -20,7 +20,7 @@ existed) and writes them as a new set: same seeds and ids, each config's `sim` t
 `settle` the continuation's. `--first-seed` and `--count` take a part of the set (the stored towels from
 that seed on, the first COUNT of them), so a long re-settle can run in chunks and be merged:
 
-    python benchmarks/make_scenes.py --resettle p48s8 --first-seed 40 --count 60 --batch 1 --workers 2 \\
+    python benchmarks/make_scenes.py --resettle p48s8 --first-seed 76 --count 60 --batch 1 --workers 2 \\
         --device cpu --max-frames 360 --budget-s 7200 --out part.npz
     python benchmarks/make_scenes.py --merge wrinkle_jax/data/cloth_scenes_p48s8_rested.npz part.npz \\
         --out wrinkle_jax/data/cloth_scenes_p48s8_rested.npz
