@@ -55,7 +55,13 @@ bench)
       --json "$OUT/warp_kernels_cuda_b32.json" > "$OUT/warp_kernels_b32.txt" 2>&1
     echo "warp_kernels b32 rc=$?" >> "$OUT/warp_kernels_b32.txt"; tail -30 "$OUT/warp_kernels_b32.txt"
   fi
-  timeout "${BENCH_S:-300}" python3 benchmarks/scales.py --device gpu --sections targets,memory --backends jax,warp \
+  # peak memory: one backend per process (JAX on CUDA keeps a running peak that no row can reset)
+  for be in jax warp; do
+    timeout 90 python3 benchmarks/scales.py --device gpu --sections memory --backends $be --peers "" --voting soft \
+      --repeats 3 --budget 2 --out "$OUT" --tag gpu-memory-$be > "$OUT/scales_gpu_memory_$be.txt" 2>&1
+    echo "scales memory $be rc=$?" >> "$OUT/scales_gpu_memory_$be.txt"; grep -E "^memory|peak memory|rc=" "$OUT/scales_gpu_memory_$be.txt"
+  done
+  timeout "${BENCH_S:-300}" python3 benchmarks/scales.py --device gpu --sections targets --backends jax,warp \
     --peers plain-jax --voting soft --batch 32 --repeats 5 --budget 3 --out "$OUT" --tag gpu-targets \
     > "$OUT/scales_gpu.txt" 2>&1
   echo "scales rc=$?" >> "$OUT/scales_gpu.txt"

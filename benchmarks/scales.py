@@ -28,8 +28,11 @@ calls, each synchronised (`block_until_ready`, results copied back), the median 
              before/after numbers in one run (peer, off by default: --peers skimage,plain-jax,jax-dense)
 Peak memory: host peak traced by tracemalloc for numpy/skimage (NumPy reports its buffers to it); for
 JAX on CPU the compiled program's buffers (XLA memory_analysis: arguments + outputs + temporaries);
-on GPU the device's peak_bytes_in_use, reset per row where the runtime allows (else a running peak,
-which rows are ordered to keep meaningful); warp rows add the process's peak RSS growth on CPU.
+on GPU the device's peak_bytes_in_use, reset per row where the runtime allows; JAX 0.11 on CUDA does
+not, so the peak is the process's running high-water mark and a row that did not raise it is marked
+as not measured (run `--sections memory --backends X` alone, as device_session.sh does), and every GPU
+row also gets XLA's memory_analysis of its program (`xla_program_bytes`); warp rows add the process's
+peak RSS growth on CPU.
 Results go to benchmarks/results/ as JSON (machine, CPU/GPU, versions, commit) and a log-log plot
 with fitted scaling exponents.
 """
@@ -187,19 +190,31 @@ def run_case(case, args):
         target = f
         if grad:
             target = jax.jit(jax.value_and_grad(lambda i, a, v: jnp.sum(f(i, a, v)), argnums=(0, 1)))
+        reset, peak0 = False, None
         if gpu:
             try:
                 dev.reset_memory_stats() if hasattr(dev, "reset_memory_stats") else None
             except Exception:
                 pass
+            s0 = dev.memory_stats() or {}
+            peak0 = s0.get("peak_bytes_in_use")
+            # a reset that worked leaves the peak at what is in use now (checked, not assumed)
+            reset = peak0 is not None and peak0 <= s0.get("bytes_in_use", -1)
         rss0 = _rss_bytes()
         try:
             r = timed(lambda: target(ji, ja, jv), jax.block_until_ready, args.repeats, args.budget)
         except Exception as e:  # a backend that cannot run this case says why in the results
             return {**case, "error": f"{type(e).__name__}: {e}"[:400]}
+        xla = None
         if gpu:
             stats = dev.memory_stats() or {}
             mem, mem_kind = stats.get("peak_bytes_in_use"), "device peak_bytes_in_use"
+            mem_kind = gpu_peak_kind(reset, peak0, mem)
+            try:  # the compiled program's own buffers (XLA's view: allocations inside Warp calls not seen)
+                ma = target.lower(ji, ja, jv).compile().memory_analysis()
+                xla = int(ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes)
+            except Exception:
+                pass
         elif backend == "warp":
             mem, mem_kind = _rss_bytes() - rss0, "process peak RSS growth (0 = below an earlier peak)"
         else:
@@ -209,8 +224,11 @@ def run_case(case, args):
                 mem_kind = "XLA memory_analysis (args + outputs + temps)"
             except Exception:
                 mem = None
-    return {**case, **r, "per_frame_s": r["median_s"] / n, "peak_bytes": mem, "peak_kind": mem_kind,
-            "device": args.device, "process_max_rss_bytes": _rss_bytes()}
+    out = {**case, **r, "per_frame_s": r["median_s"] / n, "peak_bytes": mem, "peak_kind": mem_kind,
+           "device": args.device, "process_max_rss_bytes": _rss_bytes()}
+    if gpu:
+        out["xla_program_bytes"] = xla
+    return out
 
 
 def fit_exponent(xs, ys):
@@ -271,6 +289,20 @@ def stride_trade(args, backend, log):
                       "within_12px": sum(r["distance_to_dense_px"] <= 12 for r in rs), "frames": len(rs),
                       "max_distance_px": max(r["distance_to_dense_px"] for r in rs)}
     return out, summary
+
+
+RUNNING_PEAK_NOT_THIS_ROW = "device running peak, set before this row (not this row's: no reset)"
+
+
+def gpu_peak_kind(reset: bool, peak_before, peak_after) -> str:
+    """What a GPU row's peak_bytes_in_use means. Without a working reset (seen with JAX 0.11.2 on an
+    H100) the peak is the process's high-water mark: this row's own only if the row raised it, else an
+    earlier row's, which says nothing of this one."""
+    if reset or peak_after is None:
+        return "device peak_bytes_in_use"
+    if peak_before is None or peak_after > peak_before:
+        return "device running peak, raised by this row (buffers still held by earlier rows included)"
+    return RUNNING_PEAK_NOT_THIS_ROW
 
 
 def find(rows, **kw):
@@ -334,7 +366,11 @@ def target_checks(rows, args):
                            "status": "pass" if ms <= 0.5 else "miss", "by": "" if ms <= 0.5 else f"{ms / 0.5:.2f}x over",
                            "note": f"{ms:.3f} ms per frame at batch {warp.get('batch')}"})
     for r in rows:
-        if r.get("section") == "memory" and "median_s" in r and r.get("peak_bytes") is not None:
+        if r.get("section") == "memory" and "median_s" in r and r.get("peak_kind") == RUNNING_PEAK_NOT_THIS_ROW:
+            checks.append({"target": f"peak memory <= 1.5 GB, 960x1280 w65 64x64 {r['voting']}: {label(r)}",
+                           "status": "not measured", "note": "an earlier row's running peak (no reset on this "
+                           "runtime): run the memory section alone, one backend per process"})
+        elif r.get("section") == "memory" and "median_s" in r and r.get("peak_bytes") is not None:
             add(f"peak memory <= 1.5 GB, 960x1280 w65 64x64 {r['voting']}: {label(r)} ({r.get('peak_kind')})",
                 r, 1.5e9, 1.0, "bytes")
     return checks

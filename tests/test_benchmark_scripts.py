@@ -220,3 +220,24 @@ def test_settle_check_motion_rest_frame():
     assert _motion_rest(q, TowelConfig(particles=4, rest_motion=0.0))["motion_rest_frame"] == 24
     q[:, :, 2] = np.linspace(0.1, 0.0, 31)[:, None]  # falling all the time
     assert _motion_rest(q, cfg)["motion_rest_frame"] is None
+
+
+def test_scales_gpu_memory_rows_are_judged_only_when_the_peak_is_their_own():
+    """JAX on CUDA may keep a running peak that no row can reset: a memory row that did not raise it
+    reports an earlier row's peak and must come out as not measured, not as a miss."""
+    import argparse
+
+    import scales
+
+    assert scales.gpu_peak_kind(True, 10, 5) == "device peak_bytes_in_use"
+    assert scales.gpu_peak_kind(False, 10, 12).startswith("device running peak, raised by this row")
+    assert scales.gpu_peak_kind(False, None, 12).startswith("device running peak, raised by this row")
+    assert scales.gpu_peak_kind(False, 12, 12) == scales.RUNNING_PEAK_NOT_THIS_ROW
+    row = dict(section="memory", backend="jax", voting="soft", median_s=0.1)
+    rows = [dict(row, peak_bytes=5.7e9, peak_kind=scales.RUNNING_PEAK_NOT_THIS_ROW),
+            dict(row, backend="warp", peak_bytes=1.2e9, peak_kind=scales.gpu_peak_kind(False, 1.0e9, 1.2e9))]
+    args = argparse.Namespace(device="gpu", target_size="480x640", voting="soft")
+    checks = {c["target"].split(": ")[1].split(" (")[0]: c for c in scales.target_checks(rows, args)
+              if c["target"].startswith("peak memory")}
+    assert checks["jax"]["status"] == "not measured" and "ratio" not in checks["jax"]
+    assert checks["warp"]["status"] == "pass" and checks["warp"]["ratio"] == pytest.approx(1.2e9 / 1.5e9)
