@@ -314,6 +314,25 @@ def test_merge_state_files_copies_stored_states(tmp_path):
         state_mod.merge_state_files([tmp_path / "small.npz", tmp_path / "new.npz"], tmp_path / "x.npz")
 
 
+def _assert_same_record(got, stored, path="pose"):
+    """Equal structure and keys, equal ints and strings; floats to 1e-12 relative. NumPy's cos / sin
+    differ in the last bits between CPUs (an Intel Xeon gave -0.11506911882146384 where the machine that
+    made the default set wrote ...381), so a rebuilt pose matches the stored one only to a few ulp."""
+    assert type(got) is type(stored) or {type(got), type(stored)} <= {int, float}, path
+    if isinstance(got, dict):
+        assert set(got) == set(stored), path
+        for k in got:
+            _assert_same_record(got[k], stored[k], f"{path}.{k}")
+    elif isinstance(got, (list, tuple)):
+        assert len(got) == len(stored), path
+        for i, (a, b) in enumerate(zip(got, stored)):
+            _assert_same_record(a, b, f"{path}[{i}]")
+    elif isinstance(got, float):
+        assert got == pytest.approx(stored, rel=1e-12, abs=1e-15), path
+    else:
+        assert got == stored, path
+
+
 @pytest.mark.parametrize("name, min_count, particles", [("default", 200, 24), ("p48", 30, 48), ("p48s8", 200, 48),
                                                         ("p48s8_rested", 70, 48)])
 def test_stored_scene_set_is_valid(name, min_count, particles):
@@ -338,7 +357,7 @@ def test_stored_scene_set_is_valid(name, min_count, particles):
         assert set(cfg.to_dict()) - set(s.config) <= set(ADDED_LATER)
         assert cfg.to_dict() == {k: s.config.get(k, ADDED_LATER.get(k)) for k in cfg.to_dict()}
         _, info = initial_pose(s.seed, cfg)
-        assert info == s.config["pose"]
+        _assert_same_record(info, s.config["pose"])
     # the set is wrinkled: most towels stand more than 2 cm off the table somewhere
     assert np.mean(z.max(1) > 0.02) > 0.5
 
