@@ -3,7 +3,8 @@
 # ../shared/device/README.md; newton's wheel comes in .device/ with the last part). Writes under $OUT.
 #   bash benchmarks/device_session.sh scenes   # unpack Warp + newton, simulate the stored scene set
 #   bash benchmarks/device_session.sh resettle # the stored p48s8 set settled on until at rest (SET=name,
-#                                              # FIRST_SEED/COUNT: a part, e.g. the towels a CPU run has not done)
+#                                              # FIRST_SEED/COUNT: a part; SKIP=npz: leave out the towels done,
+#                                              # e.g. SKIP=wrinkle_jax/data/cloth_scenes_p48s8_rested.npz)
 #   bash benchmarks/device_session.sh grasps   # the simulated-gripper check of the labels, on those scenes
 #   bash benchmarks/device_session.sh bench    # issue 5 GPU timings (native loops check, scales.py targets; WARPK=1 adds warp_kernels.py)
 #   bash benchmarks/device_session.sh sweep    # issue 8: the default sweep grid over the stored set, on the GPU
@@ -34,7 +35,7 @@ scenes)
   grep -v "^Module" "$OUT/make_scenes.txt" | tail -60 ;;
 resettle)  # issue 6: the stored 48 x 48 set settled on until each towel is at rest (net-motion rule)
   timeout "${RESETTLE_S:-560}" python3 benchmarks/make_scenes.py --resettle "${SET:-p48s8}" --batch "${BATCH:-102}" \
-    --first-seed "${FIRST_SEED:-0}" ${COUNT:+--count "$COUNT"} --device cuda:0 --max-frames "${MAX_FRAMES:-360}" --budget-s "${BUDGET:-300}" --verbose \
+    --first-seed "${FIRST_SEED:-0}" ${COUNT:+--count "$COUNT"} ${SKIP:+--skip $SKIP} --device cuda:0 --max-frames "${MAX_FRAMES:-360}" --budget-s "${BUDGET:-300}" --verbose \
     --out "$OUT/cloth_scenes_${SET:-p48s8}_rested.npz" > "$OUT/resettle.txt" 2>&1
   echo "resettle rc=$?" >> "$OUT/resettle.txt"
   grep -v "^Module" "$OUT/resettle.txt" | tail -40 ;;

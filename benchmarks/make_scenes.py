@@ -18,10 +18,11 @@ summary counts them.
 is at rest by the net-motion rule (the stored sets were stopped at a fixed 120 frames, before the rule
 existed) and writes them as a new set: same seeds and ids, each config's `sim` the drop's record and
 `settle` the continuation's. `--first-seed` and `--count` take a part of the set (the stored towels from
-that seed on, the first COUNT of them), so a long re-settle can run in chunks and be merged:
+that seed on, the first COUNT of them; `--skip` leaves out the seeds of sets already made), so a long
+re-settle can run in chunks and be merged:
 
-    python benchmarks/make_scenes.py --resettle p48s8 --first-seed 76 --count 60 --batch 1 --workers 2 \\
-        --device cpu --max-frames 360 --budget-s 7200 --out part.npz
+    python benchmarks/make_scenes.py --resettle p48s8 --skip wrinkle_jax/data/cloth_scenes_p48s8_rested.npz \\
+        --count 60 --batch 1 --workers 2 --device cpu --max-frames 360 --budget-s 7000 --out part.npz
     python benchmarks/make_scenes.py --merge wrinkle_jax/data/cloth_scenes_p48s8_rested.npz part.npz \\
         --out wrinkle_jax/data/cloth_scenes_p48s8_rested.npz
 
@@ -166,6 +167,9 @@ def main(argv=None):
                     help="go on from a stored set (name or npz) until each towel is at rest by the net-motion "
                          "rule (TowelConfig defaults, or --config), instead of dropping new towels; --count "
                          "and --first-seed pick a part of the set, --max-frames counts the frames added")
+    ap.add_argument("--skip", nargs="+", default=[], metavar="NPZ",
+                    help="with --resettle: leave out the towels whose seeds these sets already hold (the parts "
+                         "done so far), before --count")
     ap.add_argument("--merge", nargs="+", default=None, metavar="NPZ",
                     help="merge these sets (each with its _summary.json) into --out instead of simulating")
     args = ap.parse_args(argv)
@@ -197,9 +201,12 @@ def main(argv=None):
         # the stored config's material and time step; today's rest rules (their configs have them off)
         cfg_kw = {**rest_rule_defaults(), "min_frames": d.rest_frames + 1, "max_frames": d.max_frames, **cfg_kw}
         cfg_kw.pop("particles", None)
-        seeds = sorted(s.seed for s in stored if s.seed >= args.first_seed)[:args.count]
+        from wrinkle_jax._src.cloth.state import load_states
+        done = {t.seed for path in args.skip for t in load_states(path)}
+        seeds = sorted(s.seed for s in stored if s.seed >= args.first_seed and s.seed not in done)[:args.count]
         if not seeds:
-            ap.error(f"--resettle {args.resettle!r}: no stored towel with seed >= {args.first_seed}")
+            ap.error(f"--resettle {args.resettle!r}: no stored towel with seed >= {args.first_seed}"
+                     + (f" outside the {len(done)} seeds of --skip" if done else ""))
         args.count = len(seeds)
     else:
         args.count = 256 if args.count is None else args.count

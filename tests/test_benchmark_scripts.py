@@ -201,6 +201,12 @@ def test_make_scenes_resettles_a_stored_set(tmp_path):
     assert p.vertices[:, 2].mean() < before[1].vertices[:, 2].mean() - 1e-3
     with pytest.raises(SystemExit):
         make_scenes(["--resettle", str(sets), "--first-seed", "5", "--device", "cpu", "--out", str(part)])
+    rest = tmp_path / "rest.npz"  # --skip: the towels the parts made so far do not hold (seed 0 here)
+    make_scenes(["--resettle", str(sets), "--skip", str(part), "--batch", "2", "--max-frames", "14",
+                 "--device", "cpu", "--out", str(rest)])
+    assert [t.seed for t in load_states(rest)] == [0]
+    with pytest.raises(SystemExit):
+        make_scenes(["--resettle", str(sets), "--skip", str(part), str(rest), "--device", "cpu", "--out", str(part)])
 
 
 def test_settle_check_motion_rest_frame():
