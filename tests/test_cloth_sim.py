@@ -334,7 +334,7 @@ def _assert_same_record(got, stored, path="pose"):
 
 
 @pytest.mark.parametrize("name, min_count, particles", [("default", 200, 24), ("p48", 30, 48), ("p48s8", 200, 48),
-                                                        ("p48s8_rested", 70, 48)])
+                                                        ("p48s8_rested", 86, 48)])
 def test_stored_scene_set_is_valid(name, min_count, particles):
     states = sceneset.load_scene_set(name)
     assert len(states) >= min_count
