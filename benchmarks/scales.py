@@ -31,8 +31,10 @@ JAX on CPU the compiled program's buffers (XLA memory_analysis: arguments + outp
 on GPU the device's peak_bytes_in_use, reset per row where the runtime allows; JAX 0.11 on CUDA does
 not, so the peak is the process's running high-water mark and a row that did not raise it is marked
 as not measured (run `--sections memory --backends X` alone, as device_session.sh does), and every GPU
-row also gets XLA's memory_analysis of its program (`xla_program_bytes`); warp rows add the process's
-peak RSS growth on CPU.
+row also gets XLA's memory_analysis of its program (`xla_program_bytes`). Warp rows: on CPU the
+process's peak RSS growth; on GPU the device peak plus the high-water mark of Warp's CUDA memory pool
+(`warp_pool_high_bytes`: the scratch the kernels allocate there, which JAX's peak does not see; the sum
+is an upper bound).
 Results go to benchmarks/results/ as JSON (machine, CPU/GPU, versions, commit) and a log-log plot
 with fitted scaling exponents.
 """
@@ -205,30 +207,56 @@ def run_case(case, args):
             r = timed(lambda: target(ji, ja, jv), jax.block_until_ready, args.repeats, args.budget)
         except Exception as e:  # a backend that cannot run this case says why in the results
             return {**case, "error": f"{type(e).__name__}: {e}"[:400]}
-        xla = None
+        xla = _xla_bytes(target, ji, ja, jv)
+        warp_high = None
         if gpu:
             stats = dev.memory_stats() or {}
-            mem, mem_kind = stats.get("peak_bytes_in_use"), "device peak_bytes_in_use"
+            mem = stats.get("peak_bytes_in_use")
             mem_kind = gpu_peak_kind(reset, peak0, mem)
-            try:  # the compiled program's own buffers (XLA's view: allocations inside Warp calls not seen)
-                ma = target.lower(ji, ja, jv).compile().memory_analysis()
-                xla = int(ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes)
-            except Exception:
-                pass
+            if backend == "warp" and mem is not None and mem_kind != RUNNING_PEAK_NOT_THIS_ROW:
+                # Warp's scratch inside the kernel calls comes from Warp's own CUDA pool, which JAX's
+                # peak does not see: add the pool's high-water mark (an upper bound of the sum)
+                warp_high = _warp_pool_high()
+                if warp_high is None:
+                    mem_kind = "not measured: Warp's CUDA memory pool is off (its allocations are not counted)"
+                    mem = None
+                else:
+                    mem, mem_kind = mem + warp_high, mem_kind + " + Warp CUDA pool high-water mark"
         elif backend == "warp":
             mem, mem_kind = _rss_bytes() - rss0, "process peak RSS growth (0 = below an earlier peak)"
         else:
-            try:
-                ma = target.lower(ji, ja, jv).compile().memory_analysis()
-                mem = int(ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes)
-                mem_kind = "XLA memory_analysis (args + outputs + temps)"
-            except Exception:
-                mem = None
+            mem, mem_kind = xla, "XLA memory_analysis (args + outputs + temps)"
     out = {**case, **r, "per_frame_s": r["median_s"] / n, "peak_bytes": mem, "peak_kind": mem_kind,
            "device": args.device, "process_max_rss_bytes": _rss_bytes()}
     if gpu:
         out["xla_program_bytes"] = xla
+        if backend == "warp":
+            out["warp_pool_high_bytes"] = warp_high
     return out
+
+
+def _xla_bytes(target, *args):
+    """The compiled program's own buffers by XLA's memory_analysis (arguments + outputs + temporaries;
+    allocations inside Warp calls are not seen), or None where the runtime does not say."""
+    try:
+        ma = target.lower(*args).compile().memory_analysis()
+        return int(ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes)
+    except Exception:
+        return None
+
+
+def _warp_pool_high():
+    """High-water mark of Warp's CUDA memory pool on the current device (never reset: the process's),
+    None if the pool is off or this Warp cannot say."""
+    import warp as wp
+
+    dev = wp.get_device("cuda:0")
+    try:
+        if not wp.is_mempool_enabled(dev):
+            return None
+        return int(wp.get_mempool_used_mem_high(dev))
+    except (AttributeError, RuntimeError, ValueError):
+        return None
 
 
 def fit_exponent(xs, ys):
@@ -366,13 +394,16 @@ def target_checks(rows, args):
                            "status": "pass" if ms <= 0.5 else "miss", "by": "" if ms <= 0.5 else f"{ms / 0.5:.2f}x over",
                            "note": f"{ms:.3f} ms per frame at batch {warp.get('batch')}"})
     for r in rows:
-        if r.get("section") == "memory" and "median_s" in r and r.get("peak_kind") == RUNNING_PEAK_NOT_THIS_ROW:
-            checks.append({"target": f"peak memory <= 1.5 GB, 960x1280 w65 64x64 {r['voting']}: {label(r)}",
-                           "status": "not measured", "note": "an earlier row's running peak (no reset on this "
-                           "runtime): run the memory section alone, one backend per process"})
-        elif r.get("section") == "memory" and "median_s" in r and r.get("peak_bytes") is not None:
-            add(f"peak memory <= 1.5 GB, 960x1280 w65 64x64 {r['voting']}: {label(r)} ({r.get('peak_kind')})",
-                r, 1.5e9, 1.0, "bytes")
+        if r.get("section") != "memory" or "median_s" not in r:
+            continue
+        name = f"peak memory <= 1.5 GB, 960x1280 w65 64x64 {r['voting']}: {label(r)}"
+        if r.get("peak_kind") == RUNNING_PEAK_NOT_THIS_ROW:
+            add(name, None, None, 1.0, "bytes", note="an earlier row's running peak (no reset on this runtime): "
+                "run the memory section alone, one backend per process")
+        elif r.get("peak_bytes") is None:
+            add(name, None, None, 1.0, "bytes", note=r.get("peak_kind") or "no peak reported")
+        else:
+            add(f"{name} ({r.get('peak_kind')})", r, 1.5e9, 1.0, "bytes")
     return checks
 
 

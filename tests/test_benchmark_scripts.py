@@ -241,9 +241,12 @@ def test_scales_gpu_memory_rows_are_judged_only_when_the_peak_is_their_own():
     assert scales.gpu_peak_kind(False, 12, 12) == scales.RUNNING_PEAK_NOT_THIS_ROW
     row = dict(section="memory", backend="jax", voting="soft", median_s=0.1)
     rows = [dict(row, peak_bytes=5.7e9, peak_kind=scales.RUNNING_PEAK_NOT_THIS_ROW),
-            dict(row, backend="warp", peak_bytes=1.2e9, peak_kind=scales.gpu_peak_kind(False, 1.0e9, 1.2e9))]
+            dict(row, backend="warp", peak_bytes=1.2e9, peak_kind=scales.gpu_peak_kind(False, 1.0e9, 1.2e9)),
+            dict(row, backend="numpy", peak_bytes=None, peak_kind="not measured: Warp's CUDA memory pool is off")]
     args = argparse.Namespace(device="gpu", target_size="480x640", voting="soft")
     checks = {c["target"].split(": ")[1].split(" (")[0]: c for c in scales.target_checks(rows, args)
               if c["target"].startswith("peak memory")}
     assert checks["jax"]["status"] == "not measured" and "ratio" not in checks["jax"]
     assert checks["warp"]["status"] == "pass" and checks["warp"]["ratio"] == pytest.approx(1.2e9 / 1.5e9)
+    # a row without a peak (Warp's pool off: its scratch unseen) is not measured, and says why
+    assert checks["numpy"]["status"] == "not measured" and "pool is off" in checks["numpy"]["note"]
