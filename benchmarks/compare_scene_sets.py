@@ -7,7 +7,13 @@ Reads the JSON summaries that make_scenes.py writes beside each set (stored scen
 because a particle ended under the table, each with its seed) and, on the seeds both sets simulated,
 reports: how many each rejected, how many both kept, and over all shared seeds (rejected ones too: their
 lowest particle is the depth they sank to) the paired differences of the lowest and highest particle and
-of the share of the towel above 1 cm (median and the seeds where B is higher).
+of the share of the towel above 1 cm (median and the seeds where B is higher). With `--states A.npz
+B.npz` (the sets themselves) it also reports how far each towel's particles are apart between A and B,
+seed by seed (median and largest particle distance; the median and range over towels):
+
+    python benchmarks/compare_scene_sets.py wrinkle_jax/data/cloth_scenes_p48s8_summary.json \
+        wrinkle_jax/data/cloth_scenes_p48s8_rested_summary.json --states wrinkle_jax/data/cloth_scenes_p48s8.npz \
+        wrinkle_jax/data/cloth_scenes_p48s8_rested.npz --out benchmarks/results/scene_sets_p48s8_vs_rested.json
 """
 from __future__ import annotations
 
@@ -45,10 +51,34 @@ def compare(a: dict, b: dict) -> dict:
     return out
 
 
+def particle_moves(states_a, states_b) -> dict:
+    """Per shared seed, the distance of each particle between the two sets' states (same grid needed)."""
+    va = {int(t.seed): np.asarray(t.vertices, float) for t in states_a}
+    vb = {int(t.seed): np.asarray(t.vertices, float) for t in states_b}
+    seeds = sorted(set(va) & set(vb))
+    if not seeds:
+        raise ValueError("the two state files share no seed; pass the sets the summaries describe.")
+    per = []
+    for s in seeds:
+        if va[s].shape != vb[s].shape:
+            raise ValueError(f"seed {s}: {va[s].shape[0]} particles in A, {vb[s].shape[0]} in B; "
+                             "particle moves need the same towel grid in both sets.")
+        d = np.linalg.norm(vb[s] - va[s], axis=-1)
+        per.append({"seed": s, "median_m": float(np.median(d)), "max_m": float(d.max())})
+    med = np.array([p["median_m"] for p in per])
+    mx = np.array([p["max_m"] for p in per])
+    return {"seeds": len(seeds), "median_particle_m": {"median": float(np.median(med)), "min": float(med.min()),
+                                                       "max": float(med.max())},
+            "farthest_particle_m": {"median": float(np.median(mx)), "min": float(mx.min()), "max": float(mx.max())},
+            "per_seed": per}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("a", help="summary JSON of set A")
     ap.add_argument("b", help="summary JSON of set B")
+    ap.add_argument("--states", nargs=2, metavar=("A_NPZ", "B_NPZ"), default=None,
+                    help="the two sets' npz files: add each towel's particle moves from A to B")
     ap.add_argument("--out", default=None, help="write the comparison as JSON here")
     args = ap.parse_args(argv)
     with open(args.a) as f:
@@ -63,6 +93,15 @@ def main(argv=None):
         r = res[key]
         print(f"{key:>15}: median A {r['a_median'] * scale:.2f} {unit}, B {r['b_median'] * scale:.2f} {unit}, "
               f"paired B-A {r['median_b_minus_a'] * scale:+.2f} {unit}, B higher on {r['b_higher']}/{r['of']}")
+    if args.states:
+        from wrinkle_jax._src.cloth.state import load_states
+
+        mv = particle_moves(load_states(args.states[0]), load_states(args.states[1]))
+        res["particle_moves"] = {**mv, "a_states": args.states[0], "b_states": args.states[1]}
+        m, f = mv["median_particle_m"], mv["farthest_particle_m"]
+        print(f"particle moves A -> B over {mv['seeds']} towels: median particle {m['median'] * 1e3:.2f} mm "
+              f"(towels {m['min'] * 1e3:.2f}-{m['max'] * 1e3:.2f}), farthest {f['median'] * 1e3:.1f} mm "
+              f"(towels {f['min'] * 1e3:.1f}-{f['max'] * 1e3:.1f})")
     if args.out:
         with open(args.out, "w") as f:
             json.dump(res, f, indent=1)

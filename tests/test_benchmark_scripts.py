@@ -79,6 +79,25 @@ def test_compare_scene_sets_pairs_by_seed():
         compare(a, {"scenes": [row(9, 0.0, 0.0)], "rejected_under_table": []})
 
 
+def test_compare_scene_sets_particle_moves_pair_towels_by_seed():
+    from types import SimpleNamespace
+
+    from compare_scene_sets import particle_moves
+
+    v = np.zeros((4, 3))
+    moved = v.copy()
+    moved[:, 2] = [0.001, 0.001, 0.002, 0.010]  # median 1.5 mm, farthest 10 mm
+    a = [SimpleNamespace(seed=5, vertices=v), SimpleNamespace(seed=7, vertices=v)]
+    b = [SimpleNamespace(seed=9, vertices=v), SimpleNamespace(seed=5, vertices=moved)]
+    res = particle_moves(a, b)
+    assert res["seeds"] == 1 and res["per_seed"][0]["seed"] == 5
+    assert res["per_seed"][0]["median_m"] == pytest.approx(0.0015) and res["per_seed"][0]["max_m"] == pytest.approx(0.01)
+    with pytest.raises(ValueError, match="same towel grid"):
+        particle_moves(a, [SimpleNamespace(seed=5, vertices=np.zeros((9, 3)))])
+    with pytest.raises(ValueError, match="share no seed"):
+        particle_moves(a, [SimpleNamespace(seed=1, vertices=v)])
+
+
 def test_compare_evaluations_pairs_by_strategy_and_scene(tmp_path):
     """Paired by (label, scene id) over the rows both tables have; errors left out; McNemar exact."""
     from compare_evaluations import compare, main, mcnemar_p

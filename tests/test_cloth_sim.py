@@ -334,7 +334,7 @@ def _assert_same_record(got, stored, path="pose"):
 
 
 @pytest.mark.parametrize("name, min_count, particles", [("default", 200, 24), ("p48", 30, 48), ("p48s8", 200, 48),
-                                                        ("p48s8_rested", 86, 48)])
+                                                        ("p48s8_rested", 200, 48)])
 def test_stored_scene_set_is_valid(name, min_count, particles):
     states = sceneset.load_scene_set(name)
     assert len(states) >= min_count
@@ -363,9 +363,9 @@ def test_stored_scene_set_is_valid(name, min_count, particles):
 
 
 def test_rested_set_goes_on_from_p48s8():
-    """`p48s8_rested` (make_scenes.py --resettle, part of p48s8 so far): each towel is a p48s8 towel (same
-    seed, id and config) simulated on by today's rest rule and kept at its first frame at rest, or at
-    the frame cap; its summary says the same."""
+    """`p48s8_rested` (make_scenes.py --resettle): every p48s8 towel (same seed, id and config) simulated
+    on by today's rest rule and kept at its first frame at rest, or at the frame cap (on CPU or GPU, as
+    its record says); its summary says the same, and most towels came to rest."""
     import json
 
     from wrinkle_jax._src.cloth.sim import rest_rule_defaults
@@ -387,6 +387,9 @@ def test_rested_set_goes_on_from_p48s8():
         if not rec["at_rest"]:
             assert rec["frames"] == rec["overrides"]["max_frames"]
         assert not np.array_equal(r.vertices, b.vertices)
+        assert rec["device"] in ("cpu", "cuda:0") and rec["newton"] == b.config["sim"]["newton"]
+    assert {r.seed for r in rested} == set(base)
+    assert sum(r.config["settle"]["at_rest"] for r in rested) >= 0.9 * len(rested)
     summary = json.loads(sceneset.scene_set_path("p48s8_rested").with_name(
         "cloth_scenes_p48s8_rested_summary.json").read_text())
     assert [row["seed"] for row in summary["scenes"]] == [r.seed for r in rested]
