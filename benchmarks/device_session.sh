@@ -6,6 +6,7 @@
 #                                              # FIRST_SEED/COUNT: a part; SKIP=npz: leave out the towels done,
 #                                              # e.g. SKIP=wrinkle_jax/data/cloth_scenes_p48s8_rested.npz)
 #   bash benchmarks/device_session.sh grasps   # the simulated-gripper check of the labels, on those scenes
+#                                              # (SET=p48s8_rested SCENES=20 BATCH=60 SEED=1: on a stored set)
 #   bash benchmarks/device_session.sh bench    # issue 5 GPU timings (native loops check, scales.py targets; WARPK=1 adds warp_kernels.py)
 #   bash benchmarks/device_session.sh sweep    # issue 8: the default sweep grid over the stored set, on the GPU
 #   bash benchmarks/device_session.sh train    # issue 7: the learned scorer at full resolution, on the GPU
@@ -40,8 +41,11 @@ resettle)  # issue 6: the stored 48 x 48 set settled on until each towel is at r
   echo "resettle rc=$?" >> "$OUT/resettle.txt"
   grep -v "^Module" "$OUT/resettle.txt" | tail -40 ;;
 grasps)
-  timeout "${GRASP_S:-300}" python3 benchmarks/grasp_check.py --scenes-file /root/scenes.npz --set default \
-    --scenes "${SCENES:-24}" --per-scene 3 --batch 72 --device cuda:0 --out "$OUT" > "$OUT/grasp_check.txt" 2>&1
+  # SET=name: a stored set (e.g. p48s8_rested: 60 grasps of 48 x 48 towels took 139-300 s on an H100);
+  # without it the scenes the `scenes` stage made on this machine
+  if [ -n "${SET:-}" ]; then src=(--set "$SET"); else src=(--scenes-file /root/scenes.npz --set default); fi
+  timeout "${GRASP_S:-300}" python3 benchmarks/grasp_check.py "${src[@]}" --seed "${SEED:-0}" \
+    --scenes "${SCENES:-24}" --per-scene 3 --batch "${BATCH:-72}" --device cuda:0 --out "$OUT" > "$OUT/grasp_check.txt" 2>&1
   echo "grasp_check rc=$?" >> "$OUT/grasp_check.txt"
   grep -v "^Module" "$OUT/grasp_check.txt" | tail -20 ;;
 bench)

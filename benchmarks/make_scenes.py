@@ -173,6 +173,9 @@ def main(argv=None):
     ap.add_argument("--merge", nargs="+", default=None, metavar="NPZ",
                     help="merge these sets (each with its _summary.json) into --out instead of simulating")
     args = ap.parse_args(argv)
+    if args.skip and not args.resettle:
+        ap.error("--skip leaves out towels of a set being re-settled: pass it with --resettle SET "
+                 "(new drops take --first-seed and --count instead)")
     if args.merge:
         info = merge_sets(args.merge, args.out)
         print(f"merged {len(args.merge)} sets: {info['stored']} scenes ({len(info['rejected_under_table'])} rejected) "

@@ -226,6 +226,9 @@ def test_make_scenes_resettles_a_stored_set(tmp_path):
     assert [t.seed for t in load_states(rest)] == [0]
     with pytest.raises(SystemExit):
         make_scenes(["--resettle", str(sets), "--skip", str(part), str(rest), "--device", "cpu", "--out", str(part)])
+    with pytest.raises(SystemExit):  # --skip belongs to --resettle: alone it would be ignored
+        make_scenes(["--skip", str(part), "--count", "1", "--device", "cpu", "--out", str(tmp_path / "x.npz")])
+    assert not (tmp_path / "x.npz").exists()
 
 
 def test_settle_check_motion_rest_frame():

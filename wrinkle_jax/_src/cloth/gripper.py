@@ -24,13 +24,12 @@ own hand, spaced apart), as in the drop simulation.
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import math
 import time
 
 import numpy as np
 
-from wrinkle_jax._src.cloth.sim import TowelConfig, _import_newton, build_model
+from wrinkle_jax._src.cloth.sim import TowelConfig, _import_newton, build_model, collision_pipeline
 from wrinkle_jax._src.cloth.state import ClothState
 
 
@@ -145,12 +144,8 @@ def simulate_grasps(states, points, gripper: Gripper = Gripper(), *, device=None
         model.soft_contact_mu = cfg.self_friction
         # full-surface contact: the fingers meet the cloth's faces and edges, not only its particles, which
         # lie farther apart than a finger is thick
-        kw = {}
-        if "include_static_kinematic_pairs" in inspect.signature(newton.CollisionPipeline).parameters:
-            # newton >= 1.9 asks for it (its default will turn to False); True keeps 1.8's contacts
-            kw["include_static_kinematic_pairs"] = True
-        pipeline = newton.CollisionPipeline(model, soft_contact_gap=cfg.particle_radius,
-                                            enable_rigid_soft_full_surface_contact=True, **kw)
+        pipeline = collision_pipeline(model, soft_contact_gap=cfg.particle_radius,
+                                      enable_rigid_soft_full_surface_contact=True)
         solver = newton.solvers.SolverVBD(
             model, iterations=cfg.iterations, particle_enable_self_contact=True,
             particle_self_contact_margin=cfg.self_contact_margin,

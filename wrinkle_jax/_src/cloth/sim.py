@@ -236,6 +236,18 @@ def _import_newton():
     return newton, wp
 
 
+def collision_pipeline(model, **kw):
+    """newton.CollisionPipeline for `model`, with the same contacts on newton 1.8 and 1.9+: 1.9 asks for
+    `include_static_kinematic_pairs` (omitting it is deprecated, its default will turn to False) and
+    True keeps 1.8's static-kinematic contacts (a kinematic gripper against the table)."""
+    import inspect
+
+    newton, _ = _import_newton()
+    if "include_static_kinematic_pairs" in inspect.signature(newton.CollisionPipeline).parameters:
+        kw.setdefault("include_static_kinematic_pairs", True)
+    return newton.CollisionPipeline(model, **kw)
+
+
 def build_model(poses: list[np.ndarray], cfg: TowelConfig, *, spacing: float, device=None, finalize=True):
     """One newton model: every pose a towel, towel i shifted by offsets[i] on one table (z = 0).
 
@@ -295,7 +307,7 @@ class DropSimulator:
         flat = flat_towel(cfg)
         with wp.ScopedDevice(device):
             self.model, self.offsets, _ = build_model([flat] * self.slots, cfg, spacing=self.spacing)
-            pipeline = newton.CollisionPipeline(self.model, soft_contact_gap=cfg.particle_radius)
+            pipeline = collision_pipeline(self.model, soft_contact_gap=cfg.particle_radius)
             self.solver = newton.solvers.SolverVBD(
                 self.model, iterations=cfg.iterations, particle_enable_self_contact=True,
                 particle_self_contact_margin=cfg.self_contact_margin,
