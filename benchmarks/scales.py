@@ -207,7 +207,7 @@ def run_case(case, args):
             r = timed(lambda: target(ji, ja, jv), jax.block_until_ready, args.repeats, args.budget)
         except Exception as e:  # a backend that cannot run this case says why in the results
             return {**case, "error": f"{type(e).__name__}: {e}"[:400]}
-        xla = _xla_bytes(target, ji, ja, jv)
+        xla = _xla_bytes(target, ji, ja, jv) if gpu or backend != "warp" else None  # CPU Warp: RSS instead
         warp_high = None
         if gpu:
             stats = dev.memory_stats() or {}
