@@ -19,7 +19,7 @@ or leaves. The kernels slide the window instead of rebuilding it:
   never O(window^2 * n_codes). CPU: one thread per launch (Warp's CPU launches are serial), the
   frame cut into row bands of about equal estimated cost (_band_costs: the votes near each row)
   launched from Python threads (_runtime.CPU_THREADS); CUDA: small tiles, one thread each
-  (CUDA_TILES, SCRATCH_BYTES).
+  (CUDA_TILES, SCRATCH_BYTES, SCRATCH_SHARE).
 * `backward_kernel` + `soft_chain_kernel`: the gradient, with the same sliding pass (see
   `backward_kernel`).
 * The innermost loops (one rectangle of votes entering or leaving) exist twice: in Warp's
@@ -959,7 +959,15 @@ for _t, _b in ((wp.float32, ang.Binning32), (wp.float64, ang.Binning64)):
 
 # ----------------------------------------------------------------------------------- host side
 
-SCRATCH_BYTES = 768 * 2**20  # histogram scratch of one launch on CUDA (threads x n_codes)
+# Histogram scratch of one launch on CUDA (threads x n_codes x bytes a bin): at most SCRATCH_BYTES and
+# SCRATCH_SHARE of the device's memory. More threads hide more of the latency of their scattered
+# histogram updates; the backward pass keeps 32 bytes a bin against the soft forward's 8, so a cap of
+# 768 MB (until 2026-12-21) gave it 6144 threads for 64 x 64 bins, 46 a multiprocessor on an H100.
+# Measured on an H200 (benchmarks/cuda_scratch.py, batch 32 of 480 x 640, w33, soft): value_and_grad
+# 23.1 / 15.9 / 10.4 / 10.3 ms a frame under 768 MB / 1.5 / 3 / 6 GB, the forward 2.83 -> 2.70 ms; maps
+# identical, gradients to 2e-17. One frame is bounded by its tasks instead (4800 at 960 x 1280).
+SCRATCH_BYTES = 6 * 2**30
+SCRATCH_SHARE = 0.125
 # (tile_rows, tile_cols, threads) forced on every device, or None for the rule in _plan. For tests
 # (CPU runs of the CUDA layout: many tiles, threads sharing tasks) and tuning.
 FORCE_PLAN = None
@@ -996,7 +1004,7 @@ def _plan(device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_code, win
     none shorter than CPU_TILE_REBUILD_SHARE allows for this window and image width unless that
     would leave fewer than 4 tiles a thread.
     CUDA: tiles from CUDA_TILES for parallelism, and as many threads as tasks while the scratch fits
-    in SCRATCH_BYTES.
+    in SCRATCH_BYTES and SCRATCH_SHARE of the device's memory.
     """
     def count(tr, tc):
         return n_images * -(-n_rows_out // tr) * -(-n_cols_out // tc)
@@ -1014,7 +1022,11 @@ def _plan(device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_code, win
         threads = None
     tasks = count(tr, tc)
     if threads is None:
-        threads = SCRATCH_BYTES // (n_codes * bytes_per_code)
+        cap = SCRATCH_BYTES
+        total = getattr(device, "total_memory", 0) or 0
+        if total:
+            cap = min(cap, int(SCRATCH_SHARE * total))
+        threads = cap // (n_codes * bytes_per_code)
     return tr, tc, tasks, max(1, min(threads, tasks))
 
 

@@ -446,6 +446,25 @@ def test_cpu_plan_bounds_the_window_rebuild():
         _runtime.CPU_THREADS = old
 
 
+def test_cuda_plan_threads_fit_the_scratch_cap_and_the_device_share():
+    """CUDA plans: as many threads as tasks while their histograms fit under SCRATCH_BYTES and
+    SCRATCH_SHARE of the device's memory (the backward pass, 32 bytes a bin, is the one it limits)."""
+    from types import SimpleNamespace
+
+    from wrinkle_jax.kernels import entropy as kentropy
+
+    big = SimpleNamespace(is_cpu=False, total_memory=80 * 2**30)  # an H100: the 6 GiB cap holds
+    tr, tc, tasks, threads = kentropy._plan(big, 32, 480, 640, 4096, 32, 33, 640)
+    assert (tr, tc) == kentropy.CUDA_TILES[0] and tasks == 32 * 60 * 20
+    assert threads == min(tasks, kentropy.SCRATCH_BYTES // (4096 * 32)) == 38400
+    small = SimpleNamespace(is_cpu=False, total_memory=16 * 2**30)  # 1/8 of 16 GiB: 2 GiB of scratch
+    assert kentropy._plan(small, 32, 480, 640, 4096, 32, 33, 640)[3] == 2 * 2**30 // (4096 * 32) == 16384
+    unknown = SimpleNamespace(is_cpu=False, total_memory=0)  # no size reported: the cap alone
+    assert kentropy._plan(unknown, 32, 480, 640, 4096, 32, 33, 640)[3] == 38400
+    one = kentropy._plan(big, 1, 960, 1280, 4096, 32, 65, 1280)  # one frame: bounded by its tasks
+    assert one[3] == one[2] == 120 * 40
+
+
 @pytest.mark.parametrize("n_threads", [2, 3])
 def test_cpu_bands_follow_the_votes(n_threads, x64, monkeypatch):
     """Votes only in a few rows (a cloth in one part of the frame): the bands are cut by estimated

@@ -1,0 +1,105 @@
+"""CUDA: the soft entropy map's forward and value_and_grad against the histogram scratch cap.
+
+On CUDA every thread of a sliding launch owns a private histogram (n_codes counts) in global memory,
+and `kernels/entropy.py` gives a launch as many threads as tasks while their histograms fit in
+SCRATCH_BYTES. The backward pass keeps 32 bytes a bin (counts, c log c, the state of the soft votes
+and their adjoints) against the soft forward's 8, so under one cap it gets a quarter of the threads:
+6144 for 64 x 64 bins under 768 MB, 46 a streaming multiprocessor on an H100. This script times
+`angle_entropy(..., backend="warp")` under jax.jit, forward and jax.value_and_grad, at batch 32 of the
+sample scene (480 x 640, window 33, 64 x 64 joint bins, soft votes) for several caps, checks that the
+map and the gradients do not change with the cap, and writes the rows as JSON.
+
+    python benchmarks/cuda_scratch.py --caps 768,1536,3072,6144 --json out.json      # on a GPU
+    python benchmarks/cuda_scratch.py --device cpu --size 60x80 --batch 2 --caps 768,1536  # a dry run
+"""
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+sys.path.insert(0, HERE)
+
+
+def median_time(fn, repeats):
+    import jax
+
+    jax.block_until_ready(fn())  # warm-up (compiles)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--device", default="gpu", choices=("gpu", "cpu"))
+    p.add_argument("--size", default="480x640")
+    p.add_argument("--batch", type=int, default=32)
+    p.add_argument("--window", type=int, default=33)
+    p.add_argument("--caps", default="768,1536,3072,6144", help="SCRATCH_BYTES values to time, in MiB")
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--json", default=None)
+    args = p.parse_args(argv)
+
+    import jax
+    import jax.numpy as jnp
+
+    import wrinkle_jax as wj
+    from warp_kernels import scene
+    from wrinkle_jax.kernels import entropy as ent
+
+    h, w = (int(v) for v in args.size.split("x"))
+    inc, az, valid = scene((h, w), full=False)
+    dev = jax.devices(args.device)[0]
+    ji, ja, jv = (jax.device_put(jnp.asarray(np.stack([a] * args.batch)), dev) for a in (inc, az, valid))
+    opts = dict(window=args.window, bins=64, voting="soft", backend="warp")
+    rows, ref = [], None
+    default_cap = ent.SCRATCH_BYTES
+    try:
+        for cap in (int(c) for c in args.caps.split(",")):
+            ent.SCRATCH_BYTES = cap * 2**20
+            f = jax.jit(lambda i, a, v: wj.angle_entropy(i, a, valid=v, **opts))
+            g = jax.jit(jax.value_and_grad(lambda i, a, v: jnp.sum(wj.angle_entropy(i, a, valid=v, **opts)),
+                                           argnums=(0, 1)))
+            t_f = median_time(lambda: f(ji, ja, jv), args.repeats)
+            t_g = median_time(lambda: g(ji, ja, jv), args.repeats)
+            out = np.asarray(f(ji, ja, jv))
+            _, (gi, ga) = g(ji, ja, jv)
+            gi, ga = np.asarray(gi), np.asarray(ga)
+            if ref is None:
+                ref = (out, gi, ga)
+            scale = max(float(np.nanmax(np.abs(ref[1]))), float(np.nanmax(np.abs(ref[2]))), 1e-30)
+            wdev = ent.resolve_device("cuda" if args.device == "gpu" else "cpu")
+            plan_f = ent._plan(wdev, args.batch, h, w, 64 * 64, 8 if args.device == "gpu" else 16, args.window, w)
+            plan_b = ent._plan(wdev, args.batch, h, w, 64 * 64, 32, args.window, w)
+            row = {"scratch_mib": cap, "forward_ms_per_frame": t_f * 1e3 / args.batch,
+                   "value_and_grad_ms_per_frame": t_g * 1e3 / args.batch, "grad_over_forward": t_g / t_f,
+                   "threads_forward": plan_f[3], "threads_backward": plan_b[3], "tasks": plan_f[2],
+                   "map_max_abs_diff": float(np.nanmax(np.abs(out - ref[0]))),
+                   "grad_max_abs_diff_rel": max(float(np.nanmax(np.abs(gi - ref[1]))),
+                                                float(np.nanmax(np.abs(ga - ref[2])))) / scale}
+            rows.append(row)
+            print("  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
+                  flush=True)
+    finally:
+        ent.SCRATCH_BYTES = default_cap
+    if args.json:
+        import platform
+
+        info = {"device": str(dev), "device_kind": getattr(dev, "device_kind", ""), "jax": jax.__version__,
+                "python": platform.python_version(), "size": [h, w], "batch": args.batch, "window": args.window}
+        with open(args.json, "w") as fh:
+            json.dump({"machine": info, "rows": rows}, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
