@@ -2,14 +2,18 @@
 
 On CUDA every thread of a sliding launch owns a private histogram (n_codes counts) in global memory,
 and `kernels/entropy.py` gives a launch as many threads as tasks while their histograms fit in
-SCRATCH_BYTES. The backward pass keeps 32 bytes a bin (counts, c log c, the state of the soft votes
-and their adjoints) against the soft forward's 8, so under one cap it gets a quarter of the threads:
+SCRATCH_BYTES (and SCRATCH_SHARE of the device's memory). The backward pass keeps 32 bytes a bin
+(counts, c log c, the state of the soft votes and their adjoints) against the soft forward's 8, so
+under one cap it gets a quarter of the threads:
 6144 for 64 x 64 bins under 768 MB, 46 a streaming multiprocessor on an H100. This script times
 `angle_entropy(..., backend="warp")` under jax.jit, forward and jax.value_and_grad, at batch 32 of the
-sample scene (480 x 640, window 33, 64 x 64 joint bins, soft votes) for several caps, checks that the
-map and the gradients do not change with the cap, and writes the rows as JSON.
+sample scene (480 x 640, window 33, 64 x 64 joint bins, soft votes) for several caps (and, with
+--backward-tiles, other tiles for the backward pass alone), checks that the map and the gradients do
+not change with them, and writes the rows as JSON. (The defaults since 2026-12-21: a 6 GiB cap and
+CUDA_BACKWARD_TILES, from these runs; results/gpu-20261221b/h200-scratch/.)
 
     python benchmarks/cuda_scratch.py --caps 768,1536,3072,6144 --json out.json      # on a GPU
+    python benchmarks/cuda_scratch.py --caps 6144 --backward-tiles 4x16,2x8 --json out.json  # backward tiles
     python benchmarks/cuda_scratch.py --device cpu --size 60x80 --batch 2 --caps 768,1536  # a dry run
 """
 import argparse
@@ -45,6 +49,9 @@ def main(argv=None):
     p.add_argument("--batch", type=int, default=32)
     p.add_argument("--window", type=int, default=33)
     p.add_argument("--caps", default="768,1536,3072,6144", help="SCRATCH_BYTES values to time, in MiB")
+    p.add_argument("--backward-tiles", default=None,
+                   help="comma list of RxC tiles to time for the backward pass alone (the forward keeps its "
+                        "plan), each under the first cap of --caps")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
@@ -62,10 +69,26 @@ def main(argv=None):
     ji, ja, jv = (jax.device_put(jnp.asarray(np.stack([a] * args.batch)), dev) for a in (inc, az, valid))
     opts = dict(window=args.window, bins=64, voting="soft", backend="warp")
     rows, ref = [], None
-    default_cap = ent.SCRATCH_BYTES
+    default_cap, default_plan = ent.SCRATCH_BYTES, ent._plan
+    caps = [int(c) for c in args.caps.split(",")]
+    settings = [(cap, None) for cap in caps]
+    if args.backward_tiles:
+        settings += [(caps[0], tuple(int(v) for v in t.split("x"))) for t in args.backward_tiles.split(",")]
+
+    def plan_with(tile):
+        def plan(device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_code, window=1, width=None, tiles=None):
+            if tile is None or bytes_per_code != 32:  # 32 bytes a bin: the backward pass
+                return default_plan(device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_code, window, width,
+                                    tiles=tiles)
+            tr, tc = tile
+            tasks = n_images * -(-n_rows_out // tr) * -(-n_cols_out // tc)
+            return tr, tc, tasks, max(1, min(tasks, ent.SCRATCH_BYTES // (n_codes * bytes_per_code)))
+        return plan
+
     try:
-        for cap in (int(c) for c in args.caps.split(",")):
+        for cap, tile in settings:
             ent.SCRATCH_BYTES = cap * 2**20
+            ent._plan = plan_with(tile)
             f = jax.jit(lambda i, a, v: wj.angle_entropy(i, a, valid=v, **opts))
             g = jax.jit(jax.value_and_grad(lambda i, a, v: jnp.sum(wj.angle_entropy(i, a, valid=v, **opts)),
                                            argnums=(0, 1)))
@@ -79,8 +102,9 @@ def main(argv=None):
             scale = max(float(np.nanmax(np.abs(ref[1]))), float(np.nanmax(np.abs(ref[2]))), 1e-30)
             wdev = ent.resolve_device("cuda" if args.device == "gpu" else "cpu")
             plan_f = ent._plan(wdev, args.batch, h, w, 64 * 64, 8 if args.device == "gpu" else 16, args.window, w)
-            plan_b = ent._plan(wdev, args.batch, h, w, 64 * 64, 32, args.window, w)
-            row = {"scratch_mib": cap, "forward_ms_per_frame": t_f * 1e3 / args.batch,
+            plan_b = ent._plan(wdev, args.batch, h, w, 64 * 64, 32, args.window, w, tiles=ent.CUDA_BACKWARD_TILES)
+            row = {"scratch_mib": cap, "backward_tile": "x".join(map(str, plan_b[:2])),
+                   "forward_ms_per_frame": t_f * 1e3 / args.batch,
                    "value_and_grad_ms_per_frame": t_g * 1e3 / args.batch, "grad_over_forward": t_g / t_f,
                    "threads_forward": plan_f[3], "threads_backward": plan_b[3], "tasks": plan_f[2],
                    "map_max_abs_diff": float(np.nanmax(np.abs(out - ref[0]))),
@@ -90,7 +114,7 @@ def main(argv=None):
             print("  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
                   flush=True)
     finally:
-        ent.SCRATCH_BYTES = default_cap
+        ent.SCRATCH_BYTES, ent._plan = default_cap, default_plan
     if args.json:
         import platform
 

@@ -19,7 +19,7 @@ or leaves. The kernels slide the window instead of rebuilding it:
   never O(window^2 * n_codes). CPU: one thread per launch (Warp's CPU launches are serial), the
   frame cut into row bands of about equal estimated cost (_band_costs: the votes near each row)
   launched from Python threads (_runtime.CPU_THREADS); CUDA: small tiles, one thread each
-  (CUDA_TILES, SCRATCH_BYTES, SCRATCH_SHARE).
+  (CUDA_TILES, CUDA_BACKWARD_TILES, SCRATCH_BYTES, SCRATCH_SHARE).
 * `backward_kernel` + `soft_chain_kernel`: the gradient, with the same sliding pass (see
   `backward_kernel`).
 * The innermost loops (one rectangle of votes entering or leaving) exist twice: in Warp's
@@ -981,6 +981,12 @@ FORCE_PLAN = None
 # (1200 tasks) was slower than the previous strip kernels (4800 threads), hence smaller tiles for
 # small batches: one 480x640 frame gets (4, 16) (not measured yet).
 CUDA_TILES = ((8, 32), (4, 16), (2, 8))
+# The backward pass slides the same way with more state a bin and more work an update; shorter tiles
+# (more tasks, more threads once the scratch cap allows them) suit it better. Measured on an H200
+# (benchmarks/cuda_scratch.py --backward-tiles, batch 32 of 480 x 640, w33, soft, 6 GiB cap):
+# value_and_grad 10.24 / 8.22 / 7.72 / 9.61 / 17.05 ms a frame with backward tiles 8x32 / 8x16 / 4x32 /
+# 4x16 / 2x8, the forward 2.67-2.68 ms; gradients equal to 2e-17.
+CUDA_BACKWARD_TILES = ((4, 32), (4, 16), (2, 8))
 CUDA_MIN_TASKS = 4096
 CUDA_SOFT_CACHE = False
 SCRATCH_LAYOUT = "thread"
@@ -996,15 +1002,16 @@ CPU_TILES_PER_BAND = 64
 CPU_TILE_REBUILD_SHARE = 0.02
 
 
-def _plan(device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_code, window=1, width=None):
+def _plan(device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_code, window=1, width=None, tiles=None):
     """(tile_rows, tile_cols, tasks, threads) of one sliding launch.
 
     CPU: Warp runs the threads of a launch one after another, so one thread, and tiles of whole
     rows: the whole image, or about CPU_TILES_PER_BAND tiles per CPU thread (_bands groups them),
     none shorter than CPU_TILE_REBUILD_SHARE allows for this window and image width unless that
     would leave fewer than 4 tiles a thread.
-    CUDA: tiles from CUDA_TILES for parallelism, and as many threads as tasks while the scratch fits
-    in SCRATCH_BYTES and SCRATCH_SHARE of the device's memory.
+    CUDA: tiles from `tiles` (CUDA_TILES, or CUDA_BACKWARD_TILES for the backward pass) for
+    parallelism, and as many threads as tasks while the scratch fits in SCRATCH_BYTES and SCRATCH_SHARE
+    of the device's memory.
     """
     def count(tr, tc):
         return n_images * -(-n_rows_out // tr) * -(-n_cols_out // tc)
@@ -1018,7 +1025,8 @@ def _plan(device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_code, win
         min_rows = min(min_rows, -(-n_rows_out // (4 * p)))  # small frames: still 4 tiles a band
         tr, tc, threads = min(n_rows_out, max(1, -(-n_rows_out // tiles), min_rows)), n_cols_out, 1
     else:
-        tr, tc = next((t for t in CUDA_TILES if count(*t) >= CUDA_MIN_TASKS), CUDA_TILES[-1])
+        tiles = CUDA_TILES if tiles is None else tiles
+        tr, tc = next((t for t in tiles if count(*t) >= CUDA_MIN_TASKS), tiles[-1])
         threads = None
     tasks = count(tr, tc)
     if threads is None:
@@ -1140,7 +1148,8 @@ def _sliding(dev, mode, inc, ok, grad, out, prefix, codes, wq, *, window, bins, 
     k, n_codes, split, ho, wo = _layout(inc.shape, window, bins, voting, joint, polar_cap, stride)
     n, h, w = inc.shape
     bytes_per_code = {HARD: 4, SOFT: 16 if (CUDA_SOFT_CACHE or dev.is_cpu) else 8, BACKWARD: 32}[mode]
-    tr, tc, tasks, threads = _plan(dev, n, ho, wo, n_codes, bytes_per_code, window, w)
+    tr, tc, tasks, threads = _plan(dev, n, ho, wo, n_codes, bytes_per_code, window, w,
+                                   tiles=CUDA_BACKWARD_TILES if mode == BACKWARD else CUDA_TILES)
     bands = _bands(dev, tasks, threads, lambda: _band_costs(ok, k, window, stride, tr, tc, ho, wo))
     cached = 1 if (dev.is_cpu or CUDA_SOFT_CACHE) else 0
     wins = [_window(dev, mode, prefix, codes, wq, k, n_codes, split, h, w, window, threads, cached) for _ in bands]

@@ -272,3 +272,21 @@ def test_scales_gpu_memory_rows_are_judged_only_when_the_peak_is_their_own():
     assert checks["warp"]["status"] == "pass" and checks["warp"]["ratio"] == pytest.approx(1.2e9 / 1.5e9)
     # a row without a peak (Warp's pool off: its scratch unseen) is not measured, and says why
     assert checks["numpy"]["status"] == "not measured" and "pool is off" in checks["numpy"]["note"]
+
+
+def test_cuda_scratch_dry_run_on_cpu(tmp_path):
+    """benchmarks/cuda_scratch.py on the CPU (the CUDA layout forced for the backward tiles): a row per
+    setting, the map and gradients unchanged by the plan, and the module's settings restored after."""
+    import cuda_scratch
+
+    from wrinkle_jax.kernels import entropy as ent
+
+    before = (ent.SCRATCH_BYTES, ent._plan)
+    out = tmp_path / "cs.json"
+    assert cuda_scratch.main(["--device", "cpu", "--size", "32x40", "--batch", "2", "--window", "7",
+                              "--caps", "768", "--backward-tiles", "4x8", "--repeats", "1", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert rows[0]["threads_backward"] == 1  # the CPU plan: one thread a launch
+    assert rows[1]["backward_tile"] == "4x8" and rows[1]["threads_backward"] == 2 * 8 * 5  # forced: a thread a task
+    assert all(r["map_max_abs_diff"] == 0 and r["grad_max_abs_diff_rel"] < 1e-12 for r in rows)
+    assert (ent.SCRATCH_BYTES, ent._plan) == before

@@ -463,6 +463,10 @@ def test_cuda_plan_threads_fit_the_scratch_cap_and_the_device_share():
     assert kentropy._plan(unknown, 32, 480, 640, 4096, 32, 33, 640)[3] == 38400
     one = kentropy._plan(big, 1, 960, 1280, 4096, 32, 65, 1280)  # one frame: bounded by its tasks
     assert one[3] == one[2] == 120 * 40
+    # the backward pass's own tiles: (4, 32) at batch 32 (76800 tasks, as many threads as the cap holds)
+    back = kentropy._plan(big, 32, 480, 640, 4096, 32, 33, 640, tiles=kentropy.CUDA_BACKWARD_TILES)
+    assert back == (4, 32, 32 * 120 * 20, kentropy.SCRATCH_BYTES // (4096 * 32)) == (4, 32, 76800, 49152)
+    assert kentropy._plan(big, 1, 100, 120, 4096, 32, 33, 120, tiles=kentropy.CUDA_BACKWARD_TILES)[:2] == (2, 8)
 
 
 @pytest.mark.parametrize("n_threads", [2, 3])
