@@ -10,6 +10,9 @@
 #   bash benchmarks/device_session.sh bench    # issue 5 GPU timings (native loops check, scales.py targets; WARPK=1 adds warp_kernels.py)
 #   bash benchmarks/device_session.sh sweep    # issue 8: the default sweep grid over the stored set, on the GPU
 #   bash benchmarks/device_session.sh train    # issue 7: the learned scorer at full resolution, on the GPU
+# The GPU machine's copy of the git history is stale (its JSON said 940786a for every run of 2026-12-21):
+# pass the commit of the working tree, e.g. `WRINKLE_JAX_COMMIT=<git rev-parse HEAD here> bash ... bench`
+# (scales.py records it, with what git said there as git_said).
 # Pure-Python wheels that the GPU image lacks (flax, optax and their deps, for `train`) come in
 # .device/wheels/ with the last part: python3 -m pip download --no-deps --only-binary=:all: \
 #   --platform manylinux2014_x86_64 --python-version 3.12 --implementation cp -d .device/wheels \

@@ -100,6 +100,11 @@ def machine_info():
                                             capture_output=True, text=True).stdout.strip())
     except OSError:
         info["commit"] = None
+    if os.environ.get("WRINKLE_JAX_COMMIT"):
+        # a machine whose copy of the git history is not the checkout's (the GPU machine's is stale):
+        # the commit the caller says the working tree is, beside what git there said
+        info["git_said"] = {"commit": info.get("commit"), "dirty": info.get("dirty")}
+        info["commit"], info["dirty"] = os.environ["WRINKLE_JAX_COMMIT"], None
     return info
 
 

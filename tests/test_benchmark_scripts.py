@@ -290,3 +290,17 @@ def test_cuda_scratch_dry_run_on_cpu(tmp_path):
     assert rows[1]["backward_tile"] == "4x8" and rows[1]["threads_backward"] == 2 * 8 * 5  # forced: a thread a task
     assert all(r["map_max_abs_diff"] == 0 and r["grad_max_abs_diff_rel"] < 1e-12 for r in rows)
     assert (ent.SCRATCH_BYTES, ent._plan) == before
+
+
+def test_scales_machine_info_takes_the_commit_from_the_caller(monkeypatch):
+    """On a machine whose git history is a stale copy, WRINKLE_JAX_COMMIT names the code run; what git
+    said there is kept beside it."""
+    import scales
+
+    monkeypatch.delenv("WRINKLE_JAX_COMMIT", raising=False)
+    plain = scales.machine_info()
+    assert "git_said" not in plain
+    monkeypatch.setenv("WRINKLE_JAX_COMMIT", "0123abc")
+    info = scales.machine_info()
+    assert info["commit"] == "0123abc" and info["dirty"] is None
+    assert info["git_said"] == {"commit": plain["commit"], "dirty": plain["dirty"]}
