@@ -939,6 +939,202 @@ def soft_chain_kernel(inc: wp.array3d(dtype=Any), az: wp.array3d(dtype=Any), ok:
     adj_az[n, r, c] = type(i)(ga)
 
 
+# ------------------------------------------------------------------------ block-shared forward (CUDA)
+#
+# The sliding kernels above give every thread a histogram of its own in global memory: on CUDA each
+# update is a scattered read-modify-write of device memory, a warp's 32 threads walk 32 different
+# tiles, and the scratch (1.6 GB at batch 32) is far beyond the L2 cache. The block kernel below
+# gives a histogram to a whole thread block instead, in shared memory: a task is one output row of
+# one image, the block slides its window along the row, and at each step the block's threads share
+# the votes leaving and entering (one contiguous run of the column vote lists per image column,
+# dealt round-robin so every thread gets its turn), each update an atomic add on the shared count
+# that returns the old count: f(new) - f(old) with f the fixed-point c log c, exactly as the
+# thread kernels. The sum of a step's differences telescopes per bin whatever order the atomics
+# take, so the step's dQ is exact; a warp reduction and one shared accumulator give it to thread 0,
+# which writes the pixel after one __syncthreads. Accumulators rotate through three slots, so one
+# barrier a step suffices; steps with no vote leaving or entering take none. Hard and soft,
+# joint and marginal, any stride; the map is bit-identical to the thread kernels' (both exact).
+# On the CPU the same C++ runs one block at a time with its threads one after another (a test of
+# the logic, not a fast path: BLOCK_FORWARD picks where it runs).
+BLOCK_DIM = 256  # threads of a block: the module's block_dim, so no second compilation
+BLOCK_BINS = 4224  # int64 counts a block keeps in shared memory (33.8 kB: 6 blocks a multiprocessor)
+# Where the forward pass runs the block kernel: "cuda" (default), "all" (CPU too: tests) or "none".
+BLOCK_FORWARD = os.environ.get("WRINKLE_JAX_BLOCK_FORWARD", "cuda")
+
+_BLOCK_FORWARD_NATIVE = _FAST_LOG + f"""
+#if defined(__CUDA_ARCH__)
+    __shared__ long long hist[{BLOCK_BINS}];
+    __shared__ long long accs[6];
+    const int task = tid / bd;
+    const int lane0 = tid - task * bd;
+    const int lane1 = lane0 + 1;
+#else
+    long long* hist = scratch.data;  // one block at a time: Warp's CPU launches are serial
+    long long accs[6];
+    const int task = tid;
+    const int lane0 = 0;
+    const int lane1 = bd;
+#endif
+    int* h32 = (int*)hist;
+    const int* pf = prefix.data;
+    const int* cp = codes.data;
+    const long long* wv = wq.data;
+    const long long* qt = qtable.data;
+    const int n = task / n_rows_out;
+    const int oy = task - n * n_rows_out;
+    const int y = oy * stride;
+    const int nt = y - radius > 0 ? y - radius : 0;
+    const int nb = y + radius + 1 < height ? y + radius + 1 : height;
+    const int c0 = n * width;
+    const int n_words = soft ? n_codes : (n_codes + 1) / 2;
+    for (int lane = lane0; lane < lane1; ++lane)
+        for (int i = lane; i < n_words; i += bd) hist[i] = 0;
+    if (lane0 == 0)
+        for (int i = 0; i < 6; ++i) accs[i] = 0;
+#if defined(__CUDA_ARCH__)
+    __syncthreads();
+#endif
+    int phase = 0;
+    int total = 0;
+    long long q1 = 0, q2 = 0;
+    int cl = 0, cr = 0;
+    double* od = outd.data + (size_t)task * n_cols_out;
+    for (int ox = 0; ox < n_cols_out; ++ox) {{
+        const int x = ox * stride;
+        const int nl = x - radius > 0 ? x - radius : 0;
+        const int nr = x + radius + 1 < width ? x + radius + 1 : width;
+        long long d1 = 0, d2 = 0;
+        int ds = 0;
+        int touched = 0;  // vote slots leaving or entering: the same in every thread of the block
+        int off = 0;  // round-robin position: the next slot goes to lane `off`
+        for (int pass = 0; pass < 2; ++pass) {{
+            const int xa = pass ? (cr > nl ? cr : nl) : cl;
+            const int xb = pass ? nr : (nl < cr ? nl : cr);
+            const int sg = pass ? 1 : -1;
+            for (int xc = xa; xc < xb; ++xc) {{
+                const int col = c0 + xc;
+                const int a = pf[col * (height + 1) + nt];
+                const int e = pf[col * (height + 1) + nb];
+                if (e == a) continue;
+                ds += sg * (e - a);
+                const int s0 = col * height * k_slots + a * k_slots;
+                const int len = (e - a) * k_slots;
+                touched += len;
+                for (int lane = lane0; lane < lane1; ++lane) {{
+                    int i = lane - off;
+                    if (i < 0) i += bd;
+                    for (; i < len; i += bd) {{
+                        const int v = s0 + i;
+                        const int b = cp[v];
+                        long long df = 0;
+                        if (soft) {{
+                            const long long m = sg * wv[v];
+                            if (m == 0) continue;
+#if defined(__CUDA_ARCH__)
+                            const long long old = (long long)atomicAdd((unsigned long long*)(hist + b),
+                                                                       (unsigned long long)m);
+#else
+                            const long long old = hist[b];
+                            hist[b] = old + m;
+#endif
+                            const long long nw = old + m;
+                            const double cn = double(nw) * inv_cunit;
+                            const double co = double(old) * inv_cunit;
+                            const long long fn = cn > 1.0e-9 ? (long long)(cn * flog(cn) * unit) : 0;
+                            const long long fo = co > 1.0e-9 ? (long long)(co * flog(co) * unit) : 0;
+                            df = fn - fo;
+                        }} else {{
+#if defined(__CUDA_ARCH__)
+                            const int old = atomicAdd(h32 + b, sg);
+#else
+                            const int old = h32[b];
+                            h32[b] = old + sg;
+#endif
+                            df = qt[old + sg] - qt[old];
+                        }}
+                        if (b < split) d1 += df; else d2 += df;
+                    }}
+                }}
+                off = (off + len) % bd;
+            }}
+        }}
+        cl = nl;
+        cr = nr;
+        total += ds;
+        if (touched > 0) {{
+#if defined(__CUDA_ARCH__)
+            for (int o = 16; o > 0; o >>= 1) {{
+                d1 += __shfl_down_sync(0xffffffffu, d1, o);
+                d2 += __shfl_down_sync(0xffffffffu, d2, o);
+            }}
+            if ((lane0 & 31) == 0) {{
+                if (d1 != 0) atomicAdd((unsigned long long*)(accs + 2 * phase), (unsigned long long)d1);
+                if (d2 != 0) atomicAdd((unsigned long long*)(accs + 2 * phase + 1), (unsigned long long)d2);
+            }}
+            __syncthreads();
+            if (lane0 == 0) {{
+                q1 += accs[2 * phase];
+                q2 += accs[2 * phase + 1];
+                const int z = (phase + 2) % 3;  // read a step ago; written again only after the next barrier
+                accs[2 * z] = 0;
+                accs[2 * z + 1] = 0;
+            }}
+            phase = (phase + 1) % 3;
+#else
+            q1 += d1;
+            q2 += d2;
+#endif
+        }}
+        if (lane0 == 0) {{
+            double hv = 0.0;
+            if (total > 0) {{
+                const double s = double(total);
+                const double ls = logs.data[total];
+                const double a1 = ls - (double(q1) / unit) / s;
+                hv = (a1 > 0.0 ? a1 : 0.0) / log_base;
+                if (marginal) {{
+                    const double a2 = ls - (double(q2) / unit) / s;
+                    hv = hv + (a2 > 0.0 ? a2 : 0.0) / log_base;
+                }}
+            }}
+            od[ox] = hv;
+        }}
+    }}
+#if defined(__CUDA_ARCH__)
+    __syncthreads();  // the histogram is cleared by the block's next task
+#endif
+"""
+
+
+@wp.func_native(_BLOCK_FORWARD_NATIVE)
+def block_forward_native(prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int32),
+                         wq: wp.array(dtype=wp.int64), qtable: wp.array(dtype=wp.int64),
+                         logs: wp.array(dtype=wp.float64), scratch: wp.array(dtype=wp.int64),
+                         outd: wp.array(dtype=wp.float64), tid: int, bd: int, soft: int, marginal: int, split: int,
+                         n_codes: int, height: int, width: int, k_slots: int, radius: int, stride: int,
+                         n_rows_out: int, n_cols_out: int, inv_cunit: wp.float64, unit: wp.float64,
+                         log_base: wp.float64): ...
+
+
+@wp.kernel
+def block_forward_kernel(h: Window, radius: int, stride: int, marginal: int, n_codes: int, n_rows_out: int,
+                         n_cols_out: int, bd: int, log_base: wp.float64, scratch: wp.array(dtype=wp.int64),
+                         outd: wp.array(dtype=wp.float64)):
+    """Entropy map of hard or soft votes, one output row a thread block (see above): CUDA, block_dim
+    threads a task; on the CPU one task a thread, its block's threads emulated one by one."""
+    tid = wp.tid()
+    block_forward_native(h.prefix, h.codes, h.wq, h.qtable, h.logs, scratch, outd, tid, bd, int(h.mode == SOFT),
+                         marginal, h.split, n_codes, h.height, h.width, h.k_slots, radius, stride, n_rows_out,
+                         n_cols_out, h.inv_cunit, h.unit, log_base)
+
+
+@wp.kernel
+def store_map_kernel(outd: wp.array(dtype=wp.float64), out: wp.array3d(dtype=Any)):
+    """out = outd (the block kernel's float64 map) in out's type."""
+    n, r, c = wp.tid()
+    out[n, r, c] = out.dtype(outd[(n * out.shape[1] + r) * out.shape[2] + c])
+
+
 for _t, _b in ((wp.float32, ang.Binning32), (wp.float64, ang.Binning64)):
     _f3 = wp.array3d(dtype=_t)
     _u8 = wp.array3d(dtype=wp.uint8)
@@ -954,6 +1150,7 @@ for _t, _b in ((wp.float32, ang.Binning32), (wp.float64, ang.Binning64)):
     wp.overload(hard_kernel, [Window] + [int] * 8 + [_f64, _f3])
     wp.overload(soft_kernel, [Window] + [int] * 8 + [_f64, _f3])
     wp.overload(backward_kernel, [Window] + [int] * 7 + [_f64, _f3])
+    wp.overload(store_map_kernel, [_d1, _f3])
     wp.overload(soft_chain_kernel, [_f3, _f3, _u8, _b, int, int, int, int, _f64, _f64, _f64, int, _i1, _d1, _f3, _f3])
 
 
@@ -1121,7 +1318,7 @@ def _window(dev, mode, prefix, codes, wq, k, n_codes, split, h, w, window, threa
     win = Window()
     size = n_codes * threads
     one = lambda dt: wp.zeros(1, dtype=dt, device=dev)  # noqa: E731
-    zeros = lambda dt, used: wp.zeros(size, dtype=dt, device=dev) if used else one(dt)  # noqa: E731
+    zeros = lambda dt, used: wp.zeros(size, dtype=dt, device=dev) if used and size else one(dt)  # noqa: E731
     win.prefix, win.codes = prefix, codes
     win.wq = wq if wq is not None else one(wp.int64)
     win.qtable = one(wp.int64)
@@ -1132,7 +1329,8 @@ def _window(dev, mode, prefix, codes, wq, k, n_codes, split, h, w, window, threa
     win.bstate = wp.zeros(4 * size, dtype=wp.float64, device=dev) if mode == BACKWARD else one(wp.float64)
     win.adj_w = wp.zeros(codes.shape, dtype=wp.float64, device=dev) if mode == BACKWARD else one(wp.float64)
     win.native = rt.native_loops(dev)
-    win.acc = wp.zeros(3 * threads, dtype=wp.int64, device=dev) if win.native and mode != BACKWARD else one(wp.int64)
+    win.acc = (wp.zeros(3 * threads, dtype=wp.int64, device=dev) if win.native and mode != BACKWARD and threads
+               else one(wp.int64))
     win.mode, win.cached, win.height, win.width, win.k_slots, win.split = mode, int(cached), h, w, k, split
     if SCRATCH_LAYOUT == "thread":
         win.t_stride, win.b_stride = n_codes, 1
@@ -1143,10 +1341,44 @@ def _window(dev, mode, prefix, codes, wq, k, n_codes, split, h, w, window, threa
     return win
 
 
+def use_block_forward(device, mode, n_codes):
+    """Whether a forward pass of `mode` over n_codes bins runs block_forward_kernel on `device`."""
+    if BLOCK_FORWARD not in ("cuda", "all", "none"):
+        raise ValueError(f"BLOCK_FORWARD (or WRINKLE_JAX_BLOCK_FORWARD) must be 'cuda', 'all' or 'none', got "
+                         f"{BLOCK_FORWARD!r}; unset it for the default 'cuda'")
+    if mode == BACKWARD or BLOCK_FORWARD == "none" or (device.is_cpu and BLOCK_FORWARD != "all"):
+        return False
+    return n_codes <= (BLOCK_BINS if mode == SOFT else 2 * BLOCK_BINS)
+
+
+def _block_forward(dev, mode, out, prefix, codes, wq, k, n_codes, split, n, h, w, ho, wo, *, window, base, stride,
+                   joint):
+    """The forward pass by block_forward_kernel: one output row of one image a task (a thread block
+    of BLOCK_DIM threads on CUDA, one thread emulating them on the CPU), into out."""
+    win = _window(dev, mode, prefix, codes, wq, k, n_codes, split, h, w, window, 0)
+    win.logs = wp.empty(window * window + 1, dtype=wp.float64, device=dev)
+    wp.launch(logs_kernel, dim=win.logs.shape, outputs=[win.logs], device=dev)
+    if mode == HARD:
+        win.qtable = wp.empty(window * window + 1, dtype=wp.int64, device=dev)
+        wp.launch(qtable_kernel, dim=win.qtable.shape, inputs=[win.unit], outputs=[win.qtable], device=dev)
+    tasks = n * ho
+    # CPU: the launch runs its tasks one after another, so one histogram serves them all
+    scratch = wp.zeros(BLOCK_BINS if dev.is_cpu else 1, dtype=wp.int64, device=dev)
+    outd = wp.empty(max(n * ho * wo, 1), dtype=wp.float64, device=dev)
+    wp.launch(block_forward_kernel, dim=tasks if dev.is_cpu else tasks * BLOCK_DIM,
+              inputs=[win, window // 2, stride, 0 if joint else 1, n_codes, ho, wo, BLOCK_DIM,
+                      wp.float64(math.log(base)), scratch], outputs=[outd], device=dev, block_dim=BLOCK_DIM)
+    wp.launch(store_map_kernel, dim=out.shape, inputs=[outd], outputs=[out], device=dev)
+    return [win]
+
+
 def _sliding(dev, mode, inc, ok, grad, out, prefix, codes, wq, *, window, bins, voting, joint, base, stride, polar_cap):
     """One sliding pass (forward into out, or backward from grad); returns the Window structs."""
     k, n_codes, split, ho, wo = _layout(inc.shape, window, bins, voting, joint, polar_cap, stride)
     n, h, w = inc.shape
+    if use_block_forward(dev, mode, n_codes):
+        return _block_forward(dev, mode, out, prefix, codes, wq, k, n_codes, split, n, h, w, ho, wo, window=window,
+                              base=base, stride=stride, joint=joint)
     bytes_per_code = {HARD: 4, SOFT: 16 if (CUDA_SOFT_CACHE or dev.is_cpu) else 8, BACKWARD: 32}[mode]
     tr, tc, tasks, threads = _plan(dev, n, ho, wo, n_codes, bytes_per_code, window, w,
                                    tiles=CUDA_BACKWARD_TILES if mode == BACKWARD else CUDA_TILES)

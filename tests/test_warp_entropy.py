@@ -336,6 +336,50 @@ def test_native_loops_equal_warp_language_loops(case, plan):
         np.testing.assert_array_equal(a, b)
 
 
+@settings(max_examples=60, deadline=None)
+@given(entropy_case(), st.sampled_from([256, 32, 7, 1]))
+def test_block_forward_equals_thread_kernels(case, block_dim):
+    """The block-shared forward kernel (kernels/entropy.py block_forward_kernel, CUDA's forward),
+    run on the CPU with its block's threads emulated one by one (BLOCK_FORWARD "all"), gives maps
+    bit-identical to the thread kernels', hard and soft, joint and marginal, any stride, with any
+    number of threads a block (the round-robin deal of the votes, runs shorter and longer than a
+    block)."""
+    from wrinkle_jax.kernels import entropy as kentropy
+
+    inc, az, opts = case
+    ref = wj.angle_entropy(inc, az, backend="warp", **opts)
+    saved = kentropy.BLOCK_FORWARD, kentropy.BLOCK_DIM
+    try:
+        kentropy.BLOCK_FORWARD, kentropy.BLOCK_DIM = "all", block_dim
+        out = wj.angle_entropy(inc, az, backend="warp", **opts)
+    finally:
+        kentropy.BLOCK_FORWARD, kentropy.BLOCK_DIM = saved
+    np.testing.assert_array_equal(out, ref)
+
+
+def test_block_forward_plan_and_bad_setting(monkeypatch):
+    """Which passes take the block kernel: CUDA forwards whose counts fit BLOCK_BINS of shared memory
+    (hard counts take half the room), never the backward; an unknown BLOCK_FORWARD is an error."""
+    from wrinkle_jax.kernels import entropy as kentropy
+
+    cpu, cuda = wp.get_device("cpu"), type("Dev", (), {"is_cpu": False})()
+    n = kentropy.BLOCK_BINS
+    assert kentropy.use_block_forward(cuda, kentropy.SOFT, 64 * 64 + 1)
+    assert kentropy.use_block_forward(cuda, kentropy.SOFT, n) and not kentropy.use_block_forward(cuda, kentropy.SOFT,
+                                                                                                  n + 1)
+    assert kentropy.use_block_forward(cuda, kentropy.HARD, 2 * n)
+    assert not kentropy.use_block_forward(cuda, kentropy.HARD, 2 * n + 1)
+    assert not kentropy.use_block_forward(cuda, kentropy.BACKWARD, 17)
+    assert not kentropy.use_block_forward(cpu, kentropy.SOFT, 17)
+    monkeypatch.setattr(kentropy, "BLOCK_FORWARD", "all")
+    assert kentropy.use_block_forward(cpu, kentropy.SOFT, 17)
+    monkeypatch.setattr(kentropy, "BLOCK_FORWARD", "none")
+    assert not kentropy.use_block_forward(cuda, kentropy.SOFT, 17)
+    monkeypatch.setattr(kentropy, "BLOCK_FORWARD", "gpu")
+    with pytest.raises(ValueError, match="BLOCK_FORWARD.*'cuda', 'all' or 'none'.*got 'gpu'"):
+        kentropy.use_block_forward(cuda, kentropy.SOFT, 17)
+
+
 @pytest.mark.parametrize("plan", [(3, 4, 3, "thread"), (2, 7, 1000, "bin"), (1, 1, 2, "thread"), (5, 3, 1, "bin")])
 def test_cuda_layout_on_cpu(plan, x64, monkeypatch):
     """The CUDA launch layout (tiles, threads sharing tasks and scratch, both scratch layouts), run
