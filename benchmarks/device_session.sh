@@ -7,7 +7,8 @@
 #                                              # e.g. SKIP=wrinkle_jax/data/cloth_scenes_p48s8_rested.npz)
 #   bash benchmarks/device_session.sh grasps   # the simulated-gripper check of the labels, on those scenes
 #                                              # (SET=p48s8_rested SCENES=20 BATCH=60 SEED=1: on a stored set)
-#   bash benchmarks/device_session.sh bench    # issue 5 GPU timings (native loops check, scales.py targets; WARPK=1 adds warp_kernels.py)
+#   bash benchmarks/device_session.sh bench    # issue 5 GPU timings (native loops check, scales.py targets; WARPK=1 adds warp_kernels.py,
+#                                              # BLOCK=1 the block-shared forward against the thread kernels)
 #   bash benchmarks/device_session.sh sweep    # issue 8: the default sweep grid over the stored set, on the GPU
 #   bash benchmarks/device_session.sh train    # issue 7: the learned scorer at full resolution, on the GPU
 # The GPU machine's copy of the git history is stale (its JSON said 940786a for every run of 2026-12-21):
@@ -57,6 +58,14 @@ bench)
       --scenes masked --no-jax --native none,all --repeats 3 --json "$OUT/warp_kernels_cuda_native.json" \
       > "$OUT/warp_kernels_native.txt" 2>&1
     echo "warp_kernels native rc=$?" >> "$OUT/warp_kernels_native.txt"; grep -v "^Module" "$OUT/warp_kernels_native.txt" | tail -14
+  fi
+  if [ "${BLOCK:-0}" = 1 ]; then  # the block-shared forward against the thread kernels: checked, then timed (batch 32 and 1)
+    for b in 32 1; do
+      timeout 200 python3 benchmarks/warp_kernels.py --device cuda --batch $b --windows 15,33,65 --scenes masked,full \
+        --no-jax --block none,cuda --repeats 5 $([ $b = 1 ] && echo --no-check) --json "$OUT/warp_kernels_cuda_block_b$b.json" \
+        > "$OUT/warp_kernels_block_b$b.txt" 2>&1
+      echo "warp_kernels block b$b rc=$?" >> "$OUT/warp_kernels_block_b$b.txt"; grep -v "^Module" "$OUT/warp_kernels_block_b$b.txt" | tail -40
+    done
   fi
   if [ "${WARPK:-0}" = 1 ]; then
     timeout 240 python3 benchmarks/warp_kernels.py --device cuda --batch 32 --windows 15,33,65 --scenes masked \

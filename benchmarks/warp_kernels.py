@@ -93,6 +93,18 @@ def check(mods, dev, fails):
                 args = [to_warp(a[None], dt, dev) for a, dt in ((inc, np.float32), (az, np.float32), (valid, np.uint8))]
                 out = mod.entropy_map(*args, **o).numpy()[0]
                 err = float(np.max(np.abs(out.astype(np.float64) - ref)))
+                if dev.is_cuda and getattr(mod, "BLOCK_FORWARD", "none") != "none":  # the thread kernels too
+                    saved, mod.BLOCK_FORWARD = mod.BLOCK_FORWARD, "none"
+                    try:
+                        thr = mod.entropy_map(*args, **o).numpy()[0]
+                    finally:
+                        mod.BLOCK_FORWARD = saved
+                    d = float(np.max(np.abs(out.astype(np.float64) - thr)))
+                    same = bool(np.array_equal(out, thr))
+                    print(f"{'ok  ' if d < 5e-5 else 'FAIL'} check {name} block vs thread kernels full={full} {voting} "
+                          f"w{window}: max |difference| = {d:.2e}, bit-identical {same}", flush=True)
+                    if d >= 5e-5:
+                        fails.append((name, "block", full, voting, window))
                 ok = err < 5e-5
                 print(f"{'ok  ' if ok else 'FAIL'} check {name} full={full} {voting} w{window} {bins} joint={joint} "
                       f"cap={cap}: max |warp - reference| = {err:.2e}", flush=True)
@@ -119,6 +131,8 @@ def main(argv=None):
     p.add_argument("--cpu-threads", default=None, help="comma list of CPU_THREADS values to time (CPU)")
     p.add_argument("--native", default=None,
                    help="comma list of NATIVE_LOOPS values to time (none, cpu, all): the native inner loops or not")
+    p.add_argument("--block", default=None,
+                   help="comma list of BLOCK_FORWARD values to time (cuda, none, all): the block-shared forward or not")
     p.add_argument("--json", default=None, help="write the rows here")
     args = p.parse_args(argv)
 
@@ -190,6 +204,9 @@ def main(argv=None):
                     if name == "after" and args.native:
                         variants = [((lab + " " if lab else "") + f"native={v}", {**setting, "NATIVE_LOOPS": v})
                                     for lab, setting in variants for v in args.native.split(",")]
+                    if name == "after" and args.block:
+                        variants = [((lab + " " if lab else "") + f"block={v}", {**setting, "BLOCK_FORWARD": v})
+                                    for lab, setting in variants for v in args.block.split(",")]
                     for label, setting in variants:
                         targets = {k: rt if k in ("CPU_THREADS", "NATIVE_LOOPS") else mod for k in setting}
                         old = {k: getattr(targets[k], k) for k in setting}
