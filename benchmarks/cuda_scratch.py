@@ -14,7 +14,13 @@ CUDA_BACKWARD_TILES, from these runs; results/gpu-20261221b/h200-scratch/.)
 
     python benchmarks/cuda_scratch.py --caps 768,1536,3072,6144 --json out.json      # on a GPU
     python benchmarks/cuda_scratch.py --caps 6144 --backward-tiles 4x16,2x8 --json out.json  # backward tiles
+    python benchmarks/cuda_scratch.py --caps 6144 --block none/none,cuda/none,cuda/cuda --json out.json  # block kernels
     python benchmarks/cuda_scratch.py --device cpu --size 60x80 --batch 2 --caps 768,1536  # a dry run
+
+Since 2026-12-22 the CUDA passes run the block-shared kernels by default (BLOCK_FORWARD,
+BLOCK_BACKWARD "cuda"), which keep their histograms in shared memory and use no scratch cap or tiles:
+the cap and tile rows time the thread kernels only where --block turns the block kernels off
+("none/none"), which the rows without --block settings do not; each row records the setting it ran.
 """
 import argparse
 import json
@@ -52,6 +58,9 @@ def main(argv=None):
     p.add_argument("--backward-tiles", default=None,
                    help="comma list of RxC tiles to time for the backward pass alone (the forward keeps its "
                         "plan), each under the first cap of --caps")
+    p.add_argument("--block", default=None,
+                   help="comma list of FORWARD/BACKWARD settings of the block kernels to time (cuda, none, all; "
+                        "e.g. none/none,cuda/none,cuda/cuda), each under the first cap and the default tiles")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
@@ -70,10 +79,14 @@ def main(argv=None):
     opts = dict(window=args.window, bins=64, voting="soft", backend="warp")
     rows, ref = [], None
     default_cap, default_plan = ent.SCRATCH_BYTES, ent._plan
+    default_block = (ent.BLOCK_FORWARD, ent.BLOCK_BACKWARD)
     caps = [int(c) for c in args.caps.split(",")]
-    settings = [(cap, None) for cap in caps]
+    settings = [(cap, None, default_block) for cap in caps]
     if args.backward_tiles:
-        settings += [(caps[0], tuple(int(v) for v in t.split("x"))) for t in args.backward_tiles.split(",")]
+        settings += [(caps[0], tuple(int(v) for v in t.split("x")), default_block)
+                     for t in args.backward_tiles.split(",")]
+    if args.block:
+        settings += [(caps[0], None, tuple(b.split("/"))) for b in args.block.split(",")]
 
     def plan_with(tile):
         def plan(device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_code, window=1, width=None, tiles=None):
@@ -86,9 +99,10 @@ def main(argv=None):
         return plan
 
     try:
-        for cap, tile in settings:
+        for cap, tile, block in settings:
             ent.SCRATCH_BYTES = cap * 2**20
             ent._plan = plan_with(tile)
+            ent.BLOCK_FORWARD, ent.BLOCK_BACKWARD = block
             f = jax.jit(lambda i, a, v: wj.angle_entropy(i, a, valid=v, **opts))
             g = jax.jit(jax.value_and_grad(lambda i, a, v: jnp.sum(wj.angle_entropy(i, a, valid=v, **opts)),
                                            argnums=(0, 1)))
@@ -103,7 +117,7 @@ def main(argv=None):
             wdev = ent.resolve_device("cuda" if args.device == "gpu" else "cpu")
             plan_f = ent._plan(wdev, args.batch, h, w, 64 * 64, 8 if args.device == "gpu" else 16, args.window, w)
             plan_b = ent._plan(wdev, args.batch, h, w, 64 * 64, 32, args.window, w, tiles=ent.CUDA_BACKWARD_TILES)
-            row = {"scratch_mib": cap, "backward_tile": "x".join(map(str, plan_b[:2])),
+            row = {"block": "/".join(block), "scratch_mib": cap, "backward_tile": "x".join(map(str, plan_b[:2])),
                    "forward_ms_per_frame": t_f * 1e3 / args.batch,
                    "value_and_grad_ms_per_frame": t_g * 1e3 / args.batch, "grad_over_forward": t_g / t_f,
                    "threads_forward": plan_f[3], "threads_backward": plan_b[3], "tasks": plan_f[2],
@@ -115,6 +129,7 @@ def main(argv=None):
                   flush=True)
     finally:
         ent.SCRATCH_BYTES, ent._plan = default_cap, default_plan
+        ent.BLOCK_FORWARD, ent.BLOCK_BACKWARD = default_block
     if args.json:
         import platform
 

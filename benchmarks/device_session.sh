@@ -60,6 +60,9 @@ bench)
     echo "warp_kernels native rc=$?" >> "$OUT/warp_kernels_native.txt"; grep -v "^Module" "$OUT/warp_kernels_native.txt" | tail -14
   fi
   if [ "${BLOCK:-0}" = 1 ]; then  # the block-shared forward against the thread kernels: checked, then timed (batch 32 and 1)
+    timeout 200 python3 benchmarks/cuda_scratch.py --caps 6144 --block none/none,cuda/none,none/cuda,cuda/cuda \
+      --json "$OUT/cuda_scratch_block.json" > "$OUT/cuda_scratch_block.txt" 2>&1
+    echo "cuda_scratch block rc=$?" >> "$OUT/cuda_scratch_block.txt"; grep -v "^Module" "$OUT/cuda_scratch_block.txt" | tail -8
     for b in 32 1; do
       timeout 200 python3 benchmarks/warp_kernels.py --device cuda --batch $b --windows 15,33,65 --scenes masked,full \
         --no-jax --block none,cuda --repeats 5 $([ $b = 1 ] && echo --no-check) --json "$OUT/warp_kernels_cuda_block_b$b.json" \

@@ -939,95 +939,147 @@ def soft_chain_kernel(inc: wp.array3d(dtype=Any), az: wp.array3d(dtype=Any), ok:
     adj_az[n, r, c] = type(i)(ga)
 
 
-# ------------------------------------------------------------------------ block-shared forward (CUDA)
+# --------------------------------------------------------------------------- block-shared (CUDA)
 #
 # The sliding kernels above give every thread a histogram of its own in global memory: on CUDA each
 # update is a scattered read-modify-write of device memory, a warp's 32 threads walk 32 different
-# tiles, and the scratch (1.6 GB at batch 32) is far beyond the L2 cache. The block kernel below
-# gives a histogram to a whole thread block instead, in shared memory: a task is one output row of
-# one image, the block slides its window along the row, and at each step the block's threads share
-# the votes leaving and entering (one contiguous run of the column vote lists per image column,
-# dealt round-robin so every thread gets its turn), each update an atomic add on the shared count
-# that returns the old count: f(new) - f(old) with f the fixed-point c log c, exactly as the
-# thread kernels. The sum of a step's differences telescopes per bin whatever order the atomics
-# take, so the step's dQ is exact; a warp reduction and one shared accumulator give it to thread 0,
-# which writes the pixel after one __syncthreads. Accumulators rotate through three slots, so one
-# barrier a step suffices; steps with no vote leaving or entering take none. Hard and soft,
-# joint and marginal, any stride; the map is bit-identical to the thread kernels' (both exact).
+# tiles, and the scratch (1.6 GB at batch 32) is far beyond the L2 cache. The block kernels below
+# give a histogram to a whole thread block instead, in shared memory. A task is one output row of
+# one image: the block loads the vote ranges of every image column for the row's window rows
+# (prefix counts, into shared memory), then slides its window along the row; at each step its
+# threads share the votes leaving and entering (one contiguous run of the column vote lists per
+# image column, dealt round-robin so every thread gets its turn).
+#
+# Forward (block_forward_kernel): each update is an atomic add on the shared count that returns
+# the old count, so f(new) - f(old) (f the fixed-point c log c, as the thread kernels) is known at
+# once. A step's differences telescope per bin whatever order the atomics take, so its dQ is exact;
+# a warp reduction and one shared accumulator give it to thread 0, which stores the window's (S,
+# Q) after one __syncthreads (the accumulators rotate through three slots, so one barrier a step
+# suffices; steps with no vote leaving or entering take none); sums_map_kernel turns the sums into
+# the map with the thread kernels' entropy_value. Hard and soft, joint and marginal, any stride; the
+# map is bit-identical to the thread kernels' (both exact).
+#
+# Backward (block_backward_kernel): the lazy per-bin integral of backward_kernel (T_b = tsum +
+# (log c_b + 1)(Gp - gplast)), shared by the block: a step runs in micro-steps of up to
+# BLOCK_DIM * BLOCK_HOLD vote slots, each in two phases split by a barrier: (A) every slot reads its
+# bin's state (nothing is written), brings T_b up to date and records it (+ at entry, - at exit)
+# into the vote's cotangent; (B) every slot writes the bin's new tsum and gplast (all slots of a bin
+# computed the same values from the same state) and adds its weight to the count. The counts (8
+# bytes), tsum and gplast (8 each) of 64 x 64 bins need 98 kB, over a block's 48 kB of static
+# shared memory, so a task is one output row and one chunk of BLOCK_BACKWARD_BINS bins (slots of
+# other bins are skipped): 3 tasks a row at 64 x 64. Gradients equal the thread kernels' to
+# rounding (float64 sums in another order).
+#
 # On the CPU the same C++ runs one block at a time with its threads one after another (a test of
-# the logic, not a fast path: BLOCK_FORWARD picks where it runs).
+# the logic, not a fast path: BLOCK_FORWARD and BLOCK_BACKWARD pick where they run).
 BLOCK_DIM = 256  # threads of a block: the module's block_dim, so no second compilation
-BLOCK_BINS = 4224  # int64 counts a block keeps in shared memory (33.8 kB: 6 blocks a multiprocessor)
-# Where the forward pass runs the block kernel: "cuda" (default), "all" (CPU too: tests) or "none".
+BLOCK_BINS = 4104  # int64 counts of the forward's shared histogram (32.8 kB; 64 x 64 + 1 bins)
+BLOCK_BACKWARD_BINS = 1400  # bins of a backward task's shared state (33.6 kB)
+BLOCK_BACKWARD_CHUNK = BLOCK_BACKWARD_BINS  # bins a backward task takes (<= BLOCK_BACKWARD_BINS; tests cut finer)
+BLOCK_MAX_COLS = 1280  # image columns whose vote ranges a block keeps (two uint16 each, 5 kB)
+BLOCK_HOLD = 2  # vote slots a thread holds through a backward micro-step (registers)
+# Where the passes run the block kernels: "cuda" (default), "all" (CPU too: tests) or "none".
 BLOCK_FORWARD = os.environ.get("WRINKLE_JAX_BLOCK_FORWARD", "cuda")
+BLOCK_BACKWARD = os.environ.get("WRINKLE_JAX_BLOCK_BACKWARD", "cuda")
 
-_BLOCK_FORWARD_NATIVE = _FAST_LOG + f"""
+# Shared prologue: the task's block lanes, its window rows, and the vote range of every image column
+# over them (colr[2 x], colr[2 x + 1]), loaded by the block's threads. `extra` declares the kernel's
+# own shared arrays (CUDA) or points them into the CPU scratch.
+_BLOCK_PROLOGUE = """
 #if defined(__CUDA_ARCH__)
-    __shared__ long long hist[{BLOCK_BINS}];
-    __shared__ long long accs[6];
-    const int task = tid / bd;
-    const int lane0 = tid - task * bd;
+    __shared__ unsigned short colr[{cols2}];
+    const int lane0 = tid % bd;
     const int lane1 = lane0 + 1;
+    const int task = tid / bd;
+{cuda_extra}
 #else
-    long long* hist = scratch.data;  // one block at a time: Warp's CPU launches are serial
-    long long accs[6];
-    const int task = tid;
+    unsigned short* colr = (unsigned short*)colscr.data;
     const int lane0 = 0;
     const int lane1 = bd;
+    const int task = tid;
+{cpu_extra}
 #endif
-    int* h32 = (int*)hist;
     const int* pf = prefix.data;
     const int* cp = codes.data;
     const long long* wv = wq.data;
-    const long long* qt = qtable.data;
-    const int n = task / n_rows_out;
-    const int oy = task - n * n_rows_out;
+    const int row = task / n_chunks;
+    const int chunk = task - row * n_chunks;
+    const int n = row / n_rows_out;
+    const int oy = row - n * n_rows_out;
     const int y = oy * stride;
     const int nt = y - radius > 0 ? y - radius : 0;
     const int nb = y + radius + 1 < height ? y + radius + 1 : height;
     const int c0 = n * width;
+    for (int lane = lane0; lane < lane1; ++lane)
+        for (int x = lane; x < width; x += bd) {{
+            colr[2 * x] = (unsigned short)pf[(c0 + x) * (height + 1) + nt];
+            colr[2 * x + 1] = (unsigned short)pf[(c0 + x) * (height + 1) + nb];
+        }}
+"""
+
+_SYNC = """
+#if defined(__CUDA_ARCH__)
+    __syncthreads();
+#endif
+"""
+
+# One run of vote slots (image column xc's votes in the window rows) dealt round-robin over the
+# block's lanes: BODY runs for slot v of this lane; `off` is the lane the run's first slot goes to.
+_DEAL = """
+                const int a = colr[2 * xc];
+                const int e = colr[2 * xc + 1];
+                if (e == a) continue;
+                const int s0 = (c0 + xc) * height * k_slots + a * k_slots;
+                const int len = (e - a) * k_slots;
+                for (int lane = lane0; lane < lane1; ++lane) {{
+                    int i = lane - off;
+                    if (i < 0) i += bd;
+                    for (; i < len; i += bd) {{
+                        const int v = s0 + i;
+{body}
+                    }}
+                }}
+                off = (off + len) % bd;
+"""
+
+_BLOCK_FORWARD_NATIVE = _FAST_LOG + _BLOCK_PROLOGUE.format(
+    cols2=2 * BLOCK_MAX_COLS,
+    cuda_extra=f"""    __shared__ long long hist[{BLOCK_BINS}];
+    __shared__ long long accs[6];""",
+    cpu_extra="""    long long* hist = scratch.data;  // one block at a time: Warp's CPU launches are serial
+    long long accs[6];""") + """
+    int* h32 = (int*)hist;
+    const long long* qt = qtable.data;
     const int n_words = soft ? n_codes : (n_codes + 1) / 2;
     for (int lane = lane0; lane < lane1; ++lane)
         for (int i = lane; i < n_words; i += bd) hist[i] = 0;
     if (lane0 == 0)
         for (int i = 0; i < 6; ++i) accs[i] = 0;
-#if defined(__CUDA_ARCH__)
-    __syncthreads();
-#endif
+""" + _SYNC + """
     int phase = 0;
     int total = 0;
     long long q1 = 0, q2 = 0;
     int cl = 0, cr = 0;
-    double* od = outd.data + (size_t)task * n_cols_out;
-    for (int ox = 0; ox < n_cols_out; ++ox) {{
+    const size_t obase = (size_t)row * n_cols_out;
+    for (int ox = 0; ox < n_cols_out; ++ox) {
         const int x = ox * stride;
         const int nl = x - radius > 0 ? x - radius : 0;
         const int nr = x + radius + 1 < width ? x + radius + 1 : width;
         long long d1 = 0, d2 = 0;
         int ds = 0;
         int touched = 0;  // vote slots leaving or entering: the same in every thread of the block
-        int off = 0;  // round-robin position: the next slot goes to lane `off`
-        for (int pass = 0; pass < 2; ++pass) {{
+        int off = 0;
+        for (int pass = 0; pass < 2; ++pass) {
             const int xa = pass ? (cr > nl ? cr : nl) : cl;
             const int xb = pass ? nr : (nl < cr ? nl : cr);
             const int sg = pass ? 1 : -1;
-            for (int xc = xa; xc < xb; ++xc) {{
-                const int col = c0 + xc;
-                const int a = pf[col * (height + 1) + nt];
-                const int e = pf[col * (height + 1) + nb];
-                if (e == a) continue;
-                ds += sg * (e - a);
-                const int s0 = col * height * k_slots + a * k_slots;
-                const int len = (e - a) * k_slots;
-                touched += len;
-                for (int lane = lane0; lane < lane1; ++lane) {{
-                    int i = lane - off;
-                    if (i < 0) i += bd;
-                    for (; i < len; i += bd) {{
-                        const int v = s0 + i;
+            for (int xc = xa; xc < xb; ++xc) {
+                ds += sg * (colr[2 * xc + 1] - colr[2 * xc]);
+                touched += (colr[2 * xc + 1] - colr[2 * xc]) * k_slots;
+""" + _DEAL.format(body="""
                         const int b = cp[v];
                         long long df = 0;
-                        if (soft) {{
+                        if (soft) {
                             const long long m = sg * wv[v];
                             if (m == 0) continue;
 #if defined(__CUDA_ARCH__)
@@ -1043,7 +1095,7 @@ _BLOCK_FORWARD_NATIVE = _FAST_LOG + f"""
                             const long long fn = cn > 1.0e-9 ? (long long)(cn * flog(cn) * unit) : 0;
                             const long long fo = co > 1.0e-9 ? (long long)(co * flog(co) * unit) : 0;
                             df = fn - fo;
-                        }} else {{
+                        } else {
 #if defined(__CUDA_ARCH__)
                             const int old = atomicAdd(h32 + b, sg);
 #else
@@ -1051,88 +1103,272 @@ _BLOCK_FORWARD_NATIVE = _FAST_LOG + f"""
                             h32[b] = old + sg;
 #endif
                             df = qt[old + sg] - qt[old];
-                        }}
-                        if (b < split) d1 += df; else d2 += df;
-                    }}
-                }}
-                off = (off + len) % bd;
-            }}
-        }}
+                        }
+                        if (b < split) d1 += df; else d2 += df;""").replace("{{", "{").replace("}}", "}") + """
+            }
+        }
         cl = nl;
         cr = nr;
         total += ds;
-        if (touched > 0) {{
+        if (touched > 0) {
 #if defined(__CUDA_ARCH__)
-            for (int o = 16; o > 0; o >>= 1) {{
+            for (int o = 16; o > 0; o >>= 1) {
                 d1 += __shfl_down_sync(0xffffffffu, d1, o);
                 d2 += __shfl_down_sync(0xffffffffu, d2, o);
-            }}
-            if ((lane0 & 31) == 0) {{
+            }
+            if ((lane0 & 31) == 0) {
                 if (d1 != 0) atomicAdd((unsigned long long*)(accs + 2 * phase), (unsigned long long)d1);
                 if (d2 != 0) atomicAdd((unsigned long long*)(accs + 2 * phase + 1), (unsigned long long)d2);
-            }}
+            }
             __syncthreads();
-            if (lane0 == 0) {{
+            if (lane0 == 0) {
                 q1 += accs[2 * phase];
                 q2 += accs[2 * phase + 1];
                 const int z = (phase + 2) % 3;  // read a step ago; written again only after the next barrier
                 accs[2 * z] = 0;
                 accs[2 * z + 1] = 0;
-            }}
+            }
             phase = (phase + 1) % 3;
 #else
             q1 += d1;
             q2 += d2;
 #endif
-        }}
-        if (lane0 == 0) {{
-            double hv = 0.0;
-            if (total > 0) {{
-                const double s = double(total);
-                const double ls = logs.data[total];
-                const double a1 = ls - (double(q1) / unit) / s;
-                hv = (a1 > 0.0 ? a1 : 0.0) / log_base;
-                if (marginal) {{
-                    const double a2 = ls - (double(q2) / unit) / s;
-                    hv = hv + (a2 > 0.0 ? a2 : 0.0) / log_base;
-                }}
-            }}
-            od[ox] = hv;
-        }}
-    }}
+        }
+        if (lane0 == 0) {
+            sums.data[obase + ox] = total;
+            qs1.data[obase + ox] = q1;
+            if (marginal) qs2.data[obase + ox] = q2;
+        }
+    }
+""" + _SYNC
+
+_BLOCK_BACKWARD_NATIVE = _FAST_LOG + _BLOCK_PROLOGUE.format(
+    cols2=2 * BLOCK_MAX_COLS,
+    cuda_extra=f"""    __shared__ long long cnt[{BLOCK_BACKWARD_BINS}];
+    __shared__ double isum[{BLOCK_BACKWARD_BINS}];
+    __shared__ double glast[{BLOCK_BACKWARD_BINS}];
+    int h_lb[{BLOCK_HOLD}];
+    double h_ib[{BLOCK_HOLD}];
+    long long h_m[{BLOCK_HOLD}];
+#define HIX(k) (k)""",
+    cpu_extra=f"""    long long* cnt = scratch.data;
+    double* isum = dscratch.data;
+    double* glast = dscratch.data + {BLOCK_BACKWARD_BINS};
+    int* h_lb = hold_i.data;  // the lanes' held slots, lane-major
+    double* h_ib = hold_d.data;
+    long long* h_m = hold_l.data;
+#define HIX(k) (lane * {BLOCK_HOLD} + (k))""") + f"""
+    const int R = {BLOCK_HOLD};
+""" + """
+    const int b0 = chunk * chunk_bins;
+    const int nbc = n_codes - b0 < chunk_bins ? n_codes - b0 : chunk_bins;
+    double* aw = adj_w.data;
+    for (int lane = lane0; lane < lane1; ++lane)
+        for (int i = lane; i < nbc; i += bd) {
+            cnt[i] = 0;
+            isum[i] = 0.0;
+            glast[i] = 0.0;
+        }
+""" + _SYNC + """
+    int total = 0;
+    double gp = 0.0;
+    int cl = 0, cr = 0;
+    const size_t obase = (size_t)row * n_cols_out;
+    for (int ox = 0; ox < n_cols_out; ++ox) {
+        const double gval = gradd.data[obase + ox];
+        const int x = ox * stride;
+        const int nl = x - radius > 0 ? x - radius : 0;
+        const int nr = x + radius + 1 < width ? x + radius + 1 : width;
+        const int lx1 = nl < cr ? nl : cr;  // leaving: [cl, lx1); entering: [ex0, nr)
+        const int ex0 = cr > nl ? cr : nl;
+        int ds = 0;
+        int touched = 0;  // vote slots leaving or entering: the same in every thread of the block
+        for (int xc = cl; xc < lx1; ++xc) {
+            const int d = colr[2 * xc + 1] - colr[2 * xc];
+            ds -= d;
+            touched += d * k_slots;
+        }
+        for (int xc = ex0; xc < nr; ++xc) {
+            const int d = colr[2 * xc + 1] - colr[2 * xc];
+            ds += d;
+            touched += d * k_slots;
+        }
+        if (touched > 0 && ox == 0) {
+            // the first window of the row, from an empty state at gp = 0: every T_b is 0, so the
+            // votes record nothing on entry; only the counts change
+            int off = 0;
+            for (int xc = ex0; xc < nr; ++xc) {
+""" + _DEAL.format(body="""
+                        const int lb = cp[v] - b0;
+                        const long long m = wv[v];
+                        if (lb < 0 || lb >= nbc || m == 0) continue;
 #if defined(__CUDA_ARCH__)
-    __syncthreads();  // the histogram is cleared by the block's next task
+                        atomicAdd((unsigned long long*)(cnt + lb), (unsigned long long)m);
+#else
+                        cnt[lb] += m;
+#endif""").replace("{{", "{").replace("}}", "}") + """
+            }
+""" + _SYNC + """
+        } else if (touched > 0) {
+            for (int f0 = 0; f0 < touched; f0 += bd * R) {
+                // phase A: read the state, record T_b into the cotangents, hold (bin, T_b, weight)
+                for (int lane = lane0; lane < lane1; ++lane) {
+                    for (int k = 0; k < R; ++k) {
+                        h_lb[HIX(k)] = -1;
+                        int f = f0 + lane + k * bd;  // this slot's place in the step's runs
+                        if (f >= touched) continue;
+                        int v = -1;
+                        double sg = -1.0;
+                        for (int xc = cl; xc < lx1 && v < 0; ++xc) {
+                            const int len = (colr[2 * xc + 1] - colr[2 * xc]) * k_slots;
+                            if (f < len) v = (c0 + xc) * height * k_slots + colr[2 * xc] * k_slots + f;
+                            else f -= len;
+                        }
+                        for (int xc = ex0; xc < nr && v < 0; ++xc) {
+                            const int len = (colr[2 * xc + 1] - colr[2 * xc]) * k_slots;
+                            sg = 1.0;
+                            if (f < len) v = (c0 + xc) * height * k_slots + colr[2 * xc] * k_slots + f;
+                            else f -= len;
+                        }
+                        const int lb = cp[v] - b0;
+                        if (lb < 0 || lb >= nbc) continue;
+                        const double c = double(cnt[lb]) * inv_cunit;
+                        const double lc = c > 1.0e-9 ? flog(c) + 1.0 : 0.0;
+                        const double tv = isum[lb] + lc * (gp - glast[lb]);
+#if defined(__CUDA_ARCH__)
+                        atomicAdd(aw + v, sg * tv);
+#else
+                        aw[v] += sg * tv;
 #endif
-"""
+                        h_lb[HIX(k)] = lb;
+                        h_ib[HIX(k)] = tv;
+                        h_m[HIX(k)] = (sg > 0.0 ? 1 : -1) * wv[v];
+                    }
+                }
+""" + _SYNC + """
+                // phase B: the bins' new state (equal values from every slot of a bin) and counts
+                for (int lane = lane0; lane < lane1; ++lane) {
+                    for (int k = 0; k < R; ++k) {
+                        const int lb = h_lb[HIX(k)];
+                        if (lb < 0) continue;
+                        isum[lb] = h_ib[HIX(k)];
+                        glast[lb] = gp;
+                        const long long m = h_m[HIX(k)];
+                        if (m != 0) {
+#if defined(__CUDA_ARCH__)
+                            atomicAdd((unsigned long long*)(cnt + lb), (unsigned long long)m);
+#else
+                            cnt[lb] += m;
+#endif
+                        }
+                    }
+                }
+""" + _SYNC + """
+            }
+        }
+        cl = nl;
+        cr = nr;
+        total += ds;
+        if (total > 0) gp = gp + gval / (double(total) * log_base);
+    }
+    // the last window's votes leave: - T_b at exit (reads only)
+    {
+        int off = 0;
+        for (int xc = cl; xc < cr; ++xc) {
+""" + _DEAL.format(body="""
+                        const int lb = cp[v] - b0;
+                        if (lb < 0 || lb >= nbc) continue;
+                        const double c = double(cnt[lb]) * inv_cunit;
+                        const double lc = c > 1.0e-9 ? flog(c) + 1.0 : 0.0;
+                        const double tv = isum[lb] + lc * (gp - glast[lb]);
+#if defined(__CUDA_ARCH__)
+                        atomicAdd(aw + v, -tv);
+#else
+                        aw[v] -= tv;
+#endif""").replace("{{", "{").replace("}}", "}") + """
+        }
+    }
+#undef HIX
+""" + _SYNC
 
 
 @wp.func_native(_BLOCK_FORWARD_NATIVE)
 def block_forward_native(prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int32),
                          wq: wp.array(dtype=wp.int64), qtable: wp.array(dtype=wp.int64),
-                         logs: wp.array(dtype=wp.float64), scratch: wp.array(dtype=wp.int64),
-                         outd: wp.array(dtype=wp.float64), tid: int, bd: int, soft: int, marginal: int, split: int,
-                         n_codes: int, height: int, width: int, k_slots: int, radius: int, stride: int,
-                         n_rows_out: int, n_cols_out: int, inv_cunit: wp.float64, unit: wp.float64,
-                         log_base: wp.float64): ...
+                         scratch: wp.array(dtype=wp.int64), colscr: wp.array(dtype=wp.int32),
+                         sums: wp.array(dtype=wp.int32), qs1: wp.array(dtype=wp.int64), qs2: wp.array(dtype=wp.int64),
+                         tid: int, bd: int, n_chunks: int, soft: int, marginal: int, split: int, n_codes: int,
+                         height: int, width: int, k_slots: int, radius: int, stride: int, n_rows_out: int,
+                         n_cols_out: int, inv_cunit: wp.float64, unit: wp.float64): ...
+
+
+@wp.func_native(_BLOCK_BACKWARD_NATIVE)
+def block_backward_native(prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int32),
+                          wq: wp.array(dtype=wp.int64), gradd: wp.array(dtype=wp.float64),
+                          adj_w: wp.array(dtype=wp.float64), scratch: wp.array(dtype=wp.int64),
+                          dscratch: wp.array(dtype=wp.float64), colscr: wp.array(dtype=wp.int32),
+                          hold_i: wp.array(dtype=wp.int32), hold_d: wp.array(dtype=wp.float64),
+                          hold_l: wp.array(dtype=wp.int64), tid: int, bd: int, n_chunks: int, chunk_bins: int,
+                          n_codes: int, height: int, width: int, k_slots: int, radius: int, stride: int,
+                          n_rows_out: int, n_cols_out: int, inv_cunit: wp.float64, log_base: wp.float64): ...
+
+
+@wp.struct
+class BlockScratch:
+    """The block kernels' arrays besides the Window: CUDA keeps its state in shared memory, so the
+    scratch arrays are of size 1 there; on the CPU they hold one block's state (and its lanes' held
+    slots), reused by the serial tasks."""
+    scratch: wp.array(dtype=wp.int64)
+    dscratch: wp.array(dtype=wp.float64)
+    colscr: wp.array(dtype=wp.int32)
+    hold_i: wp.array(dtype=wp.int32)
+    hold_d: wp.array(dtype=wp.float64)
+    hold_l: wp.array(dtype=wp.int64)
+    sums: wp.array(dtype=wp.int32)
+    qs1: wp.array(dtype=wp.int64)
+    qs2: wp.array(dtype=wp.int64)
+    gradd: wp.array(dtype=wp.float64)
 
 
 @wp.kernel
-def block_forward_kernel(h: Window, radius: int, stride: int, marginal: int, n_codes: int, n_rows_out: int,
-                         n_cols_out: int, bd: int, log_base: wp.float64, scratch: wp.array(dtype=wp.int64),
-                         outd: wp.array(dtype=wp.float64)):
-    """Entropy map of hard or soft votes, one output row a thread block (see above): CUDA, block_dim
-    threads a task; on the CPU one task a thread, its block's threads emulated one by one."""
+def block_forward_kernel(h: Window, s: BlockScratch, radius: int, stride: int, marginal: int, n_codes: int,
+                         n_rows_out: int, n_cols_out: int, bd: int):
+    """Window sums (S, Q) of hard or soft votes, one output row a thread block (see above): CUDA,
+    bd threads a task; on the CPU one task a thread, its block's threads emulated one by one."""
     tid = wp.tid()
-    block_forward_native(h.prefix, h.codes, h.wq, h.qtable, h.logs, scratch, outd, tid, bd, int(h.mode == SOFT),
-                         marginal, h.split, n_codes, h.height, h.width, h.k_slots, radius, stride, n_rows_out,
-                         n_cols_out, h.inv_cunit, h.unit, log_base)
+    block_forward_native(h.prefix, h.codes, h.wq, h.qtable, s.scratch, s.colscr, s.sums, s.qs1, s.qs2, tid, bd, 1,
+                         int(h.mode == SOFT), marginal, h.split, n_codes, h.height, h.width, h.k_slots, radius, stride,
+                         n_rows_out, n_cols_out, h.inv_cunit, h.unit)
 
 
 @wp.kernel
-def store_map_kernel(outd: wp.array(dtype=wp.float64), out: wp.array3d(dtype=Any)):
-    """out = outd (the block kernel's float64 map) in out's type."""
+def block_backward_kernel(h: Window, s: BlockScratch, radius: int, stride: int, n_codes: int, n_chunks: int,
+                          chunk_bins: int, n_rows_out: int, n_cols_out: int, bd: int, log_base: wp.float64):
+    """Cotangents of the vote weights (h.adj_w), one output row and one chunk of bins a thread block."""
+    tid = wp.tid()
+    block_backward_native(h.prefix, h.codes, h.wq, s.gradd, h.adj_w, s.scratch, s.dscratch, s.colscr, s.hold_i,
+                          s.hold_d, s.hold_l, tid, bd, n_chunks, chunk_bins, n_codes, h.height, h.width,
+                          h.k_slots, radius, stride, n_rows_out, n_cols_out, h.inv_cunit, log_base)
+
+
+@wp.kernel
+def sums_map_kernel(sums: wp.array(dtype=wp.int32), qs1: wp.array(dtype=wp.int64), qs2: wp.array(dtype=wp.int64),
+                    logs: wp.array(dtype=wp.float64), unit: wp.float64, marginal: int, log_base: wp.float64,
+                    out: wp.array3d(dtype=Any)):
+    """The map from the block kernel's window sums, by the thread kernels' entropy_value."""
     n, r, c = wp.tid()
-    out[n, r, c] = out.dtype(outd[(n * out.shape[1] + r) * out.shape[2] + c])
+    i = (n * out.shape[1] + r) * out.shape[2] + c
+    q2 = wp.float64(0.0)
+    if marginal != 0:
+        q2 = wp.float64(qs2[i]) / unit
+    out[n, r, c] = out.dtype(entropy_value(sums[i], logs, wp.float64(qs1[i]) / unit, q2, marginal, log_base))
+
+
+@wp.kernel
+def grad_f64_kernel(grad: wp.array3d(dtype=Any), gradd: wp.array(dtype=wp.float64)):
+    """The map's cotangent as a flat float64 array (the block backward's input)."""
+    n, r, c = wp.tid()
+    gradd[(n * grad.shape[1] + r) * grad.shape[2] + c] = wp.float64(grad[n, r, c])
 
 
 for _t, _b in ((wp.float32, ang.Binning32), (wp.float64, ang.Binning64)):
@@ -1150,7 +1386,8 @@ for _t, _b in ((wp.float32, ang.Binning32), (wp.float64, ang.Binning64)):
     wp.overload(hard_kernel, [Window] + [int] * 8 + [_f64, _f3])
     wp.overload(soft_kernel, [Window] + [int] * 8 + [_f64, _f3])
     wp.overload(backward_kernel, [Window] + [int] * 7 + [_f64, _f3])
-    wp.overload(store_map_kernel, [_d1, _f3])
+    wp.overload(sums_map_kernel, [_i1, _l1, _l1, _d1, _f64, int, _f64, _f3])
+    wp.overload(grad_f64_kernel, [_f3, _d1])
     wp.overload(soft_chain_kernel, [_f3, _f3, _u8, _b, int, int, int, int, _f64, _f64, _f64, int, _i1, _d1, _f3, _f3])
 
 
@@ -1326,7 +1563,7 @@ def _window(dev, mode, prefix, codes, wq, k, n_codes, split, h, w, window, threa
     win.counts32 = zeros(wp.int32, mode == HARD)
     win.counts = zeros(wp.int64, mode == SOFT)
     win.fcache = zeros(wp.int64, mode == SOFT and cached)
-    win.bstate = wp.zeros(4 * size, dtype=wp.float64, device=dev) if mode == BACKWARD else one(wp.float64)
+    win.bstate = wp.zeros(4 * size, dtype=wp.float64, device=dev) if mode == BACKWARD and size else one(wp.float64)
     win.adj_w = wp.zeros(codes.shape, dtype=wp.float64, device=dev) if mode == BACKWARD else one(wp.float64)
     win.native = rt.native_loops(dev)
     win.acc = (wp.zeros(3 * threads, dtype=wp.int64, device=dev) if win.native and mode != BACKWARD and threads
@@ -1341,34 +1578,75 @@ def _window(dev, mode, prefix, codes, wq, k, n_codes, split, h, w, window, threa
     return win
 
 
-def use_block_forward(device, mode, n_codes):
-    """Whether a forward pass of `mode` over n_codes bins runs block_forward_kernel on `device`."""
-    if BLOCK_FORWARD not in ("cuda", "all", "none"):
-        raise ValueError(f"BLOCK_FORWARD (or WRINKLE_JAX_BLOCK_FORWARD) must be 'cuda', 'all' or 'none', got "
-                         f"{BLOCK_FORWARD!r}; unset it for the default 'cuda'")
-    if mode == BACKWARD or BLOCK_FORWARD == "none" or (device.is_cpu and BLOCK_FORWARD != "all"):
+def use_block(device, mode, n_codes, width=0, height=0):
+    """Whether a pass of `mode` over n_codes bins of [.., height, width] images runs the block kernels
+    on `device` (BLOCK_FORWARD, BLOCK_BACKWARD): within BLOCK_BINS (hard counts take half the room;
+    the backward cuts any number of bins into chunks), BLOCK_MAX_COLS columns and 65535 rows."""
+    setting = BLOCK_BACKWARD if mode == BACKWARD else BLOCK_FORWARD
+    name = "BLOCK_BACKWARD" if mode == BACKWARD else "BLOCK_FORWARD"
+    if setting not in ("cuda", "all", "none"):
+        raise ValueError(f"{name} (or WRINKLE_JAX_{name}) must be 'cuda', 'all' or 'none', got {setting!r}; unset "
+                         f"it for the default 'cuda'")
+    if setting == "none" or (device.is_cpu and setting != "all"):
         return False
-    return n_codes <= (BLOCK_BINS if mode == SOFT else 2 * BLOCK_BINS)
+    if width > BLOCK_MAX_COLS or height > 65535:
+        return False
+    return mode == BACKWARD or n_codes <= (BLOCK_BINS if mode == SOFT else 2 * BLOCK_BINS)
 
 
-def _block_forward(dev, mode, out, prefix, codes, wq, k, n_codes, split, n, h, w, ho, wo, *, window, base, stride,
-                   joint):
-    """The forward pass by block_forward_kernel: one output row of one image a task (a thread block
-    of BLOCK_DIM threads on CUDA, one thread emulating them on the CPU), into out."""
+def _block_scratch(dev, mode, n_images, n_rows_out, n_cols_out, marginal):
+    """BlockScratch of one block pass: the window sums (forward) or the float64 cotangent (backward),
+    and on the CPU one block's state."""
+    s = BlockScratch()
+    cpu = dev.is_cpu
+    one = lambda dt: wp.zeros(1, dtype=dt, device=dev)  # noqa: E731
+    size = max(n_images * n_rows_out * n_cols_out, 1)
+    bins = BLOCK_BINS if mode != BACKWARD else BLOCK_BACKWARD_BINS
+    s.scratch = wp.zeros(bins, dtype=wp.int64, device=dev) if cpu else one(wp.int64)
+    s.dscratch = wp.zeros(2 * BLOCK_BACKWARD_BINS, dtype=wp.float64, device=dev) if cpu and mode == BACKWARD \
+        else one(wp.float64)
+    s.colscr = wp.zeros(BLOCK_MAX_COLS, dtype=wp.int32, device=dev) if cpu else one(wp.int32)
+    hold = BLOCK_DIM * BLOCK_HOLD if cpu and mode == BACKWARD else 1
+    s.hold_i = wp.zeros(hold, dtype=wp.int32, device=dev)
+    s.hold_d = wp.zeros(hold, dtype=wp.float64, device=dev)
+    s.hold_l = wp.zeros(hold, dtype=wp.int64, device=dev)
+    fwd = mode != BACKWARD
+    s.sums = wp.empty(size, dtype=wp.int32, device=dev) if fwd else one(wp.int32)
+    s.qs1 = wp.empty(size, dtype=wp.int64, device=dev) if fwd else one(wp.int64)
+    s.qs2 = wp.empty(size, dtype=wp.int64, device=dev) if fwd and marginal else one(wp.int64)
+    s.gradd = wp.empty(size, dtype=wp.float64, device=dev) if not fwd else one(wp.float64)
+    return s
+
+
+def _block_pass(dev, mode, grad, out, prefix, codes, wq, k, n_codes, split, n, h, w, ho, wo, *, window, base, stride,
+                joint):
+    """A pass by the block kernels: the forward into out (block_forward_kernel, sums_map_kernel) or
+    the backward from grad (block_backward_kernel; the Window's adj_w). One output row of one image
+    (and, backward, one chunk of bins) a task: a thread block of BLOCK_DIM threads on CUDA, one
+    thread emulating them on the CPU."""
     win = _window(dev, mode, prefix, codes, wq, k, n_codes, split, h, w, window, 0)
-    win.logs = wp.empty(window * window + 1, dtype=wp.float64, device=dev)
-    wp.launch(logs_kernel, dim=win.logs.shape, outputs=[win.logs], device=dev)
+    marginal = 0 if joint else 1
+    s = _block_scratch(dev, mode, n, ho, wo, marginal)
+    log_base = wp.float64(math.log(base))
+    per_task = 1 if dev.is_cpu else BLOCK_DIM
+    if mode == BACKWARD:
+        chunk = min(BLOCK_BACKWARD_CHUNK, BLOCK_BACKWARD_BINS)
+        n_chunks = -(-n_codes // chunk)
+        wp.launch(grad_f64_kernel, dim=grad.shape, inputs=[grad], outputs=[s.gradd], device=dev)
+        wp.launch(block_backward_kernel, dim=n * ho * n_chunks * per_task,
+                  inputs=[win, s, window // 2, stride, n_codes, n_chunks, chunk, ho, wo, BLOCK_DIM, log_base], device=dev,
+                  block_dim=BLOCK_DIM)
+        return [win]
     if mode == HARD:
         win.qtable = wp.empty(window * window + 1, dtype=wp.int64, device=dev)
         wp.launch(qtable_kernel, dim=win.qtable.shape, inputs=[win.unit], outputs=[win.qtable], device=dev)
-    tasks = n * ho
-    # CPU: the launch runs its tasks one after another, so one histogram serves them all
-    scratch = wp.zeros(BLOCK_BINS if dev.is_cpu else 1, dtype=wp.int64, device=dev)
-    outd = wp.empty(max(n * ho * wo, 1), dtype=wp.float64, device=dev)
-    wp.launch(block_forward_kernel, dim=tasks if dev.is_cpu else tasks * BLOCK_DIM,
-              inputs=[win, window // 2, stride, 0 if joint else 1, n_codes, ho, wo, BLOCK_DIM,
-                      wp.float64(math.log(base)), scratch], outputs=[outd], device=dev, block_dim=BLOCK_DIM)
-    wp.launch(store_map_kernel, dim=out.shape, inputs=[outd], outputs=[out], device=dev)
+    wp.launch(block_forward_kernel, dim=n * ho * per_task,
+              inputs=[win, s, window // 2, stride, marginal, n_codes, ho, wo, BLOCK_DIM], device=dev,
+              block_dim=BLOCK_DIM)
+    logs = wp.empty(window * window + 1, dtype=wp.float64, device=dev)
+    wp.launch(logs_kernel, dim=logs.shape, outputs=[logs], device=dev)
+    wp.launch(sums_map_kernel, dim=out.shape, inputs=[s.sums, s.qs1, s.qs2, logs, win.unit, marginal, log_base],
+              outputs=[out], device=dev)
     return [win]
 
 
@@ -1376,9 +1654,9 @@ def _sliding(dev, mode, inc, ok, grad, out, prefix, codes, wq, *, window, bins, 
     """One sliding pass (forward into out, or backward from grad); returns the Window structs."""
     k, n_codes, split, ho, wo = _layout(inc.shape, window, bins, voting, joint, polar_cap, stride)
     n, h, w = inc.shape
-    if use_block_forward(dev, mode, n_codes):
-        return _block_forward(dev, mode, out, prefix, codes, wq, k, n_codes, split, n, h, w, ho, wo, window=window,
-                              base=base, stride=stride, joint=joint)
+    if use_block(dev, mode, n_codes, w, h):
+        return _block_pass(dev, mode, grad, out, prefix, codes, wq, k, n_codes, split, n, h, w, ho, wo, window=window,
+                           base=base, stride=stride, joint=joint)
     bytes_per_code = {HARD: 4, SOFT: 16 if (CUDA_SOFT_CACHE or dev.is_cpu) else 8, BACKWARD: 32}[mode]
     tr, tc, tasks, threads = _plan(dev, n, ho, wo, n_codes, bytes_per_code, window, w,
                                    tiles=CUDA_BACKWARD_TILES if mode == BACKWARD else CUDA_TILES)

@@ -281,15 +281,17 @@ def test_cuda_scratch_dry_run_on_cpu(tmp_path):
 
     from wrinkle_jax.kernels import entropy as ent
 
-    before = (ent.SCRATCH_BYTES, ent._plan)
+    before = (ent.SCRATCH_BYTES, ent._plan, ent.BLOCK_FORWARD, ent.BLOCK_BACKWARD)
     out = tmp_path / "cs.json"
     assert cuda_scratch.main(["--device", "cpu", "--size", "32x40", "--batch", "2", "--window", "7",
-                              "--caps", "768", "--backward-tiles", "4x8", "--repeats", "1", "--json", str(out)]) == 0
+                              "--caps", "768", "--backward-tiles", "4x8", "--block", "all/all,none/all",
+                              "--repeats", "1", "--json", str(out)]) == 0
     rows = json.loads(out.read_text())["rows"]
     assert rows[0]["threads_backward"] == 1  # the CPU plan: one thread a launch
     assert rows[1]["backward_tile"] == "4x8" and rows[1]["threads_backward"] == 2 * 8 * 5  # forced: a thread a task
+    assert [r["block"] for r in rows] == ["cuda/cuda", "cuda/cuda", "all/all", "none/all"]  # the CPU emulation
     assert all(r["map_max_abs_diff"] == 0 and r["grad_max_abs_diff_rel"] < 1e-12 for r in rows)
-    assert (ent.SCRATCH_BYTES, ent._plan) == before
+    assert (ent.SCRATCH_BYTES, ent._plan, ent.BLOCK_FORWARD, ent.BLOCK_BACKWARD) == before
 
 
 def test_scales_machine_info_takes_the_commit_from_the_caller(monkeypatch):

@@ -357,27 +357,65 @@ def test_block_forward_equals_thread_kernels(case, block_dim):
     np.testing.assert_array_equal(out, ref)
 
 
-def test_block_forward_plan_and_bad_setting(monkeypatch):
-    """Which passes take the block kernel: CUDA forwards whose counts fit BLOCK_BINS of shared memory
-    (hard counts take half the room), never the backward; an unknown BLOCK_FORWARD is an error."""
+@settings(max_examples=30, deadline=None)
+@given(entropy_case(max_side=28), st.sampled_from([256, 32, 7, 1]), st.sampled_from([1400, 40, 5]))
+def test_block_backward_equals_thread_kernels(case, block_dim, chunk):
+    """The block-shared backward kernel (block_backward_kernel: micro-steps of read and write phases,
+    bins cut into chunks), run on the CPU with its block's threads emulated one by one
+    (BLOCK_BACKWARD "all"), gives the thread kernels' gradients to float64 rounding, any number of
+    threads a block (few threads: many micro-steps a step) and chunk of bins (one or many)."""
+    from wrinkle_jax.kernels import entropy as kentropy
+
+    inc, az, opts = case
+    opts = dict(opts, voting="soft")
+    inc, az = inc.astype(np.float64), az.astype(np.float64)
+    cot = np.random.default_rng(inc.size).normal(size=wj.angle_entropy(inc, az, **opts).shape)
+
+    def grads():
+        def loss(i, a):
+            return jnp.sum(wj.angle_entropy(i, a, backend="warp", **opts) * cot)
+        return [np.asarray(g) for g in jax.grad(loss, argnums=(0, 1))(jnp.asarray(inc), jnp.asarray(az))]
+
+    assert jax.config.jax_enable_x64  # conftest: float64 stays float64
+    ref = grads()
+    saved = kentropy.BLOCK_BACKWARD, kentropy.BLOCK_DIM, kentropy.BLOCK_BACKWARD_CHUNK
+    try:
+        kentropy.BLOCK_BACKWARD, kentropy.BLOCK_DIM, kentropy.BLOCK_BACKWARD_CHUNK = "all", block_dim, chunk
+        out = grads()
+    finally:
+        kentropy.BLOCK_BACKWARD, kentropy.BLOCK_DIM, kentropy.BLOCK_BACKWARD_CHUNK = saved
+    scale = max(1.0, max(float(np.max(np.abs(g))) for g in ref))
+    for a, b in zip(out, ref, strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * scale)
+
+
+def test_block_plan_and_bad_setting(monkeypatch):
+    """Which passes take the block kernels: CUDA passes whose forward counts fit BLOCK_BINS of shared
+    memory (hard counts take half the room; the backward cuts its bins into chunks), of images at
+    most BLOCK_MAX_COLS wide; an unknown BLOCK_FORWARD / BLOCK_BACKWARD is an error."""
     from wrinkle_jax.kernels import entropy as kentropy
 
     cpu, cuda = wp.get_device("cpu"), type("Dev", (), {"is_cpu": False})()
     n = kentropy.BLOCK_BINS
-    assert kentropy.use_block_forward(cuda, kentropy.SOFT, 64 * 64 + 1)
-    assert kentropy.use_block_forward(cuda, kentropy.SOFT, n) and not kentropy.use_block_forward(cuda, kentropy.SOFT,
-                                                                                                  n + 1)
-    assert kentropy.use_block_forward(cuda, kentropy.HARD, 2 * n)
-    assert not kentropy.use_block_forward(cuda, kentropy.HARD, 2 * n + 1)
-    assert not kentropy.use_block_forward(cuda, kentropy.BACKWARD, 17)
-    assert not kentropy.use_block_forward(cpu, kentropy.SOFT, 17)
+    use = kentropy.use_block
+    assert use(cuda, kentropy.SOFT, 64 * 64 + 1, 640, 480)
+    assert use(cuda, kentropy.SOFT, n) and not use(cuda, kentropy.SOFT, n + 1)
+    assert use(cuda, kentropy.HARD, 2 * n) and not use(cuda, kentropy.HARD, 2 * n + 1)
+    assert use(cuda, kentropy.BACKWARD, 128 * 128 + 1, 1280, 960)
+    assert not use(cuda, kentropy.SOFT, 17, kentropy.BLOCK_MAX_COLS + 1, 10)
+    assert not use(cuda, kentropy.BACKWARD, 17, 10, 65536)
+    assert not use(cpu, kentropy.SOFT, 17) and not use(cpu, kentropy.BACKWARD, 17)
     monkeypatch.setattr(kentropy, "BLOCK_FORWARD", "all")
-    assert kentropy.use_block_forward(cpu, kentropy.SOFT, 17)
+    assert use(cpu, kentropy.SOFT, 17) and not use(cpu, kentropy.BACKWARD, 17)
     monkeypatch.setattr(kentropy, "BLOCK_FORWARD", "none")
-    assert not kentropy.use_block_forward(cuda, kentropy.SOFT, 17)
+    monkeypatch.setattr(kentropy, "BLOCK_BACKWARD", "all")
+    assert not use(cuda, kentropy.SOFT, 17) and use(cpu, kentropy.BACKWARD, 17)
     monkeypatch.setattr(kentropy, "BLOCK_FORWARD", "gpu")
     with pytest.raises(ValueError, match="BLOCK_FORWARD.*'cuda', 'all' or 'none'.*got 'gpu'"):
-        kentropy.use_block_forward(cuda, kentropy.SOFT, 17)
+        use(cuda, kentropy.SOFT, 17)
+    monkeypatch.setattr(kentropy, "BLOCK_BACKWARD", 1)
+    with pytest.raises(ValueError, match="BLOCK_BACKWARD.*got 1"):
+        use(cuda, kentropy.BACKWARD, 17)
 
 
 @pytest.mark.parametrize("plan", [(3, 4, 3, "thread"), (2, 7, 1000, "bin"), (1, 1, 2, "thread"), (5, 3, 1, "bin")])
