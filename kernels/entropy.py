@@ -1062,9 +1062,33 @@ _BLOCK_FORWARD_NATIVE = _FAST_LOG + _BLOCK_PROLOGUE.format(
     int cl = 0, cr = 0;
     const size_t obase = (size_t)row * n_cols_out;
     for (int ox = 0; ox < n_cols_out; ++ox) {
-        const int x = ox * stride;
-        const int nl = x - radius > 0 ? x - radius : 0;
-        const int nr = x + radius + 1 < width ? x + radius + 1 : width;
+        int x = ox * stride;
+        int nl = x - radius > 0 ? x - radius : 0;
+        int nr = x + radius + 1 < width ? x + radius + 1 : width;
+        if (total == 0) {
+            // the window holds no vote: jump to the first step whose window reaches a column with
+            // votes (found from the column ranges); the steps jumped over keep S = Q = 0
+            int q = cr > nl ? cr : nl;
+            while (q < width && colr[2 * q + 1] == colr[2 * q]) ++q;
+            int ox1 = n_cols_out;
+            if (q < width) ox1 = q - radius <= 0 ? 0 : (q - radius + stride - 1) / stride;
+            if (ox1 > n_cols_out) ox1 = n_cols_out;
+            if (ox1 > ox) {
+                for (int lane = lane0; lane < lane1; ++lane)
+                    for (int i = ox + lane; i < ox1; i += bd) {
+                        sums.data[obase + i] = 0;
+                        qs1.data[obase + i] = 0;
+                        if (marginal) qs2.data[obase + i] = 0;
+                    }
+                ox = ox1;
+                if (ox >= n_cols_out) break;
+                x = ox * stride;
+                nl = x - radius > 0 ? x - radius : 0;
+                nr = x + radius + 1 < width ? x + radius + 1 : width;
+                cl = 0;  // the window before is empty: the new one enters whole
+                cr = 0;
+            }
+        }
         long long d1 = 0, d2 = 0;
         int ds = 0;
         int touched = 0;  // vote slots leaving or entering: the same in every thread of the block
@@ -1174,11 +1198,31 @@ _BLOCK_BACKWARD_NATIVE = _FAST_LOG + _BLOCK_PROLOGUE.format(
     double gp = 0.0;
     int cl = 0, cr = 0;
     const size_t obase = (size_t)row * n_cols_out;
+    bool fresh = true;  // nothing has entered yet: every T_b is 0 and gp = 0
     for (int ox = 0; ox < n_cols_out; ++ox) {
+        int x = ox * stride;
+        int nl = x - radius > 0 ? x - radius : 0;
+        int nr = x + radius + 1 < width ? x + radius + 1 : width;
+        if (total == 0) {
+            // the window holds no vote: jump to the first step whose window reaches a column with
+            // votes (found from the column ranges); the steps jumped over keep S = Q = 0
+            int q = cr > nl ? cr : nl;
+            while (q < width && colr[2 * q + 1] == colr[2 * q]) ++q;
+            int ox1 = n_cols_out;
+            if (q < width) ox1 = q - radius <= 0 ? 0 : (q - radius + stride - 1) / stride;
+            if (ox1 > n_cols_out) ox1 = n_cols_out;
+            if (ox1 > ox) {
+
+                ox = ox1;
+                if (ox >= n_cols_out) break;
+                x = ox * stride;
+                nl = x - radius > 0 ? x - radius : 0;
+                nr = x + radius + 1 < width ? x + radius + 1 : width;
+                cl = 0;  // the window before is empty: the new one enters whole
+                cr = 0;
+            }
+        }
         const double gval = gradd.data[obase + ox];
-        const int x = ox * stride;
-        const int nl = x - radius > 0 ? x - radius : 0;
-        const int nr = x + radius + 1 < width ? x + radius + 1 : width;
         const int lx1 = nl < cr ? nl : cr;  // leaving: [cl, lx1); entering: [ex0, nr)
         const int ex0 = cr > nl ? cr : nl;
         int ds = 0;
@@ -1193,9 +1237,9 @@ _BLOCK_BACKWARD_NATIVE = _FAST_LOG + _BLOCK_PROLOGUE.format(
             ds += d;
             touched += d * k_slots;
         }
-        if (touched > 0 && ox == 0) {
-            // the first window of the row, from an empty state at gp = 0: every T_b is 0, so the
-            // votes record nothing on entry; only the counts change
+        if (touched > 0 && fresh) {
+            // the first votes of the row, into an empty state at gp = 0: every T_b is 0, so they
+            // record nothing on entry; only the counts change
             int off = 0;
             for (int xc = ex0; xc < nr; ++xc) {
 """ + _DEAL.format(body="""
@@ -1209,6 +1253,7 @@ _BLOCK_BACKWARD_NATIVE = _FAST_LOG + _BLOCK_PROLOGUE.format(
 #endif""").replace("{{", "{").replace("}}", "}") + """
             }
 """ + _SYNC + """
+            fresh = false;
         } else if (touched > 0) {
             for (int f0 = 0; f0 < touched; f0 += bd * R) {
                 // phase A: read the state, record T_b into the cotangents, hold (bin, T_b, weight)
