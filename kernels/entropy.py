@@ -1104,8 +1104,19 @@ _BLOCK_FORWARD_NATIVE = _FAST_LOG + _BLOCK_PROLOGUE.format(
                         const int b = cp[v];
                         long long df = 0;
                         if (soft) {
-                            const long long m = sg * wv[v];
+                            long long m = sg * wv[v];
                             if (m == 0) continue;
+#if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 800
+                            // warp-aggregated: the lanes of a warp on one bin add their weights at once
+                            // (|m| <= 2^40 in two parts, each sum below 2^32), so one atomic and one
+                            // f(new) - f(old) a bin and warp: the differences telescope
+                            const unsigned peers = __match_any_sync(__activemask(), b);
+                            const unsigned long long am = (unsigned long long)(m < 0 ? -m : m);
+                            const unsigned slo = __reduce_add_sync(peers, (unsigned)(am & 0xFFFFFull));
+                            const unsigned shi = __reduce_add_sync(peers, (unsigned)(am >> 20));
+                            if ((int)(threadIdx.x & 31) != __ffs(peers) - 1) continue;
+                            m = sg * (((long long)shi << 20) + (long long)slo);
+#endif
 #if defined(__CUDA_ARCH__)
                             const long long old = (long long)atomicAdd((unsigned long long*)(hist + b),
                                                                        (unsigned long long)m);
@@ -1120,13 +1131,19 @@ _BLOCK_FORWARD_NATIVE = _FAST_LOG + _BLOCK_PROLOGUE.format(
                             const long long fo = co > 1.0e-9 ? (long long)(co * flog(co) * unit) : 0;
                             df = fn - fo;
                         } else {
+                            int cnt = sg;
+#if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 800
+                            const unsigned peers = __match_any_sync(__activemask(), b);  // as above
+                            if ((int)(threadIdx.x & 31) != __ffs(peers) - 1) continue;
+                            cnt = sg * __popc(peers);
+#endif
 #if defined(__CUDA_ARCH__)
-                            const int old = atomicAdd(h32 + b, sg);
+                            const int old = atomicAdd(h32 + b, cnt);
 #else
                             const int old = h32[b];
-                            h32[b] = old + sg;
+                            h32[b] = old + cnt;
 #endif
-                            df = qt[old + sg] - qt[old];
+                            df = qt[old + cnt] - qt[old];
                         }
                         if (b < split) d1 += df; else d2 += df;""").replace("{{", "{").replace("}}", "}") + """
             }
