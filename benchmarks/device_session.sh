@@ -63,7 +63,7 @@ bench)
     timeout 200 python3 benchmarks/cuda_scratch.py --caps 6144 --block none/none,cuda/none,none/cuda,cuda/cuda \
       --json "$OUT/cuda_scratch_block.json" > "$OUT/cuda_scratch_block.txt" 2>&1
     echo "cuda_scratch block rc=$?" >> "$OUT/cuda_scratch_block.txt"; grep -v "^Module" "$OUT/cuda_scratch_block.txt" | tail -8
-    for b in 32 1; do
+    for b in ${BLOCK_BATCHES:-32 1}; do
       timeout 200 python3 benchmarks/warp_kernels.py --device cuda --batch $b --windows 15,33,65 --scenes masked,full \
         --no-jax --block none,cuda --repeats 5 $([ $b = 1 ] && echo --no-check) --json "$OUT/warp_kernels_cuda_block_b$b.json" \
         > "$OUT/warp_kernels_block_b$b.txt" 2>&1
@@ -75,8 +75,8 @@ bench)
       --json "$OUT/warp_kernels_cuda_b32.json" > "$OUT/warp_kernels_b32.txt" 2>&1
     echo "warp_kernels b32 rc=$?" >> "$OUT/warp_kernels_b32.txt"; tail -30 "$OUT/warp_kernels_b32.txt"
   fi
-  # peak memory: one backend per process (JAX on CUDA keeps a running peak that no row can reset)
-  for be in jax warp; do
+  # peak memory: one backend per process (JAX on CUDA keeps a running peak that no row can reset); MEMORY=0 skips
+  for be in $([ "${MEMORY:-1}" = 1 ] && echo jax warp); do
     timeout 90 python3 benchmarks/scales.py --device gpu --sections memory --backends $be --peers "" --voting soft \
       --repeats 3 --budget 2 --out "$OUT" --tag gpu-memory-$be > "$OUT/scales_gpu_memory_$be.txt" 2>&1
     echo "scales memory $be rc=$?" >> "$OUT/scales_gpu_memory_$be.txt"; grep -E "^memory|peak memory|rc=" "$OUT/scales_gpu_memory_$be.txt"
