@@ -19,7 +19,12 @@ or leaves. The kernels slide the window instead of rebuilding it:
   never O(window^2 * n_codes). CPU: one thread per launch (Warp's CPU launches are serial), the
   frame cut into row bands of about equal estimated cost (_band_costs: the votes near each row)
   launched from Python threads (_runtime.CPU_THREADS); CUDA: small tiles, one thread each
-  (CUDA_TILES, CUDA_BACKWARD_TILES, SCRATCH_BYTES, SCRATCH_SHARE).
+  (CUDA_TILES, CUDA_BACKWARD_TILES, SCRATCH_BYTES, SCRATCH_SHARE), where the block kernels below
+  do not apply.
+* `block_forward_kernel` / `block_backward_kernel` (CUDA's default since 2026-12-22): the same
+  sliding pass with one histogram a thread block, in shared memory, one output row a task, the
+  votes of each step shared by the block's threads (see "block-shared" below; BLOCK_FORWARD,
+  BLOCK_BACKWARD). 5x faster than the thread kernels at batch 32 (soft, H200), 10x for one frame.
 * `backward_kernel` + `soft_chain_kernel`: the gradient, with the same sliding pass (see
   `backward_kernel`).
 * The innermost loops (one rectangle of votes entering or leaving) exist twice: in Warp's
