@@ -1299,6 +1299,29 @@ _BLOCK_BACKWARD_NATIVE = _FAST_LOG + _BLOCK_PROLOGUE.format(
                         }
                         const int lb = cp[v] - b0;
                         if (lb < 0 || lb >= nbc) continue;
+                        long long m = (sg > 0.0 ? 1 : -1) * wv[v];
+#if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 800
+                        // warp-aggregated: one lane of each group of a warp's lanes on one bin reads the
+                        // state and takes the log, the others get T_b from it; it alone writes in phase
+                        // B, with the group's weights summed (offset by 2^41 to be non-negative, in
+                        // two parts, each sum below 2^32)
+                        const unsigned peers = __match_any_sync(__activemask(), lb);
+                        const int leader = __ffs(peers) - 1;
+                        const bool lead = (int)(threadIdx.x & 31) == leader;
+                        double tv = 0.0;
+                        if (lead) {
+                            const double c = double(cnt[lb]) * inv_cunit;
+                            const double lc = c > 1.0e-9 ? flog(c) + 1.0 : 0.0;
+                            tv = isum[lb] + lc * (gp - glast[lb]);
+                        }
+                        tv = __shfl_sync(peers, tv, leader);
+                        atomicAdd(aw + v, sg * tv);
+                        const unsigned long long mo = (unsigned long long)(m + (1LL << 41));
+                        const unsigned slo = __reduce_add_sync(peers, (unsigned)(mo & 0x1FFFFFull));
+                        const unsigned shi = __reduce_add_sync(peers, (unsigned)(mo >> 21));
+                        if (!lead) continue;
+                        m = ((long long)shi << 21) + (long long)slo - (long long)__popc(peers) * (1LL << 41);
+#else
                         const double c = double(cnt[lb]) * inv_cunit;
                         const double lc = c > 1.0e-9 ? flog(c) + 1.0 : 0.0;
                         const double tv = isum[lb] + lc * (gp - glast[lb]);
@@ -1307,9 +1330,10 @@ _BLOCK_BACKWARD_NATIVE = _FAST_LOG + _BLOCK_PROLOGUE.format(
 #else
                         aw[v] += sg * tv;
 #endif
+#endif
                         h_lb[HIX(k)] = lb;
                         h_ib[HIX(k)] = tv;
-                        h_m[HIX(k)] = (sg > 0.0 ? 1 : -1) * wv[v];
+                        h_m[HIX(k)] = m;
                     }
                 }
 """ + _SYNC + """
