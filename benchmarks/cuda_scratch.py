@@ -17,7 +17,7 @@ CUDA_BACKWARD_TILES, from these runs; results/gpu-20261221b/h200-scratch/.)
     python benchmarks/cuda_scratch.py --caps 6144 --block none/none,cuda/none,cuda/cuda --json out.json  # block kernels
     python benchmarks/cuda_scratch.py --device cpu --size 60x80 --batch 2 --caps 768,1536  # a dry run
 
-Since 2026-12-22 the CUDA passes run the block-shared kernels by default (BLOCK_FORWARD,
+Since 2026-12-21 the CUDA passes run the block-shared kernels by default (BLOCK_FORWARD,
 BLOCK_BACKWARD "cuda"), which keep their histograms in shared memory and use no scratch cap or tiles:
 the cap and tile rows time the thread kernels only where --block turns the block kernels off
 ("none/none"), which the rows without --block settings do not; each row records the setting it ran.

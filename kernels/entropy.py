@@ -21,7 +21,7 @@ or leaves. The kernels slide the window instead of rebuilding it:
   launched from Python threads (_runtime.CPU_THREADS); CUDA: small tiles, one thread each
   (CUDA_TILES, CUDA_BACKWARD_TILES, SCRATCH_BYTES, SCRATCH_SHARE), where the block kernels below
   do not apply.
-* `block_forward_kernel` / `block_backward_kernel` (CUDA's default since 2026-12-22): the same
+* `block_forward_kernel` / `block_backward_kernel` (CUDA's default since 2026-12-21): the same
   sliding pass with one histogram a thread block, in shared memory, one output row a task, the
   votes of each step shared by the block's threads (see "block-shared" below; BLOCK_FORWARD,
   BLOCK_BACKWARD). 5x faster than the thread kernels at batch 32 (soft, H200), 10x for one frame.
