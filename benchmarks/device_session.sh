@@ -65,7 +65,7 @@ bench)
     echo "cuda_scratch block rc=$?" >> "$OUT/cuda_scratch_block.txt"; grep -v "^Module" "$OUT/cuda_scratch_block.txt" | tail -8
     for b in ${BLOCK_BATCHES:-32 1}; do
       timeout 200 python3 benchmarks/warp_kernels.py --device cuda --batch $b --windows 15,33,65 --scenes masked,full \
-        --no-jax --block none,cuda --repeats 5 $([ $b = 1 ] && echo --no-check) --json "$OUT/warp_kernels_cuda_block_b$b.json" \
+        --no-jax --block none,cuda ${BLOCK_DIMS:+--block-dims $BLOCK_DIMS} --repeats 5 $([ $b = 1 ] && echo --no-check) --json "$OUT/warp_kernels_cuda_block_b$b.json" \
         > "$OUT/warp_kernels_block_b$b.txt" 2>&1
       echo "warp_kernels block b$b rc=$?" >> "$OUT/warp_kernels_block_b$b.txt"; grep -v "^Module" "$OUT/warp_kernels_block_b$b.txt" | tail -40
     done

@@ -133,6 +133,8 @@ def main(argv=None):
                    help="comma list of NATIVE_LOOPS values to time (none, cpu, all): the native inner loops or not")
     p.add_argument("--block", default=None,
                    help="comma list of BLOCK_FORWARD values to time (cuda, none, all): the block-shared forward or not")
+    p.add_argument("--block-dims", default=None,
+                   help="comma list of BLOCK_DIM values (threads a block of the block kernels) to time with --block")
     p.add_argument("--json", default=None, help="write the rows here")
     args = p.parse_args(argv)
 
@@ -207,6 +209,10 @@ def main(argv=None):
                     if name == "after" and args.block:
                         variants = [((lab + " " if lab else "") + f"block={v}", {**setting, "BLOCK_FORWARD": v})
                                     for lab, setting in variants for v in args.block.split(",")]
+                        if args.block_dims:  # the block kernels at other block sizes (a compilation each)
+                            variants += [(lab + f" block_dim={d}", {**setting, "BLOCK_DIM": int(d)})
+                                         for lab, setting in variants if setting.get("BLOCK_FORWARD") != "none"
+                                         for d in args.block_dims.split(",")]
                     for label, setting in variants:
                         targets = {k: rt if k in ("CPU_THREADS", "NATIVE_LOOPS") else mod for k in setting}
                         old = {k: getattr(targets[k], k) for k in setting}

@@ -977,6 +977,14 @@ def soft_chain_kernel(inc: wp.array3d(dtype=Any), az: wp.array3d(dtype=Any), ok:
 #
 # On the CPU the same C++ runs one block at a time with its threads one after another (a test of
 # the logic, not a fast path: BLOCK_FORWARD and BLOCK_BACKWARD pick where they run).
+#
+# Measured on an H200 (benchmarks/results/gpu-20261221c/, batch 32 of 480 x 640, w33, 64 x 64 soft,
+# masked sample scene): thread kernels 2.79 ms a frame; first block forward 0.96; with the column
+# ranges in shared memory and the sums stored for sums_map_kernel 0.69; with the jump over empty
+# steps 0.50 (value_and_grad 7.7 -> 1.3 ms). Tried and not kept: warp-aggregated updates
+# (__match_any_sync, one atomic and one log a bin and warp) made it 1.00 ms and value_and_grad 2.37
+# (e2b56a1-aggregated/: 45 -> 61 registers, 4 blocks a multiprocessor instead of 5, and the match
+# itself is slow).
 BLOCK_DIM = 256  # threads of a block: the module's block_dim, so no second compilation
 BLOCK_BINS = 4104  # int64 counts of the forward's shared histogram (32.8 kB; 64 x 64 + 1 bins)
 BLOCK_BACKWARD_BINS = 1400  # bins of a backward task's shared state (33.6 kB)
@@ -1109,19 +1117,8 @@ _BLOCK_FORWARD_NATIVE = _FAST_LOG + _BLOCK_PROLOGUE.format(
                         const int b = cp[v];
                         long long df = 0;
                         if (soft) {
-                            long long m = sg * wv[v];
+                            const long long m = sg * wv[v];
                             if (m == 0) continue;
-#if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 800
-                            // warp-aggregated: the lanes of a warp on one bin add their weights at once
-                            // (|m| <= 2^40 in two parts, each sum below 2^32), so one atomic and one
-                            // f(new) - f(old) a bin and warp: the differences telescope
-                            const unsigned peers = __match_any_sync(__activemask(), b);
-                            const unsigned long long am = (unsigned long long)(m < 0 ? -m : m);
-                            const unsigned slo = __reduce_add_sync(peers, (unsigned)(am & 0xFFFFFull));
-                            const unsigned shi = __reduce_add_sync(peers, (unsigned)(am >> 20));
-                            if ((int)(threadIdx.x & 31) != __ffs(peers) - 1) continue;
-                            m = sg * (((long long)shi << 20) + (long long)slo);
-#endif
 #if defined(__CUDA_ARCH__)
                             const long long old = (long long)atomicAdd((unsigned long long*)(hist + b),
                                                                        (unsigned long long)m);
@@ -1136,19 +1133,13 @@ _BLOCK_FORWARD_NATIVE = _FAST_LOG + _BLOCK_PROLOGUE.format(
                             const long long fo = co > 1.0e-9 ? (long long)(co * flog(co) * unit) : 0;
                             df = fn - fo;
                         } else {
-                            int cnt = sg;
-#if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 800
-                            const unsigned peers = __match_any_sync(__activemask(), b);  // as above
-                            if ((int)(threadIdx.x & 31) != __ffs(peers) - 1) continue;
-                            cnt = sg * __popc(peers);
-#endif
 #if defined(__CUDA_ARCH__)
-                            const int old = atomicAdd(h32 + b, cnt);
+                            const int old = atomicAdd(h32 + b, sg);
 #else
                             const int old = h32[b];
-                            h32[b] = old + cnt;
+                            h32[b] = old + sg;
 #endif
-                            df = qt[old + cnt] - qt[old];
+                            df = qt[old + sg] - qt[old];
                         }
                         if (b < split) d1 += df; else d2 += df;""").replace("{{", "{").replace("}}", "}") + """
             }
@@ -1299,29 +1290,6 @@ _BLOCK_BACKWARD_NATIVE = _FAST_LOG + _BLOCK_PROLOGUE.format(
                         }
                         const int lb = cp[v] - b0;
                         if (lb < 0 || lb >= nbc) continue;
-                        long long m = (sg > 0.0 ? 1 : -1) * wv[v];
-#if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 800
-                        // warp-aggregated: one lane of each group of a warp's lanes on one bin reads the
-                        // state and takes the log, the others get T_b from it; it alone writes in phase
-                        // B, with the group's weights summed (offset by 2^41 to be non-negative, in
-                        // two parts, each sum below 2^32)
-                        const unsigned peers = __match_any_sync(__activemask(), lb);
-                        const int leader = __ffs(peers) - 1;
-                        const bool lead = (int)(threadIdx.x & 31) == leader;
-                        double tv = 0.0;
-                        if (lead) {
-                            const double c = double(cnt[lb]) * inv_cunit;
-                            const double lc = c > 1.0e-9 ? flog(c) + 1.0 : 0.0;
-                            tv = isum[lb] + lc * (gp - glast[lb]);
-                        }
-                        tv = __shfl_sync(peers, tv, leader);
-                        atomicAdd(aw + v, sg * tv);
-                        const unsigned long long mo = (unsigned long long)(m + (1LL << 41));
-                        const unsigned slo = __reduce_add_sync(peers, (unsigned)(mo & 0x1FFFFFull));
-                        const unsigned shi = __reduce_add_sync(peers, (unsigned)(mo >> 21));
-                        if (!lead) continue;
-                        m = ((long long)shi << 21) + (long long)slo - (long long)__popc(peers) * (1LL << 41);
-#else
                         const double c = double(cnt[lb]) * inv_cunit;
                         const double lc = c > 1.0e-9 ? flog(c) + 1.0 : 0.0;
                         const double tv = isum[lb] + lc * (gp - glast[lb]);
@@ -1330,10 +1298,9 @@ _BLOCK_BACKWARD_NATIVE = _FAST_LOG + _BLOCK_PROLOGUE.format(
 #else
                         aw[v] += sg * tv;
 #endif
-#endif
                         h_lb[HIX(k)] = lb;
                         h_ib[HIX(k)] = tv;
-                        h_m[HIX(k)] = m;
+                        h_m[HIX(k)] = (sg > 0.0 ? 1 : -1) * wv[v];
                     }
                 }
 """ + _SYNC + """
