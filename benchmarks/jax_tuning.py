@@ -1,0 +1,87 @@
+"""The JAX backend's two knobs on a batch: `chunk` (vote entries a while-loop step holds, the API's
+memory knob) and the input-space tile side (jax_impl.entropy.TILE_SIDE; default a power of two
+>= max(32, window)), timed for the soft map's forward and jax.value_and_grad under jax.jit, as
+scales.py times its `jax` rows, with each program's XLA buffers (memory_analysis) and the map's
+largest difference from the first setting's.
+
+    python benchmarks/jax_tuning.py --chunks 64,256 --tile-sides 0,32,128 --json out.json   # on a GPU
+    python benchmarks/jax_tuning.py --device cpu --size 60x80 --batch 2 --chunks 64,128     # a dry run
+"""
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+sys.path.insert(0, HERE)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--device", default="gpu", choices=("gpu", "cpu"))
+    p.add_argument("--size", default="480x640")
+    p.add_argument("--batch", type=int, default=32)
+    p.add_argument("--window", type=int, default=33)
+    p.add_argument("--chunks", default="64,128,256")
+    p.add_argument("--tile-sides", default="0", help="comma list of TILE_SIDE values (0: the default rule)")
+    p.add_argument("--no-grad", action="store_true", help="time the forward only")
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--json", default=None)
+    args = p.parse_args(argv)
+
+    import jax
+    import jax.numpy as jnp
+
+    import wrinkle_jax as wj
+    from cuda_scratch import median_time
+    from scales import _xla_bytes
+    from warp_kernels import scene
+    from wrinkle_jax._src.jax_impl import entropy as je
+
+    h, w = (int(v) for v in args.size.split("x"))
+    inc, az, valid = scene((h, w), full=False)
+    dev = jax.devices(args.device)[0]
+    ji, ja, jv = (jax.device_put(jnp.asarray(np.stack([a] * args.batch)), dev) for a in (inc, az, valid))
+    rows, ref = [], None
+    default_side = je.TILE_SIDE
+    try:
+        for side in (int(v) for v in args.tile_sides.split(",")):
+            for chunk in (int(v) for v in args.chunks.split(",")):
+                je.TILE_SIDE = side or None
+                jax.clear_caches()  # the API's own jit would keep the previous tile side's trace
+                opts = dict(window=args.window, bins=64, voting="soft", backend="jax", chunk=chunk)
+                f = jax.jit(lambda i, a, v, o=opts: wj.angle_entropy(i, a, valid=v, **o))
+                t_f = median_time(lambda: f(ji, ja, jv), args.repeats)
+                out = np.asarray(f(ji, ja, jv))
+                row = {"tile_side": side or "default", "chunk": chunk, "forward_ms_per_frame": t_f * 1e3 / args.batch,
+                       "forward_xla_mb": (_xla_bytes(f, ji, ja, jv) or 0) / 2**20}
+                if not args.no_grad:
+                    g = jax.jit(jax.value_and_grad(lambda i, a, v, o=opts: jnp.sum(wj.angle_entropy(i, a, valid=v, **o)),
+                                                   argnums=(0, 1)))
+                    t_g = median_time(lambda: g(ji, ja, jv), args.repeats)
+                    row.update(value_and_grad_ms_per_frame=t_g * 1e3 / args.batch, grad_over_forward=t_g / t_f,
+                               grad_xla_mb=(_xla_bytes(g, ji, ja, jv) or 0) / 2**20)
+                if ref is None:
+                    ref = out
+                row["map_max_abs_diff"] = float(np.nanmax(np.abs(out - ref)))
+                rows.append(row)
+                print("  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
+                      flush=True)
+    finally:
+        je.TILE_SIDE = default_side
+        jax.clear_caches()
+    if args.json:
+        import platform
+
+        info = {"device": str(dev), "device_kind": getattr(dev, "device_kind", ""), "jax": jax.__version__,
+                "python": platform.python_version(), "size": [h, w], "batch": args.batch, "window": args.window}
+        with open(args.json, "w") as fh:
+            json.dump({"machine": info, "rows": rows}, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
