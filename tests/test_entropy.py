@@ -250,3 +250,32 @@ def test_jax_soft_gradient_matches_finite_differences():
         g1 = g(bi[n], ba[n])
         for x, y in zip(gb, g1):
             np.testing.assert_allclose(np.asarray(x[n]), np.asarray(y), atol=1e-10)
+
+
+@pytest.mark.parametrize("window", [5, 15, 33])
+def test_gpu_plan_on_cpu_matches_reference(window, monkeypatch):
+    """The JAX backend's GPU plan (tiles half the CPU's side, at least 32 input pixels; chunks sized by
+    the frame), forced on the CPU by pretending the default backend is a GPU: the same map as the
+    reference, hard and soft, with a stride."""
+    from wrinkle_jax._src.jax_impl import entropy as je
+
+    rng = np.random.default_rng(window)
+    inc = rng.uniform(0, 1.4, (70, 90))
+    az = rng.uniform(-math.pi, math.pi, (70, 90))
+    inc[rng.random(inc.shape) < 0.1] = np.nan
+    sides = {}
+    for backend in ("cpu", "gpu"):
+        monkeypatch.setattr(je.jax, "default_backend", lambda b=backend: b)
+        sides[backend] = je._Plan(480, 640, window, 1, 4, 4097, 64).step[0]
+    assert sides == {"cpu": max(32, 1 << math.ceil(math.log2(window))),
+                     "gpu": max(32, 1 << (math.ceil(math.log2(window)) - 1))}
+    jax.clear_caches()  # the API's jit keeps traces made under the other plan
+    try:
+        for voting in ("hard", "soft"):
+            opts = dict(window=window, bins=(8, 12), voting=voting, stride=2)
+            out = wj.angle_entropy(jnp.asarray(inc), jnp.asarray(az), backend="jax", **opts)
+            ref = wj.angle_entropy(inc, az, backend="numpy", **opts)
+            assert_close(ENTROPY, np.float64, "jax", np.asarray(out), ref)
+    finally:
+        monkeypatch.undo()
+        jax.clear_caches()

@@ -111,9 +111,16 @@ class _Plan:
         self.r = window // 2
         ho, wo = -(-h // stride), -(-w // stride)
         self.out_hw = (ho, wo)
-        # Input-space tile side: a power of two >= max(32, window) (measured on the sample scene: fewer,
-        # larger tiles win once the regions' overlap (window - 1) is comparable to the tile).
-        side = TILE_SIDE or 1 << max(5, math.ceil(math.log2(window)))
+        self.gpu = jax.default_backend() in ("gpu", "cuda", "rocm")
+        # Input-space tile side: on CPU a power of two >= max(32, window) (measured on the sample scene:
+        # fewer, larger tiles win once the regions' overlap (window - 1) is comparable to the tile); on
+        # the GPU half that, at least 32: measured on an H200 (benchmarks/jax_tuning.py, batch 32 of
+        # 480 x 640, 64 x 64 soft, results/gpu-20261221c/jax-tuning/): w33 tiles 32 / 64 / 128 took
+        # 5.56 / 8.35 / 15.2 ms a frame, w65 19.0 / 14.4 / 23.0 (32 / 64 / 128), w15 4.42 / 3.45 (16 / 32).
+        if self.gpu:
+            side = TILE_SIDE or 1 << max(5, math.ceil(math.log2(window)) - 1)
+        else:
+            side = TILE_SIDE or 1 << max(5, math.ceil(math.log2(window)))
         to = max(1, side // stride)
         self.tile = (min(to, ho), min(to, wo))  # output pixels per tile
         self.n_tiles_hw = (-(-ho // self.tile[0]), -(-wo // self.tile[1]))
@@ -130,7 +137,6 @@ class _Plan:
         # (each costs launches and a predicate read): chunk x H x W vote entries per step. On CPU the
         # step's region images must stay in cache: chunk x 4096 entries (measured on the 2-core CPU:
         # 1 MB steps run 5-10x faster than 5 MB ones).
-        self.gpu = jax.default_backend() in ("gpu", "cuda", "rocm")
         area = self.region[0] * self.region[1]
         per = chunk * h * w // (n_votes * area) if self.gpu else chunk * 4096 // area
         self.pairs_per_chunk = int(max(1, min(per, self.n_tiles * n_codes)))
