@@ -23,7 +23,6 @@ the cap and tile rows time the thread kernels only where --block turns the block
 ("none/none"), which the rows without --block settings do not; each row records the setting it ran.
 """
 import argparse
-import json
 import os
 import statistics
 import sys
@@ -69,13 +68,11 @@ def main(argv=None):
     import jax.numpy as jnp
 
     import wrinkle_jax as wj
-    from warp_kernels import scene
+    from warp_kernels import jax_batch, write_batch_json
     from wrinkle_jax.kernels import entropy as ent
 
     h, w = (int(v) for v in args.size.split("x"))
-    inc, az, valid = scene((h, w), full=False)
-    dev = jax.devices(args.device)[0]
-    ji, ja, jv = (jax.device_put(jnp.asarray(np.stack([a] * args.batch)), dev) for a in (inc, az, valid))
+    (ji, ja, jv), dev = jax_batch(args.size, args.batch, args.device)
     opts = dict(window=args.window, bins=64, voting="soft", backend="warp")
     rows, ref = [], None
     default_cap, default_plan = ent.SCRATCH_BYTES, ent._plan
@@ -131,12 +128,7 @@ def main(argv=None):
         ent.SCRATCH_BYTES, ent._plan = default_cap, default_plan
         ent.BLOCK_FORWARD, ent.BLOCK_BACKWARD = default_block
     if args.json:
-        import platform
-
-        info = {"device": str(dev), "device_kind": getattr(dev, "device_kind", ""), "jax": jax.__version__,
-                "python": platform.python_version(), "size": [h, w], "batch": args.batch, "window": args.window}
-        with open(args.json, "w") as fh:
-            json.dump({"machine": info, "rows": rows}, fh, indent=1)
+        write_batch_json(args.json, dev, args, rows)
     return 0
 
 

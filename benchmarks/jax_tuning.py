@@ -8,7 +8,6 @@ largest difference from the first setting's.
     python benchmarks/jax_tuning.py --device cpu --size 60x80 --batch 2 --chunks 64,128     # a dry run
 """
 import argparse
-import json
 import os
 import sys
 
@@ -38,13 +37,10 @@ def main(argv=None):
     import wrinkle_jax as wj
     from cuda_scratch import median_time
     from scales import _xla_bytes
-    from warp_kernels import scene
+    from warp_kernels import jax_batch, write_batch_json
     from wrinkle_jax._src.jax_impl import entropy as je
 
-    h, w = (int(v) for v in args.size.split("x"))
-    inc, az, valid = scene((h, w), full=False)
-    dev = jax.devices(args.device)[0]
-    ji, ja, jv = (jax.device_put(jnp.asarray(np.stack([a] * args.batch)), dev) for a in (inc, az, valid))
+    (ji, ja, jv), dev = jax_batch(args.size, args.batch, args.device)
     rows, ref = [], None
     default_side = je.TILE_SIDE
     try:
@@ -74,12 +70,7 @@ def main(argv=None):
         je.TILE_SIDE = default_side
         jax.clear_caches()
     if args.json:
-        import platform
-
-        info = {"device": str(dev), "device_kind": getattr(dev, "device_kind", ""), "jax": jax.__version__,
-                "python": platform.python_version(), "size": [h, w], "batch": args.batch, "window": args.window}
-        with open(args.json, "w") as fh:
-            json.dump({"machine": info, "rows": rows}, fh, indent=1)
+        write_batch_json(args.json, dev, args, rows)
     return 0
 
 

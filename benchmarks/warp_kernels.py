@@ -42,6 +42,30 @@ def scene(shape, full):
     return np.nan_to_num(inc).astype(np.float32), np.nan_to_num(az).astype(np.float32), valid
 
 
+def jax_batch(size, batch, device):
+    """(inclination, azimuth, valid) of the masked sample scene at size "HxW", `batch` copies stacked,
+    on JAX's first `device` ("gpu" or "cpu") device; and that device."""
+    import jax
+    import jax.numpy as jnp
+
+    h, w = (int(v) for v in size.split("x"))
+    dev = jax.devices(device)[0]
+    return [jax.device_put(jnp.asarray(np.stack([a] * batch)), dev) for a in scene((h, w), full=False)], dev
+
+
+def write_batch_json(path, dev, args, rows):
+    """The rows of a jax_batch timing (cuda_scratch.py, jax_tuning.py) as JSON with the machine."""
+    import platform
+
+    import jax
+
+    h, w = (int(v) for v in args.size.split("x"))
+    info = {"device": str(dev), "device_kind": getattr(dev, "device_kind", ""), "jax": jax.__version__,
+            "python": platform.python_version(), "size": [h, w], "batch": args.batch, "window": args.window}
+    with open(path, "w") as fh:
+        json.dump({"machine": info, "rows": rows}, fh, indent=1)
+
+
 CPU_TIMES = []
 
 

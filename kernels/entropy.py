@@ -1055,6 +1055,42 @@ _DEAL = """
                 off = (off + len) % bd;
 """
 
+# At a step whose window holds no vote (total == 0): jump to the first step whose window reaches an
+# image column with votes (found from the column ranges); the window before it is empty, so the new
+# one enters whole. `on_skip` runs first (the forward stores S = Q = 0 for the steps jumped over).
+_SKIP_EMPTY = """        if (total == 0) {
+            // the window holds no vote: jump to the first step whose window reaches a column with
+            // votes (found from the column ranges); the steps jumped over keep S = Q = 0
+            int q = cr > nl ? cr : nl;
+            while (q < width && colr[2 * q + 1] == colr[2 * q]) ++q;
+            int ox1 = n_cols_out;
+            if (q < width) ox1 = q - radius <= 0 ? 0 : (q - radius + stride - 1) / stride;
+            if (ox1 > n_cols_out) ox1 = n_cols_out;
+            if (ox1 > ox) {
+@ON_SKIP@                ox = ox1;
+                if (ox >= n_cols_out) break;
+                x = ox * stride;
+                nl = x - radius > 0 ? x - radius : 0;
+                nr = x + radius + 1 < width ? x + radius + 1 : width;
+                cl = 0;  // the window before is empty: the new one enters whole
+                cr = 0;
+            }
+        }
+"""
+
+
+def _skip_empty(on_skip):
+    return _SKIP_EMPTY.replace("@ON_SKIP@", on_skip)
+
+
+_FORWARD_SKIPPED = """                for (int lane = lane0; lane < lane1; ++lane)
+                    for (int i = ox + lane; i < ox1; i += bd) {
+                        sums.data[obase + i] = 0;
+                        qs1.data[obase + i] = 0;
+                        if (marginal) qs2.data[obase + i] = 0;
+                    }
+"""
+
 _BLOCK_FORWARD_NATIVE = _FAST_LOG + _BLOCK_PROLOGUE.format(
     cols2=2 * BLOCK_MAX_COLS,
     cuda_extra=f"""    __shared__ long long hist[{BLOCK_BINS}];
@@ -1078,31 +1114,7 @@ _BLOCK_FORWARD_NATIVE = _FAST_LOG + _BLOCK_PROLOGUE.format(
         int x = ox * stride;
         int nl = x - radius > 0 ? x - radius : 0;
         int nr = x + radius + 1 < width ? x + radius + 1 : width;
-        if (total == 0) {
-            // the window holds no vote: jump to the first step whose window reaches a column with
-            // votes (found from the column ranges); the steps jumped over keep S = Q = 0
-            int q = cr > nl ? cr : nl;
-            while (q < width && colr[2 * q + 1] == colr[2 * q]) ++q;
-            int ox1 = n_cols_out;
-            if (q < width) ox1 = q - radius <= 0 ? 0 : (q - radius + stride - 1) / stride;
-            if (ox1 > n_cols_out) ox1 = n_cols_out;
-            if (ox1 > ox) {
-                for (int lane = lane0; lane < lane1; ++lane)
-                    for (int i = ox + lane; i < ox1; i += bd) {
-                        sums.data[obase + i] = 0;
-                        qs1.data[obase + i] = 0;
-                        if (marginal) qs2.data[obase + i] = 0;
-                    }
-                ox = ox1;
-                if (ox >= n_cols_out) break;
-                x = ox * stride;
-                nl = x - radius > 0 ? x - radius : 0;
-                nr = x + radius + 1 < width ? x + radius + 1 : width;
-                cl = 0;  // the window before is empty: the new one enters whole
-                cr = 0;
-            }
-        }
-        long long d1 = 0, d2 = 0;
+""" + _skip_empty(_FORWARD_SKIPPED) + """        long long d1 = 0, d2 = 0;
         int ds = 0;
         int touched = 0;  // vote slots leaving or entering: the same in every thread of the block
         int off = 0;
@@ -1216,26 +1228,7 @@ _BLOCK_BACKWARD_NATIVE = _FAST_LOG + _BLOCK_PROLOGUE.format(
         int x = ox * stride;
         int nl = x - radius > 0 ? x - radius : 0;
         int nr = x + radius + 1 < width ? x + radius + 1 : width;
-        if (total == 0) {
-            // the window holds no vote: jump to the first step whose window reaches a column with
-            // votes (found from the column ranges); the steps jumped over keep S = Q = 0
-            int q = cr > nl ? cr : nl;
-            while (q < width && colr[2 * q + 1] == colr[2 * q]) ++q;
-            int ox1 = n_cols_out;
-            if (q < width) ox1 = q - radius <= 0 ? 0 : (q - radius + stride - 1) / stride;
-            if (ox1 > n_cols_out) ox1 = n_cols_out;
-            if (ox1 > ox) {
-
-                ox = ox1;
-                if (ox >= n_cols_out) break;
-                x = ox * stride;
-                nl = x - radius > 0 ? x - radius : 0;
-                nr = x + radius + 1 < width ? x + radius + 1 : width;
-                cl = 0;  // the window before is empty: the new one enters whole
-                cr = 0;
-            }
-        }
-        const double gval = gradd.data[obase + ox];
+""" + _skip_empty("") + """        const double gval = gradd.data[obase + ox];
         const int lx1 = nl < cr ? nl : cr;  // leaving: [cl, lx1); entering: [ex0, nr)
         const int ex0 = cr > nl ? cr : nl;
         int ds = 0;
