@@ -34,6 +34,8 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
 
+from warp_kernels import add_batch_args, jax_batch, write_batch_json  # noqa: E402
+
 
 def median_time(fn, repeats):
     import jax
@@ -49,10 +51,7 @@ def median_time(fn, repeats):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--device", default="gpu", choices=("gpu", "cpu"))
-    p.add_argument("--size", default="480x640")
-    p.add_argument("--batch", type=int, default=32)
-    p.add_argument("--window", type=int, default=33)
+    add_batch_args(p)
     p.add_argument("--caps", default="768,1536,3072,6144", help="SCRATCH_BYTES values to time, in MiB")
     p.add_argument("--backward-tiles", default=None,
                    help="comma list of RxC tiles to time for the backward pass alone (the forward keeps its "
@@ -68,7 +67,6 @@ def main(argv=None):
     import jax.numpy as jnp
 
     import wrinkle_jax as wj
-    from warp_kernels import jax_batch, write_batch_json
     from wrinkle_jax.kernels import entropy as ent
 
     h, w = (int(v) for v in args.size.split("x"))
@@ -111,10 +109,16 @@ def main(argv=None):
             if ref is None:
                 ref = (out, gi, ga)
             scale = max(float(np.nanmax(np.abs(ref[1]))), float(np.nanmax(np.abs(ref[2]))), 1e-30)
+            # The thread kernels' launch plan, None for a pass that ran the block kernels (no plan)
             wdev = ent.resolve_device("cuda" if args.device == "gpu" else "cpu")
-            plan_f = ent._plan(wdev, args.batch, h, w, 64 * 64, 8 if args.device == "gpu" else 16, args.window, w)
-            plan_b = ent._plan(wdev, args.batch, h, w, 64 * 64, 32, args.window, w, tiles=ent.CUDA_BACKWARD_TILES)
-            row = {"block": "/".join(block), "scratch_mib": cap, "backward_tile": "x".join(map(str, plan_b[:2])),
+            n_codes = 64 * 64 + 1
+            plan_f = plan_b = (None,) * 4
+            if not ent.use_block(wdev, ent.SOFT, n_codes, w, h):
+                plan_f = ent._plan(wdev, args.batch, h, w, n_codes, 8 if args.device == "gpu" else 16, args.window, w)
+            if not ent.use_block(wdev, ent.BACKWARD, n_codes, w, h):
+                plan_b = ent._plan(wdev, args.batch, h, w, n_codes, 32, args.window, w, tiles=ent.CUDA_BACKWARD_TILES)
+            row = {"block": "/".join(block), "scratch_mib": cap,
+                   "backward_tile": None if plan_b[0] is None else "x".join(map(str, plan_b[:2])),
                    "forward_ms_per_frame": t_f * 1e3 / args.batch,
                    "value_and_grad_ms_per_frame": t_g * 1e3 / args.batch, "grad_over_forward": t_g / t_f,
                    "threads_forward": plan_f[3], "threads_backward": plan_b[3], "tasks": plan_f[2],

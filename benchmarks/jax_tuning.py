@@ -17,13 +17,12 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
 
+from warp_kernels import add_batch_args, jax_batch, write_batch_json  # noqa: E402
+
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--device", default="gpu", choices=("gpu", "cpu"))
-    p.add_argument("--size", default="480x640")
-    p.add_argument("--batch", type=int, default=32)
-    p.add_argument("--window", type=int, default=33)
+    add_batch_args(p)
     p.add_argument("--chunks", default="64,128,256")
     p.add_argument("--tile-sides", default="0", help="comma list of TILE_SIDE values (0: the default rule)")
     p.add_argument("--no-grad", action="store_true", help="time the forward only")
@@ -37,7 +36,6 @@ def main(argv=None):
     import wrinkle_jax as wj
     from cuda_scratch import median_time
     from scales import _xla_bytes
-    from warp_kernels import jax_batch, write_batch_json
     from wrinkle_jax._src.jax_impl import entropy as je
 
     (ji, ja, jv), dev = jax_batch(args.size, args.batch, args.device)

@@ -42,6 +42,14 @@ def scene(shape, full):
     return np.nan_to_num(inc).astype(np.float32), np.nan_to_num(az).astype(np.float32), valid
 
 
+def add_batch_args(p):
+    """The options of a jax_batch timing (cuda_scratch.py, jax_tuning.py): device, size, batch, window."""
+    p.add_argument("--device", default="gpu", choices=("gpu", "cpu"))
+    p.add_argument("--size", default="480x640")
+    p.add_argument("--batch", type=int, default=32)
+    p.add_argument("--window", type=int, default=33)
+
+
 def jax_batch(size, batch, device):
     """(inclination, azimuth, valid) of the masked sample scene at size "HxW", `batch` copies stacked,
     on JAX's first `device` ("gpu" or "cpu") device; and that device."""

@@ -996,8 +996,8 @@ BLOCK_FORWARD = os.environ.get("WRINKLE_JAX_BLOCK_FORWARD", "cuda")
 BLOCK_BACKWARD = os.environ.get("WRINKLE_JAX_BLOCK_BACKWARD", "cuda")
 
 # Shared prologue: the task's block lanes, its window rows, and the vote range of every image column
-# over them (colr[2 x], colr[2 x + 1]), loaded by the block's threads. `extra` declares the kernel's
-# own shared arrays (CUDA) or points them into the CPU scratch.
+# over them (colr[2 x], colr[2 x + 1]), loaded by the block's threads. `cuda_extra` declares the kernel's
+# own shared arrays, `cpu_extra` points them into the CPU scratch.
 _BLOCK_PROLOGUE = """
 #if defined(__CUDA_ARCH__)
     __shared__ unsigned short colr[{cols2}];
@@ -1153,7 +1153,7 @@ _BLOCK_FORWARD_NATIVE = _FAST_LOG + _BLOCK_PROLOGUE.format(
 #endif
                             df = qt[old + sg] - qt[old];
                         }
-                        if (b < split) d1 += df; else d2 += df;""").replace("{{", "{").replace("}}", "}") + """
+                        if (b < split) d1 += df; else d2 += df;""") + """
             }
         }
         cl = nl;
@@ -1256,7 +1256,7 @@ _BLOCK_BACKWARD_NATIVE = _FAST_LOG + _BLOCK_PROLOGUE.format(
                         atomicAdd((unsigned long long*)(cnt + lb), (unsigned long long)m);
 #else
                         cnt[lb] += m;
-#endif""").replace("{{", "{").replace("}}", "}") + """
+#endif""") + """
             }
 """ + _SYNC + """
             fresh = false;
@@ -1336,7 +1336,7 @@ _BLOCK_BACKWARD_NATIVE = _FAST_LOG + _BLOCK_PROLOGUE.format(
                         atomicAdd(aw + v, -tv);
 #else
                         aw[v] -= tv;
-#endif""").replace("{{", "{").replace("}}", "}") + """
+#endif""") + """
         }
     }
 #undef HIX

@@ -290,6 +290,8 @@ def test_cuda_scratch_dry_run_on_cpu(tmp_path):
     assert rows[0]["threads_backward"] == 1  # the CPU plan: one thread a launch
     assert rows[1]["backward_tile"] == "4x8" and rows[1]["threads_backward"] == 2 * 8 * 5  # forced: a thread a task
     assert [r["block"] for r in rows] == ["cuda/cuda", "cuda/cuda", "all/all", "none/all"]  # the CPU emulation
+    assert rows[2]["threads_forward"] is None and rows[2]["backward_tile"] is None  # block kernels: no plan
+    assert rows[3]["threads_forward"] == 1 and rows[3]["threads_backward"] is None
     assert all(r["map_max_abs_diff"] == 0 and r["grad_max_abs_diff_rel"] < 1e-12 for r in rows)
     assert (ent.SCRATCH_BYTES, ent._plan, ent.BLOCK_FORWARD, ent.BLOCK_BACKWARD) == before
 
