@@ -25,6 +25,9 @@ def main(argv=None):
     add_batch_args(p)
     p.add_argument("--chunks", default="64,128,256")
     p.add_argument("--tile-sides", default="0", help="comma list of TILE_SIDE values (0: the default rule)")
+    p.add_argument("--store-mb", default=None,
+                   help="comma list of STORE_COUNTS_MB values (the soft counts a frame's forward keeps for the backward)")
+    p.add_argument("--adjoints", default=None, help="comma list of ADJOINT values (pad, vjp)")
     p.add_argument("--no-grad", action="store_true", help="time the forward only")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--json", default=None)
@@ -40,32 +43,36 @@ def main(argv=None):
 
     (ji, ja, jv), dev = jax_batch(args.size, args.batch, args.device)
     rows, ref = [], None
-    default_side = je.TILE_SIDE
+    defaults = je.TILE_SIDE, je.STORE_COUNTS_MB, je.ADJOINT
+    stores = [int(v) for v in args.store_mb.split(",")] if args.store_mb else [je.STORE_COUNTS_MB]
+    adjoints = args.adjoints.split(",") if args.adjoints else [je.ADJOINT]
+    settings = [(side, chunk, mb, adj) for side in (int(v) for v in args.tile_sides.split(","))
+                for chunk in (int(v) for v in args.chunks.split(",")) for mb in stores for adj in adjoints]
     try:
-        for side in (int(v) for v in args.tile_sides.split(",")):
-            for chunk in (int(v) for v in args.chunks.split(",")):
-                je.TILE_SIDE = side or None
-                jax.clear_caches()  # the API's own jit would keep the previous tile side's trace
-                opts = dict(window=args.window, bins=64, voting="soft", backend="jax", chunk=chunk)
-                f = jax.jit(lambda i, a, v, o=opts: wj.angle_entropy(i, a, valid=v, **o))
-                t_f = median_time(lambda: f(ji, ja, jv), args.repeats)
-                out = np.asarray(f(ji, ja, jv))
-                row = {"tile_side": side or "default", "chunk": chunk, "forward_ms_per_frame": t_f * 1e3 / args.batch,
-                       "forward_xla_mb": (_xla_bytes(f, ji, ja, jv) or 0) / 2**20}
-                if not args.no_grad:
-                    g = jax.jit(jax.value_and_grad(lambda i, a, v, o=opts: jnp.sum(wj.angle_entropy(i, a, valid=v, **o)),
-                                                   argnums=(0, 1)))
-                    t_g = median_time(lambda: g(ji, ja, jv), args.repeats)
-                    row.update(value_and_grad_ms_per_frame=t_g * 1e3 / args.batch, grad_over_forward=t_g / t_f,
-                               grad_xla_mb=(_xla_bytes(g, ji, ja, jv) or 0) / 2**20)
-                if ref is None:
-                    ref = out
-                row["map_max_abs_diff"] = float(np.nanmax(np.abs(out - ref)))
-                rows.append(row)
-                print("  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
-                      flush=True)
+        for side, chunk, mb, adj in settings:
+            je.TILE_SIDE, je.STORE_COUNTS_MB, je.ADJOINT = side or None, mb, adj
+            jax.clear_caches()  # the API's own jit would keep the previous tile side's trace
+            opts = dict(window=args.window, bins=64, voting="soft", backend="jax", chunk=chunk)
+            f = jax.jit(lambda i, a, v, o=opts: wj.angle_entropy(i, a, valid=v, **o))
+            t_f = median_time(lambda: f(ji, ja, jv), args.repeats)
+            out = np.asarray(f(ji, ja, jv))
+            row = {"tile_side": side or "default", "chunk": chunk, "store_mb": mb, "adjoint": adj,
+                   "forward_ms_per_frame": t_f * 1e3 / args.batch,
+                   "forward_xla_mb": (_xla_bytes(f, ji, ja, jv) or 0) / 2**20}
+            if not args.no_grad:
+                g = jax.jit(jax.value_and_grad(lambda i, a, v, o=opts: jnp.sum(wj.angle_entropy(i, a, valid=v, **o)),
+                                               argnums=(0, 1)))
+                t_g = median_time(lambda: g(ji, ja, jv), args.repeats)
+                row.update(value_and_grad_ms_per_frame=t_g * 1e3 / args.batch, grad_over_forward=t_g / t_f,
+                           grad_xla_mb=(_xla_bytes(g, ji, ja, jv) or 0) / 2**20)
+            if ref is None:
+                ref = out
+            row["map_max_abs_diff"] = float(np.nanmax(np.abs(out - ref)))
+            rows.append(row)
+            print("  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
+                  flush=True)
     finally:
-        je.TILE_SIDE = default_side
+        je.TILE_SIDE, je.STORE_COUNTS_MB, je.ADJOINT = defaults
         jax.clear_caches()
     if args.json:
         write_batch_json(args.json, dev, args, rows)

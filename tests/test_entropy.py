@@ -252,6 +252,50 @@ def test_jax_soft_gradient_matches_finite_differences():
             np.testing.assert_allclose(np.asarray(x[n]), np.asarray(y), atol=1e-10)
 
 
+@pytest.mark.parametrize("kept", [0, 1, 3, 1000])
+def test_jax_soft_gradient_with_stored_counts(kept, monkeypatch):
+    """The soft forward under jax.grad keeps the window counts of its first `kept` chunks for the
+    backward (STORE_COUNTS_MB); the backward recomputes the rest. None, some, all and more than all
+    chunks kept give the same value and gradient, one frame and a vmapped batch whose frames need
+    different numbers of chunks (so some frames run past their last chunk)."""
+    from wrinkle_jax._src.jax_impl import entropy as je
+
+    rng = np.random.default_rng(11)
+    inc = rng.uniform(0.02, 1.4, (2, 30, 44))
+    az = rng.uniform(-math.pi, math.pi, (2, 30, 44))
+    inc[1, :, 20:] = np.nan  # the second frame has about half the votes: fewer chunks
+    opts = dict(window=7, bins=(6, 8), voting="soft", chunk=1)
+
+    def vg(n_kept):
+        monkeypatch.setattr(je, "_stored_chunks", lambda plan, dtype: n_kept)
+        jax.clear_caches()
+        f = jax.value_and_grad(lambda i, a: jnp.sum(wj.angle_entropy(i, a, backend="jax", **opts) ** 2), argnums=(0, 1))
+        one = jax.jit(f)(jnp.asarray(inc[0]), jnp.asarray(az[0]))
+        batch = jax.jit(jax.vmap(f))(jnp.asarray(inc), jnp.asarray(az))
+        return [np.asarray(x) for x in jax.tree_util.tree_leaves((one, batch))]
+
+    try:
+        ref, got = vg(0), vg(kept)
+    finally:
+        monkeypatch.undo()
+        jax.clear_caches()
+    for x, y in zip(got, ref):
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+    assert np.abs(ref[-1]).max() > 0  # the second frame's gradient is not empty
+
+
+def test_stored_counts_budget():
+    from wrinkle_jax._src.jax_impl import entropy as je
+
+    plan = je._Plan(480, 640, 33, 1, 4, 4097, 64)
+    kept = je._stored_chunks(plan, np.float32)
+    per_chunk = plan.pairs_per_chunk * plan.tile[0] * plan.tile[1] * 4
+    assert 0 < kept * per_chunk <= je.STORE_COUNTS_MB * 2**20 < (kept + 1) * per_chunk
+    small = je._Plan(30, 40, 33, 1, 4, 4097, 64)  # a small frame gets a small buffer
+    assert je._stored_chunks(small, np.float32) * small.pairs_per_chunk * small.tile[0] * small.tile[1] \
+        <= je.STORE_COUNTS_PER_PIXEL * 30 * 40 + small.pairs_per_chunk * small.tile[0] * small.tile[1]
+
+
 @pytest.mark.parametrize("window", [5, 15, 33])
 def test_gpu_plan_on_cpu_matches_reference(window, monkeypatch):
     """The JAX backend's GPU plan (tiles half the CPU's side, at least 32 input pixels; chunks sized by

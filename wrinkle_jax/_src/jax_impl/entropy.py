@@ -210,8 +210,13 @@ def _tile(plan, m):
     return m.reshape(ty, sy, tx, sx).transpose(0, 2, 1, 3).reshape(plan.n_tiles, sy, sx)
 
 
-def _loop(n_pairs, plan, body, init):
-    n_chunks = (n_pairs + plan.pairs_per_chunk - 1) // plan.pairs_per_chunk
+def _n_chunks(plan, n_pairs):
+    return (n_pairs + plan.pairs_per_chunk - 1) // plan.pairs_per_chunk
+
+
+def _loop(n_pairs, plan, body, init, start=0, stop=None):
+    """Run body(i, *state) over chunks i in [start, stop) (default: every chunk of the n_pairs pairs)."""
+    n_chunks = _n_chunks(plan, n_pairs) if stop is None else stop
 
     def cond(state):
         return state[0] < n_chunks
@@ -219,7 +224,7 @@ def _loop(n_pairs, plan, body, init):
     def step(state):
         return (state[0] + 1,) + body(state[0], *state[1:])
 
-    return jax.lax.while_loop(cond, step, (jnp.int32(0),) + init)[1:]
+    return jax.lax.while_loop(cond, step, (jnp.asarray(start, jnp.int32),) + init)[1:]
 
 
 def _sum_clogc_hard(plan, codes_p, dtype):
@@ -251,10 +256,6 @@ def _clogc(c):
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
 def _sum_clogc_soft(plan, codes_p, weights_p):
-    return _soft_fwd(plan, codes_p, weights_p)[0]
-
-
-def _soft_fwd(plan, codes_p, weights_p):
     pairs, n_pairs = _occupied_pairs(plan, codes_p, weights_p != 0)
 
     def body(i, acc):
@@ -263,24 +264,86 @@ def _soft_fwd(plan, codes_p, weights_p):
         return (_accumulate(acc, tile, _clogc(c)),)
 
     (acc,) = _loop(n_pairs, plan, body, (jnp.zeros((plan.n_tiles,) + plan.tile, weights_p.dtype),))
-    return _untile(plan, acc), (codes_p, weights_p, pairs, n_pairs)
+    return _untile(plan, acc)
+
+
+ADJOINT = 'pad'
+STORE_COUNTS_MB = 256  # per frame: the soft counts the forward keeps for jax.grad (0: recompute them all)
+STORE_COUNTS_PER_PIXEL = 512
+
+
+def _stored_chunks(plan, dtype):
+    """How many of the first chunks' window counts the forward keeps for the backward (static)."""
+    per_pair = plan.tile[0] * plan.tile[1]
+    per_chunk = plan.pairs_per_chunk * per_pair * np.dtype(dtype).itemsize
+    # At most about STORE_COUNTS_PER_PIXEL counts a pixel (the sample scene's soft votes need 200-520 at
+    # windows 15-65), so that small frames do not get the budget's full buffer.
+    fit = -(-STORE_COUNTS_PER_PIXEL * plan.h * plan.w // (plan.pairs_per_chunk * per_pair))
+    return int(min(plan.max_chunks, STORE_COUNTS_MB * 2**20 // per_chunk, fit))
+
+
+def _soft_fwd(plan, codes_p, weights_p):
+    # As the primal, and the window counts of the first `kept` chunks go to the backward, which then
+    # skips their regions' gather, compare and window sums (the other chunks it recomputes). The kept
+    # chunks run in a scan of static length, not a while_loop: under vmap a while_loop whose trip count
+    # differs between frames selects every carried value every step, and the carried buffer is large.
+    pairs, n_pairs = _occupied_pairs(plan, codes_p, weights_p != 0)
+    dtype = weights_p.dtype
+    kept = _stored_chunks(plan, dtype)
+    n_chunks = _n_chunks(plan, n_pairs)
+
+    def counts(i):
+        tile, code, rc, rw, _ = _chunk_regions(plan, pairs, i, codes_p, weights_p)
+        return tile, _soft_counts(plan, code, rc, rw)[1]
+
+    def store(carry, i):
+        acc, buf = carry
+        # Chunks past the frame's last are skipped (under vmap both branches run and the result is selected).
+        tile, c = jax.lax.cond(i < n_chunks, counts, lambda i: (jnp.full(plan.pairs_per_chunk, plan.n_tiles, jnp.int32),
+                                                               jnp.zeros((plan.pairs_per_chunk,) + plan.tile, dtype)), i)
+        acc = _accumulate(acc, tile, _clogc(c))
+        return (acc, jax.lax.dynamic_update_slice_in_dim(buf, c, i * plan.pairs_per_chunk, axis=0)), None
+
+    def body(i, acc):
+        tile, c = counts(i)
+        return (_accumulate(acc, tile, _clogc(c)),)
+
+    acc = jnp.zeros((plan.n_tiles,) + plan.tile, dtype)
+    buf = jnp.zeros((kept * plan.pairs_per_chunk,) + plan.tile, dtype)
+    if kept:
+        (acc, buf), _ = jax.lax.scan(store, (acc, buf), jnp.arange(kept, dtype=jnp.int32))
+    (acc,) = _loop(n_pairs, plan, body, (acc,), start=jnp.minimum(n_chunks, kept))
+    return _untile(plan, acc), (codes_p, weights_p, pairs, n_pairs, buf)
 
 
 def _soft_bwd(plan, res, g):
-    codes_p, weights_p, pairs, n_pairs = res
+    codes_p, weights_p, pairs, n_pairs, buf = res
     gt = _tile(plan, g)
     k = codes_p.shape[0]
     ry, rx = plan.region
+    n_kept = jnp.minimum(_n_chunks(plan, n_pairs), buf.shape[0] // plan.pairs_per_chunk)
 
-    def body(i, acc):
-        tile, code, rc, rw, live = _chunk_regions(plan, pairs, i, codes_p, weights_p)
-        hit, c = _soft_counts(plan, code, rc, rw)
+    def body(i, acc, stored):
+        if stored:  # the forward's counts; only the codes are gathered (which votes get the gradient)
+            tile, code, rc, _, live = _chunk_regions(plan, pairs, i, codes_p, None)
+            hit = rc == code[:, None, None, None]
+            c = jax.lax.dynamic_slice_in_dim(buf, i * plan.pairs_per_chunk, plan.pairs_per_chunk, axis=0)
+        else:
+            tile, code, rc, rw, live = _chunk_regions(plan, pairs, i, codes_p, weights_p)
+            hit, c = _soft_counts(plan, code, rc, rw)
         pos = c > 0
         dc = jnp.where(pos, jnp.log(jnp.where(pos, c, 1)) + 1, 0) * gt[jnp.minimum(tile, plan.n_tiles - 1)]
-        dv = _tile_sums_adjoint(dc * live[:, None, None], plan.window, plan.stride, plan.region)
+        if ADJOINT == "vjp":
+            zero = jnp.zeros((dc.shape[0],) + plan.region, dc.dtype)
+            dv = jax.vjp(lambda v: _tile_sums(v, plan.window, plan.stride, plan.tile), zero)[1](dc * live[:, None, None])[0]
+        else:
+            dv = _tile_sums_adjoint(dc * live[:, None, None], plan.window, plan.stride, plan.region)
         return (_accumulate(acc, tile, jnp.where(hit, dv[:, None], 0)),)
 
-    (acc,) = _loop(n_pairs, plan, body, (jnp.zeros((plan.n_tiles, k, ry, rx), weights_p.dtype),))
+    acc = jnp.zeros((plan.n_tiles, k, ry, rx), weights_p.dtype)
+    if buf.shape[0]:
+        (acc,) = _loop(n_pairs, plan, functools.partial(body, stored=True), (acc,), stop=n_kept)
+    (acc,) = _loop(n_pairs, plan, functools.partial(body, stored=False), (acc,), start=n_kept)
     # Fold the (overlapping) regions back onto the padded frame.
     ty, tx = plan.n_tiles_hw
     oy = (np.arange(ty) * plan.step[0])[:, None, None, None] + np.arange(ry)[None, None, :, None]
