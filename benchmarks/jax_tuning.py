@@ -28,6 +28,7 @@ def main(argv=None):
     p.add_argument("--store-mb", default=None,
                    help="comma list of STORE_COUNTS_MB values (the soft counts a frame's forward keeps for the backward)")
     p.add_argument("--adjoints", default=None, help="comma list of ADJOINT values (pad, vjp)")
+    p.add_argument("--scatters", default=None, help="comma list of BWD_SCATTER values (tiles, frame)")
     p.add_argument("--no-grad", action="store_true", help="time the forward only")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--json", default=None)
@@ -42,21 +43,23 @@ def main(argv=None):
     from wrinkle_jax._src.jax_impl import entropy as je
 
     (ji, ja, jv), dev = jax_batch(args.size, args.batch, args.device)
-    rows, ref = [], None
-    defaults = je.TILE_SIDE, je.STORE_COUNTS_MB, je.ADJOINT
+    rows, ref, ref_grads = [], None, None
+    defaults = je.TILE_SIDE, je.STORE_COUNTS_MB, je.ADJOINT, je.BWD_SCATTER
     stores = [int(v) for v in args.store_mb.split(",")] if args.store_mb else [je.STORE_COUNTS_MB]
     adjoints = args.adjoints.split(",") if args.adjoints else [je.ADJOINT]
-    settings = [(side, chunk, mb, adj) for side in (int(v) for v in args.tile_sides.split(","))
-                for chunk in (int(v) for v in args.chunks.split(",")) for mb in stores for adj in adjoints]
+    scatters = args.scatters.split(",") if args.scatters else [je.BWD_SCATTER]
+    settings = [(side, chunk, mb, adj, sc) for side in (int(v) for v in args.tile_sides.split(","))
+                for chunk in (int(v) for v in args.chunks.split(",")) for mb in stores for adj in adjoints
+                for sc in scatters]
     try:
-        for side, chunk, mb, adj in settings:
-            je.TILE_SIDE, je.STORE_COUNTS_MB, je.ADJOINT = side or None, mb, adj
+        for side, chunk, mb, adj, sc in settings:
+            je.TILE_SIDE, je.STORE_COUNTS_MB, je.ADJOINT, je.BWD_SCATTER = side or None, mb, adj, sc
             jax.clear_caches()  # the API's own jit would keep the previous tile side's trace
             opts = dict(window=args.window, bins=64, voting="soft", backend="jax", chunk=chunk)
             f = jax.jit(lambda i, a, v, o=opts: wj.angle_entropy(i, a, valid=v, **o))
             t_f = median_time(lambda: f(ji, ja, jv), args.repeats)
             out = np.asarray(f(ji, ja, jv))
-            row = {"tile_side": side or "default", "chunk": chunk, "store_mb": mb, "adjoint": adj,
+            row = {"tile_side": side or "default", "chunk": chunk, "store_mb": mb, "adjoint": adj, "scatter": sc,
                    "forward_ms_per_frame": t_f * 1e3 / args.batch,
                    "forward_xla_mb": (_xla_bytes(f, ji, ja, jv) or 0) / 2**20}
             if not args.no_grad:
@@ -65,6 +68,11 @@ def main(argv=None):
                 t_g = median_time(lambda: g(ji, ja, jv), args.repeats)
                 row.update(value_and_grad_ms_per_frame=t_g * 1e3 / args.batch, grad_over_forward=t_g / t_f,
                            grad_xla_mb=(_xla_bytes(g, ji, ja, jv) or 0) / 2**20)
+                grads = [np.asarray(x) for x in g(ji, ja, jv)[1]]
+                ref_grads = grads if ref_grads is None else ref_grads
+                # against the first setting's, relative to its largest entry (float32 sums reorder)
+                row["grad_max_rel_diff"] = max(float(np.abs(x - y).max() / max(np.abs(y).max(), 1e-30))
+                                               for x, y in zip(grads, ref_grads))
             if ref is None:
                 ref = out
             row["map_max_abs_diff"] = float(np.nanmax(np.abs(out - ref)))
@@ -72,7 +80,7 @@ def main(argv=None):
             print("  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
                   flush=True)
     finally:
-        je.TILE_SIDE, je.STORE_COUNTS_MB, je.ADJOINT = defaults
+        je.TILE_SIDE, je.STORE_COUNTS_MB, je.ADJOINT, je.BWD_SCATTER = defaults
         jax.clear_caches()
     if args.json:
         write_batch_json(args.json, dev, args, rows)

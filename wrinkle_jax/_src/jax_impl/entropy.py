@@ -268,6 +268,9 @@ def _sum_clogc_soft(plan, codes_p, weights_p):
 
 
 ADJOINT = 'pad'
+BWD_SCATTER = 'tiles'
+_FRAME_SCATTER = jax.lax.ScatterDimensionNumbers(update_window_dims=(1, 2, 3), inserted_window_dims=(),
+                                                scatter_dims_to_operand_dims=(1, 2))
 STORE_COUNTS_MB = 256  # per frame: the soft counts the forward keeps for jax.grad (0: recompute them all)
 STORE_COUNTS_PER_PIXEL = 512
 
@@ -338,12 +341,23 @@ def _soft_bwd(plan, res, g):
             dv = jax.vjp(lambda v: _tile_sums(v, plan.window, plan.stride, plan.tile), zero)[1](dc * live[:, None, None])[0]
         else:
             dv = _tile_sums_adjoint(dc * live[:, None, None], plan.window, plan.stride, plan.region)
-        return (_accumulate(acc, tile, jnp.where(hit, dv[:, None], 0)),)
+        upd = jnp.where(hit, dv[:, None], 0)
+        if BWD_SCATTER == "frame":  # straight onto the padded frame (regions overlap: a windowed scatter-add)
+            t = jnp.minimum(tile, plan.n_tiles - 1)
+            org = jnp.stack([jnp.where(live, t // plan.n_tiles_hw[1] * plan.step[0], plan.padded[0]),
+                             t % plan.n_tiles_hw[1] * plan.step[1]], axis=1)
+            return (jax.lax.scatter_add(acc, org, upd, _FRAME_SCATTER, indices_are_sorted=True, mode="drop"),)
+        return (_accumulate(acc, tile, upd),)
 
-    acc = jnp.zeros((plan.n_tiles, k, ry, rx), weights_p.dtype)
+    if BWD_SCATTER == "frame":
+        acc = jnp.zeros((k,) + plan.padded, weights_p.dtype)
+    else:
+        acc = jnp.zeros((plan.n_tiles, k, ry, rx), weights_p.dtype)
     if buf.shape[0]:
         (acc,) = _loop(n_pairs, plan, functools.partial(body, stored=True), (acc,), stop=n_kept)
     (acc,) = _loop(n_pairs, plan, functools.partial(body, stored=False), (acc,), start=n_kept)
+    if BWD_SCATTER == "frame":
+        return (None, acc)
     # Fold the (overlapping) regions back onto the padded frame.
     ty, tx = plan.n_tiles_hw
     oy = (np.arange(ty) * plan.step[0])[:, None, None, None] + np.arange(ry)[None, None, :, None]
