@@ -228,7 +228,9 @@ def angle_entropy(
       polar_cap: radians; > 0 sends normals within this angle of the viewing axis to one extra "cap"
         bin, whose azimuth is noise (soft voting ramps out over one inclination bin past it). 0 =
         the paper's literal grid.
-      chunk: bins per step of the JAX backend's scan (memory: chunk x H x W votes).
+      chunk: bins per step of the JAX backend's scan (memory: chunk x H x W votes). Under jax.grad its
+        soft forward also keeps up to 256 MB a frame of window counts for the backward
+        (`wrinkle_jax._src.jax_impl.entropy.STORE_COUNTS_MB`; 0 recomputes them).
       backend: "numpy", "jax" or "warp".
 
     Returns:

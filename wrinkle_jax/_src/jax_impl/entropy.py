@@ -13,8 +13,9 @@ Per pair: the region's one-hot vote image, its window sums by doubling (log2(win
 axis, pairwise summation, no prefix-sum subtraction, so float32 soft counts keep full precision and the
 cost barely depends on the window), c log c (from a table for hard counts), added into the tile.
 `jax.grad` goes through a custom VJP that re-walks the same pairs (a while_loop has no reverse-mode
-rule, and a scan would store every chunk): d/dw(q, b) of sum_b c log c is the adjoint window sum of
-g * (log c_b + 1).
+rule, and a scan would store every chunk's regions): d/dw(q, b) of sum_b c log c is the adjoint window
+sum of g * (log c_b + 1). Under differentiation the forward keeps the window counts of its first chunks
+(STORE_COUNTS_MB a frame, tile-sized per pair), so the backward re-gathers and re-sums only the rest.
 """
 from __future__ import annotations
 
