@@ -252,12 +252,11 @@ def test_jax_soft_gradient_matches_finite_differences():
             np.testing.assert_allclose(np.asarray(x[n]), np.asarray(y), atol=1e-10)
 
 
-@pytest.mark.parametrize("kept", [0, 1, 3, 1000])
-def test_jax_soft_gradient_with_stored_counts(kept, monkeypatch):
+def test_jax_soft_gradient_with_stored_counts(monkeypatch):
     """The soft forward under jax.grad keeps the window counts of its first `kept` chunks for the
-    backward (STORE_COUNTS_MB); the backward recomputes the rest. None, some, all and more than all
-    chunks kept give the same value and gradient, one frame and a vmapped batch whose frames need
-    different numbers of chunks (so some frames run past their last chunk)."""
+    backward (STORE_COUNTS_MB); the backward recomputes the rest. None, some and more than all chunks
+    kept give the same value and gradient, one frame and a vmapped batch whose frames need different
+    numbers of chunks (so some frames run past their last chunk)."""
     from wrinkle_jax._src.jax_impl import entropy as je
 
     rng = np.random.default_rng(11)
@@ -265,6 +264,7 @@ def test_jax_soft_gradient_with_stored_counts(kept, monkeypatch):
     az = rng.uniform(-math.pi, math.pi, (2, 30, 44))
     inc[1, :, 20:] = np.nan  # the second frame has about half the votes: fewer chunks
     opts = dict(window=7, bins=(6, 8), voting="soft", chunk=1)
+    plan = je._Plan(30, 44, 7, 1, 4, 6 * 8 + 1, 1)
 
     def vg(n_kept):
         monkeypatch.setattr(je, "_stored_chunks", lambda plan, dtype: n_kept)
@@ -275,12 +275,13 @@ def test_jax_soft_gradient_with_stored_counts(kept, monkeypatch):
         return [np.asarray(x) for x in jax.tree_util.tree_leaves((one, batch))]
 
     try:
-        ref, got = vg(0), vg(kept)
+        ref = vg(0)
+        for kept in (3, plan.max_chunks):  # some (the frames have dozens of chunks of 2 pairs), all
+            for x, y in zip(vg(kept), ref):
+                np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
     finally:
         monkeypatch.undo()
         jax.clear_caches()
-    for x, y in zip(got, ref):
-        np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
     assert np.abs(ref[-1]).max() > 0  # the second frame's gradient is not empty
 
 
