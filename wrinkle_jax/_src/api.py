@@ -230,7 +230,7 @@ def angle_entropy(
         the paper's literal grid.
       chunk: bins per step of the JAX backend's scan (memory: chunk x H x W votes). Under jax.grad its
         soft forward also keeps up to 256 MB a frame of window counts for the backward
-        (`wrinkle_jax._src.jax_impl.entropy.STORE_COUNTS_MB`; 0 recomputes them).
+        (env `WRINKLE_JAX_STORE_COUNTS_MB`, read at import; 0 recomputes them).
       backend: "numpy", "jax" or "warp".
 
     Returns:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 
 import jax
 import jax.numpy as jnp
@@ -272,7 +273,8 @@ ADJOINT = 'pad'
 BWD_SCATTER = 'tiles'
 _FRAME_SCATTER = jax.lax.ScatterDimensionNumbers(update_window_dims=(1, 2, 3), inserted_window_dims=(),
                                                 scatter_dims_to_operand_dims=(1, 2))
-STORE_COUNTS_MB = 256  # per frame: the soft counts the forward keeps for jax.grad (0: recompute them all)
+# per frame: the soft counts the forward keeps for jax.grad (0: recompute them all)
+STORE_COUNTS_MB = float(os.environ.get("WRINKLE_JAX_STORE_COUNTS_MB", 256))
 STORE_COUNTS_PER_PIXEL = 512
 
 
@@ -283,7 +285,7 @@ def _stored_chunks(plan, dtype):
     # At most about STORE_COUNTS_PER_PIXEL counts a pixel (the sample scene's soft votes need 200-520 at
     # windows 15-65), so that small frames do not get the budget's full buffer.
     fit = -(-STORE_COUNTS_PER_PIXEL * plan.h * plan.w // (plan.pairs_per_chunk * per_pair))
-    return int(min(plan.max_chunks, STORE_COUNTS_MB * 2**20 // per_chunk, fit))
+    return int(min(plan.max_chunks, int(STORE_COUNTS_MB * 2**20) // per_chunk, fit))
 
 
 def _soft_fwd(plan, codes_p, weights_p):
