@@ -1,10 +1,12 @@
-"""The JAX backend's two knobs on a batch: `chunk` (vote entries a while-loop step holds, the API's
-memory knob) and the input-space tile side (jax_impl.entropy.TILE_SIDE; default a power of two
->= max(32, window)), timed for the soft map's forward and jax.value_and_grad under jax.jit, as
-scales.py times its `jax` rows, with each program's XLA buffers (memory_analysis) and the map's
-largest difference from the first setting's.
+"""The JAX backend's knobs on a batch: `chunk` (vote entries a while-loop step holds, the API's memory
+knob), the input-space tile side (jax_impl.entropy.TILE_SIDE; default a power of two >= max(32, window),
+half that on a GPU), the soft counts the forward keeps for the backward (STORE_COUNTS_MB) and the
+backward's accumulator (BWD_SCATTER: tiles | frame), timed for the soft map's forward and
+jax.value_and_grad under jax.jit, as scales.py times its `jax` rows, with each program's XLA buffers
+(memory_analysis) and the map's and the gradient's largest difference from the first setting's.
 
     python benchmarks/jax_tuning.py --chunks 64,256 --tile-sides 0,32,128 --json out.json   # on a GPU
+    python benchmarks/jax_tuning.py --store-mb 0,256 --scatters tiles,frame                 # the backward
     python benchmarks/jax_tuning.py --device cpu --size 60x80 --batch 2 --chunks 64,128     # a dry run
 """
 import argparse
@@ -27,7 +29,6 @@ def main(argv=None):
     p.add_argument("--tile-sides", default="0", help="comma list of TILE_SIDE values (0: the default rule)")
     p.add_argument("--store-mb", default=None,
                    help="comma list of STORE_COUNTS_MB values (the soft counts a frame's forward keeps for the backward)")
-    p.add_argument("--adjoints", default=None, help="comma list of ADJOINT values (pad, vjp)")
     p.add_argument("--scatters", default=None, help="comma list of BWD_SCATTER values (tiles, frame)")
     p.add_argument("--no-grad", action="store_true", help="time the forward only")
     p.add_argument("--repeats", type=int, default=5)
@@ -44,22 +45,20 @@ def main(argv=None):
 
     (ji, ja, jv), dev = jax_batch(args.size, args.batch, args.device)
     rows, ref, ref_grads = [], None, None
-    defaults = je.TILE_SIDE, je.STORE_COUNTS_MB, je.ADJOINT, je.BWD_SCATTER
+    defaults = je.TILE_SIDE, je.STORE_COUNTS_MB, je.BWD_SCATTER
     stores = [int(v) for v in args.store_mb.split(",")] if args.store_mb else [je.STORE_COUNTS_MB]
-    adjoints = args.adjoints.split(",") if args.adjoints else [je.ADJOINT]
     scatters = args.scatters.split(",") if args.scatters else [je.BWD_SCATTER]
-    settings = [(side, chunk, mb, adj, sc) for side in (int(v) for v in args.tile_sides.split(","))
-                for chunk in (int(v) for v in args.chunks.split(",")) for mb in stores for adj in adjoints
-                for sc in scatters]
+    settings = [(side, chunk, mb, sc) for side in (int(v) for v in args.tile_sides.split(","))
+                for chunk in (int(v) for v in args.chunks.split(",")) for mb in stores for sc in scatters]
     try:
-        for side, chunk, mb, adj, sc in settings:
-            je.TILE_SIDE, je.STORE_COUNTS_MB, je.ADJOINT, je.BWD_SCATTER = side or None, mb, adj, sc
+        for side, chunk, mb, sc in settings:
+            je.TILE_SIDE, je.STORE_COUNTS_MB, je.BWD_SCATTER = side or None, mb, sc
             jax.clear_caches()  # the API's own jit would keep the previous tile side's trace
             opts = dict(window=args.window, bins=64, voting="soft", backend="jax", chunk=chunk)
             f = jax.jit(lambda i, a, v, o=opts: wj.angle_entropy(i, a, valid=v, **o))
             t_f = median_time(lambda: f(ji, ja, jv), args.repeats)
             out = np.asarray(f(ji, ja, jv))
-            row = {"tile_side": side or "default", "chunk": chunk, "store_mb": mb, "adjoint": adj, "scatter": sc,
+            row = {"tile_side": side or "default", "chunk": chunk, "store_mb": mb, "scatter": sc,
                    "forward_ms_per_frame": t_f * 1e3 / args.batch,
                    "forward_xla_mb": (_xla_bytes(f, ji, ja, jv) or 0) / 2**20}
             if not args.no_grad:
@@ -80,7 +79,7 @@ def main(argv=None):
             print("  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
                   flush=True)
     finally:
-        je.TILE_SIDE, je.STORE_COUNTS_MB, je.ADJOINT, je.BWD_SCATTER = defaults
+        je.TILE_SIDE, je.STORE_COUNTS_MB, je.BWD_SCATTER = defaults
         jax.clear_caches()
     if args.json:
         write_batch_json(args.json, dev, args, rows)

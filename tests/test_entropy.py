@@ -255,7 +255,7 @@ def test_jax_soft_gradient_matches_finite_differences():
 def test_jax_soft_gradient_with_stored_counts(monkeypatch):
     """The soft forward under jax.grad keeps the window counts of its first `kept` chunks for the
     backward (STORE_COUNTS_MB); the backward recomputes the rest. None, some and more than all chunks
-    kept give the same value and gradient, one frame and a vmapped batch whose frames need different
+    kept, and either backward accumulator (BWD_SCATTER), give the same value and gradient, one frame and a vmapped batch whose frames need different
     numbers of chunks (so some frames run past their last chunk)."""
     from wrinkle_jax._src.jax_impl import entropy as je
 
@@ -279,6 +279,10 @@ def test_jax_soft_gradient_with_stored_counts(monkeypatch):
         for kept in (3, plan.max_chunks):  # some (the frames have dozens of chunks of 2 pairs), all
             for x, y in zip(vg(kept), ref):
                 np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+        # The backward's other accumulator (the padded frame, one windowed scatter-add a chunk).
+        monkeypatch.setattr(je, "BWD_SCATTER", "frame")
+        for x, y in zip(vg(3), ref):
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
     finally:
         monkeypatch.undo()
         jax.clear_caches()

@@ -269,8 +269,9 @@ def _sum_clogc_soft(plan, codes_p, weights_p):
     return _untile(plan, acc)
 
 
-ADJOINT = 'pad'
-BWD_SCATTER = 'tiles'
+# The backward's accumulator: per tile region, folded onto the frame at the end ("tiles"), or the padded
+# frame itself, by a windowed scatter-add ("frame"; smaller, no fold; the same sums in another order).
+BWD_SCATTER = os.environ.get("WRINKLE_JAX_BWD_SCATTER", "tiles")
 _FRAME_SCATTER = jax.lax.ScatterDimensionNumbers(update_window_dims=(1, 2, 3), inserted_window_dims=(),
                                                 scatter_dims_to_operand_dims=(1, 2))
 # per frame: the soft counts the forward keeps for jax.grad (0: recompute them all)
@@ -339,11 +340,7 @@ def _soft_bwd(plan, res, g):
             hit, c = _soft_counts(plan, code, rc, rw)
         pos = c > 0
         dc = jnp.where(pos, jnp.log(jnp.where(pos, c, 1)) + 1, 0) * gt[jnp.minimum(tile, plan.n_tiles - 1)]
-        if ADJOINT == "vjp":
-            zero = jnp.zeros((dc.shape[0],) + plan.region, dc.dtype)
-            dv = jax.vjp(lambda v: _tile_sums(v, plan.window, plan.stride, plan.tile), zero)[1](dc * live[:, None, None])[0]
-        else:
-            dv = _tile_sums_adjoint(dc * live[:, None, None], plan.window, plan.stride, plan.region)
+        dv = _tile_sums_adjoint(dc * live[:, None, None], plan.window, plan.stride, plan.region)
         upd = jnp.where(hit, dv[:, None], 0)
         if BWD_SCATTER == "frame":  # straight onto the padded frame (regions overlap: a windowed scatter-add)
             t = jnp.minimum(tile, plan.n_tiles - 1)
