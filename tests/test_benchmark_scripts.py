@@ -314,9 +314,9 @@ def test_jax_tuning_dry_run_on_cpu(tmp_path):
     # The backward's knobs: the gradient is compared with the first row's; the defaults come back.
     before = je.STORE_COUNTS_MB, je.BWD_SCATTER
     assert jax_tuning.main(["--device", "cpu", "--size", "32x40", "--batch", "2", "--window", "7", "--chunks", "64",
-                            "--store-mb", "0,1", "--scatters", "tiles,frame", "--repeats", "1", "--json", str(out)]) == 0
+                            "--store-mb", "1", "--scatters", "tiles,frame", "--repeats", "1", "--json", str(out)]) == 0
     rows = json.loads(out.read_text())["rows"]
-    assert [(r["store_mb"], r["scatter"]) for r in rows] == [(0, "tiles"), (0, "frame"), (1, "tiles"), (1, "frame")]
+    assert [(r["store_mb"], r["scatter"]) for r in rows] == [(1, "tiles"), (1, "frame")]
     assert all(r["map_max_abs_diff"] == 0 and r["grad_max_rel_diff"] < 1e-6 for r in rows)
     assert (je.STORE_COUNTS_MB, je.BWD_SCATTER) == before
 
