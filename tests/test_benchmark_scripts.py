@@ -27,7 +27,7 @@ def test_run_tasks_starts_nothing_after_the_budget(workers):
     notes = []
     t0 = time.perf_counter()
     got = list(run_tasks(time.sleep, [0.4] * 6, workers=workers, budget_s=0.1, log=notes.append))
-    # the first `workers` tasks start before the budget is spent; none after
+    # the first `workers` tasks start together (however long a worker takes to spawn); none after
     assert len(got) == workers and time.perf_counter() - t0 < 6 * 0.4 + 30
     assert notes and f"not starting the last {6 - workers} of 6" in notes[0]
 
