@@ -28,7 +28,7 @@ def main(argv=None):
     p.add_argument("--chunks", default="64,128,256")
     p.add_argument("--tile-sides", default="0", help="comma list of TILE_SIDE values (0: the default rule)")
     p.add_argument("--store-mb", default=None,
-                   help="comma list of STORE_COUNTS_MB values (the soft counts a frame's forward keeps for the backward)")
+                   help="comma list of STORE_COUNTS_MB values (soft counts a frame's forward keeps for the backward)")
     p.add_argument("--scatters", default=None, help="comma list of BWD_SCATTER values (tiles, frame)")
     p.add_argument("--no-grad", action="store_true", help="time the forward only")
     p.add_argument("--repeats", type=int, default=5)

@@ -254,9 +254,9 @@ def test_jax_soft_gradient_matches_finite_differences():
 
 def test_jax_soft_gradient_with_stored_counts(monkeypatch):
     """The soft forward under jax.grad keeps the window counts of its first `kept` chunks for the
-    backward (STORE_COUNTS_MB); the backward recomputes the rest. None, some and more than all chunks
-    kept, and either backward accumulator (BWD_SCATTER), give the same value and gradient, one frame and a vmapped batch whose frames need different
-    numbers of chunks (so some frames run past their last chunk)."""
+    backward (STORE_COUNTS_MB); the backward recomputes the rest. None, some and all chunks kept, and
+    either backward accumulator (BWD_SCATTER), give the same value and gradient, for one frame and for
+    a vmapped batch whose frames need different numbers of chunks (so one runs past its last chunk)."""
     from wrinkle_jax._src.jax_impl import entropy as je
 
     rng = np.random.default_rng(11)

@@ -286,7 +286,7 @@ def _stored_chunks(plan, dtype):
     # At most about STORE_COUNTS_PER_PIXEL counts a pixel (the sample scene's soft votes need 200-520 at
     # windows 15-65), so that small frames do not get the budget's full buffer.
     fit = -(-STORE_COUNTS_PER_PIXEL * plan.h * plan.w // (plan.pairs_per_chunk * per_pair))
-    return int(min(plan.max_chunks, int(STORE_COUNTS_MB * 2**20) // per_chunk, fit))
+    return max(0, int(min(plan.max_chunks, int(STORE_COUNTS_MB * 2**20) // per_chunk, fit)))
 
 
 def _soft_fwd(plan, codes_p, weights_p):
@@ -303,11 +303,14 @@ def _soft_fwd(plan, codes_p, weights_p):
         tile, code, rc, rw, _ = _chunk_regions(plan, pairs, i, codes_p, weights_p)
         return tile, _soft_counts(plan, code, rc, rw)[1]
 
+    def none(i):  # a chunk past the frame's last: dead pairs, zero counts
+        c = plan.pairs_per_chunk
+        return jnp.full(c, plan.n_tiles, jnp.int32), jnp.zeros((c,) + plan.tile, dtype)
+
     def store(carry, i):
         acc, buf = carry
-        # Chunks past the frame's last are skipped (under vmap both branches run and the result is selected).
-        tile, c = jax.lax.cond(i < n_chunks, counts, lambda i: (jnp.full(plan.pairs_per_chunk, plan.n_tiles, jnp.int32),
-                                                               jnp.zeros((plan.pairs_per_chunk,) + plan.tile, dtype)), i)
+        # Skipped past the frame's last chunk (under vmap both branches run and the result is selected).
+        tile, c = jax.lax.cond(i < n_chunks, counts, none, i)
         acc = _accumulate(acc, tile, _clogc(c))
         return (acc, jax.lax.dynamic_update_slice_in_dim(buf, c, i * plan.pairs_per_chunk, axis=0)), None
 
