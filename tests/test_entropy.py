@@ -276,13 +276,12 @@ def test_jax_soft_gradient_with_stored_counts(monkeypatch):
 
     try:
         ref = vg(0)
-        for kept in (3, plan.max_chunks):  # some (the frames have dozens of chunks of 2 pairs), all
+        # Some (the frames have dozens of chunks of 2 pairs); then all, with the backward's other
+        # accumulator (the padded frame, one windowed scatter-add a chunk).
+        for kept, scatter in ((3, "tiles"), (plan.max_chunks, "frame")):
+            monkeypatch.setattr(je, "BWD_SCATTER", scatter)
             for x, y in zip(vg(kept), ref):
                 np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
-        # The backward's other accumulator (the padded frame, one windowed scatter-add a chunk).
-        monkeypatch.setattr(je, "BWD_SCATTER", "frame")
-        for x, y in zip(vg(3), ref):
-            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
     finally:
         monkeypatch.undo()
         jax.clear_caches()
