@@ -181,16 +181,21 @@ def _chunk_regions(plan, pairs, i, codes_p, weights_p):
     live = p < plan.n_tiles * plan.n_codes
     tile = jnp.where(live, p // plan.n_codes, plan.n_tiles)
     code = p % plan.n_codes
-    ty, tx = jnp.minimum(tile, plan.n_tiles - 1) // plan.n_tiles_hw[1], jnp.minimum(tile, plan.n_tiles - 1) % plan.n_tiles_hw[1]
     k = codes_p.shape[0]
 
     def region(a, y, x):
         return jax.lax.dynamic_slice(a, (jnp.zeros_like(y), y, x), (k,) + plan.region)
 
-    ys, xs = ty * plan.step[0], tx * plan.step[1]
+    ys, xs = _origins(plan, tile)
     rc = jax.vmap(region, (None, 0, 0))(codes_p, ys, xs)
     rw = None if weights_p is None else jax.vmap(region, (None, 0, 0))(weights_p, ys, xs)
     return tile, code, rc, rw, live
+
+
+def _origins(plan, tile):
+    """Padded-frame (row, column) of each tile's region (dead pairs' tile n_tiles: the last tile's)."""
+    t = jnp.minimum(tile, plan.n_tiles - 1)
+    return t // plan.n_tiles_hw[1] * plan.step[0], t % plan.n_tiles_hw[1] * plan.step[1]
 
 
 def _accumulate(acc, tile, val):
@@ -258,15 +263,7 @@ def _clogc(c):
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
 def _sum_clogc_soft(plan, codes_p, weights_p):
-    pairs, n_pairs = _occupied_pairs(plan, codes_p, weights_p != 0)
-
-    def body(i, acc):
-        tile, code, rc, rw, _ = _chunk_regions(plan, pairs, i, codes_p, weights_p)
-        _, c = _soft_counts(plan, code, rc, rw)
-        return (_accumulate(acc, tile, _clogc(c)),)
-
-    (acc,) = _loop(n_pairs, plan, body, (jnp.zeros((plan.n_tiles,) + plan.tile, weights_p.dtype),))
-    return _untile(plan, acc)
+    return _soft_pass(plan, codes_p, weights_p, kept=0)[0]  # without jax.grad: no counts kept
 
 
 # The backward's accumulator: per tile region, folded onto the frame at the end ("tiles"), or the padded
@@ -290,13 +287,16 @@ def _stored_chunks(plan, dtype):
 
 
 def _soft_fwd(plan, codes_p, weights_p):
-    # As the primal, and the window counts of the first `kept` chunks go to the backward, which then
-    # skips their regions' gather, compare and window sums (the other chunks it recomputes). The kept
-    # chunks run in a scan of static length, not a while_loop: under vmap a while_loop whose trip count
+    return _soft_pass(plan, codes_p, weights_p, kept=_stored_chunks(plan, weights_p.dtype))
+
+
+def _soft_pass(plan, codes_p, weights_p, kept):
+    # The map, and the window counts of the first `kept` chunks for the backward, which then skips
+    # their regions' gather, compare and window sums (the other chunks it recomputes). The kept chunks
+    # run in a scan of static length, not a while_loop: under vmap a while_loop whose trip count
     # differs between frames selects every carried value every step, and the carried buffer is large.
     pairs, n_pairs = _occupied_pairs(plan, codes_p, weights_p != 0)
     dtype = weights_p.dtype
-    kept = _stored_chunks(plan, dtype)
     n_chunks = _n_chunks(plan, n_pairs)
 
     def counts(i):
@@ -346,9 +346,8 @@ def _soft_bwd(plan, res, g):
         dv = _tile_sums_adjoint(dc * live[:, None, None], plan.window, plan.stride, plan.region)
         upd = jnp.where(hit, dv[:, None], 0)
         if BWD_SCATTER == "frame":  # straight onto the padded frame (regions overlap: a windowed scatter-add)
-            t = jnp.minimum(tile, plan.n_tiles - 1)
-            org = jnp.stack([jnp.where(live, t // plan.n_tiles_hw[1] * plan.step[0], plan.padded[0]),
-                             t % plan.n_tiles_hw[1] * plan.step[1]], axis=1)
+            ys, xs = _origins(plan, tile)
+            org = jnp.stack([jnp.where(live, ys, plan.padded[0]), xs], axis=1)  # dead pairs: past the end
             return (jax.lax.scatter_add(acc, org, upd, _FRAME_SCATTER, indices_are_sorted=True, mode="drop"),)
         return (_accumulate(acc, tile, upd),)
 
