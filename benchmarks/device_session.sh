@@ -9,6 +9,8 @@
 #                                              # (SET=p48s8_rested SCENES=20 BATCH=60 SEED=1: on a stored set)
 #   bash benchmarks/device_session.sh bench    # issue 5 GPU timings (native loops check, scales.py targets; WARPK=1 adds warp_kernels.py,
 #                                              # BLOCK=1 the block-shared forward against the thread kernels)
+#   bash benchmarks/device_session.sh issue5   # issue 5: scales.py targets (JAX + Warp), the JAX stored-counts A/B, jax_tuning's
+#                                              # BWD_SCATTER, the JAX memory row (RESULTS=dir: a tarball after each step)
 #   bash benchmarks/device_session.sh sweep    # issue 8: the default sweep grid over the stored set, on the GPU
 #   bash benchmarks/device_session.sh train    # issue 7: the learned scorer at full resolution, on the GPU
 # The GPU machine's copy of the git history is stale (its JSON said 940786a for every run of 2026-12-21):
@@ -19,7 +21,7 @@
 #   --platform manylinux2014_x86_64 --python-version 3.12 --implementation cp -d .device/wheels \
 #   flax optax msgpack PyYAML rich pygments markdown-it-py mdurl treescope typing_extensions absl-py etils
 set -u
-stage=${1:?stage: scenes, resettle, grasps, bench, sweep or train}
+stage=${1:?stage: scenes, resettle, grasps, bench, issue5, sweep or train}
 mkdir -p /root/site
 if [ ! -d /root/site/warp ]; then cat /root/wparts/warp.part* | xz -d -T0 | tar -x -C /root/site; fi
 if [ ! -d /root/site/newton ] && ls .device/newton-*.whl >/dev/null 2>&1; then
@@ -86,6 +88,23 @@ bench)
     > "$OUT/scales_gpu.txt" 2>&1
   echo "scales rc=$?" >> "$OUT/scales_gpu.txt"
   tail -45 "$OUT/scales_gpu.txt" ;;
+issue5)  # the JAX backend's A/B on the GPU, then the Warp + JAX targets in one run; RESULTS=dir: a tarball of $OUT after
+         # each step (so a call killed at its limit still brings back what finished)
+  snap() { [ -n "${RESULTS:-}" ] && tar -czf "$RESULTS/results.tgz" -C "$OUT" .; }
+  timeout 240 python3 benchmarks/scales.py --device gpu --sections targets --backends jax,warp \
+    --peers plain-jax --voting soft --batch 32 --repeats 5 --budget 3 --out "$OUT" --tag gpu-targets \
+    > "$OUT/scales_gpu.txt" 2>&1
+  echo "scales rc=$?" >> "$OUT/scales_gpu.txt"; grep -v "^Module" "$OUT/scales_gpu.txt" | tail -30; snap
+  WRINKLE_JAX_STORE_COUNTS_MB=0 timeout 120 python3 benchmarks/scales.py --device gpu --sections targets --backends jax \
+    --peers "" --voting soft --batch 32 --repeats 5 --budget 3 --out "$OUT" --tag gpu-jax-store0 \
+    > "$OUT/scales_gpu_store0.txt" 2>&1
+  echo "scales store0 rc=$?" >> "$OUT/scales_gpu_store0.txt"; grep -v "^Module" "$OUT/scales_gpu_store0.txt" | tail -12; snap
+  timeout 100 python3 benchmarks/jax_tuning.py --chunks 64 --store-mb 256,0 --scatters tiles,frame \
+    --json "$OUT/jax_tuning_store_scatter.json" > "$OUT/jax_tuning.txt" 2>&1
+  echo "jax_tuning rc=$?" >> "$OUT/jax_tuning.txt"; tail -12 "$OUT/jax_tuning.txt"; snap
+  timeout 80 python3 benchmarks/scales.py --device gpu --sections memory --backends jax --peers "" --voting soft \
+    --repeats 3 --budget 2 --out "$OUT" --tag gpu-memory-jax > "$OUT/scales_gpu_memory_jax.txt" 2>&1
+  echo "scales memory jax rc=$?" >> "$OUT/scales_gpu_memory_jax.txt"; grep -E "^memory|peak memory|rc=" "$OUT/scales_gpu_memory_jax.txt"; snap ;;
 sweep)
   timeout "${SWEEP_S:-300}" python3 -m wrinkle_jax.sweep --scenes default --devices all --backend warp --shape 240 320 \
     --out "$OUT/sweep-default-240x320-warp-gpu.csv" --no-progress > "$OUT/sweep_gpu.txt" 2>&1
