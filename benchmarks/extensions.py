@@ -13,11 +13,12 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
 import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _provenance import commit_label  # noqa: E402
 
 
 def timed(fn, repeat):
@@ -90,14 +91,9 @@ def main():
         t = timed(fn, args.repeat)
         results[name] = round(t, 3)
         print(f"{t:9.3f} s  {name}", flush=True)
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                cwd=os.path.dirname(__file__)).stdout.strip()
-    except OSError:
-        commit = "unknown"
     meta = dict(backend=args.backend, shape=list(args.shape), bins=args.bins, repeat=args.repeat,
                 machine=f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} cores".strip(),
-                devices=[str(d) for d in jax.devices()], commit=commit + " + working tree", seconds=results)
+                devices=[str(d) for d in jax.devices()], commit=commit_label(), seconds=results)
     out = os.path.join(os.path.dirname(__file__), "results",
                        f"extensions_{args.backend}_{args.shape[0]}x{args.shape[1]}.json")
     os.makedirs(os.path.dirname(out), exist_ok=True)

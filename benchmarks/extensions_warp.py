@@ -20,11 +20,12 @@ import math
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _provenance import provenance  # noqa: E402
 
 
 def timed(fn, repeat):
@@ -163,11 +164,6 @@ def main():
             machine["gpu"] = wp.get_device(dev).name
     except Exception as e:  # noqa: BLE001 - the numpy/jax timings stand without Warp
         machine["warp"] = f"unavailable: {e}"
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                cwd=os.path.dirname(__file__)).stdout.strip()
-    except OSError:
-        commit = None
     results = {}
     for name in names:
         for backend in args.backends:
@@ -178,7 +174,7 @@ def main():
     out = args.out or os.path.join(os.path.dirname(__file__), "results",
                                    f"extensions_warp_{dev.replace(':', '')}_{args.shape[0]}x{args.shape[1]}.json")
     with open(out, "w") as f:
-        json.dump(dict(machine=machine, commit=commit, shape=list(args.shape), window=w, windows=list(windows),
+        json.dump(dict(machine=machine, **provenance(short=True), shape=list(args.shape), window=w, windows=list(windows),
                        bins=args.bins, repeat=args.repeat, device=dev, results=results), f, indent=1)
     print("wrote", out)
 

@@ -48,7 +48,6 @@ import os
 import platform
 import resource
 import statistics
-import subprocess
 import sys
 import time
 import tracemalloc
@@ -58,6 +57,7 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
+from _provenance import provenance  # noqa: E402
 
 SECTIONS = ("pixels", "window", "bins", "targets", "memory", "stride")
 
@@ -94,17 +94,7 @@ def machine_info():
             info[mod] = getattr(m, "__version__", None) or getattr(getattr(m, "config", None), "version", None)
         except Exception:
             info[mod] = None
-    try:
-        info["commit"] = subprocess.run(["git", "-C", HERE, "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-        info["dirty"] = bool(subprocess.run(["git", "-C", HERE, "status", "--porcelain", "--untracked-files=no"],
-                                            capture_output=True, text=True).stdout.strip())
-    except OSError:
-        info["commit"] = None
-    if os.environ.get("WRINKLE_JAX_COMMIT"):
-        # a machine whose copy of the git history is not the checkout's (the GPU machine's is stale):
-        # the commit the caller says the working tree is, beside what git there said
-        info["git_said"] = {"commit": info.get("commit"), "dirty": info.get("dirty")}
-        info["commit"], info["dirty"] = os.environ["WRINKLE_JAX_COMMIT"], None
+    info.update(provenance())  # commit, dirty (WRINKLE_JAX_COMMIT on the GPU machine, git_said beside it)
     return info
 
 

@@ -29,7 +29,6 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
 import time
 
@@ -38,6 +37,7 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
+from _provenance import provenance  # noqa: E402
 from _parallel import run_tasks  # noqa: E402
 
 _SIM = {}
@@ -217,11 +217,6 @@ def main(argv=None):
         by_seed = {st.seed: st for st in _load(args.scenes)}
         save_states(after, args.save)
         save_states([by_seed[st.seed] for st in after], os.path.splitext(args.save)[0] + "_stored.npz")
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                cwd=os.path.dirname(HERE)).stdout.strip()
-    except OSError:
-        commit = ""
     import newton
     import warp as wp
     keys = ["max_speed_median", "max_speed_last", f"disp_max_m_{args.frames}", f"disp_p99_m_{args.frames}",
@@ -230,7 +225,7 @@ def main(argv=None):
     result = {"command": "python benchmarks/settle_check.py " + " ".join(argv if argv is not None else sys.argv[1:]),
               "scenes": args.scenes, "seeds": seeds, "frames": args.frames, "overrides": overrides,
               "wall_s": round(time.perf_counter() - t0, 1), "machine": platform.node(),
-              "cpu": platform.processor() or platform.machine(), "device": args.device, "commit": commit,
+              "cpu": platform.processor() or platform.machine(), "device": args.device, **provenance(short=True),
               "newton": newton.__version__, "warp": wp.__version__,
               "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
               "strict_rest_reached": sum(r["strict_rest_frame"] is not None for r in rows),

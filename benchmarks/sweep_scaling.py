@@ -25,6 +25,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from _provenance import provenance  # noqa: E402
 
 
 def parse():
@@ -92,11 +94,7 @@ def main():
               "host_devices_forced": args.host_devices, "shape": list(shape), "frames": int(depth.shape[0]),
               "options": opts, "repeat": args.repeat, "scenes": args.scenes, "versions": sweep.machine_info(),
               "wrinkle_jax": wj.__version__, "skipped_device_counts": skipped, "results": []}
-    try:
-        record["commit"] = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
-                                          text=True).stdout.strip()
-    except OSError:  # pragma: no cover
-        pass
+    record.update(provenance(short=True))
     for be in args.backends:
         base_map, base_rows, fps1 = None, None, None
         setting = [dict(strategy="wrinkledness", backend=be, mask="true", **opts)]

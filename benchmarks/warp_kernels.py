@@ -27,6 +27,7 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
+from _provenance import provenance  # noqa: E402
 
 
 def scene(shape, full):
@@ -69,7 +70,8 @@ def write_batch_json(path, dev, args, rows):
 
     h, w = (int(v) for v in args.size.split("x"))
     info = {"device": str(dev), "device_kind": getattr(dev, "device_kind", ""), "jax": jax.__version__,
-            "python": platform.python_version(), "size": [h, w], "batch": args.batch, "window": args.window}
+            "python": platform.python_version(), "size": [h, w], "batch": args.batch, "window": args.window,
+            **provenance()}
     with open(path, "w") as fh:
         json.dump({"machine": info, "rows": rows}, fh, indent=1)
 
@@ -277,8 +279,8 @@ def main(argv=None):
                 per_frame_ms=t * 1e3 / b)
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"device": str(dev), "name": wp.get_device(dev).name, "rows": rows, "fails": fails}, fh,
-                      indent=1)
+            json.dump({"device": str(dev), "name": wp.get_device(dev).name, **provenance(), "rows": rows,
+                       "fails": fails}, fh, indent=1)
     if fails:
         print("FAILED checks:", fails)
         return 1

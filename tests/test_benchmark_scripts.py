@@ -296,17 +296,20 @@ def test_cuda_scratch_dry_run_on_cpu(tmp_path):
     assert (ent.SCRATCH_BYTES, ent._plan, ent.BLOCK_FORWARD, ent.BLOCK_BACKWARD) == before
 
 
-def test_jax_tuning_dry_run_on_cpu(tmp_path):
+def test_jax_tuning_dry_run_on_cpu(tmp_path, monkeypatch):
     """benchmarks/jax_tuning.py on the CPU: a row per (tile side, chunk), the map unchanged by either
-    knob, and the tile side restored after."""
+    knob, and the tile side restored after; its JSON names the commit the caller gave."""
     import jax_tuning
 
     from wrinkle_jax._src.jax_impl import entropy as je
 
+    monkeypatch.setenv("WRINKLE_JAX_COMMIT", "0123abc")
     out = tmp_path / "jt.json"
     assert jax_tuning.main(["--device", "cpu", "--size", "32x40", "--batch", "2", "--window", "7", "--chunks",
                             "64,128", "--tile-sides", "0,16", "--repeats", "1", "--json", str(out)]) == 0
-    rows = json.loads(out.read_text())["rows"]
+    record = json.loads(out.read_text())
+    assert record["machine"]["commit"] == "0123abc" and "commit" in record["machine"]["git_said"]
+    rows = record["rows"]
     assert [(r["tile_side"], r["chunk"]) for r in rows] == [("default", 64), ("default", 128), (16, 64), (16, 128)]
     assert all(r["map_max_abs_diff"] < 1e-12 and r["forward_xla_mb"] > 0 and r["grad_over_forward"] > 0 for r in rows)
     assert rows[1]["forward_xla_mb"] > rows[0]["forward_xla_mb"]  # a larger chunk holds more at once
