@@ -315,13 +315,15 @@ def test_jax_tuning_dry_run_on_cpu(tmp_path, monkeypatch):
     assert rows[1]["forward_xla_mb"] > rows[0]["forward_xla_mb"]  # a larger chunk holds more at once
     assert je.TILE_SIDE is None
     # The backward's knobs: the gradient is compared with the first row's; the defaults come back.
-    before = je.STORE_COUNTS_MB, je.BWD_SCATTER
+    before = je.STORE_COUNTS_MB, je.BWD_SCATTER, je.BWD_STORED
     assert jax_tuning.main(["--device", "cpu", "--size", "32x40", "--batch", "2", "--window", "7", "--chunks", "64",
-                            "--store-mb", "1", "--scatters", "tiles,frame", "--repeats", "1", "--json", str(out)]) == 0
+                            "--store-mb", "1", "--scatters", "tiles,frame", "--stored", "gather,loop", "--repeats", "1",
+                            "--json", str(out)]) == 0
     rows = json.loads(out.read_text())["rows"]
-    assert [(r["store_mb"], r["scatter"]) for r in rows] == [(1, "tiles"), (1, "frame")]
+    assert [(r["scatter"], r["stored"]) for r in rows] == [("tiles", "gather"), ("tiles", "loop"), ("frame", "gather"),
+                                                          ("frame", "loop")]
     assert all(r["map_max_abs_diff"] == 0 and r["grad_max_rel_diff"] < 1e-6 for r in rows)
-    assert (je.STORE_COUNTS_MB, je.BWD_SCATTER) == before
+    assert (je.STORE_COUNTS_MB, je.BWD_SCATTER, je.BWD_STORED) == before
 
 
 def test_scales_machine_info_takes_the_commit_from_the_caller(monkeypatch):

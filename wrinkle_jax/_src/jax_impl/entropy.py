@@ -326,12 +326,68 @@ def _soft_pass(plan, codes_p, weights_p, kept):
     return _untile(plan, acc), (codes_p, weights_p, pairs, n_pairs, buf)
 
 
+def _axis_reads(plan, axis, d):
+    """Per padded row (axis 0) or column (axis 1): the tile `d` tiles before the pixel's block, the
+    range [lo, hi) of that tile's output rows whose windows hold the pixel, and whether there is one."""
+    n, step, region = plan.padded[axis], plan.step[axis], plan.region[axis]
+    y = np.arange(n)
+    t = y // step - d
+    a = y - t * step  # the pixel's row in the tile's region
+    lo = np.maximum(0, -(-(a - plan.window + 1) // plan.stride))
+    hi = np.minimum(a // plan.stride, plan.tile[axis] - 1) + 1
+    ok = (t >= 0) & (t < plan.n_tiles_hw[axis]) & (a < region) & (lo < hi)
+    return np.where(ok, t, 0), np.where(ok, lo, 0), np.where(ok, hi, 0), ok
+
+
+def _stored_grad(plan, codes_p, pairs, buf, gt):
+    """The gradient from the kept chunks' pairs, read at the votes instead of scattered from the pairs.
+
+    A vote of bin b at padded pixel q gets sum over the windows p holding q of g_p (log c_b(p) + 1):
+    per tile whose region holds q, a box of F = g (log c + 1) over the tile's output pixels, read from
+    F's summed-area table (4 reads) for the pair (tile, b), found in a (tile, bin) -> pair table. Work
+    per vote and tile, not per (pair, region pixel, vote plane) as in the loop's adjoint and scatter.
+    """
+    n_kept = min(buf.shape[0], pairs.shape[0])  # (a budget past the frame's pairs keeps zeros after them)
+    buf = buf[:n_kept]
+    sy, sx = plan.tile
+    tile = jnp.minimum(pairs[:n_kept] // plan.n_codes, plan.n_tiles - 1)
+    ok = buf > 0
+    f = jnp.where(ok, jnp.log(jnp.where(ok, buf, 1)) + 1, 0) * gt[tile]
+    sat = jnp.pad(jnp.cumsum(jnp.cumsum(f, axis=1), axis=2), ((0, 0), (1, 0), (1, 0))).reshape(-1)
+    # Pairs past the frame's last hold the fill value n_tiles * n_codes: dropped, never read.
+    where = jnp.full(plan.n_tiles * plan.n_codes, n_kept, jnp.int32).at[pairs[:n_kept]].set(
+        jnp.arange(n_kept, dtype=jnp.int32), mode="drop")
+    grad = jnp.zeros(codes_p.shape, buf.dtype)
+    for dy in range(plan.reach[0] + 1):
+        ty, y0, y1, oky = _axis_reads(plan, 0, dy)
+        for dx in range(plan.reach[1] + 1):
+            tx, x0, x1, okx = _axis_reads(plan, 1, dx)
+            if not (oky.any() and okx.any()):
+                continue
+            t = ty[:, None] * plan.n_tiles_hw[1] + tx[None, :]
+            pair = where[t * plan.n_codes + codes_p]
+            hit = (pair < n_kept) & (oky[:, None] & okx[None, :])
+            base = jnp.minimum(pair, n_kept - 1) * ((sy + 1) * (sx + 1))
+            r0, r1 = (y0 * (sx + 1))[:, None], (y1 * (sx + 1))[:, None]
+            box = sat[base + r1 + x1] - sat[base + r0 + x1] - sat[base + r1 + x0] + sat[base + r0 + x0]
+            grad = grad + jnp.where(hit, box, 0)
+    return grad
+
+
+BWD_STORED = os.environ.get("WRINKLE_JAX_BWD_STORED", "gather")
+
+
 def _soft_bwd(plan, res, g):
     codes_p, weights_p, pairs, n_pairs, buf = res
     gt = _tile(plan, g)
     k = codes_p.shape[0]
     ry, rx = plan.region
     n_kept = jnp.minimum(_n_chunks(plan, n_pairs), buf.shape[0] // plan.pairs_per_chunk)
+    if BWD_STORED == "gather" and buf.shape[0]:
+        extra = _stored_grad(plan, codes_p, pairs, buf, gt)
+        buf = buf[:0]
+    else:
+        extra = None
 
     def body(i, acc, stored):
         if stored:  # the forward's counts; only the codes are gathered (which votes get the gradient)
@@ -359,7 +415,7 @@ def _soft_bwd(plan, res, g):
         (acc,) = _loop(n_pairs, plan, functools.partial(body, stored=True), (acc,), stop=n_kept)
     (acc,) = _loop(n_pairs, plan, functools.partial(body, stored=False), (acc,), start=n_kept)
     if BWD_SCATTER == "frame":
-        return (None, acc)
+        return (None, acc if extra is None else acc + extra)
     # Fold the (overlapping) regions back onto the padded frame.
     ty, tx = plan.n_tiles_hw
     oy = (np.arange(ty) * plan.step[0])[:, None, None, None] + np.arange(ry)[None, None, :, None]
@@ -367,7 +423,7 @@ def _soft_bwd(plan, res, g):
     oy, ox = np.broadcast_arrays(oy, ox)
     acc = acc.reshape(ty, tx, k, ry, rx).transpose(2, 0, 1, 3, 4)
     gw = jnp.zeros((k,) + plan.padded, weights_p.dtype).at[:, oy, ox].add(acc)
-    return (None, gw)
+    return (None, gw if extra is None else gw + extra)
 
 
 _sum_clogc_soft.defvjp(_soft_fwd, _soft_bwd)
