@@ -89,9 +89,10 @@ bench)
   echo "scales rc=$?" >> "$OUT/scales_gpu.txt"
   tail -45 "$OUT/scales_gpu.txt" ;;
 issue5)  # the JAX backend's A/B on the GPU, then the Warp + JAX targets in one run; RESULTS=dir: a tarball of $OUT after
-         # each step (so a call killed at its limit still brings back what finished)
+         # each step (so a call killed at its limit still brings back what finished); BACKENDS=jax: without the
+         # Warp parts
   snap() { [ -n "${RESULTS:-}" ] && tar -czf "$RESULTS/results.tgz" -C "$OUT" .; }
-  timeout 240 python3 benchmarks/scales.py --device gpu --sections targets --backends jax,warp \
+  timeout 240 python3 benchmarks/scales.py --device gpu --sections targets --backends "${BACKENDS:-jax,warp}" \
     --peers plain-jax --voting soft --batch 32 --repeats 5 --budget 3 --out "$OUT" --tag gpu-targets \
     > "$OUT/scales_gpu.txt" 2>&1
   echo "scales rc=$?" >> "$OUT/scales_gpu.txt"; grep -v "^Module" "$OUT/scales_gpu.txt" | tail -30; snap
@@ -99,7 +100,7 @@ issue5)  # the JAX backend's A/B on the GPU, then the Warp + JAX targets in one 
     --peers "" --voting soft --batch 32 --repeats 5 --budget 3 --out "$OUT" --tag gpu-jax-store0 \
     > "$OUT/scales_gpu_store0.txt" 2>&1
   echo "scales store0 rc=$?" >> "$OUT/scales_gpu_store0.txt"; grep -v "^Module" "$OUT/scales_gpu_store0.txt" | tail -12; snap
-  timeout 100 python3 benchmarks/jax_tuning.py --chunks 64 --stored gather,loop --scatters tiles,frame \
+  timeout 120 python3 benchmarks/jax_tuning.py --chunks 64 --stored gather,loop \
     --json "$OUT/jax_tuning_store_scatter.json" > "$OUT/jax_tuning.txt" 2>&1
   echo "jax_tuning rc=$?" >> "$OUT/jax_tuning.txt"; tail -12 "$OUT/jax_tuning.txt"; snap
   timeout 80 python3 benchmarks/scales.py --device gpu --sections memory --backends jax --peers "" --voting soft \

@@ -302,8 +302,8 @@ def test_stored_counts_budget():
 
 @pytest.mark.parametrize("window", [5, 15, 33])
 def test_gpu_plan_on_cpu_matches_reference(window, monkeypatch):
-    """The JAX backend's GPU plan (tiles half the CPU's side, at least 32 input pixels; chunks sized by
-    the frame), forced on the CPU by pretending the default backend is a GPU: the same map as the
+    """The JAX backend's GPU plan (chunks sized by the frame; the tiles as on the CPU, at least 32 input
+    pixels), forced on the CPU by pretending the default backend is a GPU: the same map as the
     reference, hard and soft, with a stride."""
     from wrinkle_jax._src.jax_impl import entropy as je
 
@@ -315,8 +315,7 @@ def test_gpu_plan_on_cpu_matches_reference(window, monkeypatch):
     for backend in ("cpu", "gpu"):
         monkeypatch.setattr(je.jax, "default_backend", lambda b=backend: b)
         sides[backend] = je._Plan(480, 640, window, 1, 4, 4097, 64).step[0]
-    assert sides == {"cpu": max(32, 1 << math.ceil(math.log2(window))),
-                     "gpu": max(32, 1 << (math.ceil(math.log2(window)) - 1))}
+    assert sides["cpu"] == sides["gpu"] == max(32, 1 << (math.ceil(math.log2(window)) - 1))
     jax.clear_caches()  # the API's jit keeps traces made under the other plan
     try:
         for voting in ("hard", "soft"):

@@ -114,15 +114,13 @@ class _Plan:
         ho, wo = -(-h // stride), -(-w // stride)
         self.out_hw = (ho, wo)
         self.gpu = jax.default_backend() in ("gpu", "cuda", "rocm")
-        # Input-space tile side: on CPU a power of two >= max(32, window) (measured on the sample scene:
-        # fewer, larger tiles win once the regions' overlap (window - 1) is comparable to the tile); on
-        # the GPU half that, at least 32: measured on an H200 (benchmarks/jax_tuning.py, batch 32 of
-        # 480 x 640, 64 x 64 soft, results/gpu-20261221c/jax-tuning/): w33 tiles 32 / 64 / 128 took
-        # 5.56 / 8.35 / 15.2 ms a frame, w65 19.0 / 14.4 / 23.0 (32 / 64 / 128), w15 4.42 / 3.45 (16 / 32).
-        if self.gpu:
-            side = TILE_SIDE or 1 << max(5, math.ceil(math.log2(window)) - 1)
-        else:
-            side = TILE_SIDE or 1 << max(5, math.ceil(math.log2(window)))
+        # Input-space tile side: a power of two >= max(32, window / 2). Measured on an H200
+        # (benchmarks/jax_tuning.py, batch 32 of 480 x 640, 64 x 64 soft, results/gpu-20261221c/jax-tuning/):
+        # w33 tiles 32 / 64 / 128 took 5.56 / 8.35 / 15.2 ms a frame, w65 19.0 / 14.4 / 23.0 (32 / 64 / 128),
+        # w15 4.42 / 3.45 (16 / 32); and on the 2-core CPU (2026-12-22, one 480 x 640 frame): w33 hard 2.4 s
+        # (32) against 3.5 s (64), w65 soft 4.5-5.5 s (64) against 8.4-10.6 s (128), w15 soft 1.03 s (16)
+        # against 1.13 s (32), so the CPU's rule of a side >= window (earlier code) went.
+        side = TILE_SIDE or 1 << max(5, math.ceil(math.log2(window)) - 1)
         to = max(1, side // stride)
         self.tile = (min(to, ho), min(to, wo))  # output pixels per tile
         self.n_tiles_hw = (-(-ho // self.tile[0]), -(-wo // self.tile[1]))
