@@ -254,9 +254,10 @@ def test_jax_soft_gradient_matches_finite_differences():
 
 def test_jax_soft_gradient_with_stored_counts(monkeypatch):
     """The soft forward under jax.grad keeps the window counts of its first `kept` chunks for the
-    backward (STORE_COUNTS_MB); the backward recomputes the rest. None, some and all chunks kept, and
-    either backward accumulator (BWD_SCATTER), give the same value and gradient, for one frame and for
-    a vmapped batch whose frames need different numbers of chunks (so one runs past its last chunk)."""
+    backward (STORE_COUNTS_MB); the backward recomputes the rest. None, some and all chunks kept, either
+    path for the kept ones (BWD_STORED) and either accumulator (BWD_SCATTER) give the same value and
+    gradient, for one frame and for a vmapped batch whose frames need different numbers of chunks (so
+    one runs past its last chunk)."""
     from wrinkle_jax._src.jax_impl import entropy as je
 
     rng = np.random.default_rng(11)
@@ -276,10 +277,12 @@ def test_jax_soft_gradient_with_stored_counts(monkeypatch):
 
     try:
         ref = vg(0)
-        # Some (the frames have dozens of chunks of 2 pairs); then all, with the backward's other
+        # Some (the frames have dozens of chunks of 2 pairs), their gradient read at the votes
+        # (BWD_STORED gather); then all, scattered from the pairs (loop) onto the backward's other
         # accumulator (the padded frame, one windowed scatter-add a chunk).
-        for kept, scatter in ((3, "tiles"), (plan.max_chunks, "frame")):
+        for kept, scatter, stored in ((3, "tiles", "gather"), (plan.max_chunks, "frame", "loop")):
             monkeypatch.setattr(je, "BWD_SCATTER", scatter)
+            monkeypatch.setattr(je, "BWD_STORED", stored)
             for x, y in zip(vg(kept), ref):
                 np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
     finally:

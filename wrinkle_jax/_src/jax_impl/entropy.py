@@ -259,6 +259,12 @@ def _clogc(c):
     return jnp.where(pos, c * jnp.log(jnp.where(pos, c, 1)), 0)
 
 
+def _dclogc(c):
+    """d(c log c)/dc = log c + 1, taken as 0 where c = 0 (no vote of the bin in the window)."""
+    pos = c > 0
+    return jnp.where(pos, jnp.log(jnp.where(pos, c, 1)) + 1, 0)
+
+
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
 def _sum_clogc_soft(plan, codes_p, weights_p):
     return _soft_pass(plan, codes_p, weights_p, kept=0)[0]  # without jax.grad: no counts kept
@@ -310,7 +316,8 @@ def _soft_pass(plan, codes_p, weights_p, kept):
         # Skipped past the frame's last chunk (under vmap both branches run and the result is selected).
         tile, c = jax.lax.cond(i < n_chunks, counts, none, i)
         acc = _accumulate(acc, tile, _clogc(c))
-        return (acc, jax.lax.dynamic_update_slice_in_dim(buf, c, i * plan.pairs_per_chunk, axis=0)), None
+        # kept as d(c log c)/dc: the log is the one just taken (XLA computes it once for both)
+        return (acc, jax.lax.dynamic_update_slice_in_dim(buf, _dclogc(c), i * plan.pairs_per_chunk, axis=0)), None
 
     def body(i, acc):
         tile, c = counts(i)
@@ -349,9 +356,14 @@ def _stored_grad(plan, codes_p, pairs, buf, gt):
     buf = buf[:n_kept]
     sy, sx = plan.tile
     tile = jnp.minimum(pairs[:n_kept] // plan.n_codes, plan.n_tiles - 1)
-    ok = buf > 0
-    f = jnp.where(ok, jnp.log(jnp.where(ok, buf, 1)) + 1, 0) * gt[tile]
-    sat = jnp.pad(jnp.cumsum(jnp.cumsum(f, axis=1), axis=2), ((0, 0), (1, 0), (1, 0))).reshape(-1)
+    f = buf * gt[tile]  # buf: the forward's d(c log c)/dc
+    # F's summed-area table, sat[i, j] = sum of f[:i, :j], as two products with a 0/1 triangle (XLA's
+    # cumsum is 2-3x slower on the CPU; HIGHEST: no TF32 rounding on a GPU)
+    tri_y = np.tril(np.ones((sy + 1, sy), buf.dtype), -1)
+    tri_x = np.tril(np.ones((sx + 1, sx), buf.dtype), -1)
+    hi = jax.lax.Precision.HIGHEST
+    sat = jnp.einsum("pib,jb->pij", jnp.einsum("ia,pab->pib", tri_y, f, precision=hi), tri_x, precision=hi)
+    sat = sat.reshape(-1)
     # Pairs past the frame's last hold the fill value n_tiles * n_codes: dropped, never read.
     where = jnp.full(plan.n_tiles * plan.n_codes, n_kept, jnp.int32).at[pairs[:n_kept]].set(
         jnp.arange(n_kept, dtype=jnp.int32), mode="drop")
@@ -388,15 +400,15 @@ def _soft_bwd(plan, res, g):
         extra = None
 
     def body(i, acc, stored):
-        if stored:  # the forward's counts; only the codes are gathered (which votes get the gradient)
+        if stored:  # the forward's d(c log c)/dc; only the codes are gathered (which votes get the gradient)
             tile, code, rc, _, live = _chunk_regions(plan, pairs, i, codes_p, None)
             hit = rc == code[:, None, None, None]
-            c = jax.lax.dynamic_slice_in_dim(buf, i * plan.pairs_per_chunk, plan.pairs_per_chunk, axis=0)
+            dclogc = jax.lax.dynamic_slice_in_dim(buf, i * plan.pairs_per_chunk, plan.pairs_per_chunk, axis=0)
         else:
             tile, code, rc, rw, live = _chunk_regions(plan, pairs, i, codes_p, weights_p)
             hit, c = _soft_counts(plan, code, rc, rw)
-        pos = c > 0
-        dc = jnp.where(pos, jnp.log(jnp.where(pos, c, 1)) + 1, 0) * gt[jnp.minimum(tile, plan.n_tiles - 1)]
+            dclogc = _dclogc(c)
+        dc = dclogc * gt[jnp.minimum(tile, plan.n_tiles - 1)]
         dv = _tile_sums_adjoint(dc * live[:, None, None], plan.window, plan.stride, plan.region)
         upd = jnp.where(hit, dv[:, None], 0)
         if BWD_SCATTER == "frame":  # straight onto the padded frame (regions overlap: a windowed scatter-add)
