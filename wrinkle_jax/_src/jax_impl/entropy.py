@@ -4,18 +4,20 @@ Mirrors reference/entropy.py: H = log S - (1 / S) sum_b c_b log c_b per window, 
 it only works where a bin can be non-zero. The output map is cut into tiles; a tile's windows read the
 votes of its support region (the tile grown by the window radius). Only (tile, bin) pairs whose region
 holds a vote of that bin can give c_b > 0, and on cloth those are few: at 480 x 640, window 33, 64 x 64
-bins, the sample scene has ~42 k (hard) or ~63 k (soft) occupied pairs of 64 x 64-pixel regions, about
-1/5 of the dense (pixel, bin) work of one-hot box sums over all 4096 bins. The occupied pairs are listed
-(a static-size `nonzero`) and visited in chunks by a `lax.while_loop` whose trip count is their number,
-so empty bins and empty image areas cost nothing.
+bins, the sample scene has ~63 k occupied (soft) pairs of 32 x 32-pixel tiles (64 x 64-pixel regions),
+about 1/5 of the dense (pixel, bin) work of one-hot box sums over all 4096 bins. The occupied pairs are
+listed (a static-size `nonzero`) and visited in chunks by a `lax.while_loop` whose trip count is their
+number, so empty bins and empty image areas cost nothing.
 
 Per pair: the region's one-hot vote image, its window sums by doubling (log2(window) slice-adds per
 axis, pairwise summation, no prefix-sum subtraction, so float32 soft counts keep full precision and the
 cost barely depends on the window), c log c (from a table for hard counts), added into the tile.
-`jax.grad` goes through a custom VJP that re-walks the same pairs (a while_loop has no reverse-mode
-rule, and a scan would store every chunk's regions): d/dw(q, b) of sum_b c log c is the adjoint window
-sum of g * (log c_b + 1). Under differentiation the forward keeps the window counts of its first chunks
-(STORE_COUNTS_MB a frame, tile-sized per pair), so the backward re-gathers and re-sums only the rest.
+`jax.grad` goes through a custom VJP (a while_loop has no reverse-mode rule, and a scan would store
+every chunk's regions): d/dw(q, b) of sum_b c log c is the adjoint window sum of g * (log c_b + 1).
+Under differentiation the forward keeps log c + 1 of its first chunks (STORE_COUNTS_MB a frame,
+tile-sized per pair); the backward reads the gradient of those pairs at the votes, from a summed-area
+table of g * (log c + 1) per pair (BWD_STORED "gather"), and re-walks only the chunks past the budget
+(their regions re-gathered, re-summed, and the adjoint scattered back).
 """
 from __future__ import annotations
 
@@ -287,7 +289,9 @@ def _stored_chunks(plan, dtype):
     # At most about STORE_COUNTS_PER_PIXEL counts a pixel (the sample scene's soft votes need 200-520 at
     # windows 15-65), so that small frames do not get the budget's full buffer.
     fit = -(-STORE_COUNTS_PER_PIXEL * plan.h * plan.w // (plan.pairs_per_chunk * per_pair))
-    return max(0, int(min(plan.max_chunks, int(STORE_COUNTS_MB * 2**20) // per_chunk, fit)))
+    # The summed-area tables of the kept pairs are read by flat int32 indices.
+    sat = (plan.tile[0] + 1) * (plan.tile[1] + 1) * plan.pairs_per_chunk
+    return max(0, int(min(plan.max_chunks, int(STORE_COUNTS_MB * 2**20) // per_chunk, fit, (2**31 - 1) // sat)))
 
 
 def _soft_fwd(plan, codes_p, weights_p):
@@ -384,6 +388,9 @@ def _stored_grad(plan, codes_p, pairs, buf, gt):
     return grad
 
 
+# The backward's path for the kept chunks: "gather" (their gradient read at the votes from summed-area
+# tables) or "loop" (re-walked like the others, with the kept d(c log c)/dc instead of re-summed counts).
+# On the 2-core CPU, 480 x 640, w33: value_and_grad 1.74 s (gather) against 5.81 s (loop), forward 1.02 s.
 BWD_STORED = os.environ.get("WRINKLE_JAX_BWD_STORED", "gather")
 
 
