@@ -22,7 +22,7 @@
 #   flax optax msgpack PyYAML rich pygments markdown-it-py mdurl treescope typing_extensions absl-py etils
 set -u
 stage=${1:?stage: scenes, resettle, grasps, bench, issue5, sweep or train}
-mkdir -p /root/site
+mkdir -p /root/site "$OUT"
 if [ ! -d /root/site/warp ]; then cat /root/wparts/warp.part* | xz -d -T0 | tar -x -C /root/site; fi
 if [ ! -d /root/site/newton ] && ls .device/newton-*.whl >/dev/null 2>&1; then
   python3 -m pip install -q --no-index --no-deps --target /root/site .device/newton-*.whl
