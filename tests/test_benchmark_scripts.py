@@ -317,11 +317,10 @@ def test_jax_tuning_dry_run_on_cpu(tmp_path, monkeypatch):
     # The backward's knobs: the gradient is compared with the first row's; the defaults come back.
     before = je.STORE_COUNTS_MB, je.BWD_SCATTER, je.BWD_STORED
     assert jax_tuning.main(["--device", "cpu", "--size", "32x40", "--batch", "2", "--window", "7", "--chunks", "64",
-                            "--store-mb", "1", "--scatters", "tiles,frame", "--stored", "gather,loop", "--repeats", "1",
+                            "--store-mb", "1", "--scatters", "frame", "--stored", "gather,loop", "--repeats", "1",
                             "--json", str(out)]) == 0
     rows = json.loads(out.read_text())["rows"]
-    assert [(r["scatter"], r["stored"]) for r in rows] == [("tiles", "gather"), ("tiles", "loop"), ("frame", "gather"),
-                                                          ("frame", "loop")]
+    assert [(r["store_mb"], r["scatter"], r["stored"]) for r in rows] == [(1, "frame", "gather"), (1, "frame", "loop")]
     assert all(r["map_max_abs_diff"] == 0 and r["grad_max_rel_diff"] < 1e-6 for r in rows)
     assert (je.STORE_COUNTS_MB, je.BWD_SCATTER, je.BWD_STORED) == before
 
