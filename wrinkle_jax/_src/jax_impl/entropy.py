@@ -400,11 +400,9 @@ def _soft_bwd(plan, res, g):
     k = codes_p.shape[0]
     ry, rx = plan.region
     n_kept = jnp.minimum(_n_chunks(plan, n_pairs), buf.shape[0] // plan.pairs_per_chunk)
-    if BWD_STORED == "gather" and buf.shape[0]:
-        extra = _stored_grad(plan, codes_p, pairs, buf, gt)
-        buf = buf[:0]
-    else:
-        extra = None
+    # The kept chunks: read at the votes (gather), or re-walked by the loop below with their kept log.
+    gather = BWD_STORED == "gather" and buf.shape[0] > 0
+    extra = _stored_grad(plan, codes_p, pairs, buf, gt) if gather else None
 
     def body(i, acc, stored):
         if stored:  # the forward's d(c log c)/dc; only the codes are gathered (which votes get the gradient)
@@ -428,7 +426,7 @@ def _soft_bwd(plan, res, g):
         acc = jnp.zeros((k,) + plan.padded, weights_p.dtype)
     else:
         acc = jnp.zeros((plan.n_tiles, k, ry, rx), weights_p.dtype)
-    if buf.shape[0]:
+    if buf.shape[0] and not gather:
         (acc,) = _loop(n_pairs, plan, functools.partial(body, stored=True), (acc,), stop=n_kept)
     (acc,) = _loop(n_pairs, plan, functools.partial(body, stored=False), (acc,), start=n_kept)
     if BWD_SCATTER == "frame":
