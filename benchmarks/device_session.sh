@@ -9,8 +9,8 @@
 #                                              # (SET=p48s8_rested SCENES=20 BATCH=60 SEED=1: on a stored set)
 #   bash benchmarks/device_session.sh bench    # issue 5 GPU timings (native loops check, scales.py targets; WARPK=1 adds warp_kernels.py,
 #                                              # BLOCK=1 the block-shared forward against the thread kernels)
-#   bash benchmarks/device_session.sh issue5   # issue 5: scales.py targets (JAX + Warp), the JAX stored-counts A/B, jax_tuning's BWD_STORED and
-#                                              # BWD_SCATTER, the JAX memory row (RESULTS=dir: a tarball after each step)
+#   bash benchmarks/device_session.sh issue5   # issue 5: scales.py targets (JAX + Warp), the JAX stored-counts A/B, jax_tuning's WINDOW_SUMS,
+#                                              # the JAX memory row (RESULTS=dir: a tarball after each step)
 #   bash benchmarks/device_session.sh sweep    # issue 8: the default sweep grid over the stored set, on the GPU
 #   bash benchmarks/device_session.sh train    # issue 7: the learned scorer at full resolution, on the GPU
 # The GPU machine's copy of the git history is stale (its JSON said 940786a for every run of 2026-12-21):
@@ -100,8 +100,8 @@ issue5)  # the JAX backend's A/B on the GPU, then the Warp + JAX targets in one 
     --peers "" --voting soft --batch 32 --repeats 5 --budget 3 --out "$OUT" --tag gpu-jax-store0 \
     > "$OUT/scales_gpu_store0.txt" 2>&1
   echo "scales store0 rc=$?" >> "$OUT/scales_gpu_store0.txt"; grep -v "^Module" "$OUT/scales_gpu_store0.txt" | tail -12; snap
-  timeout 120 python3 benchmarks/jax_tuning.py --chunks 64 --stored gather,loop \
-    --json "$OUT/jax_tuning_store_scatter.json" > "$OUT/jax_tuning.txt" 2>&1
+  timeout 120 python3 benchmarks/jax_tuning.py --chunks 64 --window-sums doubling,matmul \
+    --json "$OUT/jax_tuning_window_sums.json" > "$OUT/jax_tuning.txt" 2>&1
   echo "jax_tuning rc=$?" >> "$OUT/jax_tuning.txt"; tail -12 "$OUT/jax_tuning.txt"; snap
   timeout 80 python3 benchmarks/scales.py --device gpu --sections memory --backends jax --peers "" --voting soft \
     --repeats 3 --budget 2 --out "$OUT" --tag gpu-memory-jax > "$OUT/scales_gpu_memory_jax.txt" 2>&1

@@ -306,23 +306,26 @@ def test_jax_tuning_dry_run_on_cpu(tmp_path, monkeypatch):
     monkeypatch.setenv("WRINKLE_JAX_COMMIT", "0123abc")
     out = tmp_path / "jt.json"
     assert jax_tuning.main(["--device", "cpu", "--size", "32x40", "--batch", "2", "--window", "7", "--chunks",
-                            "64,128", "--tile-sides", "0,16", "--repeats", "1", "--json", str(out)]) == 0
+                            "64,128", "--tile-sides", "0,16", "--no-grad", "--repeats", "1", "--json", str(out)]) == 0
     record = json.loads(out.read_text())
     assert record["machine"]["commit"] == "0123abc" and "commit" in record["machine"]["git_said"]
     rows = record["rows"]
     assert [(r["tile_side"], r["chunk"]) for r in rows] == [("default", 64), ("default", 128), (16, 64), (16, 128)]
-    assert all(r["map_max_abs_diff"] < 1e-12 and r["forward_xla_mb"] > 0 and r["grad_over_forward"] > 0 for r in rows)
+    assert all(r["map_max_abs_diff"] < 1e-12 and r["forward_xla_mb"] > 0 and "grad_over_forward" not in r for r in rows)
     assert rows[1]["forward_xla_mb"] > rows[0]["forward_xla_mb"]  # a larger chunk holds more at once
     assert je.TILE_SIDE is None
     # The backward's knobs: the gradient is compared with the first row's; the defaults come back.
-    before = je.STORE_COUNTS_MB, je.BWD_SCATTER, je.BWD_STORED
+    before = je.STORE_COUNTS_MB, je.WINDOW_SUMS, je.GATHER_CODES
     assert jax_tuning.main(["--device", "cpu", "--size", "32x40", "--batch", "2", "--window", "7", "--chunks", "64",
-                            "--store-mb", "1", "--scatters", "frame", "--stored", "gather,loop", "--repeats", "1",
-                            "--json", str(out)]) == 0
+                            "--store-mb", "1", "--window-sums", "doubling,matmul", "--gather-codes", "int16",
+                            "--repeats", "1", "--json", str(out)]) == 0
     rows = json.loads(out.read_text())["rows"]
-    assert [(r["store_mb"], r["scatter"], r["stored"]) for r in rows] == [(1, "frame", "gather"), (1, "frame", "loop")]
-    assert all(r["map_max_abs_diff"] == 0 and r["grad_max_rel_diff"] < 1e-6 for r in rows)
-    assert (je.STORE_COUNTS_MB, je.BWD_SCATTER, je.BWD_STORED) == before
+    assert all(r["grad_over_forward"] > 0 and r["grad_xla_mb"] > 0 for r in rows)
+    assert [(r["store_mb"], r["window_sums"], r["gather_codes"]) for r in rows] == [(1, "doubling", "int16"),
+                                                                                  (1, "matmul", "int16")]
+    # float32 sums in another order: the map within a few ulps, the gradient likewise
+    assert all(r["map_max_abs_diff"] < 1e-5 and r["grad_max_rel_diff"] < 1e-5 for r in rows)
+    assert (je.STORE_COUNTS_MB, je.WINDOW_SUMS, je.GATHER_CODES) == before
 
 
 def test_scales_machine_info_takes_the_commit_from_the_caller(monkeypatch):

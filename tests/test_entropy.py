@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from skimage.filters.rank import entropy as sk_entropy
 
@@ -253,11 +253,11 @@ def test_jax_soft_gradient_matches_finite_differences():
 
 
 def test_jax_soft_gradient_with_stored_counts(monkeypatch):
-    """The soft forward under jax.grad keeps the window counts of its first `kept` chunks for the
-    backward (STORE_COUNTS_MB); the backward recomputes the rest. None, some and all chunks kept, either
-    path for the kept ones (BWD_STORED) and either accumulator (BWD_SCATTER) give the same value and
-    gradient, for one frame and for a vmapped batch whose frames need different numbers of chunks (so
-    one runs past its last chunk)."""
+    """The soft forward under jax.grad keeps d(c log c)/dc of its first `kept` chunks for the
+    backward (STORE_COUNTS_MB), which reads those pairs' gradient at the votes; it re-walks the rest. None, some
+    and all chunks kept, with the CPU's and the GPU's window sums and gathers, give the same value
+    and gradient, for one frame and for a vmapped batch whose frames need different numbers of chunks
+    (so one runs past its last chunk)."""
     from wrinkle_jax._src.jax_impl import entropy as je
 
     rng = np.random.default_rng(11)
@@ -277,12 +277,11 @@ def test_jax_soft_gradient_with_stored_counts(monkeypatch):
 
     try:
         ref = vg(0)
-        # Some (the frames have dozens of chunks of 2 pairs), their gradient read at the votes
-        # (BWD_STORED gather); then all, scattered from the pairs (loop) onto the backward's other
-        # accumulator (the padded frame, one windowed scatter-add a chunk).
-        for kept, scatter, stored in ((3, "tiles", "gather"), (plan.max_chunks, "frame", "loop")):
-            monkeypatch.setattr(je, "BWD_SCATTER", scatter)
-            monkeypatch.setattr(je, "BWD_STORED", stored)
+        # Some (the frames have dozens of chunks of 2 pairs), then all; the GPU's band products for the
+        # window sums and their adjoint and its int16 region gathers, with some kept.
+        for kept, sums, codes in ((3, None, None), (plan.max_chunks, None, None), (3, "matmul", "int16")):
+            monkeypatch.setattr(je, "WINDOW_SUMS", sums)
+            monkeypatch.setattr(je, "GATHER_CODES", codes)
             for x, y in zip(vg(kept), ref):
                 np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
     finally:
@@ -329,3 +328,29 @@ def test_gpu_plan_on_cpu_matches_reference(window, monkeypatch):
     finally:
         monkeypatch.undo()
         jax.clear_caches()
+
+
+@settings(max_examples=15)  # each example compiles its own shapes
+@given(window=st.integers(1, 9), stride=st.integers(1, 3), ty=st.integers(1, 5), tx=st.integers(1, 5),
+       seed=st.integers(0, 99))
+def test_band_product_window_sums_match_doubling(window, stride, ty, tx, seed):
+    """The GPU's window sums (one product with a 0/1 band matrix per axis) and their adjoint equal the
+    CPU's doubling sums and the adjoint of either, at any window, stride and tile shape (float64)."""
+    from wrinkle_jax._src.jax_impl import entropy as je
+
+    out_hw = (ty, tx)
+    region = ((ty - 1) * stride + window, (tx - 1) * stride + window)  # as _Plan cuts them
+    rng = np.random.default_rng(seed)
+    v = jnp.asarray(rng.uniform(0, 1, (2,) + region))
+    g = jnp.asarray(rng.normal(size=(2,) + out_hw))
+
+    @jax.jit  # one compile an example (eager, the doubling's slices compile one by one)
+    def both(v, g):
+        return ([je._tile_sums(v, window, stride, out_hw, m) for m in (False, True)],
+                [je._tile_sums_adjoint(g, window, stride, region, m) for m in (False, True)])
+
+    sums, adj = both(v, g)
+    np.testing.assert_allclose(sums[1], sums[0], rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(adj[1], adj[0], rtol=1e-13, atol=1e-13)
+    # the adjoint is the transpose: <T v, g> = <v, T* g>
+    np.testing.assert_allclose(float(jnp.sum(sums[1] * g)), float(jnp.sum(v * adj[1])), rtol=1e-12)

@@ -9,14 +9,15 @@ about 1/5 of the dense (pixel, bin) work of one-hot box sums over all 4096 bins.
 listed (a static-size `nonzero`) and visited in chunks by a `lax.while_loop` whose trip count is their
 number, so empty bins and empty image areas cost nothing.
 
-Per pair: the region's one-hot vote image, its window sums by doubling (log2(window) slice-adds per
-axis, pairwise summation, no prefix-sum subtraction, so float32 soft counts keep full precision and the
-cost barely depends on the window), c log c (from a table for hard counts), added into the tile.
+Per pair: the region's one-hot vote image, its window sums (no prefix-sum subtraction, so float32 soft
+counts keep full precision), c log c, added into the tile. On the CPU the window sums go by doubling
+(log2(window) slice-adds per axis, pairwise summation, the cost barely depends on the window); on a GPU
+by one product per axis with a 0/1 band matrix (full float32), 2.2-2.4x faster there (WINDOW_SUMS).
 `jax.grad` goes through a custom VJP (a while_loop has no reverse-mode rule, and a scan would store
 every chunk's regions): d/dw(q, b) of sum_b c log c is the adjoint window sum of g * (log c_b + 1).
 Under differentiation the forward keeps log c + 1 of its first chunks (STORE_COUNTS_MB a frame,
 tile-sized per pair); the backward reads the gradient of those pairs at the votes, from a summed-area
-table of g * (log c + 1) per pair (BWD_STORED "gather"), and re-walks only the chunks past the budget
+table of g * (log c + 1) per pair, and re-walks only the chunks past the budget
 (their regions re-gathered, re-summed, and the adjoint scattered back).
 """
 from __future__ import annotations
@@ -79,8 +80,27 @@ def window_sums(x, window, axis):
         size *= 2
 
 
-def _tile_sums(v, window, stride, out_hw):
+# How a region's window sums are taken: "doubling" (window_sums: slice-adds) or "matmul" (one product
+# with a 0/1 band matrix per axis, in full float32: precision HIGHEST, no TF32); None: matmul on a GPU,
+# doubling on the CPU. Measured (benchmarks/results/gpu-h100-20261222/window-sums/, one H100, batch 32 of
+# 480 x 640, 64 x 64 soft): w15 / w33 / w65 forward 4.08 / 6.95 / 18.5 ms a frame (doubling) against
+# 2.40 / 3.18 / 7.64 (matmul), w33 value_and_grad 8.68 against 4.83. On the 2-core CPU (one frame, w33)
+# the products are slower: forward 1.98 s against 1.31 s (doubling).
+WINDOW_SUMS = os.environ.get("WRINKLE_JAX_WINDOW_SUMS") or None
+
+
+def _band(rlen, window, stride, t, dtype):
+    """[rlen, t] 0/1: entry (r, j) is 1 where region row r lies in the window starting at j * stride."""
+    r, s = np.arange(rlen)[:, None], np.arange(t)[None, :] * stride
+    return jnp.asarray((r >= s) & (r < s + window), dtype)
+
+
+def _tile_sums(v, window, stride, out_hw, matmul=False):
     """[..., Ry, Rx] region -> [..., Ty, Tx] window sums at every stride-th window start."""
+    if matmul:
+        hi = jax.lax.Precision.HIGHEST
+        v = jnp.einsum("...yx,xj->...yj", v, _band(v.shape[-1], window, stride, out_hw[1], v.dtype), precision=hi)
+        return jnp.einsum("...yj,yi->...ij", v, _band(v.shape[-2], window, stride, out_hw[0], v.dtype), precision=hi)
     for axis, t in ((-2, out_hw[0]), (-1, out_hw[1])):
         axis = v.ndim + axis
         v = window_sums(v, window, axis)
@@ -88,8 +108,12 @@ def _tile_sums(v, window, stride, out_hw):
     return v
 
 
-def _tile_sums_adjoint(g, window, stride, region_hw):
+def _tile_sums_adjoint(g, window, stride, region_hw, matmul=False):
     """Adjoint of _tile_sums: [..., Ty, Tx] -> [..., Ry, Rx]."""
+    if matmul:
+        hi = jax.lax.Precision.HIGHEST
+        g = jnp.einsum("...ij,yi->...yj", g, _band(region_hw[0], window, stride, g.shape[-2], g.dtype), precision=hi)
+        return jnp.einsum("...yj,xj->...yx", g, _band(region_hw[1], window, stride, g.shape[-1], g.dtype), precision=hi)
     for axis, rlen in ((-2, region_hw[0]), (-1, region_hw[1])):
         axis = g.ndim + axis
         if stride > 1:  # zeros between the strided entries
@@ -116,6 +140,15 @@ class _Plan:
         ho, wo = -(-h // stride), -(-w // stride)
         self.out_hw = (ho, wo)
         self.gpu = jax.default_backend() in ("gpu", "cuda", "rocm")
+        # The backend's defaults of the two knobs (WINDOW_SUMS, GATHER_CODES, below), resolved once here.
+        sums = WINDOW_SUMS or ("matmul" if self.gpu else "doubling")
+        codes = GATHER_CODES or ("int16" if self.gpu else "int32")
+        if sums not in ("doubling", "matmul") or codes not in ("int16", "int32"):
+            raise ValueError(f"WRINKLE_JAX_WINDOW_SUMS must be doubling or matmul (got {WINDOW_SUMS!r}) and "
+                             f"WRINKLE_JAX_GATHER_CODES int16 or int32 (got {GATHER_CODES!r}); unset them for "
+                             "the defaults")
+        self.matmul = sums == "matmul"
+        self.narrow_codes = codes == "int16" and n_codes < 2**15
         # Input-space tile side: a power of two >= max(32, window / 2). Measured on an H200
         # (benchmarks/jax_tuning.py, batch 32 of 480 x 640, 64 x 64 soft, results/gpu-20261221c/jax-tuning/):
         # w33 tiles 32 / 64 / 128 took 5.56 / 8.35 / 15.2 ms a frame, w65 19.0 / 14.4 / 23.0 (32 / 64 / 128),
@@ -174,6 +207,17 @@ def _occupied_pairs(plan, codes_p, live_p):
     return pairs.astype(jnp.int32), n_pairs.astype(jnp.int32)
 
 
+# The region gathers read the codes as int16 where they fit ("int16"), or as they come ("int32"); None:
+# int16 on a GPU, int32 on the CPU. On an H100 (batch 32 of 480 x 640, soft) int16 took w33 from 3.14 to
+# 2.93 ms a frame, w65 from 7.62 to 7.05 (benchmarks/results/gpu-h100-20261222/codes-and-dots/).
+GATHER_CODES = os.environ.get("WRINKLE_JAX_GATHER_CODES") or None
+
+
+def _gathered(plan, codes_p):
+    """The codes as the loop bodies gather them (a copy narrowed to int16, or codes_p)."""
+    return codes_p.astype(jnp.int16) if plan.narrow_codes else codes_p
+
+
 def _chunk_regions(plan, pairs, i, codes_p, weights_p):
     """The i-th chunk's pairs -> (tile index, code, region codes [C, K, Ry, Rx], weights, live)."""
     c = plan.pairs_per_chunk
@@ -221,9 +265,9 @@ def _n_chunks(plan, n_pairs):
     return (n_pairs + plan.pairs_per_chunk - 1) // plan.pairs_per_chunk
 
 
-def _loop(n_pairs, plan, body, init, start=0, stop=None):
-    """Run body(i, *state) over chunks i in [start, stop) (default: every chunk of the n_pairs pairs)."""
-    n_chunks = _n_chunks(plan, n_pairs) if stop is None else stop
+def _loop(n_pairs, plan, body, init, start=0):
+    """Run body(i, *state) over the chunks of the n_pairs pairs from chunk `start` on."""
+    n_chunks = _n_chunks(plan, n_pairs)
 
     def cond(state):
         return state[0] < n_chunks
@@ -237,12 +281,13 @@ def _loop(n_pairs, plan, body, init, start=0, stop=None):
 def _sum_clogc_hard(plan, codes_p, dtype):
     live_p = codes_p >= 0
     pairs, n_pairs = _occupied_pairs(plan, codes_p, live_p)
+    codes_g = _gathered(plan, codes_p)
 
     def body(i, acc):
-        tile, code, rc, _, _ = _chunk_regions(plan, pairs, i, codes_p, None)
+        tile, code, rc, _, _ = _chunk_regions(plan, pairs, i, codes_g, None)
         hit = (rc[:, 0] == code[:, None, None]).astype(dtype)
         # Whole counts (< 2^24, exact in float32); a log per count is cheaper than a table gather on CPU.
-        c = _tile_sums(hit, plan.window, plan.stride, plan.tile)
+        c = _tile_sums(hit, plan.window, plan.stride, plan.tile, plan.matmul)
         return (_accumulate(acc, tile, c * jnp.log(jnp.maximum(c, 1))),)
 
     (acc,) = _loop(n_pairs, plan, body, (jnp.zeros((plan.n_tiles,) + plan.tile, dtype),))
@@ -252,7 +297,7 @@ def _sum_clogc_hard(plan, codes_p, dtype):
 def _soft_counts(plan, code, rc, rw):
     hit = rc == code[:, None, None, None]
     v = jnp.sum(jnp.where(hit, rw, 0), axis=1)
-    return hit, _tile_sums(v, plan.window, plan.stride, plan.tile)
+    return hit, _tile_sums(v, plan.window, plan.stride, plan.tile, plan.matmul)
 
 
 def _clogc(c):
@@ -272,11 +317,6 @@ def _sum_clogc_soft(plan, codes_p, weights_p):
     return _soft_pass(plan, codes_p, weights_p, kept=0)[0]  # without jax.grad: no counts kept
 
 
-# The backward's accumulator: per tile region, folded onto the frame at the end ("tiles"), or the padded
-# frame itself, by a windowed scatter-add ("frame"; smaller, no fold; the same sums in another order).
-BWD_SCATTER = os.environ.get("WRINKLE_JAX_BWD_SCATTER", "tiles")
-_FRAME_SCATTER = jax.lax.ScatterDimensionNumbers(update_window_dims=(1, 2, 3), inserted_window_dims=(),
-                                                scatter_dims_to_operand_dims=(1, 2))
 # per frame: the soft counts the forward keeps for jax.grad (0: recompute them all)
 STORE_COUNTS_MB = float(os.environ.get("WRINKLE_JAX_STORE_COUNTS_MB", 256))
 STORE_COUNTS_PER_PIXEL = 512
@@ -306,9 +346,10 @@ def _soft_pass(plan, codes_p, weights_p, kept):
     pairs, n_pairs = _occupied_pairs(plan, codes_p, weights_p != 0)
     dtype = weights_p.dtype
     n_chunks = _n_chunks(plan, n_pairs)
+    codes_g = _gathered(plan, codes_p)
 
     def counts(i):
-        tile, code, rc, rw, _ = _chunk_regions(plan, pairs, i, codes_p, weights_p)
+        tile, code, rc, rw, _ = _chunk_regions(plan, pairs, i, codes_g, weights_p)
         return tile, _soft_counts(plan, code, rc, rw)[1]
 
     def none(i):  # a chunk past the frame's last: dead pairs, zero counts
@@ -388,57 +429,39 @@ def _stored_grad(plan, codes_p, pairs, buf, gt):
     return grad
 
 
-# The backward's path for the kept chunks: "gather" (their gradient read at the votes from summed-area
-# tables) or "loop" (re-walked like the others, with the kept d(c log c)/dc instead of re-summed counts).
-# On the 2-core CPU, 480 x 640, w33: value_and_grad 1.74 s (gather) against 5.81 s (loop), forward 1.02 s.
-BWD_STORED = os.environ.get("WRINKLE_JAX_BWD_STORED", "gather")
-
-
 def _soft_bwd(plan, res, g):
+    # The kept chunks' gradient is read at the votes (_stored_grad); the other chunks are re-walked: their
+    # regions re-gathered and re-summed, the adjoint window sums of g (log c + 1) scattered onto the votes
+    # of each region, the (overlapping) regions folded onto the padded frame at the end. On the 2-core CPU,
+    # 480 x 640, w33, value_and_grad 1.74 s with all chunks read at the votes, 5.81 s with all re-walked
+    # from the kept log (forward 1.02 s); on an H100, batch 32: 8.67 against 20.7 ms a frame
+    # (benchmarks/results/gpu-h100-20261222/). A windowed scatter-add straight onto the padded frame
+    # instead of the per-tile accumulator ran out of memory there at batch 32.
     codes_p, weights_p, pairs, n_pairs, buf = res
     gt = _tile(plan, g)
     k = codes_p.shape[0]
     ry, rx = plan.region
     n_kept = jnp.minimum(_n_chunks(plan, n_pairs), buf.shape[0] // plan.pairs_per_chunk)
-    # The kept chunks: read at the votes (gather), or re-walked by the loop below with their kept log.
-    gather = BWD_STORED == "gather" and buf.shape[0] > 0
-    extra = _stored_grad(plan, codes_p, pairs, buf, gt) if gather else None
+    codes_g = _gathered(plan, codes_p)
 
-    def body(i, acc, stored):
-        if stored:  # the forward's d(c log c)/dc; only the codes are gathered (which votes get the gradient)
-            tile, code, rc, _, live = _chunk_regions(plan, pairs, i, codes_p, None)
-            hit = rc == code[:, None, None, None]
-            dclogc = jax.lax.dynamic_slice_in_dim(buf, i * plan.pairs_per_chunk, plan.pairs_per_chunk, axis=0)
-        else:
-            tile, code, rc, rw, live = _chunk_regions(plan, pairs, i, codes_p, weights_p)
-            hit, c = _soft_counts(plan, code, rc, rw)
-            dclogc = _dclogc(c)
-        dc = dclogc * gt[jnp.minimum(tile, plan.n_tiles - 1)]
-        dv = _tile_sums_adjoint(dc * live[:, None, None], plan.window, plan.stride, plan.region)
-        upd = jnp.where(hit, dv[:, None], 0)
-        if BWD_SCATTER == "frame":  # straight onto the padded frame (regions overlap: a windowed scatter-add)
-            ys, xs = _origins(plan, tile)
-            org = jnp.stack([jnp.where(live, ys, plan.padded[0]), xs], axis=1)  # dead pairs: past the end
-            return (jax.lax.scatter_add(acc, org, upd, _FRAME_SCATTER, indices_are_sorted=True, mode="drop"),)
-        return (_accumulate(acc, tile, upd),)
+    def body(i, acc):
+        tile, code, rc, rw, live = _chunk_regions(plan, pairs, i, codes_g, weights_p)
+        hit, c = _soft_counts(plan, code, rc, rw)
+        dc = _dclogc(c) * gt[jnp.minimum(tile, plan.n_tiles - 1)]
+        dv = _tile_sums_adjoint(dc * live[:, None, None], plan.window, plan.stride, plan.region, plan.matmul)
+        return (_accumulate(acc, tile, jnp.where(hit, dv[:, None], 0)),)
 
-    if BWD_SCATTER == "frame":
-        acc = jnp.zeros((k,) + plan.padded, weights_p.dtype)
-    else:
-        acc = jnp.zeros((plan.n_tiles, k, ry, rx), weights_p.dtype)
-    if buf.shape[0] and not gather:
-        (acc,) = _loop(n_pairs, plan, functools.partial(body, stored=True), (acc,), stop=n_kept)
-    (acc,) = _loop(n_pairs, plan, functools.partial(body, stored=False), (acc,), start=n_kept)
-    if BWD_SCATTER == "frame":
-        return (None, acc if extra is None else acc + extra)
-    # Fold the (overlapping) regions back onto the padded frame.
+    acc = jnp.zeros((plan.n_tiles, k, ry, rx), weights_p.dtype)
+    (acc,) = _loop(n_pairs, plan, body, (acc,), start=n_kept)
     ty, tx = plan.n_tiles_hw
     oy = (np.arange(ty) * plan.step[0])[:, None, None, None] + np.arange(ry)[None, None, :, None]
     ox = (np.arange(tx) * plan.step[1])[None, :, None, None] + np.arange(rx)[None, None, None, :]
     oy, ox = np.broadcast_arrays(oy, ox)
     acc = acc.reshape(ty, tx, k, ry, rx).transpose(2, 0, 1, 3, 4)
     gw = jnp.zeros((k,) + plan.padded, weights_p.dtype).at[:, oy, ox].add(acc)
-    return (None, gw if extra is None else gw + extra)
+    if buf.shape[0]:
+        gw = gw + _stored_grad(plan, codes_p, pairs, buf, gt)
+    return (None, gw)
 
 
 _sum_clogc_soft.defvjp(_soft_fwd, _soft_bwd)
