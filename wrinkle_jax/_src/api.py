@@ -228,9 +228,11 @@ def angle_entropy(
       polar_cap: radians; > 0 sends normals within this angle of the viewing axis to one extra "cap"
         bin, whose azimuth is noise (soft voting ramps out over one inclination bin past it). 0 =
         the paper's literal grid.
-      chunk: bins per step of the JAX backend's scan (memory: chunk x H x W votes). Under jax.grad its
-        soft forward also keeps up to 256 MB a frame of window counts for the backward
-        (env `WRINKLE_JAX_STORE_COUNTS_MB`, read at import; 0 recomputes them).
+      chunk: the JAX backend's memory knob: each step of its loop over occupied (tile, bin) pairs
+        holds about chunk x H x W vote entries on a GPU, chunk x 4096 on the CPU (larger: fewer,
+        bigger steps). Under jax.grad its soft forward also keeps, for the backward, d(c log c)/dc of
+        its first pairs, up to 256 MB a frame (env `WRINKLE_JAX_STORE_COUNTS_MB`, read at import; 0
+        recomputes them all). Ignored by the numpy and warp backends.
       backend: "numpy", "jax" or "warp".
 
     Returns:

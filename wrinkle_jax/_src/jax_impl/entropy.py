@@ -317,13 +317,13 @@ def _sum_clogc_soft(plan, codes_p, weights_p):
     return _soft_pass(plan, codes_p, weights_p, kept=0)[0]  # without jax.grad: no counts kept
 
 
-# per frame: the soft counts the forward keeps for jax.grad (0: recompute them all)
+# per frame: MB of d(c log c)/dc (log c + 1, tile-sized per pair) the soft forward keeps for jax.grad (0: recompute all)
 STORE_COUNTS_MB = float(os.environ.get("WRINKLE_JAX_STORE_COUNTS_MB", 256))
 STORE_COUNTS_PER_PIXEL = 512
 
 
 def _stored_chunks(plan, dtype):
-    """How many of the first chunks' window counts the forward keeps for the backward (static)."""
+    """How many of the first chunks' d(c log c)/dc the forward keeps for the backward (static)."""
     per_pair = plan.tile[0] * plan.tile[1]
     per_chunk = plan.pairs_per_chunk * per_pair * np.dtype(dtype).itemsize
     # At most about STORE_COUNTS_PER_PIXEL counts a pixel (the sample scene's soft votes need 200-520 at
