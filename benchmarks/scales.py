@@ -15,7 +15,10 @@ Sections (`--sections`, comma list):
            lands from the dense map's (seeds --stride-seeds)
 
 Each timing: one warm-up call (compilation), then repeats until `--budget` seconds or `--repeats`
-calls, each synchronised (`block_until_ready`, results copied back), the median kept. Rows:
+calls, each synchronised (`block_until_ready`, results copied back), the median kept. A target that is a
+ratio of two rows is then timed again with the two calls interleaved (`--interleave` rounds, A B then
+B A, so a drift of the machine's speed falls on both alike), and judged on the medians of that; the
+sequential ratio stays in the JSON beside it (`ratio_sequential`). Rows:
   numpy      the NumPy reference (the specification; skips empty bins, works in each bin's bounding box)
   jax        the JAX backend (sparse (tile, bin) walk, see wrinkle_jax/_src/jax_impl/entropy.py)
   warp       the Warp backend through the public API (skipped with a note when Warp is missing)
@@ -133,6 +136,32 @@ def timed(fn, sync, repeats, budget):
     return {"first_s": first, "median_s": statistics.median(times), "repeats": len(times), "min_s": min(times)}
 
 
+# The timed call of each row the targets section uses (by case_key; such a row may have been measured
+# first in another section), for the interleaved re-timing of the ratio targets; dropped once they are
+# done (a call holds its row's inputs).
+CALLS = {}
+TARGET_KEYS = set()
+
+
+def case_key(case):
+    return json.dumps({k: v for k, v in case.items() if k != "section"}, sort_keys=True, default=str)
+
+
+def interleaved(a, b, rounds, budget):
+    """Time calls a and b = (fn, sync) alternately, a b then b a, for `rounds` rounds (at least 3, fewer
+    rounds past `budget` seconds once 3 are done): (median a, median b, rounds)."""
+    ta, tb = [], []
+    start = time.perf_counter()
+    for i in range(max(rounds, 1)):
+        for (fn, sync), out in ((a, ta), (b, tb)) if i % 2 == 0 else ((b, tb), (a, ta)):
+            t = time.perf_counter()
+            sync(fn())
+            out.append(time.perf_counter() - t)
+        if i + 1 >= min(3, rounds) and time.perf_counter() - start > budget:
+            break
+    return statistics.median(ta), statistics.median(tb), len(ta)
+
+
 def _rss_bytes():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
@@ -173,6 +202,7 @@ def run_case(case, args):
             fn = lambda: wj.angle_entropy(inc, az, valid=valid, **opts)  # noqa: E731
         tracemalloc.start()
         r = timed(fn, lambda x: None, args.repeats, args.budget)
+        call = (fn, lambda x: None)
         mem, mem_kind = tracemalloc.get_traced_memory()[1], "tracemalloc peak"
         tracemalloc.stop()
     else:
@@ -202,6 +232,7 @@ def run_case(case, args):
             r = timed(lambda: target(ji, ja, jv), jax.block_until_ready, args.repeats, args.budget)
         except Exception as e:  # a backend that cannot run this case says why in the results
             return {**case, "error": f"{type(e).__name__}: {e}"[:400]}
+        call = (lambda: target(ji, ja, jv), jax.block_until_ready)
         xla = _xla_bytes(target, ji, ja, jv) if gpu or backend != "warp" else None  # CPU Warp: RSS instead
         warp_high = None
         if gpu:
@@ -221,6 +252,8 @@ def run_case(case, args):
             mem, mem_kind = _rss_bytes() - rss0, "process peak RSS growth (0 = below an earlier peak)"
         else:
             mem, mem_kind = xla, "XLA memory_analysis (args + outputs + temps)"
+    if case_key(case) in TARGET_KEYS:
+        CALLS[case_key(case)] = call
     out = {**case, **r, "per_frame_s": r["median_s"] / n, "peak_bytes": mem, "peak_kind": mem_kind,
            "device": args.device, "process_max_rss_bytes": _rss_bytes()}
     if gpu:
@@ -336,8 +369,14 @@ def find(rows, **kw):
     return None
 
 
-def target_checks(rows, args):
+def target_checks(rows, args, remeasure=None):
     """Each target of issue 5: the measured ratio, pass or miss, and by how much."""
+    return ratio_checks(rows, args, remeasure) + memory_checks(rows)
+
+
+def ratio_checks(rows, args, remeasure=None):
+    """The targets that compare two rows (or a row with a limit). remeasure(num, den), where given,
+    returns (num seconds, den seconds, rounds) timed interleaved, or None; the verdict then uses those."""
     gpu = args.device == "gpu"
     size = parse_size(args.target_size)
     b64 = (64, 64)
@@ -347,7 +386,14 @@ def target_checks(rows, args):
         if num is None or den is None:
             checks.append({"target": name, "status": "not measured", "note": note})
             return
-        ratio = num["per_frame_s"] / den["per_frame_s"] if kind != "bytes" else num["peak_bytes"] / den
+        ratio = num["per_frame_s"] / den["per_frame_s"]
+        extra = {}
+        again = remeasure(num, den) if remeasure is not None else None
+        if again is not None:
+            # same batch on both sides: the ratio of the call medians is the per-frame ratio
+            extra = {"ratio_sequential": ratio, "interleaved_rounds": again[2],
+                     "interleaved_s": [again[0], again[1]]}
+            ratio = again[0] / again[1]
         if kind == "faster":  # num = peer, den = ours: ratio = speed-up, needs >= limit
             ok = ratio >= limit
             miss = "" if ok else f"{limit / ratio:.1f}x short"
@@ -355,7 +401,7 @@ def target_checks(rows, args):
             ok = ratio <= limit
             miss = "" if ok else f"{ratio / limit:.2f}x over"
         checks.append({"target": name, "ratio": ratio, "limit": limit, "status": "pass" if ok else "miss",
-                       "by": miss, "note": note})
+                       "by": miss, "note": note, **extra})
 
     base = dict(size=size, window=33, bins=b64, joint=True)
     if not gpu:
@@ -388,17 +434,27 @@ def target_checks(rows, args):
             checks.append({"target": "GPU warp <= 0.5 ms per frame (soft, batch)", "ratio": ms / 0.5, "limit": 1.0,
                            "status": "pass" if ms <= 0.5 else "miss", "by": "" if ms <= 0.5 else f"{ms / 0.5:.2f}x over",
                            "note": f"{ms:.3f} ms per frame at batch {warp.get('batch')}"})
+    return checks
+
+
+def memory_checks(rows):
+    """Peak memory of each memory row against 1.5 GB."""
+    checks = []
     for r in rows:
         if r.get("section") != "memory" or "median_s" not in r:
             continue
-        name = f"peak memory <= 1.5 GB, 960x1280 w65 64x64 {r['voting']}: {label(r)}"
+        (h, w), (nb0, nb1) = r["size"], r["bins"]
+        name = f"peak memory <= 1.5 GB, {h}x{w} w{r['window']} {nb0}x{nb1} {r['voting']}: {label(r)}"
         if r.get("peak_kind") == RUNNING_PEAK_NOT_THIS_ROW:
-            add(name, None, None, 1.0, "bytes", note="an earlier row's running peak (no reset on this runtime): "
-                "run the memory section alone, one backend per process")
+            checks.append({"target": name, "status": "not measured", "note": "an earlier row's running peak (no "
+                           "reset on this runtime): run the memory section alone, one backend per process"})
         elif r.get("peak_bytes") is None:
-            add(name, None, None, 1.0, "bytes", note=r.get("peak_kind") or "no peak reported")
+            checks.append({"target": name, "status": "not measured", "note": r.get("peak_kind") or "no peak reported"})
         else:
-            add(f"{name} ({r.get('peak_kind')})", r, 1.5e9, 1.0, "bytes")
+            ratio = r["peak_bytes"] / 1.5e9
+            checks.append({"target": f"{name} ({r.get('peak_kind')})", "ratio": ratio, "limit": 1.0,
+                           "status": "pass" if ratio <= 1.0 else "miss",
+                           "by": "" if ratio <= 1.0 else f"{ratio:.2f}x over", "note": ""})
     return checks
 
 
@@ -425,6 +481,9 @@ def main(argv=None):
     p.add_argument("--stride-seeds", default="0,1,2")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--budget", type=float, default=3.0, help="seconds of repeats per measurement")
+    p.add_argument("--interleave", type=int, default=5,
+                   help="rounds of the interleaved re-timing of each ratio target (at least 3 unless 0 = off; "
+                        "stops after 2 x --budget seconds)")
     p.add_argument("--numpy-max-pixels", type=int, default=1280 * 960)
     p.add_argument("--plain-max-pixels", type=int, default=None,
                    help="largest frame for the plain JAX port (CPU default 240x320: 32 s a call at 480x640)")
@@ -508,19 +567,38 @@ def main(argv=None):
         f"{' (dirty)' if info.get('dirty') else ''}")
     log(f"{'section':8s} {'backend':13s} {'size':>9s} {'win':>4s} {'bins':>7s} {'vote':4s} {'mode':5s} {'N':>3s}"
         f"{'':5s} {'median ms':>10s} {'ms/frame':>10s} {'first s':>7s} {'peak MB':>8s}")
+    TARGET_KEYS.clear()
+    TARGET_KEYS.update(case_key(c) for c in cases if c["section"] == "targets")
     rows = []
     done = {}
-    for c in cases:
-        key = json.dumps({k: v for k, v in c.items() if k != "section"}, sort_keys=True, default=str)
-        if key in done:  # the same measurement in another section: reuse it
-            row = dict(done[key], section=c["section"], reused=True)
-        else:
-            row = run_case(c, args)
-            if row is None:
-                continue
-            done[key] = row
-        rows.append(row)
-        print_row(row)
+    row_keys = {}  # id(row) -> its case key (the rows list keeps every row alive)
+
+    def measure(batch):
+        for c in batch:
+            key = case_key(c)
+            if key in done:  # the same measurement in another section: reuse it
+                row = dict(done[key], section=c["section"], reused=True)
+            else:
+                row = run_case(c, args)
+                if row is None:
+                    continue
+                done[key] = row
+            rows.append(row)
+            row_keys[id(row)] = key
+            print_row(row)
+
+    def remeasure(num, den):
+        a, b = CALLS.get(row_keys.get(id(num))), CALLS.get(row_keys.get(id(den)))
+        if a is None or b is None or args.interleave < 1:
+            return None
+        return interleaved(a, b, args.interleave, 2 * args.budget)
+
+    measure([c for c in cases if c["section"] != "memory"])
+    # the ratio targets, re-timed interleaved while their calls are at hand, then let go (their inputs
+    # would otherwise sit in memory under the memory rows)
+    ratios = ratio_checks(rows, args, remeasure)
+    CALLS.clear()
+    measure([c for c in cases if c["section"] == "memory"])
 
     stride_rows, stride_summary = [], {}
     if "stride" in sections:
@@ -540,11 +618,14 @@ def main(argv=None):
                 fits[f"{sweep}/{b}"] = fit_exponent([xkey(r) for r in rs], [r["median_s"] for r in rs])
     log("scaling exponents (time ~ x^k): " + str({k: (round(v, 2) if v is not None else None) for k, v in fits.items()}))
 
-    checks = target_checks(rows, args)
-    log("\ntargets (issue 5; ratios from this run):")
+    checks = ratios + memory_checks(rows)
+    log("\ntargets (issue 5; ratios from this run; [sequential ratio, rounds interleaved]):")
     for ch in checks:
         if "ratio" in ch:
-            log(f"  {ch['status']:4s}  {ch['target']}: {ch['ratio']:.3g} (limit {ch['limit']}) {ch['by']} {ch.get('note', '')}")
+            seq = (f" [{ch['ratio_sequential']:.3g}, {ch['interleaved_rounds']}]"
+                   if "ratio_sequential" in ch else "")
+            log(f"  {ch['status']:4s}  {ch['target']}: {ch['ratio']:.3g}{seq} (limit {ch['limit']}) {ch['by']} "
+                f"{ch.get('note', '')}")
         else:
             log(f"  ----  {ch['target']}: {ch['status']} {ch.get('note', '')}")
     wall = time.perf_counter() - t_start

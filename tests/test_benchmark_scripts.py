@@ -261,7 +261,7 @@ def test_scales_gpu_memory_rows_are_judged_only_when_the_peak_is_their_own():
     assert scales.gpu_peak_kind(False, 10, 12).startswith("device running peak, raised by this row")
     assert scales.gpu_peak_kind(False, None, 12).startswith("device running peak, raised by this row")
     assert scales.gpu_peak_kind(False, 12, 12) == scales.RUNNING_PEAK_NOT_THIS_ROW
-    row = dict(section="memory", backend="jax", voting="soft", median_s=0.1)
+    row = dict(section="memory", backend="jax", voting="soft", median_s=0.1, size=(960, 1280), window=65, bins=(64, 64))
     rows = [dict(row, peak_bytes=5.7e9, peak_kind=scales.RUNNING_PEAK_NOT_THIS_ROW),
             dict(row, backend="warp", peak_bytes=1.2e9, peak_kind=scales.gpu_peak_kind(False, 1.0e9, 1.2e9)),
             dict(row, backend="numpy", peak_bytes=None, peak_kind="not measured: Warp's CUDA memory pool is off")]
@@ -272,6 +272,39 @@ def test_scales_gpu_memory_rows_are_judged_only_when_the_peak_is_their_own():
     assert checks["warp"]["status"] == "pass" and checks["warp"]["ratio"] == pytest.approx(1.2e9 / 1.5e9)
     # a row without a peak (Warp's pool off: its scratch unseen) is not measured, and says why
     assert checks["numpy"]["status"] == "not measured" and "pool is off" in checks["numpy"]["note"]
+
+
+def test_scales_dry_run_on_cpu(tmp_path):
+    """benchmarks/scales.py end to end on tiny frames: every section's rows, the ratio targets re-timed
+    interleaved (their verdict from those medians, the sequential ratio beside), the memory rows judged
+    at their own size, the JSON and the plot written."""
+    import scales
+
+    out = tmp_path / "res"
+    assert scales.main(["--sections", "window,targets,memory", "--backends", "jax,warp", "--peers", "skimage",
+                        "--sweep-size", "48x64", "--windows", "5,9", "--target-size", "72x88", "--memory-size", "72x88",
+                        "--repeats", "1", "--budget", "0.2", "--interleave", "3", "--out", str(out), "--tag", "t"]) == 0
+    (js,) = out.glob("scales-cpu-t-*.json")
+    assert js.with_suffix(".png").exists()
+    rec = json.loads(js.read_text())
+    rows = rec["rows"]
+    assert {r["section"] for r in rows} == {"window", "targets", "memory"} and all("median_s" in r for r in rows)
+    assert {r["window"] for r in rows if r["section"] == "window"} == {5, 9}
+    ratios = [c for c in rec["targets"] if not c["target"].startswith("peak memory")]
+    assert len(ratios) == 12  # 3 CPU targets x 2 backends x 2 scenes-or-kinds, + window and grad per backend
+    for c in ratios:
+        assert c["interleaved_rounds"] == 3 and c["ratio"] == pytest.approx(c["interleaved_s"][0] / c["interleaved_s"][1])
+        faster = "faster" in c["target"]
+        assert c["status"] == ("pass" if (c["ratio"] >= c["limit"] if faster else c["ratio"] <= c["limit"]) else "miss")
+    mem = [c for c in rec["targets"] if c["target"].startswith("peak memory")]
+    assert len(mem) == 2 and all("72x88 w65 64x64 hard" in c["target"] and c["status"] == "pass" for c in mem)
+    assert scales.CALLS == {}  # the targets' calls (and their inputs) let go
+    # --interleave 0: the sequential ratios are the verdict
+    assert scales.main(["--sections", "targets", "--backends", "warp", "--peers", "", "--target-size", "72x80",
+                        "--repeats", "1", "--budget", "0.1", "--interleave", "0", "--out", str(out), "--tag", "s"]) == 0
+    (js,) = out.glob("scales-cpu-s-*.json")
+    checks = [c for c in json.loads(js.read_text())["targets"] if "ratio" in c]
+    assert checks and all("interleaved_rounds" not in c for c in checks)
 
 
 def test_cuda_scratch_dry_run_on_cpu(tmp_path):
