@@ -39,7 +39,7 @@ process's peak RSS growth; on GPU the device peak plus the high-water mark of Wa
 (`warp_pool_high_bytes`: the scratch the kernels allocate there, which JAX's peak does not see; the sum
 is an upper bound).
 Results go to benchmarks/results/ as JSON (machine, CPU/GPU, versions, commit) and a log-log plot
-with fitted scaling exponents.
+with fitted scaling exponents (no plot for a run without sweeps or stride rows).
 """
 from __future__ import annotations
 
@@ -639,7 +639,10 @@ def main(argv=None):
            "stride": {"rows": stride_rows, "summary": stride_summary}, "targets": checks}
     with open(os.path.join(args.out, name + ".json"), "w") as f:
         json.dump(out, f, indent=1, default=str)
+    plotted = any(r.get("section") in ("pixels", "window", "bins") and "median_s" in r for r in rows) or stride_summary
     try:
+        if not plotted:  # a run without sweeps or stride (e.g. --sections targets): no empty figure
+            raise RuntimeError("nothing to plot (no pixels / window / bins / stride rows)")
         import matplotlib
 
         matplotlib.use("Agg")
@@ -659,7 +662,8 @@ def main(argv=None):
             ax.set_xlabel(xlabel)
             ax.set_ylabel("seconds per frame")
             ax.set_title(f"time vs {xlabel}")
-            ax.legend(fontsize=8)
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=8)
         ax = axes[3]
         if stride_summary:
             ks = sorted(stride_summary)

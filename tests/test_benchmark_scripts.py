@@ -303,6 +303,7 @@ def test_scales_dry_run_on_cpu(tmp_path):
     assert scales.main(["--sections", "targets", "--backends", "warp", "--peers", "", "--target-size", "72x80",
                         "--repeats", "1", "--budget", "0.1", "--interleave", "0", "--out", str(out), "--tag", "s"]) == 0
     (js,) = out.glob("scales-cpu-s-*.json")
+    assert not js.with_suffix(".png").exists()  # nothing to plot in a targets-only run
     checks = [c for c in json.loads(js.read_text())["targets"] if "ratio" in c]
     assert checks and all("interleaved_rounds" not in c for c in checks)
 
