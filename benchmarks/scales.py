@@ -17,7 +17,8 @@ Sections (`--sections`, comma list):
 Each timing: one warm-up call (compilation), then repeats until `--budget` seconds or `--repeats`
 calls, each synchronised (`block_until_ready`, results copied back), the median kept. A target that is a
 ratio of two rows is then timed again with the two calls interleaved (`--interleave` rounds, A B then
-B A, so a drift of the machine's speed falls on both alike), and judged on the medians of that; the
+B A, so a drift of the machine's speed falls on both alike; each timed call after an untimed one of the
+same function, so neither runs on the other's caches), and judged on the medians of that; the
 sequential ratio stays in the JSON beside it (`ratio_sequential`). Rows:
   numpy      the NumPy reference (the specification; skips empty bins, works in each bin's bounding box)
   jax        the JAX backend (sparse (tile, bin) walk, see wrinkle_jax/_src/jax_impl/entropy.py)
@@ -149,11 +150,14 @@ def case_key(case):
 
 def interleaved(a, b, rounds, budget):
     """Time calls a and b = (fn, sync) alternately, a b then b a, for `rounds` rounds (at least 3, fewer
-    rounds past `budget` seconds once 3 are done): (median a, median b, rounds)."""
+    rounds past `budget` seconds once 3 are done): (median a, median b, rounds). Each timed call follows
+    an untimed one of the same function: timed straight after the other one, a fast call ran on caches
+    the slow one had filled (measured: Warp's 8 ms hard map took 15 ms after each 0.5 s skimage call)."""
     ta, tb = [], []
     start = time.perf_counter()
     for i in range(max(rounds, 1)):
         for (fn, sync), out in ((a, ta), (b, tb)) if i % 2 == 0 else ((b, tb), (a, ta)):
+            sync(fn())
             t = time.perf_counter()
             sync(fn())
             out.append(time.perf_counter() - t)
