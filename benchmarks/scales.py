@@ -16,10 +16,11 @@ Sections (`--sections`, comma list):
 
 Each timing: one warm-up call (compilation), then repeats until `--budget` seconds or `--repeats`
 calls, each synchronised (`block_until_ready`, results copied back), the median kept. A target that is a
-ratio of two rows is then timed again with the two calls interleaved (`--interleave` rounds, A B then
-B A, so a drift of the machine's speed falls on both alike; each timed call after an untimed one of the
-same function, so neither runs on the other's caches), and judged on the medians of that; the
-sequential ratio stays in the JSON beside it (`ratio_sequential`). Rows:
+ratio of two rows is then timed again in alternating blocks (`--interleave` rounds, A B then B A, so a
+drift of the machine's speed falls on both alike; a block is an untimed call and then back-to-back
+calls for at least 0.25 s, its median kept, so neither function is timed cold straight after the
+other), and judged on the medians of that; the sequential ratio stays in the JSON beside it
+(`ratio_sequential`). Rows:
   numpy      the NumPy reference (the specification; skips empty bins, works in each bin's bounding box)
   jax        the JAX backend (sparse (tile, bin) walk, see wrinkle_jax/_src/jax_impl/entropy.py)
   warp       the Warp backend through the public API (skipped with a note when Warp is missing)
@@ -148,19 +149,29 @@ def case_key(case):
     return json.dumps({k: v for k, v in case.items() if k != "section"}, sort_keys=True, default=str)
 
 
-def interleaved(a, b, rounds, budget):
-    """Time calls a and b = (fn, sync) alternately, a b then b a, for `rounds` rounds (at least 3, fewer
-    rounds past `budget` seconds once 3 are done): (median a, median b, rounds). Each timed call follows
-    an untimed one of the same function: timed straight after the other one, a fast call ran on caches
-    the slow one had filled (measured: Warp's 8 ms hard map took 15 ms after each 0.5 s skimage call)."""
+def interleaved(a, b, rounds, budget, block_s=0.25):
+    """Time calls a and b = (fn, sync) in alternating blocks, a b then b a, for `rounds` rounds (at least
+    3, fewer rounds past `budget` seconds once 3 are done): (median a, median b, rounds), each the median
+    over rounds of a block's median. A block is one untimed call, then timed calls back to back until
+    they add up to `block_s` (at least one): single calls straight after the other function read slow
+    on this VM (Warp's 8 ms hard map 12-15 ms after each 0.5 s skimage call, warm-up call or not; the
+    second core idles meanwhile), while a block comes back to the steady state that sequential repeats
+    measure."""
     ta, tb = [], []
     start = time.perf_counter()
-    for i in range(max(rounds, 1)):
-        for (fn, sync), out in ((a, ta), (b, tb)) if i % 2 == 0 else ((b, tb), (a, ta)):
-            sync(fn())
+
+    def block(fn, sync):
+        sync(fn())
+        times = []
+        while not times or sum(times) < block_s:
             t = time.perf_counter()
             sync(fn())
-            out.append(time.perf_counter() - t)
+            times.append(time.perf_counter() - t)
+        return statistics.median(times)
+
+    for i in range(max(rounds, 1)):
+        for (fn, sync), out in ((a, ta), (b, tb)) if i % 2 == 0 else ((b, tb), (a, ta)):
+            out.append(block(fn, sync))
         if i + 1 >= min(3, rounds) and time.perf_counter() - start > budget:
             break
     return statistics.median(ta), statistics.median(tb), len(ta)
