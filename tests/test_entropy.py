@@ -354,3 +354,36 @@ def test_band_product_window_sums_match_doubling(window, stride, ty, tx, seed):
     np.testing.assert_allclose(adj[1], adj[0], rtol=1e-13, atol=1e-13)
     # the adjoint is the transpose: <T v, g> = <v, T* g>
     np.testing.assert_allclose(float(jnp.sum(sums[1] * g)), float(jnp.sum(v * adj[1])), rtol=1e-12)
+
+
+def test_materialized_hard_votes_change_nothing(monkeypatch):
+    """The CPU's hard path writes each region's vote image out through a conditional (_materialized):
+    the map equals the path without it, bit for bit, one frame and a vmapped batch (where the cond
+    becomes a select), and equals the NumPy reference."""
+    from wrinkle_jax._src.jax_impl import entropy as je
+
+    rng = np.random.default_rng(5)
+    inc = rng.uniform(0, np.pi / 2, (2, 24, 30))
+    az = rng.uniform(-np.pi, np.pi, (2, 24, 30))
+    valid = rng.random((2, 24, 30)) > 0.2
+    opts = dict(window=7, bins=(8, 8), voting="hard")
+
+    def maps():
+        jax.clear_caches()  # the API's jit would keep the other setting's trace
+        one = np.asarray(wj.angle_entropy(jnp.asarray(inc[0]), jnp.asarray(az[0]), valid=jnp.asarray(valid[0]),
+                                          backend="jax", **opts))
+        batch = np.asarray(wj.angle_entropy(jnp.asarray(inc), jnp.asarray(az), valid=jnp.asarray(valid),
+                                            backend="jax", **opts))
+        return one, batch
+
+    try:
+        on = maps()
+        monkeypatch.setattr(je, "MATERIALIZE", False)
+        off = maps()
+    finally:
+        monkeypatch.undo()
+        jax.clear_caches()
+    np.testing.assert_array_equal(on[0], off[0])
+    np.testing.assert_array_equal(on[1], off[1])
+    ref = wj.angle_entropy(inc[0], az[0], valid=valid[0], **opts)
+    np.testing.assert_allclose(on[0], ref, atol=1e-5)

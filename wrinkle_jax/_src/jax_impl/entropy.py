@@ -67,7 +67,9 @@ def window_sums(x, window, axis):
         return jax.lax.slice_in_dim(a, start, start + length, axis=axis)
 
     # Each level is read twice by the next: without the barrier XLA fuses the levels into one loop
-    # and recomputes every level (and the vote image feeding it) 2^e times.
+    # and recomputes every level (and the vote image feeding it) 2^e times. (XLA's CPU pipeline of
+    # jaxlib 0.10.2 drops these barriers before fusing; the hard path writes its vote image out
+    # through _materialized instead.)
     out, off, p, size = None, 0, jax.lax.optimization_barrier(x), 1
     while True:
         if window & size:
@@ -278,6 +280,29 @@ def _loop(n_pairs, plan, body, init, start=0):
     return jax.lax.while_loop(cond, step, (jnp.asarray(start, jnp.int32),) + init)[1:]
 
 
+def _materialized(plan, x, always):
+    """x, written to memory once (on the CPU). XLA's CPU compiler fuses a cheap producer such as a
+    region's one-hot image of hard votes (gather, compare, convert) into each of its consumers, and the
+    doubling sums read it at many offsets, so it was recomputed for each; it also drops the
+    optimization barriers of window_sums before fusion (the compiled HLO of 2026-12-22, jaxlib 0.10.2).
+    A conditional's result is a buffer: cond(always, x, zeros), `always` a traced True (a pair count
+    >= 0) that XLA cannot fold (with two identical branches it inlines the cond). Measured on the 2-core
+    CPU, one 480 x 640 frame, w33, 64 x 64: hard 650-690 -> 170 ms in one process. Under vmap the cond
+    becomes a select (the same values, no gain); on a GPU (band products; a cond there waits for the
+    host) x as it is."""
+    if plan.gpu or not MATERIALIZE:
+        return x
+    return jax.lax.cond(always, lambda a: a, jnp.zeros_like, x)
+
+
+# "0" turns _materialized off (for A/B runs). Measured with it on / off, one process each, two rounds
+# (2-core CPU, 480 x 640, 64 x 64, ms): hard w33 435 / 653 and 205 / 839, marginal 76 / 214 and 33 / 145,
+# hard w15 166 / 313 and 164 / 266, hard w65 473 / 1510 and 514 / 1557; soft joint (K = 4 votes, whose
+# sum over K XLA writes out) and soft marginal (2 votes) within this VM's noise (374-1057 ms for the
+# same soft code in four processes), so only the hard path uses it.
+MATERIALIZE = os.environ.get("WRINKLE_JAX_MATERIALIZE", "1") != "0"
+
+
 def _sum_clogc_hard(plan, codes_p, dtype):
     live_p = codes_p >= 0
     pairs, n_pairs = _occupied_pairs(plan, codes_p, live_p)
@@ -285,7 +310,7 @@ def _sum_clogc_hard(plan, codes_p, dtype):
 
     def body(i, acc):
         tile, code, rc, _, _ = _chunk_regions(plan, pairs, i, codes_g, None)
-        hit = (rc[:, 0] == code[:, None, None]).astype(dtype)
+        hit = _materialized(plan, (rc[:, 0] == code[:, None, None]).astype(dtype), n_pairs >= 0)
         # Whole counts (< 2^24, exact in float32); a log per count is cheaper than a table gather on CPU.
         c = _tile_sums(hit, plan.window, plan.stride, plan.tile, plan.matmul)
         return (_accumulate(acc, tile, c * jnp.log(jnp.maximum(c, 1))),)
