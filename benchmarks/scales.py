@@ -138,13 +138,6 @@ def timed(fn, sync, repeats, budget):
     return {"first_s": first, "median_s": statistics.median(times), "repeats": len(times), "min_s": min(times)}
 
 
-# The timed call of each row the targets section uses (by case_key; such a row may have been measured
-# first in another section), for the interleaved re-timing of the ratio targets; dropped once they are
-# done (a call holds its row's inputs).
-CALLS = {}
-TARGET_KEYS = set()
-
-
 def case_key(case):
     return json.dumps({k: v for k, v in case.items() if k != "section"}, sort_keys=True, default=str)
 
@@ -182,7 +175,8 @@ def _rss_bytes():
 
 
 def run_case(case, args):
-    """One row: a backend or peer on one configuration. Returns a dict, or None when it does not apply."""
+    """One row: a backend or peer on one configuration. Returns a dict (with its timed call, (fn, sync),
+    under "_call", for main to take out), or None when it does not apply."""
     import jax
     import jax.numpy as jnp
 
@@ -267,9 +261,7 @@ def run_case(case, args):
             mem, mem_kind = _rss_bytes() - rss0, "process peak RSS growth (0 = below an earlier peak)"
         else:
             mem, mem_kind = xla, "XLA memory_analysis (args + outputs + temps)"
-    if case_key(case) in TARGET_KEYS:
-        CALLS[case_key(case)] = call
-    out = {**case, **r, "per_frame_s": r["median_s"] / n, "peak_bytes": mem, "peak_kind": mem_kind,
+    out = {**case, **r, "_call": call, "per_frame_s": r["median_s"] / n, "peak_bytes": mem, "peak_kind": mem_kind,
            "device": args.device, "process_max_rss_bytes": _rss_bytes()}
     if gpu:
         out["xla_program_bytes"] = xla
@@ -582,11 +574,14 @@ def main(argv=None):
         f"{' (dirty)' if info.get('dirty') else ''}")
     log(f"{'section':8s} {'backend':13s} {'size':>9s} {'win':>4s} {'bins':>7s} {'vote':4s} {'mode':5s} {'N':>3s}"
         f"{'':5s} {'median ms':>10s} {'ms/frame':>10s} {'first s':>7s} {'peak MB':>8s}")
-    TARGET_KEYS.clear()
-    TARGET_KEYS.update(case_key(c) for c in cases if c["section"] == "targets")
     rows = []
     done = {}
     row_keys = {}  # id(row) -> its case key (the rows list keeps every row alive)
+    # The timed call of each row the targets section uses (such a row may have been measured first in
+    # another section), for the interleaved re-timing of the ratio targets; let go once that is done (a
+    # call holds its row's inputs).
+    target_keys = {case_key(c) for c in cases if c["section"] == "targets"}
+    calls = {}
 
     def measure(batch):
         for c in batch:
@@ -597,13 +592,16 @@ def main(argv=None):
                 row = run_case(c, args)
                 if row is None:
                     continue
+                call = row.pop("_call", None)
+                if key in target_keys and call is not None:
+                    calls[key] = call
                 done[key] = row
             rows.append(row)
             row_keys[id(row)] = key
             print_row(row)
 
     def remeasure(num, den):
-        a, b = CALLS.get(row_keys.get(id(num))), CALLS.get(row_keys.get(id(den)))
+        a, b = calls.get(row_keys.get(id(num))), calls.get(row_keys.get(id(den)))
         if a is None or b is None or args.interleave < 1:
             return None
         return interleaved(a, b, args.interleave, 2 * args.budget)
@@ -612,7 +610,7 @@ def main(argv=None):
     # the ratio targets, re-timed interleaved while their calls are at hand, then let go (their inputs
     # would otherwise sit in memory under the memory rows)
     ratios = ratio_checks(rows, args, remeasure)
-    CALLS.clear()
+    calls.clear()
     measure([c for c in cases if c["section"] == "memory"])
 
     stride_rows, stride_summary = [], {}
@@ -655,47 +653,48 @@ def main(argv=None):
     with open(os.path.join(args.out, name + ".json"), "w") as f:
         json.dump(out, f, indent=1, default=str)
     plotted = any(r.get("section") in ("pixels", "window", "bins") and "median_s" in r for r in rows) or stride_summary
-    try:
-        if not plotted:  # a run without sweeps or stride (e.g. --sections targets): no empty figure
-            raise RuntimeError("nothing to plot (no pixels / window / bins / stride rows)")
-        import matplotlib
+    if not plotted:  # a run without sweeps or stride (e.g. --sections targets): no empty figure
+        log("no plot: no pixels / window / bins / stride rows")
+    else:
+        try:
+            import matplotlib
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+            matplotlib.use("Agg")
+            import matplotlib.pyplot as plt
 
-        fig, axes = plt.subplots(1, 4, figsize=(20, 4.4), constrained_layout=True)
-        for ax, (sweep, xlabel, xkey) in zip(axes, (
-                ("pixels", "pixels", lambda r: r["size"][0] * r["size"][1]),
-                ("window", "window side", lambda r: r["window"]),
-                ("bins", "joint bins", lambda r: r["bins"][0] * r["bins"][1]))):
-            for b in everyone:
-                rs = [r for r in rows if r.get("section") == sweep and r["backend"] == b and "median_s" in r]
-                if rs:
-                    k = fits.get(f"{sweep}/{b}")
-                    ax.loglog([xkey(r) for r in rs], [r["per_frame_s"] for r in rs], "o-",
-                              label=f"{b} (k={k:.2f})" if k is not None else b)
-            ax.set_xlabel(xlabel)
-            ax.set_ylabel("seconds per frame")
-            ax.set_title(f"time vs {xlabel}")
-            if ax.get_legend_handles_labels()[0]:
-                ax.legend(fontsize=8)
-        ax = axes[3]
-        if stride_summary:
-            ks = sorted(stride_summary)
-            ax.loglog(ks, [stride_summary[k]["median_time_s"] for k in ks], "o-", label="select_grasp time")
-            ax.set_xlabel("stride")
-            ax.set_ylabel("seconds")
-            ax2 = ax.twinx()
-            ax2.plot(ks, [stride_summary[k]["max_distance_px"] for k in ks], "s--", color="C3", label="max px from dense grasp")
-            ax2.set_ylabel("px from the dense grasp (max over seeds)")
-            ax.set_title("stride trade")
-            ax.legend(fontsize=8, loc="upper center")
-            ax2.legend(fontsize=8, loc="upper right")
-        fig.suptitle(f"{args.device}: {info.get('gpu') or info.get('cpu')}, {args.voting}, {args.mode}"
-                     f"{', value_and_grad' if args.grad else ''}, batch {args.batch} (masked sample scene)")
-        fig.savefig(os.path.join(args.out, name + ".png"), dpi=80)
-    except Exception as e:  # pragma: no cover
-        log(f"plot skipped: {e}")
+            fig, axes = plt.subplots(1, 4, figsize=(20, 4.4), constrained_layout=True)
+            for ax, (sweep, xlabel, xkey) in zip(axes, (
+                    ("pixels", "pixels", lambda r: r["size"][0] * r["size"][1]),
+                    ("window", "window side", lambda r: r["window"]),
+                    ("bins", "joint bins", lambda r: r["bins"][0] * r["bins"][1]))):
+                for b in everyone:
+                    rs = [r for r in rows if r.get("section") == sweep and r["backend"] == b and "median_s" in r]
+                    if rs:
+                        k = fits.get(f"{sweep}/{b}")
+                        ax.loglog([xkey(r) for r in rs], [r["per_frame_s"] for r in rs], "o-",
+                                  label=f"{b} (k={k:.2f})" if k is not None else b)
+                ax.set_xlabel(xlabel)
+                ax.set_ylabel("seconds per frame")
+                ax.set_title(f"time vs {xlabel}")
+                if ax.get_legend_handles_labels()[0]:
+                    ax.legend(fontsize=8)
+            ax = axes[3]
+            if stride_summary:
+                ks = sorted(stride_summary)
+                ax.loglog(ks, [stride_summary[k]["median_time_s"] for k in ks], "o-", label="select_grasp time")
+                ax.set_xlabel("stride")
+                ax.set_ylabel("seconds")
+                ax2 = ax.twinx()
+                ax2.plot(ks, [stride_summary[k]["max_distance_px"] for k in ks], "s--", color="C3", label="max px from dense grasp")
+                ax2.set_ylabel("px from the dense grasp (max over seeds)")
+                ax.set_title("stride trade")
+                ax.legend(fontsize=8, loc="upper center")
+                ax2.legend(fontsize=8, loc="upper right")
+            fig.suptitle(f"{args.device}: {info.get('gpu') or info.get('cpu')}, {args.voting}, {args.mode}"
+                         f"{', value_and_grad' if args.grad else ''}, batch {args.batch} (masked sample scene)")
+            fig.savefig(os.path.join(args.out, name + ".png"), dpi=80)
+        except Exception as e:  # pragma: no cover
+            log(f"plot skipped: {e}")
     log("wrote " + os.path.join(args.out, name + ".json"))
     return 0
 

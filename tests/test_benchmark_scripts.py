@@ -298,7 +298,6 @@ def test_scales_dry_run_on_cpu(tmp_path):
         assert c["status"] == ("pass" if (c["ratio"] >= c["limit"] if faster else c["ratio"] <= c["limit"]) else "miss")
     mem = [c for c in rec["targets"] if c["target"].startswith("peak memory")]
     assert len(mem) == 2 and all("72x88 w65 64x64 hard" in c["target"] and c["status"] == "pass" for c in mem)
-    assert scales.CALLS == {}  # the targets' calls (and their inputs) let go
     # --interleave 0: the sequential ratios are the verdict
     assert scales.main(["--sections", "targets", "--backends", "warp", "--peers", "", "--target-size", "72x80",
                         "--repeats", "1", "--budget", "0.1", "--interleave", "0", "--out", str(out), "--tag", "s"]) == 0
