@@ -210,14 +210,19 @@ class Window:
 
 # A table-driven natural log for the CPU (the c log c of every soft update and the log c + 1 of every
 # backward update): x = 2^e m, m in [1, 2), log x = e log 2 - log t_i + log1p(m t_i - 1) with t_i
-# ~ 1 / (1 + (i + 1/2) / 128) from the top 7 bits of m (|m t_i - 1| < 2^-8), log1p by its series to
-# r^7. For normal positive x; error below 4e-15 absolute, 1e-13 relative (tests/test_warp_entropy.py),
-# far inside the float64 tolerance (1e-9). libm's log costs a call and its special cases: this one
-# made the soft forward 12 % faster on one CPU thread (245 -> 216 ms, 480 x 640 sample, w33, 64 x 64,
-# measured beside a running simulation). CUDA keeps wp::log (__CUDA_ARCH__). The same C++ serves the
-# native loops (as the lambda flog) and the Warp-language ones (fast_log), so both stay bit-identical.
-_LOG_BITS = 7
-_LOG_INV = [1.0 / (1.0 + (i + 0.5) / 2**_LOG_BITS) for i in range(2**_LOG_BITS)]
+# = 1 / (1 + i / 512), i = m's top 10 bits rounded to 9 (|r| = |m t_i - 1| < 2^-10; m = 1 gives r = 0
+# and log 1 = 0 exactly, as the i + 1/2 buckets of a plain 9-bit index would not), log1p by its
+# series to r^4 (truncation below r^5 / 5 < 2e-16), evaluated as r + r^2 (a + r^2 b) rather than
+# Horner's chain, so the multiplies of consecutive updates overlap. For normal positive x; error
+# below 4e-15 absolute, 1e-13 relative (tests/test_warp_entropy.py), far inside the float64
+# tolerance (1e-9). libm's log costs a call and its special cases: a 128-entry table with the series
+# to r^7 (Horner) made the soft forward 12 % faster than libm on one CPU thread (245 -> 216 ms, 480 x
+# 640 sample, w33, 64 x 64, measured beside a running simulation); this one, 512 entries (8 KB of
+# tables) to r^4, another 20 % (125 -> 100 ms, process CPU time, one thread, same case, 2026-12-22,
+# three alternating runs each). CUDA keeps wp::log (__CUDA_ARCH__). The same C++ serves the native
+# loops (as the lambda flog) and the Warp-language ones (fast_log), so both stay bit-identical.
+_LOG_BITS = 9
+_LOG_INV = [1.0 / (1.0 + i / 2**_LOG_BITS) for i in range(2**_LOG_BITS + 1)]
 _LOG_TAB = [-math.log(t) for t in _LOG_INV]
 _LN2_HI = float.fromhex("0x1.62e42fefa3800p-1")  # log 2 to 43 bits: e * _LN2_HI is exact for |e| < 1024
 _LN2_LO = math.log(2.0) - _LN2_HI
@@ -225,19 +230,19 @@ _FAST_LOG = f"""
 #if defined(__CUDA_ARCH__)
     auto flog = [](double x) {{ return wp::log(x); }};
 #else
-    static const double flog_inv[{2**_LOG_BITS}] = {{{", ".join(map(repr, _LOG_INV))}}};
-    static const double flog_tab[{2**_LOG_BITS}] = {{{", ".join(map(repr, _LOG_TAB))}}};
+    static const double flog_inv[{2**_LOG_BITS + 1}] = {{{", ".join(map(repr, _LOG_INV))}}};
+    static const double flog_tab[{2**_LOG_BITS + 1}] = {{{", ".join(map(repr, _LOG_TAB))}}};
     auto flog = [](double x) {{
         unsigned long long b;
         __builtin_memcpy(&b, &x, 8);
         const int e = (int)(b >> 52) - 1023;
-        const int i = (int)((b >> {52 - _LOG_BITS}) & {2**_LOG_BITS - 1});
+        const int i = (int)((((b >> {51 - _LOG_BITS}) & {2**(_LOG_BITS + 1) - 1}) + 1) >> 1);
         b = (b & 0x000fffffffffffffULL) | 0x3ff0000000000000ULL;
         double m;
         __builtin_memcpy(&m, &b, 8);
         const double r = m * flog_inv[i] - 1.0;
-        const double p = r * (1.0 + r * (-0.5 + r * ({1 / 3!r} + r * (-0.25 + r * (0.2 + r * ({-1 / 6!r}
-                         + r * {1 / 7!r}))))));
+        const double r2 = r * r;
+        const double p = r + r2 * ((-0.5 + r * {1 / 3!r}) + r2 * -0.25);
         return (double(e) * {_LN2_HI!r} + flog_tab[i]) + (p + double(e) * {_LN2_LO!r});
     }};
 #endif

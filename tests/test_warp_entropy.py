@@ -455,7 +455,8 @@ def test_fast_log_matches_libm():
         out[i] = kentropy.fast_log(x[i])
 
     rng = np.random.default_rng(3)
-    edges = np.ldexp(1.0 + np.arange(129) / 128.0, rng.integers(-30, 16, 129))
+    n_tab = 2**kentropy._LOG_BITS  # the table's entries and the edges between them
+    edges = np.ldexp(1.0 + np.arange(2 * n_tab + 1) / (2 * n_tab), rng.integers(-30, 16, 2 * n_tab + 1))
     x = np.concatenate([np.exp(rng.uniform(math.log(1e-9), math.log(1e5), 200_000)), np.arange(1.0, 5000.0),
                         np.ldexp(1.0, np.arange(-30, 17)), edges, np.nextafter(edges, 0), np.nextafter(edges, 3e5),
                         [1.0 - 2**-53, 1.0 + 2**-52, 1e-9, 4225.0, 66049.0]])
