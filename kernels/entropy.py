@@ -213,7 +213,7 @@ class Window:
 # = 1 / (1 + i / 512), i = m's top 10 bits rounded to 9 (|r| = |m t_i - 1| < 2^-10; m = 1 gives r = 0
 # and log 1 = 0 exactly, as the i + 1/2 buckets of a plain 9-bit index would not), log1p by its
 # series to r^4 (truncation below r^5 / 5 < 2e-16), evaluated as r + r^2 (a + r^2 b) rather than
-# Horner's chain, so the multiplies of consecutive updates overlap. For normal positive x; error
+# Horner's chain (fewer dependent multiplies in a row). For normal positive x; error
 # below 4e-15 absolute, 1e-13 relative (tests/test_warp_entropy.py), far inside the float64
 # tolerance (1e-9). libm's log costs a call and its special cases: a 128-entry table with the series
 # to r^7 (Horner) made the soft forward 12 % faster than libm on one CPU thread (245 -> 216 ms, 480 x
