@@ -381,6 +381,19 @@ def target_checks(rows, args, remeasure=None):
     return ratio_checks(rows, args, remeasure) + memory_checks(rows)
 
 
+def verdict(name, ratio, limit, kind, note="", **extra):
+    """One target's check: kind "faster" (ratio = a peer's time over ours, needs >= limit) or "ratio"
+    (needs <= limit); pass or miss, and by how much."""
+    if kind == "faster":
+        ok = ratio >= limit
+        miss = "" if ok else f"{limit / ratio:.1f}x short"
+    else:
+        ok = ratio <= limit
+        miss = "" if ok else f"{ratio / limit:.2f}x over"
+    return {"target": name, "ratio": ratio, "limit": limit, "status": "pass" if ok else "miss", "by": miss,
+            "note": note, **extra}
+
+
 def ratio_checks(rows, args, remeasure=None):
     """The targets that compare two rows (or a row with a limit). remeasure(num, den), where given,
     returns (num seconds, den seconds, rounds) timed interleaved, or None; the verdict then uses those."""
@@ -401,14 +414,7 @@ def ratio_checks(rows, args, remeasure=None):
             extra = {"ratio_sequential": ratio, "interleaved_rounds": again[2],
                      "interleaved_s": [again[0], again[1]]}
             ratio = again[0] / again[1]
-        if kind == "faster":  # num = peer, den = ours: ratio = speed-up, needs >= limit
-            ok = ratio >= limit
-            miss = "" if ok else f"{limit / ratio:.1f}x short"
-        else:  # ratio must be <= limit
-            ok = ratio <= limit
-            miss = "" if ok else f"{ratio / limit:.2f}x over"
-        checks.append({"target": name, "ratio": ratio, "limit": limit, "status": "pass" if ok else "miss",
-                       "by": miss, "note": note, **extra})
+        checks.append(verdict(name, ratio, limit, kind, note, **extra))
 
     base = dict(size=size, window=33, bins=b64, joint=True)
     if not gpu:
@@ -438,9 +444,8 @@ def ratio_checks(rows, args, remeasure=None):
         add("GPU pure JAX >= 5x faster than the plain JAX port (soft, batch)", plain, jaxr, 5, "faster")
         if warp is not None:
             ms = warp["per_frame_s"] * 1e3
-            checks.append({"target": "GPU warp <= 0.5 ms per frame (soft, batch)", "ratio": ms / 0.5, "limit": 1.0,
-                           "status": "pass" if ms <= 0.5 else "miss", "by": "" if ms <= 0.5 else f"{ms / 0.5:.2f}x over",
-                           "note": f"{ms:.3f} ms per frame at batch {warp.get('batch')}"})
+            checks.append(verdict("GPU warp <= 0.5 ms per frame (soft, batch)", ms / 0.5, 1.0, "ratio",
+                                  f"{ms:.3f} ms per frame at batch {warp.get('batch')}"))
     return checks
 
 
@@ -458,10 +463,7 @@ def memory_checks(rows):
         elif r.get("peak_bytes") is None:
             checks.append({"target": name, "status": "not measured", "note": r.get("peak_kind") or "no peak reported"})
         else:
-            ratio = r["peak_bytes"] / 1.5e9
-            checks.append({"target": f"{name} ({r.get('peak_kind')})", "ratio": ratio, "limit": 1.0,
-                           "status": "pass" if ratio <= 1.0 else "miss",
-                           "by": "" if ratio <= 1.0 else f"{ratio:.2f}x over", "note": ""})
+            checks.append(verdict(f"{name} ({r.get('peak_kind')})", r["peak_bytes"] / 1.5e9, 1.0, "ratio"))
     return checks
 
 
