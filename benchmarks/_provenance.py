@@ -1,8 +1,7 @@
-"""The commit a benchmark's numbers belong to, for every script's JSON.
+"""The commit a benchmark's numbers belong to, for every script's JSON, and where results go.
 
-On the GPU machine the checkout's git history is a stale copy (its JSON said 940786a for every run of
-2026-12-21): there the caller passes the working tree's commit as WRINKLE_JAX_COMMIT, and what git said
-is kept beside it as `git_said`.
+Where the checkout's git history is not the code being run (a copied working tree), the caller names the
+commit in WRINKLE_JAX_COMMIT; what git said is kept beside it as `git_said`.
 """
 from __future__ import annotations
 
@@ -10,6 +9,9 @@ import os
 import subprocess
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+# Every script's default output folder, under the current directory (git ignores it); the curated
+# results in benchmarks/results/ are written there only when asked (`--out benchmarks/results`).
+RESULTS = "wrinkle-jax-results"
 
 
 def _git(*args):

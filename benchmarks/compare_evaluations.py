@@ -1,7 +1,7 @@
 """Compare two evaluation tables of the same scenes, strategy by strategy (e.g. a set and its re-settled copy).
 
-    python benchmarks/compare_evaluations.py benchmarks/results/evaluation/evaluation-p48s8-240x320.csv \
-        benchmarks/results/evaluation/evaluation-p48s8r-240x320.csv --out benchmarks/results/p48s8_vs_rested.json
+    python benchmarks/compare_evaluations.py wrinkle-jax-results/evaluation/evaluation-p48s8-240x320.csv \
+        wrinkle-jax-results/evaluation/evaluation-p48s8_rested-240x320.csv --out benchmarks/results/evaluation_p48s8_vs_rested.json
 
 Reads the row CSVs that `python -m wrinkle_jax.evaluate` writes (one row per scene and strategy) and pairs
 them by strategy label and scene id: per strategy, over the scenes both tables scored, the successes in

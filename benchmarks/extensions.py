@@ -5,7 +5,7 @@
 
 Each case runs once to warm up (JAX compiles then) and `--repeat` times timed; the fastest run is kept
 (the CPU may be shared: the minimum is the least disturbed).
-Results go to benchmarks/results/extensions_<backend>_<H>x<W>.json with the machine and the commit.
+Results go to wrinkle-jax-results/extensions_<backend>_<H>x<W>.json with the machine and the commit.
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _provenance import commit_label  # noqa: E402
+from _provenance import RESULTS, commit_label  # noqa: E402
 
 
 def timed(fn, repeat):
@@ -45,6 +45,7 @@ def main():
     ap.add_argument("--bins", type=int, default=64)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--only", nargs="*", default=None, help="case names to run")
+    ap.add_argument("--out", default=RESULTS, help="output folder")
     args = ap.parse_args()
 
     import jax
@@ -94,8 +95,7 @@ def main():
     meta = dict(backend=args.backend, shape=list(args.shape), bins=args.bins, repeat=args.repeat,
                 machine=f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} cores".strip(),
                 devices=[str(d) for d in jax.devices()], commit=commit_label(), seconds=results)
-    out = os.path.join(os.path.dirname(__file__), "results",
-                       f"extensions_{args.backend}_{args.shape[0]}x{args.shape[1]}.json")
+    out = os.path.join(args.out, f"extensions_{args.backend}_{args.shape[0]}x{args.shape[1]}.json")
     os.makedirs(os.path.dirname(out), exist_ok=True)
     with open(out, "w") as f:
         json.dump(meta, f, indent=2)

@@ -9,7 +9,7 @@ functions of wrinkle_jax.kernels with the options the public functions validate 
 run through the public functions (JAX on its default device). Each case runs once to warm up (JAX and
 Warp compile then), then `--repeat` times; the median is kept (results are synchronous: Warp copies
 its output back to NumPy, JAX results are blocked on). The `default` sample scene, 64 x 64 bins,
-hard votes, mask from the scene. Results go to benchmarks/results/extensions_warp_<device>_<H>x<W>.json
+hard votes, mask from the scene. Results go to wrinkle-jax-results/extensions_warp_<device>_<H>x<W>.json
 with the machine and the commit.
 """
 from __future__ import annotations
@@ -25,7 +25,7 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _provenance import provenance  # noqa: E402
+from _provenance import RESULTS, provenance  # noqa: E402
 
 
 def timed(fn, repeat):
@@ -57,7 +57,7 @@ def main():
     ap.add_argument("--bins", type=int, default=64)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--only", nargs="*", default=None, help="case names to run")
-    ap.add_argument("--out", default=None, help="JSON path (default benchmarks/results/...)")
+    ap.add_argument("--out", default=None, help="JSON path (default wrinkle-jax-results/...)")
     args = ap.parse_args()
 
     import jax
@@ -171,8 +171,9 @@ def main():
             med, times = timed(lambda: cases[name](backend, d), args.repeat)
             results.setdefault(name, {})[backend] = dict(median_s=med, runs_s=times)
             print(f"{name:22s} {backend:6s} {med:9.3f} s  (runs {', '.join(f'{t:.3f}' for t in times)})", flush=True)
-    out = args.out or os.path.join(os.path.dirname(__file__), "results",
+    out = args.out or os.path.join(RESULTS,
                                    f"extensions_warp_{dev.replace(':', '')}_{args.shape[0]}x{args.shape[1]}.json")
+    os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
     with open(out, "w") as f:
         json.dump(dict(machine=machine, **provenance(short=True), shape=list(args.shape), window=w, windows=list(windows),
                        bins=args.bins, repeat=args.repeat, device=dev, results=results), f, indent=1)

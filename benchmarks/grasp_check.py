@@ -7,7 +7,7 @@ Scenes come from the stored set (`--set`, seeded choice); on each, points are dr
 other cloth cells, so both outcomes are tried. Each point gets one simulated grasp
 (`wrinkle_jax/_src/cloth/gripper.py`: descend, close, lift 10 cm, hold); the simulated outcome (success:
 >= 2 % of the towel rose more than 5 cm) is compared with the label. Writes
-benchmarks/results/grasp_check_<set>.json and .md: every grasp, the confusion matrix, the agreement with a
+wrinkle-jax-results/grasp_check_<set>.json and .md: every grasp, the confusion matrix, the agreement with a
 95 % Wilson interval, and Cohen's kappa.
 """
 from __future__ import annotations
@@ -25,6 +25,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
 from _parallel import run_tasks  # noqa: E402
+from _provenance import RESULTS  # noqa: E402
 
 
 def choose_points(states, per_scene, rng):
@@ -67,7 +68,7 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default=os.path.join(HERE, "results"))
+    ap.add_argument("--out", default=RESULTS)
     args = ap.parse_args(argv)
 
     from wrinkle_jax._src.cloth.gripper import Gripper

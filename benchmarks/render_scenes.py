@@ -9,7 +9,7 @@ rays, Kinect noise, RGB) and `grasp_labels` (vertical rays, three-finger profile
 grid, lookup per pixel; it reuses the mesh and BVH the render built). The caches are cleared before
 each repeat, so every call costs what a new scene does. One warm-up scene first (Warp kernel load),
 then the median over scenes of the median of `--repeats` calls. Results go to
-benchmarks/results/render_scenes-<machine>-<date>.json with the machine and commit.
+wrinkle-jax-results/render_scenes-cpu-<date>.json (or --results) with the machine and commit.
 """
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 sys.path.insert(0, HERE)
-from _provenance import provenance  # noqa: E402
+from _provenance import RESULTS, provenance  # noqa: E402
 
 
 def parse_size(s):
@@ -273,7 +273,7 @@ def main(argv=None):
     ap.add_argument("--window", type=int, default=33)
     ap.add_argument("--backend", default="numpy")
     ap.add_argument("--no-timing", action="store_true")
-    ap.add_argument("--results", default=os.path.join(HERE, "results"))
+    ap.add_argument("--results", default=RESULTS)
     args = ap.parse_args(argv)
 
     states = scenes(args.n_set)

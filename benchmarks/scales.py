@@ -40,7 +40,7 @@ row also gets XLA's memory_analysis of its program (`xla_program_bytes`). Warp r
 process's peak RSS growth; on GPU the device peak plus the high-water mark of Warp's CUDA memory pool
 (`warp_pool_high_bytes`: the scratch the kernels allocate there, which JAX's peak does not see; the sum
 is an upper bound).
-Results go to benchmarks/results/ as JSON (machine, CPU/GPU, versions, commit) and a log-log plot
+Results go to wrinkle-jax-results/ under the current directory (or --out) as JSON (machine, CPU/GPU, versions, commit) and a log-log plot
 with fitted scaling exponents (no plot for a run without sweeps or stride rows).
 """
 from __future__ import annotations
@@ -62,7 +62,7 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
-from _provenance import provenance  # noqa: E402
+from _provenance import RESULTS, provenance  # noqa: E402
 
 SECTIONS = ("pixels", "window", "bins", "targets", "memory", "stride")
 
@@ -499,7 +499,7 @@ def main(argv=None):
     p.add_argument("--plain-sections", default=None,
                    help="sections where the plain port (and jax-dense) run (CPU default pixels: a 240x320 call "
                         "takes 11-30 s there; GPU default pixels,window,bins,targets)")
-    p.add_argument("--out", default=os.path.join(HERE, "results"))
+    p.add_argument("--out", default=RESULTS)
     p.add_argument("--tag", default="")
     args = p.parse_args(argv)
     gpu = args.device == "gpu"

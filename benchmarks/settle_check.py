@@ -20,7 +20,7 @@ per towel:
 * the grasp labels of the mesh (`mesh_labels`, the evaluation's label) before and after: the share of
   label cells that flip and the intersection over union of the graspable sets.
 
-Writes `benchmarks/results/settle_check-<set>-<UTC time>.json` with machine and commit. Seeds are
+Writes `wrinkle-jax-results/settle_check-<set>-<UTC time>.json` with machine and commit. Seeds are
 chosen evenly over the set (`--count`), or given (`--seeds`).
 """
 from __future__ import annotations
@@ -37,7 +37,7 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
-from _provenance import provenance  # noqa: E402
+from _provenance import RESULTS, provenance  # noqa: E402
 from _parallel import run_tasks  # noqa: E402
 
 _SIM = {}
@@ -233,8 +233,9 @@ def main(argv=None):
               "summary": {k: _dist(rows, k) for k in keys}, "per_scene": rows}
     tag = "".join(f"-{k.replace('_', '')}{v:g}" for k, v in overrides.items())
     name = os.path.splitext(os.path.basename(args.scenes))[0]
-    out = args.out or os.path.join(HERE, "results", f"settle_check-{name}{tag}-"
+    out = args.out or os.path.join(RESULTS, f"settle_check-{name}{tag}-"
                                    f"{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}.json")
+    os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
     with open(out, "w") as f:
         json.dump(result, f, indent=1)
     print(f"{len(rows)} scenes, {result['wall_s']} s; strict rest reached by {result['strict_rest_reached']}, "

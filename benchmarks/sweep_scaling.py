@@ -11,7 +11,7 @@ For each backend and device count: `sharded_wrinkledness` on the same N frames, 
 (compilation, Warp module loads), then the median of --repeat timed runs (each ends with the maps on
 the host, so it is synchronised); frames/s = N / median; efficiency = (fps_d / fps_1) / d. Then the grasp
 rows of `run_sweep(devices=d)` on those frames must equal the one-device rows exactly. Writes
-benchmarks/results/sweep-scaling-<tag>.json and .png.
+wrinkle-jax-results/sweep-scaling-<tag>.json and .png.
 """
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from _provenance import provenance  # noqa: E402
+from _provenance import RESULTS, provenance  # noqa: E402
 
 
 def parse():
@@ -44,7 +44,7 @@ def parse():
     p.add_argument("--scenes", default="sample", help="'sample' or a stored cloth scene set name")
     p.add_argument("--machine", default=None, help="machine and cards, for the record")
     p.add_argument("--tag", default=None)
-    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
+    p.add_argument("--out", default=RESULTS)
     return p.parse_args()
 
 

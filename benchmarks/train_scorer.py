@@ -9,7 +9,7 @@ mask only: the ablation), "learned" (starts from the frozen model and trains the
 parameters with the scorer; features are recomputed every step). Split by scene (split_scene_set,
 seed 0: 60 / 20 / 20 %). Writes wrinkle_jax/data/scorer_<variant>.npz (float32, compressed; the
 "learned", "learned_frozen" and "learned_nofeatures" strategies of select_grasp load them) and a
-JSON record in benchmarks/results/ with timings, losses, model sizes and val / test success rates.
+JSON record in wrinkle-jax-results/ with timings, losses, model sizes and val / test success rates.
 """
 from __future__ import annotations
 
@@ -22,6 +22,8 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
+sys.path.insert(0, HERE)
+from _provenance import RESULTS  # noqa: E402
 
 
 def main(argv=None):
@@ -73,7 +75,8 @@ def main(argv=None):
                   n_scenes=len(states), started=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), runs={})
     stem = f"train_scorer-{args.device}-{shape[0]}x{shape[1]}" + (
         ("-eval" if args.scenes == "default" else f"-eval-{os.path.basename(args.scenes)}") if args.eval_only else "")
-    results = args.results or os.path.join(HERE, "results", stem + ".json")
+    results = args.results or os.path.join(RESULTS, stem + ".json")
+    os.makedirs(os.path.dirname(results) or ".", exist_ok=True)
     if args.eval_only:
         parts = dict(splits, all=states)
         data = {k: [T.prepare(st, shape, cache_dir=args.cache_dir) for st in parts[k]] for k in args.eval_splits}

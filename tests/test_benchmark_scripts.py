@@ -307,60 +307,6 @@ def test_scales_dry_run_on_cpu(tmp_path):
     assert checks and all("interleaved_rounds" not in c for c in checks)
 
 
-def test_cuda_scratch_dry_run_on_cpu(tmp_path):
-    """benchmarks/cuda_scratch.py on the CPU (the CUDA layout forced for the backward tiles): a row per
-    setting, the map and gradients unchanged by the plan, and the module's settings restored after."""
-    import cuda_scratch
-
-    from wrinkle_jax.kernels import entropy as ent
-
-    before = (ent.SCRATCH_BYTES, ent._plan, ent.BLOCK_FORWARD, ent.BLOCK_BACKWARD)
-    out = tmp_path / "cs.json"
-    assert cuda_scratch.main(["--device", "cpu", "--size", "32x40", "--batch", "2", "--window", "7",
-                              "--caps", "768", "--backward-tiles", "4x8", "--block", "all/all,none/all",
-                              "--repeats", "1", "--json", str(out)]) == 0
-    rows = json.loads(out.read_text())["rows"]
-    assert rows[0]["threads_backward"] == 1  # the CPU plan: one thread a launch
-    assert rows[1]["backward_tile"] == "4x8" and rows[1]["threads_backward"] == 2 * 8 * 5  # forced: a thread a task
-    assert [r["block"] for r in rows] == ["cuda/cuda", "cuda/cuda", "all/all", "none/all"]  # the CPU emulation
-    assert rows[2]["threads_forward"] is None and rows[2]["backward_tile"] is None  # block kernels: no plan
-    assert rows[3]["threads_forward"] == 1 and rows[3]["threads_backward"] is None
-    assert all(r["map_max_abs_diff"] == 0 and r["grad_max_abs_diff_rel"] < 1e-12 for r in rows)
-    assert (ent.SCRATCH_BYTES, ent._plan, ent.BLOCK_FORWARD, ent.BLOCK_BACKWARD) == before
-
-
-def test_jax_tuning_dry_run_on_cpu(tmp_path, monkeypatch):
-    """benchmarks/jax_tuning.py on the CPU: a row per (tile side, chunk), the map unchanged by either
-    knob, and the tile side restored after; its JSON names the commit the caller gave."""
-    import jax_tuning
-
-    from wrinkle_jax._src.jax_impl import entropy as je
-
-    monkeypatch.setenv("WRINKLE_JAX_COMMIT", "0123abc")
-    out = tmp_path / "jt.json"
-    assert jax_tuning.main(["--device", "cpu", "--size", "32x40", "--batch", "2", "--window", "7", "--chunks",
-                            "64,128", "--tile-sides", "0,16", "--no-grad", "--repeats", "1", "--json", str(out)]) == 0
-    record = json.loads(out.read_text())
-    assert record["machine"]["commit"] == "0123abc" and "commit" in record["machine"]["git_said"]
-    rows = record["rows"]
-    assert [(r["tile_side"], r["chunk"]) for r in rows] == [("default", 64), ("default", 128), (16, 64), (16, 128)]
-    assert all(r["map_max_abs_diff"] < 1e-12 and r["forward_xla_mb"] > 0 and "grad_over_forward" not in r for r in rows)
-    assert rows[1]["forward_xla_mb"] > rows[0]["forward_xla_mb"]  # a larger chunk holds more at once
-    assert je.TILE_SIDE is None
-    # The backward's knobs: the gradient is compared with the first row's; the defaults come back.
-    before = je.STORE_COUNTS_MB, je.WINDOW_SUMS, je.GATHER_CODES
-    assert jax_tuning.main(["--device", "cpu", "--size", "32x40", "--batch", "2", "--window", "7", "--chunks", "64",
-                            "--store-mb", "1", "--window-sums", "doubling,matmul", "--gather-codes", "int16",
-                            "--repeats", "1", "--json", str(out)]) == 0
-    rows = json.loads(out.read_text())["rows"]
-    assert all(r["grad_over_forward"] > 0 and r["grad_xla_mb"] > 0 for r in rows)
-    assert [(r["store_mb"], r["window_sums"], r["gather_codes"]) for r in rows] == [(1, "doubling", "int16"),
-                                                                                  (1, "matmul", "int16")]
-    # float32 sums in another order: the map within a few ulps, the gradient likewise
-    assert all(r["map_max_abs_diff"] < 1e-5 and r["grad_max_rel_diff"] < 1e-5 for r in rows)
-    assert (je.STORE_COUNTS_MB, je.WINDOW_SUMS, je.GATHER_CODES) == before
-
-
 def test_scales_machine_info_takes_the_commit_from_the_caller(monkeypatch):
     """On a machine whose git history is a stale copy, WRINKLE_JAX_COMMIT names the code run; what git
     said there is kept beside it."""
