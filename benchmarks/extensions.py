@@ -1,4 +1,4 @@
-"""Timings of the beyond-the-paper functions against the plain measure (README "Beyond the paper").
+"""Timings of the beyond-the-paper functions against the plain measure (docs/extensions.md).
 
     python benchmarks/extensions.py --backend numpy --shape 480 640
     python benchmarks/extensions.py --backend jax --shape 240 320 --bins 16

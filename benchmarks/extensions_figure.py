@@ -1,4 +1,4 @@
-"""The figure of README "Beyond the paper": docs/beyond_the_paper.png.
+"""The figure of docs/extensions.md: docs/beyond_the_paper.png.
 
     python benchmarks/extensions_figure.py
 

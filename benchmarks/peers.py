@@ -84,7 +84,7 @@ def plain_jax_port(window, bins, voting, joint=True, chunk=64):
 
 
 def dense_jax_backend(window, bins, voting, joint=True, chunk=64):
-    """The JAX backend as it was before issue 5: every bin, in chunks of `chunk`, one-hot vote images
+    """The JAX backend in its former dense form: every bin, in chunks of `chunk`, one-hot vote images
     and `lax.reduce_window` box sums (kept here for before/after numbers in one run)."""
     import jax
     import jax.numpy as jnp

@@ -1,4 +1,4 @@
-"""How the wrinkledness entropy stage scales, against its peers, and whether issue 5's targets are met.
+"""How the wrinkledness entropy stage scales, against its peers, and whether the project's speed targets are met.
 
     python benchmarks/scales.py                       # CPU defaults, about five minutes on 2 cores
     python benchmarks/scales.py --device gpu          # the GPU preset (batch 32, soft, up to 960x1280)
@@ -29,13 +29,13 @@ other), and judged on the medians of that; the sequential ratio stays in the JSO
              "masked" = the cloth only (skimage skips masked pixels, so this is its cheap case),
              "full" = every pixel with a normal (table included), the frame skimage usually gets
   plain-jax  the obvious port: one-hot bins, cumsum integral images, a scan over 64-bin chunks
-  jax-dense  the JAX backend before issue 5 (dense over all bins, reduce_window box sums), for
+  jax-dense  the JAX backend's former dense method (dense over all bins, reduce_window box sums), for
              before/after numbers in one run (peer, off by default: --peers skimage,plain-jax,jax-dense)
 Peak memory: host peak traced by tracemalloc for numpy/skimage (NumPy reports its buffers to it); for
 JAX on CPU the compiled program's buffers (XLA memory_analysis: arguments + outputs + temporaries);
 on GPU the device's peak_bytes_in_use, reset per row where the runtime allows; JAX 0.11 on CUDA does
 not, so the peak is the process's running high-water mark and a row that did not raise it is marked
-as not measured (run `--sections memory --backends X` alone, as device_session.sh does), and every GPU
+as not measured (run `--sections memory --backends X` alone, one process per backend), and every GPU
 row also gets XLA's memory_analysis of its program (`xla_program_bytes`). Warp rows: on CPU the
 process's peak RSS growth; on GPU the device peak plus the high-water mark of Warp's CUDA memory pool
 (`warp_pool_high_bytes`: the scratch the kernels allocate there, which JAX's peak does not see; the sum
@@ -377,7 +377,7 @@ def find(rows, **kw):
 
 
 def target_checks(rows, args, remeasure=None):
-    """Each target of issue 5: the measured ratio, pass or miss, and by how much."""
+    """Each speed target: the measured ratio, pass or miss, and by how much."""
     return ratio_checks(rows, args, remeasure) + memory_checks(rows)
 
 
@@ -634,7 +634,7 @@ def main(argv=None):
     log("scaling exponents (time ~ x^k): " + str({k: (round(v, 2) if v is not None else None) for k, v in fits.items()}))
 
     checks = ratios + memory_checks(rows)
-    log("\ntargets (issue 5; ratios from this run; [sequential ratio, rounds interleaved]):")
+    log("\ntargets (ratios from this run; [sequential ratio, rounds interleaved]):")
     for ch in checks:
         if "ratio" in ch:
             seq = (f" [{ch['ratio_sequential']:.3g}, {ch['interleaved_rounds']}]"

@@ -1,5 +1,5 @@
 """Frames per second of the sharded sweep against the number of devices, and a check that every device
-count gives identical maps and grasps (issue 8; issue 9 runs the same script on several GPUs).
+count gives identical maps and grasps.
 
 CPU host devices (this machine):
     python benchmarks/sweep_scaling.py --host-devices 4 --devices 1 2 4

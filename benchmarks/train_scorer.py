@@ -1,4 +1,4 @@
-"""Train the learned grasp scorer (issue 7) on the stored scene set, three variants, and store the weights.
+"""Train the learned grasp scorer on the stored scene set, three variants, and store the weights.
 
     python benchmarks/train_scorer.py                                   # CPU, 120 x 160, minutes
     python benchmarks/train_scorer.py --device gpu --shape 480 640      # the GPU machine, full resolution

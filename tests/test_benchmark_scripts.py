@@ -319,3 +319,36 @@ def test_scales_machine_info_takes_the_commit_from_the_caller(monkeypatch):
     info = scales.machine_info()
     assert info["commit"] == "0123abc" and info["dirty"] is None
     assert info["git_said"] == {"commit": plain["commit"], "dirty": plain["dirty"]}
+
+
+def test_check_quality_counts_each_kind_of_site(tmp_path):
+    """tools/check_quality.py on a tiny tree: one site of each kind is found, and a clean tree passes."""
+    sys.path.insert(0, os.path.join(ROOT, "tools"))
+    import check_quality
+
+    lib = tmp_path / "wrinkle_jax"
+    lib.mkdir()
+    body = "\n".join(f"    x{i} = {i}" for i in range(85))
+    (lib / "a.py").write_text(
+        '"""Module doc: the soft pass took 12.5 ms on an H100 (see DESIGN.md)."""\nimport os\n\n\n'
+        f"def long():\n{body}\n    return os.environ.get('X')  # 2.7x faster since 2026-12-21\n\n\n"
+        "def short():\n    s = '3 ms'  # a plain string, not prose: not counted\n    return s\n")
+    (tmp_path / "README.md").write_text("x" * 9000)
+    (tmp_path / "benchmarks" / "results").mkdir(parents=True)
+    for i in range(41):
+        (tmp_path / "benchmarks" / "results" / f"r{i}.json").write_text("{}")
+    report = check_quality.measure(tmp_path, duplicates=False)
+    assert [s.split(" ")[1] for s in report["long_functions"]] == ["long"]
+    assert report["environment_sites"] == ["wrinkle_jax/a.py:91"]
+    assert [s.split(":")[1] for s in report["lab_note_lines"]] == ["1", "91"]
+    assert [s.split(":")[1] for s in report["outside_references"]] == ["1"]
+    assert report["readme_bytes"] == 9000 and report["results_files"] == 41
+    verdicts = {k: ok for k, _, _, ok in check_quality.verdicts(report)}
+    assert verdicts == {"big_files": True, "long_functions": False, "environment_sites": True,  # one env site allowed
+                        "lab_note_lines": True, "outside_references": False, "readme_bytes": False,
+                        "results_files": False}
+    (lib / "a.py").write_text('"""Clean: decisions only, see `python benchmarks/scales.py`."""\n')
+    (tmp_path / "README.md").write_text("short")
+    for i in range(41):
+        (tmp_path / "benchmarks" / "results" / f"r{i}.json").unlink()
+    assert all(ok for *_, ok in check_quality.verdicts(check_quality.measure(tmp_path, duplicates=False)))
