@@ -10,7 +10,7 @@ import subprocess
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 # Every script's default output folder, under the current directory (git ignores it); the curated
-# results in benchmarks/results/ are written there only when asked (`--out benchmarks/results`).
+# results in benchmarks/results/ are copied there by hand (results/README.md).
 RESULTS = "wrinkle-jax-results"
 
 
