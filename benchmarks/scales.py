@@ -40,8 +40,15 @@ row also gets XLA's memory_analysis of its program (`xla_program_bytes`). Warp r
 process's peak RSS growth; on GPU the device peak plus the high-water mark of Warp's CUDA memory pool
 (`warp_pool_high_bytes`: the scratch the kernels allocate there, which JAX's peak does not see; the sum
 is an upper bound).
-Results go to wrinkle-jax-results/ under the current directory (or --out) as JSON (machine, CPU/GPU, versions, commit) and a log-log plot
-with fitted scaling exponents (no plot for a run without sweeps or stride rows).
+Results go to wrinkle-jax-results/ under the current directory (or --out) as JSON (machine, CPU/GPU,
+versions, commit) and a log-log plot with fitted scaling exponents (no plot for a run without sweeps or
+stride rows).
+
+Implementation choices of the entropy engines are fields of their typed configs
+(`kernels.entropy.WarpEntropyConfig`, `jax_impl.entropy.JaxEntropyConfig`); `--warp-config` and
+`--jax-config` time the backends with fields changed, e.g. an A/B of one choice in two runs:
+
+    python benchmarks/scales.py --sections targets --backends warp --warp-config '{"<field>": <value>}'
 """
 from __future__ import annotations
 
@@ -174,6 +181,25 @@ def _rss_bytes():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
+def entropy_config(backend, args):
+    """The typed config the entropy stage of `backend` runs with: its device's default_config with the
+    fields of --warp-config / --jax-config (JSON) replaced, or None (the library's own default)."""
+    import dataclasses
+
+    text = {"warp": args.warp_config, "jax": args.jax_config}.get(backend)
+    if not text:
+        return None
+    if backend == "warp":
+        from wrinkle_jax.kernels import entropy as mod
+
+        base = mod.default_config("cuda" if args.device == "gpu" else "cpu")
+    else:
+        from wrinkle_jax._src.jax_impl import entropy as mod
+
+        base = mod.default_config("gpu" if args.device == "gpu" else "cpu")
+    return dataclasses.replace(base, **json.loads(text))
+
+
 def run_case(case, args):
     """One row: a backend or peer on one configuration. Returns a dict (with its timed call, (fn, sync),
     under "_call", for main to take out), or None when it does not apply."""
@@ -222,7 +248,9 @@ def run_case(case, args):
             f1 = port(window, bins, voting, joint)
             f = jax.jit(jax.vmap(f1)) if n > 1 else f1
         else:
-            f = jax.jit(lambda i, a, v: wj.angle_entropy(i, a, valid=v, backend=backend, **opts))
+            cfg = entropy_config(backend, args)
+            extra = {} if cfg is None else {"config": cfg}
+            f = jax.jit(lambda i, a, v: wj.angle_entropy(i, a, valid=v, backend=backend, **opts, **extra))
         target = f
         if grad:
             target = jax.jit(jax.value_and_grad(lambda i, a, v: jnp.sum(f(i, a, v)), argnums=(0, 1)))
@@ -499,6 +527,11 @@ def main(argv=None):
     p.add_argument("--plain-sections", default=None,
                    help="sections where the plain port (and jax-dense) run (CPU default pixels: a 240x320 call "
                         "takes 11-30 s there; GPU default pixels,window,bins,targets)")
+    p.add_argument("--warp-config", default=None,
+                   help='fields of the Warp entropy config to change, as JSON (a JSON object of field: value); '
+                        "default: the library's config for the device")
+    p.add_argument("--jax-config", default=None,
+                   help="fields of the JAX entropy config to change, as JSON; default: the library's config")
     p.add_argument("--out", default=RESULTS)
     p.add_argument("--tag", default="")
     args = p.parse_args(argv)
