@@ -1,4 +1,4 @@
-"""Grasp-strategy evaluation over a scene set (issue 6, item 5), on top of the sweep runner.
+"""Grasp-strategy evaluation over a scene set, on top of the sweep runner.
 
 Every strategy `select_grasp` offers (read from `STRATEGIES` at run time, so later strategies such as
 "learned" join by themselves) plus the paper's variants of its measure (1-D vs 2-D histograms, hard vs
@@ -7,7 +7,8 @@ grasp success rate with a 95 % Wilson interval, the distance from the chosen poi
 graspable one (median and mean, pixels and metres), and the time per scene. `python -m
 wrinkle_jax.evaluate` runs it, writes the tidy table (CSV, resumable, with the sweep's sidecar JSON),
 a JSON summary (`-summary.json`), a Markdown table, a figure, and the paper's five cases with each
-strategy's choice drawn (its figure 4).
+strategy's choice drawn (its figure 4), into `./wrinkle-jax-results/` under the current directory unless
+`--out` names another folder.
 """
 from __future__ import annotations
 
@@ -20,7 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import sweep as sw
+from .sweep import RESULTS_DIR, run_sweep, scale_window
+from .sweep_scenes import SAMPLE_GRASPABLE, _feature_points, cloth_scene_items, sample_scene_items
+from .sweep_table import machine_info, setting_id, setting_label
 
 # The paper's variants of its measure (section 2 and figures 2-3): label -> options of "wrinkledness".
 # Windows are the paper's pixels at 480 x 640.
@@ -128,12 +131,12 @@ def strategy_settings(shape=(240, 320), *, backend="warp", probe_item=None, stra
     from .grasp import STRATEGIES
 
     strategies = STRATEGIES if strategies is None else tuple(strategies)
-    w33 = sw.scale_window(33, shape)
+    w33 = scale_window(33, shape)
     out = []
     for s in strategies:
         if s == "wrinkledness":
             for label, opts in PAPER_VARIANTS:
-                o = dict(opts, window=sw.scale_window(opts["window"], shape))
+                o = dict(opts, window=scale_window(opts["window"], shape))
                 out.append(dict(label=f"wrinkledness {label}", strategy="wrinkledness", backend=backend, **o))
             continue
         if s in _NO_MAP:
@@ -196,6 +199,17 @@ def markdown_table(summary) -> str:
     return "\n".join(lines)
 
 
+def _saved(fig, path, **savefig_kw):
+    """The figure itself, or None once it is written to `path` (and closed)."""
+    if path is None:
+        return fig
+    import matplotlib.pyplot as plt
+
+    fig.savefig(path, dpi=110, **savefig_kw)
+    plt.close(fig)
+    return None
+
+
 def plot_summary(summary, path=None, *, title=None):
     """Success rate with its 95 % interval per strategy, and success against time per scene."""
     import matplotlib
@@ -231,11 +245,7 @@ def plot_summary(summary, path=None, *, title=None):
     b.grid(alpha=0.3)
     if title:
         fig.suptitle(title)
-    if path is not None:
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        return None
-    return fig
+    return _saved(fig, path)
 
 
 def paper_case_items(shape=(240, 320)):
@@ -251,12 +261,12 @@ def paper_case_items(shape=(240, 320)):
         cases = None
     if cases is not None and hasattr(cases, "paper_cases"):
         states = cases.paper_cases()
-        items = sw.cloth_scene_items(list(states.values()), shape=shape)
+        items = cloth_scene_items(list(states.values()), shape=shape)
         for it, name in zip(items, states):
             it.scene_id = name
         return items, "cloth.cases"
     names = ("center_wrinkle", "corner_wrinkle", "high_flat", "two_layers", "concave")
-    return sw.sample_scene_items(names, seeds=[0], shape=shape), "sample_scene"
+    return sample_scene_items(names, seeds=[0], shape=shape), "sample_scene"
 
 
 _MARKERS = "o^sDv<>pP*hX"
@@ -278,7 +288,7 @@ def plot_cases(items, settings, path=None, *, results=None):
         matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    rows = results if results is not None else sw.run_sweep(items, settings, progress=False, warmup=False)
+    rows = results if results is not None else run_sweep(items, settings, progress=False, warmup=False)
     by = {(r["scene_id"], r["setting_id"]): r for r in rows}
     n = len(items)
     fig, axes = plt.subplots(1, n, figsize=(4.0 * n, 4.6), constrained_layout=True, squeeze=False)
@@ -294,19 +304,19 @@ def plot_cases(items, settings, path=None, *, results=None):
         feats = it._get("features") if hasattr(it, "_get") else None
         if feats is not None and labels is None:  # sample scenes: the graspable feature points
             name = it.scene_id.rsplit("-", 1)[0]
-            pts = sw._feature_points(feats, sw.SAMPLE_GRASPABLE.get(name, ()))
+            pts = _feature_points(feats, SAMPLE_GRASPABLE.get(name, ()))
             if len(pts):
                 ax.plot(pts[:, 1], pts[:, 0], "x", color="cyan", ms=10, mew=2.5, linestyle="none", zorder=5)
         ok = 0
         for j, s in enumerate(settings):
-            r = by.get((it.scene_id, sw.setting_id(s)))
+            r = by.get((it.scene_id, setting_id(s)))
             if r is None or r["row"] is None:
                 continue
             ok += bool(r["success"])
             colour = cmap(j % 20)
             h, = ax.plot(r["col"], r["row"], _MARKERS[j % len(_MARKERS)], ms=9, mec=colour, mew=1.8,
                          mfc=colour if r["success"] else "none", linestyle="none")
-            handles.setdefault(sw.setting_label(s), h)
+            handles.setdefault(setting_label(s), h)
         if it.mask is not None and np.any(it.mask):  # zoom onto the towel
             rr, cc = np.nonzero(it.mask)
             pad = max(4, int(0.06 * max(np.shape(it.mask))))
@@ -320,31 +330,27 @@ def plot_cases(items, settings, path=None, *, results=None):
     fig.get_layout_engine().set(rect=(0, 0.1, 1, 0.9))
     for it in items:
         it.release()
-    if path is not None:
-        fig.savefig(path, dpi=110, bbox_inches="tight")
-        plt.close(fig)
-        return None, rows
-    return fig, rows
+    return _saved(fig, path, bbox_inches="tight"), rows
 
 
 def scene_items(source="default", *, shape=(240, 320), split=None, limit=None, seeds=None):
     """Scene items for the evaluation: a stored cloth scene set by name or a `.npz` path written by
     `save_states` (optionally one split), or "sample" (the procedural scenes, seeds 0..seeds-1)."""
     if source == "sample":
-        items = sw.sample_scene_items(seeds=range(4 if seeds is None else int(seeds)), shape=shape)
+        items = sample_scene_items(seeds=range(4 if seeds is None else int(seeds)), shape=shape)
     else:
         from .cloth.sceneset import load_scenes, split_scene_set
 
         states = load_scenes(source)
         if split not in (None, "all"):
             states = split_scene_set(states)[split]
-        items = sw.cloth_scene_items(states, shape=shape)
+        items = cloth_scene_items(states, shape=shape)
     return items if limit is None else items[: int(limit)]
 
 
 def evaluate(items, settings, *, out=None, progress=True, resume=True) -> tuple[list[dict], list[dict]]:
     """Run the settings over the items (run_sweep) and summarise: returns (rows, summary)."""
-    rows = sw.run_sweep(items, settings, out=out, progress=progress, resume=resume)
+    rows = run_sweep(items, settings, out=out, progress=progress, resume=resume)
     return rows, summarize(rows)
 
 
@@ -366,7 +372,8 @@ def build_parser():
     p.add_argument("--backend", default="warp", choices=("numpy", "jax", "warp"),
                    help="backend of the entropy maps (default warp; strategies without it fall back)")
     p.add_argument("--strategies", nargs="+", default=None, help="subset of STRATEGIES (default: all)")
-    p.add_argument("--out", default="benchmarks/results/evaluation", help="folder for the table, summary, figures")
+    p.add_argument("--out", default=RESULTS_DIR,
+                   help=f"folder for the table, summary, figures (default {RESULTS_DIR} under the current directory)")
     p.add_argument("--tag", default=None, help="file name stem (default evaluation-<scenes>-<H>x<W>)")
     p.add_argument("--no-cases", action="store_true", help="skip the five paper cases figure")
     p.add_argument("--no-resume", action="store_true", help="start the table afresh")
@@ -400,7 +407,7 @@ def main(argv=None):
                  title=f"{len(items)} scenes ({args.scenes}, {args.split}), {shape[0]} x {shape[1]}, backend {backend}")
     record = {"scenes": args.scenes, "split": args.split, "n_scenes": len(items), "shape": list(shape),
               "backend": backend, "wall_s": wall, "summary": summary, "settings": settings, "unavailable": skipped,
-              "machine": sw.machine_info(),
+              "machine": machine_info(),
               "command": " ".join(["python -m wrinkle_jax.evaluate"] + list(argv or sys.argv[1:]))}
     if not args.no_cases:
         citems, source = paper_case_items(shape)
