@@ -124,16 +124,21 @@ def test_grasps_on_rendered_towels_are_judged_by_the_mesh_labels():
     assert {s["label"] for s in summary} == {"highest", "centroid", "convexity"}
 
 
-def test_cli_writes_table_summary_and_figures(tmp_path, capsys):
+@pytest.mark.parametrize("out", [None, "given/folder"])
+def test_cli_writes_table_summary_and_figures(out, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
     rc = evaluate.main(["--scenes", "sample", "--seeds", "1", "--limit", "3", "--shape", "60", "80",
-                        "--backend", "numpy", "--strategies", "highest", "centroid", "--out", str(tmp_path),
-                        "--tag", "t", "--no-progress", "--no-cases"])
+                        "--backend", "numpy", "--strategies", "highest", "centroid", "--tag", "t", "--no-progress",
+                        "--no-cases"] + ([] if out is None else ["--out", str(tmp_path / out)]))
     assert rc == 0
-    rec = json.loads((tmp_path / "t-summary.json").read_text())
+    folder = tmp_path / ("wrinkle-jax-results" if out is None else out)  # by default under the current directory
+    assert sorted(p.name for p in tmp_path.rglob("*") if p.is_file()) == sorted(
+        ["t.csv", "t.json", "t-summary.json", "t.md", "t.png"])
+    rec = json.loads((folder / "t-summary.json").read_text())
     assert rec["n_scenes"] == 3 and [s["label"] for s in rec["summary"]] == ["highest", "centroid"]
-    assert len(sweep.read_results(tmp_path / "t.csv")) == 6
-    assert (tmp_path / "t.png").stat().st_size > 0
-    assert "| highest |" in (tmp_path / "t.md").read_text() and "| centroid |" in capsys.readouterr().out
+    assert len(sweep.read_results(folder / "t.csv")) == 6
+    assert (folder / "t.png").stat().st_size > 0
+    assert "| highest |" in (folder / "t.md").read_text() and "| centroid |" in capsys.readouterr().out
 
 
 def test_cases_figure_draws_every_strategy_choice(tmp_path):

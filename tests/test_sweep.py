@@ -149,15 +149,53 @@ def test_pick_defaults_match_select_grasp():
         assert sig[k].default == v, k
 
 
-@pytest.mark.parametrize("opts", [dict(window=9, bins=16), dict(window=7, bins=8, voting="soft", stride=2)])
-def test_batched_pick_equals_select_grasp(opts):
+@pytest.mark.parametrize("opts, pick", [
+    (dict(window=9, bins=16), {}),
+    (dict(window=7, bins=8, voting="soft", stride=2), {}),
+    (dict(window=7, bins=8, stride=3), dict(margin=0, top_k=2, nms_radius=4)),
+    (dict(window=5, bins=8, joint=False), dict(margin=6, top_k=1)),
+])
+def test_batched_pick_equals_select_grasp(opts, pick):
     for it in items(names=("default", "two_layers")):
         mask = sweep.cloth_mask(it, "rgb")
         w = wj.wrinkledness(it.depth, intrinsics=it.intrinsics, mask=mask, **opts)
         px, pt, score = sweep.pick_grasp(w, it.depth, mask, it.intrinsics, stride=opts.get("stride", 1),
-                                         window=opts["window"])
-        g = wj.select_grasp(it.depth, rgb=it.rgb, intrinsics=it.intrinsics, strategy="wrinkledness", **opts)
+                                         window=opts["window"], **pick)
+        g = wj.select_grasp(it.depth, rgb=it.rgb, intrinsics=it.intrinsics, strategy="wrinkledness", **opts, **pick)
         assert px == g.pixel and pt == g.point and score == g.score
+
+
+def test_cli_writes_under_the_current_directory_unless_out_is_given(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    args = ["--scenes", "sample", "--seeds", "1", "--limit", "1", "--shape", "60", "80", "--backend", "numpy",
+            "--no-progress"]
+    assert sweep.main(args) == 0
+    written = sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*") if p.is_file())
+    assert written == ["wrinkle-jax-results/sweep-sample-60x80-numpy.csv",
+                       "wrinkle-jax-results/sweep-sample-60x80-numpy.json"]
+    default = sweep.read_results(tmp_path / written[0])
+    assert len(default) == len(sweep.default_grid((60, 80)))
+    assert sweep.main(args + ["--out", str(tmp_path / "elsewhere" / "t.csv")]) == 0
+    assert sweep.comparable(sweep.read_results(tmp_path / "elsewhere" / "t.csv")) == sweep.comparable(default)
+    assert "12 rows" in capsys.readouterr().out
+
+
+def test_distributed_setup_comes_from_arguments_not_the_environment(monkeypatch):
+    import jax
+
+    calls = []
+    monkeypatch.setattr(jax.distributed, "initialize", lambda **kw: calls.append(kw))
+    for k, v in (("WRINKLE_COORDINATOR", "10.0.0.1:1234"), ("WRINKLE_NUM_PROCESSES", "8"),
+                 ("WRINKLE_PROCESS_ID", "3")):
+        monkeypatch.setenv(k, v)
+    sweep.init_distributed()
+    sweep.init_distributed("127.0.0.1:5000", "2", 1, initialization_timeout=5)
+    assert calls == [dict(coordinator_address=None, num_processes=None, process_id=None),
+                     dict(coordinator_address="127.0.0.1:5000", num_processes=2, process_id=1,
+                          initialization_timeout=5)]
+    a = _sw.build_parser().parse_args(["--distributed", "--coordinator", "h:1", "--num-processes", "2",
+                                       "--process-id", "1"])
+    assert (a.distributed, a.coordinator, a.num_processes, a.process_id) == (True, "h:1", 2, 1)
 
 
 _SHARDED_SCRIPT = textwrap.dedent("""
