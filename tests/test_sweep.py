@@ -292,6 +292,17 @@ def test_grid_split_across_two_processes_on_loopback(tmp_path):
     assert [key(r) for r in merged] == [key(r) for r in single]  # the merge restores the single-run order
 
 
+def test_sharded_map_takes_list_options_and_matches_the_reference():
+    its = sweep.sample_scene_items(("two_layers",), seeds=(0, 1), shape=(40, 48))
+    depth = np.stack([it.depth for it in its])
+    mask = np.stack([it.mask for it in its])
+    kw = dict(mask=mask, intrinsics=its[0].intrinsics, window=5)
+    got = sweep.sharded_wrinkledness(depth, devices=1, backend="jax", bins=[8, 4], **kw)  # a list, as JSON gives
+    np.testing.assert_array_equal(got, sweep.sharded_wrinkledness(depth, devices=1, backend="jax", bins=(8, 4), **kw))
+    atol, rtol = ENTROPY[("float32", "jax")]
+    np.testing.assert_allclose(got, wj.wrinkledness(depth, backend="numpy", bins=(8, 4), **kw), atol=atol, rtol=rtol)
+
+
 def test_sharded_warp_maps_equal_the_numpy_input_path_for_uint16_depth():
     pytest.importorskip("warp")
     # at this frame, window and seed, uint16 / 1000 computed by XLA on the device (a multiplication by

@@ -102,7 +102,8 @@ def sharded_wrinkledness(depth, *, mask=None, intrinsics=None, devices=None, bac
         depth = np.concatenate([depth, np.repeat(depth[-1:], pad, 0)])
         mask = np.concatenate([mask, np.repeat(mask[-1:], pad, 0)])
     intr = None if intrinsics is None else tuple(float(x) for x in intrinsics)
-    fn, sharding = _sharded_fn(tuple(devs), backend, intr, tuple(sorted(opts.items())))
+    key = tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in opts.items()))  # bins=[a, b]
+    fn, sharding = _sharded_fn(tuple(devs), backend, intr, key)
     out = fn(jax.device_put(depth, sharding), jax.device_put(mask, sharding))
     return np.asarray(out)[:n]
 
