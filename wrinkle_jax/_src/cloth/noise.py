@@ -1,4 +1,4 @@
-"""A Kinect v1 depth noise model: disparity noise and quantisation, projector shadows, grazing-angle
+"""The Kinect v1 depth model shared by both scene kinds: depth error, projector shadows, grazing-angle
 dropouts, speckle holes, range limits.
 
 The Kinect v1 measures the disparity d (pixels) of its projected IR pattern between the IR camera and
@@ -14,6 +14,11 @@ light (shadows behind steep folds, on the side away from the projector), surface
 grazing angles (the pattern smears; Nguyen et al. find the noise growing sharply past 70 degrees),
 small speckle blobs where the pattern is not matched, and the range limits.
 
+One implementation serves both renderers: the cloth renderer (`render.py`) uses `KinectNoise()`, the
+procedural sample scenes (`wrinkle_jax._src.scenes`) use `SAMPLE_SCENE_NOISE`, the simpler model they
+were made with (Gaussian axial error, smooth hole ramps, a one-sided loss on flanks turned away from
+the projector, a few elliptic dropout blobs). Each renderer describes its frame as a `SensorView`.
+
 All pixel lengths are given at the sensor's native 640 px width and scaled with the image.
 """
 from __future__ import annotations
@@ -27,7 +32,7 @@ from scipy import ndimage
 # Surface kinds of the ray caster (kernels/render.py).
 NONE, TABLE, CLOTH = 0, 1, 2
 
-# Hole causes in RenderedScene.holes.
+# Hole causes in RenderedScene.holes and Scene.holes (the sample scenes' dropout blobs are speckle).
 HOLE_NONE = 0
 HOLE_SPECKLE = 1
 HOLE_SHADOW = 2
@@ -35,6 +40,10 @@ HOLE_GRAZING = 3
 HOLE_RANGE = 4
 HOLE_NAMES = {HOLE_NONE: "valid", HOLE_SPECKLE: "speckle", HOLE_SHADOW: "projector shadow",
               HOLE_GRAZING: "grazing angle", HOLE_RANGE: "out of range / no surface"}
+
+RGB_SIGMA = 1.5 / 255.0  # Gaussian pixel noise of the colour camera, on [0, 1] sRGB values
+
+_CHOICES = {"depth_error": ("disparity", "axial"), "ramp": ("linear", "smooth"), "speckle": ("field", "blobs")}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,10 +60,22 @@ class KinectNoise:
         round_mm: report whole millimetres, as the Kinect's uint16 output does.
         shadows: holes where the projector cannot see the surface point.
         grazing_deg: (start, end): a surface whose normal is this far from the camera or projector ray
-            loses its depth with a probability rising linearly from 0 at start to 1 at end.
-        speckle_fraction: fraction of the pixels lost in small speckle blobs.
+            loses its depth with a probability rising from 0 at start to 1 at end.
+        speckle_fraction: fraction of the pixels lost in small speckle blobs (``speckle="field"``).
         speckle_px: blob size (sigma of the smoothed random field), pixels at 640 px width.
         min_range, max_range: metres; depth outside is a hole (Kinect v1: about 0.4 to 4 m).
+        depth_error: "disparity" (the disparity model above) or "axial": Gaussian depth error of
+            sigma `axial_sigma` (z / 0.75 m)^2, independent per pixel, drawn after the holes.
+        axial_sigma: the axial error's sigma at 0.75 m, metres.
+        ramp: how a hole's probability rises between its start and end angle: "linear" or "smooth"
+            (smootherstep).
+        flank_deg: (start, end) or None: flanks whose normal leans away from the projector
+            (`SensorView.away`) lose depth with a probability rising from start to end degrees between
+            the normal and the projector ray (the pattern is stretched there); a projector shadow.
+        speckle: "field" (the top `speckle_fraction` of a smoothed random field, under every other
+            cause) or "blobs": a few elliptic blobs anywhere, over every other cause but the range.
+        speckle_blobs: (least, most) blobs with ``speckle="blobs"``.
+        speckle_blob_px: semi-axes drawn in this range, pixels at 640 px width (plus half a pixel).
     """
 
     baseline: float = 0.075
@@ -68,10 +89,17 @@ class KinectNoise:
     speckle_px: float = 1.5
     min_range: float = 0.4
     max_range: float = 4.0
+    depth_error: str = "disparity"
+    axial_sigma: float = 0.0015
+    ramp: str = "linear"
+    flank_deg: tuple[float, float] | None = None
+    speckle: str = "field"
+    speckle_blobs: tuple[int, int] = (3, 8)
+    speckle_blob_px: tuple[float, float] = (1.5, 5.0)
 
     def __post_init__(self):
         for name in ("baseline", "disparity_sigma", "disparity_step", "correlation_px", "speckle_fraction",
-                     "speckle_px", "min_range", "max_range"):
+                     "speckle_px", "min_range", "max_range", "axial_sigma"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"KinectNoise.{name} must be a finite number >= 0, got {v!r}.")
@@ -79,12 +107,22 @@ class KinectNoise:
             raise ValueError(f"KinectNoise.baseline must be > 0 metres, got {self.baseline}.")
         if not self.speckle_fraction < 1:
             raise ValueError(f"KinectNoise.speckle_fraction must be in [0, 1), got {self.speckle_fraction}.")
-        g0, g1 = self.grazing_deg
-        if not (0 <= g0 < g1 <= 90):
-            raise ValueError(f"KinectNoise.grazing_deg must be (start, end) with 0 <= start < end <= 90, "
-                             f"got {self.grazing_deg}.")
+        for name in ("grazing_deg", "flank_deg"):
+            g = getattr(self, name)
+            if g is None and name == "flank_deg":
+                continue
+            if not (0 <= g[0] < g[1] <= 90):
+                raise ValueError(f"KinectNoise.{name} must be (start, end) with 0 <= start < end <= 90, "
+                                 f"got {g}.")
         if not self.min_range < self.max_range:
             raise ValueError(f"KinectNoise needs min_range < max_range, got {self.min_range}, {self.max_range}.")
+        for name, choices in _CHOICES.items():
+            if getattr(self, name) not in choices:
+                raise ValueError(f"KinectNoise.{name} must be one of {choices}, got {getattr(self, name)!r}.")
+        lo, hi = self.speckle_blobs
+        if not 0 <= lo <= hi:
+            raise ValueError(f"KinectNoise.speckle_blobs must be (least, most) with 0 <= least <= most, "
+                             f"got {self.speckle_blobs}.")
 
     def depth_sigma(self, z, fx_native=525.0):
         """Random depth error (metres) at depth z for a surface facing the sensor, before quantisation."""
@@ -93,6 +131,69 @@ class KinectNoise:
     def depth_step(self, z, fx_native=525.0):
         """Depth quantisation step (metres) at depth z."""
         return np.asarray(z, np.float64) ** 2 * self.disparity_step / (self.baseline * fx_native)
+
+
+# The model of the procedural sample scenes (their depth and holes are made with it, bit for bit).
+SAMPLE_SCENE_NOISE = KinectNoise(disparity_step=0.0, min_range=0.0, depth_error="axial", ramp="smooth",
+                                 flank_deg=(50.0, 70.0), speckle="blobs")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SensorView:
+    """A noise-free frame as the depth model needs it. Every array is [H, W], camera frame.
+
+    Attributes:
+        depth: true depth along the optical axis, metres; 0 where the ray meets no surface.
+        cos_camera: cosine of the angle between the surface normal and the ray to the camera.
+        cos_projector: the same for the ray to the projector.
+        projector_shadow: bool, the projector cannot see the pixel's surface point.
+        away: bool, the normal leans away from the projector (read with `KinectNoise.flank_deg`).
+        sampled: bool, the pixels that draw a chance of a grazing or flank hole (in row-major order);
+            None: all of them.
+    """
+
+    depth: np.ndarray
+    cos_camera: np.ndarray
+    cos_projector: np.ndarray
+    projector_shadow: np.ndarray
+    away: np.ndarray
+    sampled: np.ndarray | None = None
+
+
+def incidence_cosines(true_depth, cam_normals, intrinsics, baseline):
+    """(cos_camera, cos_projector) float32 [H, W] of a depth image and its camera-frame unit normals."""
+    h, w = true_depth.shape
+    fx, fy, cx, cy = (float(v) for v in intrinsics)
+    f32 = np.float32
+    zs32 = np.where(true_depth > 0, true_depth.astype(np.float64), 1.0).astype(f32)
+    px = ((np.arange(w, dtype=f32) - f32(cx)) / f32(fx))[None, :] * zs32
+    py = ((np.arange(h, dtype=f32) - f32(cy)) / f32(fy))[:, None] * zs32
+    n = cam_normals.astype(f32)
+    n_dot_p = n[..., 0] * px + n[..., 1] * py + n[..., 2] * zs32
+    cos_cam = -n_dot_p / np.sqrt(px * px + py * py + zs32 * zs32)
+    qx = f32(baseline) - px  # towards the projector at (b, 0, 0)
+    cos_proj = (n[..., 0] * qx - n[..., 1] * py - n[..., 2] * zs32) / np.sqrt(qx * qx + py * py + zs32 * zs32)
+    return cos_cam, cos_proj
+
+
+def pixel_noise(img, rng):
+    """`img` (float32 sRGB in [0, 1]) plus the colour camera's Gaussian pixel noise (`RGB_SIGMA`)."""
+    return img + np.float32(RGB_SIGMA) * rng.standard_normal(img.shape, dtype=np.float32)
+
+
+def _smootherstep(x):
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * x * (x * (6.0 * x - 15.0) + 10.0)
+
+
+def _ramp(angle, limits, kind):
+    """Probability rising from 0 at limits[0] to 1 at limits[1] degrees."""
+    x = (angle - limits[0]) / (limits[1] - limits[0])
+    return np.clip(x, 0.0, 1.0) if kind == "linear" else _smootherstep(x)
+
+
+def _angle(cos):
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
 def _unit_noise(rng, shape, sigma):
@@ -106,64 +207,112 @@ def _unit_noise(rng, shape, sigma):
     return ndimage.gaussian_filter(white, sigma, mode="reflect") / norm
 
 
-def apply_kinect_noise(true_depth, kind, cam_normals, proj_shadow, intrinsics, noise: KinectNoise, rng):
-    """The Kinect model on a noise-free render: (depth [H, W] float32 metres, 0 at holes; holes uint8).
-
-    Args:
-        true_depth: [H, W] noise-free depth along the optical axis, metres (0: no surface).
-        kind: [H, W] surface kind (NONE, TABLE, CLOTH).
-        cam_normals: [H, W, 3] unit normals in the camera frame, facing the camera.
-        proj_shadow: [H, W] bool, the projector cannot see the pixel's surface point.
-        intrinsics: (fx, fy, cx, cy) of the image.
-        noise: the parameters.
-        rng: numpy Generator.
-    """
-    h, w = true_depth.shape
-    fx, fy, cx, cy = (float(v) for v in intrinsics)
-    scale = w / 640.0
-    f_native = fx / scale  # disparities are measured on the 640-wide IR image
-    z = true_depth.astype(np.float64)
-    surf = (kind != NONE) & (z > 0)
-    holes = np.zeros((h, w), np.uint8)
-
-    zs = np.where(surf, z, 1.0)
+def _disparity_depth(z, f_native, scale, noise, rng):
+    """Depth (metres) after the disparity error and its quantisation."""
+    zs = np.where(z > 0, z, 1.0)
     d = noise.baseline * f_native / zs
     if noise.disparity_sigma > 0:
-        d = d + noise.disparity_sigma * _unit_noise(rng, (h, w), noise.correlation_px * scale)
+        d = d + noise.disparity_sigma * _unit_noise(rng, z.shape, noise.correlation_px * scale)
     else:
-        rng.standard_normal((h, w))  # keep the stream aligned whatever the options
+        rng.standard_normal(z.shape)  # keep the stream aligned whatever the options
     if noise.disparity_step > 0:
         d = np.round(d / noise.disparity_step) * noise.disparity_step
-    depth = noise.baseline * f_native / np.maximum(d, 1e-6)
+    return noise.baseline * f_native / np.maximum(d, 1e-6)
+
+
+def _axial_depth(z, noise, rng):
+    sigma = noise.axial_sigma * (z / 0.75) ** 2
+    return z + sigma * rng.standard_normal(z.shape)
+
+
+def _chance_holes(view, noise, rng):
+    """(flank, grazing): bool [H, W] holes drawn pixel by pixel from their angle's probability."""
+    sel = view.sampled
+    pick = (lambda a: a) if sel is None else (lambda a: a[sel])
+    cos_cam, cos_proj = pick(view.cos_camera), pick(view.cos_projector)
+    flank = None
+    if noise.flank_deg is not None:
+        p_flank = np.where(pick(view.away), _ramp(_angle(cos_proj), noise.flank_deg, noise.ramp), 0.0)
+        flank = rng.random(cos_cam.shape) < p_flank
+    p_graze = _ramp(_angle(np.minimum(cos_cam, cos_proj)), noise.grazing_deg, noise.ramp)
+    grazing = rng.random(cos_cam.shape) < p_graze
+    if sel is not None:
+        flank = None if flank is None else _scatter(flank, sel)
+        grazing = _scatter(grazing, sel)
+    return flank, grazing
+
+
+def _scatter(values, sel):
+    out = np.zeros(sel.shape, bool)
+    out[sel] = values
+    return out
+
+
+def _speckle_field(rng, shape, noise, scale):
+    if noise.speckle_fraction <= 0:
+        return np.zeros(shape, bool)
+    field = _unit_noise(rng, shape, noise.speckle_px * scale)
+    return field > np.quantile(field, 1.0 - noise.speckle_fraction)
+
+
+def _speckle_blobs(rng, shape, noise, scale):
+    """A few small elliptic blobs anywhere in the image."""
+    hgt, wid = shape
+    out = np.zeros(shape, bool)
+    lo, hi = noise.speckle_blobs
+    for _ in range(int(rng.integers(lo, hi + 1))):
+        r0, c0 = rng.uniform(0, hgt), rng.uniform(0, wid)
+        ra, rb = rng.uniform(*noise.speckle_blob_px, size=2) * scale + 0.5
+        th = rng.uniform(0, math.pi)
+        rmax = int(math.ceil(max(ra, rb)))
+        i0, i1 = max(0, int(r0) - rmax), min(hgt, int(r0) + rmax + 2)
+        j0, j1 = max(0, int(c0) - rmax), min(wid, int(c0) + rmax + 2)
+        dy, dx = np.mgrid[i0:i1, j0:j1]
+        dy, dx = dy - r0, dx - c0
+        u = (dx * math.cos(th) + dy * math.sin(th)) / ra
+        v = (-dx * math.sin(th) + dy * math.cos(th)) / rb
+        out[i0:i1, j0:j1] |= u * u + v * v <= 1.0
+    return out
+
+
+def apply_kinect_noise(view: SensorView, intrinsics, noise: KinectNoise, rng):
+    """The Kinect model on a noise-free frame: (depth [H, W] float32 metres, 0 at holes; holes uint8).
+
+    Args:
+        view: the frame (`SensorView`).
+        intrinsics: (fx, fy, cx, cy) of the image.
+        noise: the parameters.
+        rng: numpy Generator; drawn in this order: the disparity error ("disparity"), the flank and
+            grazing chances, the speckle, the axial error ("axial").
+
+    Hole causes, the later winning: field speckle, grazing, flank, projector shadow, blobs, range.
+    """
+    h, w = view.depth.shape
+    scale = w / 640.0
+    z = view.depth.astype(np.float64)
+    surf = z > 0
+    if noise.depth_error == "disparity":
+        depth = _disparity_depth(z, float(intrinsics[0]) / scale, scale, noise, rng)
+    flank, grazing = _chance_holes(view, noise, rng)
+    if noise.speckle == "field":
+        speckle = _speckle_field(rng, (h, w), noise, scale)
+    else:
+        speckle = _speckle_blobs(rng, (h, w), noise, scale)
+    if noise.depth_error == "axial":
+        depth = _axial_depth(z, noise, rng)
     if noise.round_mm:
         depth = np.round(depth * 1000.0) / 1000.0
 
-    # grazing angles, to the camera and to the projector
-    f32 = np.float32
-    zs32 = zs.astype(f32)
-    px = ((np.arange(w, dtype=f32) - f32(cx)) / f32(fx))[None, :] * zs32
-    py = ((np.arange(h, dtype=f32) - f32(cy)) / f32(fy))[:, None] * zs32
-    n = cam_normals.astype(f32)
-    n_dot_p = n[..., 0] * px + n[..., 1] * py + n[..., 2] * zs32
-    cos_cam = -n_dot_p / np.sqrt(px * px + py * py + zs32 * zs32)
-    qx = f32(noise.baseline) - px  # towards the projector at (b, 0, 0)
-    cos_proj = (n[..., 0] * qx - n[..., 1] * py - n[..., 2] * zs32) / np.sqrt(qx * qx + py * py + zs32 * zs32)
-    cos = np.minimum(cos_cam, cos_proj)
-    ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-    g0, g1 = noise.grazing_deg
-    p_graze = np.clip((ang - g0) / (g1 - g0), 0.0, 1.0)
-    grazing = surf & (rng.random((h, w)) < p_graze)
-
-    if noise.speckle_fraction > 0:
-        field = _unit_noise(rng, (h, w), noise.speckle_px * scale)
-        speckle = field > np.quantile(field, 1.0 - noise.speckle_fraction)
-    else:
-        speckle = np.zeros((h, w), bool)
-
-    holes[speckle] = HOLE_SPECKLE
-    holes[grazing] = HOLE_GRAZING
+    holes = np.zeros((h, w), np.uint8)
+    if noise.speckle == "field":
+        holes[speckle] = HOLE_SPECKLE
+    holes[surf & grazing] = HOLE_GRAZING
+    if flank is not None:
+        holes[surf & flank] = HOLE_SHADOW
     if noise.shadows:
-        holes[surf & proj_shadow] = HOLE_SHADOW
+        holes[surf & view.projector_shadow] = HOLE_SHADOW
+    if noise.speckle == "blobs":
+        holes[speckle] = HOLE_SPECKLE
     holes[~surf | (z < noise.min_range) | (z > noise.max_range)] = HOLE_RANGE
     depth = np.where(holes == HOLE_NONE, depth, 0.0).astype(np.float32)
     return depth, holes

@@ -29,7 +29,8 @@ import zlib
 import numpy as np
 
 from ..validation import Intrinsics, check_intrinsics
-from .noise import HOLE_NAMES, KinectNoise, apply_kinect_noise
+from .imaging import LIGHT_DIR, TABLE_RGB, TOWEL_RGB, check_image_shape, srgb
+from .noise import CLOTH, HOLE_NAMES, TABLE, KinectNoise, SensorView, apply_kinect_noise, incidence_cosines, pixel_noise
 from .state import ClothState, grid_faces
 
 __all__ = ["RenderedScene", "KinectNoise", "HOLE_NAMES", "render", "pixel_to_world", "cloth_mesh",
@@ -37,11 +38,6 @@ __all__ = ["RenderedScene", "KinectNoise", "HOLE_NAMES", "render", "pixel_to_wor
 
 _MIN_SIDE = 8
 _TIE_EPS = 2e-4  # metres: the cloth wins a tie with the table (a towel lying flat at z = 0)
-# Linear albedos. The paper's towel is small and red; the table is of a uniform colour.
-TOWEL_RGB = (0.50, 0.035, 0.04)
-TABLE_RGB = (0.43, 0.39, 0.33)
-# Unit vector towards the lamp (world frame): above the table, towards -x and +y (upper left in the image).
-LIGHT_DIR = tuple(np.array([-0.3, 0.45, 1.0]) / math.sqrt(0.09 + 0.2025 + 1.0))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -236,11 +232,6 @@ def _value_noise(x, y, cell, salt):
     return (1 - ty) * ((1 - tx) * v00 + tx * v10) + ty * ((1 - tx) * v01 + tx * v11)
 
 
-def _srgb(linear):
-    linear = np.clip(linear, 0.0, 1.0)
-    return np.where(linear <= 0.0031308, 12.92 * linear, 1.055 * linear ** np.float32(1 / 2.4) - 0.055)
-
-
 def render_rgb(kind, uv, points, normals, light_shadow, towel_size, *, towel_rgb, table_rgb, rng, noise,
                pixel_scale):
     """Linear albedo x (ambient + Lambert from the lamp, with cast shadows), then sRGB uint8.
@@ -252,8 +243,6 @@ def render_rgb(kind, uv, points, normals, light_shadow, towel_size, *, towel_rgb
     blur; Gaussian pixel noise (sigma 1.5/255) when `noise`.
     """
     from scipy import ndimage
-
-    from .noise import CLOTH, TABLE
 
     h, w = kind.shape
     f32 = np.float32
@@ -282,22 +271,12 @@ def render_rgb(kind, uv, points, normals, light_shadow, towel_size, *, towel_rgb
     sig = 0.5 * pixel_scale
     img = ndimage.gaussian_filter(img, sigma=(sig, sig, 0), truncate=3.0)
     if noise:
-        img += rng.standard_normal(img.shape, dtype=f32) * f32(1.5 / 255)
-    return np.round(_srgb(img) * 255).astype(np.uint8)
+        img = pixel_noise(img, rng)
+    return np.round(srgb(img) * 255).astype(np.uint8)
 
 
 # ----------------------------------------------------------------------------------------------------
 # render
-
-
-def _check_shape(shape):
-    try:
-        dims = tuple(int(d) for d in shape)
-    except (TypeError, ValueError):
-        dims = ()
-    if len(dims) != 2 or min(dims) < _MIN_SIDE:
-        raise ValueError(f"shape must be a pair of ints (H, W), each at least {_MIN_SIDE}, got {shape!r}.")
-    return dims
 
 
 def render(state: ClothState, *, shape=(480, 640), camera_height: float = 0.75, intrinsics=None,
@@ -329,24 +308,8 @@ def render(state: ClothState, *, shape=(480, 640), camera_height: float = 0.75, 
         >>> bool(abs(s.true_depth[48, 64] - 0.748) < 1e-4), s.rgb.shape
         (True, (96, 128, 3))
     """
-    if not isinstance(state, ClothState):
-        raise TypeError(f"state must be a ClothState (wrinkle_jax._src.cloth.state), got {type(state).__name__}.")
-    shape = _check_shape(shape)
-    camera_height = float(camera_height)
-    if not (0.3 <= camera_height <= 3.0):
-        raise ValueError(f"camera_height must be in [0.3, 3] metres (a Kinect's range), got {camera_height}.")
-    if not (0.0 <= float(tilt_deg) <= 10.0):
-        raise ValueError(f"tilt_deg must be in [0, 10] degrees (a camera looking down), got {tilt_deg}.")
-    if isinstance(subdivision, bool) or not isinstance(subdivision, (int, np.integer)) or not 1 <= subdivision <= 6:
-        raise ValueError(f"subdivision must be an int in 1..6, got {subdivision!r}.")
-    if noise is True:
-        noise = KinectNoise()
-    elif noise is False or noise is None:
-        noise = None
-    elif not isinstance(noise, KinectNoise):
-        raise TypeError(f"noise must be True, False or a KinectNoise, got {type(noise).__name__}.")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise TypeError(f"seed must be an int, got {type(seed).__name__}.")
+    shape, camera_height, noise = _check_render_args(state, shape, camera_height, tilt_deg, subdivision,
+                                                     noise, seed)
     intr = check_intrinsics(intrinsics, shape)
     if float(state.vertices[:, 2].max()) >= camera_height - 0.05:
         raise ValueError(f"the towel reaches z = {float(state.vertices[:, 2].max()):.3f} m, within 5 cm of the "
@@ -374,10 +337,11 @@ def render(state: ClothState, *, shape=(480, 640), camera_height: float = 0.75, 
     true_depth = np.where(hit, ray["depth"], 0.0).astype(np.float32)
     world = np.where(hit[..., None], ray["point"], np.nan).astype(np.float32)
     normals = np.where(hit[..., None], ray["normal"], np.nan).astype(np.float32)
-    cam_normals = np.where(hit[..., None], ray["normal"] @ rot, 0.0)  # world -> camera: R^T n
     if noise is not None:
-        depth, holes = apply_kinect_noise(true_depth, kind, cam_normals, ray["proj_shadow"] > 0, intr,
-                                          noise, noise_rng)
+        cam_normals = np.where(hit[..., None], ray["normal"] @ rot, 0.0)  # world -> camera: R^T n
+        cos_cam, cos_proj = incidence_cosines(true_depth, cam_normals, intr, noise.baseline)
+        view = SensorView(true_depth, cos_cam, cos_proj, ray["proj_shadow"] > 0, cam_normals[..., 0] < 0)
+        depth, holes = apply_kinect_noise(view, intr, noise, noise_rng)
     else:
         depth, holes = true_depth.copy(), np.zeros(shape, np.uint8)
     sx, sy = _rest_spacing(state)
@@ -392,6 +356,29 @@ def render(state: ClothState, *, shape=(480, 640), camera_height: float = 0.75, 
         a.setflags(write=False)
     return RenderedScene(intrinsics=intr, state=state, noise=noise, seed=int(seed),
                          subdivision=int(subdivision), **arrays)
+
+
+def _check_render_args(state, shape, camera_height, tilt_deg, subdivision, noise, seed):
+    """`render`'s checks: (shape, camera_height, noise as a KinectNoise or None)."""
+    if not isinstance(state, ClothState):
+        raise TypeError(f"state must be a ClothState (wrinkle_jax._src.cloth.state), got {type(state).__name__}.")
+    shape = check_image_shape(shape, _MIN_SIDE)
+    camera_height = float(camera_height)
+    if not (0.3 <= camera_height <= 3.0):
+        raise ValueError(f"camera_height must be in [0.3, 3] metres (a Kinect's range), got {camera_height}.")
+    if not (0.0 <= float(tilt_deg) <= 10.0):
+        raise ValueError(f"tilt_deg must be in [0, 10] degrees (a camera looking down), got {tilt_deg}.")
+    if isinstance(subdivision, bool) or not isinstance(subdivision, (int, np.integer)) or not 1 <= subdivision <= 6:
+        raise ValueError(f"subdivision must be an int in 1..6, got {subdivision!r}.")
+    if noise is True:
+        noise = KinectNoise()
+    elif noise is False or noise is None:
+        noise = None
+    elif not isinstance(noise, KinectNoise):
+        raise TypeError(f"noise must be True, False or a KinectNoise, got {type(noise).__name__}.")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be an int, got {type(seed).__name__}.")
+    return shape, camera_height, noise
 
 
 def pixel_to_world(scene: RenderedScene, pixel) -> tuple[float, float, float]:
