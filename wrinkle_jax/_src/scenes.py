@@ -1,6 +1,6 @@
 """Embedded procedural sample scenes: a towel on a table seen from above by a Kinect-like camera.
 
-The scenes stand in for the paper's recordings (paper.md, section 2): a small red towel lying on a flat
+The scenes stand in for the paper's recordings (Ramisa et al. 2011, section 2): a small red towel on a flat
 table of uniform colour, seen from a zenithal camera at about 0.75 m. They are rendered from an explicit
 height field, so every scene carries its ground truth (cloth mask, true height above the table, the
 table plane, the pixel positions of its wrinkles and folds and the cause of every depth hole).
@@ -8,7 +8,8 @@ table plane, the pixel positions of its wrinkles and folds and the cause of ever
 Geometry (all lengths in metres):
 
 * Camera: pinhole, OpenCV frame (x right, y down, z forward), Kinect v1 intrinsics scaled to the image
-  (fx = 525 W/640, fy = 525 H/480, cx = 320 W/640 - 0.5, cy = 240 H/480 - 0.5).
+  (fx = 525 W/640, fy = 525 H/480, cx = 320 W/640 - 0.5, cy = 240 H/480 - 0.5); docs/conventions.md
+  has the frame, units and angles every module follows.
 * Table: a plane whose normal is tilted by a seeded 0.3 to 2 degrees from the optical axis; the optical
   axis meets it at ``distance``. ``Scene.table_plane`` is ``(n, d)`` with ``n`` the unit normal pointing
   towards the camera, so the height of a point ``p`` above the table is ``n . p + d`` (``d`` is the
@@ -19,7 +20,8 @@ Geometry (all lengths in metres):
   sampled on a 1 mm grid in the towel's frame; every pixel ray is marched down to its first crossing
   with that surface, so occlusions come out right.
 
-Sensor model when ``noise=True`` (a plain Kinect v1 model, see Khoshelham and Elberink 2012):
+Sensor model when ``noise=True``: the package's Kinect v1 model (`cloth.noise.apply_kinect_noise`) with
+the parameters `cloth.noise.SAMPLE_SCENE_NOISE`, a plain form of it (see Khoshelham and Elberink 2012):
 
 * depth noise: Gaussian, sigma = 1.5 mm * (z / 0.75 m)^2, then rounding to integer millimetres;
 * holes (depth 0), each recorded in ``Scene.holes``:
@@ -29,7 +31,8 @@ Sensor model when ``noise=True`` (a plain Kinect v1 model, see Khoshelham and El
     the projector ray goes from 50 to 70 degrees; so holes lie on the -x (left) side of steep flanks;
   - grazing angles (HOLE_GRAZING): probability rising from 0 at 70 degrees to 1 at 85 degrees between
     the surface normal and the camera or the projector ray, on either side;
-  - a few (3 to 8) small elliptic dropout blobs anywhere (HOLE_DROPOUT), semi-axes 2 to 5.5 px.
+  - a few (3 to 8) small elliptic dropout blobs anywhere (HOLE_SPECKLE, also named HOLE_DROPOUT),
+    semi-axes 2 to 5.5 px.
 * RGB (registered to the depth image, same pixel grid): a red towel on a light wood-coloured table,
   Lambertian shading from the true normals under a lamp above and to the left (ambient 0.35), soft
   cast shadows, a faint terry texture and a darker hem on the towel, a faint wood grain on the table,
@@ -48,7 +51,6 @@ import zlib
 from typing import Any
 
 import numpy as np
-from scipy import ndimage
 
 from .cloth.imaging import check_image_shape
 from .cloth.noise import HOLE_GRAZING, HOLE_NONE, HOLE_SHADOW, HOLE_SPECKLE
@@ -86,8 +88,9 @@ class Scene:
         ``"wrinkle"`` (concave). A position is where the camera sees the top of the feature.
       table_plane: ((nx, ny, nz), d): unit table normal pointing towards the camera and offset, so that
         height above the table = n . p + d for a camera-frame point p in metres.
-      holes: [H, W] uint8 cause of each hole: HOLE_NONE (0, valid depth), HOLE_DROPOUT (1),
-        HOLE_SHADOW (2), HOLE_GRAZING (3). All zero when rendered with ``noise=False``.
+      holes: [H, W] uint8 cause of each hole, the codes of `cloth.noise`: HOLE_NONE (0, valid depth),
+        HOLE_SPECKLE (1, the dropout blobs; alias HOLE_DROPOUT), HOLE_SHADOW (2), HOLE_GRAZING (3).
+        All zero when rendered with ``noise=False``.
     """
 
     depth: np.ndarray
@@ -118,7 +121,7 @@ def sample_scene(name: str = "default", *, seed: int = 0, shape: tuple[int, int]
                  distance: float = 0.75, noise: bool = True) -> Scene:
     """Render a procedural towel-on-a-table scene as a Kinect-like camera sees it from above.
 
-    Variants (after the paper's five experiments, section 2, plus the general case):
+    Variants (after the paper's five experiments, plus the general case):
 
     * ``"default"``: three or four ridges (some curved), a wrinkle at one corner, another corner folded
       over (double layer with a rounded fold edge), large flat regions.
@@ -140,7 +143,7 @@ def sample_scene(name: str = "default", *, seed: int = 0, shape: tuple[int, int]
         true depth rounded to millimetres and has no holes.
 
     Returns:
-      A ``Scene``. Rendering takes 0.2 to 0.5 s at 480x640 (vectorised NumPy).
+      A ``Scene``.
 
     Raises:
       ValueError: unknown ``name``, bad ``shape`` or ``distance``.

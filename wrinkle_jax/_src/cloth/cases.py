@@ -1,6 +1,6 @@
-"""The paper's five grasp experiments (paper.md, section 2), constructed as towel meshes.
+"""The paper's five grasp experiments (Ramisa et al. 2011, section 2), constructed as towel meshes.
 
-Each case is a `ClothState` of a 40 x 40 cm towel (the issue's towel) whose mid-surface rests
+Each case is a `ClothState` of a 40 x 40 cm towel whose mid-surface rests
 `THICKNESS` above the table; the features are explicit height fields (`heightfield_state`) or, for
 the fold, an explicitly folded mesh (two layers joined by a rounded loop). Their geometry is fixed
 (no seed): each one has the property the paper describes, checked in tests/test_cloth_labels.py

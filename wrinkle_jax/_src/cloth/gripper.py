@@ -9,9 +9,8 @@ opening / 2 around the grasp point. Its path, prescribed (kinematic: the cloth c
    table: the hand stops above the cloth that lies flat on the table. (The fingers are kinematic, so a
    fingertip pressed into cloth on the rigid table meets the penalty contact's full stiffness, a force
    no real, force-limited hand applies; its friction then drags flat cloth into a bunch that the
-   closing fingers carry off. With the earlier fixed 4 mm floor, 1 mm into a single layer, that lifted
-   13 of 16 grasps the label calls ungraspable, and at 8 substeps even a grasp on flat double-layer
-   cloth beside a fold; see docs/cloth_scenes.md.);
+   closing fingers carry off: a lower floor lifts grasps the label calls ungraspable, see
+   docs/cloth_scenes.md);
 2. close: the fingers move radially in to 7.5 mm from the axis (their surfaces 1.5 mm from touching);
 3. lift: up by `lift` (10 cm); 4. hold.
 
@@ -101,7 +100,7 @@ def simulate_grasps(states, points, gripper: Gripper = Gripper(), *, device=None
     Returns:
         one dict per grasp: success, lifted_fraction, max_rise (m), tip_grip (m), top (m), point.
     """
-    newton, wp = _import_newton()
+    _, wp = _import_newton()
     states, points = list(states), [tuple(map(float, p[:2])) for p in points]
     if not states or len(states) != len(points):
         raise ValueError(f"simulate_grasps needs one point per state, got {len(states)} states and "
@@ -109,15 +108,7 @@ def simulate_grasps(states, points, gripper: Gripper = Gripper(), *, device=None
     shapes = {s.grid_shape for s in states}
     if len(shapes) != 1 or shapes.pop()[0] != states[0].grid_shape[1]:
         raise ValueError("simulate_grasps needs square towels of one grid shape.")
-    kw = {"particles": states[0].grid_shape[0]}
-    size = states[0].config.get("size")
-    if isinstance(size, (list, tuple)):  # constructed states store (width, height); towels are square
-        kw["size"] = float(size[0])
-    if substeps:
-        kw["substeps"] = substeps
-    if iterations:
-        kw["iterations"] = iterations
-    cfg = TowelConfig.from_dict(states[0].config, **kw)
+    cfg = _grasp_config(states[0], substeps, iterations)
     t0 = time.perf_counter()
     tops = [top_height(s, *p) for s, p in zip(states, points)]
     tip_start = [h + gripper.approach for h in tops]
@@ -125,68 +116,14 @@ def simulate_grasps(states, points, gripper: Gripper = Gripper(), *, device=None
     if floor is None:
         floor = 2 * cfg.particle_radius + gripper.tip_clearance
     tip_grip = [max(h - gripper.depth, floor) for h in tops]
-    half = gripper.finger_length / 2 - gripper.finger_radius  # capsule half-height of the cylinder
     with wp.ScopedDevice(device):
-        builder_model = build_model([s.vertices.astype(np.float64) for s in states], cfg, spacing=spacing,
-                                    device=None, finalize=False)
-        builder, offsets = builder_model
-        finger_cfg = newton.ModelBuilder.ShapeConfig(mu=gripper.friction, ke=cfg.contact_ke, kd=cfg.contact_kd)
-        bodies = []
-        for i in range(len(states)):
-            for k in range(3):
-                b = builder.add_body(xform=wp.transform(wp.vec3(0.0, 0.0, 1.0), wp.quat_identity()),
-                                     is_kinematic=True, label=f"finger_{i}_{k}")
-                builder.add_shape_capsule(b, radius=gripper.finger_radius, half_height=half, cfg=finger_cfg)
-                bodies.append(b)
-        model = builder.finalize()
-        model.soft_contact_ke = cfg.contact_ke
-        model.soft_contact_kd = cfg.contact_kd
-        model.soft_contact_mu = cfg.self_friction
-        # full-surface contact: the fingers meet the cloth's faces and edges, not only its particles, which
-        # lie farther apart than a finger is thick
-        pipeline = collision_pipeline(model, soft_contact_gap=cfg.particle_radius,
-                                      enable_rigid_soft_full_surface_contact=True)
-        solver = newton.solvers.SolverVBD(
-            model, iterations=cfg.iterations, particle_enable_self_contact=True,
-            particle_self_contact_margin=cfg.self_contact_margin,
-            particle_self_contact_gap=cfg.self_contact_margin,
-            friction_epsilon=cfg.friction_epsilon, integrate_with_external_rigid_solver=True,
-            collision_pipeline=pipeline)
-        s0, s1, control = model.state(), model.state(), model.control()
-        dt = 1.0 / (cfg.fps * cfg.substeps)
-        n_steps = int(round(gripper.duration * cfg.fps)) * cfg.substeps
+        model, solver, offsets = _grasp_model(states, cfg, gripper, spacing)
         centres = np.array([[p[0] + off[0], p[1] + off[1]] for p, off in zip(points, offsets)])
-        angles = gripper.rotation + np.array([0.0, 2 * np.pi / 3, 4 * np.pi / 3])
 
         def poses(t):
-            q = np.zeros((len(bodies), 7), np.float32)
-            q[:, 6] = 1.0  # identity quaternion (x, y, z, w); capsules stand along z
-            for i in range(len(states)):
-                tip, r = hand_path(gripper, t, tip_start[i], tip_grip[i])
-                for k in range(3):
-                    j = 3 * i + k
-                    q[j, 0] = centres[i, 0] + r * math.cos(angles[k])
-                    q[j, 1] = centres[i, 1] + r * math.sin(angles[k])
-                    q[j, 2] = tip + gripper.finger_length / 2
-            return q
+            return _finger_poses(gripper, t, centres, tip_start, tip_grip)
 
-        prev = poses(0.0)
-        s0.body_q.assign(prev)
-        s1.body_q.assign(prev)
-        start_z = s0.particle_q.numpy()[:, 2].copy()
-        for step in range(1, n_steps + 1):
-            cur = poses(step * dt)
-            qd = np.zeros((len(bodies), 6), np.float32)
-            qd[:, :3] = (cur[:, :3] - prev[:, :3]) / dt  # (linear, angular) spatial velocity
-            s1.body_q.assign(cur)
-            s1.body_qd.assign(qd)
-            s0.clear_forces()
-            solver.step(s0, s1, control, None, dt)
-            s0, s1 = s1, s0
-            prev = cur
-            if verbose and step % (20 * cfg.substeps) == 0:
-                print(f"grasp step {step}/{n_steps} ({time.perf_counter() - t0:.1f} s)", flush=True)
-        q = s0.particle_q.numpy()
+        q, start_z = _run(model, solver, cfg, gripper, poses, verbose, t0)
     n_per = cfg.particles ** 2
     rise = (q[:, 2] - start_z).reshape(len(states), n_per)
     out = []
@@ -198,6 +135,87 @@ def simulate_grasps(states, points, gripper: Gripper = Gripper(), *, device=None
                     "success": bool(frac >= gripper.min_lifted), "finite": bool(np.all(np.isfinite(q))),
                     "wall_s": round(time.perf_counter() - t0, 1)})
     return out
+
+
+def _grasp_config(state: ClothState, substeps, iterations) -> TowelConfig:
+    """The towels' material from the (first) state's config, with the grid and solver overrides."""
+    kw = {"particles": state.grid_shape[0]}
+    size = state.config.get("size")
+    if isinstance(size, (list, tuple)):  # constructed states store (width, height); towels are square
+        kw["size"] = float(size[0])
+    if substeps:
+        kw["substeps"] = substeps
+    if iterations:
+        kw["iterations"] = iterations
+    return TowelConfig.from_dict(state.config, **kw)
+
+
+def _grasp_model(states, cfg: TowelConfig, gripper: Gripper, spacing):
+    """(model, solver, towel offsets): the towels and three kinematic capsule fingers per towel."""
+    newton, wp = _import_newton()
+    half = gripper.finger_length / 2 - gripper.finger_radius  # capsule half-height of the cylinder
+    builder, offsets = build_model([s.vertices.astype(np.float64) for s in states], cfg, spacing=spacing,
+                                   device=None, finalize=False)
+    finger_cfg = newton.ModelBuilder.ShapeConfig(mu=gripper.friction, ke=cfg.contact_ke, kd=cfg.contact_kd)
+    for i in range(len(states)):
+        for k in range(3):
+            b = builder.add_body(xform=wp.transform(wp.vec3(0.0, 0.0, 1.0), wp.quat_identity()),
+                                 is_kinematic=True, label=f"finger_{i}_{k}")
+            builder.add_shape_capsule(b, radius=gripper.finger_radius, half_height=half, cfg=finger_cfg)
+    model = builder.finalize()
+    model.soft_contact_ke = cfg.contact_ke
+    model.soft_contact_kd = cfg.contact_kd
+    model.soft_contact_mu = cfg.self_friction
+    # full-surface contact: the fingers meet the cloth's faces and edges, not only its particles, which
+    # lie farther apart than a finger is thick
+    pipeline = collision_pipeline(model, soft_contact_gap=cfg.particle_radius,
+                                  enable_rigid_soft_full_surface_contact=True)
+    solver = newton.solvers.SolverVBD(
+        model, iterations=cfg.iterations, particle_enable_self_contact=True,
+        particle_self_contact_margin=cfg.self_contact_margin,
+        particle_self_contact_gap=cfg.self_contact_margin,
+        friction_epsilon=cfg.friction_epsilon, integrate_with_external_rigid_solver=True,
+        collision_pipeline=pipeline)
+    return model, solver, offsets
+
+
+def _finger_poses(g: Gripper, t, centres, tip_start, tip_grip):
+    """[3 * towels, 7] body poses (position, quaternion x y z w) of every finger at time t."""
+    angles = g.rotation + np.array([0.0, 2 * np.pi / 3, 4 * np.pi / 3])
+    q = np.zeros((3 * len(centres), 7), np.float32)
+    q[:, 6] = 1.0  # identity quaternion (x, y, z, w); capsules stand along z
+    for i in range(len(centres)):
+        tip, r = hand_path(g, t, tip_start[i], tip_grip[i])
+        for k in range(3):
+            j = 3 * i + k
+            q[j, 0] = centres[i, 0] + r * math.cos(angles[k])
+            q[j, 1] = centres[i, 1] + r * math.sin(angles[k])
+            q[j, 2] = tip + g.finger_length / 2
+    return q
+
+
+def _run(model, solver, cfg: TowelConfig, gripper: Gripper, poses, verbose, t0):
+    """Step the model along the hand's path; (final particle positions, their start heights)."""
+    s0, s1, control = model.state(), model.state(), model.control()
+    dt = 1.0 / (cfg.fps * cfg.substeps)
+    n_steps = int(round(gripper.duration * cfg.fps)) * cfg.substeps
+    prev = poses(0.0)
+    s0.body_q.assign(prev)
+    s1.body_q.assign(prev)
+    start_z = s0.particle_q.numpy()[:, 2].copy()
+    for step in range(1, n_steps + 1):
+        cur = poses(step * dt)
+        qd = np.zeros((len(cur), 6), np.float32)
+        qd[:, :3] = (cur[:, :3] - prev[:, :3]) / dt  # (linear, angular) spatial velocity
+        s1.body_q.assign(cur)
+        s1.body_qd.assign(qd)
+        s0.clear_forces()
+        solver.step(s0, s1, control, None, dt)
+        s0, s1 = s1, s0
+        prev = cur
+        if verbose and step % (20 * cfg.substeps) == 0:
+            print(f"grasp step {step}/{n_steps} ({time.perf_counter() - t0:.1f} s)", flush=True)
+    return s0.particle_q.numpy(), start_z
 
 
 def simulate_grasp(state: ClothState, point, gripper: Gripper = Gripper(), **kw) -> dict:

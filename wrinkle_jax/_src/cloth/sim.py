@@ -12,13 +12,8 @@ settles a whole batch (they never touch); `DropSimulator` builds that model once
 `DropSimulator.resume` goes on from stored states (benchmarks/settle_check.py: the stored towels are
 settled in shape, not at rest; docs/cloth_scenes.md says how much they still move).
 
-Cost (measured, newton 1.8 / Warp 1.19): on an H200, 100 towels of 48x48 at 10 substeps x 8 iterations
-took 1.26 s per simulated frame, after 2-4 minutes of kernel compilation and model building on a fresh
-machine; on a 2-core CPU at 4 x 5, one process costs about 195 us per particle and frame (0.45 s per
-frame for a 48x48 towel; the stored 24x24 set of 242 seeds took 2787 + 969 s in two processes; with two
-processes and 10 towels a model, 48x48 cost about 600 us per particle and frame). Those were 4
-substeps; the default is now 8 (docs/cloth_scenes.md says why), twice the cost: one 48x48 towel alone
-in one CPU process, 527 us per particle and frame (1.2 s a frame; 2026-12-17, Warp 1.20.1).
+Cost: about linear in particles x frames x substeps; `python benchmarks/make_scenes.py` reports the wall
+time of a run, docs/cloth_scenes.md the costs measured on this project's machines.
 
 Material (a mid-weight cotton hand towel; `TowelConfig` holds the numbers):
 - 0.40 x 0.40 m, 0.45 kg/m^2 (bath and hand towels are sold at 400-600 g/m^2), 2.5 mm particle radius
@@ -59,27 +54,24 @@ class TowelConfig:
     table_friction: float = 0.8
     self_friction: float = 0.5
     friction_epsilon: float = 1e-2     # [m/s]; newton's smoothed Coulomb friction is viscous below this
-                                       # slip speed (newton's default; the stored sets used it). 1e-3 and
-                                       # 1e-4 did not stop their creep (docs/cloth_scenes.md)
+                                       # slip speed (newton's default; smaller values do not stop the
+                                       # creep, docs/cloth_scenes.md)
     contact_ke: float = 1e4
     contact_kd: float = 1e-2
     fps: int = 60
-    substeps: int = 8                  # even (graph capture swaps two states per substep). The stored
-                                       # sets were made with 4 (their configs say so): a falling particle
-                                       # then moves more than its radius per substep and 6-20 % of the
-                                       # drops sank a particle below the table (docs/cloth_scenes.md)
+    substeps: int = 8                  # even (graph capture swaps two states per substep); with fewer, a
+                                       # falling particle moves more than its radius per substep and may
+                                       # sink below the table (docs/cloth_scenes.md)
     iterations: int = 5
-    max_frames: int = 480              # 8 s; the rest rules stop a batch earlier. The stored sets ran a
-                                       # fixed 120 (their configs say so), not enough to come to rest
+    max_frames: int = 480              # 8 s; the rest rules stop a batch earlier
     min_frames: int = 60
     rest_speed: float = 0.02           # [m/s]; at rest when every particle is slower ...
     rest_frames: int = 10              # ... for this many frames in a row,
     rest_motion: float = 5e-4          # [m] or when the net displacement of the particles over the
     rest_quantile: float = 0.99        # last rest_frames frames is under rest_motion at this quantile
                                        # (0.5 mm: under the Kinect's depth step at 0.7 m; rest_motion 0:
-                                       # off, the speed rule only, as the stored sets were made). Not the
-                                       # largest (quantile 1): the solver keeps a few particles jumping
-                                       # by 0.3-4 mm per 10 frames for at least 6 s (docs/cloth_scenes.md)
+                                       # off, the speed rule only). Not the largest (quantile 1): the
+                                       # solver keeps a few particles jumping (docs/cloth_scenes.md)
     take_at_rest: bool = True          # keep each towel as it was when it first came to rest (False: all
                                        # at the batch's end, when the last one rests, as the stored sets)
     # initial pose
@@ -112,8 +104,8 @@ class TowelConfig:
 
 # TowelConfig fields newer than some stored configs, with the value those configs' scenes were made with
 ADDED_LATER = {
-    "friction_epsilon": 1e-2,  # newton's SolverVBD default, passed explicitly since 2026-12-18
-    "rest_motion": 0.0,        # the net-motion rest rule came 2026-12-18; before, the speed rule only
+    "friction_epsilon": 1e-2,  # newton's SolverVBD default, which configs without the field ran with
+    "rest_motion": 0.0,        # configs without it had the speed rule only
     "rest_quantile": 0.99,     # (with it; no effect while rest_motion is 0)
     "take_at_rest": False,     # before it, every towel of a batch was kept at the batch's last frame
 }
@@ -508,12 +500,6 @@ class DropSimulator:
                  "device": str(wp.get_device(self.device)), "wall_s": round(wall, 2),
                  "newton": newton.__version__, "warp": wp.__version__}
         return records, extra
-
-
-def simulate_grasp(state, point, gripper=None, **kw):
-    """One kinematic three-finger grasp at world (x, y) of a settled towel (see gripper.py)."""
-    from wrinkle_jax._src.cloth.gripper import Gripper, simulate_grasp as _grasp
-    return _grasp(state, point, gripper or Gripper(), **kw)
 
 
 def settle_scenes(seeds, cfg: TowelConfig = TowelConfig(), *, device=None, spacing=None, verbose=False,

@@ -1,1 +1,1 @@
-"""Learned scorers on top of the wrinkledness measure (issue 7): features, an NNX module, a scorer."""
+"""Learned scorers on top of the wrinkledness measure: features, an NNX module, a scorer."""

@@ -1,4 +1,4 @@
-"""Feature stack for learned grasp scorers: depth [N, H, W] -> [N, H, W, C] (issue 7, part 1).
+"""Feature stack for learned grasp scorers: depth [N, H, W] -> [N, H, W, C].
 
 Channels, in order (`feature_names`):
   entropy_<w>        for every window w in `scales`: the windowed entropy of the joint

@@ -1,4 +1,4 @@
-"""The wrinkledness feature stack as a Flax NNX module with learnable parameters (issue 7, part 1).
+"""The wrinkledness feature stack as a Flax NNX module with learnable parameters.
 
 Learnable parameters (all float32 by default, unconstrained; the constrained values are properties):
   temperature, descriptor_temperature  raw r of the tent half-widths tau = 1/2 + 3/2 sigmoid(r)

@@ -1,6 +1,6 @@
 """Tempered soft votes, NumPy reference: the specification of `tempered.py` (JAX).
 
-The package's soft vote (DESIGN.md) splits a pixel's vote bilinearly between the two bin centres
+The package's soft vote (docs/conventions.md) splits a pixel's vote bilinearly between the two bin centres
 around its angle. Here a vote is spread with a tent kernel of half-width `tau` bins over the bins
 around it:
 
@@ -14,7 +14,7 @@ vote is exactly the bilinear one; tau < 1 sharpens it towards the hard vote (tau
 smooths it over up to 2 tau bins. The weights are continuous in u and tau, and differentiable in
 both except on the measure-zero sets |u - b| = tau and u integer. tau must lie in (1/2, support]:
 at tau <= 1/2 a pixel halfway between two centres reaches no bin, and bins farther than `support`
-are never visited. The polar cap (DESIGN.md, "Near the pole") keeps the soft vote's ramp; the
+are never visited. The polar cap (`reference.angles.cap_weight`) keeps the soft vote's ramp; the
 cap's share is taken from the tempered grid votes as in `angles.joint_votes`.
 
 Votes are returned as (codes [K, H, W], weights [K, H, W]) as the stage code's other votes, K =

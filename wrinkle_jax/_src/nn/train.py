@@ -1,4 +1,4 @@
-"""Training and evaluation of the learned grasp scorer (issue 7, part 3).
+"""Training and evaluation of the learned grasp scorer (docs/learned_scorer.md).
 
 Data: scenes (ClothState) rendered by `cloth.render.render` (Kinect noise, seed = the scene's seed),
 labels `cloth.labels.grasp_labels(...).graspable`, the cloth mask segmented from the colour image as
@@ -18,8 +18,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
-import os
 import tempfile
 import time
 from pathlib import Path
@@ -233,8 +231,6 @@ def train(splits, *, variant="frozen", shape=(120, 160), config=None, epochs=30,
     Returns:
       (model, report dict with timings, losses and val/test metrics).
     """
-    import optax
-
     if variant not in VARIANTS:
         raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}.")
     t0 = time.perf_counter()
@@ -255,37 +251,11 @@ def train(splits, *, variant="frozen", shape=(120, 160), config=None, epochs=30,
     pos = sum(int((s.graspable & s.mask).sum()) for s in tr)
     neg = sum(int((~s.graspable & s.mask).sum()) for s in tr)
     pos_weight = float(np.clip(neg / max(pos, 1), 1.0, 50.0))
-    gdef, state = nnx.split(model)
-    loss_fn = make_loss(gdef, intr, pos_weight)
-    labels = _trainable_labels(state, variant == "learned")
-    tx = optax.multi_transform({"scorer": optax.adam(lr), "module": optax.adam(module_lr),
-                                "freeze": optax.set_to_zero()}, labels)
-    opt = tx.init(state)
-
-    @jax.jit
-    def step(state, opt, b, r):
-        lval, g = jax.value_and_grad(loss_fn)(state, b, r)
-        upd, opt = tx.update(g, opt, state)
-        return optax.apply_updates(state, upd), opt, lval
-
-    rng = np.random.default_rng(seed)
-    losses = []
-    n = len(tr)
-    steps_per_epoch = max(1, n // batch)
+    gdef, state, opt, step = _optimiser(model, intr, pos_weight, variant == "learned", lr, module_lr)
+    steps_per_epoch = max(1, len(tr) // batch)
     total = steps_per_epoch * epochs if learn_steps is None else int(learn_steps)
     t2 = time.perf_counter()
-    order = []
-    for it in range(total):
-        if not order:
-            order = list(rng.permutation(n))
-        idx = [order.pop() for _ in range(min(batch, len(order)))]
-        b = {k: jnp.asarray(a) for k, a in batch_arrays([tr[i] for i in idx]).items()}
-        r = None if variant != "frozen" else jnp.asarray(raw["train"][idx])
-        state, opt, lval = step(state, opt, b, r)
-        losses.append(float(lval))
-        if (it + 1) % steps_per_epoch == 0 or it + 1 == total:
-            log(f"step {it + 1}/{total} loss {np.mean(losses[-steps_per_epoch:]):.4f} "
-                f"({time.perf_counter() - t2:.0f} s)")
+    state, losses = _optimise(step, state, opt, tr, raw.get("train"), total, steps_per_epoch, batch, seed, log)
     t_train = time.perf_counter() - t2
     model = nnx.merge(gdef, state)
     metrics = {k: evaluate(model, data[k], raw.get(k)) for k in ("val", "test") if data.get(k)}
@@ -304,6 +274,48 @@ def train(splits, *, variant="frozen", shape=(120, 160), config=None, epochs=30,
                                 concavity_scale=float(np.exp(model.module.log_concavity_scale[...])),
                                 mix=np.asarray(model.module.mix[...]).tolist())
     return model, report
+
+
+def _optimiser(model, intr, pos_weight, learn_module, lr, module_lr):
+    """(graph def, state, optimiser state, jitted step): Adam on the scorer, its own step on the module's
+    parameters when `learn_module`, the rest frozen."""
+    import optax
+
+    gdef, state = nnx.split(model)
+    loss_fn = make_loss(gdef, intr, pos_weight)
+    labels = _trainable_labels(state, learn_module)
+    tx = optax.multi_transform({"scorer": optax.adam(lr), "module": optax.adam(module_lr),
+                                "freeze": optax.set_to_zero()}, labels)
+    opt = tx.init(state)
+
+    @jax.jit
+    def step(state, opt, b, r):
+        lval, g = jax.value_and_grad(loss_fn)(state, b, r)
+        upd, opt = tx.update(g, opt, state)
+        return optax.apply_updates(state, upd), opt, lval
+
+    return gdef, state, opt, step
+
+
+def _optimise(step, state, opt, tr, raw_train, total, steps_per_epoch, batch, seed, log):
+    """`total` steps over seeded shuffles of the training samples; (state, losses)."""
+    rng = np.random.default_rng(seed)
+    losses = []
+    n = len(tr)
+    t2 = time.perf_counter()
+    order = []
+    for it in range(total):
+        if not order:
+            order = list(rng.permutation(n))
+        idx = [order.pop() for _ in range(min(batch, len(order)))]
+        b = {k: jnp.asarray(a) for k, a in batch_arrays([tr[i] for i in idx]).items()}
+        r = None if raw_train is None else jnp.asarray(raw_train[idx])
+        state, opt, lval = step(state, opt, b, r)
+        losses.append(float(lval))
+        if (it + 1) % steps_per_epoch == 0 or it + 1 == total:
+            log(f"step {it + 1}/{total} loss {np.mean(losses[-steps_per_epoch:]):.4f} "
+                f"({time.perf_counter() - t2:.0f} s)")
+    return state, losses
 
 
 def baseline(samples, strategy="graspability", *, window=None):
