@@ -193,3 +193,31 @@ def test_bad_inputs_are_rejected_with_clear_errors():
     s = render(st, shape=SMALL, noise=False)
     with pytest.raises(ValueError, match="outside"):
         pixel_to_world(s, (500, 3))
+
+
+def test_kinect_model_hole_causes_and_sampled_pixels():
+    # The shared model on a hand-made frame: a flank turned away from the projector (p = 1 at 80 degrees
+    # with the sample scenes' 50-70 degree ramp), grazing pixels (smootherstep((80 - 70) / 15) = 0.79),
+    # a projector shadow, and pixels outside `sampled` that draw no chance holes.
+    h, w = 64, 80
+    z = np.full((h, w), 0.75)
+    cos = np.ones((h, w))
+    cos[:, :40] = math.cos(math.radians(80.0))
+    away = np.zeros((h, w), bool)
+    away[:32] = True
+    shadow = np.zeros((h, w), bool)
+    shadow[60:] = True
+    view = kn.SensorView(z, cos, cos, shadow, away)
+    intr = (525 * w / 640, 525 * h / 480, w / 2 - 0.5, h / 2 - 0.5)
+    model = dataclasses.replace(kn.SAMPLE_SCENE_NOISE, speckle_blobs=(0, 0))
+    depth, holes = kn.apply_kinect_noise(view, intr, model, np.random.default_rng(0))
+    assert np.all((depth == 0) == (holes != kn.HOLE_NONE))
+    assert np.all(holes[:32, :40] == kn.HOLE_SHADOW) and np.all(holes[60:] == kn.HOLE_SHADOW)
+    assert np.all(holes[:60, 40:] == kn.HOLE_NONE)
+    assert 0.72 < (holes[32:60, :40] == kn.HOLE_GRAZING).mean() < 0.86
+    assert set(np.unique(holes[32:60, :40])) == {kn.HOLE_NONE, kn.HOLE_GRAZING}
+    sel = np.zeros((h, w), bool)
+    sel[:, 20:] = True
+    _, some = kn.apply_kinect_noise(dataclasses.replace(view, sampled=sel), intr, model, np.random.default_rng(0))
+    assert not some[:60, :20].any() and np.all(some[60:] == kn.HOLE_SHADOW)
+    assert (some[32:60, 20:40] == kn.HOLE_GRAZING).mean() > 0.6

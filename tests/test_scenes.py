@@ -1,6 +1,7 @@
 """Tests of the procedural sample scenes (wrinkle_jax/_src/scenes.py)."""
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import numpy as np
@@ -138,8 +139,8 @@ def test_holes_present_and_only_where_expected(name):
     s = scene(name)
     assert np.array_equal(s.holes != 0, s.depth == 0)
     kinds = set(np.unique(s.holes).tolist())
-    assert kinds <= {scenes.HOLE_NONE, scenes.HOLE_DROPOUT, scenes.HOLE_SHADOW, scenes.HOLE_GRAZING}
-    assert scenes.HOLE_DROPOUT in kinds and scenes.HOLE_SHADOW in kinds
+    assert kinds <= {scenes.HOLE_NONE, scenes.HOLE_SPECKLE, scenes.HOLE_SHADOW, scenes.HOLE_GRAZING}
+    assert scenes.HOLE_SPECKLE in kinds and scenes.HOLE_SHADOW in kinds
     assert 0.0005 < (s.depth == 0).mean() < 0.03
     # shadows and grazing-angle dropouts only on or right next to the cloth (a cast shadow is at most
     # a couple of centimetres wide)
@@ -147,10 +148,10 @@ def test_holes_present_and_only_where_expected(name):
     physical = (s.holes == scenes.HOLE_SHADOW) | (s.holes == scenes.HOLE_GRAZING)
     assert not np.any(physical & ~near)
     # a few small dropout blobs (3 to 8 ellipses, semi-axes up to 5.5 px; two may overlap)
-    lab, n = ndimage.label(s.holes == scenes.HOLE_DROPOUT)
+    lab, n = ndimage.label(s.holes == scenes.HOLE_SPECKLE)
     assert 1 <= n <= 8
     assert np.bincount(lab.ravel())[1:].max() < 2 * np.pi * 5.5**2
-    assert (s.holes == scenes.HOLE_DROPOUT).sum() < 8 * np.pi * 5.5**2
+    assert (s.holes == scenes.HOLE_SPECKLE).sum() < 8 * np.pi * 5.5**2
 
 
 def test_shadow_holes_on_the_side_away_from_the_projector():
@@ -162,6 +163,38 @@ def test_shadow_holes_on_the_side_away_from_the_projector():
     shadow = (s.holes == scenes.HOLE_SHADOW) & (s.height > 0.005)
     assert shadow.sum() > 20
     assert (gx[shadow] > 0).mean() > 0.9
+
+
+def test_hole_codes_are_the_kinect_models():
+    from wrinkle_jax._src.cloth import noise as kn
+
+    ours = (scenes.HOLE_NONE, scenes.HOLE_SPECKLE, scenes.HOLE_SHADOW, scenes.HOLE_GRAZING)
+    assert ours == (kn.HOLE_NONE, kn.HOLE_SPECKLE, kn.HOLE_SHADOW, kn.HOLE_GRAZING) == (0, 1, 2, 3)
+    assert scenes.HOLE_DROPOUT == kn.HOLE_SPECKLE
+
+
+def test_noise_takes_a_kinect_model():
+    # noise=True is the shared Kinect model with the sample scenes' parameters; other parameters of the
+    # same model apply to the sample scenes as they do to the cloth renderer.
+    from wrinkle_jax._src.cloth import noise as kn
+
+    small = (120, 160)
+    a = scenes.sample_scene("default", shape=small)
+    b = scenes.sample_scene("default", shape=small, noise=kn.SAMPLE_SCENE_NOISE)
+    for f in ("depth", "holes", "rgb"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    quiet = dataclasses.replace(kn.SAMPLE_SCENE_NOISE, axial_sigma=0.0, shadows=False, flank_deg=None,
+                                grazing_deg=(89.9, 90.0), speckle_blobs=(0, 0))
+    q = scenes.sample_scene("default", shape=small, noise=quiet)
+    clean = scenes.sample_scene("default", shape=small, noise=False)
+    valid = q.holes == scenes.HOLE_NONE
+    assert valid.mean() > 0.999 and not np.array_equal(q.holes, a.holes)
+    np.testing.assert_array_equal(q.depth[valid], clean.depth[valid])
+    d = scenes.sample_scene("default", shape=small, noise=kn.KinectNoise())
+    assert not np.array_equal(d.depth, a.depth)
+    assert (d.holes == kn.HOLE_SPECKLE).sum() > (a.holes == kn.HOLE_SPECKLE).sum()
+    with pytest.raises(TypeError, match="noise"):
+        scenes.sample_scene(noise="kinect")
 
 
 def test_no_holes_without_noise():

@@ -53,7 +53,8 @@ from typing import Any
 import numpy as np
 
 from .cloth.imaging import check_image_shape
-from .cloth.noise import HOLE_GRAZING, HOLE_NONE, HOLE_SHADOW, HOLE_SPECKLE
+from .cloth.noise import (HOLE_GRAZING, HOLE_NONE, HOLE_SHADOW, HOLE_SPECKLE, SAMPLE_SCENE_NOISE, KinectNoise,
+                          noise_model)
 from .scenes_render import render
 from .scenes_spec import build_spec
 from .validation import Intrinsics
@@ -118,7 +119,7 @@ class Scene:
 
 
 def sample_scene(name: str = "default", *, seed: int = 0, shape: tuple[int, int] = (480, 640),
-                 distance: float = 0.75, noise: bool = True) -> Scene:
+                 distance: float = 0.75, noise: bool | KinectNoise = True) -> Scene:
     """Render a procedural towel-on-a-table scene as a Kinect-like camera sees it from above.
 
     Variants (after the paper's five experiments, plus the general case):
@@ -139,15 +140,16 @@ def sample_scene(name: str = "default", *, seed: int = 0, shape: tuple[int, int]
       seed: integer seed; geometry depends on ``(name, seed)`` only, noise also on ``shape``.
       shape: (H, W), each at least 32.
       distance: metres from the camera to the table along the optical axis, in (0.3, 3].
-      noise: apply the Kinect noise model (depth noise, holes, RGB noise). Without it the depth is the
-        true depth rounded to millimetres and has no holes.
+      noise: True: the Kinect noise model of the sample scenes (`cloth.noise.SAMPLE_SCENE_NOISE`:
+        depth noise, holes, RGB noise); a `KinectNoise`: that model (as `cloth.render` takes); False:
+        none, the depth is the true depth rounded to millimetres and has no holes.
 
     Returns:
       A ``Scene``.
 
     Raises:
       ValueError: unknown ``name``, bad ``shape`` or ``distance``.
-      TypeError: ``seed`` not an integer.
+      TypeError: ``seed`` not an integer, ``noise`` neither a bool nor a ``KinectNoise``.
 
     Example:
       >>> scene = sample_scene("center_wrinkle", seed=1)
@@ -168,6 +170,7 @@ def sample_scene(name: str = "default", *, seed: int = 0, shape: tuple[int, int]
         raise ValueError(f"distance must be a number of metres, got {distance!r}") from None
     if not (0.3 < distance <= 3.0):
         raise ValueError(f"distance must be in (0.3, 3] metres, got {distance}")
+    model = noise_model(noise, SAMPLE_SCENE_NOISE)
 
     key = [seed % 2**64, zlib.crc32(name.encode())]
     geo_rng = np.random.default_rng(key + [0])
@@ -175,7 +178,7 @@ def sample_scene(name: str = "default", *, seed: int = 0, shape: tuple[int, int]
     # texture has its own stream, so that it is the same with and without noise
     texture_rng = np.random.default_rng(key + [2, shape[0], shape[1]])
     spec = build_spec(name, geo_rng)
-    fields = render(spec, shape, distance, noise, noise_rng, texture_rng)
+    fields = render(spec, shape, distance, model, noise_rng, texture_rng)
     for v in fields.values():
         if isinstance(v, np.ndarray):
             v.flags.writeable = False

@@ -12,7 +12,7 @@ import numpy as np
 from scipy import ndimage
 
 from .cloth.imaging import LIGHT_DIR, TABLE_RGB, TOWEL_RGB, srgb
-from .cloth.noise import SAMPLE_SCENE_NOISE, SensorView, apply_kinect_noise, pixel_noise
+from .cloth.noise import SensorView, apply_kinect_noise, pixel_noise
 from .scenes_spec import bilinear, height_grid
 from .validation import Intrinsics
 
@@ -193,7 +193,10 @@ def _lamp_light(grid, fr, ray, s_hit, gi_hit, gj_hit, shape):
 
 
 def render(spec, shape, distance, noise, rng, texture_rng) -> dict:
-    """Render a scene description: the `Scene` fields but name and seed (arrays not yet read-only)."""
+    """Render a scene description: the `Scene` fields but name and seed (arrays not yet read-only).
+
+    `noise` is the depth model (a `KinectNoise`) or None; with a model the RGB image has pixel noise.
+    """
     hgt, wid = shape
     intr = Intrinsics.kinect_v1(shape)
     fr = _frames(spec, distance)
@@ -211,10 +214,9 @@ def render(spec, shape, distance, noise, rng, texture_rng) -> dict:
     z_true = (height + ray["k0"]) / ray["nr"]  # t(s) with r_z = 1 is the depth
     gi_hit, gj_hit, nc, normals = _normals(grid, fr, ray, s_hit, hgt * wid)
 
-    if noise:
-        view = _sensor_view(grid, fr, ray, s_hit, gi_hit, gj_hit, nc, z_true, shape,
-                            SAMPLE_SCENE_NOISE.baseline)
-        depth_m, holes = apply_kinect_noise(view, intr, SAMPLE_SCENE_NOISE, rng)
+    if noise is not None:
+        view = _sensor_view(grid, fr, ray, s_hit, gi_hit, gj_hit, nc, z_true, shape, noise.baseline)
+        depth_m, holes = apply_kinect_noise(view, intr, noise, rng)
         depth = np.where(holes != 0, 0, np.clip(np.rint(depth_m * 1000.0), 1, 65535)).astype(np.uint16)
     else:
         holes = np.zeros(shape, dtype=np.uint8)
@@ -222,7 +224,7 @@ def render(spec, shape, distance, noise, rng, texture_rng) -> dict:
 
     lit = _lamp_light(grid, fr, ray, s_hit, gi_hit, gj_hit, shape)
     rgb = _shade(spec, grid, shape, mask, normals, fr["n_up"], lit, ci, gi_hit, gj_hit, ray["j_0"],
-                 ray["i_0"], noise, rng, texture_rng)
+                 ray["i_0"], noise is not None, rng, texture_rng)
     to_pixel = _feature_projector(grid, fr, intr, shape)
     feats = {"towel_center": (0.0, 0.0), **spec.features}
     features = {k: ([to_pixel(p) for p in v] if isinstance(v, list) else to_pixel(v))

@@ -11,8 +11,11 @@ import math
 
 import numpy as np
 
+from .cloth.imaging import smootherstep
+
 _GRID_RES = 1e-3  # height-field grid spacing, metres
 _GRID_MARGIN = 0.08  # grid margin around the towel rectangle, metres
+
 
 # ----------------------------------------------------------------------------------------------------
 # Scene description (towel frame: a along the long side, b along the short side, origin at the centre)
@@ -30,11 +33,6 @@ class _Spec:
     fold: dict | None = None  # q (point on fold line), m (unit normal towards the folded part), loop
     shapes: list = dataclasses.field(default_factory=list)  # (kind, params) height features
     features: dict = dataclasses.field(default_factory=dict)  # name -> (a, b) or list of them
-
-
-def _smootherstep(x):
-    x = np.clip(x, 0.0, 1.0)
-    return x * x * x * (x * (6.0 * x - 15.0) + 10.0)
 
 
 def _ridge_points(p, n=11):
@@ -77,7 +75,7 @@ def _ridge_height(a, b, p):
         d = abs(r) - np.hypot(qa, qb)
     x = s / p["length"] + 0.5
     t0, t1 = p["taper"]
-    taper = _smootherstep(x / t0) * _smootherstep((1.0 - x) / t1)
+    taper = smootherstep(x / t0) * smootherstep((1.0 - x) / t1)
     amp, freq, phase = p["wobble"]
     wob = 1.0 + amp * np.sin(2 * math.pi * freq * x + phase)  # cloth ridges are not uniform
     return p["height"] * wob * np.exp(-0.5 * (d / (p["sigma"] * wob)) ** 2) * taper

@@ -27,6 +27,13 @@ def check_image_shape(shape, minimum: int) -> tuple[int, int]:
     return int(dims[0]), int(dims[1])
 
 
+def smootherstep(x):
+    """Perlin's smootherstep of x clipped to [0, 1]: 0 to 1 with zero first and second derivatives at
+    both ends."""
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * x * (x * (6.0 * x - 15.0) + 10.0)
+
+
 def srgb(linear):
     """Linear [0, 1] values (float32) to sRGB, same dtype."""
     linear = np.clip(linear, 0.0, 1.0)

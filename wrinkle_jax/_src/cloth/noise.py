@@ -29,6 +29,8 @@ import math
 import numpy as np
 from scipy import ndimage
 
+from .imaging import smootherstep
+
 # Surface kinds of the ray caster (kernels/render.py).
 NONE, TABLE, CLOTH = 0, 1, 2
 
@@ -138,6 +140,16 @@ SAMPLE_SCENE_NOISE = KinectNoise(disparity_step=0.0, min_range=0.0, depth_error=
                                  flank_deg=(50.0, 70.0), speckle="blobs")
 
 
+def noise_model(noise, default: KinectNoise) -> KinectNoise | None:
+    """A renderer's `noise` argument as a model: True -> `default`, False or None -> None (no noise), a
+    `KinectNoise` -> itself."""
+    if isinstance(noise, KinectNoise):
+        return noise
+    if noise is None or isinstance(noise, (bool, np.bool_)):
+        return default if noise else None
+    raise TypeError(f"noise must be True, False or a KinectNoise, got {type(noise).__name__}.")
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class SensorView:
     """A noise-free frame as the depth model needs it. Every array is [H, W], camera frame.
@@ -181,15 +193,10 @@ def pixel_noise(img, rng):
     return img + np.float32(RGB_SIGMA) * rng.standard_normal(img.shape, dtype=np.float32)
 
 
-def _smootherstep(x):
-    x = np.clip(x, 0.0, 1.0)
-    return x * x * x * (x * (6.0 * x - 15.0) + 10.0)
-
-
 def _ramp(angle, limits, kind):
     """Probability rising from 0 at limits[0] to 1 at limits[1] degrees."""
     x = (angle - limits[0]) / (limits[1] - limits[0])
-    return np.clip(x, 0.0, 1.0) if kind == "linear" else _smootherstep(x)
+    return np.clip(x, 0.0, 1.0) if kind == "linear" else smootherstep(x)
 
 
 def _angle(cos):

@@ -30,7 +30,8 @@ import numpy as np
 
 from ..validation import Intrinsics, check_intrinsics
 from .imaging import LIGHT_DIR, TABLE_RGB, TOWEL_RGB, check_image_shape, srgb
-from .noise import CLOTH, HOLE_NAMES, TABLE, KinectNoise, SensorView, apply_kinect_noise, incidence_cosines, pixel_noise
+from .noise import (CLOTH, HOLE_NAMES, TABLE, KinectNoise, SensorView, apply_kinect_noise, incidence_cosines,
+                    noise_model, pixel_noise)
 from .state import ClothState, grid_faces
 
 __all__ = ["RenderedScene", "KinectNoise", "HOLE_NAMES", "render", "pixel_to_world", "cloth_mesh",
@@ -370,12 +371,7 @@ def _check_render_args(state, shape, camera_height, tilt_deg, subdivision, noise
         raise ValueError(f"tilt_deg must be in [0, 10] degrees (a camera looking down), got {tilt_deg}.")
     if isinstance(subdivision, bool) or not isinstance(subdivision, (int, np.integer)) or not 1 <= subdivision <= 6:
         raise ValueError(f"subdivision must be an int in 1..6, got {subdivision!r}.")
-    if noise is True:
-        noise = KinectNoise()
-    elif noise is False or noise is None:
-        noise = None
-    elif not isinstance(noise, KinectNoise):
-        raise TypeError(f"noise must be True, False or a KinectNoise, got {type(noise).__name__}.")
+    noise = noise_model(noise, KinectNoise())
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise TypeError(f"seed must be an int, got {type(seed).__name__}.")
     return shape, camera_height, noise
