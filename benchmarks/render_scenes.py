@@ -96,9 +96,8 @@ def clear_caches():
     new scene costs."""
     from wrinkle_jax._src.cloth import labels, render
 
-    render._MESH_CACHE.clear()
-    render._WARP_MESHES.clear()
-    labels._GRID_CACHE.clear()
+    render.clear_caches()
+    labels._grid_of.cache_clear()
 
 
 def time_scenes(states, shapes, repeats):

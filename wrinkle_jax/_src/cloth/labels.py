@@ -38,11 +38,12 @@ measured horizontally, of a graspable pixel's world point.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
 
-from .render import RenderedScene, _check_pixel, cloth_mesh, warp_mesh
+from .render import RenderedScene, _ById, _check_pixel, cloth_mesh, warp_mesh
 from .state import ClothState
 
 __all__ = ["Hand", "GraspLabels", "LabelGrid", "grasp_labels", "mesh_labels", "judge", "JUDGE_TOLERANCE"]
@@ -175,17 +176,14 @@ def mesh_labels(state: ClothState, hand: Hand = Hand(), *, subdivision: int = 3,
                      hand=hand)
 
 
-_GRID_CACHE: list = []  # [(state, hand, subdivision, LabelGrid)]: the last two towels labelled
-
-
 def _cached_grid(state, hand, subdivision):
-    for st, h, sub, grid in _GRID_CACHE:
-        if st is state and h == hand and sub == subdivision:
-            return grid
-    grid = mesh_labels(state, hand, subdivision=subdivision)
-    _GRID_CACHE.insert(0, (state, hand, subdivision, grid))
-    del _GRID_CACHE[2:]
-    return grid
+    """`mesh_labels` of the last two towels labelled, kept."""
+    return _grid_of(_ById(state), hand, subdivision)
+
+
+@functools.lru_cache(maxsize=2)
+def _grid_of(state: _ById, hand, subdivision):
+    return mesh_labels(state.obj, hand, subdivision=subdivision)
 
 
 def grasp_labels(scene: RenderedScene, hand: Hand = Hand(), *, grid: LabelGrid | None = None) -> GraspLabels:

@@ -23,6 +23,7 @@ camera's +x axis, so projector shadows fall on the -x (left, in the image) side 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import zlib
 
@@ -132,7 +133,19 @@ def _rest_spacing(state: ClothState) -> tuple[float, float]:
             float(np.median(np.linalg.norm(np.diff(g, axis=0), axis=-1))))
 
 
-_MESH_CACHE: list = []  # [(state, subdivision, mesh tuple)]: the last two towels meshed
+class _ById:
+    """A cache key that is its object's identity (a ClothState or an array is not hashable by value)."""
+
+    __slots__ = ("obj",)
+
+    def __init__(self, obj):
+        self.obj = obj
+
+    def __hash__(self):
+        return id(self.obj)
+
+    def __eq__(self, other):
+        return isinstance(other, _ById) and self.obj is other.obj
 
 
 def cloth_mesh(state: ClothState, subdivision: int = 3):
@@ -141,32 +154,32 @@ def cloth_mesh(state: ClothState, subdivision: int = 3):
 
     The last two meshes are kept, so labelling a scene right after rendering it does not rebuild it.
     """
-    for st, sub, mesh in _MESH_CACHE:
-        if st is state and sub == subdivision:
-            return mesh
-    mesh = _cloth_mesh(state, subdivision)
-    _MESH_CACHE.insert(0, (state, subdivision, mesh))
-    del _MESH_CACHE[2:]
-    return mesh
+    return _mesh_of(_ById(state), subdivision)
 
 
-_WARP_MESHES: list = []  # [(points array, device, wp.Mesh)] for the meshes in _MESH_CACHE
+@functools.lru_cache(maxsize=2)
+def _mesh_of(key: _ById, subdivision: int):
+    return _cloth_mesh(key.obj, subdivision)
 
 
 def warp_mesh(state: ClothState, subdivision: int = 3, device=None):
     """The `wp.Mesh` (Warp BVH) of `cloth_mesh(state, subdivision)` on `device` (None: "cpu"), cached
     like the mesh itself."""
+    points, faces = cloth_mesh(state, subdivision)[:2]
+    return _warp_mesh_of(_ById(points), _ById(faces), str("cpu" if device is None else device))
+
+
+@functools.lru_cache(maxsize=2)
+def _warp_mesh_of(points: _ById, faces: _ById, device: str):
     from wrinkle_jax.kernels import render as _k
 
-    points, faces = cloth_mesh(state, subdivision)[:2]
-    dev = "cpu" if device is None else device
-    for pts, d, mesh in _WARP_MESHES:
-        if pts is points and d == str(dev):
-            return mesh
-    mesh = _k.build_mesh(points, faces, device=dev)
-    _WARP_MESHES.insert(0, (points, str(dev), mesh))
-    del _WARP_MESHES[2:]
-    return mesh
+    return _k.build_mesh(points.obj, faces.obj, device=device)
+
+
+def clear_caches():
+    """Forget the meshes and BVHs kept for the last towels."""
+    _mesh_of.cache_clear()
+    _warp_mesh_of.cache_clear()
 
 
 def _cloth_mesh(state: ClothState, subdivision: int):

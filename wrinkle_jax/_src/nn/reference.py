@@ -55,12 +55,14 @@ def joint_votes(inc, az, valid, bins, inc_range, tau, polar_cap, support=2):
     v = np.mod(theta_coordinate(az, n_theta) - 0.5, n_theta)
     pi_, pw = axis_votes(u, n_phi, tau, support, circular=False)
     tj, tw = axis_votes(v, n_theta, tau, support, circular=True)
-    codes = (pi_[:, None] * n_theta + tj[None, :]).reshape((-1,) + inc.shape)
-    weights = (pw[:, None] * tw[None, :]).reshape((-1,) + inc.shape)
+    # one vote per (inclination bin, azimuth bin) pair, the pairs in row-major order
+    pairs = [(i, j) for i in range(len(pi_)) for j in range(len(tj))]
+    codes = [pi_[i] * n_theta + tj[j] for i, j in pairs]
+    weights = [pw[i] * tw[j] for i, j in pairs]
     n_codes = n_phi * n_theta
     if polar_cap > 0:
         cw = cap_weight(inc, polar_cap, n_phi, inc_range, "soft")
-        codes = np.concatenate([codes, np.full((1,) + inc.shape, n_codes)])
-        weights = np.concatenate([weights * (1 - cw), cw[None]])
+        weights = [w * (1 - cw) for w in weights] + [cw]
+        codes.append(np.full(inc.shape, n_codes))
         n_codes += 1
-    return (codes, np.where(valid, weights, 0).astype(inc.dtype)), n_codes
+    return (np.stack(codes), np.where(valid, np.stack(weights), 0).astype(inc.dtype)), n_codes
