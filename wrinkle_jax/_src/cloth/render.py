@@ -9,8 +9,8 @@ Pipeline (docs/cloth_scenes.md has the pictures and the sources of every number)
    central differences; texture coordinates in metres of the towel's rest shape.
 2. Camera: a pinhole at `camera_height` above the origin looking straight down (optionally tilted
    by `tilt_deg` about a seeded horizontal axis); camera frame as OpenCV (x right = world +x,
-   y down = world -y, z forward = world -z). Kinect v1 intrinsics (fx = fy = 525 at 640x480) scaled
-   to the image.
+   y down = world -y, z forward = world -z; docs/conventions.md). Kinect v1 intrinsics (fx = fy = 525
+   at 640x480) scaled to the image.
 3. Ray casting (Warp `wp.Mesh` + `wp.mesh_query_ray`, kernels/render.py): the first surface along each
    pixel's ray, cloth or the table, an infinite plane z = 0 with no edge (at 0.6-0.9 m the view spans
    at most 0.9 x 1.1 m, a table fills it); a second ray from each surface point to the IR projector
