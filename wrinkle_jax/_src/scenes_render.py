@@ -12,7 +12,7 @@ import numpy as np
 from scipy import ndimage
 
 from .cloth.imaging import LIGHT_DIR, TABLE_RGB, TOWEL_RGB, srgb
-from .cloth.noise import SensorView, apply_kinect_noise, pixel_noise
+from .cloth.noise import SensorView, add_pixel_noise, apply_kinect_noise
 from .scenes_spec import bilinear, height_grid
 from .validation import Intrinsics
 
@@ -294,5 +294,5 @@ def _shade(spec, grid, shape, mask, normals, n_up, lit, ci, gi_hit, gj_hit, j_0,
     img = ndimage.gaussian_filter(img.reshape(hgt, wid, 3), (0.6, 0.6, 0.0))
     img = srgb(img)
     if noise:
-        img = pixel_noise(img, rng)
+        add_pixel_noise(img, rng)
     return np.clip(np.rint(img * 255.0), 0, 255).astype(np.uint8)

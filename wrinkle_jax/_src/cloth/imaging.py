@@ -38,4 +38,4 @@ def srgb(linear):
     """Linear [0, 1] values (float32) to sRGB, same dtype."""
     linear = np.clip(linear, 0.0, 1.0)
     return np.where(linear <= 0.0031308, 12.92 * linear,
-                    1.055 * linear ** np.float32(1 / 2.4) - np.float32(0.055)).astype(linear.dtype)
+                    1.055 * linear ** np.float32(1 / 2.4) - np.float32(0.055)).astype(linear.dtype, copy=False)

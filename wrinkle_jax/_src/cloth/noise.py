@@ -188,9 +188,11 @@ def incidence_cosines(true_depth, cam_normals, intrinsics, baseline):
     return cos_cam, cos_proj
 
 
-def pixel_noise(img, rng):
-    """`img` (float32 sRGB in [0, 1]) plus the colour camera's Gaussian pixel noise (`RGB_SIGMA`)."""
-    return img + np.float32(RGB_SIGMA) * rng.standard_normal(img.shape, dtype=np.float32)
+def add_pixel_noise(img, rng):
+    """Add the colour camera's Gaussian pixel noise (`RGB_SIGMA`) to `img` (float32 sRGB in [0, 1]), in
+    place; returns it."""
+    img += np.float32(RGB_SIGMA) * rng.standard_normal(img.shape, dtype=np.float32)
+    return img
 
 
 def _ramp(angle, limits, kind):

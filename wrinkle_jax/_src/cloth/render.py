@@ -32,7 +32,7 @@ import numpy as np
 from ..validation import Intrinsics, check_intrinsics
 from .imaging import LIGHT_DIR, TABLE_RGB, TOWEL_RGB, check_image_shape, srgb
 from .noise import (CLOTH, HOLE_NAMES, TABLE, KinectNoise, SensorView, apply_kinect_noise, incidence_cosines,
-                    noise_model, pixel_noise)
+                    noise_model, add_pixel_noise)
 from .state import ClothState, grid_faces
 
 __all__ = ["RenderedScene", "KinectNoise", "HOLE_NAMES", "render", "pixel_to_world", "cloth_mesh",
@@ -285,7 +285,7 @@ def render_rgb(kind, uv, points, normals, light_shadow, towel_size, *, towel_rgb
     sig = 0.5 * pixel_scale
     img = ndimage.gaussian_filter(img, sigma=(sig, sig, 0), truncate=3.0)
     if noise:
-        img = pixel_noise(img, rng)
+        add_pixel_noise(img, rng)
     return np.round(srgb(img) * 255).astype(np.uint8)
 
 
