@@ -9,8 +9,8 @@ Pipeline (docs/cloth_scenes.md has the pictures and the sources of every number)
    central differences; texture coordinates in metres of the towel's rest shape.
 2. Camera: a pinhole at `camera_height` above the origin looking straight down (optionally tilted
    by `tilt_deg` about a seeded horizontal axis); camera frame as OpenCV (x right = world +x,
-   y down = world -y, z forward = world -z). Kinect v1 intrinsics (fx = fy = 525 at 640x480) scaled
-   to the image.
+   y down = world -y, z forward = world -z; docs/conventions.md). Kinect v1 intrinsics (fx = fy = 525
+   at 640x480) scaled to the image.
 3. Ray casting (Warp `wp.Mesh` + `wp.mesh_query_ray`, kernels/render.py): the first surface along each
    pixel's ray, cloth or the table, an infinite plane z = 0 with no edge (at 0.6-0.9 m the view spans
    at most 0.9 x 1.1 m, a table fills it); a second ray from each surface point to the IR projector
@@ -23,13 +23,16 @@ camera's +x axis, so projector shadows fall on the -x (left, in the image) side 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import zlib
 
 import numpy as np
 
 from ..validation import Intrinsics, check_intrinsics
-from .noise import HOLE_NAMES, KinectNoise, apply_kinect_noise
+from .imaging import LIGHT_DIR, TABLE_RGB, TOWEL_RGB, check_image_shape, srgb
+from .noise import (CLOTH, HOLE_NAMES, TABLE, KinectNoise, SensorView, apply_kinect_noise, incidence_cosines,
+                    noise_model, add_pixel_noise)
 from .state import ClothState, grid_faces
 
 __all__ = ["RenderedScene", "KinectNoise", "HOLE_NAMES", "render", "pixel_to_world", "cloth_mesh",
@@ -37,11 +40,6 @@ __all__ = ["RenderedScene", "KinectNoise", "HOLE_NAMES", "render", "pixel_to_wor
 
 _MIN_SIDE = 8
 _TIE_EPS = 2e-4  # metres: the cloth wins a tie with the table (a towel lying flat at z = 0)
-# Linear albedos. The paper's towel is small and red; the table is of a uniform colour.
-TOWEL_RGB = (0.50, 0.035, 0.04)
-TABLE_RGB = (0.43, 0.39, 0.33)
-# Unit vector towards the lamp (world frame): above the table, towards -x and +y (upper left in the image).
-LIGHT_DIR = tuple(np.array([-0.3, 0.45, 1.0]) / math.sqrt(0.09 + 0.2025 + 1.0))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -135,7 +133,19 @@ def _rest_spacing(state: ClothState) -> tuple[float, float]:
             float(np.median(np.linalg.norm(np.diff(g, axis=0), axis=-1))))
 
 
-_MESH_CACHE: list = []  # [(state, subdivision, mesh tuple)]: the last two towels meshed
+class _ById:
+    """A cache key that is its object's identity (a ClothState or an array is not hashable by value)."""
+
+    __slots__ = ("obj",)
+
+    def __init__(self, obj):
+        self.obj = obj
+
+    def __hash__(self):
+        return id(self.obj)
+
+    def __eq__(self, other):
+        return isinstance(other, _ById) and self.obj is other.obj
 
 
 def cloth_mesh(state: ClothState, subdivision: int = 3):
@@ -144,32 +154,32 @@ def cloth_mesh(state: ClothState, subdivision: int = 3):
 
     The last two meshes are kept, so labelling a scene right after rendering it does not rebuild it.
     """
-    for st, sub, mesh in _MESH_CACHE:
-        if st is state and sub == subdivision:
-            return mesh
-    mesh = _cloth_mesh(state, subdivision)
-    _MESH_CACHE.insert(0, (state, subdivision, mesh))
-    del _MESH_CACHE[2:]
-    return mesh
+    return _mesh_of(_ById(state), subdivision)
 
 
-_WARP_MESHES: list = []  # [(points array, device, wp.Mesh)] for the meshes in _MESH_CACHE
+@functools.lru_cache(maxsize=2)
+def _mesh_of(key: _ById, subdivision: int):
+    return _cloth_mesh(key.obj, subdivision)
 
 
 def warp_mesh(state: ClothState, subdivision: int = 3, device=None):
     """The `wp.Mesh` (Warp BVH) of `cloth_mesh(state, subdivision)` on `device` (None: "cpu"), cached
     like the mesh itself."""
+    points, faces = cloth_mesh(state, subdivision)[:2]
+    return _warp_mesh_of(_ById(points), _ById(faces), str("cpu" if device is None else device))
+
+
+@functools.lru_cache(maxsize=2)
+def _warp_mesh_of(points: _ById, faces: _ById, device: str):
     from wrinkle_jax.kernels import render as _k
 
-    points, faces = cloth_mesh(state, subdivision)[:2]
-    dev = "cpu" if device is None else device
-    for pts, d, mesh in _WARP_MESHES:
-        if pts is points and d == str(dev):
-            return mesh
-    mesh = _k.build_mesh(points, faces, device=dev)
-    _WARP_MESHES.insert(0, (points, str(dev), mesh))
-    del _WARP_MESHES[2:]
-    return mesh
+    return _k.build_mesh(points.obj, faces.obj, device=device)
+
+
+def clear_caches():
+    """Forget the meshes and BVHs kept for the last towels."""
+    _mesh_of.cache_clear()
+    _warp_mesh_of.cache_clear()
 
 
 def _cloth_mesh(state: ClothState, subdivision: int):
@@ -236,11 +246,6 @@ def _value_noise(x, y, cell, salt):
     return (1 - ty) * ((1 - tx) * v00 + tx * v10) + ty * ((1 - tx) * v01 + tx * v11)
 
 
-def _srgb(linear):
-    linear = np.clip(linear, 0.0, 1.0)
-    return np.where(linear <= 0.0031308, 12.92 * linear, 1.055 * linear ** np.float32(1 / 2.4) - 0.055)
-
-
 def render_rgb(kind, uv, points, normals, light_shadow, towel_size, *, towel_rgb, table_rgb, rng, noise,
                pixel_scale):
     """Linear albedo x (ambient + Lambert from the lamp, with cast shadows), then sRGB uint8.
@@ -252,8 +257,6 @@ def render_rgb(kind, uv, points, normals, light_shadow, towel_size, *, towel_rgb
     blur; Gaussian pixel noise (sigma 1.5/255) when `noise`.
     """
     from scipy import ndimage
-
-    from .noise import CLOTH, TABLE
 
     h, w = kind.shape
     f32 = np.float32
@@ -282,22 +285,12 @@ def render_rgb(kind, uv, points, normals, light_shadow, towel_size, *, towel_rgb
     sig = 0.5 * pixel_scale
     img = ndimage.gaussian_filter(img, sigma=(sig, sig, 0), truncate=3.0)
     if noise:
-        img += rng.standard_normal(img.shape, dtype=f32) * f32(1.5 / 255)
-    return np.round(_srgb(img) * 255).astype(np.uint8)
+        add_pixel_noise(img, rng)
+    return np.round(srgb(img) * 255).astype(np.uint8)
 
 
 # ----------------------------------------------------------------------------------------------------
 # render
-
-
-def _check_shape(shape):
-    try:
-        dims = tuple(int(d) for d in shape)
-    except (TypeError, ValueError):
-        dims = ()
-    if len(dims) != 2 or min(dims) < _MIN_SIDE:
-        raise ValueError(f"shape must be a pair of ints (H, W), each at least {_MIN_SIDE}, got {shape!r}.")
-    return dims
 
 
 def render(state: ClothState, *, shape=(480, 640), camera_height: float = 0.75, intrinsics=None,
@@ -329,24 +322,8 @@ def render(state: ClothState, *, shape=(480, 640), camera_height: float = 0.75, 
         >>> bool(abs(s.true_depth[48, 64] - 0.748) < 1e-4), s.rgb.shape
         (True, (96, 128, 3))
     """
-    if not isinstance(state, ClothState):
-        raise TypeError(f"state must be a ClothState (wrinkle_jax._src.cloth.state), got {type(state).__name__}.")
-    shape = _check_shape(shape)
-    camera_height = float(camera_height)
-    if not (0.3 <= camera_height <= 3.0):
-        raise ValueError(f"camera_height must be in [0.3, 3] metres (a Kinect's range), got {camera_height}.")
-    if not (0.0 <= float(tilt_deg) <= 10.0):
-        raise ValueError(f"tilt_deg must be in [0, 10] degrees (a camera looking down), got {tilt_deg}.")
-    if isinstance(subdivision, bool) or not isinstance(subdivision, (int, np.integer)) or not 1 <= subdivision <= 6:
-        raise ValueError(f"subdivision must be an int in 1..6, got {subdivision!r}.")
-    if noise is True:
-        noise = KinectNoise()
-    elif noise is False or noise is None:
-        noise = None
-    elif not isinstance(noise, KinectNoise):
-        raise TypeError(f"noise must be True, False or a KinectNoise, got {type(noise).__name__}.")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise TypeError(f"seed must be an int, got {type(seed).__name__}.")
+    shape, camera_height, noise = _check_render_args(state, shape, camera_height, tilt_deg, subdivision,
+                                                     noise, seed)
     intr = check_intrinsics(intrinsics, shape)
     if float(state.vertices[:, 2].max()) >= camera_height - 0.05:
         raise ValueError(f"the towel reaches z = {float(state.vertices[:, 2].max()):.3f} m, within 5 cm of the "
@@ -374,10 +351,11 @@ def render(state: ClothState, *, shape=(480, 640), camera_height: float = 0.75, 
     true_depth = np.where(hit, ray["depth"], 0.0).astype(np.float32)
     world = np.where(hit[..., None], ray["point"], np.nan).astype(np.float32)
     normals = np.where(hit[..., None], ray["normal"], np.nan).astype(np.float32)
-    cam_normals = np.where(hit[..., None], ray["normal"] @ rot, 0.0)  # world -> camera: R^T n
     if noise is not None:
-        depth, holes = apply_kinect_noise(true_depth, kind, cam_normals, ray["proj_shadow"] > 0, intr,
-                                          noise, noise_rng)
+        cam_normals = np.where(hit[..., None], ray["normal"] @ rot, 0.0)  # world -> camera: R^T n
+        cos_cam, cos_proj = incidence_cosines(true_depth, cam_normals, intr, noise.baseline)
+        view = SensorView(true_depth, cos_cam, cos_proj, ray["proj_shadow"] > 0, cam_normals[..., 0] < 0)
+        depth, holes = apply_kinect_noise(view, intr, noise, noise_rng)
     else:
         depth, holes = true_depth.copy(), np.zeros(shape, np.uint8)
     sx, sy = _rest_spacing(state)
@@ -392,6 +370,24 @@ def render(state: ClothState, *, shape=(480, 640), camera_height: float = 0.75, 
         a.setflags(write=False)
     return RenderedScene(intrinsics=intr, state=state, noise=noise, seed=int(seed),
                          subdivision=int(subdivision), **arrays)
+
+
+def _check_render_args(state, shape, camera_height, tilt_deg, subdivision, noise, seed):
+    """`render`'s checks: (shape, camera_height, noise as a KinectNoise or None)."""
+    if not isinstance(state, ClothState):
+        raise TypeError(f"state must be a ClothState (wrinkle_jax._src.cloth.state), got {type(state).__name__}.")
+    shape = check_image_shape(shape, _MIN_SIDE)
+    camera_height = float(camera_height)
+    if not (0.3 <= camera_height <= 3.0):
+        raise ValueError(f"camera_height must be in [0.3, 3] metres (a Kinect's range), got {camera_height}.")
+    if not (0.0 <= float(tilt_deg) <= 10.0):
+        raise ValueError(f"tilt_deg must be in [0, 10] degrees (a camera looking down), got {tilt_deg}.")
+    if isinstance(subdivision, bool) or not isinstance(subdivision, (int, np.integer)) or not 1 <= subdivision <= 6:
+        raise ValueError(f"subdivision must be an int in 1..6, got {subdivision!r}.")
+    noise = noise_model(noise, KinectNoise())
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be an int, got {type(seed).__name__}.")
+    return shape, camera_height, noise
 
 
 def pixel_to_world(scene: RenderedScene, pixel) -> tuple[float, float, float]:
