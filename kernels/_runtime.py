@@ -11,9 +11,13 @@ images arrives as one [B * N, H, W] launch; stencils never cross images.
 """
 from __future__ import annotations
 
+import concurrent.futures
+import dataclasses
+import functools
 import os
-import sys
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 try:
@@ -38,8 +42,7 @@ def float_dtype(dtype) -> np.dtype:
 
 def is_jax(*arrays) -> bool:
     """True when any argument is a JAX array or tracer (then the stage runs through the FFI bridge)."""
-    jax = sys.modules.get("jax")
-    return jax is not None and any(isinstance(a, jax.Array) for a in arrays if a is not None)
+    return any(isinstance(a, jax.Array) for a in arrays if a is not None)
 
 
 def resolve_device(device):
@@ -80,10 +83,10 @@ def jax_callable(func, num_outputs=1):
     stream, which must not happen inside a CUDA graph that JAX would capture and replay.
     vmap_method "broadcast_all": see the module docstring (batches fold into the batch axis).
     """
-    if hasattr(wp, "jax_callable"):
+    if hasattr(wp, "jax_callable"):  # else warp < 1.10
         return wp.jax_callable(func, num_outputs=num_outputs, graph_mode=wp.JaxCallableGraphMode.NONE,
                                vmap_method="broadcast_all")
-    from warp.jax_experimental.ffi import jax_callable as _jc  # warp < 1.10
+    from warp.jax_experimental.ffi import jax_callable as _jc
 
     try:
         from warp.jax_experimental.ffi import GraphMode
@@ -93,73 +96,117 @@ def jax_callable(func, num_outputs=1):
         return _jc(func, num_outputs=num_outputs, graph_compatible=False, vmap_method="broadcast_all")
 
 
-def as_batch(x, ndim_image):
-    """Add a leading batch axis of one when x has only the image's axes; returns (x, was_single)."""
-    if x.ndim == ndim_image:
-        return x[None], True
-    return x, False
 
 
-_JITTED = {}
+# ------------------------------------------------------------------------------------ the JAX side
 
 
-def jitted(fn, static_argnums):
-    """jax.jit(fn) made once: the JAX-stage VJPs of the backward passes would otherwise run op by op
-    (seconds per call) when jax.grad is called outside a jit."""
-    key = (fn, static_argnums)
-    if key not in _JITTED:
-        import jax
+def differentiable(forward, backward, save=None):
+    """jax.custom_vjp of `forward`, whose VJP is backward(saved, cotangent) -> one cotangent (or None)
+    per argument; saved = save(args, out), or the arguments when save is None."""
+    fn = jax.custom_vjp(forward)
 
-        _JITTED[key] = jax.jit(fn, static_argnums=static_argnums)
-    return _JITTED[key]
+    def fwd(*args):
+        out = fn(*args)
+        return out, (args if save is None else save(args, out))
 
-
-# CPU: Warp runs the threads of a launch one after another, on one core. The heavy stages (normals,
-# entropy) cut a frame into up to CPU_THREADS row bands and launch them at once from Python threads
-# (Warp's ctypes call releases the GIL). None: all cores, at most 8.
-CPU_THREADS = None
-_POOL = None
+    fn.defvjp(fwd, backward)
+    return fn
 
 
-def cpu_threads():
-    return max(1, CPU_THREADS or min(os.cpu_count() or 1, 8))
+def stage_vjp(stage):
+    """jax.jit of (x, ct, *rest) -> the cotangent of x of stage(x, *rest).
+
+    `stage` is the pure-JAX stage (wrinkle_jax._src.jax_impl) that a Warp kernel mirrors; its VJP,
+    evaluated at the same inputs, is that kernel's backward pass. Jitted because run op by op, as
+    jax.grad outside a jit would, it takes seconds per call."""
+    return jax.jit(lambda x, ct, *rest: jax.vjp(lambda v: stage(v, *rest), x)[1](ct)[0])
 
 
-# Native inner loops (wp.func_native C++ snippets, bit-identical to the Warp-language loops they
-# stand beside; kernels/entropy.py and kernels/normals.py say why): "cpu" (the default: measured
-# there), "all", or "none" (the Warp-language loops everywhere). Environment variable
-# WRINKLE_JAX_NATIVE_LOOPS. CUDA keeps the Warp-language loops until the native ones are measured on
-# a GPU (benchmarks/device_session.sh bench times both).
-NATIVE_LOOPS = os.environ.get("WRINKLE_JAX_NATIVE_LOOPS", "cpu")
+def angles_vjp(forward, backward, out_dims, hard):
+    """custom_vjp (inc, az, ok, *rest) -> map of a Warp forward `forward` (a jax_callable) whose
+    backward is the Warp kernel `backward` (inc, az, ok, *rest, cotangent) -> (adj_inc, adj_az).
+
+    Hard votes are piecewise constant in the angles: zero cotangents, `backward` not called. ok
+    (uint8) gets none, the other inputs `rest` (a depth that picks layers) zero."""
+    def run(inc, az, ok, *rest):
+        return forward(inc, az, ok, *rest, output_dims=out_dims(inc.shape))[0]
+
+    def vjp(res, g):
+        inc, az, ok, *rest = res
+        zeros = tuple(jnp.zeros_like(r) for r in rest)
+        if hard:
+            return (jnp.zeros_like(inc), jnp.zeros_like(az), None) + zeros
+        adj_inc, adj_az = backward(inc, az, ok, *rest, g.astype(inc.dtype), output_dims=inc.shape)
+        return (adj_inc, adj_az, None) + zeros
+
+    return differentiable(run, vjp)
 
 
-def native_loops(device):
+# ------------------------------------------------------------------------------------ launches
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """How the Warp stages run on the host; no field changes a result (the tests compare them).
+
+    Attributes:
+      cpu_threads: CPU only. Warp runs the threads of one launch one after another, on one core; the
+        heavy stages (normals, entropy) cut a frame into this many row bands and launch them at
+        once from Python threads (Warp's ctypes call releases the GIL). Default: the machine's
+        cores, at most 8.
+      native_loops: where the kernels run their inner loops as wp.func_native C++ snippets, which
+        are bit-identical to the Warp-language loops beside them and faster on the CPU (see
+        `python benchmarks/warp_kernels.py --native none,cpu`): "cpu" (the default), "all"
+        or "none" (the Warp-language loops everywhere). CUDA keeps the Warp-language loops by
+        default until the native ones win a GPU benchmark.
+    """
+
+    cpu_threads: int = min(os.cpu_count() or 1, 8)
+    native_loops: str = "cpu"
+
+    def __post_init__(self):
+        if not (isinstance(self.cpu_threads, int) and self.cpu_threads >= 1):
+            raise ValueError(f"cpu_threads must be an int >= 1, got {self.cpu_threads!r}")
+        if self.native_loops not in ("cpu", "all", "none"):
+            raise ValueError(f"native_loops must be 'cpu', 'all' or 'none', got {self.native_loops!r}")
+
+
+DEFAULT = Config()
+
+
+def cpu_threads(config=DEFAULT):
+    """Row bands a CPU pass is cut into (Config.cpu_threads)."""
+    return config.cpu_threads
+
+
+def native_loops(device, config=DEFAULT):
     """1 if the kernels launched on `device` run their native inner loops, else 0."""
-    if NATIVE_LOOPS not in ("cpu", "all", "none"):
-        raise ValueError(f"NATIVE_LOOPS (or WRINKLE_JAX_NATIVE_LOOPS) must be 'cpu', 'all' or 'none', got "
-                         f"{NATIVE_LOOPS!r}; unset it for the default 'cpu'")
-    return int(NATIVE_LOOPS == "all" or (NATIVE_LOOPS == "cpu" and device.is_cpu))
+    return int(config.native_loops == "all" or (config.native_loops == "cpu" and device.is_cpu))
+
+
+@functools.cache
+def _pool(workers):
+    """One thread pool per band count, kept for the process (its threads wait idle between passes)."""
+    return concurrent.futures.ThreadPoolExecutor(max_workers=workers)
 
 
 def run_concurrently(device, calls):
     """Run the zero-argument callables (kernel launches) at once from a thread pool; waits for all."""
-    global _POOL
     if len(calls) == 1:
         calls[0]()
         return
-    import concurrent.futures
-
-    if _POOL is None or _POOL._max_workers < len(calls):
-        _POOL = concurrent.futures.ThreadPoolExecutor(max_workers=len(calls))
-    for f in [_POOL.submit(c) for c in calls]:
+    pool = _pool(len(calls))
+    for f in [pool.submit(c) for c in calls]:
         f.result()
 
 
-def _launch_split(kernel, shape, axis, inputs, outputs, device):
+def _launch_split(kernel, shape, axis, inputs, outputs, device, config):
     """wp.launch of a kernel over `shape` whose last input is an offset along `axis` (tid + offset =
-    image index). On CPU that axis is cut into cpu_threads() bands launched at once; elsewhere one launch."""
+    image index). On CPU that axis is cut into config.cpu_threads bands launched at once; elsewhere
+    one launch."""
     size = shape[axis]
-    p = min(cpu_threads(), size) if device.is_cpu else 1
+    p = min(config.cpu_threads, size) if device.is_cpu else 1
     if p == 1:
         wp.launch(kernel, dim=shape, inputs=list(inputs) + [0], outputs=outputs, device=device)
         return
@@ -174,13 +221,13 @@ def _launch_split(kernel, shape, axis, inputs, outputs, device):
         for a, b in zip(edges[:-1], edges[1:]) if b > a])
 
 
-def launch_rows(kernel, shape, inputs, outputs, device):
+def launch_rows(kernel, shape, inputs, outputs, device, config=DEFAULT):
     """wp.launch of a per-pixel kernel over [N, H, W] whose last input is a row offset (tid row + offset
-    = image row). On CPU the rows are cut into cpu_threads() bands launched at once; elsewhere one launch."""
-    _launch_split(kernel, shape, 1, inputs, outputs, device)
+    = image row). On CPU the rows are cut into config.cpu_threads bands launched at once."""
+    _launch_split(kernel, shape, 1, inputs, outputs, device, config)
 
 
-def launch_cols(kernel, shape, inputs, outputs, device):
+def launch_cols(kernel, shape, inputs, outputs, device, config=DEFAULT):
     """wp.launch over (N, W) for images [N, H, W] of a per-column kernel whose last input is a column
-    offset (tid column + offset = image column); on CPU cut into cpu_threads() column bands at once."""
-    _launch_split(kernel, (shape[0], shape[2]), 1, inputs, outputs, device)
+    offset (tid column + offset = image column); on CPU cut into config.cpu_threads column bands."""
+    _launch_split(kernel, (shape[0], shape[2]), 1, inputs, outputs, device, config)

@@ -14,12 +14,17 @@ Vote layout, per pixel, K slots of (code, weight):
 Codes of the theta histogram are offset by n_phi, so both marginal histograms share one code range;
 `split` = n_phi tells them apart (joint mode: split = number of codes, one histogram).
 """
+import functools
 import math
 from typing import Any
 
+import jax.numpy as jnp
 import numpy as np
 
-from ._runtime import FLOATS, check_jax_device, float_dtype, is_jax, jax_callable, jitted, resolve_device, to_warp, wp
+from wrinkle_jax._src.jax_impl import angles as jangles
+
+from ._runtime import (FLOATS, check_jax_device, differentiable, float_dtype, is_jax, jax_callable, resolve_device,
+                       stage_vjp, to_warp, wp)
 
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
@@ -272,62 +277,38 @@ def angles_from_normals(normals, inclination=None, azimuth=None):
     return inclination, azimuth
 
 
-def _stage_vjp(n, ci, ca):
-    """VJP of the JAX stage's normal_angles (gradient-safe at the pole), NaN normals masked."""
-    import jax
-    import jax.numpy as jnp
-
-    from wrinkle_jax._src.jax_impl import angles as jangles
-
-    def stage(v):
-        ok = jnp.all(jnp.isfinite(v), axis=-1)
-        return jangles.normal_angles(jnp.where(ok[..., None], v, jnp.array([0, 0, -1], v.dtype)))
-
-    return jax.vjp(stage, n)[1]((ci, ca))[0]
+def _jax_stage_angles(n):
+    """The JAX stage's normal_angles (gradient-safe at the pole), NaN normals replaced by the pole."""
+    ok = jnp.all(jnp.isfinite(n), axis=-1)
+    return jangles.normal_angles(jnp.where(ok[..., None], n, jnp.array([0, 0, -1], n.dtype)))
 
 
-_JAX_CALLABLES = {}
+@functools.cache
+def _angles_jax_fn(dtype):
+    """JAX [M, 3] normals -> (inclination, azimuth); Warp forward, the JAX stage's VJP backward."""
+    scalar, vec = FLOATS[dtype]
 
+    def normal_angles_ffi(normals: wp.array(dtype=vec), inclination: wp.array(dtype=scalar),
+                          azimuth: wp.array(dtype=scalar)):
+        angles_from_normals(normals, inclination, azimuth)
 
-def _angles_callable(dtype):
-    dt = np.dtype(dtype)
-    if dt not in _JAX_CALLABLES:
-        scalar, vec = FLOATS[dt]
+    call = jax_callable(normal_angles_ffi, num_outputs=2)
+    vjp = stage_vjp(_jax_stage_angles)
 
-        def normal_angles_ffi(normals: wp.array(dtype=vec), inclination: wp.array(dtype=scalar),
-                              azimuth: wp.array(dtype=scalar)):
-            angles_from_normals(normals, inclination, azimuth)
+    def backward(res, ct):
+        (n,) = res
+        ok = jnp.all(jnp.isfinite(n), axis=-1)
+        ci, ca = ct
+        return (vjp(n, (jnp.where(ok, ci, 0), jnp.where(ok, ca, 0))),)
 
-        _JAX_CALLABLES[dt] = jax_callable(normal_angles_ffi, num_outputs=2)
-    return _JAX_CALLABLES[dt]
+    return differentiable(lambda n: tuple(call(n, output_dims=n.shape[:1])), backward)
 
 
 def _angles_jax(normals):
     """JAX [..., 3] normals -> (inclination, azimuth), differentiable through the JAX stage."""
-    import jax
-    import jax.numpy as jnp
-
     dt = float_dtype(normals.dtype)
     flat = normals.reshape((-1, 3)).astype(dt)
-    call = _angles_callable(dt)
-
-    stage_vjp = jitted(_stage_vjp, ())
-
-    @jax.custom_vjp
-    def angles_fn(n):
-        return tuple(call(n, output_dims=n.shape[:1]))
-
-    def fwd(n):
-        out = angles_fn(n)
-        return out, n
-
-    def bwd(n, ct):
-        ci, ca = ct
-        ok = jnp.all(jnp.isfinite(n), axis=-1)
-        return (stage_vjp(n, jnp.where(ok, ci, 0), jnp.where(ok, ca, 0)),)
-
-    angles_fn.defvjp(fwd, bwd)
-    inc, az = angles_fn(flat)
+    inc, az = _angles_jax_fn(dt)(flat)
     return inc.reshape(normals.shape[:-1]), az.reshape(normals.shape[:-1])
 
 

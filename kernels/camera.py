@@ -5,6 +5,7 @@ points match the reference bit for bit on CPU: no FMA contraction, see `fuse_fp`
 """
 from typing import Any
 
+import jax.numpy as jnp
 import numpy as np
 
 from ._runtime import wp
@@ -55,8 +56,7 @@ def depth_to_metres_np(depth):
 
 
 def depth_to_metres_jax(depth):
-    import jax.numpy as jnp
-
+    """depth_to_metres_np for JAX arrays."""
     if depth.dtype == jnp.uint16:
         return depth.astype(jnp.float32) / jnp.float32(1000.0)
     return depth if depth.dtype in (jnp.float32, jnp.float64) else depth.astype(jnp.float32)

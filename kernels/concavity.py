@@ -11,11 +11,20 @@ a float64 sum: it only shifts what the fit sees, and cancels in its result).
 Gradients (JAX inputs) are the JAX stage's VJP (jax_impl/concavity.py) at the same depth, as the
 Warp normals do: the curvature is a smooth function of the depth with no histogram in it.
 """
+import functools
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from ._runtime import FLOATS, check_jax_device, float_dtype, is_jax, jax_callable, jitted, resolve_device, to_warp, wp
+from wrinkle_jax._src.jax_impl import camera as jcam
+from wrinkle_jax._src.jax_impl import concavity as jconc
+from wrinkle_jax._src.reference.concavity import gaussian_kernel
+
+from . import camera
+from ._runtime import (FLOATS, check_jax_device, differentiable, float_dtype, is_jax, jax_callable, resolve_device,
+                       stage_vjp, to_warp, wp)
 
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
@@ -225,8 +234,6 @@ for _t in (wp.float32, wp.float64):
 
 
 def _taps(sigma, dtype):
-    from wrinkle_jax._src.reference.concavity import gaussian_kernel
-
     k0 = gaussian_kernel(sigma, dtype)
     t = np.arange(len(k0), dtype=dtype) - len(k0) // 2
     return k0, t * k0, t * t * k0  # as reference smooth_depth forms them
@@ -268,11 +275,6 @@ def weights(curvature, scale, out=None):
 
 def jax_stage_curvature(z, valid, intrinsics, sigma):
     """[N, H, W] metres and bool validity -> (curvature with 0 where undefined, defined), by the JAX stage."""
-    import jax
-
-    from wrinkle_jax._src.jax_impl import camera as jcam
-    from wrinkle_jax._src.jax_impl import concavity as jconc
-
     def single(d, v):
         zs, ok = jconc.smooth_depth(d, v, sigma)
         return jconc.mean_curvature(jcam.depth_to_points(zs, ok, intrinsics), ok)
@@ -280,52 +282,27 @@ def jax_stage_curvature(z, valid, intrinsics, sigma):
     return jax.vmap(single)(z, valid)
 
 
-def _stage_vjp(z, valid, ct, intrinsics, sigma):
-    import jax
-
-    return jax.vjp(lambda zz: jax_stage_curvature(zz, valid, intrinsics, sigma)[0], z)[1](ct)[0]
-
-
-_JAX_FUNCTIONS = {}
-
-
+@functools.cache
 def _curvature_jax_fn(dtype, intrinsics, sigma):
-    """jax.custom_vjp (z [N, H, W] metres, 0 where invalid; valid uint8) -> curvature (NaN undefined)."""
-    key = (np.dtype(dtype), intrinsics, sigma)
-    if key in _JAX_FUNCTIONS:
-        return _JAX_FUNCTIONS[key]
-    import jax
-    import jax.numpy as jnp
-
-    f3, u8 = wp.array3d(dtype=FLOATS[np.dtype(dtype)][0]), wp.array3d(dtype=wp.uint8)
+    """custom_vjp (z [N, H, W] metres, 0 where invalid; valid uint8) -> curvature (NaN undefined)."""
+    f3, u8 = wp.array3d(dtype=FLOATS[dtype][0]), wp.array3d(dtype=wp.uint8)
 
     def concavity_ffi(z: f3, valid: u8, out: f3):
         curvature_map(z, valid, intrinsics, sigma, out=out)
 
     call = jax_callable(concavity_ffi)
-    vjp = jitted(_stage_vjp, (3, 4))
+    vjp = stage_vjp(lambda z, valid: jax_stage_curvature(z, valid, intrinsics, sigma)[0])
 
-    @jax.custom_vjp
-    def fn(z, valid):
-        return call(z, valid, output_dims=z.shape)[0]
-
-    def fwd(z, valid):
-        out = fn(z, valid)
-        return out, (z, valid, jnp.isfinite(out))
-
-    def bwd(res, ct):
+    def backward(res, ct):
         z, valid, defined = res
-        return vjp(z, valid != 0, jnp.where(defined, ct, 0), intrinsics, sigma), None
+        return vjp(z, jnp.where(defined, ct, 0), valid != 0), None
 
-    fn.defvjp(fwd, bwd)
-    _JAX_FUNCTIONS[key] = fn
-    return fn
+    return differentiable(lambda z, valid: call(z, valid, output_dims=z.shape)[0], backward,
+                          lambda args, out: args + (jnp.isfinite(out),))
 
 
 def _metres_and_validity(depth, mask, xp):
     """(z [N, H, W] in metres, 0 where invalid; valid & mask) for NumPy or JAX input."""
-    from . import camera
-
     if xp is np:
         z = camera.depth_to_metres_np(depth)
     else:
@@ -351,10 +328,8 @@ def concavity(depth, *, intrinsics, mask=None, sigma, device=None):
     sigma = float(sigma)
     if is_jax(depth, mask):
         check_jax_device(device)
-        import jax.numpy as jnp
-
         z, valid, single = _metres_and_validity(depth, mask, jnp)
-        out = _curvature_jax_fn(z.dtype, intrinsics, sigma)(z, valid.astype(jnp.uint8))
+        out = _curvature_jax_fn(np.dtype(z.dtype), intrinsics, sigma)(z, valid.astype(jnp.uint8))
         return out[0] if single else out
     dev = resolve_device(device)
     z, valid, single = _metres_and_validity(depth, mask, np)
@@ -363,36 +338,17 @@ def concavity(depth, *, intrinsics, mask=None, sigma, device=None):
     return out[0] if single else out
 
 
-def _weight_vjp(c, ct, scale):
-    import jax
-    import jax.numpy as jnp
-
-    from wrinkle_jax._src.jax_impl import concavity as jconc
-
-    return jax.vjp(lambda x: jconc.concavity_weight(jnp.where(jnp.isfinite(x), x, 0), scale), c)[1](ct)[0]
-
-
+@functools.cache
 def _weight_jax_fn(dtype, scale):
-    key = ("weight", np.dtype(dtype), scale)
-    if key in _JAX_FUNCTIONS:
-        return _JAX_FUNCTIONS[key]
-    import jax
-
-    f1 = wp.array(dtype=FLOATS[np.dtype(dtype)][0])
+    """custom_vjp [M] curvatures -> weights; Warp forward, the JAX stage's VJP backward."""
+    f1 = wp.array(dtype=FLOATS[dtype][0])
 
     def concavity_weight_ffi(curvature: f1, out: f1):
         weights(curvature, scale, out)
 
     call = jax_callable(concavity_weight_ffi)
-    vjp = jitted(_weight_vjp, (2,))
-
-    @jax.custom_vjp
-    def fn(c):
-        return call(c, output_dims=c.shape)[0]
-
-    fn.defvjp(lambda c: (fn(c), c), lambda c, ct: (vjp(c, ct, scale),))
-    _JAX_FUNCTIONS[key] = fn
-    return fn
+    vjp = stage_vjp(lambda x: jconc.concavity_weight(jnp.where(jnp.isfinite(x), x, 0), scale))
+    return differentiable(lambda c: call(c, output_dims=c.shape)[0], lambda res, ct: (vjp(res[0], ct),))
 
 
 def concavity_weight(curvature, *, scale, device=None):
@@ -400,8 +356,6 @@ def concavity_weight(curvature, *, scale, device=None):
     scale = float(scale)
     if is_jax(curvature):
         check_jax_device(device)
-        import jax.numpy as jnp
-
         c = jnp.asarray(curvature)
         dt = float_dtype(c.dtype)
         return _weight_jax_fn(dt, scale)(c.astype(dt).reshape(-1)).reshape(c.shape)

@@ -10,10 +10,10 @@ A centre that casts no vote scores 0.
 cut step inside it (connected mode), or whose window depths all lie within the tolerance (depth
 mode), has the whole window as its layer: it takes the plain windowed entropy (entropy.py's sliding
 pass, O(w) per pixel), found by integral images of the holes and cut steps (`defects_kernel`) and a
-separable window range of the depth (`window_range_kernel`). On the sample scene (480 x 640, window
-33, no mask) that is 88 % of the centres. Every other centre gets a thread that owns one centre at a
-time and private scratch: a queue of w^2 window offsets, a w^2 "seen" map and a histogram. Connected mode is a breadth-first search from the centre
-(the least fixed point that the reference reaches by repeated 4-neighbour steps: the same set); its
+separable window range of the depth (`window_range_kernel`); on a cloth frame that is most of the
+centres. Every other centre gets a thread that owns one centre at a time and private scratch: a
+queue of w^2 window offsets, a w^2 "seen" map and a histogram (`layer_sums` reads and clears it).
+Connected mode is a breadth-first search from the centre (the least fixed point that the reference reaches by repeated 4-neighbour steps: the same set); its
 queue is then the member list, which builds the histogram, sums c log c over the bins it touched and
 clears the scratch again (so each centre costs O(w^2 K), whatever the bin count). Hard counts are
 int32 and Q = sum c log c an int64 fixed-point sum (as entropy.py: exact, independent of the order);
@@ -25,19 +25,25 @@ JAX backend's double where; the max(H, 0) clamp taken as the identity, as entrop
 redoes one centre's search and adds g * dH/dc_b to each member vote's cotangent (atomically: windows
 overlap). descriptors.chain_kernel carries those to the angles.
 """
+import functools
 import math
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from . import entropy
-from ._runtime import FLOATS, check_jax_device, float_dtype, is_jax, jax_callable, resolve_device, to_warp, wp
+from . import camera, entropy, pipeline
+from ._runtime import (DEFAULT, FLOATS, angles_vjp, check_jax_device, float_dtype, is_jax, jax_callable,
+                       resolve_device, to_warp, wp)
 from .descriptors import chain_to_angles, out_shape, vote_slots
 
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
 MODES = {"connected": 0, "depth": 1}
-SCRATCH_BYTES = 512 * 2**20  # per-thread scratch of one launch on CUDA (threads x (w^2 x 5 + n_codes x 8))
+# A fixed bound on the scratch of one CUDA launch (threads x (w^2 x 5 + n_codes x 8) bytes): a
+# thread per task up to it, so a large batch cannot ask for more device memory than this.
+SCRATCH_BYTES = 512 * 2**20
 
 
 @wp.func
@@ -228,6 +234,50 @@ def whole_window(integral: wp.array3d(dtype=wp.vec3i), n: int, y: int, x: int, r
             and box(integral, n, y0, y1 - 1, x0, x1)[2] == 0)
 
 
+@wp.func
+def layer_sums(codes: wp.array4d(dtype=wp.int32), n: int, top: int, left: int, w: int, m: int, hard: int,
+               split: int, table: wp.array(dtype=wp.int64), unit: wp.float64, queue: wp.array2d(dtype=wp.int32),
+               seen: wp.array2d(dtype=wp.uint8), counts: wp.array2d(dtype=wp.int32),
+               hist: wp.array2d(dtype=wp.float64), t: int):
+    """(Q1, Q2): sum c log c over the bins that the m members in queue[:m, t] voted in, for the codes
+    below `split` and the others; each touched bin is read once and cleared, and so is the seen map.
+    Hard counts take c log c from `table` (fixed point, unit `unit`), soft ones from wp.log."""
+    iq1 = wp.int64(0)
+    iq2 = wp.int64(0)
+    q1 = wp.float64(0.0)
+    q2 = wp.float64(0.0)
+    for i in range(m):
+        o = queue[i, t]
+        seen[o, t] = wp.uint8(0)
+        yy = top + o // w
+        xx = left + o - (o // w) * w
+        for k in range(codes.shape[3]):
+            b = codes[n, yy, xx, k]
+            if hard != 0:
+                ci = counts[b, t]
+                if ci != 0:
+                    if b < split:
+                        iq1 += table[ci]
+                    else:
+                        iq2 += table[ci]
+                    counts[b, t] = 0
+            else:
+                c = hist[b, t]
+                if c != wp.float64(0.0):
+                    v = wp.float64(0.0)
+                    if c > wp.float64(0.0):
+                        v = c * wp.log(c)
+                    if b < split:
+                        q1 += v
+                    else:
+                        q2 += v
+                    hist[b, t] = wp.float64(0.0)
+    if hard != 0:
+        q1 = wp.float64(iq1) / unit
+        q2 = wp.float64(iq2) / unit
+    return q1, q2
+
+
 @wp.kernel
 def continuity_kernel(codes: wp.array4d(dtype=wp.int32), weights: wp.array4d(dtype=wp.float64),
                       z: wp.array3d(dtype=Any), radius: int, stride: int, mode: int, factor: Any,
@@ -276,39 +326,7 @@ def continuity_kernel(codes: wp.array4d(dtype=wp.int32), weights: wp.array4d(dty
                     counts[b, t] = counts[b, t] + 1
                 else:
                     hist[b, t] = hist[b, t] + weights[n, yy, xx, k]
-        iq1 = wp.int64(0)
-        iq2 = wp.int64(0)
-        q1 = wp.float64(0.0)
-        q2 = wp.float64(0.0)
-        for i in range(m):  # each touched bin once (then cleared), and the seen map cleared
-            o = queue[i, t]
-            seen[o, t] = wp.uint8(0)
-            yy = top + o // w
-            xx = left + o - (o // w) * w
-            for k in range(codes.shape[3]):
-                b = codes[n, yy, xx, k]
-                if hard != 0:
-                    ci = counts[b, t]
-                    if ci != 0:
-                        if b < split:
-                            iq1 += table[ci]
-                        else:
-                            iq2 += table[ci]
-                        counts[b, t] = 0
-                else:
-                    c = hist[b, t]
-                    if c != wp.float64(0.0):
-                        v = wp.float64(0.0)
-                        if c > wp.float64(0.0):
-                            v = c * wp.log(c)
-                        if b < split:
-                            q1 += v
-                        else:
-                            q2 += v
-                        hist[b, t] = wp.float64(0.0)
-        if hard != 0:
-            q1 = wp.float64(iq1) / unit
-            q2 = wp.float64(iq2) / unit
+        q1, q2 = layer_sums(codes, n, top, left, w, m, hard, split, table, unit, queue, seen, counts, hist, t)
         out[n, oy, ox] = entropy_of(m, q1, q2, marginal, log_base)
         task += queue.shape[1]
 
@@ -486,18 +504,12 @@ def _opts(window, bins, voting, joint, base, stride, inclination_range, polar_ca
                 continuity_tolerance=float(continuity_tolerance))
 
 
-_JAX_FUNCTIONS = {}
-
-
+@functools.cache
 def _continuity_jax_fn(dtype, opts):
-    """jax.custom_vjp (inc, az, ok, z) -> [N, H', W'] map; no gradient through z (the layers)."""
-    key = (np.dtype(dtype), tuple(sorted(opts.items())))
-    if key in _JAX_FUNCTIONS:
-        return _JAX_FUNCTIONS[key]
-    import jax
-    import jax.numpy as jnp
-
-    f3 = wp.array3d(dtype=FLOATS[np.dtype(dtype)][0])
+    """custom_vjp (inc, az, ok, z) -> [N, H', W'] map; no gradient through z (the layers). opts: the
+    sorted (name, value) pairs of _opts."""
+    opts = dict(opts)
+    f3 = wp.array3d(dtype=FLOATS[dtype][0])
     u8 = wp.array3d(dtype=wp.uint8)
 
     def continuous_entropy_ffi(inc: f3, az: f3, ok: u8, z: f3, out: f3):
@@ -506,57 +518,36 @@ def _continuity_jax_fn(dtype, opts):
     def continuous_entropy_backward_ffi(inc: f3, az: f3, ok: u8, z: f3, grad: f3, adj_inc: f3, adj_az: f3):
         continuity_map_backward(inc, az, ok, z, grad, adj_inc=adj_inc, adj_az=adj_az, **opts)
 
-    forward = jax_callable(continuous_entropy_ffi)
-    backward = jax_callable(continuous_entropy_backward_ffi, num_outputs=2)
-
-    @jax.custom_vjp
-    def fn(inc, az, ok, z):
-        return forward(inc, az, ok, z, output_dims=out_shape(inc.shape, opts["stride"]))[0]
-
-    def fwd(inc, az, ok, z):
-        return fn(inc, az, ok, z), (inc, az, ok, z)
-
-    def bwd(res, g):
-        inc, az, ok, z = res
-        if opts["voting"] == "hard":
-            return jnp.zeros_like(inc), jnp.zeros_like(az), None, jnp.zeros_like(z)
-        adj_inc, adj_az = backward(inc, az, ok, z, g.astype(inc.dtype), output_dims=inc.shape)
-        return adj_inc, adj_az, None, jnp.zeros_like(z)
-
-    fn.defvjp(fwd, bwd)
-    _JAX_FUNCTIONS[key] = fn
-    return fn
+    return angles_vjp(jax_callable(continuous_entropy_ffi),
+                      jax_callable(continuous_entropy_backward_ffi, num_outputs=2),
+                      lambda shape: out_shape(shape, opts["stride"]), opts["voting"] == "hard")
 
 
 def continuous_wrinkledness(depth, *, intrinsics, mask=None, normal_method, normal_window, depth_change_factor,
                             window, bins, voting, joint, base, stride, inclination_range, polar_cap, continuity,
-                            continuity_factor, continuity_tolerance, device=None):
+                            continuity_factor, continuity_tolerance, device=None, config=DEFAULT):
     """Wrinkledness over the centre's layer (see wrinkle_jax.continuous_wrinkledness; options validated).
 
     Returns:
       [..., H', W'] in the depth's float type (float32 for uint16); NumPy or JAX like the input; for JAX
       input differentiable in the depth through soft votes (none through the layers).
     """
-    from . import camera, pipeline
-
     normal_opts = (tuple(float(v) for v in intrinsics), normal_method, int(normal_window), float(depth_change_factor))
     opts = _opts(window, bins, voting, joint, base, stride, inclination_range, polar_cap, continuity,
                  continuity_factor, continuity_tolerance)
     if is_jax(depth, mask):
         check_jax_device(device)
-        import jax
-        import jax.numpy as jnp
-
         z = camera.depth_to_metres_jax(jnp.asarray(depth))
         single = z.ndim == 2
         if single:
             z = z[None]
-        inc, az = pipeline._angles_from_depth_jax(z, normal_opts)
+        inc, az = pipeline.angles_from_depth_jax(z, normal_opts, config)
         ok = jnp.isfinite(inc) & jnp.isfinite(az)
         if mask is not None:
             m = jnp.asarray(mask).astype(bool)
             ok = ok & jnp.broadcast_to(m[None] if (single and m.ndim == 2) else m, ok.shape)
-        out = _continuity_jax_fn(z.dtype, opts)(inc, az, ok.astype(jnp.uint8), jax.lax.stop_gradient(z))
+        fn = _continuity_jax_fn(np.dtype(z.dtype), tuple(sorted(opts.items())))
+        out = fn(inc, az, ok.astype(jnp.uint8), jax.lax.stop_gradient(z))
         return out[0] if single else out
     dev = resolve_device(device)
     z = camera.depth_to_metres_np(depth)
@@ -566,7 +557,7 @@ def continuous_wrinkledness(depth, *, intrinsics, mask=None, normal_method, norm
     dt = float_dtype(z.dtype)
     ok = np.ones(z.shape, np.uint8) if mask is None else np.broadcast_to(np.asarray(mask).astype(np.uint8), z.shape)
     zw = to_warp(z, dt, dev)
-    inc, az = pipeline.angles_from_depth(zw, *normal_opts)
+    inc, az = pipeline.angles_from_depth(zw, *normal_opts, config=config)
     ok_w = to_warp(ok, np.uint8, dev)
     out = wp.empty(out_shape(z.shape, stride), dtype=FLOATS[dt][0], device=dev)
     out = continuity_map(inc, az, ok_w, zw, out=out, **opts).numpy()

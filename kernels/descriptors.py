@@ -18,13 +18,19 @@ bin last); the descriptor is the cells' histograms concatenated cell-major.
 * `normalize_kernel`, `descriptor_entropy_kernel`: one thread per descriptor. Their gradients (JAX
   inputs) are the JAX stage's VJP: both are cheap element-wise maps of the field.
 """
+import functools
 import math
 from typing import Any
 
+import jax.numpy as jnp
 import numpy as np
 
+from wrinkle_jax._src.jax_impl import descriptors as jdesc
+
 from . import angles as ang
-from ._runtime import FLOATS, check_jax_device, float_dtype, is_jax, jax_callable, jitted, resolve_device, to_warp, wp
+from . import camera, pipeline
+from ._runtime import (DEFAULT, FLOATS, angles_vjp, check_jax_device, differentiable, float_dtype, is_jax,
+                       jax_callable, resolve_device, stage_vjp, to_warp, wp)
 
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
@@ -326,70 +332,30 @@ def _field_opts(opts):
                 polar_cap=float(opts["polar_cap"]))
 
 
-_JAX_FUNCTIONS = {}
-
-
-def _key(dtype, opts):
-    return (np.dtype(dtype),) + tuple(sorted(opts.items()))
-
-
+@functools.cache
 def _field_jax_fn(dtype, fopts):
-    """jax.custom_vjp (inc, az, ok) -> raw field [N, H', W', D] in `dtype` (Warp forward and backward)."""
-    key = ("field",) + _key(dtype, fopts)
-    if key in _JAX_FUNCTIONS:
-        return _JAX_FUNCTIONS[key]
-    import jax
-    import jax.numpy as jnp
-
-    scalar = FLOATS[np.dtype(dtype)][0]
+    """custom_vjp (inc, az, ok) -> raw field [N, H', W', D] in `dtype` (Warp forward and backward);
+    fopts: the sorted (name, value) pairs of _field_opts."""
+    opts = dict(fopts)
+    scalar = FLOATS[dtype][0]
     f3, f4, u8 = wp.array3d(dtype=scalar), wp.array4d(dtype=scalar), wp.array3d(dtype=wp.uint8)
-    _, n_codes, _ = ang.vote_layout(fopts["bins"], fopts["voting"], True, fopts["polar_cap"])
-    d = fopts["cells"] ** 2 * n_codes
+    _, n_codes, _ = ang.vote_layout(opts["bins"], opts["voting"], True, opts["polar_cap"])
+    d = opts["cells"] ** 2 * n_codes
 
     def descriptor_field_ffi(inc: f3, az: f3, ok: u8, out: f4):
-        normalized(raw_field(inc, az, ok, **fopts), "none", scalar, out)
+        normalized(raw_field(inc, az, ok, **opts), "none", scalar, out)
 
     def descriptor_field_backward_ffi(inc: f3, az: f3, ok: u8, grad: f4, adj_inc: f3, adj_az: f3):
-        raw_field_backward(inc, az, ok, grad, adj_inc=adj_inc, adj_az=adj_az, **fopts)
+        raw_field_backward(inc, az, ok, grad, adj_inc=adj_inc, adj_az=adj_az, **opts)
 
-    forward = jax_callable(descriptor_field_ffi)
-    backward = jax_callable(descriptor_field_backward_ffi, num_outputs=2)
-
-    @jax.custom_vjp
-    def field_fn(inc, az, ok):
-        return forward(inc, az, ok, output_dims=out_shape(inc.shape, fopts["stride"]) + (d,))[0]
-
-    def fwd(inc, az, ok):
-        return field_fn(inc, az, ok), (inc, az, ok)
-
-    def bwd(res, g):
-        inc, az, ok = res
-        if fopts["voting"] == "hard":  # piecewise constant in the angles
-            return jnp.zeros_like(inc), jnp.zeros_like(az), None
-        adj_inc, adj_az = backward(inc, az, ok, g.astype(inc.dtype), output_dims=inc.shape)
-        return adj_inc, adj_az, None
-
-    field_fn.defvjp(fwd, bwd)
-    _JAX_FUNCTIONS[key] = field_fn
-    return field_fn
+    return angles_vjp(jax_callable(descriptor_field_ffi), jax_callable(descriptor_field_backward_ffi, num_outputs=2),
+                      lambda shape: out_shape(shape, opts["stride"]) + (d,), opts["voting"] == "hard")
 
 
-def _normalize_vjp(field, ct, mode):
-    import jax
-
-    from wrinkle_jax._src.jax_impl import descriptors as jdesc
-
-    return jax.vjp(lambda f: jdesc.normalize(f, mode), field)[1](ct)[0]
-
-
+@functools.cache
 def _normalize_jax_fn(dtype, mode):
-    """jax.custom_vjp field -> normalised field: Warp forward, the JAX stage's VJP backward."""
-    key = ("normalize", np.dtype(dtype), mode)
-    if key in _JAX_FUNCTIONS:
-        return _JAX_FUNCTIONS[key]
-    import jax
-
-    scalar = FLOATS[np.dtype(dtype)][0]
+    """custom_vjp field -> normalised field: Warp forward, the JAX stage's VJP backward."""
+    scalar = FLOATS[dtype][0]
     f4 = wp.array4d(dtype=scalar)
 
     def normalize_ffi(field: f4, out: f4):
@@ -398,15 +364,8 @@ def _normalize_jax_fn(dtype, mode):
         normalized(f64, mode, scalar, out)
 
     call = jax_callable(normalize_ffi)
-    vjp = jitted(_normalize_vjp, (2,))
-
-    @jax.custom_vjp
-    def norm_fn(f):
-        return call(f, output_dims=f.shape)[0]
-
-    norm_fn.defvjp(lambda f: (norm_fn(f), f), lambda f, ct: (vjp(f, ct, mode),))
-    _JAX_FUNCTIONS[key] = norm_fn
-    return norm_fn
+    vjp = stage_vjp(lambda f: jdesc.normalize(f, mode))
+    return differentiable(lambda f: call(f, output_dims=f.shape)[0], lambda res, ct: (vjp(res[0], ct),))
 
 
 @wp.kernel
@@ -431,8 +390,6 @@ def angle_descriptors(inclination, azimuth, *, valid=None, window, cells, bins, 
                              inclination_range=inclination_range, polar_cap=polar_cap))
     if is_jax(inclination, azimuth, valid):
         check_jax_device(device)
-        import jax.numpy as jnp
-
         dt = float_dtype(jnp.result_type(inclination.dtype, azimuth.dtype))
         inc, az = jnp.asarray(inclination).astype(dt), jnp.asarray(azimuth).astype(dt)
         ok = jnp.isfinite(inc) & jnp.isfinite(az)
@@ -441,7 +398,7 @@ def angle_descriptors(inclination, azimuth, *, valid=None, window, cells, bins, 
         single = inc.ndim == 2
         if single:
             inc, az, ok = inc[None], az[None], ok[None]
-        out = _field_jax_fn(dt, fopts)(inc, az, ok.astype(jnp.uint8))
+        out = _field_jax_fn(dt, tuple(sorted(fopts.items())))(inc, az, ok.astype(jnp.uint8))
         if normalize != "none":
             out = _normalize_jax_fn(dt, normalize)(out)
         return out[0] if single else out
@@ -460,18 +417,14 @@ def angle_descriptors(inclination, azimuth, *, valid=None, window, cells, bins, 
 
 
 def depth_descriptors(depth, *, intrinsics, mask=None, normal_method, normal_window, depth_change_factor, device=None,
-                      **opts):
+                      config=DEFAULT, **opts):
     """`angle_descriptors` of a depth image's Warp normals (see wrinkle_jax.depth_descriptors)."""
-    from . import camera, pipeline
-
     normal_opts = (tuple(float(v) for v in intrinsics), normal_method, int(normal_window), float(depth_change_factor))
     if is_jax(depth, mask):
         check_jax_device(device)
-        import jax.numpy as jnp
-
         z = camera.depth_to_metres_jax(jnp.asarray(depth))
         single = z.ndim == 2
-        inc, az = pipeline._angles_from_depth_jax(z[None] if single else z, normal_opts)
+        inc, az = pipeline.angles_from_depth_jax(z[None] if single else z, normal_opts, config)
         valid = None if mask is None else jnp.broadcast_to(jnp.asarray(mask).astype(bool), inc.shape[-2:] if single
                                                            else inc.shape)
         out = angle_descriptors(inc[0] if single else inc, az[0] if single else az, valid=valid, **opts)
@@ -480,18 +433,10 @@ def depth_descriptors(depth, *, intrinsics, mask=None, normal_method, normal_win
     z = camera.depth_to_metres_np(depth)
     single = z.ndim == 2
     zb = z[None] if single else z
-    inc, az = pipeline.angles_from_depth(to_warp(zb, float_dtype(zb.dtype), dev), *normal_opts)
+    inc, az = pipeline.angles_from_depth(to_warp(zb, float_dtype(zb.dtype), dev), *normal_opts, config=config)
     valid = None if mask is None else np.broadcast_to(np.asarray(mask).astype(bool), zb.shape)
     out = angle_descriptors(inc.numpy(), az.numpy(), valid=valid, device=dev, **opts)
     return out[0] if single else out
-
-
-def _entropy_vjp(desc, ct, cells, mode, base):
-    import jax
-
-    from wrinkle_jax._src.jax_impl import descriptors as jdesc
-
-    return jax.vjp(lambda d: jdesc.descriptor_entropy(d, cells, mode, base), desc)[1](ct)[0]
 
 
 def _entropy_launch(desc2d, cells, mode, base, out=None):
@@ -504,33 +449,24 @@ def _entropy_launch(desc2d, cells, mode, base, out=None):
     return out
 
 
+@functools.cache
 def _descriptor_entropy_jax_fn(dtype, cells, mode, base):
-    key = ("entropy", np.dtype(dtype), cells, mode, base)
-    if key in _JAX_FUNCTIONS:
-        return _JAX_FUNCTIONS[key]
-    import jax
-
-    scalar = FLOATS[np.dtype(dtype)][0]
+    """custom_vjp [M, D] descriptors -> [M, g^2] or [M, 1] entropies; Warp forward, the JAX stage's VJP
+    backward."""
+    scalar = FLOATS[dtype][0]
     f2 = wp.array2d(dtype=scalar)
 
     def descriptor_entropy_ffi(desc: f2, out: f2):
         _entropy_launch(desc, cells, mode, base, out)
 
     call = jax_callable(descriptor_entropy_ffi)
-    vjp = jitted(_entropy_vjp, (2, 3, 4))
+    vjp = stage_vjp(lambda d: jdesc.descriptor_entropy(d, cells, mode, base))
     cols = cells * cells if mode == "cells" else 1
 
-    @jax.custom_vjp
-    def ent_fn(d):
-        return call(d, output_dims=(d.shape[0], cols))[0]
+    def backward(res, ct):
+        return (vjp(res[0], ct if mode == "cells" else ct[:, 0]),)
 
-    def bwd(d, ct):
-        ct = ct if mode == "cells" else ct[:, 0]
-        return (vjp(d, ct, cells, mode, base),)
-
-    ent_fn.defvjp(lambda d: (ent_fn(d), d), bwd)
-    _JAX_FUNCTIONS[key] = ent_fn
-    return ent_fn
+    return differentiable(lambda d: call(d, output_dims=(d.shape[0], cols))[0], backward)
 
 
 def descriptor_entropy(descriptors, *, cells, mode, base, device=None):
@@ -540,8 +476,6 @@ def descriptor_entropy(descriptors, *, cells, mode, base, device=None):
     lead = tuple(descriptors.shape[:-1])
     if is_jax(descriptors):
         check_jax_device(device)
-        import jax.numpy as jnp
-
         dt = float_dtype(descriptors.dtype)
         flat = jnp.asarray(descriptors).astype(dt).reshape((-1, descriptors.shape[-1]))
         out = _descriptor_entropy_jax_fn(dt, cells, mode, base)(flat)

@@ -13,13 +13,20 @@ through theirs (the JAX stage's VJP, normals.py / angles.py), and the 2 x 2 aver
 combination through the JAX stage's VJP (jax_impl/multiscale.py): both are a few arithmetic
 operations per pixel.
 """
+import functools
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+
+from wrinkle_jax._src.jax_impl import multiscale as jms
+from wrinkle_jax._src.reference.multiscale import GEOMETRIC_ZERO
 
 from . import angles as ang
 from . import camera, entropy, normals
-from ._runtime import FLOATS, check_jax_device, float_dtype, is_jax, jax_callable, jitted, resolve_device, to_warp, wp
+from ._runtime import (DEFAULT, FLOATS, check_jax_device, differentiable, float_dtype, is_jax, jax_callable,
+                       resolve_device, stage_vjp, to_warp, wp)
 
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
@@ -115,9 +122,9 @@ def _entropy_opts(opts, window, stride):
                 stride=int(stride), inclination_range=opts["inclination_range"], polar_cap=opts["polar_cap"])
 
 
-def _multiscale_np(z, ok, normal_opts, plan, opts, dev):
+def _multiscale_np(z, ok, normal_opts, plan, opts, dev, config):
     """[N, H, W] wp.arrays -> [N, S, H', W'] NumPy stack."""
-    n3 = normals.normals_from_depth(z, *normal_opts)
+    n3 = normals.normals_from_depth(z, *normal_opts, config=config)
     okw = wp.empty(ok.shape, dtype=wp.uint8, device=dev)
     wp.launch(_valid_normals_kernel, dim=ok.shape, inputs=[n3, ok], outputs=[okw], device=dev)
     stride = opts["stride"]
@@ -156,54 +163,34 @@ for _v in (wp.vec3f, wp.vec3d):
     wp.overload(_valid_normals_kernel, [wp.array3d(dtype=_v), wp.array3d(dtype=wp.uint8), wp.array3d(dtype=wp.uint8)])
 
 
-def _downsample_vjp(nrm, ok, ct):
-    import jax
-
-    from wrinkle_jax._src.jax_impl import multiscale as jms
-
-    return jax.vjp(lambda v: jax.vmap(jms.downsample_normals)(v, ok)[0], nrm)[1](ct)[0]
-
-
-_JAX_FUNCTIONS = {}
-
-
+@functools.cache
 def _downsample_jax_fn(dtype):
-    """jax.custom_vjp (normals [N, H, W, 3] finite, ok uint8) -> (coarse normals, coarse ok)."""
-    key = ("downsample", np.dtype(dtype))
-    if key in _JAX_FUNCTIONS:
-        return _JAX_FUNCTIONS[key]
-    import jax
-    import jax.numpy as jnp
-
-    vec = FLOATS[np.dtype(dtype)][1]
+    """custom_vjp (normals [N, H, W, 3] finite, ok uint8) -> (coarse normals, coarse ok); Warp forward,
+    the JAX stage's VJP backward."""
+    vec = FLOATS[dtype][1]
     n3, u8 = wp.array3d(dtype=vec), wp.array3d(dtype=wp.uint8)
 
     def downsample_ffi(normals: n3, ok: u8, out: n3, ok_out: u8):
         wp.launch(downsample_kernel, dim=out.shape, inputs=[normals, ok], outputs=[out, ok_out], device=out.device)
 
     call = jax_callable(downsample_ffi, num_outputs=2)
-    vjp = jitted(_downsample_vjp, ())
+    vjp = stage_vjp(lambda v, ok: jax.vmap(jms.downsample_normals)(v, ok)[0])
 
-    @jax.custom_vjp
-    def fn(nrm, ok):
+    def forward(nrm, ok):
         n, h, w = ok.shape
         shape = (n, -(-h // 2), -(-w // 2))
         return tuple(call(nrm, ok, output_dims={"out": shape, "ok_out": shape}))
 
-    def bwd(res, ct):
+    def backward(res, ct):
         nrm, ok = res
-        return vjp(nrm, ok != 0, ct[0]), None
+        return vjp(nrm, ct[0], ok != 0), None
 
-    fn.defvjp(lambda nrm, ok: (fn(nrm, ok), (nrm, ok)), bwd)
-    _JAX_FUNCTIONS[key] = fn
-    return fn
+    return differentiable(forward, backward)
 
 
-def _multiscale_jax(z, mask, normal_opts, plan, opts):
-    import jax.numpy as jnp
-
+def _multiscale_jax(z, mask, normal_opts, plan, opts, config):
     n3 = normals.estimate_normals(z, intrinsics=normal_opts[0], method=normal_opts[1], window=normal_opts[2],
-                                  depth_change_factor=normal_opts[3])
+                                  depth_change_factor=normal_opts[3], config=config)
     ok = jnp.all(jnp.isfinite(n3), axis=-1) & mask
     # Finite placeholders where not ok (as the JAX stage): NaN would poison the averaging's gradient.
     n3 = jnp.where(ok[..., None], n3, jnp.array([0, 0, -1], n3.dtype))
@@ -215,7 +202,7 @@ def _multiscale_jax(z, mask, normal_opts, plan, opts):
     ok_l = ok.astype(jnp.uint8)
     for level in range(max(lv for lv, _ in plan) + 1):
         if level > 0:
-            n3, ok_l = _downsample_jax_fn(n3.dtype)(n3, ok_l)
+            n3, ok_l = _downsample_jax_fn(np.dtype(n3.dtype))(n3, ok_l)
         idx = [i for i, (lv, _) in enumerate(plan) if lv == level]
         if not idx:
             continue
@@ -228,7 +215,8 @@ def _multiscale_jax(z, mask, normal_opts, plan, opts):
 
 
 def multiscale_wrinkledness(depth, *, intrinsics, mask=None, normal_method, normal_window, depth_change_factor, plan,
-                            bins, voting, joint, base, stride, inclination_range, polar_cap, device=None):
+                            bins, voting, joint, base, stride, inclination_range, polar_cap, device=None,
+                            config=DEFAULT):
     """The multiscale stack (see wrinkle_jax.multiscale_wrinkledness; options validated, `plan` the
     (level, window) pairs of reference.multiscale.pyramid_plan).
 
@@ -243,15 +231,13 @@ def multiscale_wrinkledness(depth, *, intrinsics, mask=None, normal_method, norm
                 polar_cap=float(polar_cap))
     if is_jax(depth, mask):
         check_jax_device(device)
-        import jax.numpy as jnp
-
         z = camera.depth_to_metres_jax(jnp.asarray(depth))
         single = z.ndim == 2
         if single:
             z = z[None]
         m = jnp.ones(z.shape, bool) if mask is None else jnp.asarray(mask).astype(bool)
         m = jnp.broadcast_to(m[None] if (single and m.ndim == 2) else m, z.shape)
-        out = _multiscale_jax(z, m, normal_opts, plan, opts)
+        out = _multiscale_jax(z, m, normal_opts, plan, opts, config)
         return out[0] if single else out
     dev = resolve_device(device)
     z = camera.depth_to_metres_np(depth)
@@ -260,7 +246,7 @@ def multiscale_wrinkledness(depth, *, intrinsics, mask=None, normal_method, norm
         z = z[None]
     dt = float_dtype(z.dtype)
     ok = np.ones(z.shape, np.uint8) if mask is None else np.broadcast_to(np.asarray(mask).astype(np.uint8), z.shape)
-    out = _multiscale_np(to_warp(z, dt, dev), to_warp(ok, np.uint8, dev), normal_opts, plan, opts, dev)
+    out = _multiscale_np(to_warp(z, dt, dev), to_warp(ok, np.uint8, dev), normal_opts, plan, opts, dev, config)
     return out[0] if single else out
 
 
@@ -270,8 +256,6 @@ def _combine_launch(maps, bounds, weights, method, out=None):
     n, s, h, w = maps.shape
     if out is None:
         out = wp.empty((n, h, w), dtype=scalar, device=dev)
-    from wrinkle_jax._src.reference.multiscale import GEOMETRIC_ZERO
-
     wp.launch(combine_kernel, dim=(n, h, w),
               inputs=[maps, wp.array(np.asarray(bounds), dtype=scalar, device=dev),
                       wp.array(np.asarray(weights), dtype=scalar, device=dev), COMBINE[method], scalar(GEOMETRIC_ZERO)],
@@ -279,37 +263,23 @@ def _combine_launch(maps, bounds, weights, method, out=None):
     return out
 
 
-def _combine_vjp(maps, ct, method, weights, bounds):
-    import jax
-
-    from wrinkle_jax._src.jax_impl import multiscale as jms
-
-    return jax.vjp(lambda m: jax.vmap(lambda x: jms.combine_scales(x, method, weights, bounds))(m), maps)[1](ct)[0]
-
-
+@functools.cache
 def _combine_jax_fn(dtype, method, weights, bounds):
-    key = ("combine", np.dtype(dtype), method, weights, bounds)
-    if key in _JAX_FUNCTIONS:
-        return _JAX_FUNCTIONS[key]
-    import jax
-
-    scalar = FLOATS[np.dtype(dtype)][0]
+    """custom_vjp [N, S, H, W] -> [N, H, W]; Warp forward, the JAX stage's VJP backward."""
+    scalar = FLOATS[dtype][0]
     f4, f3 = wp.array4d(dtype=scalar), wp.array3d(dtype=scalar)
 
     def combine_scales_ffi(maps: f4, out: f3):
         _combine_launch(maps, bounds, weights, method, out)
 
     call = jax_callable(combine_scales_ffi)
-    vjp = jitted(_combine_vjp, (2, 3, 4))
+    vjp = stage_vjp(jax.vmap(lambda x: jms.combine_scales(x, method, weights, bounds)))
 
-    @jax.custom_vjp
-    def fn(maps):
+    def forward(maps):
         n, s, h, w = maps.shape
         return call(maps, output_dims=(n, h, w))[0]
 
-    fn.defvjp(lambda m: (fn(m), m), lambda m, ct: (vjp(m, ct, method, weights, bounds),))
-    _JAX_FUNCTIONS[key] = fn
-    return fn
+    return differentiable(forward, lambda res, ct: (vjp(res[0], ct),))
 
 
 def combine_scales(maps, *, method, weights, bounds, device=None):
@@ -320,8 +290,6 @@ def combine_scales(maps, *, method, weights, bounds, device=None):
     s, h, w = maps.shape[-3:]
     if is_jax(maps):
         check_jax_device(device)
-        import jax.numpy as jnp
-
         m = jnp.asarray(maps)
         dt = float_dtype(m.dtype)
         out = _combine_jax_fn(dt, method, weights, bounds)(m.astype(dt).reshape((-1, s, h, w)))

@@ -5,16 +5,22 @@ Mirrors reference/normals.py (same methods, names and border policy; see there f
                `gradient_normals_kernel` (window average over same-surface neighbours, cross product);
   covariance - `covariance_normals_kernel` (window covariance, smallest eigenvector via wp.eig3).
 One thread per pixel; work per pixel O(window^2); on CPU the rows run in bands on several cores
-(_runtime.launch_rows). Sums run in the reference's order (rows outer,
-columns inner) in the input's float type, so float32 normals match the reference to rounding.
+(_runtime.launch_rows, _runtime.Config.cpu_threads). Sums run in the reference's order (rows
+outer, columns inner) in the input's float type, so float32 normals match the reference to rounding.
 """
+import functools
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
+from wrinkle_jax._src.jax_impl import camera as jcam
+from wrinkle_jax._src.jax_impl import normals as jnormals
+
 from . import camera
-from ._runtime import (FLOATS, check_jax_device, float_dtype, is_jax, jax_callable, jitted, launch_rows,
-                       native_loops, resolve_device, to_warp, wp)
+from ._runtime import (DEFAULT, FLOATS, check_jax_device, differentiable, float_dtype, is_jax, jax_callable,
+                       launch_rows, native_loops, resolve_device, stage_vjp, to_warp, wp)
 
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
@@ -63,14 +69,11 @@ def orient_and_normalize(v: Any, p: Any, ok: bool):
 
 
 # The window sum of gradient_normals_kernel as a C++ snippet (wp.func_native) on raw pointers: the
-# same float operations in the same order, so the normals are bit-identical (tests/test_warp_normals.py);
-# Warp's indexing of 3-D arrays (a negative-index wrap and three stride multiplies per access, four
-# arrays a neighbour) is most of that kernel's time on the CPU: estimate_normals(backend="warp") of
-# the 480 x 640 sample scene, window 9, one thread, 2-core development VM: 132 -> 85 ms of process
-# CPU time (the rest is the points, the differences and the transfers). Returns cross(sum du,
-# sum dv), the zero vector when no neighbour is taken (which orient_and_normalize turns into NaN, as
-# for count 0).
-# _runtime.NATIVE_LOOPS picks: "cpu" (default), "all" or "none"; env WRINKLE_JAX_NATIVE_LOOPS.
+# same float operations in the same order, so the normals are bit-identical (tests/test_normals.py
+# checks it). On the CPU most of that kernel's time is Warp's indexing of 3-D arrays (a negative-index
+# wrap and three stride multiplies per access, four arrays a neighbour), which the snippet skips; it
+# runs where _runtime.Config.native_loops says (default: the CPU). Returns cross(sum du, sum dv), the
+# zero vector when no neighbour is taken (which orient_and_normalize turns into NaN, as for count 0).
 _GRADIENT_SUM_NATIVE = """
 typedef decltype(fz) S;
 typedef wp::vec_t<3, S> V;
@@ -253,7 +256,7 @@ for _t, _v in ((wp.float32, wp.vec3f), (wp.float64, wp.vec3d)):
     wp.overload(covariance_normals_kernel, [_pts, _u8, int, _t, int, _pts])
 
 
-def normals_from_points(points, valid, method, window, depth_change_factor, normals=None):
+def normals_from_points(points, valid, method, window, depth_change_factor, normals=None, config=DEFAULT):
     """[N, H, W] vec3 points and uint8 validity -> [N, H, W] vec3 unit normals, NaN where invalid.
 
     `normals`, when given, is the output array (a JAX FFI buffer); else one is allocated.
@@ -267,18 +270,20 @@ def normals_from_points(points, valid, method, window, depth_change_factor, norm
         du = wp.empty_like(points)
         dv = wp.empty_like(points)
         ok_d = wp.empty(points.shape, dtype=wp.uint8, device=dev)
-        launch_rows(gradient_derivatives_kernel, points.shape, [points, valid, factor], [du, dv, ok_d], dev)
+        launch_rows(gradient_derivatives_kernel, points.shape, [points, valid, factor], [du, dv, ok_d], dev, config)
         launch_rows(gradient_normals_kernel, points.shape,
-                    [points, valid, du, dv, ok_d, window // 2, factor, native_loops(dev)], [normals], dev)
+                    [points, valid, du, dv, ok_d, window // 2, factor, native_loops(dev, config)], [normals], dev,
+                    config)
     else:
-        launch_rows(covariance_normals_kernel, points.shape, [points, valid, window // 2, factor], [normals], dev)
+        launch_rows(covariance_normals_kernel, points.shape, [points, valid, window // 2, factor], [normals], dev,
+                    config)
     return normals
 
 
-def normals_from_depth(z, intrinsics, method, window, depth_change_factor, normals=None):
+def normals_from_depth(z, intrinsics, method, window, depth_change_factor, normals=None, config=DEFAULT):
     """[N, H, W] wp.array of metres -> [N, H, W] vec3 normals (NaN where none)."""
     points, valid = camera.depth_to_points(z, intrinsics)
-    return normals_from_points(points, valid, method, window, depth_change_factor, normals)
+    return normals_from_points(points, valid, method, window, depth_change_factor, normals, config)
 
 
 def jax_stage_normals(z, intrinsics, method, window, depth_change_factor):
@@ -286,11 +291,6 @@ def jax_stage_normals(z, intrinsics, method, window, depth_change_factor):
 
     The Warp normals' backward pass: Warp computes the values, this function's VJP the gradient.
     """
-    import jax
-
-    from wrinkle_jax._src.jax_impl import camera as jcam
-    from wrinkle_jax._src.jax_impl import normals as jnormals
-
     fn = jnormals.normals_gradient if method == "gradient" else jnormals.normals_covariance
 
     def single(d):
@@ -300,53 +300,27 @@ def jax_stage_normals(z, intrinsics, method, window, depth_change_factor):
     return jax.vmap(single)(z)
 
 
-def _stage_vjp(z, ct, intrinsics, method, window, depth_change_factor):
-    import jax
-
-    return jax.vjp(lambda zz: jax_stage_normals(zz, intrinsics, method, window, depth_change_factor), z)[1](ct)[0]
-
-
-_JAX_CALLABLES = {}
-
-
-def _normals_callable(dtype, intrinsics, method, window, depth_change_factor):
-    key = (np.dtype(dtype), tuple(intrinsics), method, window, depth_change_factor)
-    if key not in _JAX_CALLABLES:
-        scalar, vec = FLOATS[np.dtype(dtype)]
-
-        def estimate_normals_ffi(z: wp.array3d(dtype=scalar), normals: wp.array3d(dtype=vec)):
-            normals_from_depth(z, intrinsics, method, window, depth_change_factor, normals)
-
-        _JAX_CALLABLES[key] = jax_callable(estimate_normals_ffi)
-    return _JAX_CALLABLES[key]
-
-
-def _normals_jax(z, intrinsics, method, window, depth_change_factor):
+@functools.cache
+def _normals_jax_fn(dtype, intrinsics, method, window, depth_change_factor, config):
     """JAX [N, H, W] metres -> [N, H, W, 3] normals, differentiable (backward by the JAX stage)."""
-    import jax
-    import jax.numpy as jnp
+    scalar, vec = FLOATS[dtype]
 
-    call = _normals_callable(z.dtype, intrinsics, method, window, depth_change_factor)
-    stage_vjp = jitted(_stage_vjp, (2, 3, 4, 5))
+    def estimate_normals_ffi(z: wp.array3d(dtype=scalar), normals: wp.array3d(dtype=vec)):
+        normals_from_depth(z, intrinsics, method, window, depth_change_factor, normals, config)
 
-    @jax.custom_vjp
-    def normals_fn(zz):
-        return call(zz, output_dims=zz.shape)[0]
+    call = jax_callable(estimate_normals_ffi)
+    vjp = stage_vjp(lambda z: jax_stage_normals(z, intrinsics, method, window, depth_change_factor))
 
-    def fwd(zz):
-        out = normals_fn(zz)
-        return out, (zz, jnp.isfinite(out[..., :1]))
-
-    def bwd(res, ct):
-        zz, ok = res
+    def backward(res, ct):
+        z, ok = res
         # NaN outputs are constants (the JAX backend's where(ok, n, nan)): no gradient flows there.
-        return (stage_vjp(zz, jnp.where(ok, ct, 0), intrinsics, method, window, depth_change_factor),)
+        return (vjp(z, jnp.where(ok, ct, 0)),)
 
-    normals_fn.defvjp(fwd, bwd)
-    return normals_fn(z)
+    return differentiable(lambda z: call(z, output_dims=z.shape)[0], backward,
+                          lambda args, out: (args[0], jnp.isfinite(out[..., :1])))
 
 
-def estimate_normals(depth, *, intrinsics, method, window, depth_change_factor, device=None):
+def estimate_normals(depth, *, intrinsics, method, window, depth_change_factor, device=None, config=DEFAULT):
     """Surface normals of a depth image (see wrinkle_jax.estimate_normals; options already validated).
 
     Args:
@@ -355,6 +329,7 @@ def estimate_normals(depth, *, intrinsics, method, window, depth_change_factor, 
       depth_change_factor: the depth-continuity threshold (fraction of depth per pixel).
       device: Warp device for NumPy inputs ("cpu" when None, "cuda:0", ...); JAX inputs run where
         they live.
+      config: how the kernels run (_runtime.Config); no effect on the result.
 
     Returns:
       [..., H, W, 3] unit normals facing the camera, NaN where none can be estimated; NumPy for NumPy
@@ -365,12 +340,13 @@ def estimate_normals(depth, *, intrinsics, method, window, depth_change_factor, 
         check_jax_device(device)
         z = camera.depth_to_metres_jax(depth)
         single = z.ndim == 2
-        out = _normals_jax(z[None] if single else z, intrinsics, method, window, float(depth_change_factor))
+        fn = _normals_jax_fn(np.dtype(z.dtype), intrinsics, method, window, float(depth_change_factor), config)
+        out = fn(z[None] if single else z)
         return out[0] if single else out
     dev = resolve_device(device)
     z = camera.depth_to_metres_np(depth)
     single = z.ndim == 2
     dt = float_dtype(z.dtype)
     zw = to_warp(z[None] if single else z, dt, dev)
-    out = normals_from_depth(zw, intrinsics, method, window, float(depth_change_factor)).numpy()
+    out = normals_from_depth(zw, intrinsics, method, window, float(depth_change_factor), config=config).numpy()
     return out[0] if single else out

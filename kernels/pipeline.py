@@ -5,16 +5,22 @@ in the depth: the entropy stage has its own Warp backward (entropy.py), and the 
 of the backward is the JAX stage's VJP (wrinkle_jax._src.jax_impl), evaluated at the same depth. The
 forward values are all Warp's.
 """
+import functools
+
+import jax.numpy as jnp
 import numpy as np
+
+from wrinkle_jax._src.jax_impl import angles as jangles
 
 from . import angles as ang
 from . import camera, entropy, normals
-from ._runtime import FLOATS, check_jax_device, float_dtype, is_jax, jax_callable, jitted, resolve_device, to_warp, wp
+from ._runtime import (DEFAULT, FLOATS, check_jax_device, differentiable, float_dtype, is_jax, jax_callable,
+                       resolve_device, stage_vjp, to_warp, wp)
 
 
-def angles_from_depth(z, intrinsics, method, window, depth_change_factor, inc=None, az=None):
+def angles_from_depth(z, intrinsics, method, window, depth_change_factor, inc=None, az=None, config=DEFAULT):
     """[N, H, W] wp.array of metres -> ([N, H, W], [N, H, W]) inclination, azimuth (NaN: no normal)."""
-    n = normals.normals_from_depth(z, intrinsics, method, window, depth_change_factor)
+    n = normals.normals_from_depth(z, intrinsics, method, window, depth_change_factor, config=config)
     if inc is None:
         inc = wp.empty(z.shape, dtype=z.dtype, device=z.device)
         az = wp.empty(z.shape, dtype=z.dtype, device=z.device)
@@ -22,64 +28,39 @@ def angles_from_depth(z, intrinsics, method, window, depth_change_factor, inc=No
     return inc, az
 
 
-def _stage_vjp(z, ci, ca, normal_opts):
-    """VJP of the JAX stages depth -> normals -> angles at z (the backward of the Warp forward)."""
-    import jax
+@functools.cache
+def _angles_jax_fn(dtype, normal_opts, config):
+    """JAX [N, H, W] metres -> (inclination, azimuth); Warp forward, the JAX stages' VJP backward."""
+    f3 = wp.array3d(dtype=FLOATS[dtype][0])
 
-    from wrinkle_jax._src.jax_impl import angles as jangles
+    def angles_from_depth_ffi(z: f3, inc: f3, az: f3):
+        angles_from_depth(z, *normal_opts, inc=inc, az=az, config=config)
 
-    stage = lambda zz: jangles.normal_angles(normals.jax_stage_normals(zz, *normal_opts))  # noqa: E731
-    return jax.vjp(stage, z)[1]((ci, ca))[0]
+    call = jax_callable(angles_from_depth_ffi, num_outputs=2)
+    vjp = stage_vjp(lambda z: jangles.normal_angles(normals.jax_stage_normals(z, *normal_opts)))
 
+    def backward(res, ct):
+        z, ok = res
+        return (vjp(z, tuple(jnp.where(ok, c, 0) for c in ct)),)
 
-_JAX_CALLABLES = {}
-
-
-def _angles_callable(dtype, normal_opts):
-    key = (np.dtype(dtype), normal_opts)
-    if key not in _JAX_CALLABLES:
-        f3 = wp.array3d(dtype=FLOATS[np.dtype(dtype)][0])
-
-        def angles_from_depth_ffi(z: f3, inc: f3, az: f3):
-            angles_from_depth(z, *normal_opts, inc=inc, az=az)
-
-        _JAX_CALLABLES[key] = jax_callable(angles_from_depth_ffi, num_outputs=2)
-    return _JAX_CALLABLES[key]
+    return differentiable(lambda z: tuple(call(z, output_dims=z.shape)), backward,
+                          lambda args, out: (args[0], jnp.isfinite(out[0])))
 
 
-def _angles_from_depth_jax(z, normal_opts):
+def angles_from_depth_jax(z, normal_opts, config=DEFAULT):
     """JAX [N, H, W] metres -> (inclination, azimuth); Warp forward, JAX-stage backward."""
-    import jax
-    import jax.numpy as jnp
-
-    call = _angles_callable(z.dtype, normal_opts)
-    stage_vjp = jitted(_stage_vjp, (3,))
-
-    @jax.custom_vjp
-    def angles_fn(zz):
-        return tuple(call(zz, output_dims=zz.shape))
-
-    def fwd(zz):
-        out = angles_fn(zz)
-        return out, (zz, jnp.isfinite(out[0]))
-
-    def bwd(res, ct):
-        zz, ok = res
-        ci, ca = (jnp.where(ok, c, 0) for c in ct)
-        return (stage_vjp(zz, ci, ca, normal_opts),)
-
-    angles_fn.defvjp(fwd, bwd)
-    return angles_fn(z)
+    return _angles_jax_fn(np.dtype(z.dtype), normal_opts, config)(z)
 
 
 def wrinkledness(depth, *, intrinsics, mask=None, normal_method, normal_window, depth_change_factor, window, bins,
-                 voting, joint, base, stride, inclination_range, polar_cap, device=None):
+                 voting, joint, base, stride, inclination_range, polar_cap, device=None, config=DEFAULT):
     """Wrinkledness map of a depth image (see wrinkle_jax.wrinkledness; options already validated).
 
     Args:
       depth: [H, W] or [N, H, W] float metres or uint16 millimetres, NumPy or JAX.
       mask: optional [H, W] or [N, H, W] bool; pixels outside cast no vote.
       device: Warp device for NumPy inputs ("cpu" if None); JAX inputs run where they live.
+      config: how the kernels run (_runtime.Config); no effect on the result.
       The other options: see kernels.estimate_normals and kernels.angle_entropy.
 
     Returns:
@@ -94,13 +75,11 @@ def wrinkledness(depth, *, intrinsics, mask=None, normal_method, normal_window, 
                 polar_cap=float(polar_cap))
     if is_jax(depth, mask):
         check_jax_device(device)
-        import jax.numpy as jnp
-
         z = camera.depth_to_metres_jax(jnp.asarray(depth))
         single = z.ndim == 2
         if single:
             z = z[None]
-        inc, az = _angles_from_depth_jax(z, normal_opts)
+        inc, az = angles_from_depth_jax(z, normal_opts, config)
         ok = jnp.isfinite(inc) & jnp.isfinite(az)
         if mask is not None:
             m = jnp.asarray(mask).astype(bool)
@@ -114,6 +93,6 @@ def wrinkledness(depth, *, intrinsics, mask=None, normal_method, normal_window, 
         z = z[None]
     dt = float_dtype(z.dtype)
     ok = np.ones(z.shape, np.uint8) if mask is None else np.broadcast_to(np.asarray(mask).astype(np.uint8), z.shape)
-    inc, az = angles_from_depth(to_warp(z, dt, dev), *normal_opts)
+    inc, az = angles_from_depth(to_warp(z, dt, dev), *normal_opts, config=config)
     out = entropy.entropy_map(inc, az, to_warp(ok, np.uint8, dev), **opts).numpy()
     return out[0] if single else out

@@ -19,6 +19,36 @@ KIND_TABLE = 1
 KIND_CLOTH = 2
 
 
+@wp.func
+def cloth_surface(vertex_normals: wp.array(dtype=wp.vec3), vertex_uv: wp.array(dtype=wp.vec2),
+                  indices: wp.array(dtype=wp.int32), face: int, u: float, v: float, face_normal: wp.vec3, d: wp.vec3):
+    """(normal, uv) where a ray along d hits mesh face `face` at barycentric (u, v): the vertex normals
+    interpolated (the face's normal where they cancel), turned to face the ray."""
+    i0 = indices[face * 3 + 0]
+    i1 = indices[face * 3 + 1]
+    i2 = indices[face * 3 + 2]
+    w2 = 1.0 - u - v
+    n = vertex_normals[i0] * u + vertex_normals[i1] * v + vertex_normals[i2] * w2
+    if wp.length(n) < 1.0e-12:
+        n = face_normal
+    n = wp.normalize(n)
+    if wp.dot(n, d) > 0.0:
+        n = -n
+    return n, vertex_uv[i0] * u + vertex_uv[i1] * v + vertex_uv[i2] * w2
+
+
+@wp.func
+def shadowed(mesh: wp.uint64, p: wp.vec3, n: wp.vec3, direction: wp.vec3, eps: float, max_t: float):
+    """1 if the mesh blocks the ray from surface point p along `direction` within max_t, else 0. The
+    ray starts eps off the surface, along the normal and along the ray, so a surface turned away
+    from the light shadows itself."""
+    s = p + n * eps + direction * eps
+    blocked = 0
+    if wp.mesh_query_ray_anyhit(mesh, s, direction, max_t):
+        blocked = 1
+    return blocked
+
+
 @wp.kernel
 def cast_camera_rays_kernel(
     mesh: wp.uint64,
@@ -46,8 +76,8 @@ def cast_camera_rays_kernel(
 
     The ray direction has camera-frame z component 1, so the hit distance t is the depth along the
     optical axis. The cloth wins a tie with the table within `eps` (a towel lying flat at z = 0).
-    Shadow rays start `eps` off the surface, along the normal (towards the camera side) and along the
-    ray, so a surface turned away from the projector or the lamp shadows itself.
+    Shadows (`shadowed`): the projector is a point light at `projector` (only the cloth can stand
+    between it and the table), the lamp a directional light along `light`.
     """
     r, c = wp.tid()
     d = rot * wp.vec3((float(c) - cx) / fx, (float(r) - cy) / fy, 1.0)
@@ -62,17 +92,7 @@ def cast_camera_rays_kernel(
     if q.result and q.t <= t_table + eps:
         k = KIND_CLOTH
         t = q.t
-        i0 = indices[q.face * 3 + 0]
-        i1 = indices[q.face * 3 + 1]
-        i2 = indices[q.face * 3 + 2]
-        w2 = 1.0 - q.u - q.v
-        n = vertex_normals[i0] * q.u + vertex_normals[i1] * q.v + vertex_normals[i2] * w2
-        if wp.length(n) < 1.0e-12:
-            n = q.normal
-        n = wp.normalize(n)
-        if wp.dot(n, d) > 0.0:
-            n = -n
-        tex = vertex_uv[i0] * q.u + vertex_uv[i1] * q.v + vertex_uv[i2] * w2
+        n, tex = cloth_surface(vertex_normals, vertex_uv, indices, q.face, q.u, q.v, q.normal, d)
     elif t_table < 1.0e29 and t_table > 0.0:
         k = KIND_TABLE
         t = t_table
@@ -90,21 +110,10 @@ def cast_camera_rays_kernel(
     point[r, c] = p
     normal[r, c] = n
     uv[r, c] = tex
-    # projector: a point light at `projector`; only the cloth can stand between it and the table
     to_p = projector - p
     dist = wp.length(to_p)
-    dp = to_p / dist
-    s0 = p + n * eps + dp * eps
-    blocked = 0
-    if wp.mesh_query_ray_anyhit(mesh, s0, dp, dist):
-        blocked = 1
-    proj_shadow[r, c] = blocked
-    # lamp: directional
-    s1 = p + n * eps + light * eps
-    lit = 0
-    if wp.mesh_query_ray_anyhit(mesh, s1, light, 1.0e3):
-        lit = 1
-    light_shadow[r, c] = lit
+    proj_shadow[r, c] = shadowed(mesh, p, n, to_p / dist, eps, dist)
+    light_shadow[r, c] = shadowed(mesh, p, n, light, eps, 1.0e3)
 
 
 @wp.kernel
