@@ -1,6 +1,9 @@
-"""estimate_normals and normal_angles: analytic planes and spheres, reference vs JAX, holes and edges."""
+"""The normals stage (estimate_normals, normal_angles) on every backend and Warp device: analytic
+planes and spheres, holes and edges, the reference against JAX and Warp (CPU and CUDA, CUDA skipped
+without a GPU), jit / vmap, and gradients against finite differences of the NumPy reference."""
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -10,8 +13,44 @@ from hypothesis import strategies as st
 import wrinkle_jax as wj
 from tolerances import ANGLES, NORMALS, assert_close
 
+try:
+    import warp as wp
+except ImportError:  # pragma: no cover - depends on the environment
+    wp = None
+HAS_CUDA = wp is not None and any(d.is_cuda for d in wp.get_devices())
+needs_warp = pytest.mark.skipif(wp is None, reason="needs NVIDIA Warp")
+needs_cuda = pytest.mark.skipif(not HAS_CUDA, reason="needs a CUDA device")
+# Warp devices (NumPy inputs run on the one named; JAX inputs where the arrays live).
+DEVICES = [pytest.param("cpu", marks=needs_warp), pytest.param("cuda:0", marks=needs_cuda)]
+# Every backend, Warp once per device.
+BACKENDS = ["numpy", "jax", pytest.param("warp:cpu", marks=needs_warp), pytest.param("warp:cuda:0", marks=needs_cuda)]
+
 INTR = wj.Intrinsics(525.0, 525.0, 63.5, 47.5)
 H, W = 96, 128
+
+
+def normals_on(backend, depth, *, intrinsics=None, method="gradient", window=9, depth_change_factor=0.02,
+               config=None):
+    """estimate_normals on a backend ("numpy", "jax", "warp:<device>"); the Warp device and `config`
+    go to wrinkle_jax.kernels directly (the public function takes neither)."""
+    if not backend.startswith("warp:"):
+        return wj.estimate_normals(depth, intrinsics=intrinsics, method=method, window=window,
+                                   depth_change_factor=depth_change_factor, backend=backend)
+    from wrinkle_jax import kernels
+    from wrinkle_jax.kernels import _runtime
+
+    intr = tuple(intrinsics) if intrinsics is not None else tuple(wj.Intrinsics.kinect_v1(depth.shape[-2:]))
+    return kernels.estimate_normals(depth, intrinsics=intr, method=method, window=window,
+                                    depth_change_factor=depth_change_factor, device=backend[5:],
+                                    config=config or _runtime.DEFAULT)
+
+
+def angles_on(backend, normals):
+    if not backend.startswith("warp:"):
+        return wj.normal_angles(normals, backend=backend)
+    from wrinkle_jax import kernels
+
+    return kernels.normal_angles(normals, device=backend[5:])
 
 
 def rays(h=H, w=W, intr=INTR):
@@ -44,17 +83,17 @@ def angle_between(a, b):
     return np.degrees(np.arccos(cos))
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("method,window", [("gradient", 1), ("gradient", 5), ("covariance", 3), ("covariance", 7)])
 @pytest.mark.parametrize("normal", [(0, 0, -1), (0.3, -0.2, -1), (-0.5, 0.4, -0.8)])
-def test_plane_normals_exact(method, window, normal):
+def test_plane_normals_exact(method, window, normal, backend):
     depth, n_true = plane_depth(normal, 0.7)
-    for backend in ("numpy", "jax"):
-        n = np.asarray(wj.estimate_normals(depth, intrinsics=INTR, method=method, window=window, backend=backend))
-        inner = n[3:-3, 3:-3]
-        assert np.all(np.isfinite(inner))
-        assert angle_between(inner, n_true).max() < 0.01
-        # oriented towards the camera
-        assert np.all(inner[..., 2] < 0)
+    n = np.asarray(normals_on(backend, depth, intrinsics=INTR, method=method, window=window))
+    inner = n[3:-3, 3:-3]
+    assert np.all(np.isfinite(inner))
+    assert angle_between(inner, n_true).max() < 0.01
+    # oriented towards the camera
+    assert np.all(inner[..., 2] < 0)
 
 
 @pytest.mark.parametrize("method,window", [("gradient", 1), ("gradient", 3), ("gradient", 5), ("covariance", 5)])
@@ -132,16 +171,16 @@ def test_jax_normals_match_reference(case):
     assert_close(NORMALS, np.float64, "jax", np.abs(np.sum(ref_ok * out_ok, -1)), np.ones(len(ref_ok)))
 
 
-def test_normal_angles_conventions():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_normal_angles_conventions(backend):
     n = np.array([[0, 0, -1.0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0], [np.nan] * 3,
                   [np.sqrt(0.5), 0, -np.sqrt(0.5)]])
-    for backend in ("numpy", "jax"):
-        inc, az = (np.asarray(x) for x in wj.normal_angles(n, backend=backend))
-        np.testing.assert_allclose(inc[:5], [0, math.pi / 2, math.pi / 2, math.pi / 2, math.pi / 2], atol=1e-12)
-        np.testing.assert_allclose(az[[1, 2, 4]], [0, math.pi / 2, -math.pi / 2], atol=1e-12)
-        assert az[3] == pytest.approx(-math.pi)  # atan2 gives +pi; the range is [-pi, pi)
-        assert np.isnan(inc[5]) and np.isnan(az[5])
-        assert inc[6] == pytest.approx(math.pi / 4)
+    inc, az = (np.asarray(x) for x in angles_on(backend, n))
+    np.testing.assert_allclose(inc[:5], [0, math.pi / 2, math.pi / 2, math.pi / 2, math.pi / 2], atol=1e-12)
+    np.testing.assert_allclose(az[[1, 2, 4]], [0, math.pi / 2, -math.pi / 2], atol=1e-12)
+    assert az[3] == pytest.approx(-math.pi)  # atan2 gives +pi; the range is [-pi, pi)
+    assert np.isnan(inc[5]) and np.isnan(az[5])
+    assert inc[6] == pytest.approx(math.pi / 4)
 
 
 @given(st.integers(0, 2**31 - 1))
@@ -156,3 +195,209 @@ def test_normal_angles_jax_matches_reference(seed):
     # azimuth: compare on the circle
     d = np.angle(np.exp(1j * (np.asarray(ja) - ra)))
     assert np.nanmax(np.abs(d)) < 1e-12
+
+
+# ------------------------------------------------------------------------------------------- Warp
+
+
+@st.composite
+def edge_depth_case(draw, max_side=40):
+    h = draw(st.integers(9, max_side))
+    w = draw(st.integers(9, max_side))
+    rng = np.random.default_rng(draw(st.integers(0, 2**31 - 1)))
+    rr, cc = np.mgrid[0:h, 0:w]
+    # A tilted, wavy surface with a step (a depth edge) and sensor noise.
+    z = 0.7 + rng.uniform(-2e-3, 2e-3) * cc + rng.uniform(-2e-3, 2e-3) * rr
+    z = z + rng.uniform(0, 0.03) * np.sin(cc / rng.uniform(1.5, 6) + rng.uniform(0, 6))
+    z = z + rng.uniform(0, 0.03) * np.cos(rr / rng.uniform(1.5, 6))
+    z = z + np.where(cc > rng.integers(0, w), rng.choice([0.0, 0.05, 0.2]), 0.0)
+    z = z + rng.normal(0, draw(st.sampled_from([0.0, 1e-3])), (h, w))
+    holes = rng.random((h, w)) < draw(st.sampled_from([0.0, 0.05, 0.3]))
+    z[holes] = rng.choice([0.0, np.nan, np.inf, -1.0], int(holes.sum()))
+    z[rng.integers(0, h), rng.integers(0, w)] = 0.5  # an isolated near point
+    dtype = draw(st.sampled_from(["float32", "float64", "uint16"]))
+    if dtype == "uint16":
+        depth = np.where(np.isfinite(z) & (z > 0), np.round(z * 1000), 0).astype(np.uint16)
+    else:
+        depth = z.astype(dtype)
+    method = draw(st.sampled_from(["gradient", "covariance"]))
+    window = draw(st.sampled_from([1, 3, 5, 7] if method == "gradient" else [3, 5, 7]))
+    factor = draw(st.sampled_from([0.005, 0.02, 0.1]))
+    return depth, dict(method=method, window=window, depth_change_factor=factor)
+
+
+def _degenerate(depth, opts):
+    """Pixels whose covariance has a (nearly) repeated smallest eigenvalue: the normal is ill-defined
+    there (e.g. three collinear points), and any two eigen-solvers may pick different ones."""
+    from wrinkle_jax._src.reference import camera, normals
+
+    z, valid = camera.depth_to_metres(depth)
+    pts = camera.depth_to_points(z.astype(np.float64), valid, wj.Intrinsics.kinect_v1(depth.shape))
+    h = opts["window"] // 2
+    cnt = np.zeros(z.shape)
+    s1 = np.zeros(pts.shape)
+    s2 = np.zeros(pts.shape[:2] + (3, 3))
+    for dr in range(-h, h + 1):
+        for dc in range(-h, h + 1):
+            take = valid if not (dr or dc) else normals.continuous(z, valid, dr, dc, opts["depth_change_factor"])
+            d = np.where(take[..., None], normals.shift(pts, dr, dc, 0) - pts, 0)
+            cnt += take
+            s1 += d
+            s2 += d[..., :, None] * d[..., None, :]
+    mean = s1 / np.maximum(cnt, 1)[..., None]
+    cov = s2 / np.maximum(cnt, 1)[..., None, None] - mean[..., :, None] * mean[..., None, :]
+    ev = np.linalg.eigvalsh(cov)
+    return (ev[..., 1] - ev[..., 0]) <= 1e-3 * np.maximum(ev[..., 2], 1e-30)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@settings(max_examples=40, deadline=None)
+@given(edge_depth_case(), st.sampled_from([1, 2]))
+def test_warp_native_window_sum_equals_warp_language_loop(device, case, threads):
+    """gradient_normals_kernel's native window sum (Config.native_loops "all") and its Warp-language
+    loop ("none") give bit-identical normals (NaN where the same), on one or two row bands."""
+    from wrinkle_jax.kernels import _runtime
+
+    depth, opts = case
+    opts = dict(opts, method="gradient")
+    out = {loops: normals_on("warp:" + device, depth, config=_runtime.Config(cpu_threads=threads, native_loops=loops),
+                             **opts)
+           for loops in ("none", "all")}
+    np.testing.assert_array_equal(out["none"], out["all"])
+
+
+def _grazing(depth, ref):
+    """Pixels seen edge-on (|n . p| < 1e-9 |p|): there the orientation rule n . p < 0 turns on the
+    last rounding of n . p, so two correct implementations may return opposite normals."""
+    from wrinkle_jax._src.reference import camera
+
+    z, valid = camera.depth_to_metres(depth)
+    pts = camera.depth_to_points(z.astype(np.float64), valid, wj.Intrinsics.kinect_v1(depth.shape))
+    dot = np.abs(np.sum(np.nan_to_num(ref.astype(np.float64)) * pts, axis=-1))
+    return dot < 1e-9 * np.linalg.norm(pts, axis=-1)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@settings(max_examples=50)
+@given(edge_depth_case())
+def test_warp_normals_match_reference(device, case):
+    depth, opts = case
+    ref = wj.estimate_normals(depth, **opts)
+    out = normals_on("warp:" + device, depth, **opts)
+    assert isinstance(out, np.ndarray) and out.dtype == ref.dtype and out.shape == ref.shape
+    np.testing.assert_array_equal(np.isnan(out), np.isnan(ref))
+    bad = _grazing(depth, ref) & np.isfinite(ref[..., 0])
+    if opts["method"] == "covariance":
+        bad |= _degenerate(depth, opts)
+    out, ref = out[~bad], ref[~bad]
+    assert_close(NORMALS, ref.dtype, "warp", out, ref)
+
+
+def _wavy_batch():
+    rng = np.random.default_rng(0)
+    rr, cc = np.mgrid[0:20, 0:23]
+    return 0.7 + 0.02 * np.sin(cc / 3.0) + 0.01 * np.cos(rr / 4.0) + 1e-3 * rng.normal(size=(2, 20, 23))
+
+
+@needs_warp
+def test_warp_normals_jax_jit_vmap():
+    d = _wavy_batch()
+    d[0, 3, 4] = 0
+    for method, window in (("gradient", 3), ("covariance", 5)):
+        opts = dict(method=method, window=window)
+        ref = wj.estimate_normals(d, **opts)
+        out = jax.jit(lambda x: wj.estimate_normals(x, backend="warp", **opts))(jnp.asarray(d))
+        assert isinstance(out, jax.Array)
+        assert_close(NORMALS, np.float64, "warp", out, ref)
+        out = jax.vmap(lambda x: wj.estimate_normals(x, backend="warp", **opts))(jnp.asarray(d))
+        assert_close(NORMALS, np.float64, "warp", out, ref)
+
+
+@needs_warp
+@pytest.mark.parametrize("method,window", [("gradient", 3), ("covariance", 5)])
+def test_warp_normals_gradient_matches_reference_finite_differences(method, window):
+    """The Warp normals' backward pass (the JAX stage's VJP) against central differences of the NumPy
+    reference in float64, along random directions: an oracle that shares no code with either."""
+    d = _wavy_batch()[0]  # no holes: a depth stepping across 0 would switch a pixel's validity
+    opts = dict(method=method, window=window)
+
+    def loss_ref(x):
+        return np.nansum(wj.estimate_normals(x, **opts)[..., :2] ** 2)
+
+    g = np.asarray(jax.grad(lambda x: jnp.nansum(wj.estimate_normals(x, backend="warp", **opts)[..., :2] ** 2))(
+        jnp.asarray(d)))
+    assert np.all(np.isfinite(g)) and np.abs(g).max() > 1.0
+    rng = np.random.default_rng(1)
+    eps = 1e-7
+    for _ in range(3):
+        v = rng.normal(size=d.shape)
+        fd = (loss_ref(d + eps * v) - loss_ref(d - eps * v)) / (2 * eps)
+        np.testing.assert_allclose(np.sum(g * v), fd, rtol=1e-5, atol=1e-6 * np.abs(g).sum())
+
+
+@st.composite
+def normals_case(draw):
+    n = draw(st.integers(1, 300))
+    rng = np.random.default_rng(draw(st.integers(0, 2**31 - 1)))
+    v = rng.normal(size=(n, 3))
+    v[:, 2] = -np.abs(v[:, 2])
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    special = np.array([[0, 0, -1], [0, 0, 1], [-1, 0, 0], [-1, -0.0, 0], [1e-9, 0, -1], [0, 1, 0]], float)
+    v = np.concatenate([v, special / np.linalg.norm(special, axis=1, keepdims=True)])
+    v[rng.random(len(v)) < 0.1] = np.nan
+    v[rng.random(len(v)) < 0.05, 0] = np.nan  # NaN in one component only
+    dtype = draw(st.sampled_from([np.float32, np.float64]))
+    shape = draw(st.sampled_from([(-1, 3), (1, -1, 3)]))
+    return v.astype(dtype).reshape(shape)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@settings(max_examples=30)
+@given(normals_case())
+def test_warp_angles_match_reference(device, normals):
+    ri, ra = wj.normal_angles(normals)
+    wi, wa = angles_on("warp:" + device, normals)
+    assert wi.dtype == ri.dtype and wi.shape == ri.shape
+    np.testing.assert_array_equal(np.isnan(wi), np.isnan(ri))
+    np.testing.assert_array_equal(np.isnan(wa), np.isnan(ra))
+    assert np.all((wa[np.isfinite(wa)] >= -math.pi) & (wa[np.isfinite(wa)] < math.pi))
+    assert_close(ANGLES, ri.dtype, "warp", wi, ri)
+    # Azimuth is circular: one ulp at the +-pi seam may wrap to the other side.
+    d = np.angle(np.exp(1j * (wa.astype(np.float64) - ra.astype(np.float64))))
+    assert_close(ANGLES, ri.dtype, "warp", np.nan_to_num(d), np.zeros_like(d))
+    ji, ja = wj.normal_angles(jnp.asarray(normals), backend="warp")
+    if jax.default_backend() == "cpu" and device == "cpu":  # else CUDA's libm: ulps, and the seam, may differ
+        np.testing.assert_array_equal(np.asarray(ji), wi)
+        np.testing.assert_array_equal(np.asarray(ja), wa)
+    else:
+        assert_close(ANGLES, ri.dtype, "warp", ji, wi)
+
+
+@needs_warp
+def test_warp_angles_jit_vmap_grad():
+    rng = np.random.default_rng(1)
+    v = rng.normal(size=(4, 5, 6, 3))
+    v[..., 2] = -np.abs(v[..., 2])
+    v /= np.linalg.norm(v, axis=-1, keepdims=True)
+    ri, ra = wj.normal_angles(v)
+    f = jax.jit(jax.vmap(lambda x: wj.normal_angles(x, backend="warp")))
+    wi, wa = f(jnp.asarray(v))
+    assert_close(ANGLES, np.float64, "warp", wi, ri)
+    assert_close(ANGLES, np.float64, "warp", wa, ra)
+
+    def loss(x):
+        inc, az = wj.normal_angles(x, backend="warp")
+        return jnp.sum(jnp.sin(az) * inc)
+
+    # Against central differences of the NumPy reference (independent of the JAX stage the Warp
+    # backward is made of), along directions tangent to the unit sphere: the angles are defined for
+    # unit normals, and off the sphere arccos(-n_z) and the JAX stage's atan2(|n_xy|, -n_z) differ.
+    g = np.asarray(jax.grad(loss)(jnp.asarray(v)))
+    eps = 1e-7
+    for _ in range(3):
+        u = rng.normal(size=v.shape)
+        u -= np.sum(u * v, axis=-1, keepdims=True) * v
+        lp = wj.normal_angles(v + eps * u)
+        lm = wj.normal_angles(v - eps * u)
+        fd = (np.sum(np.sin(lp[1]) * lp[0]) - np.sum(np.sin(lm[1]) * lm[0])) / (2 * eps)
+        np.testing.assert_allclose(np.sum(g * u), fd, rtol=1e-6, atol=1e-8 * np.abs(g).sum())
