@@ -7,11 +7,18 @@ pipeline that chains them (wrinkledness) is in pipeline.py.
 
 NumPy inputs run on a Warp device (`device=`, default "cpu") and return NumPy; JAX inputs return JAX
 arrays, work under jax.jit and jax.vmap, and are differentiable (see entropy.py for the backward).
+How the kernels run (CPU threads, native inner loops) is a `Config` passed as `config=`; it never
+changes a result. The conventions (camera frame, units, angles, bins, windows) are in
+docs/conventions.md.
+
+Dependencies: this package imports wrinkle_jax._src.reference and wrinkle_jax._src.jax_impl (the
+JAX stages whose VJPs are the backward passes of several kernels), never the public API modules.
 """
 # Without Warp the first import below raises ImportError("... pip install warp-lang") (_runtime.py).
+from ._runtime import Config
 from .angles import normal_angles
 from .entropy import angle_entropy
 from .normals import estimate_normals
 from .pipeline import wrinkledness
 
-__all__ = ["angle_entropy", "estimate_normals", "normal_angles", "wrinkledness"]
+__all__ = ["Config", "angle_entropy", "estimate_normals", "normal_angles", "wrinkledness"]

@@ -1,8 +1,12 @@
-"""Host-side plumbing shared by the Warp stages: import guard, devices, dtypes, the JAX bridge.
+"""Host-side plumbing shared by the Warp stages: import guard, devices, dtypes, the JAX bridge, launches.
 
 Every stage module runs its kernels through the same two doors: NumPy arrays go to a Warp device
 (`device=`, default "cpu") and come back as NumPy; JAX arrays go through `wp.jax_callable`, so the
 kernels run inside `jax.jit` on the device the arrays live on. Stage code only ever sees `wp.array`s.
+Each stage makes its JAX function once per dtype and option tuple (a `functools.cache` factory)
+from `jax_callable` and one of two backward patterns: `differentiable` + `stage_vjp` (the VJP of
+the JAX stage the kernel mirrors) or `angles_vjp` (a Warp backward kernel to the angles).
+`Config` says how the kernels run (CPU threads, native loops); it is passed explicitly.
 
 Batches: every kernel takes an explicit leading batch axis ([N, H, W]). A single image is run as a
 batch of one. Under `jax.vmap` the FFI call's "broadcast_all" rule gives every input the vmapped

@@ -125,6 +125,23 @@ def hard_vote(inc: Any, az: Any, bn: Any, n_phi: int, n_theta: int, has_cap: int
 
 
 @wp.func
+def hard_code(k: int, joint: int, n_phi: int, n_theta: int, i: int, j: int, in_cap: bool):
+    """Code of hard vote slot k (see the module docstring) of a pixel with bins (i, j) from hard_vote."""
+    code = int(0)
+    if joint != 0:
+        code = i * n_theta + j
+        if in_cap:
+            code = n_phi * n_theta
+    elif k == 0:
+        code = i
+    else:
+        code = n_phi + j
+        if in_cap:
+            code = n_phi + n_theta
+    return code
+
+
+@wp.func
 def soft_coordinates(inc: Any, az: Any, bn: Any, n_phi: int, n_theta: int, has_cap: int):
     """Bilinear vote coordinates of one valid pixel: (i0, i1, f, phi_free, j0, j1, g, cw, cap_free).
 

@@ -72,3 +72,27 @@ def depth_to_points(z, intrinsics):
     wp.launch(depth_to_points_kernel, dim=z.shape, inputs=[z, fx, fy, cx, cy], outputs=[points, valid],
               device=z.device)
     return points, valid
+
+
+def batch_np(depth, mask):
+    """NumPy depth [H, W] or [N, H, W] and optional mask -> (z [N, H, W] metres, ok [N, H, W] uint8:
+    the mask, or all ones; single: the input was one image)."""
+    z = depth_to_metres_np(depth)
+    single = z.ndim == 2
+    if single:
+        z = z[None]
+    ok = np.ones(z.shape, np.uint8) if mask is None else np.broadcast_to(np.asarray(mask).astype(np.uint8), z.shape)
+    return z, ok, single
+
+
+def batch_jax(depth):
+    """JAX depth [H, W] or [N, H, W] -> (z [N, H, W] metres, single: the input was one image)."""
+    z = depth_to_metres_jax(jnp.asarray(depth))
+    single = z.ndim == 2
+    return (z[None] if single else z), single
+
+
+def mask_jax(mask, shape, single):
+    """A [H, W] or [N, H, W] mask as a bool array of the batch's `shape`."""
+    m = jnp.asarray(mask).astype(bool)
+    return jnp.broadcast_to(m[None] if (single and m.ndim == 2) else m, shape)

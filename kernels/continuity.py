@@ -235,6 +235,21 @@ def whole_window(integral: wp.array3d(dtype=wp.vec3i), n: int, y: int, x: int, r
 
 
 @wp.func
+def member_pixel(o: int, top: int, left: int, w: int):
+    """Image (row, column) of window offset o = oy * w + ox of the window at (top, left)."""
+    return top + o // w, left + o - (o // w) * w
+
+
+@wp.func
+def task_pixel(task: int, n_rows: int, n_cols: int):
+    """(image, output row, output column) of task index `task` (image-major, then rows)."""
+    n = task // (n_rows * n_cols)
+    rest = task - n * n_rows * n_cols
+    oy = rest // n_cols
+    return n, oy, rest - oy * n_cols
+
+
+@wp.func
 def layer_sums(codes: wp.array4d(dtype=wp.int32), n: int, top: int, left: int, w: int, m: int, hard: int,
                split: int, table: wp.array(dtype=wp.int64), unit: wp.float64, queue: wp.array2d(dtype=wp.int32),
                seen: wp.array2d(dtype=wp.uint8), counts: wp.array2d(dtype=wp.int32),
@@ -249,8 +264,7 @@ def layer_sums(codes: wp.array4d(dtype=wp.int32), n: int, top: int, left: int, w
     for i in range(m):
         o = queue[i, t]
         seen[o, t] = wp.uint8(0)
-        yy = top + o // w
-        xx = left + o - (o // w) * w
+        yy, xx = member_pixel(o, top, left, w)
         for k in range(codes.shape[3]):
             b = codes[n, yy, xx, k]
             if hard != 0:
@@ -297,10 +311,7 @@ def continuity_kernel(codes: wp.array4d(dtype=wp.int32), weights: wp.array4d(dty
     w = 2 * radius + 1
     task = t
     while task < n_tasks:
-        n = task // (n_rows * n_cols)
-        rest = task - n * n_rows * n_cols
-        oy = rest // n_cols
-        ox = rest - oy * n_cols
+        n, oy, ox = task_pixel(task, n_rows, n_cols)
         y = oy * stride
         x = ox * stride
         if fast != 0:
@@ -318,8 +329,7 @@ def continuity_kernel(codes: wp.array4d(dtype=wp.int32), weights: wp.array4d(dty
         left = x - radius
         for i in range(m):  # build the histogram
             o = queue[i, t]
-            yy = top + o // w
-            xx = left + o - (o // w) * w
+            yy, xx = member_pixel(o, top, left, w)
             for k in range(codes.shape[3]):
                 b = codes[n, yy, xx, k]
                 if hard != 0:
@@ -346,10 +356,7 @@ def continuity_backward_kernel(codes: wp.array4d(dtype=wp.int32), weights: wp.ar
     w = 2 * radius + 1
     task = t
     while task < n_tasks:
-        n = task // (n_rows * n_cols)
-        rest = task - n * n_rows * n_cols
-        oy = rest // n_cols
-        ox = rest - oy * n_cols
+        n, oy, ox = task_pixel(task, n_rows, n_cols)
         y = oy * stride
         x = ox * stride
         m = gather_members(codes, z, n, y, x, radius, mode, factor, tolerance, queue, seen, t)
@@ -357,8 +364,7 @@ def continuity_backward_kernel(codes: wp.array4d(dtype=wp.int32), weights: wp.ar
         left = x - radius
         for i in range(m):
             o = queue[i, t]
-            yy = top + o // w
-            xx = left + o - (o // w) * w
+            yy, xx = member_pixel(o, top, left, w)
             for k in range(codes.shape[3]):
                 b = codes[n, yy, xx, k]
                 hist[b, t] = hist[b, t] + weights[n, yy, xx, k]
@@ -368,8 +374,7 @@ def continuity_backward_kernel(codes: wp.array4d(dtype=wp.int32), weights: wp.ar
             scale = g / (wp.float64(m) * log_base)
         for i in range(m):
             o = queue[i, t]
-            yy = top + o // w
-            xx = left + o - (o // w) * w
+            yy, xx = member_pixel(o, top, left, w)
             for k in range(codes.shape[3]):
                 c = hist[codes[n, yy, xx, k], t]
                 if c > wp.float64(0.0):
@@ -377,8 +382,7 @@ def continuity_backward_kernel(codes: wp.array4d(dtype=wp.int32), weights: wp.ar
         for i in range(m):  # clear the scratch for the next centre
             o = queue[i, t]
             seen[o, t] = wp.uint8(0)
-            yy = top + o // w
-            xx = left + o - (o // w) * w
+            yy, xx = member_pixel(o, top, left, w)
             for k in range(codes.shape[3]):
                 hist[codes[n, yy, xx, k], t] = wp.float64(0.0)
         task += queue.shape[1]
@@ -537,25 +541,17 @@ def continuous_wrinkledness(depth, *, intrinsics, mask=None, normal_method, norm
                  continuity_factor, continuity_tolerance)
     if is_jax(depth, mask):
         check_jax_device(device)
-        z = camera.depth_to_metres_jax(jnp.asarray(depth))
-        single = z.ndim == 2
-        if single:
-            z = z[None]
+        z, single = camera.batch_jax(depth)
         inc, az = pipeline.angles_from_depth_jax(z, normal_opts, config)
         ok = jnp.isfinite(inc) & jnp.isfinite(az)
         if mask is not None:
-            m = jnp.asarray(mask).astype(bool)
-            ok = ok & jnp.broadcast_to(m[None] if (single and m.ndim == 2) else m, ok.shape)
+            ok = ok & camera.mask_jax(mask, ok.shape, single)
         fn = _continuity_jax_fn(np.dtype(z.dtype), tuple(sorted(opts.items())))
         out = fn(inc, az, ok.astype(jnp.uint8), jax.lax.stop_gradient(z))
         return out[0] if single else out
     dev = resolve_device(device)
-    z = camera.depth_to_metres_np(depth)
-    single = z.ndim == 2
-    if single:
-        z = z[None]
+    z, ok, single = camera.batch_np(depth, mask)
     dt = float_dtype(z.dtype)
-    ok = np.ones(z.shape, np.uint8) if mask is None else np.broadcast_to(np.asarray(mask).astype(np.uint8), z.shape)
     zw = to_warp(z, dt, dev)
     inc, az = pipeline.angles_from_depth(zw, *normal_opts, config=config)
     ok_w = to_warp(ok, np.uint8, dev)

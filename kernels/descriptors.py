@@ -57,18 +57,8 @@ def vote_slots_kernel(inc: wp.array3d(dtype=Any), az: wp.array3d(dtype=Any), ok:
         return
     if hard != 0:
         pi, tj, in_cap = ang.hard_vote(i, a, bn, n_phi, n_theta, has_cap)
-        if joint != 0:
-            code = pi * n_theta + tj
-            if in_cap:
-                code = n_phi * n_theta
-            codes[n, r, c, 0] = code
-        else:
-            codes[n, r, c, 0] = pi
-            code = n_phi + tj
-            if in_cap:
-                code = n_phi + n_theta
-            codes[n, r, c, 1] = code
         for k in range(codes.shape[3]):
+            codes[n, r, c, k] = ang.hard_code(k, joint, n_phi, n_theta, pi, tj, in_cap)
             weights[n, r, c, k] = wp.float64(1.0)
         return
     i0, i1, f, phi_free, j0, j1, g, cw, cap_free = ang.soft_coordinates(i, a, bn, n_phi, n_theta, has_cap)

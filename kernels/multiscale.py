@@ -231,21 +231,13 @@ def multiscale_wrinkledness(depth, *, intrinsics, mask=None, normal_method, norm
                 polar_cap=float(polar_cap))
     if is_jax(depth, mask):
         check_jax_device(device)
-        z = camera.depth_to_metres_jax(jnp.asarray(depth))
-        single = z.ndim == 2
-        if single:
-            z = z[None]
-        m = jnp.ones(z.shape, bool) if mask is None else jnp.asarray(mask).astype(bool)
-        m = jnp.broadcast_to(m[None] if (single and m.ndim == 2) else m, z.shape)
+        z, single = camera.batch_jax(depth)
+        m = jnp.ones(z.shape, bool) if mask is None else camera.mask_jax(mask, z.shape, single)
         out = _multiscale_jax(z, m, normal_opts, plan, opts, config)
         return out[0] if single else out
     dev = resolve_device(device)
-    z = camera.depth_to_metres_np(depth)
-    single = z.ndim == 2
-    if single:
-        z = z[None]
+    z, ok, single = camera.batch_np(depth, mask)
     dt = float_dtype(z.dtype)
-    ok = np.ones(z.shape, np.uint8) if mask is None else np.broadcast_to(np.asarray(mask).astype(np.uint8), z.shape)
     out = _multiscale_np(to_warp(z, dt, dev), to_warp(ok, np.uint8, dev), normal_opts, plan, opts, dev, config)
     return out[0] if single else out
 

@@ -75,24 +75,16 @@ def wrinkledness(depth, *, intrinsics, mask=None, normal_method, normal_window, 
                 polar_cap=float(polar_cap))
     if is_jax(depth, mask):
         check_jax_device(device)
-        z = camera.depth_to_metres_jax(jnp.asarray(depth))
-        single = z.ndim == 2
-        if single:
-            z = z[None]
+        z, single = camera.batch_jax(depth)
         inc, az = angles_from_depth_jax(z, normal_opts, config)
         ok = jnp.isfinite(inc) & jnp.isfinite(az)
         if mask is not None:
-            m = jnp.asarray(mask).astype(bool)
-            ok = ok & jnp.broadcast_to(m[None] if (single and m.ndim == 2) else m, ok.shape)
+            ok = ok & camera.mask_jax(mask, ok.shape, single)
         out = entropy._entropy_jax_fn(z.dtype, opts)(inc, az, ok.astype(jnp.uint8))
         return out[0] if single else out
     dev = resolve_device(device)
-    z = camera.depth_to_metres_np(depth)
-    single = z.ndim == 2
-    if single:
-        z = z[None]
+    z, ok, single = camera.batch_np(depth, mask)
     dt = float_dtype(z.dtype)
-    ok = np.ones(z.shape, np.uint8) if mask is None else np.broadcast_to(np.asarray(mask).astype(np.uint8), z.shape)
     inc, az = angles_from_depth(to_warp(z, dt, dev), *normal_opts, config=config)
     out = entropy.entropy_map(inc, az, to_warp(ok, np.uint8, dev), **opts).numpy()
     return out[0] if single else out

@@ -39,11 +39,29 @@ def layered(seed, shape=SHAPE, holes=0.04):
     return d
 
 
-def close_from_depth(actual, expected, dtype, voting, table=ENTROPY):
+def window_votes(valid, window, stride):
+    """Voting pixels in each output window (clipped to the image) of a [..., H, W] bool map."""
+    c = np.pad(valid.astype(np.int64).cumsum(-1).cumsum(-2), [(0, 0)] * (valid.ndim - 2) + [(1, 0), (1, 0)])
+    h, w = valid.shape[-2:]
+    r = window // 2
+    ys, xs = np.arange(0, h, stride), np.arange(0, w, stride)
+    y0, y1 = np.clip(ys - r, 0, h)[:, None], np.clip(ys + r + 1, 0, h)[:, None]
+    x0, x1 = np.clip(xs - r, 0, w), np.clip(xs + r + 1, 0, w)
+    return c[..., y1, x1] - c[..., y0, x1] - c[..., y1, x0] + c[..., y0, x0]
+
+
+def close_from_depth(actual, expected, dtype, voting, joint=True, votes=None, table=ENTROPY):
     """float32 arccos / atan2 in Warp may differ from NumPy's by an ulp and move a hard vote across a bin
-    edge (as tests/test_warp_pipeline.py notes): then a few windows differ by O(1 / window^2) nats."""
+    edge (as tests/test_warp_pipeline.py notes): then a few windows differ, each by at most what moving
+    two votes (a marginal pixel: its phi and theta votes) can change. A window of S votes changes by
+    at most 2 (log S + 1) / S nats a moved vote (two counts change by one, |d(c log c)| <= log S + 1);
+    `votes` gives S per window where known (else S = 2, the largest such change)."""
     if np.dtype(dtype) == np.float32 and voting == "hard":
-        assert np.mean(np.abs(np.asarray(actual) - expected) > 1e-4) < 0.05
+        diff = np.abs(np.asarray(actual, np.float64) - expected)
+        assert np.mean(diff > 1e-4) < 0.05
+        s = np.full(diff.shape, 2.0) if votes is None else np.maximum(votes, 1).astype(np.float64)
+        bound = (2 if joint else 4) * 2 * (np.log(s) + 1) / s
+        assert np.all(diff <= bound + table[("float32", "warp")][0])
     else:
         assert_close(table, dtype, "warp", actual, expected)
 
@@ -71,7 +89,7 @@ def test_continuity_matches_reference(seed, mode, voting, joint, stride, window,
     ref = wj.continuous_wrinkledness(d, **opts)
     out = wj.continuous_wrinkledness(d, backend="warp", **opts)
     assert isinstance(out, np.ndarray) and out.dtype == dtype and out.shape == ref.shape
-    close_from_depth(out, ref, dtype, voting)
+    close_from_depth(out, ref, dtype, voting, joint)  # a layer's votes: S unknown here
 
 
 def test_continuity_goes_around_a_wall_but_not_across():
@@ -161,7 +179,7 @@ def test_multiscale_matches_reference(seed, windows, pyramid, voting, joint, str
     out = wj.multiscale_wrinkledness(d, backend="warp", **opts)
     assert (out.windows, out.levels, out.bounds) == (ref.windows, ref.levels, ref.bounds)
     assert out.maps.dtype == dtype and out.maps.shape == ref.maps.shape
-    close_from_depth(out.maps, ref.maps, dtype, voting)
+    close_from_depth(out.maps, ref.maps, dtype, voting, joint)
     if dtype == np.float64 or voting == "soft":
         for method in ("geometric", "mean", "max"):
             assert_close(ENTROPY, dtype, "warp", wj.combine_scales(out, method=method, backend="warp"),
@@ -308,27 +326,42 @@ def test_hard_votes_have_zero_gradient(x64):
 
 
 # ------------------------------------------------------------------------------------------- devices
+# The kernels on every Warp device against the NumPy reference, through wrinkle_jax.kernels (the
+# public functions take no device). CUDA is skipped without a GPU.
+DEVICES = ["cpu", pytest.param("cuda:0", marks=needs_cuda)]
+DEVICE_BASE = dict(intrinsics=(525.0, 525.0, 23.5, 19.5), normal_method="gradient", normal_window=3,
+                   depth_change_factor=0.02, bins=(8, 8), joint=True, base=math.e,
+                   inclination_range=(0.0, math.pi / 2), polar_cap=0.1)
 
 
-@needs_cuda
-def test_cuda_matches_cpu():
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("voting", ["hard", "soft"])
+@pytest.mark.parametrize("mode", ["connected", "depth"])
+def test_continuity_on_device(device, voting, mode):
     d = layered(8, (40, 48))
-    base = dict(intrinsics=(525.0, 525.0, 23.5, 19.5), normal_method="gradient", normal_window=3,
-                depth_change_factor=0.02, bins=(8, 8), joint=True, base=math.e, inclination_range=(0.0, math.pi / 2),
-                polar_cap=0.1)
-    for voting in ("hard", "soft"):
-        for mode in ("connected", "depth"):
-            o = dict(base, window=9, voting=voting, stride=1, continuity=mode, continuity_factor=0.02,
-                     continuity_tolerance=0.004)
-            cpu = kcont.continuous_wrinkledness(d, device="cpu", **o)
-            gpu = kcont.continuous_wrinkledness(d, device="cuda:0", **o)
-            if voting == "hard":
-                np.testing.assert_array_equal(gpu, cpu)  # fixed-point Q: independent of the thread layout
-            else:
-                np.testing.assert_allclose(gpu, cpu, atol=1e-12)
-    o = dict(base, plan=((0, 5), (1, 5)), voting="soft", stride=1)
-    np.testing.assert_allclose(kms.multiscale_wrinkledness(d, device="cuda:0", **o),
-                               kms.multiscale_wrinkledness(d, device="cpu", **o), atol=1e-12)
-    o = dict(intrinsics=base["intrinsics"], sigma=2.0)
-    np.testing.assert_allclose(kconc.concavity(d, device="cuda:0", **o),
-                               kconc.concavity(d, device="cpu", **o), atol=1e-6)
+    o = dict(DEVICE_BASE, window=9, voting=voting, stride=1, continuity=mode, continuity_factor=0.02,
+             continuity_tolerance=0.004)
+    out = kcont.continuous_wrinkledness(d, device=device, **o)
+    assert_close(ENTROPY, np.float64, "warp", out, wj.continuous_wrinkledness(d, **o))
+    if voting == "hard" and device != "cpu":  # fixed-point Q: independent of the thread layout
+        np.testing.assert_array_equal(out, kcont.continuous_wrinkledness(d, device="cpu", **o))
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_multiscale_on_device(device):
+    from wrinkle_jax._src.reference.multiscale import pyramid_plan
+
+    d = layered(8, (40, 48))
+    scales = dict(windows=(5, 9), pyramid=True, min_window=5)
+    o = dict(DEVICE_BASE, voting="soft", stride=1)
+    out = kms.multiscale_wrinkledness(d, device=device, plan=tuple(pyramid_plan(**scales)), **o)
+    assert_close(ENTROPY, np.float64, "warp", out, wj.multiscale_wrinkledness(d, **scales, **o).maps)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_concavity_on_device(device):
+    d = layered(8, (40, 48))
+    o = dict(intrinsics=DEVICE_BASE["intrinsics"], sigma=2.0)
+    out = kconc.concavity(d, device=device, **o)
+    np.testing.assert_array_equal(np.isnan(out), np.isnan(wj.concavity(d, **o)))
+    assert_close(CURVATURE, np.float64, "warp", out, wj.concavity(d, **o))

@@ -24,6 +24,24 @@ def _towel(shape, seed, holes=0.05):
     return z
 
 
+def window_votes(valid, window, stride):
+    """Voting pixels in each output window (clipped to the image) of a [..., H, W] bool map."""
+    c = np.pad(valid.astype(np.int64).cumsum(-1).cumsum(-2), [(0, 0)] * (valid.ndim - 2) + [(1, 0), (1, 0)])
+    h, w = valid.shape[-2:]
+    r = window // 2
+    ys, xs = np.arange(0, h, stride), np.arange(0, w, stride)
+    y0, y1 = np.clip(ys - r, 0, h)[:, None], np.clip(ys + r + 1, 0, h)[:, None]
+    x0, x1 = np.clip(xs - r, 0, w), np.clip(xs + r + 1, 0, w)
+    return c[..., y1, x1] - c[..., y0, x1] - c[..., y1, x0] + c[..., y0, x0]
+
+
+def vote_move_bound(votes, moves=2):
+    """The most the entropy (nats) of a window of S votes changes when `moves` votes change bins:
+    each changes two counts c by one, and |d(c log c)| <= log S + 1, so |dH| <= 2 (log S + 1) / S."""
+    s = np.maximum(votes, 1).astype(np.float64)
+    return np.where(votes > 1, moves * 2 * (np.log(s) + 1) / s, 0.0)
+
+
 @st.composite
 def pipeline_case(draw):
     h = draw(st.integers(9, 32))
@@ -58,8 +76,14 @@ def test_wrinkledness_matches_reference(case):
     assert out.dtype == dt
     if dt == np.float32 and opts["voting"] == "hard":
         # float32 arccos / atan2 may differ from NumPy's by an ulp, which can move a hard vote across
-        # a bin edge: then a few windows differ by O(1/window^2) nats.
-        assert np.mean(np.abs(out - ref) > 1e-4) < 0.05
+        # a bin edge: then a few windows differ, each by at most what moving a vote or two can change.
+        n = wj.estimate_normals(depth, method=opts["normal_method"], window=opts["normal_window"])
+        valid = np.isfinite(n[..., 0]) & (True if opts["mask"] is None else opts["mask"])
+        diff = np.abs(out - ref)
+        assert np.mean(diff > 1e-4) < 0.05
+        moves = 2 if opts["joint"] else 4  # marginal: a pixel's phi and theta votes may both move
+        bound = vote_move_bound(window_votes(valid, opts["window"], opts["stride"]), moves)
+        assert np.all(diff <= bound + ENTROPY[("float32", "warp")][0])
     else:
         assert_close(ENTROPY, dt, "warp", out, ref)
 
