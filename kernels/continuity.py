@@ -530,7 +530,8 @@ def _continuity_jax_fn(dtype, opts):
 def continuous_wrinkledness(depth, *, intrinsics, mask=None, normal_method, normal_window, depth_change_factor,
                             window, bins, voting, joint, base, stride, inclination_range, polar_cap, continuity,
                             continuity_factor, continuity_tolerance, device=None, config=DEFAULT):
-    """Wrinkledness over the centre's layer (see wrinkle_jax.continuous_wrinkledness; options validated).
+    """Wrinkledness over the centre's layer (see wrinkle_jax.continuous_wrinkledness; options validated;
+    `config`: how the kernels run, _runtime.Config, no effect on the result).
 
     Returns:
       [..., H', W'] in the depth's float type (float32 for uint16); NumPy or JAX like the input; for JAX

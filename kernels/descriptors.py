@@ -408,7 +408,8 @@ def angle_descriptors(inclination, azimuth, *, valid=None, window, cells, bins, 
 
 def depth_descriptors(depth, *, intrinsics, mask=None, normal_method, normal_window, depth_change_factor, device=None,
                       config=DEFAULT, **opts):
-    """`angle_descriptors` of a depth image's Warp normals (see wrinkle_jax.depth_descriptors)."""
+    """`angle_descriptors` of a depth image's Warp normals (see wrinkle_jax.depth_descriptors); `config`:
+    how the normals' kernels run (_runtime.Config), no effect on the result."""
     normal_opts = (tuple(float(v) for v in intrinsics), normal_method, int(normal_window), float(depth_change_factor))
     if is_jax(depth, mask):
         check_jax_device(device)

@@ -218,7 +218,8 @@ def multiscale_wrinkledness(depth, *, intrinsics, mask=None, normal_method, norm
                             bins, voting, joint, base, stride, inclination_range, polar_cap, device=None,
                             config=DEFAULT):
     """The multiscale stack (see wrinkle_jax.multiscale_wrinkledness; options validated, `plan` the
-    (level, window) pairs of reference.multiscale.pyramid_plan).
+    (level, window) pairs of reference.multiscale.pyramid_plan; `config`: how the kernels run,
+    _runtime.Config, no effect on the result).
 
     Returns:
       [S, H', W'] (or [N, S, H', W']) in the depth's float type (float32 for uint16); NumPy or JAX like

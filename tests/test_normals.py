@@ -250,6 +250,16 @@ def _degenerate(depth, opts):
     return (ev[..., 1] - ev[..., 0]) <= 1e-3 * np.maximum(ev[..., 2], 1e-30)
 
 
+@needs_warp
+def test_warp_config_is_checked_and_hashable():
+    from wrinkle_jax.kernels import Config
+
+    assert Config() == Config() and hash(Config(cpu_threads=2)) == hash(Config(cpu_threads=2))
+    for bad in (dict(native_loops="gpu"), dict(cpu_threads=0), dict(cpu_threads=1.5)):
+        with pytest.raises(ValueError):
+            Config(**bad)
+
+
 @pytest.mark.parametrize("device", DEVICES)
 @settings(max_examples=40, deadline=None)
 @given(edge_depth_case(), st.sampled_from([1, 2]))
