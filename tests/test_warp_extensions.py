@@ -179,7 +179,11 @@ def test_multiscale_matches_reference(seed, windows, pyramid, voting, joint, str
     out = wj.multiscale_wrinkledness(d, backend="warp", **opts)
     assert (out.windows, out.levels, out.bounds) == (ref.windows, ref.levels, ref.bounds)
     assert out.maps.dtype == dtype and out.maps.shape == ref.maps.shape
-    close_from_depth(out.maps, ref.maps, dtype, voting, joint)
+    votes = None
+    if not pyramid:  # every window on the full-resolution grid: S is the window's voting pixels
+        valid = np.isfinite(wj.estimate_normals(d, intrinsics=INTR)[..., 0]) & (True if mask is None else mask)
+        votes = np.stack([window_votes(valid, w, stride) for w in windows])
+    close_from_depth(out.maps, ref.maps, dtype, voting, joint, votes)
     if dtype == np.float64 or voting == "soft":
         for method in ("geometric", "mean", "max"):
             assert_close(ENTROPY, dtype, "warp", wj.combine_scales(out, method=method, backend="warp"),
@@ -356,6 +360,23 @@ def test_multiscale_on_device(device):
     o = dict(DEVICE_BASE, voting="soft", stride=1)
     out = kms.multiscale_wrinkledness(d, device=device, plan=tuple(pyramid_plan(**scales)), **o)
     assert_close(ENTROPY, np.float64, "warp", out, wj.multiscale_wrinkledness(d, **scales, **o).maps)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("voting", ["hard", "soft"])
+def test_descriptors_on_device(device, voting):
+    from wrinkle_jax.kernels import descriptors as kdesc
+
+    rng = np.random.default_rng(9)
+    inc = rng.uniform(0, 1.6, (24, 28))
+    az = rng.uniform(-np.pi, np.pi, (24, 28))
+    inc[rng.random(inc.shape) < 0.1] = np.nan
+    o = dict(window=7, cells=2, bins=(4, 6), voting=voting, normalize="l2", stride=2,
+             inclination_range=(0.0, math.pi / 2), polar_cap=0.1)
+    out = kdesc.angle_descriptors(inc, az, device=device, **o)
+    assert_close(DESCRIPTORS, np.float64, "warp", out, wj.angle_descriptors(inc, az, **o))
+    e = kdesc.descriptor_entropy(out, cells=2, mode="mean", base=math.e, device=device)
+    assert_close(ENTROPY, np.float64, "warp", e, wj.descriptor_entropy(out, cells=2, mode="mean"))
 
 
 @pytest.mark.parametrize("device", DEVICES)
