@@ -21,7 +21,7 @@ BLOCK_MAX_COLS = _SIZES["kBlockMaxCols"]  # image columns whose vote ranges a bl
 BLOCK_HOLD = _SIZES["kBlockHold"]  # vote slots a thread holds through a backward micro-step
 
 
-@wp.func_native(native_source("fast_log.h", "block_config.h", "block_forward.cuh"))
+@wp.func_native(native_source("fast_log.h", "block_config.h", "block_task.cuh", "block_forward.cuh"))
 def block_forward_native(prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int32),
                          wq: wp.array(dtype=wp.int64), qtable: wp.array(dtype=wp.int64),
                          scratch: wp.array(dtype=wp.int64), colscr: wp.array(dtype=wp.int32),
@@ -31,7 +31,7 @@ def block_forward_native(prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype
                          n_cols_out: int, inv_cunit: wp.float64, unit: wp.float64): ...
 
 
-@wp.func_native(native_source("fast_log.h", "block_config.h", "block_backward.cuh"))
+@wp.func_native(native_source("fast_log.h", "block_config.h", "block_task.cuh", "block_backward.cuh"))
 def block_backward_native(prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int32),
                           wq: wp.array(dtype=wp.int64), gradd: wp.array(dtype=wp.float64),
                           adj_w: wp.array(dtype=wp.float64), scratch: wp.array(dtype=wp.int64),

@@ -227,6 +227,20 @@ def backward_rect(h: Window, prefix: wp.array(dtype=wp.int32), codes: wp.array(d
     date (tsum += lcache * (gp - gplast)) and recorded into the vote's cotangent, + at entry and - at
     exit.
 
+    The backward (g the map's cotangent) finds the cotangent of every vote weight
+    (h.adj_w). With S(x) independent of the angles, dH(x)/dc_b(x) = -(log c_b(x) + 1) / (S(x) log base),
+    so a vote (p, b) of weight w gets sum over the windows x holding p of -g(x)(log c_b(x) + 1)/(S log
+    base) (c_b(x) = 0 bins contribute 0, as the JAX backend's double where; the max(H, 0) clamp is taken
+    as the identity). Along the tile's path, with g'(x) = g(x) / (S(x) log base) and its running sum
+    Gp, that sum is a sum of differences of a per-bin running integral T_b = sum g'(x) (log c_b(x) + 1)
+    at the vote's entries and exits (recorded + at entry, - at exit; a vote may leave and re-enter along
+    the snake). Between two updates of bin b its count is constant, so T_b is kept lazily: tsum at the
+    bin's last update and Gp then (gplast), T_b now = tsum + (log c_b + 1)(Gp - gplast). Only
+    differences of T_b within a task matter: a bin is empty (lcache 0) between tasks, so what tsum holds
+    from earlier tasks is a constant offset (~1e-12 of relative precision at most). Tiles share pixels,
+    so adj_w is accumulated atomically (serial on CPU, and so deterministic there; on CUDA the float64
+    sums may differ in the last bits run to run).
+
     A bin's state is 4 float64 side by side (one 32-byte memory sector): count (the fixed-point
     integer, exact in float64 below 2^53), lcache = log c + 1 (0 for an empty bin), tsum, gplast.
     """
@@ -400,37 +414,14 @@ _RECTS = {0: hard_rect, 1: soft_rect, 2: backward_rect}
 
 
 @functools.cache
-def walk_kernel(mode):
-    """The sliding kernel of one vote policy (mode HARD, SOFT or BACKWARD; made once, at import).
-
-    Thread t of T = threads runs the tasks task0 + t, task0 + t + T, ... below task1; a task is a tile of
-    tile_rows x tile_cols output pixels of one image, visited in snake order (rows alternately left to
-    right and right to left), so each step moves the window by `stride` columns, or at a row's end by
-    `stride` rows, and a window is built from scratch once per tile. A step removes old - new and adds
-    new - old (rect_minus): work per output pixel O(stride * K * voting pixels of one window column),
-    holes free (skip_empty). The forward writes the entropy of each window into `out`.
-
-    The backward (out is then the map's cotangent g) finds the cotangent of every vote weight
-    (h.adj_w). With S(x) independent of the angles, dH(x)/dc_b(x) = -(log c_b(x) + 1) / (S(x) log base),
-    so a vote (p, b) of weight w gets sum over the windows x holding p of -g(x)(log c_b(x) + 1)/(S log
-    base) (c_b(x) = 0 bins contribute 0, as the JAX backend's double where; the max(H, 0) clamp is taken
-    as the identity). Along the tile's path, with g'(x) = g(x) / (S(x) log base) and its running sum
-    Gp, that sum is a sum of differences of a per-bin running integral T_b = sum g'(x) (log c_b(x) + 1)
-    at the vote's entries and exits (recorded + at entry, - at exit; a vote may leave and re-enter along
-    the snake). Between two updates of bin b its count is constant, so T_b is kept lazily: tsum at the
-    bin's last update and Gp then (gplast), T_b now = tsum + (log c_b + 1)(Gp - gplast). Only
-    differences of T_b within a task matter: a bin is empty (lcache 0) between tasks, so what tsum holds
-    from earlier tasks is a constant offset (~1e-12 of relative precision at most). Tiles share pixels,
-    so adj_w is accumulated atomically (serial on CPU, and so deterministic there; on CUDA the float64
-    sums may differ in the last bits run to run).
-    """
+def step_func(mode):
+    """The window move of one policy: (dS, dQ1, dQ2) of taking the window [cl, cr) x [yt, yb) to
+    [nl, nr) x [nt, nb) by rectangle updates of `mode` (removes old - new, adds new - old: rect_minus)."""
     rect = _RECTS[mode]
-    backward = mode == 2
 
     @wp.func(inline=True)
     def step(h: Window, prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int32), hb: int, slot: int,
              gp: wp.float64, c0: int, cl: int, cr: int, yt: int, yb: int, nl: int, nr: int, nt: int, nb: int):
-        """(dS, dQ1, dQ2) of moving the window [cl, cr) x [yt, yb) to [nl, nr) x [nt, nb)."""
         ds = int(0)
         dq1 = wp.int64(0)
         dq2 = wp.int64(0)
@@ -465,6 +456,25 @@ def walk_kernel(mode):
                     dq1 += d1
                     dq2 += d2
         return ds, dq1, dq2
+
+    return step
+
+
+@functools.cache
+def walk_kernel(mode):
+    """The sliding kernel of one vote policy (mode HARD, SOFT or BACKWARD; made once, at import).
+
+    Thread t of T = threads runs the tasks task0 + t, task0 + t + T, ... below task1; a task is a tile of
+    tile_rows x tile_cols output pixels of one image, visited in snake order (rows alternately left to
+    right and right to left), so each step moves the window by `stride` columns, or at a row's end by
+    `stride` rows, and a window is built from scratch once per tile (step_func): work per output pixel
+    O(stride * K * voting pixels of one window column), holes free (skip_empty). The forward writes
+    the entropy of each window into `out`; the backward reads the map's cotangent from `out` and
+    accumulates the cotangents of the vote weights into h.adj_w (backward_rect says how).
+    """
+    rect = _RECTS[mode]
+    step = step_func(mode)
+    backward = mode == 2
 
     @wp.kernel
     def kernel(h: Window, radius: int, stride: int, marginal: int, tile_rows: int, tile_cols: int, task0: int,

@@ -1,5 +1,6 @@
 // block_backward_native: cotangents of the vote weights, one output row and one chunk of bins a
-// thread block (CUDA). Preceded by fast_log.h and block_config.h.
+// thread block (CUDA). Preceded by fast_log.h, block_config.h and
+// block_task.cuh (the task and its column vote ranges).
 //
 // The lazy per-bin integral of the thread kernels' backward (T_b = tsum + (log c_b + 1)(Gp - gplast)),
 // shared by the block: a step runs in micro-steps of up to bd * kBlockHold vote slots, each in two
@@ -14,10 +15,6 @@
 // Without __CUDA_ARCH__ the same code runs one block a task with its lanes one after another, its
 // shared state and the lanes' held slots in the CPU scratch: the CPU tests of this kernel's logic.
 #if defined(__CUDA_ARCH__)
-    __shared__ unsigned short colr[2 * kBlockMaxCols];
-    const int lane0 = tid % bd;
-    const int lane1 = lane0 + 1;
-    const int task = tid / bd;
     __shared__ long long cnt[kBlockBackwardBins];
     __shared__ double isum[kBlockBackwardBins];
     __shared__ double glast[kBlockBackwardBins];
@@ -26,10 +23,6 @@
     long long h_m[kBlockHold];
 #define HIX(k) (k)
 #else
-    unsigned short* colr = (unsigned short*)colscr.data;
-    const int lane0 = 0;
-    const int lane1 = bd;
-    const int task = tid;
     long long* cnt = scratch.data;
     double* isum = dscratch.data;
     double* glast = dscratch.data + kBlockBackwardBins;
@@ -38,22 +31,6 @@
     long long* h_m = hold_l.data;
 #define HIX(k) (lane * kBlockHold + (k))
 #endif
-    const int* pf = prefix.data;
-    const int* cp = codes.data;
-    const long long* wv = wq.data;
-    const int row = task / n_chunks;
-    const int chunk = task - row * n_chunks;
-    const int n = row / n_rows_out;
-    const int oy = row - n * n_rows_out;
-    const int y = oy * stride;
-    const int nt = y - radius > 0 ? y - radius : 0;
-    const int nb = y + radius + 1 < height ? y + radius + 1 : height;
-    const int c0 = n * width;
-    for (int lane = lane0; lane < lane1; ++lane)
-        for (int x = lane; x < width; x += bd) {
-            colr[2 * x] = (unsigned short)pf[(c0 + x) * (height + 1) + nt];
-            colr[2 * x + 1] = (unsigned short)pf[(c0 + x) * (height + 1) + nb];
-        }
 
     const int R = kBlockHold;
 

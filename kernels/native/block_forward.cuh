@@ -1,5 +1,6 @@
 // block_forward_native: window sums (S, Q) of hard or soft votes, one output row of one image a
-// thread block (CUDA), its histogram in shared memory. Preceded by fast_log.h and block_config.h.
+// thread block (CUDA), its histogram in shared memory. Preceded by fast_log.h, block_config.h and
+// block_task.cuh (the task and its column vote ranges).
 //
 // A task is one output row: the block loads the vote ranges of every image column over the row's
 // window rows (prefix counts, into shared memory colr), then slides its window along the row; at
@@ -16,36 +17,12 @@
 // Without __CUDA_ARCH__ the same code runs one block a task with its lanes one after another (lane0
 // .. lane1), its shared state in the CPU scratch: the CPU tests of this kernel's logic.
 #if defined(__CUDA_ARCH__)
-    __shared__ unsigned short colr[2 * kBlockMaxCols];
-    const int lane0 = tid % bd;
-    const int lane1 = lane0 + 1;
-    const int task = tid / bd;
     __shared__ long long hist[kBlockBins];
     __shared__ long long accs[6];
 #else
-    unsigned short* colr = (unsigned short*)colscr.data;
-    const int lane0 = 0;
-    const int lane1 = bd;
-    const int task = tid;
     long long* hist = scratch.data;  // one block at a time: Warp's CPU launches are serial
     long long accs[6];
 #endif
-    const int* pf = prefix.data;
-    const int* cp = codes.data;
-    const long long* wv = wq.data;
-    const int row = task / n_chunks;
-    const int chunk = task - row * n_chunks;
-    const int n = row / n_rows_out;
-    const int oy = row - n * n_rows_out;
-    const int y = oy * stride;
-    const int nt = y - radius > 0 ? y - radius : 0;
-    const int nb = y + radius + 1 < height ? y + radius + 1 : height;
-    const int c0 = n * width;
-    for (int lane = lane0; lane < lane1; ++lane)
-        for (int x = lane; x < width; x += bd) {
-            colr[2 * x] = (unsigned short)pf[(c0 + x) * (height + 1) + nt];
-            colr[2 * x + 1] = (unsigned short)pf[(c0 + x) * (height + 1) + nb];
-        }
 
     int* h32 = (int*)hist;
     const long long* qt = qtable.data;
