@@ -24,16 +24,14 @@ import numpy as np
 from . import _runtime as rt
 from . import angles as ang
 from ._runtime import FLOATS, check_jax_device, float_dtype, is_jax, jax_callable, resolve_device, to_warp, wp
-from .entropy_block import (BLOCK_BACKWARD_BINS, BLOCK_BINS, BLOCK_HOLD, BLOCK_MAX_COLS, BlockScratch,
-                            block_backward_kernel, block_forward_kernel, grad_f64_kernel, sums_map_kernel)
-from .entropy_engine import (BACKWARD, HARD, SOFT, Window, fast_log, logs_kernel, q_unit, qtable_kernel,
-                             walk_kernel)
-from .entropy_plan import WarpEntropyConfig, _band_costs, _bands, _plan, default_config, use_block
+from .entropy_block import BLOCK_BACKWARD_BINS, BLOCK_BINS, BLOCK_HOLD, BLOCK_MAX_COLS  # noqa: F401 (tests)
+from .entropy_block import BlockScratch, block_backward_kernel, block_forward_kernel, grad_f64_kernel, sums_map_kernel
+from .entropy_engine import BACKWARD, HARD, SOFT, Window, logs_kernel, q_unit, qtable_kernel, walk_kernel
+from .entropy_plan import WarpEntropyConfig, _band_costs, _bands, _plan, default_config, use_block  # noqa: F401
 from .entropy_votes import column_votes_kernel, count_unit, soft_chain_kernel
 
 __all__ = ["WarpEntropyConfig", "angle_entropy", "column_votes", "default_config", "entropy_map",
            "entropy_map_backward"]
-_EXPORTS = (BLOCK_BACKWARD_BINS, BLOCK_BINS, BLOCK_MAX_COLS, HARD, SOFT, _band_costs, fast_log, use_block)
 
 
 def _run_bands(device, bands, launch):
