@@ -174,7 +174,8 @@ def _sliding(dev, config, mode, ok, grad, out, votes, shape, *, window, bins, vo
     bytes_per_code = {HARD: 4, SOFT: 16 if cached else 8, BACKWARD: 32}[mode]
     tr, tc, tasks, threads = _plan(config, dev, n, ho, wo, n_codes, bytes_per_code, window, w,
                                    backward=mode == BACKWARD)
-    bands = _bands(dev, tasks, threads, lambda: _band_costs(ok, k, window, stride, tr, tc, ho, wo))
+    bands = _bands(dev, tasks, threads, lambda: _band_costs(ok, k, window, stride, tr, tc, ho, wo),
+                   config.threads())
     wins = [_window(dev, config, mode, votes, k, n_codes, split, h, w, window, threads, cached) for _ in bands]
     logs, qtable = _tables(dev, window, wins[0].unit, mode == HARD)
     for win in wins:

@@ -44,6 +44,8 @@ class WarpEntropyConfig:
         unevenly over the rows; a tile's first window costs a window of updates, so tiles stay large.
       cpu_tile_rebuild_share: ... but no tile so short that rebuilding its first window (window^2
         updates) costs more than this share of sliding it (2 window W updates a row).
+      cpu_threads: CPU row bands a pass is cut into and launched at once (None: _runtime's
+        Config.cpu_threads, the machine's cores); never changes a map (the tests compare 1, 2 and 3).
       plan: (tile_rows, tile_cols, threads) forced on every device instead of the rules above, or None:
         the CUDA layout on the CPU in tests (many tiles, threads sharing tasks).
     """
@@ -60,7 +62,16 @@ class WarpEntropyConfig:
     scratch_share: float = 0.125
     cpu_tiles_per_band: int = 64
     cpu_tile_rebuild_share: float = 0.02
+    cpu_threads: int | None = None
     plan: tuple | None = None
+
+    def __post_init__(self):
+        if self.cpu_threads is not None and (not isinstance(self.cpu_threads, int) or self.cpu_threads < 1):
+            raise ValueError(f"cpu_threads must be None or an integer >= 1, got {self.cpu_threads!r}.")
+
+    def threads(self):
+        """CPU row bands of a pass: cpu_threads, or _runtime's default."""
+        return self.cpu_threads or rt.cpu_threads()
 
 
 @functools.cache
@@ -101,7 +112,7 @@ def _plan(config, device, n_images, n_rows_out, n_cols_out, n_codes, bytes_per_c
     if config.plan is not None:
         tr, tc, threads = config.plan
     elif device.is_cpu:
-        p = min(rt.cpu_threads(), n_rows_out)
+        p = min(config.threads(), n_rows_out)
         tiles = 1 if p == 1 else p * config.cpu_tiles_per_band
         min_rows = math.ceil(window / (2 * config.cpu_tile_rebuild_share * (width or n_cols_out)))
         min_rows = min(min_rows, -(-n_rows_out // (4 * p)))  # small frames: still 4 tiles a band
@@ -140,12 +151,12 @@ def _band_costs(ok, k_slots, window, stride, tile_rows, tile_cols, n_rows_out, n
     return pad.reshape(n, n_tr, tile_rows).sum(axis=2).ravel()
 
 
-def _bands(device, tasks, threads, costs=None):
+def _bands(device, tasks, threads, costs=None, cpu_threads=None):
     """Task ranges [(task0, task1)] of the launches of one pass: on CPU (single-threaded launches)
-    up to _runtime.CPU_THREADS contiguous ranges of about equal cost, run at once; otherwise one
+    up to cpu_threads (None: _runtime's default) contiguous ranges of about equal cost, run at once; otherwise one
     launch. costs: per-task costs, or a callable giving them (or None), called only when the pass is
     split; without costs, equal counts of tasks."""
-    p = rt.cpu_threads()
+    p = cpu_threads or rt.cpu_threads()
     if not device.is_cpu or threads != 1 or p == 1 or tasks == 1:
         return [(0, tasks)]
     p = min(p, tasks)

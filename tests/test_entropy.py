@@ -62,6 +62,16 @@ def warp_config(device="cpu", **changes):
     return dataclasses.replace(kentropy.default_config(device), **changes)
 
 
+def warp_entropy(inc, az, *, config, valid=None, window, bins, voting="hard", joint=True, polar_cap=0.0, stride=1):
+    """kernels.entropy.angle_entropy with a WarpEntropyConfig (the public API runs the device default)."""
+    from wrinkle_jax.kernels import entropy as kentropy
+
+    b = (bins, bins) if isinstance(bins, int) else bins
+    return kentropy.angle_entropy(inc, az, valid=valid, window=window, bins=b, voting=voting, joint=joint,
+                                  base=math.e, stride=stride, inclination_range=(0.0, math.pi / 2),
+                                  polar_cap=polar_cap, config=config)
+
+
 @st.composite
 def angle_case(draw, min_side=3, max_side=22, dtypes=(np.float64,), masks=("none", "random"),
                ranges=((0.0, math.pi / 2),), max_bins=(10, 12), max_window=99):
@@ -860,53 +870,49 @@ def test_fast_log_matches_libm():
 
 
 @needs_warp
-def test_cpu_bands_balance_estimated_cost(monkeypatch):
+def test_cpu_bands_balance_estimated_cost():
     """_bands cuts the tasks into contiguous ranges covering all of them, of about equal cost where the
     costs are uneven, and into equal counts without costs."""
-    from wrinkle_jax.kernels import _runtime
     from wrinkle_jax.kernels import entropy as kentropy
 
     cpu = wp.get_device("cpu")
-    monkeypatch.setattr(_runtime, "CPU_THREADS", 3)
+    bands3 = functools.partial(kentropy._bands, cpu_threads=3)
     costs = np.array([0, 0, 0, 0, 50, 50, 10, 10, 10, 10, 10, 10, 0, 0, 0, 0], np.int64)
-    bands = kentropy._bands(cpu, len(costs), 1, costs)
+    bands = bands3(cpu, len(costs), 1, costs)
     assert bands[0][0] == 0 and bands[-1][1] == len(costs)
     assert all(a[1] == b[0] for a, b in zip(bands[:-1], bands[1:]))
     # goals 53.3 and 106.7 of 160: the nearer edges hold 50 and 110
     assert [int(costs[a:b].sum()) for a, b in bands] == [50, 60, 50]
-    assert kentropy._bands(cpu, 9, 1) == [(0, 3), (3, 6), (6, 9)]
-    assert kentropy._bands(cpu, 2, 1, np.array([5, 0])) == [(0, 1), (1, 2)]
-    assert kentropy._bands(cpu, len(costs), 1, lambda: costs) == bands  # costs computed on demand
-    assert kentropy._bands(cpu, 9, 1, lambda: None) == [(0, 3), (3, 6), (6, 9)]
+    assert bands3(cpu, 9, 1) == [(0, 3), (3, 6), (6, 9)]
+    assert bands3(cpu, 2, 1, np.array([5, 0])) == [(0, 1), (1, 2)]
+    assert bands3(cpu, len(costs), 1, lambda: costs) == bands  # costs computed on demand
+    assert bands3(cpu, 9, 1, lambda: None) == [(0, 3), (3, 6), (6, 9)]
 
     def never():
         raise AssertionError("costs computed for a pass that is not split")
 
-    assert kentropy._bands(cpu, 1, 1, never) == [(0, 1)]
-    assert kentropy._bands(cpu, 9, 4, never) == [(0, 9)]  # a multi-threaded launch is one band
+    assert bands3(cpu, 1, 1, never) == [(0, 1)]
+    assert bands3(cpu, 9, 4, never) == [(0, 9)]  # a multi-threaded launch is one band
     assert kentropy._band_costs(None, 1, 7, 1, 4, 5, 8, 10) is None  # tiles narrower than a row
-    monkeypatch.setattr(_runtime, "CPU_THREADS", 1)
-    assert kentropy._bands(cpu, len(costs), 1, costs) == [(0, len(costs))]
-    assert kentropy._bands(cpu, len(costs), 1, never) == [(0, len(costs))]
+    assert kentropy._bands(cpu, len(costs), 1, costs, cpu_threads=1) == [(0, len(costs))]
+    assert kentropy._bands(cpu, len(costs), 1, never, cpu_threads=1) == [(0, len(costs))]
 
 
 @needs_warp
-def test_cpu_plan_bounds_the_window_rebuild(monkeypatch):
+def test_cpu_plan_bounds_the_window_rebuild():
     """CPU tiles are whole rows, about cpu_tiles_per_band a thread, but none so short that rebuilding a
     tile's first window (w^2) costs more than cpu_tile_rebuild_share of sliding it (2 w W a row),
     unless the frame is so small that fewer than 4 tiles a thread would be left."""
-    from wrinkle_jax.kernels import _runtime
     from wrinkle_jax.kernels import entropy as kentropy
 
-    cpu, config = wp.get_device("cpu"), warp_config("cpu")
-    monkeypatch.setattr(_runtime, "CPU_THREADS", 2)
+    cpu, config = wp.get_device("cpu"), warp_config("cpu", cpu_threads=2)
     for (h, w, window), want in {(480, 640, 33): 4, (120, 160, 65): 11, (240, 320, 65): 6, (40, 23, 7): 5}.items():
         tr, tc, tasks, threads = kentropy._plan(config, cpu, 1, h, w, 4096, 4, window, w)
         assert (tr, tc, threads) == (want, w, 1), (h, w, window, tr)
         assert tasks == -(-h // tr) and tasks >= 8
         if tasks > 8 * 2:  # not held back by the 4 tiles a thread
             assert window / (2 * tr * w) <= config.cpu_tile_rebuild_share
-    monkeypatch.setattr(_runtime, "CPU_THREADS", 1)
+    config = warp_config("cpu", cpu_threads=1)
     assert kentropy._plan(config, cpu, 1, 480, 640, 4096, 4, 33, 640)[:3] == (480, 640, 1)
 
 
@@ -944,7 +950,6 @@ def test_cpu_bands_follow_the_votes(n_threads, x64, monkeypatch):
     """Votes only in a few rows (a cloth in one part of the frame): the bands are cut by estimated
     cost, not into equal row counts, and the maps (hard and soft, stride 1 and 2, a batch whose frames
     differ) and the gradient equal one band's."""
-    from wrinkle_jax.kernels import _runtime
     from wrinkle_jax.kernels import entropy as kentropy
 
     inc, az = _angles((2, 40, 23), 21)
@@ -955,19 +960,19 @@ def test_cpu_bands_follow_the_votes(n_threads, x64, monkeypatch):
     seen = []
     real_bands = kentropy._bands
 
-    def spy(device, tasks, threads, costs=None):
-        bands = real_bands(device, tasks, threads, costs)
+    def spy(device, tasks, threads, costs=None, cpu_threads=None):
+        bands = real_bands(device, tasks, threads, costs, cpu_threads)
         seen.append(bands)
         return bands
 
     monkeypatch.setattr(kentropy, "_bands", spy)
     results = []
     for p in (1, n_threads):
-        monkeypatch.setattr(_runtime, "CPU_THREADS", p)
-        res = [wj.angle_entropy(inc, az, valid=valid, voting=v, window=w, stride=s, bins=(8, 9), backend="warp")
+        cfg = warp_config("cpu", cpu_threads=p)
+        res = [warp_entropy(inc, az, valid=valid, voting=v, window=w, stride=s, bins=(8, 9), config=cfg)
                for v in ("hard", "soft") for w, s in ((7, 1), (5, 2))]
-        res.append(jax.grad(lambda i, a: jnp.sum(wj.angle_entropy(i, a, valid=jnp.asarray(valid), voting="soft",
-                                                                  window=7, bins=(8, 9), backend="warp") * cot),
+        res.append(jax.grad(lambda i, a: jnp.sum(warp_entropy(i, a, valid=jnp.asarray(valid), voting="soft",
+                                                              window=7, bins=(8, 9), config=cfg) * cot),
                             argnums=(0, 1))(jnp.asarray(inc), jnp.asarray(az)))
         results.append(res)
     cut = [b for b in seen if len(b) > 1]
@@ -983,21 +988,19 @@ def test_cpu_bands_follow_the_votes(n_threads, x64, monkeypatch):
 
 @needs_warp
 @pytest.mark.parametrize("n_threads", [2, 3])
-def test_cpu_row_bands_run_from_threads(n_threads, x64, monkeypatch):
-    """_runtime.CPU_THREADS > 1: the frame is cut into row bands launched concurrently from Python threads;
+def test_cpu_row_bands_run_from_threads(n_threads, x64):
+    """cpu_threads > 1: the frame is cut into row bands launched concurrently from Python threads;
     the maps are bit-identical to one band, the gradient equal up to the order of its float sums."""
-    from wrinkle_jax.kernels import _runtime
-
     inc, az = _angles((2, 31, 26), 13)
     opts = dict(window=7, bins=(8, 9), polar_cap=0.1)
     cot = np.random.default_rng(14).normal(size=inc.shape)
     results = []
     for p in (1, n_threads):
-        monkeypatch.setattr(_runtime, "CPU_THREADS", p)
-        res = [wj.angle_entropy(inc[0], az[0], voting=v, joint=j, backend="warp", **opts)
+        cfg = warp_config("cpu", cpu_threads=p)
+        res = [warp_entropy(inc[0], az[0], voting=v, joint=j, config=cfg, **opts)
                for v in ("hard", "soft") for j in (True, False)]
-        res.append(wj.angle_entropy(inc, az, voting="soft", backend="warp", **opts))
-        res.append(jax.grad(lambda i, a: jnp.sum(wj.angle_entropy(i, a, voting="soft", backend="warp", **opts) * cot),
+        res.append(warp_entropy(inc, az, voting="soft", config=cfg, **opts))
+        res.append(jax.grad(lambda i, a: jnp.sum(warp_entropy(i, a, voting="soft", config=cfg, **opts) * cot),
                             argnums=(0, 1))(jnp.asarray(inc), jnp.asarray(az)))
         results.append(res)
     for a, b in zip(results[0][:5], results[1][:5]):
