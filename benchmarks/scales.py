@@ -197,7 +197,10 @@ def entropy_config(backend, args):
         from wrinkle_jax._src.jax_impl import entropy as mod
 
         base = mod.default_config("gpu" if args.device == "gpu" else "cpu")
-    return dataclasses.replace(base, **json.loads(text))
+    def frozen(v):  # JSON lists as tuples: the configs are hashable (static under jit)
+        return tuple(frozen(x) for x in v) if isinstance(v, list) else v
+
+    return dataclasses.replace(base, **{k: frozen(v) for k, v in json.loads(text).items()})
 
 
 def run_case(case, args):

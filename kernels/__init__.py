@@ -17,8 +17,8 @@ JAX stages whose VJPs are the backward passes of several kernels), never the pub
 # Without Warp the first import below raises ImportError("... pip install warp-lang") (_runtime.py).
 from ._runtime import Config
 from .angles import normal_angles
-from .entropy import angle_entropy
+from .entropy import WarpEntropyConfig, angle_entropy, default_config
 from .normals import estimate_normals
 from .pipeline import wrinkledness
 
-__all__ = ["Config", "angle_entropy", "estimate_normals", "normal_angles", "wrinkledness"]
+__all__ = ["Config", "WarpEntropyConfig", "angle_entropy", "default_config", "estimate_normals", "normal_angles", "wrinkledness"]

@@ -161,7 +161,7 @@ class Config:
         cores, at most 8.
       native_loops: where the kernels run their inner loops as wp.func_native C++ snippets, which
         are bit-identical to the Warp-language loops beside them and faster on the CPU (see
-        `python benchmarks/warp_kernels.py --native none,cpu`): "cpu" (the default), "all"
+        `python benchmarks/scales.py --sections targets --backends warp` with the Config changed): "cpu" (the default), "all"
         or "none" (the Warp-language loops everywhere). CUDA keeps the Warp-language loops by
         default until the native ones win a GPU benchmark.
     """

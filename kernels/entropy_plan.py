@@ -20,11 +20,12 @@ class WarpEntropyConfig:
 
     Attributes:
       native_loops: the thread kernels' innermost loops in C++ on raw pointers (kernels/native/*_rect.h)
-        rather than in Warp's language. CPU: on (`python benchmarks/warp_kernels.py --native none,cpu`);
+        rather than in Warp's language. CPU: on (`python benchmarks/scales.py --sections targets --backends warp --warp-config
+        '{"native_loops": false}'` against the default);
         CUDA keeps the Warp-language loops, not yet measured against them there.
       soft_cache: the soft forward keeps c log c of every bin (one log an update, twice the scratch)
         instead of recomputing it (two logs). CPU: on; CUDA: off, where scratch memory is the limit
-        (`python benchmarks/warp_kernels.py --device cuda --batch 32 --variants`).
+        (`python benchmarks/scales.py --device gpu --sections targets --warp-config '{"soft_cache": true}'`).
       block_forward, block_backward: the block-shared kernels (entropy_block) where they apply (bins,
         width and height within their shared arrays; use_block). CUDA: on (`python benchmarks/scales.py
         --device gpu`); on the CPU they run their CUDA logic one thread at a time, for tests only.
@@ -35,10 +36,12 @@ class WarpEntropyConfig:
         over on CUDA, largest first: the first giving at least cuda_min_tasks tasks is used (small
         batches need smaller tiles for parallelism, at the cost of more window rebuilds); the
         backward, with more state a bin and more work an update, takes shorter tiles
-        (`python benchmarks/cuda_scratch.py --backward-tiles 8x32,4x32,4x16`).
+        (`python benchmarks/scales.py --device gpu --sections targets --grad --warp-config
+        '{"cuda_backward_tiles": [[8, 32], [4, 16], [2, 8]]}'`).
       scratch_bytes, scratch_share: CUDA histogram scratch of one launch (threads x bins x bytes a bin)
         at most scratch_bytes and scratch_share of the device's memory: more threads hide more of the
-        latency of their scattered updates (`python benchmarks/cuda_scratch.py --caps 768,1536,3072,6144`).
+        latency of their scattered updates (`python benchmarks/scales.py --device gpu --sections targets --warp-config
+        '{"scratch_bytes": 1610612736}'`).
       cpu_tiles_per_band: CPU tiles (of whole output rows) per row band (_runtime.cpu_threads() bands
         run at once, of about equal estimated cost): finer tiles balance better where the votes lie
         unevenly over the rows; a tile's first window costs a window of updates, so tiles stay large.
