@@ -130,6 +130,78 @@ def upsample_nearest(m, stride, shape):
     return full[: shape[0], : shape[1]]
 
 
+EMPTY_MASK_MESSAGE = (
+    "the cloth mask is empty: no cloth was found. Pass mask= explicitly, or check that the cloth is in "
+    "view (rgb segmentation needs a cloth colour distinct from the table)."
+)
+NO_CANDIDATE_MESSAGE = "no valid grasp candidate inside the cloth mask (is the mask all holes?)."
+
+
+def allowed_score(score, *, mask, stride=1, margin=3):
+    """A score map on the stride grid -> [H, W], NaN wherever a grasp is not allowed.
+
+    Allowed: the cloth mask eroded by `margin` pixels (the whole mask if erosion empties it) and, for
+    stride > 1, the stride grid, the only pixels holding computed values (unless none is on the cloth).
+
+    Args:
+      score: [H', W'] on the stride grid (stride 1: [H, W]), NaN where undefined.
+      mask: [H, W] bool cloth mask.
+      stride: the grid spacing of `score`; margin: pixels kept from the cloth's outline (0: none).
+
+    Returns:
+      [H, W] score, NaN outside the allowed pixels.
+    """
+    mask = np.asarray(mask).astype(bool)
+    if not mask.any():
+        raise ValueError(EMPTY_MASK_MESSAGE)
+    allowed = mask
+    if margin > 0:
+        from scipy import ndimage
+
+        eroded = ndimage.binary_erosion(mask, iterations=margin)
+        allowed = eroded if eroded.any() else mask
+    score = upsample_nearest(np.asarray(score), stride, mask.shape)
+    if stride > 1:
+        grid = np.zeros(mask.shape, bool)
+        grid[::stride, ::stride] = True
+        allowed = allowed & grid if (allowed & grid).any() else allowed
+    return np.where(allowed, score, np.nan)
+
+
+def _pick(score, points, valid, *, top_k, nms_radius, zero_score):
+    """Candidates at the peaks of a full-resolution score map (NaN where not allowed)."""
+    found = peaks(score, top_k=top_k, nms_radius=nms_radius)
+    if not found:
+        raise ValueError(NO_CANDIDATE_MESSAGE)
+    return tuple(
+        Candidate(pixel=(int(r), int(c)), point=point_at(points, valid, (r, c)),
+                  score=0.0 if zero_score else float(score[r, c]))
+        for r, c in found
+    )
+
+
+def candidates(score, *, mask, points, valid, stride=1, margin=3, top_k=5, nms_radius=33,
+               zero_score=False) -> tuple[Candidate, ...]:
+    """The grasp candidates of a score map: the shared last step of every strategy.
+
+    Args:
+      score: [H', W'] score on the stride grid (stride 1: [H, W]); higher is better, NaN undefined.
+      mask: [H, W] bool cloth mask; valid: [H, W] bool, pixels with a depth.
+      points: [H, W, 3] camera-frame points in metres (any value where not valid).
+      stride, margin: as `allowed_score`.
+      top_k, nms_radius: as `peaks`.
+      zero_score: report every candidate's score as 0 (the "centroid" strategy has no score).
+
+    Returns:
+      up to top_k Candidates, best first.
+
+    Raises:
+      ValueError: the mask is empty, or no allowed pixel has a finite score.
+    """
+    full = allowed_score(score, mask=mask, stride=stride, margin=margin)
+    return _pick(full, points, valid, top_k=top_k, nms_radius=nms_radius, zero_score=zero_score)
+
+
 def select_grasp(
     depth,
     *,
@@ -214,10 +286,7 @@ def select_grasp(
         )
     mask = np.asarray(mask).astype(bool)
     if not mask.any():
-        raise ValueError(
-            "the cloth mask is empty: no cloth was found. Pass mask= explicitly, or check that the "
-            "cloth is in view (rgb segmentation needs a cloth colour distinct from the table)."
-        )
+        raise ValueError(EMPTY_MASK_MESSAGE)
     try:
         plane = segmentation.fit_table_plane(pts_nan, valid=valid & ~mask)
         height = segmentation.height_above_plane(pts_nan, plane)
@@ -297,14 +366,7 @@ def select_grasp(
         score = -np.sqrt(dist2)  # nearest cloth pixel to the centroid
     score = np.where(allowed, score, np.nan)
     maps["score"] = score
-    found = peaks(score, top_k=top_k, nms_radius=nms)
-    if not found:
-        raise ValueError("no valid grasp candidate inside the cloth mask (is the mask all holes?).")
-    cands = tuple(
-        Candidate(pixel=(int(r), int(c)), point=point_at(points, valid, (r, c)),
-                  score=0.0 if strategy == "centroid" else float(score[r, c]))
-        for r, c in found
-    )
+    cands = _pick(score, points, valid, top_k=top_k, nms_radius=nms, zero_score=strategy == "centroid")
     best = cands[0]
     return GraspResult(pixel=best.pixel, point=best.point, score=best.score, strategy=strategy,
                        candidates=cands, maps=maps, params=params)
