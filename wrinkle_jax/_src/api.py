@@ -1,73 +1,153 @@
 """The public pipeline functions: validation once, then dispatch to one backend.
 
 depth -> (camera) points -> (normals) unit normals -> (angles) inclination, azimuth -> (entropy)
-windowed angle-histogram entropy = wrinkledness (paper section 1.1).
+windowed angle-histogram entropy = wrinkledness (paper section 1.1). Conventions (camera frame,
+units, angles, bins, windows): see docs/conventions.md.
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
 import numpy as np
 
 from . import validation as v
+from .dispatch import batched, run, warp_kernels
+from .frame import make_frame, mask_array, xp_of
+from .options import DEFAULT_INCLINATION_RANGE, DEFAULT_POLAR_CAP_DEG, EntropyOptions, NormalOptions
 from .validation import Intrinsics
 
-DEFAULT_INCLINATION_RANGE = (0.0, math.pi / 2)
-# wrinkledness' pole handling: normals within this angle of the viewing axis share one bin. On the
-# sample scenes (and DESIGN.md's synthetic towel) noisy flat cloth otherwise spreads its votes over
-# every azimuth bin and scores like a fold; see README "Near the pole".
-DEFAULT_POLAR_CAP_DEG = 5.0
+__all__ = ["DEFAULT_INCLINATION_RANGE", "DEFAULT_POLAR_CAP_DEG", "EntropyOptions", "Intrinsics", "NormalOptions",
+           "angle_entropy", "estimate_normals", "normal_angles", "wrinkledness"]
 
 
-def _np_or_jax(backend):
-    if backend == "jax":
-        import jax.numpy as jnp
-
-        return jnp
-    return np
+# ---------------------------------------------------------------------------------------- stages
+# One image each; the cores below batch them. NumPy arrays run the reference, JAX arrays jax_impl.
 
 
-def _warp():
-    try:
-        from wrinkle_jax import kernels
-    except ImportError as e:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "backend='warp' needs NVIDIA Warp: pip install 'wrinkle-jax[warp]' (or pip install warp-lang). "
-            f"({e})"
-        ) from None
-    return kernels
+def normals_stage(xp, z, valid, intr, nopts: NormalOptions):
+    """(normals [H, W, 3] with finite placeholders where not ok, ok [H, W]) of one frame in metres."""
+    if xp is np:
+        from .reference import camera, normals
+    else:
+        from .jax_impl import camera, normals
+    fn = normals.normals_gradient if nopts.method == "gradient" else normals.normals_covariance
+    out = fn(camera.depth_to_points(z, valid, intr), valid, nopts.window, nopts.depth_change_factor)
+    if xp is not np:
+        return out
+    ok = np.isfinite(out[..., 0])
+    return np.where(ok[..., None], out, np.array([0, 0, -1], out.dtype)), ok
 
 
-def _batched(fn_single, backend, batched, args):
-    """Run fn_single on one image, or on every image of a batch: jax.vmap for JAX, a loop for NumPy."""
-    if not batched:
-        return fn_single(*args)
-    if backend == "jax":
-        import jax
-
-        return jax.vmap(fn_single)(*args)
-    outs = [fn_single(*[a[i] for a in args]) for i in range(args[0].shape[0])]
-    if isinstance(outs[0], tuple):
-        return tuple(np.stack(o) for o in zip(*outs))
-    return np.stack(outs)
+def entropy_stage(xp, inc, az, valid, eopts: EntropyOptions):
+    """Windowed angle entropy of one image [H, W] (angles NaN or valid False: no vote)."""
+    if xp is np:
+        return _reference_angle_entropy(inc, az, valid, **eopts.kwargs())
+    return _jax_angle_entropy(inc, az, valid, **eopts.kwargs(chunk=True))
 
 
-def _check_inclination_range(inclination_range):
-    try:
-        lo, hi = (float(x) for x in inclination_range)
-    except (TypeError, ValueError):
-        raise TypeError(f"inclination_range must be a pair (lo, hi) of radians, got {inclination_range!r}.") from None
-    if not (0 <= lo < hi <= math.pi):
-        raise ValueError(f"inclination_range must satisfy 0 <= lo < hi <= pi, got {inclination_range!r}.")
-    return lo, hi
+def _reference_angle_entropy(inc, az, valid, **opts):
+    """The NumPy reference's angle_entropy (its own masking and vote assembly)."""
+    from .reference import entropy
+
+    # TEMPORARY fallback until reference.entropy.angle_entropy exists (remove `_shared_...` at merge).
+    return getattr(entropy, "angle_entropy", functools.partial(_shared_angle_entropy_fallback, np))(inc, az, valid,
+                                                                                                    **opts)
+
+
+def _jax_angle_entropy(inc, az, valid, **opts):
+    """The JAX backend's angle_entropy (its own masking and vote assembly)."""
+    from .jax_impl import entropy
+
+    # TEMPORARY fallback until jax_impl.entropy.angle_entropy exists (remove `_shared_...` at merge).
+    return getattr(entropy, "angle_entropy", functools.partial(_shared_angle_entropy_fallback, None))(inc, az, valid,
+                                                                                                      **opts)
+
+
+def _shared_angle_entropy_fallback(xp, inc, az, valid, *, window, bins, voting, joint, base, stride,
+                                   inclination_range, polar_cap, chunk=64):
+    """TEMPORARY: the masking and vote assembly both backends shared; removed at merge."""
+    if xp is np:
+        from .reference import angles, entropy
+        extra = {}
+    else:
+        import jax.numpy as xp
+
+        from .jax_impl import angles, entropy
+        extra = dict(chunk=chunk)
+    m = valid & xp.isfinite(inc) & xp.isfinite(az)
+    i = xp.where(m, inc, 0)
+    a = xp.where(m, az, 0)
+    if joint:
+        codes, weights, n_codes = angles.joint_votes(i, a, m, bins, inclination_range, voting, polar_cap)
+        sets = [((codes, weights), n_codes)]
+    else:
+        sets = list(angles.marginal_votes(i, a, m, bins, inclination_range, voting, polar_cap))
+    return entropy.windowed_entropy(sets, m, window, stride, base, **extra)
+
+
+def vote_sets(xp, inc, az, ok, eopts: EntropyOptions):
+    """The (votes, n_codes) sets of one image: one joint histogram, or the two marginal ones."""
+    angles = _angles_module(xp)
+    args = (eopts.bins, eopts.inclination_range, eopts.voting, eopts.polar_cap)
+    if eopts.joint:
+        codes, weights, n_codes = angles.joint_votes(inc, az, ok, *args)
+        return [((codes, weights), n_codes)]
+    return list(angles.marginal_votes(inc, az, ok, *args))
+
+
+def wrinkledness_stage(xp, z, valid, mask, intr, nopts, eopts):
+    """normals -> angles -> entropy of one frame in metres."""
+    angles = _angles_module(xp)
+    n, ok = normals_stage(xp, z, valid, intr, nopts)
+    inc, az = angles.normal_angles(n)
+    return entropy_stage(xp, inc, az, ok & mask, eopts)
+
+
+def _angles_module(xp):
+    if xp is np:
+        from .reference import angles
+    else:
+        from .jax_impl import angles
+    return angles
+
+
+def _normals_core(xp, z, valid, *, intr, nopts):
+    return batched(lambda zz, vv: normals_stage(xp, zz, vv, intr, nopts), xp, z.ndim == 3, (z, valid))
+
+
+def _entropy_core(xp, inc, az, valid, *, eopts):
+    return batched(lambda i, a, m: entropy_stage(xp, i, a, m, eopts), xp, inc.ndim == 3, (inc, az, valid))
+
+
+def _wrinkledness_core(xp, z, valid, mask, *, intr, nopts, eopts):
+    return batched(lambda zz, vv, mm: wrinkledness_stage(xp, zz, vv, mm, intr, nopts, eopts), xp, z.ndim == 3,
+                   (z, valid, mask))
+
+
+# Kept for wrinkle_jax._src.nn.features, which calls them on one raw frame.
+def _normals_and_validity(depth, intr, method, window, factor, backend, jitted=False):
+    """(normals, ok) of one raw depth frame (the camera stage included)."""
+    xp = xp_of(backend)
+    camera = _camera_module(xp)
+    z, valid = camera.depth_to_metres(xp.asarray(depth))
+    nopts = NormalOptions(method, window, factor)
+    if backend == "jax" and not jitted:
+        return run(_normals_core, "jax", (z, valid), intr=tuple(intr), nopts=nopts)
+    return _normals_core(xp, z, valid, intr=tuple(intr), nopts=nopts)
+
+
+def _camera_module(xp):
+    if xp is np:
+        from .reference import camera
+    else:
+        from .jax_impl import camera
+    return camera
 
 
 def _check_polar_cap(polar_cap, inclination_range):
-    cap = v.check_positive_float("polar_cap", polar_cap, allow_zero=True)
-    if cap >= inclination_range[1]:
-        raise ValueError(f"polar_cap must be smaller than the inclination range's top {inclination_range[1]:.3f}, got {cap}.")
-    return cap
+    return v.check_polar_cap(polar_cap, inclination_range)
 
 
 # --------------------------------------------------------------------------------------- normals
@@ -105,52 +185,22 @@ def estimate_normals(
     True
     """
     v.check_backend(backend)
-    shape, _ = v.check_depth(depth)
-    v.check_choice("method", method, v.NORMAL_METHODS)
-    window = v.check_window(window, shape[-2:], name="window", minimum=1 if method == "gradient" else 3)
-    factor = v.check_positive_float("depth_change_factor", depth_change_factor)
-    intr = tuple(v.check_intrinsics(intrinsics, shape[-2:]))
+    frame = make_frame(depth, intrinsics=intrinsics, backend=backend)
+    nopts = v.normal_options(frame.shape, method, window, depth_change_factor, names=("method", "window"))
+    intr = tuple(frame.intrinsics)
     if backend == "warp":
-        return _warp().estimate_normals(depth, intrinsics=intr, method=method, window=window,
-                                        depth_change_factor=factor)
-    n, ok = _normals_and_validity(depth, intr, method, window, factor, backend)
-    xp = _np_or_jax(backend)
+        return warp_kernels().estimate_normals(depth, intrinsics=intr, method=nopts.method, window=nopts.window,
+                                               depth_change_factor=nopts.depth_change_factor)
+    n, ok = run(_normals_core, backend, (frame.z, frame.valid), intr=intr, nopts=nopts)
+    xp = xp_of(backend)
     return xp.where(ok[..., None], n, xp.nan)
-
-
-def _normals_and_validity(depth, intr, method, window, factor, backend, jitted=False):
-    """(normals, ok) with finite placeholders where not ok, batched or not."""
-    if backend == "jax" and not jitted:
-        import jax.numpy as jnp
-
-        return _jax_fns()["normals"](jnp.asarray(depth), intr, method, window, factor)
-    if backend == "jax":
-        import jax.numpy as jnp
-
-        from .jax_impl import camera, normals
-        depth = jnp.asarray(depth)
-    else:
-        from .reference import camera, normals
-        depth = np.asarray(depth)
-    fn = normals.normals_gradient if method == "gradient" else normals.normals_covariance
-
-    def single(d):
-        z, valid = camera.depth_to_metres(d)
-        pts = camera.depth_to_points(z, valid, intr)
-        out = fn(pts, valid, window, factor)
-        if backend == "jax":
-            return out
-        ok = np.isfinite(out[..., 0])
-        return np.where(ok[..., None], out, np.array([0, 0, -1], out.dtype)), ok
-
-    return _batched(single, backend, depth.ndim == 3, (depth,))
 
 
 # ---------------------------------------------------------------------------------------- angles
 
 
 def normal_angles(normals, *, backend: str = "numpy"):
-    """Spherical angles of unit normals (DESIGN.md conventions).
+    """Spherical angles of unit normals (see docs/conventions.md).
 
     Args:
       normals: [..., 3] unit normals facing the camera, NaN where missing.
@@ -171,7 +221,7 @@ def normal_angles(normals, *, backend: str = "numpy"):
     if normals.ndim < 1 or normals.shape[-1] != 3:
         raise ValueError(f"normals must have 3 channels last ([..., H, W, 3]), got shape {tuple(normals.shape)}.")
     if backend == "warp":
-        return _warp().normal_angles(normals)
+        return warp_kernels().normal_angles(normals)
     if backend == "jax":
         import jax.numpy as jnp
 
@@ -230,9 +280,7 @@ def angle_entropy(
         the paper's literal grid.
       chunk: the JAX backend's memory knob: each step of its loop over occupied (tile, bin) pairs
         holds about chunk x H x W vote entries on a GPU, chunk x 4096 on the CPU (larger: fewer,
-        bigger steps). Under jax.grad its soft forward also keeps, for the backward, d(c log c)/dc of
-        its first pairs, up to 256 MB a frame (env `WRINKLE_JAX_STORE_COUNTS_MB`, read at import; 0
-        recomputes them all). Ignored by the numpy and warp backends.
+        bigger steps). Ignored by the numpy and warp backends.
       backend: "numpy", "jax" or "warp".
 
     Returns:
@@ -246,101 +294,14 @@ def angle_entropy(
     """
     v.check_backend(backend)
     shape = v.check_angle_maps(inclination, azimuth)
-    window = v.check_window(window, shape[-2:])
-    nb = v.check_bins(bins, "joint" if joint else "marginal")
-    v.check_choice("voting", voting, v.VOTINGS)
     if not isinstance(joint, (bool, np.bool_)):
         raise TypeError(f"joint must be True (2-D histogram) or False (two 1-D histograms), got {joint!r}.")
     v.check_mask("valid", valid, shape)
-    b = v.check_base(base)
-    stride = v.check_positive_int("stride", stride)
-    chunk = v.check_positive_int("chunk", chunk)
-    inc_range = _check_inclination_range(inclination_range)
-    cap = _check_polar_cap(polar_cap, inc_range)
-    opts = dict(window=window, bins=nb, voting=voting, joint=bool(joint), base=b, stride=stride,
-                inclination_range=inc_range, polar_cap=cap)
+    eopts = v.entropy_options(shape, window, bins, voting, joint, polar_cap, inclination_range, base, stride, chunk)
     if backend == "warp":
-        return _warp().angle_entropy(inclination, azimuth, valid=valid, **opts)
-    return _angle_entropy(inclination, azimuth, valid, backend=backend, chunk=chunk, **opts)
-
-
-def _angle_entropy(inc, az, valid, *, backend, **opts):
-    if backend == "jax":
-        import jax.numpy as jnp
-
-        inc, az = jnp.asarray(inc), jnp.asarray(az)
-        if valid is None:
-            valid = jnp.ones(inc.shape, bool)
-        valid = jnp.broadcast_to(jnp.asarray(valid).astype(bool), inc.shape)
-        return _jax_fns()["angle_entropy"](inc, az, valid, **opts)
-    inc, az = np.asarray(inc), np.asarray(az)
-    valid = np.ones(inc.shape, bool) if valid is None else np.broadcast_to(np.asarray(valid).astype(bool), inc.shape)
-    return _entropy_stage(np, inc, az, valid, **opts)
-
-
-def _entropy_stage(xp, inc, az, valid, *, window, bins, voting, joint, base, stride, inclination_range,
-                   polar_cap, chunk=64):
-    """Angles (with validity) -> votes -> windowed entropy, for the NumPy or JAX stage modules."""
-    if xp is np:
-        from .reference import angles, entropy
-        extra = {}
-    else:
-        from .jax_impl import angles, entropy
-        extra = dict(chunk=chunk)
-
-    def single(i, a, m):
-        m = m & xp.isfinite(i) & xp.isfinite(a)
-        i = xp.where(m, i, 0)
-        a = xp.where(m, a, 0)
-        if joint:
-            codes, weights, n_codes = angles.joint_votes(i, a, m, bins, inclination_range, voting, polar_cap)
-            sets = [((codes, weights), n_codes)]
-        else:
-            sets = list(angles.marginal_votes(i, a, m, bins, inclination_range, voting, polar_cap))
-        return entropy.windowed_entropy(sets, m, window, stride, base, **extra)
-
-    return _batched(single, "jax" if xp is not np else "numpy", inc.ndim == 3, (inc, az, valid))
-
-
-_JAX_FNS = {}
-
-
-def _jax_fns():
-    """The JAX backend's stage compositions, jitted once with their options static.
-
-    Jitting here (not only in the caller) matters in eager use: op-by-op dispatch of the chunked scan
-    costs seconds per call; inside a caller's jit these inline.
-    """
-    if _JAX_FNS:
-        return _JAX_FNS
-    import functools
-
-    import jax
-    import jax.numpy as jnp
-
-    entropy_static = ("window", "bins", "voting", "joint", "base", "stride", "inclination_range",
-                      "polar_cap", "chunk")
-    normal_static = ("intr", "method", "nwindow", "factor")
-
-    @functools.partial(jax.jit, static_argnames=entropy_static)
-    def angle_entropy_j(inc, az, valid, **opts):
-        return _entropy_stage(jnp, inc, az, valid, **opts)
-
-    @functools.partial(jax.jit, static_argnames=normal_static)
-    def normals_j(depth, intr, method, nwindow, factor):
-        return _normals_and_validity(depth, intr, method, nwindow, factor, "jax", jitted=True)
-
-    @functools.partial(jax.jit, static_argnames=normal_static + entropy_static)
-    def wrinkledness_j(depth, mask, intr, method, nwindow, factor, **opts):
-        from .jax_impl import angles
-
-        n, ok = _normals_and_validity(depth, intr, method, nwindow, factor, "jax", jitted=True)
-        ok = ok & mask
-        inc, az = angles.normal_angles(n)
-        return _entropy_stage(jnp, inc, az, ok, **opts)
-
-    _JAX_FNS.update(angle_entropy=angle_entropy_j, normals=normals_j, wrinkledness=wrinkledness_j)
-    return _JAX_FNS
+        return warp_kernels().angle_entropy(inclination, azimuth, valid=valid, **eopts.kwargs())
+    xp = xp_of(backend)
+    return run(_entropy_core, backend, (inclination, azimuth, mask_array(xp, valid, shape)), eopts=eopts)
 
 
 # ---------------------------------------------------------------------------------- wrinkledness
@@ -374,46 +335,30 @@ def wrinkledness(
       window, bins, voting, joint, base, stride, inclination_range, chunk: see `angle_entropy`.
       normal_method, normal_window, depth_change_factor: see `estimate_normals` (method, window).
       polar_cap: radians; None = the default of 5 degrees (the literal grid rates noisy flat cloth
-        as wrinkled, see README); 0 = the paper's literal grid.
+        as wrinkled, see docs/conventions.md); 0 = the paper's literal grid.
       backend: "numpy", "jax" or "warp".
 
     Returns:
       [..., H', W'] wrinkledness (entropy) map, defined at every pixel, holes included.
     """
     v.check_backend(backend)
-    shape, _ = v.check_depth(depth)
-    v.check_choice("normal_method", normal_method, v.NORMAL_METHODS)
-    normal_window = v.check_window(normal_window, shape[-2:], name="normal_window",
-                                   minimum=1 if normal_method == "gradient" else 3)
-    window = v.check_window(window, shape[-2:])
-    nb = v.check_bins(bins, "joint" if joint else "marginal")
-    v.check_choice("voting", voting, v.VOTINGS)
-    v.check_mask("mask", mask, shape)
-    factor = v.check_positive_float("depth_change_factor", depth_change_factor)
-    intr = tuple(v.check_intrinsics(intrinsics, shape[-2:]))
-    inc_range = _check_inclination_range(inclination_range)
-    cap = math.radians(DEFAULT_POLAR_CAP_DEG) if polar_cap is None else polar_cap
-    cap = _check_polar_cap(cap, inc_range)
-    b = v.check_base(base)
-    stride = v.check_positive_int("stride", stride)
-    chunk = v.check_positive_int("chunk", chunk)
-    if not isinstance(joint, (bool, np.bool_)):
-        raise TypeError(f"joint must be True or False, got {joint!r}.")
-    opts = dict(window=window, bins=nb, voting=voting, joint=bool(joint), base=b, stride=stride,
-                inclination_range=inc_range, polar_cap=cap)
-    if backend == "warp":
-        return _warp().wrinkledness(depth, intrinsics=intr, mask=mask, normal_method=normal_method,
-                                    normal_window=normal_window, depth_change_factor=factor, **opts)
-    if backend == "jax":
-        import jax.numpy as jnp
+    frame = make_frame(depth, intrinsics=intrinsics, mask=mask, backend=backend)
+    nopts = v.normal_options(frame.shape, normal_method, normal_window, depth_change_factor)
+    eopts = v.entropy_options(frame.shape, window, bins, voting, joint, polar_cap, inclination_range, base, stride,
+                              chunk, default_cap=math.radians(DEFAULT_POLAR_CAP_DEG))
+    return wrinkledness_of(frame, nopts, eopts)
 
-        depth = jnp.asarray(depth)
-        m = jnp.ones(depth.shape, bool) if mask is None else jnp.broadcast_to(jnp.asarray(mask).astype(bool), depth.shape)
-        return _jax_fns()["wrinkledness"](depth, m, intr, normal_method, normal_window, factor, chunk=chunk, **opts)
-    from .reference import angles
 
-    n, ok = _normals_and_validity(depth, intr, normal_method, normal_window, factor, backend)
-    if mask is not None:
-        ok = ok & np.broadcast_to(np.asarray(mask).astype(bool), ok.shape)
-    inc, az = angles.normal_angles(n)
-    return _entropy_stage(np, inc, az, ok, **opts)
+def wrinkledness_of(frame, nopts: NormalOptions, eopts: EntropyOptions):
+    """`wrinkledness` of a validated Frame with its option records."""
+    if frame.backend == "warp":
+        return warp_kernels().wrinkledness(frame.depth, mask=frame.user_mask, **warp_normal_kw(frame, nopts),
+                                           **eopts.kwargs())
+    return run(_wrinkledness_core, frame.backend, (frame.z, frame.valid, frame.mask), intr=tuple(frame.intrinsics),
+               nopts=nopts, eopts=eopts)
+
+
+def warp_normal_kw(frame, nopts: NormalOptions) -> dict:
+    """The normals keywords of the Warp depth-taking kernels."""
+    return dict(intrinsics=tuple(frame.intrinsics), normal_method=nopts.method, normal_window=nopts.window,
+                depth_change_factor=nopts.depth_change_factor)

@@ -12,6 +12,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from .options import EntropyOptions, NormalOptions
+
 BACKENDS = ("numpy", "jax", "warp")
 VOTINGS = ("hard", "soft")
 MODES = ("joint", "marginal")
@@ -237,8 +239,7 @@ def check_rgb(rgb: Any, hw: tuple[int, int]) -> None:
 
 
 # ------------------------------------------------------------------ option blocks shared by stages
-# The checks every wrinkledness-like function repeats (api.wrinkledness and the functions of
-# extensions.py), in one place: each returns the validated, normalised options.
+# The checks every wrinkledness-like function shares, in one place: each returns an option record.
 
 
 def check_bool(name: str, value: Any) -> bool:
@@ -265,26 +266,31 @@ def check_polar_cap(polar_cap: Any, inclination_range: tuple[float, float]) -> f
     return cap
 
 
-def normal_options(shape: tuple[int, ...], normal_method: Any, normal_window: Any, depth_change_factor: Any,
-                   intrinsics: Any) -> dict:
-    """The normals options of a depth-taking function: dict(intr, method, nwindow, factor)."""
-    check_choice("normal_method", normal_method, NORMAL_METHODS)
-    nwin = check_window(normal_window, shape[-2:], name="normal_window",
-                        minimum=1 if normal_method == "gradient" else 3)
+def normal_options(shape: tuple[int, ...], method: Any, window: Any, depth_change_factor: Any,
+                   names: tuple[str, str] = ("normal_method", "normal_window")) -> NormalOptions:
+    """The normals options of a depth-taking function, checked, as a NormalOptions record.
+
+    `names` are the public keywords of the method and the window in the error messages.
+    """
+    check_choice(names[0], method, NORMAL_METHODS)
+    nwin = check_window(window, shape[-2:], name=names[1], minimum=1 if method == "gradient" else 3)
     factor = check_positive_float("depth_change_factor", depth_change_factor)
-    intr = tuple(check_intrinsics(intrinsics, shape[-2:]))
-    return dict(intr=intr, method=normal_method, nwindow=nwin, factor=factor)
+    return NormalOptions(method=method, window=nwin, depth_change_factor=factor)
 
 
 def entropy_options(shape: tuple[int, ...], window: Any, bins: Any, voting: Any, joint: Any, polar_cap: Any,
-                    inclination_range: Any, base: Any, stride: Any, default_cap: float = 0.0) -> dict:
-    """The windowed-entropy options: dict(window, bins, voting, joint, base, stride, inclination_range,
-    polar_cap), polar_cap None meaning `default_cap` radians."""
+                    inclination_range: Any, base: Any, stride: Any, chunk: Any = 64, *,
+                    default_cap: float | None = 0.0) -> EntropyOptions:
+    """The windowed-entropy options, checked, as an EntropyOptions record.
+
+    polar_cap None means `default_cap` radians (default_cap None: None is refused).
+    """
     window = check_window(window, shape[-2:])
     joint = check_bool("joint", joint)
     nb = check_bins(bins, "joint" if joint else "marginal")
     check_choice("voting", voting, VOTINGS)
     inc_range = check_inclination_range(inclination_range)
-    cap = check_polar_cap(default_cap if polar_cap is None else polar_cap, inc_range)
-    return dict(window=window, bins=nb, voting=voting, joint=joint, base=check_base(base),
-                stride=check_positive_int("stride", stride), inclination_range=inc_range, polar_cap=cap)
+    cap = check_polar_cap(default_cap if polar_cap is None and default_cap is not None else polar_cap, inc_range)
+    return EntropyOptions(window=window, bins=nb, voting=voting, joint=joint, base=check_base(base),
+                          stride=check_positive_int("stride", stride), inclination_range=inc_range, polar_cap=cap,
+                          chunk=check_positive_int("chunk", chunk))

@@ -1,0 +1,72 @@
+"""One dispatch for every public function: a stage composition run with NumPy, or jitted for JAX.
+
+A core is written once as `core(xp, *arrays, **static)`; `run` calls it with NumPy, or through
+`jitted(core, names)`, one `jax.jit` per core and set of static option names (the option records
+are hashable, so each distinct value compiles once). Jitting the composition matters in eager use:
+op-by-op dispatch of the chunked entropy scan is far slower than one compiled call; inside a
+caller's jit the compositions inline.
+"""
+from __future__ import annotations
+
+import functools
+import importlib
+
+import numpy as np
+
+
+@functools.cache
+def jitted(core, static_names: tuple[str, ...]):
+    """core(jax.numpy, *arrays, **static) under jax.jit, its keyword options static."""
+    import jax
+    import jax.numpy as jnp
+
+    return jax.jit(functools.partial(core, jnp), static_argnames=static_names)
+
+
+def run(core, backend: str, arrays, **static):
+    """core on the NumPy ("numpy") or JAX ("jax") arrays, None entries passed through."""
+    if backend == "jax":
+        import jax.numpy as jnp
+
+        arrays = [None if a is None else jnp.asarray(a) for a in arrays]
+        return jitted(core, tuple(sorted(static)))(*arrays, **static)
+    return core(np, *[None if a is None else np.asarray(a) for a in arrays], **static)
+
+
+def batched(fn_single, xp, is_batch: bool, args):
+    """fn_single on one image, or on every image of a batch: jax.vmap for JAX, a loop for NumPy."""
+    if not is_batch:
+        return fn_single(*args)
+    if xp is not np:
+        import jax
+
+        return jax.vmap(fn_single)(*args)
+    outs = [fn_single(*[a[i] for a in args]) for i in range(args[0].shape[0])]
+    if isinstance(outs[0], tuple):
+        return tuple(np.stack(o) for o in zip(*outs))
+    return np.stack(outs)
+
+
+def warp_kernels(module: str | None = None):
+    """The Warp package (or one stage module of it), imported only now: importing wrinkle_jax never
+    imports Warp."""
+    try:
+        from wrinkle_jax import kernels
+    except ImportError as e:  # pragma: no cover - depends on the environment
+        raise ImportError(
+            "backend='warp' needs NVIDIA Warp: pip install 'wrinkle-jax[warp]' (or pip install warp-lang). "
+            f"({e})"
+        ) from None
+    return kernels if module is None else importlib.import_module(f"wrinkle_jax.kernels.{module}")
+
+
+def stage_modules(xp):
+    """The stage modules of one backend by stage name: reference/ for NumPy, jax_impl/ for JAX."""
+    import types
+
+    if xp is np:
+        from .reference import angles, camera, concavity, continuity, descriptors, graspability, multiscale
+    else:
+        from .jax_impl import angles, camera, concavity, continuity, descriptors, graspability, multiscale
+    return types.SimpleNamespace(angles=angles, camera=camera, concavity=concavity, continuity=continuity,
+                                 descriptors=descriptors, graspability=graspability, multiscale=multiscale)

@@ -1,0 +1,258 @@
+"""Graspability: entropy, convexity, height above the table and cloth volume within reach, combined."""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from . import api
+from . import validation as v
+from .dispatch import batched, run, stage_modules, warp_kernels
+from .ext_concavity import DEFAULT_CONCAVITY_SCALE, concavity_options, curvature_stage
+from .ext_continuity import continuity_options, continuous_stage, continuous_warp
+from .frame import make_frame
+from .options import DEFAULT_INCLINATION_RANGE, DEFAULT_POLAR_CAP_DEG
+
+# Graspability cue weights (normalised to sum 1), chosen with the cues of select_grasp on the sample
+# scenes at 240 x 320 (6 variants x seeds 0-13 = 84 frames, window 17) by the frames whose grasp lands
+# on a true wrinkle, for (entropy, convexity, height, volume) weights: (0.5, 0.5, 0, 0) 84,
+# (0.48, 0.48, 0.02, 0.02) 84, (0.45, 0.45, 0.05, 0.05) 79, (0.4, 0.4, 0.1, 0.1) 71, all equal 56;
+# entropy alone 55, convexity alone 82. Two scenes are built so that the highest and bulkiest cloth is
+# the wrong place (the paper's third and fifth experiments), so height and volume only break ties
+# between folds of similar entropy and convexity.
+GRASP_WEIGHTS = {"entropy": 0.48, "convexity": 0.48, "height": 0.02, "volume": 0.02}
+
+
+class Graspability(NamedTuple):
+    """The combined graspability score and its cues, each [H', W'] on the stride grid.
+
+    Attributes:
+      score: sum_k weights[k] * cue_k, in [0, 1] on the cloth.
+      entropy: wrinkledness rescaled to [0, 1] on the cloth (raw nats in `raw_entropy`).
+      convexity: the concavity weight rescaled to [0, 1] on the cloth (1 = sharpest convex fold).
+      height: height above the table rescaled to [0, 1] on the cloth.
+      volume: cloth volume above the table within reach, rescaled to [0, 1] on the cloth.
+      raw_entropy: nats; curvature: mean curvature, 1/m (concave > 0; 0 where undefined);
+      raw_height: metres; raw_volume: cubic metres.
+    """
+
+    score: Any
+    entropy: Any
+    convexity: Any
+    height: Any
+    volume: Any
+    raw_entropy: Any
+    curvature: Any
+    raw_height: Any
+    raw_volume: Any
+
+
+def _cues(xp, z, valid, m, pn, pd, intr, sigma, scale, radius):
+    """The raw cues of one frame: (curvature (0 where undefined), height, on the cloth, volume, convexity)."""
+    M = stage_modules(xp)
+    curv, defined = curvature_stage(xp, z, valid, m, intr, sigma)
+    pts = M.camera.depth_to_points(z, valid, intr)
+    height = xp.where(valid, xp.sum(pts * pn.astype(z.dtype), axis=-1) + pd.astype(z.dtype), 0)
+    on = valid & m
+    vol = M.graspability.local_volume(height, z, on, intr[0], intr[1], radius)
+    conv = M.concavity.concavity_weight(xp.where(defined, curv, 0), scale)
+    return xp.where(defined, curv, 0), height, on, vol, conv
+
+
+def _graspability_single(xp, z, valid, m, pn, pd, given, *, intr, nopts, eopts, sigma, scale, radius, weights,
+                         copts):
+    g = stage_modules(xp).graspability
+    if given is not None:
+        ent = given
+    elif copts is None:
+        ent = api.wrinkledness_stage(xp, z, valid, m, intr, nopts, eopts)
+    else:
+        ent = continuous_stage(xp, z, valid, m, intr, nopts, eopts, copts)
+    curv, height, on, vol, conv = _cues(xp, z, valid, m, pn, pd, intr, sigma, scale, radius)
+
+    def grid(a):
+        return a[::eopts.stride, ::eopts.stride]
+
+    g_m, g_on = grid(m), grid(on)
+    dt = ent.dtype
+    cues = dict(entropy=g.rescale_on(ent, g_m), convexity=g.rescale_on(grid(conv), g_m),
+                height=g.rescale_on(grid(height), g_on), volume=g.rescale_on(grid(vol), g_m))
+    cues = {k: c.astype(dt) for k, c in cues.items()}
+    score = g.combine_cues(cues, dict(weights))
+    return (score, cues["entropy"], cues["convexity"], cues["height"], cues["volume"], ent,
+            grid(curv).astype(dt), grid(height).astype(dt), grid(vol).astype(dt))
+
+
+def _graspability_core(xp, z, valid, mask, normal, offset, entropy, **opts):
+    if entropy is None:
+        return batched(lambda zz, vv, mm, pn, pd: _graspability_single(xp, zz, vv, mm, pn, pd, None, **opts), xp,
+                       z.ndim == 3, (z, valid, mask, normal, offset))
+    return batched(lambda *a: _graspability_single(xp, *a, **opts), xp, z.ndim == 3,
+                   (z, valid, mask, normal, offset, entropy))
+
+
+def _check_grasp_weights(weights):
+    if weights is None:
+        return tuple(GRASP_WEIGHTS.items())
+    if not isinstance(weights, dict) or set(weights) - set(GRASP_WEIGHTS):
+        raise ValueError(f"weights must be a dict with keys among {tuple(GRASP_WEIGHTS)}, got {weights!r}.")
+    w = {k: float(weights.get(k, 0.0)) for k in GRASP_WEIGHTS}
+    if any(x < 0 or not math.isfinite(x) for x in w.values()) or sum(w.values()) <= 0:
+        raise ValueError(f"weights must be non-negative with a positive sum, got {weights!r}.")
+    tot = sum(w.values())
+    return tuple((k, x / tot) for k, x in w.items())
+
+
+def _host_depth_m(frame):
+    """The frame's depth in metres as NumPy, NaN at holes; None under a JAX trace."""
+    if frame.backend == "numpy":
+        return np.where(frame.valid, frame.z, np.nan)
+    return _concrete_depth_m(frame.depth)
+
+
+def _concrete_depth_m(depth):
+    from .reference.camera import depth_to_metres
+
+    if v._is_tracer(depth):
+        return None
+    z, valid = depth_to_metres(np.asarray(depth))
+    return np.where(valid, z, np.nan)
+
+
+def _plane_and_radius(frame, mask, plane, reference_depth, reach):
+    """(table normal, offset, reach in pixels), fitting the plane and the median cloth depth if not given."""
+    shape = frame.shape
+    zc = None
+    if plane is None or reference_depth is None:
+        zc = _host_depth_m(frame)
+        if zc is None:
+            raise ValueError("graspability under a JAX trace needs plane= and reference_depth= (the table plane "
+                             "fit and the median cloth depth need concrete depth values).")
+    m_np = None if mask is None or v._is_tracer(mask) else np.broadcast_to(np.asarray(mask).astype(bool), shape)
+    if reference_depth is None:
+        cloth = np.isfinite(zc) & (True if m_np is None else m_np)
+        reference_depth = float(np.median(zc[cloth])) if cloth.any() else float(np.nanmedian(zc))
+    reference_depth = v.check_positive_float("reference_depth", reference_depth)
+    radius = max(1, int(round(reach * frame.intrinsics[0] / reference_depth)))
+    if plane is None:
+        normal, offset = _fit_planes(zc, m_np, tuple(frame.intrinsics))
+    else:
+        try:
+            normal, offset = plane
+        except (TypeError, ValueError):
+            raise TypeError(f"plane must be (normal [3], offset), as fit_table_plane returns, got {plane!r}.") from None
+    return normal, offset, radius
+
+
+def _checked_plane(xp, normal, offset, shape):
+    normal = xp.asarray(normal, dtype=float)
+    offset = xp.asarray(offset, dtype=float)
+    want_n, want_d = ((shape[0], 3), (shape[0],)) if len(shape) == 3 else ((3,), ())
+    if tuple(normal.shape) != want_n or tuple(offset.shape) != want_d:
+        raise ValueError(f"plane must be normal {want_n} and offset {want_d} for depth of shape {shape}, "
+                         f"got {tuple(normal.shape)} and {tuple(offset.shape)}.")
+    return normal, offset
+
+
+def graspability(
+    depth,
+    *,
+    intrinsics=None,
+    mask=None,
+    plane=None,
+    weights=None,
+    reach: float = 0.03,
+    reference_depth: float | None = None,
+    window: int = 33,
+    bins: Any = 64,
+    voting: str = "hard",
+    joint: bool = True,
+    stride: int = 1,
+    polar_cap: float | None = None,
+    normal_method: str = "gradient",
+    normal_window: int = 9,
+    depth_change_factor: float = 0.02,
+    concavity_sigma: float | None = None,
+    concavity_scale: float = DEFAULT_CONCAVITY_SCALE,
+    continuity: str | None = None,
+    continuity_factor: float | None = None,
+    continuity_tolerance: float = 0.01,
+    chunk: int = 64,
+    backend: str = "numpy",
+) -> Graspability:
+    """Combined graspability: entropy, convexity, height above the table and cloth volume within reach.
+
+    Each cue is rescaled to [0, 1] by its minimum and maximum over the cloth (`mask`); the score is
+    their weighted mean, default weights GRASP_WEIGHTS = entropy 0.48, convexity 0.48, height 0.02,
+    volume 0.02 (chosen on the sample scenes: see GRASP_WEIGHTS).
+
+    Args:
+      depth: [H, W] or [N, H, W], float metres or uint16 millimetres.
+      intrinsics, window, bins, voting, joint, stride, polar_cap, normal_method, normal_window,
+        depth_change_factor, chunk: as `wrinkledness`.
+      mask: cloth mask [H, W] (None = every pixel is cloth).
+      plane: the table plane (normal [3] towards the camera, offset) with height = n . p + d, as
+        `fit_table_plane` returns ([N, 3] and [N] for a batch). None: fitted (RANSAC) to the valid
+        pixels outside the mask, which needs concrete (not traced) depth.
+      weights: dict with keys among entropy, convexity, height, volume (missing = 0), normalised.
+      reach: radius in metres of the disk within which cloth volume counts (the hand's reach).
+      reference_depth: metres; the reach in pixels is reach * fx / reference_depth (None = the
+        median depth of the cloth, which needs concrete depth).
+      concavity_sigma, concavity_scale: as `reweighted_wrinkledness`.
+      continuity, continuity_factor, continuity_tolerance: None, or the entropy cue from
+        `continuous_wrinkledness` with these options.
+      backend: "numpy" or "jax"; "warp" computes the entropy cue with the Warp `wrinkledness` (or
+        `continuous_wrinkledness`) and the other cues with NumPy.
+
+    Returns:
+      Graspability(score, entropy, convexity, height, volume, raw_entropy, curvature, raw_height,
+      raw_volume), each [..., H', W'].
+    """
+    v.check_backend(backend)
+    frame = make_frame(depth, intrinsics=intrinsics, mask=mask, backend="numpy" if backend == "warp" else backend)
+    nopts = v.normal_options(frame.shape, normal_method, normal_window, depth_change_factor)
+    eopts = v.entropy_options(frame.shape, window, bins, voting, joint, polar_cap, DEFAULT_INCLINATION_RANGE, None,
+                              stride, chunk, default_cap=math.radians(DEFAULT_POLAR_CAP_DEG))
+    sigma, scale = concavity_options(eopts, concavity_sigma, concavity_scale)
+    wts = _check_grasp_weights(weights)
+    reach = v.check_positive_float("reach", reach)
+    copts = None
+    if continuity is not None:
+        copts = continuity_options(continuity, continuity_factor, continuity_tolerance, nopts.depth_change_factor, 8)
+    normal, offset, radius = _plane_and_radius(frame, mask, plane, reference_depth, reach)
+    given = None
+    if backend == "warp":
+        wframe = dataclasses.replace(frame, depth=np.asarray(depth), z=None, valid=None, mask=mask, backend="warp")
+        given = (api.wrinkledness_of(wframe, nopts, eopts) if copts is None
+                 else continuous_warp(wframe, nopts, eopts, copts))
+        backend = "numpy"
+    normal, offset = _checked_plane(api.xp_of(backend), normal, offset, frame.shape)
+    out = run(_graspability_core, backend, (frame.z, frame.valid, frame.mask, normal, offset, given),
+              intr=tuple(frame.intrinsics), nopts=nopts, eopts=eopts, sigma=sigma, scale=scale, radius=radius,
+              weights=wts, copts=copts)
+    return Graspability(*out)
+
+
+def _fit_planes(zc, mask, intr):
+    from . import segmentation
+    from .reference.camera import depth_to_points
+
+    frames = zc[None] if zc.ndim == 2 else zc
+    masks = [None] * len(frames) if mask is None else (mask[None] if mask.ndim == 2 else mask)
+    ns, ds = [], []
+    for z, m in zip(frames, masks):
+        valid = np.isfinite(z)
+        pts = np.where(valid[..., None], depth_to_points(np.where(valid, z, 0), valid, intr), np.nan)
+        off = valid if m is None else valid & ~m
+        try:
+            n, d = segmentation.fit_table_plane(pts, valid=off)
+        except ValueError:
+            # Too little table in view: a plane facing the camera through the farthest cloth point.
+            n, d = np.array([0.0, 0.0, -1.0]), float(np.nanmax(z[valid if m is None else valid & m]))
+        ns.append(n)
+        ds.append(d)
+    if zc.ndim == 2:
+        return ns[0], ds[0]
+    return np.stack(ns), np.asarray(ds)

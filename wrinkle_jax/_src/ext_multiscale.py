@@ -1,0 +1,199 @@
+"""Multiscale wrinkledness and the combination of its scales (paper section 1.1, figure 3)."""
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from . import api
+from . import validation as v
+from .dispatch import batched, run, stage_modules, warp_kernels
+from .frame import make_frame
+from .options import DEFAULT_INCLINATION_RANGE, DEFAULT_POLAR_CAP_DEG
+
+COMBINE_METHODS = ("geometric", "mean", "max")
+
+
+class Multiscale(NamedTuple):
+    """A stack of wrinkledness maps and the scales they were computed at.
+
+    Attributes:
+      maps: [S, H', W'] (or [N, S, H', W'] for a batch) entropy maps, one per scale, all on the
+        output grid (stride applied; coarser pyramid levels read at the grid by nearest neighbour).
+      windows: S effective window sides in image pixels (window on its level x 2^level).
+      levels: S pyramid levels (0 = full resolution).
+      bounds: S largest entropies a window of that scale can hold (log min(bins, bins reachable by
+        its votes)), in units of log(base); `combine_scales` divides by them.
+    """
+
+    maps: Any
+    windows: tuple
+    levels: tuple
+    bounds: tuple
+
+
+def _n_codes(bins, joint, polar_cap, voting):
+    """(codes per histogram, codes one pixel's vote can touch per histogram)."""
+    cap = 1 if polar_cap > 0 else 0
+    k = 1 if voting == "hard" else 2
+    if joint:
+        return [bins[0] * bins[1] + cap], [k * k + cap]
+    return [bins[0], bins[1] + cap], [k, k + cap]
+
+
+def _multiscale_single(xp, z, valid, m, intr, nopts, eopts, plan):
+    M = stage_modules(xp)
+    extra = {} if xp is np else dict(chunk=eopts.chunk)
+    n, ok = api.normals_stage(xp, z, valid, intr, nopts)
+    ok = ok & m
+    shape = ok.shape
+    out = [None] * len(plan)
+    for level in range(max(lv for lv, _ in plan) + 1):
+        if level > 0:
+            n, ok = M.multiscale.downsample_normals(n, ok)
+        idx = [i for i, (lv, _) in enumerate(plan) if lv == level]
+        if not idx:
+            continue
+        inc, az = M.angles.normal_angles(n)
+        sets = api.vote_sets(xp, inc, az, ok, eopts)
+        wins = [plan[i][1] for i in idx]
+        maps = M.multiscale.windowed_entropy_multi(sets, ok, wins, eopts.stride if level == 0 else 1, eopts.base,
+                                                   **extra)
+        for i, mp in zip(idx, maps):
+            out[i] = mp if level == 0 else M.multiscale.upsample_to_grid(mp, level, shape, eopts.stride)
+    return xp.stack(out)
+
+
+def _multiscale_core(xp, z, valid, mask, *, intr, nopts, eopts, plan):
+    return batched(lambda zz, vv, mm: _multiscale_single(xp, zz, vv, mm, intr, nopts, eopts, plan), xp,
+                   z.ndim == 3, (z, valid, mask))
+
+
+def multiscale_wrinkledness(
+    depth,
+    *,
+    intrinsics=None,
+    mask=None,
+    windows=(15, 33, 65),
+    pyramid: bool = False,
+    min_window: int = 15,
+    bins: Any = 64,
+    voting: str = "hard",
+    joint: bool = True,
+    normal_method: str = "gradient",
+    normal_window: int = 9,
+    depth_change_factor: float = 0.02,
+    polar_cap: float | None = None,
+    inclination_range=DEFAULT_INCLINATION_RANGE,
+    base: float | None = None,
+    stride: int = 1,
+    chunk: int = 64,
+    backend: str = "numpy",
+) -> Multiscale:
+    """Wrinkledness at several support sizes (paper section 1.1, figure 3: 15, 33 and 65 pixels).
+
+    Args:
+      depth: [H, W] or [N, H, W], float metres or uint16 millimetres (holes allowed).
+      intrinsics, mask, bins, voting, joint, normal_method, normal_window, depth_change_factor,
+        polar_cap, inclination_range, base, stride, chunk: as `wrinkledness`.
+      windows: odd window sides in image pixels, each at most the image's smaller side.
+      pyramid: False: every window on the full-resolution normals, all windows served by one pass
+        over the bins. True: window W runs on the coarsest level of the 2 x 2-averaged normal
+        pyramid where it is still at least `min_window` pixels (with the odd side nearest to
+        W / 2^level); the map is read back at the output grid. Much cheaper for large windows
+        (`python benchmarks/extensions.py` times it); the effective windows are reported.
+      min_window: smallest window side on a pyramid level (odd, >= 3).
+      backend: "numpy", "jax" or "warp" (one sliding-window entropy pass per window; for JAX input
+        differentiable in the depth).
+
+    Returns:
+      Multiscale(maps [S, H', W'] (or [N, S, H', W']), windows, levels, bounds).
+
+    >>> import numpy as np
+    >>> ms = multiscale_wrinkledness(np.full((40, 40), 0.7), windows=(5, 9), bins=8)
+    >>> ms.maps.shape, ms.windows
+    ((2, 40, 40), (5, 9))
+    """
+    v.check_backend(backend)
+    frame = make_frame(depth, intrinsics=intrinsics, mask=mask, backend=backend)
+    shape = frame.shape
+    nopts = v.normal_options(shape, normal_method, normal_window, depth_change_factor)
+    if not isinstance(windows, (tuple, list)) or not windows:
+        raise TypeError(f"windows must be a non-empty tuple of odd window sides, e.g. (15, 33, 65), got {windows!r}.")
+    wins = tuple(v.check_window(w, shape[-2:], name="windows[i]") for w in windows)
+    pyramid = v.check_bool("pyramid", pyramid)
+    min_window = v.check_window(min_window, shape[-2:], name="min_window")
+    eopts = v.entropy_options(shape, wins[0], bins, voting, joint, polar_cap, inclination_range, base, stride, chunk,
+                              default_cap=math.radians(DEFAULT_POLAR_CAP_DEG))
+    from .reference.multiscale import entropy_bound, pyramid_plan
+
+    plan = tuple(pyramid_plan(wins, pyramid, min_window))
+    ncodes, nvotes = _n_codes(eopts.bins, eopts.joint, eopts.polar_cap, eopts.voting)
+    bounds = tuple(entropy_bound(ncodes, nvotes, w, eopts.base) for _, w in plan)
+    if backend == "warp":
+        kw = eopts.kwargs()
+        kw.pop("window")
+        maps = warp_kernels("multiscale").multiscale_wrinkledness(depth, mask=mask, plan=plan,
+                                                                  **api.warp_normal_kw(frame, nopts), **kw)
+    else:
+        maps = run(_multiscale_core, backend, (frame.z, frame.valid, frame.mask), intr=tuple(frame.intrinsics),
+                   nopts=nopts, eopts=eopts, plan=plan)
+    return Multiscale(maps=maps, windows=tuple(w * 2**lv for lv, w in plan),
+                      levels=tuple(lv for lv, _ in plan), bounds=bounds)
+
+
+def _combine_core(xp, maps, *, method, weights, bounds):
+    return stage_modules(xp).multiscale.combine_scales(maps, method, weights, bounds)
+
+
+def combine_scales(stack, *, method: str = "geometric", weights=None, bounds=None, backend: str = "numpy"):
+    """Combine a multiscale stack into one map.
+
+    Every scale is divided by its bound first (so each lies in [0, 1]); then
+      "geometric": weighted geometric mean prod_s m_s ** w_s - high only where every scale is high,
+                   e.g. a wrinkle large enough to fill the coarse windows; 0 where any scale is 0;
+      "mean":      weighted arithmetic mean;
+      "max":       maximum over scales (weights ignored) - high where any scale is high.
+
+    Args:
+      stack: a `Multiscale` (its bounds are used unless `bounds` is given), or an array
+        [..., S, H, W] (then bounds default to 1: no rescaling).
+      method: "geometric", "mean" or "max".
+      weights: S non-negative weights (normalised to sum 1); None = equal.
+      bounds: S positive numbers to divide the scales by.
+      backend: "numpy", "jax" or "warp".
+
+    Returns:
+      [..., H, W] combined map, in [0, 1] when the bounds are the scales' largest entropies.
+    """
+    v.check_backend(backend)
+    v.check_choice("method", method, COMBINE_METHODS)
+    if isinstance(stack, Multiscale):
+        maps = stack.maps
+        bounds = stack.bounds if bounds is None else bounds
+    else:
+        maps = stack
+    if not hasattr(maps, "shape") or maps.ndim < 3:
+        raise ValueError(f"stack must be a Multiscale or an array [..., S, H, W], got {type(maps).__name__}.")
+    s = maps.shape[-3]
+    weights = _check_weights_vector("weights", weights, s)
+    bounds = (1.0,) * s if bounds is None else tuple(float(b) for b in bounds)
+    if len(bounds) != s or not all(b > 0 and math.isfinite(b) for b in bounds):
+        raise ValueError(f"bounds must be {s} positive numbers (one per scale), got {bounds!r}.")
+    if backend == "warp":
+        return warp_kernels("multiscale").combine_scales(maps, method=method, weights=weights, bounds=bounds)
+    return run(_combine_core, backend, (maps,), method=method, weights=weights, bounds=bounds)
+
+
+def _check_weights_vector(name, weights, s):
+    if weights is None:
+        return (1.0 / s,) * s
+    try:
+        w = tuple(float(x) for x in weights)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be {s} non-negative numbers, got {weights!r}.") from None
+    if len(w) != s or any(x < 0 or not math.isfinite(x) for x in w) or sum(w) <= 0:
+        raise ValueError(f"{name} must be {s} non-negative numbers with a positive sum (one per scale), "
+                         f"got {weights!r}.")
+    return tuple(x / sum(w) for x in w)

@@ -1,0 +1,96 @@
+"""The validated depth frame: checked, in metres and paired with its intrinsics and mask once.
+
+Every depth-taking public function builds a `Frame` at its entry (`make_frame`); the stages below
+take its arrays without checking or converting again.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from . import validation as v
+from .validation import Intrinsics
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Frame:
+    """One depth image [H, W] or a batch [N, H, W], validated.
+
+    Attributes:
+      depth: the depth as given (float metres or uint16 millimetres), for backends that read it raw.
+      z: [..., H, W] depth in metres, 0 where not valid (float32 for uint16 input); None for "warp".
+      valid: [..., H, W] bool, the pixels with a depth; None for "warp".
+      mask: [..., H, W] bool cloth mask (all True when none was given; as given for "warp").
+      intrinsics: the camera's Intrinsics.
+      shape: the depth's shape.
+      batched: whether the depth is a batch [N, H, W].
+      has_mask: whether a mask was given.
+      backend: "numpy" or "jax" (the array kind of z, valid and mask), or "warp".
+    """
+
+    depth: Any
+    z: Any
+    valid: Any
+    mask: Any
+    intrinsics: Intrinsics
+    shape: tuple
+    batched: bool
+    has_mask: bool
+    backend: str
+
+    @property
+    def hw(self) -> tuple[int, int]:
+        return tuple(self.shape[-2:])
+
+    @property
+    def user_mask(self):
+        """The mask as given (None if none was)."""
+        return self.mask if self.has_mask else None
+
+
+def xp_of(backend: str):
+    """jax.numpy for the "jax" backend, NumPy for the others."""
+    if backend == "jax":
+        import jax.numpy as jnp
+
+        return jnp
+    return np
+
+
+def mask_array(xp, mask, shape):
+    """A bool mask broadcast to shape (all True for None)."""
+    if mask is None:
+        return xp.ones(shape, bool)
+    return xp.broadcast_to(xp.asarray(mask).astype(bool), shape)
+
+
+def make_frame(depth, *, intrinsics=None, mask=None, backend: str = "numpy", mask_name: str = "mask") -> Frame:
+    """Validate depth, intrinsics and mask, and convert the depth to metres.
+
+    Args:
+      depth: [H, W] or [N, H, W], float metres or uint16 millimetres; 0, negative, NaN or inf are holes.
+      intrinsics: Intrinsics, (fx, fy, cx, cy) or None (Kinect v1 scaled to the image).
+      mask: optional [H, W] or [N, H, W] bool.
+      backend: "numpy", "jax" or "warp" (warp frames hold NumPy arrays; its kernels read `depth`).
+
+    Returns:
+      Frame.
+    """
+    shape, _ = v.check_depth(depth)
+    v.check_mask(mask_name, mask, shape)
+    intr = v.check_intrinsics(intrinsics, shape[-2:])
+    kind = "jax" if backend == "jax" else "numpy"
+    xp = xp_of(kind)
+    if backend == "warp":
+        # The Warp kernels read the raw depth where it lives (a JAX array stays on its device).
+        return Frame(depth=depth, z=None, valid=None, mask=mask, intrinsics=intr, shape=shape,
+                     batched=len(shape) == 3, has_mask=mask is not None, backend="warp")
+    if kind == "jax":
+        from .jax_impl import camera
+    else:
+        from .reference import camera
+    z, valid = camera.depth_to_metres(xp.asarray(depth))
+    return Frame(depth=depth, z=z, valid=valid, mask=mask_array(xp, mask, shape), intrinsics=intr,
+                 shape=shape, batched=len(shape) == 3, has_mask=mask is not None, backend=kind)
