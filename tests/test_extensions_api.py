@@ -36,22 +36,32 @@ def test_select_grasp_default_is_graspability_and_the_paper_one_option_away():
 
 
 D = np.full((20, 24), 0.7)
+# Two crossing waves, each step between neighbours below the normals' depth-edge threshold: every
+# extension's output varies over this frame (a flat one gives 0 against 0 for most of them).
+_R, _C = np.mgrid[:20, :24]
+WRINKLED = 0.7 + 0.012 * np.sin(2 * np.pi * _C / 7) + 0.008 * np.cos(2 * np.pi * _R / 5)
+
+
+def _angles_of_wrinkled():
+    return wj.normal_angles(wj.estimate_normals(WRINKLED))
 
 
 @pytest.mark.parametrize("call", [
-    lambda b: wj.multiscale_wrinkledness(D, windows=(3,), backend=b).maps,
-    lambda b: wj.angle_descriptors(D, D, window=3, backend=b),
-    lambda b: wj.depth_descriptors(D, window=3, backend=b),
-    lambda b: wj.concavity(D, backend=b),
-    lambda b: wj.reweighted_wrinkledness(D, window=3, backend=b),
-    lambda b: wj.continuous_wrinkledness(D, window=3, backend=b),
-    lambda b: wj.graspability(D, window=3, continuity="connected", backend=b).score,
+    lambda b: wj.multiscale_wrinkledness(WRINKLED, windows=(3,), backend=b).maps,
+    lambda b: wj.angle_descriptors(*_angles_of_wrinkled(), window=3, backend=b),
+    lambda b: wj.depth_descriptors(WRINKLED, window=3, backend=b),
+    lambda b: wj.concavity(WRINKLED, backend=b),
+    lambda b: wj.reweighted_wrinkledness(WRINKLED, window=3, backend=b),
+    lambda b: wj.continuous_wrinkledness(WRINKLED, window=3, backend=b),
+    lambda b: wj.graspability(WRINKLED, window=3, continuity="connected", backend=b).score,
 ])
 def test_every_extension_has_a_warp_backend(call):
     # Equality over random inputs is test_warp_extensions.py's job; here: each entry point takes
-    # backend="warp" and gives the reference's shape and values on a flat frame.
+    # backend="warp" and gives the reference's shape and values on a wrinkled frame.
+    ref = np.asarray(call("numpy"))
+    assert np.nanmax(ref) > np.nanmin(ref)  # the comparison below can fail
     pytest.importorskip("warp")
-    ref, out = np.asarray(call("numpy")), np.asarray(call("warp"))
+    out = np.asarray(call("warp"))
     assert out.shape == ref.shape
     np.testing.assert_allclose(out, ref, atol=1e-5, equal_nan=True)
 

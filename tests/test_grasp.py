@@ -123,3 +123,117 @@ def test_jax_backend_same_grasp(scenes):
     b = wj.select_grasp(sc.depth, backend="jax", **opts)
     assert near(a.pixel, b.pixel, 2)
     assert a.score == pytest.approx(b.score, abs=1e-3)
+
+
+# ------------------------------------------------------------------------- peaks and candidates
+from wrinkle_jax._src import grasp as _grasp  # noqa: E402
+
+
+def _spikes(shape, spikes):
+    m = np.zeros(shape)
+    for (r, c), v in spikes.items():
+        m[r, c] = v
+    return m
+
+
+def test_peaks_returns_the_maximum_first_and_skips_nan():
+    m = np.full((9, 11), np.nan)
+    m[2, 3], m[7, 9], m[5, 1] = 1.0, 3.0, 2.0
+    assert _grasp.peaks(m, top_k=5, nms_radius=1) == [(7, 9), (5, 1), (2, 3)]
+    assert _grasp.peaks(np.full((4, 4), np.nan), top_k=3) == []
+
+
+def test_peaks_ties_go_to_the_first_pixel_in_row_major_order():
+    m = np.zeros((6, 6))
+    m[4, 1] = m[1, 4] = 1.0
+    assert _grasp.peaks(m, top_k=1, nms_radius=1) == [(1, 4)]
+
+
+@pytest.mark.parametrize("offset", [(1, 0), (0, 1), (-1, 0), (0, -1), (1, 1), (-1, -1), (1, -1), (-1, 1)])
+def test_peaks_suppression_box_is_inclusive(offset):
+    """A peak exactly nms_radius away (Chebyshev) is suppressed; one pixel further it is kept."""
+    radius, top = 4, (15, 15)
+    for dist, kept in ((radius, False), (radius + 1, True)):
+        second = (top[0] + offset[0] * dist, top[1] + offset[1] * dist)
+        m = _spikes((31, 31), {top: 2.0, second: 1.0})
+        m[m == 0] = np.nan
+        found = _grasp.peaks(m, top_k=2, nms_radius=radius)
+        assert found == ([top, second] if kept else [top]), (offset, dist, found)
+
+
+def test_peaks_suppression_is_clipped_at_the_border():
+    m = _spikes((10, 10), {(0, 0): 3.0, (0, 9): 2.0, (9, 9): 1.0})
+    assert _grasp.peaks(m, top_k=3, nms_radius=8) == [(0, 0), (0, 9), (9, 9)]
+    assert _grasp.peaks(m, top_k=3, nms_radius=9) == [(0, 0)]
+
+
+def test_peaks_agree_with_skimage_peak_local_max_on_separated_spikes():
+    """On spikes over zeros, pairwise more than nms_radius apart (Chebyshev), skimage's peak_local_max
+    (min_distance = nms_radius, max norm) finds the same peaks in the same order."""
+    feature = pytest.importorskip("skimage.feature")
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        radius = int(rng.integers(1, 6))
+        shape = (int(rng.integers(20, 40)), int(rng.integers(20, 40)))
+        spikes = {}
+        for _ in range(40):
+            p = (int(rng.integers(shape[0])), int(rng.integers(shape[1])))
+            if all(max(abs(p[0] - q[0]), abs(p[1] - q[1])) > radius for q in spikes):
+                spikes[p] = float(rng.uniform(0.1, 1.0))
+        m = _spikes(shape, spikes)
+        ref = feature.peak_local_max(m, min_distance=radius, exclude_border=False, p_norm=np.inf,
+                                     num_peaks=len(spikes))
+        assert _grasp.peaks(m, top_k=len(spikes), nms_radius=radius) == [tuple(int(x) for x in p) for p in ref]
+
+
+def test_peaks_suppress_a_lower_neighbour_within_the_radius_like_skimage():
+    feature = pytest.importorskip("skimage.feature")
+    m = _spikes((30, 30), {(10, 10): 1.0, (10, 13): 0.5, (20, 25): 0.7, (24, 25): 0.6})
+    ref = feature.peak_local_max(m, min_distance=3, exclude_border=False, p_norm=np.inf)
+    assert _grasp.peaks(m, top_k=3, nms_radius=3) == [tuple(int(x) for x in p) for p in ref]
+    assert _grasp.peaks(m, top_k=4, nms_radius=3) == [(10, 10), (20, 25), (24, 25)] + [(0, 0)]
+
+
+def _flat_points(shape):
+    z, valid = depth_to_metres(np.full(shape, 0.7))
+    return depth_to_points(z, valid, wj.Intrinsics.kinect_v1(shape)), valid
+
+
+def test_candidates_keep_margin_and_stride_grid_and_report_points():
+    shape = (30, 40)
+    points, valid = _flat_points(shape)
+    mask = np.zeros(shape, bool)
+    mask[5:25, 5:35] = True
+    score = np.arange(15 * 20, dtype=float).reshape(15, 20)  # stride 2 grid; its maximum at the corner
+    cands = _grasp.candidates(score, mask=mask, points=points, valid=valid, stride=2, margin=3, top_k=3,
+                              nms_radius=4)
+    for c in cands:
+        r, col = c.pixel
+        assert r % 2 == 0 and col % 2 == 0
+        assert 8 <= r < 22 and 8 <= col < 32
+        assert c.point == tuple(float(x) for x in points[r, col])
+        assert c.score == score[r // 2, col // 2]
+    assert cands[0].pixel == (20, 30)
+    zero = _grasp.candidates(score, mask=mask, points=points, valid=valid, stride=2, zero_score=True)
+    assert [c.pixel for c in zero] == [c.pixel for c in _grasp.candidates(score, mask=mask, points=points,
+                                                                          valid=valid, stride=2)]
+    assert all(c.score == 0.0 for c in zero)
+
+
+def test_candidates_errors():
+    shape = (12, 12)
+    points, valid = _flat_points(shape)
+    with pytest.raises(ValueError, match="mask is empty"):
+        _grasp.candidates(np.ones(shape), mask=np.zeros(shape, bool), points=points, valid=valid)
+    with pytest.raises(ValueError, match="no valid grasp candidate"):
+        _grasp.candidates(np.full(shape, np.nan), mask=np.ones(shape, bool), points=points, valid=valid)
+
+
+def test_select_grasp_candidates_are_the_candidates_of_its_score_map(scenes):
+    sc = scenes["two_layers"]
+    g = wj.select_grasp(sc.depth, intrinsics=sc.intrinsics, window=WIN, strategy="wrinkledness", stride=2)
+    z, valid = depth_to_metres(sc.depth)
+    points = depth_to_points(z, valid, sc.intrinsics)
+    c = _grasp.candidates(g.maps["wrinkledness"], mask=g.maps["mask"], points=points, valid=valid, stride=2,
+                          nms_radius=WIN)
+    assert c == g.candidates

@@ -64,11 +64,15 @@ def concavity(depth, *, intrinsics=None, mask=None, sigma: float = DEFAULT_CONCA
     """
     v.check_backend(backend)
     frame = make_frame(depth, intrinsics=intrinsics, mask=mask, backend=backend)
-    sigma = v.check_positive_float("sigma", sigma)
+    return concavity_of(frame, v.check_positive_float("sigma", sigma))
+
+
+def concavity_of(frame, sigma: float):
+    """`concavity` of a validated Frame."""
     intr = tuple(frame.intrinsics)
-    if backend == "warp":
-        return warp_kernels("concavity").concavity(depth, intrinsics=intr, mask=mask, sigma=sigma)
-    return run(_concavity_core, backend, (frame.z, frame.valid, frame.mask), intr=intr, sigma=sigma)
+    if frame.backend == "warp":
+        return warp_kernels("concavity").concavity(frame.depth, intrinsics=intr, mask=frame.user_mask, sigma=sigma)
+    return run(_concavity_core, frame.backend, (frame.z, frame.valid, frame.mask), intr=intr, sigma=sigma)
 
 
 def _weight_core(xp, curv, *, scale):

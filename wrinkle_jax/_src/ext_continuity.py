@@ -101,7 +101,12 @@ def continuous_wrinkledness(
     eopts = v.entropy_options(frame.shape, window, bins, voting, joint, polar_cap, inclination_range, base, stride,
                               default_cap=math.radians(DEFAULT_POLAR_CAP_DEG))
     copts = continuity_options(continuity, continuity_factor, continuity_tolerance, nopts.depth_change_factor, block)
-    if backend == "warp":
+    return continuous_of(frame, nopts, eopts, copts)
+
+
+def continuous_of(frame, nopts, eopts, copts):
+    """`continuous_wrinkledness` of a validated Frame with its option records."""
+    if frame.backend == "warp":
         return continuous_warp(frame, nopts, eopts, copts)
-    return run(_continuous_core, backend, (frame.z, frame.valid, frame.mask), intr=tuple(frame.intrinsics),
+    return run(_continuous_core, frame.backend, (frame.z, frame.valid, frame.mask), intr=tuple(frame.intrinsics),
                nopts=nopts, eopts=eopts, copts=copts)

@@ -221,17 +221,24 @@ def graspability(
     copts = None
     if continuity is not None:
         copts = continuity_options(continuity, continuity_factor, continuity_tolerance, nopts.depth_change_factor, 8)
-    normal, offset, radius = _plane_and_radius(frame, mask, plane, reference_depth, reach)
+    return graspability_of(frame, nopts, eopts, sigma=sigma, scale=scale, weights=wts, reach=reach, copts=copts,
+                           plane=plane, reference_depth=reference_depth, backend=backend)
+
+
+def graspability_of(frame, nopts, eopts, *, sigma, scale, weights, reach, copts, plane, reference_depth, backend):
+    """`graspability` of a validated Frame (a NumPy frame for backend "warp") with its checked options."""
+    normal, offset, radius = _plane_and_radius(frame, frame.user_mask, plane, reference_depth, reach)
     given = None
     if backend == "warp":
-        wframe = dataclasses.replace(frame, depth=np.asarray(depth), z=None, valid=None, mask=mask, backend="warp")
+        wframe = dataclasses.replace(frame, depth=np.asarray(frame.depth), z=None, valid=None, mask=frame.user_mask,
+                                     backend="warp")
         given = (api.wrinkledness_of(wframe, nopts, eopts) if copts is None
                  else continuous_warp(wframe, nopts, eopts, copts))
         backend = "numpy"
     normal, offset = _checked_plane(api.xp_of(backend), normal, offset, frame.shape)
     out = run(_graspability_core, backend, (frame.z, frame.valid, frame.mask, normal, offset, given),
               intr=tuple(frame.intrinsics), nopts=nopts, eopts=eopts, sigma=sigma, scale=scale, radius=radius,
-              weights=wts, copts=copts)
+              weights=weights, copts=copts)
     return Graspability(*out)
 
 

@@ -66,20 +66,21 @@ def mask_array(xp, mask, shape):
     return xp.broadcast_to(xp.asarray(mask).astype(bool), shape)
 
 
-def make_frame(depth, *, intrinsics=None, mask=None, backend: str = "numpy", mask_name: str = "mask") -> Frame:
+def make_frame(depth, *, intrinsics=None, mask=None, backend: str = "numpy", checked_shape=None) -> Frame:
     """Validate depth, intrinsics and mask, and convert the depth to metres.
 
     Args:
       depth: [H, W] or [N, H, W], float metres or uint16 millimetres; 0, negative, NaN or inf are holes.
       intrinsics: Intrinsics, (fx, fy, cx, cy) or None (Kinect v1 scaled to the image).
       mask: optional [H, W] or [N, H, W] bool.
-      backend: "numpy", "jax" or "warp" (warp frames hold NumPy arrays; its kernels read `depth`).
+      backend: "numpy", "jax" or "warp" (the Warp kernels read `depth` as given).
+      checked_shape: the depth's shape when the caller has already run `validation.check_depth`.
 
     Returns:
       Frame.
     """
-    shape, _ = v.check_depth(depth)
-    v.check_mask(mask_name, mask, shape)
+    shape = tuple(checked_shape) if checked_shape is not None else v.check_depth(depth)[0]
+    v.check_mask("mask", mask, shape)
     intr = v.check_intrinsics(intrinsics, shape[-2:])
     kind = "jax" if backend == "jax" else "numpy"
     xp = xp_of(kind)

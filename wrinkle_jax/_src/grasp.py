@@ -3,7 +3,7 @@
 Strategies (paper section 2, its baselines, and the cues its conclusions propose):
   "graspability" - the default: the weighted mean of the four cues below rescaled to [0, 1] on the
                    cloth (default weights entropy 0.48, convexity 0.48, height 0.02, volume 0.02:
-                   measured, see extensions.GRASP_WEIGHTS);
+                   see extensions.GRASP_WEIGHTS);
   "wrinkledness" - the highest wrinkledness inside the cloth (the paper's method);
   "reweighted"   - wrinkledness times the concavity weight (concave folds stop winning);
   "convexity"    - the sharpest convex fold (the concavity weight alone);
@@ -11,12 +11,15 @@ Strategies (paper section 2, its baselines, and the cues its conclusions propose
   "highest"      - the highest point of the cloth above the table (the usual heuristic [3, 6]);
   "centroid"     - the cloth's centroid (the initial grasp of [3] and [6]), moved onto the cloth if the
                    centroid falls outside it;
-  "learned"      - the peak of a small convolutional network's graspability (wrinkle_jax.nn, issue 7)
+  "learned"      - the peak of a small convolutional network's graspability (wrinkle_jax.nn)
                    on depth and the learnable wrinkledness features, module parameters trained with it;
   "learned_frozen", "learned_nofeatures" - its ablations: the features at their default parameters,
                    and no features (depth, validity and mask only). Weights in wrinkle_jax/data/
                    scorer_<variant>.npz (docs/learned_scorer.md); the frame must be a whole multiple
                    of the training resolution.
+
+Each strategy is a function of `strategies.REGISTRY` returning its score map; `candidates` is the
+shared last step (the peaks inside the cloth), also used by `sweep.pick_grasp`.
 """
 from __future__ import annotations
 
@@ -26,14 +29,13 @@ from typing import Any
 
 import numpy as np
 
-from . import extensions
 from . import validation as v
-from .api import wrinkledness
-from .reference.camera import depth_to_metres, depth_to_points
+from .ext_concavity import DEFAULT_CONCAVITY_SCALE
+from .frame import make_frame
+from .reference.camera import depth_to_points
+from .strategies import REGISTRY, GraspContext
 
-STRATEGIES = ("graspability", "wrinkledness", "reweighted", "convexity", "highest", "volume", "centroid", "learned",
-              "learned_frozen", "learned_nofeatures")
-LEARNED_STRATEGIES = {"learned": "learned", "learned_frozen": "frozen", "learned_nofeatures": "nofeatures"}
+STRATEGIES = tuple(REGISTRY)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -223,7 +225,7 @@ def select_grasp(
     weights: dict | None = None,
     reach: float = 0.03,
     concavity_sigma: float | None = None,
-    concavity_scale: float = extensions.DEFAULT_CONCAVITY_SCALE,
+    concavity_scale: float = DEFAULT_CONCAVITY_SCALE,
     continuity: str | None = None,
     backend: str = "numpy",
 ) -> GraspResult:
@@ -255,8 +257,27 @@ def select_grasp(
     Returns:
       GraspResult with .pixel, .point, .score, .candidates and .maps.
     """
-    from . import segmentation
+    shape, top_k, window, nms = _check_inputs(depth, rgb, mask, strategy, top_k, window, nms_radius, margin, backend)
+    frame = make_frame(depth, intrinsics=intrinsics, backend="numpy", checked_shape=shape)
+    ctx = _context(frame, rgb, mask, backend, dict(
+        window=window, bins=bins, voting=voting, joint=joint, stride=stride, polar_cap=polar_cap,
+        normal_method=normal_method, normal_window=normal_window, weights=weights, reach=reach,
+        concavity_sigma=concavity_sigma, concavity_scale=concavity_scale, continuity=continuity))
+    out = REGISTRY[strategy](ctx)
+    maps: dict[str, np.ndarray] = {"mask": ctx.frame.mask, "height": ctx.height,
+                                   "depth": np.where(frame.valid, frame.z, np.nan), **out.maps}
+    params: dict[str, Any] = {"strategy": strategy, "backend": backend, "top_k": top_k, "nms_radius": nms,
+                              **out.params}
+    score = allowed_score(out.score, mask=ctx.frame.mask, stride=out.stride, margin=margin)
+    maps["score"] = score
+    cands = _pick(score, ctx.points, frame.valid, top_k=top_k, nms_radius=nms, zero_score=out.zero_score)
+    best = cands[0]
+    return GraspResult(pixel=best.pixel, point=best.point, score=best.score, strategy=strategy,
+                       candidates=cands, maps=maps, params=params)
 
+
+def _check_inputs(depth, rgb, mask, strategy, top_k, window, nms_radius, margin, backend):
+    """select_grasp's own checks: (shape, top_k, window, nms_radius)."""
     v.check_backend(backend)
     shape, _ = v.check_depth(depth)
     if len(shape) != 2:
@@ -272,18 +293,20 @@ def select_grasp(
     nms = window if nms_radius is None else v.check_positive_int("nms_radius", nms_radius)
     if isinstance(margin, bool) or not isinstance(margin, (int, np.integer)) or margin < 0:
         raise ValueError(f"margin must be an integer >= 0 (pixels), got {margin!r}.")
-    intr = v.check_intrinsics(intrinsics, shape)
+    return shape, top_k, window, nms
 
-    z, valid = depth_to_metres(np.asarray(depth))
-    points = depth_to_points(z, valid, intr)
+
+def _context(frame, rgb, mask, backend, options) -> GraspContext:
+    """The strategies' context: the cloth mask (given, or segmented), the table plane and the height."""
+    from . import segmentation
+
+    valid, intr = frame.valid, frame.intrinsics
+    points = depth_to_points(frame.z, valid, intr)
     pts_nan = np.where(valid[..., None], points, np.nan)
-    depth_m = np.where(valid, z, np.nan)
+    depth_m = np.where(valid, frame.z, np.nan)
     if mask is None:
-        mask = (
-            segmentation.segment_cloth_rgb(np.asarray(rgb), depth=depth_m)
-            if rgb is not None
-            else segmentation.segment_cloth_depth(depth_m, intr)
-        )
+        mask = (segmentation.segment_cloth_rgb(np.asarray(rgb), depth=depth_m) if rgb is not None
+                else segmentation.segment_cloth_depth(depth_m, intr))
     mask = np.asarray(mask).astype(bool)
     if not mask.any():
         raise ValueError(EMPTY_MASK_MESSAGE)
@@ -295,78 +318,5 @@ def select_grasp(
         far = float(np.nanmax(depth_m[mask]))
         height = far - depth_m
         plane = (np.array([0.0, 0.0, -1.0]), far)
-
-    allowed = mask
-    if margin > 0:
-        from scipy import ndimage
-
-        eroded = ndimage.binary_erosion(mask, iterations=margin)
-        allowed = eroded if eroded.any() else mask
-
-    maps: dict[str, np.ndarray] = {"mask": mask, "height": height, "depth": depth_m}
-    params: dict[str, Any] = {"strategy": strategy, "backend": backend, "top_k": top_k, "nms_radius": nms}
-    entropy_opts = dict(window=window, bins=bins, voting=voting, joint=joint, stride=stride, polar_cap=polar_cap,
-                        normal_method=normal_method, normal_window=normal_window)
-    if strategy in ("wrinkledness", "reweighted", "graspability", "convexity", "volume"):
-        params.update(window=window, bins=bins if isinstance(bins, int) else list(bins), voting=voting,
-                      joint=joint, stride=stride, normal_method=normal_method, normal_window=normal_window,
-                      polar_cap=polar_cap)
-        if continuity is not None:
-            params.update(continuity=continuity)
-    if strategy in ("wrinkledness", "reweighted") and continuity is not None:
-        w = np.asarray(extensions.continuous_wrinkledness(depth, intrinsics=intr, mask=mask, continuity=continuity,
-                                                          backend=backend, **entropy_opts), dtype=np.float64)
-    elif strategy in ("wrinkledness", "reweighted"):
-        w = np.asarray(wrinkledness(depth, intrinsics=intr, mask=mask, backend=backend, **entropy_opts),
-                       dtype=np.float64)
-    if strategy == "reweighted":
-        sigma = window / 5 if concavity_sigma is None else concavity_sigma
-        curv = extensions.concavity(depth, intrinsics=intr, mask=mask, sigma=sigma,
-                                    backend="jax" if backend == "jax" else "numpy")
-        weight = np.asarray(extensions.concavity_weight(curv, scale=concavity_scale,
-                                                        backend="jax" if backend == "jax" else "numpy"))
-        maps["wrinkledness"] = w
-        w = w * weight[::stride, ::stride]
-        maps["reweighted"] = w
-        params.update(concavity_sigma=sigma, concavity_scale=concavity_scale)
-    elif strategy in ("graspability", "convexity", "volume"):
-        g = extensions.graspability(depth, intrinsics=intr, mask=mask, plane=plane, weights=weights, reach=reach,
-                                    concavity_sigma=concavity_sigma, concavity_scale=concavity_scale,
-                                    continuity=continuity, backend=backend, **entropy_opts)
-        maps.update(wrinkledness=np.asarray(g.raw_entropy, np.float64), graspability=np.asarray(g.score, np.float64),
-                    convexity=np.asarray(g.convexity, np.float64), volume=np.asarray(g.volume, np.float64),
-                    curvature=np.asarray(g.curvature, np.float64))
-        w = maps[strategy]
-        params.update(reach=reach, concavity_scale=concavity_scale, concavity_sigma=concavity_sigma,
-                      weights=dict(extensions._check_grasp_weights(weights)))
-    elif strategy == "wrinkledness":
-        maps["wrinkledness"] = w
-    if strategy in ("wrinkledness", "reweighted", "graspability", "convexity", "volume"):
-        score = upsample_nearest(w, stride, shape)
-        if stride > 1:
-            # Only the stride grid holds computed values; pick among those.
-            grid = np.zeros(shape, bool)
-            grid[::stride, ::stride] = True
-            allowed = allowed & grid if (allowed & grid).any() else allowed
-    if strategy in LEARNED_STRATEGIES:
-        from .nn.scorer import load_variant, score_map
-
-        model = load_variant(LEARNED_STRATEGIES[strategy])
-        logits = score_map(model, np.where(valid, z, 0).astype(np.float32), mask=mask,
-                           plane=(np.asarray(plane[0], float), float(plane[1])), intrinsics=intr)
-        score = 1.0 / (1.0 + np.exp(-logits))
-        maps["learned"] = score
-        params.update(weights_file=f"scorer_{LEARNED_STRATEGIES[strategy]}.npz", trained_shape=list(model.shape))
-    if strategy == "highest":
-        score = np.where(valid, height, np.nan)
-    elif strategy == "centroid":
-        rows, cols = np.nonzero(mask)
-        cr, cc = rows.mean(), cols.mean()
-        dist2 = (np.arange(shape[0])[:, None] - cr) ** 2 + (np.arange(shape[1])[None, :] - cc) ** 2
-        score = -np.sqrt(dist2)  # nearest cloth pixel to the centroid
-    score = np.where(allowed, score, np.nan)
-    maps["score"] = score
-    cands = _pick(score, points, valid, top_k=top_k, nms_radius=nms, zero_score=strategy == "centroid")
-    best = cands[0]
-    return GraspResult(pixel=best.pixel, point=best.point, score=best.score, strategy=strategy,
-                       candidates=cands, maps=maps, params=params)
+    frame = dataclasses.replace(frame, mask=mask, has_mask=True)
+    return GraspContext(frame=frame, backend=backend, points=points, height=height, plane=plane, options=options)

@@ -1,6 +1,6 @@
 """Cloth segmentation: colour thresholding against the table, or height above the fitted table plane.
 
-The paper segments its red towel "using a simple color thresholding procedure" (paper.md, section 2);
+The paper segments its red towel "using a simple color thresholding procedure" (paper section 2);
 ``segment_cloth_rgb`` is such a procedure. ``segment_cloth_depth`` needs no colour: it fits the table
 plane by RANSAC and keeps what rises above it.
 

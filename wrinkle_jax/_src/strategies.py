@@ -1,0 +1,192 @@
+"""The grasp strategies of `select_grasp`, by name: each a small function from the frame to a score map.
+
+A strategy takes the `GraspContext` (the validated frame, the cloth mask, the table plane and the
+options) and returns a `Scores`: the map to pick peaks from, on the stride grid it was computed on,
+plus the maps and parameters it reports. `grasp.candidates` then does the shared last step.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Callable
+
+import numpy as np
+
+from . import api
+from . import validation as v
+from .ext_concavity import _weight_core, concavity_of
+from .ext_continuity import continuity_options, continuous_of
+from .ext_graspability import _check_grasp_weights, graspability_of
+from .dispatch import run
+from .frame import Frame
+from .options import DEFAULT_INCLINATION_RANGE, DEFAULT_POLAR_CAP_DEG, EntropyOptions, NormalOptions
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class GraspContext:
+    """What a strategy may read.
+
+    Attributes:
+      frame: the depth as a NumPy Frame (mask: the cloth mask).
+      backend: the backend of the entropy maps.
+      points: [H, W, 3] camera-frame points in metres (0 where not valid).
+      height: [H, W] metres above the table (NaN at holes); plane: (normal [3], offset).
+      options: select_grasp's remaining keywords (window, bins, ..., weights, reach, continuity).
+    """
+
+    frame: Frame
+    backend: str
+    points: np.ndarray
+    height: np.ndarray
+    plane: tuple
+    options: dict
+
+    @functools.cached_property
+    def nopts(self) -> NormalOptions:
+        o = self.options
+        return v.normal_options(self.frame.shape, o["normal_method"], o["normal_window"], 0.02)
+
+    @functools.cached_property
+    def eopts(self) -> EntropyOptions:
+        o = self.options
+        return v.entropy_options(self.frame.shape, o["window"], o["bins"], o["voting"], o["joint"], o["polar_cap"],
+                                 DEFAULT_INCLINATION_RANGE, None, o["stride"],
+                                 default_cap=math.radians(DEFAULT_POLAR_CAP_DEG))
+
+    @functools.cached_property
+    def copts(self):
+        c = self.options["continuity"]
+        return None if c is None else continuity_options(c, None, 0.01, self.nopts.depth_change_factor, 8)
+
+    @functools.cached_property
+    def backend_frame(self) -> Frame:
+        """The frame on the strategy backend (its arrays moved, not checked again)."""
+        f = self.frame
+        if self.backend == "numpy":
+            return f
+        if self.backend == "warp":
+            return dataclasses.replace(f, z=None, valid=None, mask=f.mask, backend="warp")
+        import jax.numpy as jnp
+
+        return dataclasses.replace(f, z=jnp.asarray(f.z), valid=jnp.asarray(f.valid), mask=jnp.asarray(f.mask),
+                                   backend="jax")
+
+
+@dataclasses.dataclass(frozen=True)
+class Scores:
+    """A strategy's output: score [H', W'] on the stride grid, the maps and parameters it reports."""
+
+    score: np.ndarray
+    stride: int = 1
+    maps: dict = dataclasses.field(default_factory=dict)
+    params: dict = dataclasses.field(default_factory=dict)
+    zero_score: bool = False
+
+
+def _entropy_params(ctx: GraspContext) -> dict:
+    o = ctx.options
+    p = dict(window=o["window"], bins=o["bins"] if isinstance(o["bins"], int) else list(o["bins"]),
+             voting=o["voting"], joint=o["joint"], stride=o["stride"], normal_method=o["normal_method"],
+             normal_window=o["normal_window"], polar_cap=o["polar_cap"])
+    if o["continuity"] is not None:
+        p.update(continuity=o["continuity"])
+    return p
+
+
+def _entropy_map(ctx: GraspContext) -> np.ndarray:
+    """The wrinkledness map on the stride grid, float64 (continuous when options["continuity"] is set)."""
+    f = ctx.backend_frame
+    w = (api.wrinkledness_of(f, ctx.nopts, ctx.eopts) if ctx.copts is None
+         else continuous_of(f, ctx.nopts, ctx.eopts, ctx.copts))
+    return np.asarray(w, dtype=np.float64)
+
+
+def wrinkledness_scores(ctx: GraspContext) -> Scores:
+    """The paper's method: the highest wrinkledness inside the cloth."""
+    w = _entropy_map(ctx)
+    return Scores(w, ctx.eopts.stride, maps=dict(wrinkledness=w), params=_entropy_params(ctx))
+
+
+def reweighted_scores(ctx: GraspContext) -> Scores:
+    """Wrinkledness times the concavity weight (concave folds stop winning)."""
+    o = ctx.options
+    w = _entropy_map(ctx)
+    sigma = o["window"] / 5 if o["concavity_sigma"] is None else o["concavity_sigma"]
+    be = "jax" if ctx.backend == "jax" else "numpy"
+    f = ctx.frame if be == "numpy" else ctx.backend_frame
+    curv = concavity_of(f, v.check_positive_float("sigma", sigma))
+    scale = v.check_positive_float("scale", o["concavity_scale"])
+    weight = np.asarray(run(_weight_core, be, (curv,), scale=scale))
+    r = w * weight[::ctx.eopts.stride, ::ctx.eopts.stride]
+    return Scores(r, ctx.eopts.stride, maps=dict(wrinkledness=w, reweighted=r),
+                  params=dict(_entropy_params(ctx), concavity_sigma=sigma, concavity_scale=o["concavity_scale"]))
+
+
+def _cue_scores(cue: str) -> Callable[[GraspContext], Scores]:
+    def scores(ctx: GraspContext) -> Scores:
+        o = ctx.options
+        f = ctx.frame if ctx.backend == "warp" else ctx.backend_frame
+        sigma = (ctx.eopts.window / 5 if o["concavity_sigma"] is None
+                 else v.check_positive_float("concavity_sigma", o["concavity_sigma"]))
+        wts = _check_grasp_weights(o["weights"])
+        g = graspability_of(f, ctx.nopts, ctx.eopts, sigma=sigma,
+                            scale=v.check_positive_float("concavity_scale", o["concavity_scale"]), weights=wts,
+                            reach=v.check_positive_float("reach", o["reach"]), copts=ctx.copts, plane=ctx.plane,
+                            reference_depth=None, backend=ctx.backend)
+        maps = dict(wrinkledness=np.asarray(g.raw_entropy, np.float64), graspability=np.asarray(g.score, np.float64),
+                    convexity=np.asarray(g.convexity, np.float64), volume=np.asarray(g.volume, np.float64),
+                    curvature=np.asarray(g.curvature, np.float64))
+        params = dict(_entropy_params(ctx), reach=o["reach"], concavity_scale=o["concavity_scale"],
+                      concavity_sigma=o["concavity_sigma"], weights=dict(wts))
+        return Scores(maps[cue], ctx.eopts.stride, maps=maps, params=params)
+
+    scores.__name__ = f"{cue}_scores"
+    scores.__doc__ = f"The {cue} cue of `graspability`, rescaled to [0, 1] on the cloth."
+    return scores
+
+
+def highest_scores(ctx: GraspContext) -> Scores:
+    """The highest point of the cloth above the table."""
+    return Scores(np.where(ctx.frame.valid, ctx.height, np.nan))
+
+
+def centroid_scores(ctx: GraspContext) -> Scores:
+    """The cloth pixel nearest the cloth's centroid (candidates score 0)."""
+    shape = ctx.frame.hw
+    rows, cols = np.nonzero(ctx.frame.mask)
+    cr, cc = rows.mean(), cols.mean()
+    dist2 = (np.arange(shape[0])[:, None] - cr) ** 2 + (np.arange(shape[1])[None, :] - cc) ** 2
+    return Scores(-np.sqrt(dist2), zero_score=True)
+
+
+def _learned_scores(variant: str) -> Callable[[GraspContext], Scores]:
+    def scores(ctx: GraspContext) -> Scores:
+        from .nn.scorer import load_variant, score_map
+
+        f = ctx.frame
+        model = load_variant(variant)
+        logits = score_map(model, np.where(f.valid, f.z, 0).astype(np.float32), mask=f.mask,
+                           plane=(np.asarray(ctx.plane[0], float), float(ctx.plane[1])), intrinsics=f.intrinsics)
+        score = 1.0 / (1.0 + np.exp(-logits))
+        return Scores(score, maps=dict(learned=score),
+                      params=dict(weights_file=f"scorer_{variant}.npz", trained_shape=list(model.shape)))
+
+    scores.__name__ = f"learned_{variant}_scores"
+    scores.__doc__ = f"The peak of the small convolutional scorer's graspability (variant {variant!r})."
+    return scores
+
+
+# name -> strategy, in the order of STRATEGIES.
+REGISTRY: dict[str, Callable[[GraspContext], Scores]] = {
+    "graspability": _cue_scores("graspability"),
+    "wrinkledness": wrinkledness_scores,
+    "reweighted": reweighted_scores,
+    "convexity": _cue_scores("convexity"),
+    "highest": highest_scores,
+    "volume": _cue_scores("volume"),
+    "centroid": centroid_scores,
+    "learned": _learned_scores("learned"),
+    "learned_frozen": _learned_scores("frozen"),
+    "learned_nofeatures": _learned_scores("nofeatures"),
+}
