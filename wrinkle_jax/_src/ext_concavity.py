@@ -1,16 +1,11 @@
-"""Concavity: the signed mean curvature of the smoothed depth, its weight, and the reweighted wrinkledness."""
+"""Concavity: the signed mean curvature of the smoothed depth and its re-weighting factor."""
 from __future__ import annotations
-
-import math
-from typing import Any
 
 import numpy as np
 
-from . import api
 from . import validation as v
 from .dispatch import batched, run, stage_modules, warp_kernels
 from .frame import make_frame
-from .options import DEFAULT_INCLINATION_RANGE, DEFAULT_POLAR_CAP_DEG
 
 # A fifth of the paper's window at 480 x 640, as `reweighted_wrinkledness` derives it by default (window / 5).
 DEFAULT_CONCAVITY_SIGMA = 33 / 5
@@ -99,75 +94,8 @@ def concavity_weight(curvature, *, scale: float = DEFAULT_CONCAVITY_SCALE, backe
     return run(_weight_core, backend, (curvature,), scale=scale)
 
 
-def _reweighted_core(xp, z, valid, mask, *, intr, nopts, eopts, sigma, scale):
-    M = stage_modules(xp)
-
-    def single(zz, vv, m):
-        w = api.wrinkledness_stage(xp, zz, vv, m, intr, nopts, eopts)
-        h, defined = curvature_stage(xp, zz, vv, m, intr, sigma)
-        wt = M.concavity.concavity_weight(xp.where(defined, h, 0), scale)
-        return w * wt[::eopts.stride, ::eopts.stride].astype(w.dtype)
-
-    return batched(single, xp, z.ndim == 3, (z, valid, mask))
-
-
-def _reweighted_warp(frame, nopts, eopts, sigma, scale):
-    """Warp wrinkledness x the Warp concavity weight (NaN curvature: weight 0.5, as the reference)."""
-    kc = warp_kernels("concavity")
-    w = api.wrinkledness_of(frame, nopts, eopts)
-    wt = kc.concavity_weight(kc.concavity(frame.depth, intrinsics=tuple(frame.intrinsics), mask=frame.user_mask,
-                                          sigma=sigma), scale=scale)
-    s = eopts.stride
-    return w * wt[..., ::s, ::s].astype(w.dtype)
-
-
 def concavity_options(eopts, concavity_sigma, concavity_scale):
     """(sigma, scale) of the concavity cue: sigma None = the entropy window / 5."""
     sigma = (eopts.window / 5 if concavity_sigma is None
              else v.check_positive_float("concavity_sigma", concavity_sigma))
     return sigma, v.check_positive_float("concavity_scale", concavity_scale)
-
-
-def reweighted_wrinkledness(
-    depth,
-    *,
-    intrinsics=None,
-    mask=None,
-    window: int = 33,
-    bins: Any = 64,
-    voting: str = "hard",
-    joint: bool = True,
-    normal_method: str = "gradient",
-    normal_window: int = 9,
-    depth_change_factor: float = 0.02,
-    polar_cap: float | None = None,
-    inclination_range=DEFAULT_INCLINATION_RANGE,
-    base: float | None = None,
-    stride: int = 1,
-    concavity_sigma: float | None = None,
-    concavity_scale: float = DEFAULT_CONCAVITY_SCALE,
-    chunk: int = 64,
-    backend: str = "numpy",
-):
-    """Wrinkledness times the concavity weight: concave folds stop winning (paper section 2, test 5).
-
-    Args:
-      depth, intrinsics, mask, window, bins, voting, joint, normal_method, normal_window,
-        depth_change_factor, polar_cap, inclination_range, base, stride, chunk: as `wrinkledness`.
-      concavity_sigma: pixels; the curvature's support scale (None = window / 5).
-      concavity_scale: 1/m, as `concavity_weight`.
-      backend: "numpy", "jax" or "warp".
-
-    Returns:
-      [..., H', W'] map in [0, the wrinkledness) (nats times a weight in (0, 1)).
-    """
-    v.check_backend(backend)
-    frame = make_frame(depth, intrinsics=intrinsics, mask=mask, backend=backend)
-    nopts = v.normal_options(frame.shape, normal_method, normal_window, depth_change_factor)
-    eopts = v.entropy_options(frame.shape, window, bins, voting, joint, polar_cap, inclination_range, base, stride,
-                              chunk, default_cap=math.radians(DEFAULT_POLAR_CAP_DEG))
-    sigma, scale = concavity_options(eopts, concavity_sigma, concavity_scale)
-    if backend == "warp":
-        return _reweighted_warp(frame, nopts, eopts, sigma, scale)
-    return run(_reweighted_core, backend, (frame.z, frame.valid, frame.mask), intr=tuple(frame.intrinsics),
-               nopts=nopts, eopts=eopts, sigma=sigma, scale=scale)

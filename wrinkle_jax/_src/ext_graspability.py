@@ -9,9 +9,9 @@ import numpy as np
 
 from . import api
 from . import validation as v
-from .dispatch import batched, run, stage_modules, warp_kernels
+from .dispatch import batched, run, stage_modules
 from .ext_concavity import DEFAULT_CONCAVITY_SCALE, concavity_options, curvature_stage
-from .ext_continuity import continuity_options, continuous_stage, continuous_warp
+from .ext_wrinkledness import continuity_options, continuous_stage, continuous_warp
 from .frame import make_frame
 from .options import DEFAULT_INCLINATION_RANGE, DEFAULT_POLAR_CAP_DEG
 

@@ -3,8 +3,8 @@
 The paper ends with what would make its measure robust (paper sections 1.1, 2, 3); each is built in
 the NumPy reference and in JAX, with the same stage names side by side
 (reference/{multiscale,descriptors,concavity,continuity,graspability}.py and jax_impl/ the same), and
-its public function lives in one module by topic (ext_multiscale, ext_descriptors, ext_concavity,
-ext_continuity, ext_graspability). Public functions validate once, building a `Frame` and option
+its public function lives in one module by topic (ext_wrinkledness: the multiscale, continuous and
+reweighted wrinkledness; ext_descriptors; ext_concavity; ext_graspability). Public functions validate once, building a `Frame` and option
 records, then dispatch on `backend=` through `dispatch.run`. `backend="warp"` runs the Warp kernels of
 the same stage names (kernels/{multiscale,descriptors,concavity,continuity}.py), on Warp's CPU device
 for NumPy inputs and where the arrays live for JAX inputs. This module re-exports them all.
@@ -18,9 +18,7 @@ from .ext_concavity import (
     concavity,
     concavity_weight,
     curvature_stage,
-    reweighted_wrinkledness,
 )
-from .ext_continuity import CONTINUITY_MODES, continuity_options, continuous_wrinkledness
 from .ext_descriptors import ENTROPY_MODES, NORMALIZATIONS, angle_descriptors, depth_descriptors, descriptor_entropy
 from .ext_graspability import (
     GRASP_WEIGHTS,
@@ -30,7 +28,16 @@ from .ext_graspability import (
     _fit_planes,
     graspability,
 )
-from .ext_multiscale import COMBINE_METHODS, Multiscale, combine_scales, multiscale_wrinkledness
+from .ext_wrinkledness import (
+    COMBINE_METHODS,
+    CONTINUITY_MODES,
+    Multiscale,
+    combine_scales,
+    continuity_options,
+    continuous_wrinkledness,
+    multiscale_wrinkledness,
+    reweighted_wrinkledness,
+)
 from .options import DEFAULT_INCLINATION_RANGE, DEFAULT_POLAR_CAP_DEG
 
 __all__ = [

@@ -296,10 +296,8 @@ def segment_cloth_depth(depth_m, intrinsics=None, *, min_height: float = 0.006,
         cloth thickness puts the boundary at the cloth edge).
       smooth_sigma: Gaussian sigma in pixels of the height smoothing (0 disables it).
       plane: optional (normal, offset) of the table, as ``fit_table_plane`` returns.
-      opening_radius: radius in pixels of the disk for the opening (0 disables it).
-      closing_radius: radius in pixels of the disk for the closing (0 disables it).
+      opening_radius, closing_radius, fill_holes: as ``segment_cloth_rgb``.
       min_size: a kept component with fewer pixels than this means no cloth: the mask is empty.
-      fill_holes: fill the holes of the kept component.
 
     Returns:
       [H, W] bool mask, True on the cloth.

@@ -16,7 +16,7 @@ import numpy as np
 from . import api
 from . import validation as v
 from .ext_concavity import _weight_core, concavity_of
-from .ext_continuity import continuity_options, continuous_of
+from .ext_wrinkledness import continuity_options, continuous_of
 from .ext_graspability import _check_grasp_weights, graspability_of
 from .dispatch import run
 from .frame import Frame
