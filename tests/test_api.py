@@ -127,3 +127,50 @@ def test_batch_wrinkledness_numpy_and_jax_agree_per_frame():
     assert out.shape == (3, 24, 30)
     np.testing.assert_allclose(np.asarray(out), ref, atol=1e-9)
     assert math.isfinite(float(out.sum()))
+
+
+def test_option_records_are_hashable_and_static_under_jit():
+    import dataclasses
+
+    import jax
+
+    from wrinkle_jax._src import validation as v
+    from wrinkle_jax._src.options import EntropyOptions, NormalOptions
+
+    e = v.entropy_options((40, 50), 9, 8, "soft", True, None, (0.0, 1.5), 2, 2, 16, default_cap=0.1)
+    assert e == EntropyOptions(window=9, bins=(8, 8), voting="soft", joint=True, base=2.0, stride=2,
+                               inclination_range=(0.0, 1.5), polar_cap=0.1, chunk=16)
+    assert hash(e) == hash(dataclasses.replace(e)) and {e: 1}[dataclasses.replace(e)] == 1
+    n = v.normal_options((40, 50), "covariance", 5, 0.03)
+    assert n == NormalOptions("covariance", 5, 0.03)
+    f = jax.jit(lambda x, opts: x * opts.window, static_argnames="opts")
+    assert float(f(1.0, opts=e)) == 9.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        e.window = 3
+
+
+def test_select_grasp_checks_and_converts_the_depth_once(monkeypatch):
+    from wrinkle_jax._src import validation as v
+
+    calls = []
+    check = v.check_depth
+    monkeypatch.setattr(v, "check_depth", lambda *a, **k: calls.append("check") or check(*a, **k))
+    sc = wj.sample_scene("default", shape=(120, 160))
+    for strategy in ("wrinkledness", "graspability", "reweighted", "highest"):
+        calls.clear()
+        wj.select_grasp(sc.depth, intrinsics=sc.intrinsics, strategy=strategy, window=9, bins=8)
+        assert calls == ["check"], strategy
+
+
+def test_frame_holds_metres_validity_and_mask():
+    from wrinkle_jax._src.frame import make_frame
+
+    d = np.full((6, 7), 700, np.uint16)
+    d[1, 2] = 0
+    f = make_frame(d, mask=np.eye(6, 7, dtype=bool))
+    assert f.z.dtype == np.float32 and f.z[0, 0] == np.float32(0.7) and f.z[1, 2] == 0
+    assert not f.valid[1, 2] and f.valid.sum() == 41
+    assert f.intrinsics == wj.Intrinsics.kinect_v1((6, 7)) and f.shape == (6, 7) and not f.batched
+    assert f.has_mask and f.mask.sum() == 6
+    g = make_frame(np.stack([d, d]).astype(np.float64) / 1000, backend="jax")
+    assert g.batched and g.mask.shape == (2, 6, 7) and bool(g.mask.all()) and g.user_mask is None
