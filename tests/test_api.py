@@ -151,15 +151,17 @@ def test_option_records_are_hashable_and_static_under_jit():
 
 def test_select_grasp_checks_and_converts_the_depth_once(monkeypatch):
     from wrinkle_jax._src import validation as v
+    from wrinkle_jax._src.reference import camera
 
     calls = []
-    check = v.check_depth
+    check, metres = v.check_depth, camera.depth_to_metres
     monkeypatch.setattr(v, "check_depth", lambda *a, **k: calls.append("check") or check(*a, **k))
+    monkeypatch.setattr(camera, "depth_to_metres", lambda *a, **k: calls.append("metres") or metres(*a, **k))
     sc = wj.sample_scene("default", shape=(120, 160))
     for strategy in ("wrinkledness", "graspability", "reweighted", "highest"):
         calls.clear()
         wj.select_grasp(sc.depth, intrinsics=sc.intrinsics, strategy=strategy, window=9, bins=8)
-        assert calls == ["check"], strategy
+        assert calls == ["check", "metres"], strategy
 
 
 def test_frame_holds_metres_validity_and_mask():

@@ -306,7 +306,7 @@ def _context(frame, rgb, mask, backend, options) -> GraspContext:
     depth_m = np.where(valid, frame.z, np.nan)
     if mask is None:
         mask = (segmentation.segment_cloth_rgb(np.asarray(rgb), depth=depth_m) if rgb is not None
-                else segmentation.segment_cloth_depth(depth_m, intr))
+                else segmentation.segment_cloth_points(pts_nan))
     mask = np.asarray(mask).astype(bool)
     if not mask.any():
         raise ValueError(EMPTY_MASK_MESSAGE)

@@ -11,6 +11,7 @@ table, negative below it.
 """
 from __future__ import annotations
 
+import inspect
 import math
 from typing import Any
 
@@ -314,6 +315,21 @@ def segment_cloth_depth(depth_m, intrinsics=None, *, min_height: float = 0.006,
       True
     """
     pts = _points_from_depth(depth_m, intrinsics, name="depth_m")
+    return _segment_points(pts, min_height=min_height, edge_height=edge_height, smooth_sigma=smooth_sigma,
+                           plane=plane, opening_radius=opening_radius, closing_radius=closing_radius,
+                           min_size=min_size, fill_holes=fill_holes)
+
+
+def segment_cloth_points(points) -> np.ndarray:
+    """`segment_cloth_depth` with its default options, on camera-frame points [H, W, 3] in metres
+    (NaN where invalid), e.g. those of a validated frame."""
+    defaults = {k: p.default for k, p in inspect.signature(segment_cloth_depth).parameters.items()
+                if p.kind is p.KEYWORD_ONLY}
+    return _segment_points(points, **defaults)
+
+
+def _segment_points(pts, *, min_height, edge_height, smooth_sigma, plane, opening_radius, closing_radius, min_size,
+                    fill_holes):
     min_height = _check_float("min_height", min_height, lo=0.0)
     edge_height = _check_float("edge_height", edge_height, lo=0.0)
     smooth_sigma = _check_float("smooth_sigma", smooth_sigma, lo=0.0)
