@@ -83,15 +83,23 @@ def make_frame(depth, *, intrinsics=None, mask=None, backend: str = "numpy", che
     v.check_mask("mask", mask, shape)
     intr = v.check_intrinsics(intrinsics, shape[-2:])
     kind = "jax" if backend == "jax" else "numpy"
-    xp = xp_of(kind)
     if backend == "warp":
         # The Warp kernels read the raw depth where it lives (a JAX array stays on its device).
         return Frame(depth=depth, z=None, valid=None, mask=mask, intrinsics=intr, shape=shape,
                      batched=len(shape) == 3, has_mask=mask is not None, backend="warp")
-    if kind == "jax":
-        from .jax_impl import camera
-    else:
+    from .dispatch import run
+
+    # One compiled call for JAX (eager op-by-op dispatch of the conversion would cost more than it).
+    z, valid, m = run(_metres_core, kind, (depth, mask), shape=shape)
+    return Frame(depth=depth, z=z, valid=valid, mask=m, intrinsics=intr, shape=shape, batched=len(shape) == 3,
+                 has_mask=mask is not None, backend=kind)
+
+
+def _metres_core(xp, depth, mask, *, shape):
+    """(z, valid, mask) of a depth image: metres, validity and the mask broadcast to the depth."""
+    if xp is np:
         from .reference import camera
-    z, valid = camera.depth_to_metres(xp.asarray(depth))
-    return Frame(depth=depth, z=z, valid=valid, mask=mask_array(xp, mask, shape), intrinsics=intr,
-                 shape=shape, batched=len(shape) == 3, has_mask=mask is not None, backend=kind)
+    else:
+        from .jax_impl import camera
+    z, valid = camera.depth_to_metres(depth)
+    return z, valid, mask_array(xp, mask, shape)
