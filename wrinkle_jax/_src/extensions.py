@@ -3,8 +3,8 @@
 The paper ends with what would make its measure robust (paper sections 1.1, 2, 3); each is built in
 the NumPy reference and in JAX, with the same stage names side by side
 (reference/{multiscale,descriptors,concavity,continuity,graspability}.py and jax_impl/ the same), and
-its public function lives in one module by topic (ext_wrinkledness: the multiscale, continuous and
-reweighted wrinkledness; ext_descriptors; ext_concavity; ext_graspability). Public functions validate once, building a `Frame` and option
+its public function lives in one module by topic (ext_wrinkledness: the measures sharing
+`wrinkledness`' option block; ext_concavity: curvature; ext_graspability: the combined cues). Public functions validate once, building a `Frame` and option
 records, then dispatch on `backend=` through `dispatch.run`. `backend="warp"` runs the Warp kernels of
 the same stage names (kernels/{multiscale,descriptors,concavity,continuity}.py), on Warp's CPU device
 for NumPy inputs and where the arrays live for JAX inputs. This module re-exports them all.
@@ -19,7 +19,6 @@ from .ext_concavity import (
     concavity_weight,
     curvature_stage,
 )
-from .ext_descriptors import ENTROPY_MODES, NORMALIZATIONS, angle_descriptors, depth_descriptors, descriptor_entropy
 from .ext_graspability import (
     GRASP_WEIGHTS,
     Graspability,
@@ -31,10 +30,15 @@ from .ext_graspability import (
 from .ext_wrinkledness import (
     COMBINE_METHODS,
     CONTINUITY_MODES,
+    ENTROPY_MODES,
+    NORMALIZATIONS,
     Multiscale,
+    angle_descriptors,
     combine_scales,
     continuity_options,
     continuous_wrinkledness,
+    depth_descriptors,
+    descriptor_entropy,
     multiscale_wrinkledness,
     reweighted_wrinkledness,
 )

@@ -58,10 +58,21 @@ def plot_grasp(result, *, rgb=None, path=None, title=None):
     for ax in axes:
         ax.set_xticks([])
         ax.set_yticks([])
+    return finish_figure(fig, title=title, path=path)
+
+
+def finish_figure(fig, *, title=None, path=None):
+    """Give the figure its title, and save and close it when a path is given.
+
+    Returns:
+      the figure, or None when it was saved to path.
+    """
     if title:
         fig.suptitle(title)
-    if path is not None:
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        return None
-    return fig
+    if path is None:
+        return fig
+    import matplotlib.pyplot as plt
+
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return None
