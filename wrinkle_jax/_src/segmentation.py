@@ -1,6 +1,6 @@
 """Cloth segmentation: colour thresholding against the table, or height above the fitted table plane.
 
-The paper segments its red towel "using a simple color thresholding procedure" (paper.md, section 2);
+The paper segments its red towel "using a simple color thresholding procedure" (paper section 2);
 ``segment_cloth_rgb`` is such a procedure. ``segment_cloth_depth`` needs no colour: it fits the table
 plane by RANSAC and keeps what rises above it.
 
@@ -11,6 +11,7 @@ table, negative below it.
 """
 from __future__ import annotations
 
+import inspect
 import math
 from typing import Any
 
@@ -296,10 +297,8 @@ def segment_cloth_depth(depth_m, intrinsics=None, *, min_height: float = 0.006,
         cloth thickness puts the boundary at the cloth edge).
       smooth_sigma: Gaussian sigma in pixels of the height smoothing (0 disables it).
       plane: optional (normal, offset) of the table, as ``fit_table_plane`` returns.
-      opening_radius: radius in pixels of the disk for the opening (0 disables it).
-      closing_radius: radius in pixels of the disk for the closing (0 disables it).
+      opening_radius, closing_radius, fill_holes: as ``segment_cloth_rgb``.
       min_size: a kept component with fewer pixels than this means no cloth: the mask is empty.
-      fill_holes: fill the holes of the kept component.
 
     Returns:
       [H, W] bool mask, True on the cloth.
@@ -316,6 +315,21 @@ def segment_cloth_depth(depth_m, intrinsics=None, *, min_height: float = 0.006,
       True
     """
     pts = _points_from_depth(depth_m, intrinsics, name="depth_m")
+    return _segment_points(pts, min_height=min_height, edge_height=edge_height, smooth_sigma=smooth_sigma,
+                           plane=plane, opening_radius=opening_radius, closing_radius=closing_radius,
+                           min_size=min_size, fill_holes=fill_holes)
+
+
+def segment_cloth_points(points) -> np.ndarray:
+    """`segment_cloth_depth` with its default options, on camera-frame points [H, W, 3] in metres
+    (NaN where invalid), e.g. those of a validated frame."""
+    defaults = {k: p.default for k, p in inspect.signature(segment_cloth_depth).parameters.items()
+                if p.kind is p.KEYWORD_ONLY}
+    return _segment_points(points, **defaults)
+
+
+def _segment_points(pts, *, min_height, edge_height, smooth_sigma, plane, opening_radius, closing_radius, min_size,
+                    fill_holes):
     min_height = _check_float("min_height", min_height, lo=0.0)
     edge_height = _check_float("edge_height", edge_height, lo=0.0)
     smooth_sigma = _check_float("smooth_sigma", smooth_sigma, lo=0.0)
