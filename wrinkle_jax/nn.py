@@ -1,4 +1,4 @@
-"""wrinkle_jax.nn: the wrinkledness measure as a differentiable layer, and a learned grasp scorer (issue 7).
+"""wrinkle_jax.nn: the wrinkledness measure as a differentiable layer, and a learned grasp scorer.
 
 Needs Flax (NNX) and Optax (the `dev` extras). See docs/learned_scorer.md.
 
