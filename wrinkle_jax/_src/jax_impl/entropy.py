@@ -3,32 +3,37 @@
 Mirrors reference/entropy.py: H = log S - (1 / S) sum_b c_b log c_b per window, and like the reference
 it only works where a bin can be non-zero. The output map is cut into tiles; a tile's windows read the
 votes of its support region (the tile grown by the window radius). Only (tile, bin) pairs whose region
-holds a vote of that bin can give c_b > 0, and on cloth those are few: at 480 x 640, window 33, 64 x 64
-bins, the sample scene has ~63 k occupied (soft) pairs of 32 x 32-pixel tiles (64 x 64-pixel regions),
-about 1/5 of the dense (pixel, bin) work of one-hot box sums over all 4096 bins. The occupied pairs are
-listed (a static-size `nonzero`) and visited in chunks by a `lax.while_loop` whose trip count is their
-number, so empty bins and empty image areas cost nothing.
+holds a vote of that bin can give c_b > 0, and on cloth those are a small share of all (tile, bin)
+pairs. The occupied pairs are listed (a static-size `nonzero`) and visited in chunks by one walk, a
+`lax.while_loop` whose trip count is their number, so empty bins and empty image areas cost nothing.
 
-Per pair: the region's one-hot vote image, its window sums (no prefix-sum subtraction, so float32 soft
-counts keep full precision), c log c, added into the tile. On the CPU the window sums go by doubling
-(log2(window) slice-adds per axis, pairwise summation, the cost barely depends on the window); on a GPU
-by one product per axis with a 0/1 band matrix (full float32), 2.2-2.4x faster there (WINDOW_SUMS).
-`jax.grad` goes through a custom VJP (a while_loop has no reverse-mode rule, and a scan would store
-every chunk's regions): d/dw(q, b) of sum_b c log c is the adjoint window sum of g * (log c_b + 1).
-Under differentiation the forward keeps log c + 1 of its first chunks (STORE_COUNTS_MB a frame,
-tile-sized per pair); the backward reads the gradient of those pairs at the votes, from a summed-area
-table of g * (log c + 1) per pair, and re-walks only the chunks past the budget
-(their regions re-gathered, re-summed, and the adjoint scattered back).
+Per pair: the region's vote image of the pair's bin (the vote policy: a one-hot image of hard votes,
+or the summed weights of soft votes), its window sums (no prefix-sum subtraction, so float32 soft
+counts keep full precision), c log c, added into the tile. Joint and marginal histograms are vote sets
+of the same walk. The choices that change speed only (how window sums are taken, the chunk size, the
+tile side, ...) are the fields of `JaxEntropyConfig`, with per-device defaults from `default_config`.
+`jax.grad` of soft votes goes through a custom VJP (a while_loop has no reverse-mode rule, and a scan
+would store every chunk's regions): d/dw(q, b) of sum_b c log c is the adjoint window sum of
+g * (log c_b + 1). Under differentiation the forward keeps log c + 1 of its first chunks (up to
+`stored_counts_bytes` a frame, tile-sized per pair); the backward reads the gradient of those pairs at
+the votes, from a summed-area table of g * (log c + 1) per pair, and re-walks only the chunks past the
+budget (their regions re-gathered, re-summed, and the adjoint scattered back).
+Conventions (angles, bins, window semantics): docs/conventions.md.
 """
 from __future__ import annotations
 
 import functools
 import math
-import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from . import angles
+from .entropy_config import JaxEntropyConfig, default_config
+
+__all__ = ["JaxEntropyConfig", "angle_entropy", "box_sum", "default_config", "entropy_from_sums", "strided_grid",
+           "sum_clogc", "windowed_entropy"]
 
 
 def strided_grid(n, stride):
@@ -37,7 +42,7 @@ def strided_grid(n, stride):
 
 def box_sum(img, window, stride):
     """[..., H, W] -> [..., ceil(H / stride), ceil(W / stride)] sums over the window centred on every
-    stride-th pixel (zero outside the image). (Used by the issue-4 stages; the entropy uses the tiles.)
+    stride-th pixel (zero outside the image). (Used by the extension stages; the entropy uses the tiles.)
     """
     r = window // 2
     nd = img.ndim
@@ -67,9 +72,8 @@ def window_sums(x, window, axis):
         return jax.lax.slice_in_dim(a, start, start + length, axis=axis)
 
     # Each level is read twice by the next: without the barrier XLA fuses the levels into one loop
-    # and recomputes every level (and the vote image feeding it) 2^e times. (XLA's CPU pipeline of
-    # jaxlib 0.10.2 drops these barriers before fusing; the hard path writes its vote image out
-    # through _materialized instead.)
+    # and recomputes every level (and the vote image feeding it) 2^e times. (XLA's CPU pipeline drops
+    # these barriers before fusing; the hard votes' image is written out by _materialized instead.)
     out, off, p, size = None, 0, jax.lax.optimization_barrier(x), 1
     while True:
         if window & size:
@@ -82,15 +86,6 @@ def window_sums(x, window, axis):
         size *= 2
 
 
-# How a region's window sums are taken: "doubling" (window_sums: slice-adds) or "matmul" (one product
-# with a 0/1 band matrix per axis, in full float32: precision HIGHEST, no TF32); None: matmul on a GPU,
-# doubling on the CPU. Measured (benchmarks/results/gpu-h100-20261222/window-sums/, one H100, batch 32 of
-# 480 x 640, 64 x 64 soft): w15 / w33 / w65 forward 4.08 / 6.95 / 18.5 ms a frame (doubling) against
-# 2.40 / 3.18 / 7.64 (matmul), w33 value_and_grad 8.68 against 4.83. On the 2-core CPU (one frame, w33)
-# the products are slower: forward 1.98 s against 1.31 s (doubling).
-WINDOW_SUMS = os.environ.get("WRINKLE_JAX_WINDOW_SUMS") or None
-
-
 def _band(rlen, window, stride, t, dtype):
     """[rlen, t] 0/1: entry (r, j) is 1 where region row r lies in the window starting at j * stride."""
     r, s = np.arange(rlen)[:, None], np.arange(t)[None, :] * stride
@@ -98,7 +93,8 @@ def _band(rlen, window, stride, t, dtype):
 
 
 def _tile_sums(v, window, stride, out_hw, matmul=False):
-    """[..., Ry, Rx] region -> [..., Ty, Tx] window sums at every stride-th window start."""
+    """[..., Ry, Rx] region -> [..., Ty, Tx] window sums at every stride-th window start: by doubling,
+    or (matmul) one product with a 0/1 band matrix per axis in full float32 (precision HIGHEST, no TF32)."""
     if matmul:
         hi = jax.lax.Precision.HIGHEST
         v = jnp.einsum("...yx,xj->...yj", v, _band(v.shape[-1], window, stride, out_hw[1], v.dtype), precision=hi)
@@ -130,34 +126,19 @@ def _tile_sums_adjoint(g, window, stride, region_hw, matmul=False):
     return g
 
 
-TILE_SIDE = None  # override of the input-space tile side (benchmarks)
-
-
 class _Plan:
-    """Static tiling of one [H, W] frame for a window and stride."""
+    """Static tiling of one [H, W] frame for a window and stride, under a JaxEntropyConfig."""
 
-    def __init__(self, h, w, window, stride, n_votes, n_codes, chunk):
+    def __init__(self, h, w, window, stride, n_votes, n_codes, chunk, config):
         self.h, self.w, self.window, self.stride, self.n_codes = h, w, window, stride, n_codes
+        self.config = config
         self.r = window // 2
         ho, wo = -(-h // stride), -(-w // stride)
         self.out_hw = (ho, wo)
-        self.gpu = jax.default_backend() in ("gpu", "cuda", "rocm")
-        # The backend's defaults of the two knobs (WINDOW_SUMS, GATHER_CODES, below), resolved once here.
-        sums = WINDOW_SUMS or ("matmul" if self.gpu else "doubling")
-        codes = GATHER_CODES or ("int16" if self.gpu else "int32")
-        if sums not in ("doubling", "matmul") or codes not in ("int16", "int32"):
-            raise ValueError(f"WRINKLE_JAX_WINDOW_SUMS must be doubling or matmul (got {WINDOW_SUMS!r}) and "
-                             f"WRINKLE_JAX_GATHER_CODES int16 or int32 (got {GATHER_CODES!r}); unset them for "
-                             "the defaults")
-        self.matmul = sums == "matmul"
-        self.narrow_codes = codes == "int16" and n_codes < 2**15
-        # Input-space tile side: a power of two >= max(32, window / 2). Measured on an H200
-        # (benchmarks/jax_tuning.py, batch 32 of 480 x 640, 64 x 64 soft, results/gpu-20261221c/jax-tuning/):
-        # w33 tiles 32 / 64 / 128 took 5.56 / 8.35 / 15.2 ms a frame, w65 19.0 / 14.4 / 23.0 (32 / 64 / 128),
-        # w15 4.42 / 3.45 (16 / 32); and on the 2-core CPU (2026-12-22, one 480 x 640 frame): w33 hard 2.4 s
-        # (32) against 3.5 s (64), w65 soft 4.5-5.5 s (64) against 8.4-10.6 s (128), w15 soft 1.03 s (16)
-        # against 1.13 s (32), so the CPU's rule of a side >= window (earlier code) went.
-        side = TILE_SIDE or 1 << max(5, math.ceil(math.log2(window)) - 1)
+        self.matmul = config.window_sums == "matmul"
+        self.narrow_codes = config.gather_codes == "int16" and n_codes < 2**15
+        # The tile rule: see `python benchmarks/scales.py --sections window` (CPU) and with --device gpu.
+        side = config.tile_side or 1 << max(5, math.ceil(math.log2(window)) - 1)
         to = max(1, side // stride)
         self.tile = (min(to, ho), min(to, wo))  # output pixels per tile
         self.n_tiles_hw = (-(-ho // self.tile[0]), -(-wo // self.tile[1]))
@@ -170,12 +151,11 @@ class _Plan:
         # Regions a pixel belongs to: its block (padded coordinates // step) and the `reach` before it.
         self.reach = ((self.region[0] - 1) // self.step[0], (self.region[1] - 1) // self.step[1])
         self.n_blocks_hw = (-(-self.padded[0] // self.step[0]), -(-self.padded[1] // self.step[1]))
-        # Pairs per chunk, from the API's memory knob `chunk`. A GPU wants few, large while-loop steps
-        # (each costs launches and a predicate read): chunk x H x W vote entries per step. On CPU the
-        # step's region images must stay in cache: chunk x 4096 entries (measured on the 2-core CPU:
-        # 1 MB steps run 5-10x faster than 5 MB ones).
+        # Pairs per chunk, from the API's memory knob `chunk` in the config's unit: chunk x H x W vote
+        # entries a step ("frame": few, large while-loop steps, each costs launches and a predicate
+        # read) or chunk x 4096 region entries ("cache": a step's region images stay in cache).
         area = self.region[0] * self.region[1]
-        per = chunk * h * w // (n_votes * area) if self.gpu else chunk * 4096 // area
+        per = chunk * h * w // (n_votes * area) if config.chunk_unit == "frame" else chunk * 4096 // area
         self.pairs_per_chunk = int(max(1, min(per, self.n_tiles * n_codes)))
         self.max_chunks = -(-self.n_tiles * n_codes // self.pairs_per_chunk)
 
@@ -207,12 +187,6 @@ def _occupied_pairs(plan, codes_p, live_p):
     size = plan.max_chunks * plan.pairs_per_chunk
     (pairs,) = jnp.nonzero(flat, size=size, fill_value=flat.size)
     return pairs.astype(jnp.int32), n_pairs.astype(jnp.int32)
-
-
-# The region gathers read the codes as int16 where they fit ("int16"), or as they come ("int32"); None:
-# int16 on a GPU, int32 on the CPU. On an H100 (batch 32 of 480 x 640, soft) int16 took w33 from 3.14 to
-# 2.93 ms a frame, w65 from 7.62 to 7.05 (benchmarks/results/gpu-h100-20261222/codes-and-dots/).
-GATHER_CODES = os.environ.get("WRINKLE_JAX_GATHER_CODES") or None
 
 
 def _gathered(plan, codes_p):
@@ -281,45 +255,28 @@ def _loop(n_pairs, plan, body, init, start=0):
 
 
 def _materialized(plan, x, always):
-    """x, written to memory once (on the CPU). XLA's CPU compiler fuses a cheap producer such as a
-    region's one-hot image of hard votes (gather, compare, convert) into each of its consumers, and the
-    doubling sums read it at many offsets, so it was recomputed for each; it also drops the
-    optimization barriers of window_sums before fusion (the compiled HLO of 2026-12-22, jaxlib 0.10.2).
-    A conditional's result is a buffer: cond(always, x, zeros), `always` a traced True (a pair count
-    >= 0) that XLA cannot fold (with two identical branches it inlines the cond). Measured on the 2-core
-    CPU, one 480 x 640 frame, w33, 64 x 64: hard 650-690 -> 170 ms in one process. Under vmap the cond
-    becomes a select (the same values, no gain); on a GPU (band products; a cond there waits for the
-    host) x as it is."""
-    if plan.gpu or not MATERIALIZE:
+    """x, written to memory once where the config says so (`materialize`). XLA's CPU compiler fuses a
+    cheap producer such as a region's one-hot image of hard votes (gather, compare, convert) into each
+    of its consumers, and the doubling sums read it at many offsets, so it was recomputed for each; it
+    also drops the optimization barriers of window_sums before fusion. A conditional's result is a
+    buffer: cond(always, x, zeros), `always` a traced True (a pair count >= 0) that XLA cannot fold
+    (with two identical branches it inlines the cond). Under vmap the cond becomes a select (the same
+    values, no gain). Soft votes' image is a sum over their K planes, which XLA writes out anyway."""
+    if not plan.config.materialize:
         return x
     return jax.lax.cond(always, lambda a: a, jnp.zeros_like, x)
 
 
-# "0" turns _materialized off (for A/B runs). Measured with it on / off, one process each, two rounds
-# (2-core CPU, 480 x 640, 64 x 64, ms): hard w33 435 / 653 and 205 / 839, marginal 76 / 214 and 33 / 145,
-# hard w15 166 / 313 and 164 / 266, hard w65 473 / 1510 and 514 / 1557; soft joint (K = 4 votes, whose
-# sum over K XLA writes out) and soft marginal (2 votes) within this VM's noise (374-1057 ms for the
-# same soft code in four processes), so only the hard path uses it.
-MATERIALIZE = os.environ.get("WRINKLE_JAX_MATERIALIZE", "1") != "0"
-
-
-def _sum_clogc_hard(plan, codes_p, dtype):
-    live_p = codes_p >= 0
-    pairs, n_pairs = _occupied_pairs(plan, codes_p, live_p)
-    codes_g = _gathered(plan, codes_p)
-
-    def body(i, acc):
-        tile, code, rc, _, _ = _chunk_regions(plan, pairs, i, codes_g, None)
-        hit = _materialized(plan, (rc[:, 0] == code[:, None, None]).astype(dtype), n_pairs >= 0)
-        # Whole counts (< 2^24, exact in float32); a log per count is cheaper than a table gather on CPU.
-        c = _tile_sums(hit, plan.window, plan.stride, plan.tile, plan.matmul)
-        return (_accumulate(acc, tile, c * jnp.log(jnp.maximum(c, 1))),)
-
-    (acc,) = _loop(n_pairs, plan, body, (jnp.zeros((plan.n_tiles,) + plan.tile, dtype),))
-    return _untile(plan, acc)
+def _hard_counts(plan, code, rc, dtype, always):
+    """Hard votes (one plane, code -1 where none): the window counts of each pair's bin (whole counts,
+    exact in float32 below 2^24)."""
+    hit = _materialized(plan, (rc[:, 0] == code[:, None, None]).astype(dtype), always)
+    return _tile_sums(hit, plan.window, plan.stride, plan.tile, plan.matmul)
 
 
 def _soft_counts(plan, code, rc, rw):
+    """Soft votes (K planes of codes and weights): where a plane votes for each pair's bin, and the
+    window sums of those weights."""
     hit = rc == code[:, None, None, None]
     v = jnp.sum(jnp.where(hit, rw, 0), axis=1)
     return hit, _tile_sums(v, plan.window, plan.stride, plan.tile, plan.matmul)
@@ -337,44 +294,24 @@ def _dclogc(c):
     return jnp.where(pos, jnp.log(jnp.where(pos, c, 1)) + 1, 0)
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
-def _sum_clogc_soft(plan, codes_p, weights_p):
-    return _soft_pass(plan, codes_p, weights_p, kept=0)[0]  # without jax.grad: no counts kept
+def _walk(plan, codes_p, weights_p, dtype, kept=0):
+    """The walk over the occupied pairs: the map of sum_b c log c, and (soft votes) d(c log c)/dc of
+    the first `kept` chunks for the backward, which then skips their regions' gather, compare and
+    window sums (the other chunks it recomputes). weights_p None: hard votes (codes_p -1 where none).
 
-
-# per frame: MB of d(c log c)/dc (log c + 1, tile-sized per pair) the soft forward keeps for jax.grad (0: recompute all)
-STORE_COUNTS_MB = float(os.environ.get("WRINKLE_JAX_STORE_COUNTS_MB", 256))
-STORE_COUNTS_PER_PIXEL = 512
-
-
-def _stored_chunks(plan, dtype):
-    """How many of the first chunks' d(c log c)/dc the forward keeps for the backward (static)."""
-    per_pair = plan.tile[0] * plan.tile[1]
-    per_chunk = plan.pairs_per_chunk * per_pair * np.dtype(dtype).itemsize
-    # At most about STORE_COUNTS_PER_PIXEL counts a pixel (the sample scene's soft votes need 200-520 at
-    # windows 15-65), so that small frames do not get the budget's full buffer.
-    fit = -(-STORE_COUNTS_PER_PIXEL * plan.h * plan.w // (plan.pairs_per_chunk * per_pair))
-    # The summed-area tables of the kept pairs are read by flat int32 indices.
-    sat = (plan.tile[0] + 1) * (plan.tile[1] + 1) * plan.pairs_per_chunk
-    return max(0, int(min(plan.max_chunks, int(STORE_COUNTS_MB * 2**20) // per_chunk, fit, (2**31 - 1) // sat)))
-
-
-def _soft_fwd(plan, codes_p, weights_p):
-    return _soft_pass(plan, codes_p, weights_p, kept=_stored_chunks(plan, weights_p.dtype))
-
-
-def _soft_pass(plan, codes_p, weights_p, kept):
-    # The map, and the window counts of the first `kept` chunks for the backward, which then skips
-    # their regions' gather, compare and window sums (the other chunks it recomputes). The kept chunks
-    # run in a scan of static length, not a while_loop: under vmap a while_loop whose trip count
-    # differs between frames selects every carried value every step, and the carried buffer is large.
-    pairs, n_pairs = _occupied_pairs(plan, codes_p, weights_p != 0)
-    dtype = weights_p.dtype
+    The kept chunks run in a scan of static length, not a while_loop: under vmap a while_loop whose
+    trip count differs between frames selects every carried value every step, and the carried buffer
+    is large.
+    """
+    hard = weights_p is None
+    pairs, n_pairs = _occupied_pairs(plan, codes_p, codes_p >= 0 if hard else weights_p != 0)
     n_chunks = _n_chunks(plan, n_pairs)
     codes_g = _gathered(plan, codes_p)
 
     def counts(i):
         tile, code, rc, rw, _ = _chunk_regions(plan, pairs, i, codes_g, weights_p)
+        if hard:
+            return tile, _hard_counts(plan, code, rc, dtype, n_pairs >= 0)
         return tile, _soft_counts(plan, code, rc, rw)[1]
 
     def none(i):  # a chunk past the frame's last: dead pairs, zero counts
@@ -397,8 +334,30 @@ def _soft_pass(plan, codes_p, weights_p, kept):
     buf = jnp.zeros((kept * plan.pairs_per_chunk,) + plan.tile, dtype)
     if kept:
         (acc, buf), _ = jax.lax.scan(store, (acc, buf), jnp.arange(kept, dtype=jnp.int32))
-    (acc,) = _loop(n_pairs, plan, body, (acc,), start=jnp.minimum(n_chunks, kept))
+    (acc,) = _loop(n_pairs, plan, body, (acc,), start=jnp.minimum(n_chunks, kept) if kept else 0)
     return _untile(plan, acc), (codes_p, weights_p, pairs, n_pairs, buf)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _sum_clogc_soft(plan, codes_p, weights_p):
+    return _walk(plan, codes_p, weights_p, weights_p.dtype)[0]  # without jax.grad: no counts kept
+
+
+def _stored_chunks(plan, dtype):
+    """How many of the first chunks' d(c log c)/dc the forward keeps for the backward (static)."""
+    per_pair = plan.tile[0] * plan.tile[1]
+    per_chunk = plan.pairs_per_chunk * per_pair * np.dtype(dtype).itemsize
+    # At most stored_counts_per_pixel values a pixel, so that small frames do not get the budget's
+    # full buffer.
+    fit = -(-plan.config.stored_counts_per_pixel * plan.h * plan.w // (plan.pairs_per_chunk * per_pair))
+    # The summed-area tables of the kept pairs are read by flat int32 indices.
+    sat = (plan.tile[0] + 1) * (plan.tile[1] + 1) * plan.pairs_per_chunk
+    return max(0, int(min(plan.max_chunks, plan.config.stored_counts_bytes // per_chunk, fit, (2**31 - 1) // sat)))
+
+
+def _soft_fwd(plan, codes_p, weights_p):
+    dtype = weights_p.dtype
+    return _walk(plan, codes_p, weights_p, dtype, kept=_stored_chunks(plan, dtype))
 
 
 def _axis_reads(plan, axis, d):
@@ -427,8 +386,8 @@ def _stored_grad(plan, codes_p, pairs, buf, gt):
     sy, sx = plan.tile
     tile = jnp.minimum(pairs[:n_kept] // plan.n_codes, plan.n_tiles - 1)
     f = buf * gt[tile]  # buf: the forward's d(c log c)/dc
-    # F's summed-area table, sat[i, j] = sum of f[:i, :j], as two products with a 0/1 triangle (XLA's
-    # cumsum is 2-3x slower on the CPU; HIGHEST: no TF32 rounding on a GPU)
+    # F's summed-area table, sat[i, j] = sum of f[:i, :j], as two products with a 0/1 triangle (faster
+    # than XLA's cumsum on the CPU; HIGHEST: no TF32 rounding on a GPU)
     tri_y = np.tril(np.ones((sy + 1, sy), buf.dtype), -1)
     tri_x = np.tril(np.ones((sx + 1, sx), buf.dtype), -1)
     hi = jax.lax.Precision.HIGHEST
@@ -455,13 +414,11 @@ def _stored_grad(plan, codes_p, pairs, buf, gt):
 
 
 def _soft_bwd(plan, res, g):
-    # The kept chunks' gradient is read at the votes (_stored_grad); the other chunks are re-walked: their
-    # regions re-gathered and re-summed, the adjoint window sums of g (log c + 1) scattered onto the votes
-    # of each region, the (overlapping) regions folded onto the padded frame at the end. On the 2-core CPU,
-    # 480 x 640, w33, value_and_grad 1.74 s with all chunks read at the votes, 5.81 s with all re-walked
-    # from the kept log (forward 1.02 s); on an H100, batch 32: 8.67 against 20.7 ms a frame
-    # (benchmarks/results/gpu-h100-20261222/). A windowed scatter-add straight onto the padded frame
-    # instead of the per-tile accumulator ran out of memory there at batch 32.
+    """The kept chunks' gradient is read at the votes (_stored_grad); the other chunks are re-walked:
+    their regions re-gathered and re-summed, the adjoint window sums of g (log c + 1) scattered onto the
+    votes of each region, the (overlapping) regions folded onto the padded frame at the end. Reading at
+    the votes beats re-walking from the kept log (see `python benchmarks/scales.py --sections targets
+    --voting soft`, its value_and_grad rows)."""
     codes_p, weights_p, pairs, n_pairs, buf = res
     gt = _tile(plan, g)
     k = codes_p.shape[0]
@@ -492,19 +449,21 @@ def _soft_bwd(plan, res, g):
 _sum_clogc_soft.defvjp(_soft_fwd, _soft_bwd)
 
 
-def sum_clogc(codes, weights, n_codes, window, stride, chunk):
+def sum_clogc(codes, weights, n_codes, window, stride, chunk, config):
     """sum over bins of c log c for the window histogram at every stride-th pixel.
 
     Args:
       codes: [K, H, W] int32 in [0, n_codes) (K = 1: hard votes, whole counts); weights: [K, H, W]
         (0 = no vote).
-      chunk: memory knob: a chunk of (tile, bin) pairs holds about chunk x H x W one-vote entries.
+      chunk: memory knob: a chunk of (tile, bin) pairs holds about chunk x H x W one-vote entries
+        (config.chunk_unit "frame") or chunk x 4096 region entries ("cache").
+      config: a JaxEntropyConfig.
     """
     k, h, w = codes.shape
-    plan = _Plan(h, w, window, stride, k, n_codes, chunk)
-    if k == 1:
+    plan = _Plan(h, w, window, stride, k, n_codes, chunk, config)
+    if k == 1:  # hard votes: whole counts, no gradient to the weights
         codes_p = _pad(plan, jnp.where(weights > 0, codes, -1), -1)
-        return _sum_clogc_hard(plan, codes_p, weights.dtype)
+        return _walk(plan, codes_p, None, weights.dtype)[0]
     # Zero-weight votes keep their code: their gradient is that bin's.
     codes_p = _pad(plan, codes, 0)
     return _sum_clogc_soft(plan, codes_p, _pad(plan, weights, 0))
@@ -517,11 +476,49 @@ def entropy_from_sums(total, clogc, base):
     return jnp.maximum(h, 0) / float(np.log(base))
 
 
-def windowed_entropy(vote_sets, valid, window, stride, base, chunk=64):
-    """Sum of the windowed entropies of one (joint) or two (marginal) histograms; see the reference."""
+def _platform():
+    return "gpu" if jax.default_backend() in ("gpu", "cuda", "rocm") else "cpu"
+
+
+def windowed_entropy(vote_sets, valid, window, stride, base, chunk=64, config=None):
+    """Sum of the windowed entropies of one (joint) or two (marginal) histograms; see the reference.
+
+    vote_sets: [((codes, weights), n_codes), ...] as jax_impl.angles gives them; config: a
+    JaxEntropyConfig (None: `default_config` of JAX's default backend).
+    """
+    config = default_config(_platform()) if config is None else config
     dtype = vote_sets[0][0][1].dtype
     total = box_sum(valid.astype(jnp.int32), window, stride).astype(dtype)
     out = 0
     for (codes, weights), n_codes in vote_sets:
-        out = out + entropy_from_sums(total, sum_clogc(codes, weights, n_codes, window, stride, chunk), base)
+        out = out + entropy_from_sums(total, sum_clogc(codes, weights, n_codes, window, stride, chunk, config), base)
     return out
+
+
+def angle_entropy(inc, az, valid, *, window, bins, voting, joint, base, stride, inclination_range, polar_cap,
+                  chunk=64, config=None):
+    """Angles of ONE image -> votes -> windowed entropy map (the JAX entropy stage).
+
+    A pixel votes where `valid` holds and both of its angles are finite; the others' angles are zeroed
+    before the votes are assembled (so their gradient is zero, not NaN).
+
+    Args:
+      inc, az: [H, W] inclination and azimuth, radians (docs/conventions.md).
+      valid: [H, W] bool.
+      window, bins ((n_phi, n_theta)), voting ("hard" | "soft"), joint, base, stride,
+        inclination_range ((lo, hi)), polar_cap: as the public `wrinkle_jax.angle_entropy`, validated.
+      chunk: memory knob of the walk (see `sum_clogc`).
+      config: a JaxEntropyConfig (None: `default_config` of JAX's default backend); static under jit.
+
+    Returns:
+      [ceil(H / stride), ceil(W / stride)] entropy map in the angles' dtype.
+    """
+    m = valid & jnp.isfinite(inc) & jnp.isfinite(az)
+    inc = jnp.where(m, inc, 0)
+    az = jnp.where(m, az, 0)
+    if joint:
+        codes, weights, n_codes = angles.joint_votes(inc, az, m, bins, inclination_range, voting, polar_cap)
+        sets = [((codes, weights), n_codes)]
+    else:
+        sets = list(angles.marginal_votes(inc, az, m, bins, inclination_range, voting, polar_cap))
+    return windowed_entropy(sets, m, window, stride, base, chunk=chunk, config=config)
