@@ -252,82 +252,83 @@ def test_jax_soft_gradient_matches_finite_differences():
             np.testing.assert_allclose(np.asarray(x[n]), np.asarray(y), atol=1e-10)
 
 
-def test_jax_soft_gradient_with_stored_counts(monkeypatch):
+def test_jax_soft_gradient_with_stored_counts():
     """The soft forward under jax.grad keeps d(c log c)/dc of its first `kept` chunks for the
-    backward (STORE_COUNTS_MB), which reads those pairs' gradient at the votes; it re-walks the rest. None, some
-    and all chunks kept, with the CPU's and the GPU's window sums and gathers, give the same value
-    and gradient, for one frame and for a vmapped batch whose frames need different numbers of chunks
-    (so one runs past its last chunk)."""
+    backward (config.stored_counts_bytes), which reads those pairs' gradient at the votes; it re-walks
+    the rest. None, some and all chunks kept, with the CPU's and the GPU's window sums and gathers, give
+    the same value and gradient, for one frame and for a vmapped batch whose frames need different
+    numbers of chunks (so one runs past its last chunk)."""
+    import dataclasses
+
     from wrinkle_jax._src.jax_impl import entropy as je
 
     rng = np.random.default_rng(11)
     inc = rng.uniform(0.02, 1.4, (2, 30, 44))
     az = rng.uniform(-math.pi, math.pi, (2, 30, 44))
     inc[1, :, 20:] = np.nan  # the second frame has about half the votes: fewer chunks
-    opts = dict(window=7, bins=(6, 8), voting="soft", chunk=1)
-    plan = je._Plan(30, 44, 7, 1, 4, 6 * 8 + 1, 1)
+    opts = dict(window=7, bins=(6, 8), voting="soft", joint=True, base=math.e, stride=1,
+                inclination_range=(0.0, math.pi / 2), polar_cap=0.0, chunk=1)
+    cpu = je.default_config("cpu")
+    plan = je._Plan(30, 44, 7, 1, 4, 6 * 8, 1, cpu)
+    per_chunk = plan.pairs_per_chunk * plan.tile[0] * plan.tile[1] * 8  # float64 bytes a kept chunk
 
-    def vg(n_kept):
-        monkeypatch.setattr(je, "_stored_chunks", lambda plan, dtype: n_kept)
-        jax.clear_caches()
-        f = jax.value_and_grad(lambda i, a: jnp.sum(wj.angle_entropy(i, a, backend="jax", **opts) ** 2), argnums=(0, 1))
+    def vg(n_kept, **choices):
+        config = dataclasses.replace(cpu, stored_counts_bytes=n_kept * per_chunk, **choices)
+        assert je._stored_chunks(je._Plan(30, 44, 7, 1, 4, 6 * 8, 1, config), np.float64) == n_kept
+
+        def loss(i, a):
+            return jnp.sum(je.angle_entropy(i, a, jnp.ones(i.shape, bool), config=config, **opts) ** 2)
+
+        f = jax.value_and_grad(loss, argnums=(0, 1))
         one = jax.jit(f)(jnp.asarray(inc[0]), jnp.asarray(az[0]))
         batch = jax.jit(jax.vmap(f))(jnp.asarray(inc), jnp.asarray(az))
         return [np.asarray(x) for x in jax.tree_util.tree_leaves((one, batch))]
 
-    try:
-        ref = vg(0)
-        # Some (the frames have dozens of chunks of 2 pairs), then all; the GPU's band products for the
-        # window sums and their adjoint and its int16 region gathers, with some kept.
-        for kept, sums, codes in ((3, None, None), (plan.max_chunks, None, None), (3, "matmul", "int16")):
-            monkeypatch.setattr(je, "WINDOW_SUMS", sums)
-            monkeypatch.setattr(je, "GATHER_CODES", codes)
-            for x, y in zip(vg(kept), ref):
-                np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
-    finally:
-        monkeypatch.undo()
-        jax.clear_caches()
+    ref = vg(0)
+    # Some (the frames have dozens of chunks of 2 pairs), then all; the GPU's band products for the
+    # window sums and their adjoint and its int16 region gathers, with some kept.
+    for kept, choices in ((3, {}), (plan.max_chunks, {}), (3, dict(window_sums="matmul", gather_codes="int16"))):
+        for x, y in zip(vg(kept, **choices), ref):
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
     assert np.abs(ref[-1]).max() > 0  # the second frame's gradient is not empty
 
 
 def test_stored_counts_budget():
     from wrinkle_jax._src.jax_impl import entropy as je
 
-    plan = je._Plan(480, 640, 33, 1, 4, 4097, 64)
+    config = je.default_config("cpu")
+    plan = je._Plan(480, 640, 33, 1, 4, 4097, 64, config)
     kept = je._stored_chunks(plan, np.float32)
     per_chunk = plan.pairs_per_chunk * plan.tile[0] * plan.tile[1] * 4
-    assert 0 < kept * per_chunk <= je.STORE_COUNTS_MB * 2**20 < (kept + 1) * per_chunk
-    small = je._Plan(30, 40, 33, 1, 4, 4097, 64)  # a small frame gets a small buffer
+    assert 0 < kept * per_chunk <= config.stored_counts_bytes < (kept + 1) * per_chunk
+    small = je._Plan(30, 40, 33, 1, 4, 4097, 64, config)  # a small frame gets a small buffer
     assert je._stored_chunks(small, np.float32) * small.pairs_per_chunk * small.tile[0] * small.tile[1] \
-        <= je.STORE_COUNTS_PER_PIXEL * 30 * 40 + small.pairs_per_chunk * small.tile[0] * small.tile[1]
+        <= config.stored_counts_per_pixel * 30 * 40 + small.pairs_per_chunk * small.tile[0] * small.tile[1]
 
 
 @pytest.mark.parametrize("window", [5, 15, 33])
-def test_gpu_plan_on_cpu_matches_reference(window, monkeypatch):
-    """The JAX backend's GPU plan (chunks sized by the frame; the tiles as on the CPU, at least 32 input
-    pixels), forced on the CPU by pretending the default backend is a GPU: the same map as the
-    reference, hard and soft, with a stride."""
+def test_gpu_plan_on_cpu_matches_reference(window):
+    """The JAX backend's GPU defaults (chunks sized by the frame, band-product window sums, int16
+    gathers; the tiles as on the CPU, at least 32 input pixels), passed as the config on the CPU: the
+    same map as the reference, hard and soft, with a stride."""
+    import functools
+
     from wrinkle_jax._src.jax_impl import entropy as je
 
     rng = np.random.default_rng(window)
     inc = rng.uniform(0, 1.4, (70, 90))
     az = rng.uniform(-math.pi, math.pi, (70, 90))
     inc[rng.random(inc.shape) < 0.1] = np.nan
-    sides = {}
-    for backend in ("cpu", "gpu"):
-        monkeypatch.setattr(je.jax, "default_backend", lambda b=backend: b)
-        sides[backend] = je._Plan(480, 640, window, 1, 4, 4097, 64).step[0]
+    gpu = je.default_config("gpu")
+    sides = {p: je._Plan(480, 640, window, 1, 4, 4097, 64, je.default_config(p)).step[0] for p in ("cpu", "gpu")}
     assert sides["cpu"] == sides["gpu"] == max(32, 1 << (math.ceil(math.log2(window)) - 1))
-    jax.clear_caches()  # the API's jit keeps traces made under the other plan
-    try:
-        for voting in ("hard", "soft"):
-            opts = dict(window=window, bins=(8, 12), voting=voting, stride=2)
-            out = wj.angle_entropy(jnp.asarray(inc), jnp.asarray(az), backend="jax", **opts)
-            ref = wj.angle_entropy(inc, az, backend="numpy", **opts)
-            assert_close(ENTROPY, np.float64, "jax", np.asarray(out), ref)
-    finally:
-        monkeypatch.undo()
-        jax.clear_caches()
+    for voting in ("hard", "soft"):
+        opts = dict(window=window, bins=(8, 12), voting=voting, stride=2)
+        f = jax.jit(functools.partial(je.angle_entropy, joint=True, base=math.e, inclination_range=(0.0, math.pi / 2),
+                                      polar_cap=0.0, config=gpu, **opts))
+        out = f(jnp.asarray(inc), jnp.asarray(az), jnp.ones(inc.shape, bool))
+        ref = wj.angle_entropy(inc, az, backend="numpy", **opts)
+        assert_close(ENTROPY, np.float64, "jax", np.asarray(out), ref)
 
 
 @settings(max_examples=15)  # each example compiles its own shapes
@@ -356,10 +357,13 @@ def test_band_product_window_sums_match_doubling(window, stride, ty, tx, seed):
     np.testing.assert_allclose(float(jnp.sum(sums[1] * g)), float(jnp.sum(v * adj[1])), rtol=1e-12)
 
 
-def test_materialized_hard_votes_change_nothing(monkeypatch):
+def test_materialized_hard_votes_change_nothing():
     """The CPU's hard path writes each region's vote image out through a conditional (_materialized):
     the map equals the path without it, bit for bit, one frame and a vmapped batch (where the cond
     becomes a select), and equals the NumPy reference."""
+    import dataclasses
+    import functools
+
     from wrinkle_jax._src.jax_impl import entropy as je
 
     rng = np.random.default_rng(5)
@@ -368,21 +372,14 @@ def test_materialized_hard_votes_change_nothing(monkeypatch):
     valid = rng.random((2, 24, 30)) > 0.2
     opts = dict(window=7, bins=(8, 8), voting="hard")
 
-    def maps():
-        jax.clear_caches()  # the API's jit would keep the other setting's trace
-        one = np.asarray(wj.angle_entropy(jnp.asarray(inc[0]), jnp.asarray(az[0]), valid=jnp.asarray(valid[0]),
-                                          backend="jax", **opts))
-        batch = np.asarray(wj.angle_entropy(jnp.asarray(inc), jnp.asarray(az), valid=jnp.asarray(valid),
-                                            backend="jax", **opts))
-        return one, batch
+    def maps(materialize):
+        config = dataclasses.replace(je.default_config("cpu"), materialize=materialize)
+        f = functools.partial(je.angle_entropy, joint=True, base=math.e, stride=1, inclination_range=(0.0, math.pi / 2),
+                              polar_cap=0.0, config=config, **opts)
+        args = jnp.asarray(inc), jnp.asarray(az), jnp.asarray(valid)
+        return np.asarray(jax.jit(f)(*(a[0] for a in args))), np.asarray(jax.jit(jax.vmap(f))(*args))
 
-    try:
-        on = maps()
-        monkeypatch.setattr(je, "MATERIALIZE", False)
-        off = maps()
-    finally:
-        monkeypatch.undo()
-        jax.clear_caches()
+    on, off = maps(True), maps(False)
     np.testing.assert_array_equal(on[0], off[0])
     np.testing.assert_array_equal(on[1], off[1])
     ref = wj.angle_entropy(inc[0], az[0], valid=valid[0], **opts)
