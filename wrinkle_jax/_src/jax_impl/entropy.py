@@ -282,6 +282,11 @@ def _soft_counts(plan, code, rc, rw):
     return hit, _tile_sums(v, plan.window, plan.stride, plan.tile, plan.matmul)
 
 
+def _clogc_whole(c):
+    """c log c of whole counts (hard votes; no gradient): log max(c, 1) is 0 at c = 0."""
+    return c * jnp.log(jnp.maximum(c, 1))
+
+
 def _clogc(c):
     pos = c > 0
     # Double where: d(c log c)/dc = log c + 1 is -inf at c = 0.
@@ -328,7 +333,7 @@ def _walk(plan, codes_p, weights_p, dtype, kept=0):
 
     def body(i, acc):
         tile, c = counts(i)
-        return (_accumulate(acc, tile, _clogc(c)),)
+        return (_accumulate(acc, tile, _clogc_whole(c) if hard else _clogc(c)),)
 
     acc = jnp.zeros((plan.n_tiles,) + plan.tile, dtype)
     buf = jnp.zeros((kept * plan.pairs_per_chunk,) + plan.tile, dtype)
