@@ -267,10 +267,10 @@ def _materialized(plan, x, always):
     return jax.lax.cond(always, lambda a: a, jnp.zeros_like, x)
 
 
-def _hard_counts(plan, code, rc, dtype, always):
+def _hard_counts(plan, code, rc, dtype, n_pairs):
     """Hard votes (one plane, code -1 where none): the window counts of each pair's bin (whole counts,
     exact in float32 below 2^24)."""
-    hit = _materialized(plan, (rc[:, 0] == code[:, None, None]).astype(dtype), always)
+    hit = _materialized(plan, (rc[:, 0] == code[:, None, None]).astype(dtype), n_pairs >= 0)
     return _tile_sums(hit, plan.window, plan.stride, plan.tile, plan.matmul)
 
 
@@ -316,7 +316,7 @@ def _walk(plan, codes_p, weights_p, dtype, kept=0):
     def counts(i):
         tile, code, rc, rw, _ = _chunk_regions(plan, pairs, i, codes_g, weights_p)
         if hard:
-            return tile, _hard_counts(plan, code, rc, dtype, n_pairs >= 0)
+            return tile, _hard_counts(plan, code, rc, dtype, n_pairs)
         return tile, _soft_counts(plan, code, rc, rw)[1]
 
     def none(i):  # a chunk past the frame's last: dead pairs, zero counts
@@ -339,7 +339,7 @@ def _walk(plan, codes_p, weights_p, dtype, kept=0):
     buf = jnp.zeros((kept * plan.pairs_per_chunk,) + plan.tile, dtype)
     if kept:
         (acc, buf), _ = jax.lax.scan(store, (acc, buf), jnp.arange(kept, dtype=jnp.int32))
-    (acc,) = _loop(n_pairs, plan, body, (acc,), start=jnp.minimum(n_chunks, kept) if kept else 0)
+    (acc,) = _loop(n_pairs, plan, body, (acc,), start=0 if hard else jnp.minimum(n_chunks, kept))
     return _untile(plan, acc), (codes_p, weights_p, pairs, n_pairs, buf)
 
 
