@@ -6,7 +6,6 @@ units, angles, bins, windows): see docs/conventions.md.
 """
 from __future__ import annotations
 
-import functools
 import math
 from typing import Any
 
@@ -40,51 +39,16 @@ def normals_stage(xp, z, valid, intr, nopts: NormalOptions):
     return np.where(ok[..., None], out, np.array([0, 0, -1], out.dtype)), ok
 
 
-def entropy_stage(xp, inc, az, valid, eopts: EntropyOptions):
-    """Windowed angle entropy of one image [H, W] (angles NaN or valid False: no vote)."""
+def entropy_stage(xp, inc, az, valid, eopts: EntropyOptions, config=None):
+    """Windowed angle entropy of one image [H, W] (angles NaN or valid False: no vote). Each backend
+    masks and assembles its votes itself, so comparing them also checks that step."""
     if xp is np:
-        return _reference_angle_entropy(inc, az, valid, **eopts.kwargs())
-    return _jax_angle_entropy(inc, az, valid, **eopts.kwargs(chunk=True))
+        from .reference import entropy
 
-
-def _reference_angle_entropy(inc, az, valid, **opts):
-    """The NumPy reference's angle_entropy (its own masking and vote assembly)."""
-    from .reference import entropy
-
-    # TEMPORARY fallback until reference.entropy.angle_entropy exists (remove `_shared_...` at merge).
-    return getattr(entropy, "angle_entropy", functools.partial(_shared_angle_entropy_fallback, np))(inc, az, valid,
-                                                                                                    **opts)
-
-
-def _jax_angle_entropy(inc, az, valid, **opts):
-    """The JAX backend's angle_entropy (its own masking and vote assembly)."""
+        return entropy.angle_entropy(inc, az, valid, **eopts.kwargs())
     from .jax_impl import entropy
 
-    # TEMPORARY fallback until jax_impl.entropy.angle_entropy exists (remove `_shared_...` at merge).
-    return getattr(entropy, "angle_entropy", functools.partial(_shared_angle_entropy_fallback, None))(inc, az, valid,
-                                                                                                      **opts)
-
-
-def _shared_angle_entropy_fallback(xp, inc, az, valid, *, window, bins, voting, joint, base, stride,
-                                   inclination_range, polar_cap, chunk=64):
-    """TEMPORARY: the masking and vote assembly both backends shared; removed at merge."""
-    if xp is np:
-        from .reference import angles, entropy
-        extra = {}
-    else:
-        import jax.numpy as xp
-
-        from .jax_impl import angles, entropy
-        extra = dict(chunk=chunk)
-    m = valid & xp.isfinite(inc) & xp.isfinite(az)
-    i = xp.where(m, inc, 0)
-    a = xp.where(m, az, 0)
-    if joint:
-        codes, weights, n_codes = angles.joint_votes(i, a, m, bins, inclination_range, voting, polar_cap)
-        sets = [((codes, weights), n_codes)]
-    else:
-        sets = list(angles.marginal_votes(i, a, m, bins, inclination_range, voting, polar_cap))
-    return entropy.windowed_entropy(sets, m, window, stride, base, **extra)
+    return entropy.angle_entropy(inc, az, valid, **eopts.kwargs(chunk=True), config=config)
 
 
 def vote_sets(xp, inc, az, ok, eopts: EntropyOptions):
@@ -117,8 +81,8 @@ def _normals_core(xp, z, valid, *, intr, nopts):
     return batched(lambda zz, vv: normals_stage(xp, zz, vv, intr, nopts), xp, z.ndim == 3, (z, valid))
 
 
-def _entropy_core(xp, inc, az, valid, *, eopts):
-    return batched(lambda i, a, m: entropy_stage(xp, i, a, m, eopts), xp, inc.ndim == 3, (inc, az, valid))
+def _entropy_core(xp, inc, az, valid, *, eopts, config=None):
+    return batched(lambda i, a, m: entropy_stage(xp, i, a, m, eopts, config), xp, inc.ndim == 3, (inc, az, valid))
 
 
 def _wrinkledness_core(xp, z, valid, mask, *, intr, nopts, eopts):
@@ -254,6 +218,7 @@ def angle_entropy(
     polar_cap: float = 0.0,
     chunk: int = 64,
     backend: str = "numpy",
+    config=None,
 ):
     """Local entropy of the distribution of normal angles (paper section 1.1, eq. 3).
 
@@ -282,6 +247,9 @@ def angle_entropy(
         holds about chunk x H x W vote entries on a GPU, chunk x 4096 on the CPU (larger: fewer,
         bigger steps). Ignored by the numpy and warp backends.
       backend: "numpy", "jax" or "warp".
+      config: how the backend's entropy engine runs, never what it computes: a
+        `jax_impl.entropy.JaxEntropyConfig` (backend="jax") or `kernels.WarpEntropyConfig`
+        (backend="warp"); None = the default of the device (`default_config`). numpy takes none.
 
     Returns:
       [..., H', W'] entropy map, float64 for numpy, the angles' float dtype for jax/warp; values in
@@ -298,10 +266,12 @@ def angle_entropy(
         raise TypeError(f"joint must be True (2-D histogram) or False (two 1-D histograms), got {joint!r}.")
     v.check_mask("valid", valid, shape)
     eopts = v.entropy_options(shape, window, bins, voting, joint, polar_cap, inclination_range, base, stride, chunk)
+    config = v.check_entropy_config(config, backend)
     if backend == "warp":
-        return warp_kernels().angle_entropy(inclination, azimuth, valid=valid, **eopts.kwargs())
+        return warp_kernels().angle_entropy(inclination, azimuth, valid=valid, **eopts.kwargs(), config=config)
     xp = xp_of(backend)
-    return run(_entropy_core, backend, (inclination, azimuth, mask_array(xp, valid, shape)), eopts=eopts)
+    extra = {} if config is None else {"config": config}
+    return run(_entropy_core, backend, (inclination, azimuth, mask_array(xp, valid, shape)), eopts=eopts, **extra)
 
 
 # ---------------------------------------------------------------------------------- wrinkledness

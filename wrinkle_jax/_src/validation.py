@@ -294,3 +294,21 @@ def entropy_options(shape: tuple[int, ...], window: Any, bins: Any, voting: Any,
     return EntropyOptions(window=window, bins=nb, voting=voting, joint=joint, base=check_base(base),
                           stride=check_positive_int("stride", stride), inclination_range=inc_range, polar_cap=cap,
                           chunk=check_positive_int("chunk", chunk))
+
+
+def check_entropy_config(config: Any, backend: str):
+    """None, or the entropy engine config of `backend` (JaxEntropyConfig for jax, WarpEntropyConfig for
+    warp); the numpy reference has no engine choices."""
+    if config is None:
+        return None
+    if backend == "jax":
+        from .jax_impl.entropy import JaxEntropyConfig as want
+    elif backend == "warp":
+        from wrinkle_jax.kernels import WarpEntropyConfig as want
+    else:
+        raise ValueError(f"config= is for the jax and warp backends' engines; backend={backend!r} takes none "
+                         f"(got {type(config).__name__}).")
+    if not isinstance(config, want):
+        raise TypeError(f"config for backend={backend!r} must be a {want.__name__} (see its default_config), "
+                        f"got {type(config).__name__}.")
+    return config
