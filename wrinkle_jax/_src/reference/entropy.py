@@ -8,10 +8,16 @@ so only sum_b c_b log c_b per window is needed. Each bin's counts come from a bo
 image) of that bin's vote image. Bins that hold no vote are skipped, and each bin's work is limited to
 the bounding box of its votes grown by the window radius (outside it the bin's count is 0): a normal
 orientation occurs in few places of a cloth, so this keeps the exact reference usable on full frames.
+
+`angle_entropy` is the whole stage for one image, with its own masking and vote assembly, so the
+backends are checked against a specification that shares none of their code. Bins, voting, the polar
+cap and the window semantics are described in docs/conventions.md.
 """
 from __future__ import annotations
 
 import numpy as np
+
+from . import angles
 
 
 def strided_grid(n, stride):
@@ -98,3 +104,37 @@ def windowed_entropy(vote_sets, valid, window, stride, base):
     for (codes, weights), n_codes in vote_sets:
         out = out + entropy_from_sums(total, sum_clogc(codes, weights, n_codes, window, stride), base)
     return out
+
+
+def angle_entropy(inc, az, valid, *, window, bins, voting, joint, base, stride, inclination_range,
+                  polar_cap):
+    """Windowed entropy of the normal-angle histogram of one image (the stage's specification).
+
+    A pixel votes only if it is in `valid` and both its angles are finite: a finite inclination with a
+    NaN azimuth casts no vote (and does not count in the window's total) any more than a NaN
+    inclination does.
+
+    Args:
+      inc, az: [H, W] inclination in radians (clamped into `inclination_range`'s edge bins) and azimuth
+        in [-pi, pi) (circular); NaN where undefined.
+      valid: [H, W] bool, or None for every pixel.
+      window: odd side of the square window; stride: output every stride-th pixel.
+      bins: (n_phi, n_theta); voting: "hard" or "soft"; joint: True for the 2-D histogram, False for
+        H(inclination) + H(azimuth).
+      base: logarithm base (e for nats); inclination_range: (lo, hi) radians; polar_cap: radians, 0 for
+        none.
+
+    Returns:
+      [ceil(H / stride), ceil(W / stride)] float64 entropy map, 0 where a window holds no vote.
+    """
+    inc, az = np.asarray(inc), np.asarray(az)
+    m = np.ones(inc.shape, bool) if valid is None else np.asarray(valid, bool)
+    m = m & np.isfinite(inc) & np.isfinite(az)
+    inc = np.where(m, inc, 0).astype(inc.dtype)
+    az = np.where(m, az, 0).astype(az.dtype)
+    if joint:
+        codes, weights, n_codes = angles.joint_votes(inc, az, m, bins, inclination_range, voting, polar_cap)
+        vote_sets = [((codes, weights), n_codes)]
+    else:
+        vote_sets = list(angles.marginal_votes(inc, az, m, bins, inclination_range, voting, polar_cap))
+    return windowed_entropy(vote_sets, m, window, stride, base)

@@ -1,0 +1,331 @@
+"""The entropy stage's specification (reference.entropy.angle_entropy) against oracles of its own.
+
+Two kinds of oracle, neither of which goes through backend code:
+  * a brute-force one: every window's histogram built pixel by pixel from the definitions of the votes
+    (scalar Python, no shared helper), its entropy -sum p log p; also the public `angle_entropy` of the
+    numpy and JAX backends is checked against it, NaN azimuths with finite inclinations included, so a
+    masking bug in the API or in a backend cannot hide behind a shared vote assembly;
+  * analytic invariants (scikit-image test_rank style): known histograms, exact log 4, 0 for one bin,
+    base change, the stride grid, the polar cap.
+"""
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import wrinkle_jax as wj
+from conftest import ENTROPY_FLAGS_HALF, angle_maps, flags_id
+from tolerances import ENTROPY, assert_close
+from wrinkle_jax._src.reference import entropy as ref_entropy
+
+HALF_PI = math.pi / 2
+# The specification treats a window count at or below this as round-off (an empty bin).
+COUNT_EPS = 1e-9
+
+
+def spec(inc, az, valid=None, *, window=3, bins=(3, 4), voting="hard", joint=True, base=math.e, stride=1,
+         inclination_range=(0.0, HALF_PI), polar_cap=0.0):
+    """reference.entropy.angle_entropy with the public defaults."""
+    return ref_entropy.angle_entropy(inc, az, valid, window=window, bins=bins, voting=voting, joint=joint,
+                                     base=base, stride=stride, inclination_range=inclination_range,
+                                     polar_cap=polar_cap)
+
+
+# ------------------------------------------------------------------------------ brute-force oracle
+
+
+def _axis_phi(x, n, lo, hi, voting):
+    u = (x - lo) * (n / (hi - lo))
+    if voting == "hard":
+        return [(min(max(math.floor(u), 0), n - 1), 1.0)]
+    u = min(max(u - 0.5, 0.0), n - 1.0)
+    i0 = math.floor(u)
+    return [(i0, 1.0 - (u - i0)), (min(i0 + 1, n - 1), u - i0)]
+
+
+def _axis_theta(a, n, voting):
+    v = (a + math.pi) * (n / (2 * math.pi))
+    if voting == "hard":
+        return [(math.floor(v) % n, 1.0)]
+    v = (v - 0.5) % n
+    j0 = math.floor(v)
+    return [(j0 % n, 1.0 - (v - j0)), ((j0 + 1) % n, v - j0)]
+
+
+def _cap_share(x, cap, n_phi, lo, hi, voting):
+    if cap <= 0:
+        return 0.0
+    if voting == "hard":
+        return 1.0 if x < cap else 0.0
+    width = (hi - lo) / n_phi
+    return min(max((cap + width - x) / width, 0.0), 1.0)
+
+
+def pixel_histograms(x, a, *, bins, voting, joint, inclination_range, polar_cap):
+    """One voting pixel's histograms: a list of {bin: weight} dicts (one joint, or phi and theta)."""
+    (n_phi, n_theta), (lo, hi) = bins, inclination_range
+    cw = _cap_share(x, polar_cap, n_phi, lo, hi, voting)
+    phi, theta = _axis_phi(x, n_phi, lo, hi, voting), _axis_theta(a, n_theta, voting)
+    if joint:
+        out = {}
+        for i, wi in phi:
+            for j, wj_ in theta:
+                out[(i, j)] = out.get((i, j), 0.0) + wi * wj_ * (1 - cw)
+        hists = [out]
+    else:
+        h_phi, h_theta = {}, {}
+        for i, wi in phi:
+            h_phi[i] = h_phi.get(i, 0.0) + wi
+        for j, wj_ in theta:
+            h_theta[j] = h_theta.get(j, 0.0) + wj_ * (1 - cw)
+        hists = [h_phi, h_theta]
+    if polar_cap > 0:
+        hists[-1]["cap"] = cw
+    return hists
+
+
+def brute_entropy(inc, az, valid=None, *, window=3, bins=(3, 4), voting="hard", joint=True, base=None,
+                  stride=1, inclination_range=(0.0, HALF_PI), polar_cap=0.0):
+    """Every window's histograms summed pixel by pixel; [N, H, W] inputs loop over the images."""
+    inc, az = np.asarray(inc, np.float64), np.asarray(az, np.float64)
+    valid = np.ones(inc.shape, bool) if valid is None else np.broadcast_to(np.asarray(valid, bool), inc.shape)
+    if inc.ndim == 3:
+        kw = dict(window=window, bins=bins, voting=voting, joint=joint, base=base, stride=stride,
+                  inclination_range=inclination_range, polar_cap=polar_cap)
+        return np.stack([brute_entropy(i, a, v, **kw) for i, a, v in zip(inc, az, valid)])
+    h, w = inc.shape
+    votes = {}
+    for r in range(h):
+        for c in range(w):
+            if valid[r, c] and math.isfinite(inc[r, c]) and math.isfinite(az[r, c]):
+                votes[r, c] = pixel_histograms(float(inc[r, c]), float(az[r, c]), bins=bins, voting=voting,
+                                               joint=joint, inclination_range=inclination_range,
+                                               polar_cap=polar_cap)
+    rad, log_base = window // 2, math.log(math.e if base is None else base)
+    out = np.zeros((len(range(0, h, stride)), len(range(0, w, stride))))
+    for oi, r in enumerate(range(0, h, stride)):
+        for oj, c in enumerate(range(0, w, stride)):
+            members = [votes[p] for p in np.ndindex(h, w)
+                       if p in votes and abs(p[0] - r) <= rad and abs(p[1] - c) <= rad]
+            total = float(len(members))
+            for k in range(len(members[0]) if members else 0):
+                counts = {}
+                for hists in members:
+                    for b, wt in hists[k].items():
+                        counts[b] = counts.get(b, 0.0) + wt
+                p = np.array([v for v in counts.values() if v > COUNT_EPS]) / total
+                out[oi, oj] += -float(np.sum(p * np.log(p))) / log_base
+    return out
+
+
+def test_brute_force_oracle_on_a_hand_made_window():
+    # 3 x 3 window, hard votes: bins (2, 2); five pixels in (0, 0), three in (1, 1), one NaN azimuth.
+    inc = np.full((3, 3), 0.3)
+    az = np.full((3, 3), -2.0)
+    inc[0, :] = 1.2
+    az[0, :] = 2.0
+    az[1, 0] = np.nan
+    got = brute_entropy(inc, az, window=3, bins=(2, 2))[1, 1]
+    p = np.array([5, 3]) / 8
+    assert got == pytest.approx(-(p * np.log(p)).sum(), abs=1e-15)
+
+
+# ------------------------------------------------------------------ the specification vs the oracle
+
+
+@pytest.mark.parametrize("window, bins, inc_range", [(3, (3, 4), (0.0, HALF_PI)), (5, (2, 5), (0.1, 1.3))])
+@settings(max_examples=6)
+@given(data=st.data())
+def test_reference_matches_brute_force(data, entropy_flags, window, bins, inc_range):
+    h, w = data.draw(st.integers(window, 8)), data.draw(st.integers(window, 8))
+    inc, az, valid = data.draw(angle_maps((h, w)))
+    base = data.draw(st.sampled_from([math.e, 2.0]))
+    opts = dict(window=window, bins=bins, base=base, inclination_range=inc_range, **entropy_flags)
+    assert_close(ENTROPY, np.float64, "jax", spec(inc, az, valid, **opts), brute_entropy(inc, az, valid, **opts))
+
+
+@pytest.mark.parametrize("backend", ["numpy", "jax"])
+@settings(max_examples=4)
+@given(data=st.data())
+def test_public_backends_match_brute_force(data, entropy_flags, backend):
+    if backend == "jax" and entropy_flags not in ENTROPY_FLAGS_HALF:
+        pytest.skip("JAX compiles once per flag combination: ENTROPY_FLAGS_HALF covers every pair")
+    inc, az, valid = data.draw(angle_maps((2, 7, 8)))
+    opts = dict(window=3, bins=(3, 4), **entropy_flags)
+    got = wj.angle_entropy(inc, az, valid=valid, backend=backend, **opts)
+    assert_close(ENTROPY, np.float64, "jax", got, brute_entropy(inc, az, valid, **opts))
+
+
+@pytest.mark.parametrize("flags", ENTROPY_FLAGS_HALF, ids=flags_id)
+@pytest.mark.parametrize("backend", ["numpy", "jax"])
+def test_nan_azimuth_with_finite_inclination_casts_no_vote(backend, flags):
+    # The one pixel with a NaN azimuth must count as a hole: same map as with the pixel masked out.
+    rng = np.random.default_rng(7)
+    inc = rng.uniform(0.0, 1.4, (2, 7, 8))
+    az = rng.uniform(-math.pi, math.pi, (2, 7, 8))
+    az[0, 3, 4] = np.nan
+    az[1, 0, 0] = np.nan
+    holes = np.isnan(az)
+    opts = dict(window=3, bins=(3, 4), **flags)
+    got = np.asarray(wj.angle_entropy(inc, az, backend=backend, **opts))
+    masked = np.asarray(wj.angle_entropy(inc, np.where(holes, 0.0, az), valid=~holes, backend=backend, **opts))
+    assert np.all(np.isfinite(got))
+    assert_close(ENTROPY, np.float64, "jax", got, masked)
+    assert_close(ENTROPY, np.float64, "jax", got, brute_entropy(inc, az, **opts))
+    for k in range(2):
+        ref = spec(inc[k], az[k], None, window=3, bins=(3, 4), **flags)
+        assert_close(ENTROPY, np.float64, "jax", got[k], ref)
+
+
+# ---------------------------------------------------------------------------- analytic invariants
+
+
+def centres(i, j, bins, lo=0.0, hi=HALF_PI):
+    """(inclination, azimuth) at the centres of phi bins i and theta bins j (arrays of bin indices)."""
+    n_phi, n_theta = bins
+    return lo + (i + 0.5) * (hi - lo) / n_phi, -math.pi + (j + 0.5) * 2 * math.pi / n_theta
+
+
+@pytest.mark.parametrize("voting", ["hard", "soft"])
+def test_tiled_pattern_of_four_bins_has_entropy_log4(voting):
+    # A 3 x 3 tiling of residue classes: every interior 3 x 3 window holds each class once. The centre
+    # class is masked out and the other eight go two by two to four bins, so every interior window's
+    # histogram is (2, 2, 2, 2): exactly log 4 (soft votes at bin centres are hard votes).
+    h, w = 12, 15
+    rr, cc = np.mgrid[0:h, 0:w]
+    cls = 3 * (rr % 3) + (cc % 3)
+    valid = cls != 4
+    code = np.array([0, 1, 2, 3, 0, 3, 2, 1, 0])[cls]
+    inc, az = centres(code // 2, code % 2, (2, 2))
+    out = spec(inc, az, valid, window=3, bins=(2, 2), voting=voting)
+    np.testing.assert_allclose(out[1:-1, 1:-1], math.log(4), atol=1e-12)
+    bits = spec(inc, az, valid, window=3, bins=(2, 2), voting=voting, base=2.0)
+    np.testing.assert_allclose(bits[1:-1, 1:-1], 2.0, atol=1e-12)
+
+
+def test_soft_vote_at_a_bin_corner_splits_four_ways():
+    # A constant image exactly between two inclination and two azimuth bin centres: every pixel votes
+    # 1/4 into four bins, so every window has entropy log 4 (joint) or log 2 + log 2 (marginal).
+    inc = np.full((7, 9), 2 * HALF_PI / 4)  # bins of pi/8: the edge between bins 1 and 2
+    az = np.full((7, 9), -math.pi + 3 * 2 * math.pi / 6)  # bins of pi/3: the edge between bins 2 and 3
+    for joint in (True, False):
+        out = spec(inc, az, None, window=3, bins=(4, 6), voting="soft", joint=joint)
+        np.testing.assert_allclose(out, math.log(4), atol=1e-12)
+        assert np.all(spec(inc, az, None, window=3, bins=(4, 6), voting="hard", joint=joint) == 0)
+
+
+@pytest.mark.parametrize("voting", ["hard", "soft"])
+@pytest.mark.parametrize("joint", [True, False])
+def test_one_bin_gives_zero(voting, joint):
+    rng = np.random.default_rng(3)
+    inc, az = centres(np.full((8, 8), 2), np.full((8, 8), 1), (4, 4))
+    valid = rng.random((8, 8)) < 0.5
+    assert np.all(spec(inc, az, valid, window=5, bins=(4, 4), voting=voting, joint=joint) == 0)
+    # One voting pixel per window: 0 (hard votes at any angles, soft ones at bin centres).
+    iso = np.zeros((9, 9), bool)
+    iso[::4, ::4] = True
+    if voting == "hard":
+        x, y = rng.uniform(0, 1.5, (9, 9)), rng.uniform(-3, 3, (9, 9))
+    else:
+        x, y = centres(rng.integers(0, 4, (9, 9)), rng.integers(0, 4, (9, 9)), (4, 4))
+    assert np.all(spec(x, y, iso, window=3, bins=(4, 4), voting=voting, joint=joint) == 0)
+    # No voting pixel: 0, not NaN.
+    assert np.all(spec(inc, az, np.zeros((8, 8), bool), window=3, voting=voting, joint=joint) == 0)
+
+
+def test_hard_votes_match_numpy_histogram2d():
+    # A window covering the whole image (its centre pixel): the histogram of every pixel's angles.
+    rng = np.random.default_rng(11)
+    n_phi, n_theta, side = 5, 7, 9
+    # Angles at random points strictly inside bins: np.histogram2d's edges and the specification's
+    # scaled coordinates then agree on every vote.
+    i = rng.integers(0, n_phi, (side, side)) + rng.uniform(0.05, 0.95, (side, side))
+    j = rng.integers(0, n_theta, (side, side)) + rng.uniform(0.05, 0.95, (side, side))
+    inc, az = i * HALF_PI / n_phi, -math.pi + j * 2 * math.pi / n_theta
+    counts, _, _ = np.histogram2d(inc.ravel(), az.ravel(), bins=(n_phi, n_theta),
+                                  range=[[0, HALF_PI], [-math.pi, math.pi]])
+
+    def entropy(c):
+        p = c[c > 0] / c.sum()
+        return -(p * np.log(p)).sum()
+
+    c = side // 2
+    joint = spec(inc, az, None, window=side, bins=(n_phi, n_theta))[c, c]
+    assert joint == pytest.approx(entropy(counts.ravel()), abs=1e-12)
+    marginal = spec(inc, az, None, window=side, bins=(n_phi, n_theta), joint=False)[c, c]
+    assert marginal == pytest.approx(entropy(counts.sum(1)) + entropy(counts.sum(0)), abs=1e-12)
+    # Inclinations past the range clamp into the edge bins.
+    clamped = spec(np.where(i >= n_phi - 1, 2.5, inc), az, None, window=side, bins=(n_phi, n_theta))[c, c]
+    assert clamped == pytest.approx(joint, abs=1e-12)
+
+
+def test_marginal_with_one_azimuth_bin_is_the_joint():
+    rng = np.random.default_rng(5)
+    inc, az = rng.uniform(0, 1.6, (9, 10)), rng.uniform(-math.pi, math.pi, (9, 10))
+    for voting in ("hard", "soft"):
+        a = spec(inc, az, None, window=5, bins=(6, 1), voting=voting)
+        b = spec(inc, az, None, window=5, bins=(6, 1), voting=voting, joint=False)
+        np.testing.assert_allclose(a, b, atol=1e-12)
+
+
+@pytest.mark.parametrize("base", [2.0, 10.0, 0.5])
+def test_base_changes_the_unit_only(base):
+    rng = np.random.default_rng(int(base * 10))
+    inc, az = rng.uniform(0, 1.6, (9, 10)), rng.uniform(-math.pi, math.pi, (9, 10))
+    for voting in ("hard", "soft"):
+        nats = spec(inc, az, None, window=3, voting=voting)
+        assert nats.max() > 0.5
+        np.testing.assert_allclose(spec(inc, az, None, window=3, voting=voting, base=base),
+                                   nats / math.log(base), rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("stride", [2, 3, 4])
+def test_stride_keeps_every_stride_th_pixel(stride):
+    rng = np.random.default_rng(stride)
+    inc, az = rng.uniform(0, 1.6, (11, 10)), rng.uniform(-math.pi, math.pi, (11, 10))
+    valid = rng.random((11, 10)) < 0.8
+    for voting in ("hard", "soft"):
+        full = spec(inc, az, valid, window=5, voting=voting)
+        out = spec(inc, az, valid, window=5, voting=voting, stride=stride)
+        assert out.shape == (-(-11 // stride), -(-10 // stride))
+        np.testing.assert_allclose(out, full[::stride, ::stride], atol=1e-12)
+
+
+def test_polar_cap_merges_the_pole_bins():
+    rng = np.random.default_rng(9)
+    cap = 0.2
+    inc = rng.uniform(0, cap, (9, 9))  # all within the cap, any azimuth
+    az = rng.uniform(-math.pi, math.pi, (9, 9))
+    for voting in ("hard", "soft"):
+        for joint in (True, False):
+            assert spec(inc, az, None, window=9, bins=(4, 8), voting=voting, joint=joint).max() > 0.5
+            with_cap = spec(inc, az, None, window=9, bins=(4, 8), voting=voting, joint=joint, polar_cap=cap)
+            # Joint: one bin. Marginal: the azimuth histogram is one bin, the inclination's stays.
+            phi_only = 0.0 if joint else spec(inc, az, None, window=9, bins=(4, 1), voting=voting)
+            np.testing.assert_allclose(with_cap, phi_only, atol=1e-12)
+    # Hard: the cap is one more bin of the joint histogram, holding the pole pixels of every azimuth.
+    out = inc.copy()
+    out[:, 4:] = rng.uniform(0.5, 1.5, (9, 5))
+    got = spec(out, az, None, window=9, bins=(4, 8), polar_cap=cap)[4, 4]
+    pole = out < cap
+    counts, _, _ = np.histogram2d(out[~pole], az[~pole], bins=(4, 8), range=[[0, HALF_PI], [-math.pi, math.pi]])
+    c = np.r_[counts.ravel(), pole.sum()]
+    p = c[c > 0] / c.sum()
+    assert got == pytest.approx(-(p * np.log(p)).sum(), abs=1e-12)
+
+
+def test_soft_polar_cap_ramps_over_one_inclination_bin():
+    # Half a bin past the cap a pixel votes half into the cap and half into the grid.
+    n_phi, cap = 4, 0.2
+    width = HALF_PI / n_phi
+    inc = np.full((3, 3), cap + width / 2)
+    az = np.full((3, 3), -math.pi + math.pi / 8)  # the centre of azimuth bin 0 of 8
+    # The grid's half splits between inclination bins 0 and 1 by the distance to their centres; the
+    # azimuth sits on a bin centre, so it does not split.
+    u = inc[0, 0] / width - 0.5
+    grid = np.array([1 - u, u]) * 0.5
+    p = np.r_[grid, 0.5]
+    got = spec(inc, az, None, window=3, bins=(n_phi, 8), voting="soft", polar_cap=cap)[1, 1]
+    assert got == pytest.approx(-(p * np.log(p)).sum(), abs=1e-12)
