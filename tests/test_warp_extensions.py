@@ -15,8 +15,7 @@ jax = pytest.importorskip("jax")
 import jax.numpy as jnp  # noqa: E402
 
 import wrinkle_jax as wj  # noqa: E402
-from tolerances import ENTROPY, GRAD_FD, assert_close  # noqa: E402
-from tolerances_warp_extensions import CURVATURE, DESCRIPTORS, GRASP  # noqa: E402
+from tolerances import CURVATURE, DESCRIPTORS, ENTROPY, GRAD_FD, GRASP, assert_close  # noqa: E402
 from wrinkle_jax.kernels import concavity as kconc  # noqa: E402
 from wrinkle_jax.kernels import continuity as kcont  # noqa: E402
 from wrinkle_jax.kernels import multiscale as kms  # noqa: E402
