@@ -2,7 +2,9 @@
 
 Hypothesis profiles (pick one with `pytest --hypothesis-profile=NAME`; "ci" is the default):
   ci    random seeds (a failure prints its seed and a `@reproduce_failure` blob to rerun it);
-  repro the same examples every run (derandomized), for bisecting.
+  repro the same examples every run (derandomized), for bisecting;
+  mutation  two fixed examples a test (tests that set `max_examples=min(n, settings.default.max_examples)`
+        follow it), for mutmut's many runs.
 `--hypothesis-seed=N` replays one run of the "ci" profile. WJ_HYPOTHESIS_EXAMPLES sets the default
 number of examples a test without its own `@settings(max_examples=...)` runs.
 
@@ -38,6 +40,8 @@ _COMMON = dict(
 )
 settings.register_profile("ci", derandomize=False, **_COMMON)
 settings.register_profile("repro", derandomize=True, **_COMMON)
+# For mutation testing: few, fixed examples (tests cap their own counts by the profile's).
+settings.register_profile("mutation", **{**_COMMON, "max_examples": 2, "derandomize": True})
 settings.load_profile("ci")
 
 

@@ -107,8 +107,8 @@ def brute_entropy(inc, az, valid=None, *, window=3, bins=(3, 4), voting="hard", 
     out = np.zeros((len(range(0, h, stride)), len(range(0, w, stride))))
     for oi, r in enumerate(range(0, h, stride)):
         for oj, c in enumerate(range(0, w, stride)):
-            members = [votes[p] for p in np.ndindex(h, w)
-                       if p in votes and abs(p[0] - r) <= rad and abs(p[1] - c) <= rad]
+            members = [votes[p, q] for p in range(r - rad, r + rad + 1) for q in range(c - rad, c + rad + 1)
+                       if (p, q) in votes]
             total = float(len(members))
             for k in range(len(members[0]) if members else 0):
                 counts = {}
@@ -136,7 +136,7 @@ def test_brute_force_oracle_on_a_hand_made_window():
 
 
 @pytest.mark.parametrize("window, bins, inc_range", [(3, (3, 4), (0.0, HALF_PI)), (5, (2, 5), (0.1, 1.3))])
-@settings(max_examples=6)
+@settings(max_examples=min(6, settings.default.max_examples))
 @given(data=st.data())
 def test_reference_matches_brute_force(data, entropy_flags, window, bins, inc_range):
     h, w = data.draw(st.integers(window, 8)), data.draw(st.integers(window, 8))
@@ -147,7 +147,7 @@ def test_reference_matches_brute_force(data, entropy_flags, window, bins, inc_ra
 
 
 @pytest.mark.parametrize("backend", ["numpy", "jax"])
-@settings(max_examples=4)
+@settings(max_examples=min(4, settings.default.max_examples))
 @given(data=st.data())
 def test_public_backends_match_brute_force(data, entropy_flags, backend):
     if backend == "jax" and entropy_flags not in ENTROPY_FLAGS_HALF:
@@ -329,3 +329,26 @@ def test_soft_polar_cap_ramps_over_one_inclination_bin():
     p = np.r_[grid, 0.5]
     got = spec(inc, az, None, window=3, bins=(n_phi, 8), voting="soft", polar_cap=cap)[1, 1]
     assert got == pytest.approx(-(p * np.log(p)).sum(), abs=1e-12)
+
+
+@pytest.mark.parametrize("voting", ["hard", "soft"])
+def test_vote_helpers_keep_the_angles_dtype(voting):
+    from wrinkle_jax._src.reference import angles as ref_angles
+
+    inc = np.array([[0.05, 0.5], [1.0, np.pi]], np.float32)
+    az = np.array([[-3.0, 0.0], [1.0, 3.1]], np.float32)
+    valid = np.array([[True, True], [False, True]])
+    rng = (0.0, HALF_PI)
+    zero = ref_angles.cap_weight(inc, 0.0, 4, rng, voting)
+    assert zero.dtype == np.float32 and zero.shape == inc.shape and np.all(zero == 0)
+    assert ref_angles.cap_weight(inc, 0.2, 4, rng, voting).dtype == np.float32
+    assert ref_angles.phi_votes(inc, 4, rng, voting)[1].dtype == np.float32
+    assert ref_angles.theta_votes(az, 6, voting)[1].dtype == np.float32
+    codes, weights, n_codes = ref_angles.joint_votes(inc, az, valid, (4, 6), rng, voting, 0.2)
+    assert weights.dtype == np.float32 and n_codes == 25
+    np.testing.assert_allclose(weights.sum(0), valid, atol=1e-6)
+    (_, pw), (_, tw) = [v for v, _ in ref_angles.marginal_votes(inc, az, valid, (4, 6), rng, voting, 0.2)]
+    assert pw.dtype == tw.dtype == np.float32
+    np.testing.assert_allclose(pw.sum(0), valid, atol=1e-6)
+    np.testing.assert_allclose(tw.sum(0), valid, atol=1e-6)
+    assert spec(inc, az, valid, window=1, bins=(4, 6), voting=voting).dtype == np.float64
