@@ -116,6 +116,6 @@ def concavity_weight(curvature, scale):
     0.5 on flat cloth, towards 1 on convex folds (H < 0), towards 0 in concavities (H > 0); smooth and
     monotone, so the re-weighted map keeps finite gradients. Multiplying the wrinkledness by it keeps
     concave windows from winning and, between convex candidates of similar entropy, prefers the
-    sharper fold (measured on the sample scenes, README "Beyond the paper").
+    sharper fold (on the sample scenes: `python -m wrinkle_jax.evaluate`, see docs/evaluation.md).
     """
     return (0.5 * (1 - np.tanh(curvature / (2 * scale)))).astype(curvature.dtype)
