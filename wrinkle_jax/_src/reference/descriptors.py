@@ -12,8 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .entropy import strided_grid
-from .multiscale import integral_image
+from .entropy import integral_image, strided_grid
 
 
 def cell_edges(window, cells):

@@ -24,34 +24,43 @@ def strided_grid(n, stride):
     return np.arange(0, n, stride)
 
 
-def box_sum(img, window, stride, origin=(0, 0), rows=None, cols=None):
-    """Sum of img over the window x window box centred on pixels (zero outside img).
+def integral_image(img):
+    """[h, w] -> [h + 1, w + 1] float64 summed-area table (row 0 and column 0 are zeros)."""
+    out = np.zeros((img.shape[0] + 1, img.shape[1] + 1), np.float64)
+    out[1:, 1:] = np.cumsum(np.cumsum(img, axis=0, dtype=np.float64), axis=1)
+    return out
+
+
+def box_from_integral(integral, window, rows, cols, origin=(0, 0)):
+    """Sums over the window x window boxes centred on (rows, cols), zero outside the image.
 
     Args:
-      img: [h, w], the part of a larger image whose top-left pixel is `origin`.
-      rows, cols: image coordinates of the window centres (default: every stride-th pixel of img).
+      integral: `integral_image` of the part of a larger image whose top-left pixel is `origin`.
+      rows, cols: image coordinates of the window centres.
 
     Returns:
       [len(rows), len(cols)] float64.
     """
-    h, w = img.shape
+    h, w = integral.shape[0] - 1, integral.shape[1] - 1
     r = window // 2
-    integral = np.zeros((h + 1, w + 1), np.float64)
-    integral[1:, 1:] = np.cumsum(np.cumsum(img, axis=0, dtype=np.float64), axis=1)
-    rows = strided_grid(h, stride) if rows is None else rows - origin[0]
-    cols = strided_grid(w, stride) if cols is None else cols - origin[1]
+    rows, cols = rows - origin[0], cols - origin[1]
     r0, r1 = np.clip(rows - r, 0, h), np.clip(rows + r + 1, 0, h)
     c0, c1 = np.clip(cols - r, 0, w), np.clip(cols + r + 1, 0, w)
-    return (
-        integral[r1][:, c1] - integral[r0][:, c1] - integral[r1][:, c0] + integral[r0][:, c0]
-    )
+    return integral[r1][:, c1] - integral[r0][:, c1] - integral[r1][:, c0] + integral[r0][:, c0]
 
 
-def sum_clogc(codes, weights, n_codes, window, stride):
-    """sum over bins of c log c for the window histogram at every stride-th pixel.
+def box_sum(img, window, stride):
+    """Sum of img [H, W] over the window centred on every stride-th pixel: [ceil(H / s), ceil(W / s)]."""
+    h, w = img.shape
+    return box_from_integral(integral_image(img), window, strided_grid(h, stride), strided_grid(w, stride))
+
+
+def sum_clogc_multi(codes, weights, n_codes, windows, stride):
+    """sum over bins of c log c for the histogram of every window side in `windows`: [S, H', W'].
 
     Args:
       codes: [K, H, W] ints in [0, n_codes); weights: [K, H, W] (0 = no vote).
+      windows: odd window sides; each bin's integral image serves all of them.
     """
     k, h, w = codes.shape
     flat_pix = np.broadcast_to(np.arange(h * w).reshape(h, w), codes.shape).ravel()
@@ -63,23 +72,30 @@ def sum_clogc(codes, weights, n_codes, window, stride):
     flat_pix, flat_code, flat_w = flat_pix[order], flat_code[order], flat_w[order]
     starts = np.flatnonzero(np.r_[True, np.diff(flat_code) != 0]) if flat_code.size else np.array([], int)
     ends = np.r_[starts[1:], flat_code.size]
-    acc = np.zeros((len(strided_grid(h, stride)), len(strided_grid(w, stride))), np.float64)
-    rad = window // 2
+    acc = np.zeros((len(windows), len(strided_grid(h, stride)), len(strided_grid(w, stride))), np.float64)
+    rad = max(windows) // 2
     for s, e in zip(starts, ends):
         pr, pc = np.divmod(flat_pix[s:e], w)
         ra, rb, ca, cb = pr.min(), pr.max() + 1, pc.min(), pc.max() + 1
         img = np.zeros((rb - ra, cb - ca), np.float64)
         np.add.at(img, (pr - ra, pc - ca), flat_w[s:e])
+        integral = integral_image(img)
         # Output pixels whose window can reach a vote of this bin, on the stride grid.
         oi = np.arange(-(-max(ra - rad, 0) // stride), -(-min(rb + rad, h) // stride))
         oj = np.arange(-(-max(ca - rad, 0) // stride), -(-min(cb + rad, w) // stride))
         if oi.size == 0 or oj.size == 0:
             continue
-        c = box_sum(img, window, stride, origin=(ra, ca), rows=oi * stride, cols=oj * stride)
-        # Round-off in the integral image can leave -1e-13 where a bin is empty.
-        c = np.where(c > 1e-9, c, 0.0)
-        acc[oi[0] : oi[-1] + 1, oj[0] : oj[-1] + 1] += c * np.log(np.where(c > 0, c, 1.0))
+        for si, win in enumerate(windows):
+            c = box_from_integral(integral, win, oi * stride, oj * stride, origin=(ra, ca))
+            # Round-off in the integral image can leave -1e-13 where a bin is empty.
+            c = np.where(c > 1e-9, c, 0.0)
+            acc[si, oi[0] : oi[-1] + 1, oj[0] : oj[-1] + 1] += c * np.log(np.where(c > 0, c, 1.0))
     return acc
+
+
+def sum_clogc(codes, weights, n_codes, window, stride):
+    """sum over bins of c log c for the window histogram at every stride-th pixel: [H', W']."""
+    return sum_clogc_multi(codes, weights, n_codes, (window,), stride)[0]
 
 
 def entropy_from_sums(total, clogc, base):

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from .entropy import entropy_from_sums, strided_grid
+from .entropy import box_from_integral, entropy_from_sums, integral_image, strided_grid, sum_clogc_multi
 
 
 def pyramid_plan(windows, pyramid, min_window):
@@ -38,60 +38,6 @@ def pyramid_plan(windows, pyramid, min_window):
         side = lo if x - lo < lo + 2 - x else lo + 2
         plan.append((level, max(3, side)))
     return plan
-
-
-def integral_image(img):
-    out = np.zeros((img.shape[0] + 1, img.shape[1] + 1), np.float64)
-    out[1:, 1:] = np.cumsum(np.cumsum(img, axis=0, dtype=np.float64), axis=1)
-    return out
-
-
-def box_from_integral(integral, window, rows, cols, origin=(0, 0)):
-    """Window sums centred on (rows, cols) (image coordinates) from an integral image of the part of
-    the image whose top-left pixel is `origin`; zero outside."""
-    h, w = integral.shape[0] - 1, integral.shape[1] - 1
-    r = window // 2
-    rows, cols = rows - origin[0], cols - origin[1]
-    r0, r1 = np.clip(rows - r, 0, h), np.clip(rows + r + 1, 0, h)
-    c0, c1 = np.clip(cols - r, 0, w), np.clip(cols + r + 1, 0, w)
-    return integral[r1][:, c1] - integral[r0][:, c1] - integral[r1][:, c0] + integral[r0][:, c0]
-
-
-def sum_clogc_multi(codes, weights, n_codes, windows, stride):
-    """sum over bins of c log c for the histogram of every window in `windows`: [S, H', W'].
-
-    As reference/entropy.sum_clogc (bins with no vote skipped, each bin's work limited to its votes'
-    bounding box grown by the largest radius), with the integral image of each bin shared by all
-    windows.
-    """
-    k, h, w = codes.shape
-    flat_pix = np.broadcast_to(np.arange(h * w).reshape(h, w), codes.shape).ravel()
-    flat_code = codes.ravel()
-    flat_w = weights.astype(np.float64).ravel()
-    keep = flat_w != 0
-    flat_pix, flat_code, flat_w = flat_pix[keep], flat_code[keep], flat_w[keep]
-    order = np.argsort(flat_code, kind="stable")
-    flat_pix, flat_code, flat_w = flat_pix[order], flat_code[order], flat_w[order]
-    starts = np.flatnonzero(np.r_[True, np.diff(flat_code) != 0]) if flat_code.size else np.array([], int)
-    ends = np.r_[starts[1:], flat_code.size]
-    rows, cols = strided_grid(h, stride), strided_grid(w, stride)
-    acc = np.zeros((len(windows), len(rows), len(cols)), np.float64)
-    rad = max(windows) // 2
-    for s, e in zip(starts, ends):
-        pr, pc = np.divmod(flat_pix[s:e], w)
-        ra, rb, ca, cb = pr.min(), pr.max() + 1, pc.min(), pc.max() + 1
-        img = np.zeros((rb - ra, cb - ca), np.float64)
-        np.add.at(img, (pr - ra, pc - ca), flat_w[s:e])
-        integral = integral_image(img)  # shared by every window
-        oi = np.arange(-(-max(ra - rad, 0) // stride), -(-min(rb + rad, h) // stride))
-        oj = np.arange(-(-max(ca - rad, 0) // stride), -(-min(cb + rad, w) // stride))
-        if oi.size == 0 or oj.size == 0:
-            continue
-        for si, win in enumerate(windows):
-            c = box_from_integral(integral, win, oi * stride, oj * stride, origin=(ra, ca))
-            c = np.where(c > 1e-9, c, 0.0)  # integral-image round-off where the bin is empty
-            acc[si, oi[0] : oi[-1] + 1, oj[0] : oj[-1] + 1] += c * np.log(np.where(c > 0, c, 1.0))
-    return acc
 
 
 def windowed_entropy_multi(vote_sets, valid, windows, stride, base):
