@@ -8,6 +8,7 @@ Two kinds of oracle, neither of which goes through backend code:
   * analytic invariants (scikit-image test_rank style): known histograms, exact log 4, 0 for one bin,
     base change, the stride grid, the polar cap.
 """
+import importlib.util
 import math
 
 import numpy as np
@@ -21,6 +22,8 @@ from tolerances import ENTROPY, assert_close
 from wrinkle_jax._src.reference import entropy as ref_entropy
 
 HALF_PI = math.pi / 2
+BACKENDS = ["numpy", "jax", pytest.param("warp", marks=pytest.mark.skipif(
+    importlib.util.find_spec("warp") is None, reason="needs warp-lang"))]
 # The specification treats a window count at or below this as round-off (an empty bin).
 COUNT_EPS = 1e-9
 
@@ -146,7 +149,7 @@ def test_reference_matches_brute_force(data, entropy_flags, window, bins, inc_ra
     assert_close(ENTROPY, np.float64, "jax", spec(inc, az, valid, **opts), brute_entropy(inc, az, valid, **opts))
 
 
-@pytest.mark.parametrize("backend", ["numpy", "jax"])
+@pytest.mark.parametrize("backend", BACKENDS)
 @settings(max_examples=min(4, settings.default.max_examples))
 @given(data=st.data())
 def test_public_backends_match_brute_force(data, entropy_flags, backend):
@@ -155,11 +158,12 @@ def test_public_backends_match_brute_force(data, entropy_flags, backend):
     inc, az, valid = data.draw(angle_maps((2, 7, 8)))
     opts = dict(window=3, bins=(3, 4), **entropy_flags)
     got = wj.angle_entropy(inc, az, valid=valid, backend=backend, **opts)
-    assert_close(ENTROPY, np.float64, "jax", got, brute_entropy(inc, az, valid, **opts))
+    assert_close(ENTROPY, np.float64, backend if backend != "numpy" else "jax", got,
+                 brute_entropy(inc, az, valid, **opts))
 
 
 @pytest.mark.parametrize("flags", ENTROPY_FLAGS_HALF, ids=flags_id)
-@pytest.mark.parametrize("backend", ["numpy", "jax"])
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_nan_azimuth_with_finite_inclination_casts_no_vote(backend, flags):
     # The one pixel with a NaN azimuth must count as a hole: same map as with the pixel masked out.
     rng = np.random.default_rng(7)
@@ -171,12 +175,13 @@ def test_nan_azimuth_with_finite_inclination_casts_no_vote(backend, flags):
     opts = dict(window=3, bins=(3, 4), **flags)
     got = np.asarray(wj.angle_entropy(inc, az, backend=backend, **opts))
     masked = np.asarray(wj.angle_entropy(inc, np.where(holes, 0.0, az), valid=~holes, backend=backend, **opts))
+    table_backend = backend if backend != "numpy" else "jax"
     assert np.all(np.isfinite(got))
-    assert_close(ENTROPY, np.float64, "jax", got, masked)
-    assert_close(ENTROPY, np.float64, "jax", got, brute_entropy(inc, az, **opts))
+    assert_close(ENTROPY, np.float64, table_backend, got, masked)
+    assert_close(ENTROPY, np.float64, table_backend, got, brute_entropy(inc, az, **opts))
     for k in range(2):
         ref = spec(inc[k], az[k], None, window=3, bins=(3, 4), **flags)
-        assert_close(ENTROPY, np.float64, "jax", got[k], ref)
+        assert_close(ENTROPY, np.float64, table_backend, got[k], ref)
 
 
 # ---------------------------------------------------------------------------- analytic invariants
