@@ -357,3 +357,73 @@ def test_vote_helpers_keep_the_angles_dtype(voting):
     np.testing.assert_allclose(pw.sum(0), valid, atol=1e-6)
     np.testing.assert_allclose(tw.sum(0), valid, atol=1e-6)
     assert spec(inc, az, valid, window=1, bins=(4, 6), voting=voting).dtype == np.float64
+
+
+def test_vote_codes_weights_and_bin_counts_by_hand():
+    from wrinkle_jax._src.reference import angles as ref_angles
+
+    # Bins (4, 6) over (0, pi/2) x [-pi, pi): widths pi/8 and pi/3.
+    inc = np.array([[0.1, 0.7, 1.5]])  # phi bins 0, 1, 3
+    az = np.array([[-3.0, 0.5, 3.0]])  # theta bins 0, 3, 5
+    ok = np.ones((1, 3), bool)
+    rng = (0.0, HALF_PI)
+    codes, weights, n = ref_angles.joint_votes(inc, az, ok, (4, 6), rng, "hard", 0.0)
+    np.testing.assert_array_equal(codes, [[[0, 9, 23]]])
+    np.testing.assert_array_equal(weights, [[[1, 1, 1]]])
+    assert n == 24
+    codes, weights, n = ref_angles.joint_votes(inc, az, ok, (4, 6), rng, "hard", 0.2)
+    np.testing.assert_array_equal(codes, [[[0, 9, 23]], [[24, 24, 24]]])
+    np.testing.assert_array_equal(weights, [[[0, 1, 1]], [[1, 0, 0]]])
+    assert n == 25
+    ((pc, pw), n_p), ((tc, tw), n_t) = ref_angles.marginal_votes(inc, az, ok, (4, 6), rng, "hard", 0.0)
+    np.testing.assert_array_equal(pc, [[[0, 1, 3]]])
+    np.testing.assert_array_equal(tc, [[[0, 3, 5]]])
+    assert (n_p, n_t) == (4, 6)
+    ((pc, pw), n_p), ((tc, tw), n_t) = ref_angles.marginal_votes(inc, az, ok, (4, 6), rng, "hard", 0.2)
+    np.testing.assert_array_equal(pw, [[[1, 1, 1]]])
+    np.testing.assert_array_equal(tc, [[[0, 3, 5]], [[6, 6, 6]]])
+    np.testing.assert_array_equal(tw, [[[0, 1, 1]], [[1, 0, 0]]])
+    assert (n_p, n_t) == (4, 7)
+
+
+def test_polar_cap_edges_and_shifted_inclination_range():
+    from wrinkle_jax._src.reference import angles as ref_angles
+
+    # Hard: the cap is open at its edge (inc < cap).
+    x = np.array([0.2 - 1e-12, 0.2, 0.2 + 1e-12])
+    np.testing.assert_array_equal(ref_angles.cap_weight(x, 0.2, 4, (0.0, HALF_PI), "hard"), [1, 0, 0])
+    # Soft: the ramp is one inclination bin of the range wide: (1.3 - 0.1) / 4 = 0.3.
+    x = np.array([0.2, 0.35, 0.5, 0.6])
+    np.testing.assert_allclose(ref_angles.cap_weight(x, 0.2, 4, (0.1, 1.3), "soft"), [1, 0.5, 0, 0],
+                               atol=1e-12)
+
+
+def test_any_nonzero_mask_value_is_valid():
+    # A label image as mask (0 = off, any other value = on) means the same as its boolean.
+    rng = np.random.default_rng(4)
+    inc, az = rng.uniform(0, 1.5, (8, 9)), rng.uniform(-3, 3, (8, 9))
+    labels = rng.integers(0, 4, (8, 9))
+    np.testing.assert_array_equal(spec(inc, az, labels, window=3), spec(inc, az, labels > 0, window=3))
+
+
+@pytest.mark.parametrize("joint", [True, False])
+def test_float32_angles_vote_in_float32(joint):
+    # The float32 backends are held to the reference run on float32 angles: its votes (bin edges,
+    # soft weights) are computed in float32, not on angles widened to float64.
+    from wrinkle_jax._src.reference import angles as ref_angles
+
+    rng = np.random.default_rng(6)
+    inc = rng.uniform(0, 1.5, (8, 9)).astype(np.float32)
+    az = rng.uniform(-3, 3, (8, 9)).astype(np.float32)
+    ok = np.ones((8, 9), bool)
+    if joint:
+        codes, weights, n = ref_angles.joint_votes(inc, az, ok, (5, 7), (0.0, HALF_PI), "soft", 0.3)
+        sets = [((codes, weights), n)]
+    else:
+        sets = list(ref_angles.marginal_votes(inc, az, ok, (5, 7), (0.0, HALF_PI), "soft", 0.3))
+    want = ref_entropy.windowed_entropy(sets, ok, 3, 1, math.e)
+    got = spec(inc, az, None, window=3, bins=(5, 7), voting="soft", joint=joint, polar_cap=0.3)
+    np.testing.assert_array_equal(got, want)
+    wide = spec(inc.astype(np.float64), az.astype(np.float64), None, window=3, bins=(5, 7), voting="soft",
+                joint=joint, polar_cap=0.3)
+    assert np.abs(got - wide).max() > 1e-9  # the test can tell float32 votes from float64 ones
