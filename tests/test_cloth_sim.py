@@ -111,7 +111,7 @@ def test_small_towel_falls_and_ends_above_table(small_drop):
 def test_simulator_reuse_resets(small_drop):
     """A re-used simulator starts each batch afresh, and a towel's path does not depend on its batch-mates:
     seed 3 in slot 0 beside seed 4, then beside a spare copy of itself, bit for bit. (In another slot it
-    would differ by rounding: other coordinates on the shared table, docs/cloth_scenes.md.)"""
+    would differ by rounding: other coordinates on the shared table, docs/scenes.md.)"""
     first, again = small_drop
     np.testing.assert_array_equal(again[0].vertices, first[0].vertices)
 

@@ -7,7 +7,7 @@
     >>> cloth.judge(labels, (120, 160))["success"]   # is this pixel a good grasp?
 
 Simulation (`settle_scenes`, `DropSimulator`, `simulate_grasps`) needs newton (`pip install newton`);
-rendering and labels need Warp. See docs/cloth_scenes.md.
+rendering and labels need Warp. See docs/scenes.md.
 """
 from ._src.cloth.cases import paper_cases
 from ._src.cloth.gripper import Gripper, simulate_grasp, simulate_grasps

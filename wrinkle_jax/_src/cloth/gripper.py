@@ -10,7 +10,7 @@ opening / 2 around the grasp point. Its path, prescribed (kinematic: the cloth c
    fingertip pressed into cloth on the rigid table meets the penalty contact's full stiffness, a force
    no real, force-limited hand applies; its friction then drags flat cloth into a bunch that the
    closing fingers carry off: a lower floor lifts grasps the label calls ungraspable, see
-   docs/cloth_scenes.md);
+   docs/scenes.md);
 2. close: the fingers move radially in to 7.5 mm from the axis (their surfaces 1.5 mm from touching);
 3. lift: up by `lift` (10 cm); 4. hold.
 

@@ -1,6 +1,6 @@
 """Render a `ClothState` as a Kinect v1 sees it from above: depth (with the sensor's noise), RGB, truth.
 
-Pipeline (docs/cloth_scenes.md has the pictures and the sources of every number):
+Pipeline (docs/scenes.md has the pictures and the sources of every number):
 
 1. Mesh: the particle grid is a regular parameterisation of the towel, so it is upsampled
    `subdivision` times per side with separable Catmull-Rom splines (uniform, ghost points by linear

@@ -10,10 +10,10 @@ rest (max speed under `rest_speed` for `rest_frames` frames, or 99 % of the part
 Many towels share one model, spaced apart on one big table, so one simulation
 settles a whole batch (they never touch); `DropSimulator` builds that model once and re-uses it, and
 `DropSimulator.resume` goes on from stored states (benchmarks/settle_check.py: the stored towels are
-settled in shape, not at rest; docs/cloth_scenes.md says how much they still move).
+settled in shape, not at rest; docs/scenes.md says how much they still move).
 
 Cost: about linear in particles x frames x substeps; `python benchmarks/make_scenes.py` reports the wall
-time of a run, docs/cloth_scenes.md the costs measured on this project's machines.
+time of a run, docs/scenes.md the costs measured on this project's machines.
 
 Material (a mid-weight cotton hand towel; `TowelConfig` holds the numbers):
 - 0.40 x 0.40 m, 0.45 kg/m^2 (bath and hand towels are sold at 400-600 g/m^2), 2.5 mm particle radius
@@ -55,13 +55,13 @@ class TowelConfig:
     self_friction: float = 0.5
     friction_epsilon: float = 1e-2     # [m/s]; newton's smoothed Coulomb friction is viscous below this
                                        # slip speed (newton's default; smaller values do not stop the
-                                       # creep, docs/cloth_scenes.md)
+                                       # creep, docs/scenes.md)
     contact_ke: float = 1e4
     contact_kd: float = 1e-2
     fps: int = 60
     substeps: int = 8                  # even (graph capture swaps two states per substep); with fewer, a
                                        # falling particle moves more than its radius per substep and may
-                                       # sink below the table (docs/cloth_scenes.md)
+                                       # sink below the table (docs/scenes.md)
     iterations: int = 5
     max_frames: int = 480              # 8 s; the rest rules stop a batch earlier
     min_frames: int = 60
@@ -71,7 +71,7 @@ class TowelConfig:
     rest_quantile: float = 0.99        # last rest_frames frames is under rest_motion at this quantile
                                        # (0.5 mm: under the Kinect's depth step at 0.7 m; rest_motion 0:
                                        # off, the speed rule only). Not the largest (quantile 1): the
-                                       # solver keeps a few particles jumping (docs/cloth_scenes.md)
+                                       # solver keeps a few particles jumping (docs/scenes.md)
     take_at_rest: bool = True          # keep each towel as it was when it first came to rest (False: all
                                        # at the batch's end, when the last one rests, as the stored sets)
     # initial pose
@@ -468,7 +468,7 @@ class DropSimulator:
                 recent.append(self.s0.particle_q.numpy()[: n * n_per].reshape(n, n_per, 3).copy())  # CPU: a view
                 if len(recent) > 1:
                     # net motion over the last rest_frames frames (fewer at first): creep shows here, the
-                    # solver's velocity spikes (which keep max_speed up) hardly (docs/cloth_scenes.md)
+                    # solver's velocity spikes (which keep max_speed up) hardly (docs/scenes.md)
                     net = np.linalg.norm(recent[-1] - recent[0], axis=-1)
                     if len(recent) > cfg.rest_frames:
                         still = at_rest_by_motion(net, cfg)
