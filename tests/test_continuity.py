@@ -112,7 +112,7 @@ def test_two_layers_the_flap_stops_winning():
 
 def test_two_layers_scene_is_unchanged_by_continuity():
     # The sample scene's fold is one towel thickness (3 mm) over the lower layer: no depth discontinuity
-    # at the Kinect's noise, so continuity leaves the choice as it is (README "Beyond the paper").
+    # at the Kinect's noise, so continuity leaves the choice as it is (docs/extensions.md).
     sc = wj.sample_scene("two_layers", seed=0, shape=(120, 160))
     opts = dict(rgb=sc.rgb, intrinsics=sc.intrinsics, window=9, bins=16, strategy="wrinkledness")
     a = wj.select_grasp(sc.depth, **opts)
