@@ -74,6 +74,25 @@ def check_jax_device(device):
         )
 
 
+def angle_inputs(inclination, azimuth, valid, jax_input):
+    """The angle stages' inputs as (inc, az, ok, dt, single): batched [N, H, W] angles and vote mask
+    (finite angles and `valid`), the stage's float type and whether the input was one [H, W] image.
+    JAX input comes back as JAX arrays cast to dt; NumPy input as NumPy arrays (to_warp casts them)."""
+    if jax_input:
+        dt = float_dtype(jnp.result_type(inclination.dtype, azimuth.dtype))
+        inc, az, xp = jnp.asarray(inclination).astype(dt), jnp.asarray(azimuth).astype(dt), jnp
+    else:
+        inc, az, xp = np.asarray(inclination), np.asarray(azimuth), np
+        dt = float_dtype(np.result_type(inc.dtype, az.dtype))
+    ok = xp.isfinite(inc) & xp.isfinite(az)
+    if valid is not None:
+        ok = ok & xp.broadcast_to(xp.asarray(valid).astype(bool), inc.shape)
+    single = inc.ndim == 2
+    if single:
+        inc, az, ok = inc[None], az[None], ok[None]
+    return inc, az, ok, dt, single
+
+
 def to_warp(a, dtype, device, wp_dtype=None):
     """NumPy array -> contiguous wp.array on `device` (inner vector axis folded into wp_dtype)."""
     a = np.ascontiguousarray(a, dtype=dtype)

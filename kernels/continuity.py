@@ -37,6 +37,7 @@ from . import camera, entropy, pipeline
 from ._runtime import (DEFAULT, FLOATS, angles_vjp, check_jax_device, float_dtype, is_jax, jax_callable,
                        resolve_device, to_warp, wp)
 from .descriptors import chain_to_angles, out_shape, vote_slots
+from .entropy_engine import q_unit, qtable_kernel
 
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
@@ -131,23 +132,6 @@ def entropy_of(total: int, q1: wp.float64, q2: wp.float64, marginal: int, log_ba
     if marginal != 0:
         h = h + wp.max(ls - q2 / s, zero) / log_base
     return h
-
-
-@wp.kernel
-def clogc_table_kernel(unit: wp.float64, table: wp.array(dtype=wp.int64)):
-    """table[c] = round(c log c * unit): the fixed-point c log c of a hard count c."""
-    c = wp.tid()
-    if c < 2:
-        table[c] = wp.int64(0)
-    else:
-        x = wp.float64(c)
-        table[c] = wp.int64(wp.round(x * wp.log(x) * unit))
-
-
-def q_unit(window):
-    """Fixed-point unit 2^k: the largest with S log S 2^k < 2^62 for S <= window^2 (no int64 overflow)."""
-    s = float(window * window)
-    return 2.0 ** math.floor(62 - math.log2(max(s * math.log(s), 1.0)))
 
 
 @wp.kernel
@@ -449,7 +433,7 @@ def continuity_map(inc, az, ok, z, *, window, bins, voting, joint, base, stride,
     hist = wp.zeros((1 if hard else n_codes, threads), dtype=wp.float64, device=dev)
     unit = q_unit(window)
     table = wp.empty(w2 + 1, dtype=wp.int64, device=dev)
-    wp.launch(clogc_table_kernel, dim=table.shape, inputs=[wp.float64(unit)], outputs=[table], device=dev)
+    wp.launch(qtable_kernel, dim=table.shape, inputs=[wp.float64(unit)], outputs=[table], device=dev)
     n, h, w = inc.shape
     integral = wp.zeros((n, h + 1, w + 1), dtype=wp.vec3i, device=dev)
     wp.launch(defects_kernel, dim=inc.shape, inputs=[codes, z, z.dtype(continuity_factor)], outputs=[integral],

@@ -29,8 +29,8 @@ from wrinkle_jax._src.jax_impl import descriptors as jdesc
 
 from . import angles as ang
 from . import camera, pipeline
-from ._runtime import (DEFAULT, FLOATS, angles_vjp, check_jax_device, differentiable, float_dtype, is_jax,
-                       jax_callable, resolve_device, stage_vjp, to_warp, wp)
+from ._runtime import (DEFAULT, FLOATS, angle_inputs, angles_vjp, check_jax_device, differentiable, float_dtype,
+                       is_jax, jax_callable, resolve_device, stage_vjp, to_warp, wp)
 
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
@@ -378,29 +378,16 @@ def angle_descriptors(inclination, azimuth, *, valid=None, window, cells, bins, 
     """
     fopts = _field_opts(dict(window=window, cells=cells, bins=bins, voting=voting, stride=stride,
                              inclination_range=inclination_range, polar_cap=polar_cap))
-    if is_jax(inclination, azimuth, valid):
+    jax_input = is_jax(inclination, azimuth, valid)
+    if jax_input:
         check_jax_device(device)
-        dt = float_dtype(jnp.result_type(inclination.dtype, azimuth.dtype))
-        inc, az = jnp.asarray(inclination).astype(dt), jnp.asarray(azimuth).astype(dt)
-        ok = jnp.isfinite(inc) & jnp.isfinite(az)
-        if valid is not None:
-            ok = ok & jnp.broadcast_to(jnp.asarray(valid).astype(bool), inc.shape)
-        single = inc.ndim == 2
-        if single:
-            inc, az, ok = inc[None], az[None], ok[None]
+    inc, az, ok, dt, single = angle_inputs(inclination, azimuth, valid, jax_input)
+    if jax_input:
         out = _field_jax_fn(dt, tuple(sorted(fopts.items())))(inc, az, ok.astype(jnp.uint8))
         if normalize != "none":
             out = _normalize_jax_fn(dt, normalize)(out)
         return out[0] if single else out
     dev = resolve_device(device)
-    inc, az = np.asarray(inclination), np.asarray(azimuth)
-    dt = float_dtype(np.result_type(inc.dtype, az.dtype))
-    ok = np.isfinite(inc) & np.isfinite(az)
-    if valid is not None:
-        ok &= np.broadcast_to(np.asarray(valid).astype(bool), inc.shape)
-    single = inc.ndim == 2
-    if single:
-        inc, az, ok = inc[None], az[None], ok[None]
     field = raw_field(to_warp(inc, dt, dev), to_warp(az, dt, dev), to_warp(ok, np.uint8, dev), **fopts)
     out = normalized(field, normalize, FLOATS[dt][0]).numpy()
     return out[0] if single else out

@@ -23,7 +23,7 @@ import numpy as np
 
 from . import _runtime as rt
 from . import angles as ang
-from ._runtime import FLOATS, check_jax_device, float_dtype, is_jax, jax_callable, resolve_device, to_warp, wp
+from ._runtime import FLOATS, check_jax_device, is_jax, jax_callable, resolve_device, to_warp, wp
 from .entropy_block import BLOCK_BACKWARD_BINS, BLOCK_BINS, BLOCK_HOLD, BLOCK_MAX_COLS  # noqa: F401 (tests)
 from .entropy_block import BlockScratch, block_backward_kernel, block_forward_kernel, grad_f64_kernel, sums_map_kernel
 from .entropy_engine import BACKWARD, HARD, SOFT, Window, logs_kernel, q_unit, qtable_kernel, walk_kernel
@@ -316,31 +316,16 @@ def angle_entropy(inclination, azimuth, *, valid=None, window, bins, voting, joi
                 base=float(base), stride=int(stride),
                 inclination_range=(float(inclination_range[0]), float(inclination_range[1])),
                 polar_cap=float(polar_cap))
-    if is_jax(inclination, azimuth, valid):
+    jax_input = is_jax(inclination, azimuth, valid)
+    if jax_input:
         check_jax_device(device)
+    inc, az, ok, dt, single = rt.angle_inputs(inclination, azimuth, valid, jax_input)
+    if jax_input:
         import jax.numpy as jnp
 
-        dt = float_dtype(jnp.result_type(inclination.dtype, azimuth.dtype))
-        inc = jnp.asarray(inclination).astype(dt)
-        az = jnp.asarray(azimuth).astype(dt)
-        ok = jnp.isfinite(inc) & jnp.isfinite(az)
-        if valid is not None:
-            ok = ok & jnp.broadcast_to(jnp.asarray(valid).astype(bool), inc.shape)
-        single = inc.ndim == 2
-        if single:
-            inc, az, ok = inc[None], az[None], ok[None]
         out = _entropy_jax_fn(dt, opts, config)(inc, az, ok.astype(jnp.uint8))
         return out[0] if single else out
     dev = resolve_device(device)
-    inc = np.asarray(inclination)
-    az = np.asarray(azimuth)
-    dt = float_dtype(np.result_type(inc.dtype, az.dtype))
-    ok = np.isfinite(inc) & np.isfinite(az)
-    if valid is not None:
-        ok &= np.broadcast_to(np.asarray(valid).astype(bool), inc.shape)
-    single = inc.ndim == 2
-    if single:
-        inc, az, ok = inc[None], az[None], ok[None]
     out = entropy_map(to_warp(inc, dt, dev), to_warp(az, dt, dev), to_warp(ok, np.uint8, dev), config=config, **opts)
     out = out.numpy()
     return out[0] if single else out
