@@ -38,14 +38,25 @@ def timed(fn, repeat):
     return min(times)
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--backend", default="numpy", choices=("numpy", "jax"))
+def add_common_args(ap, out_default, out_help):
+    """The options this benchmark and extensions_warp.py share: frame size, bins, repeats, cases, output."""
     ap.add_argument("--shape", type=int, nargs=2, default=(480, 640))
     ap.add_argument("--bins", type=int, default=64)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--only", nargs="*", default=None, help="case names to run")
-    ap.add_argument("--out", default=RESULTS, help="output folder")
+    ap.add_argument("--out", default=out_default, help=out_help)
+
+
+def paper_windows(shape):
+    """The paper's windows 15, 33 and 65 (for 480 x 640) scaled to a frame of `shape`, each odd and >= 3."""
+    scale = shape[0] / 480
+    return tuple(max(3, int(round(x * scale)) // 2 * 2 + 1) for x in (15, 33, 65))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--backend", default="numpy", choices=("numpy", "jax"))
+    add_common_args(ap, RESULTS, "output folder")
     args = ap.parse_args()
 
     import jax
@@ -56,10 +67,7 @@ def main():
     import wrinkle_jax as wj
 
     sc = wj.sample_scene("default", seed=0, shape=tuple(args.shape))
-    h = args.shape[0]
-    scale = h / 480  # the paper's windows are for 480 x 640
-    odd = lambda x: max(3, int(round(x * scale)) // 2 * 2 + 1)  # noqa: E731
-    w15, w33, w65 = odd(15), odd(33), odd(65)
+    w15, w33, w65 = paper_windows(args.shape)
     # the pyramid's smallest window: the odd side at or below w33 / 2, so the three windows land on
     # levels 0, 1 and 2 at any image size (15 at 480 x 640, 7 at 240 x 320)
     wmin = max(3, (w33 // 2) - (1 - (w33 // 2) % 2))

@@ -26,6 +26,7 @@ import time
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _provenance import RESULTS, provenance  # noqa: E402
+from extensions import add_common_args, paper_windows  # noqa: E402
 
 
 def timed(fn, repeat):
@@ -52,12 +53,8 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--device", default="cpu", help="Warp device for the warp backend: cpu, cuda:0, ...")
     ap.add_argument("--backends", nargs="+", default=["warp", "numpy", "jax"], choices=("warp", "numpy", "jax"))
-    ap.add_argument("--shape", type=int, nargs=2, default=(480, 640))
     ap.add_argument("--window", type=int, default=33)
-    ap.add_argument("--bins", type=int, default=64)
-    ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--only", nargs="*", default=None, help="case names to run")
-    ap.add_argument("--out", default=None, help="JSON path (default wrinkle-jax-results/...)")
+    add_common_args(ap, None, "JSON path (default wrinkle-jax-results/...)")
     args = ap.parse_args()
 
     import jax
@@ -71,9 +68,7 @@ def main():
     depth, mask = sc.depth, sc.mask
     intr = tuple(wj.Intrinsics.kinect_v1(tuple(args.shape)))
     w = args.window
-    scale = args.shape[0] / 480
-    odd = lambda x: max(3, int(round(x * scale)) // 2 * 2 + 1)  # noqa: E731
-    windows = (odd(15), odd(33), odd(65))
+    windows = paper_windows(args.shape)
     bins = (args.bins, args.bins)
     cap = math.radians(5.0)
     common = dict(intrinsics=intr, mask=mask, bins=args.bins)
