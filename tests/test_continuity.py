@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 from jax.test_util import check_grads
 
 import wrinkle_jax as wj
+from helpers_warp import flap_scene, layered
 from tolerances import ENTROPY, GRAD_FD, assert_close
 from wrinkle_jax._src.reference import continuity as ref_cont
 
@@ -15,24 +16,12 @@ SHAPE = (16, 18)
 INTR = (525.0, 525.0, 8.5, 7.5)
 
 
-def layered(seed, shape=SHAPE):
-    """Wavy cloth with a raised rectangle (a second layer 2 to 3 cm up) and a few holes."""
-    rng = np.random.default_rng(seed)
-    yy, xx = np.mgrid[: shape[0], : shape[1]]
-    d = 0.7 + 0.004 * np.sin(xx / rng.uniform(1.2, 2.5)) * np.cos(yy / rng.uniform(1.2, 2.5))
-    r0, c0 = rng.integers(0, shape[0] - 5), rng.integers(0, shape[1] - 5)
-    d[r0 : r0 + rng.integers(3, 8), c0 : c0 + rng.integers(3, 8)] -= rng.uniform(0.02, 0.03)
-    d = d + 0.0003 * rng.standard_normal(shape)
-    d[rng.random(shape) < 0.04] = 0
-    return d
-
-
 @settings(max_examples=10)
 @given(seed=st.integers(0, 10_000), mode=st.sampled_from(["connected", "depth"]),
        voting=st.sampled_from(["hard", "soft"]), joint=st.booleans(), stride=st.sampled_from([1, 2]),
        dtype=st.sampled_from([np.float64, np.float32]))
 def test_reference_and_jax_agree(seed, mode, voting, joint, stride, dtype):
-    d = layered(seed).astype(dtype)
+    d = layered(seed, SHAPE).astype(dtype)
     opts = dict(intrinsics=INTR, window=7, bins=(6, 8), voting=voting, joint=joint, stride=stride,
                 continuity=mode, continuity_tolerance=0.004, normal_window=3, block=3)
     ref = wj.continuous_wrinkledness(d, **opts)
@@ -54,7 +43,7 @@ def test_a_separated_layer_votes_alone():
     # Exact identity: on a piece of cloth whose border is a depth jump everywhere, the connected windows
     # see only that piece, so its entropy is the entropy with the mask restricted to the piece (at the
     # centres that vote: a centre without a normal has no layer and scores 0).
-    d = layered(7)
+    d = layered(7, SHAPE)
     d[d == 0] = 0.7
     top = d < 0.69
     votes = top & np.isfinite(wj.estimate_normals(d, intrinsics=INTR, window=3)[..., 0])
@@ -80,24 +69,12 @@ def test_members_connected_go_around_but_not_across():
     assert m[:, :4].all() and m[0, 4:].all() and not m[1:, 4:].any()
 
 
-def flap_scene():
-    """Four small wrinkles on the lower layer around a flat flap of cloth lying 2 cm above it."""
-    yy, xx = np.mgrid[:64, :64].astype(float)
-    h = np.full((64, 64), 0.003)
-    bumps = [(32 + dy, 32 + dx) for dy, dx in ((0, 7), (0, -7), (7, 0), (-7, 0))]
-    for cy, cx in bumps:
-        h += 0.006 * np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * 2.5**2))
-    flap = (abs(yy - 32) <= 2) & (abs(xx - 32) <= 2)
-    h = np.where(flap, 0.023, h)
-    return 0.7 - h, flap, bumps
-
-
 def test_two_layers_the_flap_stops_winning():
     # Paper section 2, test 4: windows on the flap mix in the lower layer's wrinkles, so the plain measure
     # peaks on the flap (a grasp there takes both layers). With continuity the flap is flat on its own
     # (entropy 0) and the peak moves onto the lower layer's wrinkles. normal_window=3: wider normal
     # windows average across the 2 cm step (the normals' edge rule grows with the distance).
-    d, flap, bumps = flap_scene()
+    d, flap, bumps = flap_scene(64)
     opts = dict(intrinsics=(525.0, 525.0, 31.5, 31.5), window=17, normal_window=3)
     plain = wj.wrinkledness(d, **opts)
     cont = wj.continuous_wrinkledness(d, **opts)
@@ -133,7 +110,7 @@ def test_gradients_finite_and_checked():
 
 
 def test_errors():
-    d = layered(0)
+    d = layered(0, SHAPE)
     with pytest.raises(ValueError, match="continuity"):
         wj.continuous_wrinkledness(d, window=5, continuity="layers")
     with pytest.raises(ValueError, match="continuity_tolerance"):

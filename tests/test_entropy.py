@@ -17,6 +17,7 @@ from skimage.filters.rank import entropy as sk_entropy
 
 import wrinkle_jax as wj
 from wrinkle_jax._src.reference import angles as ref_angles
+from helpers_warp import x64  # noqa: F401 (fixture)
 from tolerances import ENTROPY, GRAD_FD, assert_close
 
 try:
@@ -462,15 +463,6 @@ def test_materialized_hard_votes_change_nothing(monkeypatch):
 
 
 # ------------------------------------------------------------------------------------- Warp backend
-
-
-@pytest.fixture
-def x64():
-    """float64 in JAX for this test (conftest enables it for the session; restore whatever was set)."""
-    old = jax.config.jax_enable_x64
-    jax.config.update("jax_enable_x64", True)
-    yield
-    jax.config.update("jax_enable_x64", old)
 
 
 def _angles(shape, seed, dtype=np.float64):

@@ -6,10 +6,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from hypothesis import given, settings
-from hypothesis import strategies as st
 from jax.test_util import check_grads
 
 import wrinkle_jax as wj
+from helpers_warp import MULTISCALE_CASES, multiscale_case, wavy
 from tolerances import ENTROPY, GRAD_FD, assert_close
 from wrinkle_jax._src.reference import multiscale as ref_ms
 
@@ -17,27 +17,10 @@ SHAPE = (18, 22)
 INTR = (525.0, 525.0, 10.5, 8.5)
 
 
-def wavy(seed, shape=SHAPE, holes=0.05):
-    rng = np.random.default_rng(seed)
-    yy, xx = np.mgrid[: shape[0], : shape[1]]
-    d = 0.7 + 0.004 * np.sin(xx / rng.uniform(1.2, 2.5) + rng.uniform(0, 6)) * np.cos(yy / rng.uniform(1.2, 2.5))
-    d = d + 0.0004 * rng.standard_normal(shape)
-    d[rng.random(shape) < holes] = 0
-    return d
-
-
 @settings(max_examples=10)
-@given(seed=st.integers(0, 10_000), windows=st.sampled_from([(3, 7), (5, 9, 13)]), pyramid=st.booleans(),
-       voting=st.sampled_from(["hard", "soft"]), joint=st.booleans(), stride=st.sampled_from([1, 2]),
-       dtype=st.sampled_from([np.float64, np.float32]), masked=st.booleans())
+@given(**MULTISCALE_CASES)
 def test_reference_and_jax_agree(seed, windows, pyramid, voting, joint, stride, dtype, masked):
-    d = wavy(seed).astype(dtype)
-    mask = None
-    if masked:
-        mask = np.ones(SHAPE, bool)
-        mask[:, -4:] = False
-    opts = dict(intrinsics=INTR, mask=mask, windows=windows, pyramid=pyramid, min_window=3, bins=(6, 8),
-                voting=voting, joint=joint, stride=stride)
+    d, opts = multiscale_case(SHAPE, INTR, seed, windows, pyramid, voting, joint, stride, dtype, masked)
     ref = wj.multiscale_wrinkledness(d, **opts)
     out = wj.multiscale_wrinkledness(jnp.asarray(d), backend="jax", **opts)
     assert out.windows == ref.windows and out.levels == ref.levels and out.bounds == ref.bounds
@@ -51,7 +34,7 @@ def test_reference_and_jax_agree(seed, windows, pyramid, voting, joint, stride, 
 
 def test_windows_on_level_zero_are_exactly_wrinkledness():
     # One pass over the bins serves every window; each map equals the single-window computation.
-    d = wavy(1)
+    d = wavy(1, SHAPE)
     ms = wj.multiscale_wrinkledness(d, intrinsics=INTR, windows=(3, 7, 11), bins=8, voting="soft", stride=2)
     for w, m in zip(ms.windows, ms.maps):
         np.testing.assert_allclose(m, wj.wrinkledness(d, intrinsics=INTR, window=w, bins=8, voting="soft", stride=2),
@@ -137,7 +120,7 @@ def test_gradients_finite_and_checked():
 
 
 def test_batch_is_vmapped_and_errors_are_clear():
-    d = np.stack([wavy(0), wavy(1)])
+    d = np.stack([wavy(0, SHAPE), wavy(1, SHAPE)])
     opts = dict(intrinsics=INTR, windows=(3, 7), pyramid=True, min_window=3, bins=6)
     ref = wj.multiscale_wrinkledness(d, **opts)
     out = wj.multiscale_wrinkledness(jnp.asarray(d), backend="jax", **opts)

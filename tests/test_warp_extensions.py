@@ -15,6 +15,8 @@ jax = pytest.importorskip("jax")
 import jax.numpy as jnp  # noqa: E402
 
 import wrinkle_jax as wj  # noqa: E402
+from helpers_warp import (MULTISCALE_CASES, flap_scene, layered, multiscale_case, wavy,  # noqa: E402, F401 (x64)
+                          window_votes, x64)
 from tolerances import ENTROPY, GRAD_FD, assert_close  # noqa: E402
 from tolerances_warp_extensions import CURVATURE, DESCRIPTORS, GRASP  # noqa: E402
 from wrinkle_jax.kernels import concavity as kconc  # noqa: E402
@@ -25,29 +27,6 @@ HAS_CUDA = any(d.is_cuda for d in wp.get_devices())
 needs_cuda = pytest.mark.skipif(not HAS_CUDA, reason="needs a CUDA device")
 SHAPE = (16, 18)
 INTR = (525.0, 525.0, 8.5, 7.5)
-
-
-def layered(seed, shape=SHAPE, holes=0.04):
-    """Wavy cloth with a raised rectangle (a second layer 2 to 3 cm up) and a few holes."""
-    rng = np.random.default_rng(seed)
-    yy, xx = np.mgrid[: shape[0], : shape[1]]
-    d = 0.7 + 0.004 * np.sin(xx / rng.uniform(1.2, 2.5)) * np.cos(yy / rng.uniform(1.2, 2.5))
-    r0, c0 = rng.integers(0, shape[0] - 5), rng.integers(0, shape[1] - 5)
-    d[r0 : r0 + rng.integers(3, 8), c0 : c0 + rng.integers(3, 8)] -= rng.uniform(0.02, 0.03)
-    d = d + 0.0003 * rng.standard_normal(shape)
-    d[rng.random(shape) < holes] = 0
-    return d
-
-
-def window_votes(valid, window, stride):
-    """Voting pixels in each output window (clipped to the image) of a [..., H, W] bool map."""
-    c = np.pad(valid.astype(np.int64).cumsum(-1).cumsum(-2), [(0, 0)] * (valid.ndim - 2) + [(1, 0), (1, 0)])
-    h, w = valid.shape[-2:]
-    r = window // 2
-    ys, xs = np.arange(0, h, stride), np.arange(0, w, stride)
-    y0, y1 = np.clip(ys - r, 0, h)[:, None], np.clip(ys + r + 1, 0, h)[:, None]
-    x0, x1 = np.clip(xs - r, 0, w), np.clip(xs + r + 1, 0, w)
-    return c[..., y1, x1] - c[..., y0, x1] - c[..., y1, x0] + c[..., y0, x0]
 
 
 def close_from_depth(actual, expected, dtype, voting, joint=True, votes=None, table=ENTROPY):
@@ -66,14 +45,6 @@ def close_from_depth(actual, expected, dtype, voting, joint=True, votes=None, ta
         assert_close(table, dtype, "warp", actual, expected)
 
 
-@pytest.fixture
-def x64():
-    old = jax.config.jax_enable_x64
-    jax.config.update("jax_enable_x64", True)
-    yield
-    jax.config.update("jax_enable_x64", old)
-
-
 # --------------------------------------------------------------------------------------- continuity
 
 
@@ -82,7 +53,7 @@ def x64():
        voting=st.sampled_from(["hard", "soft"]), joint=st.booleans(), stride=st.sampled_from([1, 2]),
        window=st.sampled_from([5, 7]), dtype=st.sampled_from([np.float64, np.float32]), masked=st.booleans())
 def test_continuity_matches_reference(seed, mode, voting, joint, stride, window, dtype, masked):
-    d = layered(seed).astype(dtype)
+    d = layered(seed, SHAPE).astype(dtype)
     mask = (np.random.default_rng(seed).random(SHAPE) < 0.9) if masked else None
     opts = dict(intrinsics=INTR, mask=mask, window=window, bins=(6, 8), voting=voting, joint=joint, stride=stride,
                 continuity=mode, continuity_tolerance=0.004, normal_window=3)
@@ -110,7 +81,7 @@ def test_continuity_goes_around_a_wall_but_not_across():
 
 
 def test_continuity_hard_votes_are_exact_and_jax_input_is_the_same_kernels():
-    d = layered(3)
+    d = layered(3, SHAPE)
     opts = dict(intrinsics=INTR, window=7, bins=(6, 8), normal_window=3, stride=2)
     a = wj.continuous_wrinkledness(d, backend="warp", **opts)
     b = wj.continuous_wrinkledness(jnp.asarray(d), backend="warp", **opts)
@@ -119,19 +90,8 @@ def test_continuity_hard_votes_are_exact_and_jax_input_is_the_same_kernels():
     assert_close(ENTROPY, np.float64, "warp", a, wj.continuous_wrinkledness(d, **opts))
 
 
-def flap_scene():
-    """Four small wrinkles on the lower layer around a flat flap of cloth lying 2 cm above it."""
-    yy, xx = np.mgrid[:48, :48].astype(float)
-    h = np.full((48, 48), 0.003)
-    bumps = [(24 + dy, 24 + dx) for dy, dx in ((0, 7), (0, -7), (7, 0), (-7, 0))]
-    for cy, cx in bumps:
-        h += 0.006 * np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * 2.5**2))
-    flap = (abs(yy - 24) <= 2) & (abs(xx - 24) <= 2)
-    return 0.7 - np.where(flap, 0.023, h), flap, bumps
-
-
 def test_two_layers_the_flap_stops_winning():
-    d, flap, bumps = flap_scene()
+    d, flap, bumps = flap_scene(48)
     opts = dict(intrinsics=(525.0, 525.0, 23.5, 23.5), window=17, normal_window=3, backend="warp")
     plain = wj.wrinkledness(d, **opts)
     cont = wj.continuous_wrinkledness(d, **opts)
@@ -143,7 +103,7 @@ def test_two_layers_the_flap_stops_winning():
 
 
 def test_continuity_batch_jit_vmap():
-    d = np.stack([layered(0), layered(1)])
+    d = np.stack([layered(0, SHAPE), layered(1, SHAPE)])
     opts = dict(intrinsics=INTR, window=5, bins=6, voting="soft", normal_window=3, backend="warp")
     ref = np.stack([wj.continuous_wrinkledness(x, **{**opts, "backend": "numpy"}) for x in d])
     assert_close(ENTROPY, np.float64, "warp", wj.continuous_wrinkledness(d, **opts), ref)
@@ -154,27 +114,10 @@ def test_continuity_batch_jit_vmap():
 # --------------------------------------------------------------------------------------- multiscale
 
 
-def wavy(seed, shape=SHAPE, holes=0.05):
-    rng = np.random.default_rng(seed)
-    yy, xx = np.mgrid[: shape[0], : shape[1]]
-    d = 0.7 + 0.004 * np.sin(xx / rng.uniform(1.2, 2.5) + rng.uniform(0, 6)) * np.cos(yy / rng.uniform(1.2, 2.5))
-    d = d + 0.0004 * rng.standard_normal(shape)
-    d[rng.random(shape) < holes] = 0
-    return d
-
-
 @settings(max_examples=10)
-@given(seed=st.integers(0, 10_000), windows=st.sampled_from([(3, 7), (5, 9, 13)]), pyramid=st.booleans(),
-       voting=st.sampled_from(["hard", "soft"]), joint=st.booleans(), stride=st.sampled_from([1, 2]),
-       dtype=st.sampled_from([np.float64, np.float32]), masked=st.booleans())
+@given(**MULTISCALE_CASES)
 def test_multiscale_matches_reference(seed, windows, pyramid, voting, joint, stride, dtype, masked):
-    d = wavy(seed).astype(dtype)
-    mask = None
-    if masked:
-        mask = np.ones(SHAPE, bool)
-        mask[:, -4:] = False
-    opts = dict(intrinsics=INTR, mask=mask, windows=windows, pyramid=pyramid, min_window=3, bins=(6, 8),
-                voting=voting, joint=joint, stride=stride)
+    d, opts = multiscale_case(SHAPE, INTR, seed, windows, pyramid, voting, joint, stride, dtype, masked)
     ref = wj.multiscale_wrinkledness(d, **opts)
     out = wj.multiscale_wrinkledness(d, backend="warp", **opts)
     assert (out.windows, out.levels, out.bounds) == (ref.windows, ref.levels, ref.bounds)
@@ -204,7 +147,7 @@ def test_combine_scales_on_an_array_and_weights():
 
 
 def test_multiscale_jax_input_batch_under_jit():
-    d = np.stack([wavy(0), wavy(1)])
+    d = np.stack([wavy(0, SHAPE), wavy(1, SHAPE)])
     opts = dict(intrinsics=INTR, windows=(3, 7), pyramid=True, min_window=3, bins=6, voting="soft")
     ref = wj.multiscale_wrinkledness(d, **opts)
     out = jax.jit(lambda x: wj.multiscale_wrinkledness(x, backend="warp", **opts).maps)(jnp.asarray(d))

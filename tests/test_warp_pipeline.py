@@ -9,6 +9,7 @@ jax = pytest.importorskip("jax")
 import jax.numpy as jnp  # noqa: E402
 
 import wrinkle_jax as wj  # noqa: E402
+from helpers_warp import window_votes  # noqa: E402
 from tolerances import ENTROPY, assert_close  # noqa: E402
 
 
@@ -22,17 +23,6 @@ def _towel(shape, seed, holes=0.05):
     z = z + rng.normal(0, 5e-4, shape)
     z[rng.random(shape) < holes] = 0
     return z
-
-
-def window_votes(valid, window, stride):
-    """Voting pixels in each output window (clipped to the image) of a [..., H, W] bool map."""
-    c = np.pad(valid.astype(np.int64).cumsum(-1).cumsum(-2), [(0, 0)] * (valid.ndim - 2) + [(1, 0), (1, 0)])
-    h, w = valid.shape[-2:]
-    r = window // 2
-    ys, xs = np.arange(0, h, stride), np.arange(0, w, stride)
-    y0, y1 = np.clip(ys - r, 0, h)[:, None], np.clip(ys + r + 1, 0, h)[:, None]
-    x0, x1 = np.clip(xs - r, 0, w), np.clip(xs + r + 1, 0, w)
-    return c[..., y1, x1] - c[..., y0, x1] - c[..., y1, x0] + c[..., y0, x0]
 
 
 def vote_move_bound(votes, moves=2):
