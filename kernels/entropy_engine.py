@@ -134,30 +134,47 @@ def backward_rect_native(prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype
 
 
 @wp.func(inline=True)
+def column_votes(prefix: wp.array(dtype=wp.int32), height: int, k_slots: int, col: int, ya: int, yb: int):
+    """Image column col's votes of rows ya..yb-1: the run [v0, v1) of its vote list and the pixel count."""
+    pb = col * (height + 1)
+    a = int(prefix[pb + ya])
+    e = int(prefix[pb + yb])
+    vb = col * height * k_slots
+    return vb + a * k_slots, vb + e * k_slots, e - a
+
+
+@wp.func(inline=True)
+def rect_start(acc: wp.array(dtype=wp.int64), slot: int, native: int, xa: int, xb: int, ya: int, yb: int):
+    """A forward rectangle update's start: (dS, dQ1, dQ2) so far (what the native loop left in
+    acc[slot .. slot + 2], else 0) and the end column of the Warp loop (xa, no columns, when done
+    natively or when the row range is empty, as most of a step's rectangles are)."""
+    ds = int(0)
+    dq1 = wp.int64(0)
+    dq2 = wp.int64(0)
+    xe = xb
+    if native != 0:
+        ds = int(acc[slot])
+        dq1 = acc[slot + 1]
+        dq2 = acc[slot + 2]
+    if ya >= yb or native != 0:
+        xe = xa
+    return ds, dq1, dq2, xe
+
+
+@wp.func(inline=True)
 def hard_rect(h: Window, prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype=wp.int32), hb: int, slot: int,
               gp: wp.float64, c0: int, xa: int, xb: int, ya: int, yb: int, sign: int):
     """Hard votes: int32 counts, Q from the table of fixed-point c log c (qtable)."""
     counts, qtable, acc = h.counts32, h.qtable, h.acc
     height, k_slots, split, native = h.height, h.k_slots, h.split, h.native
-    ds = int(0)
-    dq1 = wp.int64(0)
-    dq2 = wp.int64(0)
     if native != 0:
         hard_rect_native(prefix, codes, counts, qtable, hb, split, height, k_slots, c0, xa, xb, ya, yb, sign,
                          acc, slot)
-        ds = int(acc[slot])
-        dq1 = acc[slot + 1]
-        dq2 = acc[slot + 2]
-    if ya >= yb or native != 0:  # empty row range (most of a step's rectangles), or done natively
-        xb = xa
-    for x in range(xa, xb):
-        col = c0 + x
-        pb = col * (height + 1)
-        a = int(prefix[pb + ya])
-        e = int(prefix[pb + yb])
-        vb = col * height * k_slots
-        ds += sign * (e - a)
-        for v in range(vb + a * k_slots, vb + e * k_slots):
+    ds, dq1, dq2, xe = rect_start(acc, slot, native, xa, xb, ya, yb)
+    for x in range(xa, xe):
+        v0, v1, nv = column_votes(prefix, height, k_slots, c0 + x, ya, yb)
+        ds += sign * nv
+        for v in range(v0, v1):
             b = codes[v]
             ci = hb + b
             old = counts[ci]
@@ -179,26 +196,15 @@ def soft_rect(h: Window, prefix: wp.array(dtype=wp.int32), codes: wp.array(dtype
     wq, counts, fcache, acc = h.wq, h.counts, h.fcache, h.acc
     height, k_slots, split, native, cached = h.height, h.k_slots, h.split, h.native, h.cached
     inv_cunit, unit = h.inv_cunit, h.unit
-    ds = int(0)
-    dq1 = wp.int64(0)
-    dq2 = wp.int64(0)
-    sgn = wp.int64(sign)
     if native != 0:
         soft_rect_native(prefix, codes, wq, counts, fcache, cached, inv_cunit, unit, hb, split, height, k_slots,
                          c0, xa, xb, ya, yb, sign, acc, slot)
-        ds = int(acc[slot])
-        dq1 = acc[slot + 1]
-        dq2 = acc[slot + 2]
-    if ya >= yb or native != 0:  # empty row range (most of a step's rectangles), or done natively
-        xb = xa
-    for x in range(xa, xb):
-        col = c0 + x
-        pb = col * (height + 1)
-        a = int(prefix[pb + ya])
-        e = int(prefix[pb + yb])
-        vb = col * height * k_slots
-        ds += sign * (e - a)
-        for v in range(vb + a * k_slots, vb + e * k_slots):
+    ds, dq1, dq2, xe = rect_start(acc, slot, native, xa, xb, ya, yb)
+    sgn = wp.int64(sign)
+    for x in range(xa, xe):
+        v0, v1, nv = column_votes(prefix, height, k_slots, c0 + x, ya, yb)
+        ds += sign * nv
+        for v in range(v0, v1):
             m = wq[v]
             if m != wp.int64(0):
                 b = codes[v]
@@ -253,13 +259,9 @@ def backward_rect(h: Window, prefix: wp.array(dtype=wp.int32), codes: wp.array(d
     if ya >= yb or native != 0:  # empty row range (most of a step's rectangles), or done natively
         xb = xa
     for x in range(xa, xb):
-        col = c0 + x
-        pb = col * (height + 1)
-        a = int(prefix[pb + ya])
-        e = int(prefix[pb + yb])
-        vb = col * height * k_slots
-        ds += sign * (e - a)
-        for v in range(vb + a * k_slots, vb + e * k_slots):
+        v0, v1, nv = column_votes(prefix, height, k_slots, c0 + x, ya, yb)
+        ds += sign * nv
+        for v in range(v0, v1):
             b = codes[v]
             ci = 4 * (hb + b)
             tv = state[ci + 2] + state[ci + 1] * (gp - state[ci + 3])
