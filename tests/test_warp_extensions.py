@@ -124,7 +124,8 @@ def test_multiscale_matches_reference(seed, windows, pyramid, voting, joint, str
     assert out.maps.dtype == dtype and out.maps.shape == ref.maps.shape
     votes = None
     if not pyramid:  # every window on the full-resolution grid: S is the window's voting pixels
-        valid = np.isfinite(wj.estimate_normals(d, intrinsics=INTR)[..., 0]) & (True if opts["mask"] is None else opts["mask"])
+        mask = opts["mask"]
+        valid = np.isfinite(wj.estimate_normals(d, intrinsics=INTR)[..., 0]) & (True if mask is None else mask)
         votes = np.stack([window_votes(valid, w, stride) for w in windows])
     close_from_depth(out.maps, ref.maps, dtype, voting, joint, votes)
     if dtype == np.float64 or voting == "soft":
