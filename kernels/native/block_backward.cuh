@@ -33,6 +33,20 @@
 #endif
 
     const int R = kBlockHold;
+    // Add m to bin lb's count (atomically on CUDA).
+    auto add_count = [&](int lb, long long m) {
+#if defined(__CUDA_ARCH__)
+        atomicAdd((unsigned long long*)(cnt + lb), (unsigned long long)m);
+#else
+        cnt[lb] += m;
+#endif
+    };
+    // T_b of bin lb at running sum g: tsum + (log c_b + 1)(g - gplast).
+    auto t_now = [&](int lb, double g) {
+        const double c = double(cnt[lb]) * inv_cunit;
+        const double lc = c > 1.0e-9 ? flog(c) + 1.0 : 0.0;
+        return isum[lb] + lc * (g - glast[lb]);
+    };
 
     const int b0 = chunk * chunk_bins;
     const int nbc = n_codes - b0 < chunk_bins ? n_codes - b0 : chunk_bins;
@@ -44,9 +58,7 @@
             glast[i] = 0.0;
         }
 
-#if defined(__CUDA_ARCH__)
-    __syncthreads();
-#endif
+    sync_block();
 
     int total = 0;
     double gp = 0.0;
@@ -54,27 +66,8 @@
     const size_t obase = (size_t)row * n_cols_out;
     bool fresh = true;  // nothing has entered yet: every T_b is 0 and gp = 0
     for (int ox = 0; ox < n_cols_out; ++ox) {
-        int x = ox * stride;
-        int nl = x - radius > 0 ? x - radius : 0;
-        int nr = x + radius + 1 < width ? x + radius + 1 : width;
-        if (total == 0) {
-            // the window holds no vote: jump to the first step whose window reaches a column with
-            // votes (found from the column ranges); the steps jumped over keep S = Q = 0
-            int q = cr > nl ? cr : nl;
-            while (q < width && colr[2 * q + 1] == colr[2 * q]) ++q;
-            int ox1 = n_cols_out;
-            if (q < width) ox1 = q - radius <= 0 ? 0 : (q - radius + stride - 1) / stride;
-            if (ox1 > n_cols_out) ox1 = n_cols_out;
-            if (ox1 > ox) {
-                ox = ox1;
-                if (ox >= n_cols_out) break;
-                x = ox * stride;
-                nl = x - radius > 0 ? x - radius : 0;
-                nr = x + radius + 1 < width ? x + radius + 1 : width;
-                cl = 0;  // the window before is empty: the new one enters whole
-                cr = 0;
-            }
-        }
+        int nl, nr;
+        if (!step_window(ox, nl, nr, cl, cr, total, [](int, int) {})) break;
         const double gval = gradd.data[obase + ox];
         const int lx1 = nl < cr ? nl : cr;  // leaving: [cl, lx1); entering: [ex0, nr)
         const int ex0 = cr > nl ? cr : nl;
@@ -94,36 +87,15 @@
             // the first votes of the row, into an empty state at gp = 0: every T_b is 0, so they
             // record nothing on entry; only the counts change
             int off = 0;
-            for (int xc = ex0; xc < nr; ++xc) {
+            for (int xc = ex0; xc < nr; ++xc)
+                deal_column(xc, off, [&](int v) {
+                    const int lb = cp[v] - b0;
+                    const long long m = wv[v];
+                    if (lb < 0 || lb >= nbc || m == 0) return;
+                    add_count(lb, m);
+                });
 
-                const int a = colr[2 * xc];
-                const int e = colr[2 * xc + 1];
-                if (e == a) continue;
-                const int s0 = (c0 + xc) * height * k_slots + a * k_slots;
-                const int len = (e - a) * k_slots;
-                for (int lane = lane0; lane < lane1; ++lane) {
-                    int i = lane - off;
-                    if (i < 0) i += bd;
-                    for (; i < len; i += bd) {
-                        const int v = s0 + i;
-
-                        const int lb = cp[v] - b0;
-                        const long long m = wv[v];
-                        if (lb < 0 || lb >= nbc || m == 0) continue;
-#if defined(__CUDA_ARCH__)
-                        atomicAdd((unsigned long long*)(cnt + lb), (unsigned long long)m);
-#else
-                        cnt[lb] += m;
-#endif
-                    }
-                }
-                off = (off + len) % bd;
-
-            }
-
-#if defined(__CUDA_ARCH__)
-    __syncthreads();
-#endif
+            sync_block();
 
             fresh = false;
         } else if (touched > 0) {
@@ -149,9 +121,7 @@
                         }
                         const int lb = cp[v] - b0;
                         if (lb < 0 || lb >= nbc) continue;
-                        const double c = double(cnt[lb]) * inv_cunit;
-                        const double lc = c > 1.0e-9 ? flog(c) + 1.0 : 0.0;
-                        const double tv = isum[lb] + lc * (gp - glast[lb]);
+                        const double tv = t_now(lb, gp);
 #if defined(__CUDA_ARCH__)
                         atomicAdd(aw + v, sg * tv);
 #else
@@ -163,9 +133,7 @@
                     }
                 }
 
-#if defined(__CUDA_ARCH__)
-    __syncthreads();
-#endif
+                sync_block();
 
                 // phase B: the bins' new state (equal values from every slot of a bin) and counts
                 for (int lane = lane0; lane < lane1; ++lane) {
@@ -175,19 +143,11 @@
                         isum[lb] = h_ib[HIX(k)];
                         glast[lb] = gp;
                         const long long m = h_m[HIX(k)];
-                        if (m != 0) {
-#if defined(__CUDA_ARCH__)
-                            atomicAdd((unsigned long long*)(cnt + lb), (unsigned long long)m);
-#else
-                            cnt[lb] += m;
-#endif
-                        }
+                        if (m != 0) add_count(lb, m);
                     }
                 }
 
-#if defined(__CUDA_ARCH__)
-    __syncthreads();
-#endif
+                sync_block();
 
             }
         }
@@ -199,37 +159,18 @@
     // the last window's votes leave: - T_b at exit (reads only)
     {
         int off = 0;
-        for (int xc = cl; xc < cr; ++xc) {
-
-                const int a = colr[2 * xc];
-                const int e = colr[2 * xc + 1];
-                if (e == a) continue;
-                const int s0 = (c0 + xc) * height * k_slots + a * k_slots;
-                const int len = (e - a) * k_slots;
-                for (int lane = lane0; lane < lane1; ++lane) {
-                    int i = lane - off;
-                    if (i < 0) i += bd;
-                    for (; i < len; i += bd) {
-                        const int v = s0 + i;
-
-                        const int lb = cp[v] - b0;
-                        if (lb < 0 || lb >= nbc) continue;
-                        const double c = double(cnt[lb]) * inv_cunit;
-                        const double lc = c > 1.0e-9 ? flog(c) + 1.0 : 0.0;
-                        const double tv = isum[lb] + lc * (gp - glast[lb]);
+        for (int xc = cl; xc < cr; ++xc)
+            deal_column(xc, off, [&](int v) {
+                const int lb = cp[v] - b0;
+                if (lb < 0 || lb >= nbc) return;
+                const double tv = t_now(lb, gp);
 #if defined(__CUDA_ARCH__)
-                        atomicAdd(aw + v, -tv);
+                atomicAdd(aw + v, -tv);
 #else
-                        aw[v] -= tv;
+                aw[v] -= tv;
 #endif
-                    }
-                }
-                off = (off + len) % bd;
-
-        }
+            });
     }
 #undef HIX
 
-#if defined(__CUDA_ARCH__)
-    __syncthreads();
-#endif
+    sync_block();

@@ -32,9 +32,7 @@
     if (lane0 == 0)
         for (int i = 0; i < 6; ++i) accs[i] = 0;
 
-#if defined(__CUDA_ARCH__)
-    __syncthreads();
-#endif
+    sync_block();
 
     int phase = 0;
     int total = 0;
@@ -42,33 +40,16 @@
     int cl = 0, cr = 0;
     const size_t obase = (size_t)row * n_cols_out;
     for (int ox = 0; ox < n_cols_out; ++ox) {
-        int x = ox * stride;
-        int nl = x - radius > 0 ? x - radius : 0;
-        int nr = x + radius + 1 < width ? x + radius + 1 : width;
-        if (total == 0) {
-            // the window holds no vote: jump to the first step whose window reaches a column with
-            // votes (found from the column ranges); the steps jumped over keep S = Q = 0
-            int q = cr > nl ? cr : nl;
-            while (q < width && colr[2 * q + 1] == colr[2 * q]) ++q;
-            int ox1 = n_cols_out;
-            if (q < width) ox1 = q - radius <= 0 ? 0 : (q - radius + stride - 1) / stride;
-            if (ox1 > n_cols_out) ox1 = n_cols_out;
-            if (ox1 > ox) {
-                for (int lane = lane0; lane < lane1; ++lane)
-                    for (int i = ox + lane; i < ox1; i += bd) {
-                        sums.data[obase + i] = 0;
-                        qs1.data[obase + i] = 0;
-                        if (marginal) qs2.data[obase + i] = 0;
-                    }
-                ox = ox1;
-                if (ox >= n_cols_out) break;
-                x = ox * stride;
-                nl = x - radius > 0 ? x - radius : 0;
-                nr = x + radius + 1 < width ? x + radius + 1 : width;
-                cl = 0;  // the window before is empty: the new one enters whole
-                cr = 0;
-            }
-        }
+        int nl, nr;
+        const bool more = step_window(ox, nl, nr, cl, cr, total, [&](int o0, int o1) {
+            for (int lane = lane0; lane < lane1; ++lane)  // the steps jumped over keep S = Q = 0
+                for (int i = o0 + lane; i < o1; i += bd) {
+                    sums.data[obase + i] = 0;
+                    qs1.data[obase + i] = 0;
+                    if (marginal) qs2.data[obase + i] = 0;
+                }
+        });
+        if (!more) break;
         long long d1 = 0, d2 = 0;
         int ds = 0;
         int touched = 0;  // vote slots leaving or entering: the same in every thread of the block
@@ -80,50 +61,36 @@
             for (int xc = xa; xc < xb; ++xc) {
                 ds += sg * (colr[2 * xc + 1] - colr[2 * xc]);
                 touched += (colr[2 * xc + 1] - colr[2 * xc]) * k_slots;
-
-                const int a = colr[2 * xc];
-                const int e = colr[2 * xc + 1];
-                if (e == a) continue;
-                const int s0 = (c0 + xc) * height * k_slots + a * k_slots;
-                const int len = (e - a) * k_slots;
-                for (int lane = lane0; lane < lane1; ++lane) {
-                    int i = lane - off;
-                    if (i < 0) i += bd;
-                    for (; i < len; i += bd) {
-                        const int v = s0 + i;
-
-                        const int b = cp[v];
-                        long long df = 0;
-                        if (soft) {
-                            const long long m = sg * wv[v];
-                            if (m == 0) continue;
+                deal_column(xc, off, [&](int v) {
+                    const int b = cp[v];
+                    long long df = 0;
+                    if (soft) {
+                        const long long m = sg * wv[v];
+                        if (m == 0) return;
 #if defined(__CUDA_ARCH__)
-                            const long long old = (long long)atomicAdd((unsigned long long*)(hist + b),
-                                                                       (unsigned long long)m);
+                        const long long old = (long long)atomicAdd((unsigned long long*)(hist + b),
+                                                                   (unsigned long long)m);
 #else
-                            const long long old = hist[b];
-                            hist[b] = old + m;
+                        const long long old = hist[b];
+                        hist[b] = old + m;
 #endif
-                            const long long nw = old + m;
-                            const double cn = double(nw) * inv_cunit;
-                            const double co = double(old) * inv_cunit;
-                            const long long fn = cn > 1.0e-9 ? (long long)(cn * flog(cn) * unit) : 0;
-                            const long long fo = co > 1.0e-9 ? (long long)(co * flog(co) * unit) : 0;
-                            df = fn - fo;
-                        } else {
+                        const long long nw = old + m;
+                        const double cn = double(nw) * inv_cunit;
+                        const double co = double(old) * inv_cunit;
+                        const long long fn = cn > 1.0e-9 ? (long long)(cn * flog(cn) * unit) : 0;
+                        const long long fo = co > 1.0e-9 ? (long long)(co * flog(co) * unit) : 0;
+                        df = fn - fo;
+                    } else {
 #if defined(__CUDA_ARCH__)
-                            const int old = atomicAdd(h32 + b, sg);
+                        const int old = atomicAdd(h32 + b, sg);
 #else
-                            const int old = h32[b];
-                            h32[b] = old + sg;
+                        const int old = h32[b];
+                        h32[b] = old + sg;
 #endif
-                            df = qt[old + sg] - qt[old];
-                        }
-                        if (b < split) d1 += df; else d2 += df;
+                        df = qt[old + sg] - qt[old];
                     }
-                }
-                off = (off + len) % bd;
-
+                    if (b < split) d1 += df; else d2 += df;
+                });
             }
         }
         cl = nl;
@@ -160,6 +127,4 @@
         }
     }
 
-#if defined(__CUDA_ARCH__)
-    __syncthreads();
-#endif
+    sync_block();
