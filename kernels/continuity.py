@@ -219,22 +219,29 @@ def whole_window(integral: wp.array3d(dtype=wp.vec3i), n: int, y: int, x: int, r
 
 
 @wp.func
-def member_pixel(o: int, top: int, left: int, w: int):
-    """Image (row, column) of window offset o = oy * w + ox of the window at (top, left)."""
-    return top + o // w, left + o - (o // w) * w
+def member_pixel(o: int, y: int, x: int, radius: int):
+    """Image (row, column) of window offset o = oy * w + ox of the window of side w = 2 radius + 1
+    centred on (y, x)."""
+    w = 2 * radius + 1
+    oy = o // w
+    return y - radius + oy, x - radius + o - oy * w
 
 
 @wp.func
-def task_pixel(task: int, n_rows: int, n_cols: int):
-    """(image, output row, output column) of task index `task` (image-major, then rows)."""
+def task_pixel(task: int, grid: wp.array3d(dtype=wp.float64), stride: int):
+    """(image, output row, output column, centre row, centre column) of task index `task` of the output
+    grid (image-major, then rows)."""
+    n_rows = grid.shape[1]
+    n_cols = grid.shape[2]
     n = task // (n_rows * n_cols)
     rest = task - n * n_rows * n_cols
     oy = rest // n_cols
-    return n, oy, rest - oy * n_cols
+    ox = rest - oy * n_cols
+    return n, oy, ox, oy * stride, ox * stride
 
 
 @wp.func
-def layer_sums(codes: wp.array4d(dtype=wp.int32), n: int, top: int, left: int, w: int, m: int, hard: int,
+def layer_sums(codes: wp.array4d(dtype=wp.int32), n: int, y: int, x: int, radius: int, m: int, hard: int,
                split: int, table: wp.array(dtype=wp.int64), unit: wp.float64, queue: wp.array2d(dtype=wp.int32),
                seen: wp.array2d(dtype=wp.uint8), counts: wp.array2d(dtype=wp.int32),
                hist: wp.array2d(dtype=wp.float64), t: int):
@@ -248,7 +255,7 @@ def layer_sums(codes: wp.array4d(dtype=wp.int32), n: int, top: int, left: int, w
     for i in range(m):
         o = queue[i, t]
         seen[o, t] = wp.uint8(0)
-        yy, xx = member_pixel(o, top, left, w)
+        yy, xx = member_pixel(o, y, x, radius)
         for k in range(codes.shape[3]):
             b = codes[n, yy, xx, k]
             if hard != 0:
@@ -289,15 +296,8 @@ def continuity_kernel(codes: wp.array4d(dtype=wp.int32), weights: wp.array4d(dty
     scratch is column t of queue, seen, counts and hist: neighbouring threads (neighbouring centres)
     touch the same bins and offsets, so on CUDA those accesses coalesce."""
     t = wp.tid()
-    n_rows = out.shape[1]
-    n_cols = out.shape[2]
-    n_tasks = out.shape[0] * n_rows * n_cols
-    w = 2 * radius + 1
-    task = t
-    while task < n_tasks:
-        n, oy, ox = task_pixel(task, n_rows, n_cols)
-        y = oy * stride
-        x = ox * stride
+    for task in range(t, out.shape[0] * out.shape[1] * out.shape[2], queue.shape[1]):
+        n, oy, ox, y, x = task_pixel(task, out, stride)
         if fast != 0:
             whole = whole_window(integral, n, y, x, radius)
             if whole and mode == 1:  # every depth of the window within the tolerance of the centre's
@@ -306,23 +306,18 @@ def continuity_kernel(codes: wp.array4d(dtype=wp.int32), weights: wp.array4d(dty
                          and wp.abs(type(zc)(zlo[n, y, x]) - zc) <= tolerance)
             if whole:  # the layer is the whole window: the plain windowed entropy (entropy.py)
                 out[n, oy, ox] = wp.float64(plain[n, oy, ox])
-                task += queue.shape[1]
                 continue
         m = gather_members(codes, z, n, y, x, radius, mode, factor, tolerance, queue, seen, t)
-        top = y - radius
-        left = x - radius
         for i in range(m):  # build the histogram
-            o = queue[i, t]
-            yy, xx = member_pixel(o, top, left, w)
+            yy, xx = member_pixel(queue[i, t], y, x, radius)
             for k in range(codes.shape[3]):
                 b = codes[n, yy, xx, k]
                 if hard != 0:
                     counts[b, t] = counts[b, t] + 1
                 else:
                     hist[b, t] = hist[b, t] + weights[n, yy, xx, k]
-        q1, q2 = layer_sums(codes, n, top, left, w, m, hard, split, table, unit, queue, seen, counts, hist, t)
+        q1, q2 = layer_sums(codes, n, y, x, radius, m, hard, split, table, unit, queue, seen, counts, hist, t)
         out[n, oy, ox] = entropy_of(m, q1, q2, marginal, log_base)
-        task += queue.shape[1]
 
 
 @wp.kernel
@@ -334,21 +329,11 @@ def continuity_backward_kernel(codes: wp.array4d(dtype=wp.int32), weights: wp.ar
                                adj_w: wp.array4d(dtype=wp.float64)):
     """Soft votes: adj_w[q, k] += g(p) dH(p)/dc_b over the centres p whose layer holds q (b = q's code k)."""
     t = wp.tid()
-    n_rows = grad.shape[1]
-    n_cols = grad.shape[2]
-    n_tasks = grad.shape[0] * n_rows * n_cols
-    w = 2 * radius + 1
-    task = t
-    while task < n_tasks:
-        n, oy, ox = task_pixel(task, n_rows, n_cols)
-        y = oy * stride
-        x = ox * stride
+    for task in range(t, grad.shape[0] * grad.shape[1] * grad.shape[2], queue.shape[1]):
+        n, oy, ox, y, x = task_pixel(task, grad, stride)
         m = gather_members(codes, z, n, y, x, radius, mode, factor, tolerance, queue, seen, t)
-        top = y - radius
-        left = x - radius
         for i in range(m):
-            o = queue[i, t]
-            yy, xx = member_pixel(o, top, left, w)
+            yy, xx = member_pixel(queue[i, t], y, x, radius)
             for k in range(codes.shape[3]):
                 b = codes[n, yy, xx, k]
                 hist[b, t] = hist[b, t] + weights[n, yy, xx, k]
@@ -357,8 +342,7 @@ def continuity_backward_kernel(codes: wp.array4d(dtype=wp.int32), weights: wp.ar
         if m > 0:
             scale = g / (wp.float64(m) * log_base)
         for i in range(m):
-            o = queue[i, t]
-            yy, xx = member_pixel(o, top, left, w)
+            yy, xx = member_pixel(queue[i, t], y, x, radius)
             for k in range(codes.shape[3]):
                 c = hist[codes[n, yy, xx, k], t]
                 if c > wp.float64(0.0):
@@ -366,10 +350,9 @@ def continuity_backward_kernel(codes: wp.array4d(dtype=wp.int32), weights: wp.ar
         for i in range(m):  # clear the scratch for the next centre
             o = queue[i, t]
             seen[o, t] = wp.uint8(0)
-            yy, xx = member_pixel(o, top, left, w)
+            yy, xx = member_pixel(o, y, x, radius)
             for k in range(codes.shape[3]):
                 hist[codes[n, yy, xx, k], t] = wp.float64(0.0)
-        task += queue.shape[1]
 
 
 @wp.kernel
