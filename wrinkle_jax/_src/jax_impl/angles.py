@@ -68,12 +68,17 @@ def cap_weight(inc, polar_cap, n_phi, inc_range, voting):
     return jnp.clip((polar_cap + width - inc) / width, 0, 1).astype(inc.dtype)
 
 
-def joint_votes(inc, az, valid, bins, inc_range, voting, polar_cap):
+def _axis_votes(inc, az, valid, bins, inc_range, voting):
+    """Each axis' votes of the valid pixels (masked angles read as 0): (inc, phi, theta votes)."""
     n_phi, n_theta = bins
     inc = jnp.where(valid, inc, 0)
     az = jnp.where(valid, az, 0)
-    pi_, pw = phi_votes(inc, n_phi, inc_range, voting)
-    tj, tw = theta_votes(az, n_theta, voting)
+    return inc, phi_votes(inc, n_phi, inc_range, voting), theta_votes(az, n_theta, voting)
+
+
+def joint_votes(inc, az, valid, bins, inc_range, voting, polar_cap):
+    n_phi, n_theta = bins
+    inc, (pi_, pw), (tj, tw) = _axis_votes(inc, az, valid, bins, inc_range, voting)
     codes = (pi_[:, None] * n_theta + tj[None, :]).reshape((-1,) + inc.shape)
     weights = (pw[:, None] * tw[None, :]).reshape((-1,) + inc.shape)
     n_codes = n_phi * n_theta
@@ -87,10 +92,7 @@ def joint_votes(inc, az, valid, bins, inc_range, voting, polar_cap):
 
 def marginal_votes(inc, az, valid, bins, inc_range, voting, polar_cap):
     n_phi, n_theta = bins
-    inc = jnp.where(valid, inc, 0)
-    az = jnp.where(valid, az, 0)
-    pi_, pw = phi_votes(inc, n_phi, inc_range, voting)
-    tj, tw = theta_votes(az, n_theta, voting)
+    inc, (pi_, pw), (tj, tw) = _axis_votes(inc, az, valid, bins, inc_range, voting)
     n_t = n_theta
     if polar_cap > 0:
         cw = cap_weight(inc, polar_cap, n_phi, inc_range, voting)
