@@ -219,6 +219,12 @@ def test_soft_vote_at_a_bin_corner_splits_four_ways():
         out = spec(inc, az, None, window=3, bins=(4, 6), voting="soft", joint=joint)
         np.testing.assert_allclose(out, math.log(4), atol=1e-12)
         assert np.all(spec(inc, az, None, window=3, bins=(4, 6), voting="hard", joint=joint) == 0)
+        # A single voting pixel splits the same way: log 4 in every window that holds it.
+        alone = np.zeros((7, 9), bool)
+        alone[3, 4] = True
+        out = spec(inc, az, alone, window=3, bins=(4, 6), voting="soft", joint=joint)
+        np.testing.assert_allclose(out[2:5, 3:6], math.log(4), atol=1e-12)
+        assert np.count_nonzero(out) == 9
 
 
 @pytest.mark.parametrize("voting", ["hard", "soft"])
@@ -261,9 +267,16 @@ def test_hard_votes_match_numpy_histogram2d():
     assert joint == pytest.approx(entropy(counts.ravel()), abs=1e-12)
     marginal = spec(inc, az, None, window=side, bins=(n_phi, n_theta), joint=False)[c, c]
     assert marginal == pytest.approx(entropy(counts.sum(1)) + entropy(counts.sum(0)), abs=1e-12)
-    # Inclinations past the range clamp into the edge bins.
-    clamped = spec(np.where(i >= n_phi - 1, 2.5, inc), az, None, window=side, bins=(n_phi, n_theta))[c, c]
+    # Inclinations past the range clamp into the edge bins (here spread over several bins' worth).
+    past = np.where(i >= n_phi - 1, rng.uniform(HALF_PI, math.pi, i.shape), inc)
+    clamped = spec(past, az, None, window=side, bins=(n_phi, n_theta))[c, c]
     assert clamped == pytest.approx(joint, abs=1e-12)
+    # And below a range that starts above 0, into the first bin.
+    lo = 0.3
+    shifted = lo + i * (HALF_PI - lo) / n_phi
+    below = np.where(i < 1, rng.uniform(0, lo, i.shape), shifted)
+    got = spec(below, az, None, window=side, bins=(n_phi, n_theta), inclination_range=(lo, HALF_PI))[c, c]
+    assert got == pytest.approx(joint, abs=1e-12)
 
 
 def test_marginal_with_one_azimuth_bin_is_the_joint():
@@ -370,7 +383,7 @@ def test_vote_codes_weights_and_bin_counts_by_hand():
     codes, weights, n = ref_angles.joint_votes(inc, az, ok, (4, 6), rng, "hard", 0.0)
     np.testing.assert_array_equal(codes, [[[0, 9, 23]]])
     np.testing.assert_array_equal(weights, [[[1, 1, 1]]])
-    assert n == 24
+    assert n == 24 and codes.dtype.kind == "i"
     codes, weights, n = ref_angles.joint_votes(inc, az, ok, (4, 6), rng, "hard", 0.2)
     np.testing.assert_array_equal(codes, [[[0, 9, 23]], [[24, 24, 24]]])
     np.testing.assert_array_equal(weights, [[[0, 1, 1]], [[1, 0, 0]]])
@@ -427,3 +440,22 @@ def test_float32_angles_vote_in_float32(joint):
     wide = spec(inc.astype(np.float64), az.astype(np.float64), None, window=3, bins=(5, 7), voting="soft",
                 joint=joint, polar_cap=0.3)
     assert np.abs(got - wide).max() > 1e-9  # the test can tell float32 votes from float64 ones
+
+
+@pytest.mark.parametrize("window, stride", [(3, 1), (5, 1), (7, 2), (3, 4), (3, 5), (5, 7)])
+def test_sparse_votes_reach_exactly_their_windows(window, stride):
+    # Bins with few, scattered votes (each bin's work is cut to its votes' reach): every window that
+    # holds such a vote counts it, on any stride grid, also one coarser than the window. With window 3
+    # and stride 4, bin 1's votes reach no output row and bin 2's exactly one; bin 3 comes after. Votes
+    # come in pairs (a bin with one vote in a window adds 1 log 1 = 0, which hides a missed bin).
+    rng = np.random.default_rng(window * 10 + stride)
+    h, w = 13, 14
+    code = np.zeros((h, w), int)
+    for k, pixels in {1: [(6, 6), (6, 7)], 2: [(4, 4), (4, 5)], 3: [(0, 0), (0, 1), (12, 13), (12, 12)]}.items():
+        for r, c in pixels:
+            code[r, c] = k
+    inc, az = centres(code // 2, code % 2, (2, 2))
+    valid = (rng.random((h, w)) < 0.9) | (code > 0)
+    for voting in ("hard", "soft"):
+        opts = dict(window=window, bins=(2, 2), voting=voting, stride=stride)
+        assert_close(ENTROPY, np.float64, "jax", spec(inc, az, valid, **opts), brute_entropy(inc, az, valid, **opts))
