@@ -397,6 +397,22 @@ def test_vote_codes_weights_and_bin_counts_by_hand():
     np.testing.assert_array_equal(tc, [[[0, 3, 5]], [[6, 6, 6]]])
     np.testing.assert_array_equal(tw, [[[0, 1, 1]], [[1, 0, 0]]])
     assert (n_p, n_t) == (4, 7)
+    # Soft: at a bin centre the whole vote stays in that bin; past the range's top, in the last bin.
+    inc_c, az_c = centres(np.array([[0, 2, 3]]), np.array([[3, 0, 5]]), (4, 6))
+    inc_c[0, 2] = 2.0
+    for cap in (0.0, 0.05):
+        codes, weights, n = ref_angles.joint_votes(inc_c, az_c, ok, (4, 6), rng, "soft", cap)
+        assert codes.dtype.kind == "i" and codes.min() >= 0 and codes.max() < n
+        hit = weights > 1e-9  # a centre can land 1 ulp off: a 1e-16 share next door
+        if cap == 0:
+            np.testing.assert_array_equal(np.sort(codes[hit]), [3, 12, 23])
+            np.testing.assert_allclose(weights[hit], 1.0, atol=1e-12)
+        for (c, wt), n_c in ref_angles.marginal_votes(inc_c, az_c, ok, (4, 6), rng, "soft", cap):
+            assert c.dtype.kind == "i" and c.min() >= 0 and c.max() < n_c
+            np.testing.assert_allclose(wt.sum(0), 1.0, atol=1e-12)
+    ((pc, pw), _), ((tc, tw), _) = ref_angles.marginal_votes(inc_c, az_c, ok, (4, 6), rng, "soft", 0.0)
+    np.testing.assert_array_equal(np.sort(pc[pw > 1e-9]), [0, 2, 3])
+    np.testing.assert_array_equal(np.sort(tc[tw > 1e-9]), [0, 3, 5])
 
 
 def test_polar_cap_edges_and_shifted_inclination_range():
