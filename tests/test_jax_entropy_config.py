@@ -92,25 +92,30 @@ CHOICES = [dict(window_sums="matmul"), dict(gather_codes="int16"), dict(chunk_un
            dict(stored_counts_bytes=20_000), dict(stored_counts_per_pixel=1), "gpu"]
 
 
+@functools.cache
+def _results(config):
+    """The three maps and the soft map's value_and_grad under `config` (cached: the CPU default's are
+    shared by every choice)."""
+    inc, az, valid = _angles(3)
+    args = jnp.asarray(inc), jnp.asarray(az), jnp.asarray(valid)
+    maps = tuple(_stage(config, voting=voting, joint=joint, stride=stride, polar_cap=0.1, chunk=1)(*args)
+                 for voting, joint, stride in (("hard", True, 1), ("soft", False, 2), ("soft", True, 1)))
+    cot = jnp.asarray(np.random.default_rng(4).normal(size=inc.shape))
+    stage = _stage(config, polar_cap=0.1, chunk=1)
+    vag = jax.jit(jax.value_and_grad(lambda i, a: jnp.sum(stage(i, a, args[2]) * cot), argnums=(0, 1)))(*args[:2])
+    return maps, vag
+
+
 @pytest.mark.parametrize("choice", CHOICES, ids=str)
 def test_every_choice_gives_the_default_result(choice):
     """The map (hard and soft, joint and marginal, with a stride and a cap) and the soft map's
     value_and_grad under each choice equal the CPU default's to float64 summation order."""
     base = je.default_config("cpu")
     config = je.default_config("gpu") if choice == "gpu" else dataclasses.replace(base, **choice)
-    inc, az, valid = _angles(3)
-    args = jnp.asarray(inc), jnp.asarray(az), jnp.asarray(valid)
-    for voting, joint, stride in (("hard", True, 1), ("soft", False, 2), ("soft", True, 1)):
-        opts = dict(voting=voting, joint=joint, stride=stride, polar_cap=0.1, chunk=1)
-        got, want = _stage(config, **opts)(*args), _stage(base, **opts)(*args)
+    assert config != base
+    (maps1, (v1, g1)), (maps0, (v0, g0)) = _results(config), _results(base)
+    for got, want in zip(maps1, maps0):
         assert_close(ENTROPY, np.float64, "jax", got, want)
-    cot = jnp.asarray(np.random.default_rng(4).normal(size=inc.shape))
-
-    def vag(config):
-        stage = _stage(config, polar_cap=0.1, chunk=1)
-        return jax.jit(jax.value_and_grad(lambda i, a: jnp.sum(stage(i, a, args[2]) * cot), argnums=(0, 1)))(*args[:2])
-
-    (v1, g1), (v0, g0) = vag(config), vag(base)
     assert float(jnp.abs(g0[0]).max()) > 0
     np.testing.assert_allclose(float(v1), float(v0), rtol=1e-12)
     for x, y in zip(g1, g0):
