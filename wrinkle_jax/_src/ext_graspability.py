@@ -11,7 +11,7 @@ from . import api
 from . import validation as v
 from .dispatch import batched, run, stage_modules
 from .ext_concavity import DEFAULT_CONCAVITY_SCALE, concavity_options, curvature_stage
-from .ext_wrinkledness import continuity_options, continuous_stage, continuous_warp
+from .ext_wrinkledness import DEFAULT_CONTINUITY_TOLERANCE, continuity_options, continuous_stage, continuous_warp
 from .frame import make_frame
 from .options import DEFAULT_INCLINATION_RANGE, DEFAULT_POLAR_CAP_DEG
 
@@ -178,7 +178,7 @@ def graspability(
     concavity_scale: float = DEFAULT_CONCAVITY_SCALE,
     continuity: str | None = None,
     continuity_factor: float | None = None,
-    continuity_tolerance: float = 0.01,
+    continuity_tolerance: float = DEFAULT_CONTINUITY_TOLERANCE,
     chunk: int = 64,
     backend: str = "numpy",
 ) -> Graspability:

@@ -230,6 +230,11 @@ def _continuous_core(xp, z, valid, mask, *, intr, nopts, eopts, copts):
                    z.ndim == 3, (z, valid, mask))
 
 
+# continuous_wrinkledness' defaults, also what select_grasp's continuity strategies use.
+DEFAULT_CONTINUITY_TOLERANCE = 0.01  # metres
+DEFAULT_CONTINUITY_BLOCK = 8
+
+
 def continuity_options(continuity, continuity_factor, continuity_tolerance, depth_change_factor, block):
     """The continuity options, checked, as a hashable tuple of (name, value) pairs."""
     v.check_choice("continuity", continuity, CONTINUITY_MODES)
@@ -266,8 +271,8 @@ def continuous_wrinkledness(
     stride: int = 1,
     continuity: str = "connected",
     continuity_factor: float | None = None,
-    continuity_tolerance: float = 0.01,
-    block: int = 8,
+    continuity_tolerance: float = DEFAULT_CONTINUITY_TOLERANCE,
+    block: int = DEFAULT_CONTINUITY_BLOCK,
     backend: str = "numpy",
 ):
     """Wrinkledness whose windows keep to the centre's layer of cloth (paper section 2, test 4).

@@ -16,7 +16,7 @@ import numpy as np
 from . import api
 from . import validation as v
 from .ext_concavity import _weight_core, concavity_of
-from .ext_wrinkledness import continuity_options, continuous_of
+from .ext_wrinkledness import DEFAULT_CONTINUITY_BLOCK, DEFAULT_CONTINUITY_TOLERANCE, continuity_options, continuous_of
 from .ext_graspability import _check_grasp_weights, graspability_of
 from .dispatch import run
 from .frame import Frame
@@ -57,7 +57,8 @@ class GraspContext:
     @functools.cached_property
     def copts(self):
         c = self.options["continuity"]
-        return None if c is None else continuity_options(c, None, 0.01, self.nopts.depth_change_factor, 8)
+        return None if c is None else continuity_options(c, None, DEFAULT_CONTINUITY_TOLERANCE,
+                                                         self.nopts.depth_change_factor, DEFAULT_CONTINUITY_BLOCK)
 
     @functools.cached_property
     def backend_frame(self) -> Frame:
