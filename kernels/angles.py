@@ -47,6 +47,8 @@ def normal_angles_kernel(normals: wp.array(dtype=Any), pi: Any, two_pi: Any, inc
         inclination[i] = wp.acos(wp.clamp(-v[2], -one, one))
     if wp.isnan(v[0]) or wp.isnan(v[1]):
         azimuth[i] = type(v[0])(wp.nan)
+    elif v[0] == type(v[0])(0.0) and v[1] == type(v[0])(0.0):
+        azimuth[i] = type(v[0])(0.0)  # the pole: 0 by convention (atan2 of signed zeros gives +-pi)
     else:
         az = wp.atan2(v[1], v[0])
         if az >= pi:

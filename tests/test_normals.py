@@ -181,6 +181,12 @@ def test_normal_angles_conventions(backend):
     assert az[3] == pytest.approx(-math.pi)  # atan2 gives +pi; the range is [-pi, pi)
     assert np.isnan(inc[5]) and np.isnan(az[5])
     assert inc[6] == pytest.approx(math.pi / 4)
+    # The pole with any signed zeros (flat integer depth gives -0.0): azimuth 0, never -pi.
+    poles = np.array([[-0.0, -0.0, -1.0], [0.0, -0.0, -1.0], [-0.0, 0.0, -1.0]])
+    for dt in (np.float64, np.float32):
+        inc, az = (np.asarray(x) for x in angles_on(backend, poles.astype(dt)))
+        np.testing.assert_array_equal(az, 0.0)
+        np.testing.assert_array_equal(inc, 0.0)
 
 
 @given(st.integers(0, 2**31 - 1))

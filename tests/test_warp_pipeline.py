@@ -32,6 +32,59 @@ def vote_move_bound(votes, moves=2):
     return np.where(votes > 1, moves * 2 * (np.log(s) + 1) / s, 0.0)
 
 
+def _hard_bins(inc, az, opts):
+    from wrinkle_jax._src.reference import angles as ra
+
+    n_phi, n_theta = (opts["bins"], opts["bins"]) if np.isscalar(opts["bins"]) else opts["bins"]
+    cap = np.deg2rad(5.0) if opts["polar_cap"] is None else opts["polar_cap"]  # None: the default cap
+    i = ra.phi_votes(inc, n_phi, (0.0, np.pi / 2), "hard")[0][0]
+    j = ra.theta_votes(az, n_theta, "hard")[0][0]
+    return np.where(inc < cap, -1, i * n_theta + j)
+
+
+def _moved_votes(depth, opts):
+    """(valid, moved, unstable) on the voting pixels: moved where Warp's own normals and angles put
+    the pixel's vote elsewhere than NumPy's do; unstable where rounding may do that, judged in float64.
+
+    Three places are ill-conditioned, and two backends that round differently may part there:
+    grazing surfaces (n . ray ~ 0: the sign that turns the normal towards the camera), the pole
+    without a cap (sin(inclination) ~ 0: the azimuth), and hard votes next to a bin or cap edge.
+    "Next to" is what moving the unit normal by `margin` can do: margin radians of inclination,
+    margin / sin(inclination) of azimuth. margin is about 1000 ulps in float32; in float64 it is
+    1e-7, since the covariance normals agree only to about 1e-9 there (Warp's 3 x 3 eigen solver
+    stops at its own tolerance, NumPy's eigh goes to an ulp).
+    """
+    from wrinkle_jax._src.reference import camera as rc
+
+    kw = dict(method=opts["normal_method"], window=opts["normal_window"])
+    nr = wj.estimate_normals(depth, **kw)
+    nw = np.asarray(wj.estimate_normals(depth, backend="warp", **kw))
+    valid = np.isfinite(nr[..., 0]) & (True if opts["mask"] is None else opts["mask"])
+    assert np.array_equal(np.isfinite(nw[..., 0]), np.isfinite(nr[..., 0]))
+    ir, ar = wj.normal_angles(np.where(np.isfinite(nr), nr, 0))
+    iw, aw = (np.asarray(x) for x in wj.normal_angles(np.where(np.isfinite(nw), nw, 0), backend="warp"))
+    if opts["voting"] == "hard":
+        moved = _hard_bins(ir, ar, opts) != _hard_bins(iw, aw, opts)
+    else:  # soft votes are continuous in the angles: only a jump moves one
+        moved = (np.abs(ir - iw) > 1e-3) | (np.abs(np.angle(np.exp(1j * (ar - aw)))) > 1e-3)
+
+    margin = 1e-4 if depth.dtype == np.uint16 else 1e-7
+    d = depth.astype(np.float64) / 1000 if depth.dtype == np.uint16 else depth
+    n = wj.estimate_normals(d, **kw)
+    n = np.where(np.isfinite(n), n, 0.0)
+    p = rc.depth_to_points(np.where(d > 0, d, 0.0), d > 0, wj.Intrinsics.kinect_v1(d.shape))
+    ray = p / np.maximum(np.linalg.norm(p, axis=-1, keepdims=True), 1e-300)
+    inc, az = wj.normal_angles(n)
+    unstable = np.abs(np.sum(n * ray, -1)) < margin
+    if opts["polar_cap"] == 0.0:
+        unstable |= np.sin(inc) < margin
+    if opts["voting"] == "hard":
+        m = margin / np.maximum(np.sin(inc), margin)
+        for dinc, daz in ((margin, 0), (-margin, 0), (0, m), (0, -m)):
+            unstable |= _hard_bins(inc + dinc, az + daz, opts) != _hard_bins(inc, az, opts)
+    return valid, moved & valid, unstable & valid
+
+
 @st.composite
 def pipeline_case(draw):
     h = draw(st.integers(9, 32))
@@ -64,18 +117,17 @@ def test_wrinkledness_matches_reference(case):
     assert out.shape == ref.shape
     dt = np.float32 if depth.dtype == np.uint16 else np.float64
     assert out.dtype == dt
-    if dt == np.float32 and opts["voting"] == "hard":
-        # float32 arccos / atan2 may differ from NumPy's by an ulp, which can move a hard vote across
-        # a bin edge: then a few windows differ, each by at most what moving a vote or two can change.
-        n = wj.estimate_normals(depth, method=opts["normal_method"], window=opts["normal_window"])
-        valid = np.isfinite(n[..., 0]) & (True if opts["mask"] is None else opts["mask"])
-        diff = np.abs(out - ref)
-        assert np.mean(diff > 1e-4) < 0.05
-        moves = 2 if opts["joint"] else 4  # marginal: a pixel's phi and theta votes may both move
-        bound = vote_move_bound(window_votes(valid, opts["window"], opts["stride"]), moves)
-        assert np.all(diff <= bound + ENTROPY[("float32", "warp")][0])
-    else:
-        assert_close(ENTROPY, dt, "warp", out, ref)
+    # Rounding may move a vote where the problem is ill-conditioned (see _moved_votes), and only
+    # there; windows without a moved vote agree to the float type's tolerance, and a window with k
+    # moved votes by at most what moving k votes can change. (A share-of-windows limit cannot be
+    # justified: on a 9 x 10 frame one moved vote reaches 10 % of them.)
+    valid, moved, unstable = _moved_votes(depth, opts)
+    assert not np.any(moved & ~unstable), "a well-conditioned vote moved"
+    k = window_votes(moved, opts["window"], opts["stride"])
+    assert_close(ENTROPY, dt, "warp", np.where(k > 0, ref, out), ref)
+    per_vote = 2 if opts["joint"] else 4  # marginal: a pixel's phi and theta votes may both move
+    bound = vote_move_bound(window_votes(valid, opts["window"], opts["stride"]), per_vote * k)
+    assert np.all(np.abs(out - ref) <= bound + ENTROPY[(np.dtype(dt).name, "warp")][0])
 
 
 def test_wrinkledness_float32_soft_jax_jit_vmap():
