@@ -3,6 +3,7 @@ absent) against the reference, analytic oracles and skimage as an exact oracle; 
 own checks (its layouts, native loops, block kernels and plans, passed as WarpEntropyConfig)."""
 import dataclasses
 import functools
+import inspect
 import math
 import subprocess
 import sys
@@ -35,14 +36,18 @@ BACKENDS = [("jax", None), pytest.param("warp", "cpu", marks=needs_warp),
 WARP_DEVICES = [pytest.param("cpu", marks=needs_warp), pytest.param("cuda:0", marks=needs_cuda)]
 
 
-def _kernel_opts(opts):
-    """The public angle_entropy options, normalised as wrinkle_jax._src.api hands them to the Warp kernels."""
-    bins = opts.get("bins", 16)
-    bins = (bins, bins) if isinstance(bins, int) else tuple(bins)
-    return dict(window=opts["window"], bins=bins, voting=opts.get("voting", "hard"), joint=opts.get("joint", True),
-                base=float(opts.get("base") or math.e), stride=opts.get("stride", 1),
-                inclination_range=tuple(map(float, opts.get("inclination_range", (0.0, math.pi / 2)))),
-                polar_cap=float(opts.get("polar_cap", 0.0)))
+def _kernel_opts(opts, shape):
+    """The public angle_entropy options, its defaults filled in and normalised by the same validation
+    wrinkle_jax._src.api runs, as the Warp kernels get them (so both paths of `entropy` agree)."""
+    from wrinkle_jax._src import validation
+
+    defaults = {k: p.default for k, p in inspect.signature(wj.angle_entropy).parameters.items()
+                if p.default is not inspect.Parameter.empty}
+    o = {**defaults, **opts}
+    e = validation.entropy_options(shape, o["window"], o["bins"], o["voting"], o["joint"], o["polar_cap"],
+                                   o["inclination_range"], o["base"], o["stride"])
+    return dict(window=e.window, bins=e.bins, voting=e.voting, joint=e.joint, base=e.base, stride=e.stride,
+                inclination_range=e.inclination_range, polar_cap=e.polar_cap)
 
 
 def entropy(inc, az, backend="numpy", device=None, config=None, **opts):
@@ -53,7 +58,7 @@ def entropy(inc, az, backend="numpy", device=None, config=None, **opts):
 
     valid = opts.pop("valid", None)
     return kernels.entropy.angle_entropy(inc, az, valid=valid, device=device if not isinstance(inc, jax.Array)
-                                         else None, config=config, **_kernel_opts(opts))
+                                         else None, config=config, **_kernel_opts(opts, np.shape(inc)))
 
 
 def warp_config(device="cpu", **changes):
@@ -539,12 +544,13 @@ def test_warp_constant_angles_constant_map_and_empty_windows_zero(voting, device
     hard votes, the entropy of one pixel's split vote for soft ones; windows inside a hole are 0."""
     inc = np.full((12, 14), 0.4)
     az = np.full((12, 14), 1.0)
-    out = entropy(inc, az, "warp", device, window=5, voting=voting)
+    cfg = warp_config(device)  # through the kernels on every device, as on CUDA
+    out = entropy(inc, az, "warp", device, cfg, window=5, voting=voting)
     one_vote = wj.angle_entropy(inc[:3, :3], az[:3, :3], window=3, voting=voting)[1, 1]  # the reference
     assert_close(ENTROPY, np.float64, "warp", out, np.full(out.shape, one_vote))
     assert (one_vote == 0) == (voting == "hard") and (voting == "soft" or np.all(out == 0))
     inc[:, :7] = np.nan  # windows wholly inside the hole hold no vote
-    out = entropy(inc, az, "warp", device, window=3, voting=voting)
+    out = entropy(inc, az, "warp", device, cfg, window=3, voting=voting)
     assert np.all(out[:, :6] == 0) and np.all(np.isfinite(out))
     assert_close(ENTROPY, np.float64, "warp", out[:, 7:], np.full(out[:, 7:].shape, one_vote))
 
