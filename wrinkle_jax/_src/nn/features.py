@@ -124,6 +124,35 @@ class FeatureConfig:
                              descriptor_chunk=v.check_positive_int("descriptor_chunk", self.descriptor_chunk))
 
 
+PAPER_SHAPE = (480, 640)
+
+
+def default_config(shape) -> FeatureConfig:
+    """Feature options for frames of `shape` (H, W): the paper's windows (15, 33, 65 at 480 x 640)
+    scaled to the image's rows, 64 x 64 entropy bins at 480 rows (the paper's), 32 x 32 from 240 rows,
+    16 x 16 below (a 3 x 3 or 7 x 7 window holds 9 or 49 votes: more bins add cost, not information),
+    a 9 x 9 normal window scaled likewise (at least 3). Every window is in pixels of `shape`, so the
+    channel names (`FeatureConfig.names`) label the pixels actually used.
+
+    >>> default_config((120, 160)).scales, default_config((120, 160)).bins
+    ((3, 9, 17), (16, 16))
+    """
+    try:
+        h, w = (int(x) for x in tuple(shape)[-2:])
+    except (TypeError, ValueError):
+        raise TypeError(f"default_config takes a frame shape (H, W), got {shape!r}.") from None
+    if h < 1 or w < 1:
+        raise ValueError(f"default_config takes a frame shape (H, W) of positive sides, got {shape!r}.")
+    k = PAPER_SHAPE[0] / h
+
+    def odd(x, lo=3):
+        return max(lo, int(2 * round((x - 1) / 2) + 1))
+
+    nb = 64 if h >= 480 else 32 if h >= 240 else 16
+    return FeatureConfig(scales=tuple(odd(w / k) for w in (15, 33, 65)), bins=(nb, nb), descriptor_bins=(8, 8),
+                         normal_window=odd(9 / k), rows_per_step=4)
+
+
 def feature_names(scales=(15, 33, 65)) -> tuple:
     """The channel names of `features` for these scales, in order."""
     return FeatureConfig(scales=tuple(scales)).names
@@ -141,6 +170,17 @@ def check_temperature(name, t):
         raise ValueError(f"{name} must lie in ({TEMPERATURE_MIN}, {SUPPORT}] bins (1 = the bilinear soft vote), "
                          f"got {t!r}.")
     return x
+
+
+def check_warp_temperature(tau):
+    """The Warp kernels vote bilinearly: the entropy temperature must be the concrete 1.0."""
+    if v._is_tracer(tau):
+        raise NotImplementedError("backend='warp' has only the bilinear soft vote (temperature=1.0), and a traced "
+                                  "(jitted or learned) temperature was passed; leave temperature at its default "
+                                  "1.0 (a Python float) or use backend='jax' for learnable temperatures.")
+    if float(tau) != 1.0:
+        raise NotImplementedError(f"backend='warp' has only the bilinear soft vote (temperature=1.0), got "
+                                  f"temperature={float(tau)!r}; use backend='jax' for other temperatures.")
 
 
 # ------------------------------------------------------------------------------------------- cores
@@ -269,16 +309,16 @@ def features(
     intrinsics=None,
     mask=None,
     plane=None,
-    scales=(15, 33, 65),
+    scales=None,
     temperature=1.0,
     descriptor_temperature=1.0,
-    bins=64,
+    bins=None,
     descriptor_bins=8,
     cells: int = 2,
     descriptor_window: int | None = None,
     polar_cap: float | None = None,
     normal_method: str = "gradient",
-    normal_window: int = 9,
+    normal_window: int | None = None,
     depth_change_factor: float = 0.02,
     concavity_sigma: float | None = None,
     rows_per_step: int = 4,
@@ -295,13 +335,17 @@ def features(
       plane: (normal [3], offset) of the table with height = n . p + d (or [N, 3], [N]; one plane is
         shared by a batch). None: fitted by RANSAC to the valid pixels outside the mask (concrete
         depth only: pass plane= under jit or grad).
-      scales: odd window sides of the entropy channels.
+      scales: odd window sides of the entropy channels, in pixels of this frame (None =
+        `default_config(depth.shape).scales`: the paper's 15, 33, 65 at 480 x 640 scaled to the rows,
+        e.g. 3, 9, 17 at 120 x 160).
       temperature, descriptor_temperature: tent half-widths of the soft votes in bins, in (1/2, 2];
         1 = the bilinear soft vote. Python floats or (traced) scalars.
-      bins, descriptor_bins: n or (n_phi, n_theta) of the entropy and descriptor histograms.
+      bins, descriptor_bins: n or (n_phi, n_theta) of the entropy and descriptor histograms (bins None
+        = `default_config(depth.shape).bins`: 64 from 480 rows, 32 from 240, 16 below).
       cells, descriptor_window: the descriptor's cells per side and window (None = middle scale).
       polar_cap: radians (None = 5 degrees, as `wrinkledness`).
-      normal_method, normal_window, depth_change_factor: as `estimate_normals`.
+      normal_method, normal_window, depth_change_factor: as `estimate_normals` (normal_window None =
+        `default_config(depth.shape).normal_window`: 9 at 480 rows, scaled, at least 3).
       concavity_sigma: pixels (None = middle scale / 5).
       rows_per_step, descriptor_chunk: memory / speed trade-offs of the JAX scans.
       backend: "jax" (differentiable in depth and temperatures: jit, vmap, grad), "numpy" (the
@@ -323,6 +367,10 @@ def features(
     shape, dtype = v.check_depth(depth)
     v.check_mask("mask", mask, shape)
     intr = tuple(v.check_intrinsics(intrinsics, shape[-2:]))
+    auto = default_config(shape[-2:])
+    scales = auto.scales if scales is None else scales
+    bins = auto.bins if bins is None else bins
+    normal_window = auto.normal_window if normal_window is None else normal_window
     cfg = FeatureConfig(scales=tuple(scales) if isinstance(scales, (tuple, list)) else scales,
                         bins=bins, descriptor_bins=descriptor_bins, cells=cells, descriptor_window=descriptor_window,
                         polar_cap=polar_cap, normal_method=normal_method, normal_window=normal_window,
@@ -358,13 +406,12 @@ def compute(depth, mask, pn, pd, tau, dtau, *, intr, cfg, backend="jax"):
     m = jnp.ones(d.shape, bool) if mask is None else jnp.broadcast_to(jnp.asarray(mask).astype(bool), d.shape)
     pn = jnp.asarray(pn, fdt)
     pd = jnp.asarray(pd, fdt)
+    if backend == "warp":
+        # Checked before any conversion: jnp.asarray under jit makes even the default 1.0 a tracer.
+        check_warp_temperature(tau)
+        return _warp_features(d, m, pn, pd, jnp.asarray(dtau, fdt), intr=intr, cfg=cfg)
     tau = jnp.asarray(tau, fdt)
     dtau = jnp.asarray(dtau, fdt)
-    if backend == "warp":
-        if v._is_tracer(tau) or float(tau) != 1.0:
-            raise NotImplementedError("backend='warp' has only the bilinear soft vote (temperature=1.0); use "
-                                      "backend='jax' for other or learnable temperatures.")
-        return _warp_features(d, m, pn, pd, dtau, intr=intr, cfg=cfg)
     return _jitted_jax()(d, m, pn, pd, tau, dtau, intr=intr, cfg=cfg)
 
 

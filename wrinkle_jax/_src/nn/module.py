@@ -62,7 +62,14 @@ class WrinkleFeatures(nnx.Module):
     """Learnable wrinkledness features: depth [N, H, W] -> [N, H, W, C] (see the module docstring).
 
     Args:
-      config: FeatureConfig (static options: scales, bins, descriptor, normals).
+      config: FeatureConfig (static options: scales, bins, descriptor, normals), windows in pixels of
+        the frames the module is given. None: `default_config(shape)` when shape= is given, else
+        `default_config` of each frame's own shape at call time (then `names_for(shape)` gives the
+        channel names; `names` needs config= or shape=).
+      shape: (H, W) of the frames, for config=None.
+      backend: "jax" (learnable temperatures) or "warp" (the entropy channels from the Warp kernels,
+        differentiable in depth under jit / grad; bilinear votes only, so the entropy temperature
+        stays 1 and is not learned: `temperature` must be 1.0; the other channels run in JAX).
       intrinsics: the camera (None = Kinect v1 scaled to the image at call time).
       temperature, descriptor_temperature: initial tent half-widths in bins (1 = bilinear).
       scale_weights: initial per-scale weights (None = equal).
@@ -76,16 +83,22 @@ class WrinkleFeatures(nnx.Module):
     depth). Works under jax.jit, jax.vmap and jax.grad (Modules are pytrees; or nnx.jit, nnx.grad).
     """
 
-    def __init__(self, config=None, *, intrinsics=None, temperature=1.0, descriptor_temperature=1.0,
-                 scale_weights=None, concavity_scale=20.0, mix=DEFAULT_MIX, dtype=None,
-                 param_dtype=jnp.float32):
-        cfg = F.FeatureConfig() if config is None else config
-        if not isinstance(cfg, F.FeatureConfig):
-            raise TypeError(f"config must be a FeatureConfig, got {type(cfg).__name__}.")
-        self.config = cfg
+    def __init__(self, config=None, *, shape=None, backend="jax", intrinsics=None, temperature=1.0,
+                 descriptor_temperature=1.0, scale_weights=None, concavity_scale=20.0, mix=DEFAULT_MIX,
+                 dtype=None, param_dtype=jnp.float32):
+        if config is None and shape is not None:
+            config = F.default_config(shape)
+        if config is not None and not isinstance(config, F.FeatureConfig):
+            raise TypeError(f"config must be a FeatureConfig (or None: nn.default_config of the frame's shape), "
+                            f"got {type(config).__name__}.")
+        v.check_backend(backend)
+        if backend == "warp":
+            F.check_warp_temperature(temperature)
+        self.config = config
+        self.backend = backend
         self.intrinsics = None if intrinsics is None else tuple(float(x) for x in intrinsics)
         self.dtype = dtype
-        s = len(cfg.scales)
+        s = len(F.FeatureConfig().scales if config is None else config.scales)  # default_config: 3 scales
         if scale_weights is None:
             logits = np.zeros(s)
         else:
@@ -103,10 +116,21 @@ class WrinkleFeatures(nnx.Module):
         self.log_concavity_scale = nnx.Param(jnp.asarray(math.log(cs), param_dtype))
         self.mix = nnx.Param(jnp.asarray(mix, param_dtype))
 
+    def config_for(self, shape) -> F.FeatureConfig:
+        """The FeatureConfig used on frames of `shape` (H, W) (config=None: `default_config(shape)`)."""
+        return F.default_config(shape) if self.config is None else self.config
+
+    def names_for(self, shape) -> tuple:
+        """The output channel names on frames of `shape`, windows labelled in pixels of that frame."""
+        return ("entropy",) + tuple(f"entropy_{w}" for w in self.config_for(shape).scales) + (
+            "convexity", "height", "descriptor_mean", "descriptor_concat", "score")
+
     @property
     def names(self):
-        return ("entropy",) + tuple(f"entropy_{w}" for w in self.config.scales) + (
-            "convexity", "height", "descriptor_mean", "descriptor_concat", "score")
+        if self.config is None:
+            raise ValueError("this WrinkleFeatures chooses its windows from each frame's shape (config=None): use "
+                             "names_for((H, W)), or build it with shape=(H, W) or config=nn.default_config((H, W)).")
+        return self.names_for(None)
 
     def tau(self):
         return raw_to_temperature(self.temperature[...]), raw_to_temperature(self.descriptor_temperature[...])
@@ -116,11 +140,13 @@ class WrinkleFeatures(nnx.Module):
         (intrinsics: None = the module's own)."""
         shape, _ = v.check_depth(depth)
         v.check_mask("mask", mask, shape)
-        cfg = self.config.validated(shape[-2:])
+        cfg = self.config_for(shape[-2:]).validated(shape[-2:])
         intr = tuple(v.check_intrinsics(self.intrinsics if intrinsics is None else intrinsics, shape[-2:]))
         pn, pd = F.resolve_plane(depth, mask, plane, intr)
         tau, dtau = self.tau()
-        return F.compute(depth, mask, pn, pd, tau, dtau, intr=intr, cfg=cfg, backend="jax")
+        if self.backend == "warp":
+            tau = 1.0  # the Warp kernels' bilinear vote; the temperature parameter is not used
+        return F.compute(depth, mask, pn, pd, tau, dtau, intr=intr, cfg=cfg, backend=self.backend)
 
     def __call__(self, depth, mask=None, plane=None, intrinsics=None):
         raw = self.raw_features(depth, mask, plane, intrinsics)
@@ -128,7 +154,7 @@ class WrinkleFeatures(nnx.Module):
 
     def head(self, raw, mask=None):
         """Raw feature stack [..., H, W, C_raw] (e.g. cached, with the temperatures frozen) -> output."""
-        cfg = self.config
+        cfg = self.config_for(raw.shape[-3:-1])
         dt = raw.dtype if self.dtype is None else self.dtype
         s = len(cfg.scales)
         ncodes = cfg.bins[0] * cfg.bins[1] + (1 if cfg.cap > 0 else 0)
@@ -184,7 +210,8 @@ def set_param_arrays(module, arrays: dict) -> None:
 
 def save_features_module(module, path) -> None:
     """Write a WrinkleFeatures (config, intrinsics and parameters) to an .npz file."""
-    meta = dict(kind="WrinkleFeatures", config=module.config.to_dict(), intrinsics=module.intrinsics)
+    meta = dict(kind="WrinkleFeatures", config=None if module.config is None else module.config.to_dict(),
+                intrinsics=module.intrinsics, backend=module.backend)
     np.savez(path, __meta__=np.asarray(json.dumps(meta)), **{"p:" + k: a for k, a in param_arrays(module).items()})
 
 
@@ -195,6 +222,7 @@ def load_features_module(path):
         arrays = {k[2:]: z[k] for k in z.files if k.startswith("p:")}
     if meta.get("kind") != "WrinkleFeatures":
         raise ValueError(f"{path} does not hold a WrinkleFeatures module (kind {meta.get('kind')!r}).")
-    m = WrinkleFeatures(F.FeatureConfig.from_dict(meta["config"]), intrinsics=meta["intrinsics"])
+    cfg = None if meta["config"] is None else F.FeatureConfig.from_dict(meta["config"])
+    m = WrinkleFeatures(cfg, intrinsics=meta["intrinsics"], backend=meta.get("backend", "jax"))
     set_param_arrays(m, arrays)
     return m

@@ -28,6 +28,7 @@ import numpy as np
 from flax import nnx
 
 from . import features as F
+from .features import default_config  # noqa: F401  (public as nn.default_config; train's default)
 from .scorer import LearnedScorer, build_scorer
 
 VARIANTS = ("learned", "frozen", "nofeatures")
@@ -334,19 +335,3 @@ def baseline(samples, strategy="graspability", *, window=None):
         maps.append(g.maps["score"])
     return dict(success_rate=float(np.mean(succ)), n=len(succ), window=win, successes=[int(x) for x in succ],
                 **pixel_metrics(samples, maps))
-
-
-def default_config(shape) -> F.FeatureConfig:
-    """Feature options for a training resolution: the paper's windows (15, 33, 65 at 480 x 640) scaled
-    to the image, 64 x 64 entropy bins at 480 x 640 (the paper's), 32 x 32 from 240 rows, 16 x 16 below
-    (a 3 x 3 or 7 x 7 window holds 9 or 49 votes: more bins add cost, not information), a 9 x 9 normal
-    window scaled likewise (at least 3)."""
-    h = int(shape[0])
-    k = 480 / h
-
-    def odd(x, lo=3):
-        return max(lo, int(2 * round((x - 1) / 2) + 1))
-
-    nb = 64 if h >= 480 else 32 if h >= 240 else 16
-    return F.FeatureConfig(scales=tuple(odd(w / k) for w in (15, 33, 65)), bins=(nb, nb), descriptor_bins=(8, 8),
-                           normal_window=odd(9 / k), rows_per_step=4)
