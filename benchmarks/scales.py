@@ -71,6 +71,8 @@ sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
 from _provenance import RESULTS, provenance  # noqa: E402
 
+from wrinkle_jax._src import atomic  # noqa: E402  (every file written: temporary file, then renamed)
+
 SECTIONS = ("pixels", "window", "bins", "targets", "memory", "stride")
 
 
@@ -289,7 +291,11 @@ def run_case(case, args):
                 else:
                     mem, mem_kind = mem + warp_high, mem_kind + " + Warp CUDA pool high-water mark"
         elif backend == "warp":
-            mem, mem_kind = _rss_bytes() - rss0, "process peak RSS growth (0 = below an earlier peak)"
+            grew = _rss_bytes() - rss0
+            # ru_maxrss has no reset: a row that stays below an earlier peak measured nothing (not 0 bytes)
+            mem, mem_kind = ((grew, "process peak RSS growth") if grew > 0 else
+                             (None, "not measured: the process's peak RSS was set before this row (no reset); run "
+                                    "the memory section alone, one backend per process"))
         else:
             mem, mem_kind = xla, "XLA memory_analysis (args + outputs + temps)"
     out = {**case, **r, "_call": call, "per_frame_s": r["median_s"] / n, "peak_bytes": mem, "peak_kind": mem_kind,
@@ -491,7 +497,7 @@ def memory_checks(rows):
         if r.get("peak_kind") == RUNNING_PEAK_NOT_THIS_ROW:
             checks.append({"target": name, "status": "not measured", "note": "an earlier row's running peak (no "
                            "reset on this runtime): run the memory section alone, one backend per process"})
-        elif r.get("peak_bytes") is None:
+        elif r.get("peak_bytes") is None or r["peak_bytes"] <= 0:  # 0 bytes is a peak nobody measured
             checks.append({"target": name, "status": "not measured", "note": r.get("peak_kind") or "no peak reported"})
         else:
             checks.append(verdict(f"{name} ({r.get('peak_kind')})", r["peak_bytes"] / 1.5e9, 1.0, "ratio"))
@@ -688,53 +694,104 @@ def main(argv=None):
     info["loadavg_at_end"] = os.getloadavg()
     out = {"machine": info, "args": vars(args), "wall_s": wall, "notes": notes, "rows": rows, "exponents": fits,
            "stride": {"rows": stride_rows, "summary": stride_summary}, "targets": checks}
-    with open(os.path.join(args.out, name + ".json"), "w") as f:
-        json.dump(out, f, indent=1, default=str)
+    json_path = os.path.abspath(os.path.join(args.out, name + ".json"))
+    atomic.write_json(json_path, out, indent=1, default=str)
+    log(f"wrote results (JSON) to {json_path}")
     plotted = any(r.get("section") in ("pixels", "window", "bins") and "median_s" in r for r in rows) or stride_summary
     if not plotted:  # a run without sweeps or stride (e.g. --sections targets): no empty figure
         log("no plot: no pixels / window / bins / stride rows")
     else:
+        png = os.path.abspath(os.path.join(args.out, name + ".png"))
         try:
-            import matplotlib
-
-            matplotlib.use("Agg")
-            import matplotlib.pyplot as plt
-
-            fig, axes = plt.subplots(1, 4, figsize=(20, 4.4), constrained_layout=True)
-            for ax, (sweep, xlabel, xkey) in zip(axes, (
-                    ("pixels", "pixels", lambda r: r["size"][0] * r["size"][1]),
-                    ("window", "window side", lambda r: r["window"]),
-                    ("bins", "joint bins", lambda r: r["bins"][0] * r["bins"][1]))):
-                for b in everyone:
-                    rs = [r for r in rows if r.get("section") == sweep and r["backend"] == b and "median_s" in r]
-                    if rs:
-                        k = fits.get(f"{sweep}/{b}")
-                        ax.loglog([xkey(r) for r in rs], [r["per_frame_s"] for r in rs], "o-",
-                                  label=f"{b} (k={k:.2f})" if k is not None else b)
-                ax.set_xlabel(xlabel)
-                ax.set_ylabel("seconds per frame")
-                ax.set_title(f"time vs {xlabel}")
-                if ax.get_legend_handles_labels()[0]:
-                    ax.legend(fontsize=8)
-            ax = axes[3]
-            if stride_summary:
-                ks = sorted(stride_summary)
-                ax.loglog(ks, [stride_summary[k]["median_time_s"] for k in ks], "o-", label="select_grasp time")
-                ax.set_xlabel("stride")
-                ax.set_ylabel("seconds")
-                ax2 = ax.twinx()
-                ax2.plot(ks, [stride_summary[k]["max_distance_px"] for k in ks], "s--", color="C3", label="max px from dense grasp")
-                ax2.set_ylabel("px from the dense grasp (max over seeds)")
-                ax.set_title("stride trade")
-                ax.legend(fontsize=8, loc="upper center")
-                ax2.legend(fontsize=8, loc="upper right")
-            fig.suptitle(f"{args.device}: {info.get('gpu') or info.get('cpu')}, {args.voting}, {args.mode}"
-                         f"{', value_and_grad' if args.grad else ''}, batch {args.batch} (masked sample scene)")
-            fig.savefig(os.path.join(args.out, name + ".png"), dpi=80)
+            plot_results(rows, fits, everyone, stride_summary, info, args, png)
+            log(f"wrote figure (PNG) to {png}")
         except Exception as e:  # pragma: no cover
             log(f"plot skipped: {e}")
-    log("wrote " + os.path.join(args.out, name + ".json"))
     return 0
+
+
+SWEEP_PANELS = (("pixels", "frame size (H x W)", lambda r: r["size"][0] * r["size"][1]),
+                ("window", "window side (px)", lambda r: r["window"]),
+                ("bins", "joint bins", lambda r: r["bins"][0] * r["bins"][1]))
+
+
+def _log_ticks(ax, axis, values, labels=None):
+    """Ticks at the measured values only (log axes spanning less than a decade otherwise label their minor
+    ticks, which overlap); labels rotated so that long ones ("480x640") do not run into each other."""
+    values = sorted(set(values))
+    if axis == "x":
+        ax.set_xticks(values, labels or [f"{x:g}" for x in values], rotation=30, ha="right")
+    else:
+        lo, hi = min(values), max(values)
+        ticks = np.geomspace(lo, hi, 4) if hi > lo * 1.01 else [lo]
+        ax.set_yticks(ticks, [f"{t:.2g}" for t in ticks])
+    ax.minorticks_off()
+
+
+def _legend_below(ax, handles=None, labels=None):
+    """The legend under the axes (never over the data); constrained_layout makes room for it."""
+    if handles is None:
+        handles, labels = ax.get_legend_handles_labels()
+    if handles:
+        ax.legend(handles, labels, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.28), ncol=2,
+                  frameon=False)
+
+
+def plot_results(rows, fits, everyone, stride_summary, info, args, path):
+    """Write `results_figure` to `path`."""
+    import matplotlib.pyplot as plt
+
+    fig = results_figure(rows, fits, everyone, stride_summary, info, args)
+    atomic.save_figure(fig, path, dpi=90)
+    plt.close(fig)
+
+
+def results_figure(rows, fits, everyone, stride_summary, info, args):
+    """The log-log figure: one panel per sweep that has rows, and the stride trade."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [(sw, xl, xk) for sw, xl, xk in SWEEP_PANELS
+              if any(r.get("section") == sw and "median_s" in r for r in rows)]
+    n = len(panels) + bool(stride_summary)
+    fig, axes = plt.subplots(1, n, figsize=(5.2 * n, 4.8), constrained_layout=True, squeeze=False)
+    for ax, (sweep, xlabel, xkey) in zip(axes[0], panels):
+        xs, ys, names = [], [], {}
+        for b in everyone:
+            rs = [r for r in rows if r.get("section") == sweep and r["backend"] == b and "median_s" in r]
+            if rs:
+                k = fits.get(f"{sweep}/{b}")
+                ax.loglog([xkey(r) for r in rs], [r["per_frame_s"] for r in rs], "o-",
+                          label=f"{b} (k={k:.2f})" if k is not None else b)
+                xs += [xkey(r) for r in rs]
+                ys += [r["per_frame_s"] for r in rs]
+                names.update({xkey(r): f"{r['size'][0]}x{r['size'][1]}" for r in rs if sweep == "pixels"})
+        _log_ticks(ax, "x", xs, [names[x] for x in sorted(set(xs))] if names else None)
+        _log_ticks(ax, "y", ys)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("seconds per frame")
+        ax.set_title(f"time vs {sweep}")
+        _legend_below(ax)
+    if stride_summary:
+        ax = axes[0][-1]
+        ks = sorted(stride_summary)
+        times = [stride_summary[k]["median_time_s"] for k in ks]
+        h1 = ax.loglog(ks, times, "o-", label="select_grasp time (s)")
+        _log_ticks(ax, "x", ks)
+        _log_ticks(ax, "y", times)
+        ax.set_xlabel("stride")
+        ax.set_ylabel("seconds")
+        ax2 = ax.twinx()
+        h2 = ax2.plot(ks, [stride_summary[k]["max_distance_px"] for k in ks], "s--", color="C3",
+                      label="max px from the dense grasp")
+        ax2.set_ylabel("px from the dense grasp (max over seeds)")
+        ax.set_title("stride trade")
+        _legend_below(ax, h1 + h2, [h.get_label() for h in h1 + h2])
+    fig.suptitle(f"{args.device}: {info.get('gpu') or info.get('cpu')}, {args.voting}, {args.mode}"
+                 f"{', value_and_grad' if args.grad else ''}, batch {args.batch} (masked sample scene)", fontsize=10)
+    return fig
 
 
 if __name__ == "__main__":

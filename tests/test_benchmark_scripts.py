@@ -274,7 +274,7 @@ def test_scales_gpu_memory_rows_are_judged_only_when_the_peak_is_their_own():
     assert checks["numpy"]["status"] == "not measured" and "pool is off" in checks["numpy"]["note"]
 
 
-def test_scales_dry_run_on_cpu(tmp_path):
+def test_scales_dry_run_on_cpu(tmp_path, capsys):
     """benchmarks/scales.py end to end on tiny frames: every section's rows, the ratio targets re-timed
     interleaved (their verdict from those medians, the sequential ratio beside), the memory rows judged
     at their own size, the JSON and the plot written."""
@@ -296,8 +296,17 @@ def test_scales_dry_run_on_cpu(tmp_path):
         assert c["interleaved_rounds"] == 3 and c["ratio"] == pytest.approx(c["interleaved_s"][0] / c["interleaved_s"][1])
         faster = "faster" in c["target"]
         assert c["status"] == ("pass" if (c["ratio"] >= c["limit"] if faster else c["ratio"] <= c["limit"]) else "miss")
-    mem = [c for c in rec["targets"] if c["target"].startswith("peak memory")]
-    assert len(mem) == 2 and all("72x88 w65 64x64 hard" in c["target"] and c["status"] == "pass" for c in mem)
+    mem = {c["target"].split(": ")[1].split(" (")[0]: c for c in rec["targets"] if c["target"].startswith("peak memory")}
+    assert set(mem) == {"jax", "warp"} and all("72x88 w65 64x64 hard" in c["target"] for c in mem.values())
+    assert mem["jax"]["status"] == "pass"  # XLA's memory_analysis: always this program's own
+    # Warp on CPU: the growth of the process's peak RSS, which has no reset; none is "not measured", never "pass"
+    warp_row = next(r for r in rows if r["section"] == "memory" and r["backend"] == "warp")
+    if warp_row["peak_bytes"] is None:
+        assert mem["warp"]["status"] == "not measured" and "no reset" in mem["warp"]["note"]
+    else:
+        assert warp_row["peak_bytes"] > 0 and mem["warp"]["status"] == "pass"
+    printed = capsys.readouterr().out
+    assert f"wrote results (JSON) to {js}" in printed and f"wrote figure (PNG) to {js.with_suffix('.png')}" in printed
     # --interleave 0: the sequential ratios are the verdict
     assert scales.main(["--sections", "targets", "--backends", "warp", "--peers", "", "--target-size", "72x80",
                         "--repeats", "1", "--budget", "0.1", "--interleave", "0", "--out", str(out), "--tag", "s"]) == 0
@@ -305,6 +314,49 @@ def test_scales_dry_run_on_cpu(tmp_path):
     assert not js.with_suffix(".png").exists()  # nothing to plot in a targets-only run
     checks = [c for c in json.loads(js.read_text())["targets"] if "ratio" in c]
     assert checks and all("interleaved_rounds" not in c for c in checks)
+
+
+def test_scales_memory_row_without_a_peak_of_its_own_is_not_measured():
+    """A peak of 0 bytes (CPU Warp: the process's peak RSS did not grow, ru_maxrss has no reset) or None is
+    "not measured"; before, the 0 read as "pass"."""
+    import scales
+
+    row = dict(section="memory", backend="warp", voting="hard", median_s=0.1, size=(960, 1280), window=65,
+               bins=(64, 64))
+    for peak in (0, None):
+        (c,) = scales.memory_checks([dict(row, peak_bytes=peak, peak_kind="not measured: no reset")])
+        assert c["status"] == "not measured" and "ratio" not in c
+    (c,) = scales.memory_checks([dict(row, peak_bytes=3e8, peak_kind="process peak RSS growth")])
+    assert c["status"] == "pass" and c["ratio"] == pytest.approx(0.2)
+
+
+def test_scales_figure_has_no_overlapping_labels_and_no_legend_over_data():
+    """Each panel's tick labels are apart, and its legend lies outside the axes (below them)."""
+    import argparse
+
+    import scales
+
+    rows = []
+    for b, f in (("jax", 1.0), ("warp", 0.5), ("skimage", 2.0)):
+        rows += [dict(section="pixels", backend=b, size=(h, 4 * h // 3), median_s=f * h * h * 1e-6,
+                      per_frame_s=f * h * h * 1e-6) for h in (120, 240, 480, 960)]
+        rows += [dict(section="window", backend=b, window=w, median_s=f * w * 1e-3, per_frame_s=f * w * 1e-3)
+                 for w in (15, 33, 65)]
+        rows += [dict(section="bins", backend=b, bins=(n, n), median_s=f * 1e-2, per_frame_s=f * n * 1e-4)
+                 for n in (16, 32, 64)]
+    stride = {k: dict(median_time_s=0.4 / k, max_distance_px=3.0 * k) for k in (1, 2, 4, 8)}
+    args = argparse.Namespace(device="cpu", voting="hard", mode="joint", grad=False, batch=1)
+    fig = scales.results_figure(rows, {"pixels/jax": 1.0}, ["jax", "warp", "skimage"], stride, {"cpu": "test"}, args)
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    axes = [ax for ax in fig.axes if ax.get_legend() is not None]
+    assert len(axes) == 4
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            boxes = [t.get_window_extent(r) for t in axis.get_ticklabels() if t.get_visible() and t.get_text()]
+            assert all(not a.overlaps(b) for i, a in enumerate(boxes) for b in boxes[i + 1:]), ax.get_title()
+    for ax in axes:
+        assert not ax.get_legend().get_window_extent(r).overlaps(ax.get_window_extent(r)), ax.get_title()
 
 
 def test_scales_machine_info_takes_the_commit_from_the_caller(monkeypatch):

@@ -60,3 +60,21 @@ def test_notebook_runs_at_reduced_size(name, tmp_path):
     assert not errors
     images = sum(1 for c in nb.cells if c.cell_type == "code" for o in c.outputs if "image/png" in o.get("data", {}))
     assert images >= 1, f"{name}: no figure was drawn"
+
+
+def test_sweep_notebook_runs_on_a_stored_scene_set(tmp_path):
+    """The sweep notebook reads a stored scene set through the public wrinkle_jax.load_scene_set (it used
+    the private _src.cloth.sceneset) and labels windows in pixels of the frame."""
+    pytest.importorskip("warp")
+    nb = nbformat.read(NOTEBOOKS / "sweep.ipynb", as_version=4)
+    assert not any("_src" in c.source for c in nb.cells)
+    i = next(i for i, c in enumerate(nb.cells) if "parameters" in c.metadata.get("tags", []))
+    inject = dict(TINY["sweep.ipynb"], scene_source="p48s8", limit=2, out=str(tmp_path / "table.csv"))
+    cell = nbformat.v4.new_code_cell("\n".join(f"{k} = {v!r}" for k, v in inject.items()))
+    nb.cells.insert(i + 1, cell)
+    nbclient.NotebookClient(nb, timeout=240, kernel_name="python3",
+                            resources={"metadata": {"path": str(tmp_path)}}).execute()
+    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs)
+    assert "2 scenes x" in text
+    table = (tmp_path / "table.csv").read_text()
+    assert "hard w5" in table and "w33" not in table  # window 33 at 480 x 640 is 5 px at 60 x 80
