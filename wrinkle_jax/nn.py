@@ -2,6 +2,9 @@
 
 Needs Flax (NNX) and Optax (the `dev` extras). See docs/learned_scorer.md.
 
+Windows are in pixels of the frame: `default_config(shape)` scales the paper's 480 x 640 options
+(`FeatureConfig()`) to a frame, and `features` / `WrinkleFeatures` without windows use it.
+
 >>> import numpy as np
 >>> from wrinkle_jax import nn
 >>> f = nn.features(np.full((24, 24), 0.7, np.float32), scales=(5, 9), bins=8, plane=((0, 0, -1), 0.75))

@@ -143,7 +143,7 @@ def save_scorer(model: LearnedScorer, path) -> None:
     """Write a LearnedScorer to one .npz: config JSON and float32 parameters."""
     meta = dict(kind="LearnedScorer", shape=list(model.shape), width=model.scorer.width,
                 dilations=list(model.scorer.dilations),
-                config=None if model.module is None else model.module.config.to_dict(),
+                config=None if model.module is None else model.module.config_for(model.shape).to_dict(),
                 meta=json.loads(model.meta))
     arrays = {"s:" + k: a.astype(np.float32) for k, a in param_arrays(model.scorer).items()}
     if model.module is not None:
