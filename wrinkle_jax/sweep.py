@@ -20,6 +20,7 @@ from ._src.sweep import (
     cloth_scene_items,
     comparable,
     default_grid,
+    parse_grid,
     feature_judge,
     grasp_one,
     grid,
@@ -34,6 +35,7 @@ from ._src.sweep import (
     sample_scene_items,
     scale_window,
     setting_id,
+    window_label,
     shardable,
     sharded_wrinkledness,
 )

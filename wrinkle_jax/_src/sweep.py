@@ -1,12 +1,14 @@
 """Parameter sweeps: a settings grid x a scene set -> a tidy results table, one row per scene and setting.
 
 The table is a CSV file written row by row (flushed), so an interrupted sweep resumes where it stopped:
-rows already in the file, keyed by (setting_id, scene_id), are skipped. A sidecar `<name>.json` keeps the
+rows already in the file with the same key (setting_id, scene_id, frame shape, the scene's content hash
+and the settings' schema version, see `sweep_table`) are skipped; rows of other keys stay in the file
+but are not returned. One process writes a table at a time (a lock beside it). A sidecar `<name>.json` keeps the
 settings, the package version and the machine. Columns: `setting_id` (a stable hash of the setting),
 `setting_index`, `label`, one column per setting key (the union over the grid; empty where a setting
 does not set it), `scene_id`, `scene_index`, the grasp (`row`, `col`, `x`, `y`, `z` in metres in the
 camera frame, `score`), the judgement (`success`, `distance_px`, `distance_m`: from the chosen pixel to
-the nearest graspable one), `time_s` (the grasp selection's wall time for this scene), `cpu_s` (its CPU
+the nearest graspable one), `shape` (HxW of the frame), `scene_hash`, `schema`, `time_s` (the grasp selection's wall time for this scene), `cpu_s` (its CPU
 time, all threads of the process: on a shared machine the honest cost, as wall time there includes
 waiting for a core), `error` (`select_grasp`'s message when it found no grasp; such a row counts as a
 failure) and `version`.
@@ -39,9 +41,10 @@ import numpy as np
 from .sweep_grasp import cloth_mask, grasp_one, pick_grasp
 from .sweep_scenes import SAMPLE_GRASPABLE, SceneItem, cloth_scene_items, feature_judge, sample_scene_items
 from .sweep_shard import _PICK_DEFAULTS, _batched_rows, local_devices, shardable, sharded_wrinkledness
-from .sweep_table import (MASK_SOURCES, RESULT_COLUMNS, _check_settings, _columns, _encode, _open_table,
-                          _write_meta, comparable, machine_info, merge_results, read_results, setting_id,
-                          setting_label)
+from .progress import Progress
+from .sweep_table import (KEY_COLUMNS, MASK_SOURCES, RESULT_COLUMNS, SCHEMA_VERSION, Table, _check_settings,
+                          _columns, _encode, _write_meta, comparable, machine_info, merge_results, read_results,
+                          row_key, setting_id, setting_label)
 
 # Where the command-line tools write when no --out is given: a folder under the current directory.
 RESULTS_DIR = "wrinkle-jax-results"
@@ -69,16 +72,48 @@ def scale_window(window: int, shape, reference=(480, 640)) -> int:
     return max(3, 2 * int(round((window * s - 1) / 2)) + 1)
 
 
+def window_label(window: int, shape, reference=(480, 640)) -> str:
+    """The label of a window given for 480 x 640 and scaled to `shape`: the pixels used, and the
+    paper's pixels where they differ ("w17 (w33 at 480x640)")."""
+    used = scale_window(window, shape, reference)
+    return f"w{used}" if used == window else f"w{used} (w{window} at {reference[0]}x{reference[1]})"
+
+
 def default_grid(shape=(240, 320), backend="warp") -> list[dict]:
-    """The default sweep grid of the paper's measure: windows 15 / 33 / 65 (scaled to `shape`), hard and
-    soft votes, joint (2-D) and marginal (1-D) histograms; 64 x 64 bins, strategy "wrinkledness"."""
+    """The default sweep grid of the paper's measure: windows 15 / 33 / 65 given for 480 x 640 (scaled to
+    `shape` and labelled with the pixels used), hard and soft votes, joint (2-D) and marginal (1-D)
+    histograms; 64 x 64 bins, strategy "wrinkledness"."""
     out = []
     for w in (15, 33, 65):
         for voting in ("hard", "soft"):
             for joint in (True, False):
-                out.append(dict(label=f"{'2D' if joint else '1D'} {voting} w{w}", strategy="wrinkledness",
-                                window=scale_window(w, shape), voting=voting, joint=joint, backend=backend))
+                out.append(dict(label=f"{'2D' if joint else '1D'} {voting} {window_label(w, shape)}",
+                                strategy="wrinkledness", window=scale_window(w, shape), voting=voting,
+                                joint=joint, backend=backend))
     return out
+
+
+def parse_grid(specs, *, backend=None) -> list[dict]:
+    """A grid from command-line axes: ["window=9,17,33", "voting=hard,soft"] -> grid(window=(9, 17, 33), ...).
+
+    Values are typed as `read_results` types cells (int, float, true / false, else text); windows are
+    pixels of the actual frame. strategy defaults to "wrinkledness" and backend to `backend`.
+    """
+    from .sweep_table import _decode
+
+    axes = {}
+    for spec in specs:
+        key, sep, vals = spec.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or not key or not vals.strip():
+            raise ValueError(f"--grid takes KEY=V1,V2,... (e.g. window=9,17,33 voting=hard,soft), got {spec!r}.")
+        if key in axes:
+            raise ValueError(f"--grid names {key!r} twice; give its values once, comma-separated.")
+        axes[key] = [_decode(v.strip()) for v in vals.split(",") if v.strip()]
+    axes.setdefault("strategy", "wrinkledness")
+    if backend is not None:
+        axes.setdefault("backend", backend)
+    return grid(**axes)
 
 
 
@@ -86,29 +121,7 @@ def default_grid(shape=(240, 320), backend="warp") -> list[dict]:
 
 
 def _progress(total, initial, enabled, desc):
-    if not enabled:
-        return None
-    try:
-        from tqdm.auto import tqdm
-    except ImportError:
-        return _PlainProgress(total, initial, desc)
-    return tqdm(total=total, initial=initial, desc=desc, unit="row", file=sys.stderr)
-
-
-class _PlainProgress:
-    """A progress line on stderr every 5 % when tqdm is not installed."""
-
-    def __init__(self, total, initial, desc):
-        self.total, self.n, self.desc, self._next = total, initial, desc, 0
-
-    def update(self, k=1):
-        self.n += k
-        if self.total and self.n >= self._next:
-            print(f"{self.desc}: {self.n}/{self.total} rows", file=sys.stderr, flush=True)
-            self._next = self.n + max(1, self.total // 20)
-
-    def close(self):
-        pass
+    return Progress(total, desc, enabled=enabled, initial=initial, unit="rows")
 
 
 def _process_info(process_index, process_count):
@@ -144,14 +157,28 @@ def _check_items(scenes) -> list:
     return items
 
 
+def _scene_key(item) -> tuple:
+    """(scene_id, shape, scene_hash, schema) of a scene, as its rows' cells hold them."""
+    shape = getattr(item, "frame_shape", None)
+    if shape is None:
+        shape = tuple(np.shape(item.depth)[:2])
+    digest = getattr(item, "content_hash", None)
+    if digest is None:
+        from .sweep_scenes import SceneItem
+
+        digest = SceneItem(item.scene_id, depth=item.depth, rgb=item.rgb, intrinsics=item.intrinsics,
+                           mask=item.mask).content_hash
+    return item.scene_id, f"{shape[0]}x{shape[1]}", digest, str(SCHEMA_VERSION)
+
+
 class _Sink:
     """Where a process's rows go: its table (each row flushed as it comes, so a resume finds it), memory
     and the progress bar."""
 
-    def __init__(self, columns, ids, writer, file, bar):
+    def __init__(self, columns, ids, table, bar, skeys):
         from wrinkle_jax import __version__
 
-        self.columns, self.ids, self.writer, self.file, self.bar = columns, ids, writer, file, bar
+        self.columns, self.ids, self.table, self.bar, self.skeys = columns, ids, table, bar, skeys
         self.keys = columns[3:-len(RESULT_COLUMNS)]  # the settings' own columns
         self.version, self.rows = __version__, []
 
@@ -159,34 +186,32 @@ class _Sink:
         row = {"setting_id": self.ids[idx], "setting_index": idx, "label": setting_label(setting)}
         row.update({k: setting.get(k) for k in self.keys})
         row.update(res)
-        row.update(scene_id=item.scene_id, scene_index=si, version=self.version)
-        if self.writer is not None:
-            self.writer.writerow([_encode(row.get(c)) for c in self.columns])
-            self.file.flush()
+        _, shape, digest, schema = self.skeys[si]
+        row.update(scene_id=item.scene_id, scene_index=si, shape=shape, scene_hash=digest, schema=int(schema),
+                   version=self.version)
+        if self.table is not None:
+            self.table.append([_encode(row.get(c)) for c in self.columns])
         self.rows.append(row)
-        if self.bar is not None:
-            self.bar.update(1)
+        self.bar.update(1)
 
     def close(self):
-        if self.file is not None:
-            self.file.close()
-        if self.bar is not None:
-            self.bar.close()
+        if self.table is not None:
+            self.table.close()
+        self.bar.close()
 
 
-def _run_chunks(items, mine, ids, done, devs, bsize, warmup, sink):
+def _run_chunks(items, mine, ids, done, devs, bsize, warmup, sink, skeys):
     """Every setting of `mine` on the scenes, a chunk of scenes at a time (bsize with devices, else 1).
 
     A chunk's scenes are released after it, so a lazily rendered scene is rendered once per chunk, not
     once per setting; rows already `done` are skipped.
     """
-    sids = [it.scene_id for it in items]
     step = bsize if devs else 1
     warmed, masks_cache = set(), {}
     for start in range(0, len(items), step):
         chunk = range(start, min(len(items), start + step))
         for idx, setting in mine:
-            todo = [si for si in chunk if (ids[idx], sids[si]) not in done]
+            todo = [si for si in chunk if _key(ids[idx], skeys[si]) not in done]
             if not todo:
                 continue
             batched = devs is not None and shardable(setting)
@@ -208,6 +233,11 @@ def _run_chunks(items, mine, ids, done, devs, bsize, warmup, sink):
                 items[si].release()
 
 
+def _key(sid, skey):
+    scene_id, shape, digest, schema = skey
+    return (sid, scene_id, shape, digest, schema)  # the order of KEY_COLUMNS
+
+
 def run_sweep(scenes: Iterable, settings: Iterable[dict], *, out=None, resume: bool = True, progress: bool = True,
               warmup: bool = True, devices=None, batch_size: int | None = None, process_index: int | None = None,
               process_count: int | None = None, merge: bool = True) -> list[dict]:
@@ -218,8 +248,10 @@ def run_sweep(scenes: Iterable, settings: Iterable[dict], *, out=None, resume: b
         `sample_scene_items()` or `cloth_scene_items(load_scene_set())`. Their order is the table's.
       settings: dicts of select_grasp options (plus "label", "mask"), e.g. from `grid()`.
       out: CSV path, or None to keep the table in memory only. A sidecar `.json` holds the metadata.
-      resume: skip rows already in `out` (same setting_id and scene_id); False starts afresh.
-      progress: a tqdm bar (or plain progress lines on stderr without tqdm).
+      resume: skip rows already in `out` of the same key (setting, scene id and content, frame shape,
+        schema); False starts afresh. Another process writing `out` is refused (`SweepLocked`).
+      progress: a progress line on stderr when it is a terminal (True), also when it is not ("always"),
+        or none (False).
       warmup: run each setting once, untimed, on the first scene before timing it (JIT compilation and
         Warp module loads then stay out of time_s).
       devices: None (the default): every row through select_grasp, one scene at a time. "all", a count
@@ -239,24 +271,38 @@ def run_sweep(scenes: Iterable, settings: Iterable[dict], *, out=None, resume: b
     settings = _check_settings(settings)
     columns = _columns(settings)
     items = _check_items(scenes)
+    if batch_size is not None and (isinstance(batch_size, bool) or int(batch_size) < 1):
+        raise ValueError(f"batch_size (--batch-size) must be a whole number >= 1, got {batch_size!r}.")
     pidx, pcount = _process_info(process_index, process_count)
     mine = [(i, s) for i, s in enumerate(settings) if i % pcount == pidx]
     path = None if out is None else Path(out)
     my_path = path if (path is None or pcount == 1) else part_path(path, pidx, pcount)
-    f, writer, done = (None, None, set()) if my_path is None else _open_table(my_path, columns, resume)
-    if my_path is not None and pidx == 0:
-        _write_meta(path, settings, {"process_count": pcount, "scenes": len(items), "devices": str(devices)})
-    ids = {i: setting_id(s) for i, s in mine}
-    n_done = sum(1 for i, _ in mine for it in items if (ids[i], it.scene_id) in done)
-    bar = _progress(len(items) * len(mine), n_done, progress, f"sweep {pidx + 1}/{pcount}" if pcount > 1 else "sweep")
-    devs = None if devices is None else local_devices(devices)
-    bsize = (4 * len(devs) if devs else 1) if batch_size is None else int(batch_size)
-    sink = _Sink(columns, ids, writer, f, bar)
+    bar = None
+    table = None if my_path is None else Table(my_path, columns, resume)
     try:
-        _run_chunks(items, mine, ids, done, devs, bsize, warmup, sink)
+        done = set() if table is None else table.done
+        if my_path is not None and pidx == 0:
+            _write_meta(path, settings, {"process_count": pcount, "scenes": len(items), "devices": str(devices),
+                                         "schema": SCHEMA_VERSION})
+        ids = {i: setting_id(s) for i, s in mine}
+        skeys = [_scene_key(it) for it in items]
+        wanted = {_key(ids[i], k) for i, _ in mine for k in skeys}
+        n_done = len(wanted & done)
+        bar = _progress(len(items) * len(mine), n_done, progress,
+                        f"sweep {pidx + 1}/{pcount}" if pcount > 1 else "sweep")
+        devs = None if devices is None else local_devices(devices)
+        bsize = (4 * len(devs) if devs else 1) if batch_size is None else int(batch_size)
+        sink = _Sink(columns, ids, table, bar, skeys)
+        _run_chunks(items, mine, ids, done, devs, bsize, warmup, sink, skeys)
     finally:
-        sink.close()
-    rows_out = sink.rows if my_path is None else read_results(my_path)
+        if bar is not None:
+            bar.close()
+        if table is not None:
+            table.close()
+    if my_path is None:
+        rows_out = sink.rows
+    else:
+        rows_out = [r for r in read_results(my_path) if row_key(r) in wanted] if my_path.exists() else []
     if pcount > 1 and merge and path is not None:
         _barrier("wrinkle_jax.sweep.done")
         if pidx == 0:
@@ -281,27 +327,53 @@ def init_distributed(coordinator_address=None, num_processes=None, process_id=No
     return jax.process_index(), jax.process_count()
 
 
+def _count(lo, what):
+    """An argparse type: a whole number >= lo."""
+    def parse(text):
+        import argparse
+
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be a whole number, got {text!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"{what} must be >= {lo}, got {v}")
+        return v
+    return parse
+
+
 def build_parser():
     import argparse
 
     p = argparse.ArgumentParser(
         prog="python -m wrinkle_jax.sweep",
-        description="Run the default sweep grid (windows 15/33/65 scaled to the frames, hard/soft votes, "
-        "1D/2D histograms; strategy wrinkledness) over a scene set into a resumable CSV table.")
-    p.add_argument("--scenes", default="default", help="stored cloth scene set name, a .npz path, or 'sample'")
-    p.add_argument("--seeds", type=int, default=4, help="seeds per sample scene variant (--scenes sample)")
-    p.add_argument("--limit", type=int, default=None, help="first N scenes only")
-    p.add_argument("--shape", type=int, nargs=2, default=(240, 320), metavar=("H", "W"))
-    p.add_argument("--backend", default="warp", choices=("numpy", "jax", "warp"))
+        description="Run a sweep grid over a scene set into a resumable CSV table: by default windows 15/33/65 "
+        "given for 480x640 and scaled to the frames, hard/soft votes, 1D/2D histograms, strategy "
+        "wrinkledness; or the grid of --grid.")
+    p.add_argument("--scenes", default=None,
+                   help="stored cloth scene set name, a .npz path, or 'sample' (default: 'default'; 'sample' "
+                   "when Warp, which renders the cloth scenes, is not installed)")
+    p.add_argument("--seeds", type=_count(1, "--seeds"), default=4, help="seeds per sample scene variant (--scenes sample)")
+    p.add_argument("--limit", type=_count(1, "--limit"), default=None, help="first N scenes only")
+    p.add_argument("--shape", type=_count(8, "--shape"), nargs=2, default=(240, 320), metavar=("H", "W"))
+    p.add_argument("--backend", default=None, choices=("numpy", "jax", "warp"),
+                   help="backend of the maps (default warp; jax when Warp is not installed)")
+    p.add_argument("--grid", nargs="+", default=None, metavar="KEY=V1,V2",
+                   help="the settings grid instead of the default, e.g. --grid window=9,17,33 voting=hard,soft "
+                   "(select_grasp options; windows in pixels of the frames; strategy wrinkledness and the "
+                   "backend unless given)")
     p.add_argument("--devices", default=None,
                    help="shard frames across local devices: 'all' or a count (default: one scene at a time "
                    "through select_grasp; on a GPU pass --devices all so the maps run there)")
-    p.add_argument("--batch-size", type=int, default=None, help="frames per sharded step (default 4 per device)")
+    p.add_argument("--batch-size", type=_count(1, "--batch-size"), default=None,
+                   help="frames per sharded step (default 4 per device)")
     p.add_argument("--out", default=None,
                    help=f"CSV path (default {RESULTS_DIR}/sweep-<scenes>-<H>x<W>-<backend>.csv under the "
                    "current directory)")
     p.add_argument("--no-resume", action="store_true")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress line")
+    p.add_argument("--progress", action="store_true",
+                   help="a progress line on stderr even when it is not a terminal (default: only on one)")
     p.add_argument("--distributed", action="store_true",
                    help="jax.distributed.initialize first; the grid is split across processes (without "
                    "--coordinator, JAX's cluster detection finds the processes)")
@@ -314,32 +386,93 @@ def build_parser():
     return p
 
 
+def has_warp() -> bool:
+    try:
+        import warp  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+WARP_EXTRA = "pip install 'wrinkle-jax[warp]'"
+
+
+def resolve_backend_and_scenes(p, backend, scenes, *, fallback="jax"):
+    """The backend and scene set to use: Warp's defaults when it is installed; without it, the defaults
+    fall back (`fallback`, the procedural sample scenes), one line on stderr each, and an explicit
+    request for Warp (--backend warp, a cloth scene set to render) is refused naming the extra."""
+    need = (backend in (None, "warp")) or (scenes != "sample")
+    if not need or has_warp():
+        return backend or "warp", scenes or "default"
+    if backend == "warp":
+        p.error(f"--backend warp needs Warp, which is not installed: {WARP_EXTRA} (or --backend jax / numpy)")
+    if scenes not in (None, "sample"):
+        p.error(f"--scenes {scenes}: rendering the cloth scenes needs Warp, which is not installed: "
+                f"{WARP_EXTRA} (or --scenes sample)")
+    if backend is None:
+        print(f"warp not installed: using backend {fallback} ({WARP_EXTRA} for the default)", file=sys.stderr)
+    if scenes is None:
+        print("warp not installed: using --scenes sample (the procedural scenes; the cloth scene set needs "
+              f"Warp to render: {WARP_EXTRA})", file=sys.stderr)
+    return backend or fallback, scenes or "sample"
+
+
+def _load_items(args, shape):
+    if args.scenes == "sample":
+        return sample_scene_items(seeds=range(args.seeds), shape=shape)
+    from .cloth.sceneset import load_scenes
+
+    return cloth_scene_items(load_scenes(args.scenes), shape=shape)
+
+
+def _out_path(p, args, shape):
+    from .atomic import OutputError, check_output_dir
+
+    stem = f"sweep-{Path(args.scenes).stem}-{shape[0]}x{shape[1]}-{args.backend}"
+    out = Path(args.out) if args.out else Path(RESULTS_DIR) / f"{stem}.csv"
+    if out.is_dir():
+        p.error(f"--out {str(out)!r} is a folder; give the CSV file's path")
+    try:
+        check_output_dir(out.parent or Path("."), "--out's folder")
+    except OutputError as e:
+        p.error(str(e))
+    return out
+
+
 def main(argv=None):
-    args = build_parser().parse_args(argv)
+    from .atomic import OutputError
+
+    p = build_parser()
+    args = p.parse_args(argv)
+    args.backend, args.scenes = resolve_backend_and_scenes(p, args.backend, args.scenes)
+    shape = tuple(args.shape)
+    try:
+        settings = parse_grid(args.grid, backend=args.backend) if args.grid else default_grid(shape, backend=args.backend)
+    except ValueError as e:
+        p.error(str(e))
+    out = _out_path(p, args, shape)
     if args.distributed:
         init_distributed(args.coordinator, args.num_processes, args.process_id)
-    shape = tuple(args.shape)
-    if args.scenes == "sample":
-        items = sample_scene_items(seeds=range(args.seeds), shape=shape)
-    else:
-        from .cloth.sceneset import load_scenes
-
-        items = cloth_scene_items(load_scenes(args.scenes), shape=shape)
+    items = _load_items(args, shape)
     if args.limit is not None:
         items = items[: args.limit]
     devices = None if args.devices is None else ("all" if args.devices == "all" else int(args.devices))
-    stem = f"sweep-{Path(args.scenes).stem}-{shape[0]}x{shape[1]}-{args.backend}"
-    out = Path(args.out) if args.out else Path(RESULTS_DIR) / f"{stem}.csv"
+    progress = False if args.no_progress else ("always" if args.progress else True)
     t0 = time.perf_counter()
-    rows = run_sweep(items, default_grid(shape, backend=args.backend), out=out, resume=not args.no_resume,
-                     progress=not args.no_progress, devices=devices, batch_size=args.batch_size)
+    try:
+        rows = run_sweep(items, settings, out=out, resume=not args.no_resume, progress=progress, devices=devices,
+                         batch_size=args.batch_size)
+    except (OutputError, ValueError) as e:
+        print(f"{p.prog}: error: {e}", file=sys.stderr)
+        return 1
     wall = time.perf_counter() - t0
     by: dict[str, list] = {}
     for r in rows:
         by.setdefault(r["label"], []).append(r)
+    width = max([14] + [len(str(k)) for k in by])
     for label, rs in by.items():
         k = sum(bool(r["success"]) for r in rs)
-        print(f"{label:14s} {k:4d}/{len(rs):<4d} success  {np.median([r['time_s'] for r in rs]):.3f} s/scene")
+        print(f"{label:{width}s} {k:4d}/{len(rs):<4d} success  {np.median([r['time_s'] for r in rs]):.3f} s/scene")
     print(f"{len(rows)} rows in {wall:.1f} s wall ({out})")
     return 0
 
@@ -352,6 +485,7 @@ __all__ = [
     "cloth_scene_items",
     "comparable",
     "default_grid",
+    "parse_grid",
     "feature_judge",
     "grasp_one",
     "grid",
@@ -366,6 +500,7 @@ __all__ = [
     "sample_scene_items",
     "scale_window",
     "setting_id",
+    "window_label",
     "shardable",
     "sharded_wrinkledness",
 ]

@@ -6,9 +6,24 @@ procedural sample scenes and for simulated towels.
 """
 from __future__ import annotations
 
+import hashlib
+import json
 from typing import Callable
 
 import numpy as np
+
+
+def _sha12(*parts) -> str:
+    h = hashlib.sha1()
+    for p in parts:
+        if isinstance(p, np.ndarray):
+            a = np.ascontiguousarray(p)
+            h.update(f"{a.dtype.str}{a.shape}".encode())
+            h.update(a.tobytes())
+        else:
+            h.update(json.dumps(p, sort_keys=True, default=str).encode())
+        h.update(b"\x00")
+    return h.hexdigest()[:12]
 
 
 class SceneItem:
@@ -25,14 +40,40 @@ class SceneItem:
       intrinsics: Intrinsics or (fx, fy, cx, cy).
       mask: [H, W] bool ground-truth cloth mask (or None).
       judge: callable pixel (row, col) -> dict(success=bool, distance_px=float, distance_m=float).
+      fingerprint: what fully determines the scene's data (e.g. the towel's vertices and the render
+        options), JSON-able or arrays; a resumed sweep keys its rows by its hash, so a lazily made scene
+        need not be made again to know that its rows are done. None: the hash of the data itself.
+      shape: the frame's (H, W) when known without making the scene (else read from depth).
     """
 
-    def __init__(self, scene_id: str, *, factory: Callable[[], dict] | None = None, **data):
+    def __init__(self, scene_id: str, *, factory: Callable[[], dict] | None = None, fingerprint=None,
+                 shape=None, **data):
         if factory is None and "depth" not in data:
             raise ValueError("SceneItem needs either factory= or depth= (with rgb, intrinsics, mask, judge).")
         self.scene_id = str(scene_id)
         self._factory = factory
         self._data = dict(data) if data else None
+        self._fingerprint = fingerprint
+        self._shape = None if shape is None else tuple(int(n) for n in shape)
+        self._hash = None
+
+    @property
+    def frame_shape(self) -> tuple:
+        """(H, W) of the depth frame."""
+        return self._shape if self._shape is not None else tuple(np.shape(self.depth)[:2])
+
+    @property
+    def content_hash(self) -> str:
+        """12 hex digits of sha1 over the fingerprint (or over depth, rgb, mask and intrinsics)."""
+        if self._hash is None:
+            if self._fingerprint is not None:
+                parts = self._fingerprint if isinstance(self._fingerprint, (list, tuple)) else [self._fingerprint]
+            else:
+                parts = [np.asarray(self.depth)] + [
+                    np.asarray(x) if x is not None else None for x in (self.rgb, self.mask)] + [
+                    [float(v) for v in np.ravel(np.asarray(tuple(self.intrinsics), np.float64))]]
+            self._hash = _sha12("scene", *parts)
+        return self._hash
 
     def _get(self, key):
         if self._data is None:
@@ -109,7 +150,8 @@ def sample_scene_items(names=None, seeds=range(4), *, shape=(240, 320), toleranc
                                       metres_per_px=mpp)
                 return dict(depth=sc.depth, rgb=sc.rgb, intrinsics=sc.intrinsics, mask=sc.mask, judge=judge,
                             features=sc.features)
-            items.append(SceneItem(f"{name}-{int(seed)}", factory=factory))
+            fp = ["sample", name, int(seed), list(shape), bool(noise), tol]
+            items.append(SceneItem(f"{name}-{int(seed)}", factory=factory, fingerprint=fp, shape=shape))
     return items
 
 
@@ -131,5 +173,7 @@ def cloth_scene_items(states, *, shape=(240, 320), noise=True, hand=None, camera
     items = []
     for i, st in enumerate(states):
         sid = st.scene_id or f"state{i}"
-        items.append(SceneItem(sid, factory=lambda st=st: make(st)))
+        fp = ["cloth", np.asarray(st.vertices), list(st.grid_shape), int(st.seed), sid, list(shape), repr(noise),
+              float(camera_height), repr(hand)]
+        items.append(SceneItem(sid, factory=lambda st=st: make(st), fingerprint=fp, shape=shape))
     return items

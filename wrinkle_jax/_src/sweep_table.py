@@ -1,24 +1,38 @@
 """The sweep's table: setting ids, the CSV columns, writing, resuming, reading and merging rows.
 
 Values are written as text that `read_results` types back: booleans as true / false, floats by `repr`,
-lists and dicts as JSON, None as an empty cell. A row's key is (setting_id, scene_id); a table opened
-to resume reports the keys it already holds, after dropping a last line torn by an interruption.
+lists and dicts as JSON, None as an empty cell. A row's key is (setting_id, scene_id, shape, scene_hash,
+schema): the setting (backend included), the scene by name and by content, the frame shape and the
+version of the settings' meaning (SCHEMA_VERSION); a resumed sweep reuses only rows of its own keys. A
+table is written by one process at a time (a lock file beside it, `fcntl.flock`, released when the
+process ends however it ends); each row goes out as one write and flush, and a last line torn by an
+interruption is dropped with a warning.
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
+import io
 import json
 import os
 import platform
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import OutputError, write_json, write_text
+
 OWN_KEYS = ("label", "mask")
 MASK_SOURCES = ("rgb", "true", "depth")
-RESULT_COLUMNS = ("scene_id", "scene_index", "row", "col", "x", "y", "z", "score", "success", "distance_px",
+# Bumped whenever a setting's keys change meaning, so rows of an older meaning are recomputed.
+SCHEMA_VERSION = 2
+KEY_COLUMNS = ("setting_id", "scene_id", "shape", "scene_hash", "schema")
+# Read back as text, never as numbers (a hex digest such as "12e4..." would otherwise become a float).
+TEXT_COLUMNS = ("setting_id", "scene_id", "shape", "scene_hash")
+RESULT_COLUMNS = ("scene_id", "scene_index", "shape", "scene_hash", "schema", "row", "col", "x", "y", "z", "score", "success", "distance_px",
                   "distance_m", "time_s", "cpu_s", "error", "version")
 
 
@@ -100,11 +114,39 @@ def _decode(s: str):
     return s
 
 
+def _complete_lines(path: Path) -> tuple[bytes, int]:
+    """The file's bytes up to its last newline, and how many bytes of a torn last line follow."""
+    raw = path.read_bytes()
+    keep = raw.rfind(b"\n") + 1 if raw and not raw.endswith(b"\n") else len(raw)
+    return raw[:keep], len(raw) - keep
+
+
+def _parse(raw: bytes, path) -> tuple[list | None, list[list]]:
+    reader = csv.reader(io.StringIO(raw.decode("utf-8"), newline=""))
+    header = next(reader, None)
+    rows = [r for r in reader if header is not None and len(r) == len(header)]
+    return header, rows
+
+
 def read_results(path) -> list[dict]:
-    """Rows of a sweep CSV as dicts with typed values (bool, int, float, lists; None where empty)."""
+    """Rows of a sweep CSV as dicts with typed values (bool, int, float, lists; None where empty).
+
+    A last line without its newline (a row torn by a kill) is left out with a warning.
+    """
     path = Path(path)
-    with open(path, newline="") as f:
-        return [{k: _decode(v) for k, v in row.items()} for row in csv.DictReader(f)]
+    raw, torn = _complete_lines(path)
+    if torn:
+        warnings.warn(f"{path}: the last line is incomplete ({torn} bytes, a row torn by an interruption); "
+                      "left out.", RuntimeWarning, stacklevel=2)
+    header, rows = _parse(raw, path)
+    if header is None:
+        return []
+    return [{k: (v if k in TEXT_COLUMNS else _decode(v)) for k, v in zip(header, r)} for r in rows]
+
+
+def row_key(row: dict) -> tuple:
+    """The key of a typed row (as read_results gives it): which rows a resumed sweep reuses."""
+    return tuple(_encode(row.get(c)) for c in KEY_COLUMNS)
 
 
 def _columns(settings) -> list[str]:
@@ -119,35 +161,101 @@ def _columns(settings) -> list[str]:
     return ["setting_id", "setting_index", "label"] + keys + list(RESULT_COLUMNS)
 
 
-def _open_table(path: Path, columns, resume):
-    """Open path for appending rows; returns (file, writer, done keys). Drops a torn last line."""
-    done = set()
-    if path.exists() and resume:
-        raw = path.read_bytes()
-        if raw and not raw.endswith(b"\n"):
-            raw = raw[: raw.rfind(b"\n") + 1]  # the interrupted row: recompute it
-            path.write_bytes(raw)
-        if raw:
-            with open(path, newline="") as f:
-                reader = csv.reader(f)
-                header = next(reader, None)
-                if header != list(columns):
-                    raise ValueError(
-                        f"{path} holds a sweep with other columns ({header}); expected {list(columns)}. "
-                        f"Use another out= path, or resume=False to overwrite it."
-                    )
-                for row in reader:
-                    if len(row) == len(columns):
-                        done.add((row[0], row[columns.index("scene_id")]))
-    else:
-        raw = b""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    f = open(path, "a" if raw else "w", newline="")
-    w = csv.writer(f)
-    if not raw:
-        w.writerow(columns)
-        f.flush()
-    return f, w, done
+class SweepLocked(OutputError):
+    """Another process is writing the same sweep table."""
+
+
+class Table:
+    """A sweep CSV open for appending rows, locked against other processes for as long as it is open.
+
+    The header is written with the first row, so a sweep that fails before its first row leaves no
+    file behind (an existing table is kept as it was).
+    """
+
+    def __init__(self, path: Path, columns, resume: bool):
+        self.path, self.columns, self.done, self._f = Path(path), list(columns), set(), None
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = _acquire(self.path)
+        try:
+            self._fresh = not (self.path.exists() and resume)
+            if not self._fresh:
+                self._load()
+        except BaseException:
+            self.close()
+            raise
+
+    def _load(self):
+        raw, torn = _complete_lines(self.path)
+        if torn:
+            warnings.warn(f"{self.path}: dropped an incomplete last line ({torn} bytes, a row torn by an "
+                          "interruption); its row is computed again.", RuntimeWarning, stacklevel=4)
+            os.truncate(self.path, len(raw))
+        header, rows = _parse(raw, self.path)
+        if header is None:
+            self._fresh = True
+            return
+        if header != self.columns:
+            raise ValueError(
+                f"{self.path} holds a sweep with other columns ({header}); expected {self.columns}. "
+                f"Use another out= path, or resume=False to overwrite it.")
+        idx = [self.columns.index(c) for c in KEY_COLUMNS]
+        self.done = {tuple(r[i] for i in idx) for r in rows}
+
+    def append(self, cells):
+        if self._f is None:
+            if self._fresh:
+                write_text(self.path, _csv_line(self.columns))
+            self._f = open(self.path, "a", newline="", encoding="utf-8")
+        try:
+            self._f.write(_csv_line(cells))  # one write per row: a kill tears at most the last line
+            self._f.flush()
+        except OSError as e:
+            raise OutputError(f"cannot write {str(self.path)!r}: {e.strerror or e}") from None
+
+    def close(self):
+        if self._f is not None:
+            with contextlib.suppress(OSError):
+                self._f.close()
+            self._f = None
+        if self._lock is not None:
+            _release(self._lock)
+            self._lock = None
+
+
+def _csv_line(cells) -> str:
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerow(cells)
+    return buf.getvalue()
+
+
+def lock_path(path: Path) -> Path:
+    return path.with_name(path.name + ".lock")
+
+
+def _acquire(path: Path):
+    import fcntl
+
+    lp = lock_path(path)
+    try:
+        fd = os.open(lp, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError as e:
+        raise OutputError(f"cannot write {str(path)!r}: {e.strerror or e}") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        other = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
+        os.close(fd)
+        raise SweepLocked(f"{path} is being written by another sweep (process {other}); wait for it to finish "
+                          "or give another --out / out= path.") from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    return fd
+
+
+def _release(fd):
+    with contextlib.suppress(OSError):
+        os.ftruncate(fd, 0)
+    os.close(fd)  # closing the last descriptor releases the flock (the kernel does it on any exit too)
 
 
 def machine_info() -> dict:
@@ -168,7 +276,7 @@ def _write_meta(path: Path, settings, extra):
     meta = {"version": __version__, "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "machine": machine_info(), "settings": [dict(setting_id=setting_id(s), **_jsonable(s)) for s in settings]}
     meta.update(extra)
-    path.with_suffix(".json").write_text(json.dumps(meta, indent=1, default=str))
+    write_json(path.with_suffix(".json"), meta, indent=1, default=str)
 
 
 def merge_results(parts, out) -> Path:
@@ -176,23 +284,17 @@ def merge_results(parts, out) -> Path:
     single-process run writes it."""
     rows, header = [], None
     for p in parts:
-        with open(p, newline="") as f:
-            r = csv.reader(f)
-            h = next(r)
-            if header is None:
-                header = h
-            elif h != header:
-                raise ValueError(f"{p} has other columns than {parts[0]}; these parts are not one sweep.")
-            rows.extend(x for x in r if len(x) == len(h))
+        raw, _ = _complete_lines(Path(p))
+        h, r = _parse(raw, p)
+        if header is None:
+            header = h
+        elif h != header:
+            raise ValueError(f"{p} has other columns than {parts[0]}; these parts are not one sweep.")
+        rows.extend(r)
     si, gi = header.index("scene_index"), header.index("setting_index")
     rows.sort(key=lambda x: (int(x[si]), int(x[gi])))
     out = Path(out)
-    tmp = out.with_suffix(out.suffix + ".tmp")
-    with open(tmp, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(header)
-        w.writerows(rows)
-    tmp.replace(out)
+    write_text(out, "".join(_csv_line(x) for x in [header] + rows))
     return out
 
 
