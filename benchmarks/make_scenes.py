@@ -48,6 +48,9 @@ sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
 from _parallel import run_tasks  # noqa: E402
 
+from wrinkle_jax._src.atomic import OutputError, check_output_dir, write_json  # noqa: E402
+from wrinkle_jax._src.progress import Progress  # noqa: E402
+
 
 def scene_stats(state) -> dict:
     """One scene's row of the summary (the settle record for a re-settled set, else the drop's)."""
@@ -105,12 +108,11 @@ def merge_sets(paths, out):
         raise ValueError(f"seeds {dup} are in more than one of the sets {paths}; merge sets of distinct seeds.")
     stats.sort(key=lambda s: s["seed"])
     rejected.sort(key=lambda s: s["seed"])
-    merge_state_files(paths, out)
+    merge_state_files(paths, out)  # atomic (save_npz): a kill leaves the old set or the new one
     info = {"commands": commands, "merged_from": list(paths), "machine": ", ".join(sorted(machines)),
             "device": ", ".join(sorted(devices)), "wall_s": round(wall, 1), "requested": len(seeds),
             "stored": len(states), "rejected_under_table": rejected, "summary": summarise(stats), "scenes": stats}
-    with open(summary_path(out), "w") as f:
-        json.dump(info, f, indent=1)
+    write_json(summary_path(out), info, indent=1)
     return info
 
 
@@ -172,7 +174,12 @@ def main(argv=None):
                          "done so far), before --count")
     ap.add_argument("--merge", nargs="+", default=None, metavar="NPZ",
                     help="merge these sets (each with its _summary.json) into --out instead of simulating")
+    ap.add_argument("--no-progress", action="store_true", help="no progress line (default: on a terminal)")
     args = ap.parse_args(argv)
+    try:
+        check_output_dir(os.path.dirname(os.path.abspath(args.out)), "--out's folder")
+    except OutputError as e:
+        ap.error(str(e))
     if args.skip and not args.resettle:
         ap.error("--skip leaves out towels of a set being re-settled: pass it with --resettle SET "
                  "(new drops take --first-seed and --count instead)")
@@ -235,8 +242,8 @@ def main(argv=None):
                 "rejected_under_table": rejected, "summary": summarise(stats), "scenes": stats}
         if wp.get_device(args.device).is_cuda:
             info["gpu"] = wp.get_device(args.device).name
-        with open(summary, "w") as f:
-            json.dump(info, f, indent=1)
+        write_json(summary, info, indent=1)
+        bar.update(1)
         print(f"[{time.perf_counter() - t0:.0f} s] stored {len(kept)} scenes ({len(rejected)} rejected) -> "
               f"{args.out} ({os.path.getsize(args.out) / 1e6:.2f} MB)", flush=True)
 
@@ -244,11 +251,25 @@ def main(argv=None):
         fn, tasks = _settle_batch, [(args.resettle, b, args.batch, cfg_kw, args.device, args.verbose) for b in batches]
     else:
         fn, tasks = _run_batch, [(b, args.batch, cfg_kw, args.device, args.verbose) for b in batches]
-    for _, states in run_tasks(fn, tasks, workers=args.workers, budget_s=args.budget_s,
-                               log=lambda s: print(s, flush=True)):
-        take(states)
+    bar = Progress(len(tasks), "scenes", enabled=not args.no_progress, unit="batches")
+    try:
+        for _, states in run_tasks(fn, tasks, workers=args.workers, budget_s=args.budget_s,
+                                   log=lambda s: print(s, flush=True)):
+            take(states)
+    finally:
+        bar.close()
     print(json.dumps(summarise(stats), indent=1))
 
 
+def _cli():
+    """main() for the command line: a bad input or a failed write is one line and exit status 1."""
+    try:
+        main()
+    except (OutputError, FileNotFoundError, ValueError) as e:
+        print(f"make_scenes.py: error: {e}", file=sys.stderr)
+        return 1
+    return 0
+
+
 if __name__ == "__main__":
-    main()
+    sys.exit(_cli())

@@ -90,6 +90,14 @@ def save_npz(path, compressed: bool = True, **arrays) -> None:
     write_bytes(path, buf.getvalue())
 
 
+def npz_name(path):
+    """The file np.savez would write for `path`: ".npz" appended to a str or Path without it."""
+    if isinstance(path, (str, os.PathLike)):
+        p = os.fspath(path)
+        return p if p.endswith(".npz") else p + ".npz"
+    return path
+
+
 def save_figure(fig, path, **kwargs) -> None:
     """fig.savefig to `path`, the format taken from its suffix."""
     fmt = os.path.splitext(os.fspath(path))[1].lstrip(".").lower() or "png"

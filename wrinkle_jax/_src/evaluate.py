@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .sweep import RESULTS_DIR, run_sweep, scale_window
+from .atomic import OutputError, check_output_dir, save_figure, write_json, write_text
+from .sweep import RESULTS_DIR, _count, resolve_backend_and_scenes, run_sweep, scale_window, window_label
 from .sweep_scenes import SAMPLE_GRASPABLE, _feature_points, cloth_scene_items, sample_scene_items
 from .sweep_table import machine_info, setting_id, setting_label
 
@@ -90,6 +91,18 @@ class Unavailable(Exception):
     """A strategy that cannot run in this install (e.g. a learned scorer whose weights are not trained)."""
 
 
+# Extras that install the optional packages a strategy may need.
+_EXTRAS = {"warp": "warp", "flax": "nn", "optax": "nn"}
+
+
+def _missing(e: ImportError) -> str:
+    """An ImportError as one line naming the extra that installs the missing package."""
+    top = (e.name or "").split(".")[0]
+    if top in _EXTRAS and "pip install" not in str(e):
+        return f"needs {top}, which is not installed: pip install 'wrinkle-jax[{_EXTRAS[top]}]'"
+    return f"{type(e).__name__}: {e}"
+
+
 def _probe_backend(strategy, backend, item):
     """The backend a strategy runs on: `backend` if it offers it, else "jax", else "numpy".
 
@@ -110,7 +123,9 @@ def _probe_backend(strategy, backend, item):
             if "backend" in str(e):
                 continue
             return be  # a scene-level failure: the backend itself is fine
-        except (FileNotFoundError, ImportError, OSError) as e:
+        except ImportError as e:
+            raise Unavailable(_missing(e)) from e
+        except (FileNotFoundError, OSError) as e:
             raise Unavailable(f"{type(e).__name__}: {e}") from e
     return "numpy"
 
@@ -137,6 +152,7 @@ def strategy_settings(shape=(240, 320), *, backend="warp", probe_item=None, stra
         if s == "wrinkledness":
             for label, opts in PAPER_VARIANTS:
                 o = dict(opts, window=scale_window(opts["window"], shape))
+                label = label.replace(f"w{opts['window']}", window_label(opts["window"], shape))
                 out.append(dict(label=f"wrinkledness {label}", strategy="wrinkledness", backend=backend, **o))
             continue
         if s in _NO_MAP:
@@ -205,8 +221,10 @@ def _saved(fig, path, **savefig_kw):
         return fig
     import matplotlib.pyplot as plt
 
-    fig.savefig(path, dpi=110, **savefig_kw)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=110, **savefig_kw)
+    finally:
+        plt.close(fig)
     return None
 
 
@@ -259,7 +277,9 @@ def paper_case_items(shape=(240, 320)):
         from .cloth import cases
     except ImportError:
         cases = None
-    if cases is not None and hasattr(cases, "paper_cases"):
+    from .sweep import has_warp
+
+    if cases is not None and hasattr(cases, "paper_cases") and has_warp():  # rendering them needs Warp
         states = cases.paper_cases()
         items = cloth_scene_items(list(states.values()), shape=shape)
         for it, name in zip(items, states):
@@ -360,46 +380,57 @@ def build_parser():
         description="Evaluate every grasp strategy of select_grasp over a scene set: success rate (95 % "
         "Wilson interval), distance to the nearest graspable point, time per scene; and the paper's "
         "five cases with each strategy's choice.")
-    p.add_argument("--scenes", default="default",
+    p.add_argument("--scenes", default=None,
                    help="stored cloth scene set name (wrinkle_jax/data/cloth_scenes_<name>.npz), a .npz path, "
-                   "or 'sample' "
-                   "(the procedural sample scenes); default: default")
+                   "or 'sample' (the procedural sample scenes); default: default ('sample' when Warp, which "
+                   "renders the cloth scenes, is not installed)")
     p.add_argument("--split", default="all", choices=("all", "train", "val", "test"),
                    help="part of the stored set to evaluate on (default all)")
-    p.add_argument("--seeds", type=int, default=4, help="seeds per sample scene variant (--scenes sample)")
-    p.add_argument("--limit", type=int, default=None, help="evaluate the first N scenes only")
-    p.add_argument("--shape", type=int, nargs=2, default=(240, 320), metavar=("H", "W"))
-    p.add_argument("--backend", default="warp", choices=("numpy", "jax", "warp"),
-                   help="backend of the entropy maps (default warp; strategies without it fall back)")
+    p.add_argument("--seeds", type=_count(1, "--seeds"), default=4, help="seeds per sample scene variant (--scenes sample)")
+    p.add_argument("--limit", type=_count(1, "--limit"), default=None, help="evaluate the first N scenes only")
+    p.add_argument("--shape", type=_count(8, "--shape"), nargs=2, default=(240, 320), metavar=("H", "W"))
+    p.add_argument("--backend", default=None, choices=("numpy", "jax", "warp"),
+                   help="backend of the entropy maps (default warp, jax when Warp is not installed; strategies "
+                   "without it fall back)")
     p.add_argument("--strategies", nargs="+", default=None, help="subset of STRATEGIES (default: all)")
     p.add_argument("--out", default=RESULTS_DIR,
                    help=f"folder for the table, summary, figures (default {RESULTS_DIR} under the current directory)")
     p.add_argument("--tag", default=None, help="file name stem (default evaluation-<scenes>-<H>x<W>)")
     p.add_argument("--no-cases", action="store_true", help="skip the five paper cases figure")
     p.add_argument("--no-resume", action="store_true", help="start the table afresh")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress line")
+    p.add_argument("--progress", action="store_true",
+                   help="a progress line on stderr even when it is not a terminal (default: only on one)")
     return p
 
 
 def main(argv=None):
-    args = build_parser().parse_args(argv)
-    shape = tuple(args.shape)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    p = build_parser()
+    args = p.parse_args(argv)
+    args.backend, args.scenes = resolve_backend_and_scenes(p, args.backend, args.scenes)
+    try:
+        out = Path(check_output_dir(args.out, "--out"))
+    except OutputError as e:
+        p.error(str(e))
+    try:
+        return _run(args, argv, out)
+    except (OutputError, ValueError) as e:
+        print(f"{p.prog}: error: {e}", file=sys.stderr)
+        return 1
+
+
+def _run(args, argv, out):
+    shape, backend = tuple(args.shape), args.backend
     tag = args.tag or f"evaluation-{Path(args.scenes).stem}-{shape[0]}x{shape[1]}"
-    backend = args.backend
-    if backend == "warp":
-        try:
-            import warp  # noqa: F401
-        except ImportError:
-            print("warp is not installed: using backend numpy", file=sys.stderr)
-            backend = "numpy"
     t0 = time.perf_counter()
     items = scene_items(args.scenes, shape=shape, split=args.split, limit=args.limit, seeds=args.seeds)
+    if not items:
+        raise ValueError(f"--scenes {args.scenes} --split {args.split} holds no scenes.")
     skipped: dict = {}
     settings = strategy_settings(shape, backend=backend, probe_item=items[0], strategies=args.strategies,
                                  skipped=skipped)
-    rows, summary = evaluate(items, settings, out=out / f"{tag}.csv", progress=not args.no_progress,
+    progress = False if args.no_progress else ("always" if args.progress else True)
+    rows, summary = evaluate(items, settings, out=out / f"{tag}.csv", progress=progress,
                              resume=not args.no_resume)
     wall = time.perf_counter() - t0
     table = markdown_table(summary)
@@ -414,8 +445,8 @@ def main(argv=None):
         _, crow = plot_cases(citems, settings, out / f"{tag}-cases.png")
         record["cases"] = {"source": source, "rows": [
             {k: r[k] for k in ("scene_id", "label", "row", "col", "success", "distance_m")} for r in crow]}
-    (out / f"{tag}-summary.json").write_text(json.dumps(record, indent=1, default=str))
-    (out / f"{tag}.md").write_text(table + "\n")
+    write_json(out / f"{tag}-summary.json", record, indent=1, default=str)
+    write_text(out / f"{tag}.md", table + "\n")
     print(table)
     print(f"\n{len(items)} scenes x {len(settings)} strategies in {wall:.1f} s (rows: {out / (tag + '.csv')})")
     return 0

@@ -233,29 +233,39 @@ def lock_path(path: Path) -> Path:
 
 
 def _acquire(path: Path):
+    """Hold `<path>.lock` (flock, exclusive, not waiting); returns (fd, lock path)."""
     import fcntl
 
     lp = lock_path(path)
-    try:
-        fd = os.open(lp, os.O_RDWR | os.O_CREAT, 0o666)
-    except OSError as e:
-        raise OutputError(f"cannot write {str(path)!r}: {e.strerror or e}") from None
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        other = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
+    for _ in range(10):
+        try:
+            fd = os.open(lp, os.O_RDWR | os.O_CREAT, 0o666)
+        except OSError as e:
+            raise OutputError(f"cannot write {str(path)!r}: {e.strerror or e}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            other = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise SweepLocked(f"{path} is being written by another sweep (process {other}); wait for it to "
+                              "finish or give another --out / out= path.") from None
+        try:
+            same = os.fstat(fd).st_ino == os.stat(lp).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:  # else the holder removed this lock file as we opened it: take the new one
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+            return fd, lp
         os.close(fd)
-        raise SweepLocked(f"{path} is being written by another sweep (process {other}); wait for it to finish "
-                          "or give another --out / out= path.") from None
-    os.ftruncate(fd, 0)
-    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-    return fd
+    raise SweepLocked(f"{path}: could not take its lock file {lp}; another sweep keeps replacing it.")
 
 
-def _release(fd):
+def _release(lock):
+    fd, lp = lock
     with contextlib.suppress(OSError):
-        os.ftruncate(fd, 0)
-    os.close(fd)  # closing the last descriptor releases the flock (the kernel does it on any exit too)
+        os.unlink(lp)  # while still held, so no other process holds a lock on a removed file
+    os.close(fd)  # closing the descriptor releases the flock (the kernel does it on any exit too)
 
 
 def machine_info() -> dict:

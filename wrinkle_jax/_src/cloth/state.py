@@ -125,10 +125,12 @@ def _encode(vertices):
 
 
 def _write(path, offsets, centre, grid_shape, meta) -> Path:
+    from ..atomic import save_npz  # a kill or a full disk leaves the old file, never a broken one
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, offsets=np.asarray(offsets, np.float16), centre=np.asarray(centre, np.float32),
-                        grid_shape=np.asarray(grid_shape, np.int32), meta=np.asarray(json.dumps(meta)))
+    save_npz(path, offsets=np.asarray(offsets, np.float16), centre=np.asarray(centre, np.float32),
+             grid_shape=np.asarray(grid_shape, np.int32), meta=np.asarray(json.dumps(meta)))
     return path
 
 

@@ -185,7 +185,10 @@ def set_param_arrays(module, arrays: dict) -> None:
 def save_features_module(module, path) -> None:
     """Write a WrinkleFeatures (config, intrinsics and parameters) to an .npz file."""
     meta = dict(kind="WrinkleFeatures", config=module.config.to_dict(), intrinsics=module.intrinsics)
-    np.savez(path, __meta__=np.asarray(json.dumps(meta)), **{"p:" + k: a for k, a in param_arrays(module).items()})
+    from ..atomic import save_npz, npz_name
+
+    save_npz(npz_name(path), compressed=False, __meta__=np.asarray(json.dumps(meta)),
+             **{"p:" + k: a for k, a in param_arrays(module).items()})
 
 
 def load_features_module(path):

@@ -148,7 +148,9 @@ def save_scorer(model: LearnedScorer, path) -> None:
     arrays = {"s:" + k: a.astype(np.float32) for k, a in param_arrays(model.scorer).items()}
     if model.module is not None:
         arrays.update({"m:" + k: a.astype(np.float32) for k, a in param_arrays(model.module).items()})
-    np.savez_compressed(path, __meta__=np.asarray(json.dumps(meta)), **arrays)
+    from ..atomic import npz_name, save_npz
+
+    save_npz(npz_name(path), __meta__=np.asarray(json.dumps(meta)), **arrays)
 
 
 def load_scorer(path=None) -> LearnedScorer:

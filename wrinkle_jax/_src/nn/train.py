@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
+from ..atomic import atomic_open, npz_name, save_npz
 from . import features as F
 from .scorer import LearnedScorer, build_scorer
 
@@ -90,7 +91,7 @@ def prepare(state, shape, *, cache_dir=None) -> Sample:
     s = Sample(state.scene_id, depth, np.asarray(mask, bool), np.asarray(pn, np.float64), float(pd), intr,
                np.asarray(lab.graspable, bool), np.asarray(lab.world_points, np.float32),
                np.asarray(sc.cloth_mask, bool))
-    np.savez(path, depth=s.depth, mask=s.mask, plane_n=s.plane_n, plane_d=s.plane_d,
+    save_npz(npz_name(path), compressed=False, depth=s.depth, mask=s.mask, plane_n=s.plane_n, plane_d=s.plane_d,
              intrinsics=np.asarray(intr), graspable=s.graspable, world_points=s.world_points,
              cloth_mask=s.cloth_mask)
     return s
@@ -108,7 +109,8 @@ def raw_features_cached(module, samples, *, cache_dir=None):
         if not path.exists():
             raw = module.raw_features(s.depth[None], s.mask[None], (s.plane_n[None], np.asarray([s.plane_d])),
                                       s.intrinsics)
-            np.save(path, np.asarray(raw[0], np.float32))
+            with atomic_open(path, "wb") as f:
+                np.save(f, np.asarray(raw[0], np.float32))
         out.append(path)
     return np.stack([np.load(p) for p in out])
 
