@@ -110,7 +110,8 @@ class _Interrupt:
                     self.k = -1
                     raise KeyboardInterrupt
                 return {key: it._get(key) for key in ("depth", "rgb", "intrinsics", "mask", "judge")}
-            out.append(sweep.SceneItem(it.scene_id, factory=factory))
+            out.append(sweep.SceneItem(it.scene_id, factory=factory, fingerprint=it._fingerprint,
+                                       shape=it.frame_shape))
         return out
 
 
@@ -128,19 +129,31 @@ def test_interrupted_sweep_resumes_where_it_stopped(tmp_path):
     # a row torn by the interruption is recomputed, not kept
     raw = out.read_bytes()
     out.write_bytes(raw[: raw.rfind(b"\n", 0, len(raw) - 1) + 20])
-    again = sweep.run_sweep(items(), SETTINGS, out=out, progress=False, warmup=False)
+    with pytest.warns(RuntimeWarning, match="incomplete last line"):
+        assert len(sweep.read_results(out)) == len(full) - 1
+    with pytest.warns(RuntimeWarning, match="incomplete last line"):
+        again = sweep.run_sweep(items(), SETTINGS, out=out, progress=False, warmup=False)
     assert sweep.comparable(again) == sweep.comparable(full)
     assert out.read_bytes().count(b"\n") == 1 + len(full)
     with pytest.raises(ValueError, match="other columns"):
         sweep.run_sweep(items(), [dict(strategy="highest", top_k=2)], out=out, progress=False)
 
 
-def test_progress_without_tqdm_prints_lines(capsys):
-    bar = _sw._PlainProgress(10, 0, "sweep")
+def test_progress_line_counts_rate_and_eta_and_is_silent_off_a_terminal(capsys):
+    bar = _sw._progress(10, 0, "always", "sweep")
     for _ in range(10):
         bar.update(1)
+    bar.close()
     err = capsys.readouterr().err
-    assert "sweep: 1/10 rows" in err and "sweep: 10/10 rows" in err
+    assert "sweep: 1/10 rows (10 %)" in err and "sweep: 10/10 rows (100 %)" in err
+    assert "rows/s" in err and "ETA" in err
+    quiet = _sw._progress(10, 0, True, "sweep")  # stderr is not a terminal under pytest
+    for _ in range(10):
+        quiet.update(1)
+    quiet.close()
+    assert capsys.readouterr().err == ""
+    with pytest.raises(ValueError, match="progress must be"):
+        _sw._progress(10, 0, "yes", "sweep")
 
 
 def test_pick_defaults_match_select_grasp():

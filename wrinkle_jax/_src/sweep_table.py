@@ -136,7 +136,7 @@ def read_results(path) -> list[dict]:
     path = Path(path)
     raw, torn = _complete_lines(path)
     if torn:
-        warnings.warn(f"{path}: the last line is incomplete ({torn} bytes, a row torn by an interruption); "
+        warnings.warn(f"{path}: incomplete last line ({torn} bytes, a row torn by an interruption) "
                       "left out.", RuntimeWarning, stacklevel=2)
     header, rows = _parse(raw, path)
     if header is None:
@@ -187,7 +187,7 @@ class Table:
     def _load(self):
         raw, torn = _complete_lines(self.path)
         if torn:
-            warnings.warn(f"{self.path}: dropped an incomplete last line ({torn} bytes, a row torn by an "
+            warnings.warn(f"{self.path}: incomplete last line dropped ({torn} bytes, a row torn by an "
                           "interruption); its row is computed again.", RuntimeWarning, stacklevel=4)
             os.truncate(self.path, len(raw))
         header, rows = _parse(raw, self.path)
