@@ -205,11 +205,15 @@ class Table:
         if self._f is None:
             if self._fresh:
                 write_text(self.path, _csv_line(self.columns))
-            self._f = open(self.path, "a", newline="", encoding="utf-8")
+            self._f = open(self.path, "ab", buffering=0)
+        end = os.fstat(self._f.fileno()).st_size
         try:
-            self._f.write(_csv_line(cells))  # one write per row: a kill tears at most the last line
-            self._f.flush()
+            data = _csv_line(cells).encode("utf-8")
+            while data:  # one write per row (a kill tears at most the last line); short writes go on
+                data = data[self._f.write(data):]
         except OSError as e:
+            with contextlib.suppress(OSError):
+                os.truncate(self.path, end)  # a full disk leaves no half row behind
             raise OutputError(f"cannot write {str(self.path)!r}: {e.strerror or e}") from None
 
     def close(self):
