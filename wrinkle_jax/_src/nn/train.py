@@ -28,6 +28,7 @@ import numpy as np
 from flax import nnx
 
 from ..atomic import atomic_open, npz_name, save_npz
+from ..progress import Progress
 from . import features as F
 from .scorer import LearnedScorer, build_scorer
 
@@ -306,6 +307,7 @@ def _optimise(step, state, opt, tr, raw_train, total, steps_per_epoch, batch, se
     n = len(tr)
     t2 = time.perf_counter()
     order = []
+    bar = Progress(total, "training", unit="steps")  # shown on a terminal only
     for it in range(total):
         if not order:
             order = list(rng.permutation(n))
@@ -314,9 +316,11 @@ def _optimise(step, state, opt, tr, raw_train, total, steps_per_epoch, batch, se
         r = None if raw_train is None else jnp.asarray(raw_train[idx])
         state, opt, lval = step(state, opt, b, r)
         losses.append(float(lval))
+        bar.update(1)
         if (it + 1) % steps_per_epoch == 0 or it + 1 == total:
             log(f"step {it + 1}/{total} loss {np.mean(losses[-steps_per_epoch:]):.4f} "
                 f"({time.perf_counter() - t2:.0f} s)")
+    bar.close()
     return state, losses
 
 
