@@ -76,6 +76,16 @@ def test_schema_version_is_part_of_the_key(tmp_path, monkeypatch):
     assert len(sweep.read_results(out)) == 2 * len(rows)
 
 
+def test_a_table_with_repeated_and_torn_rows_resumes_without_crashing(tmp_path):
+    """What two unlocked writers left behind before: rows twice over and a torn row mid-file."""
+    out = tmp_path / "t.csv"
+    full = sweep.run_sweep(_items((60, 80)), SETTINGS, out=out, progress=False, warmup=False)
+    lines = out.read_text().splitlines(keepends=True)
+    out.write_text("".join(lines[:2] + [lines[2][:25] + "\n"] + lines[1:] + lines[1:]))
+    again = sweep.run_sweep(_items((60, 80)), SETTINGS, out=out, progress=False, warmup=False)
+    assert sweep.comparable(again) == sweep.comparable(full)
+
+
 def test_hex_digests_are_read_back_as_text(tmp_path):
     out = tmp_path / "t.csv"
     cols = ["setting_id", "scene_id", "scene_hash", "row"]

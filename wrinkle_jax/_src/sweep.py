@@ -302,7 +302,12 @@ def run_sweep(scenes: Iterable, settings: Iterable[dict], *, out=None, resume: b
     if my_path is None:
         rows_out = sink.rows
     else:
-        rows_out = [r for r in read_results(my_path) if row_key(r) in wanted] if my_path.exists() else []
+        rows_out, seen = [], set()
+        for r in read_results(my_path) if my_path.exists() else []:
+            k = row_key(r)
+            if k in wanted and k not in seen:  # a table written twice over (older versions) holds repeats
+                seen.add(k)
+                rows_out.append(r)
     if pcount > 1 and merge and path is not None:
         _barrier("wrinkle_jax.sweep.done")
         if pidx == 0:

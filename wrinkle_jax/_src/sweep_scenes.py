@@ -71,6 +71,7 @@ class SceneItem:
             else:
                 parts = [np.asarray(self.depth)] + [
                     np.asarray(x) if x is not None else None for x in (self.rgb, self.mask)] + [
+                    None if self.intrinsics is None else
                     [float(v) for v in np.ravel(np.asarray(tuple(self.intrinsics), np.float64))]]
             self._hash = _sha12("scene", *parts)
         return self._hash
