@@ -147,7 +147,33 @@ def _run_batch(args):
     return _SIMS[key].run(seeds, verbose=verbose)
 
 
-def main(argv=None):
+def _seeds(ap, args, cfg_kw):
+    """The seeds to drop (or, with --resettle, to go on from), and the TowelConfig fields of the run."""
+    if args.resettle:
+        from wrinkle_jax._src.cloth.sceneset import load_scenes
+        from wrinkle_jax._src.cloth.sim import TowelConfig, rest_rule_defaults
+        d = TowelConfig()
+        stored = load_scenes(args.resettle)
+        shapes = {s.grid_shape for s in stored}
+        if len(shapes) != 1:
+            ap.error(f"--resettle needs a set of one towel size, {args.resettle!r} has {sorted(shapes)}")
+        # the stored config's material and time step; today's rest rules (their configs have them off)
+        cfg_kw = {**rest_rule_defaults(), "min_frames": d.rest_frames + 1, "max_frames": d.max_frames, **cfg_kw}
+        cfg_kw.pop("particles", None)
+        from wrinkle_jax._src.cloth.state import load_states
+        done = {t.seed for path in args.skip for t in load_states(path)}
+        seeds = sorted(s.seed for s in stored if s.seed >= args.first_seed and s.seed not in done)[:args.count]
+        if not seeds:
+            ap.error(f"--resettle {args.resettle!r}: no stored towel with seed >= {args.first_seed}"
+                     + (f" outside the {len(done)} seeds of --skip" if done else ""))
+        args.count = len(seeds)
+    else:
+        args.count = 256 if args.count is None else args.count
+        seeds = list(range(args.first_seed, args.first_seed + args.count))
+    return seeds, cfg_kw
+
+
+def build_parser():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--count", type=int, default=None, help="towels to drop (default 256); with --resettle, "
                     "the first COUNT stored towels from --first-seed on (default all)")
@@ -175,6 +201,11 @@ def main(argv=None):
     ap.add_argument("--merge", nargs="+", default=None, metavar="NPZ",
                     help="merge these sets (each with its _summary.json) into --out instead of simulating")
     ap.add_argument("--no-progress", action="store_true", help="no progress line (default: on a terminal)")
+    return ap
+
+
+def main(argv=None):
+    ap = build_parser()
     args = ap.parse_args(argv)
     try:
         check_output_dir(os.path.dirname(os.path.abspath(args.out)), "--out's folder")
@@ -200,27 +231,7 @@ def main(argv=None):
             cfg_kw[key] = getattr(args, key)
     if args.config:
         cfg_kw.update({k: (tuple(v) if isinstance(v, list) else v) for k, v in json.loads(args.config).items()})
-    if args.resettle:
-        from wrinkle_jax._src.cloth.sceneset import load_scenes
-        from wrinkle_jax._src.cloth.sim import TowelConfig, rest_rule_defaults
-        d = TowelConfig()
-        stored = load_scenes(args.resettle)
-        shapes = {s.grid_shape for s in stored}
-        if len(shapes) != 1:
-            ap.error(f"--resettle needs a set of one towel size, {args.resettle!r} has {sorted(shapes)}")
-        # the stored config's material and time step; today's rest rules (their configs have them off)
-        cfg_kw = {**rest_rule_defaults(), "min_frames": d.rest_frames + 1, "max_frames": d.max_frames, **cfg_kw}
-        cfg_kw.pop("particles", None)
-        from wrinkle_jax._src.cloth.state import load_states
-        done = {t.seed for path in args.skip for t in load_states(path)}
-        seeds = sorted(s.seed for s in stored if s.seed >= args.first_seed and s.seed not in done)[:args.count]
-        if not seeds:
-            ap.error(f"--resettle {args.resettle!r}: no stored towel with seed >= {args.first_seed}"
-                     + (f" outside the {len(done)} seeds of --skip" if done else ""))
-        args.count = len(seeds)
-    else:
-        args.count = 256 if args.count is None else args.count
-        seeds = list(range(args.first_seed, args.first_seed + args.count))
+    seeds, cfg_kw = _seeds(ap, args, cfg_kw)
     batches = [seeds[i:i + args.batch] for i in range(0, len(seeds), args.batch)]
     t0 = time.perf_counter()
     kept, stats, rejected = [], [], []

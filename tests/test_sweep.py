@@ -328,3 +328,21 @@ def test_sharded_warp_maps_equal_the_numpy_input_path_for_uint16_depth():
                                      window=33)
     want = wj.wrinkledness(depth, mask=mask, intrinsics=its[0].intrinsics, backend="warp", window=33)
     np.testing.assert_array_equal(got, want)
+
+
+def test_progress_line_on_a_terminal_is_redrawn_in_place():
+    import io
+
+    from wrinkle_jax._src.progress import Progress
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    s = Tty()
+    with Progress(3, "scenes", unit="batches", stream=s) as bar:
+        for _ in range(3):
+            bar.update(1)
+    text = s.getvalue()
+    assert text.startswith("\rscenes: ") and text.endswith("\n") and text.count("\n") == 1
+    assert "scenes: 3/3 batches (100 %)" in text
