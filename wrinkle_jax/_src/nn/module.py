@@ -212,7 +212,10 @@ def save_features_module(module, path) -> None:
     """Write a WrinkleFeatures (config, intrinsics and parameters) to an .npz file."""
     meta = dict(kind="WrinkleFeatures", config=None if module.config is None else module.config.to_dict(),
                 intrinsics=module.intrinsics, backend=module.backend)
-    np.savez(path, __meta__=np.asarray(json.dumps(meta)), **{"p:" + k: a for k, a in param_arrays(module).items()})
+    from ..atomic import npz_name, save_npz
+
+    save_npz(npz_name(path), compressed=False, __meta__=np.asarray(json.dumps(meta)),
+             **{"p:" + k: a for k, a in param_arrays(module).items()})
 
 
 def load_features_module(path):

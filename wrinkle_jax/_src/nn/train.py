@@ -27,6 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
+from ..atomic import atomic_open, npz_name, save_npz
+from ..progress import Progress
 from . import features as F
 from .features import default_config  # noqa: F401  (public as nn.default_config; train's default)
 from .scorer import LearnedScorer, build_scorer
@@ -91,7 +93,7 @@ def prepare(state, shape, *, cache_dir=None) -> Sample:
     s = Sample(state.scene_id, depth, np.asarray(mask, bool), np.asarray(pn, np.float64), float(pd), intr,
                np.asarray(lab.graspable, bool), np.asarray(lab.world_points, np.float32),
                np.asarray(sc.cloth_mask, bool))
-    np.savez(path, depth=s.depth, mask=s.mask, plane_n=s.plane_n, plane_d=s.plane_d,
+    save_npz(npz_name(path), compressed=False, depth=s.depth, mask=s.mask, plane_n=s.plane_n, plane_d=s.plane_d,
              intrinsics=np.asarray(intr), graspable=s.graspable, world_points=s.world_points,
              cloth_mask=s.cloth_mask)
     return s
@@ -109,7 +111,8 @@ def raw_features_cached(module, samples, *, cache_dir=None):
         if not path.exists():
             raw = module.raw_features(s.depth[None], s.mask[None], (s.plane_n[None], np.asarray([s.plane_d])),
                                       s.intrinsics)
-            np.save(path, np.asarray(raw[0], np.float32))
+            with atomic_open(path, "wb") as f:
+                np.save(f, np.asarray(raw[0], np.float32))
         out.append(path)
     return np.stack([np.load(p) for p in out])
 
@@ -305,6 +308,7 @@ def _optimise(step, state, opt, tr, raw_train, total, steps_per_epoch, batch, se
     n = len(tr)
     t2 = time.perf_counter()
     order = []
+    bar = Progress(total, "training", unit="steps")  # shown on a terminal only
     for it in range(total):
         if not order:
             order = list(rng.permutation(n))
@@ -313,9 +317,11 @@ def _optimise(step, state, opt, tr, raw_train, total, steps_per_epoch, batch, se
         r = None if raw_train is None else jnp.asarray(raw_train[idx])
         state, opt, lval = step(state, opt, b, r)
         losses.append(float(lval))
+        bar.update(1)
         if (it + 1) % steps_per_epoch == 0 or it + 1 == total:
             log(f"step {it + 1}/{total} loss {np.mean(losses[-steps_per_epoch:]):.4f} "
                 f"({time.perf_counter() - t2:.0f} s)")
+    bar.close()
     return state, losses
 
 
