@@ -63,7 +63,7 @@ class TowelConfig:
                                        # falling particle moves more than its radius per substep and may
                                        # sink below the table (docs/scenes.md)
     iterations: int = 5
-    max_frames: int = 480              # 8 s; the rest rules stop a batch earlier
+    max_frames: int = 480              # eight simulated seconds at fps; the rest rules stop a batch earlier
     min_frames: int = 60
     rest_speed: float = 0.02           # [m/s]; at rest when every particle is slower ...
     rest_frames: int = 10              # ... for this many frames in a row,
