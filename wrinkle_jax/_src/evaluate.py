@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -49,12 +48,11 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
         return (float("nan"), float("nan"))
     if not 0 <= successes <= n:
         raise ValueError(f"successes must be in [0, n], got {successes} of {n}.")
-    p = successes / n
-    den = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    # exact ends at k = 0 and k = n (rounding would leave them a hair inside [0, 1])
-    return (0.0 if successes == 0 else max(0.0, centre - half), 1.0 if successes == n else min(1.0, centre + half))
+    from scipy.stats import binomtest, norm
+
+    ci = binomtest(int(successes), int(n)).proportion_ci(confidence_level=float(2 * norm.cdf(z) - 1),
+                                                         method="wilson")
+    return float(ci.low), float(ci.high)
 
 
 def average_precision(scores, labels) -> float:
