@@ -150,3 +150,69 @@ def test_batch_and_errors():
         wj.concavity(d, sigma=0)
     with pytest.raises(TypeError, match="curvature"):
         wj.concavity_weight(np.zeros(3, int))
+
+
+# ------------------------------------------------------- every backend on depth with holes (issue 33)
+
+def holey_depth(seed, shape, hole_fraction, hole_value, unit):
+    """smooth_scene with blobs of holes (0 or NaN) and scattered ones, in metres or uint16 millimetres."""
+    rng = np.random.default_rng(seed)
+    d = smooth_scene(seed, shape)
+    d[rng.random(shape) < hole_fraction] = 0
+    r0, c0 = rng.integers(0, shape[0] - 4), rng.integers(0, shape[1] - 4)
+    d[r0 : r0 + rng.integers(2, 6), c0 : c0 + rng.integers(2, 9)] = 0  # a blob, as at a depth edge
+    if unit == "mm":
+        return np.round(d * 1000).astype(np.uint16), np.float32
+    if hole_value == "nan":
+        d[d == 0] = np.nan
+    return d, np.float64
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 10_000), hole_fraction=st.sampled_from([0.0, 0.1, 0.3]),
+       hole_value=st.sampled_from(["zero", "nan"]), unit=st.sampled_from(["m", "mm"]),
+       sigma=st.sampled_from([1.0, 2.5]))
+def test_every_backend_matches_the_reference_on_depth_with_holes(seed, hole_fraction, hole_value, unit, sigma):
+    d, dt = holey_depth(seed, (20, 28), hole_fraction, hole_value, unit)
+    ref = wj.concavity(d, intrinsics=INTR, sigma=sigma)
+    assert ref.dtype == dt
+    for backend, x in (("jax", jnp.asarray(d)), ("warp", d)):
+        out = np.asarray(wj.concavity(x, intrinsics=INTR, sigma=sigma, backend=backend))
+        assert out.dtype == dt
+        np.testing.assert_array_equal(np.isnan(out), np.isnan(ref), err_msg=backend)
+        assert_close(CURVATURE, dt, backend, out, ref)
+
+
+def _count_reference_smoothing(monkeypatch):
+    """Wrap (not replace) the NumPy reference's smooth_depth to count its calls."""
+    from wrinkle_jax._src.reference import concavity as rconc
+
+    calls = []
+    real = rconc.smooth_depth
+
+    def counted(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(rconc, "smooth_depth", counted)
+    return calls
+
+
+@pytest.mark.parametrize("strategy", ["graspability", "reweighted", "convexity"])
+def test_select_grasp_runs_the_concavity_in_the_requested_backend(strategy, monkeypatch):
+    scene = wj.sample_scene("default", shape=(60, 80))
+    kw = dict(intrinsics=scene.intrinsics, mask=scene.mask, strategy=strategy, window=9)
+    calls = _count_reference_smoothing(monkeypatch)
+    ref = wj.select_grasp(scene.depth, **kw)
+    assert calls, "the NumPy reference is expected to smooth under backend='numpy'"
+    for backend in ("jax", "warp"):
+        calls.clear()
+        out = wj.select_grasp(scene.depth, backend=backend, **kw)
+        assert not calls, f"backend={backend!r} ran the NumPy concavity"
+        dt = np.dtype(np.asarray(scene.depth).dtype)
+        dt = dt if dt.kind == "f" else np.dtype(np.float32)
+        curv = out.maps.get("curvature")
+        if curv is not None:
+            finite = np.isfinite(curv) & np.isfinite(ref.maps["curvature"])
+            assert_close(CURVATURE, dt, backend, curv[finite], ref.maps["curvature"][finite])
+        assert out.pixel == ref.pixel, backend

@@ -10,7 +10,7 @@ import numpy as np
 from . import api
 from . import validation as v
 from .dispatch import batched, run, stage_modules
-from .ext_concavity import DEFAULT_CONCAVITY_SCALE, concavity_options, curvature_stage
+from .ext_concavity import DEFAULT_CONCAVITY_SCALE, concavity_of, concavity_options, curvature_stage
 from .ext_wrinkledness import DEFAULT_CONTINUITY_TOLERANCE, continuity_options, continuous_stage, continuous_warp
 from .frame import make_frame
 from .options import DEFAULT_INCLINATION_RANGE, DEFAULT_POLAR_CAP_DEG
@@ -49,10 +49,17 @@ class Graspability(NamedTuple):
     raw_volume: Any
 
 
-def _cues(xp, z, valid, m, pn, pd, intr, sigma, scale, radius):
-    """The raw cues of one frame: (curvature (0 where undefined), height, on the cloth, volume, convexity)."""
+def _cues(xp, z, valid, m, pn, pd, given_curv, intr, sigma, scale, radius):
+    """The raw cues of one frame: (curvature (0 where undefined), height, on the cloth, volume, convexity).
+
+    given_curv: the curvature map computed by another backend (NaN where undefined), or None.
+    """
     M = stage_modules(xp)
-    curv, defined = curvature_stage(xp, z, valid, m, intr, sigma)
+    if given_curv is None:
+        curv, defined = curvature_stage(xp, z, valid, m, intr, sigma)
+    else:
+        defined = xp.isfinite(given_curv)
+        curv = xp.where(defined, given_curv, 0)
     pts = M.camera.depth_to_points(z, valid, intr)
     height = xp.where(valid, xp.sum(pts * pn.astype(z.dtype), axis=-1) + pd.astype(z.dtype), 0)
     on = valid & m
@@ -61,7 +68,7 @@ def _cues(xp, z, valid, m, pn, pd, intr, sigma, scale, radius):
     return xp.where(defined, curv, 0), height, on, vol, conv
 
 
-def _graspability_single(xp, z, valid, m, pn, pd, given, *, intr, nopts, eopts, sigma, scale, radius, weights,
+def _graspability_single(xp, z, valid, m, pn, pd, given, given_curv, *, intr, nopts, eopts, sigma, scale, radius, weights,
                          copts):
     g = stage_modules(xp).graspability
     if given is not None:
@@ -70,7 +77,7 @@ def _graspability_single(xp, z, valid, m, pn, pd, given, *, intr, nopts, eopts, 
         ent = api.wrinkledness_stage(xp, z, valid, m, intr, nopts, eopts)
     else:
         ent = continuous_stage(xp, z, valid, m, intr, nopts, eopts, copts)
-    curv, height, on, vol, conv = _cues(xp, z, valid, m, pn, pd, intr, sigma, scale, radius)
+    curv, height, on, vol, conv = _cues(xp, z, valid, m, pn, pd, given_curv, intr, sigma, scale, radius)
 
     def grid(a):
         return a[::eopts.stride, ::eopts.stride]
@@ -85,12 +92,15 @@ def _graspability_single(xp, z, valid, m, pn, pd, given, *, intr, nopts, eopts, 
             grid(curv).astype(dt), grid(height).astype(dt), grid(vol).astype(dt))
 
 
-def _graspability_core(xp, z, valid, mask, normal, offset, entropy, **opts):
-    if entropy is None:
-        return batched(lambda zz, vv, mm, pn, pd: _graspability_single(xp, zz, vv, mm, pn, pd, None, **opts), xp,
-                       z.ndim == 3, (z, valid, mask, normal, offset))
-    return batched(lambda *a: _graspability_single(xp, *a, **opts), xp, z.ndim == 3,
-                   (z, valid, mask, normal, offset, entropy))
+def _graspability_core(xp, z, valid, mask, normal, offset, entropy, curvature=None, **opts):
+    """Batched `_graspability_single`; entropy and curvature (NaN undefined) given by another backend, or None."""
+    given = {k: a for k, a in (("ent", entropy), ("curv", curvature)) if a is not None}
+
+    def single(zz, vv, mm, pn, pd, *rest):
+        g = dict(zip(given, rest))
+        return _graspability_single(xp, zz, vv, mm, pn, pd, g.get("ent"), g.get("curv"), **opts)
+
+    return batched(single, xp, z.ndim == 3, (z, valid, mask, normal, offset, *given.values()))
 
 
 def _check_grasp_weights(weights):
@@ -228,15 +238,17 @@ def graspability(
 def graspability_of(frame, nopts, eopts, *, sigma, scale, weights, reach, copts, plane, reference_depth, backend):
     """`graspability` of a validated Frame (a NumPy frame for backend "warp") with its checked options."""
     normal, offset, radius = _plane_and_radius(frame, frame.user_mask, plane, reference_depth, reach)
-    given = None
+    given = curv = None
     if backend == "warp":
+        # Entropy and curvature in Warp kernels; height, volume and the rescaling (cheap) in NumPy.
         wframe = dataclasses.replace(frame, depth=np.asarray(frame.depth), z=None, valid=None, mask=frame.user_mask,
                                      backend="warp")
         given = (api.wrinkledness_of(wframe, nopts, eopts) if copts is None
                  else continuous_warp(wframe, nopts, eopts, copts))
+        curv = concavity_of(wframe, sigma)
         backend = "numpy"
     normal, offset = _checked_plane(api.xp_of(backend), normal, offset, frame.shape)
-    out = run(_graspability_core, backend, (frame.z, frame.valid, frame.mask, normal, offset, given),
+    out = run(_graspability_core, backend, (frame.z, frame.valid, frame.mask, normal, offset, given, curv),
               intr=tuple(frame.intrinsics), nopts=nopts, eopts=eopts, sigma=sigma, scale=scale, radius=radius,
               weights=weights, copts=copts)
     return Graspability(*out)

@@ -114,10 +114,9 @@ def reweighted_scores(ctx: GraspContext) -> Scores:
     o = ctx.options
     w = _entropy_map(ctx)
     sigma = o["window"] / 5 if o["concavity_sigma"] is None else o["concavity_sigma"]
-    be = "jax" if ctx.backend == "jax" else "numpy"
-    f = ctx.frame if be == "numpy" else ctx.backend_frame
-    curv = concavity_of(f, v.check_positive_float("sigma", sigma))
+    curv = concavity_of(ctx.backend_frame, v.check_positive_float("sigma", sigma))
     scale = v.check_positive_float("scale", o["concavity_scale"])
+    be = "jax" if ctx.backend == "jax" else "numpy"  # the weight is one tanh: NumPy after the Warp curvature
     weight = np.asarray(run(_weight_core, be, (curv,), scale=scale))
     r = w * weight[::ctx.eopts.stride, ::ctx.eopts.stride]
     return Scores(r, ctx.eopts.stride, maps=dict(wrinkledness=w, reweighted=r),

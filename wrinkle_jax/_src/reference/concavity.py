@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy import ndimage
 
 from .normals import shift
 
@@ -35,14 +36,8 @@ def gaussian_kernel(sigma, dtype):
 
 def correlate_separable(img, k_rows, k_cols):
     """sum_{t, s} k_rows[t] k_cols[s] img[r + t, c + s], zero outside the image (taps centred)."""
-    out = img
-    for axis, k in ((0, k_rows), (1, k_cols)):
-        r = len(k) // 2
-        acc = np.zeros_like(out)
-        for t in range(-r, r + 1):
-            acc = acc + k[t + r] * shift(out, t if axis == 0 else 0, t if axis == 1 else 0, 0)
-        out = acc
-    return out
+    out = ndimage.correlate1d(img, k_rows, axis=0, mode="constant", cval=0.0)
+    return ndimage.correlate1d(out, k_cols, axis=1, mode="constant", cval=0.0)
 
 
 def smooth_depth(z, valid, sigma, min_weight=0.5):
