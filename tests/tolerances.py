@@ -9,7 +9,9 @@ Why the values are what they are:
   entropy      nats (at most log 4096 ~ 8.3). float64 backends differ from the reference only by
                summation order; float32 ones by the rounding of counts in the box sums (<= 2e-6 nats
                at 480x640, window 33, 64 x 64 soft bins). Multiscale, continuity and descriptor
-               entropies are entropies too.
+               entropies are entropies too. With hard votes these rows hold where a window's votes
+               fall in the same bins; a vote at a bin edge that changes bin moves the entropy by up to
+               2 (1 + ln N) / N nats (N votes): test_agreement.py, at 480x640 on the sample scene.
   normals      unit vectors, compared component-wise; angles in radians.
   curvature    mean curvature (1/m) from second differences of a depth near 0.7 m: in float32 each
                difference carries ~1e-7 m of rounding against ~1e-5 m of signal, so float32 agrees
