@@ -194,6 +194,17 @@ def test_peaks_suppress_a_lower_neighbour_within_the_radius_like_skimage():
     assert _grasp.peaks(m, top_k=4, nms_radius=3) == [(10, 10), (20, 25), (24, 25)] + [(0, 0)]
 
 
+def test_peaks_keep_a_peak_whose_suppressor_was_suppressed_unlike_skimage():
+    """Why peaks stays greedy: spikes A > B > C in a row, B within the radius of A and of C, C beyond A's:
+    greedy suppression keeps A and C; peak_local_max keeps only window maxima, so C (B in its window)
+    is dropped and two distinct candidates become one."""
+    feature = pytest.importorskip("skimage.feature")
+    m = _spikes((21, 31), {(10, 5): 1.0, (10, 9): 0.9, (10, 13): 0.8})
+    assert _grasp.peaks(m, top_k=2, nms_radius=4) == [(10, 5), (10, 13)]
+    ref = feature.peak_local_max(m, min_distance=4, exclude_border=False, p_norm=np.inf, num_peaks=2)
+    assert [tuple(int(x) for x in p) for p in ref] == [(10, 5)]
+
+
 def _flat_points(shape):
     z, valid = depth_to_metres(np.full(shape, 0.7))
     return depth_to_points(z, valid, wj.Intrinsics.kinect_v1(shape)), valid

@@ -214,7 +214,8 @@ def graspability(
       continuity, continuity_factor, continuity_tolerance: None, or the entropy cue from
         `continuous_wrinkledness` with these options.
       backend: "numpy" or "jax"; "warp" computes the entropy cue with the Warp `wrinkledness` (or
-        `continuous_wrinkledness`) and the other cues with NumPy.
+        `continuous_wrinkledness`) and the curvature with the Warp `concavity`, the height, volume and
+        rescaling with NumPy.
 
     Returns:
       Graspability(score, entropy, convexity, height, volume, raw_entropy, curvature, raw_height,

@@ -99,6 +99,8 @@ def peaks(score, *, top_k=1, nms_radius=16):
     Returns:
       list of (row, col), best first (fewer than top_k if the map runs out of finite values).
     """
+    # Kept greedy, not skimage.feature.peak_local_max: that keeps only maxima of their own window, so a
+    # peak whose taller neighbour was itself suppressed is dropped (fewer than top_k candidates).
     s = np.where(np.isfinite(score), score, -np.inf).astype(np.float64)
     out = []
     for _ in range(top_k):

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import inspect
 import math
+import warnings
 from typing import Any
 
 import numpy as np
@@ -155,7 +156,8 @@ def fit_table_plane(points, *, valid=None, threshold: float = 0.004, iterations:
       points: [H, W, 3] camera-frame points in metres (OpenCV frame), NaN where invalid.
       valid: optional [H, W] bool; False excludes a point.
       threshold: inlier distance from the plane in metres.
-      iterations: number of RANSAC hypotheses.
+      iterations: the most RANSAC hypotheses (``skimage.measure.ransac``'s ``max_trials``; it stops
+        sooner once a better plane than the best so far is improbable).
       seed: seed of the RANSAC sampling (the result is deterministic given it).
       border: width of the border band as a fraction of the image height and width, in (0, 0.5).
 
@@ -208,21 +210,42 @@ def fit_table_plane(points, *, valid=None, threshold: float = 0.004, iterations:
     return n, float(d)
 
 
+class _PlaneModel:
+    """skimage.measure.ransac's model of a plane n . p + d = 0 (|n| = 1): the plane through three
+    points, or the total-least-squares plane of more; falsy where the points do not span a plane."""
+
+    def __init__(self, normal=None, offset=0.0):
+        self.normal, self.offset = normal, offset
+
+    def __bool__(self):
+        return self.normal is not None
+
+    @classmethod
+    def from_estimate(cls, p):
+        if len(p) == 3:
+            nrm = np.cross(p[1] - p[0], p[2] - p[0])
+            length = np.linalg.norm(nrm)
+            if not length > 1e-12:
+                return cls()
+            nrm = nrm / length
+            return cls(nrm, float(-nrm @ p[0]))
+        return cls(*_lstsq_plane(p))
+
+    def residuals(self, p):
+        return p @ self.normal + self.offset
+
+
 def _ransac(p, threshold, iterations, rng):
-    """Best plane (n, d, inlier fraction) among random 3-point hypotheses, scored on a subset."""
-    n_pts = len(p)
-    score = p if n_pts <= 4000 else p[rng.choice(n_pts, 4000, replace=False)]
-    tri = p[rng.integers(0, n_pts, size=(iterations, 3))]
-    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    length = np.linalg.norm(nrm, axis=1)
-    good = length > 1e-12
-    if not good.any():
+    """Best plane (n, d, inlier fraction) by skimage's RANSAC over 3-point hypotheses, on a subset of
+    at most 4000 points (the consensus of each hypothesis is counted there)."""
+    sub = p if len(p) <= 4000 else p[rng.choice(len(p), 4000, replace=False)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "No inliers found": reported as None below
+        model, inliers = measure.ransac(sub, _PlaneModel, min_samples=3, residual_threshold=threshold,
+                                        max_trials=iterations, rng=rng)
+    if not model or inliers is None:
         return None
-    nrm = nrm[good] / length[good, None]
-    d = -np.sum(nrm * tri[good, 0], axis=1)
-    count = (np.abs(score @ nrm.T + d) < threshold).sum(axis=0)
-    best = int(np.argmax(count))
-    return nrm[best], float(d[best]), float(count[best]) / len(score)
+    return model.normal, float(model.offset), float(np.count_nonzero(inliers)) / len(sub)
 
 
 def _lstsq_plane(p):
