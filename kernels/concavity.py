@@ -23,8 +23,8 @@ from wrinkle_jax._src.jax_impl import concavity as jconc
 from wrinkle_jax._src.reference.concavity import gaussian_kernel
 
 from . import camera
-from ._runtime import (FLOATS, check_jax_device, differentiable, float_dtype, is_jax, jax_callable, resolve_device,
-                       stage_vjp, to_warp, wp)
+from ._runtime import (FLOATS, check_jax_device, differentiable, float_dtype, is_jax, jax_callable, launch_rows,
+                       resolve_device, stage_vjp, to_warp, wp)
 
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
@@ -51,10 +51,11 @@ def moments_rows_kernel(z: wp.array3d(dtype=Any), valid: wp.array3d(dtype=wp.uin
                         k0: wp.array(dtype=Any), k1: wp.array(dtype=Any), k2: wp.array(dtype=Any),
                         vw: wp.array3d(dtype=Any), vz: wp.array3d(dtype=Any),
                         a0: wp.array3d(dtype=Any), a1: wp.array3d(dtype=Any), a2: wp.array3d(dtype=Any),
-                        b0: wp.array3d(dtype=Any), b1: wp.array3d(dtype=Any)):
+                        b0: wp.array3d(dtype=Any), b1: wp.array3d(dtype=Any), row0: int):
     """Correlations along the rows (axis 0) of the weights vw (taps k0, k1, k2) and of the centred
-    depths vz (taps k0, k1). vw and vz must be filled first (`centre_kernel`)."""
+    depths vz (taps k0, k1). vw and vz must be filled first (`centre_kernel`). Rows from row0."""
     n, r, c = wp.tid()
+    r = r + row0
     rad = k0.shape[0] // 2
     zero = z.dtype(0.0)
     s0 = zero
@@ -95,9 +96,10 @@ def centre_kernel(z: wp.array3d(dtype=Any), valid: wp.array3d(dtype=wp.uint8), s
 def smooth_depth_kernel(a0: wp.array3d(dtype=Any), a1: wp.array3d(dtype=Any), a2: wp.array3d(dtype=Any),
                         b0: wp.array3d(dtype=Any), b1: wp.array3d(dtype=Any), sums: wp.array2d(dtype=wp.float64),
                         k0: wp.array(dtype=Any), k1: wp.array(dtype=Any), k2: wp.array(dtype=Any), min_weight: Any,
-                        det_min: Any, zs: wp.array3d(dtype=Any), ok: wp.array3d(dtype=wp.uint8)):
+                        det_min: Any, zs: wp.array3d(dtype=Any), ok: wp.array3d(dtype=wp.uint8), row0: int):
     """Correlations along the columns, then the intercept of the local linear fit by Cramer's rule."""
     n, r, c = wp.tid()
+    r = r + row0
     rad = k0.shape[0] // 2
     zero = type(min_weight)(0.0)
     s00 = zero
@@ -161,10 +163,11 @@ def ok_at(ok: wp.array3d(dtype=wp.uint8), n: int, r: int, c: int):
 
 @wp.kernel
 def mean_curvature_kernel(zs: wp.array3d(dtype=Any), ok: wp.array3d(dtype=wp.uint8), fx: Any, fy: Any, cx: Any,
-                          cy: Any, nan_undefined: int, out: wp.array3d(dtype=Any)):
+                          cy: Any, nan_undefined: int, out: wp.array3d(dtype=Any), row0: int):
     """Signed mean curvature (concave > 0 seen from the camera) of the point grid, as reference
     mean_curvature; undefined pixels get NaN (nan_undefined 1) or 0."""
     n, r, c = wp.tid()
+    r = r + row0
     p = grid_point(zs, ok, n, r, c, fx, fy, cx, cy)
     e_ = grid_point(zs, ok, n, r, c + 1, fx, fy, cx, cy)
     w_ = grid_point(zs, ok, n, r, c - 1, fx, fy, cx, cy)
@@ -224,9 +227,9 @@ for _t in (wp.float32, wp.float64):
     _s = wp.array2d(dtype=wp.float64)
     wp.overload(valid_sum_kernel, [_f3, _u8, _s])
     wp.overload(centre_kernel, [_f3, _u8, _s, _f3, _f3])
-    wp.overload(moments_rows_kernel, [_f3, _u8, _s, _k, _k, _k, _f3, _f3, _f3, _f3, _f3, _f3, _f3])
-    wp.overload(smooth_depth_kernel, [_f3, _f3, _f3, _f3, _f3, _s, _k, _k, _k, _t, _t, _f3, _u8])
-    wp.overload(mean_curvature_kernel, [_f3, _u8, _t, _t, _t, _t, int, _f3])
+    wp.overload(moments_rows_kernel, [_f3, _u8, _s, _k, _k, _k, _f3, _f3, _f3, _f3, _f3, _f3, _f3, int])
+    wp.overload(smooth_depth_kernel, [_f3, _f3, _f3, _f3, _f3, _s, _k, _k, _k, _t, _t, _f3, _u8, int])
+    wp.overload(mean_curvature_kernel, [_f3, _u8, _t, _t, _t, _t, int, _f3, int])
     wp.overload(weight_kernel, [_k, _t, _k])
 
 
@@ -251,16 +254,15 @@ def curvature_map(z, valid, intrinsics, sigma, nan_undefined=True, out=None, min
     vw, vz, a0, a1, a2, b0, b1, zs = (wp.empty(z.shape, dtype=scalar, device=dev) for _ in range(8))
     ok = wp.empty(z.shape, dtype=wp.uint8, device=dev)
     wp.launch(centre_kernel, dim=z.shape, inputs=[z, valid, sums], outputs=[vw, vz], device=dev)
-    wp.launch(moments_rows_kernel, dim=z.shape, inputs=[z, valid, sums, k0, k1, k2, vw, vz],
-              outputs=[a0, a1, a2, b0, b1], device=dev)
-    wp.launch(smooth_depth_kernel, dim=z.shape,
-              inputs=[a0, a1, a2, b0, b1, sums, k0, k1, k2, scalar(min_weight), scalar(1e-3 * sigma**4)],
-              outputs=[zs, ok], device=dev)
+    # The three per-pixel passes in row bands, at once on CPU threads (one launch elsewhere); the
+    # outputs are passed as inputs because launch_rows appends the row offset after the inputs.
+    launch_rows(moments_rows_kernel, z.shape, [z, valid, sums, k0, k1, k2, vw, vz, a0, a1, a2, b0, b1], [], dev)
+    launch_rows(smooth_depth_kernel, z.shape,
+                [a0, a1, a2, b0, b1, sums, k0, k1, k2, scalar(min_weight), scalar(1e-3 * sigma**4), zs, ok], [], dev)
     if out is None:
         out = wp.empty(z.shape, dtype=scalar, device=dev)
     fx, fy, cx, cy = (scalar(v) for v in intrinsics)
-    wp.launch(mean_curvature_kernel, dim=z.shape, inputs=[zs, ok, fx, fy, cx, cy, int(bool(nan_undefined))],
-              outputs=[out], device=dev)
+    launch_rows(mean_curvature_kernel, z.shape, [zs, ok, fx, fy, cx, cy, int(bool(nan_undefined)), out], [], dev)
     return out
 
 
