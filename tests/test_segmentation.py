@@ -9,6 +9,7 @@ import pytest
 from scipy import ndimage
 
 from wrinkle_jax._src import scenes, segmentation as seg
+from wrinkle_jax._src.reference import camera
 from wrinkle_jax._src.validation import Intrinsics
 
 NAMES = scenes.SCENE_NAMES
@@ -158,6 +159,25 @@ def test_plane_fit_exact_with_outliers_and_deterministic():
     assert angle_deg(n, n_true) < 1e-6 and d == pytest.approx(0.7, abs=1e-9)
     n2, d2 = seg.fit_table_plane(pts)
     assert np.array_equal(n, n2) and d == d2
+
+
+def test_plane_fit_seed_changes_the_sampling_not_the_plane():
+    """skimage.measure.ransac draws the hypotheses from the given seed; the refined plane is the same
+    table for any seed (the default sample scene, its own cloth mask left out)."""
+    s = scene()
+    z, valid = camera.depth_to_metres(s.depth)
+    pts = np.where(valid[..., None], camera.depth_to_points(z, valid, s.intrinsics), np.nan)
+    planes = [seg.fit_table_plane(pts, valid=valid & ~s.mask, seed=k) for k in (0, 1, 2)]
+    for n, d in planes:
+        assert angle_deg(n, s.table_plane[0]) < 0.05 and abs(d - s.table_plane[1]) < 1e-4
+    assert np.array_equal(planes[0][0], seg.fit_table_plane(pts, valid=valid & ~s.mask, seed=0)[0])
+
+
+def test_plane_fit_collinear_points_are_a_clear_error():
+    x = np.linspace(-0.2, 0.2, 40)
+    pts = np.stack([x, 2 * x, 0.7 + x], axis=-1).reshape(5, 8, 3)  # every point on one line
+    with pytest.raises(ValueError, match="collinear"):
+        seg.fit_table_plane(pts)
 
 
 def test_plane_fit_falls_back_to_all_points():
