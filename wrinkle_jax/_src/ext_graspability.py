@@ -68,8 +68,8 @@ def _cues(xp, z, valid, m, pn, pd, given_curv, intr, sigma, scale, radius):
     return xp.where(defined, curv, 0), height, on, vol, conv
 
 
-def _graspability_single(xp, z, valid, m, pn, pd, given, given_curv, *, intr, nopts, eopts, sigma, scale, radius, weights,
-                         copts):
+def _graspability_single(xp, z, valid, m, pn, pd, given, given_curv, *, intr, nopts, eopts, sigma, scale, radius,
+                         weights, copts):
     g = stage_modules(xp).graspability
     if given is not None:
         ent = given
