@@ -14,11 +14,14 @@ docs/conventions.md.
 Dependencies: this package imports wrinkle_jax._src.reference and wrinkle_jax._src.jax_impl (the
 JAX stages whose VJPs are the backward passes of several kernels), never the public API modules.
 """
-# Without Warp the first import below raises ImportError("... pip install warp-lang") (_runtime.py).
+# Without Warp the first import below raises ImportError("... pip install 'wrinkle-jax[warp]'") (_runtime.py).
+from wrinkle_jax._src.verbosity import set_verbose
+
 from ._runtime import Config
 from .angles import normal_angles
 from .entropy import WarpEntropyConfig, angle_entropy, default_config
 from .normals import estimate_normals
 from .pipeline import wrinkledness
 
-__all__ = ["Config", "WarpEntropyConfig", "angle_entropy", "default_config", "estimate_normals", "normal_angles", "wrinkledness"]
+__all__ = ["Config", "WarpEntropyConfig", "angle_entropy", "default_config", "estimate_normals", "normal_angles", "set_verbose",
+           "wrinkledness"]

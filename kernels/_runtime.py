@@ -19,17 +19,72 @@ import concurrent.futures
 import dataclasses
 import functools
 import os
+import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-try:
-    import warp as wp
-except ImportError as e:  # pragma: no cover - depends on the environment
-    raise ImportError(f"backend='warp' needs NVIDIA Warp: pip install warp-lang ({e})") from None
+from wrinkle_jax._src import verbosity
+from wrinkle_jax._src.optional import require
 
+wp = require("warp", "warp", "backend='warp'")
+
+
+def apply_verbosity():
+    """Warp's log level follows wrinkle_jax's verbosity (`wrinkle_jax.kernels.set_verbose`): its info
+    messages (the banner at init, "Module ... load on device ... took ... ms") only when verbose.
+
+    A level the user set stricter than Warp's default info level (warnings, errors) or looser (debug)
+    is kept; only the default info level is raised to warnings. Warnings and errors always show.
+    """
+    if not hasattr(wp.config, "log_level"):  # warp < 1.10: quiet / verbose flags
+        wp.config.quiet = not verbosity.is_verbose()
+        return
+    if verbosity.is_verbose():
+        if wp.config.log_level == wp.LOG_WARNING and _state["lowered"]:
+            wp.config.log_level = wp.LOG_INFO
+        _state["lowered"] = False
+    elif wp.config.log_level == wp.LOG_INFO:
+        wp.config.log_level = wp.LOG_WARNING
+        _state["lowered"] = True
+
+
+_state = {"lowered": False, "announced": set()}
+apply_verbosity()
 wp.init()
+
+
+def _cached(module, device) -> bool:
+    """True when Warp's kernel cache holds a binary of `module` (its current hash) for `device`'s kind."""
+    folder = os.path.join(wp.config.kernel_cache_dir, module.get_module_identifier())
+    suffixes = (".o",) if device.is_cpu else (".cubin", ".ptx")
+    try:
+        return any(f.endswith(suffixes) for f in os.listdir(folder))
+    except OSError:
+        return False
+
+
+def cold_modules(device) -> list[str]:
+    """The imported wrinkle_jax.kernels modules with kernels but no cached binary for `device`'s kind:
+    the ones Warp will compile (rather than load) on their first launch there."""
+    names = []
+    for name in sorted(n for n in list(sys.modules) if n.startswith("wrinkle_jax.kernels.")):
+        module = wp.get_module(name)
+        if module.kernels and not _cached(module, device):
+            names.append(name)
+    return names
+
+
+def announce_compile(device) -> None:
+    """Once per device kind and process: one line on stderr when kernels will be compiled, not loaded."""
+    kind = "cpu" if device.is_cpu else "cuda"
+    if kind in _state["announced"]:
+        return
+    _state["announced"].add(kind)
+    if cold_modules(device):
+        print(f"wrinkle-jax: compiling Warp kernels for the first run on {kind} (about 30-60 s; cached "
+              f"afterwards in {wp.config.kernel_cache_dir})", file=sys.stderr, flush=True)
 
 # Float types a kernel is instantiated for: (numpy dtype, Warp scalar, Warp vec3).
 FLOATS = {
@@ -52,13 +107,16 @@ def is_jax(*arrays) -> bool:
 def resolve_device(device):
     """Warp device for NumPy inputs: None -> "cpu"; "cuda" -> "cuda:0"; else one of wp.get_devices()."""
     if isinstance(device, type(wp.get_device("cpu"))):
+        announce_compile(device)
         return device
     if device is None:
+        announce_compile(wp.get_device("cpu"))
         return wp.get_device("cpu")
     names = [str(d) for d in wp.get_devices()]
     if isinstance(device, str):
         name = "cuda:0" if device == "cuda" else device
         if name in names:
+            announce_compile(wp.get_device(name))
             return wp.get_device(name)
     raise ValueError(
         f"device must be one of {names} (the Warp devices of this machine) or None for 'cpu', got "
@@ -67,6 +125,7 @@ def resolve_device(device):
 
 
 def check_jax_device(device):
+    announce_compile(wp.get_device("cuda:0" if jax.default_backend() == "gpu" and wp.is_cuda_available() else "cpu"))
     if device is not None:
         raise ValueError(
             f"device={device!r} applies to NumPy inputs only; JAX arrays run on the device they live on "

@@ -73,6 +73,10 @@ def finish_figure(fig, *, title=None, path=None):
         return fig
     import matplotlib.pyplot as plt
 
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    from .atomic import save_figure
+
+    try:
+        save_figure(fig, path, dpi=110)
+    finally:
+        plt.close(fig)
     return None
