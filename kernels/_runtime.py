@@ -56,13 +56,17 @@ wp.init()
 
 
 def _cached(module, device) -> bool:
-    """True when Warp's kernel cache holds a binary of `module` (its current hash) for `device`'s kind."""
-    folder = os.path.join(wp.config.kernel_cache_dir, module.get_module_identifier())
+    """True when Warp's kernel cache holds a binary of `module` (its current hash) for `device`'s kind.
+    CPU launches load a block_dim=1 variant, explicit module loads the module's default: either counts."""
     suffixes = (".o",) if device.is_cpu else (".cubin", ".ptx")
-    try:
-        return any(f.endswith(suffixes) for f in os.listdir(folder))
-    except OSError:
-        return False
+    for block_dim in ((1, None) if device.is_cpu else (None,)):
+        folder = os.path.join(wp.config.kernel_cache_dir, module.get_module_identifier(block_dim))
+        try:
+            if any(f.endswith(suffixes) for f in os.listdir(folder)):
+                return True
+        except OSError:
+            continue
+    return False
 
 
 def cold_modules(device) -> list[str]:
@@ -83,7 +87,7 @@ def announce_compile(device) -> None:
         return
     _state["announced"].add(kind)
     if cold_modules(device):
-        print(f"wrinkle-jax: compiling Warp kernels for the first run on {kind} (about 30-60 s; cached "
+        print(f"wrinkle-jax: compiling Warp kernels for the first run on {kind} (about 30-90 s, once; cached "
               f"afterwards in {wp.config.kernel_cache_dir})", file=sys.stderr, flush=True)
 
 # Float types a kernel is instantiated for: (numpy dtype, Warp scalar, Warp vec3).

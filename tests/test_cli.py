@@ -1,5 +1,9 @@
 """The `wrinkle-jax` command: sample scene by default, depth files of every supported kind, errors."""
+import functools
 import json
+import os
+import resource
+import signal
 import subprocess
 import sys
 
@@ -92,3 +96,170 @@ def test_bad_files_give_clear_errors(setup, words, tmp_path, capsys):
 def test_console_script_installed():
     out = subprocess.run([sys.executable, "-m", "wrinkle_jax._src.cli", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "--backend" in out.stdout
+
+
+# ------------------------------------------------------------------------------------ as a user runs it
+# Real subprocesses of `python -m wrinkle_jax`, from a folder outside the repository.
+
+FAST = ["--window", "9", "--bins", "16"]
+
+
+def cli(args, cwd, *, prelude="", preexec_fn=None, timeout=600):
+    """`python -m wrinkle_jax ARGS` in `cwd`; prelude runs first (e.g. to hide an optional package)."""
+    cmd = [sys.executable, "-m", "wrinkle_jax", *map(str, args)]
+    if prelude:
+        cmd = [sys.executable, "-c", f"{prelude}\nimport runpy, sys\nsys.argv[0] = 'wrinkle-jax'\n"
+               "runpy.run_module('wrinkle_jax', run_name='__main__')", *map(str, args)]
+    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, preexec_fn=preexec_fn, timeout=timeout)
+
+
+def one_line_error(p, *words):
+    assert p.returncode == 2, (p.returncode, p.stderr)
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("wrinkle-jax: error:"), p.stderr
+    assert "Traceback" not in p.stderr and p.stdout == ""
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+
+
+@pytest.fixture(scope="module")
+def frames(tmp_path_factory, scene):
+    d = tmp_path_factory.mktemp("frames")
+    np.save(d / "a.npy", scene.depth)
+    np.save(d / "b.npy", scene.depth[:, ::-1].copy())
+    (d / "K.json").write_text(json.dumps({"K": [[131.25, 0, 79.5], [0, 131.25, 59.5], [0, 0, 1]]}))
+    return d
+
+
+def test_version_and_module_entry_point(tmp_path):
+    from importlib.metadata import version
+
+    p = cli(["--version"], tmp_path)
+    assert p.returncode == 0 and p.stdout.strip() == f"wrinkle-jax {wj.__version__}", p
+    assert wj.__version__ == version("wrinkle-jax")
+    p = cli(["--help"], tmp_path)
+    assert p.returncode == 0 and "--depth-unit" in p.stdout and "--intrinsics" in p.stdout
+
+
+def test_default_command_gives_the_readme_grasp(tmp_path):
+    p = cli(["--out", tmp_path / "out", "--no-figure"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    data = json.loads((tmp_path / "out" / "grasp.json").read_text())
+    assert data["pixel"] == [291, 369] and f"{data['score']:.4f}" == "0.9851"
+    assert "pixel (row 291, col 369)" in p.stdout and "score 0.9851" in p.stdout
+
+
+def test_grasp_json_describes_itself(frames, tmp_path):
+    p = cli([frames / "a.npy", "--out", tmp_path, "--no-figure", "--intrinsics", frames / "K.json", *FAST], tmp_path)
+    assert p.returncode == 0, p.stderr
+    d = json.loads((tmp_path / "grasp.json").read_text())
+    assert d["version"] == wj.__version__ and d["depth_unit"] == 0.001  # uint16 frame: millimetres
+    assert d["intrinsics"] == {"fx": 131.25, "fy": 131.25, "cx": 79.5, "cy": 59.5}
+    assert d["options"]["polar_cap_degrees"] == 5.0 and d["params"]["polar_cap"] == pytest.approx(np.radians(5))
+    assert d["options"]["window"] == 9 and d["options"]["bins"] == [16]
+    r, c = d["pixel"]
+    assert d["pixel_rc"] == {"row": r, "col": c} and d["pixel_uv"] == {"u": c, "v": r}
+    assert d["shape"] == [120, 160] and d["source"].endswith("a.npy") and d["seconds"] > 0
+
+
+def test_depth_unit_gives_the_same_grasp(frames, scene, tmp_path):
+    np.save(tmp_path / "mm.npy", scene.depth.astype(np.float32))  # float millimetres: metres by default
+    base = cli([frames / "a.npy", "--out", tmp_path / "u16", "--no-figure", *FAST], tmp_path)
+    mm = cli([tmp_path / "mm.npy", "--out", tmp_path / "mm", "--no-figure", "--depth-unit", "0.001", *FAST], tmp_path)
+    assert base.returncode == 0 and mm.returncode == 0, (base.stderr, mm.stderr)
+    a, b = (json.loads((tmp_path / k / "grasp.json").read_text()) for k in ("u16", "mm"))
+    assert a["pixel"] == b["pixel"] and b["depth_unit"] == 0.001
+
+
+def test_several_files_and_globs_write_one_result_each_and_jsonl(frames, tmp_path):
+    out = tmp_path / "out"
+    p = cli([frames / "a.npy", str(frames / "b*.npy"), "--out", out, *FAST], tmp_path)
+    assert p.returncode == 0, p.stderr
+    lines = [json.loads(ln) for ln in (out / "grasps.jsonl").read_text().splitlines()]
+    assert [ln["source"] for ln in lines] == [str(frames / "a.npy"), str(frames / "b.npy")]
+    for ln, stem in zip(lines, "ab"):
+        d = json.loads((out / stem / "grasp.json").read_text())
+        assert ln["pixel"] == d["pixel"] and ln["json"] == str(out / stem / "grasp.json")
+        assert (out / stem / "grasp.png").stat().st_size > 1000
+    assert not (out / "grasp.json").exists()
+    # the second frame is the first mirrored left-right: its grasp mirrors too
+    assert lines[1]["pixel"] == [lines[0]["pixel"][0], 159 - lines[0]["pixel"][1]]
+
+
+def test_unmatched_glob_and_bad_intrinsics_are_one_line(frames, tmp_path):
+    one_line_error(cli([str(tmp_path / "nothing*.npy"), "--out", tmp_path / "o"], tmp_path), "no file matches")
+    one_line_error(cli([frames / "a.npy", "--intrinsics", "1", "2", "--out", tmp_path / "o"], tmp_path),
+                   "four numbers")
+
+
+@pytest.mark.parametrize("case", ["existing file", "under a file", "no permission"])
+def test_bad_out_is_refused_before_any_work(case, frames, tmp_path):
+    (tmp_path / "f").write_text("keep me")
+    out, preexec = {"existing file": tmp_path / "f", "under a file": tmp_path / "f" / "sub",
+                    "no permission": tmp_path / "ro" / "out"}[case], None
+    if case == "no permission":
+        (tmp_path / "ro").mkdir()
+        os.chmod(tmp_path / "ro", 0o555)
+        if os.geteuid() == 0:  # root writes anywhere: run the command as an unprivileged user
+            os.chmod(tmp_path, 0o755)
+            preexec = functools.partial(os.setuid, 65534)
+    p = cli([frames / "a.npy", "--out", out, *FAST], tmp_path, preexec_fn=preexec)
+    one_line_error(p, repr(str(out)) if case != "no permission" else "not writable")
+    assert (tmp_path / "f").read_text() == "keep me"
+
+
+def test_write_error_is_one_line_and_keeps_the_old_files(frames, tmp_path):
+    out = tmp_path / "out"
+    assert cli([frames / "a.npy", "--out", out, *FAST], tmp_path).returncode == 0
+    old_png, old_json = (out / "grasp.png").read_bytes(), (out / "grasp.json").read_bytes()
+
+    def small_disk():  # files past 8 KB fail with EFBIG, as on a full disk
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (8192, 8192))
+
+    p = cli([frames / "b.npy", "--out", out, *FAST], tmp_path, preexec_fn=small_disk)
+    assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr
+    err = [ln for ln in p.stderr.splitlines() if ln.startswith("wrinkle-jax: error:")]
+    assert len(err) == 1 and "grasp.png" in err[0] and "File too large" in err[0], p.stderr
+    assert (out / "grasp.png").read_bytes() == old_png
+    assert json.loads((out / "grasp.json").read_text())["source"].endswith("b.npy")  # small: written
+    assert old_json != (out / "grasp.json").read_bytes()
+    assert not [f for f in os.listdir(out) if f.endswith(".tmp")]
+
+
+@pytest.mark.parametrize("hidden,args,extra", [
+    ("flax", ["--strategy", "learned"], "nn"),
+    ("warp", ["--backend", "warp"], "warp"),
+])
+def test_missing_optional_package_names_its_extra(hidden, args, extra, frames, tmp_path):
+    p = cli([frames / "a.npy", "--out", tmp_path / "o", *args], tmp_path,
+            prelude=f"import sys; sys.modules[{hidden!r}] = None")
+    one_line_error(p, f"pip install 'wrinkle-jax[{extra}]'")
+
+
+def test_warp_is_quiet_unless_verbose(frames, tmp_path):
+    pytest.importorskip("warp")
+    quiet = cli([frames / "a.npy", "--out", tmp_path / "q", "--no-figure", "--backend", "warp", *FAST], tmp_path)
+    assert quiet.returncode == 0, quiet.stderr
+    text = quiet.stdout + quiet.stderr
+    assert "Warp 1." not in text and not [ln for ln in text.splitlines() if ln.startswith("Module ")], text
+    loud = cli([frames / "a.npy", "--out", tmp_path / "v", "--no-figure", "--backend", "warp", "--verbose", *FAST],
+               tmp_path)
+    assert loud.returncode == 0 and "Warp 1." in loud.stdout + loud.stderr
+
+
+def test_compile_notice_follows_the_kernel_cache(tmp_path):
+    """The first-run line is printed when a module has no cached binary: none after a run, all in an
+    empty cache folder."""
+    pytest.importorskip("warp")
+    from wrinkle_jax.kernels import _runtime as rt
+
+    cpu = rt.wp.get_device("cpu")
+    wj.wrinkledness(np.full((12, 16), 700, np.uint16), window=3, bins=4, backend="warp")
+    assert "wrinkle_jax.kernels.normals" not in rt.cold_modules(cpu)
+    old = rt.wp.config.kernel_cache_dir
+    try:
+        rt.wp.config.kernel_cache_dir = str(tmp_path)
+        assert "wrinkle_jax.kernels.normals" in rt.cold_modules(cpu)
+    finally:
+        rt.wp.config.kernel_cache_dir = old
