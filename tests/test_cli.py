@@ -1,5 +1,4 @@
 """The `wrinkle-jax` command: sample scene by default, depth files of every supported kind, errors."""
-import functools
 import json
 import os
 import resource
@@ -195,16 +194,16 @@ def test_unmatched_glob_and_bad_intrinsics_are_one_line(frames, tmp_path):
 @pytest.mark.parametrize("case", ["existing file", "under a file", "no permission"])
 def test_bad_out_is_refused_before_any_work(case, frames, tmp_path):
     (tmp_path / "f").write_text("keep me")
-    out, preexec = {"existing file": tmp_path / "f", "under a file": tmp_path / "f" / "sub",
-                    "no permission": tmp_path / "ro" / "out"}[case], None
+    out = {"existing file": tmp_path / "f", "under a file": tmp_path / "f" / "sub"}.get(case)
+    words = [repr(str(out)), "existing file" if case == "existing file" else "which is a file"]
     if case == "no permission":
-        (tmp_path / "ro").mkdir()
-        os.chmod(tmp_path / "ro", 0o555)
-        if os.geteuid() == 0:  # root writes anywhere: run the command as an unprivileged user
-            os.chmod(tmp_path, 0o755)
-            preexec = functools.partial(os.setuid, 65534)
-    p = cli([frames / "a.npy", "--out", out, *FAST], tmp_path, preexec_fn=preexec)
-    one_line_error(p, repr(str(out)) if case != "no permission" else "not writable")
+        if os.geteuid() == 0:  # root writes past any mode bits; sysfs refuses even root a new folder
+            out, words = "/sys/wrinkle-jax-out", ["cannot be created", "not permitted"]
+        else:
+            (tmp_path / "ro").mkdir(mode=0o555)
+            out, words = tmp_path / "ro" / "out", ["cannot be created", "denied"]
+    p = cli([frames / "a.npy", "--out", out, *FAST], tmp_path)
+    one_line_error(p, *words)
     assert (tmp_path / "f").read_text() == "keep me"
 
 
