@@ -262,3 +262,33 @@ def test_compile_notice_follows_the_kernel_cache(tmp_path):
         assert "wrinkle_jax.kernels.normals" in rt.cold_modules(cpu)
     finally:
         rt.wp.config.kernel_cache_dir = old
+
+
+def test_assumed_intrinsics_warn_once_in_one_line(frames, tmp_path):
+    p = cli([frames / "a.npy", frames / "b.npy", "--out", tmp_path, "--no-figure", *FAST], tmp_path)
+    assert p.returncode == 0, p.stderr
+    warned = [ln for ln in p.stderr.splitlines() if "intrinsics" in ln]
+    if not hasattr(wj, "load_intrinsics"):
+        pytest.skip("the library does not warn about assumed intrinsics yet")
+    assert len(warned) == 1 and warned[0].startswith("wrinkle-jax: warning: no intrinsics given"), p.stderr
+    assert "select_grasp(" not in p.stderr  # no source line under the warning
+
+
+def test_point_cloud_and_yaml_intrinsics_give_the_depth_grasp(frames, scene, tmp_path):
+    if not hasattr(wj, "load_points"):
+        pytest.skip("point clouds need wrinkle_jax.load_points")
+    from wrinkle_jax._src.reference.camera import depth_to_points
+
+    pts = np.asarray(depth_to_points(scene.depth.astype(np.float32) / 1000, scene.depth > 0, scene.intrinsics))
+    pts[scene.depth == 0] = np.nan
+    np.save(tmp_path / "cloud.npy", pts.astype(np.float32))
+    (tmp_path / "cam.yaml").write_text("camera_matrix:\n  rows: 3\n  cols: 3\n  data: [131.25, 0, 79.5, 0, "
+                                       "131.25, 59.5, 0, 0, 1]\n")
+    depth = cli([frames / "a.npy", "--intrinsics", tmp_path / "cam.yaml", "--out", tmp_path / "d", "--no-figure",
+                 *FAST], tmp_path)
+    cloud = cli([tmp_path / "cloud.npy", "--out", tmp_path / "c", "--no-figure", *FAST], tmp_path)
+    assert depth.returncode == 0 and cloud.returncode == 0, (depth.stderr, cloud.stderr)
+    a, b = (json.loads((tmp_path / k / "grasp.json").read_text()) for k in "dc")
+    assert a["intrinsics"] == {"fx": 131.25, "fy": 131.25, "cx": 79.5, "cy": 59.5}
+    assert a["pixel"] == b["pixel"] and b["depth_unit"] == 1.0
+    assert b["intrinsics"]["fx"] == pytest.approx(131.25, rel=1e-5)

@@ -17,6 +17,7 @@ import math
 import os
 import sys
 import time
+import warnings
 
 from . import atomic, verbosity
 from .optional import require
@@ -226,11 +227,26 @@ def run_frame(frame, rgb, intrinsics, args):
     elif unit is not None and depth is not None:  # library without depth_unit (before A1's merge)
         depth = np.asarray(depth, np.float32) * np.float32(unit)
     t0 = time.perf_counter()
-    result = select_grasp(depth, rgb=rgb, **kw, **grasp_options(args))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = select_grasp(depth, rgb=rgb, **kw, **grasp_options(args))
     seconds = time.perf_counter() - t0
+    show_warnings(caught)
     if unit is None and depth is not None:
         unit = 0.001 if np.asarray(depth).dtype.kind in "iu" else 1.0
     return result, seconds, unit, used
+
+
+_SHOWN = set()
+
+
+def show_warnings(caught):
+    """The library's warnings as one line each on stderr, each text once per run (not per frame)."""
+    for w in caught:
+        text = str(w.message)
+        if text not in _SHOWN:
+            _SHOWN.add(text)
+            print(f"wrinkle-jax: warning: {text}", file=sys.stderr)
 
 
 def summary_of(result, *, source, seconds, shape, unit, intrinsics, args):
