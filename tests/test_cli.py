@@ -292,3 +292,19 @@ def test_point_cloud_and_yaml_intrinsics_give_the_depth_grasp(frames, scene, tmp
     assert a["intrinsics"] == {"fx": 131.25, "fy": 131.25, "cx": 79.5, "cy": 59.5}
     assert a["pixel"] == b["pixel"] and b["depth_unit"] == 1.0
     assert b["intrinsics"]["fx"] == pytest.approx(131.25, rel=1e-5)
+
+
+@pytest.mark.parametrize("hidden,code,extra", [
+    ("flax", "import wrinkle_jax.nn", "nn"),
+    ("flax", "import wrinkle_jax as wj; wj.select_grasp(wj.sample_scene('center_wrinkle', shape=(120, 160)).depth, "
+             "window=9, strategy='learned')", "nn"),
+    ("warp", "import numpy as np, wrinkle_jax as wj; wj.wrinkledness(np.full((40, 40), 700, np.uint16), "
+             "window=9, backend='warp')", "warp"),
+])
+def test_library_names_the_extra_of_a_missing_package(hidden, code, extra, tmp_path):
+    p = subprocess.run([sys.executable, "-c", f"import sys; sys.modules[{hidden!r}] = None\n{code}"], cwd=tmp_path,
+                       capture_output=True, text=True)
+    assert p.returncode != 0
+    last = p.stderr.strip().splitlines()[-1]
+    assert last.startswith("ImportError:") and f"needs {hidden}" in last, p.stderr
+    assert last.endswith(f"pip install 'wrinkle-jax[{extra}]'"), last

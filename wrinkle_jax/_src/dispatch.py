@@ -53,10 +53,9 @@ def warp_kernels(module: str | None = None):
     try:
         from wrinkle_jax import kernels
     except ImportError as e:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "backend='warp' needs NVIDIA Warp: pip install 'wrinkle-jax[warp]' (or pip install warp-lang). "
-            f"({e})"
-        ) from None
+        if "wrinkle-jax[warp]" in str(e):  # Warp itself is missing: kernels/_runtime.py said so
+            raise
+        raise ImportError(f"backend='warp' could not load its kernels: {e}") from e
     return kernels if module is None else importlib.import_module(f"wrinkle_jax.kernels.{module}")
 
 
