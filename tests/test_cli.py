@@ -1,8 +1,6 @@
 """The `wrinkle-jax` command: sample scene by default, depth files of every supported kind, errors."""
 import json
 import os
-import resource
-import signal
 import subprocess
 import sys
 
@@ -103,13 +101,13 @@ def test_console_script_installed():
 FAST = ["--window", "9", "--bins", "16"]
 
 
-def cli(args, cwd, *, prelude="", preexec_fn=None, timeout=600):
+def cli(args, cwd, *, prelude="", timeout=600):
     """`python -m wrinkle_jax ARGS` in `cwd`; prelude runs first (e.g. to hide an optional package)."""
     cmd = [sys.executable, "-m", "wrinkle_jax", *map(str, args)]
     if prelude:
         cmd = [sys.executable, "-c", f"{prelude}\nimport runpy, sys\nsys.argv[0] = 'wrinkle-jax'\n"
                "runpy.run_module('wrinkle_jax', run_name='__main__')", *map(str, args)]
-    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, preexec_fn=preexec_fn, timeout=timeout)
+    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout)
 
 
 def one_line_error(p, *words):
@@ -212,11 +210,10 @@ def test_write_error_is_one_line_and_keeps_the_old_files(frames, tmp_path):
     assert cli([frames / "a.npy", "--out", out, *FAST], tmp_path).returncode == 0
     old_png, old_json = (out / "grasp.png").read_bytes(), (out / "grasp.json").read_bytes()
 
-    def small_disk():  # files past 8 KB fail with EFBIG, as on a full disk
-        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-        resource.setrlimit(resource.RLIMIT_FSIZE, (8192, 8192))
-
-    p = cli([frames / "b.npy", "--out", out, *FAST], tmp_path, preexec_fn=small_disk)
+    # files past 8 KB fail with EFBIG, as on a full disk (set in the child, before it imports anything)
+    small_disk = ("import resource, signal; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
+                  "resource.setrlimit(resource.RLIMIT_FSIZE, (8192, 8192))")
+    p = cli([frames / "b.npy", "--out", out, *FAST], tmp_path, prelude=small_disk)
     assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr
     err = [ln for ln in p.stderr.splitlines() if ln.startswith("wrinkle-jax: error:")]
     assert len(err) == 1 and "grasp.png" in err[0] and "File too large" in err[0], p.stderr
