@@ -251,7 +251,8 @@ def test_compile_notice_follows_the_kernel_cache(tmp_path):
     from wrinkle_jax.kernels import _runtime as rt
 
     cpu = rt.wp.get_device("cpu")
-    wj.wrinkledness(np.full((12, 16), 700, np.uint16), window=3, bins=4, backend="warp")
+    wj.wrinkledness(np.full((12, 16), 700, np.uint16), intrinsics=(13.125, 13.125, 7.5, 5.5), window=3, bins=4,
+                    backend="warp")
     assert "wrinkle_jax.kernels.normals" not in rt.cold_modules(cpu)
     old = rt.wp.config.kernel_cache_dir
     try:
