@@ -220,12 +220,12 @@ def initial_pose(seed: int, cfg: TowelConfig = TowelConfig()) -> tuple[np.ndarra
 
 
 def _import_newton():
-    try:
-        import newton
-        import warp as wp
-    except ImportError as e:  # pragma: no cover
-        raise ImportError("cloth simulation needs newton (pip install newton, it brings warp-lang).") from e
-    return newton, wp
+    from ..optional import require
+
+    wp = require("warp", "sim", "cloth simulation")
+    from ...kernels import _runtime  # noqa: F401  (Warp initialised quiet unless set_verbose)
+
+    return require("newton", "sim", "cloth simulation"), wp
 
 
 def collision_pipeline(model, **kw):
