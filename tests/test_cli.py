@@ -293,11 +293,9 @@ def test_point_cloud_and_yaml_intrinsics_give_the_depth_grasp(frames, scene, tmp
 
 
 @pytest.mark.parametrize("hidden,code,extra", [
-    ("flax", "import wrinkle_jax.nn", "nn"),
-    ("flax", "import wrinkle_jax as wj; wj.select_grasp(wj.sample_scene('center_wrinkle', shape=(120, 160)).depth, "
-             "window=9, strategy='learned')", "nn"),
     ("warp", "import numpy as np, wrinkle_jax as wj; wj.wrinkledness(np.full((40, 40), 700, np.uint16), "
              "window=9, backend='warp')", "warp"),
+    ("newton", "from wrinkle_jax._src.cloth import sim; sim._import_newton()", "sim"),
 ])
 def test_library_names_the_extra_of_a_missing_package(hidden, code, extra, tmp_path):
     p = subprocess.run([sys.executable, "-c", f"import sys; sys.modules[{hidden!r}] = None\n{code}"], cwd=tmp_path,
@@ -305,4 +303,4 @@ def test_library_names_the_extra_of_a_missing_package(hidden, code, extra, tmp_p
     assert p.returncode != 0
     last = p.stderr.strip().splitlines()[-1]
     assert last.startswith("ImportError:") and f"needs {hidden}" in last, p.stderr
-    assert last.endswith(f"pip install 'wrinkle-jax[{extra}]'"), last
+    assert f"pip install 'wrinkle-jax[{extra}]'" in last, last

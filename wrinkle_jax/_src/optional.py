@@ -13,4 +13,5 @@ def require(module: str, extra: str, what: str = "this feature"):
         return importlib.import_module(module)
     except ImportError as e:
         pkg = _PIP_NAMES.get(module.split(".")[0], module.split(".")[0])
-        raise ImportError(f"{what} needs {pkg}: pip install 'wrinkle-jax[{extra}]'") from e
+        raise ImportError(f"{what} needs {pkg}: pip install 'wrinkle-jax[{extra}]' (or pip install {pkg})",
+                          name=e.name) from e
