@@ -121,6 +121,7 @@ def estimate_normals(
     depth,
     *,
     intrinsics=None,
+    depth_unit: float | None = None,
     method: str = "gradient",
     window: int = 9,
     depth_change_factor: float = 0.02,
@@ -131,7 +132,11 @@ def estimate_normals(
     Args:
       depth: [H, W] or [N, H, W] depth, float metres or uint16 millimetres; 0, negative, NaN or inf
         mark holes.
-      intrinsics: Intrinsics, (fx, fy, cx, cy) or None (Kinect v1 scaled to the image).
+      intrinsics: Intrinsics, (fx, fy, cx, cy), a 3x3 camera matrix K or a dict (`Intrinsics.from_any`);
+        None assumes Kinect v1 scaled to the image, with a UserWarning.
+      depth_unit: metres per stored unit of depth (0.001: millimetres, 0.00025: RealSense L515, 1.0:
+        metres); None = 0.001 for integer depth, 1.0 for float. A median valid depth outside 0.1-10 m in
+        this unit is a ValueError naming the likely unit.
       method: "gradient" (cross product of the point grid's central differences, averaged over
         `window`) or "covariance" (smallest eigenvector of the window's point covariance, local PCA).
       window: odd side of the neighbourhood (1 = plain central differences, gradient method only).
@@ -149,7 +154,7 @@ def estimate_normals(
     True
     """
     v.check_backend(backend)
-    frame = make_frame(depth, intrinsics=intrinsics, backend=backend)
+    frame = make_frame(depth, intrinsics=intrinsics, depth_unit=depth_unit, backend=backend)
     nopts = v.normal_options(frame.shape, method, window, depth_change_factor, names=("method", "window"))
     intr = tuple(frame.intrinsics)
     if backend == "warp":
@@ -278,9 +283,11 @@ def angle_entropy(
 
 
 def wrinkledness(
-    depth,
+    depth=None,
     *,
+    points=None,
     intrinsics=None,
+    depth_unit: float | None = None,
     mask=None,
     window: int = 33,
     bins: Any = 64,
@@ -300,7 +307,9 @@ def wrinkledness(
 
     Args:
       depth: [H, W] or [N, H, W], float metres or uint16 millimetres (holes allowed).
-      intrinsics: see `estimate_normals`.
+      intrinsics, depth_unit: see `estimate_normals`.
+      points: instead of depth and intrinsics, an organised point cloud [H, W, 3] or [N, H, W, 3] in the
+        camera frame (metres, NaN holes): depth = its z, intrinsics recovered from it.
       mask: optional [H, W] (or [N, H, W]) bool cloth mask; pixels outside cast no vote.
       window, bins, voting, joint, base, stride, inclination_range, chunk: see `angle_entropy`.
       normal_method, normal_window, depth_change_factor: see `estimate_normals` (method, window).
@@ -312,7 +321,10 @@ def wrinkledness(
       [..., H', W'] wrinkledness (entropy) map, defined at every pixel, holes included.
     """
     v.check_backend(backend)
-    frame = make_frame(depth, intrinsics=intrinsics, mask=mask, backend=backend)
+    from .points import resolve
+
+    depth, intrinsics = resolve(depth, points, intrinsics)
+    frame = make_frame(depth, intrinsics=intrinsics, depth_unit=depth_unit, mask=mask, backend=backend)
     nopts = v.normal_options(frame.shape, normal_method, normal_window, depth_change_factor)
     eopts = v.entropy_options(frame.shape, window, bins, voting, joint, polar_cap, inclination_range, base, stride,
                               chunk, default_cap=math.radians(DEFAULT_POLAR_CAP_DEG))

@@ -34,7 +34,8 @@ def _concavity_core(xp, z, valid, mask, *, intr, sigma):
     return batched(single, xp, z.ndim == 3, (z, valid, mask))
 
 
-def concavity(depth, *, intrinsics=None, mask=None, sigma: float = DEFAULT_CONCAVITY_SIGMA, backend: str = "numpy"):
+def concavity(depth, *, intrinsics=None, depth_unit: float | None = None, mask=None,
+              sigma: float = DEFAULT_CONCAVITY_SIGMA, backend: str = "numpy"):
     """Signed mean curvature of the smoothed depth surface, seen from the camera (1/m).
 
     The depth (holes and, with `mask`, everything outside the cloth left out) is smoothed by a
@@ -44,7 +45,7 @@ def concavity(depth, *, intrinsics=None, mask=None, sigma: float = DEFAULT_CONCA
 
     Args:
       depth: [H, W] or [N, H, W], float metres or uint16 millimetres.
-      intrinsics: as `estimate_normals`; mask: optional cloth mask [H, W].
+      intrinsics, depth_unit: as `estimate_normals`; mask: optional cloth mask [H, W].
       sigma: Gaussian sigma in pixels (default 33 / 5 = 6.6: a fifth of the paper's window, the
         support scale that `reweighted_wrinkledness` uses by default).
       backend: "numpy", "jax" or "warp".
@@ -58,7 +59,7 @@ def concavity(depth, *, intrinsics=None, mask=None, sigma: float = DEFAULT_CONCA
     True
     """
     v.check_backend(backend)
-    frame = make_frame(depth, intrinsics=intrinsics, mask=mask, backend=backend)
+    frame = make_frame(depth, intrinsics=intrinsics, depth_unit=depth_unit, mask=mask, backend=backend)
     return concavity_of(frame, v.check_positive_float("sigma", sigma))
 
 

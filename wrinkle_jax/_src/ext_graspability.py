@@ -160,6 +160,7 @@ def graspability(
     depth,
     *,
     intrinsics=None,
+    depth_unit: float | None = None,
     mask=None,
     plane=None,
     weights=None,
@@ -190,7 +191,7 @@ def graspability(
 
     Args:
       depth: [H, W] or [N, H, W], float metres or uint16 millimetres.
-      intrinsics, window, bins, voting, joint, stride, polar_cap, normal_method, normal_window,
+      intrinsics, depth_unit, window, bins, voting, joint, stride, polar_cap, normal_method, normal_window,
         depth_change_factor, chunk: as `wrinkledness`.
       mask: cloth mask [H, W] (None = every pixel is cloth).
       plane: the table plane (normal [3] towards the camera, offset) with height = n . p + d, as
@@ -211,7 +212,7 @@ def graspability(
       raw_volume), each [..., H', W'].
     """
     v.check_backend(backend)
-    frame = make_frame(depth, intrinsics=intrinsics, mask=mask, backend="numpy" if backend == "warp" else backend)
+    frame = make_frame(depth, intrinsics=intrinsics, depth_unit=depth_unit, mask=mask, backend="numpy" if backend == "warp" else backend)
     nopts = v.normal_options(frame.shape, normal_method, normal_window, depth_change_factor)
     eopts = v.entropy_options(frame.shape, window, bins, voting, joint, polar_cap, DEFAULT_INCLINATION_RANGE, None,
                               stride, chunk, default_cap=math.radians(DEFAULT_POLAR_CAP_DEG))

@@ -84,6 +84,7 @@ def multiscale_wrinkledness(
     depth,
     *,
     intrinsics=None,
+    depth_unit: float | None = None,
     mask=None,
     windows=(15, 33, 65),
     pyramid: bool = False,
@@ -105,7 +106,7 @@ def multiscale_wrinkledness(
 
     Args:
       depth: [H, W] or [N, H, W], float metres or uint16 millimetres (holes allowed).
-      intrinsics, mask, bins, voting, joint, normal_method, normal_window, depth_change_factor,
+      intrinsics, depth_unit, mask, bins, voting, joint, normal_method, normal_window, depth_change_factor,
         polar_cap, inclination_range, base, stride, chunk: as `wrinkledness`.
       windows: odd window sides in image pixels, each at most the image's smaller side.
       pyramid: False: every window on the full-resolution normals, all windows served by one pass
@@ -126,7 +127,7 @@ def multiscale_wrinkledness(
     ((2, 40, 40), (5, 9))
     """
     v.check_backend(backend)
-    frame = make_frame(depth, intrinsics=intrinsics, mask=mask, backend=backend)
+    frame = make_frame(depth, intrinsics=intrinsics, depth_unit=depth_unit, mask=mask, backend=backend)
     shape = frame.shape
     nopts = v.normal_options(shape, normal_method, normal_window, depth_change_factor)
     if not isinstance(windows, (tuple, list)) or not windows:
@@ -257,6 +258,7 @@ def continuous_wrinkledness(
     depth,
     *,
     intrinsics=None,
+    depth_unit: float | None = None,
     mask=None,
     window: int = 33,
     bins: Any = 64,
@@ -287,7 +289,7 @@ def continuous_wrinkledness(
     (`python benchmarks/extensions.py` times both).
 
     Args:
-      depth, intrinsics, mask, window, bins, voting, joint, normal_method, normal_window,
+      depth, intrinsics, depth_unit, mask, window, bins, voting, joint, normal_method, normal_window,
         depth_change_factor, polar_cap, inclination_range, base, stride: as `wrinkledness`.
       continuity: "connected" or "depth".
       continuity_factor: relative depth jump that separates layers ("connected").
@@ -300,7 +302,7 @@ def continuous_wrinkledness(
       [..., H', W'] entropy map.
     """
     v.check_backend(backend)
-    frame = make_frame(depth, intrinsics=intrinsics, mask=mask, backend=backend)
+    frame = make_frame(depth, intrinsics=intrinsics, depth_unit=depth_unit, mask=mask, backend=backend)
     nopts = v.normal_options(frame.shape, normal_method, normal_window, depth_change_factor)
     eopts = v.entropy_options(frame.shape, window, bins, voting, joint, polar_cap, inclination_range, base, stride,
                               default_cap=math.radians(DEFAULT_POLAR_CAP_DEG))
@@ -345,6 +347,7 @@ def reweighted_wrinkledness(
     depth,
     *,
     intrinsics=None,
+    depth_unit: float | None = None,
     mask=None,
     window: int = 33,
     bins: Any = 64,
@@ -365,7 +368,7 @@ def reweighted_wrinkledness(
     """Wrinkledness times the concavity weight: concave folds stop winning (paper section 2, test 5).
 
     Args:
-      depth, intrinsics, mask, window, bins, voting, joint, normal_method, normal_window,
+      depth, intrinsics, depth_unit, mask, window, bins, voting, joint, normal_method, normal_window,
         depth_change_factor, polar_cap, inclination_range, base, stride, chunk: as `wrinkledness`.
       concavity_sigma: pixels; the curvature's support scale (None = window / 5).
       concavity_scale: 1/m, as `concavity_weight`.
@@ -375,7 +378,7 @@ def reweighted_wrinkledness(
       [..., H', W'] map in [0, the wrinkledness) (nats times a weight in (0, 1)).
     """
     v.check_backend(backend)
-    frame = make_frame(depth, intrinsics=intrinsics, mask=mask, backend=backend)
+    frame = make_frame(depth, intrinsics=intrinsics, depth_unit=depth_unit, mask=mask, backend=backend)
     nopts = v.normal_options(frame.shape, normal_method, normal_window, depth_change_factor)
     eopts = v.entropy_options(frame.shape, window, bins, voting, joint, polar_cap, inclination_range, base, stride,
                               chunk, default_cap=math.radians(DEFAULT_POLAR_CAP_DEG))
@@ -498,6 +501,7 @@ def depth_descriptors(
     depth,
     *,
     intrinsics=None,
+    depth_unit: float | None = None,
     mask=None,
     window: int = 33,
     cells: int = 2,
@@ -520,7 +524,7 @@ def depth_descriptors(
       [..., H', W', cells^2 n_codes] descriptor field.
     """
     v.check_backend(backend)
-    frame = make_frame(depth, intrinsics=intrinsics, mask=mask, backend=backend)
+    frame = make_frame(depth, intrinsics=intrinsics, depth_unit=depth_unit, mask=mask, backend=backend)
     nopts = v.normal_options(frame.shape, normal_method, normal_window, depth_change_factor)
     opts = _descriptor_opts(frame.shape, window, cells, bins, voting, normalize, stride, inclination_range,
                             polar_cap, math.radians(DEFAULT_POLAR_CAP_DEG), chunk)

@@ -31,9 +31,10 @@ import numpy as np
 
 from . import validation as v
 from .ext_concavity import DEFAULT_CONCAVITY_SCALE
-from .frame import make_frame
+from .frame import make_frame, to_bool
 from .reference.camera import depth_to_points
 from .strategies import REGISTRY, GraspContext
+from .validation import Intrinsics
 
 STRATEGIES = tuple(REGISTRY)
 
@@ -65,7 +66,10 @@ class GraspResult:
         for "reweighted" also "reweighted", and for "graspability", "convexity" and "volume" the
         cues "graspability", "convexity", "volume" and "curvature" (1/m) on the stride grid, for the
         "learned" strategies "learned", the network's probability [H, W].
-      params: the options that produced it.
+      params: the options that produced it, as applied (polar_cap in radians, the default filled in).
+      intrinsics: the Intrinsics used (given, recovered from points=, or the assumed Kinect v1 default).
+      depth_unit: the metres per stored unit applied to the depth.
+      intrinsics_assumed: True when no intrinsics were given and the Kinect v1 default was assumed.
     """
 
     pixel: tuple[int, int]
@@ -75,16 +79,26 @@ class GraspResult:
     candidates: tuple[Candidate, ...]
     maps: dict[str, np.ndarray]
     params: dict[str, Any]
+    intrinsics: Intrinsics | None = None
+    depth_unit: float | None = None
+    intrinsics_assumed: bool = False
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready summary (no maps)."""
+        """JSON-ready summary (no maps). "pixel" is [row, col]; "pixel_rc" and "pixel_uv" name them
+        (u = col, v = row, the image coordinates of OpenCV and ROS)."""
+        r, c = (int(x) for x in self.pixel)
         return {
-            "pixel": list(self.pixel),
+            "pixel": [r, c],
+            "pixel_rc": {"row": r, "col": c},
+            "pixel_uv": {"u": c, "v": r},
             "point": list(self.point),
             "score": self.score,
             "strategy": self.strategy,
             "candidates": [dataclasses.asdict(c) for c in self.candidates],
             "params": self.params,
+            "intrinsics": None if self.intrinsics is None else dict(self.intrinsics._asdict()),
+            "intrinsics_assumed": self.intrinsics_assumed,
+            "depth_unit": self.depth_unit,
         }
 
     def to_json(self, **kw) -> str:
@@ -205,10 +219,12 @@ def candidates(score, *, mask, points, valid, stride=1, margin=3, top_k=5, nms_r
 
 
 def select_grasp(
-    depth,
+    depth=None,
     *,
+    points=None,
     rgb=None,
     intrinsics=None,
+    depth_unit: float | None = None,
     mask=None,
     strategy: str = "graspability",
     top_k: int = 5,
@@ -232,11 +248,15 @@ def select_grasp(
     """Choose where to grasp the cloth in one depth frame.
 
     Args:
-      depth: [H, W] float metres or uint16 millimetres (holes allowed).
+      depth: [H, W] float metres or uint16 millimetres, or in `depth_unit` (holes allowed).
+      points: instead of depth and intrinsics, an organised point cloud [H, W, 3] in the camera frame
+        (metres, NaN holes): depth = its z, intrinsics recovered from the cloud by least squares.
       rgb: optional [H, W, 3] colour image registered to the depth; used to segment the cloth when no
         mask is given (colour thresholding against the table, as in the paper).
-      intrinsics: Intrinsics, (fx, fy, cx, cy) or None (Kinect v1 scaled to the image).
-      mask: optional [H, W] bool cloth mask. None: from rgb if given, else from depth by removing the
+      intrinsics: Intrinsics, (fx, fy, cx, cy), a 3x3 K or a dict (`Intrinsics.from_any`); None assumes
+        Kinect v1 scaled to the image, with a UserWarning.
+      depth_unit: metres per stored unit (see `estimate_normals`).
+      mask: optional [H, W] bool cloth mask (a float mask: finite and non-zero is cloth). None: from rgb if given, else from depth by removing the
         fitted table plane.
       strategy: one of STRATEGIES (default "graspability"; "wrinkledness" is the paper's measure).
       top_k: number of candidates to return (non-maximum suppressed).
@@ -257,12 +277,16 @@ def select_grasp(
     Returns:
       GraspResult with .pixel, .point, .score, .candidates and .maps.
     """
+    from .points import resolve
+
+    depth, intrinsics = resolve(depth, points, intrinsics)
     shape, top_k, window, nms = _check_inputs(depth, rgb, mask, strategy, top_k, window, nms_radius, margin, backend)
-    frame = make_frame(depth, intrinsics=intrinsics, backend="numpy", checked_shape=shape)
+    frame = make_frame(depth, intrinsics=intrinsics, backend="numpy", checked_shape=shape, depth_unit=depth_unit)
     ctx = _context(frame, rgb, mask, backend, dict(
         window=window, bins=bins, voting=voting, joint=joint, stride=stride, polar_cap=polar_cap,
         normal_method=normal_method, normal_window=normal_window, weights=weights, reach=reach,
         concavity_sigma=concavity_sigma, concavity_scale=concavity_scale, continuity=continuity))
+    _check_stride_on_cloth(stride, ctx.frame.mask, strategy)
     out = REGISTRY[strategy](ctx)
     maps: dict[str, np.ndarray] = {"mask": ctx.frame.mask, "height": ctx.height,
                                    "depth": np.where(frame.valid, frame.z, np.nan), **out.maps}
@@ -273,7 +297,19 @@ def select_grasp(
     cands = _pick(score, ctx.points, frame.valid, top_k=top_k, nms_radius=nms, zero_score=out.zero_score)
     best = cands[0]
     return GraspResult(pixel=best.pixel, point=best.point, score=best.score, strategy=strategy,
-                       candidates=cands, maps=maps, params=params)
+                       candidates=cands, maps=maps, params=params, intrinsics=frame.intrinsics,
+                       depth_unit=frame.depth_unit, intrinsics_assumed=frame.intrinsics_assumed)
+
+
+def _check_stride_on_cloth(stride, mask, strategy):
+    """A stride grid with no pixel on the cloth would leave the grasp to an arbitrary pixel."""
+    if strategy in ("highest", "centroid") or strategy.startswith("learned"):
+        return  # full-resolution maps: the stride is not used
+    stride = v.check_stride(stride, mask.shape)
+    if stride > 1 and not mask[::stride, ::stride].any():
+        raise ValueError(f"stride={stride}: no pixel of the stride grid lies on the cloth mask "
+                         f"({int(mask.sum())} pixels), so no score would be computed on the cloth. Use a "
+                         f"smaller stride.")
 
 
 def _check_inputs(depth, rgb, mask, strategy, top_k, window, nms_radius, margin, backend):
@@ -307,7 +343,7 @@ def _context(frame, rgb, mask, backend, options) -> GraspContext:
     if mask is None:
         mask = (segmentation.segment_cloth_rgb(np.asarray(rgb), depth=depth_m) if rgb is not None
                 else segmentation.segment_cloth_points(pts_nan))
-    mask = np.asarray(mask).astype(bool)
+    mask = to_bool(np, np.asarray(mask))
     if not mask.any():
         raise ValueError(EMPTY_MASK_MESSAGE)
     try:

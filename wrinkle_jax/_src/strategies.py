@@ -89,7 +89,7 @@ def _entropy_params(ctx: GraspContext) -> dict:
     o = ctx.options
     p = dict(window=o["window"], bins=o["bins"] if isinstance(o["bins"], int) else list(o["bins"]),
              voting=o["voting"], joint=o["joint"], stride=o["stride"], normal_method=o["normal_method"],
-             normal_window=o["normal_window"], polar_cap=o["polar_cap"])
+             normal_window=o["normal_window"], polar_cap=ctx.eopts.polar_cap)
     if o["continuity"] is not None:
         p.update(continuity=o["continuity"])
     return p

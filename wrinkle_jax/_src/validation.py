@@ -34,6 +34,19 @@ class Intrinsics(NamedTuple):
     cy: float
 
     @classmethod
+    def from_any(cls, obj: Any) -> "Intrinsics":
+        """Intrinsics from an Intrinsics, (fx, fy, cx, cy), a 3x3 camera matrix K (array or nested lists,
+        OpenCV / ROS camera_info), or a dict with fx, fy, cx, cy or "K" / "k" / "camera_matrix" (9 numbers
+        row-major, as in ROS camera_info).
+
+        >>> Intrinsics.from_any([[500, 0, 320], [0, 510, 240], [0, 0, 1]])
+        Intrinsics(fx=500.0, fy=510.0, cx=320.0, cy=240.0)
+        """
+        from .intrinsics import intrinsics_from_any
+
+        return intrinsics_from_any(obj, cls)
+
+    @classmethod
     def kinect_v1(cls, shape: tuple[int, int] = (480, 640)) -> "Intrinsics":
         """Kinect v1 defaults (fx = fy = 525, cx = 319.5, cy = 239.5 at 640x480) scaled to `shape`.
 
@@ -110,6 +123,16 @@ def check_positive_int(name: str, value: Any) -> int:
     return int(value)
 
 
+def check_stride(stride: Any, hw: tuple[int, int]) -> int:
+    """A stride leaves at least two computed pixels along each side of the image."""
+    stride = check_positive_int("stride", stride)
+    if stride >= min(hw):
+        raise ValueError(f"stride={stride} is not smaller than the image ({hw[0]}x{hw[1]}): the map would hold "
+                         f"{-(-hw[0] // stride)}x{-(-hw[1] // stride)} computed pixel(s). Use a stride below "
+                         f"{min(hw)} (1 = every pixel; 2-4 to trade resolution for speed).")
+    return stride
+
+
 def check_positive_float(name: str, value: Any, allow_zero: bool = False) -> float:
     try:
         v = float(value)
@@ -130,24 +153,13 @@ def check_base(base: Any) -> float:
 
 
 def check_intrinsics(intrinsics: Any, shape: tuple[int, int]) -> Intrinsics:
+    """Intrinsics in any form `Intrinsics.from_any` takes, checked against an image of `shape`; None means
+    the Kinect v1 default scaled to the image (the caller warns: see `frame.make_frame`)."""
     if intrinsics is None:
         return Intrinsics.kinect_v1(shape)
-    if isinstance(intrinsics, Intrinsics):
-        vals = tuple(intrinsics)
-    elif isinstance(intrinsics, (tuple, list)) and len(intrinsics) == 4:
-        vals = tuple(intrinsics)
-    else:
-        raise TypeError(
-            f"intrinsics must be an Intrinsics(fx, fy, cx, cy), a tuple of 4 numbers or None "
-            f"(Kinect v1 default scaled to the image), got {intrinsics!r}."
-        )
-    try:
-        vals = tuple(float(v) for v in vals)
-    except (TypeError, ValueError):
-        raise TypeError(f"intrinsics must hold 4 numbers (fx, fy, cx, cy), got {intrinsics!r}.") from None
-    if not all(math.isfinite(v) for v in vals) or vals[0] <= 0 or vals[1] <= 0:
-        raise ValueError(f"intrinsics need finite values and fx, fy > 0, got {vals}.")
-    return Intrinsics(*vals)
+    from .intrinsics import intrinsics_from_any, check_plausible
+
+    return check_plausible(intrinsics_from_any(intrinsics, Intrinsics), shape)
 
 
 def _dtype_of(x: Any) -> np.dtype:
@@ -292,7 +304,7 @@ def entropy_options(shape: tuple[int, ...], window: Any, bins: Any, voting: Any,
     inc_range = check_inclination_range(inclination_range)
     cap = check_polar_cap(default_cap if polar_cap is None and default_cap is not None else polar_cap, inc_range)
     return EntropyOptions(window=window, bins=nb, voting=voting, joint=joint, base=check_base(base),
-                          stride=check_positive_int("stride", stride), inclination_range=inc_range, polar_cap=cap,
+                          stride=check_stride(stride, shape[-2:]), inclination_range=inc_range, polar_cap=cap,
                           chunk=check_positive_int("chunk", chunk))
 
 
