@@ -21,7 +21,7 @@ from ._src.extensions import (
     reweighted_wrinkledness,
 )
 from ._src.grasp import STRATEGIES, Candidate, GraspResult, select_grasp
-from ._src.io import load_depth, load_rgb
+from ._src.io import load_depth, load_intrinsics, load_points, load_rgb
 from ._src.plotting import plot_grasp
 from ._src.scenes import SCENE_NAMES, Scene, sample_scene
 from ._src.segmentation import fit_table_plane, height_above_plane, segment_cloth_depth, segment_cloth_rgb
@@ -52,6 +52,8 @@ __all__ = [
     "graspability",
     "height_above_plane",
     "load_depth",
+    "load_intrinsics",
+    "load_points",
     "load_rgb",
     "multiscale_wrinkledness",
     "normal_angles",

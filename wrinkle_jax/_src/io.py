@@ -89,3 +89,104 @@ def load_rgb(path):
     if rgb.ndim != 3 or rgb.shape[-1] not in (3, 4):
         raise ValueError(f"rgb file {path!r} must hold an [H, W, 3] colour image, got shape {rgb.shape}.")
     return rgb[..., :3]
+
+
+def load_intrinsics(path):
+    """Read camera intrinsics from a JSON or YAML file.
+
+    Args:
+      path: .json, .yaml or .yml holding any form `Intrinsics.from_any` takes: {"fx", "fy", "cx", "cy"},
+        {"K": [9 numbers]} (ROS 1 CameraInfo), {"k": [...]} (ROS 2), a ROS camera_info calibration file
+        (camera_matrix: {data: [...]}), {"intrinsics": ...}, a 3x3 list or 4 numbers. YAML needs PyYAML.
+
+    Returns:
+      Intrinsics.
+    """
+    from .validation import Intrinsics
+
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"intrinsics file not found: {path!r}")
+    ext = os.path.splitext(path)[1].lower()
+    try:
+        with open(path, encoding="utf-8") as f:
+            text = f.read()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"could not read intrinsics file {path!r}: {e}") from None
+    if ext == ".json":
+        import json
+
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"intrinsics file {path!r} is not valid JSON: {e}") from None
+    elif ext in (".yaml", ".yml"):
+        data = _load_yaml(text, path)
+    else:
+        raise ValueError(f"unsupported intrinsics file type {ext!r} for {path!r}; use .json, .yaml or .yml.")
+    try:
+        return Intrinsics.from_any(data)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"intrinsics file {path!r}: {e}") from None
+
+
+def _load_yaml(text, path):
+    try:
+        import yaml
+    except ImportError:
+        raise ImportError(f"reading the YAML file {path!r} needs PyYAML: pip install pyyaml (or write the "
+                          f"intrinsics as JSON).") from None
+    try:
+        # `ros2 topic echo` output may hold several documents separated by ---: the first message counts.
+        docs = [d for d in yaml.safe_load_all(text) if d is not None]
+    except yaml.YAMLError as e:
+        raise ValueError(f"intrinsics file {path!r} is not valid YAML: {e}") from None
+    if not docs:
+        raise ValueError(f"intrinsics file {path!r} is empty.")
+    return docs[0]
+
+
+POINT_SUFFIXES = (".npy", ".npz", ".pcd")
+
+
+def load_points(path):
+    """Read an organised point cloud [H, W, 3] (camera frame, metres, NaN holes).
+
+    Args:
+      path: .npy ([H, W, 3]), .npz (key "points", else its only array) or an organised .pcd (FIELDS with
+        x y z, HEIGHT > 1, DATA ascii or binary).
+
+    Returns:
+      (points, extras): points [H, W, 3] float, extras a dict (for .pcd: "fields", the file's field names).
+    """
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"point cloud file not found: {path!r}")
+    ext = os.path.splitext(path)[1].lower()
+    extras = {}
+    try:
+        if ext == ".npy":
+            pts = np.load(path, allow_pickle=False)
+        elif ext == ".npz":
+            with np.load(path, allow_pickle=False) as f:
+                keys = list(f.keys())
+                if "points" not in f and len(keys) != 1:
+                    raise ValueError(f"{path!r} holds arrays {keys}; expected one named 'points'.")
+                pts = f["points" if "points" in f else keys[0]]
+        elif ext == ".pcd":
+            from .pcd import read_pcd
+
+            pts, extras = read_pcd(path)
+        else:
+            raise ValueError(f"unsupported point cloud file type {ext!r} for {path!r}; use one of {POINT_SUFFIXES}.")
+    except (OSError, EOFError) as e:
+        raise ValueError(f"could not read point cloud file {path!r}: {e}") from None
+    from .points import check_points
+
+    try:
+        pts = check_points(np.asarray(pts))
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"point cloud file {path!r}: {e}") from None
+    if pts.ndim != 3:
+        raise ValueError(f"point cloud file {path!r} must hold one organised cloud [H, W, 3], got {pts.shape}.")
+    return pts, extras
