@@ -21,8 +21,13 @@ def test_options_are_keyword_only_and_include_backend(name):
     sig = inspect.signature(getattr(wj, name))
     params = list(sig.parameters.values())
     positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
-    # arrays first (depth / normals / the two angle maps), every option keyword-only
-    assert all(p.default is inspect.Parameter.empty for p in positional), name
+    # arrays first (depth / normals / the two angle maps), every option keyword-only; depth may default to
+    # None only where the keyword-only points= can stand in for it
+    takes_points = "points" in sig.parameters and sig.parameters["points"].kind == inspect.Parameter.KEYWORD_ONLY
+    assert all(p.default is inspect.Parameter.empty or (takes_points and p.name == "depth" and p.default is None)
+               for p in positional), name
+    if name in ("wrinkledness", "select_grasp"):
+        assert takes_points and "depth_unit" in sig.parameters, name
     assert "backend" in sig.parameters and sig.parameters["backend"].kind == inspect.Parameter.KEYWORD_ONLY
     assert sig.parameters["backend"].default == "numpy"
 

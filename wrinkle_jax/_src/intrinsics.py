@@ -1,5 +1,8 @@
 """Camera intrinsics in the forms cameras and their SDKs give them, read into one `Intrinsics`.
 
+A form that is not one of these is a TypeError; a form with impossible values (not finite, skew, a
+field of view no camera has) a ValueError.
+
 Accepted: an Intrinsics, a 4-sequence (fx, fy, cx, cy), a 3x3 camera matrix K (OpenCV; ROS
 camera_info's K reshaped), 9 numbers of K row-major, or a dict with fx/fy/cx/cy, "K"/"k", "camera_matrix"
 ({"data": [...]} as in ROS camera_info YAML files) or "intrinsics" (any of these).
@@ -40,7 +43,7 @@ def intrinsics_from_any(obj: Any, cls):
         return cls(*(float(x) for x in arr))
     if arr.shape in ((3, 3), (9,)):
         return _from_k(arr.reshape(3, 3), cls, obj)
-    raise ValueError(f"intrinsics must be {FORMS}, got an array of shape {arr.shape}: {obj!r}.")
+    raise TypeError(f"intrinsics must be {FORMS}, got an array of shape {arr.shape}: {obj!r}.")
 
 
 def _number(x, obj) -> float:
@@ -71,7 +74,7 @@ def _from_mapping(d: Mapping, cls):
             if isinstance(val, Mapping) and "data" in val:  # ROS camera_info YAML: camera_matrix: {data: [...]}
                 val = val["data"]
             return intrinsics_from_any(val, cls)
-    raise ValueError(f"an intrinsics dict needs keys fx, fy, cx, cy or 'K' (9 numbers, ROS camera_info order), "
+    raise TypeError(f"an intrinsics dict needs keys fx, fy, cx, cy or 'K' (9 numbers, ROS camera_info order), "
                      f"got keys {sorted(map(str, d))}.")
 
 
