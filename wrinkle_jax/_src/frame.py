@@ -144,6 +144,11 @@ def _in_metres_or_raw(depth, dtype: np.dtype, unit: float):
         return depth
     xp = _xp_of_array(depth)
     ftype = np.float64 if dtype == np.float64 else np.float32
+    per_metre = round(1.0 / unit)
+    if per_metre >= 1 and abs(per_metre * unit - 1.0) < 1e-12:
+        # Dividing by the (exact) count per metre rounds once, as the uint16 mm default (/ 1000) does:
+        # the same metres in any such unit give the same float depth bit for bit.
+        return xp.asarray(depth).astype(ftype) / ftype(per_metre)
     return xp.asarray(depth).astype(ftype) * ftype(unit)
 def _metres_core(xp, depth, mask, *, shape):
     """(z, valid, mask) of a depth image: metres, validity and the mask broadcast to the depth."""

@@ -56,11 +56,13 @@ def check_plausible(raw: np.ndarray, unit: float, given: bool) -> None:
     lo, hi = PLAUSIBLE_M
     if lo <= med <= hi:
         return
-    fits = [(abs(math.log(med_raw * u)), u, name) for u, name in KNOWN_UNITS if lo <= med_raw * u <= hi]
+    fits = [(u, name) for u, name in KNOWN_UNITS if lo <= med_raw * u <= hi]
     if fits:
-        _, u, name = min(fits)
+        # KNOWN_UNITS is in order of how common the unit is: the first that fits is the likeliest.
+        u, name = fits[0]
+        others = "".join(f" (or {n}: depth_unit={x:g})" for x, n in fits[1:2])
         hint = (f"it looks like {name}" + (" stored as float" if raw.dtype.kind == "f" and u != 1.0 else "")
-                + f": pass depth_unit={u:g} (--depth-unit {u:g} on the command line)")
+                + f": pass depth_unit={u:g} (--depth-unit {u:g} on the command line){others}")
     else:
         hint = ("no common unit (m, mm, 0.25 mm, 0.1 mm, cm) puts it in a camera's range: check the depth "
                 "image, and pass depth_unit= (metres per stored unit)")
