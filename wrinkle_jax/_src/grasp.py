@@ -341,7 +341,7 @@ def _context(frame, rgb, mask, backend, options) -> GraspContext:
     pts_nan = np.where(valid[..., None], points, np.nan)
     depth_m = np.where(valid, frame.z, np.nan)
     if mask is None:
-        mask = (segmentation.segment_cloth_rgb(np.asarray(rgb), depth=depth_m) if rgb is not None
+        mask = (segmentation.segment_cloth_rgb(np.asarray(rgb), depth=depth_m, intrinsics=intr) if rgb is not None
                 else segmentation.segment_cloth_points(pts_nan))
     mask = to_bool(np, np.asarray(mask))
     if not mask.any():
