@@ -161,3 +161,11 @@ def test_stride_grid_missing_the_cloth_is_an_error():
     mask[201:260, 301:390] = True  # rows 201-259, cols 301-389: no multiple of 200 in either
     with pytest.raises(ValueError, match="stride=200: no pixel of the stride grid lies on the cloth"):
         wj.select_grasp(SCENE.depth, intrinsics=K, mask=mask, stride=200, strategy="wrinkledness")
+
+
+def test_segment_cloth_depth_takes_depth_unit():
+    ref = wj.segment_cloth_depth(SCENE.depth, K)
+    quarter = (SCENE.depth.astype(np.int64) * 4).astype(np.uint16)
+    np.testing.assert_array_equal(wj.segment_cloth_depth(quarter, K, depth_unit=0.00025), ref)
+    with pytest.raises(ValueError, match="depth_unit=0.001"):
+        wj.segment_cloth_depth((METRES * 1000).astype(np.float32), K)

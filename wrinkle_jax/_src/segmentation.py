@@ -31,7 +31,7 @@ _MIN_BAND_POINTS = 50
 # Colour
 
 
-def segment_cloth_rgb(rgb, *, depth=None, intrinsics=None, colour_space: str = "lab",
+def segment_cloth_rgb(rgb, *, depth=None, intrinsics=None, depth_unit=None, colour_space: str = "lab",
                       lightness_weight: float = 0.5, threshold: float | None = None,
                       border: float = 0.05, opening_radius: int = 2, closing_radius: int = 4,
                       min_size: int = 500, fill_holes: bool = True) -> np.ndarray:
@@ -48,6 +48,7 @@ def segment_cloth_rgb(rgb, *, depth=None, intrinsics=None, colour_space: str = "
         given, only border pixels that lie on the fitted table plane (within 4 mm) set the table
         colour, so a cloth that reaches the border does not bias it.
       intrinsics: (fx, fy, cx, cy) for ``depth``; None means the Kinect v1 default scaled to the image.
+      depth_unit: metres per stored unit of ``depth`` (None: 0.001 for integers, 1.0 for floats).
       colour_space: one of ``COLOUR_SPACES``: "lab" (CIE L*a*b*, default), "luv" or "rgb".
       lightness_weight: weight of the lightness channel (L*) in the distance for "lab" and "luv";
         below 1 makes the distance less sensitive to shading. Ignored for "rgb".
@@ -96,7 +97,7 @@ def segment_cloth_rgb(rgb, *, depth=None, intrinsics=None, colour_space: str = "
 
     band = _border_band(hw, border, border)
     if depth is not None:
-        pts = _points_from_depth(depth, intrinsics, name="depth", hw=hw)
+        pts = _points_from_depth(depth, intrinsics, name="depth", hw=hw, depth_unit=depth_unit)
         valid = np.isfinite(pts[..., 2])
         if valid.sum() >= 3:
             plane = fit_table_plane(pts)
@@ -273,7 +274,7 @@ def _check_plane(plane):
 # Depth
 
 
-def segment_cloth_depth(depth_m, intrinsics=None, *, min_height: float = 0.006,
+def segment_cloth_depth(depth_m, intrinsics=None, *, depth_unit=None, min_height: float = 0.006,
                         edge_height: float = 0.0015, smooth_sigma: float = 2.0, plane=None,
                         opening_radius: int = 2, closing_radius: int = 4, min_size: int = 500,
                         fill_holes: bool = True) -> np.ndarray:
@@ -292,6 +293,7 @@ def segment_cloth_depth(depth_m, intrinsics=None, *, min_height: float = 0.006,
     Args:
       depth_m: [H, W] depth, float metres (0, negative, NaN or inf = invalid) or uint16 millimetres.
       intrinsics: (fx, fy, cx, cy); None means the Kinect v1 default scaled to the image.
+      depth_unit: metres per stored unit (None: 0.001 for uint16, 1.0 for floats).
       min_height: metres; the kept component must reach this smoothed height somewhere, if any does.
       edge_height: metres; the smoothed-height threshold that sets the cloth's extent (about half the
         cloth thickness puts the boundary at the cloth edge).
@@ -314,7 +316,7 @@ def segment_cloth_depth(depth_m, intrinsics=None, *, min_height: float = 0.006,
       >>> bool((m & s.mask).sum() / (m | s.mask).sum() > 0.85)
       True
     """
-    pts = _points_from_depth(depth_m, intrinsics, name="depth_m")
+    pts = _points_from_depth(depth_m, intrinsics, name="depth_m", depth_unit=depth_unit)
     return _segment_points(pts, min_height=min_height, edge_height=edge_height, smooth_sigma=smooth_sigma,
                            plane=plane, opening_radius=opening_radius, closing_radius=closing_radius,
                            min_size=min_size, fill_holes=fill_holes)
@@ -357,7 +359,7 @@ def _segment_points(pts, *, min_height, edge_height, smooth_sigma, plane, openin
 # Shared helpers
 
 
-def _points_from_depth(depth, intrinsics, *, name="depth", hw=None) -> np.ndarray:
+def _points_from_depth(depth, intrinsics, *, name="depth", hw=None, depth_unit=None) -> np.ndarray:
     """[H, W, 3] camera-frame points in metres from float-metre or uint16-mm depth; NaN where invalid."""
     if not hasattr(depth, "shape") or not hasattr(depth, "dtype"):
         depth = np.asarray(depth)
@@ -367,6 +369,12 @@ def _points_from_depth(depth, intrinsics, *, name="depth", hw=None) -> np.ndarra
         raise ValueError(f"{name} must have the rgb's size {tuple(hw)}, got {tuple(depth.shape)}")
     _check_depth(np.asarray(depth), name)
     intr = check_intrinsics(intrinsics, depth.shape)
+    from . import units
+    from .frame import _in_metres_or_raw
+
+    unit = units.check_depth_unit(depth_unit, depth.dtype)
+    units.check_plausible(np.asarray(depth), unit, depth_unit is not None)
+    depth = _in_metres_or_raw(np.asarray(depth), np.dtype(depth.dtype), unit)
     z, valid = _camera.depth_to_metres(np.asarray(depth))
     pts = _camera.depth_to_points(z, valid, intr)
     return np.where(valid[..., None], pts, np.nan).astype(z.dtype)

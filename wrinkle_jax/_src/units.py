@@ -60,7 +60,8 @@ def check_plausible(raw: np.ndarray, unit: float, given: bool) -> None:
     if fits:
         # KNOWN_UNITS is in order of how common the unit is: the first that fits is the likeliest.
         u, name = fits[0]
-        others = "".join(f" (or {n}: depth_unit={x:g})" for x, n in fits[1:2])
+        # integer depth comes in several device units (D405 0.1 mm, L515 0.25 mm): name the runner-up too
+        others = "".join(f" (or {n}: depth_unit={x:g})" for x, n in fits[1:2]) if raw.dtype.kind in "iu" else ""
         hint = (f"it looks like {name}" + (" stored as float" if raw.dtype.kind == "f" and u != 1.0 else "")
                 + f": pass depth_unit={u:g} (--depth-unit {u:g} on the command line){others}")
     else:
