@@ -128,17 +128,21 @@ def test_depth_unit_on_other_backends(backend):
     np.testing.assert_array_equal(a, b)
 
 
-def test_nan_in_float_mask_and_valid_is_not_cloth():
-    d = METRES[100:160, 200:260]
+@pytest.mark.parametrize("backend", ["numpy", "jax", "warp"])
+def test_nan_in_float_mask_and_valid_is_not_cloth(backend):
+    if backend == "warp":
+        pytest.importorskip("warp")
+    d = METRES[100:160, 200:260].astype(np.float32)
     mask = np.ones(d.shape)
     mask[:, :30] = np.nan
     as_bool = np.isfinite(mask)
-    np.testing.assert_array_equal(wj.wrinkledness(d, intrinsics=K, window=9, bins=8, mask=mask),
-                                  wj.wrinkledness(d, intrinsics=K, window=9, bins=8, mask=as_bool))
+    kw = dict(window=9, bins=8, backend=backend)
+    np.testing.assert_array_equal(np.asarray(wj.wrinkledness(d, intrinsics=K, mask=mask, **kw)),
+                                  np.asarray(wj.wrinkledness(d, intrinsics=K, mask=as_bool, **kw)))
     inc, az = wj.normal_angles(wj.estimate_normals(d, intrinsics=K))
     inc, az = np.nan_to_num(inc), np.nan_to_num(az)
-    np.testing.assert_array_equal(wj.angle_entropy(inc, az, window=9, bins=8, valid=mask),
-                                  wj.angle_entropy(inc, az, window=9, bins=8, valid=as_bool))
+    np.testing.assert_array_equal(np.asarray(wj.angle_entropy(inc, az, valid=mask, **kw)),
+                                  np.asarray(wj.angle_entropy(inc, az, valid=as_bool, **kw)))
 
 
 def test_nan_in_select_grasp_mask_is_not_cloth():

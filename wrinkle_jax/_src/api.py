@@ -13,7 +13,7 @@ import numpy as np
 
 from . import validation as v
 from .dispatch import batched, run, warp_kernels
-from .frame import make_frame, mask_array, xp_of
+from .frame import make_frame, mask_array, to_bool, xp_of
 from .options import DEFAULT_INCLINATION_RANGE, DEFAULT_POLAR_CAP_DEG, EntropyOptions, NormalOptions
 from .validation import Intrinsics
 
@@ -273,6 +273,9 @@ def angle_entropy(
     eopts = v.entropy_options(shape, window, bins, voting, joint, polar_cap, inclination_range, base, stride, chunk)
     config = v.check_entropy_config(config, backend)
     if backend == "warp":
+        if valid is not None:
+            vxp = np if isinstance(valid, np.ndarray) else xp_of("jax")
+            valid = to_bool(vxp, vxp.asarray(valid))
         return warp_kernels().angle_entropy(inclination, azimuth, valid=valid, **eopts.kwargs(), config=config)
     xp = xp_of(backend)
     extra = {} if config is None else {"config": config}
