@@ -67,6 +67,11 @@ def test_transformed_cloud_is_not_a_pinhole_image():
         wj.select_grasp(points=CLOUD @ rot.T)
 
 
+def test_a_cloud_passed_as_depth_names_points():
+    with pytest.raises(ValueError, match="pass points="):
+        wj.select_grasp(CLOUD, intrinsics=K)
+
+
 def test_points_and_depth_are_exclusive():
     with pytest.raises(TypeError, match="not both"):
         wj.select_grasp(SCENE.depth, points=CLOUD)

@@ -315,6 +315,9 @@ def _check_stride_on_cloth(stride, mask, strategy):
 def _check_inputs(depth, rgb, mask, strategy, top_k, window, nms_radius, margin, backend):
     """select_grasp's own checks: (shape, top_k, window, nms_radius)."""
     v.check_backend(backend)
+    if hasattr(depth, "shape") and len(depth.shape) == 3 and depth.shape[-1] == 3:
+        raise ValueError(f"select_grasp takes one depth frame [H, W], got shape {tuple(depth.shape)}: for an "
+                         f"organised point cloud [H, W, 3] pass points= (select_grasp(points=cloud)).")
     shape, _ = v.check_depth(depth)
     if len(shape) != 2:
         raise ValueError(

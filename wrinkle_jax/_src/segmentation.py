@@ -326,7 +326,7 @@ def segment_cloth_points(points) -> np.ndarray:
     """`segment_cloth_depth` with its default options, on camera-frame points [H, W, 3] in metres
     (NaN where invalid), e.g. those of a validated frame."""
     defaults = {k: p.default for k, p in inspect.signature(segment_cloth_depth).parameters.items()
-                if p.kind is p.KEYWORD_ONLY}
+                if p.kind is p.KEYWORD_ONLY and k != "depth_unit"}  # the points are in metres already
     return _segment_points(points, **defaults)
 
 
