@@ -21,7 +21,10 @@ def test_exported():
 def test_options_are_keyword_only_and_include_backend(name):
     sig = inspect.signature(getattr(wj, name))
     positional = [p for p in sig.parameters.values() if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
-    assert all(p.default is inspect.Parameter.empty for p in positional), name
+    # depth may default to None only where the keyword-only points= can stand in for it (select_grasp)
+    takes_points = "points" in sig.parameters and sig.parameters["points"].kind == inspect.Parameter.KEYWORD_ONLY
+    assert all(p.default is inspect.Parameter.empty or (takes_points and p.name == "depth" and p.default is None)
+               for p in positional), name
     assert sig.parameters["backend"].kind == inspect.Parameter.KEYWORD_ONLY
     assert sig.parameters["backend"].default == "numpy"
 
