@@ -150,3 +150,12 @@ def test_load_intrinsics_errors(tmp_path, name, text, words):
         wj.load_intrinsics(tmp_path / name)
     with pytest.raises(FileNotFoundError):
         wj.load_intrinsics(tmp_path / "missing.json")
+
+
+def test_load_depth_npz_carries_a_3x3_k_and_the_depth_unit(tmp_path):
+    quarter = (SCENE.depth.astype(np.int64) * 4).astype(np.uint16)
+    np.savez(tmp_path / "f.npz", depth=quarter, intrinsics=np.array(KMAT), depth_unit=0.00025)
+    depth, extras = wj.load_depth(tmp_path / "f.npz")
+    assert extras["depth_unit"] == 0.00025 and wj.Intrinsics.from_any(extras["intrinsics"]) == K
+    g = wj.select_grasp(depth, intrinsics=extras["intrinsics"], depth_unit=extras["depth_unit"])
+    assert g.pixel == (291, 369)

@@ -29,7 +29,8 @@ def reference():
 @pytest.mark.parametrize("name", DEPTH_FUNCTIONS)
 def test_every_depth_function_takes_depth_unit(name):
     p = inspect.signature(getattr(wj, name)).parameters
-    assert "depth_unit" in p and p["depth_unit"].kind == inspect.Parameter.KEYWORD_ONLY and p["depth_unit"].default is None
+    assert "depth_unit" in p and p["depth_unit"].kind == inspect.Parameter.KEYWORD_ONLY
+    assert p["depth_unit"].default is None
 
 
 @pytest.mark.parametrize("case", ["metres float64", "mm float32", "uint16 mm", "uint16 0.25 mm"])

@@ -212,7 +212,8 @@ def graspability(
       raw_volume), each [..., H', W'].
     """
     v.check_backend(backend)
-    frame = make_frame(depth, intrinsics=intrinsics, depth_unit=depth_unit, mask=mask, backend="numpy" if backend == "warp" else backend)
+    frame = make_frame(depth, intrinsics=intrinsics, depth_unit=depth_unit, mask=mask,
+                       backend="numpy" if backend == "warp" else backend)
     nopts = v.normal_options(frame.shape, normal_method, normal_window, depth_change_factor)
     eopts = v.entropy_options(frame.shape, window, bins, voting, joint, polar_cap, DEFAULT_INCLINATION_RANGE, None,
                               stride, chunk, default_cap=math.radians(DEFAULT_POLAR_CAP_DEG))

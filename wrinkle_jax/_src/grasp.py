@@ -256,8 +256,8 @@ def select_grasp(
       intrinsics: Intrinsics, (fx, fy, cx, cy), a 3x3 K or a dict (`Intrinsics.from_any`); None assumes
         Kinect v1 scaled to the image, with a UserWarning.
       depth_unit: metres per stored unit (see `estimate_normals`).
-      mask: optional [H, W] bool cloth mask (a float mask: finite and non-zero is cloth). None: from rgb if given, else from depth by removing the
-        fitted table plane.
+      mask: optional [H, W] bool cloth mask (a float mask: finite and non-zero is cloth). None: from rgb if
+        given, else from depth by removing the fitted table plane.
       strategy: one of STRATEGIES (default "graspability"; "wrinkledness" is the paper's measure).
       top_k: number of candidates to return (non-maximum suppressed).
       nms_radius: pixels between candidates (None = window, so candidates are distinct wrinkles).

@@ -12,8 +12,9 @@ def load_depth(path):
     """Read a depth frame.
 
     Args:
-      path: .npy (an [H, W] array), .npz (key "depth", else its only array; optional keys "rgb" and
-        "intrinsics" are returned too), or a 16-bit PNG/TIFF in millimetres (a float TIFF is metres).
+      path: .npy (an [H, W] array), .npz (key "depth", else its only array; optional keys "rgb",
+        "intrinsics" (4 numbers or a 3x3 K) and "depth_unit" are returned too), or a 16-bit PNG/TIFF
+        in millimetres (a float TIFF is metres) unless a depth_unit says otherwise.
 
     Returns:
       (depth, extras): depth [H, W] float metres or uint16 mm, extras a dict with "rgb" and/or
@@ -39,7 +40,7 @@ def load_depth(path):
                         f"{path!r} holds arrays {keys}; expected one named 'depth' (and optionally 'rgb', "
                         f"'intrinsics')."
                     )
-                for k in ("rgb", "intrinsics"):
+                for k in ("rgb", "intrinsics", "depth_unit"):
                     if k in f:
                         extras[k] = f[k]
         elif ext in (".tif", ".tiff"):
@@ -68,6 +69,8 @@ def load_depth(path):
         )
     if "intrinsics" in extras:
         extras["intrinsics"] = tuple(float(x) for x in np.ravel(extras["intrinsics"]))
+    if "depth_unit" in extras:
+        extras["depth_unit"] = float(np.ravel(extras["depth_unit"])[0])
     return depth, extras
 
 
