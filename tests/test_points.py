@@ -130,3 +130,30 @@ def test_load_points_errors(tmp_path):
         wj.load_points(tmp_path / "c.txt")
     with pytest.raises(FileNotFoundError):
         wj.load_points(tmp_path / "missing.pcd")
+
+
+def _write_ply(path, cloud, fmt, organised=True):
+    h, w, _ = cloud.shape
+    rec = np.zeros(h * w, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4")])
+    rec["x"], rec["y"], rec["z"] = cloud.reshape(-1, 3).astype(np.float32).T
+    size = f"obj_info num_cols {w}\nobj_info num_rows {h}\n" if organised else ""
+    head = (f"ply\nformat {fmt} 1.0\ncomment PCL generated\n{size}element vertex {h * w}\nproperty float x\n"
+            f"property float y\nproperty float z\nproperty float intensity\nend_header\n")
+    with open(path, "wb") as f:
+        f.write(head.encode())
+        if fmt == "ascii":
+            f.write("".join(f"{r['x']:.9g} {r['y']:.9g} {r['z']:.9g} 1\n" for r in rec).encode())
+        else:
+            f.write(rec.tobytes())
+
+
+@pytest.mark.parametrize("fmt", ["ascii", "binary_little_endian"])
+def test_load_points_ply(tmp_path, fmt):
+    cloud = CLOUD[200:260, 300:380].astype(np.float32)
+    _write_ply(tmp_path / "c.ply", cloud, fmt)
+    got, extras = wj.load_points(tmp_path / "c.ply")
+    np.testing.assert_array_equal(got, cloud)
+    assert extras["fields"] == ["x", "y", "z", "intensity"]
+    _write_ply(tmp_path / "u.ply", cloud, fmt, organised=False)
+    with pytest.raises(ValueError, match="unorganised"):
+        wj.load_points(tmp_path / "u.ply")

@@ -149,18 +149,19 @@ def _load_yaml(text, path):
     return docs[0]
 
 
-POINT_SUFFIXES = (".npy", ".npz", ".pcd")
+POINT_SUFFIXES = (".npy", ".npz", ".pcd", ".ply")
 
 
 def load_points(path):
     """Read an organised point cloud [H, W, 3] (camera frame, metres, NaN holes).
 
     Args:
-      path: .npy ([H, W, 3]), .npz (key "points", else its only array) or an organised .pcd (FIELDS with
-        x y z, HEIGHT > 1, DATA ascii or binary).
+      path: .npy ([H, W, 3]), .npz (key "points", else its only array), an organised .pcd (FIELDS with
+        x y z, HEIGHT > 1, DATA ascii or binary) or an organised .ply (ascii or binary, its image size in
+        the header as PCL writes it: obj_info num_cols / num_rows).
 
     Returns:
-      (points, extras): points [H, W, 3] float, extras a dict (for .pcd: "fields", the file's field names).
+      (points, extras): points [H, W, 3] float, extras a dict (.pcd, .ply: "fields", the file's field names).
     """
     path = os.fspath(path)
     if not os.path.exists(path):
@@ -180,6 +181,10 @@ def load_points(path):
             from .pcd import read_pcd
 
             pts, extras = read_pcd(path)
+        elif ext == ".ply":
+            from .ply import read_ply
+
+            pts, extras = read_ply(path)
         else:
             raise ValueError(f"unsupported point cloud file type {ext!r} for {path!r}; use one of {POINT_SUFFIXES}.")
     except (OSError, EOFError) as e:
