@@ -149,8 +149,8 @@ def estimate_normals(
       estimated (holes, isolated pixels, pixels whose neighbours are all across a depth edge).
 
     >>> import numpy as np
-    >>> n = estimate_normals(np.full((8, 8), 0.7, np.float32))
-    >>> np.allclose(n[4, 4], [0, 0, -1], atol=1e-5)
+    >>> n = estimate_normals(np.full((12, 12), 0.7, np.float32), intrinsics=(525, 525, 5.5, 5.5))
+    >>> np.allclose(n[6, 6], [0, 0, -1], atol=1e-5)
     True
     """
     v.check_backend(backend)
