@@ -157,3 +157,10 @@ def test_load_points_ply(tmp_path, fmt):
     _write_ply(tmp_path / "u.ply", cloud, fmt, organised=False)
     with pytest.raises(ValueError, match="unorganised"):
         wj.load_points(tmp_path / "u.ply")
+
+
+def test_a_millimetre_cloud_takes_depth_unit():
+    g = wj.select_grasp(points=CLOUD * 1000, depth_unit=0.001)
+    assert g.pixel == (291, 369) and g.point[2] == pytest.approx(0.709, abs=1e-6)
+    with pytest.raises(ValueError, match="depth_unit=0.001"):
+        wj.select_grasp(points=CLOUD * 1000)

@@ -312,7 +312,7 @@ def wrinkledness(
       depth: [H, W] or [N, H, W], float metres or uint16 millimetres (holes allowed).
       intrinsics, depth_unit: see `estimate_normals`.
       points: instead of depth and intrinsics, an organised point cloud [H, W, 3] or [N, H, W, 3] in the
-        camera frame (metres, NaN holes): depth = its z, intrinsics recovered from it.
+        camera frame (metres, or depth_unit; NaN holes): depth = its z, intrinsics recovered from it.
       mask: optional [H, W] (or [N, H, W]) bool cloth mask; pixels outside cast no vote.
       window, bins, voting, joint, base, stride, inclination_range, chunk: see `angle_entropy`.
       normal_method, normal_window, depth_change_factor: see `estimate_normals` (method, window).

@@ -250,7 +250,7 @@ def select_grasp(
     Args:
       depth: [H, W] float metres or uint16 millimetres, or in `depth_unit` (holes allowed).
       points: instead of depth and intrinsics, an organised point cloud [H, W, 3] in the camera frame
-        (metres, NaN holes): depth = its z, intrinsics recovered from the cloud by least squares.
+        (metres, or depth_unit; NaN holes): depth = its z, intrinsics recovered from the cloud by least squares.
       rgb: optional [H, W, 3] colour image registered to the depth; used to segment the cloth when no
         mask is given (colour thresholding against the table, as in the paper).
       intrinsics: Intrinsics, (fx, fy, cx, cy), a 3x3 K or a dict (`Intrinsics.from_any`); None assumes
