@@ -27,6 +27,7 @@ from ._src.scenes import SCENE_NAMES, Scene, sample_scene
 from ._src.segmentation import fit_table_plane, height_above_plane, segment_cloth_depth, segment_cloth_rgb
 from ._src.validation import Intrinsics
 from ._src.scene_sets import SceneSet, StoredScene, load_scene_set
+from ._src.verbosity import set_verbose
 
 __version__ = "0.1.0"
 
@@ -66,4 +67,4 @@ __all__ = [
     "select_grasp",
     "wrinkledness",
 ]
-__all__ += ["SceneSet", "StoredScene", "load_scene_set"]
+__all__ += ["SceneSet", "StoredScene", "load_scene_set", "set_verbose"]
