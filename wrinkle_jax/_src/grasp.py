@@ -263,12 +263,10 @@ def select_grasp(
       strategy: one of STRATEGIES (default "graspability"; "wrinkledness" is the paper's measure).
       top_k: number of candidates to return (non-maximum suppressed).
       nms_radius: pixels between candidates (None = window, so candidates are distinct wrinkles).
-      window, bins, voting, joint, stride, polar_cap, normal_method, normal_window: passed to
-        `wrinkledness`.
+      window, bins, voting, joint, stride, polar_cap, normal_method, normal_window: as in `wrinkledness`.
       margin: candidates keep this many pixels from the cloth's outline (its edge to the table is a
         3-D step, not a graspable wrinkle); 0 to allow the outline.
-      weights: graspability cue weights (dict, keys entropy, convexity, height, volume; None = the
-        documented defaults).
+      weights: graspability cue weights (keys entropy, convexity, height, volume; None: GRASP_WEIGHTS).
       reach: metres, the hand's reach for the "volume" cue.
       concavity_sigma, concavity_scale: the curvature's support scale in pixels (None = window / 5)
         and the weight's scale in 1/m (see `concavity_weight`).

@@ -8,6 +8,24 @@ import numpy as np
 DEPTH_SUFFIXES = (".npy", ".npz", ".png", ".tif", ".tiff")
 
 
+def _existing(path, what):
+    """(path as str, its lower-case suffix); FileNotFoundError naming `what` if it is not there."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{what} file not found: {path!r}")
+    return path, os.path.splitext(path)[1].lower()
+
+
+def _npz_array(path, key, extra_keys=()):
+    """The array named `key` in an .npz (else its only array), and those of `extra_keys` it holds."""
+    with np.load(path, allow_pickle=False) as f:
+        keys = list(f.keys())
+        if key not in f and len(keys) != 1:
+            also = f" (and optionally {', '.join(repr(k) for k in extra_keys)})" if extra_keys else ""
+            raise ValueError(f"{path!r} holds arrays {keys}; expected one named {key!r}{also}.")
+        return f[key if key in f else keys[0]], {k: f[k] for k in extra_keys if k in f}
+
+
 def load_depth(path):
     """Read a depth frame.
 
@@ -20,29 +38,13 @@ def load_depth(path):
       (depth, extras): depth [H, W] float metres or uint16 mm, extras a dict with "rgb" and/or
       "intrinsics" when the file has them.
     """
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"depth file not found: {path!r}")
-    ext = os.path.splitext(path)[1].lower()
+    path, ext = _existing(path, "depth")
     extras = {}
     try:
         if ext == ".npy":
             depth = np.load(path, allow_pickle=False)
         elif ext == ".npz":
-            with np.load(path, allow_pickle=False) as f:
-                keys = list(f.keys())
-                if "depth" in f:
-                    depth = f["depth"]
-                elif len(keys) == 1:
-                    depth = f[keys[0]]
-                else:
-                    raise ValueError(
-                        f"{path!r} holds arrays {keys}; expected one named 'depth' (and optionally 'rgb', "
-                        f"'intrinsics')."
-                    )
-                for k in ("rgb", "intrinsics", "depth_unit"):
-                    if k in f:
-                        extras[k] = f[k]
+            depth, extras = _npz_array(path, "depth", ("rgb", "intrinsics", "depth_unit"))
         elif ext in (".tif", ".tiff"):
             import tifffile
 
@@ -76,11 +78,9 @@ def load_depth(path):
 
 def load_rgb(path):
     """Read an RGB image ([H, W, 3] uint8; an alpha channel is dropped, grey is an error)."""
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"rgb file not found: {path!r}")
+    path, ext = _existing(path, "rgb")
     try:
-        if path.lower().endswith(".npy"):
+        if ext == ".npy":
             rgb = np.load(path, allow_pickle=False)
         else:
             import imageio.v3 as iio
@@ -107,10 +107,7 @@ def load_intrinsics(path):
     """
     from .validation import Intrinsics
 
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"intrinsics file not found: {path!r}")
-    ext = os.path.splitext(path)[1].lower()
+    path, ext = _existing(path, "intrinsics")
     try:
         with open(path, encoding="utf-8") as f:
             text = f.read()
@@ -163,20 +160,13 @@ def load_points(path):
     Returns:
       (points, extras): points [H, W, 3] float, extras a dict (.pcd, .ply: "fields", the file's field names).
     """
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"point cloud file not found: {path!r}")
-    ext = os.path.splitext(path)[1].lower()
+    path, ext = _existing(path, "point cloud")
     extras = {}
     try:
         if ext == ".npy":
             pts = np.load(path, allow_pickle=False)
         elif ext == ".npz":
-            with np.load(path, allow_pickle=False) as f:
-                keys = list(f.keys())
-                if "points" not in f and len(keys) != 1:
-                    raise ValueError(f"{path!r} holds arrays {keys}; expected one named 'points'.")
-                pts = f["points" if "points" in f else keys[0]]
+            pts, _ = _npz_array(path, "points")
         elif ext == ".pcd":
             from .pcd import read_pcd
 
