@@ -16,8 +16,11 @@ def _existing(path, what):
     return path, os.path.splitext(path)[1].lower()
 
 
-def _npz_array(path, key, extra_keys=()):
-    """The array named `key` in an .npz (else its only array), and those of `extra_keys` it holds."""
+def _numpy_file(path, ext, key, extra_keys=()):
+    """(array, extras) of an .npy, or of an .npz: the array named `key` (else its only array), and
+    those of `extra_keys` it holds."""
+    if ext == ".npy":
+        return np.load(path, allow_pickle=False), {}
     with np.load(path, allow_pickle=False) as f:
         keys = list(f.keys())
         if key not in f and len(keys) != 1:
@@ -41,10 +44,8 @@ def load_depth(path):
     path, ext = _existing(path, "depth")
     extras = {}
     try:
-        if ext == ".npy":
-            depth = np.load(path, allow_pickle=False)
-        elif ext == ".npz":
-            depth, extras = _npz_array(path, "depth", ("rgb", "intrinsics", "depth_unit"))
+        if ext in (".npy", ".npz"):
+            depth, extras = _numpy_file(path, ext, "depth", ("rgb", "intrinsics", "depth_unit"))
         elif ext in (".tif", ".tiff"):
             import tifffile
 
@@ -163,10 +164,8 @@ def load_points(path):
     path, ext = _existing(path, "point cloud")
     extras = {}
     try:
-        if ext == ".npy":
-            pts = np.load(path, allow_pickle=False)
-        elif ext == ".npz":
-            pts, _ = _npz_array(path, "points")
+        if ext in (".npy", ".npz"):
+            pts, extras = _numpy_file(path, ext, "points")
         elif ext == ".pcd":
             from .pcd import read_pcd
 
