@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import OutputError, check_output_dir, save_figure, write_json, write_text
-from .sweep import RESULTS_DIR, _count, resolve_backend_and_scenes, run_sweep, scale_window, window_label
+from .sweep import RESULTS_DIR, add_scene_arguments, resolve_backend_and_scenes, run_sweep, scale_window, window_label
 from .sweep_scenes import SAMPLE_GRASPABLE, _feature_points, cloth_scene_items, sample_scene_items
 from .sweep_table import machine_info, setting_id, setting_label
 
@@ -378,15 +378,9 @@ def build_parser():
         description="Evaluate every grasp strategy of select_grasp over a scene set: success rate (95 % "
         "Wilson interval), distance to the nearest graspable point, time per scene; and the paper's "
         "five cases with each strategy's choice.")
-    p.add_argument("--scenes", default=None,
-                   help="stored cloth scene set name (wrinkle_jax/data/cloth_scenes_<name>.npz), a .npz path, "
-                   "or 'sample' (the procedural sample scenes); default: default ('sample' when Warp, which "
-                   "renders the cloth scenes, is not installed)")
+    add_scene_arguments(p)
     p.add_argument("--split", default="all", choices=("all", "train", "val", "test"),
                    help="part of the stored set to evaluate on (default all)")
-    p.add_argument("--seeds", type=_count(1, "--seeds"), default=4, help="seeds per sample scene variant (--scenes sample)")
-    p.add_argument("--limit", type=_count(1, "--limit"), default=None, help="evaluate the first N scenes only")
-    p.add_argument("--shape", type=_count(8, "--shape"), nargs=2, default=(240, 320), metavar=("H", "W"))
     p.add_argument("--backend", default=None, choices=("numpy", "jax", "warp"),
                    help="backend of the entropy maps (default warp, jax when Warp is not installed; strategies "
                    "without it fall back)")

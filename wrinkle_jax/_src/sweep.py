@@ -347,6 +347,17 @@ def _count(lo, what):
     return parse
 
 
+def add_scene_arguments(p):
+    """--scenes, --seeds, --limit, --shape: which frames a sweep or an evaluation runs on."""
+    p.add_argument("--scenes", default=None,
+                   help="stored cloth scene set name (wrinkle_jax/data/cloth_scenes_<name>.npz), a .npz path, "
+                   "or 'sample' (the procedural sample scenes); default: default ('sample' when Warp, which "
+                   "renders the cloth scenes, is not installed)")
+    p.add_argument("--seeds", type=_count(1, "--seeds"), default=4, help="seeds per sample scene variant (--scenes sample)")
+    p.add_argument("--limit", type=_count(1, "--limit"), default=None, help="the first N scenes only")
+    p.add_argument("--shape", type=_count(8, "--shape"), nargs=2, default=(240, 320), metavar=("H", "W"))
+
+
 def build_parser():
     import argparse
 
@@ -355,12 +366,7 @@ def build_parser():
         description="Run a sweep grid over a scene set into a resumable CSV table: by default windows 15/33/65 "
         "given for 480x640 and scaled to the frames, hard/soft votes, 1D/2D histograms, strategy "
         "wrinkledness; or the grid of --grid.")
-    p.add_argument("--scenes", default=None,
-                   help="stored cloth scene set name, a .npz path, or 'sample' (default: 'default'; 'sample' "
-                   "when Warp, which renders the cloth scenes, is not installed)")
-    p.add_argument("--seeds", type=_count(1, "--seeds"), default=4, help="seeds per sample scene variant (--scenes sample)")
-    p.add_argument("--limit", type=_count(1, "--limit"), default=None, help="first N scenes only")
-    p.add_argument("--shape", type=_count(8, "--shape"), nargs=2, default=(240, 320), metavar=("H", "W"))
+    add_scene_arguments(p)
     p.add_argument("--backend", default=None, choices=("numpy", "jax", "warp"),
                    help="backend of the maps (default warp; jax when Warp is not installed)")
     p.add_argument("--grid", nargs="+", default=None, metavar="KEY=V1,V2",
