@@ -97,13 +97,19 @@ def _write_pcd(path, cloud, kind):
             f.write("".join(f"{r['x']:.9g} {r['y']:.9g} {r['z']:.9g} 0\n" for r in rec).encode())
 
 
+def _round_trip(path, write, fields, *args):
+    """Write a float32 crop of the sample cloud, read it back: the same cloud and field names."""
+    cloud = CLOUD[200:260, 300:380].astype(np.float32)
+    write(path, cloud, *args)
+    got, extras = wj.load_points(path)
+    np.testing.assert_array_equal(got, cloud)
+    assert extras["fields"] == fields
+    return cloud
+
+
 @pytest.mark.parametrize("kind", ["ascii", "binary"])
 def test_load_points_pcd(tmp_path, kind):
-    cloud = CLOUD[200:260, 300:380].astype(np.float32)
-    _write_pcd(tmp_path / "c.pcd", cloud, kind)
-    got, extras = wj.load_points(tmp_path / "c.pcd")
-    np.testing.assert_array_equal(got, cloud)
-    assert extras["fields"] == ["x", "y", "z", "rgb"]
+    _round_trip(tmp_path / "c.pcd", _write_pcd, ["x", "y", "z", "rgb"], kind)
 
 
 def test_load_points_npy_npz_and_grasp(tmp_path):
@@ -149,11 +155,7 @@ def _write_ply(path, cloud, fmt, organised=True):
 
 @pytest.mark.parametrize("fmt", ["ascii", "binary_little_endian"])
 def test_load_points_ply(tmp_path, fmt):
-    cloud = CLOUD[200:260, 300:380].astype(np.float32)
-    _write_ply(tmp_path / "c.ply", cloud, fmt)
-    got, extras = wj.load_points(tmp_path / "c.ply")
-    np.testing.assert_array_equal(got, cloud)
-    assert extras["fields"] == ["x", "y", "z", "intensity"]
+    cloud = _round_trip(tmp_path / "c.ply", _write_ply, ["x", "y", "z", "intensity"], fmt)
     _write_ply(tmp_path / "u.ply", cloud, fmt, organised=False)
     with pytest.raises(ValueError, match="unorganised"):
         wj.load_points(tmp_path / "u.ply")
