@@ -24,7 +24,7 @@ def test_learned_strategy_without_flax_is_left_out_naming_the_nn_extra(tmp_path)
                       "runpy.run_module('wrinkle_jax.evaluate', run_name='__main__')")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert "strategy 'learned' left out: needs flax, which is not installed: pip install 'wrinkle-jax[nn]'" in r.stderr
+    assert "strategy 'learned' left out: wrinkle_jax.nn needs flax: pip install 'wrinkle-jax[nn]'" in r.stderr
     rows = sweep.read_results(out / "evaluation-sample-60x80.csv")
     assert [x["strategy"] for x in rows] == ["highest"]
     assert not list(out.glob(".*.tmp")) and not list(out.glob("*.lock"))

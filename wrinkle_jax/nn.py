@@ -1,6 +1,6 @@
 """wrinkle_jax.nn: the wrinkledness measure as a differentiable layer, and a learned grasp scorer.
 
-Needs Flax (NNX) and Optax (the `dev` extras). See docs/learned_scorer.md.
+Needs Flax (NNX) and Optax: `pip install 'wrinkle-jax[nn]'`. See docs/learned_scorer.md.
 
 Windows are in pixels of the frame: `default_config(shape)` scales the paper's 480 x 640 options
 (`FeatureConfig()`) to a frame, and `features` / `WrinkleFeatures` without windows use it.

@@ -96,7 +96,9 @@ _EXTRAS = {"warp": "warp", "flax": "nn", "optax": "nn"}
 def _missing(e: ImportError) -> str:
     """An ImportError as one line naming the extra that installs the missing package."""
     top = (e.name or "").split(".")[0]
-    if top in _EXTRAS and "pip install" not in str(e):
+    if "pip install" in str(e):  # already names its extra (optional.require)
+        return str(e)
+    if top in _EXTRAS:
         return f"needs {top}, which is not installed: pip install 'wrinkle-jax[{_EXTRAS[top]}]'"
     return f"{type(e).__name__}: {e}"
 

@@ -27,6 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
+from ..optional import require
+
 from ..atomic import atomic_open, npz_name, save_npz
 from ..progress import Progress
 from . import features as F
@@ -126,7 +128,7 @@ def batch_arrays(samples):
 
 def masked_bce(logits, label, mask, pos_weight):
     """Mean binary cross-entropy over mask pixels, positives weighted by pos_weight."""
-    import optax
+    optax = require("optax", "nn", "training a scorer")
 
     lab = label.astype(logits.dtype)
     per = optax.sigmoid_binary_cross_entropy(logits, lab) * jnp.where(label, pos_weight, 1.0)
@@ -283,7 +285,7 @@ def train(splits, *, variant="frozen", shape=(120, 160), config=None, epochs=30,
 def _optimiser(model, intr, pos_weight, learn_module, lr, module_lr):
     """(graph def, state, optimiser state, jitted step): Adam on the scorer, its own step on the module's
     parameters when `learn_module`, the rest frozen."""
-    import optax
+    optax = require("optax", "nn", "training a scorer")
 
     gdef, state = nnx.split(model)
     loss_fn = make_loss(gdef, intr, pos_weight)
