@@ -266,15 +266,11 @@ def test_assumed_intrinsics_warn_once_in_one_line(frames, tmp_path):
     p = cli([frames / "a.npy", frames / "b.npy", "--out", tmp_path, "--no-figure", *FAST], tmp_path)
     assert p.returncode == 0, p.stderr
     warned = [ln for ln in p.stderr.splitlines() if "intrinsics" in ln]
-    if not hasattr(wj, "load_intrinsics"):
-        pytest.skip("the library does not warn about assumed intrinsics yet")
     assert len(warned) == 1 and warned[0].startswith("wrinkle-jax: warning: no intrinsics given"), p.stderr
     assert "select_grasp(" not in p.stderr  # no source line under the warning
 
 
 def test_point_cloud_and_yaml_intrinsics_give_the_depth_grasp(frames, scene, tmp_path):
-    if not hasattr(wj, "load_points"):
-        pytest.skip("point clouds need wrinkle_jax.load_points")
     from wrinkle_jax._src.reference.camera import depth_to_points
 
     pts = np.asarray(depth_to_points(scene.depth.astype(np.float32) / 1000, scene.depth > 0, scene.intrinsics))

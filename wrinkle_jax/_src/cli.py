@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import glob
-import inspect
 import json
 import math
 import os
@@ -119,28 +118,7 @@ def parse_intrinsics(values):
         raise InputError(f"--intrinsics file not found: {path!r} (or give four numbers fx fy cx cy)")
     from . import io
 
-    if hasattr(io, "load_intrinsics"):
-        return io.load_intrinsics(path)
-    return _intrinsics_from_json(path)
-
-
-def _intrinsics_from_json(path):
-    """Fallback reader (before wrinkle_jax.load_intrinsics): JSON with 4 numbers, a 3x3 K or fx/fy/cx/cy."""
-    try:
-        with open(path, encoding="utf-8") as f:
-            obj = json.load(f)
-    except (OSError, ValueError) as e:
-        raise InputError(f"could not read --intrinsics file {path!r} as JSON: {e}") from None
-    if isinstance(obj, dict) and all(k in obj for k in ("fx", "fy", "cx", "cy")):
-        return tuple(float(obj[k]) for k in ("fx", "fy", "cx", "cy"))
-    if isinstance(obj, dict) and "K" in obj:
-        obj = obj["K"]
-    flat = [float(x) for row in obj for x in (row if isinstance(row, list) else [row])] if isinstance(obj, list) else []
-    if len(flat) == 4:
-        return tuple(flat)
-    if len(flat) == 9:
-        return flat[0], flat[4], flat[2], flat[5]
-    raise InputError(f"--intrinsics file {path!r}: expected fx/fy/cx/cy, four numbers or a 3x3 K, got {obj!r}")
+    return io.load_intrinsics(path)
 
 
 def is_point_cloud(path) -> bool:
@@ -174,8 +152,6 @@ def load_frame(path, args):
     from . import io
 
     if is_point_cloud(path):
-        if not hasattr(io, "load_points"):
-            raise InputError(f"{path!r} is a point cloud; this wrinkle-jax has no point-cloud reader yet")
         points, extras = io.load_points(path)
         return {"points": points}, extras.get("rgb"), list(np.shape(points)[:2])
     depth, extras = io.load_depth(path)
@@ -209,32 +185,19 @@ def applied_options(args):
 
 
 def run_frame(frame, rgb, intrinsics, args):
-    """select_grasp on one frame; returns (result, seconds, depth_unit applied, intrinsics applied)."""
-    import numpy as np
-
+    """select_grasp on one frame (the command's --intrinsics before the file's); returns (result, seconds)."""
     from .grasp import select_grasp
 
-    params = inspect.signature(select_grasp).parameters
     kw = dict(frame)
-    depth = kw.pop("depth", None)
-    used = intrinsics if intrinsics is not None else kw.pop("intrinsics", None)
-    kw.pop("intrinsics", None)
-    if used is not None:
-        kw["intrinsics"] = used
-    unit = args.depth_unit
-    if "depth_unit" in params:
-        kw["depth_unit"] = unit
-    elif unit is not None and depth is not None:  # library without depth_unit (before A1's merge)
-        depth = np.asarray(depth, np.float32) * np.float32(unit)
+    if intrinsics is not None:
+        kw["intrinsics"] = intrinsics
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        result = select_grasp(depth, rgb=rgb, **kw, **grasp_options(args))
+        result = select_grasp(rgb=rgb, depth_unit=args.depth_unit, **kw, **grasp_options(args))
     seconds = time.perf_counter() - t0
     show_warnings(caught)
-    if unit is None and depth is not None:
-        unit = 0.001 if np.asarray(depth).dtype.kind in "iu" else 1.0
-    return result, seconds, unit, used
+    return result, seconds
 
 
 _SHOWN = set()
@@ -249,29 +212,12 @@ def show_warnings(caught):
             print(f"wrinkle-jax: warning: {text}", file=sys.stderr)
 
 
-def summary_of(result, *, source, seconds, shape, unit, intrinsics, args):
-    """grasp.json: the result's own fields plus what the command knows (version, source, options...)."""
-    from .validation import Intrinsics
-
+def summary_of(result, *, source, seconds, shape, args):
+    """grasp.json: the result's own fields (GraspResult.to_dict: pixel, point, intrinsics and depth unit
+    as applied, ...) plus what the command knows (version, source, time, shape, options)."""
     d = result.to_dict()
-    r, c = (int(x) for x in result.pixel)
-    d.setdefault("pixel_rc", {"row": r, "col": c})
-    d.setdefault("pixel_uv", {"u": c, "v": r})
-    x, y, z = (float(t) for t in result.point)
-    d.setdefault("point_xyz", {"x": x, "y": y, "z": z})
-    if d.get("depth_unit") is None:
-        d["depth_unit"] = unit
-    if d.get("intrinsics") is None:
-        used = getattr(result, "intrinsics", None) or intrinsics
-        if used is None and "depth" in result.maps:
-            used = Intrinsics.kinect_v1(result.maps["depth"].shape)
-        d["intrinsics"] = None if used is None else dict(zip(("fx", "fy", "cx", "cy"), map(float, tuple(used))))
-    elif not isinstance(d["intrinsics"], dict):
-        d["intrinsics"] = dict(zip(("fx", "fy", "cx", "cy"), map(float, tuple(d["intrinsics"]))))
-    options = applied_options(args)
-    if isinstance(d.get("params"), dict) and d["params"].get("polar_cap") is None:
-        d["params"]["polar_cap"] = math.radians(options["polar_cap_degrees"])
-    d.update(version=_version(), source=source, seconds=round(seconds, 3), shape=list(shape), options=options)
+    d.update(version=_version(), source=source, seconds=round(seconds, 3), shape=list(shape),
+             options=applied_options(args))
     return d
 
 
@@ -356,10 +302,10 @@ def _single(path, out, intrinsics, args):
             source = f"sample scene {args.scene!r} (seed {args.seed})"
         if args.rgb:
             rgb = io.load_rgb(args.rgb)
-        result, seconds, unit, used = run_frame(frame, rgb, intrinsics, args)
+        result, seconds = run_frame(frame, rgb, intrinsics, args)
     except (InputError, *INPUT_ERRORS) as e:
         return _fail(e)
-    summary = summary_of(result, source=source, seconds=seconds, shape=shape, unit=unit, intrinsics=used, args=args)
+    summary = summary_of(result, source=source, seconds=seconds, shape=shape, args=args)
     report(summary, write_result(out, summary, result, rgb, args), args.backend)
     return 0
 
@@ -381,14 +327,13 @@ def _several(files, out, intrinsics, args):
     for i, (path, name) in enumerate(zip(files, _stems(files))):
         try:
             frame, rgb, shape = load_frame(path, args)
-            result, seconds, unit, used = run_frame(frame, rgb, intrinsics, args)
+            result, seconds = run_frame(frame, rgb, intrinsics, args)
         except (InputError, *INPUT_ERRORS) as e:
             failed += 1
             print(f"wrinkle-jax: error: {e}", file=sys.stderr)
             lines.append(json.dumps({"source": path, "error": str(e)}))
         else:
-            summary = summary_of(result, source=path, seconds=seconds, shape=shape, unit=unit, intrinsics=used,
-                                 args=args)
+            summary = summary_of(result, source=path, seconds=seconds, shape=shape, args=args)
             paths = write_result(os.path.join(out, name), summary, result, rgb, args)
             if args.verbose:
                 report(summary, paths, args.backend)

@@ -92,6 +92,7 @@ class GraspResult:
             "pixel_rc": {"row": r, "col": c},
             "pixel_uv": {"u": c, "v": r},
             "point": list(self.point),
+            "point_xyz": dict(zip("xyz", map(float, self.point))),
             "score": self.score,
             "strategy": self.strategy,
             "candidates": [dataclasses.asdict(c) for c in self.candidates],
