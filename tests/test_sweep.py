@@ -16,6 +16,7 @@ import pytest
 import wrinkle_jax as wj
 from wrinkle_jax import sweep
 from wrinkle_jax._src import sweep as _sw
+from wrinkle_jax._src.progress import Progress
 
 from tolerances import ENTROPY
 
@@ -140,14 +141,14 @@ def test_interrupted_sweep_resumes_where_it_stopped(tmp_path):
 
 
 def test_progress_line_counts_rate_and_eta_and_is_silent_off_a_terminal(capsys):
-    bar = _sw._progress(10, 0, "always", "sweep")
+    bar = Progress(10, "sweep", enabled="always", unit="rows")
     for _ in range(10):
         bar.update(1)
     bar.close()
     err = capsys.readouterr().err
     assert "sweep: 1/10 rows (10 %)" in err and "sweep: 10/10 rows (100 %)" in err
     assert "rows/s" in err and "ETA" in err
-    quiet = _sw._progress(10, 0, True, "sweep")  # stderr is not a terminal under pytest
+    quiet = Progress(10, "sweep", enabled=True, unit="rows")  # stderr is not a terminal under pytest
     for _ in range(10):
         quiet.update(1)
     quiet.close()

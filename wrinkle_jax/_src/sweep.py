@@ -120,10 +120,6 @@ def parse_grid(specs, *, backend=None) -> list[dict]:
 # --------------------------------------------------------------------------------------------- runner
 
 
-def _progress(total, initial, enabled, desc):
-    return Progress(total, desc, enabled=enabled, initial=initial, unit="rows")
-
-
 def _process_info(process_index, process_count):
     if process_index is not None or process_count is not None:
         if process_index is None or process_count is None or not 0 <= process_index < process_count:
@@ -288,8 +284,8 @@ def run_sweep(scenes: Iterable, settings: Iterable[dict], *, out=None, resume: b
         skeys = [_scene_key(it) for it in items]
         wanted = {_key(ids[i], k) for i, _ in mine for k in skeys}
         n_done = len(wanted & done)
-        bar = _progress(len(items) * len(mine), n_done, progress,
-                        f"sweep {pidx + 1}/{pcount}" if pcount > 1 else "sweep")
+        bar = Progress(len(items) * len(mine), f"sweep {pidx + 1}/{pcount}" if pcount > 1 else "sweep",
+                       enabled=progress, initial=n_done, unit="rows")
         devs = None if devices is None else local_devices(devices)
         bsize = (4 * len(devs) if devs else 1) if batch_size is None else int(batch_size)
         sink = _Sink(columns, ids, table, bar, skeys)
