@@ -154,7 +154,7 @@ def test_progress_line_counts_rate_and_eta_and_is_silent_off_a_terminal(capsys):
     quiet.close()
     assert capsys.readouterr().err == ""
     with pytest.raises(ValueError, match="progress must be"):
-        _sw._progress(10, 0, "yes", "sweep")
+        Progress(10, "sweep", enabled="yes")
 
 
 def test_pick_defaults_match_select_grasp():
