@@ -154,11 +154,11 @@ def test_nan_in_select_grasp_mask_is_not_cloth():
     assert 250 <= g.pixel[0] < 330 and 330 <= g.pixel[1] < 410
 
 
-def test_stride_larger_than_the_frame_is_an_error():
+def test_stride_larger_than_the_frame_is_an_error_in_select_grasp():
     with pytest.raises(ValueError, match="stride=1000 is not smaller than the image"):
         wj.select_grasp(SCENE.depth, intrinsics=K, stride=1000)
-    with pytest.raises(ValueError, match="stride=1000"):
-        wj.wrinkledness(SCENE.depth, intrinsics=K, stride=1000)
+    # The maps take it: one computed pixel, a well-defined (degenerate) map.
+    assert wj.wrinkledness(SCENE.depth, intrinsics=K, stride=1000, window=9, bins=8).shape == (1, 1)
 
 
 def test_stride_grid_missing_the_cloth_is_an_error():

@@ -123,18 +123,15 @@ def check_positive_int(name: str, value: Any) -> int:
     return int(value)
 
 
-def check_stride(stride: Any, hw: tuple[int, int], *, strict: bool = True) -> int:
-    """A positive stride. strict (select_grasp): smaller than the image, so its grid has at least two
-    pixels along each side. Not strict (the maps): not larger than the image's longer side, since a map
-    of one computed pixel at a side-sized stride is a degenerate but well-defined request, while a
-    stride past every side is a mistake (its grid is pixel (0, 0) whatever the image)."""
+def check_stride(stride: Any, hw: tuple[int, int]) -> int:
+    """select_grasp's stride: positive and smaller than the image, so its grid has at least two pixels
+    along each side. (The maps take any positive stride: a map of ceil(H / s) x ceil(W / s) pixels is
+    well defined, one pixel included.)"""
     stride = check_positive_int("stride", stride)
-    limit = min(hw) if strict else max(hw) + 1
-    if stride >= limit:
-        what = "not smaller than" if strict else "larger than"
-        raise ValueError(f"stride={stride} is {what} the image ({hw[0]}x{hw[1]}): the map would hold "
+    if stride >= min(hw):
+        raise ValueError(f"stride={stride} is not smaller than the image ({hw[0]}x{hw[1]}): the map would hold "
                          f"{-(-hw[0] // stride)}x{-(-hw[1] // stride)} computed pixel(s). Use a stride below "
-                         f"{limit} (1 = every pixel; 2-4 to trade resolution for speed).")
+                         f"{min(hw)} (1 = every pixel; 2-4 to trade resolution for speed).")
     return stride
 
 
@@ -309,7 +306,7 @@ def entropy_options(shape: tuple[int, ...], window: Any, bins: Any, voting: Any,
     inc_range = check_inclination_range(inclination_range)
     cap = check_polar_cap(default_cap if polar_cap is None and default_cap is not None else polar_cap, inc_range)
     return EntropyOptions(window=window, bins=nb, voting=voting, joint=joint, base=check_base(base),
-                          stride=check_stride(stride, shape[-2:], strict=False), inclination_range=inc_range, polar_cap=cap,
+                          stride=check_positive_int("stride", stride), inclination_range=inc_range, polar_cap=cap,
                           chunk=check_positive_int("chunk", chunk))
 
 
