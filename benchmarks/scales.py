@@ -13,6 +13,12 @@ Sections (`--sections`, comma list):
   memory   peak memory for one 960x1280 frame, window 65, 64 x 64 bins
   stride   the `stride` trade: time of select_grasp(strategy="wrinkledness") and how far its grasp
            lands from the dense map's (seeds --stride-seeds)
+  pipeline the whole calls a user waits for: select_grasp with its defaults (one frame and a batch),
+           wrinkledness on a batch beside its two stages called apart (benchmarks/_pipeline.py)
+
+The targets section also times a stored physics-simulated towel rendered with its table and Kinect-like
+noise, every pixel voting (scene "towel"): the frame a camera gives when no mask is at hand. Targets
+named "M2" are the second speed milestone's (on that frame where it says "full frame").
 
 Each timing: one warm-up call (compilation), then repeats until `--budget` seconds or `--repeats`
 calls, each synchronised (`block_until_ready`, results copied back), the median kept. A target that is a
@@ -69,11 +75,12 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
+from _pipeline import pipeline_checks, pipeline_rows  # noqa: E402
 from _provenance import RESULTS, provenance  # noqa: E402
 
 from wrinkle_jax._src import atomic  # noqa: E402  (every file written: temporary file, then renamed)
 
-SECTIONS = ("pixels", "window", "bins", "targets", "memory", "stride")
+SECTIONS = ("pixels", "window", "bins", "targets", "memory", "stride", "pipeline")
 
 
 def parse_size(s):
@@ -116,21 +123,31 @@ _SCENES = {}
 
 
 def scene_angles(shape, seed=0, scene="masked"):
-    """Angles and validity of the sample scene rendered at `shape` (realistic cloth statistics).
+    """Angles and validity of a scene rendered at `shape` (realistic cloth statistics).
 
-    scene "masked": only the cloth votes (the sample's mask); "full": every pixel with a normal.
+    scene "masked": only the cloth of the sample scene votes (its mask); "full": every pixel of the
+    sample scene with a normal; "towel": every pixel with a normal of a stored physics-simulated towel
+    (the default set's first scene) rendered with its table and Kinect-like noise, the frame a camera
+    gives without a mask.
     """
-    import wrinkle_jax as wj
-
-    key = (tuple(shape), seed)
+    key = (tuple(shape), seed, scene == "towel")
     if key not in _SCENES:
-        sc = wj.sample_scene("default", seed=seed, shape=tuple(shape))
-        n = wj.estimate_normals(sc.depth, intrinsics=sc.intrinsics)
-        inc, az = wj.normal_angles(n)
-        _SCENES[key] = (np.nan_to_num(inc).astype(np.float32), np.nan_to_num(az).astype(np.float32),
-                        np.isfinite(inc), sc.mask)
+        _SCENES[key] = _render_angles(tuple(shape), seed, scene == "towel")
     inc, az, finite, mask = _SCENES[key]
     return inc, az, (finite & mask) if scene == "masked" else finite
+
+
+def _render_angles(shape, seed, towel):
+    import wrinkle_jax as wj
+
+    if towel:
+        sc = wj.load_scene_set("default", shape=shape, noise=True)[seed]
+    else:
+        sc = wj.sample_scene("default", seed=seed, shape=shape)
+    n = wj.estimate_normals(sc.depth, intrinsics=sc.intrinsics)
+    inc, az = wj.normal_angles(n)
+    return (np.nan_to_num(inc).astype(np.float32), np.nan_to_num(az).astype(np.float32), np.isfinite(inc),
+            np.asarray(sc.mask))
 
 
 def timed(fn, sync, repeats, budget):
@@ -340,7 +357,7 @@ def fit_exponent(xs, ys):
 
 
 def label(r):
-    return r["backend"] + ("/full" if r.get("scene") == "full" else "")
+    return r["backend"] + {"full": "/full", "towel": "/towel"}.get(r.get("scene"), "")
 
 
 def print_row(r):
@@ -483,7 +500,48 @@ def ratio_checks(rows, args, remeasure=None):
             ms = warp["per_frame_s"] * 1e3
             checks.append(verdict("GPU warp <= 0.5 ms per frame (soft, batch)", ms / 0.5, 1.0, "ratio",
                                   f"{ms:.3f} ms per frame at batch {warp.get('batch')}"))
-    return checks
+    return checks + milestone2_checks(rows, args, add, checks)
+
+
+def milestone2_checks(rows, args, add, checks):
+    """The second speed milestone's targets ("M2"), on the towel's full noisy frame unless named "mask".
+    `add` appends to `checks` (ratio_checks' helper, interleaved re-timing included); returns nothing new."""
+    gpu, dev = args.device == "gpu", args.device.upper()
+    size = parse_size(args.target_size)
+    base = dict(size=size, window=33, bins=(64, 64), joint=True, scene="towel")
+
+    def t(be, voting, grad=False, **kw):
+        return find(rows, section="targets", backend=be, voting=voting, grad=grad, **{**base, **kw})
+
+    def absolute(name, r, limit_ms):
+        if r is None:
+            checks.append({"target": name, "status": "not measured"})
+            return
+        ms = r["per_frame_s"] * 1e3
+        checks.append(verdict(name, ms / limit_ms, 1.0, "ratio", f"{ms:.3f} ms per frame at batch {r.get('batch')}"))
+
+    if gpu:
+        absolute("M2 GPU warp <= 0.15 ms per frame, cloth mask (soft, batch)",
+                 t("warp", "soft", scene="masked"), 0.15)
+        absolute("M2 GPU warp <= 0.5 ms per frame, full frame (soft, batch)", t("warp", "soft"), 0.5)
+        add("M2 GPU value_and_grad soft <= 2x forward, full frame: warp", t("warp", "soft", True), t("warp", "soft"),
+            2, "ratio")
+        add("M2 GPU window 65 <= 1.3x window 15, full frame: warp", t("warp", args.voting, window=65),
+            t("warp", args.voting, window=15), 1.3, "ratio")
+        add("M2 GPU jax >= 30x faster than the plain JAX port, full frame (soft, batch)", t("plain-jax", "soft"),
+            t("jax", "soft"), 30, "faster")
+        absolute("M2 GPU jax <= 1.5 ms per frame, full frame (soft, batch)", t("jax", "soft"), 1.5)
+        add("M2 GPU window 65 <= 2x window 15, full frame: jax", t("jax", args.voting, window=65),
+            t("jax", args.voting, window=15), 2, "ratio")
+    else:
+        add("M2 CPU hard joint: warp >= 100x faster than skimage, full frame", t("skimage", "hard"), t("warp", "hard"),
+            100, "faster")
+        add("M2 CPU soft <= 3x hard, full frame: warp", t("warp", "soft"), t("warp", "hard"), 3, "ratio")
+        add("M2 CPU window 65 <= 1.3x window 15, full frame: warp", t("warp", args.voting, window=65),
+            t("warp", args.voting, window=15), 1.3, "ratio")
+        add("M2 CPU hard joint: jax >= 10x faster than skimage, full frame", t("skimage", "hard"), t("jax", "hard"),
+            10, "faster")
+    return []
 
 
 def memory_checks(rows):
@@ -501,6 +559,8 @@ def memory_checks(rows):
             checks.append({"target": name, "status": "not measured", "note": r.get("peak_kind") or "no peak reported"})
         else:
             checks.append(verdict(f"{name} ({r.get('peak_kind')})", r["peak_bytes"] / 1.5e9, 1.0, "ratio"))
+            checks.append(verdict(f"M2 {name.replace('1.5 GB', '1 GB')} ({r.get('peak_kind')})", r["peak_bytes"] / 1e9,
+                                  1.0, "ratio"))
     return checks
 
 
@@ -608,6 +668,16 @@ def main(argv=None):
         cases += [dict(t, voting="soft", grad=True, backend=b) for b in ours]
         for wdw in (15, 65):
             cases += [dict(t, voting=args.voting, window=wdw, backend=b) for b in ours]
+        towel = dict(t, scene="towel")
+        if gpu:
+            cases += [dict(towel, voting="soft", backend=b) for b in ours + [x for x in peer_list if x == "plain-jax"]]
+            cases += [dict(towel, voting="hard", backend="warp")] if "warp" in ours else []
+        else:
+            cases += [dict(towel, voting="hard", backend=b) for b in ours + [x for x in peer_list if x == "skimage"]]
+            cases += [dict(towel, voting="soft", backend=b) for b in ours]
+        cases += [dict(towel, voting="soft", grad=True, backend=b) for b in ours]
+        for wdw in (15, 65):
+            cases += [dict(towel, voting=args.voting, window=wdw, backend=b) for b in ours]
     if "memory" in sections:
         cases += [dict(section="memory", size=parse_size(args.memory_size), window=65, bins=(64, 64), voting=args.voting,
                        joint=True, batch=1, grad=False, scene="masked", backend=b) for b in backends]
@@ -666,6 +736,11 @@ def main(argv=None):
                 sb, args.target_size, {k: {"ms": round(v["median_time_s"] * 1e3, 1), "within 12 px": f"{v['within_12px']}/{v['frames']}",
                                            "max px": round(v["max_distance_px"], 1)} for k, v in stride_summary.items()}))
 
+    pipe_rows = []
+    if "pipeline" in sections:
+        pipe_rows = pipeline_rows(args, [b for b in backends if b != "numpy"] or backends, timed, log)
+        rows += pipe_rows
+
     fits = {}
     for sweep, xkey in (("pixels", lambda r: r["size"][0] * r["size"][1]), ("window", lambda r: r["window"]),
                         ("bins", lambda r: r["bins"][0] * r["bins"][1])):
@@ -675,7 +750,7 @@ def main(argv=None):
                 fits[f"{sweep}/{b}"] = fit_exponent([xkey(r) for r in rs], [r["median_s"] for r in rs])
     log("scaling exponents (time ~ x^k): " + str({k: (round(v, 2) if v is not None else None) for k, v in fits.items()}))
 
-    checks = ratios + memory_checks(rows)
+    checks = ratios + memory_checks(rows) + (pipeline_checks(rows, args, verdict) if pipe_rows else [])
     log("\ntargets (ratios from this run; [sequential ratio, rounds interleaved]):")
     for ch in checks:
         if "ratio" in ch:

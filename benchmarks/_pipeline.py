@@ -1,0 +1,90 @@
+"""The whole-call rows of `scales.py --sections pipeline`: what a user waits for, per backend.
+
+Rows (each the median of timed calls after a warm-up call, on the sample scene at --target-size):
+  select_grasp          the default call (strategy "graspability", the cloth segmented from the colour
+                        image), one frame; frames a second = 1 / median
+  select_grasp batch    the same on [N, H, W] depth and [N, H, W, 3] colour (per-frame results), N = --batch
+  wrinkledness batch    `wrinkledness` on [N, H, W] depth with its defaults
+  normals + entropy     its two stages called apart on the same batch (estimate_normals + normal_angles,
+                        then angle_entropy), the floor the whole `wrinkledness` call is held to
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def _sync(x):
+    """Results back on the host: the call is over when its numbers are."""
+    if hasattr(x, "pixel"):
+        return x
+    if isinstance(x, (list, tuple)):
+        return [_sync(y) for y in x]
+    return np.asarray(x)
+
+
+def pipeline_rows(args, backends, timed, log):
+    import wrinkle_jax as wj
+
+    h, w = (int(x) for x in args.target_size.split("x"))
+    sc = wj.sample_scene("default", seed=0, shape=(h, w))
+    n = args.batch
+    depth_b, rgb_b = np.stack([sc.depth] * n), np.stack([sc.rgb] * n)
+    rows = []
+    for be in backends:
+        calls = {
+            "select_grasp": lambda be=be: wj.select_grasp(sc.depth, rgb=sc.rgb, intrinsics=sc.intrinsics, backend=be),
+            "select_grasp batch": lambda be=be: wj.select_grasp(depth_b, rgb=rgb_b, intrinsics=sc.intrinsics,
+                                                                backend=be),
+            "wrinkledness batch": lambda be=be: wj.wrinkledness(depth_b, intrinsics=sc.intrinsics, backend=be),
+            "normals + entropy": lambda be=be: _two_stages(wj, depth_b, sc.intrinsics, be),
+        }
+        for name, fn in calls.items():
+            frames = 1 if name == "select_grasp" else n
+            row = {"section": "pipeline", "call": name, "backend": be, "size": [h, w], "batch": frames}
+            try:
+                row.update(timed(lambda: _sync(fn()), lambda x: None, args.repeats, args.budget))
+            except Exception as e:  # a call this version does not offer (e.g. batched select_grasp) says so
+                row["error"] = f"{type(e).__name__}: {e}"[:300]
+                log(f"pipeline {be:13s} {name:20s} error: {row['error']}")
+                rows.append(row)
+                continue
+            row["per_frame_s"] = row["median_s"] / frames
+            row["frames_per_s"] = 1.0 / row["per_frame_s"]
+            log(f"pipeline {be:13s} {name:20s} N={frames:<3d} {row['median_s'] * 1e3:10.2f} ms "
+                f"{row['per_frame_s'] * 1e3:10.3f} ms/frame {row['frames_per_s']:9.1f} frames/s")
+            rows.append(row)
+    return rows
+
+
+def _two_stages(wj, depth_b, intrinsics, backend):
+    n = wj.estimate_normals(depth_b, intrinsics=intrinsics, backend=backend)
+    inc, az = wj.normal_angles(n, backend=backend)
+    return wj.angle_entropy(inc, az, backend=backend)
+
+
+def pipeline_checks(rows, args, verdict):
+    """The whole-call targets: frames a second on the GPU, seconds a frame on the CPU, and `wrinkledness`
+    on a batch no slower per frame than its two stages called apart."""
+    def row(call, be):
+        return next((r for r in rows if r.get("section") == "pipeline" and r["call"] == call and r["backend"] == be
+                     and "per_frame_s" in r), None)
+
+    checks = []
+    gpu = args.device == "gpu"
+    for be in ("jax", "warp"):
+        one, many = row("select_grasp", be), row("select_grasp batch", be)
+        if gpu:
+            for r, limit, what in ((one, 30, "single frames"), (many, 300, f"batches of {args.batch}")):
+                name = f"GPU select_grasp >= {limit} frames/s, {what}: {be}"
+                checks.append({"target": name, "status": "not measured"} if r is None else
+                              verdict(name, r["frames_per_s"], limit, "faster", f"{r['per_frame_s'] * 1e3:.2f} ms a frame"))
+        elif be == "warp":
+            name = "CPU select_grasp <= 0.3 s a frame: warp"
+            checks.append({"target": name, "status": "not measured"} if one is None else
+                          verdict(name, one["per_frame_s"] / 0.3, 1.0, "ratio", f"{one['per_frame_s']:.2f} s a frame"))
+        whole, parts = row("wrinkledness batch", be), row("normals + entropy", be)
+        name = f"{args.device.upper()} wrinkledness batch <= its normals + entropy stages, per frame: {be}"
+        checks.append({"target": name, "status": "not measured"} if whole is None or parts is None else
+                      verdict(name, whole["per_frame_s"] / parts["per_frame_s"], 1.0, "ratio",
+                              f"{whole['per_frame_s'] * 1e3:.2f} vs {parts['per_frame_s'] * 1e3:.2f} ms a frame"))
+    return checks
