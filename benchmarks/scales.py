@@ -564,6 +564,20 @@ def memory_checks(rows):
     return checks
 
 
+def towel_cases(towel, ours, peer_list, gpu, voting):
+    """The targets section's rows on the towel's full noisy frame (the second milestone's cases)."""
+    if gpu:
+        cases = [dict(towel, voting="soft", backend=b) for b in ours + [x for x in peer_list if x == "plain-jax"]]
+        cases += [dict(towel, voting="hard", backend="warp")] if "warp" in ours else []
+    else:
+        cases = [dict(towel, voting="hard", backend=b) for b in ours + [x for x in peer_list if x == "skimage"]]
+        cases += [dict(towel, voting="soft", backend=b) for b in ours]
+    cases += [dict(towel, voting="soft", grad=True, backend=b) for b in ours]
+    for wdw in (15, 65):
+        cases += [dict(towel, voting=voting, window=wdw, backend=b) for b in ours]
+    return cases
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--device", default="cpu", choices=("cpu", "gpu"))
@@ -576,6 +590,9 @@ def main(argv=None):
     p.add_argument("--bins-sweep", default="16,32,64", help="bins per axis sweep (at --sweep-size)")
     p.add_argument("--sweep-size", default=None, help="size of the window and bins sweeps (CPU 240x320, GPU 480x640)")
     p.add_argument("--target-size", default="480x640")
+    p.add_argument("--scenes", default="masked,full,towel",
+                   help="frames of the targets section: masked (the sample's cloth), full (the sample, every pixel), "
+                        "towel (a stored towel with its table and noise, every pixel)")
     p.add_argument("--memory-size", default="960x1280")
     p.add_argument("--window", type=int, default=33)
     p.add_argument("--bins", type=int, default=64)
@@ -661,23 +678,15 @@ def main(argv=None):
         if gpu:
             cases += [dict(t, voting="soft", backend=b) for b in ours + [x for x in peer_list if x in ("plain-jax", "jax-dense")]]
         else:
-            for scene in ("masked", "full"):
+            for scene in [x for x in ("masked", "full") if x in args.scenes.split(",")]:
                 cases += [dict(t, voting="hard", scene=scene, backend=b) for b in ours + [x for x in peer_list if x == "skimage"]]
             cases += [dict(t, voting="soft", backend=b) for b in ours]
             cases += [dict(t, voting="hard", joint=False, backend=b) for b in ours + [x for x in peer_list if x == "skimage"]]
         cases += [dict(t, voting="soft", grad=True, backend=b) for b in ours]
         for wdw in (15, 65):
             cases += [dict(t, voting=args.voting, window=wdw, backend=b) for b in ours]
-        towel = dict(t, scene="towel")
-        if gpu:
-            cases += [dict(towel, voting="soft", backend=b) for b in ours + [x for x in peer_list if x == "plain-jax"]]
-            cases += [dict(towel, voting="hard", backend="warp")] if "warp" in ours else []
-        else:
-            cases += [dict(towel, voting="hard", backend=b) for b in ours + [x for x in peer_list if x == "skimage"]]
-            cases += [dict(towel, voting="soft", backend=b) for b in ours]
-        cases += [dict(towel, voting="soft", grad=True, backend=b) for b in ours]
-        for wdw in (15, 65):
-            cases += [dict(towel, voting=args.voting, window=wdw, backend=b) for b in ours]
+        if "towel" in args.scenes.split(","):
+            cases += towel_cases(dict(t, scene="towel"), ours, peer_list, gpu, args.voting)
     if "memory" in sections:
         cases += [dict(section="memory", size=parse_size(args.memory_size), window=65, bins=(64, 64), voting=args.voting,
                        joint=True, batch=1, grad=False, scene="masked", backend=b) for b in backends]
