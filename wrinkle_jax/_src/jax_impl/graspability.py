@@ -1,7 +1,8 @@
 """Graspability stage, JAX: cues -> [0, 1] on the cloth -> weighted mean. Mirrors the reference.
 
-The disk sum is one 2-D convolution with the disk's 0/1 kernel (the reference sums it row by row
-from cumulative sums; both are exact sums of the same terms).
+The disk sum is the reference's: one row of the disk at a time, a 1-D box sum along the row from a
+cumulative sum, written as slices of padded arrays (static shapes). A 2-D convolution with the disk's
+0/1 kernel gives the same sums, but XLA's CPU convolution took about 100x longer at radius 22.
 """
 from __future__ import annotations
 
@@ -13,13 +14,19 @@ from ..reference.graspability import disk_offsets
 
 
 def disk_sum(img, radius):
-    kern = np.zeros((2 * radius + 1, 2 * radius + 1))
+    h, w = img.shape
+    c = jnp.concatenate([jnp.zeros((h, 1), img.dtype), jnp.cumsum(img, axis=1)], axis=1)  # [h, w + 1]
+    p = radius + 1
+    cp = jnp.pad(c, ((0, 0), (p, p)), mode="edge")  # the clipped column indices of the reference
+    rows = {}
+    for _, half in disk_offsets(radius):
+        if half not in rows:
+            rows[half] = cp[:, p + half + 1 : p + half + 1 + w] - cp[:, p - half : p - half + w]
+    out = jnp.zeros((h + 2 * radius, w), img.dtype)
     for dr, half in disk_offsets(radius):
-        kern[dr + radius, radius - half : radius + half + 1] = 1
-    out = jax.lax.conv_general_dilated(img[None, None], jnp.asarray(kern, img.dtype)[None, None], (1, 1),
-                                       [(radius, radius), (radius, radius)],
-                                       precision=jax.lax.Precision.HIGHEST)
-    return out[0, 0]
+        # out[r] += rows[half][r + dr]: the disk row dr of every pixel, zero outside the image
+        out = out.at[radius - dr : radius - dr + h].add(rows[half])
+    return out[radius : radius + h]
 
 
 def local_volume(height, z, ok, fx, fy, radius):
