@@ -1,0 +1,305 @@
+"""Cloth segmentation and the table plane, JAX: `segmentation.py`'s defaults as one traceable program.
+
+The NumPy module `wrinkle_jax._src.segmentation` is the specification; this one mirrors its default
+path (the colour mask in CIE L*a*b*, the depth mask, the RANSAC table plane) with static shapes, so
+`select_grasp` runs it on the backend's device:
+
+- colour: skimage's `rgb2lab` formulas, the border band's median colour, Otsu's threshold on a
+  256-bin histogram of the distance (as `skimage.filters.threshold_otsu`);
+- cleaning: binary opening and closing with disks as shifted ANDs and ORs (scipy's border rules:
+  outside is background; the closing runs on the edge-padded mask), then the largest 4-connected
+  component by label propagation (each pixel takes its neighbours' smallest label, labels hook
+  their roots and jump to their labels' labels until nothing changes), labels being the smallest
+  flat index of the component, so ties go to the first component in raster order as in
+  `skimage.measure.label`; holes filled as the background not connected to the border;
+- plane: RANSAC with a fixed number of 3-point hypotheses from a fixed PRNG key (the consensus
+  counted on a subset drawn with replacement), the best plane refitted by total least squares on
+  its inliers (the eigenvector of the smallest eigenvalue of their covariance), then twice more on
+  the inliers among all candidates, as `fit_table_plane` does.
+"""
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from skimage import morphology
+from skimage.color import colorconv
+
+_SUBSET = 4000
+_MIN_BAND_POINTS = 50
+
+
+# ----------------------------------------------------------------------------------------- colour
+
+
+def rgb_to_lab(img):
+    """[H, W, 3] float in [0, 1] -> CIE L*a*b* (D65, 2 degrees), as skimage.color.rgb2lab."""
+    lin = jnp.where(img > 0.04045, ((img + 0.055) / 1.055) ** 2.4, img / 12.92)
+    xyz = lin @ jnp.asarray(colorconv.xyz_from_rgb.T, img.dtype)
+    arr = xyz / jnp.asarray(colorconv.xyz_tristimulus_values(illuminant="D65", observer="2"), img.dtype)
+    arr = jnp.where(arr > 0.008856, jnp.cbrt(arr), 7.787 * arr + 16.0 / 116.0)
+    x, y, z = arr[..., 0], arr[..., 1], arr[..., 2]
+    return jnp.stack([116.0 * y - 16.0, 500.0 * (x - y), 200.0 * (y - z)], axis=-1)
+
+
+def otsu_threshold(x, nbins=256):
+    """skimage.filters.threshold_otsu of x (any shape) on nbins bins over [min, max]."""
+    x = x.reshape(-1)
+    lo, hi = jnp.min(x), jnp.max(x)
+    edges = jnp.linspace(lo, hi, nbins + 1)
+    idx = jnp.clip(jnp.searchsorted(edges, x, side="right") - 1, 0, nbins - 1)
+    counts = jnp.zeros(nbins, jnp.float32).at[idx].add(1.0)
+    centers = (edges[:-1] + edges[1:]) / 2
+    # threshold_otsu trims empty bins at both ends; an empty bin adds nothing to the cumulative sums,
+    # so the trimmed positions are only kept out of the argmax.
+    w1 = jnp.cumsum(counts)
+    w2 = jnp.cumsum(counts[::-1])[::-1]
+    m1 = jnp.cumsum(counts * centers) / jnp.where(w1 > 0, w1, 1)
+    m2 = (jnp.cumsum((counts * centers)[::-1]) / jnp.where(w2[::-1] > 0, w2[::-1], 1))[::-1]
+    var = w1[:-1] * w2[1:] * (m1[:-1] - m2[1:]) ** 2
+    nonzero = counts > 0
+    first = jnp.argmax(nonzero)
+    last = nbins - 1 - jnp.argmax(nonzero[::-1])
+    k = jnp.arange(nbins - 1)
+    var = jnp.where((k >= first) & (k < last), var, -jnp.inf)
+    return jnp.where(hi > lo, centers[jnp.argmax(var)], jnp.inf)
+
+
+def border_band(hw, frac):
+    """The reference's border band as a NumPy bool array (static: it depends on the shape only)."""
+    h, w = hw
+    bh, bw = max(1, int(round(frac * h))), max(1, int(round(frac * w)))
+    band = np.zeros(hw, dtype=bool)
+    band[:bh] = band[-bh:] = True
+    band[:, :bw] = band[:, -bw:] = True
+    return band
+
+
+def colour_mask(rgb01, pts, *, lightness_weight=0.5, border=0.05, opening_radius=2, closing_radius=4,
+                min_size=500):
+    """`segment_cloth_rgb(rgb, depth=...)` with colour_space "lab" and its defaults.
+
+    rgb01: [H, W, 3] float in [0, 1]; pts: [H, W, 3] camera-frame points, NaN where invalid.
+    """
+    hw = rgb01.shape[:2]
+    feats = rgb_to_lab(rgb01) * jnp.asarray([lightness_weight, 1.0, 1.0], rgb01.dtype)
+    rows, cols = np.nonzero(border_band(hw, border))
+    valid = jnp.isfinite(pts[..., 2])
+    n, d, ok = fit_plane(pts, valid)
+    on_table = (jnp.abs(pts @ n.astype(pts.dtype) + d.astype(pts.dtype)) < 0.004) & valid
+    use_table = ok & (jnp.sum(valid) >= 3) & (jnp.sum(on_table[rows, cols]) >= _MIN_BAND_POINTS)
+    keep = jnp.where(use_table, on_table[rows, cols], True)
+    band_feats = jnp.where(keep[:, None], feats[rows, cols], jnp.nan)
+    reference = jnp.nanmedian(band_feats, axis=0)
+    dist = jnp.sqrt(jnp.sum((feats - reference) ** 2, axis=-1))
+    return clean_mask(dist > otsu_threshold(dist), opening_radius, closing_radius, min_size, True)
+
+
+# ------------------------------------------------------------------------------------ morphology
+
+
+def _shift(a, dr, dc, fill):
+    """out[r, c] = a[r + dr, c + dc], fill outside."""
+    h, w = a.shape
+    p = jnp.pad(a, ((max(0, -dr), max(0, dr)), (max(0, -dc), max(0, dc))), constant_values=fill)
+    r0, c0 = max(0, dr), max(0, dc)
+    return p[r0 : r0 + h, c0 : c0 + w]
+
+
+def _disk_rows(radius):
+    """The disk's rows as (row offset, half-width), as skimage.morphology.disk draws it."""
+    disk = morphology.disk(radius)
+    return [(r - radius, int(disk[r].sum()) // 2) for r in range(disk.shape[0]) if disk[r].any()]
+
+
+def _disk_filter(mask, radius, erosion):
+    """AND (erosion) or OR (dilation) of mask over the disk around each pixel, outside background.
+
+    The disk is a union of centred row segments: a 1-D min / max filter along the rows per
+    half-width (`lax.reduce_window`), then the rows' shifts combined (49 shifted copies for radius 4
+    otherwise)."""
+    h, w = mask.shape
+    rows = _disk_rows(radius)
+    m = jnp.pad(mask.astype(jnp.uint8), ((radius, radius), (radius, radius)))
+    op, init = (jax.lax.min, jnp.uint8(1)) if erosion else (jax.lax.max, jnp.uint8(0))
+    seg = {}
+    for _, half in rows:
+        if half not in seg:
+            seg[half] = jax.lax.reduce_window(m[:, radius - half : radius + w + half], init, op, (1, 2 * half + 1),
+                                              (1, 1), "VALID")  # [h + 2 radius, w]
+    out = None
+    for dr, half in rows:
+        part = seg[half][radius + dr : radius + dr + h]
+        out = part if out is None else op(out, part)
+    return out.astype(bool)
+
+
+def erode(mask, radius):
+    """scipy.ndimage.binary_erosion with disk(radius), outside the image background."""
+    return _disk_filter(mask, radius, True)
+
+
+def dilate(mask, radius):
+    """scipy.ndimage.binary_dilation with disk(radius) (symmetric), outside the image background."""
+    return _disk_filter(mask, radius, False)
+
+
+def components(fg, seeds=None):
+    """4-connected components of fg: [H, W] int32 labels, 1 + the smallest flat index of the pixel's
+    component (0 off fg; and 0 on any component holding a `seeds` pixel)."""
+    h, w = fg.shape
+    big = h * w + 1
+    init = jnp.where(fg, jnp.arange(1, h * w + 1, dtype=jnp.int32).reshape(h, w), big)
+    if seeds is not None:
+        init = jnp.where(fg & seeds, 0, init)
+    table0 = jnp.concatenate([jnp.zeros(1, jnp.int32), init.reshape(-1), jnp.full(1, big, jnp.int32)])
+
+    def step(table):
+        lab = table[1 : h * w + 1].reshape(h, w)
+        m = lab
+        for dr, dc in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+            m = jnp.where(fg, jnp.minimum(m, _shift(lab, dr, dc, big)), big)
+        t = table.at[1 : h * w + 1].set(m.reshape(-1))
+        t = t.at[lab.reshape(-1)].min(m.reshape(-1))  # hook: a label's root takes the smaller label
+        t = t[t]
+        return t[t]
+
+    def cond(state):
+        return state[1]
+
+    def body(state):
+        t = step(state[0])
+        return t, jnp.any(t != state[0])
+
+    table, _ = jax.lax.while_loop(cond, body, (table0, jnp.array(True)))
+    lab = table[1 : h * w + 1].reshape(h, w)
+    return jnp.where(fg & (lab < big), lab, 0)
+
+
+def clean_mask(mask, opening_radius, closing_radius, min_size, fill_holes, prefer=None):
+    """`segmentation._clean_mask`: opening, closing, the largest component (of those touching prefer,
+    if any does), holes filled; empty if that component has fewer than min_size pixels."""
+    h, w = mask.shape
+    if opening_radius > 0:
+        mask = dilate(erode(mask, opening_radius), opening_radius)
+    if closing_radius > 0:
+        r = closing_radius
+        padded = jnp.pad(mask, r, mode="edge")
+        mask = erode(dilate(padded, r), r)[r:-r, r:-r]
+    lab = components(mask).reshape(-1)
+    sizes = jnp.zeros(h * w + 1, jnp.int32).at[lab].add(1).at[0].set(0)
+    if prefer is not None:
+        touching = jnp.zeros(h * w + 1, bool).at[jnp.where(prefer.reshape(-1), lab, 0)].set(True).at[0].set(False)
+        sizes = jnp.where(jnp.any(touching), jnp.where(touching, sizes, 0), sizes)
+    best = jnp.argmax(sizes)
+    out = ((lab == best) & (best > 0)).reshape(h, w)
+    if fill_holes:
+        edge = np.ones((h, w), bool)
+        edge[1:-1, 1:-1] = False  # the image's border: background there is connected to the outside
+        outside = components(~out, seeds=edge)
+        out = out | (~out & (outside != 0))
+    return out & (sizes[best] >= min_size)
+
+
+# ------------------------------------------------------------------------------------------ plane
+
+
+def _lstsq(p, w):
+    """Total-least-squares plane (n, d) of the points p [M, 3] with 0/1 weights w [M]."""
+    s = jnp.maximum(jnp.sum(w), 1)
+    c = jnp.sum(p * w[:, None], axis=0) / s
+    q = (p - c) * w[:, None]
+    cov = q.T @ (p - c)
+    _, vecs = jnp.linalg.eigh(cov)
+    n = vecs[:, 0]
+    return n, -jnp.dot(n, c)
+
+
+def _ransac(pts, ok, key, threshold, iterations):
+    """(n, d, inlier fraction, found) of the best 3-point plane of the ok points of pts [M, 3]."""
+    cnt = jnp.sum(ok)
+    cum = jnp.cumsum(ok.astype(jnp.int32))
+    k_sub, k_hyp = jax.random.split(key)
+    u = jax.random.randint(k_sub, (_SUBSET,), 0, jnp.maximum(cnt, 1))
+    sub = pts[jnp.searchsorted(cum, u, side="right")]
+    tri = sub[jax.random.randint(k_hyp, (iterations, 3), 0, _SUBSET)]  # [I, 3, 3]
+    nrm = jnp.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = jnp.linalg.norm(nrm, axis=-1)
+    good = length > 1e-12
+    nrm = nrm / jnp.where(good, length, 1)[:, None]
+    off = -jnp.sum(nrm * tri[:, 0], axis=-1)
+    inl = jnp.abs(sub @ nrm.T + off) < threshold  # [S, I]
+    count = jnp.where(good, jnp.sum(inl, axis=0), -1)
+    best = jnp.argmax(count)
+    n, d = _lstsq(sub, inl[:, best].astype(pts.dtype))
+    found = (count[best] >= 3) & (cnt >= 3)
+    return n, d, count[best] / _SUBSET, found
+
+
+def fit_plane(points, valid, *, threshold=0.004, iterations=200, seed=0, border=0.1):
+    """`fit_table_plane(points, valid=valid)` with its defaults: (normal [3], offset, ok).
+
+    points: [H, W, 3] metres (any value where not valid); valid: [H, W] bool. ok is False where the
+    reference raises (fewer than 3 valid points, no plane found)."""
+    hw = valid.shape
+    pts = jnp.where(valid[..., None], points, 0).reshape(-1, 3)
+    ok = (valid & jnp.all(jnp.isfinite(points), axis=-1)).reshape(-1)
+    band = ok & jnp.asarray(border_band(hw, border)).reshape(-1)
+    k_band, k_all = jax.random.split(jax.random.PRNGKey(seed))
+    nb, db, frac, found_b = _ransac(pts, band, k_band, threshold, iterations)
+    na, da, _, found_a = _ransac(pts, ok, k_all, threshold, iterations)
+    use_band = (jnp.sum(band) >= _MIN_BAND_POINTS) & found_b & (frac >= 0.5)
+    n, d = jnp.where(use_band, nb, na), jnp.where(use_band, db, da)
+    cand = jnp.where(use_band, band, ok)
+    for _ in range(2):
+        inl = cand & (jnp.abs(pts @ n + d) < threshold)
+        n2, d2 = _lstsq(pts, inl.astype(pts.dtype))
+        more = jnp.sum(inl) >= 3
+        n, d = jnp.where(more, n2, n), jnp.where(more, d2, d)
+    flip = d < 0
+    n, d = jnp.where(flip, -n, n), jnp.where(flip, -d, d)
+    return n, d, (jnp.sum(ok) >= 3) & (use_band | found_a)
+
+
+# ------------------------------------------------------------------------------------------ depth
+
+
+@functools.cache
+def _smooth_taps(sigma):
+    """scipy.ndimage.gaussian_filter's taps (truncate 4)."""
+    r = int(4.0 * sigma + 0.5)
+    x = np.arange(-r, r + 1, dtype=np.float64)
+    k = np.exp(-0.5 * (x / sigma) ** 2)
+    return k / k.sum()
+
+
+def _gaussian_nearest(img, sigma):
+    """scipy.ndimage.gaussian_filter(img, sigma, mode="nearest") as two shifted-slice sums."""
+    k = _smooth_taps(sigma)
+    r = len(k) // 2
+    out = img
+    for axis in (0, 1):
+        n = out.shape[axis]
+        pad = [(r, r), (0, 0)] if axis == 0 else [(0, 0), (r, r)]
+        p = jnp.pad(out, pad, mode="edge")
+        acc = None
+        for t in range(len(k)):
+            term = jax.lax.slice_in_dim(p, t, t + n, axis=axis) * out.dtype.type(k[t])
+            acc = term if acc is None else acc + term
+        out = acc
+    return out
+
+
+def depth_mask(pts, *, min_height=0.006, edge_height=0.0015, smooth_sigma=2.0, opening_radius=2,
+               closing_radius=4, min_size=500):
+    """`segment_cloth_points(pts)`: the cloth as what rises above the fitted table plane."""
+    valid = jnp.isfinite(pts[..., 2])
+    n, d, _ = fit_plane(pts, valid)
+    h = jnp.where(valid, jnp.where(valid[..., None], pts, 0) @ n.astype(pts.dtype) + d.astype(pts.dtype), 0.0)
+    w = _gaussian_nearest(valid.astype(pts.dtype), smooth_sigma)
+    hs = _gaussian_nearest(h, smooth_sigma) / jnp.maximum(w, 1e-6)
+    known = valid | (w > 0.25)
+    raised = known & (hs > edge_height)
+    return clean_mask(raised, opening_radius, closing_radius, min_size, True, prefer=valid & (hs > min_height))
