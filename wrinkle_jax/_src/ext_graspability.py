@@ -216,7 +216,7 @@ def graspability(
         `continuous_wrinkledness` with these options.
       backend: "numpy" or "jax"; "warp" computes the entropy cue with the Warp `wrinkledness` (or
         `continuous_wrinkledness`) and the curvature with the Warp `concavity`, the height, volume and
-        rescaling with NumPy.
+        rescaling with JAX (NumPy results for NumPy depth).
 
     Returns:
       Graspability(score, entropy, convexity, height, volume, raw_entropy, curvature, raw_height,
@@ -242,19 +242,21 @@ def graspability_of(frame, nopts, eopts, *, sigma, scale, weights, reach, copts,
     """`graspability` of a validated Frame (a NumPy frame for backend "warp") with its checked options."""
     normal, offset, radius = _plane_and_radius(frame, frame.user_mask, plane, reference_depth, reach)
     given = curv = None
+    host = False
     if backend == "warp":
-        # Entropy and curvature in Warp kernels; height, volume and the rescaling (cheap) in NumPy.
+        # Entropy and curvature in Warp kernels; height, volume and the rescaling in JAX on the same
+        # device (no Warp kernel of their own); NumPy results for NumPy input, as before.
         wframe = dataclasses.replace(frame, depth=np.asarray(frame.depth), z=None, valid=None, mask=frame.user_mask,
                                      backend="warp")
         given = (api.wrinkledness_of(wframe, nopts, eopts) if copts is None
                  else continuous_warp(wframe, nopts, eopts, copts))
         curv = concavity_of(wframe, sigma)
-        backend = "numpy"
+        backend, host = "jax", True
     normal, offset = _checked_plane(api.xp_of(backend), normal, offset, frame.shape)
     out = run(_graspability_core, backend, (frame.z, frame.valid, frame.mask, normal, offset, given, curv),
               intr=tuple(frame.intrinsics), nopts=nopts, eopts=eopts, sigma=sigma, scale=scale, radius=radius,
               weights=weights, copts=copts)
-    return Graspability(*out)
+    return Graspability(*(np.asarray(a) for a in out)) if host else Graspability(*out)
 
 
 def _fit_planes(zc, mask, intr):

@@ -24,6 +24,7 @@ shared last step (the peaks inside the cloth), also used by `sweep.pick_grasp`.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 from typing import Any
 
@@ -338,6 +339,8 @@ def _check_inputs(depth, rgb, mask, strategy, top_k, window, nms_radius, margin,
 
 def _context(frame, rgb, mask, backend, options) -> GraspContext:
     """The strategies' context: the cloth mask (given, or segmented), the table plane and the height."""
+    if backend != "numpy":
+        return _device_context(frame, rgb, mask, backend, options)
     from . import segmentation
 
     valid, intr = frame.valid, frame.intrinsics
@@ -345,7 +348,7 @@ def _context(frame, rgb, mask, backend, options) -> GraspContext:
     pts_nan = np.where(valid[..., None], points, np.nan)
     depth_m = np.where(valid, frame.z, np.nan)
     if mask is None:
-        mask = (segmentation.segment_cloth_rgb(np.asarray(rgb), depth=depth_m, intrinsics=intr) if rgb is not None
+        mask = (segmentation.segment_rgb_points(np.asarray(rgb), pts_nan) if rgb is not None
                 else segmentation.segment_cloth_points(pts_nan))
     mask = to_bool(np, np.asarray(mask))
     if not mask.any():
@@ -360,3 +363,64 @@ def _context(frame, rgb, mask, backend, options) -> GraspContext:
         plane = (np.array([0.0, 0.0, -1.0]), far)
     frame = dataclasses.replace(frame, mask=mask, has_mask=True)
     return GraspContext(frame=frame, backend=backend, points=points, height=height, plane=plane, options=options)
+
+
+def _device_context(frame, rgb, mask, backend, options) -> GraspContext:
+    """`_context` for the "jax" and "warp" backends: segmentation, plane and height in one jitted JAX call
+    (jax_impl/segmentation.py, tested equal to the NumPy path); the results come back once."""
+    import jax.numpy as jnp
+
+    rgb01 = None if rgb is None or mask is not None else jnp.asarray(_rgb01(rgb))
+    m = None if mask is None else to_bool(np, np.asarray(mask))
+    out = _scene_fn(tuple(frame.intrinsics), rgb01 is not None, m is not None)(
+        jnp.asarray(frame.z), jnp.asarray(frame.valid), rgb01, None if m is None else jnp.asarray(m))
+    mask, normal, offset, height, points, ref_depth = (np.asarray(a) for a in out)
+    if not mask.any():
+        raise ValueError(EMPTY_MASK_MESSAGE)
+    frame = dataclasses.replace(frame, mask=mask, has_mask=True)
+    options = dict(options, reference_depth=float(ref_depth))
+    return GraspContext(frame=frame, backend=backend, points=points, height=height,
+                        plane=(normal.astype(np.float64), float(offset)), options=options)
+
+
+def _rgb01(rgb):
+    """The colour image as float32 in [0, 1] (checked as segment_cloth_rgb checks it)."""
+    from .segmentation import _check_rgb
+
+    arr = np.asarray(rgb)
+    if arr.dtype == np.uint8:
+        return arr  # scaled on the device
+    return _check_rgb(arr).astype(np.float32)
+
+
+@functools.cache
+def _scene_fn(intr, has_rgb, has_mask):
+    """jit (z, valid, rgb, mask) -> (mask, plane normal, offset, height (NaN at holes), points, median cloth
+    depth): `_context`'s NumPy steps in JAX."""
+    import jax
+    import jax.numpy as jnp
+
+    from .jax_impl import camera as jcam
+    from .jax_impl import segmentation as jseg
+
+    def scene(z, valid, rgb, mask):
+        pts = jcam.depth_to_points(z, valid, intr)
+        pts_nan = jnp.where(valid[..., None], pts, jnp.nan)
+        if not has_mask:
+            if has_rgb:
+                img = rgb.astype(jnp.float32) / 255 if rgb.dtype == jnp.uint8 else rgb
+                mask = jseg.colour_mask(img, pts_nan)
+            else:
+                mask = jseg.depth_mask(pts_nan)
+        n, d, ok = jseg.fit_plane(pts_nan, valid & ~mask)
+        depth_m = jnp.where(valid, z, jnp.nan)
+        cloth = valid & mask
+        # Too little table in view to fit a plane: height relative to the farthest cloth point.
+        far = jnp.max(jnp.where(cloth, z, -jnp.inf))
+        height = jnp.where(ok, jnp.where(valid, jseg.height_above(pts, n, d), jnp.nan), far - depth_m)
+        n = jnp.where(ok, n, jnp.asarray([0.0, 0.0, -1.0], n.dtype))
+        d = jnp.where(ok, d, far.astype(d.dtype))
+        ref = jnp.nanmedian(jnp.where(jnp.any(cloth), jnp.where(cloth, z, jnp.nan), depth_m))
+        return mask, n, d, height, pts, ref
+
+    return jax.jit(scene)

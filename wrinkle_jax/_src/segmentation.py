@@ -87,6 +87,24 @@ def segment_cloth_rgb(rgb, *, depth=None, intrinsics=None, depth_unit=None, colo
     closing_radius = _check_int("closing_radius", closing_radius)
     min_size = _check_int("min_size", min_size)
 
+    pts = None if depth is None else _points_from_depth(depth, intrinsics, name="depth", hw=hw, depth_unit=depth_unit)
+    return _segment_rgb(img, pts, colour_space=colour_space, lightness_weight=lightness_weight, threshold=threshold,
+                        border=border, opening_radius=opening_radius, closing_radius=closing_radius,
+                        min_size=min_size, fill_holes=fill_holes)
+
+
+def segment_rgb_points(rgb, points) -> np.ndarray:
+    """`segment_cloth_rgb` with its default options, the table colour's plane fitted to camera-frame
+    points [H, W, 3] in metres (NaN where invalid), e.g. those of a validated frame."""
+    defaults = {k: p.default for k, p in inspect.signature(segment_cloth_rgb).parameters.items()
+                if p.kind is p.KEYWORD_ONLY and k not in ("depth", "intrinsics", "depth_unit")}
+    return _segment_rgb(_check_rgb(rgb), points, **defaults)
+
+
+def _segment_rgb(img, pts, *, colour_space, lightness_weight, threshold, border, opening_radius, closing_radius,
+                 min_size, fill_holes):
+    """segment_cloth_rgb of a checked image [H, W, 3] in [0, 1] and points (None: no depth) in metres."""
+    hw = img.shape[:2]
     if colour_space == "lab":
         feats = color.rgb2lab(img)
     elif colour_space == "luv":
@@ -97,8 +115,7 @@ def segment_cloth_rgb(rgb, *, depth=None, intrinsics=None, depth_unit=None, colo
         feats = feats * np.array([lightness_weight, 1.0, 1.0])
 
     band = _border_band(hw, border, border)
-    if depth is not None:
-        pts = _points_from_depth(depth, intrinsics, name="depth", hw=hw, depth_unit=depth_unit)
+    if pts is not None:
         valid = np.isfinite(pts[..., 2])
         if valid.sum() >= 3:
             plane = fit_table_plane(pts)

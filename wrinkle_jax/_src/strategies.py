@@ -23,6 +23,12 @@ from .frame import Frame
 from .options import DEFAULT_INCLINATION_RANGE, DEFAULT_POLAR_CAP_DEG, EntropyOptions, NormalOptions
 
 
+# select_grasp has no depth_change_factor keyword: its normals separate surfaces at the same relative
+# depth jump per pixel as every public function's default (PCL's max_depth_change_factor; see
+# docs/conventions.md, Normals), taken from the one record that defines it.
+DEFAULT_DEPTH_CHANGE_FACTOR = NormalOptions().depth_change_factor
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class GraspContext:
     """What a strategy may read.
@@ -45,7 +51,7 @@ class GraspContext:
     @functools.cached_property
     def nopts(self) -> NormalOptions:
         o = self.options
-        return v.normal_options(self.frame.shape, o["normal_method"], o["normal_window"], 0.02)
+        return v.normal_options(self.frame.shape, o["normal_method"], o["normal_window"], DEFAULT_DEPTH_CHANGE_FACTOR)
 
     @functools.cached_property
     def eopts(self) -> EntropyOptions:
@@ -133,7 +139,7 @@ def _cue_scores(cue: str) -> Callable[[GraspContext], Scores]:
         g = graspability_of(f, ctx.nopts, ctx.eopts, sigma=sigma,
                             scale=v.check_positive_float("concavity_scale", o["concavity_scale"]), weights=wts,
                             reach=v.check_positive_float("reach", o["reach"]), copts=ctx.copts, plane=ctx.plane,
-                            reference_depth=None, backend=ctx.backend)
+                            reference_depth=o.get("reference_depth"), backend=ctx.backend)
         maps = dict(wrinkledness=np.asarray(g.raw_entropy, np.float64), graspability=np.asarray(g.score, np.float64),
                     convexity=np.asarray(g.convexity, np.float64), volume=np.asarray(g.volume, np.float64),
                     curvature=np.asarray(g.curvature, np.float64))

@@ -36,35 +36,87 @@ _MIN_BAND_POINTS = 50
 
 def rgb_to_lab(img):
     """[H, W, 3] float in [0, 1] -> CIE L*a*b* (D65, 2 degrees), as skimage.color.rgb2lab."""
-    lin = jnp.where(img > 0.04045, ((img + 0.055) / 1.055) ** 2.4, img / 12.92)
-    xyz = lin @ jnp.asarray(colorconv.xyz_from_rgb.T, img.dtype)
-    arr = xyz / jnp.asarray(colorconv.xyz_tristimulus_values(illuminant="D65", observer="2"), img.dtype)
-    arr = jnp.where(arr > 0.008856, jnp.cbrt(arr), 7.787 * arr + 16.0 / 116.0)
-    x, y, z = arr[..., 0], arr[..., 1], arr[..., 2]
+    lin = [jnp.where(c > 0.04045, ((c + 0.055) / 1.055) ** 2.4, c / 12.92) for c in (img[..., i] for i in range(3))]
+    mat = colorconv.xyz_from_rgb
+    white = colorconv.xyz_tristimulus_values(illuminant="D65", observer="2")
+    arr = [(lin[0] * float(mat[i, 0]) + lin[1] * float(mat[i, 1]) + lin[2] * float(mat[i, 2])) / float(white[i])
+           for i in range(3)]
+    x, y, z = (jnp.where(a > 0.008856, jnp.cbrt(a), 7.787 * a + 16.0 / 116.0) for a in arr)
     return jnp.stack([116.0 * y - 16.0, 500.0 * (x - y), 200.0 * (y - z)], axis=-1)
 
 
+# Double-single arithmetic (a value as hi + lo, two float32s: about 48 bits), by the error-free
+# transformations of Dekker and Knuth, for Otsu's argmax below.
+
+
+def _two_sum(a, b):
+    s = a + b
+    bb = s - a
+    return s, (a - (s - bb)) + (b - bb)
+
+
+def _split(a):
+    c = 4097.0 * a
+    hi = c - (c - a)
+    return hi, a - hi
+
+
+def _ds_mul(a, b):
+    p = a[0] * b[0]
+    (ah, al), (bh, bl) = _split(a[0]), _split(b[0])
+    e = ((ah * bh - p) + ah * bl + al * bh) + al * bl
+    return _two_sum(p, e + (a[0] * b[1] + a[1] * b[0]))
+
+
+def _ds_sub(a, b):
+    s, e = _two_sum(a[0], -b[0])
+    return _two_sum(s, e + (a[1] - b[1]))
+
+
+def _ds_div(a, b):
+    q1 = a[0] / b[0]
+    r = _ds_sub(a, _ds_mul((q1, jnp.zeros_like(q1)), b))
+    return _two_sum(q1, r[0] / b[0])
+
+
+def _ds_int(x):
+    """An int32 array (|x| < 2^31) as an exact double-single value."""
+    low = jnp.bitwise_and(x, 4095)
+    return _two_sum((x - low).astype(jnp.float32), low.astype(jnp.float32))  # normalised: |lo| <= ulp(hi) / 2
+
+
 def otsu_threshold(x, nbins=256):
-    """skimage.filters.threshold_otsu of x (any shape) on nbins bins over [min, max]."""
+    """skimage.filters.threshold_otsu of x (any shape) on nbins bins over [min, max].
+
+    With uniform bins the between-class variance is step^2 (N S1 - S1_total w1)^2 / (w1 w2), S1 the
+    cumulative sum of count x bin index: its argmax depends on the integer counts alone. The maximum
+    is flat (the two best bins differed by 4e-8 to 1e-6 relative on the sample scenes), so float32
+    picked a neighbouring bin; the variance is taken in double-single arithmetic instead."""
     x = x.reshape(-1)
     lo, hi = jnp.min(x), jnp.max(x)
-    edges = jnp.linspace(lo, hi, nbins + 1)
+    edges = jnp.linspace(lo, hi, nbins + 1).astype(x.dtype)
     idx = jnp.clip(jnp.searchsorted(edges, x, side="right") - 1, 0, nbins - 1)
-    counts = jnp.zeros(nbins, jnp.float32).at[idx].add(1.0)
+    counts = jnp.zeros(nbins, jnp.int32).at[idx].add(1)
     centers = (edges[:-1] + edges[1:]) / 2
-    # threshold_otsu trims empty bins at both ends; an empty bin adds nothing to the cumulative sums,
-    # so the trimmed positions are only kept out of the argmax.
     w1 = jnp.cumsum(counts)
-    w2 = jnp.cumsum(counts[::-1])[::-1]
-    m1 = jnp.cumsum(counts * centers) / jnp.where(w1 > 0, w1, 1)
-    m2 = (jnp.cumsum((counts * centers)[::-1]) / jnp.where(w2[::-1] > 0, w2[::-1], 1))[::-1]
-    var = w1[:-1] * w2[1:] * (m1[:-1] - m2[1:]) ** 2
+    s1 = jnp.cumsum(counts * jnp.arange(nbins, dtype=jnp.int32))
+    n, s_tot = w1[-1], s1[-1]
+    w1, s1 = w1[:-1], s1[:-1]
+    w2 = n - w1
+    num = _ds_sub(_ds_mul(_ds_int(jnp.full_like(s1, n)), _ds_int(s1)),
+                  _ds_mul(_ds_int(jnp.full_like(w1, s_tot)), _ds_int(w1)))
+    den = _ds_mul(_ds_int(jnp.maximum(w1, 1)), _ds_int(jnp.maximum(w2, 1)))
+    var_hi, var_lo = _ds_div(_ds_mul(num, num), den)
+    # threshold_otsu trims empty bins at both ends first: positions outside stay out of the argmax
     nonzero = counts > 0
     first = jnp.argmax(nonzero)
     last = nbins - 1 - jnp.argmax(nonzero[::-1])
     k = jnp.arange(nbins - 1)
-    var = jnp.where((k >= first) & (k < last), var, -jnp.inf)
-    return jnp.where(hi > lo, centers[jnp.argmax(var)], jnp.inf)
+    inside = (k >= first) & (k < last) & (w1 > 0) & (w2 > 0)
+    var_hi = jnp.where(inside, var_hi, -jnp.inf)
+    top = inside & (var_hi == jnp.max(var_hi))
+    best = jnp.argmax(jnp.where(top, var_lo, -jnp.inf))
+    return jnp.where(hi > lo, centers[best], jnp.inf)
 
 
 def border_band(hw, frac):
@@ -84,17 +136,20 @@ def colour_mask(rgb01, pts, *, lightness_weight=0.5, border=0.05, opening_radius
     rgb01: [H, W, 3] float in [0, 1]; pts: [H, W, 3] camera-frame points, NaN where invalid.
     """
     hw = rgb01.shape[:2]
-    feats = rgb_to_lab(rgb01) * jnp.asarray([lightness_weight, 1.0, 1.0], rgb01.dtype)
     rows, cols = np.nonzero(border_band(hw, border))
     valid = jnp.isfinite(pts[..., 2])
     n, d, ok = fit_plane(pts, valid)
-    on_table = (jnp.abs(pts @ n.astype(pts.dtype) + d.astype(pts.dtype)) < 0.004) & valid
+    on_table = (jnp.abs(height_above(pts, n, d)) < 0.004) & valid
     use_table = ok & (jnp.sum(valid) >= 3) & (jnp.sum(on_table[rows, cols]) >= _MIN_BAND_POINTS)
     keep = jnp.where(use_table, on_table[rows, cols], True)
+    # The distance and its threshold in float64, as the reference: a pixel's class is a comparison
+    # with a histogram bin's centre, and float32 colours moved pixels across bin edges.
+    feats = rgb_to_lab(rgb01) * jnp.asarray([lightness_weight, 1.0, 1.0], rgb01.dtype)
     band_feats = jnp.where(keep[:, None], feats[rows, cols], jnp.nan)
     reference = jnp.nanmedian(band_feats, axis=0)
     dist = jnp.sqrt(jnp.sum((feats - reference) ** 2, axis=-1))
-    return clean_mask(dist > otsu_threshold(dist), opening_radius, closing_radius, min_size, True)
+    cloth = dist > otsu_threshold(dist)
+    return clean_mask(cloth, opening_radius, closing_radius, min_size, True)
 
 
 # ------------------------------------------------------------------------------------ morphology
@@ -207,23 +262,27 @@ def clean_mask(mask, opening_radius, closing_radius, min_size, fill_holes, prefe
 
 
 def _lstsq(p, w):
-    """Total-least-squares plane (n, d) of the points p [M, 3] with 0/1 weights w [M]."""
+    """Total-least-squares plane (n, d) of the points p (3 component arrays [M]) with 0/1 weights w [M]."""
     s = jnp.maximum(jnp.sum(w), 1)
-    c = jnp.sum(p * w[:, None], axis=0) / s
-    q = (p - c) * w[:, None]
-    cov = q.T @ (p - c)
+    c = [jnp.sum(a * w) / s for a in p]
+    q = [(a - ca) for a, ca in zip(p, c)]
+    cov = jnp.stack([jnp.stack([jnp.sum(q[i] * q[j] * w) for j in range(3)]) for i in range(3)])
     _, vecs = jnp.linalg.eigh(cov)
     n = vecs[:, 0]
-    return n, -jnp.dot(n, c)
+    return n, -(n[0] * c[0] + n[1] * c[1] + n[2] * c[2])
 
 
-def _ransac(pts, ok, key, threshold, iterations):
-    """(n, d, inlier fraction, found) of the best 3-point plane of the ok points of pts [M, 3]."""
+def _height(p, n, d):
+    return (p[0] * n[0] + p[1] * n[1]) + p[2] * n[2] + d
+
+
+def _ransac(p, ok, key, threshold, iterations):
+    """(n, d, inlier fraction, found) of the best 3-point plane of the ok points of p (3 arrays [M])."""
     cnt = jnp.sum(ok)
     cum = jnp.cumsum(ok.astype(jnp.int32))
     k_sub, k_hyp = jax.random.split(key)
     u = jax.random.randint(k_sub, (_SUBSET,), 0, jnp.maximum(cnt, 1))
-    sub = pts[jnp.searchsorted(cum, u, side="right")]
+    sub = jnp.stack(p, axis=-1)[jnp.searchsorted(cum, u, side="right")]  # [S, 3]
     tri = sub[jax.random.randint(k_hyp, (iterations, 3), 0, _SUBSET)]  # [I, 3, 3]
     nrm = jnp.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     length = jnp.linalg.norm(nrm, axis=-1)
@@ -233,7 +292,7 @@ def _ransac(pts, ok, key, threshold, iterations):
     inl = jnp.abs(sub @ nrm.T + off) < threshold  # [S, I]
     count = jnp.where(good, jnp.sum(inl, axis=0), -1)
     best = jnp.argmax(count)
-    n, d = _lstsq(sub, inl[:, best].astype(pts.dtype))
+    n, d = _lstsq([sub[:, i] for i in range(3)], inl[:, best].astype(sub.dtype))
     found = (count[best] >= 3) & (cnt >= 3)
     return n, d, count[best] / _SUBSET, found
 
@@ -244,23 +303,28 @@ def fit_plane(points, valid, *, threshold=0.004, iterations=200, seed=0, border=
     points: [H, W, 3] metres (any value where not valid); valid: [H, W] bool. ok is False where the
     reference raises (fewer than 3 valid points, no plane found)."""
     hw = valid.shape
-    pts = jnp.where(valid[..., None], points, 0).reshape(-1, 3)
     ok = (valid & jnp.all(jnp.isfinite(points), axis=-1)).reshape(-1)
+    p = [jnp.where(ok, points[..., i].reshape(-1), 0) for i in range(3)]  # component planes: see mean_curvature
     band = ok & jnp.asarray(border_band(hw, border)).reshape(-1)
     k_band, k_all = jax.random.split(jax.random.PRNGKey(seed))
-    nb, db, frac, found_b = _ransac(pts, band, k_band, threshold, iterations)
-    na, da, _, found_a = _ransac(pts, ok, k_all, threshold, iterations)
+    nb, db, frac, found_b = _ransac(p, band, k_band, threshold, iterations)
+    na, da, _, found_a = _ransac(p, ok, k_all, threshold, iterations)
     use_band = (jnp.sum(band) >= _MIN_BAND_POINTS) & found_b & (frac >= 0.5)
     n, d = jnp.where(use_band, nb, na), jnp.where(use_band, db, da)
     cand = jnp.where(use_band, band, ok)
     for _ in range(2):
-        inl = cand & (jnp.abs(pts @ n + d) < threshold)
-        n2, d2 = _lstsq(pts, inl.astype(pts.dtype))
+        inl = cand & (jnp.abs(_height(p, n, d)) < threshold)
+        n2, d2 = _lstsq(p, inl.astype(p[0].dtype))
         more = jnp.sum(inl) >= 3
         n, d = jnp.where(more, n2, n), jnp.where(more, d2, d)
     flip = d < 0
     n, d = jnp.where(flip, -n, n), jnp.where(flip, -d, d)
     return n, d, (jnp.sum(ok) >= 3) & (use_band | found_a)
+
+
+def height_above(points, n, d):
+    """n . p + d of [H, W, 3] points, [H, W]."""
+    return _height([points[..., i] for i in range(3)], n.astype(points.dtype), d.astype(points.dtype))
 
 
 # ------------------------------------------------------------------------------------------ depth
@@ -297,9 +361,10 @@ def depth_mask(pts, *, min_height=0.006, edge_height=0.0015, smooth_sigma=2.0, o
     """`segment_cloth_points(pts)`: the cloth as what rises above the fitted table plane."""
     valid = jnp.isfinite(pts[..., 2])
     n, d, _ = fit_plane(pts, valid)
-    h = jnp.where(valid, jnp.where(valid[..., None], pts, 0) @ n.astype(pts.dtype) + d.astype(pts.dtype), 0.0)
+    h = jnp.where(valid, height_above(jnp.where(valid[..., None], pts, 0), n, d), 0.0)
     w = _gaussian_nearest(valid.astype(pts.dtype), smooth_sigma)
     hs = _gaussian_nearest(h, smooth_sigma) / jnp.maximum(w, 1e-6)
     known = valid | (w > 0.25)
     raised = known & (hs > edge_height)
-    return clean_mask(raised, opening_radius, closing_radius, min_size, True, prefer=valid & (hs > min_height))
+    prefer = valid & (hs > min_height)
+    return clean_mask(raised, opening_radius, closing_radius, min_size, True, prefer=prefer)
