@@ -370,7 +370,7 @@ def _device_context(frame, rgb, mask, backend, options) -> GraspContext:
     (jax_impl/segmentation.py, tested equal to the NumPy path); the results come back once."""
     import jax.numpy as jnp
 
-    rgb01 = None if rgb is None or mask is not None else jnp.asarray(_rgb01(rgb))
+    rgb01 = None if rgb is None or mask is not None else jnp.asarray(_rgb01(rgb))  # uint8 as it is
     m = None if mask is None else to_bool(np, np.asarray(mask))
     out = _scene_fn(tuple(frame.intrinsics), rgb01 is not None, m is not None)(
         jnp.asarray(frame.z), jnp.asarray(frame.valid), rgb01, None if m is None else jnp.asarray(m))
@@ -389,7 +389,7 @@ def _rgb01(rgb):
 
     arr = np.asarray(rgb)
     if arr.dtype == np.uint8:
-        return arr  # scaled on the device
+        return arr  # companded by a table on the device
     return _check_rgb(arr).astype(np.float32)
 
 
@@ -408,8 +408,7 @@ def _scene_fn(intr, has_rgb, has_mask):
         pts_nan = jnp.where(valid[..., None], pts, jnp.nan)
         if not has_mask:
             if has_rgb:
-                img = rgb.astype(jnp.float32) / 255 if rgb.dtype == jnp.uint8 else rgb
-                mask = jseg.colour_mask(img, pts_nan)
+                mask = jseg.colour_mask(rgb, pts_nan)
             else:
                 mask = jseg.depth_mask(pts_nan)
         n, d, ok = jseg.fit_plane(pts_nan, valid & ~mask)

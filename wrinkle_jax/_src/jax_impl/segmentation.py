@@ -34,9 +34,22 @@ _MIN_BAND_POINTS = 50
 # ----------------------------------------------------------------------------------------- colour
 
 
+def _linear(c):
+    """sRGB -> linear (skimage.color.rgb2xyz's companding)."""
+    return np.where(c > 0.04045, ((c + 0.055) / 1.055) ** 2.4, c / 12.92) if isinstance(c, np.ndarray) else \
+        jnp.where(c > 0.04045, ((c + 0.055) / 1.055) ** 2.4, c / 12.92)
+
+
 def rgb_to_lab(img):
-    """[H, W, 3] float in [0, 1] -> CIE L*a*b* (D65, 2 degrees), as skimage.color.rgb2lab."""
-    lin = [jnp.where(c > 0.04045, ((c + 0.055) / 1.055) ** 2.4, c / 12.92) for c in (img[..., i] for i in range(3))]
+    """[H, W, 3] uint8, or float in [0, 1] -> CIE L*a*b* (D65, 2 degrees) float32, as skimage.color.rgb2lab.
+
+    uint8 channels are companded by a 256-entry table (made in float64 once; the power was most of
+    this function's time on a CPU)."""
+    if img.dtype == jnp.uint8:
+        table = jnp.asarray(_linear(np.arange(256) / 255.0), jnp.float32)
+        lin = [table[img[..., i]] for i in range(3)]
+    else:
+        lin = [_linear(img[..., i]) for i in range(3)]
     mat = colorconv.xyz_from_rgb
     white = colorconv.xyz_tristimulus_values(illuminant="D65", observer="2")
     arr = [(lin[0] * float(mat[i, 0]) + lin[1] * float(mat[i, 1]) + lin[2] * float(mat[i, 2])) / float(white[i])
@@ -129,13 +142,13 @@ def border_band(hw, frac):
     return band
 
 
-def colour_mask(rgb01, pts, *, lightness_weight=0.5, border=0.05, opening_radius=2, closing_radius=4,
+def colour_mask(rgb, pts, *, lightness_weight=0.5, border=0.05, opening_radius=2, closing_radius=4,
                 min_size=500):
     """`segment_cloth_rgb(rgb, depth=...)` with colour_space "lab" and its defaults.
 
-    rgb01: [H, W, 3] float in [0, 1]; pts: [H, W, 3] camera-frame points, NaN where invalid.
+    rgb: [H, W, 3] uint8, or float in [0, 1]; pts: [H, W, 3] camera-frame points, NaN where invalid.
     """
-    hw = rgb01.shape[:2]
+    hw = rgb.shape[:2]
     rows, cols = np.nonzero(border_band(hw, border))
     valid = jnp.isfinite(pts[..., 2])
     n, d, ok = fit_plane(pts, valid)
@@ -144,7 +157,7 @@ def colour_mask(rgb01, pts, *, lightness_weight=0.5, border=0.05, opening_radius
     keep = jnp.where(use_table, on_table[rows, cols], True)
     # The distance and its threshold in float64, as the reference: a pixel's class is a comparison
     # with a histogram bin's centre, and float32 colours moved pixels across bin edges.
-    feats = rgb_to_lab(rgb01) * jnp.asarray([lightness_weight, 1.0, 1.0], rgb01.dtype)
+    feats = rgb_to_lab(rgb) * jnp.asarray([lightness_weight, 1.0, 1.0], jnp.float32)
     band_feats = jnp.where(keep[:, None], feats[rows, cols], jnp.nan)
     reference = jnp.nanmedian(band_feats, axis=0)
     dist = jnp.sqrt(jnp.sum((feats - reference) ** 2, axis=-1))
