@@ -2,9 +2,9 @@
 
 Mirrors reference/concavity.py (same names, same semantics). The moments of the Gaussian-weighted
 local fit are separable correlations, one axis at a time, each a sum of the taps' shifted slices of
-the zero-padded image (the taps are constants: XLA fuses the sum into one pass; its CPU convolution,
-`lax.conv_general_dilated`, took about 10x longer at sigma 6.6). The row passes are shared by the
-moments that use the same row taps. Undefined pixels carry 0 and a flag.
+the zero-padded image (the taps are constants, so XLA fuses the sum into one pass; its CPU convolution,
+`lax.conv_general_dilated`, is far slower for these long 1-D kernels). The row passes are shared by
+the moments that use the same row taps. Undefined pixels carry 0 and a flag.
 """
 from __future__ import annotations
 

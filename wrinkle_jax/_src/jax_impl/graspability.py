@@ -2,7 +2,7 @@
 
 The disk sum is the reference's: one row of the disk at a time, a 1-D box sum along the row from a
 cumulative sum, written as slices of padded arrays (static shapes). A 2-D convolution with the disk's
-0/1 kernel gives the same sums, but XLA's CPU convolution took about 100x longer at radius 22.
+0/1 kernel gives the same sums, but XLA's CPU convolution does (2r + 1)^2 work a pixel for it.
 """
 from __future__ import annotations
 

@@ -43,8 +43,7 @@ def _linear(c):
 def rgb_to_lab(img):
     """[H, W, 3] uint8, or float in [0, 1] -> CIE L*a*b* (D65, 2 degrees) float32, as skimage.color.rgb2lab.
 
-    uint8 channels are companded by a 256-entry table (made in float64 once; the power was most of
-    this function's time on a CPU)."""
+    uint8 channels are companded by a 256-entry table made in float64 (no power per pixel)."""
     if img.dtype == jnp.uint8:
         table = jnp.asarray(_linear(np.arange(256) / 255.0), jnp.float32)
         lin = [table[img[..., i]] for i in range(3)]
@@ -103,8 +102,8 @@ def otsu_threshold(x, nbins=256):
 
     With uniform bins the between-class variance is step^2 (N S1 - S1_total w1)^2 / (w1 w2), S1 the
     cumulative sum of count x bin index: its argmax depends on the integer counts alone. The maximum
-    is flat (the two best bins differed by 4e-8 to 1e-6 relative on the sample scenes), so float32
-    picked a neighbouring bin; the variance is taken in double-single arithmetic instead."""
+    is flat (neighbouring bins agree to about 1e-7 relative), below float32's resolution, so the
+    variance is taken in double-single arithmetic."""
     x = x.reshape(-1)
     lo, hi = jnp.min(x), jnp.max(x)
     edges = jnp.linspace(lo, hi, nbins + 1).astype(x.dtype)
