@@ -12,8 +12,8 @@ path (the colour mask in CIE L*a*b*, the depth mask, the RANSAC table plane) wit
   their roots and jump to their labels' labels until nothing changes), labels being the smallest
   flat index of the component, so ties go to the first component in raster order as in
   `skimage.measure.label`; holes filled as the background not connected to the border;
-- plane: RANSAC with a fixed number of 3-point hypotheses from a fixed PRNG key (the consensus
-  counted on a subset drawn with replacement), the best plane refitted by total least squares on
+- plane: RANSAC with a fixed number of 3-point hypotheses drawn from fixed random numbers (a seed;
+  the consensus counted on a subset drawn with replacement), the best plane refitted by total least squares on
   its inliers (the eigenvector of the smallest eigenvalue of their covariance), then twice more on
   the inliers among all candidates, as `fit_table_plane` does.
 """
@@ -288,14 +288,25 @@ def _height(p, n, d):
     return (p[0] * n[0] + p[1] * n[1]) + p[2] * n[2] + d
 
 
-def _ransac(p, ok, key, threshold, iterations):
+@functools.cache
+def _draws(seed, iterations):
+    """The RANSAC's random numbers, fixed by the seed: uniform [0, 1) positions of the subset's points
+    among the candidates, and each hypothesis's three subset indices. Constants of the program (made
+    once per seed), so no random-number generator is compiled into it."""
+    rng = np.random.default_rng(seed)
+    u = rng.random((2, _SUBSET))
+    tri = rng.integers(0, _SUBSET, size=(2, iterations, 3))
+    return u, tri.astype(np.int32)
+
+
+def _ransac(p, ok, draws, threshold, iterations):
     """(n, d, inlier fraction, found) of the best 3-point plane of the ok points of p (3 arrays [M])."""
+    u, tri_idx = draws
     cnt = jnp.sum(ok)
     cum = jnp.cumsum(ok.astype(jnp.int32))
-    k_sub, k_hyp = jax.random.split(key)
-    u = jax.random.randint(k_sub, (_SUBSET,), 0, jnp.maximum(cnt, 1))
-    sub = jnp.stack(p, axis=-1)[jnp.searchsorted(cum, u, side="right")]  # [S, 3]
-    tri = sub[jax.random.randint(k_hyp, (iterations, 3), 0, _SUBSET)]  # [I, 3, 3]
+    pos = jnp.minimum(jnp.floor(jnp.asarray(u, jnp.float32) * cnt).astype(jnp.int32), jnp.maximum(cnt - 1, 0))
+    sub = jnp.stack(p, axis=-1)[jnp.searchsorted(cum, pos, side="right")]  # [S, 3]: the pos-th candidate
+    tri = sub[jnp.asarray(tri_idx)]  # [I, 3, 3]
     nrm = jnp.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     length = jnp.linalg.norm(nrm, axis=-1)
     good = length > 1e-12
@@ -318,9 +329,9 @@ def fit_plane(points, valid, *, threshold=0.004, iterations=200, seed=0, border=
     ok = (valid & jnp.all(jnp.isfinite(points), axis=-1)).reshape(-1)
     p = [jnp.where(ok, points[..., i].reshape(-1), 0) for i in range(3)]  # component planes: see mean_curvature
     band = ok & jnp.asarray(border_band(hw, border)).reshape(-1)
-    k_band, k_all = jax.random.split(jax.random.PRNGKey(seed))
-    nb, db, frac, found_b = _ransac(p, band, k_band, threshold, iterations)
-    na, da, _, found_a = _ransac(p, ok, k_all, threshold, iterations)
+    u, tri = _draws(seed, iterations)
+    nb, db, frac, found_b = _ransac(p, band, (u[0], tri[0]), threshold, iterations)
+    na, da, _, found_a = _ransac(p, ok, (u[1], tri[1]), threshold, iterations)
     use_band = (jnp.sum(band) >= _MIN_BAND_POINTS) & found_b & (frac >= 0.5)
     n, d = jnp.where(use_band, nb, na), jnp.where(use_band, db, da)
     cand = jnp.where(use_band, band, ok)
