@@ -18,6 +18,13 @@ example shrinks):
   angle_maps(shape): a hypothesis strategy of (inclination, azimuth, valid) float64 arrays, drawn
     element by element (NaN inclinations and, independently, NaN azimuths; angles at and past the
     bin range's ends included).
+  cases(full=..., **factors): the flag combinations a test is parametrised over: the full product, or
+    (full=False) a covering array in which every pair of values of two factors occurs (checked).
+  depth_maps(shape, ...): wavy depth (drawn periods and phase, a drawn coarse relief, sparse noise,
+    an optional raised layer, drawn holes and blobs of holes).
+  bool_maps, float_maps, tiled(...): arrays drawn element by element, or (tiled) as a short drawn
+    vector laid out row by row over a larger frame, so large frames stay cheap to draw and shrink.
+Every array is drawn, so a failing example shrinks and hypothesis prints it.
 """
 import itertools
 import math
@@ -92,3 +99,103 @@ def angle_maps(shape, inc_max=math.pi):
         arrays(np.float64, _angles(-math.pi, math.pi, exclude_max=True)),
         arrays(np.bool_, st.booleans()),
     )
+
+
+def cases(full=True, **factors):
+    """Dicts of keyword values: the full product of `factors` (name -> values), or (full=False) a greedy
+    covering array in which every pair of values of any two factors occurs at least once (for
+    backends where each combination costs a compilation). The pair coverage is asserted here."""
+    names = list(factors)
+    every = [dict(zip(names, combo)) for combo in itertools.product(*factors.values())]
+    if full or len(names) < 3:
+        return every
+    pairs = {(a, va, b, vb) for a, b in itertools.combinations(names, 2) for va in factors[a] for vb in factors[b]}
+
+    def covered(c):
+        return {(a, c[a], b, c[b]) for a, b in itertools.combinations(names, 2)} & pairs
+
+    chosen = []
+    while pairs:
+        best = max(every, key=lambda c: len(covered(c)))
+        pairs -= covered(best)
+        chosen.append(best)
+    assert all(any(c[a] == va and c[b] == vb for c in chosen)
+               for a, b in itertools.combinations(names, 2) for va in factors[a] for vb in factors[b])
+    return chosen
+
+
+def case_id(case):
+    """A readable pytest id of one `cases` dict."""
+    def one(v):
+        return getattr(v, "__name__", None) or str(v)
+
+    return "-".join(f"{k}={one(v)}" for k, v in case.items())
+
+
+def float_maps(shape, lo, hi, fill=True):
+    """Strategy: float64 arrays of `shape` in [lo, hi]; fill=True: a drawn value with a few drawn
+    elements (cheap, sparse), fill=False: every element drawn."""
+    return hnp.arrays(np.float64, shape, elements=st.floats(lo, hi), fill=None if fill else st.nothing())
+
+
+def bool_maps(shape, sparse=None):
+    """Strategy: bool arrays of `shape`; sparse=True: mostly False with a few drawn elements,
+    sparse=False: mostly True with a few drawn elements; None: every element drawn."""
+    fill = st.nothing() if sparse is None else st.just(not sparse)
+    return hnp.arrays(np.bool_, shape, elements=st.booleans(), fill=fill)
+
+
+def tiled(shape, elements, max_period=61, dtype=np.float64):
+    """Strategy: an array of `shape` made of a drawn vector of 1 to `max_period` elements laid out row
+    by row (np.resize): a period that does not divide the row length shifts from row to row, so
+    windows see varied values, and a 40 x 40 frame costs at most `max_period` draws."""
+    vec = hnp.arrays(dtype, st.integers(1, max_period), elements=elements, fill=st.nothing())
+    return vec.map(lambda v: np.resize(v, shape))
+
+
+def rectangles(shape, max_count=3, max_side=None, min_count=0):
+    """Strategy: a list of (row0, col0, height, width) rectangles inside `shape`."""
+    h, w = shape
+    side = max_side or max(h, w)
+    return st.lists(st.tuples(st.integers(0, h - 1), st.integers(0, w - 1), st.integers(1, side),
+                              st.integers(1, side)), min_size=min_count, max_size=max_count)
+
+
+def paint(shape, rects, value=True):
+    out = np.full(shape, not value)
+    for r0, c0, rh, cw in rects:
+        out[r0 : r0 + rh, c0 : c0 + cw] = value
+    return out
+
+
+def _upsample(grid, shape):
+    """Bilinear interpolation of a coarse grid over `shape` (corners on the frame's corners)."""
+    gy, gx = (np.linspace(0, n - 1, m) for n, m in zip(grid.shape, shape))
+    y0, x0 = np.minimum(gy.astype(int), grid.shape[0] - 2), np.minimum(gx.astype(int), grid.shape[1] - 2)
+    fy, fx = (gy - y0)[:, None], (gx - x0)[None, :]
+    g = grid[y0][:, x0], grid[y0][:, x0 + 1], grid[y0 + 1][:, x0], grid[y0 + 1][:, x0 + 1]
+    return (1 - fy) * ((1 - fx) * g[0] + fx * g[1]) + fy * ((1 - fx) * g[2] + fx * g[3])
+
+
+@st.composite
+def depth_maps(draw, shape, *, wave=0.004, relief=0.003, noise=3e-4, layer=False, holes="sparse", z0=0.7):
+    """Strategy: float64 depth [shape] in metres: z0 + wave * sin(x / px + phase) cos(y / py) (px, py
+    in [1.2, 2.5] pixels, as wrinkles), a coarse 3 x 3 relief of up to `relief` bilinearly spread,
+    sparse noise of up to `noise`, (layer) a rectangle raised 2 to 3 cm, and holes (0): "sparse" a few
+    drawn pixels, "dense" every pixel drawn (about half), "none" no hole; "sparse" and "dense" add a
+    drawn blob of holes. At least one pixel keeps its depth."""
+    h, w = shape
+    yy, xx = np.mgrid[:h, :w]
+    px, py, phase = draw(st.floats(1.2, 2.5)), draw(st.floats(1.2, 2.5)), draw(st.floats(0.0, 6.3))
+    d = z0 + wave * np.sin(xx / px + phase) * np.cos(yy / py)
+    d = d + relief * _upsample(draw(hnp.arrays(np.float64, (3, 3), elements=st.floats(-1, 1), fill=st.nothing())),
+                               shape)
+    d = d + noise * draw(float_maps(shape, -1.0, 1.0))
+    if layer:
+        d = d - draw(st.floats(0.02, 0.03)) * paint(shape, draw(rectangles(shape, 1, 8, min_count=1)))
+    if holes != "none":
+        hole = draw(bool_maps(shape, sparse=True if holes == "sparse" else None))
+        hole |= paint(shape, draw(rectangles(shape, 1, 6)))
+        hole.flat[draw(st.integers(0, h * w - 1))] = False
+        d[hole] = 0
+    return d
