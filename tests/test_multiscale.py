@@ -1,4 +1,5 @@
-"""Multiscale entropy: shared windows, the normal pyramid, and how scales combine."""
+"""Multiscale entropy: shared windows, the normal pyramid, and how scales combine, on every backend
+(NumPy reference, JAX, Warp on its CPU and CUDA devices; Warp and CUDA skip when absent)."""
 import math
 
 import jax
@@ -9,7 +10,9 @@ from hypothesis import given, settings
 from jax.test_util import check_grads
 
 import wrinkle_jax as wj
-from helpers_warp import MULTISCALE_CASES, multiscale_case, wavy
+from conftest import case_id, cases
+from helpers_warp import (BACKENDS, DEVICE_BASE, DEVICES, GRAD_DEPTH, GRAD_OPTS, MULTISCALE_FLAGS, as_backend_input,
+                          close_from_depth, layered, multiscale_case, multiscale_draws, needs_warp, wavy, window_votes)
 from tolerances import ENTROPY, GRAD_FD, assert_close
 from wrinkle_jax._src.reference import multiscale as ref_ms
 
@@ -17,19 +20,30 @@ SHAPE = (18, 22)
 INTR = (525.0, 525.0, 10.5, 8.5)
 
 
-@settings(max_examples=10)
-@given(**MULTISCALE_CASES)
-def test_reference_and_jax_agree(seed, windows, pyramid, voting, joint, stride, dtype, masked):
-    d, opts = multiscale_case(SHAPE, INTR, seed, windows, pyramid, voting, joint, stride, dtype, masked)
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("flags", cases(full=False, **MULTISCALE_FLAGS), ids=case_id)
+@settings(max_examples=2)
+@given(**multiscale_draws(SHAPE))
+def test_backend_matches_reference(backend, flags, depth, windows):
+    d, opts = multiscale_case(INTR, depth, windows, **flags)
+    dtype, voting, stride = flags["dtype"], flags["voting"], flags["stride"]
     ref = wj.multiscale_wrinkledness(d, **opts)
-    out = wj.multiscale_wrinkledness(jnp.asarray(d), backend="jax", **opts)
-    assert out.windows == ref.windows and out.levels == ref.levels and out.bounds == ref.bounds
+    (x,) = as_backend_input(backend, d)
+    out = wj.multiscale_wrinkledness(x, backend=backend, **opts)
+    assert (out.windows, out.levels, out.bounds) == (ref.windows, ref.levels, ref.bounds)
     assert out.maps.dtype == dtype and out.maps.shape == (len(windows), -(-SHAPE[0] // stride), -(-SHAPE[1] // stride))
-    assert_close(ENTROPY, dtype, "jax", out.maps, ref.maps)
-    for method in ("geometric", "mean", "max"):
-        assert_close(ENTROPY, dtype, "jax", wj.combine_scales(out, method=method, backend="jax"),
-                     wj.combine_scales(ref, method=method))
+    votes = None
+    if not flags["pyramid"]:  # every window on the full-resolution grid: S is the window's voting pixels
+        mask = opts["mask"]
+        valid = np.isfinite(wj.estimate_normals(d, intrinsics=INTR)[..., 0]) & (True if mask is None else mask)
+        votes = np.stack([window_votes(valid, w, stride) for w in windows])
+    close_from_depth(out.maps, ref.maps, dtype, voting, flags["joint"], votes, backend=backend)
+    if backend == "jax" or dtype == np.float64 or voting == "soft":
+        for method in ("geometric", "mean", "max"):
+            assert_close(ENTROPY, dtype, backend, wj.combine_scales(out, method=method, backend=backend),
+                         wj.combine_scales(ref, method=method))
     assert np.all(ref.maps >= 0) and np.all(ref.maps <= np.asarray(ref.bounds)[:, None, None] + 1e-9)
+    assert ref.maps.max() > 0.5  # not a flat frame: the wave spreads the votes
 
 
 def test_windows_on_level_zero_are_exactly_wrinkledness():
@@ -106,16 +120,16 @@ def test_combination_behaves_as_documented():
     assert np.argmax(g1) == np.argmax(geo)
 
 
-def test_gradients_finite_and_checked():
-    d = jnp.asarray(wavy(5, shape=(12, 14), holes=0.0))
-    intr = (525.0, 525.0, 6.5, 5.5)
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_gradients_finite_and_checked(backend):
+    d = jnp.asarray(GRAD_DEPTH)
 
     def f(x):
-        ms = wj.multiscale_wrinkledness(x, intrinsics=intr, windows=(3, 7), pyramid=True, min_window=3, bins=6,
-                                        voting="soft", backend="jax")
-        return wj.combine_scales(ms, method="geometric", backend="jax").sum()
+        ms = wj.multiscale_wrinkledness(x, windows=(3, 7), pyramid=True, min_window=3, backend=backend, **GRAD_OPTS)
+        return wj.combine_scales(ms, method="geometric", backend=backend).sum()
 
-    assert bool(jnp.all(jnp.isfinite(jax.grad(f)(d))))
+    g = jax.grad(f)(d)
+    assert bool(jnp.all(jnp.isfinite(g))) and float(jnp.max(jnp.abs(g))) > 1.0
     check_grads(f, (d,), order=1, modes=["rev"], **GRAD_FD)
 
 
@@ -135,3 +149,41 @@ def test_batch_is_vmapped_and_errors_are_clear():
         wj.combine_scales(ref, method="median")
     with pytest.raises(ValueError, match="weights"):
         wj.combine_scales(ref.maps[0], weights=(1, 2, 3))
+
+
+# ------------------------------------------------------------------------------------------- Warp
+
+
+@needs_warp
+def test_combine_scales_warp_on_an_array_and_weights():
+    rng = np.random.default_rng(0)
+    maps = rng.uniform(0, 3, (2, 3, 6, 7))
+    maps[0, 1, 2, 3] = 0
+    for method in ("geometric", "mean", "max"):
+        for w in (None, (0, 1, 2)):
+            ref = wj.combine_scales(maps, method=method, weights=w, bounds=(3.0, 4.0, 5.0))
+            out = wj.combine_scales(maps, method=method, weights=w, bounds=(3.0, 4.0, 5.0), backend="warp")
+            assert out.shape == (2, 6, 7)
+            np.testing.assert_allclose(out, ref, atol=1e-12)
+    assert wj.combine_scales(maps, method="geometric", backend="warp")[0, 2, 3] == 0
+
+
+@needs_warp
+def test_warp_jax_input_batch_under_jit():
+    d = np.stack([wavy(0, SHAPE), wavy(1, SHAPE)])
+    opts = dict(intrinsics=INTR, windows=(3, 7), pyramid=True, min_window=3, bins=6, voting="soft")
+    ref = wj.multiscale_wrinkledness(d, **opts)
+    out = jax.jit(lambda x: wj.multiscale_wrinkledness(x, backend="warp", **opts).maps)(jnp.asarray(d))
+    assert out.shape == (2, 2) + SHAPE
+    assert_close(ENTROPY, np.float64, "warp", out, ref.maps)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_on_device(device):
+    from wrinkle_jax.kernels import multiscale as kms
+
+    d = layered(8, (40, 48))
+    scales = dict(windows=(5, 9), pyramid=True, min_window=5)
+    o = dict(DEVICE_BASE, voting="soft", stride=1)
+    out = kms.multiscale_wrinkledness(d, device=device, plan=tuple(ref_ms.pyramid_plan(**scales)), **o)
+    assert_close(ENTROPY, np.float64, "warp", out, wj.multiscale_wrinkledness(d, **scales, **o).maps)
