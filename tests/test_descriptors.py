@@ -1,4 +1,7 @@
-"""Spatially subdivided descriptors (FINDDD-like): cells, counts, normalisations, derived entropies."""
+"""Spatially subdivided descriptors (FINDDD-like): cells, counts, normalisations, derived entropies, on
+every backend (NumPy reference, JAX, Warp on its CPU and CUDA devices; Warp and CUDA skip when absent)."""
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -8,6 +11,8 @@ from hypothesis import strategies as st
 from jax.test_util import check_grads
 
 import wrinkle_jax as wj
+from conftest import bool_maps, case_id, cases, float_maps
+from helpers_warp import BACKENDS, DEVICES, GRAD_DEPTH, GRAD_OPTS, as_backend_input, needs_warp, wavy
 from tolerances import DESCRIPTORS, ENTROPY, GRAD_FD, assert_close
 from wrinkle_jax._src.reference.descriptors import cell_edges
 
@@ -32,25 +37,41 @@ def test_cells_tile_the_window():
                 assert e[0][0] == 0 and e[-1][1] == w and all(a[1] == b[0] for a, b in zip(e, e[1:]))
 
 
-@settings(max_examples=12)
-@given(seed=st.integers(0, 10_000), cells=st.integers(1, 4), voting=st.sampled_from(["hard", "soft"]),
-       normalize=st.sampled_from(["none", "l1", "l2", "hellinger"]), stride=st.sampled_from([1, 3]),
-       cap=st.sampled_from([0.0, 0.2]), dtype=st.sampled_from([np.float64, np.float32]))
-def test_reference_and_jax_agree(seed, cells, voting, normalize, stride, cap, dtype):
-    inc, az = (a.astype(dtype) for a in angles(seed))
-    valid = np.random.default_rng(seed + 1).random(SHAPE) > 0.1
-    opts = dict(window=7, cells=cells, bins=(3, 4), voting=voting, valid=valid, normalize=normalize,
+@st.composite
+def drawn_angles(draw, shape=SHAPE):
+    """(inc in [0, 1.6] with a few NaN, az in [-pi, pi), valid with a few pixels out), every angle drawn."""
+    inc = draw(float_maps(shape, 0.0, 1.6, fill=False))
+    inc[draw(bool_maps(shape, sparse=True))] = np.nan
+    az = draw(float_maps(shape, -math.pi, math.pi, fill=False))
+    return inc, np.where(az >= math.pi, -math.pi, az), ~draw(bool_maps(shape, sparse=True))
+
+
+# Every pair of flag values (each JAX combination is a compilation).
+FLAGS = cases(full=False, voting=("hard", "soft"), normalize=("none", "l1", "l2", "hellinger"), stride=(1, 3),
+              cap=(0.0, 0.2), dtype=(np.float64, np.float32))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("flags", FLAGS, ids=case_id)
+@settings(max_examples=2)
+@given(angles=drawn_angles(), cells=st.integers(1, 4), window=st.sampled_from([5, 7]))
+def test_backend_matches_reference(backend, flags, angles, cells, window):
+    dtype, stride, cap, normalize = flags["dtype"], flags["stride"], flags["cap"], flags["normalize"]
+    inc, az, valid = angles
+    inc, az = inc.astype(dtype), az.astype(dtype)
+    opts = dict(window=window, cells=cells, bins=(3, 4), voting=flags["voting"], valid=valid, normalize=normalize,
                 stride=stride, polar_cap=cap)
     ref = wj.angle_descriptors(inc, az, **opts)
-    out = wj.angle_descriptors(jnp.asarray(inc), jnp.asarray(az), backend="jax", **opts)
+    out = wj.angle_descriptors(*as_backend_input(backend, inc, az), backend=backend, **opts)
     n_codes = 12 + (cap > 0)
     assert ref.shape == out.shape == (-(-SHAPE[0] // stride), -(-SHAPE[1] // stride), cells * cells * n_codes)
     assert out.dtype == dtype
-    assert_close(DESCRIPTORS, dtype, "jax", out, ref)
-    if normalize == "none":
+    assert_close(DESCRIPTORS, dtype, backend, out, ref)
+    if normalize != "hellinger":
         for mode in ("cells", "mean", "concat"):
-            assert_close(ENTROPY, dtype, "jax", wj.descriptor_entropy(out, cells=cells, mode=mode, backend="jax"),
-                         wj.descriptor_entropy(ref, cells=cells, mode=mode))
+            e = wj.descriptor_entropy(out, cells=cells, mode=mode, backend=backend)
+            assert e.dtype == dtype
+            assert_close(ENTROPY, dtype, backend, e, wj.descriptor_entropy(ref, cells=cells, mode=mode))
 
 
 @pytest.mark.parametrize("voting", ["hard", "soft"])
@@ -145,6 +166,21 @@ def test_depth_descriptors_gradients_and_equivalence():
         check_grads(fn, (x,), order=1, modes=["rev"], **GRAD_FD)
 
 
+@needs_warp
+def test_warp_hellinger_entropy_gradient():
+    # Warp's descriptor-field backward pass (a Warp kernel) against finite differences; the JAX
+    # backend's chain is the one above.
+    d, backend = jnp.asarray(GRAD_DEPTH), "warp"
+
+    def f(x):
+        desc = wj.depth_descriptors(x, window=5, cells=2, normalize="hellinger", backend=backend, **GRAD_OPTS)
+        return wj.descriptor_entropy(desc**2, cells=2, mode="concat", backend=backend).sum()
+
+    g = jax.grad(f)(d)
+    assert bool(jnp.all(jnp.isfinite(g))) and float(jnp.max(jnp.abs(g))) > 1.0
+    check_grads(f, (d,), order=1, modes=["rev"], **GRAD_FD)
+
+
 def test_batch_and_errors():
     inc, az = angles(0)
     b_inc, b_az = np.stack([inc, inc[::-1]]), np.stack([az, az[::-1]])
@@ -160,3 +196,32 @@ def test_batch_and_errors():
         wj.descriptor_entropy(ref, cells=2, mode="sum")
     with pytest.raises(ValueError, match="divisible"):
         wj.descriptor_entropy(ref[..., :-1], cells=2)
+
+
+# ------------------------------------------------------------------------------------------- Warp
+
+
+@needs_warp
+def test_warp_depth_descriptors_and_jax_input():
+    d = wavy(2, shape=(12, 14))
+    opts = dict(intrinsics=(525.0, 525.0, 6.5, 5.5), window=5, cells=2, bins=3, voting="soft", normal_window=3)
+    ref = wj.depth_descriptors(d, **opts)
+    assert_close(DESCRIPTORS, np.float64, "warp", wj.depth_descriptors(d, backend="warp", **opts), ref)
+    assert_close(DESCRIPTORS, np.float64, "warp", wj.depth_descriptors(jnp.asarray(d), backend="warp", **opts), ref)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("voting", ["hard", "soft"])
+def test_on_device(device, voting):
+    from wrinkle_jax.kernels import descriptors as kdesc
+
+    rng = np.random.default_rng(9)
+    inc = rng.uniform(0, 1.6, (24, 28))
+    az = rng.uniform(-np.pi, np.pi, (24, 28))
+    inc[rng.random(inc.shape) < 0.1] = np.nan
+    o = dict(window=7, cells=2, bins=(4, 6), voting=voting, normalize="l2", stride=2,
+             inclination_range=(0.0, math.pi / 2), polar_cap=0.1)
+    out = kdesc.angle_descriptors(inc, az, device=device, **o)
+    assert_close(DESCRIPTORS, np.float64, "warp", out, wj.angle_descriptors(inc, az, **o))
+    e = kdesc.descriptor_entropy(out, cells=2, mode="mean", base=math.e, device=device)
+    assert_close(ENTROPY, np.float64, "warp", e, wj.descriptor_entropy(out, cells=2, mode="mean"))
