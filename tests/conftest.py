@@ -178,21 +178,23 @@ def _upsample(grid, shape):
 
 
 @st.composite
-def depth_maps(draw, shape, *, wave=0.004, relief=0.003, noise=3e-4, layer=False, holes="sparse", z0=0.7):
+def depth_maps(draw, shape, *, wave=0.004, periods=(1.2, 2.5), relief=0.003, noise=3e-4, layer=False, holes="sparse",
+               z0=0.7):
     """Strategy: float64 depth [shape] in metres: z0 + wave * sin(x / px + phase) cos(y / py) (px, py
-    in [1.2, 2.5] pixels, as wrinkles), a coarse 3 x 3 relief of up to `relief` bilinearly spread,
+    in `periods` pixels: wrinkles), a coarse 3 x 3 relief of up to `relief` bilinearly spread,
     sparse noise of up to `noise`, (layer) a rectangle raised 2 to 3 cm, and holes (0): "sparse" a few
-    drawn pixels, "dense" every pixel drawn (about half), "none" no hole; "sparse" and "dense" add a
-    drawn blob of holes. At least one pixel keeps its depth."""
+    drawn pixels, "dense" every pixel drawn (about half), "none" no hole, a tuple of these: one drawn;
+    "sparse" and "dense" add a drawn blob of holes. At least one pixel keeps its depth."""
     h, w = shape
     yy, xx = np.mgrid[:h, :w]
-    px, py, phase = draw(st.floats(1.2, 2.5)), draw(st.floats(1.2, 2.5)), draw(st.floats(0.0, 6.3))
+    px, py, phase = draw(st.floats(*periods)), draw(st.floats(*periods)), draw(st.floats(0.0, 6.3))
     d = z0 + wave * np.sin(xx / px + phase) * np.cos(yy / py)
     d = d + relief * _upsample(draw(hnp.arrays(np.float64, (3, 3), elements=st.floats(-1, 1), fill=st.nothing())),
                                shape)
     d = d + noise * draw(float_maps(shape, -1.0, 1.0))
     if layer:
         d = d - draw(st.floats(0.02, 0.03)) * paint(shape, draw(rectangles(shape, 1, 8, min_count=1)))
+    holes = draw(st.sampled_from(holes)) if isinstance(holes, tuple) else holes
     if holes != "none":
         hole = draw(bool_maps(shape, sparse=True if holes == "sparse" else None))
         hole |= paint(shape, draw(rectangles(shape, 1, 6)))

@@ -1,4 +1,5 @@
-"""Concavity: the mean curvature of the smoothed depth surface, its weight, and the re-weighted map."""
+"""Concavity: the mean curvature of the smoothed depth surface, its weight, and the re-weighted map, on
+every backend (NumPy reference, JAX, Warp on its CPU and CUDA devices; Warp and CUDA skip when absent)."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -8,6 +9,9 @@ from hypothesis import strategies as st
 from jax.test_util import check_grads
 
 import wrinkle_jax as wj
+from conftest import case_id, cases, depth_maps
+from helpers_warp import (BACKENDS, DEVICE_BASE, DEVICES, GRAD_DEPTH, GRAD_OPTS, as_backend_input, layered, masks,
+                          needs_warp)
 from tolerances import CURVATURE, ENTROPY, GRAD_FD, assert_close
 
 INTR = (525.0, 525.0, 23.5, 15.5)
@@ -62,21 +66,25 @@ def smooth_scene(seed, shape=(20, 24)):
     return d
 
 
-@settings(max_examples=8)
-@given(seed=st.integers(0, 1000), sigma=st.sampled_from([1.0, 2.5]), masked=st.booleans(),
-       dtype=st.sampled_from([np.float64, np.float32]))
-def test_reference_and_jax_agree(seed, sigma, masked, dtype):
-    d = smooth_scene(seed).astype(dtype)
-    mask = None
-    if masked:
-        mask = np.ones(d.shape, bool)
-        mask[:, :5] = False
-    ref = wj.concavity(d, intrinsics=INTR, mask=mask, sigma=sigma)
-    out = wj.concavity(jnp.asarray(d), intrinsics=INTR, mask=mask, sigma=sigma, backend="jax")
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("flags", cases(masked=(False, True), dtype=(np.float64, np.float32)), ids=case_id)
+@settings(max_examples=2)
+@given(depth=depth_maps((20, 24), periods=(1.5, 5.0)), mask=masks((20, 24)), sigma=st.sampled_from([1.0, 2.5, 3.3]))
+def test_backend_matches_reference(backend, flags, depth, mask, sigma):
+    dtype = flags["dtype"]
+    d = depth.astype(dtype)
+    mask = mask if flags["masked"] else None
+    intr = (525.0, 525.0, 11.5, 9.5)
+    ref = wj.concavity(d, intrinsics=intr, mask=mask, sigma=sigma)
+    (x,) = as_backend_input(backend, d)
+    out = wj.concavity(x, intrinsics=intr, mask=mask, sigma=sigma, backend=backend)
     assert out.dtype == dtype
     np.testing.assert_array_equal(np.isnan(ref), np.isnan(np.asarray(out)))
-    assert_close(CURVATURE, dtype, "jax", out, ref)
-    assert_close(CURVATURE, dtype, "jax", wj.concavity_weight(out, backend="jax"), wj.concavity_weight(ref))
+    assert_close(CURVATURE, dtype, backend, out, ref)
+    assert np.nanmax(np.abs(ref)) > 1.0  # curved, not a flat frame (1/m)
+    w = wj.concavity_weight(ref if backend == "warp" else out, backend=backend)
+    atol = (1e-15 if dtype == np.float64 else 1e-6) if backend == "warp" else CURVATURE[(np.dtype(dtype).name, "jax")][0]
+    np.testing.assert_allclose(np.asarray(w), wj.concavity_weight(ref), atol=atol)
 
 
 def bump_and_bowl(bowl_depth=0.007):
@@ -102,13 +110,25 @@ def test_reweighting_moves_the_peak_from_the_bowl_to_the_bump():
     assert c[bump] < -20 and c[bowl] > 20
 
 
-def test_reweighted_jax_equals_reference():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_reweighted_backend_equals_reference(backend):
     d, _, _ = bump_and_bowl()
     d = d[8:40, 12:84]
     intr = (525.0, 525.0, 35.5, 15.5)
     opts = dict(intrinsics=intr, window=9, bins=16, voting="soft", stride=2)
-    assert_close(ENTROPY, np.float64, "jax", wj.reweighted_wrinkledness(d, backend="jax", **opts),
-                 wj.reweighted_wrinkledness(d, **opts))
+    ref = wj.reweighted_wrinkledness(d, **opts)
+    assert_close(ENTROPY, np.float64, backend, wj.reweighted_wrinkledness(d, backend=backend, **opts), ref)
+    assert ref.max() > 0.5
+
+
+@needs_warp
+def test_reweighted_warp_on_a_wavy_frame():
+    from helpers_warp import wavy
+
+    d = wavy(7, shape=(14, 16))
+    opts = dict(intrinsics=(525.0, 525.0, 7.5, 6.5), window=5, bins=6, voting="soft", normal_window=3, stride=2)
+    ref = wj.reweighted_wrinkledness(d, **opts)
+    assert_close(ENTROPY, np.float64, "warp", wj.reweighted_wrinkledness(d, backend="warp", **opts), ref)
 
 
 def test_concave_scene_reweighting_picks_the_convex_wrinkle():
@@ -154,33 +174,24 @@ def test_batch_and_errors():
 
 # ------------------------------------------------------- every backend on depth with holes (issue 33)
 
-def holey_depth(seed, shape, hole_fraction, hole_value, unit):
-    """smooth_scene with blobs of holes (0 or NaN) and scattered ones, in metres or uint16 millimetres."""
-    rng = np.random.default_rng(seed)
-    d = smooth_scene(seed, shape)
-    d[rng.random(shape) < hole_fraction] = 0
-    r0, c0 = rng.integers(0, shape[0] - 4), rng.integers(0, shape[1] - 4)
-    d[r0 : r0 + rng.integers(2, 6), c0 : c0 + rng.integers(2, 9)] = 0  # a blob, as at a depth edge
-    if unit == "mm":
-        return np.round(d * 1000).astype(np.uint16), np.float32
-    if hole_value == "nan":
-        d[d == 0] = np.nan
-    return d, np.float64
-
-
-@settings(max_examples=10, deadline=None)
-@given(seed=st.integers(0, 10_000), hole_fraction=st.sampled_from([0.0, 0.1, 0.3]),
-       hole_value=st.sampled_from(["zero", "nan"]), unit=st.sampled_from(["m", "mm"]),
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("hole_value, unit", [("zero", "m"), ("nan", "m"), ("zero", "mm")])  # mm: holes are 0
+@settings(max_examples=2, deadline=None)
+@given(depth=depth_maps((20, 28), periods=(1.5, 3.0), holes=("none", "sparse", "dense")),
        sigma=st.sampled_from([1.0, 2.5]))
-def test_every_backend_matches_the_reference_on_depth_with_holes(seed, hole_fraction, hole_value, unit, sigma):
-    d, dt = holey_depth(seed, (20, 28), hole_fraction, hole_value, unit)
+def test_every_backend_matches_the_reference_on_depth_with_holes(backend, hole_value, unit, depth, sigma):
+    """Holes scattered, dense and in a blob (as at a depth edge), 0 or NaN, in metres or uint16 millimetres."""
+    if unit == "mm":
+        d, dt = np.round(depth * 1000).astype(np.uint16), np.float32
+    else:
+        d, dt = np.where((depth == 0) & (hole_value == "nan"), np.nan, depth), np.float64
     ref = wj.concavity(d, intrinsics=INTR, sigma=sigma)
     assert ref.dtype == dt
-    for backend, x in (("jax", jnp.asarray(d)), ("warp", d)):
-        out = np.asarray(wj.concavity(x, intrinsics=INTR, sigma=sigma, backend=backend))
-        assert out.dtype == dt
-        np.testing.assert_array_equal(np.isnan(out), np.isnan(ref), err_msg=backend)
-        assert_close(CURVATURE, dt, backend, out, ref)
+    (x,) = as_backend_input(backend, d)
+    out = np.asarray(wj.concavity(x, intrinsics=INTR, sigma=sigma, backend=backend))
+    assert out.dtype == dt
+    np.testing.assert_array_equal(np.isnan(out), np.isnan(ref))
+    assert_close(CURVATURE, dt, backend, out, ref)
 
 
 def _count_reference_smoothing(monkeypatch):
@@ -216,3 +227,31 @@ def test_select_grasp_runs_the_concavity_in_the_requested_backend(strategy, monk
             finite = np.isfinite(curv) & np.isfinite(ref.maps["curvature"])
             assert_close(CURVATURE, dt, backend, curv[finite], ref.maps["curvature"][finite])
         assert out.pixel == ref.pixel, backend
+
+
+# ------------------------------------------------------------------------------------------- Warp
+
+
+@needs_warp
+def test_warp_reweighted_gradient():
+    # Warp's reweighted chain (its concavity and entropy backward kernels) against finite differences;
+    # the JAX backend's is test_gradients_finite_and_checked.
+    d = jnp.asarray(GRAD_DEPTH)
+
+    def f(x):
+        return wj.reweighted_wrinkledness(x, window=5, concavity_sigma=1.5, backend="warp", **GRAD_OPTS).sum()
+
+    g = jax.grad(f)(d)
+    assert bool(jnp.all(jnp.isfinite(g))) and float(jnp.max(jnp.abs(g))) > 1.0
+    check_grads(f, (d,), order=1, modes=["rev"], **GRAD_FD)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_on_device(device):
+    from wrinkle_jax.kernels import concavity as kconc
+
+    d = layered(8, (40, 48))
+    o = dict(intrinsics=DEVICE_BASE["intrinsics"], sigma=2.0)
+    out = kconc.concavity(d, device=device, **o)
+    np.testing.assert_array_equal(np.isnan(out), np.isnan(wj.concavity(d, **o)))
+    assert_close(CURVATURE, np.float64, "warp", out, wj.concavity(d, **o))
