@@ -109,24 +109,28 @@ def cases(full=True, **factors):
     every = [dict(zip(names, combo)) for combo in itertools.product(*factors.values())]
     if full or len(names) < 3:
         return every
-    pairs = {(a, va, b, vb) for a, b in itertools.combinations(names, 2) for va in factors[a] for vb in factors[b]}
+    index = [dict(zip(names, combo)) for combo in itertools.product(*(range(len(v)) for v in factors.values()))]
+    name_pairs = list(itertools.combinations(names, 2))
 
     def covered(c):
-        return {(a, c[a], b, c[b]) for a, b in itertools.combinations(names, 2)} & pairs
+        return {(a, c[a], b, c[b]) for a, b in name_pairs}
 
+    missing = set().union(*map(covered, index))
     chosen = []
-    while pairs:
-        best = max(every, key=lambda c: len(covered(c)))
-        pairs -= covered(best)
+    while missing:
+        best = max(index, key=lambda c: len(covered(c) & missing))
+        missing -= covered(best)
         chosen.append(best)
-    assert all(any(c[a] == va and c[b] == vb for c in chosen)
-               for a, b in itertools.combinations(names, 2) for va in factors[a] for vb in factors[b])
-    return chosen
+    assert all(any(c[a] == i and c[b] == j for c in chosen)
+               for a, b in name_pairs for i in range(len(factors[a])) for j in range(len(factors[b])))
+    return [{k: factors[k][i] for k, i in c.items()} for c in chosen]
 
 
 def case_id(case):
     """A readable pytest id of one `cases` dict."""
     def one(v):
+        if isinstance(v, dict):
+            return "+".join(v)
         return getattr(v, "__name__", None) or str(v)
 
     return "-".join(f"{k}={one(v)}" for k, v in case.items())

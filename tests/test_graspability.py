@@ -9,6 +9,8 @@ from jax.test_util import check_grads
 from scipy import ndimage
 
 import wrinkle_jax as wj
+from conftest import case_id, cases, depth_maps
+from helpers_warp import BACKENDS, as_backend_input, layered, needs_warp
 from tolerances import GRAD_FD, GRASP, assert_close
 from wrinkle_jax._src.reference import graspability as ref_g
 
@@ -29,24 +31,50 @@ def cloth(seed, shape=SHAPE):
     return d, mask
 
 
-@settings(max_examples=8)
-@given(seed=st.integers(0, 10_000), stride=st.sampled_from([1, 2]), voting=st.sampled_from(["hard", "soft"]),
-       dtype=st.sampled_from([np.float64, np.float32]),
-       weights=st.sampled_from([None, {"entropy": 1, "height": 1, "volume": 1, "convexity": 1}]))
-def test_reference_and_jax_agree(seed, stride, voting, dtype, weights):
-    d, mask = cloth(seed)
+@st.composite
+def drawn_cloth(draw, shape=SHAPE):
+    """cloth() with every part drawn: a 6 mm bump at a drawn place on wavy depth with holes; the first 3
+    columns are the table (0.71 m), outside the mask."""
+    yy, xx = np.mgrid[: shape[0], : shape[1]]
+    cy, cx = draw(st.floats(4, shape[0] - 4)), draw(st.floats(4, shape[1] - 4))
+    d = draw(depth_maps(shape, wave=0.003)) - 0.006 * np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / 12.0)
+    d = np.where(d < 0.6, 0, d)  # the holes stay holes
+    mask = np.ones(shape, bool)
+    mask[:, :3] = False
+    d[:, :3] = 0.71
+    return d, mask
+
+
+EVERY_CUE = {"entropy": 1, "height": 1, "volume": 1, "convexity": 1}
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("flags", cases(full=False, stride=(1, 2), voting=("hard", "soft"), dtype=(np.float64, np.float32),
+                                        weights=(None, EVERY_CUE)), ids=case_id)
+@settings(max_examples=2)
+@given(scene=drawn_cloth())
+def test_backend_matches_reference(backend, flags, scene):
+    d, mask = scene
+    dtype, stride = flags["dtype"], flags["stride"]
     d = d.astype(dtype)
     opts = dict(intrinsics=INTR, mask=mask, plane=PLANE, reference_depth=0.7, reach=0.004, window=5, bins=6,
-                voting=voting, stride=stride, weights=weights)
+                voting=flags["voting"], stride=stride, weights=flags["weights"])
     ref = wj.graspability(d, **opts)
-    out = wj.graspability(jnp.asarray(d), backend="jax", **opts)
+    (x,) = as_backend_input(backend, d)
+    out = wj.graspability(x, backend=backend, **opts)
+    # Warp's float32 arccos / atan2 may move a hard vote across a bin edge (close_from_depth): then the
+    # entropy cue (and the score made of it) differs at the few windows holding that vote.
+    moved = backend == "warp" and dtype == np.float32 and flags["voting"] == "hard"
     for name in ref._fields:
         a, b = np.asarray(getattr(out, name)), getattr(ref, name)
         assert a.shape == b.shape == (-(-SHAPE[0] // stride), -(-SHAPE[1] // stride)), name
-        if name == "raw_volume":
-            np.testing.assert_allclose(a, b, rtol=GRASP[(np.dtype(dtype).name, "jax")][1] * 10, atol=0)
+        if moved and name in ("entropy", "score"):
+            atol, rtol = GRASP[("float32", "warp")]
+            assert np.mean(np.abs(a - b) > atol + rtol * np.abs(b)) < 0.05, name
+        elif name == "raw_volume":
+            np.testing.assert_allclose(a, b, rtol=GRASP[(np.dtype(dtype).name, backend)][1] * 10, atol=0)
         elif name not in ("curvature",):
-            assert_close(GRASP, dtype, "jax", a, b)
+            assert_close(GRASP, dtype, backend, a, b)
     on = mask[::stride, ::stride]
     for name in ("score", "entropy", "convexity", "height", "volume"):
         c = getattr(ref, name)[on]
@@ -142,3 +170,17 @@ def test_single_cue_strategies(strategy, concave):
     assert g.score == pytest.approx(g.maps[key][g.pixel[0] // 2, g.pixel[1] // 2])
     if strategy == "volume":  # the bulkiest cloth is the mound with the dent (why volume weighs 0)
         assert near(g.pixel, sc.features["concavity"], 30)
+
+
+@needs_warp
+def test_graspability_warp_with_continuity():
+    d = layered(5, (18, 22))
+    mask = np.ones(d.shape, bool)
+    opts = dict(intrinsics=(525.0, 525.0, 10.5, 8.5), mask=mask, plane=PLANE, reference_depth=0.7, reach=0.004,
+                window=5, bins=6, normal_window=3, voting="soft")
+    for cont in (None, "connected"):
+        ref = wj.graspability(d, continuity=cont, **opts)
+        out = wj.graspability(d, continuity=cont, backend="warp", **opts)
+        for a, b in zip(out, ref):
+            assert_close(GRASP, np.float64, "warp", a, b)
+        assert ref.score.max() > ref.score.min()  # the cues vary over the frame
