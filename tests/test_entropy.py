@@ -19,6 +19,7 @@ from skimage.filters.rank import entropy as sk_entropy
 import wrinkle_jax as wj
 from wrinkle_jax._src.reference import angles as ref_angles
 from helpers_warp import x64  # noqa: F401 (fixture)
+from conftest import case_id, cases, paint, rectangles, tiled
 from tolerances import ENTROPY, GRAD_FD, assert_close
 
 try:
@@ -78,52 +79,66 @@ def warp_entropy(inc, az, *, config, valid=None, window, bins, voting="hard", jo
                                   polar_cap=polar_cap, config=config)
 
 
+def _sparse(share):
+    """Elements of a drawn bool map that is True at about `share` of the pixels (shrinks to False)."""
+    return st.sampled_from([False] * (round(1 / share) - 1) + [True])
+
+
+# The entropy flags every property test below is parametrised over: all 8 combinations of voting,
+# joint and a polar cap (its size, stride, bins, window, base and range are drawn).
+ANGLE_FLAGS = cases(voting=("hard", "soft"), joint=(True, False), cap=(False, True))
+
+
 @st.composite
-def angle_case(draw, min_side=3, max_side=22, dtypes=(np.float64,), masks=("none", "random"),
+def angle_case(draw, flags, min_side=3, max_side=22, dtypes=(np.float64,), masks=("none", "random"),
                ranges=((0.0, math.pi / 2),), max_bins=(10, 12), max_window=99):
+    """(inc, az, angle_entropy options): drawn angle maps (conftest.tiled: a drawn vector laid out row by
+    row, so a 40 x 40 frame stays cheap and shrinks), uniform, on and next to bin edges (and the +-pi
+    seam), or clustered near the pole; NaN inclinations (holes, some with a NaN azimuth too) and NaN
+    azimuths under finite inclinations; no mask, a random one or cloth-like blobs."""
     h = draw(st.integers(min_side, max_side))
     w = draw(st.integers(min_side, max_side))
+    shape = (h, w)
     window = draw(st.sampled_from([k for k in range(3, min(max_window, h, w) + 1, 2)]))
     n_phi = draw(st.integers(1, max_bins[0]))
     n_theta = draw(st.integers(1, max_bins[1]))
     lo, hi = draw(st.sampled_from(ranges))
     dtype = draw(st.sampled_from(dtypes))
-    seed = draw(st.integers(0, 2**31 - 1))
-    rng = np.random.default_rng(seed)
     kind = draw(st.sampled_from(["uniform", "edges", "clustered"]))
     if kind == "uniform":
-        inc = rng.uniform(0, math.pi, (h, w))  # beyond hi clamps to the last bin
-        az = rng.uniform(-math.pi, math.pi, (h, w))
+        inc = draw(tiled(shape, st.floats(0, math.pi)))  # beyond hi clamps to the last bin
+        az = draw(tiled(shape, st.floats(-math.pi, math.pi, exclude_max=True)))
     elif kind == "edges":
         # Exactly at and next to bin edges (and at the +-pi seam), as a vote's bin is decided there.
-        eps = rng.choice([0.0, 1e-12, -1e-12, 1e-7, -1e-7], (h, w))
-        inc = lo + rng.integers(0, n_phi + 1, (h, w)) * (hi - lo) / n_phi + eps
-        az = -math.pi + rng.integers(0, n_theta + 1, (h, w)) * 2 * math.pi / n_theta + eps
+        eps = st.sampled_from([0.0, 1e-12, -1e-12, 1e-7, -1e-7])
+        inc = lo + draw(tiled(shape, st.integers(0, n_phi), dtype=np.int64)) * (hi - lo) / n_phi + draw(tiled(shape, eps))
+        az = -math.pi + draw(tiled(shape, st.integers(0, n_theta), dtype=np.int64)) * 2 * math.pi / n_theta \
+            + draw(tiled(shape, eps))
         inc = np.clip(inc, 0, math.pi)
         az = np.where(az >= math.pi, az - 2 * math.pi, az)
         az = np.where(az < -math.pi, az + 2 * math.pi, az)
     else:  # a flat-ish surface: most normals near the pole, where the cap matters
-        inc = np.abs(rng.normal(0.1, 0.15, (h, w)))
-        az = rng.uniform(-math.pi, math.pi, (h, w))
-    holes = rng.random((h, w)) < draw(st.sampled_from([0.0, 0.1, 0.5]))
-    inc[holes] = np.nan
-    az[holes & (rng.random((h, w)) < 0.5)] = np.nan
+        inc = draw(tiled(shape, st.floats(0, 0.5)))
+        az = draw(tiled(shape, st.floats(-math.pi, math.pi, exclude_max=True)))
+    share = draw(st.sampled_from([0.0, 0.1, 0.5]))
+    if share:
+        holes = draw(tiled(shape, _sparse(share), max_period=37, dtype=np.bool_))
+        inc = np.where(holes, np.nan, inc)
+        az = np.where(holes & draw(tiled(shape, st.booleans(), max_period=13, dtype=np.bool_)), np.nan, az)
+    az = np.where(draw(tiled(shape, _sparse(0.05), max_period=29, dtype=np.bool_)), np.nan, az)
     masking = draw(st.sampled_from(masks))
     valid = None
     if masking == "random":
-        valid = rng.random((h, w)) < 0.8
+        valid = ~draw(tiled(shape, _sparse(0.2), max_period=31, dtype=np.bool_))
     elif masking == "blobs":  # a cloth-like mask: large empty areas, where the kernels skip empty windows
-        valid = np.zeros((h, w), bool)
-        for _ in range(int(rng.integers(1, 4))):
-            y0, x0 = rng.integers(0, h), rng.integers(0, w)
-            valid[y0:y0 + int(rng.integers(1, h // 2 + 2)), x0:x0 + int(rng.integers(1, w // 2 + 2))] = True
+        valid = paint(shape, draw(rectangles(shape, 3, max(h, w) // 2 + 1, min_count=1)))
     opts = dict(
         window=window,
         bins=(n_phi, n_theta),
-        voting=draw(st.sampled_from(["hard", "soft"])),
-        joint=draw(st.booleans()),
+        voting=flags["voting"],
+        joint=flags["joint"],
         stride=draw(st.sampled_from([1, 2, 3, 5])) if window == 3 else draw(st.integers(1, 3)),
-        polar_cap=draw(st.sampled_from([0.0, 0.05, 0.3])),
+        polar_cap=draw(st.sampled_from([0.05, 0.3])) if flags["cap"] else 0.0,
         base=draw(st.sampled_from([None, 2.0])),
         inclination_range=(lo, hi),
         valid=valid,
@@ -137,8 +152,11 @@ warp_case = functools.partial(angle_case, min_side=9, max_side=40, dtypes=(np.fl
                               max_bins=(16, 16), max_window=15)
 
 
-@given(angle_case())
-def test_jax_matches_reference_float64(case):
+@pytest.mark.parametrize("flags", ANGLE_FLAGS, ids=case_id)
+@settings(max_examples=4)
+@given(data=st.data())
+def test_jax_matches_reference_float64(flags, data):
+    case = data.draw(angle_case(flags), label="case")
     inc, az, opts = case
     ref = wj.angle_entropy(inc, az, backend="numpy", **opts)
     out = wj.angle_entropy(jnp.asarray(inc), jnp.asarray(az), backend="jax", chunk=5, **opts)
@@ -146,8 +164,11 @@ def test_jax_matches_reference_float64(case):
     assert_close(ENTROPY, np.float64, "jax", out, ref)
 
 
-@given(angle_case(max_side=16))
-def test_entropy_range(case):
+@pytest.mark.parametrize("flags", ANGLE_FLAGS, ids=case_id)
+@settings(max_examples=4)
+@given(data=st.data())
+def test_entropy_range(flags, data):
+    case = data.draw(angle_case(flags, max_side=16), label="case")
     inc, az, opts = case
     n_phi, n_theta = opts["bins"]
     cap = 1 if opts["polar_cap"] > 0 else 0
@@ -218,7 +239,10 @@ def test_four_equal_codes_give_two_bits():
     out = wj.angle_entropy(inc, az, window=3, bins=(2, 2), base=2)
     assert out.max() <= 2 + 1e-12
     full = wj.angle_entropy(inc, az, window=15, bins=(2, 2), base=2)
-    assert full[7, 7] == pytest.approx(2.0 - 0.0, abs=0.01)
+    # the window at (7, 7) holds rows and columns 0..14: 8 of one code and 7 of the other on each axis
+    p = np.array([8 / 15, 7 / 15])
+    assert full[7, 7] == pytest.approx(-2 * (p * np.log2(p)).sum(), abs=1e-12)
+    assert np.all(full[3:13, 3:13] > 1.9)  # whole periods of 4 in most windows: nearly 2 bits
 
 
 def test_constant_angles_zero_entropy_and_empty_window_zero():
@@ -411,17 +435,16 @@ def test_gpu_plan_on_cpu_matches_reference(window):
 
 @settings(max_examples=15)  # each example compiles its own shapes
 @given(window=st.integers(1, 9), stride=st.integers(1, 3), ty=st.integers(1, 5), tx=st.integers(1, 5),
-       seed=st.integers(0, 99))
-def test_band_product_window_sums_match_doubling(window, stride, ty, tx, seed):
+       data=st.data())
+def test_band_product_window_sums_match_doubling(window, stride, ty, tx, data):
     """The GPU's window sums (one product with a 0/1 band matrix per axis) and their adjoint equal the
     CPU's doubling sums and the adjoint of either, at any window, stride and tile shape (float64)."""
     from wrinkle_jax._src.jax_impl import entropy as je
 
     out_hw = (ty, tx)
     region = ((ty - 1) * stride + window, (tx - 1) * stride + window)  # as _Plan cuts them
-    rng = np.random.default_rng(seed)
-    v = jnp.asarray(rng.uniform(0, 1, (2,) + region))
-    g = jnp.asarray(rng.normal(size=(2,) + out_hw))
+    v = jnp.asarray(data.draw(tiled((2,) + region, st.floats(0, 1)), label="v"))
+    g = jnp.asarray(data.draw(tiled((2,) + out_hw, st.floats(-3, 3)), label="g"))
 
     @jax.jit  # one compile an example (eager, the doubling's slices compile one by one)
     def both(v, g):
@@ -485,9 +508,11 @@ def assert_same_kernels(jax_out, numpy_out, dtype):
 
 
 @pytest.mark.parametrize("device", WARP_DEVICES)
-@settings(max_examples=60)
-@given(case=warp_case())
-def test_warp_matches_reference(case, device):
+@pytest.mark.parametrize("flags", ANGLE_FLAGS, ids=case_id)
+@settings(max_examples=8)
+@given(data=st.data())
+def test_warp_matches_reference(flags, data, device):
+    case = data.draw(warp_case(flags), label="case")
     inc, az, opts = case
     ref = wj.angle_entropy(inc, az, backend="numpy", **opts)
     out = entropy(inc, az, "warp", device, **opts)
@@ -514,9 +539,11 @@ def test_warp_float32_differences_are_small(voting, device):
 
 
 @needs_warp
-@settings(max_examples=15)
-@given(warp_case(max_side=24))
-def test_warp_jax_input_matches_numpy_input(case):
+@pytest.mark.parametrize("flags", ANGLE_FLAGS, ids=case_id)
+@settings(max_examples=2)
+@given(data=st.data())
+def test_warp_jax_input_matches_numpy_input(flags, data):
+    case = data.draw(warp_case(flags, max_side=24), label="case")
     inc, az, opts = case
     out_np = wj.angle_entropy(inc, az, backend="warp", **opts)
     if opts["valid"] is not None:
@@ -739,13 +766,14 @@ def _warp_value_and_grads(inc, az, opts, cot, config):
 
 
 @needs_warp
-@settings(max_examples=40, deadline=None)
-@given(warp_case(), st.sampled_from([None, (3, 4, 3), (2, 7, 5)]))
-def test_native_loops_equal_warp_language_loops(case, plan):
+@pytest.mark.parametrize("flags", ANGLE_FLAGS, ids=case_id)
+@settings(max_examples=5, deadline=None)
+@given(data=st.data(), plan=st.sampled_from([None, (3, 4, 3), (2, 7, 5)]))
+def test_native_loops_equal_warp_language_loops(flags, data, plan):
     """The walk's native inner loops (config.native_loops, kernels/native/*_rect.h) and the
     Warp-language loops (CUDA's) give bit-identical maps, hard and soft, and (soft) bit-identical
     gradients, with the CPU's plan or a CUDA-like one (tiles, threads sharing tasks)."""
-    inc, az, opts = case
+    inc, az, opts = data.draw(warp_case(flags), label="case")
     cot = np.random.default_rng(inc.size).normal(size=wj.angle_entropy(inc, az, **opts).shape)
     native, warp_language = (_warp_value_and_grads(inc, az, opts, cot, warp_config(native_loops=n, plan=plan))
                              for n in (True, False))
@@ -754,28 +782,30 @@ def test_native_loops_equal_warp_language_loops(case, plan):
 
 
 @needs_warp
-@settings(max_examples=60, deadline=None)
-@given(warp_case(), st.sampled_from([256, 32, 7, 1]))
-def test_block_forward_equals_thread_kernels(case, block_dim):
+@pytest.mark.parametrize("flags", ANGLE_FLAGS, ids=case_id)
+@settings(max_examples=8, deadline=None)
+@given(data=st.data(), block_dim=st.sampled_from([256, 32, 7, 1]))
+def test_block_forward_equals_thread_kernels(flags, data, block_dim):
     """The block-shared forward kernel (kernels/native/block_forward.cuh, CUDA's forward), run on the
     CPU with its block's threads one after another, gives maps bit-identical to the thread kernels',
     hard and soft, joint and marginal, any stride, with any number of threads a block (the
     round-robin deal of the votes, runs shorter and longer than a block)."""
-    inc, az, opts = case
+    inc, az, opts = data.draw(warp_case(flags), label="case")
     ref = entropy(inc, az, "warp", "cpu", **opts)
     out = entropy(inc, az, "warp", "cpu", config=warp_config(block_forward=True, block_dim=block_dim), **opts)
     np.testing.assert_array_equal(out, ref)
 
 
 @needs_warp
-@settings(max_examples=30, deadline=None)
-@given(warp_case(max_side=28), st.sampled_from([256, 32, 7, 1]), st.sampled_from([1400, 40, 5]))
-def test_block_backward_equals_thread_kernels(case, block_dim, chunk):
+@pytest.mark.parametrize("flags", [f for f in ANGLE_FLAGS if f["voting"] == "soft"], ids=case_id)
+@settings(max_examples=8, deadline=None)
+@given(data=st.data(), block_dim=st.sampled_from([256, 32, 7, 1]), chunk=st.sampled_from([1400, 40, 5]))
+def test_block_backward_equals_thread_kernels(flags, data, block_dim, chunk):
     """The block-shared backward kernel (block_backward.cuh: micro-steps of read and write phases, bins
     cut into chunks), run on the CPU with its block's threads one after another, gives the thread
     kernels' gradients to float64 rounding, any number of threads a block (few threads: many
     micro-steps a step) and chunk of bins (one or many)."""
-    inc, az, opts = case
+    inc, az, opts = data.draw(warp_case(flags, max_side=28), label="case")
     opts = dict(opts, voting="soft")
     inc, az = inc.astype(np.float64), az.astype(np.float64)
     cot = np.random.default_rng(inc.size).normal(size=wj.angle_entropy(inc, az, **opts).shape)
