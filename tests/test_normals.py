@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 import wrinkle_jax as wj
+from conftest import bool_maps, float_maps, tiled
 from tolerances import ANGLES, NORMALS, assert_close
 
 try:
@@ -144,24 +146,32 @@ def test_dtype_kept():
     assert wj.estimate_normals(jnp.asarray(depth, jnp.float32), intrinsics=INTR, backend="jax").dtype == jnp.float32
 
 
+def _holes(shape, share):
+    """Strategy: a hole map of about `share` of the pixels (0: none), drawn pixel by pixel."""
+    if share == 0:
+        return st.just(np.zeros(shape, bool))
+    return hnp.arrays(np.bool_, shape, elements=st.sampled_from([False] * (round(1 / share) - 1) + [True]),
+                      fill=st.nothing())
+
+
 @st.composite
-def depth_case(draw):
+def depth_case(draw, method):
     # A few shapes only: each new shape and window is a new XLA compilation of the unrolled stencil.
     h, w = draw(st.sampled_from([(7, 9), (12, 16)]))
-    rng = np.random.default_rng(draw(st.integers(0, 2**31 - 1)))
-    d = 0.7 + 0.01 * rng.standard_normal((h, w)).cumsum(0) * draw(st.sampled_from([0.0, 0.1, 1.0]))
-    d[rng.random((h, w)) < draw(st.sampled_from([0.0, 0.1, 0.3]))] = 0
+    steps = draw(float_maps((h, w), -3.0, 3.0, fill=False))  # a random walk down the columns
+    d = 0.7 + 0.01 * steps.cumsum(0) * draw(st.sampled_from([0.0, 0.1, 1.0]))
+    d[draw(st.sampled_from([0.0, 0.1, 0.3]).flatmap(lambda s: _holes((h, w), s)))] = 0
     d[0, 0] = 0.7  # at least one valid pixel
-    method = draw(st.sampled_from(["gradient", "covariance"]))
     lo = 1 if method == "gradient" else 3
     window = draw(st.sampled_from([k for k in range(lo, min(h, w, 7) + 1, 2)]))
     return d, method, window
 
 
-@settings(max_examples=12)
-@given(depth_case())
-def test_jax_normals_match_reference(case):
-    d, method, window = case
+@pytest.mark.parametrize("method", ["gradient", "covariance"])
+@settings(max_examples=6)
+@given(data=st.data())
+def test_jax_normals_match_reference(method, data):
+    d, method, window = data.draw(depth_case(method), label="case")
     ref = wj.estimate_normals(d, method=method, window=window)
     out = wj.estimate_normals(jnp.asarray(d), method=method, window=window, backend="jax")
     assert np.array_equal(np.isnan(ref), np.isnan(np.asarray(out)))
@@ -189,12 +199,28 @@ def test_normal_angles_conventions(backend):
         np.testing.assert_array_equal(inc, 0.0)
 
 
-@given(st.integers(0, 2**31 - 1))
-def test_normal_angles_jax_matches_reference(seed):
-    rng = np.random.default_rng(seed)
-    n = rng.standard_normal((7, 9, 3))
-    n /= np.linalg.norm(n, axis=-1, keepdims=True)
-    n[rng.random((7, 9)) < 0.2] = np.nan
+# Components of drawn vectors: none subnormal (also in float32), as XLA on the CPU flushes subnormals
+# to zero and NumPy does not, so atan2(1e-39, 0) is 0 in one and pi/2 in the other.
+COMPONENTS = st.floats(-1, 1).map(lambda x: 0.0 if abs(x) < 1e-30 else x)
+
+
+@st.composite
+def unit_normals(draw, shape):
+    """Strategy: unit vectors [*shape, 3] (drawn components, normalised), NaN at drawn pixels. A vector
+    within 1e-3 of a pole is moved onto it: there the reference's arccos(-n_z) is accurate only to
+    about sqrt(eps) / |n_xy| (1e-11 at |n_xy| = 1e-5), not to the 1e-12 of the angle tolerance; the
+    exact poles are test_normal_angles_conventions' cases."""
+    v = draw(hnp.arrays(np.float64, shape + (3,), elements=COMPONENTS, fill=st.nothing()))
+    v[..., 2] -= 1e-3  # no zero vector
+    v /= np.linalg.norm(v, axis=-1, keepdims=True)
+    pole = np.hypot(v[..., 0], v[..., 1]) < 1e-3
+    v[pole] = np.array([0.0, 0.0, 1.0]) * np.sign(v[pole][:, 2:])
+    v[draw(bool_maps(shape, sparse=True))] = np.nan
+    return v
+
+
+@given(unit_normals((7, 9)))
+def test_normal_angles_jax_matches_reference(n):
     ri, ra = wj.normal_angles(n)
     ji, ja = wj.normal_angles(jnp.asarray(n), backend="jax")
     assert_close(ANGLES, np.float64, "jax", ji, ri)
@@ -207,26 +233,31 @@ def test_normal_angles_jax_matches_reference(seed):
 
 
 @st.composite
-def edge_depth_case(draw, max_side=40):
+def edge_depth_case(draw, max_side=40, method=None, dtype=None):
     h = draw(st.integers(9, max_side))
     w = draw(st.integers(9, max_side))
-    rng = np.random.default_rng(draw(st.integers(0, 2**31 - 1)))
     rr, cc = np.mgrid[0:h, 0:w]
+
+    def u(lo, hi):
+        return draw(st.floats(lo, hi))
+
     # A tilted, wavy surface with a step (a depth edge) and sensor noise.
-    z = 0.7 + rng.uniform(-2e-3, 2e-3) * cc + rng.uniform(-2e-3, 2e-3) * rr
-    z = z + rng.uniform(0, 0.03) * np.sin(cc / rng.uniform(1.5, 6) + rng.uniform(0, 6))
-    z = z + rng.uniform(0, 0.03) * np.cos(rr / rng.uniform(1.5, 6))
-    z = z + np.where(cc > rng.integers(0, w), rng.choice([0.0, 0.05, 0.2]), 0.0)
-    z = z + rng.normal(0, draw(st.sampled_from([0.0, 1e-3])), (h, w))
-    holes = rng.random((h, w)) < draw(st.sampled_from([0.0, 0.05, 0.3]))
-    z[holes] = rng.choice([0.0, np.nan, np.inf, -1.0], int(holes.sum()))
-    z[rng.integers(0, h), rng.integers(0, w)] = 0.5  # an isolated near point
-    dtype = draw(st.sampled_from(["float32", "float64", "uint16"]))
+    z = 0.7 + u(-2e-3, 2e-3) * cc + u(-2e-3, 2e-3) * rr
+    z = z + u(0, 0.03) * np.sin(cc / u(1.5, 6) + u(0, 6))
+    z = z + u(0, 0.03) * np.cos(rr / u(1.5, 6))
+    z = z + np.where(cc > draw(st.integers(0, w - 1)), draw(st.sampled_from([0.0, 0.05, 0.2])), 0.0)
+    z = z + draw(st.sampled_from([0.0, 1e-3])) * draw(float_maps((h, w), -3.0, 3.0))  # sparse noise
+    share = draw(st.sampled_from([0.0, 0.05, 0.3]))
+    if share:
+        holes = draw(tiled((h, w), st.sampled_from([False] * (round(1 / share) - 1) + [True]), dtype=np.bool_))
+        z = np.where(holes, draw(tiled((h, w), st.sampled_from([0.0, np.nan, np.inf, -1.0]), max_period=7)), z)
+    z[draw(st.integers(0, h - 1)), draw(st.integers(0, w - 1))] = 0.5  # an isolated near point
+    dtype = dtype or draw(st.sampled_from(["float32", "float64", "uint16"]))
     if dtype == "uint16":
         depth = np.where(np.isfinite(z) & (z > 0), np.round(z * 1000), 0).astype(np.uint16)
     else:
         depth = z.astype(dtype)
-    method = draw(st.sampled_from(["gradient", "covariance"]))
+    method = method or draw(st.sampled_from(["gradient", "covariance"]))
     window = draw(st.sampled_from([1, 3, 5, 7] if method == "gradient" else [3, 5, 7]))
     factor = draw(st.sampled_from([0.005, 0.02, 0.1]))
     return depth, dict(method=method, window=window, depth_change_factor=factor)
@@ -294,10 +325,12 @@ def _grazing(depth, ref):
 
 
 @pytest.mark.parametrize("device", DEVICES)
-@settings(max_examples=50)
-@given(edge_depth_case())
-def test_warp_normals_match_reference(device, case):
-    depth, opts = case
+@pytest.mark.parametrize("method", ["gradient", "covariance"])
+@pytest.mark.parametrize("dtype", ["float32", "float64", "uint16"])
+@settings(max_examples=8)
+@given(data=st.data())
+def test_warp_normals_match_reference(device, method, dtype, data):
+    depth, opts = data.draw(edge_depth_case(method=method, dtype=dtype), label="case")
     ref = wj.estimate_normals(depth, **opts)
     out = normals_on("warp:" + device, depth, **opts)
     assert isinstance(out, np.ndarray) and out.dtype == ref.dtype and out.shape == ref.shape
@@ -353,15 +386,14 @@ def test_warp_normals_gradient_matches_reference_finite_differences(method, wind
 
 @st.composite
 def normals_case(draw):
-    n = draw(st.integers(1, 300))
-    rng = np.random.default_rng(draw(st.integers(0, 2**31 - 1)))
-    v = rng.normal(size=(n, 3))
-    v[:, 2] = -np.abs(v[:, 2])
+    n = draw(st.integers(1, 100))
+    v = draw(hnp.arrays(np.float64, (n, 3), elements=COMPONENTS, fill=st.nothing()))
+    v[:, 2] = -np.abs(v[:, 2]) - 1e-3
     v /= np.linalg.norm(v, axis=1, keepdims=True)
     special = np.array([[0, 0, -1], [0, 0, 1], [-1, 0, 0], [-1, -0.0, 0], [1e-9, 0, -1], [0, 1, 0]], float)
     v = np.concatenate([v, special / np.linalg.norm(special, axis=1, keepdims=True)])
-    v[rng.random(len(v)) < 0.1] = np.nan
-    v[rng.random(len(v)) < 0.05, 0] = np.nan  # NaN in one component only
+    v[draw(bool_maps((len(v),), sparse=True))] = np.nan
+    v[draw(bool_maps((len(v),), sparse=True)), 0] = np.nan  # NaN in one component only
     dtype = draw(st.sampled_from([np.float32, np.float64]))
     shape = draw(st.sampled_from([(-1, 3), (1, -1, 3)]))
     return v.astype(dtype).reshape(shape)
