@@ -38,12 +38,15 @@ def test_wilson_interval_edges_and_errors():
         evaluate.wilson_interval(11, 10)
 
 
-@given(st.lists(st.booleans(), min_size=1, max_size=40), st.integers(0, 2**31 - 1))
+@given(st.lists(st.booleans(), min_size=1, max_size=40).flatmap(
+    lambda labels: st.tuples(st.just(labels), st.permutations(range(len(labels))))))
 @settings(max_examples=60, deadline=None)
-def test_average_precision_is_the_mean_precision_at_each_positive(labels, seed):
-    # with distinct scores, AP is the mean over positives of the precision at that positive's rank
+def test_average_precision_is_the_mean_precision_at_each_positive(case):
+    # with distinct scores (a drawn ranking), AP is the mean over positives of the precision at that
+    # positive's rank
+    labels, ranking = case
     y = np.array(labels)
-    scores = np.random.default_rng(seed).permutation(y.size).astype(float)
+    scores = np.array(ranking, float)
     ap = evaluate.average_precision(scores, y)
     if not y.any():
         assert math.isnan(ap)
@@ -54,6 +57,10 @@ def test_average_precision_is_the_mean_precision_at_each_positive(labels, seed):
     assert ap == pytest.approx(expected, abs=1e-12)
     # a monotone transform of the scores ranks the same; reversing a perfect ranking is worse
     assert evaluate.average_precision(np.exp(scores / 10), y) == pytest.approx(ap, abs=1e-12)
+    perfect = 100.0 * y + scores  # every positive above every negative, scores distinct
+    assert evaluate.average_precision(perfect, y) == pytest.approx(1.0, abs=1e-12)
+    if not y.all():
+        assert evaluate.average_precision(-perfect, y) < 1.0
 
 
 def test_average_precision_ties_nans_and_errors():
