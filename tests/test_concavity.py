@@ -223,6 +223,7 @@ def test_select_grasp_runs_the_concavity_in_the_requested_backend(strategy, monk
         dt = np.dtype(np.asarray(scene.depth).dtype)
         dt = dt if dt.kind == "f" else np.dtype(np.float32)
         curv = out.maps.get("curvature")
+        assert (curv is None) == (strategy == "reweighted")  # reweighted keeps only its product map
         if curv is not None:
             finite = np.isfinite(curv) & np.isfinite(ref.maps["curvature"])
             assert_close(CURVATURE, dt, backend, curv[finite], ref.maps["curvature"][finite])

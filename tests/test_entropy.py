@@ -18,23 +18,14 @@ from skimage.filters.rank import entropy as sk_entropy
 
 import wrinkle_jax as wj
 from wrinkle_jax._src.reference import angles as ref_angles
-from helpers_warp import x64  # noqa: F401 (fixture)
 from conftest import case_id, cases, paint, rectangles, tiled
+from helpers_warp import DEVICES as WARP_DEVICES
+from helpers_warp import needs_cuda, needs_warp, wp, x64  # noqa: F401 (x64: fixture)
 from tolerances import ENTROPY, GRAD_FD, assert_close
 
-try:
-    import warp as wp
-except ImportError:  # the Warp tests skip
-    wp = None
-
-HAS_WARP = wp is not None
-HAS_CUDA = HAS_WARP and any(d.is_cuda for d in wp.get_devices())
-needs_warp = pytest.mark.skipif(not HAS_WARP, reason="needs warp-lang")
-needs_cuda = pytest.mark.skipif(not HAS_CUDA, reason="needs a CUDA device")
 # (backend, Warp device): the reference's peers; a Warp device other than the CPU takes NumPy inputs there.
 BACKENDS = [("jax", None), pytest.param("warp", "cpu", marks=needs_warp),
             pytest.param("warp", "cuda:0", marks=needs_cuda)]
-WARP_DEVICES = [pytest.param("cpu", marks=needs_warp), pytest.param("cuda:0", marks=needs_cuda)]
 
 
 def _kernel_opts(opts, shape):

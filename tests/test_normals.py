@@ -13,17 +13,9 @@ from hypothesis.extra import numpy as hnp
 
 import wrinkle_jax as wj
 from conftest import bool_maps, float_maps, tiled
+from helpers_warp import DEVICES, needs_cuda, needs_warp  # Warp devices: NumPy inputs run on the one named
 from tolerances import ANGLES, NORMALS, assert_close
 
-try:
-    import warp as wp
-except ImportError:  # pragma: no cover - depends on the environment
-    wp = None
-HAS_CUDA = wp is not None and any(d.is_cuda for d in wp.get_devices())
-needs_warp = pytest.mark.skipif(wp is None, reason="needs NVIDIA Warp")
-needs_cuda = pytest.mark.skipif(not HAS_CUDA, reason="needs a CUDA device")
-# Warp devices (NumPy inputs run on the one named; JAX inputs where the arrays live).
-DEVICES = [pytest.param("cpu", marks=needs_warp), pytest.param("cuda:0", marks=needs_cuda)]
 # Every backend, Warp once per device.
 BACKENDS = ["numpy", "jax", pytest.param("warp:cpu", marks=needs_warp), pytest.param("warp:cuda:0", marks=needs_cuda)]
 
