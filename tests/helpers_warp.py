@@ -4,9 +4,8 @@ multiscale property cases."""
 import jax
 import numpy as np
 import pytest
-from hypothesis import strategies as st
 
-from conftest import bool_maps, depth_maps
+from conftest import bool_maps
 from tolerances import ENTROPY, assert_close
 
 try:
@@ -94,14 +93,10 @@ def wavy(seed, shape, holes=0.05):
     return d
 
 
-# The multiscale property tests' drawn cases: `@given(**multiscale_draws(shape))`, then multiscale_case;
-# the flags (pyramid, voting, joint, stride, dtype, masked) are the test's parameters.
-def multiscale_draws(shape):
-    return dict(depth=depth_maps(shape), windows=st.sampled_from([(3, 7), (5, 9, 13)]))
-
-
+# The multiscale property tests' cases: `@given(depth=depth_maps(shape))`, parametrised over the
+# flags (a case's examples share their compilation), then multiscale_case.
 MULTISCALE_FLAGS = dict(pyramid=(False, True), voting=("hard", "soft"), joint=(True, False), stride=(1, 2),
-                        dtype=(np.float64, np.float32), masked=(False, True))
+                        dtype=(np.float64, np.float32), masked=(False, True), windows=((3, 7), (5, 9, 13)))
 
 
 def multiscale_case(intrinsics, depth, windows, pyramid, voting, joint, stride, dtype, masked):

@@ -18,16 +18,17 @@ from wrinkle_jax._src.reference import continuity as ref_cont
 SHAPE = (16, 18)
 INTR = (525.0, 525.0, 8.5, 7.5)
 # Every pair of flag values (each JAX combination is a compilation; Warp's kernels are cached).
+# The window is a factor too, so a case's examples share their compilation.
 FLAGS = cases(full=False, mode=("connected", "depth"), voting=("hard", "soft"), joint=(True, False), stride=(1, 2),
-              dtype=(np.float64, np.float32), masked=(False, True))
+              dtype=(np.float64, np.float32), masked=(False, True), window=(5, 7))
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("flags", FLAGS, ids=case_id)
 @settings(max_examples=2)
-@given(depth=depth_maps(SHAPE, layer=True), mask=masks(SHAPE), window=st.sampled_from([5, 7]))
-def test_backend_matches_reference(backend, flags, depth, mask, window):
-    dtype = flags["dtype"]
+@given(depth=depth_maps(SHAPE, layer=True), mask=masks(SHAPE))
+def test_backend_matches_reference(backend, flags, depth, mask):
+    dtype, window = flags["dtype"], flags["window"]
     d = depth.astype(dtype)
     opts = dict(intrinsics=INTR, mask=mask if flags["masked"] else None, window=window, bins=(6, 8),
                 voting=flags["voting"], joint=flags["joint"], stride=flags["stride"], continuity=flags["mode"],

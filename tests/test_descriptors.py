@@ -48,15 +48,15 @@ def drawn_angles(draw, shape=SHAPE):
 
 # Every pair of flag values (each JAX combination is a compilation).
 FLAGS = cases(full=False, voting=("hard", "soft"), normalize=("none", "l1", "l2", "hellinger"), stride=(1, 3),
-              cap=(0.0, 0.2), dtype=(np.float64, np.float32))
+              cap=(0.0, 0.2), dtype=(np.float64, np.float32), window=(5, 7))
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("flags", FLAGS, ids=case_id)
-@settings(max_examples=2)
-@given(angles=drawn_angles(), cells=st.integers(1, 4), window=st.sampled_from([5, 7]))
-def test_backend_matches_reference(backend, flags, angles, cells, window):
-    dtype, stride, cap, normalize = flags["dtype"], flags["stride"], flags["cap"], flags["normalize"]
+@settings(max_examples=1)  # cells (drawn) is a compilation of its own
+@given(angles=drawn_angles(), cells=st.integers(1, 4))
+def test_backend_matches_reference(backend, flags, angles, cells):
+    dtype, stride, cap, normalize, window = (flags[k] for k in ("dtype", "stride", "cap", "normalize", "window"))
     inc, az, valid = angles
     inc, az = inc.astype(dtype), az.astype(dtype)
     opts = dict(window=window, cells=cells, bins=(3, 4), voting=flags["voting"], valid=valid, normalize=normalize,

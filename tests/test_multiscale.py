@@ -10,9 +10,9 @@ from hypothesis import given, settings
 from jax.test_util import check_grads
 
 import wrinkle_jax as wj
-from conftest import case_id, cases
+from conftest import case_id, cases, depth_maps
 from helpers_warp import (BACKENDS, DEVICE_BASE, DEVICES, GRAD_DEPTH, GRAD_OPTS, MULTISCALE_FLAGS, as_backend_input,
-                          close_from_depth, layered, multiscale_case, multiscale_draws, needs_warp, wavy, window_votes)
+                          close_from_depth, layered, multiscale_case, needs_warp, wavy, window_votes)
 from tolerances import ENTROPY, GRAD_FD, assert_close
 from wrinkle_jax._src.reference import multiscale as ref_ms
 
@@ -23,9 +23,10 @@ INTR = (525.0, 525.0, 10.5, 8.5)
 @pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("flags", cases(full=False, **MULTISCALE_FLAGS), ids=case_id)
 @settings(max_examples=2)
-@given(**multiscale_draws(SHAPE))
-def test_backend_matches_reference(backend, flags, depth, windows):
-    d, opts = multiscale_case(INTR, depth, windows, **flags)
+@given(depth=depth_maps(SHAPE))
+def test_backend_matches_reference(backend, flags, depth):
+    d, opts = multiscale_case(INTR, depth, **flags)
+    windows = flags["windows"]
     dtype, voting, stride = flags["dtype"], flags["voting"], flags["stride"]
     ref = wj.multiscale_wrinkledness(d, **opts)
     (x,) = as_backend_input(backend, d)
