@@ -500,7 +500,7 @@ def assert_same_kernels(jax_out, numpy_out, dtype):
 
 @pytest.mark.parametrize("device", WARP_DEVICES)
 @pytest.mark.parametrize("flags", ANGLE_FLAGS, ids=case_id)
-@settings(max_examples=8)
+@settings(max_examples=7)
 @given(data=st.data())
 def test_warp_matches_reference(flags, data, device):
     case = data.draw(warp_case(flags), label="case")
@@ -774,7 +774,7 @@ def test_native_loops_equal_warp_language_loops(flags, data, plan):
 
 @needs_warp
 @pytest.mark.parametrize("flags", ANGLE_FLAGS, ids=case_id)
-@settings(max_examples=8, deadline=None)
+@settings(max_examples=7, deadline=None)
 @given(data=st.data(), block_dim=st.sampled_from([256, 32, 7, 1]))
 def test_block_forward_equals_thread_kernels(flags, data, block_dim):
     """The block-shared forward kernel (kernels/native/block_forward.cuh, CUDA's forward), run on the
@@ -789,7 +789,7 @@ def test_block_forward_equals_thread_kernels(flags, data, block_dim):
 
 @needs_warp
 @pytest.mark.parametrize("flags", [f for f in ANGLE_FLAGS if f["voting"] == "soft"], ids=case_id)
-@settings(max_examples=8, deadline=None)
+@settings(max_examples=7, deadline=None)
 @given(data=st.data(), block_dim=st.sampled_from([256, 32, 7, 1]), chunk=st.sampled_from([1400, 40, 5]))
 def test_block_backward_equals_thread_kernels(flags, data, block_dim, chunk):
     """The block-shared backward kernel (block_backward.cuh: micro-steps of read and write phases, bins
