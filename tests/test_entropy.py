@@ -144,7 +144,7 @@ warp_case = functools.partial(angle_case, min_side=9, max_side=40, dtypes=(np.fl
 
 
 @pytest.mark.parametrize("flags", ANGLE_FLAGS, ids=case_id)
-@settings(max_examples=4)
+@settings(max_examples=3)  # each example compiles its own shapes
 @given(data=st.data())
 def test_jax_matches_reference_float64(flags, data):
     case = data.draw(angle_case(flags), label="case")
