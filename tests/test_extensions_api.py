@@ -59,7 +59,7 @@ def _angles_of_wrinkled():
     lambda b: wj.graspability(WRINKLED, window=3, continuity="connected", backend=b).score,
 ])
 def test_every_extension_has_a_warp_backend(call):
-    # Equality over random inputs is test_warp_extensions.py's job; here: each entry point takes
+    # Equality over random inputs is the stage modules' job (test_concavity.py, ...); here: each entry point takes
     # backend="warp" and gives the reference's shape and values on a wrinkled frame.
     ref = np.asarray(call("numpy"))
     assert np.nanmax(ref) > np.nanmin(ref)  # the comparison below can fail
