@@ -161,6 +161,15 @@ def test_peaks_suppression_box_is_inclusive(offset):
         assert found == ([top, second] if kept else [top]), (offset, dist, found)
 
 
+def test_peaks_defaults_are_one_peak_and_a_radius_of_16():
+    """peaks(score) returns the single maximum; with top_k=3 the default radius suppresses a spike 16 px
+    away (Chebyshev) and keeps one 17 px away."""
+    m = _spikes((40, 40), {(5, 5): 3.0, (5, 21): 2.0, (22, 5): 1.0})
+    assert _grasp.peaks(m) == [(5, 5)]
+    m[m == 0] = np.nan
+    assert _grasp.peaks(m, top_k=3) == [(5, 5), (22, 5)]
+
+
 def test_peaks_suppression_is_clipped_at_the_border():
     m = _spikes((10, 10), {(0, 0): 3.0, (0, 9): 2.0, (9, 9): 1.0})
     assert _grasp.peaks(m, top_k=3, nms_radius=8) == [(0, 0), (0, 9), (9, 9)]

@@ -164,17 +164,21 @@ def test_public_backends_match_brute_force(data, entropy_flags, backend):
 
 @pytest.mark.parametrize("flags", ENTROPY_FLAGS_HALF, ids=flags_id)
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_nan_azimuth_with_finite_inclination_casts_no_vote(backend, flags):
-    # The one pixel with a NaN azimuth must count as a hole: same map as with the pixel masked out.
+@pytest.mark.parametrize("nan_in", ["azimuth", "inclination"])
+def test_nan_azimuth_with_finite_inclination_casts_no_vote(backend, flags, nan_in):
+    # The one pixel with a NaN azimuth (or a NaN inclination and a finite azimuth) must count as a
+    # hole: same map as with the pixel masked out.
     rng = np.random.default_rng(7)
     inc = rng.uniform(0.0, 1.4, (2, 7, 8))
     az = rng.uniform(-math.pi, math.pi, (2, 7, 8))
-    az[0, 3, 4] = np.nan
-    az[1, 0, 0] = np.nan
-    holes = np.isnan(az)
+    nan_map = az if nan_in == "azimuth" else inc
+    nan_map[0, 3, 4] = np.nan
+    nan_map[1, 0, 0] = np.nan
+    holes = np.isnan(nan_map)
     opts = dict(window=3, bins=(3, 4), **flags)
     got = np.asarray(wj.angle_entropy(inc, az, backend=backend, **opts))
-    masked = np.asarray(wj.angle_entropy(inc, np.where(holes, 0.0, az), valid=~holes, backend=backend, **opts))
+    masked = np.asarray(wj.angle_entropy(np.where(holes, 0.0, inc), np.where(holes, 0.0, az), valid=~holes,
+                                         backend=backend, **opts))
     table_backend = backend if backend != "numpy" else "jax"
     assert np.all(np.isfinite(got))
     assert_close(ENTROPY, np.float64, table_backend, got, masked)
@@ -472,6 +476,8 @@ def test_sparse_votes_reach_exactly_their_windows(window, stride):
             code[r, c] = k
     inc, az = centres(code // 2, code % 2, (2, 2))
     valid = (rng.random((h, w)) < 0.9) | (code > 0)
-    for voting in ("hard", "soft"):
-        opts = dict(window=window, bins=(2, 2), voting=voting, stride=stride)
-        assert_close(ENTROPY, np.float64, "jax", spec(inc, az, valid, **opts), brute_entropy(inc, az, valid, **opts))
+    # Transposed too: then bin 1's votes reach output rows but no output column.
+    for maps in ((inc, az, valid), (inc.T, az.T, valid.T)):
+        for voting in ("hard", "soft"):
+            opts = dict(window=window, bins=(2, 2), voting=voting, stride=stride)
+            assert_close(ENTROPY, np.float64, "jax", spec(*maps, **opts), brute_entropy(*maps, **opts))

@@ -160,3 +160,28 @@ def test_wrinkledness_soft_gradient_matches_jax_backend():
     gj = jax.grad(loss)(jnp.asarray(depth), "jax")
     assert float(jnp.max(jnp.abs(gj))) > 1.0
     np.testing.assert_allclose(np.asarray(gw), np.asarray(gj), atol=1e-8 * float(jnp.max(jnp.abs(gj))))
+
+
+@pytest.mark.parametrize("nan_in", ["azimuth", "inclination"])
+@pytest.mark.parametrize("voting", ["hard", "soft"])
+def test_entropy_kernels_skip_a_nan_angle_even_where_the_mask_says_vote(nan_in, voting):
+    """The vote kernel's own finiteness check: entropy_map given ok = 1 at a pixel with a NaN angle
+    treats it as a hole (the public entry also masks it, so only a direct call can see the kernel's)."""
+    from wrinkle_jax._src.reference import entropy as ref_entropy
+    from wrinkle_jax.kernels import entropy as ke
+
+    rng = np.random.default_rng(3)
+    inc = rng.uniform(0.0, 1.4, (1, 7, 8))
+    az = rng.uniform(-np.pi, np.pi, (1, 7, 8))
+    (az if nan_in == "azimuth" else inc)[0, 3, 4] = np.nan
+    opts = dict(window=3, bins=(3, 4), voting=voting, joint=True, base=float(np.e), stride=1,
+                inclination_range=(0.0, np.pi / 2), polar_cap=0.0)
+
+    def arr(a, dt):
+        return wp.array(np.ascontiguousarray(a, dt), device="cpu")
+
+    got = ke.entropy_map(arr(inc, np.float64), arr(az, np.float64), arr(np.ones(inc.shape), np.uint8),
+                         **opts).numpy()[0]
+    want = ref_entropy.angle_entropy(inc[0], az[0], None, **opts)
+    assert np.all(np.isfinite(got))
+    assert_close(ENTROPY, np.float64, "warp", got, want)

@@ -29,6 +29,7 @@ import copy
 import json
 import random
 import shlex
+import signal
 import subprocess
 import sys
 import time
@@ -243,6 +244,10 @@ def run_tests(tests: str, timeout: float) -> tuple[str, float]:
     return ("passed" if proc.returncode == 0 else "failed"), time.perf_counter() - t0
 
 
+def _terminate(signum, frame):
+    raise SystemExit(f"stopped by signal {signum}")
+
+
 def _check_clean(rel: str) -> None:
     res = subprocess.run(["git", "-C", str(ROOT), "diff", "--quiet", "--", rel])
     if res.returncode != 0:
@@ -258,6 +263,7 @@ def campaign(rel: str, tests: str, chosen: list[Mutant], timeout: float | None, 
     if base != "passed":
         raise SystemExit(f"the unmutated selection does not pass ({base}): {tests}")
     limit = timeout or max(3 * secs, secs + 30)
+    signal.signal(signal.SIGTERM, _terminate)  # a `kill` also restores the file (the finally below)
     log(f"{rel}: unmutated run {secs:.1f} s, timeout {limit:.0f} s, {len(chosen)} mutants")
     try:
         for i, m in enumerate(chosen, 1):
