@@ -255,7 +255,7 @@ def _check_clean(rel: str) -> None:
                          "over the file and `git checkout` must be able to restore it)")
 
 
-def campaign(rel: str, tests: str, chosen: list[Mutant], timeout: float | None, log) -> None:
+def campaign(rel: str, tests: str, chosen: list[Mutant], timeout: float | None, log, save=lambda: None) -> None:
     """Run every chosen mutant; the file is restored byte for byte afterwards, whatever happens."""
     path = ROOT / rel
     original = path.read_bytes()
@@ -278,6 +278,7 @@ def campaign(rel: str, tests: str, chosen: list[Mutant], timeout: float | None, 
             res, m.seconds = run_tests(tests, limit)
             m.outcome = {"passed": "survived", "failed": "killed", "timeout": "timeout"}[res]
             log(f"[{i}/{len(chosen)}] {rel}:{m.line} {m.function}: {m.what}: {m.outcome} ({m.seconds:.1f} s)")
+            save()  # the results so far, so a run stopped early still leaves its table
     finally:
         path.write_bytes(original)
         _drop_bytecode(path)
@@ -341,7 +342,12 @@ def main(argv=None) -> int:
         print(f"{len(chosen)} of {len(allm)} mutants")
         return 0
     _check_clean(rel)
-    campaign(rel, tests, chosen, a.timeout, lambda s: print(s, flush=True))
+    def save():
+        done = [m for m in chosen if m.outcome]
+        progress = f"{note}, {len(done)} of {len(chosen)} done"
+        return write_results(Path(a.out), name, rel, tests, len(allm), done, progress)
+
+    campaign(rel, tests, chosen, a.timeout, lambda s: print(s, flush=True), save)
     counts = write_results(Path(a.out), name, rel, tests, len(allm), chosen, note)
     print(json.dumps(counts))
     return 0
