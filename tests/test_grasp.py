@@ -240,6 +240,15 @@ def test_candidates_keep_margin_and_stride_grid_and_report_points():
     assert all(c.score == 0.0 for c in zero)
 
 
+def test_allowed_score_defaults_are_stride_1_and_a_margin_of_3():
+    mask = np.zeros((20, 20), bool)
+    mask[2:18, 2:18] = True
+    score = np.arange(400.0).reshape(20, 20)
+    want = np.full((20, 20), np.nan)
+    want[5:15, 5:15] = score[5:15, 5:15]  # the 16 x 16 square eroded by 3 pixels, every pixel kept
+    np.testing.assert_array_equal(_grasp.allowed_score(score, mask=mask), want)
+
+
 def test_candidates_errors():
     shape = (12, 12)
     points, valid = _flat_points(shape)

@@ -481,3 +481,23 @@ def test_sparse_votes_reach_exactly_their_windows(window, stride):
         for voting in ("hard", "soft"):
             opts = dict(window=window, bins=(2, 2), voting=voting, stride=stride)
             assert_close(ENTROPY, np.float64, "jax", spec(*maps, **opts), brute_entropy(*maps, **opts))
+
+
+@pytest.mark.parametrize("shape", [(40, 5), (5, 40)])
+def test_jax_tiles_of_a_narrow_frame_are_placed_row_and_column_wise(shape):
+    # A tile side of 8 on a frame narrower than a tile gives tiles of 8 x 5 (or 5 x 8): the JAX walk's
+    # tile origins then step 8 pixels along one axis and 5 along the other, which a square frame
+    # never shows.
+    from wrinkle_jax._src.jax_impl.entropy_config import JaxEntropyConfig
+
+    inc, az, valid = angle_maps_at(shape, seed=11)
+    opts = dict(window=3, bins=(3, 4), voting="hard", joint=True)
+    got = wj.angle_entropy(inc, az, valid=valid, backend="jax", config=JaxEntropyConfig(tile_side=8), **opts)
+    assert_close(ENTROPY, np.float64, "jax", got, brute_entropy(inc, az, valid, **opts))
+
+
+def angle_maps_at(shape, seed):
+    rng = np.random.default_rng(seed)
+    inc = rng.uniform(0.0, 1.4, shape)
+    az = rng.uniform(-math.pi, math.pi, shape)
+    return inc, az, rng.random(shape) < 0.9

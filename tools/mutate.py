@@ -307,6 +307,7 @@ def main(argv=None) -> int:
     p.add_argument("--tests", help="pytest arguments of the selection (default: the target's)")
     p.add_argument("--only", action="append", help="only mutants inside this function (repeatable)")
     p.add_argument("--lines", help="only mutants starting on these lines, e.g. 100-130")
+    p.add_argument("--what", help="only mutants whose description contains this, e.g. \"drop '+ 1'\"")
     p.add_argument("--sample", type=int, help="run a random sample of this many mutants")
     p.add_argument("--seed", type=int, default=0, help="seed of the sample (default 0)")
     p.add_argument("--timeout", type=float, help="seconds per mutant (default 3 x the unmutated run + 30)")
@@ -330,12 +331,14 @@ def main(argv=None) -> int:
     if a.lines:
         lo, hi = (int(x) for x in a.lines.split("-"))
         chosen = [m for m in chosen if lo <= m.line <= hi]
+    if a.what:
+        chosen = [m for m in chosen if a.what in m.what]
     note = "all"
     if a.sample is not None and a.sample < len(chosen):
         chosen = sorted(random.Random(a.seed).sample(chosen, a.sample), key=lambda m: (m.line, m.col))
         note = f"random sample of {a.sample}, seed {a.seed}"
-    if a.only or a.lines:
-        note += f" within {' '.join(a.only or [])} {a.lines or ''}".rstrip()
+    if a.only or a.lines or a.what:
+        note += f" within {' '.join(a.only or [])} {a.lines or ''} {a.what or ''}".rstrip()
     if a.dry_run:
         for m in chosen:
             print(f"{rel}:{m.line} {m.function}: {m.what}   ->  {m.text[:70]}")
