@@ -249,6 +249,18 @@ def test_allowed_score_defaults_are_stride_1_and_a_margin_of_3():
     np.testing.assert_array_equal(_grasp.allowed_score(score, mask=mask), want)
 
 
+def test_select_grasp_tells_a_point_cloud_from_a_batch_and_a_narrow_frame():
+    with pytest.raises(ValueError, match="pass points="):
+        wj.select_grasp(np.full((4, 9, 3), 0.7))  # [H, W, 3]: an organised point cloud
+    with pytest.raises(ValueError, match="Call it per frame"):
+        wj.select_grasp(np.full((2, 9, 7), 0.7))  # [N, H, W]: a batch of depth frames
+    with pytest.raises(ValueError, match="Call it per frame"):
+        wj.select_grasp(np.full((2, 9, 7), 0.7).tolist())  # the same as nested lists (no .shape)
+    with pytest.raises(ValueError) as err:  # [H, 3]: a narrow depth frame, no point cloud
+        wj.select_grasp(np.full((9, 3), 0.7), mask=np.zeros((9, 3), bool))
+    assert "points=" not in str(err.value)
+
+
 def test_candidates_errors():
     shape = (12, 12)
     points, valid = _flat_points(shape)
