@@ -187,7 +187,8 @@ def _innermost(spans, line) -> str:
     return min(inside, key=lambda s: s[1] - s[0])[2] if inside else "<module>"
 
 
-def _is_docstring(node, parents) -> bool:
+def _is_string(node) -> bool:
+    """Strings (docstrings, messages, keys) are never mutated."""
     return isinstance(node, ast.Constant) and isinstance(node.value, str)
 
 
@@ -201,7 +202,7 @@ def mutants_of(source: str) -> list[Mutant]:
     for node in ast.walk(tree):
         if isinstance(node, ast.Return) and node.value is not None:
             targets = [(node.value, iter([("None", "return X -> return None")]))]
-        elif isinstance(node, ast.expr) and not _is_docstring(node, None):
+        elif isinstance(node, ast.expr) and not _is_string(node):
             targets = [(node, _edits(node))]
         else:
             continue
