@@ -161,6 +161,15 @@ def test_peaks_suppression_box_is_inclusive(offset):
         assert found == ([top, second] if kept else [top]), (offset, dist, found)
 
 
+def test_peaks_defaults_are_one_peak_and_a_radius_of_16():
+    """peaks(score) returns the single maximum; with top_k=3 the default radius suppresses a spike 16 px
+    away (Chebyshev) and keeps one 17 px away."""
+    m = _spikes((40, 40), {(5, 5): 3.0, (5, 21): 2.0, (22, 5): 1.0})
+    assert _grasp.peaks(m) == [(5, 5)]
+    m[m == 0] = np.nan
+    assert _grasp.peaks(m, top_k=3) == [(5, 5), (22, 5)]
+
+
 def test_peaks_suppression_is_clipped_at_the_border():
     m = _spikes((10, 10), {(0, 0): 3.0, (0, 9): 2.0, (9, 9): 1.0})
     assert _grasp.peaks(m, top_k=3, nms_radius=8) == [(0, 0), (0, 9), (9, 9)]
@@ -229,6 +238,27 @@ def test_candidates_keep_margin_and_stride_grid_and_report_points():
     assert [c.pixel for c in zero] == [c.pixel for c in _grasp.candidates(score, mask=mask, points=points,
                                                                           valid=valid, stride=2)]
     assert all(c.score == 0.0 for c in zero)
+
+
+def test_allowed_score_defaults_are_stride_1_and_a_margin_of_3():
+    mask = np.zeros((20, 20), bool)
+    mask[2:18, 2:18] = True
+    score = np.arange(400.0).reshape(20, 20)
+    want = np.full((20, 20), np.nan)
+    want[5:15, 5:15] = score[5:15, 5:15]  # the 16 x 16 square eroded by 3 pixels, every pixel kept
+    np.testing.assert_array_equal(_grasp.allowed_score(score, mask=mask), want)
+
+
+def test_select_grasp_tells_a_point_cloud_from_a_batch_and_a_narrow_frame():
+    with pytest.raises(ValueError, match="pass points="):
+        wj.select_grasp(np.full((4, 9, 3), 0.7))  # [H, W, 3]: an organised point cloud
+    with pytest.raises(ValueError, match="Call it per frame"):
+        wj.select_grasp(np.full((2, 9, 7), 0.7))  # [N, H, W]: a batch of depth frames
+    with pytest.raises(ValueError, match="Call it per frame"):
+        wj.select_grasp(np.full((2, 9, 7), 0.7).tolist())  # the same as nested lists (no .shape)
+    with pytest.raises(ValueError) as err:  # [H, 3]: a narrow depth frame, no point cloud
+        wj.select_grasp(np.full((9, 3), 0.7), mask=np.zeros((9, 3), bool))
+    assert "points=" not in str(err.value)
 
 
 def test_candidates_errors():

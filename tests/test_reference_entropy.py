@@ -164,17 +164,21 @@ def test_public_backends_match_brute_force(data, entropy_flags, backend):
 
 @pytest.mark.parametrize("flags", ENTROPY_FLAGS_HALF, ids=flags_id)
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_nan_azimuth_with_finite_inclination_casts_no_vote(backend, flags):
-    # The one pixel with a NaN azimuth must count as a hole: same map as with the pixel masked out.
+@pytest.mark.parametrize("nan_in", ["azimuth", "inclination"])
+def test_nan_azimuth_with_finite_inclination_casts_no_vote(backend, flags, nan_in):
+    # The one pixel with a NaN azimuth (or a NaN inclination and a finite azimuth) must count as a
+    # hole: same map as with the pixel masked out.
     rng = np.random.default_rng(7)
     inc = rng.uniform(0.0, 1.4, (2, 7, 8))
     az = rng.uniform(-math.pi, math.pi, (2, 7, 8))
-    az[0, 3, 4] = np.nan
-    az[1, 0, 0] = np.nan
-    holes = np.isnan(az)
+    nan_map = az if nan_in == "azimuth" else inc
+    nan_map[0, 3, 4] = np.nan
+    nan_map[1, 0, 0] = np.nan
+    holes = np.isnan(nan_map)
     opts = dict(window=3, bins=(3, 4), **flags)
     got = np.asarray(wj.angle_entropy(inc, az, backend=backend, **opts))
-    masked = np.asarray(wj.angle_entropy(inc, np.where(holes, 0.0, az), valid=~holes, backend=backend, **opts))
+    masked = np.asarray(wj.angle_entropy(np.where(holes, 0.0, inc), np.where(holes, 0.0, az), valid=~holes,
+                                         backend=backend, **opts))
     table_backend = backend if backend != "numpy" else "jax"
     assert np.all(np.isfinite(got))
     assert_close(ENTROPY, np.float64, table_backend, got, masked)
@@ -472,6 +476,28 @@ def test_sparse_votes_reach_exactly_their_windows(window, stride):
             code[r, c] = k
     inc, az = centres(code // 2, code % 2, (2, 2))
     valid = (rng.random((h, w)) < 0.9) | (code > 0)
-    for voting in ("hard", "soft"):
-        opts = dict(window=window, bins=(2, 2), voting=voting, stride=stride)
-        assert_close(ENTROPY, np.float64, "jax", spec(inc, az, valid, **opts), brute_entropy(inc, az, valid, **opts))
+    # Transposed too: then bin 1's votes reach output rows but no output column.
+    for maps in ((inc, az, valid), (inc.T, az.T, valid.T)):
+        for voting in ("hard", "soft"):
+            opts = dict(window=window, bins=(2, 2), voting=voting, stride=stride)
+            assert_close(ENTROPY, np.float64, "jax", spec(*maps, **opts), brute_entropy(*maps, **opts))
+
+
+@pytest.mark.parametrize("shape", [(40, 5), (5, 40)])
+def test_jax_tiles_of_a_narrow_frame_are_placed_row_and_column_wise(shape):
+    # A tile side of 8 on a frame narrower than a tile gives tiles of 8 x 5 (or 5 x 8): the JAX walk's
+    # tile origins then step 8 pixels along one axis and 5 along the other, which a square frame
+    # never shows.
+    from wrinkle_jax._src.jax_impl.entropy_config import JaxEntropyConfig
+
+    inc, az, valid = angle_maps_at(shape, seed=11)
+    opts = dict(window=3, bins=(3, 4), voting="hard", joint=True)
+    got = wj.angle_entropy(inc, az, valid=valid, backend="jax", config=JaxEntropyConfig(tile_side=8), **opts)
+    assert_close(ENTROPY, np.float64, "jax", got, brute_entropy(inc, az, valid, **opts))
+
+
+def angle_maps_at(shape, seed):
+    rng = np.random.default_rng(seed)
+    inc = rng.uniform(0.0, 1.4, shape)
+    az = rng.uniform(-math.pi, math.pi, shape)
+    return inc, az, rng.random(shape) < 0.9
