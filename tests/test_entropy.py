@@ -858,6 +858,27 @@ def test_cuda_layout_on_cpu(plan, x64):
 
 
 @needs_warp
+@pytest.mark.parametrize("plan", [(3, 4, 3), (3, 15, 1), (1, 15, 2)])
+def test_layouts_from_odd_tile_rows_over_empty_columns(plan):
+    """Tiles starting at an odd output row (plan rows 3 or 1), over rows whose windows hold empty
+    columns (bands of the frame with no vote, which the walk jumps over): the snake order's direction
+    comes from the row within the tile, so any tile start gives the default layout's maps, hard and
+    soft, and the reference's (tools/mutate.py found no other test reaching this case)."""
+    inc, az = _angles((1, 21, 15), 5)
+    valid = np.ones(inc.shape, bool)
+    valid[..., 3:7] = False  # a band of empty columns, wider than the window
+    valid[..., 9:21, 11] = False  # and one column empty only in the lower rows
+    opts = dict(window=3, bins=(5, 6), polar_cap=0.0, stride=1)
+    for voting in ("hard", "soft"):
+        ref = wj.angle_entropy(inc[0], az[0], valid=valid[0], voting=voting, **opts)
+        default = entropy(inc, az, "warp", "cpu", valid=valid, voting=voting, **opts)
+        forced = entropy(inc, az, "warp", "cpu", valid=valid, voting=voting, config=warp_config(plan=plan), **opts)
+        np.testing.assert_array_equal(forced, default)
+        assert_close(ENTROPY, np.float64, "warp", forced[0], ref)
+        assert float(np.max(ref)) > 0.5
+
+
+@needs_warp
 def test_fast_log_matches_libm():
     """The CPU kernels' table-driven log (kernels/native/fast_log.h) against NumPy's log over the
     counts it meets (1e-9 up to window^2 of the largest windows), at powers of two, table edges and
