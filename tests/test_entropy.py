@@ -858,7 +858,7 @@ def test_cuda_layout_on_cpu(plan, x64):
 
 
 @needs_warp
-@pytest.mark.parametrize("plan", [(3, 4, 3), (3, 15, 1), (1, 15, 2)])
+@pytest.mark.parametrize("plan", [(3, 4, 3), (1, 15, 2), (5, 15, 1), (7, 4, 3)])
 def test_layouts_from_odd_tile_rows_over_empty_columns(plan):
     """Tiles starting at an odd output row (plan rows 3 or 1), over rows whose windows hold empty
     columns (bands of the frame with no vote, which the walk jumps over): the snake order's direction
