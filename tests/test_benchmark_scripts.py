@@ -277,19 +277,22 @@ def test_scales_gpu_memory_rows_are_judged_only_when_the_peak_is_their_own():
 def test_scales_dry_run_on_cpu(tmp_path, capsys):
     """benchmarks/scales.py end to end on tiny frames: every section's rows, the ratio targets re-timed
     interleaved (their verdict from those medians, the sequential ratio beside), the memory rows judged
-    at their own size, the JSON and the plot written."""
+    at their own size, the JSON and the plot written. The window sweep runs at the targets' size and
+    windows (15, 65), so its rows are measured once and the targets reuse them (compilation is the cost)."""
     import scales
 
     out = tmp_path / "res"
     assert scales.main(["--sections", "window,targets,memory", "--backends", "jax,warp", "--peers", "skimage",
-                        "--sweep-size", "48x64", "--windows", "5,9", "--target-size", "72x88", "--memory-size", "72x88",
+                        "--sweep-size", "72x88", "--windows", "15,65", "--target-size", "72x88", "--memory-size", "72x88",
                         "--repeats", "1", "--budget", "0.2", "--interleave", "3", "--out", str(out), "--tag", "t"]) == 0
     (js,) = out.glob("scales-cpu-t-*.json")
     assert js.with_suffix(".png").exists()
     rec = json.loads(js.read_text())
     rows = rec["rows"]
     assert {r["section"] for r in rows} == {"window", "targets", "memory"} and all("median_s" in r for r in rows)
-    assert {r["window"] for r in rows if r["section"] == "window"} == {5, 9}
+    assert {r["window"] for r in rows if r["section"] == "window"} == {15, 65}
+    # the targets' window rows are the window sweep's measurements, reused, not measured again
+    assert all(r.get("reused") for r in rows if r["section"] == "targets" and r["window"] in (15, 65))
     ratios = [c for c in rec["targets"] if not c["target"].startswith("peak memory")]
     assert len(ratios) == 12  # 3 CPU targets x 2 backends x 2 scenes-or-kinds, + window and grad per backend
     for c in ratios:

@@ -94,16 +94,27 @@ CHOICES = [dict(window_sums="matmul"), dict(gather_codes="int16"), dict(chunk_un
 
 @functools.cache
 def _results(config):
-    """The three maps and the soft map's value_and_grad under `config` (cached: the CPU default's are
-    shared by every choice)."""
+    """The hard joint and soft marginal maps (with a stride), and the soft joint map with its
+    value_and_grad, under `config`, all in one jitted program: one compilation per config (cached: the
+    CPU default's are shared by every choice)."""
     inc, az, valid = _angles(3)
     args = jnp.asarray(inc), jnp.asarray(az), jnp.asarray(valid)
-    maps = tuple(_stage(config, voting=voting, joint=joint, stride=stride, polar_cap=0.1, chunk=1)(*args)
-                 for voting, joint, stride in (("hard", True, 1), ("soft", False, 2), ("soft", True, 1)))
     cot = jnp.asarray(np.random.default_rng(4).normal(size=inc.shape))
-    stage = _stage(config, polar_cap=0.1, chunk=1)
-    vag = jax.jit(jax.value_and_grad(lambda i, a: jnp.sum(stage(i, a, args[2]) * cot), argnums=(0, 1)))(*args[:2])
-    return maps, vag
+    hard, marginal, soft = (functools.partial(je.angle_entropy, config=config, window=7, bins=(6, 8), voting=voting,
+                                              joint=joint, base=math.e, stride=stride, inclination_range=INC_RANGE,
+                                              polar_cap=0.1, chunk=1)
+                            for voting, joint, stride in (("hard", True, 1), ("soft", False, 2), ("soft", True, 1)))
+
+    def loss(i, a, v):
+        m = soft(i, a, v)
+        return jnp.sum(m * cot), m
+
+    @jax.jit
+    def run(i, a, v):
+        (value, soft_map), grads = jax.value_and_grad(loss, argnums=(0, 1), has_aux=True)(i, a, v)
+        return (hard(i, a, v), marginal(i, a, v), soft_map), (value, grads)
+
+    return run(*args)
 
 
 @pytest.mark.parametrize("choice", CHOICES, ids=str)
