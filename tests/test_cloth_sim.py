@@ -422,7 +422,9 @@ def test_gripper_lifts_a_fold_and_not_flat_cloth():
     # A kinematic three-finger hand closing on the loop of a 2 cm fold carries cloth up; on the flat part
     # beside the fold it closes on nothing (the fingertips stop one cloth thickness + 1 mm above the
     # table, so friction does not drag flat cloth into a pinch). 24 x 24 particles as the stored set,
-    # one model, a short hold and 4 substeps (the stored sets' step; the default is 8) to keep it cheap.
+    # one model, 4 substeps (the stored sets' step; the default is 8) and a quicker path than the default
+    # (0.75 s against 1.3 s: the steps are the cost) to keep it cheap; on it the fold still rises ~0.1 m
+    # with ~9 % of its particles past lift / 2 (min_lifted 2 %), the flat cloth not at all.
     pytest.importorskip("newton")
     from wrinkle_jax._src.cloth.cases import folded_state
     from wrinkle_jax._src.cloth.gripper import Gripper, simulate_grasps
@@ -430,7 +432,7 @@ def test_gripper_lifts_a_fold_and_not_flat_cloth():
     n = 24
     fold = folded_state(lambda x, y: 0.0025 + 0 * x, fold_x=0.05, loop_radius=0.01, grid_shape=(n, n),
                         scene_id="fold")
-    out = simulate_grasps([fold, fold], [(0.055, 0.0), (-0.1, 0.0)], Gripper(t_hold=0.1), device="cpu",
+    out = simulate_grasps([fold, fold], [(0.055, 0.0), (-0.1, 0.0)], Gripper(t_descend=0.15, t_close=0.2, t_lift=0.3, t_hold=0.1), device="cpu",
                           substeps=4)
     on_fold, beside = out
     assert all(o["finite"] for o in out)
