@@ -274,13 +274,18 @@ def test_scales_gpu_memory_rows_are_judged_only_when_the_peak_is_their_own():
     assert checks["numpy"]["status"] == "not measured" and "pool is off" in checks["numpy"]["note"]
 
 
-def test_scales_dry_run_on_cpu(tmp_path, capsys):
+def test_scales_dry_run_on_cpu(tmp_path, capsys, monkeypatch):
     """benchmarks/scales.py end to end on tiny frames: every section's rows, the ratio targets re-timed
     interleaved (their verdict from those medians, the sequential ratio beside), the memory rows judged
     at their own size, the JSON and the plot written. The window sweep runs at the targets' size and
     windows (15, 65), so its rows are measured once and the targets reuse them (compilation is the cost)."""
+    import functools
+
     import scales
 
+    # the interleaved blocks shortened from 0.25 s to 0.02 s of calls (still an untimed call and at
+    # least one timed one each): 12 ratios x 3 rounds x 2 blocks of 0.25 s were 18 s of timing alone
+    monkeypatch.setattr(scales, "interleaved", functools.partial(scales.interleaved, block_s=0.02))
     out = tmp_path / "res"
     assert scales.main(["--sections", "window,targets,memory", "--backends", "jax,warp", "--peers", "skimage",
                         "--sweep-size", "72x88", "--windows", "15,65", "--target-size", "72x88", "--memory-size", "72x88",
