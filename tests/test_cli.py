@@ -128,6 +128,15 @@ def frames(tmp_path_factory, scene):
     return d
 
 
+@pytest.fixture(scope="module")
+def two_frames(frames, tmp_path_factory):
+    """One run of the command on a.npy and a glob matching b.npy (assumed intrinsics, figures drawn),
+    whose process and outputs several tests read: each run is a fresh interpreter importing JAX."""
+    tmp = tmp_path_factory.mktemp("two_frames")
+    out = tmp / "out"
+    return cli([frames / "a.npy", str(frames / "b*.npy"), "--out", out, *FAST], tmp), out
+
+
 def test_version_and_module_entry_point(tmp_path):
     from importlib.metadata import version
 
@@ -159,18 +168,17 @@ def test_grasp_json_describes_itself(frames, tmp_path):
     assert d["shape"] == [120, 160] and d["source"].endswith("a.npy") and d["seconds"] > 0
 
 
-def test_depth_unit_gives_the_same_grasp(frames, scene, tmp_path):
+def test_depth_unit_gives_the_same_grasp(two_frames, scene, tmp_path):
+    base, out = two_frames  # a.npy: uint16 millimetres
     np.save(tmp_path / "mm.npy", scene.depth.astype(np.float32))  # float millimetres: metres by default
-    base = cli([frames / "a.npy", "--out", tmp_path / "u16", "--no-figure", *FAST], tmp_path)
     mm = cli([tmp_path / "mm.npy", "--out", tmp_path / "mm", "--no-figure", "--depth-unit", "0.001", *FAST], tmp_path)
     assert base.returncode == 0 and mm.returncode == 0, (base.stderr, mm.stderr)
-    a, b = (json.loads((tmp_path / k / "grasp.json").read_text()) for k in ("u16", "mm"))
-    assert a["pixel"] == b["pixel"] and b["depth_unit"] == 0.001
+    a, b = (json.loads(p.read_text()) for p in (out / "a" / "grasp.json", tmp_path / "mm" / "grasp.json"))
+    assert a["depth_unit"] == 0.001 and a["pixel"] == b["pixel"] and b["depth_unit"] == 0.001
 
 
-def test_several_files_and_globs_write_one_result_each_and_jsonl(frames, tmp_path):
-    out = tmp_path / "out"
-    p = cli([frames / "a.npy", str(frames / "b*.npy"), "--out", out, *FAST], tmp_path)
+def test_several_files_and_globs_write_one_result_each_and_jsonl(frames, two_frames):
+    p, out = two_frames
     assert p.returncode == 0, p.stderr
     lines = [json.loads(ln) for ln in (out / "grasps.jsonl").read_text().splitlines()]
     assert [ln["source"] for ln in lines] == [str(frames / "a.npy"), str(frames / "b.npy")]
@@ -205,9 +213,12 @@ def test_bad_out_is_refused_before_any_work(case, frames, tmp_path):
     assert (tmp_path / "f").read_text() == "keep me"
 
 
-def test_write_error_is_one_line_and_keeps_the_old_files(frames, tmp_path):
-    out = tmp_path / "out"
-    assert cli([frames / "a.npy", "--out", out, *FAST], tmp_path).returncode == 0
+def test_write_error_is_one_line_and_keeps_the_old_files(frames, two_frames, tmp_path):
+    import shutil
+
+    assert two_frames[0].returncode == 0, two_frames[0].stderr
+    out = tmp_path / "out"  # the files an earlier run on a.npy wrote
+    shutil.copytree(two_frames[1] / "a", out)
     old_png, old_json = (out / "grasp.png").read_bytes(), (out / "grasp.json").read_bytes()
 
     # files past 8 KB fail with EFBIG, as on a full disk (set in the child, before it imports anything)
@@ -262,8 +273,8 @@ def test_compile_notice_follows_the_kernel_cache(tmp_path):
         rt.wp.config.kernel_cache_dir = old
 
 
-def test_assumed_intrinsics_warn_once_in_one_line(frames, tmp_path):
-    p = cli([frames / "a.npy", frames / "b.npy", "--out", tmp_path, "--no-figure", *FAST], tmp_path)
+def test_assumed_intrinsics_warn_once_in_one_line(two_frames):
+    p, _ = two_frames  # two frames, no intrinsics given
     assert p.returncode == 0, p.stderr
     warned = [ln for ln in p.stderr.splitlines() if "intrinsics" in ln]
     assert len(warned) == 1 and warned[0].startswith("wrinkle-jax: warning: no intrinsics given"), p.stderr
