@@ -1,17 +1,16 @@
 """wrinkle_jax.nn (issue 7): tempered votes, the feature stack, the NNX module, gradients, training,
-save / load, and the learned select_grasp strategies.
+save / load (the learned select_grasp strategies: test_nn_strategies.py).
 
 Compilation dominates the cost on CPU, so the tests share one frame size, one intrinsics and one
 feature config (every jitted function is compiled once), and the gradient check and the training
 steps use one jitted loss (its VJP is compiled once).
 """
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from flax import nnx
+from helpers_nn import towel
 from jax.test_util import check_grads
 from tolerances import CURVATURE, ENTROPY, GRAD_FD, assert_close
 
@@ -181,19 +180,6 @@ def test_module_at_default_parameters_equals_the_non_learned_functions():
 # ------------------------------------------------------------------------ gradients, training, save/load
 
 
-def towel(i):
-    rng = np.random.default_rng(i)
-    c, a = rng.uniform(-0.08, 0.08, 2), rng.uniform(0, np.pi)
-
-    def h(x, y):
-        u = (x - c[0]) * np.cos(a) + (y - c[1]) * np.sin(a)
-        return 0.002 + 0.04 * np.exp(-0.5 * (u / 0.03) ** 2)
-
-    from wrinkle_jax._src.cloth.state import heightfield_state
-
-    return dataclasses.replace(heightfield_state(h), scene_id=f"t{i}", seed=i)
-
-
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     """Three rendered towels (Kinect noise and holes) at H x W with their grasp labels."""
@@ -312,24 +298,3 @@ def test_train_and_save_load_round_trip(tiny, tmp_path):
         nn.load_scorer(tmp_path / "module.npz")
     with pytest.raises(FileNotFoundError, match="train_scorer"):
         nn.load_scorer(tmp_path / "missing.npz")
-
-
-# ---------------------------------------------------------------------------------- select_grasp
-
-
-def test_learned_strategies_use_the_stored_weights():
-    from wrinkle_jax._src.cloth.render import render
-
-    model = nn.load_variant("nofeatures")
-    th, tw = model.shape
-    sc = render(towel(3), shape=(th, tw), seed=3)
-    for strategy in ("learned_nofeatures", "learned"):
-        g = wj.select_grasp(sc.depth, mask=sc.cloth_mask, strategy=strategy, intrinsics=sc.intrinsics)
-        p = g.maps["learned"]
-        assert p.shape == (th, tw) and np.all((p > 0) & (p < 1))
-        assert sc.cloth_mask[g.pixel] and 0 < g.score < 1
-        assert g.params["weights_file"] == {"learned": "scorer_learned.npz",
-                                            "learned_nofeatures": "scorer_nofeatures.npz"}[strategy]
-    with pytest.raises(ValueError, match="whole multiple"):
-        wj.select_grasp(sc.depth[:, : tw - 2], mask=sc.cloth_mask[:, : tw - 2], strategy="learned_nofeatures",
-                        intrinsics=sc.intrinsics)
