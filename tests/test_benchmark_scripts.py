@@ -289,6 +289,7 @@ def test_scales_dry_run_on_cpu(tmp_path, capsys, monkeypatch):
     out = tmp_path / "res"
     assert scales.main(["--sections", "window,targets,memory", "--backends", "jax,warp", "--peers", "skimage",
                         "--sweep-size", "72x88", "--windows", "15,65", "--target-size", "72x88", "--memory-size", "72x88",
+                        "--scenes", "masked,full",
                         "--repeats", "1", "--budget", "0.2", "--interleave", "3", "--out", str(out), "--tag", "t"]) == 0
     (js,) = out.glob("scales-cpu-t-*.json")
     assert js.with_suffix(".png").exists()
@@ -297,9 +298,13 @@ def test_scales_dry_run_on_cpu(tmp_path, capsys, monkeypatch):
     assert {r["section"] for r in rows} == {"window", "targets", "memory"} and all("median_s" in r for r in rows)
     assert {r["window"] for r in rows if r["section"] == "window"} == {15, 65}
     # the targets' window rows are the window sweep's measurements, reused, not measured again
-    assert all(r.get("reused") for r in rows if r["section"] == "targets" and r["window"] in (15, 65))
-    ratios = [c for c in rec["targets"] if not c["target"].startswith("peak memory")]
+    assert all(r.get("reused") for r in rows
+               if r["section"] == "targets" and r["window"] in (15, 65) and r["scene"] == "masked")
+    ratios = [c for c in rec["targets"] if not c["target"].startswith(("peak memory", "M2"))]
     assert len(ratios) == 12  # 3 CPU targets x 2 backends x 2 scenes-or-kinds, + window and grad per backend
+    # the second milestone's ratios are on the towel frame, not asked for here: not measured, not a miss
+    m2 = [c for c in rec["targets"] if c["target"].startswith("M2 CPU")]
+    assert len(m2) == 4 and all(c["status"] == "not measured" for c in m2)
     for c in ratios:
         assert c["interleaved_rounds"] == 3 and c["ratio"] == pytest.approx(c["interleaved_s"][0] / c["interleaved_s"][1])
         faster = "faster" in c["target"]
@@ -315,13 +320,19 @@ def test_scales_dry_run_on_cpu(tmp_path, capsys, monkeypatch):
         assert warp_row["peak_bytes"] > 0 and mem["warp"]["status"] == "pass"
     printed = capsys.readouterr().out
     assert f"wrote results (JSON) to {js}" in printed and f"wrote figure (PNG) to {js.with_suffix('.png')}" in printed
-    # --interleave 0: the sequential ratios are the verdict
+    # --interleave 0: the sequential ratios are the verdict; on the stored towel's full noisy frame (Warp
+    # only: its kernels are compiled once per machine, JAX's rows would each compile)
     assert scales.main(["--sections", "targets", "--backends", "warp", "--peers", "", "--target-size", "72x80",
-                        "--repeats", "1", "--budget", "0.1", "--interleave", "0", "--out", str(out), "--tag", "s"]) == 0
+                        "--scenes", "towel", "--repeats", "1", "--budget", "0.1", "--interleave", "0",
+                        "--out", str(out), "--tag", "s"]) == 0
     (js,) = out.glob("scales-cpu-s-*.json")
     assert not js.with_suffix(".png").exists()  # nothing to plot in a targets-only run
-    checks = [c for c in json.loads(js.read_text())["targets"] if "ratio" in c]
+    rec = json.loads(js.read_text())
+    assert "towel" in {r["scene"] for r in rec["rows"]} and all("median_s" in r for r in rec["rows"])
+    checks = [c for c in rec["targets"] if "ratio" in c]
     assert checks and all("interleaved_rounds" not in c for c in checks)
+    assert {"M2 CPU soft <= 3x hard, full frame: warp",
+            "M2 CPU window 65 <= 1.3x window 15, full frame: warp"} <= {c["target"] for c in checks}
 
 
 def test_scales_memory_row_without_a_peak_of_its_own_is_not_measured():
@@ -334,8 +345,12 @@ def test_scales_memory_row_without_a_peak_of_its_own_is_not_measured():
     for peak in (0, None):
         (c,) = scales.memory_checks([dict(row, peak_bytes=peak, peak_kind="not measured: no reset")])
         assert c["status"] == "not measured" and "ratio" not in c
-    (c,) = scales.memory_checks([dict(row, peak_bytes=3e8, peak_kind="process peak RSS growth")])
+    # a measured row is judged twice: the first milestone's 1.5 GB and the second's ("M2") 1 GB
+    c, m2 = scales.memory_checks([dict(row, peak_bytes=3e8, peak_kind="process peak RSS growth")])
     assert c["status"] == "pass" and c["ratio"] == pytest.approx(0.2)
+    assert m2["target"].startswith("M2 peak memory <= 1 GB") and m2["ratio"] == pytest.approx(0.3)
+    (c, m2) = scales.memory_checks([dict(row, peak_bytes=1.2e9, peak_kind="process peak RSS growth")])
+    assert c["status"] == "pass" and m2["status"] == "miss"
 
 
 def test_scales_figure_has_no_overlapping_labels_and_no_legend_over_data():
