@@ -147,8 +147,7 @@ warp_case = functools.partial(angle_case, min_side=9, max_side=40, dtypes=(np.fl
 @settings(max_examples=3)  # each example compiles its own shapes
 @given(data=st.data())
 def test_jax_matches_reference_float64(flags, data):
-    case = data.draw(angle_case(flags), label="case")
-    inc, az, opts = case
+    inc, az, opts = data.draw(angle_case(flags), label="case")
     ref = wj.angle_entropy(inc, az, backend="numpy", **opts)
     out = wj.angle_entropy(jnp.asarray(inc), jnp.asarray(az), backend="jax", chunk=5, **opts)
     assert out.shape == ref.shape == (math.ceil(inc.shape[0] / opts["stride"]), math.ceil(inc.shape[1] / opts["stride"]))
@@ -159,8 +158,7 @@ def test_jax_matches_reference_float64(flags, data):
 @settings(max_examples=4)
 @given(data=st.data())
 def test_entropy_range(flags, data):
-    case = data.draw(angle_case(flags, max_side=16), label="case")
-    inc, az, opts = case
+    inc, az, opts = data.draw(angle_case(flags, max_side=16), label="case")
     n_phi, n_theta = opts["bins"]
     cap = 1 if opts["polar_cap"] > 0 else 0
     top = math.log(n_phi * n_theta + cap) if opts["joint"] else math.log(n_phi) + math.log(n_theta + cap)
@@ -503,8 +501,7 @@ def assert_same_kernels(jax_out, numpy_out, dtype):
 @settings(max_examples=7)
 @given(data=st.data())
 def test_warp_matches_reference(flags, data, device):
-    case = data.draw(warp_case(flags), label="case")
-    inc, az, opts = case
+    inc, az, opts = data.draw(warp_case(flags), label="case")
     ref = wj.angle_entropy(inc, az, backend="numpy", **opts)
     out = entropy(inc, az, "warp", device, **opts)
     assert isinstance(out, np.ndarray) and out.dtype == inc.dtype
@@ -534,8 +531,7 @@ def test_warp_float32_differences_are_small(voting, device):
 @settings(max_examples=2)
 @given(data=st.data())
 def test_warp_jax_input_matches_numpy_input(flags, data):
-    case = data.draw(warp_case(flags, max_side=24), label="case")
-    inc, az, opts = case
+    inc, az, opts = data.draw(warp_case(flags, max_side=24), label="case")
     out_np = wj.angle_entropy(inc, az, backend="warp", **opts)
     if opts["valid"] is not None:
         opts["valid"] = jnp.asarray(opts["valid"])

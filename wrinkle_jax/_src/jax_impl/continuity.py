@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .entropy import entropy_from_sums, strided_grid
+from .loops import until_unchanged
 
 
 def window_view(fp, row0, n_rows, cols, window, stride):
@@ -47,15 +48,7 @@ def members_connected(vote_v, right_v, down_v, window):
         new = reach | jnp.concatenate([f, rr], axis=1) | jnp.concatenate([ll, f], axis=1)
         return new | jnp.concatenate([g, dd], axis=0) | jnp.concatenate([uu, g], axis=0)
 
-    def cond(c):
-        return c[1]
-
-    def body(c):
-        new = step(c[0])
-        return new, jnp.any(new != c[0])
-
-    reach, _ = jax.lax.while_loop(cond, body, (reach, jnp.array(True)))
-    return reach
+    return until_unchanged(step, reach)
 
 
 def members_depth(vote_v, z_v, window, tolerance):

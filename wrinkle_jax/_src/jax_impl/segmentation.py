@@ -27,6 +27,8 @@ import numpy as np
 from skimage import morphology
 from skimage.color import colorconv
 
+from .loops import until_unchanged
+
 _SUBSET = 4000
 _MIN_BAND_POINTS = 50
 
@@ -233,14 +235,7 @@ def components(fg, seeds=None):
         t = t[t]
         return t[t]
 
-    def cond(state):
-        return state[1]
-
-    def body(state):
-        t = step(state[0])
-        return t, jnp.any(t != state[0])
-
-    table, _ = jax.lax.while_loop(cond, body, (table0, jnp.array(True)))
+    table = until_unchanged(step, table0)
     lab = table[1 : h * w + 1].reshape(h, w)
     return jnp.where(fg & (lab < big), lab, 0)
 
