@@ -91,7 +91,7 @@ def _wrinkledness_core(xp, z, valid, mask, *, intr, nopts, eopts):
 
 
 # Kept for wrinkle_jax._src.nn.features, which calls them on one raw frame.
-def _normals_and_validity(depth, intr, method, window, factor, backend, jitted=False):
+def normals_and_validity(depth, intr, method, window, factor, backend, jitted=False):
     """(normals, ok) of one raw depth frame (the camera stage included)."""
     xp = xp_of(backend)
     camera = _camera_module(xp)
@@ -108,10 +108,6 @@ def _camera_module(xp):
     else:
         from .jax_impl import camera
     return camera
-
-
-def _check_polar_cap(polar_cap, inclination_range):
-    return v.check_polar_cap(polar_cap, inclination_range)
 
 
 # --------------------------------------------------------------------------------------- normals

@@ -20,7 +20,7 @@ def curvature_stage(xp, z, valid, m, intr, sigma):
     return M.concavity.mean_curvature(pts, ok)
 
 
-def _curvature_single(xp, d, m, intr, sigma):
+def curvature_single(xp, d, m, intr, sigma):
     """curvature_stage of one raw depth frame (kept for wrinkle_jax._src.nn.features)."""
     z, valid = stage_modules(xp).camera.depth_to_metres(d)
     return curvature_stage(xp, z, valid, m, intr, sigma)

@@ -119,13 +119,13 @@ def _host_depth_m(frame):
     """The frame's depth in metres as NumPy, NaN at holes; None under a JAX trace."""
     if frame.backend == "numpy":
         return np.where(frame.valid, frame.z, np.nan)
-    return _concrete_depth_m(frame.depth)
+    return concrete_depth_m(frame.depth)
 
 
-def _concrete_depth_m(depth):
+def concrete_depth_m(depth):
     from .reference.camera import depth_to_metres
 
-    if v._is_tracer(depth):
+    if v.is_tracer(depth):
         return None
     z, valid = depth_to_metres(np.asarray(depth))
     return np.where(valid, z, np.nan)
@@ -140,14 +140,14 @@ def _plane_and_radius(frame, mask, plane, reference_depth, reach):
         if zc is None:
             raise ValueError("graspability under a JAX trace needs plane= and reference_depth= (the table plane "
                              "fit and the median cloth depth need concrete depth values).")
-    m_np = None if mask is None or v._is_tracer(mask) else np.broadcast_to(np.asarray(mask).astype(bool), shape)
+    m_np = None if mask is None or v.is_tracer(mask) else np.broadcast_to(np.asarray(mask).astype(bool), shape)
     if reference_depth is None:
         cloth = np.isfinite(zc) & (True if m_np is None else m_np)
         reference_depth = float(np.median(zc[cloth])) if cloth.any() else float(np.nanmedian(zc))
     reference_depth = v.check_positive_float("reference_depth", reference_depth)
     radius = max(1, int(round(reach * frame.intrinsics[0] / reference_depth)))
     if plane is None:
-        normal, offset = _fit_planes(zc, m_np, tuple(frame.intrinsics))
+        normal, offset = fit_planes(zc, m_np, tuple(frame.intrinsics))
     else:
         try:
             normal, offset = plane
@@ -259,7 +259,7 @@ def graspability_of(frame, nopts, eopts, *, sigma, scale, weights, reach, copts,
     return Graspability(*(np.asarray(a) for a in out)) if host else Graspability(*out)
 
 
-def _fit_planes(zc, mask, intr):
+def fit_planes(zc, mask, intr):
     from . import segmentation
     from .reference.camera import depth_to_points
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 from .ext_concavity import (
     DEFAULT_CONCAVITY_SCALE,
     DEFAULT_CONCAVITY_SIGMA,
-    _curvature_single,
+    curvature_single,
     concavity,
     concavity_weight,
     curvature_stage,
@@ -23,8 +23,8 @@ from .ext_graspability import (
     GRASP_WEIGHTS,
     Graspability,
     _check_grasp_weights,
-    _concrete_depth_m,
-    _fit_planes,
+    concrete_depth_m,
+    fit_planes,
     graspability,
 )
 from .ext_wrinkledness import (
@@ -50,5 +50,5 @@ __all__ = [
     "Multiscale", "NORMALIZATIONS", "angle_descriptors", "combine_scales", "concavity", "concavity_weight",
     "continuity_options", "continuous_wrinkledness", "curvature_stage", "depth_descriptors", "descriptor_entropy",
     "graspability", "multiscale_wrinkledness", "reweighted_wrinkledness",
-    "_check_grasp_weights", "_concrete_depth_m", "_curvature_single", "_fit_planes",
+    "_check_grasp_weights", "concrete_depth_m", "curvature_single", "fit_planes",
 ]

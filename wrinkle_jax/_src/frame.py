@@ -114,7 +114,7 @@ def make_frame(depth, *, intrinsics=None, mask=None, backend: str = "numpy", che
     from .intrinsics import warn_assumed
 
     unit = units.check_depth_unit(depth_unit, dtype)
-    if not v._is_tracer(depth):
+    if not v.is_tracer(depth):
         units.check_plausible(depth, unit, depth_unit is not None)
     v.check_mask("mask", mask, shape)
     intr = v.check_intrinsics(intrinsics, shape[-2:])

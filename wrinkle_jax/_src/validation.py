@@ -60,7 +60,7 @@ class Intrinsics(NamedTuple):
         return cls(525.0 * sx, 525.0 * sy, (319.5 + 0.5) * sx - 0.5, (239.5 + 0.5) * sy - 0.5)
 
 
-def _is_tracer(x: Any) -> bool:
+def is_tracer(x: Any) -> bool:
     try:
         import jax
 
@@ -191,7 +191,7 @@ def check_depth(depth: Any, name: str = "depth") -> tuple[tuple[int, ...], np.dt
         raise TypeError(f"{name} must be float metres or uint16 millimetres, got dtype {dtype}.")
     if shape[-2] < 3 or shape[-1] < 3:
         raise ValueError(f"{name} must be at least 3x3 pixels, got {shape[-2]}x{shape[-1]}.")
-    if not _is_tracer(depth):
+    if not is_tracer(depth):
         arr = np.asarray(depth)
         ok = (arr > 0) & np.isfinite(arr) if dtype.kind == "f" else arr > 0
         per_frame = ok.reshape((-1,) + shape[-2:]).any(axis=(1, 2))

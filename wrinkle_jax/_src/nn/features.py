@@ -110,7 +110,7 @@ class FeatureConfig:
                                                                            name="descriptor_window")
         if (dwin or scales[len(scales) // 2]) < self.cells:
             raise ValueError(f"the descriptor window must be at least cells={self.cells} pixels.")
-        cap = None if self.polar_cap is None else api._check_polar_cap(self.polar_cap, DEFAULT_INCLINATION_RANGE)
+        cap = None if self.polar_cap is None else v.check_polar_cap(self.polar_cap, DEFAULT_INCLINATION_RANGE)
         v.check_choice("normal_method", self.normal_method, v.NORMAL_METHODS)
         nwin = v.check_window(self.normal_window, hw, name="normal_window",
                               minimum=1 if self.normal_method == "gradient" else 3)
@@ -160,7 +160,7 @@ def feature_names(scales=(15, 33, 65)) -> tuple:
 
 def check_temperature(name, t):
     """A concrete temperature must lie in (1/2, SUPPORT]; a traced one is the caller's to keep there."""
-    if v._is_tracer(t):
+    if v.is_tracer(t):
         return t
     try:
         x = float(t)
@@ -174,7 +174,7 @@ def check_temperature(name, t):
 
 def check_warp_temperature(tau):
     """The Warp kernels vote bilinearly: the entropy temperature must be the concrete 1.0."""
-    if v._is_tracer(tau):
+    if v.is_tracer(tau):
         raise NotImplementedError("backend='warp' has only the bilinear soft vote (temperature=1.0), and a traced "
                                   "(jitted or learned) temperature was passed; leave temperature at its default "
                                   "1.0 (a Python float) or use backend='jax' for learnable temperatures.")
@@ -193,7 +193,7 @@ def _frame_jax(d, m, pn, pd, tau, dtau, *, intr, cfg):
     from ..jax_impl import angles
     from . import tempered
 
-    n, ok = api._normals_and_validity(d, intr, cfg.normal_method, cfg.normal_window, cfg.depth_change_factor,
+    n, ok = api.normals_and_validity(d, intr, cfg.normal_method, cfg.normal_window, cfg.depth_change_factor,
                                       "jax", jitted=True)
     ok = ok & m
     inc, az = angles.normal_angles(n)
@@ -208,7 +208,7 @@ def _cues_jax(d, m, pn, pd, inc, az, ok, dtau, *, intr, cfg):
     from ..jax_impl import camera, descriptors
     from . import tempered
 
-    curv, defined = extensions._curvature_single(jnp, d, m, intr, cfg.sigma)
+    curv, defined = extensions.curvature_single(jnp, d, m, intr, cfg.sigma)
     z, valid = camera.depth_to_metres(d)
     pts = camera.depth_to_points(z, valid, intr)
     height = jnp.where(valid, jnp.sum(pts * pn.astype(z.dtype), axis=-1) + pd.astype(z.dtype), 0)
@@ -231,14 +231,14 @@ def _frame_numpy(d, m, pn, pd, tau, dtau, *, intr, cfg):
     from ..reference import angles, camera, descriptors, entropy
     from . import reference
 
-    n, ok = api._normals_and_validity(d, intr, cfg.normal_method, cfg.normal_window, cfg.depth_change_factor,
+    n, ok = api.normals_and_validity(d, intr, cfg.normal_method, cfg.normal_window, cfg.depth_change_factor,
                                       "numpy")
     ok = ok & m
     inc, az = angles.normal_angles(n)
     inc, az = np.where(ok, inc, 0), np.where(ok, az, 0)
     votes, nc = reference.joint_votes(inc, az, ok, cfg.bins, DEFAULT_INCLINATION_RANGE, tau, cfg.cap, SUPPORT)
     ent = np.stack([entropy.windowed_entropy([(votes, nc)], ok, w, 1, math.e) for w in cfg.scales])
-    curv, defined = extensions._curvature_single(np, d, m, intr, cfg.sigma)
+    curv, defined = extensions.curvature_single(np, d, m, intr, cfg.sigma)
     z, valid = camera.depth_to_metres(d)
     pts = camera.depth_to_points(z, valid, intr)
     height = np.where(valid, np.sum(pts * pn, axis=-1) + pd, 0)
@@ -282,13 +282,13 @@ def resolve_plane(depth, mask, plane, intr):
     shape = tuple(depth.shape)
     batched = len(shape) == 3
     if plane is None:
-        zc = extensions._concrete_depth_m(depth)
+        zc = extensions.concrete_depth_m(depth)
         if zc is None:
             raise ValueError("features under a JAX trace needs plane= (the table plane fit needs concrete depth); "
                              "pass plane=(normal, offset) as fit_table_plane returns, e.g. ((0, 0, -1), 0.75) for a "
                              "camera 0.75 m above the table looking straight down.")
-        m_np = None if mask is None or v._is_tracer(mask) else np.broadcast_to(np.asarray(mask).astype(bool), shape)
-        return extensions._fit_planes(zc, m_np, intr)
+        m_np = None if mask is None or v.is_tracer(mask) else np.broadcast_to(np.asarray(mask).astype(bool), shape)
+        return extensions.fit_planes(zc, m_np, intr)
     try:
         normal, offset = plane
     except (TypeError, ValueError):
@@ -385,7 +385,7 @@ def features(
 def compute(depth, mask, pn, pd, tau, dtau, *, intr, cfg, backend="jax"):
     """`features` after validation (cfg validated, plane resolved); the module calls this under traces."""
     if backend == "numpy":
-        if v._is_tracer(tau) or v._is_tracer(dtau) or v._is_tracer(depth):
+        if v.is_tracer(tau) or v.is_tracer(dtau) or v.is_tracer(depth):
             raise TypeError("backend='numpy' takes concrete arrays and temperatures; use backend='jax' under "
                             "jit or grad.")
         d = np.asarray(depth)
@@ -424,7 +424,7 @@ def _warp_features(d, m, pn, pd, dtau, *, intr, cfg):
     ent = _warp_entropy(d, m, intr=intr, cfg=cfg)
 
     def cues(dd, mm, pnn, pdd):
-        n, ok = api._normals_and_validity(dd, intr, cfg.normal_method, cfg.normal_window, cfg.depth_change_factor,
+        n, ok = api.normals_and_validity(dd, intr, cfg.normal_method, cfg.normal_window, cfg.depth_change_factor,
                                           "jax", jitted=True)
         ok = ok & mm
         inc, az = angles.normal_angles(n)
