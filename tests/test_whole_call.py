@@ -1,5 +1,7 @@
 """The whole select_grasp on the backend's device (issue 34): the JAX segmentation and table plane equal the
 NumPy reference, no NumPy stage runs inside the call for "jax" and "warp", and the grasp stays the same."""
+import re
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -141,3 +143,22 @@ def test_grasp_pixels_unchanged_on_the_sample_scenes(scenes, name):
         assert out.pixel == ref.pixel, backend
         assert out.score == pytest.approx(ref.score, abs=2e-3)
         np.testing.assert_allclose(out.maps["height"], ref.maps["height"], atol=1e-5, equal_nan=True)
+
+
+@pytest.mark.parametrize("backend", ["jax", "warp"])
+def test_device_path_refuses_the_colour_images_the_numpy_path_refuses(backend):
+    """The colour image is checked once, by the same function, on every path: an RGBA image or a float
+    image outside [0, 1] is the NumPy path's clear error on the device path too (it once went through
+    silently there)."""
+    if backend == "warp":
+        pytest.importorskip("warp")
+    sc = wj.sample_scene("default", seed=0, shape=(60, 80))
+    rgba = np.concatenate([sc.rgb, np.full(sc.rgb.shape[:2] + (1,), 255, np.uint8)], axis=-1)
+    loud = sc.rgb.astype(np.float32)  # 0..255 as floats
+    for rgb, says in ((rgba, "Drop an alpha channel"), (loud, "must be in [0, 1]")):
+        errors = []
+        for be in ("numpy", backend):
+            with pytest.raises(ValueError, match=re.escape(says)) as e:
+                wj.select_grasp(sc.depth, rgb=rgb, intrinsics=sc.intrinsics, window=9, backend=be)
+            errors.append(str(e.value))
+        assert errors[0] == errors[1]

@@ -384,13 +384,12 @@ def _device_context(frame, rgb, mask, backend, options) -> GraspContext:
 
 
 def _rgb01(rgb):
-    """The colour image as float32 in [0, 1] (checked as segment_cloth_rgb checks it)."""
-    from .segmentation import _check_rgb
+    """The colour image for the device: checked as segment_cloth_rgb checks it, then uint8 as it is
+    (companded by a table on the device) or float32 in [0, 1]."""
+    from .segmentation import check_rgb_image
 
-    arr = np.asarray(rgb)
-    if arr.dtype == np.uint8:
-        return arr  # companded by a table on the device
-    return _check_rgb(arr).astype(np.float32)
+    arr = check_rgb_image(rgb)
+    return arr if arr.dtype == np.uint8 else arr.astype(np.float32)
 
 
 @functools.cache

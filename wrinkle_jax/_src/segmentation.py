@@ -130,7 +130,9 @@ def _segment_rgb(img, pts, *, colour_space, lightness_weight, threshold, border,
     return _clean_mask(dist > threshold, opening_radius, closing_radius, min_size, fill_holes)
 
 
-def _check_rgb(rgb) -> np.ndarray:
+def check_rgb_image(rgb) -> np.ndarray:
+    """The colour image as a NumPy array, unchanged, once it is [H, W, 3] (at least 3x3), uint8 or a
+    finite float in [0, 1]; a clear error otherwise. Shared by every segmentation path (NumPy and JAX)."""
     if not hasattr(rgb, "shape") or not hasattr(rgb, "dtype"):
         try:
             rgb = np.asarray(rgb)
@@ -144,7 +146,7 @@ def _check_rgb(rgb) -> np.ndarray:
     if arr.shape[0] < 3 or arr.shape[1] < 3:
         raise ValueError(f"rgb must be at least 3x3 pixels, got {arr.shape[0]}x{arr.shape[1]}")
     if arr.dtype == np.uint8:
-        return arr.astype(np.float64) / 255.0
+        return arr
     if arr.dtype.kind == "f":
         if not np.all(np.isfinite(arr)):
             raise ValueError("rgb holds NaN or inf; a float rgb must be finite, in [0, 1]")
@@ -153,8 +155,14 @@ def _check_rgb(rgb) -> np.ndarray:
             raise ValueError(
                 f"float rgb must be in [0, 1], got values in [{lo:g}, {hi:g}]; "
                 "for 0..255 values pass uint8 (rgb.astype(np.uint8)) or divide by 255")
-        return arr.astype(np.float64)
+        return arr
     raise TypeError(f"rgb must be uint8 (0..255) or float in [0, 1], got dtype {arr.dtype}")
+
+
+def _check_rgb(rgb) -> np.ndarray:
+    """check_rgb_image, then float64 in [0, 1] (uint8 / 255)."""
+    arr = check_rgb_image(rgb)
+    return arr.astype(np.float64) / 255.0 if arr.dtype == np.uint8 else arr.astype(np.float64)
 
 
 # ----------------------------------------------------------------------------------------------------
