@@ -1,0 +1,138 @@
+"""A scene on the table: one or more towels and the rigid obstacles they lie on.
+
+The harder scene families (towels over a box or a bump, piles of towels) need more than one mesh and
+something under the cloth that is not the table. A `ClothScene` holds them; every cloth stage that
+takes a `ClothState` (one towel on a bare table) also takes a `ClothScene` (`as_scene` turns the one into
+the other), so the stored single-towel sets keep working unchanged.
+
+World frame as in `state.py`: metres, z up, the table top is z = 0.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from wrinkle_jax._src.cloth.state import ClothState
+
+OBSTACLE_KINDS = ("box", "bump")
+
+
+@dataclasses.dataclass(frozen=True)
+class Obstacle:
+    """A static rigid shape standing on the table (it does not move; the cloth lies on it).
+
+    Attributes:
+        kind: "box" (a cuboid resting on the table) or "bump" (a spherical cap rising from the table).
+        centre: (x, y) of its centre on the table [m].
+        size: box: full extents (sx, sy, sz) [m]; bump: (base radius, base radius, height) [m], the cap of
+            the sphere through the base circle and the apex at that height.
+        yaw: rotation about z [rad] (boxes).
+    """
+
+    kind: str
+    centre: tuple[float, float]
+    size: tuple[float, float, float]
+    yaw: float = 0.0
+
+    def __post_init__(self):
+        if self.kind not in OBSTACLE_KINDS:
+            raise ValueError(f"Obstacle.kind must be one of {OBSTACLE_KINDS}, got {self.kind!r}.")
+        c = tuple(float(v) for v in self.centre)
+        s = tuple(float(v) for v in self.size)
+        if len(c) != 2 or len(s) != 3:
+            raise ValueError(f"Obstacle needs centre (x, y) and size (sx, sy, sz), got {self.centre!r}, {self.size!r}.")
+        if not all(math.isfinite(v) for v in c + s + (float(self.yaw),)) or min(s) <= 0:
+            raise ValueError(f"Obstacle centre, size and yaw must be finite and sizes > 0 m, got {c}, {s}, {self.yaw}.")
+        if self.kind == "bump" and s[2] > s[0]:
+            raise ValueError(f"a bump is at most a half sphere: height {s[2]} m must not exceed its radius {s[0]} m.")
+        object.__setattr__(self, "centre", c)
+        object.__setattr__(self, "size", s)
+        object.__setattr__(self, "yaw", float(self.yaw))
+
+    @property
+    def height(self) -> float:
+        return self.size[2]
+
+    def sphere(self) -> tuple[tuple[float, float, float], float]:
+        """A bump's sphere: (centre (x, y, z), radius); the centre lies below the table."""
+        r, h = self.size[0], self.size[2]
+        radius = (r * r + h * h) / (2 * h)
+        return (self.centre[0], self.centre[1], h - radius), radius
+
+    def height_at(self, x, y) -> np.ndarray:
+        """Top surface height above the table at world (x, y) [m]; 0 where the obstacle is not."""
+        x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+        dx, dy = x - self.centre[0], y - self.centre[1]
+        if self.kind == "box":
+            c, s = math.cos(self.yaw), math.sin(self.yaw)
+            u, v = c * dx + s * dy, -s * dx + c * dy
+            inside = (np.abs(u) <= self.size[0] / 2) & (np.abs(v) <= self.size[1] / 2)
+            return np.where(inside, self.size[2], 0.0)
+        (_, _, cz), radius = self.sphere()
+        d2 = dx * dx + dy * dy
+        return np.where(d2 < self.size[0] ** 2, cz + np.sqrt(np.maximum(radius * radius - d2, 0.0)), 0.0).clip(0.0)
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "centre": list(self.centre), "size": list(self.size), "yaw": self.yaw}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Obstacle":
+        return cls(d["kind"], tuple(d["centre"]), tuple(d["size"]), float(d.get("yaw", 0.0)))
+
+
+@dataclasses.dataclass(frozen=True)
+class ClothScene:
+    """Towels (each a `ClothState`, world frame) and obstacles on one table.
+
+    Attributes:
+        towels: one or more towels; in a pile they overlap and touch.
+        obstacles: rigid shapes under the cloth (may be empty).
+        family: the scene family that made it (e.g. "plateau", "pile"; "" for a plain towel).
+        seed: the seed that made the scene.
+        scene_id: a short unique name.
+        config: what made it besides the towels' own configs (JSON-serialisable).
+    """
+
+    towels: tuple[ClothState, ...]
+    obstacles: tuple[Obstacle, ...] = ()
+    family: str = ""
+    seed: int = 0
+    scene_id: str = ""
+    config: dict = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        towels = tuple(self.towels) if not isinstance(self.towels, ClothState) else (self.towels,)
+        if not towels or not all(isinstance(t, ClothState) for t in towels):
+            raise ValueError(f"ClothScene.towels must be one or more ClothState, got {self.towels!r:.80}.")
+        obstacles = tuple(self.obstacles)
+        if not all(isinstance(o, Obstacle) for o in obstacles):
+            raise ValueError("ClothScene.obstacles must be Obstacle records (Obstacle.from_dict reads a dict).")
+        object.__setattr__(self, "towels", towels)
+        object.__setattr__(self, "obstacles", obstacles)
+
+    @property
+    def towel(self) -> ClothState:
+        """The first towel (the only one outside piles)."""
+        return self.towels[0]
+
+    def support_height(self, x, y) -> np.ndarray:
+        """Height of what the cloth rests on at (x, y): the tallest obstacle there, else the table (0)."""
+        h = np.zeros(np.broadcast(np.asarray(x), np.asarray(y)).shape)
+        for o in self.obstacles:
+            h = np.maximum(h, o.height_at(x, y))
+        return h
+
+
+def as_scene(scene) -> ClothScene:
+    """A `ClothScene` from a `ClothScene` (itself) or a `ClothState` (that towel on a bare table)."""
+    if isinstance(scene, ClothScene):
+        return scene
+    if isinstance(scene, ClothState):
+        return ClothScene((scene,), (), family=str(scene.config.get("family", "")), seed=scene.seed,
+                          scene_id=scene.scene_id)
+    raise ValueError(f"expected a ClothState or a ClothScene, got {type(scene).__name__}.")
+
+
+__all__ = ["OBSTACLE_KINDS", "ClothScene", "Obstacle", "as_scene"]
