@@ -455,20 +455,7 @@ def ratio_checks(rows, args, remeasure=None):
     size = parse_size(args.target_size)
     b64 = (64, 64)
     checks = []
-
-    def add(name, num, den, limit, kind, note=""):
-        if num is None or den is None:
-            checks.append({"target": name, "status": "not measured", "note": note})
-            return
-        ratio = num["per_frame_s"] / den["per_frame_s"]
-        extra = {}
-        again = remeasure(num, den) if remeasure is not None else None
-        if again is not None:
-            # same batch on both sides: the ratio of the call medians is the per-frame ratio
-            extra = {"ratio_sequential": ratio, "interleaved_rounds": again[2],
-                     "interleaved_s": [again[0], again[1]]}
-            ratio = again[0] / again[1]
-        checks.append(verdict(name, ratio, limit, kind, note, **extra))
+    add = ratio_adder(checks, remeasure)
 
     base = dict(size=size, window=33, bins=b64, joint=True)
     if not gpu:
@@ -500,13 +487,35 @@ def ratio_checks(rows, args, remeasure=None):
             ms = warp["per_frame_s"] * 1e3
             checks.append(verdict("GPU warp <= 0.5 ms per frame (soft, batch)", ms / 0.5, 1.0, "ratio",
                                   f"{ms:.3f} ms per frame at batch {warp.get('batch')}"))
-    return checks + milestone2_checks(rows, args, add, checks)
+    return checks + milestone2_checks(rows, args, remeasure)
 
 
-def milestone2_checks(rows, args, add, checks):
-    """The second speed milestone's targets ("M2"), on the towel's full noisy frame unless named "mask".
-    `add` appends to `checks` (ratio_checks' helper, interleaved re-timing included); returns nothing new."""
+def ratio_adder(checks, remeasure):
+    """add(name, num, den, limit, kind, note): one ratio target appended to `checks`, re-timed by
+    `remeasure` (interleaved blocks) where it is given."""
+
+    def add(name, num, den, limit, kind, note=""):
+        if num is None or den is None:
+            checks.append({"target": name, "status": "not measured", "note": note})
+            return
+        ratio = num["per_frame_s"] / den["per_frame_s"]
+        extra = {}
+        again = remeasure(num, den) if remeasure is not None else None
+        if again is not None:
+            # same batch on both sides: the ratio of the call medians is the per-frame ratio
+            extra = {"ratio_sequential": ratio, "interleaved_rounds": again[2],
+                     "interleaved_s": [again[0], again[1]]}
+            ratio = again[0] / again[1]
+        checks.append(verdict(name, ratio, limit, kind, note, **extra))
+
+    return add
+
+
+def milestone2_checks(rows, args, remeasure=None):
+    """The second speed milestone's targets ("M2"), on the towel's full noisy frame unless named "mask"."""
     gpu, dev = args.device == "gpu", args.device.upper()
+    checks = []
+    add = ratio_adder(checks, remeasure)
     size = parse_size(args.target_size)
     base = dict(size=size, window=33, bins=(64, 64), joint=True, scene="towel")
 
@@ -541,7 +550,7 @@ def milestone2_checks(rows, args, add, checks):
             t("warp", args.voting, window=15), 1.3, "ratio")
         add("M2 CPU hard joint: jax >= 10x faster than skimage, full frame", t("skimage", "hard"), t("jax", "hard"),
             10, "faster")
-    return []
+    return checks
 
 
 def memory_checks(rows):
