@@ -1,5 +1,8 @@
-"""The Kinect v1 depth model shared by both scene kinds: depth error, projector shadows, grazing-angle
-dropouts, speckle holes, range limits.
+"""The depth sensors' models, shared by both scene kinds: `KinectNoise` (Kinect v1, structured light:
+depth error, projector shadows, grazing-angle dropouts, speckle holes, range limits) and `ToFNoise`
+(a continuous-wave time-of-flight camera: multipath in folds, flying pixels at depth edges, amplitude-
+dependent noise, low-signal and saturation holes). `apply_noise` applies either, chosen by its type;
+both report the same hole codes (`HOLE_*`).
 
 The Kinect v1 measures the disparity d (pixels) of its projected IR pattern between the IR camera and
 the projector, a baseline b = 7.5 cm apart, and reports z = b f / d (Khoshelham and Elberink,
@@ -140,14 +143,14 @@ SAMPLE_SCENE_NOISE = KinectNoise(disparity_step=0.0, min_range=0.0, depth_error=
                                  flank_deg=(50.0, 70.0), speckle="blobs")
 
 
-def noise_model(noise, default: KinectNoise) -> KinectNoise | None:
-    """A renderer's `noise` argument as a model: True -> `default`, False or None -> None (no noise), a
-    `KinectNoise` -> itself."""
-    if isinstance(noise, KinectNoise):
+def noise_model(noise, default):
+    """A renderer's `noise` argument as a sensor model: True -> `default`, False or None -> None (no
+    noise), a `KinectNoise` or `ToFNoise` -> itself."""
+    if isinstance(noise, (KinectNoise, ToFNoise)):
         return noise
     if noise is None or isinstance(noise, (bool, np.bool_)):
         return default if noise else None
-    raise TypeError(f"noise must be True, False or a KinectNoise, got {type(noise).__name__}.")
+    raise TypeError(f"noise must be True, False, a KinectNoise or a ToFNoise, got {type(noise).__name__}.")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -325,3 +328,183 @@ def apply_kinect_noise(view: SensorView, intrinsics, noise: KinectNoise, rng):
     holes[~surf | (z < noise.min_range) | (z > noise.max_range)] = HOLE_RANGE
     depth = np.where(holes == HOLE_NONE, depth, 0.0).astype(np.float32)
     return depth, holes
+
+
+# ----------------------------------------------------------------------------------------------------
+# Time of flight
+
+
+@dataclasses.dataclass(frozen=True)
+class ToFNoise:
+    """Parameters of the continuous-wave time-of-flight depth model (a Kinect v2-like camera).
+
+    The illuminator sits at the lens (coaxial), so there are no projector shadows, and the return's
+    amplitude is a = cos(angle to the camera ray) (ref_depth / z)^2 (a Lambertian surface of uniform
+    albedo; 1 facing the camera at ref_depth). The model, in the order it is applied:
+
+    1. Multipath: light that reaches a pixel's surface point by way of another part of the surface
+       travels further, so concave regions (the valleys between folds, the corner where a fold meets
+       the table) read too far. The bias is `multipath_gain` times the concavity: how far the point
+       lies behind its neighbourhood's mean depth (a Gaussian of `multipath_radius` metres, the
+       mean of a plane being the plane itself), 0 on convex and flat surfaces.
+    2. Flying pixels: a pixel whose footprint straddles a depth discontinuity (a jump of more than
+       `flying_jump` metres to one of its 8 neighbours) mixes the two returns and reports a depth in
+       between: with probability `flying_prob`, z + w (z_neighbour - z) with w ~ U(0, 1), towards the
+       neighbour of the largest jump.
+    3. Axial noise: Gaussian, independent per pixel, sigma = axial_sigma / sqrt(a) (shot-noise limited:
+       sigma grows as 1 / sqrt(amplitude), i.e. linearly with depth and as 1 / sqrt(cos) at grazing
+       angles), capped at `max_sigma`.
+    4. Holes: low signal (a below `low_signal[1]`: the hole probability rises linearly to 1 at
+       `low_signal[0]`; grazing angles, far surfaces) -> HOLE_GRAZING; saturation (a above
+       `saturation`: close, facing surfaces) and the range limits -> HOLE_RANGE; `dropout_fraction`
+       of isolated pixels -> HOLE_SPECKLE.
+
+    Attributes:
+        axial_sigma: metres, the axial noise facing the camera at ref_depth.
+        ref_depth: metres, where the amplitude is 1.
+        max_sigma: metres, cap of the axial noise.
+        multipath_gain: depth bias per metre of concavity (0: no multipath).
+        multipath_radius: metres, the scale (Gaussian sigma on the surface) of the interreflections.
+        flying_jump: metres, a depth jump to a neighbour above this makes a mixed pixel.
+        flying_prob: chance that a pixel at such a jump reports a mixed depth.
+        low_signal: (all lost, none lost) amplitudes of the low-signal hole ramp.
+        saturation: amplitude above which the pixel saturates (a hole); inf: never.
+        dropout_fraction: fraction of isolated pixels lost anywhere.
+        min_range, max_range: metres; depth outside is a hole (Kinect v2: 0.5 to 4.5 m).
+        round_mm: report whole millimetres (uint16 output).
+    """
+
+    axial_sigma: float = 0.0015
+    ref_depth: float = 1.0
+    max_sigma: float = 0.02
+    multipath_gain: float = 0.5
+    multipath_radius: float = 0.01
+    flying_jump: float = 0.01
+    flying_prob: float = 0.7
+    low_signal: tuple[float, float] = (0.04, 0.2)
+    saturation: float = 4.0
+    dropout_fraction: float = 0.001
+    min_range: float = 0.5
+    max_range: float = 4.5
+    round_mm: bool = True
+
+    def __post_init__(self):
+        for name in ("axial_sigma", "ref_depth", "max_sigma", "multipath_gain", "multipath_radius", "flying_jump",
+                     "flying_prob", "dropout_fraction", "min_range", "max_range"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"ToFNoise.{name} must be a finite number >= 0, got {v!r}.")
+        for name in ("ref_depth", "flying_jump", "multipath_radius"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"ToFNoise.{name} must be > 0, got {getattr(self, name)}.")
+        if not (self.flying_prob <= 1 and self.dropout_fraction < 1):
+            raise ValueError(f"ToFNoise.flying_prob must be in [0, 1] and dropout_fraction in [0, 1), got "
+                             f"{self.flying_prob}, {self.dropout_fraction}.")
+        lo, hi = self.low_signal
+        if not 0 <= lo < hi:
+            raise ValueError(f"ToFNoise.low_signal must be (all lost, none lost) with 0 <= first < second, "
+                             f"got {self.low_signal}.")
+        if not (isinstance(self.saturation, (int, float)) and self.saturation > hi):
+            raise ValueError(f"ToFNoise.saturation must be a number above low_signal[1] = {hi} (inf: never), "
+                             f"got {self.saturation!r}.")
+        if not self.min_range < self.max_range:
+            raise ValueError(f"ToFNoise needs min_range < max_range, got {self.min_range}, {self.max_range}.")
+
+    @property
+    def baseline(self) -> float:
+        """The illuminator's offset from the lens: 0 (coaxial), so the renderer's projector is the camera."""
+        return 0.0
+
+    def amplitude(self, z, cos_camera):
+        """Relative return amplitude at depth z (metres) and incidence cosine."""
+        z = np.asarray(z, np.float64)
+        return np.clip(cos_camera, 0.0, 1.0) * (self.ref_depth / np.where(z > 0, z, np.inf)) ** 2
+
+    def depth_sigma(self, z, cos_camera=1.0):
+        """Axial noise (metres) at depth z and incidence cosine."""
+        a = self.amplitude(z, cos_camera)
+        return np.minimum(self.axial_sigma / np.sqrt(np.maximum(a, 1e-12)), self.max_sigma)
+
+
+def _fill_nearest(z, valid):
+    """z with every invalid pixel set to its nearest valid one's value."""
+    if valid.all() or not valid.any():
+        return z
+    idx = ndimage.distance_transform_edt(~valid, return_distances=False, return_indices=True)
+    return z[tuple(idx)]
+
+
+def tof_concavity(z, fx, radius):
+    """Concavity (metres, >= 0) of a depth image: how far each point lies behind the Gaussian mean of
+    its neighbourhood (sigma `radius` metres, in pixels at the median depth). The image is padded by
+    odd reflection, so a plane's mean is the plane itself up to the image border; 0 where z is 0."""
+    surf = z > 0
+    if not surf.any():
+        return np.zeros_like(z)
+    sigma = float(radius * fx / np.median(z[surf]))
+    filled = _fill_nearest(z, surf)
+    pad = int(math.ceil(3 * sigma)) + 1
+    padded = np.pad(filled, pad, mode="reflect", reflect_type="odd")
+    mean = ndimage.gaussian_filter(padded, sigma, truncate=3.0)[pad:-pad, pad:-pad]
+    return np.where(surf, np.maximum(filled - mean, 0.0), 0.0)
+
+
+def _flying_pixels(z, surf, noise, rng):
+    """Depth with mixed pixels at discontinuities, and the bool map of the pixels mixed."""
+    h, w = z.shape
+    zp = np.pad(np.where(surf, z, np.nan), 1, constant_values=np.nan)
+    best = np.zeros((h, w))
+    for dr in (-1, 0, 1):
+        for dc in (-1, 0, 1):
+            if dr or dc:
+                d = zp[1 + dr:1 + dr + h, 1 + dc:1 + dc + w] - z
+                d = np.where(np.isfinite(d), d, 0.0)
+                best = np.where(np.abs(d) > np.abs(best), d, best)
+    edge = surf & (np.abs(best) > noise.flying_jump)
+    u, wgt = rng.random((h, w)), rng.random((h, w))
+    mixed = edge & (u < noise.flying_prob)
+    return np.where(mixed, z + wgt * best, z), mixed
+
+
+def apply_tof_noise(view: SensorView, intrinsics, noise: ToFNoise, rng):
+    """The time-of-flight model on a noise-free frame: (depth [H, W] float32 metres, 0 at holes; holes
+    uint8, the Kinect model's codes). `view.cos_projector`, `projector_shadow` and `away` are not read
+    (the illuminator is coaxial).
+
+    rng draws, in this order: the flying pixels (chance, weight), the axial noise, the low-signal
+    chance, the dropouts. Hole causes, the later winning: dropout, low signal, saturation and range.
+    """
+    h, w = view.depth.shape
+    z = view.depth.astype(np.float64)
+    surf = z > 0
+    depth = z
+    if noise.multipath_gain > 0:
+        depth = depth + noise.multipath_gain * tof_concavity(z, float(intrinsics[0]), noise.multipath_radius)
+    depth, _ = _flying_pixels(depth, surf, noise, rng)
+    cos_cam = np.where(surf, view.cos_camera, 0.0)
+    sigma = noise.depth_sigma(z, cos_cam)
+    depth = depth + np.where(surf, sigma, 0.0) * rng.standard_normal((h, w))
+    amp = noise.amplitude(z, cos_cam)
+    lo, hi = noise.low_signal
+    low = rng.random((h, w)) < np.clip((hi - amp) / (hi - lo), 0.0, 1.0)
+    dropout = rng.random((h, w)) < noise.dropout_fraction
+    if noise.round_mm:
+        depth = np.round(depth * 1000.0) / 1000.0
+    holes = np.zeros((h, w), np.uint8)
+    holes[dropout] = HOLE_SPECKLE
+    holes[surf & low] = HOLE_GRAZING
+    holes[~surf | (amp > noise.saturation) | (depth < noise.min_range) | (depth > noise.max_range)] = HOLE_RANGE
+    return np.where(holes == HOLE_NONE, depth, 0.0).astype(np.float32), holes
+
+
+def apply_noise(view: SensorView, intrinsics, noise, rng):
+    """The sensor model `noise` (a `KinectNoise` or a `ToFNoise`) on a noise-free frame: (depth float32
+    metres, 0 at holes; holes uint8 `HOLE_*`). The one application path of both renderers."""
+    if isinstance(noise, KinectNoise):
+        return apply_kinect_noise(view, intrinsics, noise, rng)
+    if isinstance(noise, ToFNoise):
+        return apply_tof_noise(view, intrinsics, noise, rng)
+    raise TypeError(f"noise must be a KinectNoise or a ToFNoise, got {type(noise).__name__}.")
+
+
+SENSORS = {"kinect_v1": KinectNoise, "tof": ToFNoise}

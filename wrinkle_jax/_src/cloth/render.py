@@ -31,7 +31,7 @@ import numpy as np
 
 from ..validation import Intrinsics, check_intrinsics
 from .imaging import LIGHT_DIR, TABLE_RGB, TOWEL_RGB, check_image_shape, srgb
-from .noise import (CLOTH, HOLE_NAMES, TABLE, KinectNoise, SensorView, apply_kinect_noise, incidence_cosines,
+from .noise import (CLOTH, HOLE_NAMES, TABLE, KinectNoise, SensorView, apply_noise, incidence_cosines,
                     noise_model, add_pixel_noise)
 from .state import ClothState, grid_faces
 
@@ -203,15 +203,21 @@ def _cloth_mesh(state: ClothState, subdivision: int):
 # Camera
 
 
-def camera_pose(camera_height: float = 0.75, tilt_deg: float = 0.0, seed: int = 0) -> np.ndarray:
+def camera_pose(camera_height: float = 0.75, tilt_deg: float = 0.0, seed: int = 0,
+                tilt_axis_deg: float | None = None, aim: bool = False) -> np.ndarray:
     """[4, 4] camera-to-world pose: above the origin at `camera_height`, looking down (OpenCV axes).
 
     With `tilt_deg` > 0 the camera turns by that angle about a horizontal axis through its centre whose
-    azimuth is drawn from `seed`.
+    azimuth (degrees from world +x) is `tilt_axis_deg`, or drawn from `seed` when None. With `aim` the
+    camera then moves sideways (keeping its height) until its optical axis meets the table at the
+    origin, as a tilted camera mounted to look at the workspace does.
     """
     rot = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # columns: camera x, y, z
     if tilt_deg:
-        az = np.random.default_rng([int(seed), 7]).uniform(-math.pi, math.pi)
+        if tilt_axis_deg is not None and not math.isfinite(float(tilt_axis_deg)):
+            raise ValueError(f"tilt_axis_deg must be a finite number of degrees or None, got {tilt_axis_deg!r}.")
+        az = (np.random.default_rng([int(seed), 7]).uniform(-math.pi, math.pi) if tilt_axis_deg is None
+              else math.radians(float(tilt_axis_deg)))
         axis = np.array([math.cos(az), math.sin(az), 0.0])
         a = math.radians(tilt_deg)
         k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
@@ -219,6 +225,8 @@ def camera_pose(camera_height: float = 0.75, tilt_deg: float = 0.0, seed: int = 
     pose = np.eye(4)
     pose[:3, :3] = rot
     pose[:3, 3] = (0.0, 0.0, camera_height)
+    if aim:  # origin + s * axis on the table: s = height / -axis_z
+        pose[:2, 3] = -camera_height * rot[:2, 2] / -rot[2, 2]
     return pose
 
 
@@ -295,7 +303,7 @@ def render_rgb(kind, uv, points, normals, light_shadow, towel_size, *, towel_rgb
 
 def render(state: ClothState, *, shape=(480, 640), camera_height: float = 0.75, intrinsics=None,
            noise=True, seed: int = 0, tilt_deg: float = 0.0, subdivision: int = 3, towel_rgb=None,
-           table_rgb=TABLE_RGB, device=None) -> RenderedScene:
+           table_rgb=TABLE_RGB, device=None, tilt_axis_deg=None, aim: bool = False) -> RenderedScene:
     """Ray-cast a towel and the table as a top-down Kinect v1 sees them.
 
     Args:
@@ -305,13 +313,15 @@ def render(state: ClothState, *, shape=(480, 640), camera_height: float = 0.75, 
             project uses 0.6-0.9).
         intrinsics: `Intrinsics` / (fx, fy, cx, cy); None: Kinect v1 (525 px at 640x480) scaled to `shape`.
         noise: True (the default `KinectNoise()`), False (noise-free: depth = true depth, no holes,
-            no RGB noise) or a `KinectNoise`.
+            no RGB noise), a `KinectNoise` or a `ToFNoise` (noise.py; its illuminator is coaxial).
         seed: render seed (depth noise, holes, RGB noise, towel hue jitter, tilt axis).
-        tilt_deg: camera tilt from the vertical, degrees, in [0, 10].
+        tilt_deg: camera tilt from the vertical, degrees, in [0, 20].
         subdivision: Catmull-Rom upsampling factor of the particle grid, 1..6.
         towel_rgb: linear towel albedo; None: the paper's red towel with a small seeded jitter.
         table_rgb: linear table albedo.
         device: Warp device for the ray casting (None: "cpu").
+        tilt_axis_deg: azimuth of the tilt axis, degrees from world +x; None: drawn from `seed`.
+        aim: a tilted camera moves sideways until its optical axis meets the table at the origin.
 
     Returns:
         A `RenderedScene`.
@@ -340,7 +350,7 @@ def render(state: ClothState, *, shape=(480, 640), camera_height: float = 0.75, 
 
     points, faces, vnormals, uv, _ = cloth_mesh(state, int(subdivision))
     mesh = warp_mesh(state, int(subdivision), device)
-    pose = camera_pose(camera_height, float(tilt_deg), int(seed))
+    pose = camera_pose(camera_height, float(tilt_deg), int(seed), tilt_axis_deg, bool(aim))
     rot, origin = pose[:3, :3], pose[:3, 3]
     baseline = noise.baseline if noise is not None else KinectNoise().baseline
     projector = origin + rot[:, 0] * baseline
@@ -355,7 +365,7 @@ def render(state: ClothState, *, shape=(480, 640), camera_height: float = 0.75, 
         cam_normals = np.where(hit[..., None], ray["normal"] @ rot, 0.0)  # world -> camera: R^T n
         cos_cam, cos_proj = incidence_cosines(true_depth, cam_normals, intr, noise.baseline)
         view = SensorView(true_depth, cos_cam, cos_proj, ray["proj_shadow"] > 0, cam_normals[..., 0] < 0)
-        depth, holes = apply_kinect_noise(view, intr, noise, noise_rng)
+        depth, holes = apply_noise(view, intr, noise, noise_rng)
     else:
         depth, holes = true_depth.copy(), np.zeros(shape, np.uint8)
     sx, sy = _rest_spacing(state)
@@ -380,8 +390,8 @@ def _check_render_args(state, shape, camera_height, tilt_deg, subdivision, noise
     camera_height = float(camera_height)
     if not (0.3 <= camera_height <= 3.0):
         raise ValueError(f"camera_height must be in [0.3, 3] metres (a Kinect's range), got {camera_height}.")
-    if not (0.0 <= float(tilt_deg) <= 10.0):
-        raise ValueError(f"tilt_deg must be in [0, 10] degrees (a camera looking down), got {tilt_deg}.")
+    if not (0.0 <= float(tilt_deg) <= 20.0):
+        raise ValueError(f"tilt_deg must be in [0, 20] degrees (a camera looking down), got {tilt_deg}.")
     if isinstance(subdivision, bool) or not isinstance(subdivision, (int, np.integer)) or not 1 <= subdivision <= 6:
         raise ValueError(f"subdivision must be an int in 1..6, got {subdivision!r}.")
     noise = noise_model(noise, KinectNoise())
