@@ -205,3 +205,11 @@ def test_a_sampled_camera_renders():
     s = render(RIDGE, **cam.render_kwargs())
     assert isinstance(s.noise, ToFNoise) and s.depth.shape == SHAPE
     assert set(np.unique(s.holes)) <= set(kn.HOLE_NAMES) and (s.depth > 0).mean() > 0.95
+
+
+def test_the_sample_scenes_take_the_tof_model_too():
+    import wrinkle_jax as wj
+
+    s = wj.sample_scene("default", shape=SHAPE, noise=ToFNoise())
+    assert (s.depth > 0).mean() > 0.95 and set(np.unique(s.holes)) <= set(kn.HOLE_NAMES)
+    assert not np.array_equal(s.depth, wj.sample_scene("default", shape=SHAPE, noise=False).depth)

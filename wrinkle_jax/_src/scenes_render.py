@@ -12,7 +12,7 @@ import numpy as np
 from scipy import ndimage
 
 from .cloth.imaging import LIGHT_DIR, TABLE_RGB, TOWEL_RGB, srgb
-from .cloth.noise import SensorView, add_pixel_noise, apply_kinect_noise
+from .cloth.noise import SensorView, add_pixel_noise, apply_noise
 from .scenes_spec import bilinear, height_grid
 from .validation import Intrinsics
 
@@ -195,7 +195,7 @@ def _lamp_light(grid, fr, ray, s_hit, gi_hit, gj_hit, shape):
 def render(spec, shape, distance, noise, rng, texture_rng) -> dict:
     """Render a scene description: the `Scene` fields but name and seed (arrays not yet read-only).
 
-    `noise` is the depth model (a `KinectNoise`) or None; with a model the RGB image has pixel noise.
+    `noise` is the depth model (a `KinectNoise` or `ToFNoise`) or None; with a model the RGB image has pixel noise.
     """
     hgt, wid = shape
     intr = Intrinsics.kinect_v1(shape)
@@ -216,7 +216,7 @@ def render(spec, shape, distance, noise, rng, texture_rng) -> dict:
 
     if noise is not None:
         view = _sensor_view(grid, fr, ray, s_hit, gi_hit, gj_hit, nc, z_true, shape, noise.baseline)
-        depth_m, holes = apply_kinect_noise(view, intr, noise, rng)
+        depth_m, holes = apply_noise(view, intr, noise, rng)
         depth = np.where(holes != 0, 0, np.clip(np.rint(depth_m * 1000.0), 1, 65535)).astype(np.uint16)
     else:
         holes = np.zeros(shape, dtype=np.uint8)

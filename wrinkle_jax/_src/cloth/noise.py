@@ -469,7 +469,7 @@ def _flying_pixels(z, surf, noise, rng):
 def apply_tof_noise(view: SensorView, intrinsics, noise: ToFNoise, rng):
     """The time-of-flight model on a noise-free frame: (depth [H, W] float32 metres, 0 at holes; holes
     uint8, the Kinect model's codes). `view.cos_projector`, `projector_shadow` and `away` are not read
-    (the illuminator is coaxial).
+    (the illuminator is coaxial); pixels outside `view.sampled` are taken to face the camera.
 
     rng draws, in this order: the flying pixels (chance, weight), the axial noise, the low-signal
     chance, the dropouts. Hole causes, the later winning: dropout, low signal, saturation and range.
@@ -481,7 +481,9 @@ def apply_tof_noise(view: SensorView, intrinsics, noise: ToFNoise, rng):
     if noise.multipath_gain > 0:
         depth = depth + noise.multipath_gain * tof_concavity(z, float(intrinsics[0]), noise.multipath_radius)
     depth, _ = _flying_pixels(depth, surf, noise, rng)
-    cos_cam = np.where(surf, view.cos_camera, 0.0)
+    # Pixels outside `view.sampled` carry no incidence angle; they face the camera (the sample scenes' table).
+    cos_cam = np.where(surf, view.cos_camera if view.sampled is None else np.where(view.sampled, view.cos_camera, 1.0),
+                       0.0)
     sigma = noise.depth_sigma(z, cos_cam)
     depth = depth + np.where(surf, sigma, 0.0) * rng.standard_normal((h, w))
     amp = noise.amplitude(z, cos_cam)
