@@ -1,4 +1,4 @@
-"""Seeded camera variety for the scene families (issue 35, item 1e): height, tilt, tilt axis, image size
+"""Seeded camera variety for the scene families: height, tilt, tilt axis, image size
 and depth sensor of each rendered view.
 
 A `Camera` is drawn from a seed by `sample_camera`: height uniform in `CameraRanges.heights` (0.6 to
