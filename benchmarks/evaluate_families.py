@@ -1,8 +1,8 @@
 """The grasp benchmark's report per scene family (issue 35, item 3), written into docs/evaluation.md.
 
-    # run the evaluation on stored sets (family = set name) and write the report
+    # run the evaluation on stored sets (family = set name; --cameras: also under sampled cameras)
     python benchmarks/evaluate_families.py --sets default p48s8_rested --limit 20 --shape 120 160 \
-        --backend warp --doc docs/evaluation.md
+        --backend warp --cameras --doc docs/evaluation.md
     # or from rows made elsewhere (physics verdicts included), or from evaluation CSVs
     python benchmarks/evaluate_families.py --rows rows.csv --doc docs/evaluation.md
     python benchmarks/evaluate_families.py --sweep-csv plateau=eval-plateau.csv piles=eval-piles.csv --doc ...
@@ -28,17 +28,50 @@ sys.path.insert(0, os.path.dirname(HERE))
 from wrinkle_jax._src import report as rep  # noqa: E402
 
 
-def _evaluate_set(name, args, out):
-    """Sweep rows of the evaluation on stored set `name` (resumable CSV under out)."""
+def camera_items(states, shape):
+    """Sweep items of `states`, each rendered from its own sampled camera (held-out camera seeds, one per
+    scene in order; the image size fixed to `shape`, so one window serves the whole family)."""
+    import dataclasses
+
+    from wrinkle_jax._src.cloth import labels as lab
+    from wrinkle_jax._src.cloth import render as ren
+    from wrinkle_jax._src.cloth.cameras import sample_cameras
+    from wrinkle_jax._src.sweep_scenes import SceneItem
+
+    def make(state, cam):
+        sc = ren.render(state, **cam.render_kwargs())
+        labels = lab.grasp_labels(sc)
+        return dict(depth=sc.depth, rgb=sc.rgb, intrinsics=sc.intrinsics, mask=sc.cloth_mask,
+                    judge=lambda px: lab.judge(labels, px), rendered=sc, labels=labels)
+
+    items = []
+    for st, cam in zip(states, sample_cameras(len(states), held_out=True)):
+        cam = dataclasses.replace(cam, shape=tuple(shape))
+        fp = ["cloth-camera", st.vertices, list(st.grid_shape), int(st.seed), st.scene_id, cam.to_dict()]
+        items.append(SceneItem(st.scene_id, factory=lambda st=st, cam=cam: make(st, cam), fingerprint=fp,
+                               shape=tuple(shape)))
+    return items
+
+
+def _evaluate_set(name, args, out, cameras=False):
+    """Sweep rows of the evaluation on stored set `name` (resumable CSV under out); with `cameras`, each
+    scene seen by its sampled camera."""
     from wrinkle_jax._src.evaluate import evaluate, scene_items, strategy_settings
 
     shape = tuple(args.shape)
-    items = scene_items(name, shape=shape, limit=args.limit, split=args.split)
+    if cameras:
+        from wrinkle_jax._src.cloth.sceneset import load_scenes, split_scene_set
+
+        states = load_scenes(name)
+        states = states if args.split == "all" else split_scene_set(states)[args.split]
+        items = camera_items(states[: args.limit], shape)
+    else:
+        items = scene_items(name, shape=shape, limit=args.limit, split=args.split)
     if not items:
         raise ValueError(f"--sets {name} --split {args.split} holds no scenes.")
     settings = strategy_settings(shape, backend=args.backend, probe_item=items[0], strategies=args.strategies)
-    rows, _ = evaluate(items, settings, out=out / f"families-{Path(name).stem}-{shape[0]}x{shape[1]}.csv",
-                       progress=False)
+    tag = f"{Path(name).stem}{'+cameras' if cameras else ''}-{shape[0]}x{shape[1]}"
+    rows, _ = evaluate(items, settings, out=out / f"families-{tag}.csv", progress=False)
     return rows
 
 
@@ -59,6 +92,8 @@ def collect_rows(args, out) -> list[dict]:
         rows += _sweep_csv(spec)
     for name in args.sets or ():
         rows += rep.rows_from_sweep(_evaluate_set(name, args, out), Path(name).stem)
+    for name in (args.sets or ()) if args.cameras else ():
+        rows += rep.rows_from_sweep(_evaluate_set(name, args, out, cameras=True), f"{Path(name).stem}+cameras")
     return rep.check_rows(rows)
 
 
@@ -70,6 +105,9 @@ def build_parser():
                      "success_physics, seconds)")
     src.add_argument("--sweep-csv", nargs="+", metavar="FAMILY=PATH",
                      help="row CSVs of python -m wrinkle_jax.evaluate, one family each")
+    p.add_argument("--cameras", action="store_true", help="--sets: also each set seen by sampled cameras "
+                   "(cloth/cameras.py: held-out seeds, 0.6-1.2 m, tilt 0-20 degrees, Kinect v1 or ToF; the image "
+                   "size stays --shape), family <set>+cameras")
     p.add_argument("--limit", type=int, default=None, help="--sets: the first N scenes of each")
     p.add_argument("--split", default="all", choices=("all", "train", "val", "test"))
     p.add_argument("--shape", type=int, nargs=2, default=(240, 320), metavar=("H", "W"))

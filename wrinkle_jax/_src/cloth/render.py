@@ -383,7 +383,7 @@ def render(state: ClothState, *, shape=(480, 640), camera_height: float = 0.75, 
 
 
 def _check_render_args(state, shape, camera_height, tilt_deg, subdivision, noise, seed):
-    """`render`'s checks: (shape, camera_height, noise as a KinectNoise or None)."""
+    """`render`'s checks: (shape, camera_height, noise as a sensor model (KinectNoise, ToFNoise) or None)."""
     if not isinstance(state, ClothState):
         raise TypeError(f"state must be a ClothState (wrinkle_jax._src.cloth.state), got {type(state).__name__}.")
     shape = check_image_shape(shape, _MIN_SIDE)
