@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -28,9 +29,9 @@ sys.path.insert(0, os.path.dirname(HERE))
 from wrinkle_jax._src import report as rep  # noqa: E402
 
 
-def camera_items(states, shape):
+def camera_items(states, shape=None):
     """Sweep items of `states`, each rendered from its own sampled camera (held-out camera seeds, one per
-    scene in order; the image size fixed to `shape`, so one window serves the whole family)."""
+    scene in order); the image size fixed to `shape`, or the camera's own with None."""
     import dataclasses
 
     from wrinkle_jax._src.cloth import labels as lab
@@ -46,10 +47,10 @@ def camera_items(states, shape):
 
     items = []
     for st, cam in zip(states, sample_cameras(len(states), held_out=True)):
-        cam = dataclasses.replace(cam, shape=tuple(shape))
+        cam = cam if shape is None else dataclasses.replace(cam, shape=tuple(shape))
         fp = ["cloth-camera", st.vertices, list(st.grid_shape), int(st.seed), st.scene_id, cam.to_dict()]
         items.append(SceneItem(st.scene_id, factory=lambda st=st, cam=cam: make(st, cam), fingerprint=fp,
-                               shape=tuple(shape)))
+                               shape=tuple(cam.shape)))
     return items
 
 
@@ -64,14 +65,19 @@ def _evaluate_set(name, args, out, cameras=False):
 
         states = load_scenes(name)
         states = states if args.split == "all" else split_scene_set(states)[args.split]
-        items = camera_items(states[: args.limit], shape)
+        items = camera_items(states[: args.limit], None if args.camera_shapes else shape)
     else:
         items = scene_items(name, shape=shape, limit=args.limit, split=args.split)
     if not items:
         raise ValueError(f"--sets {name} --split {args.split} holds no scenes.")
-    settings = strategy_settings(shape, backend=args.backend, probe_item=items[0], strategies=args.strategies)
-    tag = f"{Path(name).stem}{'+cameras' if cameras else ''}-{shape[0]}x{shape[1]}"
-    rows, _ = evaluate(items, settings, out=out / f"families-{tag}.csv", progress=False)
+    groups: dict = {}
+    for it in items:  # one sweep per frame size: the windows scale with it
+        groups.setdefault(tuple(it.frame_shape), []).append(it)
+    rows = []
+    for hw, group in groups.items():
+        settings = strategy_settings(hw, backend=args.backend, probe_item=group[0], strategies=args.strategies)
+        tag = f"{Path(name).stem}{'+cameras' if cameras else ''}-{hw[0]}x{hw[1]}"
+        rows += evaluate(group, settings, out=out / f"families-{tag}.csv", progress=False)[0]
     return rows
 
 
@@ -108,6 +114,8 @@ def build_parser():
     p.add_argument("--cameras", action="store_true", help="--sets: also each set seen by sampled cameras "
                    "(cloth/cameras.py: held-out seeds, 0.6-1.2 m, tilt 0-20 degrees, Kinect v1 or ToF; the image "
                    "size stays --shape), family <set>+cameras")
+    p.add_argument("--camera-shapes", action="store_true", help="--cameras: each frame at its camera's own size "
+                   "(320 x 240 to 1280 x 960; windows scaled per size) instead of --shape")
     p.add_argument("--limit", type=int, default=None, help="--sets: the first N scenes of each")
     p.add_argument("--split", default="all", choices=("all", "train", "val", "test"))
     p.add_argument("--shape", type=int, nargs=2, default=(240, 320), metavar=("H", "W"))
@@ -134,7 +142,7 @@ def main(argv=None):
         rows = collect_rows(args, out)
         report = rep.family_report(rows, reference=args.reference)
         rep.write_rows(rows, out / "families-rows.csv")
-        command = " ".join(["python benchmarks/evaluate_families.py"] + list(argv if argv is not None else sys.argv[1:]))
+        command = shlex.join(["python", "benchmarks/evaluate_families.py"] + list(argv if argv is not None else sys.argv[1:]))
         figure_ref = None
         if args.figure:
             rep.plot_report(report, args.figure)

@@ -101,6 +101,15 @@ def test_family_report_pairs_judges_and_kappa():
     assert "| best | 9/10 = 90.0 % |" in md and "| +60.0 | 6 / 0 | 0.031 |" in md
 
 
+def test_strategy_names_drop_the_frame_window():
+    assert rep.strategy_name("wrinkledness 2D hard w9 (w33 at 480x640)") == "wrinkledness 2D hard w33"
+    assert rep.strategy_name("wrinkledness 2D hard w65") == "wrinkledness 2D hard w65"
+    assert rep.strategy_name("graspability") == "graspability"
+    sweep = [dict(scene_id="a", label="wrinkledness 1D soft w17 (w33 at 480x640)", success=None, time_s=0.5)]
+    assert rep.rows_from_sweep(sweep, "F") == [dict(scene_id="a", family="F", strategy="wrinkledness 1D soft w33",
+                                                    success_label=False, success_physics=None, seconds=0.5)]
+
+
 def test_rows_are_checked():
     good = _row("s0", "A", "highest", True)
     with pytest.raises(ValueError, match="lacks"):

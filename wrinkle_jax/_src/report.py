@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -145,14 +146,23 @@ def check_rows(rows) -> list[dict]:
     return out
 
 
+def strategy_name(label: str) -> str:
+    """A setting's label without the frame's window size: "wrinkledness 2D hard w9 (w33 at 480x640)" ->
+    "wrinkledness 2D hard w33", so frames of every size in a family report under one name."""
+    return re.sub(r"\bw\d+ \((w\d+) at 480x640\)", r"\1", str(label))
+
+
 def rows_from_sweep(sweep_rows, family: str, physics: dict | None = None) -> list[dict]:
     """The evaluation's sweep rows (`evaluate.evaluate`, `sweep.read_results`) as report rows of `family`:
-    strategy = the setting's label, success_label = the row's success, seconds = its time_s.
-    `physics` maps (scene_id, strategy label) to the physics verdict, where one exists."""
+    strategy = `strategy_name` of the setting's label, success_label = the row's success, seconds = its
+    time_s. `physics` maps (scene_id, strategy name) to the physics verdict, where one exists."""
     physics = physics or {}
-    return [dict(scene_id=r["scene_id"], family=family, strategy=r["label"], success_label=bool(r["success"]),
-                 success_physics=physics.get((r["scene_id"], r["label"])), seconds=float(r["time_s"]))
-            for r in sweep_rows]
+    out = []
+    for r in sweep_rows:
+        name = strategy_name(r["label"])
+        out.append(dict(scene_id=r["scene_id"], family=family, strategy=name, success_label=bool(r["success"]),
+                        success_physics=physics.get((r["scene_id"], name)), seconds=float(r["time_s"])))
+    return out
 
 
 def read_rows(path) -> list[dict]:
@@ -358,4 +368,4 @@ def write_between_markers(doc_path, text: str) -> None:
 
 __all__ = ["BEGIN_MARKER", "END_MARKER", "FIELDS", "check_rows", "cohen_kappa", "family_report", "family_table",
            "kappa_table", "markdown_report", "mcnemar_exact", "overview_table", "plot_report", "read_rows",
-           "rows_from_sweep", "write_between_markers", "write_rows"]
+           "rows_from_sweep", "strategy_name", "write_between_markers", "write_rows"]
