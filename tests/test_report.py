@@ -167,3 +167,17 @@ def test_the_command_writes_between_the_markers(small_evaluation, tmp_path):
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 1 and "families-report:begin" in done.stderr and "Traceback" not in done.stderr
     assert np.all([doc.read_text() == "no markers here\n"])
+
+
+@pytest.mark.parametrize("name", ["grasp_check_p48s8_rested-gpu-seed0.json", "grasp_check_p48s8.json"])
+def test_kappa_reproduces_the_stored_gripper_check(name):
+    """The stored label-vs-gripper checks (benchmarks/grasp_check.py, its own kappa code) as report rows."""
+    import json
+
+    d = json.loads((ROOT / "benchmarks" / "results" / name).read_text())
+    rows = [_row(f"{g['scene_id']}-{i}", "check", "sampled point", g["label"]["graspable"],
+                 physics=g["sim"]["success"]) for i, g in enumerate(d["grasps"])]
+    k = rep.family_report(rows)["by_family"]["check"]["kappa"]
+    assert k["n"] == d["summary"]["grasps"]
+    assert k["kappa"] == pytest.approx(d["summary"]["cohen_kappa"], abs=1e-12)
+    assert k["agree"] == pytest.approx(d["summary"]["agreement"], abs=1e-12)
