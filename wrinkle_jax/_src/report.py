@@ -342,15 +342,9 @@ def plot_report(report, path=None):
         ax.set_xlabel("success (%)")
     axes[0][0].set_yticks(y, strategies, fontsize=8)
     axes[0][0].invert_yaxis()
-    if path is None:
-        return fig
-    from .atomic import save_figure
+    from .plotting import finish_figure
 
-    try:
-        save_figure(fig, path, dpi=100)
-    finally:
-        plt.close(fig)
-    return None
+    return finish_figure(fig, path=path)
 
 
 def write_between_markers(doc_path, text: str) -> None:
