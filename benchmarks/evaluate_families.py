@@ -1,0 +1,166 @@
+"""The grasp benchmark's report per scene family (issue 35, item 3), written into docs/evaluation.md.
+
+    # run the evaluation on stored sets (family = set name; --cameras: also under sampled cameras)
+    python benchmarks/evaluate_families.py --sets default p48s8_rested --limit 20 --shape 120 160 \
+        --backend warp --cameras --doc docs/evaluation.md
+    # or from rows made elsewhere (physics verdicts included), or from evaluation CSVs
+    python benchmarks/evaluate_families.py --rows rows.csv --doc docs/evaluation.md
+    python benchmarks/evaluate_families.py --sweep-csv plateau=eval-plateau.csv piles=eval-piles.csv --doc ...
+
+Rows (one per grasp): scene_id, family, strategy, success_label, success_physics (empty until the
+physics judge has run), seconds; `wrinkle_jax._src.report` has the statistics (Wilson intervals,
+McNemar's exact test against `--reference`, Cohen's kappa of label against physics). Writes
+`<out>/families-rows.csv`, `<out>/families-report.json`, the figure (`--figure`, default
+docs/evaluation_families.png) and the Markdown between the markers of `--doc` (or prints it).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+
+from wrinkle_jax._src import report as rep  # noqa: E402
+
+
+def camera_items(states, shape=None):
+    """Sweep items of `states`, each rendered from its own sampled camera (held-out camera seeds, one per
+    scene in order); the image size fixed to `shape`, or the camera's own with None."""
+    import dataclasses
+
+    from wrinkle_jax._src.cloth import labels as lab
+    from wrinkle_jax._src.cloth import render as ren
+    from wrinkle_jax._src.cloth.cameras import sample_cameras
+    from wrinkle_jax._src.sweep_scenes import SceneItem
+
+    def make(state, cam):
+        sc = ren.render(state, **cam.render_kwargs())
+        labels = lab.grasp_labels(sc)
+        return dict(depth=sc.depth, rgb=sc.rgb, intrinsics=sc.intrinsics, mask=sc.cloth_mask,
+                    judge=lambda px: lab.judge(labels, px), rendered=sc, labels=labels)
+
+    items = []
+    for st, cam in zip(states, sample_cameras(len(states), held_out=True)):
+        cam = cam if shape is None else dataclasses.replace(cam, shape=tuple(shape))
+        fp = ["cloth-camera", st.vertices, list(st.grid_shape), int(st.seed), st.scene_id, cam.to_dict()]
+        items.append(SceneItem(st.scene_id, factory=lambda st=st, cam=cam: make(st, cam), fingerprint=fp,
+                               shape=tuple(cam.shape)))
+    return items
+
+
+def _evaluate_set(name, args, out, cameras=False):
+    """Sweep rows of the evaluation on stored set `name` (resumable CSV under out); with `cameras`, each
+    scene seen by its sampled camera."""
+    from wrinkle_jax._src.evaluate import evaluate, scene_items, strategy_settings
+
+    shape = tuple(args.shape)
+    if cameras:
+        from wrinkle_jax._src.cloth.sceneset import load_scenes, split_scene_set
+
+        states = load_scenes(name)
+        states = states if args.split == "all" else split_scene_set(states)[args.split]
+        items = camera_items(states[: args.limit], None if args.camera_shapes else shape)
+    else:
+        items = scene_items(name, shape=shape, limit=args.limit, split=args.split)
+    if not items:
+        raise ValueError(f"--sets {name} --split {args.split} holds no scenes.")
+    groups: dict = {}
+    for it in items:  # one sweep per frame size: the windows scale with it
+        groups.setdefault(tuple(it.frame_shape), []).append(it)
+    rows = []
+    for hw, group in groups.items():
+        settings = strategy_settings(hw, backend=args.backend, probe_item=group[0], strategies=args.strategies)
+        tag = f"{Path(name).stem}{'+cameras' if cameras else ''}-{hw[0]}x{hw[1]}"
+        rows += evaluate(group, settings, out=out / f"families-{tag}.csv", progress=False)[0]
+    return rows
+
+
+def _sweep_csv(spec):
+    from wrinkle_jax._src.sweep_table import read_results
+
+    family, sep, path = spec.partition("=")
+    if not sep or not family or not path:
+        raise ValueError(f"--sweep-csv takes FAMILY=PATH, got {spec!r}.")
+    return rep.rows_from_sweep(read_results(path), family)
+
+
+def collect_rows(args, out) -> list[dict]:
+    rows = []
+    for path in args.rows or ():
+        rows += rep.read_rows(path)
+    for spec in args.sweep_csv or ():
+        rows += _sweep_csv(spec)
+    for name in args.sets or ():
+        rows += rep.rows_from_sweep(_evaluate_set(name, args, out), Path(name).stem)
+    for name in (args.sets or ()) if args.cameras else ():
+        rows += rep.rows_from_sweep(_evaluate_set(name, args, out, cameras=True), f"{Path(name).stem}+cameras")
+    return rep.check_rows(rows)
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog="python benchmarks/evaluate_families.py", description=__doc__.split("\n")[0])
+    src = p.add_argument_group("rows (any mix; at least one)")
+    src.add_argument("--sets", nargs="+", help="stored scene sets to evaluate now; family = set name")
+    src.add_argument("--rows", nargs="+", help="CSVs of report rows (scene_id, family, strategy, success_label, "
+                     "success_physics, seconds)")
+    src.add_argument("--sweep-csv", nargs="+", metavar="FAMILY=PATH",
+                     help="row CSVs of python -m wrinkle_jax.evaluate, one family each")
+    p.add_argument("--cameras", action="store_true", help="--sets: also each set seen by sampled cameras "
+                   "(cloth/cameras.py: held-out seeds, 0.6-1.2 m, tilt 0-20 degrees, Kinect v1 or ToF; the image "
+                   "size stays --shape), family <set>+cameras")
+    p.add_argument("--camera-shapes", action="store_true", help="--cameras: each frame at its camera's own size "
+                   "(320 x 240 to 1280 x 960; windows scaled per size) instead of --shape")
+    p.add_argument("--limit", type=int, default=None, help="--sets: the first N scenes of each")
+    p.add_argument("--split", default="all", choices=("all", "train", "val", "test"))
+    p.add_argument("--shape", type=int, nargs=2, default=(240, 320), metavar=("H", "W"))
+    p.add_argument("--backend", default="warp", choices=("numpy", "jax", "warp"))
+    p.add_argument("--strategies", nargs="+", default=None, help="subset of STRATEGIES (default: all)")
+    p.add_argument("--reference", default="highest", help="the strategy paired differences are taken to")
+    p.add_argument("--out", default="wrinkle-jax-results/families", help="folder for rows, JSON, evaluation CSVs")
+    p.add_argument("--doc", default=None, help="Markdown file with the report markers to write into (else: print)")
+    p.add_argument("--figure", default="docs/evaluation_families.png", help="the figure's path ('' for none)")
+    return p
+
+
+def main(argv=None):
+    p = build_parser()
+    args = p.parse_args(argv)
+    if not (args.sets or args.rows or args.sweep_csv):
+        p.error("give rows: --sets, --rows or --sweep-csv.")
+    if args.limit is not None and args.limit < 1:
+        p.error(f"--limit must be >= 1, got {args.limit}.")
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        t0 = time.perf_counter()
+        rows = collect_rows(args, out)
+        report = rep.family_report(rows, reference=args.reference)
+        rep.write_rows(rows, out / "families-rows.csv")
+        command = shlex.join(["python", "benchmarks/evaluate_families.py"] + list(argv if argv is not None else sys.argv[1:]))
+        figure_ref = None
+        if args.figure:
+            rep.plot_report(report, args.figure)
+            if args.doc:
+                figure_ref = os.path.relpath(os.path.abspath(args.figure), os.path.dirname(os.path.abspath(args.doc)))
+        text = rep.markdown_report(report, figure=figure_ref, command=command)
+        (out / "families-report.json").write_text(json.dumps(dict(report, command=command,
+                                                                  wall_s=time.perf_counter() - t0), indent=1))
+        if args.doc:
+            rep.write_between_markers(args.doc, text)
+            print(f"{len(rows)} rows, {len(report['families'])} families -> {args.doc}")
+        else:
+            print(text)
+    except (ValueError, OSError) as e:
+        print(f"{p.prog}: error: {e}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
