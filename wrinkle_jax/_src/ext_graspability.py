@@ -145,7 +145,7 @@ def _plane_and_radius(frame, mask, plane, reference_depth, reach):
         cloth = np.isfinite(zc) & (True if m_np is None else m_np)
         reference_depth = float(np.median(zc[cloth])) if cloth.any() else float(np.nanmedian(zc))
     reference_depth = v.check_positive_float("reference_depth", reference_depth)
-    radius = max(1, int(round(reach * frame.intrinsics[0] / reference_depth)))
+    radius = reach_pixels(reach, frame.intrinsics[0], reference_depth)
     if plane is None:
         normal, offset = fit_planes(zc, m_np, tuple(frame.intrinsics))
     else:
@@ -154,6 +154,11 @@ def _plane_and_radius(frame, mask, plane, reference_depth, reach):
         except (TypeError, ValueError):
             raise TypeError(f"plane must be (normal [3], offset), as fit_table_plane returns, got {plane!r}.") from None
     return normal, offset, radius
+
+
+def reach_pixels(reach: float, fx: float, reference_depth: float) -> int:
+    """The hand's reach in pixels at the reference depth: the radius of the volume cue's disk."""
+    return max(1, int(round(reach * fx / reference_depth)))
 
 
 def _checked_plane(xp, normal, offset, shape):

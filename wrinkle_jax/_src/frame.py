@@ -54,6 +54,23 @@ class Frame:
         """The mask as given (None if none was)."""
         return self.mask if self.has_mask else None
 
+    def take(self, index) -> "Frame":
+        """Frames of a batch: an int gives one frame [H, W] (as `make_frame` of that frame alone gives it),
+        a sequence of ints a smaller batch."""
+        if not self.batched:
+            raise ValueError("Frame.take: the frame is not a batch.")
+        one = isinstance(index, (int, np.integer))
+        index = int(index) if one else np.asarray(index, dtype=int)
+
+        def pick(a, full_rank=True):
+            if a is None or (not full_rank and a.ndim == 2):
+                return a  # a mask given for every frame at once stays one [H, W] mask
+            return a[index]
+
+        shape = self.shape[1:] if one else (len(index),) + tuple(self.shape[1:])
+        return dataclasses.replace(self, depth=pick(self.depth), z=pick(self.z), valid=pick(self.valid),
+                                   mask=pick(self.mask, full_rank=False), shape=shape, batched=not one)
+
 
 def xp_of(backend: str):
     """jax.numpy for the "jax" backend, NumPy for the others."""

@@ -248,8 +248,8 @@ def select_grasp(
     concavity_scale: float = DEFAULT_CONCAVITY_SCALE,
     continuity: str | None = None,
     backend: str = "numpy",
-) -> GraspResult:
-    """Choose where to grasp the cloth in one depth frame.
+) -> GraspResult | list[GraspResult]:
+    """Choose where to grasp the cloth in one depth frame, or in each frame of a batch.
 
     Args:
       depth: [H, W] float metres or uint16 millimetres, or in `depth_unit` (holes allowed).
@@ -284,26 +284,37 @@ def select_grasp(
     depth, intrinsics = resolve(depth, points, intrinsics)
     shape, top_k, window, nms = _check_inputs(depth, rgb, mask, strategy, top_k, window, nms_radius, margin, backend)
     frame = make_frame(depth, intrinsics=intrinsics, backend="numpy", checked_shape=shape, depth_unit=depth_unit)
-    ctx = _context(frame, rgb, mask, backend, dict(
+    options = dict(
         window=window, bins=bins, voting=voting, joint=joint, stride=stride, polar_cap=polar_cap,
         normal_method=normal_method, normal_window=normal_window, weights=weights, reach=reach,
-        concavity_sigma=concavity_sigma, concavity_scale=concavity_scale, continuity=continuity))
-    _check_stride_on_cloth(stride, ctx.frame.mask, strategy)
-    out = REGISTRY[strategy](ctx)
-    maps: dict[str, np.ndarray] = {"mask": ctx.frame.mask, "height": ctx.height,
+        concavity_sigma=concavity_sigma, concavity_scale=concavity_scale, continuity=continuity)
+    pick = dict(strategy=strategy, top_k=top_k, nms_radius=nms, margin=margin)
+    if frame.batched:
+        from .grasp_batch import select_batch
+
+        return select_batch(frame, rgb, mask, backend, options, **pick)
+    ctx = grasp_context(frame, rgb, mask, backend, options)
+    check_stride_on_cloth(stride, ctx.frame.mask, strategy)
+    return grasp_result(ctx, REGISTRY[strategy](ctx), **pick)
+
+
+def grasp_result(ctx: GraspContext, out, *, strategy, top_k, nms_radius, margin) -> GraspResult:
+    """The GraspResult of one frame's context and its strategy's Scores: the allowed score and its peaks."""
+    frame = ctx.frame
+    maps: dict[str, np.ndarray] = {"mask": frame.mask, "height": ctx.height,
                                    "depth": np.where(frame.valid, frame.z, np.nan), **out.maps}
-    params: dict[str, Any] = {"strategy": strategy, "backend": backend, "top_k": top_k, "nms_radius": nms,
-                              **out.params}
-    score = allowed_score(out.score, mask=ctx.frame.mask, stride=out.stride, margin=margin)
+    params: dict[str, Any] = {"strategy": strategy, "backend": ctx.backend, "top_k": top_k,
+                              "nms_radius": nms_radius, **out.params}
+    score = allowed_score(out.score, mask=frame.mask, stride=out.stride, margin=margin)
     maps["score"] = score
-    cands = _pick(score, ctx.points, frame.valid, top_k=top_k, nms_radius=nms, zero_score=out.zero_score)
+    cands = _pick(score, ctx.points, frame.valid, top_k=top_k, nms_radius=nms_radius, zero_score=out.zero_score)
     best = cands[0]
     return GraspResult(pixel=best.pixel, point=best.point, score=best.score, strategy=strategy,
                        candidates=cands, maps=maps, params=params, intrinsics=frame.intrinsics,
                        depth_unit=frame.depth_unit, intrinsics_assumed=frame.intrinsics_assumed)
 
 
-def _check_stride_on_cloth(stride, mask, strategy):
+def check_stride_on_cloth(stride, mask, strategy):
     """A stride grid with no pixel on the cloth would leave the grasp to an arbitrary pixel."""
     if strategy in ("highest", "centroid") or strategy.startswith("learned"):
         return  # full-resolution maps: the stride is not used
@@ -315,29 +326,27 @@ def _check_stride_on_cloth(stride, mask, strategy):
 
 
 def _check_inputs(depth, rgb, mask, strategy, top_k, window, nms_radius, margin, backend):
-    """select_grasp's own checks: (shape, top_k, window, nms_radius)."""
+    """select_grasp's own checks, once for a frame or a batch: (shape, top_k, window, nms_radius)."""
     v.check_backend(backend)
-    if hasattr(depth, "shape") and len(depth.shape) == 3 and depth.shape[-1] == 3:
-        raise ValueError(f"select_grasp takes one depth frame [H, W], got shape {tuple(depth.shape)}: for an "
-                         f"organised point cloud [H, W, 3] pass points= (select_grasp(points=cloud)).")
+    given = tuple(depth.shape) if hasattr(depth, "shape") else np.shape(depth) if depth is not None else ()
+    if len(given) == 3 and given[-1] == 3:
+        raise ValueError(f"select_grasp takes depth [H, W] or a batch [N, H, W]; got shape {tuple(given)}, which "
+                         f"reads as an organised point cloud [H, W, 3]: pass it as points= "
+                         f"(select_grasp(points=cloud)). A batch of depth frames 3 pixels wide is not taken "
+                         f"(call select_grasp per frame).")
     shape, _ = v.check_depth(depth)
-    if len(shape) != 2:
-        raise ValueError(
-            f"select_grasp takes one frame [H, W], got shape {shape}. Call it per frame, or use "
-            f"wrinkledness(...) for batches."
-        )
     v.check_choice("strategy", strategy, STRATEGIES)
     v.check_rgb(rgb, shape)
     v.check_mask("mask", mask, shape)
     top_k = v.check_positive_int("top_k", top_k)
-    window = v.check_window(window, shape)
+    window = v.check_window(window, shape[-2:])
     nms = window if nms_radius is None else v.check_positive_int("nms_radius", nms_radius)
     if isinstance(margin, bool) or not isinstance(margin, (int, np.integer)) or margin < 0:
         raise ValueError(f"margin must be an integer >= 0 (pixels), got {margin!r}.")
     return shape, top_k, window, nms
 
 
-def _context(frame, rgb, mask, backend, options) -> GraspContext:
+def grasp_context(frame, rgb, mask, backend, options) -> GraspContext:
     """The strategies' context: the cloth mask (given, or segmented), the table plane and the height."""
     if backend != "numpy":
         return _device_context(frame, rgb, mask, backend, options)
@@ -366,15 +375,9 @@ def _context(frame, rgb, mask, backend, options) -> GraspContext:
 
 
 def _device_context(frame, rgb, mask, backend, options) -> GraspContext:
-    """`_context` for the "jax" and "warp" backends: segmentation, plane and height in one jitted JAX call
+    """`grasp_context` for the "jax" and "warp" backends: segmentation, plane and height in one jitted JAX call
     (jax_impl/segmentation.py, tested equal to the NumPy path); the results come back once."""
-    import jax.numpy as jnp
-
-    rgb01 = None if rgb is None or mask is not None else jnp.asarray(_rgb01(rgb))  # uint8 as it is
-    m = None if mask is None else to_bool(np, np.asarray(mask))
-    out = _scene_fn(tuple(frame.intrinsics), rgb01 is not None, m is not None)(
-        jnp.asarray(frame.z), jnp.asarray(frame.valid), rgb01, None if m is None else jnp.asarray(m))
-    mask, normal, offset, height, points, ref_depth = (np.asarray(a) for a in out)
+    mask, normal, offset, height, points, ref_depth = device_scene(frame, rgb, mask)
     if not mask.any():
         raise ValueError(EMPTY_MASK_MESSAGE)
     frame = dataclasses.replace(frame, mask=mask, has_mask=True)
@@ -383,19 +386,32 @@ def _device_context(frame, rgb, mask, backend, options) -> GraspContext:
                         plane=(normal.astype(np.float64), float(offset)), options=options)
 
 
+def device_scene(frame, rgb, mask):
+    """(cloth mask, plane normal, offset, height, points, median cloth depth) of a NumPy frame [H, W] or a
+    batch [N, H, W] (each output with the batch axis first), from one jitted JAX call, as NumPy arrays."""
+    import jax.numpy as jnp
+
+    rgb01 = None if rgb is None or mask is not None else jnp.asarray(_rgb01(rgb))  # uint8 as it is
+    m = None if mask is None else jnp.asarray(np.broadcast_to(to_bool(np, np.asarray(mask)), frame.shape))
+    out = _scene_fn(tuple(frame.intrinsics), rgb01 is not None, m is not None, frame.batched)(
+        jnp.asarray(frame.z), jnp.asarray(frame.valid), rgb01, m)
+    return tuple(np.asarray(a) for a in out)
+
+
 def _rgb01(rgb):
-    """The colour image for the device: checked as segment_cloth_rgb checks it, then uint8 as it is
-    (companded by a table on the device) or float32 in [0, 1]."""
+    """The colour image (or a batch of them) for the device: checked as segment_cloth_rgb checks it, then
+    uint8 as it is (companded by a table on the device) or float32 in [0, 1]."""
     from .segmentation import check_rgb_image
 
-    arr = check_rgb_image(rgb)
+    shape = np.shape(rgb)
+    arr = check_rgb_image(np.reshape(rgb, (-1,) + shape[-2:]) if len(shape) == 4 else rgb).reshape(shape)
     return arr if arr.dtype == np.uint8 else arr.astype(np.float32)
 
 
 @functools.cache
-def _scene_fn(intr, has_rgb, has_mask):
+def _scene_fn(intr, has_rgb, has_mask, batched=False):
     """jit (z, valid, rgb, mask) -> (mask, plane normal, offset, height (NaN at holes), points, median cloth
-    depth): `_context`'s NumPy steps in JAX."""
+    depth): `grasp_context`'s NumPy steps in JAX; `batched`: the same mapped over a batch (jax.vmap)."""
     import jax
     import jax.numpy as jnp
 
@@ -421,4 +437,4 @@ def _scene_fn(intr, has_rgb, has_mask):
         ref = jnp.nanmedian(jnp.where(jnp.any(cloth), jnp.where(cloth, z, jnp.nan), depth_m))
         return mask, n, d, height, pts, ref
 
-    return jax.jit(scene)
+    return jax.jit(jax.vmap(scene) if batched else scene)

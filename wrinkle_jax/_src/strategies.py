@@ -124,7 +124,7 @@ def reweighted_scores(ctx: GraspContext) -> Scores:
     scale = v.check_positive_float("scale", o["concavity_scale"])
     be = "jax" if ctx.backend == "jax" else "numpy"  # the weight is one tanh: NumPy after the Warp curvature
     weight = np.asarray(run(_weight_core, be, (curv,), scale=scale))
-    r = w * weight[::ctx.eopts.stride, ::ctx.eopts.stride]
+    r = w * weight[..., ::ctx.eopts.stride, ::ctx.eopts.stride]
     return Scores(r, ctx.eopts.stride, maps=dict(wrinkledness=w, reweighted=r),
                   params=dict(_entropy_params(ctx), concavity_sigma=sigma, concavity_scale=o["concavity_scale"]))
 

@@ -239,15 +239,18 @@ def check_mask(name: str, mask: Any, shape: tuple[int, ...]) -> None:
         raise TypeError(f"{name} must be boolean, got dtype {dt}.")
 
 
-def check_rgb(rgb: Any, hw: tuple[int, int]) -> None:
+def check_rgb(rgb: Any, shape: tuple[int, ...]) -> None:
+    """rgb is [H, W, 3] for depth [H, W], or [N, H, W, 3] (a colour image per frame) for a batch [N, H, W]."""
     if rgb is None:
         return
-    shape = tuple(np.shape(rgb))
-    if len(shape) != 3 or shape[-1] not in (3, 4):
-        raise ValueError(f"rgb must be [H, W, 3] (uint8 or float in [0, 1]), got shape {shape}.")
-    if shape[:2] != tuple(hw):
+    got = tuple(np.shape(rgb))
+    shape = tuple(shape)
+    what = "[H, W, 3]" if len(shape) == 2 else "[N, H, W, 3] (one colour image per depth frame)"
+    if len(got) != len(shape) + 1 or got[-1] not in (3, 4):
+        raise ValueError(f"rgb must be {what}, uint8 or float in [0, 1], for depth of shape {shape}; got shape {got}.")
+    if got[:-1] != shape:
         raise ValueError(
-            f"rgb must have the depth's size {tuple(hw)}, got {shape[:2]}. "
+            f"rgb must have the depth's size {shape}, got {got[:-1]}. "
             f"Register and resize the colour image to the depth image first."
         )
 
