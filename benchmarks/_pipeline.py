@@ -3,8 +3,9 @@
 Rows (each the median of timed calls after a warm-up call, on the sample scene at --target-size):
   select_grasp          the default call (strategy "graspability", the cloth segmented from the colour
                         image), one frame; frames a second = 1 / median
-  select_grasp batch    the same on [N, H, W] depth and [N, H, W, 3] colour (per-frame results), N = --batch
-  wrinkledness batch    `wrinkledness` on [N, H, W] depth with its defaults
+  select_grasp batch    the same on [N, H, W] depth and [N, H, W, 3] colour (a list of per-frame results, one
+                        batched device call), N = --grasp-batch (CPU default 8, GPU 32)
+  wrinkledness batch    `wrinkledness` on [N, H, W] depth with its defaults, N = --batch
   normals + entropy     its two stages called apart on the same batch (estimate_normals + normal_angles,
                         then angle_entropy), the floor the whole `wrinkledness` call is held to
 """
@@ -27,19 +28,22 @@ def pipeline_rows(args, backends, timed, log):
 
     h, w = (int(x) for x in args.target_size.split("x"))
     sc = wj.sample_scene("default", seed=0, shape=(h, w))
-    n = args.batch
-    depth_b, rgb_b = np.stack([sc.depth] * n), np.stack([sc.rgb] * n)
+    n, ng = args.batch, getattr(args, "grasp_batch", None) or args.batch
+    depth_b = np.stack([sc.depth] * n)
+    # The batched select_grasp on distinct frames (the scene's seeds), so no result is shared between frames.
+    frames = [wj.sample_scene("default", seed=i, shape=(h, w)) for i in range(ng)]
+    depth_g, rgb_g = np.stack([f.depth for f in frames]), np.stack([f.rgb for f in frames])
     rows = []
     for be in backends:
         calls = {
             "select_grasp": lambda be=be: wj.select_grasp(sc.depth, rgb=sc.rgb, intrinsics=sc.intrinsics, backend=be),
-            "select_grasp batch": lambda be=be: wj.select_grasp(depth_b, rgb=rgb_b, intrinsics=sc.intrinsics,
+            "select_grasp batch": lambda be=be: wj.select_grasp(depth_g, rgb=rgb_g, intrinsics=sc.intrinsics,
                                                                 backend=be),
             "wrinkledness batch": lambda be=be: wj.wrinkledness(depth_b, intrinsics=sc.intrinsics, backend=be),
             "normals + entropy": lambda be=be: _two_stages(wj, depth_b, sc.intrinsics, be),
         }
         for name, fn in calls.items():
-            frames = 1 if name == "select_grasp" else n
+            frames = 1 if name == "select_grasp" else ng if name == "select_grasp batch" else n
             row = {"section": "pipeline", "call": name, "backend": be, "size": [h, w], "batch": frames}
             try:
                 row.update(timed(lambda: _sync(fn()), lambda x: None, args.repeats, args.budget))
@@ -74,7 +78,8 @@ def pipeline_checks(rows, args, verdict):
     for be in ("jax", "warp"):
         one, many = row("select_grasp", be), row("select_grasp batch", be)
         if gpu:
-            for r, limit, what in ((one, 30, "single frames"), (many, 300, f"batches of {args.batch}")):
+            ng = getattr(args, "grasp_batch", None) or args.batch
+            for r, limit, what in ((one, 30, "single frames"), (many, 300, f"batches of {ng}")):
                 name = f"GPU select_grasp >= {limit} frames/s, {what}: {be}"
                 checks.append({"target": name, "status": "not measured"} if r is None else
                               verdict(name, r["frames_per_s"], limit, "faster", f"{r['per_frame_s'] * 1e3:.2f} ms a frame"))

@@ -599,6 +599,8 @@ def main(argv=None):
     p.add_argument("--voting", default=None, choices=("hard", "soft"), help="CPU default hard, GPU soft")
     p.add_argument("--mode", default="joint", choices=("joint", "marginal"))
     p.add_argument("--batch", type=int, default=None, help="frames per call (CPU default 1, GPU 32)")
+    p.add_argument("--grasp-batch", type=int, default=None,
+                   help="frames per batched select_grasp call in --sections pipeline (CPU default 8, GPU 32)")
     p.add_argument("--grad", action="store_true", help="time jax.value_and_grad in the sweeps (soft voting only)")
     p.add_argument("--strides", default="1,2,4,8")
     p.add_argument("--stride-seeds", default="0,1,2")
@@ -626,6 +628,7 @@ def main(argv=None):
     args.sweep_size = args.sweep_size or ("480x640" if gpu else "240x320")
     args.voting = args.voting or ("soft" if gpu else "hard")
     args.batch = args.batch or (32 if gpu else 1)
+    args.grasp_batch = args.grasp_batch or (32 if gpu else 8)
     if args.plain_sections is None:
         args.plain_sections = "pixels,window,bins,targets" if gpu else "pixels"
     if args.plain_max_pixels is None:

@@ -249,13 +249,20 @@ def test_allowed_score_defaults_are_stride_1_and_a_margin_of_3():
     np.testing.assert_array_equal(_grasp.allowed_score(score, mask=mask), want)
 
 
-def test_select_grasp_tells_a_point_cloud_from_a_batch_and_a_narrow_frame():
-    with pytest.raises(ValueError, match="pass points="):
-        wj.select_grasp(np.full((4, 9, 3), 0.7))  # [H, W, 3]: an organised point cloud
-    with pytest.raises(ValueError, match="Call it per frame"):
-        wj.select_grasp(np.full((2, 9, 7), 0.7))  # [N, H, W]: a batch of depth frames
-    with pytest.raises(ValueError, match="Call it per frame"):
-        wj.select_grasp(np.full((2, 9, 7), 0.7).tolist())  # the same as nested lists (no .shape)
+def test_select_grasp_tells_a_point_cloud_from_a_batch_and_a_narrow_frame(scenes):
+    with pytest.raises(ValueError, match="pass it as points="):
+        wj.select_grasp(np.full((4, 9, 3), 0.7))  # [H, W, 3] as depth: an organised point cloud
+    with pytest.raises(ValueError, match="pass it as points="):
+        wj.select_grasp(np.full((4, 9, 3), 0.7).tolist())  # the same as nested lists (no .shape)
+    sc = scenes["default"]
+    cloud = np.where((sc.depth > 0)[..., None], depth_to_points(*depth_to_metres(sc.depth), sc.intrinsics), np.nan)
+    one = wj.select_grasp(points=cloud, window=WIN, strategy="highest")  # [H, W, 3] as points=: one frame
+    assert isinstance(one, wj.GraspResult)
+    z = depth_to_metres(sc.depth)[0]
+    many = wj.select_grasp(np.stack([z] * 2).tolist(), intrinsics=sc.intrinsics, window=WIN,
+                           strategy="highest")  # [N, H, W] (here nested lists): a batch of depth frames
+    single = wj.select_grasp(z.astype(np.float64), intrinsics=sc.intrinsics, window=WIN, strategy="highest")
+    assert [g.to_dict() for g in many] == [single.to_dict()] * 2
     with pytest.raises(ValueError) as err:  # [H, 3]: a narrow depth frame, no point cloud
         wj.select_grasp(np.full((9, 3), 0.7), mask=np.zeros((9, 3), bool))
     assert "points=" not in str(err.value)

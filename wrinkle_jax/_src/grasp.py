@@ -251,17 +251,30 @@ def select_grasp(
 ) -> GraspResult | list[GraspResult]:
     """Choose where to grasp the cloth in one depth frame, or in each frame of a batch.
 
+    A batch [N, H, W] of depth frames (one camera: one intrinsics for all) gives a list of N GraspResults,
+    each exactly the single-frame call's on that frame. The batch is validated once; with backend "jax" or
+    "warp" the scene (segmentation, table plane, height) of every frame is one jitted `jax.vmap` call and the
+    score maps of "graspability", "wrinkledness", "reweighted", "convexity", "volume" and "highest" are
+    computed on the whole batch (frames whose hand reach in pixels differs, i.e. whose cloth lies at another
+    depth, share a call with the frames of the same reach); "centroid" and the "learned" strategies compute
+    their maps frame by frame, and "numpy" runs the frames one after another. Picking the candidates from
+    the maps is per frame on the host. A frame that fails (no cloth, no candidate) raises the single-frame
+    error, prefixed with "frame i of the batch of N: ".
+
     Args:
-      depth: [H, W] float metres or uint16 millimetres, or in `depth_unit` (holes allowed).
-      points: instead of depth and intrinsics, an organised point cloud [H, W, 3] in the camera frame
-        (metres, or depth_unit; NaN holes): depth = its z, intrinsics recovered from the cloud by least squares.
-      rgb: optional [H, W, 3] colour image registered to the depth; used to segment the cloth when no
-        mask is given (colour thresholding against the table, as in the paper).
+      depth: [H, W] float metres or uint16 millimetres, or in `depth_unit` (holes allowed); or a batch
+        [N, H, W]. A 3-D array whose last axis is 3 reads as a point cloud and is refused: pass points=.
+      points: instead of depth and intrinsics, an organised point cloud [H, W, 3] (or a batch [N, H, W, 3])
+        in the camera frame (metres, or depth_unit; NaN holes): depth = its z, intrinsics recovered from the
+        cloud by least squares.
+      rgb: optional [H, W, 3] colour image registered to the depth ([N, H, W, 3] for a batch); used to
+        segment the cloth when no mask is given (colour thresholding against the table, as in the paper).
       intrinsics: Intrinsics, (fx, fy, cx, cy), a 3x3 K or a dict (`Intrinsics.from_any`); None assumes
         Kinect v1 scaled to the image, with a UserWarning.
       depth_unit: metres per stored unit (see `estimate_normals`).
-      mask: optional [H, W] bool cloth mask (a float mask: finite and non-zero is cloth). None: from rgb if
-        given, else from depth by removing the fitted table plane.
+      mask: optional [H, W] bool cloth mask (a float mask: finite and non-zero is cloth); for a batch
+        [N, H, W], or [H, W] for every frame. None: from rgb if given, else from depth by removing the
+        fitted table plane.
       strategy: one of STRATEGIES (default "graspability"; "wrinkledness" is the paper's measure).
       top_k: number of candidates to return (non-maximum suppressed).
       nms_radius: pixels between candidates (None = window, so candidates are distinct wrinkles).
@@ -274,10 +287,10 @@ def select_grasp(
         and the weight's scale in 1/m (see `concavity_weight`).
       continuity: None, "connected" or "depth": the entropy cue of "wrinkledness", "reweighted" and
         "graspability" keeps each window to its centre's layer (`continuous_wrinkledness`).
-      backend: backend of the maps ("numpy", "jax"; "warp" for the plain "wrinkledness" only).
+      backend: backend of the maps ("numpy", "jax" or "warp").
 
     Returns:
-      GraspResult with .pixel, .point, .score, .candidates and .maps.
+      GraspResult with .pixel, .point, .score, .candidates and .maps; for a batch, a list of N of them.
     """
     from .points import resolve
 

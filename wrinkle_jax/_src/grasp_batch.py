@@ -46,7 +46,7 @@ def select_batch(frame, rgb, mask, backend, options, *, strategy, top_k, nms_rad
     """`select_grasp` of a validated batch Frame [N, H, W] (NumPy): one GraspResult a frame."""
     n = frame.shape[0]
     pick = dict(strategy=strategy, top_k=top_k, nms_radius=nms_radius, margin=margin)
-    if backend == "numpy":
+    if backend == "numpy" or n == 1:  # a batch of one takes the single-frame call (see _batched_scores)
         results = []
         for i in range(n):
             with frame_errors(i, n):
@@ -106,6 +106,9 @@ def _batched_scores(frame, scene, ctxs: list[GraspContext], strategy: str) -> li
     per: list[Scores | None] = [None] * len(ctxs)
     for key in dict.fromkeys(keys):
         idx = [i for i, k in enumerate(keys) if k == key]
+        if len(idx) == 1:  # a frame alone takes its single-frame call (XLA may fuse a batch of one otherwise)
+            per[idx[0]] = REGISTRY[strategy](ctxs[idx[0]])
+            continue
         sel = slice(None) if len(idx) == len(ctxs) else np.asarray(idx)
         first = ctxs[idx[0]]
         bctx = GraspContext(

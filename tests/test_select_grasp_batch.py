@@ -1,0 +1,128 @@
+"""select_grasp on a batch [N, H, W]: per-frame results equal to the single-frame calls, on every backend."""
+import warnings
+
+import numpy as np
+import pytest
+
+import wrinkle_jax as wj
+from wrinkle_jax._src import grasp_batch, strategies
+
+SHAPE = (60, 80)
+WIN = 9
+
+
+@pytest.fixture(scope="module")
+def batch():
+    """Three frames in float metres: holes as 0, holes as NaN, and a frame farther away (so its hand reach
+    in pixels differs from the others')."""
+    scs = [wj.sample_scene(n, seed=s, shape=SHAPE) for n, s in (("default", 0), ("default", 1), ("two_layers", 0))]
+    depth = np.stack([sc.depth for sc in scs]).astype(np.float32) / 1000
+    depth[0, 10:16, 30:50] = 0
+    depth[1, 20:26, 5:70] = np.nan
+    depth[2] *= 1.4
+    return depth, np.stack([sc.rgb for sc in scs]), scs[0].intrinsics
+
+
+def assert_same_result(one, many):
+    assert one.to_dict() == many.to_dict()
+    assert set(one.maps) == set(many.maps)
+    for k, m in one.maps.items():
+        assert m.dtype == many.maps[k].dtype, k
+        np.testing.assert_array_equal(m, many.maps[k], err_msg=k)
+
+
+CASES = [(be, s, {}) for be in ("numpy", "jax", "warp") for s in ("graspability", "wrinkledness")] + [
+    ("warp", "reweighted", dict(stride=2)),
+    ("warp", "volume", dict(top_k=3)),
+    ("jax", "highest", {}),
+    ("warp", "centroid", {}),  # maps frame by frame after the batched scene
+]
+
+
+@pytest.mark.parametrize("backend,strategy,kw", CASES, ids=[f"{b}-{s}" for b, s, _ in CASES])
+def test_each_frame_of_a_batch_is_its_single_frame_call(batch, backend, strategy, kw):
+    depth, rgb, intr = batch
+    kw = dict(intrinsics=intr, window=WIN, strategy=strategy, backend=backend, **kw)
+    many = wj.select_grasp(depth, rgb=rgb, **kw)
+    assert isinstance(many, list) and len(many) == len(depth)
+    for i, got in enumerate(many):
+        one = wj.select_grasp(depth[i], rgb=rgb[i], **kw)
+        assert isinstance(one, wj.GraspResult)
+        assert_same_result(one, got)
+
+
+def test_a_mask_for_every_frame_or_one_for_all(batch):
+    depth, _, intr = batch
+    masks = np.isfinite(depth) & (depth > 0)
+    masks[:, :, :20] = False
+    kw = dict(intrinsics=intr, window=WIN, strategy="wrinkledness", backend="jax")
+    per_frame = wj.select_grasp(depth, mask=masks, **kw)
+    shared = wj.select_grasp(depth, mask=masks[0], **kw)
+    for i in range(len(depth)):
+        assert_same_result(wj.select_grasp(depth[i], mask=masks[i], **kw), per_frame[i])
+        assert_same_result(wj.select_grasp(depth[i], mask=masks[0], **kw), shared[i])
+        assert not shared[i].maps["score"][:, :20][np.isfinite(shared[i].maps["score"][:, :20])].size
+
+
+@pytest.mark.parametrize("backend", ["numpy", "jax", "warp"])
+def test_a_frame_with_no_cloth_gives_the_single_frame_error_naming_the_frame(batch, backend):
+    depth, _, intr = batch
+    masks = np.ones(depth.shape, bool)
+    masks[1] = False
+    kw = dict(intrinsics=intr, window=WIN, backend=backend)
+    with pytest.raises(ValueError) as single:
+        wj.select_grasp(depth[1], mask=masks[1], **kw)
+    with pytest.raises(ValueError, match="frame 1 of the batch of 3") as batched:
+        wj.select_grasp(depth, mask=masks, **kw)
+    assert str(single.value) in str(batched.value)
+    flat = np.full(SHAPE, 0.8, np.float32)  # a bare table: the segmentation finds no cloth
+    with pytest.raises(ValueError, match="frame 1 of the batch of 2: the cloth mask is empty"):
+        wj.select_grasp(np.stack([depth[0], flat]), **kw)
+
+
+def test_the_batch_runs_as_one_device_call(batch, monkeypatch):
+    depth, rgb, intr = batch
+    calls = {"scene": [], "graspability": []}
+    scene, grasp_of = grasp_batch.device_scene, strategies.graspability_of
+
+    def spy_scene(frame, *a):
+        calls["scene"].append(frame.shape)
+        return scene(frame, *a)
+
+    def spy_grasp(frame, *a, **k):
+        calls["graspability"].append(frame.shape)
+        return grasp_of(frame, *a, **k)
+
+    monkeypatch.setattr(grasp_batch, "device_scene", spy_scene)
+    monkeypatch.setattr(strategies, "graspability_of", spy_grasp)
+    wj.select_grasp(depth, rgb=rgb, intrinsics=intr, window=WIN, backend="jax")
+    # One scene call for the batch; the two frames at one depth share one map call, the farther frame (another
+    # hand reach in pixels, so another disk) takes its own.
+    assert calls == {"scene": [depth.shape], "graspability": [(2,) + SHAPE, SHAPE]}
+
+
+def test_batch_shapes_are_told_apart(batch):
+    depth, rgb, intr = batch
+    with pytest.raises(ValueError, match="pass it as points="):
+        wj.select_grasp(np.full((9, 12, 3), 0.7, np.float32))  # [H, W, 3] as depth: a point cloud
+    with pytest.raises(ValueError, match=r"rgb must be \[N, H, W, 3\]"):
+        wj.select_grasp(depth, rgb=rgb[0], intrinsics=intr)  # one colour image for a batch
+    with pytest.raises(ValueError, match="rgb must have the depth's size"):
+        wj.select_grasp(depth, rgb=rgb[:2], intrinsics=intr)
+    with pytest.raises(ValueError, match="mask must be"):
+        wj.select_grasp(depth, mask=np.ones((2,) + SHAPE, bool), intrinsics=intr)
+
+
+def test_a_batch_of_point_clouds_is_a_batch_of_frames(batch):
+    from wrinkle_jax._src.reference.camera import depth_to_points
+
+    depth, _, intr = batch
+    d = np.where(np.isfinite(depth[:2]), depth[:2], 0)
+    clouds = np.stack([np.where((z > 0)[..., None], depth_to_points(z, z > 0, intr), np.nan) for z in d])
+    kw = dict(window=WIN, strategy="wrinkledness", backend="numpy")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the intrinsics come from the clouds: no assumed-Kinect warning
+        many = wj.select_grasp(points=clouds, **kw)
+    assert len(many) == 2
+    for i in range(2):
+        assert_same_result(wj.select_grasp(depth=clouds[i][..., 2], intrinsics=many[i].intrinsics, **kw), many[i])
