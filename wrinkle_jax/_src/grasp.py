@@ -251,30 +251,23 @@ def select_grasp(
 ) -> GraspResult | list[GraspResult]:
     """Choose where to grasp the cloth in one depth frame, or in each frame of a batch.
 
-    A batch [N, H, W] of depth frames (one camera: one intrinsics for all) gives a list of N GraspResults,
-    each exactly the single-frame call's on that frame. The batch is validated once; with backend "jax" or
-    "warp" the scene (segmentation, table plane, height) of every frame is one jitted `jax.vmap` call and the
-    score maps of "graspability", "wrinkledness", "reweighted", "convexity", "volume" and "highest" are
-    computed on the whole batch (frames whose hand reach in pixels differs, i.e. whose cloth lies at another
-    depth, share a call with the frames of the same reach); "centroid" and the "learned" strategies compute
-    their maps frame by frame, and "numpy" runs the frames one after another. Picking the candidates from
-    the maps is per frame on the host. A frame that fails (no cloth, no candidate) raises the single-frame
-    error, prefixed with "frame i of the batch of N: ".
+    A batch [N, H, W] (one camera, one intrinsics) gives a list of N GraspResults, each the single-frame
+    call's on its frame. With "jax" or "warp" the scene of every frame is one `jax.vmap` call and the maps
+    of all strategies but "centroid" and the "learned" ones (computed frame by frame) one batched call per
+    hand reach in pixels; "numpy" loops (grasp_batch.py). A failing frame raises its single-frame error.
 
     Args:
-      depth: [H, W] float metres or uint16 millimetres, or in `depth_unit` (holes allowed); or a batch
-        [N, H, W]. A 3-D array whose last axis is 3 reads as a point cloud and is refused: pass points=.
-      points: instead of depth and intrinsics, an organised point cloud [H, W, 3] (or a batch [N, H, W, 3])
-        in the camera frame (metres, or depth_unit; NaN holes): depth = its z, intrinsics recovered from the
-        cloud by least squares.
+      depth: [H, W] or a batch [N, H, W], float metres or uint16 millimetres, or in `depth_unit` (holes
+        allowed); [H, W, 3] reads as a point cloud and is refused (pass points=).
+      points: instead of depth and intrinsics, an organised point cloud [H, W, 3] or [N, H, W, 3] in the camera
+        frame (metres, or depth_unit; NaN holes): depth = its z, intrinsics fitted to the cloud.
       rgb: optional [H, W, 3] colour image registered to the depth ([N, H, W, 3] for a batch); used to
         segment the cloth when no mask is given (colour thresholding against the table, as in the paper).
       intrinsics: Intrinsics, (fx, fy, cx, cy), a 3x3 K or a dict (`Intrinsics.from_any`); None assumes
         Kinect v1 scaled to the image, with a UserWarning.
       depth_unit: metres per stored unit (see `estimate_normals`).
-      mask: optional [H, W] bool cloth mask (a float mask: finite and non-zero is cloth); for a batch
-        [N, H, W], or [H, W] for every frame. None: from rgb if given, else from depth by removing the
-        fitted table plane.
+      mask: optional [H, W] bool cloth mask (a float mask: finite and non-zero is cloth), [N, H, W] or [H, W]
+        for a batch. None: from rgb if given, else from depth by removing the fitted table plane.
       strategy: one of STRATEGIES (default "graspability"; "wrinkledness" is the paper's measure).
       top_k: number of candidates to return (non-maximum suppressed).
       nms_radius: pixels between candidates (None = window, so candidates are distinct wrinkles).
@@ -297,10 +290,9 @@ def select_grasp(
     depth, intrinsics = resolve(depth, points, intrinsics)
     shape, top_k, window, nms = _check_inputs(depth, rgb, mask, strategy, top_k, window, nms_radius, margin, backend)
     frame = make_frame(depth, intrinsics=intrinsics, backend="numpy", checked_shape=shape, depth_unit=depth_unit)
-    options = dict(
-        window=window, bins=bins, voting=voting, joint=joint, stride=stride, polar_cap=polar_cap,
-        normal_method=normal_method, normal_window=normal_window, weights=weights, reach=reach,
-        concavity_sigma=concavity_sigma, concavity_scale=concavity_scale, continuity=continuity)
+    options = dict(window=window, bins=bins, voting=voting, joint=joint, stride=stride, polar_cap=polar_cap,
+                   normal_method=normal_method, normal_window=normal_window, weights=weights, reach=reach,
+                   concavity_sigma=concavity_sigma, concavity_scale=concavity_scale, continuity=continuity)
     pick = dict(strategy=strategy, top_k=top_k, nms_radius=nms, margin=margin)
     if frame.batched:
         from .grasp_batch import select_batch
