@@ -126,3 +126,24 @@ def test_a_batch_of_point_clouds_is_a_batch_of_frames(batch):
     assert len(many) == 2
     for i in range(2):
         assert_same_result(wj.select_grasp(depth=clouds[i][..., 2], intrinsics=many[i].intrinsics, **kw), many[i])
+
+
+def test_the_scenes_radix_select_median_is_jnp_nanmedian():
+    import jax
+    import jax.numpy as jnp
+
+    from wrinkle_jax._src.jax_impl.order import nanmedian
+
+    rng = np.random.default_rng(0)
+    xs = []
+    for t in range(24):  # one shape (one compile): odd and even counts, ties, holes, inf, negatives, all NaN
+        x = (rng.normal(size=301) * 10.0 ** rng.uniform(-4, 3)).astype(np.float32)
+        x = np.round(x, 1) if t % 3 == 0 else x
+        x[rng.random(x.size) < rng.uniform(0, 0.9)] = np.nan
+        x[rng.random(x.size) < (0.05 if t % 4 == 0 else 0)] = np.inf
+        xs.append(np.full_like(x, np.nan) if t == 5 else x)
+    xs = np.stack(xs)
+    got = np.asarray(jax.jit(jax.vmap(nanmedian))(xs))
+    want = np.asarray(jax.jit(jax.vmap(jnp.nanmedian))(xs))
+    np.testing.assert_array_equal(got, want)
+    assert np.isnan(got[5]) and np.isfinite(got).sum() == len(xs) - 1

@@ -421,6 +421,7 @@ def _scene_fn(intr, has_rgb, has_mask, batched=False):
     import jax.numpy as jnp
 
     from .jax_impl import camera as jcam
+    from .jax_impl import order as jorder
     from .jax_impl import segmentation as jseg
 
     def scene(z, valid, rgb, mask):
@@ -439,7 +440,7 @@ def _scene_fn(intr, has_rgb, has_mask, batched=False):
         height = jnp.where(ok, jnp.where(valid, jseg.height_above(pts, n, d), jnp.nan), far - depth_m)
         n = jnp.where(ok, n, jnp.asarray([0.0, 0.0, -1.0], n.dtype))
         d = jnp.where(ok, d, far.astype(d.dtype))
-        ref = jnp.nanmedian(jnp.where(jnp.any(cloth), jnp.where(cloth, z, jnp.nan), depth_m))
+        ref = jorder.nanmedian(jnp.where(jnp.any(cloth), jnp.where(cloth, z, jnp.nan), depth_m))
         return mask, n, d, height, pts, ref
 
     return jax.jit(jax.vmap(scene) if batched else scene)

@@ -28,6 +28,7 @@ from skimage import morphology
 from skimage.color import colorconv
 
 from .loops import until_unchanged
+from .order import nanmedian
 
 _SUBSET = 4000
 _MIN_BAND_POINTS = 50
@@ -160,7 +161,7 @@ def colour_mask(rgb, pts, *, lightness_weight=0.5, border=0.05, opening_radius=2
     # with a histogram bin's centre, and float32 colours moved pixels across bin edges.
     feats = rgb_to_lab(rgb) * jnp.asarray([lightness_weight, 1.0, 1.0], jnp.float32)
     band_feats = jnp.where(keep[:, None], feats[rows, cols], jnp.nan)
-    reference = jnp.nanmedian(band_feats, axis=0)
+    reference = jax.vmap(nanmedian, in_axes=1)(band_feats)
     dist = jnp.sqrt(jnp.sum((feats - reference) ** 2, axis=-1))
     cloth = dist > otsu_threshold(dist)
     return clean_mask(cloth, opening_radius, closing_radius, min_size, True)
