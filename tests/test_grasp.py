@@ -250,9 +250,9 @@ def test_allowed_score_defaults_are_stride_1_and_a_margin_of_3():
 
 
 def test_select_grasp_tells_a_point_cloud_from_a_batch_and_a_narrow_frame(scenes):
-    with pytest.raises(ValueError, match="pass it as points="):
+    with pytest.raises(ValueError, match="pass points="):
         wj.select_grasp(np.full((4, 9, 3), 0.7))  # [H, W, 3] as depth: an organised point cloud
-    with pytest.raises(ValueError, match="pass it as points="):
+    with pytest.raises(ValueError, match="pass points="):
         wj.select_grasp(np.full((4, 9, 3), 0.7).tolist())  # the same as nested lists (no .shape)
     sc = scenes["default"]
     cloud = np.where((sc.depth > 0)[..., None], depth_to_points(*depth_to_metres(sc.depth), sc.intrinsics), np.nan)

@@ -103,7 +103,7 @@ def test_the_batch_runs_as_one_device_call(batch, monkeypatch):
 
 def test_batch_shapes_are_told_apart(batch):
     depth, rgb, intr = batch
-    with pytest.raises(ValueError, match="pass it as points="):
+    with pytest.raises(ValueError, match="pass points="):
         wj.select_grasp(np.full((9, 12, 3), 0.7, np.float32))  # [H, W, 3] as depth: a point cloud
     with pytest.raises(ValueError, match=r"rgb must be \[N, H, W, 3\]"):
         wj.select_grasp(depth, rgb=rgb[0], intrinsics=intr)  # one colour image for a batch

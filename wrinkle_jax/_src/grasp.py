@@ -336,7 +336,7 @@ def _check_inputs(depth, rgb, mask, strategy, top_k, window, nms_radius, margin,
     given = tuple(depth.shape) if hasattr(depth, "shape") else np.shape(depth) if depth is not None else ()
     if len(given) == 3 and given[-1] == 3:
         raise ValueError(f"select_grasp takes depth [H, W] or a batch [N, H, W]; got shape {tuple(given)}, which "
-                         f"reads as an organised point cloud [H, W, 3]: pass it as points= "
+                         f"reads as an organised point cloud [H, W, 3]: pass points= "
                          f"(select_grasp(points=cloud)). A batch of depth frames 3 pixels wide is not taken "
                          f"(call select_grasp per frame).")
     shape, _ = v.check_depth(depth)
