@@ -2,7 +2,8 @@
 
 Rows (each the median of timed calls after a warm-up call, on the sample scene at --target-size):
   select_grasp          the default call (strategy "graspability", the cloth segmented from the colour
-                        image), one frame; frames a second = 1 / median
+                        image), one frame; frames a second = 1 / median. With --device gpu every input is
+                        put on the card first (a JAX array), so both backends run there
   select_grasp batch    the same on [N, H, W] depth and [N, H, W, 3] colour (a list of per-frame results, one
                         batched device call), N = --grasp-batch (CPU default 8, GPU 32)
   wrinkledness batch    `wrinkledness` on [N, H, W] depth with its defaults, N = --batch
@@ -33,10 +34,17 @@ def pipeline_rows(args, backends, timed, log):
     # The batched select_grasp on distinct frames (the scene's seeds), so no result is shared between frames.
     frames = [wj.sample_scene("default", seed=i, shape=(h, w)) for i in range(ng)]
     depth_g, rgb_g = np.stack([f.depth for f in frames]), np.stack([f.rgb for f in frames])
+    depth_1, rgb_1 = sc.depth, sc.rgb
+    if args.device == "gpu":
+        # On the card for both backends: the Warp backend runs NumPy inputs on Warp's CPU device
+        # (device=None is "cpu"), JAX arrays where they live.
+        import jax
+
+        depth_b, depth_g, rgb_g, depth_1, rgb_1 = jax.device_put((depth_b, depth_g, rgb_g, depth_1, rgb_1))
     rows = []
     for be in backends:
         calls = {
-            "select_grasp": lambda be=be: wj.select_grasp(sc.depth, rgb=sc.rgb, intrinsics=sc.intrinsics, backend=be),
+            "select_grasp": lambda be=be: wj.select_grasp(depth_1, rgb=rgb_1, intrinsics=sc.intrinsics, backend=be),
             "select_grasp batch": lambda be=be: wj.select_grasp(depth_g, rgb=rgb_g, intrinsics=sc.intrinsics,
                                                                 backend=be),
             "wrinkledness batch": lambda be=be: wj.wrinkledness(depth_b, intrinsics=sc.intrinsics, backend=be),
