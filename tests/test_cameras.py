@@ -60,8 +60,10 @@ def test_bad_intrinsics_are_clear_errors(bad, exc, words):
 
 
 def test_one_warning_per_call_when_intrinsics_are_assumed():
-    for call in (lambda: wj.select_grasp(SCENE.depth), lambda: wj.select_grasp(SCENE.depth, strategy="reweighted"),
-                 lambda: wj.graspability(SCENE.depth, window=9), lambda: wj.wrinkledness(CROP, window=9)):
+    # The count of warnings does not depend on the frame size: the sample scene at 120 x 160.
+    small = wj.sample_scene("default", shape=(120, 160))
+    for call in (lambda: wj.select_grasp(small.depth), lambda: wj.select_grasp(small.depth, strategy="reweighted"),
+                 lambda: wj.graspability(small.depth, window=9), lambda: wj.wrinkledness(CROP, window=9)):
         with warnings.catch_warnings(record=True) as got:
             warnings.simplefilter("always")
             call()
@@ -70,7 +72,7 @@ def test_one_warning_per_call_when_intrinsics_are_assumed():
         assert "no intrinsics given: assuming Kinect v1" in msgs[0] and "intrinsics=" in msgs[0]
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        wj.select_grasp(SCENE.depth, intrinsics=K)
+        wj.select_grasp(small.depth, intrinsics=small.intrinsics)
 
 
 def test_the_warning_says_when_pixels_are_not_square():
