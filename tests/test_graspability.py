@@ -136,6 +136,7 @@ def test_jit_vmap_and_grad():
 
     every = {"entropy": 1, "convexity": 1, "height": 1, "volume": 1}
 
+    @jax.jit  # one compiled forward for jax.grad, check_grads's vjp and its finite differences
     def f(x):
         return wj.graspability(x, **{**opts, "weights": every}).score.sum()
 
