@@ -168,11 +168,13 @@ def test_grasp_json_describes_itself(frames, tmp_path):
     assert d["shape"] == [120, 160] and d["source"].endswith("a.npy") and d["seconds"] > 0
 
 
-def test_depth_unit_gives_the_same_grasp(two_frames, scene, tmp_path):
+def test_depth_unit_gives_the_same_grasp(two_frames, scene, tmp_path, capsys):
     base, out = two_frames  # a.npy: uint16 millimetres
     np.save(tmp_path / "mm.npy", scene.depth.astype(np.float32))  # float millimetres: metres by default
-    mm = cli([tmp_path / "mm.npy", "--out", tmp_path / "mm", "--no-figure", "--depth-unit", "0.001", *FAST], tmp_path)
-    assert base.returncode == 0 and mm.returncode == 0, (base.stderr, mm.stderr)
+    # main() in this process: the option's meaning, not the process boundary (two_frames is the subprocess)
+    rc, _, err = run([str(tmp_path / "mm.npy"), "--out", str(tmp_path / "mm"), "--no-figure", "--depth-unit", "0.001",
+                      *FAST], capsys)
+    assert base.returncode == 0 and rc == 0, (base.stderr, err)
     a, b = (json.loads(p.read_text()) for p in (out / "a" / "grasp.json", tmp_path / "mm" / "grasp.json"))
     assert a["depth_unit"] == 0.001 and a["pixel"] == b["pixel"] and b["depth_unit"] == 0.001
 
@@ -281,7 +283,7 @@ def test_assumed_intrinsics_warn_once_in_one_line(two_frames):
     assert "select_grasp(" not in p.stderr  # no source line under the warning
 
 
-def test_point_cloud_and_yaml_intrinsics_give_the_depth_grasp(frames, scene, tmp_path):
+def test_point_cloud_and_yaml_intrinsics_give_the_depth_grasp(frames, scene, tmp_path, capsys):
     from wrinkle_jax._src.reference.camera import depth_to_points
 
     pts = np.asarray(depth_to_points(scene.depth.astype(np.float32) / 1000, scene.depth > 0, scene.intrinsics))
@@ -289,10 +291,11 @@ def test_point_cloud_and_yaml_intrinsics_give_the_depth_grasp(frames, scene, tmp
     np.save(tmp_path / "cloud.npy", pts.astype(np.float32))
     (tmp_path / "cam.yaml").write_text("camera_matrix:\n  rows: 3\n  cols: 3\n  data: [131.25, 0, 79.5, 0, "
                                        "131.25, 59.5, 0, 0, 1]\n")
-    depth = cli([frames / "a.npy", "--intrinsics", tmp_path / "cam.yaml", "--out", tmp_path / "d", "--no-figure",
-                 *FAST], tmp_path)
-    cloud = cli([tmp_path / "cloud.npy", "--out", tmp_path / "c", "--no-figure", *FAST], tmp_path)
-    assert depth.returncode == 0 and cloud.returncode == 0, (depth.stderr, cloud.stderr)
+    # main() in this process: what the files mean, not the process boundary
+    depth = run([str(frames / "a.npy"), "--intrinsics", str(tmp_path / "cam.yaml"), "--out", str(tmp_path / "d"),
+                 "--no-figure", *FAST], capsys)
+    cloud = run([str(tmp_path / "cloud.npy"), "--out", str(tmp_path / "c"), "--no-figure", *FAST], capsys)
+    assert depth[0] == 0 and cloud[0] == 0, (depth[2], cloud[2])
     a, b = (json.loads((tmp_path / k / "grasp.json").read_text()) for k in "dc")
     assert a["intrinsics"] == {"fx": 131.25, "fy": 131.25, "cx": 79.5, "cy": 59.5}
     assert a["pixel"] == b["pixel"] and b["depth_unit"] == 1.0
