@@ -30,7 +30,15 @@ import itertools
 import math
 import os
 
-import jax
+# XLA's LLVM backend at optimisation level 0 for the tests (and the subprocesses they start, which inherit
+# the environment): the suite's time is mostly XLA compiling many small programs once each, and the LLVM
+# optimisation is most of that. The programs are the same (HLO passes and fast-math settings unchanged;
+# rounding can differ in the last bit where LLVM would have fused a multiply-add, which every tolerance
+# already allows). Set before JAX creates its CPU client; a level already in XLA_FLAGS wins.
+if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+
+import jax  # noqa: E402
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, settings
