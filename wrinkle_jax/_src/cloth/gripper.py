@@ -1,24 +1,37 @@
-"""A kinematic three-finger gripper in newton: descends, closes and lifts at a point of a settled towel.
+"""Kinematic hands in newton: descend, close, lift and hold at a point of a scene of settled towels.
 
-The physical check of the geometric grasp label (`labels.py`). The hand matches `labels.Hand`: three
-vertical fingers (capsules, 6 mm radius, rubber friction) 120 degrees apart on a circle of radius
-opening / 2 around the grasp point. Its path, prescribed (kinematic: the cloth cannot push it back):
+The physical check of the geometric grasp label (`labels.py`) and the engine of the physics judge
+(`judge.py`). Two hands (`Gripper.hand`):
 
-1. descend: fingertips from 3 cm above the cloth at the point to `depth` below the top surface there,
-   but never lower than one cloth thickness (2 particle radii) plus `tip_clearance` (1 mm) above the
-   table: the hand stops above the cloth that lies flat on the table. (The fingers are kinematic, so a
-   fingertip pressed into cloth on the rigid table meets the penalty contact's full stiffness, a force
+* "three_finger" (the paper's hand, as `labels.Hand`): three vertical fingers (capsules, 6 mm radius,
+  rubber friction) 120 degrees apart on a circle of radius opening / 2 around the grasp point, closing
+  radially towards it.
+* "parallel_jaw": two flat pads (boxes `pad_width` wide across the closing direction, two finger radii
+  thick, `finger_length` long) opposite each other at opening / 2, closing along the direction
+  `rotation`.
+
+The hand's axis may be tilted from the vertical (`tilt` towards the azimuth `tilt_azimuth`) and turned
+about itself (`rotation`, the yaw); it comes down along its axis and lifts vertically. Its path,
+prescribed (kinematic: the cloth cannot push it back):
+
+1. descend: fingertips from `approach` above the cloth along the axis to `depth` below the top surface
+   at the point, but the lowest fingertip never lower than one cloth thickness (2 particle radii) plus
+   `tip_clearance` (1 mm) above the highest support (table or obstacle) under the fingertips' closing
+   paths: the hand stops above cloth that lies flat on its support. (The fingers are kinematic, so a
+   fingertip pressed into cloth on a rigid support meets the penalty contact's full stiffness, a force
    no real, force-limited hand applies; its friction then drags flat cloth into a bunch that the
-   closing fingers carry off: a lower floor lifts grasps the label calls ungraspable, see
-   docs/scenes.md);
-2. close: the fingers move radially in to 7.5 mm from the axis (their surfaces 1.5 mm from touching);
-3. lift: up by `lift` (10 cm); 4. hold.
+   closing fingers carry off.)
+2. close: the fingers move in to `closed_radius` from the axis (their surfaces 1.5 mm from it);
+3. lift: up by `lift` (10 cm); 4. hold for `t_hold` (1 s);
+5. optionally (`judge_lift`) on up by that much more, for the judgement of how much of the towel is
+   off the table (`judge.py` says why).
 
-The towel starts from its settled state (ClothState vertices, flat rest shape) and is simulated with
-the same material as the drop (TowelConfig from the state's config). Outcome per grasp: the share of
-the towel's particles that rose more than half the lift; success when it is at least `min_lifted`
-(2 %: the hand carries a fold of cloth, not a thread). Many grasps share one model (each towel with its
-own hand, spaced apart), as in the drop simulation.
+Towels start from their settled states (flat rest shape) with the material of the drop (TowelConfig
+from the first towel's config). Many grasps share one model: each grasp gets its own copy of its
+scene (towels and obstacles, as static newton shapes: a box on the table, a bump as a sphere sunk into
+it) and its own hand, spaced apart on one table. Particle order of one grasp: its scene's towels in
+order, each row-major. `run_grasps` returns the particle positions at the end of the lift, the hold
+and the judgement lift; `simulate_grasps` reduces them to the lifted share of one towel.
 """
 from __future__ import annotations
 
@@ -28,45 +41,81 @@ import time
 
 import numpy as np
 
+from wrinkle_jax._src.cloth.scene import ClothScene, as_scene
 from wrinkle_jax._src.cloth.sim import TowelConfig, _import_newton, build_model, collision_pipeline
 from wrinkle_jax._src.cloth.state import ClothState
+
+HANDS = ("three_finger", "parallel_jaw")
 
 
 @dataclasses.dataclass(frozen=True)
 class Gripper:
-    """Geometry and path of the kinematic three-finger hand (metres, seconds)."""
+    """Geometry and path of a kinematic hand (metres, seconds, radians)."""
 
-    opening: float = 0.07          # fingertip circle diameter when open (labels.Hand.opening)
-    finger_radius: float = 0.006
-    finger_length: float = 0.08    # capsule length, tip to top (labels.Hand.finger_length)
-    closed_radius: float = 0.0075  # finger axis distance from the hand's axis when closed
+    hand: str = "three_finger"     # or "parallel_jaw"
+    opening: float = 0.07          # fingertip circle diameter (jaw: pad gap) when open (labels.Hand.opening)
+    finger_radius: float = 0.006   # capsule radius; a pad is twice this thick
+    finger_length: float = 0.08    # tip to top (labels.Hand.finger_length)
+    pad_width: float = 0.02        # parallel jaw: pad extent across the closing direction
+    closed_radius: float = 0.0075  # finger (pad) axis distance from the hand's axis when closed
     depth: float = 0.015           # fingertips this far below the top surface at the point
-    min_tip_height: float | None = None  # ... but never lower than this above the table [m]; None: one
-                                         # cloth thickness (2 particle radii) + tip_clearance
+    min_tip_height: float | None = None  # ... but the lowest tip never lower than this above the
+                                         # support; None: one cloth thickness + tip_clearance
     tip_clearance: float = 0.001
-    approach: float = 0.03         # fingertips start this far above the top surface
+    approach: float = 0.03         # fingertips start this far (along the axis) above the grip height
     lift: float = 0.10
-    rotation: float = 0.0          # angle of the first finger [rad]
+    rotation: float = 0.0          # yaw: the first finger's (the jaw's closing) direction
+    tilt: float = 0.0              # hand axis from the vertical
+    tilt_azimuth: float = 0.0      # direction the axis leans towards (its top end)
     friction: float = 1.0
     t_descend: float = 0.3
     t_close: float = 0.3
     t_lift: float = 0.4
-    t_hold: float = 0.3
-    min_lifted: float = 0.02       # share of particles that must rise > lift / 2 for success
+    t_hold: float = 1.0
+    judge_lift: float | None = 0.0  # rise after the hold for the judgement; 0: none; None: the towel's
+                                    # edge less `lift` (judge.py)
+    t_judge: float = 0.8           # time for that rise (the last quarter of it at rest)
+    min_lifted: float = 0.02       # simulate_grasps: share of particles risen > lift / 2 for success
+
+    def __post_init__(self):
+        if self.hand not in HANDS:
+            raise ValueError(f"Gripper.hand must be one of {HANDS}, got {self.hand!r}.")
+        for name in ("opening", "finger_radius", "finger_length", "pad_width", "closed_radius", "lift",
+                     "t_descend", "t_close", "t_lift"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"Gripper.{name} must be a finite number > 0, got {v!r}.")
+        if not (0 <= self.t_hold and 0 <= self.t_judge and abs(self.tilt) < math.pi / 4):
+            raise ValueError(f"Gripper needs t_hold, t_judge >= 0 and |tilt| < 45 degrees, got "
+                             f"{self.t_hold}, {self.t_judge}, {self.tilt}.")
+
+    @property
+    def n_fingers(self) -> int:
+        return 3 if self.hand == "three_finger" else 2
 
     @property
     def duration(self) -> float:
-        return self.t_descend + self.t_close + self.t_lift + self.t_hold
+        return self.t_descend + self.t_close + self.t_lift + self.t_hold + (self.t_judge if self.judge_lift != 0 else 0.0)
+
+    def phase_ends(self) -> dict:
+        """Times [s] at which the lift, the hold and the judgement lift end."""
+        t_lift = self.t_descend + self.t_close + self.t_lift
+        return {"lift": t_lift, "hold": t_lift + self.t_hold, "judge": self.duration}
 
 
-def top_height(state: ClothState, x: float, y: float, radius: float | None = None) -> float:
-    """Height of the towel's top surface near (x, y): the highest particle within `radius` (1.5 cells)."""
-    v = state.vertices
-    cell = float(np.median(np.linalg.norm(np.diff(state.grid, axis=1), axis=-1)))
-    r = radius or 1.5 * cell
-    d = np.hypot(v[:, 0] - x, v[:, 1] - y)
-    near = d < r
-    return float(v[near, 2].max()) if near.any() else 0.0
+def top_height(scene, x: float, y: float, radius: float | None = None) -> float:
+    """Height of the top cloth surface near (x, y) over all towels of a scene (or one ClothState): the
+    highest particle within `radius` (1.5 cells); the support height there if no particle is near."""
+    scene = as_scene(scene)
+    best = None
+    for st in scene.towels:
+        v = st.vertices
+        cell = float(np.median(np.linalg.norm(np.diff(st.grid, axis=1), axis=-1)))
+        near = np.hypot(v[:, 0] - x, v[:, 1] - y) < (radius or 1.5 * cell)
+        if near.any():
+            h = float(v[near, 2].max())
+            best = h if best is None else max(best, h)
+    return float(scene.support_height(x, y)) if best is None else best
 
 
 def _smooth(s):
@@ -74,71 +123,86 @@ def _smooth(s):
     return s * s * (3 - 2 * s)
 
 
-def hand_path(g: Gripper, t: float, tip_start: float, tip_grip: float):
-    """(fingertip height, finger radius from the axis) at time t."""
-    t1, t2, t3 = g.t_descend, g.t_descend + g.t_close, g.t_descend + g.t_close + g.t_lift
+def hand_path(g: Gripper, t: float, judge_lift: float = 0.0):
+    """(share of the approach still to go along the axis, vertical rise [m], finger radius [m]) at t."""
+    t1, t2 = g.t_descend, g.t_descend + g.t_close
+    t3 = t2 + g.t_lift
+    t4 = t3 + g.t_hold
     r_open = g.opening / 2
     if t < t1:
-        return tip_start + (tip_grip - tip_start) * _smooth(t / t1), r_open
+        return 1.0 - float(_smooth(t / t1)), 0.0, r_open
     if t < t2:
-        return tip_grip, r_open + (g.closed_radius - r_open) * _smooth((t - t1) / g.t_close)
-    if t < t3:
-        return tip_grip + g.lift * _smooth((t - t2) / g.t_lift), g.closed_radius
-    return tip_grip + g.lift, g.closed_radius
+        return 0.0, 0.0, r_open + (g.closed_radius - r_open) * float(_smooth((t - t1) / g.t_close))
+    rise = g.lift * float(_smooth((t - t2) / g.t_lift))
+    if judge_lift and t > t4:
+        rise += judge_lift * float(_smooth((t - t4) / (0.75 * g.t_judge)))
+    return 0.0, rise, g.closed_radius
 
 
-def simulate_grasps(states, points, gripper: Gripper = Gripper(), *, device=None, spacing=0.8,
-                    substeps=None, iterations=None, verbose=False) -> list[dict]:
-    """Simulate one grasp per (state, point); all in one newton model.
+@dataclasses.dataclass(frozen=True)
+class HandPose:
+    """Where one grasp goes: the point and the hand's yaw and tilt (overriding the Gripper's)."""
 
-    Args:
-        states: ClothStates (one grid shape), made by the drop simulation (their config holds the
-            TowelConfig) or any towel of TowelConfig's default material.
-        points: [(x, y)] world grasp points, one per state.
-        gripper: the hand and its path.
+    x: float
+    y: float
+    rotation: float = 0.0
+    tilt: float = 0.0
+    tilt_azimuth: float = 0.0
 
-    Returns:
-        one dict per grasp: success, lifted_fraction, max_rise (m), tip_grip (m), top (m), point.
-    """
-    _, wp = _import_newton()
-    states, points = list(states), [tuple(map(float, p[:2])) for p in points]
-    if not states or len(states) != len(points):
-        raise ValueError(f"simulate_grasps needs one point per state, got {len(states)} states and "
-                         f"{len(points)} points.")
-    shapes = {s.grid_shape for s in states}
-    if len(shapes) != 1 or shapes.pop()[0] != states[0].grid_shape[1]:
-        raise ValueError("simulate_grasps needs square towels of one grid shape.")
-    cfg = _grasp_config(states[0], substeps, iterations)
-    t0 = time.perf_counter()
-    tops = [top_height(s, *p) for s, p in zip(states, points)]
-    tip_start = [h + gripper.approach for h in tops]
-    floor = gripper.min_tip_height
-    if floor is None:
-        floor = 2 * cfg.particle_radius + gripper.tip_clearance
-    tip_grip = [max(h - gripper.depth, floor) for h in tops]
-    with wp.ScopedDevice(device):
-        model, solver, offsets = _grasp_model(states, cfg, gripper, spacing)
-        centres = np.array([[p[0] + off[0], p[1] + off[1]] for p, off in zip(points, offsets)])
+    def frame(self) -> np.ndarray:
+        """[3, 3] rotation of the hand frame (its z is the hand's axis, pointing up)."""
+        from scipy.spatial.transform import Rotation
 
-        def poses(t):
-            return _finger_poses(gripper, t, centres, tip_start, tip_grip)
+        axis = np.array([-math.sin(self.tilt_azimuth), math.cos(self.tilt_azimuth), 0.0])
+        return Rotation.from_rotvec(axis * self.tilt).as_matrix()
 
-        q, start_z = _run(model, solver, cfg, gripper, poses, verbose, t0)
-    n_per = cfg.particles ** 2
-    rise = (q[:, 2] - start_z).reshape(len(states), n_per)
-    out = []
-    for i in range(len(states)):
-        frac = float(np.mean(rise[i] > gripper.lift / 2))
-        out.append({"scene_id": states[i].scene_id, "point": list(points[i]), "top": tops[i],
-                    "tip_grip": tip_grip[i], "lifted_fraction": frac, "max_rise": float(rise[i].max()),
-                    "min_rise": float(rise[i].min()),
-                    "success": bool(frac >= gripper.min_lifted), "finite": bool(np.all(np.isfinite(q))),
-                    "wall_s": round(time.perf_counter() - t0, 1)})
-    return out
+
+def _finger_layout(g: Gripper, pose: HandPose):
+    """(unit closing directions [F, 3] in the hand frame, finger orientation quaternions [F, 4] x y z w)."""
+    from scipy.spatial.transform import Rotation
+
+    frame = Rotation.from_matrix(pose.frame())
+    step = 2 * np.pi / g.n_fingers
+    angles = pose.rotation + step * np.arange(g.n_fingers)
+    dirs = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], 1)
+    quats = [(frame * Rotation.from_rotvec([0.0, 0.0, a])).as_quat() for a in angles]
+    return dirs, np.array(quats)
+
+
+def _lowest_tip(g: Gripper, pose: HandPose, r: float) -> float:
+    """Height of the hand's lowest point below its origin (the fingertips' centre on the axis) at
+    finger radius r: <= 0 (0 for the vertical hand)."""
+    frame = pose.frame()
+    dirs, _ = _finger_layout(g, pose)
+    lowest = 0.0
+    for d in dirs:
+        side = np.array([-d[1], d[0], 0.0])
+        if g.hand == "three_finger":  # the tip hemisphere: its centre, then one radius down
+            pts = [r * d + [0, 0, g.finger_radius]]
+            lowest = min(lowest, min((frame @ p)[2] for p in pts) - g.finger_radius)
+            continue
+        for a in (-1, 1):
+            for b in (-1, 1):
+                p = (r + a * g.finger_radius) * d + b * g.pad_width / 2 * side
+                lowest = min(lowest, (frame @ p)[2])
+    return float(lowest)
+
+
+def _support_under_hand(scene: ClothScene, g: Gripper, pose: HandPose) -> float:
+    """The highest support (table, obstacle) under the point and the fingertips' closing paths."""
+    dirs, _ = _finger_layout(g, pose)
+    frame = pose.frame()
+    pts = [(pose.x, pose.y)]
+    for d in dirs:
+        for r in np.linspace(g.closed_radius, g.opening / 2 + g.finger_radius, 6):
+            p = frame @ (r * d)
+            pts.append((pose.x + p[0], pose.y + p[1]))
+    xy = np.array(pts)
+    return float(np.max(scene.support_height(xy[:, 0], xy[:, 1])))
 
 
 def _grasp_config(state: ClothState, substeps, iterations) -> TowelConfig:
-    """The towels' material from the (first) state's config, with the grid and solver overrides."""
+    """The towels' material from the (first) towel's config, with the grid and solver overrides."""
     kw = {"particles": state.grid_shape[0]}
     size = state.config.get("size")
     if isinstance(size, (list, tuple)):  # constructed states store (width, height); towels are square
@@ -150,18 +214,62 @@ def _grasp_config(state: ClothState, substeps, iterations) -> TowelConfig:
     return TowelConfig.from_dict(state.config, **kw)
 
 
-def _grasp_model(states, cfg: TowelConfig, gripper: Gripper, spacing):
-    """(model, solver, towel offsets): the towels and three kinematic capsule fingers per towel."""
+def _check_scenes(scenes, poses, g: Gripper):
+    """Scenes as ClothScenes and points as HandPoses (a plain (x, y) takes the Gripper's yaw and tilt)."""
+    scenes = [as_scene(s) for s in scenes]
+    poses = [p if isinstance(p, HandPose) else HandPose(*map(float, p[:2]), g.rotation, g.tilt, g.tilt_azimuth)
+             for p in poses]
+    if not scenes or len(scenes) != len(poses):
+        raise ValueError(f"a grasp needs one point per scene, got {len(scenes)} scenes and {len(poses)} points.")
+    shapes = {t.grid_shape for s in scenes for t in s.towels}
+    if len(shapes) != 1 or shapes.pop()[0] != scenes[0].towel.grid_shape[1]:
+        raise ValueError(f"one newton model of grasps needs square towels of one grid shape, got "
+                         f"{sorted({t.grid_shape for s in scenes for t in s.towels})}; simulate the "
+                         f"others in their own call.")
+    if not all(math.isfinite(v) for p in poses for v in (p.x, p.y, p.rotation, p.tilt, p.tilt_azimuth)):
+        raise ValueError("grasp points, yaws and tilts must be finite.")
+    return scenes, poses
+
+
+def _offsets(scenes, spacing):
+    """Each grasp's place on the shared table: a square grid `spacing` apart (None: the largest scene
+    extent plus 0.4 m, so scenes and hands never meet)."""
+    if spacing is None:
+        ext = max(float(np.ptp(np.concatenate([t.vertices[:, :2] for t in s.towels]), axis=0).max())
+                  for s in scenes)
+        spacing = ext + 0.4
+    side = math.ceil(math.sqrt(len(scenes)))
+    return np.array([[(i % side - (side - 1) / 2) * spacing, (i // side - (side - 1) / 2) * spacing, 0.0]
+                     for i in range(len(scenes))])
+
+
+def _grasp_model(scenes, offsets, cfg: TowelConfig, g: Gripper, quats):
+    """(model, solver): every scene's towels and obstacles at its offset, and one hand per scene."""
     newton, wp = _import_newton()
-    half = gripper.finger_length / 2 - gripper.finger_radius  # capsule half-height of the cylinder
-    builder, offsets = build_model([s.vertices.astype(np.float64) for s in states], cfg, spacing=spacing,
-                                   device=None, finalize=False)
-    finger_cfg = newton.ModelBuilder.ShapeConfig(mu=gripper.friction, ke=cfg.contact_ke, kd=cfg.contact_kd)
-    for i in range(len(states)):
-        for k in range(3):
-            b = builder.add_body(xform=wp.transform(wp.vec3(0.0, 0.0, 1.0), wp.quat_identity()),
+    poses = [t.vertices.astype(np.float64) + off for s, off in zip(scenes, offsets) for t in s.towels]
+    builder, _ = build_model(poses, cfg, spacing=0.0, device=None, finalize=False)
+    for s, off in zip(scenes, offsets):
+        for o in s.obstacles:
+            if o.kind == "box":
+                q = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), o.yaw)
+                pos = wp.vec3(o.centre[0] + off[0], o.centre[1] + off[1], o.size[2] / 2)
+                builder.add_shape_box(-1, xform=wp.transform(pos, q), hx=o.size[0] / 2, hy=o.size[1] / 2,
+                                      hz=o.size[2] / 2)
+            else:  # a bump: the sphere through its base circle and apex, its centre below the table
+                (cx, cy, cz), radius = o.sphere()
+                builder.add_shape_sphere(-1, xform=wp.transform(wp.vec3(cx + off[0], cy + off[1], cz),
+                                                                wp.quat_identity()), radius=radius)
+    finger_cfg = newton.ModelBuilder.ShapeConfig(mu=g.friction, ke=cfg.contact_ke, kd=cfg.contact_kd)
+    for i in range(len(scenes)):
+        for k in range(g.n_fingers):
+            b = builder.add_body(xform=wp.transform(wp.vec3(0.0, 0.0, 1.0), wp.quat(*quats[i, k])),
                                  is_kinematic=True, label=f"finger_{i}_{k}")
-            builder.add_shape_capsule(b, radius=gripper.finger_radius, half_height=half, cfg=finger_cfg)
+            if g.hand == "three_finger":
+                builder.add_shape_capsule(b, radius=g.finger_radius, half_height=g.finger_length / 2 - g.finger_radius,
+                                          cfg=finger_cfg)
+            else:
+                builder.add_shape_box(b, hx=g.finger_radius, hy=g.pad_width / 2, hz=g.finger_length / 2,
+                                      cfg=finger_cfg)
     model = builder.finalize()
     model.soft_contact_ke = cfg.contact_ke
     model.soft_contact_kd = cfg.contact_kd
@@ -176,33 +284,52 @@ def _grasp_model(states, cfg: TowelConfig, gripper: Gripper, spacing):
         particle_self_contact_gap=cfg.self_contact_margin,
         friction_epsilon=cfg.friction_epsilon, integrate_with_external_rigid_solver=True,
         collision_pipeline=pipeline)
-    return model, solver, offsets
+    return model, solver
 
 
-def _finger_poses(g: Gripper, t, centres, tip_start, tip_grip):
-    """[3 * towels, 7] body poses (position, quaternion x y z w) of every finger at time t."""
-    angles = g.rotation + np.array([0.0, 2 * np.pi / 3, 4 * np.pi / 3])
-    q = np.zeros((3 * len(centres), 7), np.float32)
-    q[:, 6] = 1.0  # identity quaternion (x, y, z, w); capsules stand along z
-    for i in range(len(centres)):
-        tip, r = hand_path(g, t, tip_start[i], tip_grip[i])
-        for k in range(3):
-            j = 3 * i + k
-            q[j, 0] = centres[i, 0] + r * math.cos(angles[k])
-            q[j, 1] = centres[i, 1] + r * math.sin(angles[k])
-            q[j, 2] = tip + g.finger_length / 2
-    return q
+def _plan(scenes, poses, g: Gripper, cfg: TowelConfig):
+    """Per grasp: grip point, hand frame, finger layout, top, support and the judgement lift."""
+    floor_above = g.min_tip_height if g.min_tip_height is not None else 2 * cfg.particle_radius + g.tip_clearance
+    plans = []
+    for s, p in zip(scenes, poses):
+        top = top_height(s, p.x, p.y)
+        support = _support_under_hand(s, g, p)
+        lowest = min(_lowest_tip(g, p, g.opening / 2), _lowest_tip(g, p, g.closed_radius))
+        tip_grip = max(top - g.depth, support + floor_above - lowest)
+        dirs, quats = _finger_layout(g, p)
+        frame = p.frame()
+        judge_lift = max(cfg.size - g.lift, 0.0) if g.judge_lift is None else float(g.judge_lift)
+        plans.append({"pose": p, "top": top, "support": support, "tip_grip": tip_grip,
+                      "approach": max(top + g.approach - tip_grip, g.approach), "frame": frame,
+                      "dirs": dirs @ frame.T, "quats": quats, "judge_lift": judge_lift})
+    return plans
 
 
-def _run(model, solver, cfg: TowelConfig, gripper: Gripper, poses, verbose, t0):
-    """Step the model along the hand's path; (final particle positions, their start heights)."""
+def _finger_poses(g: Gripper, t, plans, offsets):
+    """[fingers of all grasps, 7] body poses (position, quaternion x y z w) at time t."""
+    q = np.zeros((len(plans), g.n_fingers, 7), np.float32)
+    for i, (pl, off) in enumerate(zip(plans, offsets)):
+        along, rise, r = hand_path(g, t, pl["judge_lift"])
+        frame = pl["frame"]
+        origin = np.array([pl["pose"].x, pl["pose"].y, pl["tip_grip"]]) + off
+        origin = origin + along * pl["approach"] * frame[:, 2] + [0.0, 0.0, rise]
+        q[i, :, :3] = origin + r * pl["dirs"] + frame[:, 2] * g.finger_length / 2
+        q[i, :, 3:] = pl["quats"]
+    return q.reshape(-1, 7)
+
+
+def _run(model, solver, cfg: TowelConfig, g: Gripper, poses, snaps: dict, verbose, t0):
+    """Step the model along the hands' path; particle positions at each snapshot time (and "start")."""
     s0, s1, control = model.state(), model.state(), model.control()
     dt = 1.0 / (cfg.fps * cfg.substeps)
-    n_steps = int(round(gripper.duration * cfg.fps)) * cfg.substeps
+    n_steps = int(round(g.duration * cfg.fps)) * cfg.substeps
+    at = {}
+    for name, t in snaps.items():
+        at.setdefault(min(n_steps, int(round(t / dt))), []).append(name)
     prev = poses(0.0)
     s0.body_q.assign(prev)
     s1.body_q.assign(prev)
-    start_z = s0.particle_q.numpy()[:, 2].copy()
+    out = {"start": s0.particle_q.numpy().copy()}
     for step in range(1, n_steps + 1):
         cur = poses(step * dt)
         qd = np.zeros((len(cur), 6), np.float32)
@@ -213,11 +340,76 @@ def _run(model, solver, cfg: TowelConfig, gripper: Gripper, poses, verbose, t0):
         solver.step(s0, s1, control, None, dt)
         s0, s1 = s1, s0
         prev = cur
+        for name in at.get(step, ()):
+            out[name] = s0.particle_q.numpy().copy()
         if verbose and step % (20 * cfg.substeps) == 0:
             print(f"grasp step {step}/{n_steps} ({time.perf_counter() - t0:.1f} s)", flush=True)
-    return s0.particle_q.numpy(), start_z
+    return out
 
 
-def simulate_grasp(state: ClothState, point, gripper: Gripper = Gripper(), **kw) -> dict:
-    """One grasp at world point (x, y) of a settled towel; see `simulate_grasps`."""
+def run_grasps(scenes, points, gripper: Gripper = Gripper(), *, device=None, spacing=None, substeps=None,
+               iterations=None, verbose=False) -> dict:
+    """Simulate one grasp per (scene, point) in one newton model; the raw outcome.
+
+    Args:
+        scenes: ClothScenes (or ClothStates); all towels of one square grid shape and material.
+        points: per scene a HandPose (its own yaw and tilt) or a world point (x, y) (the Gripper's).
+        gripper: the hand and its path.
+
+    Returns:
+        {"grasps": per grasp the plan (pose, top, support, tip_grip, frame, judge_lift, towels: particle
+        index ranges of its towels in the snapshots) and "offset"; "snapshots": {"start", "lift",
+        "hold"[, "judge"]}: each a list, per grasp its particles [P, 3] in its scene's own frame;
+        "config": the TowelConfig; "wall_s"}.
+    """
+    _, wp = _import_newton()
+    scenes, points = _check_scenes(scenes, points, gripper)
+    cfg = _grasp_config(scenes[0].towel, substeps, iterations)
+    t0 = time.perf_counter()
+    plans = _plan(scenes, points, gripper, cfg)
+    offsets = _offsets(scenes, spacing)
+    snaps = {k: v for k, v in gripper.phase_ends().items() if k != "judge" or gripper.judge_lift != 0}
+    with wp.ScopedDevice(device):
+        model, solver = _grasp_model(scenes, offsets, cfg, gripper, np.stack([p["quats"] for p in plans]))
+        q = _run(model, solver, cfg, gripper, lambda t: _finger_poses(gripper, t, plans, offsets), snaps,
+                 verbose, t0)
+    n_per = cfg.particles ** 2
+    first, out = 0, {k: [] for k in q}
+    for s, pl, off in zip(scenes, plans, offsets):
+        n = n_per * len(s.towels)
+        for k in q:
+            out[k].append(q[k][first:first + n].astype(np.float64) - off)
+        pl["towels"] = [(j * n_per, (j + 1) * n_per) for j in range(len(s.towels))]
+        pl["offset"] = off
+        first += n
+    return {"grasps": plans, "snapshots": out, "config": cfg, "wall_s": time.perf_counter() - t0}
+
+
+def simulate_grasps(states, points, gripper: Gripper = Gripper(), *, device=None, spacing=0.8,
+                    substeps=None, iterations=None, verbose=False) -> list[dict]:
+    """One grasp per (state or scene, point), all in one newton model; the first towel's lifted share.
+
+    Returns:
+        one dict per grasp: success (at least `min_lifted` of the first towel's particles rose more than
+        lift / 2 by the end of the hold), lifted_fraction, max_rise and min_rise (m), tip_grip (m),
+        top (m), point, finite.
+    """
+    res = run_grasps(states, points, gripper, device=device, spacing=spacing, substeps=substeps,
+                     iterations=iterations, verbose=verbose)
+    out = []
+    for i, pl in enumerate(res["grasps"]):
+        a, b = pl["towels"][0]
+        q = res["snapshots"]["hold"][i]
+        rise = q[a:b, 2] - res["snapshots"]["start"][i][a:b, 2]
+        frac = float(np.mean(rise > gripper.lift / 2))
+        sc = as_scene(states[i])
+        out.append({"scene_id": sc.scene_id, "point": [pl["pose"].x, pl["pose"].y], "top": pl["top"],
+                    "tip_grip": pl["tip_grip"], "lifted_fraction": frac, "max_rise": float(rise.max()),
+                    "min_rise": float(rise.min()), "success": bool(frac >= gripper.min_lifted),
+                    "finite": bool(np.all(np.isfinite(q))), "wall_s": round(res["wall_s"], 1)})
+    return out
+
+
+def simulate_grasp(state, point, gripper: Gripper = Gripper(), **kw) -> dict:
+    """One grasp at world point (x, y) of a settled towel or scene; see `simulate_grasps`."""
     return simulate_grasps([state], [point], gripper, **kw)[0]
