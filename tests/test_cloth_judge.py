@@ -1,0 +1,89 @@
+"""The physics judge (cloth/judge.py) and the hands of cloth/gripper.py."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from wrinkle_jax._src.cloth import gripper as gr
+from wrinkle_jax._src.cloth import judge as jd
+from wrinkle_jax._src.cloth.scene import ClothScene, Obstacle
+from wrinkle_jax._src.cloth.state import heightfield_state
+
+
+def _flat(n=8, size=0.2, z=0.0025, scene_id="flat"):
+    return heightfield_state(lambda x, y: z + 0 * x, size=(size, size), grid_shape=(n, n), scene_id=scene_id)
+
+
+def test_layers_are_groups_far_apart_in_the_rest_grid():
+    rest = jd._rest_grid((24, 24), 0.4)
+    cell = 0.4 / 23
+    # a patch of neighbouring particles (a fold's crest gathered by the fingers) is one layer
+    patch = (np.abs(rest[:, 0] - 0.2) < 2.5 * cell) & (np.abs(rest[:, 1] - 0.2) < 1.5 * cell)
+    assert jd._layers(rest[patch], 0.03) == 1
+    # the same patch and its mirror image across a hinge 8 cm away (a flat two-layer fold): two
+    mirror = (np.abs(rest[:, 0] - 0.36) < 1.5 * cell) & (np.abs(rest[:, 1] - 0.2) < 1.5 * cell)
+    assert jd._layers(rest[patch | mirror], 0.03) == 2
+    assert jd._layers(rest[:0], 0.03) == 0
+
+
+def test_perturbations_move_the_point_tilt_and_turn_the_hand():
+    ps = jd.perturbations((0.1, -0.05), shift=0.002, tilt_deg=10, yaw_deg=10)
+    names = [n for n, _ in ps]
+    assert names[0] == "nominal" and len(ps) == 11 and len(set(names)) == 11
+    nominal = ps[0][1]
+    for name, p in ps[1:]:
+        moved = math.hypot(p.x - nominal.x, p.y - nominal.y)
+        axis = p.frame()[:, 2]
+        tilt = math.degrees(math.acos(axis[2]))
+        if name.startswith("shift"):
+            assert moved == pytest.approx(0.002) and tilt == pytest.approx(0, abs=1e-9)
+        elif name.startswith("tilt"):
+            assert moved == 0 and tilt == pytest.approx(10)
+            # the axis leans towards the named direction
+            want = {"+x": (1, 0), "+y": (0, 1), "-x": (-1, 0), "-y": (0, -1)}[name.split()[1]]
+            assert np.dot(axis[:2], want) == pytest.approx(math.sin(math.radians(10)))
+        else:
+            assert moved == 0 and abs(p.rotation - nominal.rotation) == pytest.approx(math.radians(10))
+    assert [n for n, _ in jd.perturbations((0, 0), shift=0, tilt_deg=10, yaw_deg=0)][1:] == [
+        "tilt +x", "tilt +y", "tilt -x", "tilt -y"]
+
+
+@pytest.mark.parametrize("hand", gr.HANDS)
+def test_fingertips_stop_above_the_support_under_the_hand(hand):
+    # A towel lying on a 5 cm box: the hand stops one cloth thickness + 1 mm above the box top under
+    # its fingers, not above the table; tilted, its lowest fingertip does.
+    box = Obstacle("box", (0.0, 0.0), (0.3, 0.3, 0.05))
+    towel = _flat(z=0.0525)
+    scene = ClothScene((towel,), (box,))
+    g = gr.Gripper(hand=hand)
+    cfg = gr._grasp_config(towel, None, None)
+    floor = 2 * cfg.particle_radius + g.tip_clearance
+    for tilt in (0.0, math.radians(10)):
+        pose = gr.HandPose(0.0, 0.0, tilt=tilt, tilt_azimuth=0.3)
+        (plan,) = gr._plan([scene], [pose], g, cfg)
+        assert plan["support"] == pytest.approx(0.05)
+        lowest = min(gr._lowest_tip(g, pose, g.opening / 2), gr._lowest_tip(g, pose, g.closed_radius))
+        assert (lowest < -0.003) == (tilt > 0)  # a tilted hand's far fingertip hangs lower
+        assert plan["tip_grip"] + lowest == pytest.approx(0.05 + floor)
+    # off the box, on the table beside it, the table is the support
+    (plan,) = gr._plan([scene], [gr.HandPose(0.3, 0.3)], g, cfg)
+    assert plan["support"] == 0.0
+
+
+def test_judge_and_gripper_errors():
+    flat = _flat()
+    with pytest.raises(ValueError, match="hand must be one of"):
+        jd.judge_grasps([flat], [(0, 0)], hand="suction")
+    with pytest.raises(ValueError, match="Gripper.hand"):
+        gr.Gripper(hand="suction")
+    with pytest.raises(ValueError, match="one point per scene"):
+        gr._check_scenes([flat, flat], [(0, 0)], gr.Gripper())
+    with pytest.raises(ValueError, match="one grid shape"):
+        gr._check_scenes([flat, _flat(n=10)], [(0, 0), (0, 0)], gr.Gripper())
+    with pytest.raises(ValueError, match="finite"):
+        gr._check_scenes([flat], [(float("nan"), 0)], gr.Gripper())
+    with pytest.raises(ValueError, match="tilt"):
+        gr.Gripper(tilt=1.0)
+    with pytest.raises(ValueError, match="one point per scene"):
+        jd.stability([flat], [(0, 0), (1, 1)])

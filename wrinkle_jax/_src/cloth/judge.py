@@ -1,0 +1,220 @@
+"""Grasp success judged by physics: a simulated hand grasps, lifts 10 cm and holds 1 s (issue 35 item 2).
+
+`judge_grasps(scenes, points, hand)` simulates one grasp per (scene, point) with a kinematic hand in
+newton (`gripper.py`: the paper's three fingers or a parallel jaw; it descends at the point to 1.5 cm
+below the top cloth, never nearer than one cloth thickness + 1 mm to the support under its fingers,
+closes, lifts 10 cm, holds 1 s), then lifts on for the judgement (below), and says per grasp whether
+it succeeded and why. Success is one layer of one towel lifted, measured so:
+
+* **held**: cloth is in the closed hand at the end of the hold (particles inside the hand's closed
+  volume, grown by `hand_margin`), and the towel's share of particles risen more than lift / 2 at the
+  end of the hold is at least `min_held` (3/4) of that share at the start of the hold: the cloth did
+  not slip out while held.
+* **towels lifted**: the towels with at least `min_lifted` (2 %) of their particles risen more than
+  lift / 2 at the end of the hold. More than one is a failure (the paper's fourth case: a second towel
+  came along).
+* **layers pinched**: the particles in the closed hand, grouped by their positions in the towel's
+  rest grid (the flat towel: geodesic distance on the cloth), linked when at most `layer_link`
+  (3 cm) apart there; each group of each towel is one layer. A fold's crest gathered by the fingers is
+  one connected piece of cloth (one layer folded); the two layers of a flat two-layer fold, pinched
+  together, lie far apart in the rest grid (mirror images across the hinge) while touching in space:
+  two groups, two layers. More than one is a failure.
+* **lifted share (off the table)**: the issue asks for "most of its particles off the table", which
+  no grasp can reach at a 10 cm lift: a 40 cm towel held at one point has only the cloth within about
+  the lift's distance of the hand hanging free (measured on real grasps: see the module's report in
+  docs, `benchmarks/judge_check.py`). A robot test instead lifts the cloth clear and checks that it
+  hangs from the hand. So the judge keeps the issue's grasp (10 cm lift, 1 s hold: held, towels and
+  layers are judged there) and then lifts on, by the towel's edge length less the 10 cm
+  (`Gripper.judge_lift`; 0.3 m for the 40 cm towels), which is enough for most of any towel held at any
+  point to hang free (held at a corner, the cloth within one edge length of it is more than
+  pi / 4 > 1/2 of the towel), and counts the particles more than `off_height` (1 cm) above the
+  support under them. Success needs at least `min_off_table` (1/2) of the towel off.
+
+`stability(scenes, points, hand)` runs each grasp and its perturbations in the same newton model: the
+point moved by +-`shift` (2 mm) along x and along y, the hand's axis tilted by `tilt_deg` (10 degrees)
+towards +x, +y, -x and -y (the robot's approach direction), and the hand turned about its axis by
++-`yaw_deg` (10 degrees): ten perturbed grasps per point. It reports, per point, the nominal verdict,
+each perturbed verdict and the share of them that agree with the nominal one.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from wrinkle_jax._src.cloth.gripper import HANDS, Gripper, HandPose, run_grasps
+from wrinkle_jax._src.cloth.scene import as_scene
+
+__all__ = ["JudgeCriteria", "judge_grasps", "stability", "perturbations", "JUDGE_GRIPPER"]
+
+# The issue's grasp (10 cm lift, 1 s hold), then the judgement lift (the towel's edge less the lift).
+JUDGE_GRIPPER = Gripper(judge_lift=None)
+
+
+@dataclasses.dataclass(frozen=True)
+class JudgeCriteria:
+    """Thresholds of the physics verdict (lengths in metres; see the module docstring)."""
+
+    min_lifted: float = 0.02      # share of a towel's particles risen > lift / 2: that towel is lifted
+    min_held: float = 0.75        # lifted share kept through the hold
+    hand_margin: float = 0.01     # the closed hand's volume grown by this to find the cloth in it
+    layer_link: float = 0.03      # rest-grid distance that links pinched particles into one layer
+    off_height: float = 0.01      # a particle this far above its support is off the table
+    min_off_table: float = 0.5    # share of the lifted towel off the table after the judgement lift
+
+
+def _in_hand(q, g: Gripper, plan, rise: float, margin: float) -> np.ndarray:
+    """Particles inside the closed hand (grown by margin) whose fingertips have risen by `rise`."""
+    origin = np.array([plan["pose"].x, plan["pose"].y, plan["tip_grip"] + rise])
+    local = (q - origin) @ plan["frame"]  # hand-frame coordinates (z along the axis)
+    along = (local[:, 2] > -margin) & (local[:, 2] < g.finger_length)
+    reach = g.closed_radius + g.finger_radius + margin
+    if g.hand == "three_finger":
+        return along & (np.hypot(local[:, 0], local[:, 1]) < reach)
+    d = plan["dirs"][0] @ plan["frame"]  # the closing direction in the hand frame
+    u = local[:, :2] @ d[:2]
+    v = local[:, :2] @ np.array([-d[1], d[0]])
+    return along & (np.abs(u) < reach) & (np.abs(v) < g.pad_width / 2 + margin)
+
+
+def _layers(rest_xy: np.ndarray, link: float) -> int:
+    """Groups of rest-grid points linked when at most `link` apart (connected components)."""
+    if len(rest_xy) == 0:
+        return 0
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(rest_xy).query_pairs(link, output_type="ndarray")
+    n = len(rest_xy)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)) if len(pairs) else coo_matrix((n, n))
+    return int(connected_components(graph, directed=False)[0])
+
+
+def _rest_grid(grid_shape, size: float) -> np.ndarray:
+    rows, cols = grid_shape
+    yy, xx = np.meshgrid(np.linspace(0, size, rows), np.linspace(0, size, cols), indexing="ij")
+    return np.stack([xx, yy], -1).reshape(-1, 2)
+
+
+def _verdict(scene, plan, snaps, i, g: Gripper, crit: JudgeCriteria, cfg) -> dict:
+    """The verdict of grasp i from its snapshots."""
+    start, lift, hold = snaps["start"][i], snaps["lift"][i], snaps["hold"][i]
+    final = snaps["judge"][i] if "judge" in snaps else hold
+    rest = _rest_grid(scene.towel.grid_shape, cfg.size)
+    in_lift = _in_hand(lift, g, plan, g.lift, crit.hand_margin)
+    in_hold = _in_hand(hold, g, plan, g.lift, crit.hand_margin)
+    off = final[:, 2] - scene.support_height(final[:, 0], final[:, 1]) > crit.off_height
+    off_hold = hold[:, 2] - scene.support_height(hold[:, 0], hold[:, 1]) > crit.off_height
+    towels = []
+    for a, b in plan["towels"]:
+        share_lift = float(np.mean(lift[a:b, 2] - start[a:b, 2] > g.lift / 2))
+        share_hold = float(np.mean(hold[a:b, 2] - start[a:b, 2] > g.lift / 2))
+        towels.append({"lifted_share_lift": share_lift, "lifted_share_hold": share_hold,
+                       "in_hand": int(in_hold[a:b].sum()),
+                       "layers": _layers(rest[in_hold[a:b]], crit.layer_link),
+                       "off_table_share": float(np.mean(off[a:b])),
+                       "off_table_share_at_hold": float(np.mean(off_hold[a:b]))})
+    lifted = [k for k, t in enumerate(towels) if t["lifted_share_hold"] >= crit.min_lifted]
+    main = max(range(len(towels)), key=lambda k: (towels[k]["in_hand"], towels[k]["lifted_share_hold"]))
+    t = towels[main]
+    held = bool(in_hold.any() and t["lifted_share_hold"] >= crit.min_lifted
+                and t["lifted_share_hold"] >= crit.min_held * t["lifted_share_lift"])
+    layers = sum(x["layers"] for x in towels)
+    reasons = {"held": held, "towels_lifted": len(lifted), "layers_pinched": layers,
+               "lifted_share": t["lifted_share_hold"], "off_table_share": t["off_table_share"],
+               "off_table_share_at_hold": t["off_table_share_at_hold"], "in_hand_at_lift": int(in_lift.sum()), "in_hand_at_hold_end": int(in_hold.sum())}
+    success = bool(held and len(lifted) == 1 and layers == 1 and t["off_table_share"] >= crit.min_off_table)
+    pose = plan["pose"]
+    return {"success": success, **reasons, "towel": main, "towels": towels,
+            "point": [pose.x, pose.y], "rotation": pose.rotation, "tilt": pose.tilt,
+            "tilt_azimuth": pose.tilt_azimuth, "top": plan["top"], "support": plan["support"],
+            "tip_grip": plan["tip_grip"], "judge_lift": plan["judge_lift"],
+            "finite": bool(np.all(np.isfinite(final)))}
+
+
+def _gripper(hand: str, gripper: Gripper | None) -> Gripper:
+    if hand not in HANDS:
+        raise ValueError(f"hand must be one of {HANDS}, got {hand!r}.")
+    return dataclasses.replace(gripper or JUDGE_GRIPPER, hand=hand)
+
+
+def judge_grasps(scenes, points, hand: str = "three_finger", *, gripper: Gripper | None = None,
+                 criteria: JudgeCriteria = JudgeCriteria(), device=None, substeps=None, iterations=None,
+                 spacing=None, verbose=False) -> list[dict]:
+    """Simulate one grasp per (scene, point), all in one newton model, and judge each.
+
+    Args:
+        scenes: ClothScenes or ClothStates (towels of one square grid shape and material).
+        points: per scene a world point (x, y) [m] or a `gripper.HandPose` (point, yaw, tilt).
+        hand: "three_finger" (the paper's hand) or "parallel_jaw".
+        gripper: the hand's geometry and path (default `JUDGE_GRIPPER`: the issue's grasp and the
+            judgement lift); its `hand` is replaced by `hand`.
+        criteria: the thresholds of the verdict.
+        device, substeps, iterations: newton's device and solver overrides (default: the towel's config).
+
+    Returns:
+        per grasp: success; the reasons (held, towels_lifted, layers_pinched, lifted_share: the held
+        towel's share risen > lift / 2 at the end of the hold, off_table_share after the judgement lift,
+        particles in the hand); per towel the same numbers ("towels"); the hand's pose, top, support
+        and grip height; finite.
+    """
+    g = _gripper(hand, gripper)
+    scenes = [as_scene(s) for s in scenes]
+    res = run_grasps(scenes, points, g, device=device, spacing=spacing, substeps=substeps,
+                     iterations=iterations, verbose=verbose)
+    out = [_verdict(s, pl, res["snapshots"], i, g, criteria, res["config"])
+           for i, (s, pl) in enumerate(zip(scenes, res["grasps"]))]
+    for o in out:
+        o["hand"] = hand
+        o["wall_s"] = round(res["wall_s"], 2)
+    return out
+
+
+def perturbations(point, *, shift=0.002, tilt_deg=10.0, yaw_deg=10.0) -> list[tuple[str, HandPose]]:
+    """The nominal grasp and its perturbations as (name, HandPose); a zero amount leaves its kind out."""
+    p = point if isinstance(point, HandPose) else HandPose(float(point[0]), float(point[1]))
+    out = [("nominal", p)]
+    if shift:
+        for name, dx, dy in (("x+", 1, 0), ("x-", -1, 0), ("y+", 0, 1), ("y-", 0, -1)):
+            out.append((f"shift {name}", dataclasses.replace(p, x=p.x + dx * shift, y=p.y + dy * shift)))
+    if tilt_deg:
+        for k, name in enumerate(("+x", "+y", "-x", "-y")):
+            out.append((f"tilt {name}", dataclasses.replace(p, tilt=math.radians(tilt_deg),
+                                                             tilt_azimuth=k * math.pi / 2)))
+    if yaw_deg:
+        for sign in (1, -1):
+            out.append((f"yaw {'+' if sign > 0 else '-'}", dataclasses.replace(
+                p, rotation=p.rotation + sign * math.radians(yaw_deg))))
+    return out
+
+
+def stability(scenes, points, hand: str = "three_finger", *, shift=0.002, tilt_deg=10.0, yaw_deg=10.0,
+              **kw) -> dict:
+    """Judge each grasp and its perturbations (`perturbations`) in one newton model.
+
+    Returns:
+        {"points": per point {nominal: the verdict, perturbed: [{name, success, layers_pinched,
+        towels_lifted, held}], agreement: share of perturbed verdicts equal to the nominal one},
+        "agreement": that share over all points' perturbations, "grasps": how many were simulated}.
+    """
+    scenes = [as_scene(s) for s in scenes]
+    if len(scenes) != len(points):
+        raise ValueError(f"stability needs one point per scene, got {len(scenes)} scenes and {len(points)} points.")
+    sets = [perturbations(p, shift=shift, tilt_deg=tilt_deg, yaw_deg=yaw_deg) for p in points]
+    flat_scenes = [s for s, ps in zip(scenes, sets) for _ in ps]
+    flat_poses = [pose for ps in sets for _, pose in ps]
+    verdicts = iter(judge_grasps(flat_scenes, flat_poses, hand, **kw))
+    rows, agree, total = [], 0, 0
+    for ps in sets:
+        vs = [next(verdicts) for _ in ps]
+        nominal = vs[0]
+        pert = [{"name": name, "success": v["success"], "held": v["held"], "towels_lifted": v["towels_lifted"],
+                 "layers_pinched": v["layers_pinched"], "off_table_share": v["off_table_share"]}
+                for (name, _), v in zip(ps[1:], vs[1:])]
+        same = sum(p["success"] == nominal["success"] for p in pert)
+        agree, total = agree + same, total + len(pert)
+        rows.append({"nominal": nominal, "perturbed": pert, "agreement": same / len(pert) if pert else float("nan")})
+    return {"points": rows, "agreement": agree / total if total else float("nan"), "grasps": len(flat_poses),
+            "shift": shift, "tilt_deg": tilt_deg, "yaw_deg": yaw_deg}
