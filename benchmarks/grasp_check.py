@@ -6,7 +6,8 @@ Scenes come from the stored set (`--set`, seeded choice); on each, points are dr
 (`labels.mesh_labels`, the default `Hand`): about half among the graspable cells and the rest among the
 other cloth cells, so both outcomes are tried. Each point gets one simulated grasp
 (`wrinkle_jax/_src/cloth/gripper.py`: descend, close, lift 10 cm, hold); the simulated outcome (success:
->= 2 % of the towel rose more than 5 cm) is compared with the label. Writes
+>= 2 % of the towel rose more than 5 cm; with `--judge HAND` the physics judge's verdict,
+`wrinkle_jax/_src/cloth/judge.py`) is compared with the label. Writes
 wrinkle-jax-results/grasp_check_<set>.json and .md: every grasp, the confusion matrix, the agreement with a
 95 % Wilson interval, and Cohen's kappa.
 """
@@ -52,7 +53,10 @@ def choose_points(states, per_scene, rng):
 
 
 def _run(args):
-    states, points, device = args
+    states, points, device, hand = args
+    if hand:  # the physics judge: one layer of one towel held through the hold and lifted clear
+        from wrinkle_jax._src.cloth.judge import judge_grasps
+        return judge_grasps(states, points, hand, device=device)
     from wrinkle_jax._src.cloth.gripper import Gripper, simulate_grasps
     return simulate_grasps(states, points, Gripper(), device=device)
 
@@ -68,6 +72,8 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--judge", default=None, choices=["three_finger", "parallel_jaw"],
+                    help="judge by cloth/judge.py with this hand (default: the lifted-share rule of simulate_grasps)")
     ap.add_argument("--out", default=RESULTS)
     args = ap.parse_args(argv)
 
@@ -89,7 +95,7 @@ def main(argv=None):
     picks = choose_points(states, args.per_scene, rng)
     t_label = time.perf_counter() - t0
     jobs = [picks[i:i + args.batch] for i in range(0, len(picks), args.batch)]
-    tasks = [([states[si] for si, _, _ in job], [p for _, p, _ in job], args.device) for job in jobs]
+    tasks = [([states[si] for si, _, _ in job], [p for _, p, _ in job], args.device, args.judge) for job in jobs]
     results = [None] * len(tasks)
     for i, r in run_tasks(_run, tasks, workers=args.workers):
         results[i] = r
@@ -117,7 +123,7 @@ def main(argv=None):
             "set": args.set, "gripper": Gripper().__dict__ if hasattr(Gripper(), "__dict__") else None,
             "grid_shape": list(states[0].grid_shape), "summary": summary, "grasps": rows}
     os.makedirs(args.out, exist_ok=True)
-    stem = os.path.join(args.out, f"grasp_check_{args.set}")
+    stem = os.path.join(args.out, f"grasp_check_{args.set}" + (f"_judge_{args.judge}" if args.judge else ""))
     with open(stem + ".json", "w") as f:
         json.dump(info, f, indent=1)
     lo, hi = summary["agreement_ci95"]

@@ -87,3 +87,40 @@ def test_judge_and_gripper_errors():
         gr.Gripper(tilt=1.0)
     with pytest.raises(ValueError, match="one point per scene"):
         jd.stability([flat], [(0, 0), (1, 1)])
+
+
+def _fold(n, size, fold_x, scene_id="fold"):
+    from wrinkle_jax._src.cloth.cases import folded_state
+
+    return folded_state(lambda x, y: 0.0025 + 0 * x, fold_x=fold_x, loop_radius=0.01, size=(size, size),
+                        grid_shape=(n, n), scene_id=scene_id)
+
+
+def test_judge_lifts_one_fold_and_fails_two_towels_and_cloth_on_a_box():
+    # Real newton grasps, three of them in one model, on 16 x 16 towels of 30 cm (the stored sets' 24 x
+    # 24 of 40 cm have 1.7 cm cells, these 2 cm) and a quicker path than the judge's (0.15 + 0.2 + 0.3
+    # s, a 0.2 s hold, 10 cm more for the judgement: steps are the cost; the verdicts here do not depend
+    # on the hold's length, benchmarks/judge_check.py runs the issue's). A hand on a 2 cm fold's loop
+    # carries one layer of one towel clear; between two such towels' loops it carries both (a failure);
+    # on cloth lying flat on a box it stops above the box and closes on nothing, and the box holds
+    # the cloth up (it is in the model).
+    pytest.importorskip("newton")
+    from wrinkle_jax._src.cloth.state import ClothState
+
+    n, size = 16, 0.3
+    fold = _fold(n, size, 0.05)
+    mirror = (fold.vertices * np.array([-1.0, 1.0, 1.0]) + np.array([0.13, 0.0, 0.0])).reshape(n, n, 3)
+    other = ClothState(mirror[:, ::-1].reshape(-1, 3), (n, n), config=dict(fold.config), scene_id="mirror")
+    box = Obstacle("box", (0.0, 0.0), (0.36, 0.36, 0.04))
+    on_box = _flat(n=n, size=size, z=0.0425, scene_id="on_box")
+    scenes = [ClothScene((fold,)), ClothScene((fold, other), family="pile"), ClothScene((on_box,), (box,))]
+    g = dataclasses.replace(jd.JUDGE_GRIPPER, t_descend=0.15, t_close=0.2, t_lift=0.3, t_hold=0.2,
+                            judge_lift=0.1, t_judge=0.3)
+    one, two, flat = jd.judge_grasps(scenes, [(0.055, 0.0), (0.065, 0.0), (0.0, 0.0)], gripper=g,
+                                     device="cpu", substeps=4)
+    assert all(v["finite"] for v in (one, two, flat))
+    assert one["success"] and one["held"] and one["towels_lifted"] == 1 and one["layers_pinched"] == 1
+    assert one["off_table_share"] > 0.5 > one["off_table_share_at_hold"]
+    assert not two["success"] and two["towels_lifted"] == 2 and two["layers_pinched"] >= 2
+    assert not flat["success"] and flat["towels_lifted"] == 0 and flat["in_hand_at_hold_end"] == 0
+    assert flat["tip_grip"] > 0.04 and flat["towels"][0]["below_support_share"] == 0.0  # still on the box

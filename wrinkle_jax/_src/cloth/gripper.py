@@ -22,7 +22,7 @@ prescribed (kinematic: the cloth cannot push it back):
    no real, force-limited hand applies; its friction then drags flat cloth into a bunch that the
    closing fingers carry off.)
 2. close: the fingers move in to `closed_radius` from the axis (their surfaces 1.5 mm from it);
-3. lift: up by `lift` (10 cm); 4. hold for `t_hold` (1 s);
+3. lift: up by `lift` (10 cm); 4. hold for `t_hold` (the judge's hand holds a second, `judge.JUDGE_GRIPPER`);
 5. optionally (`judge_lift`) on up by that much more, for the judgement of how much of the towel is
    off the table (`judge.py` says why).
 
@@ -71,7 +71,7 @@ class Gripper:
     t_descend: float = 0.3
     t_close: float = 0.3
     t_lift: float = 0.4
-    t_hold: float = 1.0
+    t_hold: float = 0.3            # the judge's hand: a second (judge.JUDGE_GRIPPER)
     judge_lift: float | None = 0.0  # rise after the hold for the judgement; 0: none; None: the towel's
                                     # edge less `lift` (judge.py)
     t_judge: float = 0.8           # time for that rise (the last quarter of it at rest)

@@ -1,9 +1,9 @@
-"""Grasp success judged by physics: a simulated hand grasps, lifts 10 cm and holds 1 s (issue 35 item 2).
+"""Grasp success judged by physics: a simulated hand grasps, lifts 10 cm and holds a second.
 
 `judge_grasps(scenes, points, hand)` simulates one grasp per (scene, point) with a kinematic hand in
 newton (`gripper.py`: the paper's three fingers or a parallel jaw; it descends at the point to 1.5 cm
 below the top cloth, never nearer than one cloth thickness + 1 mm to the support under its fingers,
-closes, lifts 10 cm, holds 1 s), then lifts on for the judgement (below), and says per grasp whether
+closes, lifts 10 cm, holds one second), then lifts on for the judgement (below), and says per grasp whether
 it succeeded and why. Success is one layer of one towel lifted, measured so:
 
 * **held**: cloth is in the closed hand at the end of the hold (particles inside the hand's closed
@@ -23,7 +23,7 @@ it succeeded and why. Success is one layer of one towel lifted, measured so:
   no grasp can reach at a 10 cm lift: a 40 cm towel held at one point has only the cloth within about
   the lift's distance of the hand hanging free (measured on real grasps: see the module's report in
   docs, `benchmarks/judge_check.py`). A robot test instead lifts the cloth clear and checks that it
-  hangs from the hand. So the judge keeps the issue's grasp (10 cm lift, 1 s hold: held, towels and
+  hangs from the hand. So the judge keeps the issue's grasp (10 cm lift, a second's hold: held, towels and
   layers are judged there) and then lifts on, by the towel's edge length less the 10 cm
   (`Gripper.judge_lift`; 0.3 m for the 40 cm towels), which is enough for most of any towel held at any
   point to hang free (held at a corner, the cloth within one edge length of it is more than
@@ -48,8 +48,8 @@ from wrinkle_jax._src.cloth.scene import as_scene
 
 __all__ = ["JudgeCriteria", "judge_grasps", "stability", "perturbations", "JUDGE_GRIPPER"]
 
-# The issue's grasp (10 cm lift, 1 s hold), then the judgement lift (the towel's edge less the lift).
-JUDGE_GRIPPER = Gripper(judge_lift=None)
+# The issue's grasp (10 cm lift, a second's hold), then the judgement lift (the towel's edge less the lift).
+JUDGE_GRIPPER = Gripper(t_hold=1.0, judge_lift=None)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,7 +105,8 @@ def _verdict(scene, plan, snaps, i, g: Gripper, crit: JudgeCriteria, cfg) -> dic
     rest = _rest_grid(scene.towel.grid_shape, cfg.size)
     in_lift = _in_hand(lift, g, plan, g.lift, crit.hand_margin)
     in_hold = _in_hand(hold, g, plan, g.lift, crit.hand_margin)
-    off = final[:, 2] - scene.support_height(final[:, 0], final[:, 1]) > crit.off_height
+    above = final[:, 2] - scene.support_height(final[:, 0], final[:, 1])
+    off, sunk = above > crit.off_height, above < -cfg.particle_radius  # sunk: through an obstacle
     off_hold = hold[:, 2] - scene.support_height(hold[:, 0], hold[:, 1]) > crit.off_height
     towels = []
     for a, b in plan["towels"]:
@@ -115,7 +116,8 @@ def _verdict(scene, plan, snaps, i, g: Gripper, crit: JudgeCriteria, cfg) -> dic
                        "in_hand": int(in_hold[a:b].sum()),
                        "layers": _layers(rest[in_hold[a:b]], crit.layer_link),
                        "off_table_share": float(np.mean(off[a:b])),
-                       "off_table_share_at_hold": float(np.mean(off_hold[a:b]))})
+                       "off_table_share_at_hold": float(np.mean(off_hold[a:b])),
+                       "below_support_share": float(np.mean(sunk[a:b]))})
     lifted = [k for k, t in enumerate(towels) if t["lifted_share_hold"] >= crit.min_lifted]
     main = max(range(len(towels)), key=lambda k: (towels[k]["in_hand"], towels[k]["lifted_share_hold"]))
     t = towels[main]
