@@ -57,7 +57,7 @@ def make_scenes(n: int) -> dict:
 
 def _slim(v: dict) -> dict:
     return {k: (round(x, 4) if isinstance(x, float) else x) for k, x in v.items() if k != "towels"} | {
-        "towels": [{k: round(x, 4) for k, x in t.items()} for t in v.get("towels", [])]}
+        "towels": [{k: (round(x, 4) if isinstance(x, float) else x) for k, x in t.items()} for t in v.get("towels", [])]}
 
 
 def main(argv=None):

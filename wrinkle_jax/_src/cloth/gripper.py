@@ -68,6 +68,7 @@ class Gripper:
     tilt: float = 0.0              # hand axis from the vertical
     tilt_azimuth: float = 0.0      # direction the axis leans towards (its top end)
     friction: float = 1.0
+    friction_epsilon: float | None = None  # the solver's friction smoothing [m/s]; None: the towel's
     t_descend: float = 0.3
     t_close: float = 0.3
     t_lift: float = 0.4
@@ -201,9 +202,11 @@ def _support_under_hand(scene: ClothScene, g: Gripper, pose: HandPose) -> float:
     return float(np.max(scene.support_height(xy[:, 0], xy[:, 1])))
 
 
-def _grasp_config(state: ClothState, substeps, iterations) -> TowelConfig:
+def _grasp_config(state: ClothState, substeps, iterations, friction_epsilon=None) -> TowelConfig:
     """The towels' material from the (first) towel's config, with the grid and solver overrides."""
     kw = {"particles": state.grid_shape[0]}
+    if friction_epsilon:
+        kw["friction_epsilon"] = friction_epsilon
     size = state.config.get("size")
     if isinstance(size, (list, tuple)):  # constructed states store (width, height); towels are square
         kw["size"] = float(size[0])
@@ -364,7 +367,7 @@ def run_grasps(scenes, points, gripper: Gripper = Gripper(), *, device=None, spa
     """
     _, wp = _import_newton()
     scenes, points = _check_scenes(scenes, points, gripper)
-    cfg = _grasp_config(scenes[0].towel, substeps, iterations)
+    cfg = _grasp_config(scenes[0].towel, substeps, iterations, gripper.friction_epsilon)
     t0 = time.perf_counter()
     plans = _plan(scenes, points, gripper, cfg)
     offsets = _offsets(scenes, spacing)

@@ -6,10 +6,11 @@ below the top cloth, never nearer than one cloth thickness + 1 mm to the support
 closes, lifts 10 cm, holds one second), then lifts on for the judgement (below), and says per grasp whether
 it succeeded and why. Success is one layer of one towel lifted, measured so:
 
-* **held**: cloth is in the closed hand at the end of the hold (particles inside the hand's closed
-  volume, grown by `hand_margin`), and the towel's share of particles risen more than lift / 2 at the
-  end of the hold is at least `min_held` (3/4) of that share at the start of the hold: the cloth did
-  not slip out while held.
+* **held**: at the end of the hold cloth is still in the closed hand (particles inside the hand's
+  closed volume, grown by `hand_margin`) and its towel is still lifted (at least `min_lifted` of its
+  particles risen more than lift / 2): it did not slip out while held. (The share kept from the start
+  of the hold is reported, `held_share`, not judged: the lifted cloth swings and stretches after the
+  lift stops, which changes the count of particles past lift / 2 without any slip.)
 * **towels lifted**: the towels with at least `min_lifted` (2 %) of their particles risen more than
   lift / 2 at the end of the hold. More than one is a failure (the paper's fourth case: a second towel
   came along).
@@ -49,7 +50,10 @@ from wrinkle_jax._src.cloth.scene import as_scene
 __all__ = ["JudgeCriteria", "judge_grasps", "stability", "perturbations", "JUDGE_GRIPPER"]
 
 # The issue's grasp (10 cm lift, a second's hold), then the judgement lift (the towel's edge less the lift).
-JUDGE_GRIPPER = Gripper(t_hold=1.0, judge_lift=None)
+# newton's friction is viscous below friction_epsilon (1 cm/s by default): under that smoothing a held
+# fold creeps out between the fingers within the hold, which a rubber fingertip's static friction does
+# not allow; at 1 mm/s it stays (docs/judge.md).
+JUDGE_GRIPPER = Gripper(t_hold=1.0, judge_lift=None, friction_epsilon=1e-3)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,7 +61,6 @@ class JudgeCriteria:
     """Thresholds of the physics verdict (lengths in metres; see the module docstring)."""
 
     min_lifted: float = 0.02      # share of a towel's particles risen > lift / 2: that towel is lifted
-    min_held: float = 0.75        # lifted share kept through the hold
     hand_margin: float = 0.01     # the closed hand's volume grown by this to find the cloth in it
     layer_link: float = 0.03      # rest-grid distance that links pinched particles into one layer
     off_height: float = 0.01      # a particle this far above its support is off the table
@@ -78,18 +81,23 @@ def _in_hand(q, g: Gripper, plan, rise: float, margin: float) -> np.ndarray:
     return along & (np.abs(u) < reach) & (np.abs(v) < g.pad_width / 2 + margin)
 
 
-def _layers(rest_xy: np.ndarray, link: float) -> int:
-    """Groups of rest-grid points linked when at most `link` apart (connected components)."""
+def _groups(rest_xy: np.ndarray, link: float) -> np.ndarray:
+    """Group label of each rest-grid point; points at most `link` apart share one (connected components)."""
     if len(rest_xy) == 0:
-        return 0
+        return np.zeros(0, int)
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
 
     pairs = cKDTree(rest_xy).query_pairs(link, output_type="ndarray")
     n = len(rest_xy)
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)) if len(pairs) else coo_matrix((n, n))
-    return int(connected_components(graph, directed=False)[0])
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
+
+
+def _layers(rest_xy: np.ndarray, link: float) -> int:
+    """How many groups `_groups` makes of the rest-grid points."""
+    return int(len(np.unique(_groups(rest_xy, link))))
 
 
 def _rest_grid(grid_shape, size: float) -> np.ndarray:
@@ -115,17 +123,19 @@ def _verdict(scene, plan, snaps, i, g: Gripper, crit: JudgeCriteria, cfg) -> dic
         towels.append({"lifted_share_lift": share_lift, "lifted_share_hold": share_hold,
                        "in_hand": int(in_hold[a:b].sum()),
                        "layers": _layers(rest[in_hold[a:b]], crit.layer_link),
+                       "in_hand_rest_xy": [[round(float(c), 3) for c in xy] for xy in rest[in_hold[a:b]]],
                        "off_table_share": float(np.mean(off[a:b])),
                        "off_table_share_at_hold": float(np.mean(off_hold[a:b])),
                        "below_support_share": float(np.mean(sunk[a:b]))})
     lifted = [k for k, t in enumerate(towels) if t["lifted_share_hold"] >= crit.min_lifted]
     main = max(range(len(towels)), key=lambda k: (towels[k]["in_hand"], towels[k]["lifted_share_hold"]))
     t = towels[main]
-    held = bool(in_hold.any() and t["lifted_share_hold"] >= crit.min_lifted
-                and t["lifted_share_hold"] >= crit.min_held * t["lifted_share_lift"])
+    held = bool(t["in_hand"] > 0 and t["lifted_share_hold"] >= crit.min_lifted)
     layers = sum(x["layers"] for x in towels)
     reasons = {"held": held, "towels_lifted": len(lifted), "layers_pinched": layers,
-               "lifted_share": t["lifted_share_hold"], "off_table_share": t["off_table_share"],
+               "lifted_share": t["lifted_share_hold"],
+               "held_share": t["lifted_share_hold"] / t["lifted_share_lift"] if t["lifted_share_lift"] else 0.0,
+               "off_table_share": t["off_table_share"],
                "off_table_share_at_hold": t["off_table_share_at_hold"], "in_hand_at_lift": int(in_lift.sum()), "in_hand_at_hold_end": int(in_hold.sum())}
     success = bool(held and len(lifted) == 1 and layers == 1 and t["off_table_share"] >= crit.min_off_table)
     pose = plan["pose"]
