@@ -99,7 +99,7 @@ def _fold(n, size, fold_x, scene_id="fold"):
 def test_judge_lifts_one_fold_and_fails_two_towels_and_cloth_on_a_box():
     # Real newton grasps, three of them in one model, on 16 x 16 towels of 30 cm (the stored sets' 24 x
     # 24 of 40 cm have 1.7 cm cells, these 2 cm) and a quicker path than the judge's (0.15 + 0.2 + 0.3
-    # s, a 0.2 s hold, 10 cm more for the judgement: steps are the cost; the verdicts here do not depend
+    # s, a 0.2 s hold, a 10 cm judgement lift at the lift's speed: steps are the cost; the verdicts here do not depend
     # on the hold's length, benchmarks/judge_check.py runs the issue's). A hand on a 2 cm fold's loop
     # carries one layer of one towel clear; between two such towels' loops it carries both (a failure);
     # on cloth lying flat on a box it stops above the box and closes on nothing, and the box holds
@@ -115,9 +115,11 @@ def test_judge_lifts_one_fold_and_fails_two_towels_and_cloth_on_a_box():
     on_box = _flat(n=n, size=size, z=0.0425, scene_id="on_box")
     scenes = [ClothScene((fold,)), ClothScene((fold, other), family="pile"), ClothScene((on_box,), (box,))]
     g = dataclasses.replace(jd.JUDGE_GRIPPER, t_descend=0.15, t_close=0.2, t_lift=0.3, t_hold=0.2,
-                            judge_lift=0.1, t_judge=0.3)
-    one, two, flat = jd.judge_grasps(scenes, [(0.055, 0.0), (0.065, 0.0), (0.0, 0.0)], gripper=g,
-                                     device="cpu", substeps=4)
+                            judge_lift=0.1, t_judge=0.4)
+    verdicts = jd.judge_grasps(scenes, [(0.055, 0.0), (0.065, 0.0), (0.0, 0.0)], gripper=g, device="cpu",
+                               substeps=4)
+    print([{k: v for k, v in x.items() if k != "towels"} for x in verdicts])
+    one, two, flat = verdicts
     assert all(v["finite"] for v in (one, two, flat))
     assert one["success"] and one["held"] and one["towels_lifted"] == 1 and one["layers_pinched"] == 1
     assert one["off_table_share"] > 0.5 > one["off_table_share_at_hold"]

@@ -75,7 +75,8 @@ class Gripper:
     t_hold: float = 0.3            # the judge's hand: a second (judge.JUDGE_GRIPPER)
     judge_lift: float | None = 0.0  # rise after the hold for the judgement; 0: none; None: the towel's
                                     # edge less `lift` (judge.py)
-    t_judge: float = 0.8           # time for that rise (the last quarter of it at rest)
+    t_judge: float = 0.8           # time for that rise (the last quarter of it at rest); the judge's hand
+                                   # rises at the lift's mean speed (a faster rise shook a fold loose)
     min_lifted: float = 0.02       # simulate_grasps: share of particles risen > lift / 2 for success
 
     def __post_init__(self):

@@ -53,7 +53,9 @@ __all__ = ["JudgeCriteria", "judge_grasps", "stability", "perturbations", "JUDGE
 # newton's friction is viscous below friction_epsilon (1 cm/s by default): under that smoothing a held
 # fold creeps out between the fingers within the hold, which a rubber fingertip's static friction does
 # not allow; at 1 mm/s it stays (docs/judge.md).
-JUDGE_GRIPPER = Gripper(t_hold=1.0, judge_lift=None, friction_epsilon=1e-3)
+# The judgement lift (0.3 m for a 40 cm towel) rises at the lift's mean speed, 0.25 m/s, then rests:
+# a held fold shaken by a faster rise slipped out.
+JUDGE_GRIPPER = Gripper(t_hold=1.0, judge_lift=None, t_judge=1.6, friction_epsilon=1e-3)
 
 
 @dataclasses.dataclass(frozen=True)
