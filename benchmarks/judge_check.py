@@ -10,7 +10,9 @@ Scenes (40 cm towels, `--particles` a side, 2.5 mm above the table where flat):
   `two_layer_through`: the same with the fingertips allowed down to 1 mm above the table
   (`min_tip_height`), so the hand pinches through both layers.
 - two_towels: the fold towel and its mirror image side by side, their loops 1 cm apart, grasped between
-  them (the hand takes both).
+  them.
+- pile: the fold towel with a second towel draped over its fold (on its flap, round the loop, down to
+  the table), grasped on the fold (the hand takes both).
 Stages: `nominal` (every scene, one model per hand), `stability` (the chosen scenes with their ten
 perturbations each, one model). Writes wrinkle-jax-results/judge_check.json (and prints a summary):
 verdicts, reasons, wall time per grasp.
@@ -33,6 +35,23 @@ sys.path.insert(0, HERE)
 from _provenance import RESULTS  # noqa: E402
 
 
+def draped_towel(n, size=0.4, x0=-0.069, edge=0.05, base=0.0025, thick=0.005, loop=0.01, scene_id="draped"):
+    """A towel lying over another's fold (`folded_state(fold_x=edge, loop_radius=loop)`): flat on its flap
+    from x0, round the loop's outside one cloth thickness away, down its far side and on along the table."""
+    from wrinkle_jax._src.cloth.state import ClothState
+
+    top, r, cz = base + 2 * loop + thick, loop + thick, base + loop
+    s = np.linspace(0.0, size, n)  # arc length along the towel's columns
+    a1 = edge - x0
+    a2, a3 = a1 + np.pi / 2 * r, a1 + np.pi / 2 * r + (cz - base)
+    x = np.where(s < a1, x0 + s, np.where(s < a2, edge + r * np.sin((s - a1) / r),
+                                          np.where(s < a3, edge + r, edge + r + s - a3)))
+    z = np.where(s < a1, top, np.where(s < a2, cz + r * np.cos((s - a1) / r), np.where(s < a3, cz - (s - a2), base)))
+    y = np.linspace(-size / 2, size / 2, n)
+    v = np.stack([np.broadcast_to(x, (n, n)), np.broadcast_to(y[:, None], (n, n)), np.broadcast_to(z, (n, n))], -1)
+    return ClothState(v.reshape(-1, 3), (n, n), config={"kind": "draped", "size": [size, size]}, scene_id=scene_id)
+
+
 def make_scenes(n: int) -> dict:
     """name -> (ClothScene, grasp point, Gripper overrides)."""
     from wrinkle_jax._src.cloth.cases import folded_state
@@ -52,6 +71,7 @@ def make_scenes(n: int) -> dict:
         "two_layer": (ClothScene((half,), scene_id="two_layer"), (-0.08, 0.0), {}),
         "two_layer_through": (ClothScene((half,), scene_id="two_layer"), (-0.08, 0.0), {"min_tip_height": 0.001}),
         "two_towels": (ClothScene((fold, other), family="pile", scene_id="two_towels"), (0.065, 0.0), {}),
+        "pile": (ClothScene((fold, draped_towel(n)), family="pile", scene_id="pile"), (0.055, 0.0), {}),
     }
 
 

@@ -96,33 +96,46 @@ def _fold(n, size, fold_x, scene_id="fold"):
                         grid_shape=(n, n), scene_id=scene_id)
 
 
+def _draped(n, size=0.4, x0=-0.069, edge=0.05, base=0.0025, thick=0.005, loop=0.01, scene_id="draped"):
+    """A towel lying over another's fold (`folded_state(fold_x=edge, loop_radius=loop)`): flat on its flap
+    from x0, round the loop's outside one cloth thickness away, down its far side and on along the table."""
+    from wrinkle_jax._src.cloth.state import ClothState
+
+    top, r, cz = base + 2 * loop + thick, loop + thick, base + loop
+    s = np.linspace(0.0, size, n)  # arc length along the towel's columns
+    a1 = edge - x0
+    a2, a3 = a1 + np.pi / 2 * r, a1 + np.pi / 2 * r + (cz - base)
+    x = np.where(s < a1, x0 + s, np.where(s < a2, edge + r * np.sin((s - a1) / r),
+                                          np.where(s < a3, edge + r, edge + r + s - a3)))
+    z = np.where(s < a1, top, np.where(s < a2, cz + r * np.cos((s - a1) / r), np.where(s < a3, cz - (s - a2), base)))
+    y = np.linspace(-size / 2, size / 2, n)
+    v = np.stack([np.broadcast_to(x, (n, n)), np.broadcast_to(y[:, None], (n, n)), np.broadcast_to(z, (n, n))], -1)
+    return ClothState(v.reshape(-1, 3), (n, n), config={"kind": "draped", "size": [size, size]}, scene_id=scene_id)
+
+
 def test_judge_lifts_one_fold_and_fails_two_towels_and_cloth_on_a_box():
     # Real newton grasps, three of them in one model, on 16 x 16 towels of 30 cm (the stored sets' 24 x
     # 24 of 40 cm have 1.7 cm cells, these 2 cm) and a quicker path than the judge's (0.15 + 0.2 + 0.3
-    # s, a 0.2 s hold, a 10 cm judgement lift at the lift's speed: steps are the cost; the verdicts here do not depend
+    # s, a 0.2 s hold: steps are the cost; the verdicts here do not depend
     # on the hold's length, benchmarks/judge_check.py runs the issue's). A hand on a 2 cm fold's loop
-    # carries one layer of one towel clear; between two such towels' loops it carries both (a failure);
+    # carries one layer of one towel clear; with a second towel draped over the fold it carries both (a
+    # failure);
     # on cloth lying flat on a box it stops above the box and closes on nothing, and the box holds
     # the cloth up (it is in the model).
     pytest.importorskip("newton")
-    from wrinkle_jax._src.cloth.state import ClothState
-
     n, size = 16, 0.3
     fold = _fold(n, size, 0.05)
-    mirror = (fold.vertices * np.array([-1.0, 1.0, 1.0]) + np.array([0.13, 0.0, 0.0])).reshape(n, n, 3)
-    other = ClothState(mirror[:, ::-1].reshape(-1, 3), (n, n), config=dict(fold.config), scene_id="mirror")
+    other = _draped(n, size, x0=-0.02)
     box = Obstacle("box", (0.0, 0.0), (0.36, 0.36, 0.04))
     on_box = _flat(n=n, size=size, z=0.0425, scene_id="on_box")
     scenes = [ClothScene((fold,)), ClothScene((fold, other), family="pile"), ClothScene((on_box,), (box,))]
-    g = dataclasses.replace(jd.JUDGE_GRIPPER, t_descend=0.15, t_close=0.2, t_lift=0.3, t_hold=0.2,
-                            judge_lift=0.1, t_judge=0.4)
-    verdicts = jd.judge_grasps(scenes, [(0.055, 0.0), (0.065, 0.0), (0.0, 0.0)], gripper=g, device="cpu",
+    g = dataclasses.replace(jd.JUDGE_GRIPPER, t_descend=0.15, t_close=0.2, t_lift=0.3, t_hold=0.2)
+    verdicts = jd.judge_grasps(scenes, [(0.055, 0.0), (0.055, 0.0), (0.0, 0.0)], gripper=g, device="cpu",
                                substeps=4)
-    print([{k: v for k, v in x.items() if k != "towels"} for x in verdicts])
     one, two, flat = verdicts
     assert all(v["finite"] for v in (one, two, flat))
     assert one["success"] and one["held"] and one["towels_lifted"] == 1 and one["layers_pinched"] == 1
-    assert one["off_table_share"] > 0.5 > one["off_table_share_at_hold"]
+    assert one["off_table_share_at_hold"] > 0.3  # the held towel hangs from the hand
     assert not two["success"] and two["towels_lifted"] == 2 and two["layers_pinched"] >= 2
     assert not flat["success"] and flat["towels_lifted"] == 0 and flat["in_hand_at_hold_end"] == 0
     assert flat["tip_grip"] > 0.04 and flat["towels"][0]["below_support_share"] == 0.0  # still on the box

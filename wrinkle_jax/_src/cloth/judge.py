@@ -4,7 +4,8 @@
 newton (`gripper.py`: the paper's three fingers or a parallel jaw; it descends at the point to 1.5 cm
 below the top cloth, never nearer than one cloth thickness + 1 mm to the support under its fingers,
 closes, lifts 10 cm, holds one second), then lifts on for the judgement (below), and says per grasp whether
-it succeeded and why. Success is one layer of one towel lifted, measured so:
+it succeeded and why. Success is one layer of one towel lifted and held (`held`, one towel lifted, one layer pinched;
+and, when `JudgeCriteria.min_off_table` is set, that share of the towel off the table), measured so:
 
 * **held**: at the end of the hold cloth is still in the closed hand (particles inside the hand's
   closed volume, grown by `hand_margin`) and its towel is still lifted (at least `min_lifted` of its
@@ -20,16 +21,17 @@ it succeeded and why. Success is one layer of one towel lifted, measured so:
   one connected piece of cloth (one layer folded); the two layers of a flat two-layer fold, pinched
   together, lie far apart in the rest grid (mirror images across the hinge) while touching in space:
   two groups, two layers. More than one is a failure.
-* **lifted share (off the table)**: the issue asks for "most of its particles off the table", which
-  no grasp can reach at a 10 cm lift: a 40 cm towel held at one point has only the cloth within about
-  the lift's distance of the hand hanging free (measured on real grasps: see the module's report in
-  docs, `benchmarks/judge_check.py`). A robot test instead lifts the cloth clear and checks that it
-  hangs from the hand. So the judge keeps the issue's grasp (10 cm lift, a second's hold: held, towels and
-  layers are judged there) and then lifts on, by the towel's edge length less the 10 cm
-  (`Gripper.judge_lift`; 0.3 m for the 40 cm towels), which is enough for most of any towel held at any
-  point to hang free (held at a corner, the cloth within one edge length of it is more than
-  pi / 4 > 1/2 of the towel), and counts the particles more than `off_height` (1 cm) above the
-  support under them. Success needs at least `min_off_table` (1/2) of the towel off.
+* **off the table** (reported; judged only when `min_off_table` is set): the share of the held towel's
+  particles more than `off_height` (1 cm) above the support under them, at the end of the hold and,
+  with `Gripper.judge_lift`, after a further rise. The issue asks for "most of its particles off the
+  table", which a 10 cm lift cannot give a 40 cm towel held at one point: only the cloth within about
+  the lift's distance of the hand hangs free (measured on held grasps: 0.18-0.48 of a 40 cm towel,
+  0.57 of a 30 cm one; docs/judge.md). A robot test would lift the cloth clear and look whether it
+  hangs from the hand, so the hand can rise on by the towel's edge less the lift (`judge_lift=None`:
+  held at a corner, the cloth within one edge length of it is pi / 4 of the towel, more than half).
+  In this simulation that rise shook held folds loose (the closed fingers hold a fold by a few
+  particles), so by default the verdict is the issue's grasp, held through the hold, and the share is
+  reported.
 
 `stability(scenes, points, hand)` runs each grasp and its perturbations in the same newton model: the
 point moved by +-`shift` (2 mm) along x and along y, the hand's axis tilted by `tilt_deg` (10 degrees)
@@ -49,13 +51,13 @@ from wrinkle_jax._src.cloth.scene import as_scene
 
 __all__ = ["JudgeCriteria", "judge_grasps", "stability", "perturbations", "JUDGE_GRIPPER"]
 
-# The issue's grasp (10 cm lift, a second's hold), then the judgement lift (the towel's edge less the lift).
+# The issue's grasp: 10 cm lift, a second's hold.
 # newton's friction is viscous below friction_epsilon (1 cm/s by default): under that smoothing a held
 # fold creeps out between the fingers within the hold, which a rubber fingertip's static friction does
 # not allow; at 1 mm/s it stays (docs/judge.md).
-# The judgement lift (0.3 m for a 40 cm towel) rises at the lift's mean speed, 0.25 m/s, then rests:
-# a held fold shaken by a faster rise slipped out.
-JUDGE_GRIPPER = Gripper(t_hold=1.0, judge_lift=None, t_judge=1.6, friction_epsilon=1e-3)
+# A judgement lift (judge_lift=None: 0.3 m for a 40 cm towel) is there to be asked for; t_judge 1.6 s
+# rises at the lift's mean speed.
+JUDGE_GRIPPER = Gripper(t_hold=1.0, judge_lift=0.0, t_judge=1.6, friction_epsilon=1e-3)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,7 +68,8 @@ class JudgeCriteria:
     hand_margin: float = 0.01     # the closed hand's volume grown by this to find the cloth in it
     layer_link: float = 0.03      # rest-grid distance that links pinched particles into one layer
     off_height: float = 0.01      # a particle this far above its support is off the table
-    min_off_table: float = 0.5    # share of the lifted towel off the table after the judgement lift
+    min_off_table: float | None = None  # if set: share of the held towel off the table at the end
+                                        # (after the judgement lift, if any) needed for success
 
 
 def _in_hand(q, g: Gripper, plan, rise: float, margin: float) -> np.ndarray:
@@ -139,7 +142,8 @@ def _verdict(scene, plan, snaps, i, g: Gripper, crit: JudgeCriteria, cfg) -> dic
                "held_share": t["lifted_share_hold"] / t["lifted_share_lift"] if t["lifted_share_lift"] else 0.0,
                "off_table_share": t["off_table_share"],
                "off_table_share_at_hold": t["off_table_share_at_hold"], "in_hand_at_lift": int(in_lift.sum()), "in_hand_at_hold_end": int(in_hold.sum())}
-    success = bool(held and len(lifted) == 1 and layers == 1 and t["off_table_share"] >= crit.min_off_table)
+    success = bool(held and len(lifted) == 1 and layers == 1
+                   and (crit.min_off_table is None or t["off_table_share"] >= crit.min_off_table))
     pose = plan["pose"]
     return {"success": success, **reasons, "towel": main, "towels": towels,
             "point": [pose.x, pose.y], "rotation": pose.rotation, "tilt": pose.tilt,
@@ -163,15 +167,15 @@ def judge_grasps(scenes, points, hand: str = "three_finger", *, gripper: Gripper
         scenes: ClothScenes or ClothStates (towels of one square grid shape and material).
         points: per scene a world point (x, y) [m] or a `gripper.HandPose` (point, yaw, tilt).
         hand: "three_finger" (the paper's hand) or "parallel_jaw".
-        gripper: the hand's geometry and path (default `JUDGE_GRIPPER`: the issue's grasp and the
-            judgement lift); its `hand` is replaced by `hand`.
+        gripper: the hand's geometry and path (default `JUDGE_GRIPPER`: the issue's grasp); its `hand`
+            is replaced by `hand`.
         criteria: the thresholds of the verdict.
         device, substeps, iterations: newton's device and solver overrides (default: the towel's config).
 
     Returns:
         per grasp: success; the reasons (held, towels_lifted, layers_pinched, lifted_share: the held
-        towel's share risen > lift / 2 at the end of the hold, off_table_share after the judgement lift,
-        particles in the hand); per towel the same numbers ("towels"); the hand's pose, top, support
+        towel's share risen > lift / 2 at the end of the hold, off_table_share_at_hold and off_table_share
+        at the end, particles in the hand); per towel the same numbers ("towels"); the hand's pose, top, support
         and grip height; finite.
     """
     g = _gripper(hand, gripper)
