@@ -52,16 +52,17 @@ def draped_towel(n, size=0.4, x0=-0.069, edge=0.05, base=0.0025, thick=0.005, lo
     return ClothState(v.reshape(-1, 3), (n, n), config={"kind": "draped", "size": [size, size]}, scene_id=scene_id)
 
 
-def make_scenes(n: int) -> dict:
-    """name -> (ClothScene, grasp point, Gripper overrides)."""
+def make_scenes(n: int, size: float = 0.4) -> dict:
+    """name -> (ClothScene, grasp point, Gripper overrides); towels `size` on a side."""
     from wrinkle_jax._src.cloth.cases import folded_state
     from wrinkle_jax._src.cloth.scene import ClothScene
     from wrinkle_jax._src.cloth.state import ClothState, heightfield_state
 
     flat_h = lambda x, y: 0.0025 + 0 * x  # noqa: E731
-    fold = folded_state(flat_h, fold_x=0.05, loop_radius=0.01, grid_shape=(n, n), scene_id="fold")
-    flat = heightfield_state(flat_h, size=(0.4, 0.4), grid_shape=(n, n), scene_id="flat")
-    half = folded_state(flat_h, fold_x=0.0, loop_radius=0.003, grid_shape=(n, n), scene_id="two_layer")
+    fold = folded_state(flat_h, fold_x=0.05, loop_radius=0.01, size=(size, size), grid_shape=(n, n), scene_id="fold")
+    flat = heightfield_state(flat_h, size=(size, size), grid_shape=(n, n), scene_id="flat")
+    half = folded_state(flat_h, fold_x=0.0, loop_radius=0.003, size=(size, size), grid_shape=(n, n),
+                        scene_id="two_layer")
     mirror = fold.vertices * np.array([-1.0, 1.0, 1.0]) + np.array([0.13, 0.0, 0.0])
     mirror = mirror.reshape(n, n, 3)[:, ::-1].reshape(-1, 3)  # keep the grid's orientation (rows along +y)
     other = ClothState(mirror, (n, n), config=dict(fold.config), scene_id="fold_mirror")
@@ -71,7 +72,8 @@ def make_scenes(n: int) -> dict:
         "two_layer": (ClothScene((half,), scene_id="two_layer"), (-0.08, 0.0), {}),
         "two_layer_through": (ClothScene((half,), scene_id="two_layer"), (-0.08, 0.0), {"min_tip_height": 0.001}),
         "two_towels": (ClothScene((fold, other), family="pile", scene_id="two_towels"), (0.065, 0.0), {}),
-        "pile": (ClothScene((fold, draped_towel(n)), family="pile", scene_id="pile"), (0.055, 0.0), {}),
+        "pile": (ClothScene((fold, draped_towel(n, size, x0=0.1 - size / 2 + np.pi * 0.01)), family="pile",
+                            scene_id="pile"), (0.055, 0.0), {}),
     }
 
 
@@ -83,6 +85,8 @@ def _slim(v: dict) -> dict:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--particles", type=int, default=24)
+    ap.add_argument("--size", type=float, default=0.4, help="towel edge [m]")
+    ap.add_argument("--quick", action="store_true", help="descend, close and lift in 0.15, 0.2, 0.3 s (the hold stays)")
     ap.add_argument("--substeps", type=int, default=4)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--stage", nargs="+", default=["nominal", "stability"], choices=["nominal", "stability"])
@@ -92,10 +96,11 @@ def main(argv=None):
     args = ap.parse_args(argv)
     from wrinkle_jax._src.cloth.judge import JUDGE_GRIPPER, judge_grasps, stability
 
-    scenes = make_scenes(args.particles)
+    scenes = make_scenes(args.particles, args.size)
+    base = dataclasses.replace(JUDGE_GRIPPER, t_descend=0.15, t_close=0.2, t_lift=0.3) if args.quick else JUDGE_GRIPPER
     info = {"command": " ".join(sys.argv), "machine": platform.node(), "device": args.device,
             "particles": args.particles, "substeps": args.substeps,
-            "gripper": dataclasses.asdict(JUDGE_GRIPPER), "nominal": {}, "stability": {}}
+            "size": args.size, "gripper": dataclasses.asdict(base), "nominal": {}, "stability": {}}
 
     def save():
         os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
@@ -107,7 +112,7 @@ def main(argv=None):
         for name, (sc, p, over) in scenes.items():
             groups.setdefault(tuple(sorted(over.items())), []).append(name)
         for over, names in groups.items():
-            g = dataclasses.replace(JUDGE_GRIPPER, **dict(over))
+            g = dataclasses.replace(base, **dict(over))
             t0 = time.perf_counter()
             out = judge_grasps([scenes[k][0] for k in names], [scenes[k][1] for k in names], hand, gripper=g,
                                device=args.device, substeps=args.substeps)
@@ -121,7 +126,7 @@ def main(argv=None):
         for hand in args.hands[:1]:
             names = args.scenes
             t0 = time.perf_counter()
-            st = stability([scenes[k][0] for k in names], [scenes[k][1] for k in names], hand,
+            st = stability([scenes[k][0] for k in names], [scenes[k][1] for k in names], hand, gripper=base,
                            device=args.device, substeps=args.substeps)
             wall = time.perf_counter() - t0
             st["points"] = [{"scene": k, "nominal": _slim(r["nominal"]), "perturbed": r["perturbed"],

@@ -27,6 +27,46 @@ def test_layers_are_groups_far_apart_in_the_rest_grid():
     assert jd._layers(rest[:0], 0.03) == 0
 
 
+def _synthetic_verdict(raise_in_hand):
+    """The verdict of a grasp whose snapshots are made by hand: two flat 8 x 8 towels of 20 cm, one on
+    the other, at the origin; `raise_in_hand(towel index, start positions, the closed hand's tip height)`
+    gives each towel's positions at the end of the lift and of the hold."""
+    towels = [_flat(scene_id=f"t{k}", z=0.0025 + 0.005 * k) for k in range(2)]
+    scene = ClothScene(tuple(towels))
+    g = gr.Gripper()
+    cfg = gr._grasp_config(towels[0], None, None)
+    (plan,) = gr._plan([scene], [gr.HandPose(0.0, 0.0)], g, cfg)
+    plan["towels"] = [(0, 64), (64, 128)]
+    start = [t.vertices.astype(np.float64) for t in towels]
+    hold = np.concatenate([raise_in_hand(k, q.copy(), plan["tip_grip"] + g.lift) for k, q in enumerate(start)])
+    snaps = {"start": [np.concatenate(start)], "lift": [hold], "hold": [hold]}
+    return jd._verdict(scene, plan, snaps, 0, g, jd.JudgeCriteria(), cfg)
+
+
+def _up(which, corner=False):
+    """Raise the 4 central particles of the towels `which` into the closed hand (and, with `corner`,
+    three particles of the first towel's corner, far from them in the rest grid: a second layer)."""
+    def f(k, q, tip):
+        if k in which:
+            q[np.hypot(q[:, 0], q[:, 1]) < 0.021, 2] = tip + 0.01
+            if corner:
+                q[[0, 1, 8]] = [[0.004, 0.0, tip + 0.01], [0.0, 0.004, tip + 0.01], [0.004, 0.004, tip + 0.02]]
+        return q
+    return f
+
+
+def test_verdict_counts_towels_and_layers_in_the_hand():
+    one = _synthetic_verdict(_up((1,)))
+    assert one["success"] and one["held"] and one["towel"] == 1 and one["towels_lifted"] == 1, one
+    assert one["layers_pinched"] == 1 and one["in_hand_at_hold_end"] == 4
+    two = _synthetic_verdict(_up((0, 1)))  # the top towel and the one under it
+    assert not two["success"] and two["towels_lifted"] == 2 and two["layers_pinched"] == 2
+    layered = _synthetic_verdict(_up((0,), corner=True))
+    assert not layered["success"] and layered["towels_lifted"] == 1 and layered["layers_pinched"] == 2
+    none = _synthetic_verdict(_up(()))
+    assert not none["success"] and not none["held"] and none["towels_lifted"] == 0
+
+
 def test_perturbations_move_the_point_tilt_and_turn_the_hand():
     ps = jd.perturbations((0.1, -0.05), shift=0.002, tilt_deg=10, yaw_deg=10)
     names = [n for n, _ in ps]
@@ -113,13 +153,13 @@ def _draped(n, size=0.4, x0=-0.069, edge=0.05, base=0.0025, thick=0.005, loop=0.
     return ClothState(v.reshape(-1, 3), (n, n), config={"kind": "draped", "size": [size, size]}, scene_id=scene_id)
 
 
-def test_judge_lifts_one_fold_and_fails_two_towels_and_cloth_on_a_box():
+def test_judge_lifts_one_fold_takes_the_top_towel_of_a_pile_and_fails_cloth_on_a_box():
     # Real newton grasps, three of them in one model, on 16 x 16 towels of 30 cm (the stored sets' 24 x
     # 24 of 40 cm have 1.7 cm cells, these 2 cm) and a quicker path than the judge's (0.15 + 0.2 + 0.3
     # s, a 0.2 s hold: steps are the cost; the verdicts here do not depend
     # on the hold's length, benchmarks/judge_check.py runs the issue's). A hand on a 2 cm fold's loop
-    # carries one layer of one towel clear; with a second towel draped over the fold it carries both (a
-    # failure);
+    # carries one layer of one towel clear; with a second towel draped over the fold it takes that top
+    # towel alone (towels and layers counted per towel: test_verdict_counts_towels_and_layers_in_the_hand);
     # on cloth lying flat on a box it stops above the box and closes on nothing, and the box holds
     # the cloth up (it is in the model).
     pytest.importorskip("newton")
@@ -136,6 +176,7 @@ def test_judge_lifts_one_fold_and_fails_two_towels_and_cloth_on_a_box():
     assert all(v["finite"] for v in (one, two, flat))
     assert one["success"] and one["held"] and one["towels_lifted"] == 1 and one["layers_pinched"] == 1
     assert one["off_table_share_at_hold"] > 0.3  # the held towel hangs from the hand
-    assert not two["success"] and two["towels_lifted"] == 2 and two["layers_pinched"] >= 2
+    assert two["success"] and two["towel"] == 1 and two["towels_lifted"] == 1 and two["layers_pinched"] == 1
+    assert two["towels"][0]["lifted_share_hold"] == 0 and two["towels"][0]["in_hand"] == 0
     assert not flat["success"] and flat["towels_lifted"] == 0 and flat["in_hand_at_hold_end"] == 0
     assert flat["tip_grip"] > 0.04 and flat["towels"][0]["below_support_share"] == 0.0  # still on the box
