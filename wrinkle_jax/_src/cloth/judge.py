@@ -3,9 +3,10 @@
 `judge_grasps(scenes, points, hand)` simulates one grasp per (scene, point) with a kinematic hand in
 newton (`gripper.py`: the paper's three fingers or a parallel jaw; it descends at the point to 1.5 cm
 below the top cloth, never nearer than one cloth thickness + 1 mm to the support under its fingers,
-closes, lifts 10 cm, holds one second), then lifts on for the judgement (below), and says per grasp whether
-it succeeded and why. Success is one layer of one towel lifted and held (`held`, one towel lifted, one layer pinched;
-and, when `JudgeCriteria.min_off_table` is set, that share of the towel off the table), measured so:
+closes, lifts 10 cm, holds one second; optionally rises on, below), and says per grasp whether it
+succeeded and why. Success is one layer of one towel lifted and held (`held`, one towel lifted, one
+layer pinched; and, when `JudgeCriteria.min_off_table` is set, that share of the towel off the
+table), measured so:
 
 * **held**: at the end of the hold cloth is still in the closed hand (particles inside the hand's
   closed volume, grown by `hand_margin`) and its towel is still lifted (at least `min_lifted` of its
@@ -25,7 +26,7 @@ and, when `JudgeCriteria.min_off_table` is set, that share of the towel off the 
   particles more than `off_height` (1 cm) above the support under them, at the end of the hold and,
   with `Gripper.judge_lift`, after a further rise. The issue asks for "most of its particles off the
   table", which a 10 cm lift cannot give a 40 cm towel held at one point: only the cloth within about
-  the lift's distance of the hand hangs free (measured on held grasps: 0.18-0.48 of a 40 cm towel,
+  the lift's distance of the hand hangs free (measured on held grasps: 0.37-0.48 of a 40 cm towel,
   0.57 of a 30 cm one; docs/judge.md). A robot test would lift the cloth clear and look whether it
   hangs from the hand, so the hand can rise on by the towel's edge less the lift (`judge_lift=None`:
   held at a corner, the cloth within one edge length of it is pi / 4 of the towel, more than half).
@@ -55,7 +56,7 @@ __all__ = ["JudgeCriteria", "judge_grasps", "stability", "perturbations", "JUDGE
 # newton's friction is viscous below friction_epsilon (1 cm/s by default): under that smoothing a held
 # fold creeps out between the fingers within the hold, which a rubber fingertip's static friction does
 # not allow; at 1 mm/s it stays (docs/judge.md).
-# A judgement lift (judge_lift=None: 0.3 m for a 40 cm towel) is there to be asked for; t_judge 1.6 s
+# A judgement lift (judge_lift=None: 0.3 m for a 40 cm towel) is there to be asked for; its t_judge
 # rises at the lift's mean speed.
 JUDGE_GRIPPER = Gripper(t_hold=1.0, judge_lift=0.0, t_judge=1.6, friction_epsilon=1e-3)
 
