@@ -156,7 +156,8 @@ def _draped(n, size=0.4, x0=-0.069, edge=0.05, base=0.0025, thick=0.005, loop=0.
 def test_judge_lifts_one_fold_takes_the_top_towel_of_a_pile_and_fails_cloth_on_a_box():
     # Real newton grasps, three of them in one model, on 16 x 16 towels of 30 cm (the stored sets' 24 x
     # 24 of 40 cm have 1.7 cm cells, these 2 cm) and a quicker path than the judge's (0.15 + 0.2 + 0.3
-    # s, a 0.2 s hold: steps are the cost; benchmarks/judge_check.py runs the issue's path). A hand on a 2 cm fold's loop
+    # s, a 0.2 s hold: steps are the cost; benchmarks/judge_check.py runs the issue's 1 s hold, which
+    # this coarse fold does not survive, docs/judge.md). A hand on a 2 cm fold's loop
     # carries one layer of one towel clear; with a second towel draped over the fold it takes that top
     # towel alone (towels and layers counted per towel: test_verdict_counts_towels_and_layers_in_the_hand);
     # on cloth lying flat on a box it stops above the box and closes on nothing, and the box holds
