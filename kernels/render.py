@@ -17,6 +17,7 @@ wp.set_module_options({"enable_backward": False})
 KIND_NONE = 0
 KIND_TABLE = 1
 KIND_CLOTH = 2
+KIND_OBSTACLE = 3  # mesh faces from n_cloth_faces on: a rigid obstacle on the table
 
 
 @wp.func
@@ -64,8 +65,10 @@ def cast_camera_rays_kernel(
     projector: wp.vec3,
     light: wp.vec3,
     eps: float,
+    n_cloth_faces: int,
     depth: wp.array2d(dtype=float),
     kind: wp.array2d(dtype=wp.int32),
+    face: wp.array2d(dtype=wp.int32),
     point: wp.array2d(dtype=wp.vec3),
     normal: wp.array2d(dtype=wp.vec3),
     uv: wp.array2d(dtype=wp.vec2),
@@ -73,6 +76,9 @@ def cast_camera_rays_kernel(
     light_shadow: wp.array2d(dtype=wp.int32),
 ):
     """One thread per pixel: the first surface (cloth mesh or table plane z = 0) along the pixel's ray.
+
+    The mesh's faces below `n_cloth_faces` are cloth, the rest obstacles (`face`: the face hit, -1
+    for the table or nothing).
 
     The ray direction has camera-frame z component 1, so the hit distance t is the depth along the
     optical axis. The cloth wins a tie with the table within `eps` (a towel lying flat at z = 0).
@@ -89,14 +95,19 @@ def cast_camera_rays_kernel(
     t = float(0.0)
     n = wp.vec3(0.0, 0.0, 1.0)
     tex = wp.vec2(0.0, 0.0)
+    f = int(-1)
     if q.result and q.t <= t_table + eps:
         k = KIND_CLOTH
+        if q.face >= n_cloth_faces:
+            k = KIND_OBSTACLE
+        f = q.face
         t = q.t
         n, tex = cloth_surface(vertex_normals, vertex_uv, indices, q.face, q.u, q.v, q.normal, d)
     elif t_table < 1.0e29 and t_table > 0.0:
         k = KIND_TABLE
         t = t_table
     kind[r, c] = k
+    face[r, c] = f
     if k == KIND_NONE:
         depth[r, c] = 0.0
         point[r, c] = wp.vec3(0.0, 0.0, 0.0)
@@ -264,13 +275,15 @@ def build_mesh(points, indices, device="cpu"):
 
 
 def cast_camera_rays(mesh, vertex_normals, vertex_uv, shape, origin, rot, intrinsics, projector, light,
-                     eps=3e-4):
-    """Host side of cast_camera_rays_kernel: dict of NumPy [H, W] (and [H, W, 3] / [H, W, 2]) maps."""
+                     eps=3e-4, n_cloth_faces=None):
+    """Host side of cast_camera_rays_kernel: dict of NumPy [H, W] (and [H, W, 3] / [H, W, 2]) maps.
+    n_cloth_faces None: every face is cloth."""
     device = mesh.device
     h, w = shape
     out = {
         "depth": wp.empty((h, w), dtype=float, device=device),
         "kind": wp.empty((h, w), dtype=wp.int32, device=device),
+        "face": wp.empty((h, w), dtype=wp.int32, device=device),
         "point": wp.empty((h, w), dtype=wp.vec3, device=device),
         "normal": wp.empty((h, w), dtype=wp.vec3, device=device),
         "uv": wp.empty((h, w), dtype=wp.vec2, device=device),
@@ -283,7 +296,8 @@ def cast_camera_rays(mesh, vertex_normals, vertex_uv, shape, origin, rot, intrin
     wp.launch(cast_camera_rays_kernel, dim=(h, w),
               inputs=[mesh.id, vn, vuv, mesh.indices, wp.vec3(*map(float, origin)),
                       wp.mat33(*np.asarray(rot, np.float32).ravel()), fx, fy, cx, cy,
-                      wp.vec3(*map(float, projector)), wp.vec3(*map(float, light)), float(eps)],
+                      wp.vec3(*map(float, projector)), wp.vec3(*map(float, light)), float(eps),
+                      int(2**31 - 1 if n_cloth_faces is None else n_cloth_faces)],
               outputs=list(out.values()), device=device)
     return {k: v.numpy() for k, v in out.items()}
 

@@ -43,7 +43,8 @@ import math
 
 import numpy as np
 
-from .render import RenderedScene, _ById, _check_pixel, cloth_mesh, warp_mesh
+from .render import RenderedScene, _ById, _check_pixel, cloth_mesh, scene_mesh, scene_warp_mesh, warp_mesh
+from .scene import ClothScene
 from .state import ClothState
 
 __all__ = ["Hand", "GraspLabels", "LabelGrid", "grasp_labels", "mesh_labels", "judge", "JUDGE_TOLERANCE"]
@@ -96,7 +97,7 @@ class LabelGrid:
     x0: float
     y0: float
     res: float
-    top: np.ndarray  # float32 height of the top mesh surface, 0 on the table
+    top: np.ndarray  # float32 height of the top mesh surface; off the cloth an obstacle's top, else 0
     layers: np.ndarray  # int32 mesh surfaces on the vertical line
     ridge_height: np.ndarray  # float32 metres
     width: np.ndarray  # float32 metres, inf where the cloth does not fall min_height within opening
@@ -141,14 +142,23 @@ class GraspLabels:
 
 
 def mesh_labels(state: ClothState, hand: Hand = Hand(), *, subdivision: int = 3, device=None) -> LabelGrid:
-    """The geometric label of a towel on a world grid around it (see the module docstring)."""
-    if not isinstance(state, ClothState):
-        raise TypeError(f"state must be a ClothState, got {type(state).__name__}.")
+    """The geometric label of a towel or a scene on a world grid around it (see the module docstring).
+
+    A `ClothScene`: `layers` counts the surfaces of every towel; `top` is the cloth's top surface or,
+    where there is none, what the hand would meet instead (an obstacle's top, else the table, 0), so
+    the fingers of a hand over an obstacle stop at the obstacle, not at the table.
+    """
+    if not isinstance(state, (ClothState, ClothScene)):
+        raise TypeError(f"state must be a ClothState or a ClothScene, got {type(state).__name__}.")
     if not isinstance(hand, Hand):
         raise TypeError(f"hand must be a Hand, got {type(hand).__name__}.")
     from wrinkle_jax.kernels import render as _k  # Warp: imported only when labelling
 
-    points = cloth_mesh(state, subdivision)[0]
+    scene = state if isinstance(state, ClothScene) else None
+    if scene is not None and len(scene.towels) == 1:
+        state = scene.towel
+    multi = scene is not None and len(scene.towels) > 1
+    points = scene_mesh(scene, subdivision, obstacles=False)[0] if multi else cloth_mesh(state, subdivision)[0]
     res = float(hand.resolution)
     margin = hand.opening + 2 * res
     lo = points[:, :2].min(0) - margin
@@ -157,8 +167,11 @@ def mesh_labels(state: ClothState, hand: Hand = Hand(), *, subdivision: int = 3,
     x0, y0 = lo + 0.3183 * res
     nx = int(math.ceil((hi[0] - x0) / res)) + 1
     ny = int(math.ceil((hi[1] - y0) / res)) + 1
-    mesh = warp_mesh(state, subdivision, device)
+    mesh = scene_warp_mesh(scene, subdivision, device, obstacles=False) if multi else warp_mesh(state, subdivision, device)
     top, layers = _k.cast_vertical_rays(mesh, x0, y0, res, (ny, nx), float(points[:, 2].max()) + 0.05)
+    if scene is not None and scene.obstacles:
+        xx, yy = np.meshgrid(x0 + res * np.arange(nx), y0 + res * np.arange(ny))
+        top = np.maximum(top, scene.support_height(xx, yy)).astype(np.float32)
     reach = int(math.floor(hand.opening / 2 / res + 1e-9))
     search = int(math.ceil(hand.opening / res))
     ridge, width, disk_max = _k.ridge_profiles(top, hand.n_directions, reach, search, 1.0, hand.min_height,
@@ -210,7 +223,7 @@ def grasp_labels(scene: RenderedScene, hand: Hand = Hand(), *, grid: LabelGrid |
     if not isinstance(scene, RenderedScene):
         raise TypeError(f"scene must be a RenderedScene (render.render), got {type(scene).__name__}.")
     if grid is None:
-        grid = _cached_grid(scene.state, hand, scene.subdivision)
+        grid = _cached_grid(scene.scene if scene.scene is not None else scene.state, hand, scene.subdivision)
     elif grid.hand != hand:
         raise ValueError(f"grid was computed for {grid.hand}, not for the hand given ({hand}).")
     mask = scene.cloth_mask

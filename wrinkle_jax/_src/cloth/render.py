@@ -33,10 +33,17 @@ from ..validation import Intrinsics, check_intrinsics
 from .imaging import LIGHT_DIR, TABLE_RGB, TOWEL_RGB, check_image_shape, srgb
 from .noise import (CLOTH, HOLE_NAMES, TABLE, KinectNoise, SensorView, apply_kinect_noise, incidence_cosines,
                     noise_model, add_pixel_noise)
+from .scene import ClothScene
 from .state import ClothState, grid_faces
 
 __all__ = ["RenderedScene", "KinectNoise", "HOLE_NAMES", "render", "pixel_to_world", "cloth_mesh",
-           "subdivide_grid", "camera_pose", "warp_mesh"]
+           "subdivide_grid", "camera_pose", "warp_mesh", "scene_mesh", "OBSTACLE"]
+
+OBSTACLE = 3  # the ray kind of an obstacle's surface (kernels/render.py KIND_OBSTACLE)
+# Obstacles take the table's wood albedo, a shade darker: the colour segmentation takes the towel's hue
+# as cloth and everything else as background, and an obstacle is background (nothing to grasp); so
+# it is seen in depth and by its shading, never as cloth.
+OBSTACLE_SHADE = 0.8
 
 _MIN_SIDE = 8
 _TIE_EPS = 2e-4  # metres: the cloth wins a tie with the table (a towel lying flat at z = 0)
@@ -60,6 +67,9 @@ class RenderedScene:
         noise: the `KinectNoise` used, or None.
         seed: the render seed (noise, tilt axis, texture).
         subdivision: the mesh upsampling factor used (labels rebuild the same mesh).
+        towel_id: [H, W] int8 index of the towel seen (towels in the scene's order), -1 off the cloth.
+        scene: the rendered `ClothScene` (None when a `ClothState` was rendered; `state` is then that
+            towel, else the scene's first towel).
     """
 
     depth: np.ndarray
@@ -75,6 +85,8 @@ class RenderedScene:
     noise: KinectNoise | None
     seed: int
     subdivision: int
+    towel_id: np.ndarray | None = None
+    scene: ClothScene | None = None
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -180,6 +192,39 @@ def clear_caches():
     """Forget the meshes and BVHs kept for the last towels."""
     _mesh_of.cache_clear()
     _warp_mesh_of.cache_clear()
+    _scene_mesh_of.cache_clear()
+
+
+def scene_mesh(scene: ClothScene, subdivision: int = 3, *, obstacles: bool = True):
+    """One render mesh of a scene: every towel's `cloth_mesh` in order, then (with `obstacles`) each
+    obstacle's `Obstacle.mesh`. Returns (points, faces, normals, uv, n_cloth_faces, towel_face_starts
+    [towels]); obstacles have uv 0. The last two are kept, as `cloth_mesh` keeps its own."""
+    return _scene_mesh_of(_ById(scene), subdivision, bool(obstacles))
+
+
+def scene_warp_mesh(scene: ClothScene, subdivision: int = 3, device=None, *, obstacles: bool = True):
+    """The `wp.Mesh` of `scene_mesh`, cached like `warp_mesh`."""
+    points, faces = scene_mesh(scene, subdivision, obstacles=obstacles)[:2]
+    return _warp_mesh_of(_ById(points), _ById(faces), str("cpu" if device is None else device))
+
+
+@functools.lru_cache(maxsize=2)
+def _scene_mesh_of(key: _ById, subdivision: int, obstacles: bool):
+    scene = key.obj
+    parts = [cloth_mesh(t, subdivision)[:4] for t in scene.towels]
+    starts = np.cumsum([0] + [len(f) for _, f, _, _ in parts])
+    n_cloth = int(starts[-1])
+    for o in scene.obstacles if obstacles else ():
+        p, f, n = o.mesh()
+        parts.append((p, f, n, np.zeros((len(p), 2), np.float32)))
+    base = np.cumsum([0] + [len(p) for p, _, _, _ in parts])[:-1]
+    out = (np.concatenate([p for p, _, _, _ in parts]).astype(np.float32),
+           np.concatenate([f + b for (_, f, _, _), b in zip(parts, base)]).astype(np.int32),
+           np.concatenate([n for _, _, n, _ in parts]).astype(np.float32),
+           np.concatenate([u for _, _, _, u in parts]).astype(np.float32), n_cloth, starts[:-1])
+    for a in out[:4]:
+        a.setflags(write=False)
+    return out
 
 
 def _cloth_mesh(state: ClothState, subdivision: int):
@@ -261,7 +306,7 @@ def render_rgb(kind, uv, points, normals, light_shadow, towel_size, *, towel_rgb
     h, w = kind.shape
     f32 = np.float32
     cloth = kind == CLOTH
-    table = kind == TABLE
+    table = (kind == TABLE) | (kind == OBSTACLE)
     albedo = np.zeros((h, w, 3), f32)
     u, v = uv[cloth, 0].astype(f32), uv[cloth, 1].astype(f32)
     k = f32(2 * np.pi / 0.003)
@@ -274,6 +319,7 @@ def render_rgb(kind, uv, points, normals, light_shadow, towel_size, *, towel_rgb
     x, y = points[table, 0].astype(f32), points[table, 1].astype(f32)
     grain = 0.5 + 0.5 * np.sin(f32(2 * np.pi / 0.011) * (x + 0.02 * _value_noise(x, y, 0.05, 2)))
     wood = 0.95 + 0.04 * grain + 0.03 * _value_noise(x, y, 0.03, 3)
+    wood = np.where(kind[table] == OBSTACLE, f32(OBSTACLE_SHADE), f32(1.0)) * wood
     albedo[table] = np.asarray(table_rgb, f32) * wood[:, None]
     lam = np.clip(normals.astype(f32) @ np.asarray(LIGHT_DIR, f32), 0.0, 1.0)
     lam = np.where(light_shadow > 0, f32(0.25) * lam, lam)
@@ -293,13 +339,14 @@ def render_rgb(kind, uv, points, normals, light_shadow, towel_size, *, towel_rgb
 # render
 
 
-def render(state: ClothState, *, shape=(480, 640), camera_height: float = 0.75, intrinsics=None,
+def render(state: ClothState | ClothScene, *, shape=(480, 640), camera_height: float = 0.75, intrinsics=None,
            noise=True, seed: int = 0, tilt_deg: float = 0.0, subdivision: int = 3, towel_rgb=None,
            table_rgb=TABLE_RGB, device=None) -> RenderedScene:
     """Ray-cast a towel and the table as a top-down Kinect v1 sees them.
 
     Args:
-        state: the towel (`ClothState`, world frame, table z = 0).
+        state: the towel (`ClothState`, world frame, table z = 0) or a `ClothScene` (all its towels and
+            obstacles in one ray-cast mesh; `cloth_mask` is any towel, `towel_id` which).
         shape: (H, W) of the depth and RGB images.
         camera_height: metres from the camera to the table, in [0.3, 3] (the Kinect's range; the
             project uses 0.6-0.9).
@@ -325,27 +372,29 @@ def render(state: ClothState, *, shape=(480, 640), camera_height: float = 0.75, 
     shape, camera_height, noise = _check_render_args(state, shape, camera_height, tilt_deg, subdivision,
                                                      noise, seed)
     intr = check_intrinsics(intrinsics, shape)
-    if float(state.vertices[:, 2].max()) >= camera_height - 0.05:
-        raise ValueError(f"the towel reaches z = {float(state.vertices[:, 2].max()):.3f} m, within 5 cm of the "
+    scene = state if isinstance(state, ClothScene) else None
+    points, faces, vnormals, uv, mesh, n_cloth, starts = _render_mesh(state, int(subdivision), device)
+    if float(points[:, 2].max()) >= camera_height - 0.05:
+        raise ValueError(f"the scene reaches z = {float(points[:, 2].max()):.3f} m, within 5 cm of the "
                          f"camera at {camera_height} m; raise camera_height.")
+    state = scene.towel if scene is not None else state
 
     from wrinkle_jax.kernels import render as _k  # Warp: imported only when rendering
 
-    key = [int(seed) % 2**32, int(state.seed) % 2**32, zlib.crc32(state.scene_id.encode()), shape[0], shape[1]]
+    ids = (scene.seed, scene.scene_id) if scene is not None else (state.seed, state.scene_id)
+    key = [int(seed) % 2**32, int(ids[0]) % 2**32, zlib.crc32(ids[1].encode()), shape[0], shape[1]]
     noise_rng = np.random.default_rng(key + [1])
     rgb_rng = np.random.default_rng(key + [2])
     if towel_rgb is None:
         jitter = np.random.default_rng(key[:3] + [3]).uniform(0.85, 1.15, 3)
         towel_rgb = tuple(np.clip(np.asarray(TOWEL_RGB) * jitter, 0, 1))
 
-    points, faces, vnormals, uv, _ = cloth_mesh(state, int(subdivision))
-    mesh = warp_mesh(state, int(subdivision), device)
     pose = camera_pose(camera_height, float(tilt_deg), int(seed))
     rot, origin = pose[:3, :3], pose[:3, 3]
     baseline = noise.baseline if noise is not None else KinectNoise().baseline
     projector = origin + rot[:, 0] * baseline
     ray = _k.cast_camera_rays(mesh, vnormals, uv, shape, origin, rot, intr, projector, LIGHT_DIR,
-                              eps=_TIE_EPS)
+                              eps=_TIE_EPS, n_cloth_faces=n_cloth)
     kind = ray["kind"]
     hit = kind != _k.KIND_NONE
     true_depth = np.where(hit, ray["depth"], 0.0).astype(np.float32)
@@ -363,19 +412,33 @@ def render(state: ClothState, *, shape=(480, 640), camera_height: float = 0.75, 
     rgb = render_rgb(kind, ray["uv"], ray["point"], np.where(hit[..., None], ray["normal"], 0.0),
                      ray["light_shadow"], towel_size, towel_rgb=towel_rgb, table_rgb=table_rgb,
                      rng=rgb_rng, noise=noise is not None, pixel_scale=shape[1] / 640)
-    arrays = dict(depth=depth.astype(np.float32), rgb=rgb, cloth_mask=kind == _k.KIND_CLOTH,
-                  true_depth=true_depth, camera_to_world=pose, world_points=world, normals=normals,
-                  holes=holes.astype(np.uint8))
+    cloth = kind == _k.KIND_CLOTH
+    towel_id = np.where(cloth, np.searchsorted(starts, ray["face"], side="right") - 1, -1).astype(np.int8)
+    arrays = dict(depth=depth.astype(np.float32), rgb=rgb, cloth_mask=cloth, true_depth=true_depth,
+                  camera_to_world=pose, world_points=world, normals=normals, holes=holes.astype(np.uint8),
+                  towel_id=towel_id)
     for a in arrays.values():
         a.setflags(write=False)
     return RenderedScene(intrinsics=intr, state=state, noise=noise, seed=int(seed),
-                         subdivision=int(subdivision), **arrays)
+                         subdivision=int(subdivision), scene=scene, **arrays)
+
+
+def _render_mesh(state, subdivision, device):
+    """(points, faces, normals, uv, wp.Mesh, n_cloth_faces, towel_face_starts) of a ClothState or a
+    ClothScene; a scene of one towel and no obstacle uses that towel's own (cached) mesh."""
+    if isinstance(state, ClothScene) and (len(state.towels) > 1 or state.obstacles):
+        points, faces, vnormals, uv, n_cloth, starts = scene_mesh(state, subdivision)
+        return points, faces, vnormals, uv, scene_warp_mesh(state, subdivision, device), n_cloth, starts
+    towel = state.towel if isinstance(state, ClothScene) else state
+    points, faces, vnormals, uv, _ = cloth_mesh(towel, subdivision)
+    return points, faces, vnormals, uv, warp_mesh(towel, subdivision, device), len(faces), np.zeros(1, np.int64)
 
 
 def _check_render_args(state, shape, camera_height, tilt_deg, subdivision, noise, seed):
     """`render`'s checks: (shape, camera_height, noise as a KinectNoise or None)."""
-    if not isinstance(state, ClothState):
-        raise TypeError(f"state must be a ClothState (wrinkle_jax._src.cloth.state), got {type(state).__name__}.")
+    if not isinstance(state, (ClothState, ClothScene)):
+        raise TypeError(f"state must be a ClothState or a ClothScene (wrinkle_jax._src.cloth.state, .scene), "
+                        f"got {type(state).__name__}.")
     shape = check_image_shape(shape, _MIN_SIDE)
     camera_height = float(camera_height)
     if not (0.3 <= camera_height <= 3.0):

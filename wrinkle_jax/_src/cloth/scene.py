@@ -14,7 +14,10 @@ import math
 
 import numpy as np
 
-from wrinkle_jax._src.cloth.state import ClothState
+from wrinkle_jax._src.cloth.state import (ClothState, decode_towels, encode_towel, load_states, read_npz,
+                                          write_npz)
+
+SCENES_FORMAT = "cloth_scenes/1"
 
 OBSTACLE_KINDS = ("box", "bump")
 
@@ -77,6 +80,50 @@ class Obstacle:
     def to_dict(self) -> dict:
         return {"kind": self.kind, "centre": list(self.centre), "size": list(self.size), "yaw": self.yaw}
 
+    def contains(self, points, margin: float = 0.0) -> np.ndarray:
+        """[N] bool: the points [N, 3] lie inside the obstacle by more than `margin` [m] below its top."""
+        p = np.asarray(points, np.float64).reshape(-1, 3)
+        top = self.height_at(p[:, 0], p[:, 1])
+        return (top > 0) & (p[:, 2] < top - margin)
+
+    def mesh(self, segments: int = 48) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Its visible surface as a triangle mesh: (points [V, 3], faces [F, 3] int32, normals [V, 3]),
+        float32 world frame; box: the five faces above the table, flat-shaded; bump: the cap, smooth."""
+        if self.kind == "box":
+            return self._box_mesh()
+        (cx, cy, cz), radius = self.sphere()
+        top = math.acos(min(1.0, max(-1.0, -cz / radius)))  # polar angle of the base circle
+        rings = max(4, segments // 4)
+        theta = np.linspace(0.0, top, rings + 1)[1:]
+        phi = np.linspace(0.0, 2 * math.pi, segments, endpoint=False)
+        tt, pp = np.meshgrid(theta, phi, indexing="ij")
+        dirs = np.stack([np.sin(tt) * np.cos(pp), np.sin(tt) * np.sin(pp), np.cos(tt)], -1).reshape(-1, 3)
+        normals = np.concatenate([[[0.0, 0.0, 1.0]], dirs])
+        points = np.array([cx, cy, cz]) + radius * normals
+        faces = [(0, 1 + j, 1 + (j + 1) % segments) for j in range(segments)]
+        for i in range(rings - 1):
+            for j in range(segments):
+                a, b = 1 + i * segments + j, 1 + i * segments + (j + 1) % segments
+                faces += [(a, a + segments, b + segments), (a, b + segments, b)]
+        return points.astype(np.float32), np.asarray(faces, np.int32), normals.astype(np.float32)
+
+    def _box_mesh(self):
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        hx, hy, hz = (v / 2 for v in self.size)
+        quads = [((0, 0, 1), [(-1, -1, 1), (1, -1, 1), (1, 1, 1), (-1, 1, 1)]),
+                 ((1, 0, 0), [(1, -1, -1), (1, 1, -1), (1, 1, 1), (1, -1, 1)]),
+                 ((-1, 0, 0), [(-1, 1, -1), (-1, -1, -1), (-1, -1, 1), (-1, 1, 1)]),
+                 ((0, 1, 0), [(1, 1, -1), (-1, 1, -1), (-1, 1, 1), (1, 1, 1)]),
+                 ((0, -1, 0), [(-1, -1, -1), (1, -1, -1), (1, -1, 1), (-1, -1, 1)])]
+        points, normals, faces = [], [], []
+        for n, corners in quads:
+            k = len(points)
+            points += [rot @ (np.array(q) * (hx, hy, hz)) + (*self.centre, hz) for q in corners]
+            normals += [rot @ np.array(n, float)] * 4
+            faces += [(k, k + 1, k + 2), (k, k + 2, k + 3)]
+        return (np.asarray(points, np.float32), np.asarray(faces, np.int32), np.asarray(normals, np.float32))
+
     @classmethod
     def from_dict(cls, d: dict) -> "Obstacle":
         return cls(d["kind"], tuple(d["centre"]), tuple(d["size"]), float(d.get("yaw", 0.0)))
@@ -117,6 +164,16 @@ class ClothScene:
         """The first towel (the only one outside piles)."""
         return self.towels[0]
 
+    @property
+    def vertices(self) -> np.ndarray:
+        """[sum V, 3] every towel's vertices, towels in order (the particle order of a simulated scene)."""
+        return np.concatenate([t.vertices for t in self.towels])
+
+    def particles_inside_obstacles(self, margin: float = 0.001) -> int:
+        """How many towel particles lie inside an obstacle by more than `margin` [m]."""
+        v = self.vertices
+        return int(sum(np.count_nonzero(o.contains(v, margin)) for o in self.obstacles))
+
     def support_height(self, x, y) -> np.ndarray:
         """Height of what the cloth rests on at (x, y): the tallest obstacle there, else the table (0)."""
         h = np.zeros(np.broadcast(np.asarray(x), np.asarray(y)).shape)
@@ -135,4 +192,45 @@ def as_scene(scene) -> ClothScene:
     raise ValueError(f"expected a ClothState or a ClothScene, got {type(scene).__name__}.")
 
 
-__all__ = ["OBSTACLE_KINDS", "ClothScene", "Obstacle", "as_scene"]
+def save_scenes(scenes, path):
+    """Write ClothScenes to one compressed .npz: every towel's float16 offsets from a centre (as
+    `state.save_states`, ~1e-4 m; towels of any grid), the family, seed, config and obstacles of each
+    scene in the JSON metadata. `load_scenes` reads it back (and reads files of `save_states` too)."""
+    scenes = [as_scene(s) for s in scenes]
+    if not scenes:
+        raise ValueError("save_scenes needs at least one scene.")
+    towels = [t for sc in scenes for t in sc.towels]
+    enc = [encode_towel(t.vertices) for t in towels]
+    meta = {"format": SCENES_FORMAT, "scenes": [
+        {"seed": int(sc.seed), "scene_id": sc.scene_id, "family": sc.family, "config": sc.config,
+         "obstacles": [o.to_dict() for o in sc.obstacles],
+         "towels": [{"seed": int(t.seed), "scene_id": t.scene_id, "config": t.config} for t in sc.towels]}
+        for sc in scenes]}
+    return write_npz(path, np.concatenate([o for o, _ in enc]), np.stack([c for _, c in enc]),
+                     np.asarray([t.grid_shape for t in towels], np.int32), meta)
+
+
+def load_scenes(path) -> list[ClothScene]:
+    """The scenes of a file of `save_scenes`, or of `state.save_states` (each towel a one-towel scene)."""
+    offsets, centre, grid_shape, meta = read_npz(path)
+    if not isinstance(meta, dict):
+        return [as_scene(s) for s in load_states(path)]
+    if meta.get("format") != SCENES_FORMAT:
+        raise ValueError(f"{path}: unknown scene file format {meta.get('format')!r}, expected {SCENES_FORMAT!r}.")
+    shapes = np.asarray(grid_shape, np.int64).reshape(-1, 2)
+    ends = np.cumsum(shapes[:, 0] * shapes[:, 1])
+    if len(shapes) != len(centre) or ends[-1] != len(offsets):
+        raise ValueError(f"{path}: {len(offsets)} stored vertices do not match the towels' grids {shapes.tolist()}.")
+    towels, out = iter(range(len(shapes))), []
+    for m in meta["scenes"]:
+        ts = []
+        for t in m["towels"]:
+            i = next(towels)
+            v = decode_towels(offsets[ends[i] - shapes[i].prod():ends[i]], centre[i])
+            ts.append(ClothState(v, tuple(shapes[i]), seed=t["seed"], config=t["config"], scene_id=t["scene_id"]))
+        out.append(ClothScene(tuple(ts), tuple(Obstacle.from_dict(o) for o in m["obstacles"]), family=m["family"],
+                              seed=m["seed"], scene_id=m["scene_id"], config=m["config"]))
+    return out
+
+
+__all__ = ["OBSTACLE_KINDS", "SCENES_FORMAT", "ClothScene", "Obstacle", "as_scene", "load_scenes", "save_scenes"]

@@ -42,8 +42,10 @@ from wrinkle_jax._src.cloth.state import ClothState
 class TowelConfig:
     """Everything that makes a scene besides its seed (stored in each ClothState.config)."""
 
-    size: float = 0.40                 # towel edge [m]
-    particles: int = 48                # particles per side
+    size: float = 0.40                 # towel edge [m] (along x, the grid's columns)
+    particles: int = 48                # particles per side (along x)
+    size_y: float | None = None        # a rectangular towel's extent along y (rows) [m]; None: square
+    particles_y: int | None = None     # particles along y (rows); None: `particles`
     areal_density: float = 0.45        # [kg/m^2]
     bending_rigidity: float = 5e-5     # [N m]; hinge stiffness = B / cell size
     bending_damping: float = 1e-6
@@ -99,7 +101,27 @@ class TowelConfig:
 
     @property
     def cell(self) -> float:
+        """Particle spacing along x (columns) [m]."""
         return self.size / (self.particles - 1)
+
+    @property
+    def cell_y(self) -> float:
+        """Particle spacing along y (rows) [m]."""
+        return self.extent[1] / (self.grid_shape[0] - 1)
+
+    @property
+    def extent(self) -> tuple[float, float]:
+        """(x, y) size of the flat towel [m]."""
+        return (self.size, self.size if self.size_y is None else self.size_y)
+
+    @property
+    def grid_shape(self) -> tuple[int, int]:
+        """(rows, cols) of the particle grid (rows along y)."""
+        return (self.particles if self.particles_y is None else self.particles_y, self.particles)
+
+    @property
+    def n_particles(self) -> int:
+        return self.grid_shape[0] * self.grid_shape[1]
 
 
 # TowelConfig fields newer than some stored configs, with the value those configs' scenes were made with
@@ -108,6 +130,8 @@ ADDED_LATER = {
     "rest_motion": 0.0,        # configs without it had the speed rule only
     "rest_quantile": 0.99,     # (with it; no effect while rest_motion is 0)
     "take_at_rest": False,     # before it, every towel of a batch was kept at the batch's last frame
+    "size_y": None,            # before rectangles every towel was square
+    "particles_y": None,
 }
 
 
@@ -126,9 +150,8 @@ def at_rest_by_motion(net: np.ndarray, cfg: TowelConfig) -> np.ndarray:
 
 def flat_towel(cfg: TowelConfig) -> np.ndarray:
     """[rows*cols, 3] flat towel centred on the origin, row-major, rows along +y (as ClothState)."""
-    n = cfg.particles
-    t = np.linspace(-cfg.size / 2, cfg.size / 2, n)
-    xx, yy = np.meshgrid(t, t)
+    (rows, cols), (sx, sy) = cfg.grid_shape, cfg.extent
+    xx, yy = np.meshgrid(np.linspace(-sx / 2, sx / 2, cols), np.linspace(-sy / 2, sy / 2, rows))
     return np.stack([xx, yy, np.zeros_like(xx)], -1).reshape(-1, 3)
 
 
@@ -166,7 +189,7 @@ def _smooth_field(rng, xy, wavelength, modes=6):
     return f / max(np.sqrt(np.mean(f ** 2)), 1e-12)
 
 
-def _rotation(axis, angle):
+def rotation(axis, angle):
     axis = np.asarray(axis, float) / np.linalg.norm(axis)
     k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
     return np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * (k @ k)
@@ -176,7 +199,7 @@ def initial_pose(seed: int, cfg: TowelConfig = TowelConfig()) -> tuple[np.ndarra
     """The seeded pose a towel is released from: [V, 3] positions and a JSON-able description."""
     rng = np.random.default_rng(seed)
     p = flat_towel(cfg)
-    half = cfg.size / 2
+    half = min(cfg.extent) / 2
     info = {"folds": []}
     for _ in range(int(rng.choice(cfg.folds))):
         gap = float(rng.uniform(*cfg.fold_gap))
@@ -209,7 +232,7 @@ def initial_pose(seed: int, cfg: TowelConfig = TowelConfig()) -> tuple[np.ndarra
     yaw = rng.uniform(0, 2 * np.pi)
     tilt_axis = np.array([*rng.normal(size=2), 0.0])
     tilt = math.radians(rng.uniform(0, cfg.tilt_deg))
-    rot = _rotation(tilt_axis, tilt) @ _rotation([0, 0, 1], yaw)
+    rot = rotation(tilt_axis, tilt) @ rotation([0, 0, 1], yaw)
     p = (p - np.r_[centre, 0]) @ rot.T
     drop = float(rng.uniform(*cfg.drop_height))
     p[:, 2] += drop + cfg.particle_radius - p[:, 2].min()
@@ -240,36 +263,56 @@ def collision_pipeline(model, **kw):
     return newton.CollisionPipeline(model, **kw)
 
 
-def build_model(poses: list[np.ndarray], cfg: TowelConfig, *, spacing: float, device=None, finalize=True):
+def build_model(poses: list[np.ndarray], cfg: TowelConfig, *, spacing: float, device=None, finalize=True,
+                towels_per_slot: int = 1, obstacles=None, materials=None):
     """One newton model: every pose a towel, towel i shifted by offsets[i] on one table (z = 0).
+
+    Towels come in slots of `towels_per_slot` (a scene: its towels touch each other; slots lie
+    `spacing` apart and never touch), in order, each towel row-major over `cfg.grid_shape`.
+    `obstacles[s]`: the static `Obstacle`s of slot s (boxes; bumps as spheres sunk into the table),
+    in the slot's frame. `materials[i]`: towel i's TowelConfig for its mass, stretch and bending (its
+    grid must be cfg's); None: cfg for every towel.
 
     Returns (model, offsets, first particle index per towel), or (builder, offsets) with finalize=False
     (to add more, e.g. the gripper's bodies; call `builder.finalize()` and set the model's
     soft_contact_* as here).
     """
     newton, wp = _import_newton()
-    n = cfg.particles
+    k = int(towels_per_slot)
+    if k < 1 or len(poses) % k:
+        raise ValueError(f"build_model needs whole slots of towels_per_slot = {towels_per_slot} towels, "
+                         f"got {len(poses)} poses.")
+    slots = len(poses) // k
+    materials = [cfg] * len(poses) if materials is None else list(materials)
+    if len(materials) != len(poses) or any(m.grid_shape != cfg.grid_shape for m in materials):
+        raise ValueError(f"materials must be one TowelConfig per pose ({len(poses)}), each with the grid "
+                         f"{cfg.grid_shape} of cfg.")
+    (rows, cols), (sx, sy) = cfg.grid_shape, cfg.extent
     builder = newton.ModelBuilder()
     builder.default_shape_cfg.mu = cfg.table_friction
     builder.default_shape_cfg.ke = cfg.contact_ke
     builder.default_shape_cfg.kd = cfg.contact_kd
-    side = math.ceil(math.sqrt(len(poses)))
-    offsets = np.array([[(i % side - (side - 1) / 2) * spacing, (i // side - (side - 1) / 2) * spacing, 0.0]
-                        for i in range(len(poses))])
-    mass = cfg.areal_density * cfg.size ** 2 / n ** 2
+    side = math.ceil(math.sqrt(slots))
+    slot_offsets = np.array([[(i % side - (side - 1) / 2) * spacing, (i // side - (side - 1) / 2) * spacing, 0.0]
+                             for i in range(slots)]).reshape(-1, 3)
+    offsets = np.repeat(slot_offsets, k, axis=0)
     starts = []
-    for pose, off in zip(poses, offsets):
+    for pose, off, mat in zip(poses, offsets, materials):
         starts.append(len(builder.particle_q))
         builder.add_cloth_grid(
-            pos=wp.vec3(-cfg.size / 2, -cfg.size / 2, 0.0), rot=wp.quat_identity(), vel=wp.vec3(0.0, 0.0, 0.0),
-            dim_x=n - 1, dim_y=n - 1, cell_x=cfg.cell, cell_y=cfg.cell, mass=mass,
-            tri_ke=cfg.stretch_stiffness, tri_ka=cfg.stretch_stiffness, tri_kd=cfg.stretch_damping,
-            edge_ke=cfg.bending_rigidity / cfg.cell, edge_kd=cfg.bending_damping,
+            pos=wp.vec3(-sx / 2, -sy / 2, 0.0), rot=wp.quat_identity(), vel=wp.vec3(0.0, 0.0, 0.0),
+            dim_x=cols - 1, dim_y=rows - 1, cell_x=cfg.cell, cell_y=cfg.cell_y,
+            mass=mat.areal_density * sx * sy / (rows * cols),
+            tri_ke=mat.stretch_stiffness, tri_ka=mat.stretch_stiffness, tri_kd=mat.stretch_damping,
+            edge_ke=mat.bending_rigidity / cfg.cell, edge_kd=mat.bending_damping,
             particle_radius=cfg.particle_radius)
         # rest shape (triangles, hinges) comes from the flat grid above; the start pose replaces positions
         s = starts[-1]
         for j, q in enumerate(pose + off):
             builder.particle_q[s + j] = wp.vec3(*q)
+    for off, obs in zip(slot_offsets, obstacles or ()):
+        for o in obs:
+            _add_obstacle(builder, wp, o, off)
     builder.color(include_bending=True)
     builder.add_ground_plane()
     if not finalize:
@@ -281,24 +324,46 @@ def build_model(poses: list[np.ndarray], cfg: TowelConfig, *, spacing: float, de
     return model, offsets, starts
 
 
+def _add_obstacle(builder, wp, o, offset):
+    """A static newton shape for an `Obstacle` (scene.py) shifted by `offset`: a box standing on the
+    table, or a bump as the sphere through its cap, sunk into the table so only the cap shows."""
+    if o.kind == "box":
+        half = o.yaw / 2
+        xform = wp.transform(wp.vec3(o.centre[0] + offset[0], o.centre[1] + offset[1], o.size[2] / 2),
+                             wp.quat(0.0, 0.0, math.sin(half), math.cos(half)))
+        builder.add_shape_box(-1, xform=xform, hx=o.size[0] / 2, hy=o.size[1] / 2, hz=o.size[2] / 2)
+    else:
+        (cx, cy, cz), radius = o.sphere()
+        xform = wp.transform(wp.vec3(cx + offset[0], cy + offset[1], cz), wp.quat_identity())
+        builder.add_shape_sphere(-1, xform=xform, radius=radius)
+
+
 class DropSimulator:
     """`slots` towels in one newton model, built and (on request) graph-captured once, re-used per batch.
 
     All towels share the flat rest shape, so a new batch only needs new start positions: `run(seeds)`
     writes them, zeroes velocities and steps until every towel is at rest (or `cfg.max_frames`).
+
+    A slot may hold a whole scene (`towels_per_slot` towels that touch, the slot's `obstacles`, per-towel
+    `materials`, as `build_model` takes them); `run_slots` drops given poses and keeps each slot when
+    all its towels are at rest (the rules below over the slot's particles together).
     """
 
     def __init__(self, slots: int, cfg: TowelConfig = TowelConfig(), *, device=None, spacing=None,
-                 capture=True):
+                 capture=True, towels_per_slot: int = 1, obstacles=None, materials=None):
         newton, wp = _import_newton()
         if capture and cfg.substeps % 2:
             raise ValueError(f"graph capture needs an even number of substeps (the two states swap each "
                              f"substep), got {cfg.substeps}; pass capture=False or an even count.")
         self.cfg, self.slots, self.device = cfg, int(slots), device
-        self.spacing = spacing or 1.5 * cfg.size + 0.2
+        self.towels_per_slot = int(towels_per_slot)
+        self.slot_particles = self.towels_per_slot * cfg.n_particles
+        self.spacing = spacing or 1.5 * max(cfg.extent) + 0.2
         flat = flat_towel(cfg)
         with wp.ScopedDevice(device):
-            self.model, self.offsets, _ = build_model([flat] * self.slots, cfg, spacing=self.spacing)
+            self.model, self.offsets, _ = build_model(
+                [flat] * (self.slots * self.towels_per_slot), cfg, spacing=self.spacing,
+                towels_per_slot=self.towels_per_slot, obstacles=obstacles, materials=materials)
             pipeline = collision_pipeline(self.model, soft_contact_gap=cfg.particle_radius)
             self.solver = newton.solvers.SolverVBD(
                 self.model, iterations=cfg.iterations, particle_enable_self_contact=True,
@@ -343,13 +408,15 @@ class DropSimulator:
     def _stored_poses(self, states, what):
         """The stored states as start poses for every slot (spare slots repeat the first), checked."""
         states = list(states)
-        n, n_per = len(states), self.cfg.particles ** 2
+        n, n_per = len(states), self.cfg.n_particles
+        if self.towels_per_slot != 1:
+            raise ValueError(f"{what} takes one towel per slot; this simulator has {self.towels_per_slot}.")
         if not 1 <= n <= self.slots:
             raise ValueError(f"{what} takes 1 to {self.slots} states (the simulator's slots), got {n}.")
         for st in states:
             if st.vertices.shape != (n_per, 3):
                 raise ValueError(f"scene {st.scene_id}: {st.vertices.shape[0]} vertices, this simulator's "
-                                 f"towels have {n_per} ({self.cfg.particles} a side); build it with that "
+                                 f"towels have {n_per} ({self.cfg.grid_shape}); build it with that "
                                  f"scene's TowelConfig (TowelConfig.from_dict(state.config)).")
         poses = [np.asarray(st.vertices, np.float64) for st in states]
         return states, poses + [poses[0]] * (self.slots - n)
@@ -368,7 +435,7 @@ class DropSimulator:
             raise ValueError(f"resume needs a whole number of frames >= 0, got {frames!r}.")
         frames = int(frames)
         states, poses = self._stored_poses(states, "resume")
-        n, n_per = len(states), self.cfg.particles ** 2
+        n, n_per = len(states), self.cfg.n_particles
         offsets = np.stack(self.offsets[:n])[:, None, :]
         q_all = np.empty((frames + 1, n, n_per, 3))
         speed = np.zeros((frames + 1, n))
@@ -403,6 +470,9 @@ class DropSimulator:
         """
         cfg = self.cfg
         seeds = [int(s) for s in seeds]
+        if self.towels_per_slot != 1:
+            raise ValueError(f"run drops one towel per slot; this simulator has {self.towels_per_slot} "
+                             f"(use run_slots).")
         if not 1 <= len(seeds) <= self.slots:
             raise ValueError(f"run takes 1 to {self.slots} seeds (the simulator's slots), got {len(seeds)}.")
         poses, infos = zip(*(initial_pose(s, cfg) for s in seeds))
@@ -412,9 +482,29 @@ class DropSimulator:
         for i, (seed, info, rec) in enumerate(zip(seeds, infos, records)):
             v = self._vertices(i, rec)
             config = {"kind": "newton_drop", **cfg.to_dict(), "pose": info, "sim": {**rec, **extra}}
-            states.append(ClothState(v, (cfg.particles, cfg.particles), seed=seed, config=config,
+            states.append(ClothState(v, cfg.grid_shape, seed=seed, config=config,
                                      scene_id=f"{scene_prefix}{seed:04d}"))
         return states
+
+    def run_slots(self, poses, *, verbose=False) -> tuple[list[list[np.ndarray]], list[dict]]:
+        """Drop the given start poses (poses[s]: slot s's `towels_per_slot` [V, 3] arrays in the slot's
+        frame; slots beyond them idle) and settle as `run` does, a slot kept when all its towels are
+        at rest. Returns (per slot its towels' float32 vertices in the slot's frame, not re-centred, so
+        they stay where the slot's obstacles are; per slot its sim record)."""
+        k, n = self.towels_per_slot, len(poses)
+        if not 1 <= n <= self.slots or any(len(p) != k for p in poses):
+            raise ValueError(f"run_slots takes 1 to {self.slots} slots of {k} poses each, got "
+                             f"{[len(p) for p in poses]}.")
+        flat = [np.asarray(q, np.float64) for p in list(poses) + [poses[0]] * (self.slots - n) for q in p]
+        if any(q.shape != (self.cfg.n_particles, 3) for q in flat):
+            raise ValueError(f"every pose must be [{self.cfg.n_particles}, 3] (grid {self.cfg.grid_shape}).")
+        records, extra = self._until_rest(flat, n, verbose)
+        out = []
+        for s, rec in enumerate(records):
+            q = rec.pop("q").astype(np.float64).reshape(k, self.cfg.n_particles, 3) - self.offsets[s * k]
+            out.append([t.astype(np.float32) for t in q])
+            rec.update(extra)
+        return out, records
 
     def settle(self, states, *, verbose=False) -> list[ClothState]:
         """Go on from stored towels (at zero velocity) until each is at rest by this simulator's rules.
@@ -449,7 +539,7 @@ class DropSimulator:
         max_frames; returns one record per towel (with its positions under "q") and the batch's fields."""
         newton, wp = _import_newton()
         cfg = self.cfg
-        n_per = cfg.particles ** 2
+        n_per = self.slot_particles
         t0 = time.perf_counter()
         with wp.ScopedDevice(self.device):
             self._set(poses)
@@ -483,7 +573,7 @@ class DropSimulator:
                     sp = np.linalg.norm(qd, axis=-1)
                     k = int(np.argmax(sp.max(1)))
                     j = int(np.argmax(sp[k]))
-                    r, c = divmod(j, cfg.particles)
+                    r, c = divmod(j % cfg.n_particles, cfg.particles)
                     print(f"  rms {np.sqrt(np.mean(sp ** 2, 1)).max():.4f} p99 {np.percentile(sp, 99, axis=1).max():.4f}"
                           f" fastest: towel {k} particle ({r},{c}) z {self.s0.particle_q.numpy()[k * n_per + j, 2]:.4f}")
                     print(f"frame {frames}: max speed {speed.max():.4f} m/s, at rest now {np.sum(rest)}/{n}, "

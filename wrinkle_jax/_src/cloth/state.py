@@ -96,12 +96,12 @@ def heightfield_state(height, *, size=(0.4, 0.4), grid_shape=(48, 48), seed=0, s
 _CENTRE_STEP = 2.0 ** -6
 
 
-def _decode(offsets, centre):
+def decode_towels(offsets, centre):
     """[..., V, 3] float32 vertices of stored float16 offsets and float32 centres ([..., 3])."""
     return np.asarray(offsets).astype(np.float32) + np.asarray(centre, np.float32)[..., None, :]
 
 
-def _encode(vertices):
+def encode_towel(vertices):
     """(float16 offsets [V, 3], float32 centre [3]) of one towel's float32 vertices.
 
     The centre is the vertices' mean rounded to _CENTRE_STEP; of that grid point and its neighbours the
@@ -119,12 +119,12 @@ def _encode(vertices):
 
     for d in sorted(itertools.product((-1, 0, 1), repeat=3), key=lambda d: sum(map(abs, d))):  # (0, 0, 0) first
         offsets, centre = at(d)
-        if np.array_equal(_decode(offsets, centre), v):
+        if np.array_equal(decode_towels(offsets, centre), v):
             return offsets, centre
     return at((0, 0, 0))
 
 
-def _write(path, offsets, centre, grid_shape, meta) -> Path:
+def write_npz(path, offsets, centre, grid_shape, meta) -> Path:
     from ..atomic import save_npz  # a kill or a full disk leaves the old file, never a broken one
 
     path = Path(path)
@@ -134,13 +134,25 @@ def _write(path, offsets, centre, grid_shape, meta) -> Path:
     return path
 
 
-def _read(path):
+def read_npz(path):
     """The stored arrays of a file written by save_states: (offsets, centre, grid_shape, meta)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no scene file at {path}; generate it with benchmarks/make_scenes.py.")
     with np.load(path, allow_pickle=False) as f:
-        return f["offsets"], f["centre"], tuple(int(n) for n in f["grid_shape"]), json.loads(str(f["meta"]))
+        meta = json.loads(str(f["meta"]))
+        if isinstance(meta, dict):  # a file of ClothScenes (scene.save_scenes): towels of many grids
+            return f["offsets"], f["centre"], np.asarray(f["grid_shape"]), meta
+        return f["offsets"], f["centre"], tuple(int(n) for n in f["grid_shape"]), meta
+
+
+def _states_file(path):
+    """read_npz of a file of states (save_states), with a clear error for a file of scenes."""
+    offsets, centre, grid_shape, meta = read_npz(path)
+    if isinstance(meta, dict):
+        raise ValueError(f"{path} holds ClothScenes ({meta.get('format')}), not single towels; read it with "
+                         f"wrinkle_jax._src.cloth.scene.load_scenes.")
+    return offsets, centre, grid_shape, meta
 
 
 def save_states(states, path) -> Path:
@@ -155,9 +167,9 @@ def save_states(states, path) -> Path:
     shapes = {s.grid_shape for s in states}
     if len(shapes) != 1:
         raise ValueError(f"all states in one file must share grid_shape, got {sorted(shapes)}.")
-    enc = [_encode(s.vertices) for s in states]
+    enc = [encode_towel(s.vertices) for s in states]
     meta = [{"seed": int(s.seed), "config": s.config, "scene_id": s.scene_id} for s in states]
-    return _write(path, np.stack([o for o, _ in enc]), np.stack([c for _, c in enc]), states[0].grid_shape, meta)
+    return write_npz(path, np.stack([o for o, _ in enc]), np.stack([c for _, c in enc]), states[0].grid_shape, meta)
 
 
 def merge_state_files(paths, out) -> Path:
@@ -165,7 +177,7 @@ def merge_state_files(paths, out) -> Path:
     by copying their stored arrays: no state is decoded and re-encoded, so every one keeps its bits
     whatever wrote it (files from before the centre grid included). Reads every input before writing,
     so `out` may be one of `paths`."""
-    parts = [_read(p) for p in paths]
+    parts = [_states_file(p) for p in paths]
     if not parts:
         raise ValueError("merge_state_files needs at least one file.")
     shapes = {g for _, _, g, _ in parts}
@@ -175,12 +187,12 @@ def merge_state_files(paths, out) -> Path:
     centre = np.concatenate([c for _, c, _, _ in parts])
     meta = [m for _, _, _, ms in parts for m in ms]
     order = sorted(range(len(meta)), key=lambda i: meta[i]["seed"])
-    return _write(out, offsets[order], centre[order], shapes.pop(), [meta[i] for i in order])
+    return write_npz(out, offsets[order], centre[order], shapes.pop(), [meta[i] for i in order])
 
 
 def load_states(path) -> list[ClothState]:
     """Read states written by `save_states`."""
-    offsets, centre, grid_shape, meta = _read(path)
-    verts = _decode(offsets, centre)
+    offsets, centre, grid_shape, meta = _states_file(path)
+    verts = decode_towels(offsets, centre)
     return [ClothState(verts[i], grid_shape, seed=m["seed"], config=m["config"], scene_id=m["scene_id"])
             for i, m in enumerate(meta)]
