@@ -47,7 +47,7 @@ def test_poses_reproducible(family):
 
 def test_rectangular_config_and_old_configs():
     cfg = family_config("large_material", 8)
-    assert cfg.grid_shape == (11, 8) and cfg.extent == (0.6, 0.8)
+    assert cfg.grid_shape == (10, 8) and cfg.extent == (0.6, 0.8)  # cells 8.6 x 8.9 cm: about square
     p = flat_towel(cfg)
     assert np.allclose(np.ptp(p[:, :2], axis=0), (0.6, 0.8)) and p[1, 0] > p[0, 0]  # row-major, x along cols
     assert TowelConfig.from_dict(cfg.to_dict()) == cfg

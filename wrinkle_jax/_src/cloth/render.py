@@ -345,8 +345,7 @@ def render(state: ClothState | ClothScene, *, shape=(480, 640), camera_height: f
     """Ray-cast a towel and the table as a top-down Kinect v1 sees them.
 
     Args:
-        state: the towel (`ClothState`, world frame, table z = 0) or a `ClothScene` (all its towels and
-            obstacles in one ray-cast mesh; `cloth_mask` is any towel, `towel_id` which).
+        state: a towel (`ClothState`, world frame, table z = 0) or a `ClothScene` (towels and obstacles).
         shape: (H, W) of the depth and RGB images.
         camera_height: metres from the camera to the table, in [0.3, 3] (the Kinect's range; the
             project uses 0.6-0.9).
@@ -378,7 +377,6 @@ def render(state: ClothState | ClothScene, *, shape=(480, 640), camera_height: f
         raise ValueError(f"the scene reaches z = {float(points[:, 2].max()):.3f} m, within 5 cm of the "
                          f"camera at {camera_height} m; raise camera_height.")
     state = scene.towel if scene is not None else state
-
     from wrinkle_jax.kernels import render as _k  # Warp: imported only when rendering
 
     ids = (scene.seed, scene.scene_id) if scene is not None else (state.seed, state.scene_id)

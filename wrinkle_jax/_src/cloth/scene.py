@@ -80,6 +80,19 @@ class Obstacle:
     def to_dict(self) -> dict:
         return {"kind": self.kind, "centre": list(self.centre), "size": list(self.size), "yaw": self.yaw}
 
+    def add_to_builder(self, builder, wp, offset=(0.0, 0.0, 0.0)):
+        """Add it to a newton ModelBuilder as a static shape shifted by `offset`: a box standing on the
+        table, or a bump as the sphere through its cap, sunk into the table so only the cap shows."""
+        if self.kind == "box":
+            half = self.yaw / 2
+            xform = wp.transform(wp.vec3(self.centre[0] + offset[0], self.centre[1] + offset[1], self.size[2] / 2),
+                                 wp.quat(0.0, 0.0, math.sin(half), math.cos(half)))
+            return builder.add_shape_box(-1, xform=xform, hx=self.size[0] / 2, hy=self.size[1] / 2,
+                                         hz=self.size[2] / 2)
+        (cx, cy, cz), radius = self.sphere()
+        xform = wp.transform(wp.vec3(cx + offset[0], cy + offset[1], cz), wp.quat_identity())
+        return builder.add_shape_sphere(-1, xform=xform, radius=radius)
+
     def contains(self, points, margin: float = 0.0) -> np.ndarray:
         """[N] bool: the points [N, 3] lie inside the obstacle by more than `margin` [m] below its top."""
         p = np.asarray(points, np.float64).reshape(-1, 3)

@@ -312,7 +312,7 @@ def build_model(poses: list[np.ndarray], cfg: TowelConfig, *, spacing: float, de
             builder.particle_q[s + j] = wp.vec3(*q)
     for off, obs in zip(slot_offsets, obstacles or ()):
         for o in obs:
-            _add_obstacle(builder, wp, o, off)
+            o.add_to_builder(builder, wp, off)
     builder.color(include_bending=True)
     builder.add_ground_plane()
     if not finalize:
@@ -322,20 +322,6 @@ def build_model(poses: list[np.ndarray], cfg: TowelConfig, *, spacing: float, de
     model.soft_contact_kd = cfg.contact_kd
     model.soft_contact_mu = cfg.self_friction
     return model, offsets, starts
-
-
-def _add_obstacle(builder, wp, o, offset):
-    """A static newton shape for an `Obstacle` (scene.py) shifted by `offset`: a box standing on the
-    table, or a bump as the sphere through its cap, sunk into the table so only the cap shows."""
-    if o.kind == "box":
-        half = o.yaw / 2
-        xform = wp.transform(wp.vec3(o.centre[0] + offset[0], o.centre[1] + offset[1], o.size[2] / 2),
-                             wp.quat(0.0, 0.0, math.sin(half), math.cos(half)))
-        builder.add_shape_box(-1, xform=xform, hx=o.size[0] / 2, hy=o.size[1] / 2, hz=o.size[2] / 2)
-    else:
-        (cx, cy, cz), radius = o.sphere()
-        xform = wp.transform(wp.vec3(cx + offset[0], cy + offset[1], cz), wp.quat_identity())
-        builder.add_shape_sphere(-1, xform=xform, radius=radius)
 
 
 class DropSimulator:
