@@ -8,11 +8,12 @@ scene's frame: obstacles stay where they were placed). Seeds: each family has it
 into a training range and a held-out test range (`FamilySpec.train_seeds`, `test_seeds`); the blocks
 of the families do not overlap, so a seed names one scene of one family.
 
-- plateau: a towel, nearly flat, dropped over a box (14-26 cm a side, 4-10 cm high) or a bump (a
+- plateau: a towel, unfolded and nearly flat (pushed together to 92-100 %), dropped over a box (14-26 cm a side, 4-10 cm high) or a bump (a
   spherical cap, 9-15 cm base radius, 4-8 cm high, the sphere sunk into the table); its highest part
   is a broad flat plateau on the obstacle and the folds are where it drapes down, lower.
 - pile: two or three folded towels (as the default set's) dropped at once, offset 6-14 cm from each
-  other in the plane and stacked with 1-3 cm between them, so they partly overlap and touch.
+  other in the plane, each raised until it is 1-3 cm above the towels under it, so they partly overlap
+  and touch.
 - crumpled: a towel hanging under a pinch (a cone of 12-30 degrees half-angle, its slack in radial
   pleats, twisted by up to 180 degrees from the pinch to the far edge), released 10-30 cm above the
   table.
@@ -65,16 +66,16 @@ def _spec(name, block, description, params):
 FAMILIES = {s.name: s for s in (
     _spec("plateau", 1, "a towel dropped over a box or a bump: a flat plateau on top, folds lower",
           {"box_prob": 0.6, "box_side": [0.14, 0.26], "box_height": [0.04, 0.10], "bump_radius": [0.09, 0.15],
-           "bump_height": [0.04, 0.08], "obstacle_offset": 0.03, "towel_offset": 0.05, "folds": [0, 1],
-           "compression": [0.9, 1.0], "drop_height": [0.01, 0.04]}),
+           "bump_height": [0.04, 0.08], "obstacle_offset": 0.03, "towel_offset": 0.05, "folds": [0],
+           "compression": [0.92, 1.0], "drop_height": [0.01, 0.04], "tilt_deg": 5.0}),
     _spec("pile", 2, "two or three folded towels, offset and stacked, partly overlapping",
-          {"towels": [2, 3], "offset": [0.06, 0.14], "gap": [0.01, 0.03]}),
+          {"towels": [2, 3], "offset": [0.06, 0.14], "gap": [0.01, 0.03], "tilt_deg": 5.0}),
     _spec("crumpled", 3, "a towel hanging under a pinch, twisted, dropped from 10-30 cm",
           {"cone_half_angle_deg": [12.0, 30.0], "twist_deg": [0.0, 180.0], "drop_height": [0.10, 0.30],
            "corner_pinch_prob": 0.3, "tilt_deg": 20.0}),
     _spec("large_material", 4, "a 60 x 80 cm cloth of a material drawn per scene",
           {"size": [0.60, 0.80], "bending_rigidity": [5e-6, 5e-4], "areal_density": [0.15, 0.60],
-           "stretch_stiffness": [5e2, 5e3]}),
+           "stretch_stiffness": [5e2, 5e3], "tilt_deg": 8.0}),
 )}
 
 
@@ -126,7 +127,8 @@ def _plateau(rng, cfg, prm):
     else:
         r = rng.uniform(*prm["bump_radius"])
         obs = Obstacle("bump", tuple(off), (r, r, min(r, rng.uniform(*prm["bump_height"]))))
-    towel_cfg = dataclasses.replace(cfg, folds=tuple(prm["folds"]), compression=tuple(prm["compression"]))
+    towel_cfg = dataclasses.replace(cfg, folds=tuple(prm["folds"]), compression=tuple(prm["compression"]),
+                                    tilt_deg=prm["tilt_deg"])
     p, info = initial_pose(int(rng.integers(2**31)), towel_cfg)
     p[:, :2] += rng.uniform(-prm["towel_offset"], prm["towel_offset"], 2)
     p = _lift(p, obs.height + cfg.particle_radius + rng.uniform(*prm["drop_height"]))
@@ -135,16 +137,16 @@ def _plateau(rng, cfg, prm):
 
 def _pile(rng, cfg, prm):
     k = int(rng.integers(prm["towels"][0], prm["towels"][1] + 1))
-    poses, infos, top, centre = [], [], 0.0, np.zeros(2)
+    poses, infos, centre = [], [], np.zeros(2)
+    towel_cfg = dataclasses.replace(cfg, tilt_deg=prm["tilt_deg"])
     for j in range(k):
-        p, info = initial_pose(int(rng.integers(2**31)), cfg)
+        p, info = initial_pose(int(rng.integers(2**31)), towel_cfg)
         if j:
             ang = rng.uniform(0, 2 * math.pi)
             centre = centre + rng.uniform(*prm["offset"]) * np.array([math.cos(ang), math.sin(ang)])
         p[:, :2] += centre
         if j:
-            p = _lift(p, top + rng.uniform(*prm["gap"]))
-        top = float(p[:, 2].max())
+            p[:, 2] += _clearance(np.concatenate(poses), p, rng.uniform(*prm["gap"]), 3 * cfg.cell)
         info["centre"] = [float(v) for v in centre]
         poses.append(p)
         infos.append(info)
@@ -152,6 +154,17 @@ def _pile(rng, cfg, prm):
     for p in poses:
         p[:, :2] -= shift
     return poses, (), infos, {"towels": k}
+
+
+def _clearance(below, p, gap, reach):
+    """How far to raise the towel p so that each of its particles is at least `gap` above every particle
+    of `below` within `reach` horizontally (0 where none is near): the towels fall onto each other from
+    just above, not through each other."""
+    from scipy.spatial import cKDTree
+
+    near = cKDTree(below[:, :2]).query_ball_point(p[:, :2], reach)
+    need = [below[idx, 2].max() + gap - z for idx, z in zip(near, p[:, 2]) if idx]
+    return max(0.0, max(need, default=0.0))
 
 
 def _pinch_pose(rng, cfg, prm):
@@ -190,7 +203,7 @@ def _large(rng, cfg, prm):
     hi = {k: prm[k][1] for k in lo}
     mat = {k: float(math.exp(rng.uniform(math.log(lo[k]), math.log(hi[k])))) for k in lo}
     mat["areal_density"] = float(rng.uniform(*prm["areal_density"]))
-    p, info = initial_pose(int(rng.integers(2**31)), cfg)
+    p, info = initial_pose(int(rng.integers(2**31)), dataclasses.replace(cfg, tilt_deg=prm["tilt_deg"]))
     return [p], (), [info], {"material": mat}
 
 
