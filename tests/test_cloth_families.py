@@ -148,3 +148,14 @@ def test_storage_round_trip(tmp_path):
         load_states(path)
     old = save_states([big, big], tmp_path / "old.npz")  # a single-towel set loads as one-towel scenes
     assert [len(s.towels) for s in load_scenes(old)] == [1, 1] and len(load_states(old)) == 2
+
+
+def test_one_towel_scene_renders_as_the_towel():
+    from wrinkle_jax._src.cloth.render import render
+    from wrinkle_jax._src.cloth.scene import as_scene
+
+    towel = heightfield_state(lambda x, y: 0.002 + 0.02 * np.exp(-(x / 0.03) ** 2), size=(0.2, 0.2), grid_shape=(9, 9))
+    a = render(towel, shape=(48, 64), camera_height=0.6, seed=3)
+    b = render(as_scene(towel), shape=(48, 64), camera_height=0.6, seed=3)
+    assert np.array_equal(a.depth, b.depth) and np.array_equal(a.rgb, b.rgb) and b.scene is not None
+    assert a.scene is None and np.array_equal(a.towel_id, b.towel_id)
