@@ -146,6 +146,11 @@ def test_storage_round_trip(tmp_path):
                for a, b in zip(s.towels, u.towels))  # bit for bit once stored
     with pytest.raises(ValueError, match="load_scenes"):
         load_states(path)
+    from wrinkle_jax._src.cloth.sceneset import load_family_set
+
+    assert [s.scene_id for s in load_family_set(str(path))] == ["p1", "pl7"]
+    with pytest.raises(FileNotFoundError, match="make_families.py"):
+        load_family_set("no_such_family_set")
     old = save_states([big, big], tmp_path / "old.npz")  # a single-towel set loads as one-towel scenes
     assert [len(s.towels) for s in load_scenes(old)] == [1, 1] and len(load_states(old)) == 2
 

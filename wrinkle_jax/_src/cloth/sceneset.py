@@ -36,6 +36,25 @@ def load_scene_set(name: str = "default") -> list[ClothState]:
     return load_states(path)
 
 
+def family_set_path(name: str) -> Path:
+    """Path of the stored set of ClothScenes called `name` (benchmarks/make_families.py --out)."""
+    if not isinstance(name, str) or not name or "/" in name or "\\" in name:
+        raise ValueError(f"scene set name must be a plain non-empty string such as 'plateau', got {name!r}.")
+    return DATA_DIR / f"cloth_families_{name}.npz"
+
+
+def load_family_set(source):
+    """The ClothScenes of a stored family set by name (`family_set_path`) or of an .npz of `save_scenes`."""
+    from .scene import load_scenes as _load
+
+    path = Path(source) if str(source).endswith(".npz") else family_set_path(source)
+    if not path.exists():
+        stored = sorted(p.stem[len("cloth_families_"):] for p in DATA_DIR.glob("cloth_families_*.npz"))
+        raise FileNotFoundError(f"no stored family set at {path}; stored: {stored or 'none'}. Make one with "
+                                f"`python benchmarks/make_families.py --family NAME --out {path}`.")
+    return _load(path)
+
+
 def load_scenes(source) -> list[ClothState]:
     """Scenes from a stored set by name (`load_scene_set`) or from an .npz file of `save_states`."""
     return load_states(source) if str(source).endswith(".npz") else load_scene_set(source)
