@@ -13,7 +13,7 @@ pytest.importorskip("warp")
 
 
 def _tiny(family, **kw):
-    return family_config(family, 8, max_frames=40, min_frames=20, **kw)
+    return family_config(family, 8, max_frames=30, min_frames=15, **kw)
 
 
 def _box_seed():

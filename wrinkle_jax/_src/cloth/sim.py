@@ -10,7 +10,9 @@ rest (max speed under `rest_speed` for `rest_frames` frames, or 99 % of the part
 Many towels share one model, spaced apart on one big table, so one simulation
 settles a whole batch (they never touch); `DropSimulator` builds that model once and re-uses it, and
 `DropSimulator.resume` goes on from stored states (benchmarks/settle_check.py: the stored towels are
-settled in shape, not at rest; docs/scenes.md says how much they still move).
+settled in shape, not at rest; docs/scenes.md says how much they still move). A slot may also hold a
+whole scene (several towels that touch, static obstacles, per-towel materials: `build_model`,
+`DropSimulator.run_slots`; families.py draws such scenes).
 
 Cost: about linear in particles x frames x substeps; `python benchmarks/make_scenes.py` reports the wall
 time of a run, docs/scenes.md the costs measured on this project's machines.
