@@ -4,7 +4,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from wrinkle_jax._src.cloth.families import FAMILIES, family_config, scene_poses, simulate_scenes
+from wrinkle_jax._src.cloth.families import FAMILIES, family_config, scene_build_args, scene_poses, simulate_scenes
 from wrinkle_jax._src.cloth.scene import ClothScene, Obstacle, load_scenes, save_scenes
 from wrinkle_jax._src.cloth.sim import TowelConfig, flat_towel
 from wrinkle_jax._src.cloth.state import heightfield_state, load_states, save_states
@@ -55,7 +55,7 @@ def test_rectangular_config_and_old_configs():
     assert TowelConfig.from_dict(old).grid_shape == (24, 24)
 
 
-def test_plateau_cloth_rests_on_the_box():
+def test_plateau_cloth_rests_on_the_box(tmp_path):
     seed = _box_seed()
     (sc,) = simulate_scenes("plateau", [seed], cfg=_tiny("plateau"))
     box = sc.obstacles[0]
@@ -65,6 +65,8 @@ def test_plateau_cloth_rests_on_the_box():
     on = box.height_at(v[:, 0], v[:, 1]) > 0
     assert on.any() and np.all(v[on, 2] > box.height)  # over the box the cloth lies on it, not below
     assert sc.config["sim"]["inside_obstacle"] == 0 and sc.config["sim"]["below_table"] == 0
+    args = scene_build_args(load_scenes(save_scenes([sc], tmp_path / "p.npz"))[0])  # what the gripper builds
+    assert args["cfg"] == _tiny("plateau") and args["obstacles"] == [sc.obstacles] and args["towels_per_slot"] == 1
 
 
 def test_pile_simulated_layers_counted():

@@ -34,8 +34,8 @@ import numpy as np
 from .scene import ClothScene, Obstacle
 from .sim import TowelConfig, flat_towel, initial_pose, rotation
 
-__all__ = ["FAMILIES", "FamilySpec", "family_config", "family_of_seed", "make_scene", "scene_poses",
-           "simulate_scenes"]
+__all__ = ["FAMILIES", "FamilySpec", "family_config", "family_of_seed", "make_scene", "scene_build_args",
+           "scene_poses", "simulate_scenes"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -270,6 +270,17 @@ def simulate_scenes(family: str, seeds, *, particles: int | None = None, batch: 
                 poses, obstacles, mats, infos, params = starts[s]
                 out[s] = _scene(family, s, tw, mats, infos, obstacles, params, rec, cfg)
     return [out[s] for s in seeds]
+
+
+def scene_build_args(scene: ClothScene) -> dict:
+    """`sim.build_model`'s arguments for a stored scene in one slot, its towels where they lie: poses,
+    cfg (the family's shared config; a one-towel scene without one: its towel's), towels_per_slot,
+    obstacles and materials (each towel's own config), e.g. for the gripper or to settle it further."""
+    towels = [TowelConfig.from_dict(t.config) for t in scene.towels]
+    shared = scene.config.get("towel_config")
+    cfg = TowelConfig.from_dict(shared) if shared else towels[0]
+    return {"poses": [np.asarray(t.vertices, np.float64) for t in scene.towels], "cfg": cfg,
+            "towels_per_slot": len(scene.towels), "obstacles": [scene.obstacles], "materials": towels}
 
 
 def make_scene(family: str, seed: int, **kw) -> ClothScene:
