@@ -31,7 +31,7 @@ import numpy as np
 
 from ..validation import Intrinsics, check_intrinsics
 from .imaging import LIGHT_DIR, TABLE_RGB, TOWEL_RGB, check_image_shape, srgb
-from .noise import (CLOTH, HOLE_NAMES, TABLE, KinectNoise, SensorView, apply_kinect_noise, incidence_cosines,
+from .noise import (CLOTH, HOLE_NAMES, TABLE, KinectNoise, SensorView, apply_noise, incidence_cosines,
                     noise_model, add_pixel_noise)
 from .scene import ClothScene
 from .state import ClothState, grid_faces
@@ -248,15 +248,21 @@ def _cloth_mesh(state: ClothState, subdivision: int):
 # Camera
 
 
-def camera_pose(camera_height: float = 0.75, tilt_deg: float = 0.0, seed: int = 0) -> np.ndarray:
+def camera_pose(camera_height: float = 0.75, tilt_deg: float = 0.0, seed: int = 0,
+                tilt_axis_deg: float | None = None, aim: bool = False) -> np.ndarray:
     """[4, 4] camera-to-world pose: above the origin at `camera_height`, looking down (OpenCV axes).
 
     With `tilt_deg` > 0 the camera turns by that angle about a horizontal axis through its centre whose
-    azimuth is drawn from `seed`.
+    azimuth (degrees from world +x) is `tilt_axis_deg`, or drawn from `seed` when None. With `aim` the
+    camera then moves sideways (keeping its height) until its optical axis meets the table at the
+    origin, as a tilted camera mounted to look at the workspace does.
     """
     rot = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # columns: camera x, y, z
     if tilt_deg:
-        az = np.random.default_rng([int(seed), 7]).uniform(-math.pi, math.pi)
+        if tilt_axis_deg is not None and not math.isfinite(float(tilt_axis_deg)):
+            raise ValueError(f"tilt_axis_deg must be a finite number of degrees or None, got {tilt_axis_deg!r}.")
+        az = (np.random.default_rng([int(seed), 7]).uniform(-math.pi, math.pi) if tilt_axis_deg is None
+              else math.radians(float(tilt_axis_deg)))
         axis = np.array([math.cos(az), math.sin(az), 0.0])
         a = math.radians(tilt_deg)
         k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
@@ -264,6 +270,8 @@ def camera_pose(camera_height: float = 0.75, tilt_deg: float = 0.0, seed: int = 
     pose = np.eye(4)
     pose[:3, :3] = rot
     pose[:3, 3] = (0.0, 0.0, camera_height)
+    if aim:  # origin + s * axis on the table: s = height / -axis_z
+        pose[:2, 3] = -camera_height * rot[:2, 2] / -rot[2, 2]
     return pose
 
 
@@ -341,7 +349,7 @@ def render_rgb(kind, uv, points, normals, light_shadow, towel_size, *, towel_rgb
 
 def render(state: ClothState | ClothScene, *, shape=(480, 640), camera_height: float = 0.75, intrinsics=None,
            noise=True, seed: int = 0, tilt_deg: float = 0.0, subdivision: int = 3, towel_rgb=None,
-           table_rgb=TABLE_RGB, device=None) -> RenderedScene:
+           table_rgb=TABLE_RGB, device=None, tilt_axis_deg=None, aim: bool = False) -> RenderedScene:
     """Ray-cast a towel and the table as a top-down Kinect v1 sees them.
 
     Args:
@@ -351,13 +359,15 @@ def render(state: ClothState | ClothScene, *, shape=(480, 640), camera_height: f
             project uses 0.6-0.9).
         intrinsics: `Intrinsics` / (fx, fy, cx, cy); None: Kinect v1 (525 px at 640x480) scaled to `shape`.
         noise: True (the default `KinectNoise()`), False (noise-free: depth = true depth, no holes,
-            no RGB noise) or a `KinectNoise`.
+            no RGB noise), a `KinectNoise` or a `ToFNoise` (noise.py; its illuminator is coaxial).
         seed: render seed (depth noise, holes, RGB noise, towel hue jitter, tilt axis).
-        tilt_deg: camera tilt from the vertical, degrees, in [0, 10].
+        tilt_deg: camera tilt from the vertical, degrees, in [0, 20].
         subdivision: Catmull-Rom upsampling factor of the particle grid, 1..6.
         towel_rgb: linear towel albedo; None: the paper's red towel with a small seeded jitter.
         table_rgb: linear table albedo.
         device: Warp device for the ray casting (None: "cpu").
+        tilt_axis_deg: azimuth of the tilt axis, degrees from world +x; None: drawn from `seed`.
+        aim: a tilted camera moves sideways until its optical axis meets the table at the origin.
 
     Returns:
         A `RenderedScene`.
@@ -372,10 +382,7 @@ def render(state: ClothState | ClothScene, *, shape=(480, 640), camera_height: f
                                                      noise, seed)
     intr = check_intrinsics(intrinsics, shape)
     scene = state if isinstance(state, ClothScene) else None
-    points, faces, vnormals, uv, mesh, n_cloth, starts = _render_mesh(state, int(subdivision), device)
-    if float(points[:, 2].max()) >= camera_height - 0.05:
-        raise ValueError(f"the scene reaches z = {float(points[:, 2].max()):.3f} m, within 5 cm of the "
-                         f"camera at {camera_height} m; raise camera_height.")
+    points, faces, vnormals, uv, mesh, n_cloth, starts = _render_mesh(state, int(subdivision), device, camera_height)
     state = scene.towel if scene is not None else state
     from wrinkle_jax.kernels import render as _k  # Warp: imported only when rendering
 
@@ -387,7 +394,7 @@ def render(state: ClothState | ClothScene, *, shape=(480, 640), camera_height: f
         jitter = np.random.default_rng(key[:3] + [3]).uniform(0.85, 1.15, 3)
         towel_rgb = tuple(np.clip(np.asarray(TOWEL_RGB) * jitter, 0, 1))
 
-    pose = camera_pose(camera_height, float(tilt_deg), int(seed))
+    pose = camera_pose(camera_height, float(tilt_deg), int(seed), tilt_axis_deg, bool(aim))
     rot, origin = pose[:3, :3], pose[:3, 3]
     baseline = noise.baseline if noise is not None else KinectNoise().baseline
     projector = origin + rot[:, 0] * baseline
@@ -402,7 +409,7 @@ def render(state: ClothState | ClothScene, *, shape=(480, 640), camera_height: f
         cam_normals = np.where(hit[..., None], ray["normal"] @ rot, 0.0)  # world -> camera: R^T n
         cos_cam, cos_proj = incidence_cosines(true_depth, cam_normals, intr, noise.baseline)
         view = SensorView(true_depth, cos_cam, cos_proj, ray["proj_shadow"] > 0, cam_normals[..., 0] < 0)
-        depth, holes = apply_kinect_noise(view, intr, noise, noise_rng)
+        depth, holes = apply_noise(view, intr, noise, noise_rng)
     else:
         depth, holes = true_depth.copy(), np.zeros(shape, np.uint8)
     sx, sy = _rest_spacing(state)
@@ -421,9 +428,15 @@ def render(state: ClothState | ClothScene, *, shape=(480, 640), camera_height: f
                          subdivision=int(subdivision), scene=scene, **arrays)
 
 
-def _render_mesh(state, subdivision, device):
+def _render_mesh(state, subdivision, device, camera_height):
     """(points, faces, normals, uv, wp.Mesh, n_cloth_faces, towel_face_starts) of a ClothState or a
-    ClothScene; a scene of one towel and no obstacle uses that towel's own (cached) mesh."""
+    ClothScene, checked to stay 5 cm below the camera; a scene of one towel and no obstacle uses that
+    towel's own (cached) mesh."""
+    top = max(float(np.max(t.vertices[:, 2])) for t in getattr(state, "towels", (state,)))
+    top = max([top] + [o.height for o in getattr(state, "obstacles", ())])
+    if top >= camera_height - 0.05:
+        raise ValueError(f"the scene reaches z = {top:.3f} m, within 5 cm of the camera at {camera_height} m; "
+                         f"raise camera_height.")
     if isinstance(state, ClothScene) and (len(state.towels) > 1 or state.obstacles):
         points, faces, vnormals, uv, n_cloth, starts = scene_mesh(state, subdivision)
         return points, faces, vnormals, uv, scene_warp_mesh(state, subdivision, device), n_cloth, starts
@@ -433,7 +446,7 @@ def _render_mesh(state, subdivision, device):
 
 
 def _check_render_args(state, shape, camera_height, tilt_deg, subdivision, noise, seed):
-    """`render`'s checks: (shape, camera_height, noise as a KinectNoise or None)."""
+    """`render`'s checks: (shape, camera_height, noise as a sensor model (KinectNoise, ToFNoise) or None)."""
     if not isinstance(state, (ClothState, ClothScene)):
         raise TypeError(f"state must be a ClothState or a ClothScene (wrinkle_jax._src.cloth.state, .scene), "
                         f"got {type(state).__name__}.")
@@ -441,8 +454,8 @@ def _check_render_args(state, shape, camera_height, tilt_deg, subdivision, noise
     camera_height = float(camera_height)
     if not (0.3 <= camera_height <= 3.0):
         raise ValueError(f"camera_height must be in [0.3, 3] metres (a Kinect's range), got {camera_height}.")
-    if not (0.0 <= float(tilt_deg) <= 10.0):
-        raise ValueError(f"tilt_deg must be in [0, 10] degrees (a camera looking down), got {tilt_deg}.")
+    if not (0.0 <= float(tilt_deg) <= 20.0):
+        raise ValueError(f"tilt_deg must be in [0, 20] degrees (a camera looking down), got {tilt_deg}.")
     if isinstance(subdivision, bool) or not isinstance(subdivision, (int, np.integer)) or not 1 <= subdivision <= 6:
         raise ValueError(f"subdivision must be an int in 1..6, got {subdivision!r}.")
     noise = noise_model(noise, KinectNoise())
