@@ -34,22 +34,7 @@ sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
 from _provenance import RESULTS  # noqa: E402
 
-
-def draped_towel(n, size=0.4, x0=-0.069, edge=0.05, base=0.0025, thick=0.005, loop=0.01, scene_id="draped"):
-    """A towel lying over another's fold (`folded_state(fold_x=edge, loop_radius=loop)`): flat on its flap
-    from x0, round the loop's outside one cloth thickness away, down its far side and on along the table."""
-    from wrinkle_jax._src.cloth.state import ClothState
-
-    top, r, cz = base + 2 * loop + thick, loop + thick, base + loop
-    s = np.linspace(0.0, size, n)  # arc length along the towel's columns
-    a1 = edge - x0
-    a2, a3 = a1 + np.pi / 2 * r, a1 + np.pi / 2 * r + (cz - base)
-    x = np.where(s < a1, x0 + s, np.where(s < a2, edge + r * np.sin((s - a1) / r),
-                                          np.where(s < a3, edge + r, edge + r + s - a3)))
-    z = np.where(s < a1, top, np.where(s < a2, cz + r * np.cos((s - a1) / r), np.where(s < a3, cz - (s - a2), base)))
-    y = np.linspace(-size / 2, size / 2, n)
-    v = np.stack([np.broadcast_to(x, (n, n)), np.broadcast_to(y[:, None], (n, n)), np.broadcast_to(z, (n, n))], -1)
-    return ClothState(v.reshape(-1, 3), (n, n), config={"kind": "draped", "size": [size, size]}, scene_id=scene_id)
+from wrinkle_jax._src.cloth.cases import draped_state  # noqa: E402
 
 
 def make_scenes(n: int, size: float = 0.4) -> dict:
@@ -72,7 +57,7 @@ def make_scenes(n: int, size: float = 0.4) -> dict:
         "two_layer": (ClothScene((half,), scene_id="two_layer"), (-0.08, 0.0), {}),
         "two_layer_through": (ClothScene((half,), scene_id="two_layer"), (-0.08, 0.0), {"min_tip_height": 0.001}),
         "two_towels": (ClothScene((fold, other), family="pile", scene_id="two_towels"), (0.065, 0.0), {}),
-        "pile": (ClothScene((fold, draped_towel(n, size, x0=0.1 - size / 2 + np.pi * 0.01)), family="pile",
+        "pile": (ClothScene((fold, draped_state(n, size, x0=0.1 - size / 2 + np.pi * 0.01)), family="pile",
                             scene_id="pile"), (0.055, 0.0), {}),
     }
 

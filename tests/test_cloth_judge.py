@@ -7,6 +7,7 @@ import pytest
 
 from wrinkle_jax._src.cloth import gripper as gr
 from wrinkle_jax._src.cloth import judge as jd
+from wrinkle_jax._src.cloth.cases import draped_state
 from wrinkle_jax._src.cloth.scene import ClothScene, Obstacle
 from wrinkle_jax._src.cloth.state import heightfield_state
 
@@ -136,23 +137,6 @@ def _fold(n, size, fold_x, scene_id="fold"):
                         grid_shape=(n, n), scene_id=scene_id)
 
 
-def _draped(n, size=0.4, x0=-0.069, edge=0.05, base=0.0025, thick=0.005, loop=0.01, scene_id="draped"):
-    """A towel lying over another's fold (`folded_state(fold_x=edge, loop_radius=loop)`): flat on its flap
-    from x0, round the loop's outside one cloth thickness away, down its far side and on along the table."""
-    from wrinkle_jax._src.cloth.state import ClothState
-
-    top, r, cz = base + 2 * loop + thick, loop + thick, base + loop
-    s = np.linspace(0.0, size, n)  # arc length along the towel's columns
-    a1 = edge - x0
-    a2, a3 = a1 + np.pi / 2 * r, a1 + np.pi / 2 * r + (cz - base)
-    x = np.where(s < a1, x0 + s, np.where(s < a2, edge + r * np.sin((s - a1) / r),
-                                          np.where(s < a3, edge + r, edge + r + s - a3)))
-    z = np.where(s < a1, top, np.where(s < a2, cz + r * np.cos((s - a1) / r), np.where(s < a3, cz - (s - a2), base)))
-    y = np.linspace(-size / 2, size / 2, n)
-    v = np.stack([np.broadcast_to(x, (n, n)), np.broadcast_to(y[:, None], (n, n)), np.broadcast_to(z, (n, n))], -1)
-    return ClothState(v.reshape(-1, 3), (n, n), config={"kind": "draped", "size": [size, size]}, scene_id=scene_id)
-
-
 def test_judge_lifts_one_fold_takes_the_top_towel_of_a_pile_and_fails_cloth_on_a_box():
     # Real newton grasps, three of them in one model, on 16 x 16 towels of 30 cm (the stored sets' 24 x
     # 24 of 40 cm have 1.7 cm cells, these 2 cm) and a quicker path than the judge's (0.15 + 0.2 + 0.3
@@ -165,7 +149,7 @@ def test_judge_lifts_one_fold_takes_the_top_towel_of_a_pile_and_fails_cloth_on_a
     pytest.importorskip("newton")
     n, size = 16, 0.3
     fold = _fold(n, size, 0.05)
-    other = _draped(n, size, x0=-0.02)
+    other = draped_state(n, size, x0=-0.02)
     box = Obstacle("box", (0.0, 0.0), (0.36, 0.36, 0.04))
     on_box = _flat(n=n, size=size, z=0.0425, scene_id="on_box")
     scenes = [ClothScene((fold,)), ClothScene((fold, other), family="pile"), ClothScene((on_box,), (box,))]

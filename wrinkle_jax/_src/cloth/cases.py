@@ -31,7 +31,7 @@ import numpy as np
 
 from .state import ClothState, heightfield_state
 
-__all__ = ["paper_cases", "CASE_NAMES", "CASE_FEATURES", "THICKNESS", "folded_state"]
+__all__ = ["paper_cases", "CASE_NAMES", "CASE_FEATURES", "THICKNESS", "folded_state", "draped_state"]
 
 CASE_NAMES = ("center_wrinkle", "corner_wrinkle", "high_flat", "two_layers", "concave")
 THICKNESS = 0.002  # metres from the table to a flat towel's mid-surface (half a 4 mm towel)
@@ -125,6 +125,21 @@ def folded_state(height, *, fold_x: float, loop_radius: float = 0.003, size=SIZE
     cfg = {"kind": "folded", "size": list(size), "fold_x": fold_x, "loop_radius": loop_radius}
     cfg.update(config or {})
     return ClothState(v, (rows, cols), seed=0, config=cfg, scene_id=scene_id)
+
+
+def draped_state(n, size=0.4, x0=-0.069, edge=0.05, base=0.0025, thick=0.005, loop=0.01, scene_id="draped"):
+    """A towel (n x n particles, `size` m) lying over another's fold (`folded_state(fold_x=edge, loop_radius=loop)`): flat on its flap
+    from x0, round the loop's outside one cloth thickness away, down its far side and on along the table."""
+    top, r, cz = base + 2 * loop + thick, loop + thick, base + loop
+    s = np.linspace(0.0, size, n)  # arc length along the towel's columns
+    a1 = edge - x0
+    a2, a3 = a1 + np.pi / 2 * r, a1 + np.pi / 2 * r + (cz - base)
+    x = np.where(s < a1, x0 + s, np.where(s < a2, edge + r * np.sin((s - a1) / r),
+                                          np.where(s < a3, edge + r, edge + r + s - a3)))
+    z = np.where(s < a1, top, np.where(s < a2, cz + r * np.cos((s - a1) / r), np.where(s < a3, cz - (s - a2), base)))
+    y = np.linspace(-size / 2, size / 2, n)
+    v = np.stack([np.broadcast_to(x, (n, n)), np.broadcast_to(y[:, None], (n, n)), np.broadcast_to(z, (n, n))], -1)
+    return ClothState(v.reshape(-1, 3), (n, n), config={"kind": "draped", "size": [size, size]}, scene_id=scene_id)
 
 
 def paper_cases(grid_shape=(96, 96)) -> dict[str, ClothState]:
