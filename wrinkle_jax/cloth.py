@@ -9,13 +9,16 @@
 Simulation (`settle_scenes`, `DropSimulator`, `simulate_grasps`, the physics judge `judge_grasps`) needs
 newton (`pip install newton`); rendering and labels need Warp. See docs/scenes.md and docs/judge.md.
 """
+from ._src.cloth.cameras import Camera, sample_camera, sample_cameras
 from ._src.cloth.cases import paper_cases
+from ._src.cloth.families import FAMILIES, family_config, make_scene, simulate_scenes
 from ._src.cloth.gripper import Gripper, HandPose, simulate_grasp, simulate_grasps
 from ._src.cloth.judge import JudgeCriteria, judge_grasps, stability
 from ._src.cloth.labels import GraspLabels, Hand, LabelGrid, grasp_labels, judge, mesh_labels
-from ._src.cloth.noise import KinectNoise
+from ._src.cloth.noise import KinectNoise, ToFNoise
 from ._src.cloth.render import RenderedScene, camera_pose, pixel_to_world, render
-from ._src.cloth.sceneset import available_scene_sets, load_scene_set, scene_set_path, split_scene_set
+from ._src.cloth.scene import ClothScene, Obstacle, as_scene, load_scenes, save_scenes
+from ._src.cloth.sceneset import available_scene_sets, load_family_set, load_scene_set, scene_set_path, split_scene_set
 from ._src.cloth.sim import DropSimulator, TowelConfig, initial_pose, settle_scenes
 from ._src.cloth.state import ClothState, heightfield_state, load_states, save_states
 
@@ -26,4 +29,7 @@ __all__ = [
     "heightfield_state", "initial_pose", "judge", "load_scene_set", "load_states", "mesh_labels",
     "paper_cases", "pixel_to_world", "render", "save_states", "scene_set_path", "settle_scenes",
     "simulate_grasp", "simulate_grasps", "split_scene_set",
+    # scene families (docs/scenes.md), cameras and sensors
+    "Camera", "ClothScene", "FAMILIES", "Obstacle", "ToFNoise", "as_scene", "family_config", "load_family_set",
+    "load_scenes", "make_scene", "sample_camera", "sample_cameras", "save_scenes", "simulate_scenes",
 ]
