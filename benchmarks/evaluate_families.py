@@ -6,11 +6,15 @@
     # or from rows made elsewhere (physics verdicts included), or from evaluation CSVs
     python benchmarks/evaluate_families.py --rows rows.csv --doc docs/evaluation.md
     python benchmarks/evaluate_families.py --sweep-csv plateau=eval-plateau.csv piles=eval-piles.csv --doc ...
+    # scene families (benchmarks/make_families.py), success judged by the simulated hand
+    python benchmarks/evaluate_families.py --families-file plateau.npz pile.npz --physics \
+        --hand three_finger [--stability] --strategies highest graspability wrinkledness centroid
 
 Rows (one per grasp): scene_id, family, strategy, success_label, success_physics (empty until the
 physics judge has run), seconds; `wrinkle_jax._src.report` has the statistics (Wilson intervals,
 McNemar's exact test against `--reference`, Cohen's kappa of label against physics). Writes
-`<out>/families-rows.csv`, `<out>/families-report.json`, the figure (`--figure`, default
+`<out>/families-rows.csv`, `<out>/families-report.json` (with --physics also `<out>/families-grasps.json`:
+per grasp its pixel, world point, verdict and physics seconds; `wrinkle_jax._src.family_eval`), the figure (`--figure`, default
 docs/evaluation_families.png) and the Markdown between the markers of `--doc` (or prints it).
 """
 from __future__ import annotations
@@ -90,8 +94,41 @@ def _sweep_csv(spec):
     return rep.rows_from_sweep(read_results(path), family)
 
 
-def collect_rows(args, out) -> list[dict]:
+def _evaluate_families_file(source, args, out, physics_info):
+    """Report rows of the ClothScenes of `source` (a stored family set name or an .npz of save_scenes);
+    family = each scene's family; with --physics the hand's verdict (details appended to physics_info)."""
+    from wrinkle_jax._src import family_eval as fe
+    from wrinkle_jax._src.cloth.sceneset import load_family_set, split_scene_set
+    from wrinkle_jax._src.evaluate import evaluate, strategy_settings
+
+    scenes = load_family_set(source)
+    scenes = scenes if args.split == "all" else split_scene_set(scenes)[args.split]
+    scenes = scenes[: args.limit]
+    if not scenes:
+        raise ValueError(f"--families-file {source} --split {args.split} holds no scenes.")
+    shape = tuple(args.shape)
+    items = fe.family_items(scenes, shape=shape)
+    settings = strategy_settings(shape, backend=args.backend, probe_item=items[0], strategies=args.strategies)
+    sweep = evaluate(items, settings, out=out / f"families-{Path(str(source)).stem}-{shape[0]}x{shape[1]}.csv",
+                     progress=False)[0]
+    if not args.physics:
+        return [dict(r, family=family) for r, family in _families_of(sweep, scenes)]
+    rows, info = fe.physics_rows(scenes, items, sweep, hand=args.hand, batch=args.batch, stability=args.stability,
+                                 off_cloth=args.off_cloth, device=args.device)
+    physics_info.append(dict(info, source=str(source)))
+    return rows
+
+
+def _families_of(sweep, scenes):
+    """(report row, the scene's family) of each sweep row."""
+    fam = {sc.scene_id: sc.family or "scenes" for sc in scenes}
+    return [(r, fam[r["scene_id"]]) for r in rep.rows_from_sweep(sweep, "")]
+
+
+def collect_rows(args, out, physics_info=None) -> list[dict]:
     rows = []
+    for source in args.families_file or ():
+        rows += _evaluate_families_file(source, args, out, physics_info if physics_info is not None else [])
     for path in args.rows or ():
         rows += rep.read_rows(path)
     for spec in args.sweep_csv or ():
@@ -103,6 +140,28 @@ def collect_rows(args, out) -> list[dict]:
     return rep.check_rows(rows)
 
 
+def _physics_summary(infos, out) -> dict:
+    """The physics runs' totals (grasps simulated, seconds per grasp, stability per strategy), their
+    grasps written to <out>/families-grasps.json, and their Markdown lines."""
+    from wrinkle_jax._src import family_eval as fe
+
+    grasps = [g for i in infos for g in i["grasps"]]
+    simulated = sum(i["simulated"] for i in infos)
+    seconds = sum(i["physics_s"] for i in infos)
+    (out / "families-grasps.json").write_text(json.dumps(grasps, indent=1, default=str))
+    stab = fe.stability_summary(grasps)
+    hand = infos[0]["hand"] if infos else None
+    per = seconds / simulated if simulated else float("nan")
+    md = (f"Physics judge: hand {hand}; {len(grasps)} chosen grasps, {simulated} simulated (identical pixels of "
+          f"one scene once), {seconds:.0f} s in all, {per:.1f} s per simulated grasp"
+          f"{' (each with its ten perturbations)' if infos and infos[0]['stability'] else ''}; "
+          f"off the cloth: {sum(g['source'] != 'cloth' for g in grasps)}.")
+    if stab:
+        md += "\n\n" + fe.stability_table(stab)
+    return dict(hand=hand, grasps=len(grasps), simulated=simulated, physics_s=seconds, s_per_grasp=per,
+                stability=stab, markdown=md)
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="python benchmarks/evaluate_families.py", description=__doc__.split("\n")[0])
     src = p.add_argument_group("rows (any mix; at least one)")
@@ -111,6 +170,19 @@ def build_parser():
                      "success_physics, seconds)")
     src.add_argument("--sweep-csv", nargs="+", metavar="FAMILY=PATH",
                      help="row CSVs of python -m wrinkle_jax.evaluate, one family each")
+    src.add_argument("--families-file", nargs="+", metavar="PATH",
+                     help="stored family sets (a name of data/cloth_families_<name>.npz or an .npz of "
+                     "benchmarks/make_families.py); family = each scene's family")
+    phys = p.add_argument_group("physics judge (--families-file)")
+    phys.add_argument("--physics", action="store_true", help="judge every chosen grasp with the simulated hand "
+                      "(cloth/judge.py): success_physics, kappa of the label against it")
+    phys.add_argument("--hand", default="three_finger", choices=("three_finger", "parallel_jaw"))
+    phys.add_argument("--stability", action="store_true", help="each grasp with its ten perturbations (+-2 mm, "
+                      "10 degrees of tilt and yaw); the agreement with the nominal verdict per strategy")
+    phys.add_argument("--batch", type=int, default=8, help="scenes per newton model")
+    phys.add_argument("--off-cloth", default="grasp", choices=("grasp", "fail"), help="a pixel on the table "
+                      "or an obstacle: grasped there (default) or a failure without simulation")
+    phys.add_argument("--device", default=None, help="newton's device (default: Warp's default)")
     p.add_argument("--cameras", action="store_true", help="--sets: also each set seen by sampled cameras "
                    "(cloth/cameras.py: held-out seeds, 0.6-1.2 m, tilt 0-20 degrees, Kinect v1 or ToF; the image "
                    "size stays --shape), family <set>+cameras")
@@ -131,17 +203,25 @@ def build_parser():
 def main(argv=None):
     p = build_parser()
     args = p.parse_args(argv)
-    if not (args.sets or args.rows or args.sweep_csv):
-        p.error("give rows: --sets, --rows or --sweep-csv.")
+    if not (args.sets or args.rows or args.sweep_csv or args.families_file):
+        p.error("give rows: --sets, --rows, --sweep-csv or --families-file.")
+    if (args.physics or args.stability) and not args.families_file:
+        p.error("--physics and --stability judge the scenes of --families-file; give it.")
+    if args.stability and not args.physics:
+        p.error("--stability needs --physics.")
+    if args.batch < 1:
+        p.error(f"--batch must be >= 1, got {args.batch}.")
     if args.limit is not None and args.limit < 1:
         p.error(f"--limit must be >= 1, got {args.limit}.")
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
-        rows = collect_rows(args, out)
+        physics_info: list = []
+        rows = collect_rows(args, out, physics_info)
         report = rep.family_report(rows, reference=args.reference)
         rep.write_rows(rows, out / "families-rows.csv")
+        physics = _physics_summary(physics_info, out) if args.physics else None
         command = shlex.join(["python", "benchmarks/evaluate_families.py"] + list(argv if argv is not None else sys.argv[1:]))
         figure_ref = None
         if args.figure:
@@ -149,7 +229,9 @@ def main(argv=None):
             if args.doc:
                 figure_ref = os.path.relpath(os.path.abspath(args.figure), os.path.dirname(os.path.abspath(args.doc)))
         text = rep.markdown_report(report, figure=figure_ref, command=command)
-        (out / "families-report.json").write_text(json.dumps(dict(report, command=command,
+        if physics is not None:
+            text += "\n\n" + physics.pop("markdown")
+        (out / "families-report.json").write_text(json.dumps(dict(report, command=command, physics=physics,
                                                                   wall_s=time.perf_counter() - t0), indent=1))
         if args.doc:
             rep.write_between_markers(args.doc, text)

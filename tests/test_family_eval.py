@@ -1,0 +1,121 @@
+"""Physics-judged family evaluation (wrinkle_jax/_src/family_eval.py): pixel -> world point -> newton grasp
+-> report rows; the benchmark's --families-file / --physics options."""
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wrinkle_jax._src import family_eval as fe
+from wrinkle_jax._src.cloth.scene import ClothScene, save_scenes
+
+ROOT = Path(__file__).resolve().parents[1]
+SHAPE = (48, 64)
+
+
+def _fold_scene(n=16, size=0.3, scene_id="fold"):
+    from wrinkle_jax._src.cloth.cases import folded_state
+
+    st = folded_state(lambda x, y: 0.0025 + 0 * x, fold_x=0.05, loop_radius=0.01, size=(size, size),
+                      grid_shape=(n, n), scene_id=scene_id)
+    return ClothScene((st,), (), family="tiny", seed=3, scene_id=scene_id)
+
+
+def _nearest_pixel(surface, xy, cloth=True):
+    wp = surface["world_points"]
+    d = np.hypot(wp[..., 0] - xy[0], wp[..., 1] - xy[1])
+    d = np.where(np.isfinite(d) & (surface["cloth_mask"] == cloth), d, np.inf)
+    return np.unravel_index(int(np.argmin(d)), d.shape)
+
+
+def _row(sid, label, px, success=False):
+    return dict(scene_id=sid, label=label, row=None if px is None else int(px[0]),
+                col=None if px is None else int(px[1]), success=success, time_s=0.01)
+
+
+def test_grasp_targets_take_the_true_surface_point_and_say_where_it_lies():
+    items = fe.family_items([_fold_scene()], shape=SHAPE, noise=False)
+    items[0].depth  # noqa: B018 (renders the scene)
+    s = items[0].surfaces["fold"]
+    on, off = _nearest_pixel(s, (0.0, 0.0)), _nearest_pixel(s, (0.2, 0.2), cloth=False)
+    rows = [_row("fold", "a", on), _row("fold", "b", off), _row("fold", "c", None)]
+    t = fe.grasp_targets(items, rows)
+    assert t[("fold", "a")]["source"] == "cloth"
+    assert t[("fold", "a")]["point"] == pytest.approx(tuple(s["world_points"][on][:2]))
+    assert t[("fold", "b")]["source"] == "table" and t[("fold", "b")]["point"] is not None
+    assert t[("fold", "c")] == dict(pixel=None, point=None, source="no pixel")
+    assert fe.grasp_targets(items, rows, off_cloth="fail")[("fold", "b")]["point"] is None
+    # the surface survives the sweep releasing the frame, and is rendered again when it is missing
+    items[0].release()
+    del items[0].surfaces["fold"]
+    again = fe.grasp_targets(items, rows[:1])[("fold", "a")]
+    assert again["point"] == t[("fold", "a")]["point"]
+    with pytest.raises(ValueError, match="off_cloth must be one of"):
+        fe.grasp_targets(items, rows, off_cloth="nearest")
+    with pytest.raises(ValueError, match="not among the items"):
+        fe.grasp_targets(items, [_row("other", "a", on)])
+    with pytest.raises(ValueError, match="unique"):
+        fe.family_items([_fold_scene(), _fold_scene()], shape=SHAPE)
+    with pytest.raises(ValueError, match="batch must be an int"):
+        fe.judge_targets([_fold_scene()], t, batch=0)
+
+
+def test_physics_rows_judge_each_unique_grasp_once_in_one_model():
+    # One tiny fold, two strategies chosen by the real sweep, and three grasps placed by hand: a copy of
+    # highest's pixel under another name (simulated once with it), the fold's loop (the hand carries one
+    # layer clear: success), the bare table (nothing to lift: failure). Real Warp render, real newton,
+    # the quick path of tests/test_cloth_judge.py.
+    pytest.importorskip("newton")
+    from wrinkle_jax._src.cloth import judge as jd
+    from wrinkle_jax._src.evaluate import evaluate, strategy_settings
+
+    scene = _fold_scene()
+    items = fe.family_items([scene], shape=SHAPE, noise=False)
+    settings = strategy_settings(SHAPE, backend="numpy", strategies=["highest", "centroid"])
+    sweep = evaluate(items, settings, progress=False)[0]
+    s = items[0].surfaces["fold"]
+    high = next(r for r in sweep if r["label"] == "highest")
+    sweep += [dict(high, label="copy of highest"), _row("fold", "loop", _nearest_pixel(s, (0.055, 0.0))),
+              _row("fold", "table", _nearest_pixel(s, (0.25, 0.0), cloth=False))]
+    g = dataclasses.replace(jd.JUDGE_GRIPPER, t_descend=0.15, t_close=0.2, t_lift=0.3, t_hold=0.2)
+    rows, info = fe.physics_rows([scene], items, sweep, gripper=g, device="cpu", substeps=4)
+    by = {r["strategy"]: r for r in rows}
+    assert set(by) == {"highest", "centroid", "copy of highest", "loop", "table"}
+    unique = {(r["row"], r["col"]) for r in sweep}
+    assert info["simulated"] == len(unique) < len(sweep)
+    assert by["copy of highest"]["success_physics"] == by["highest"]["success_physics"]
+    assert by["loop"]["success_physics"] is True and by["table"]["success_physics"] is False
+    for r, sw in zip(rows, sweep):  # the geometric label and the strategy's time ride along
+        assert r["success_label"] == bool(sw["success"]) and r["seconds"] == sw["time_s"]
+        assert r["family"] == "tiny"
+    grasps = {gr["strategy"]: gr for gr in info["grasps"]}
+    assert grasps["loop"]["held"] and grasps["loop"]["layers_pinched"] == 1
+    assert grasps["table"]["source"] == "table" and grasps["loop"]["seconds"] > 0
+
+
+def test_stability_summary_and_table():
+    grasps = [dict(family="a", strategy="s", agreement=1.0), dict(family="a", strategy="s", agreement=0.5),
+              dict(family="b", strategy="s", agreement=0.9), dict(family="b", strategy="t")]
+    summ = {(x["family"], x["strategy"]): x for x in fe.stability_summary(grasps)}
+    assert summ[("a", "s")]["agreement"] == pytest.approx(0.75) and summ[("a", "s")]["fully_stable"] == 1
+    assert summ[("all", "s")]["grasps"] == 3 and ("b", "t") not in summ
+    assert "| a | s | 2 | 75 % | 1/2 |" in fe.stability_table(fe.stability_summary(grasps))
+    assert "not measured" in fe.stability_table([])
+
+
+def test_cli_families_file_without_physics_and_its_errors(tmp_path):
+    path = tmp_path / "tiny.npz"
+    save_scenes([_fold_scene()], path)
+    script = str(ROOT / "benchmarks" / "evaluate_families.py")
+    done = subprocess.run([sys.executable, script, "--families-file", str(path), "--shape", "48", "64",
+                           "--strategies", "highest", "centroid", "--backend", "numpy", "--out",
+                           str(tmp_path / "out"), "--figure", ""], capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    assert "tiny" in done.stdout and "highest" in done.stdout
+    text = (tmp_path / "out" / "families-rows.csv").read_text()
+    assert text.count("\n") == 3 and ",tiny,highest," in text
+    bad = subprocess.run([sys.executable, script, "--sweep-csv", "a=b.csv", "--physics"], capture_output=True,
+                         text=True, cwd=ROOT)
+    assert bad.returncode == 2 and "--families-file" in bad.stderr

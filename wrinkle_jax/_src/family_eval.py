@@ -1,0 +1,239 @@
+"""The grasp benchmark end to end on scene families: each strategy's chosen pixel grasped by the simulated
+hand (issue 35, item 2 into item 3).
+
+    scenes = load_family_set("plateau.npz")                      # ClothScenes (cloth/families.py)
+    items = family_items(scenes, shape=(240, 320))               # rendered + labelled on first access
+    sweep = evaluate(items, strategy_settings((240, 320)))[0]    # select_grasp per scene and strategy
+    rows, info = physics_rows(scenes, items, sweep, hand="three_finger")
+
+`physics_rows` gives the report rows of `wrinkle_jax._src.report` (scene_id, family, strategy,
+success_label, success_physics, seconds), the geometric label beside the physics verdict.
+
+From pixel to grasp (the decisions):
+
+* The grasp point of a chosen pixel is the true surface point seen there (`RenderedScene.world_points`,
+  the noiseless ray hit: defined at depth holes too, so a hole the strategy picked still has the point
+  the camera looked at). The hand descends vertically at its (x, y), as the geometric label assumes.
+* A pixel whose surface is the table or an obstacle is grasped there all the same (`off_cloth="grasp"`):
+  that is where the robot would go, and fingers closing beside a towel's edge may still catch it, which
+  only the simulation can tell. `off_cloth="fail"` calls it a failure without simulating.
+* No pixel (the strategy failed) or no surface under it (the ray left the table) is a failure, not
+  simulated (`source` in the details says which).
+
+Identical grasps (the same pixel of one scene, chosen by several strategies) are simulated once; the
+grasps of up to `batch` scenes whose towels share a grid and a material are one newton model
+(`judge.judge_grasps` takes lists). With `stability=True` each grasp runs with its ten perturbations
+(`judge.stability`, the nominal verdict among them) and `stability_summary` gives, per family and
+strategy, the share of perturbed verdicts that agree with the nominal one.
+"""
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+
+import numpy as np
+
+from .report import strategy_name
+
+__all__ = ["family_items", "grasp_targets", "judge_targets", "physics_rows", "stability_summary",
+           "stability_table", "OFF_CLOTH"]
+
+OFF_CLOTH = ("grasp", "fail")
+# The TowelConfig fields the grasp model takes from its first towel: scenes that differ in one of these
+# are simulated in separate models.
+_MODEL_KEYS = ("size", "size_y", "particles", "particles_y", "areal_density", "bending_rigidity",
+               "bending_damping", "stretch_stiffness", "stretch_damping", "particle_radius",
+               "self_contact_margin", "table_friction", "self_friction", "friction_epsilon", "contact_ke",
+               "contact_kd", "fps", "substeps", "iterations")
+
+
+def _scene_id(sc, i) -> str:
+    return sc.scene_id or f"scene{i}"
+
+
+def family_items(scenes, *, shape=(240, 320), noise=True, camera_height=0.75):
+    """ClothScenes (or ClothStates) as sweep items, rendered (`cloth.render`, Kinect noise seeded with the
+    scene's seed) and labelled (`cloth.labels.grasp_labels`) on first access; the render's surface
+    (world points, cloth mask, towel id) stays in `item.surfaces[scene_id]` (one dict shared by the
+    items) for `grasp_targets` after the sweep has released the frames."""
+    from .cloth.scene import as_scene
+    from .sweep_scenes import SceneItem
+
+    surfaces: dict = {}
+
+    def make(sid, sc):
+        from .cloth import labels as lab
+        from .cloth import render as ren
+
+        r = ren.render(sc, shape=tuple(shape), camera_height=camera_height, noise=noise, seed=int(sc.seed))
+        labels = lab.grasp_labels(r)
+        surfaces[sid] = dict(world_points=r.world_points, cloth_mask=r.cloth_mask, towel_id=r.towel_id)
+        return dict(depth=r.depth, rgb=r.rgb, intrinsics=r.intrinsics, mask=r.cloth_mask,
+                    judge=lambda px: lab.judge(labels, px), rendered=r, labels=labels)
+
+    items, seen = [], set()
+    for i, sc in enumerate(as_scene(s) for s in scenes):
+        sid = _scene_id(sc, i)
+        if sid in seen:
+            raise ValueError(f"two scenes are called {sid!r}; scene ids must be unique in a family set.")
+        seen.add(sid)
+        fp = ["cloth-scene", np.asarray(sc.vertices), [list(t.grid_shape) for t in sc.towels], int(sc.seed), sid,
+              [o.to_dict() for o in sc.obstacles], list(shape), repr(noise), float(camera_height)]
+        item = SceneItem(sid, fingerprint=fp, shape=tuple(shape), factory=lambda sid=sid, sc=sc: make(sid, sc))
+        item.surfaces = surfaces
+        items.append(item)
+    return items
+
+
+def _surface(item) -> dict:
+    """The item's render surface, rendering it again when the sweep resumed without making it."""
+    if not hasattr(item, "surfaces"):
+        raise ValueError(f"item {item.scene_id!r} has no render surface; make the items with family_items.")
+    if item.scene_id not in item.surfaces:
+        item.release()
+        item.depth  # noqa: B018 (makes the scene, which stores its surface)
+    return item.surfaces[item.scene_id]
+
+
+def grasp_targets(items, sweep_rows, *, off_cloth: str = "grasp") -> dict:
+    """Per (scene_id, strategy name) the grasp to simulate: dict(pixel, point (x, y) or None, source).
+
+    source: "cloth", "table" (table or obstacle), "no pixel", "no surface"; point is None where the
+    grasp is a failure without simulation (module docstring)."""
+    if off_cloth not in OFF_CLOTH:
+        raise ValueError(f"off_cloth must be one of {OFF_CLOTH}, got {off_cloth!r}.")
+    by_id = {it.scene_id: it for it in items}
+    out = {}
+    for r in sweep_rows:
+        if r["scene_id"] not in by_id:
+            raise ValueError(f"sweep row of scene {r['scene_id']!r}, which is not among the items.")
+        key = (r["scene_id"], strategy_name(r["label"]))
+        if r.get("row") is None or r.get("col") is None or not np.isfinite(float(r["row"])):
+            out[key] = dict(pixel=None, point=None, source="no pixel")
+            continue
+        s = _surface(by_id[r["scene_id"]])
+        h, w = s["cloth_mask"].shape
+        px = (min(max(int(round(float(r["row"]))), 0), h - 1), min(max(int(round(float(r["col"]))), 0), w - 1))
+        p = s["world_points"][px]
+        if not np.all(np.isfinite(p)):
+            out[key] = dict(pixel=px, point=None, source="no surface")
+        elif s["cloth_mask"][px]:
+            out[key] = dict(pixel=px, point=(float(p[0]), float(p[1])), source="cloth")
+        else:
+            out[key] = dict(pixel=px, point=None if off_cloth == "fail" else (float(p[0]), float(p[1])),
+                            source="table")
+    return out
+
+
+def _model_key(sc) -> tuple:
+    cfg = sc.towel.config
+    return (tuple(t.grid_shape for t in sc.towels[:1]), len({t.grid_shape for t in sc.towels}),
+            tuple(repr(cfg.get(k)) for k in _MODEL_KEYS))
+
+
+def _batches(keys, scenes_by_id, batch):
+    """The unique grasps (scene_id, pixel) in groups of at most `batch` scenes of one model key."""
+    groups = defaultdict(list)
+    for k in keys:
+        groups[_model_key(scenes_by_id[k[0]])].append(k)
+    for ks in groups.values():
+        ids = list(dict.fromkeys(k[0] for k in ks))
+        for i in range(0, len(ids), batch):
+            chunk = set(ids[i:i + batch])
+            yield [k for k in ks if k[0] in chunk]
+
+
+def judge_targets(scenes, targets, *, hand="three_finger", batch=8, stability=False, device=None,
+                  verbose=False, **judge_kw) -> dict:
+    """Simulate the targets of `grasp_targets` (each unique (scene, pixel) once, `batch` scenes a model).
+
+    Returns per unique (scene_id, pixel): the judge's verdict (`judge.judge_grasps`; with stability, the
+    nominal verdict with "agreement" and "perturbed" added) and "seconds", its model's wall time over
+    its grasps."""
+    from .cloth import judge as jd
+    from .cloth.scene import as_scene
+
+    if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1:
+        raise ValueError(f"batch must be an int >= 1 (scenes per newton model), got {batch!r}.")
+    scenes_by_id = {_scene_id(sc, i): sc for i, sc in enumerate(as_scene(s) for s in scenes)}
+    points = {}
+    for (sid, _), t in targets.items():
+        if t["point"] is not None:
+            if sid not in scenes_by_id:
+                raise ValueError(f"a grasp on scene {sid!r}, which is not among the scenes.")
+            points.setdefault((sid, t["pixel"]), t["point"])
+    verdicts = {}
+    for keys in _batches(list(points), scenes_by_id, int(batch)):
+        sc, pts = [scenes_by_id[k[0]] for k in keys], [points[k] for k in keys]
+        t0 = time.perf_counter()
+        if stability:
+            res = jd.stability(sc, pts, hand, device=device, verbose=verbose, **judge_kw)["points"]
+            vs = [dict(p["nominal"], agreement=p["agreement"], perturbed=p["perturbed"]) for p in res]
+        else:
+            vs = jd.judge_grasps(sc, pts, hand, device=device, verbose=verbose, **judge_kw)
+        per = (time.perf_counter() - t0) / len(keys)
+        for k, v in zip(keys, vs):
+            verdicts[k] = dict(v, seconds=per)
+    return verdicts
+
+
+def physics_rows(scenes, items, sweep_rows, *, hand="three_finger", batch=8, stability=False,
+                 off_cloth="grasp", device=None, verbose=False, **judge_kw) -> tuple[list[dict], dict]:
+    """Report rows with the physics verdict of every sweep row's grasp, and the details.
+
+    Returns (rows, info): rows as `report.FIELDS` (family = the scene's family, seconds = the strategy's
+    time); info = dict(grasps: per row its target, verdict fields and physics seconds; simulated: how
+    many grasps ran; physics_s: their total wall time; rows_per_grasp)."""
+    from .cloth.scene import as_scene
+
+    scenes = [as_scene(s) for s in scenes]
+    family = {_scene_id(sc, i): sc.family or "scenes" for i, sc in enumerate(scenes)}
+    targets = grasp_targets(items, sweep_rows, off_cloth=off_cloth)
+    t0 = time.perf_counter()
+    verdicts = judge_targets(scenes, targets, hand=hand, batch=batch, stability=stability, device=device,
+                             verbose=verbose, **judge_kw)
+    physics_s = time.perf_counter() - t0
+    rows, grasps = [], []
+    for r in sweep_rows:
+        name = strategy_name(r["label"])
+        t = targets[(r["scene_id"], name)]
+        v = verdicts.get((r["scene_id"], t["pixel"])) if t["point"] is not None else None
+        ok = bool(v["success"]) if v is not None else False
+        rows.append(dict(scene_id=r["scene_id"], family=family[r["scene_id"]], strategy=name,
+                         success_label=bool(r["success"]), success_physics=ok, seconds=float(r["time_s"])))
+        g = dict(rows[-1], pixel=t["pixel"], point=t["point"], source=t["source"])
+        if v is not None:
+            g.update({k: v[k] for k in ("held", "towels_lifted", "layers_pinched", "lifted_share",
+                                        "off_table_share", "seconds") if k in v})
+            if stability:
+                g["agreement"] = v["agreement"]
+        grasps.append(g)
+    info = dict(grasps=grasps, simulated=len(verdicts), physics_s=physics_s, hand=hand, stability=bool(stability),
+                rows_per_grasp=len(rows) / len(verdicts) if verdicts else float("nan"))
+    return rows, info
+
+
+def stability_summary(grasps) -> list[dict]:
+    """Per (family, strategy) of `physics_rows`' info["grasps"] (with stability): the simulated grasps,
+    the mean share of perturbed verdicts agreeing with the nominal one, and how many agreed fully."""
+    by = defaultdict(list)
+    for g in grasps:
+        if "agreement" in g:
+            by[(g["family"], g["strategy"])].append(float(g["agreement"]))
+            by[("all", g["strategy"])].append(float(g["agreement"]))
+    return [dict(family=f, strategy=s, grasps=len(a), agreement=float(np.mean(a)),
+                 fully_stable=int(sum(x == 1.0 for x in a))) for (f, s), a in sorted(by.items())]
+
+
+def stability_table(summary) -> str:
+    """`stability_summary` as a Markdown table."""
+    if not summary:
+        return "Stability: not measured (run with --stability)."
+    lines = ["Stability of the physics verdict (ten perturbations per grasp: +-2 mm in x and y, 10 degrees "
+             "of approach tilt four ways, +-10 degrees of yaw):", "",
+             "| family | strategy | grasps | agreement with the nominal verdict | fully stable |",
+             "|---|---|---:|---:|---:|"]
+    for s in summary:
+        lines.append(f"| {s['family']} | {s['strategy']} | {s['grasps']} | {100 * s['agreement']:.0f} % | "
+                     f"{s['fully_stable']}/{s['grasps']} |")
+    return "\n".join(lines)
