@@ -94,9 +94,9 @@ def _sweep_csv(spec):
     return rep.rows_from_sweep(read_results(path), family)
 
 
-def _evaluate_families_file(source, args, out, physics_info):
-    """Report rows of the ClothScenes of `source` (a stored family set name or an .npz of save_scenes);
-    family = each scene's family; with --physics the hand's verdict (details appended to physics_info)."""
+def _sweep_families_file(source, args, out):
+    """(scenes, items, sweep rows) of the ClothScenes of `source` (a stored family set name or an .npz of
+    save_scenes): every strategy's chosen pixel and its geometric label."""
     from wrinkle_jax._src import family_eval as fe
     from wrinkle_jax._src.cloth.sceneset import load_family_set, split_scene_set
     from wrinkle_jax._src.evaluate import evaluate, strategy_settings
@@ -109,26 +109,38 @@ def _evaluate_families_file(source, args, out, physics_info):
     shape = tuple(args.shape)
     items = fe.family_items(scenes, shape=shape)
     settings = strategy_settings(shape, backend=args.backend, probe_item=items[0], strategies=args.strategies)
+    if args.wrinkledness_variants:
+        keep = {f"wrinkledness {v}" for v in args.wrinkledness_variants}
+        settings = [st for st in settings if st["strategy"] != "wrinkledness" or rep.strategy_name(st["label"]) in keep]
     sweep = evaluate(items, settings, out=out / f"families-{Path(str(source)).stem}-{shape[0]}x{shape[1]}.csv",
                      progress=False)[0]
+    return scenes, items, sweep
+
+
+def _evaluate_families_files(args, out, physics_info):
+    """Report rows of every --families-file (family = each scene's family); with --physics the hand's
+    verdicts, the grasps of all files batched together (details appended to physics_info)."""
+    from wrinkle_jax._src import family_eval as fe
+
+    scenes, items, sweep = [], [], []
+    for source in args.families_file:
+        sc, it, sw = _sweep_families_file(source, args, out)
+        scenes, items, sweep = scenes + sc, items + it, sweep + sw
+    if len({sc.scene_id for sc in scenes}) != len(scenes):
+        raise ValueError("--families-file: a scene id occurs in two files; scene ids must be unique.")
     if not args.physics:
-        return [dict(r, family=family) for r, family in _families_of(sweep, scenes)]
+        fam = {sc.scene_id: sc.family or "scenes" for sc in scenes}
+        return [dict(r, family=fam[r["scene_id"]]) for r in rep.rows_from_sweep(sweep, "")]
     rows, info = fe.physics_rows(scenes, items, sweep, hand=args.hand, batch=args.batch, stability=args.stability,
                                  off_cloth=args.off_cloth, device=args.device)
-    physics_info.append(dict(info, source=str(source)))
+    physics_info.append(info)
     return rows
-
-
-def _families_of(sweep, scenes):
-    """(report row, the scene's family) of each sweep row."""
-    fam = {sc.scene_id: sc.family or "scenes" for sc in scenes}
-    return [(r, fam[r["scene_id"]]) for r in rep.rows_from_sweep(sweep, "")]
 
 
 def collect_rows(args, out, physics_info=None) -> list[dict]:
     rows = []
-    for source in args.families_file or ():
-        rows += _evaluate_families_file(source, args, out, physics_info if physics_info is not None else [])
+    if args.families_file:
+        rows += _evaluate_families_files(args, out, physics_info if physics_info is not None else [])
     for path in args.rows or ():
         rows += rep.read_rows(path)
     for spec in args.sweep_csv or ():
@@ -193,6 +205,8 @@ def build_parser():
     p.add_argument("--shape", type=int, nargs=2, default=(240, 320), metavar=("H", "W"))
     p.add_argument("--backend", default="warp", choices=("numpy", "jax", "warp"))
     p.add_argument("--strategies", nargs="+", default=None, help="subset of STRATEGIES (default: all)")
+    p.add_argument("--wrinkledness-variants", nargs="+", metavar="VARIANT", default=None,
+                   help="--families-file: only these of the paper's six variants (e.g. '2D hard w33'; default all)")
     p.add_argument("--reference", default="highest", help="the strategy paired differences are taken to")
     p.add_argument("--out", default="wrinkle-jax-results/families", help="folder for rows, JSON, evaluation CSVs")
     p.add_argument("--doc", default=None, help="Markdown file with the report markers to write into (else: print)")

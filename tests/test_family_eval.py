@@ -12,7 +12,7 @@ from wrinkle_jax._src import family_eval as fe
 from wrinkle_jax._src.cloth.scene import ClothScene, save_scenes
 
 ROOT = Path(__file__).resolve().parents[1]
-SHAPE = (48, 64)
+SHAPE = (96, 128)  # smaller frames leave the cloth segmentation empty
 
 
 def _fold_scene(n=16, size=0.3, scene_id="fold"):
@@ -83,7 +83,7 @@ def test_physics_rows_judge_each_unique_grasp_once_in_one_model():
     rows, info = fe.physics_rows([scene], items, sweep, gripper=g, device="cpu", substeps=4)
     by = {r["strategy"]: r for r in rows}
     assert set(by) == {"highest", "centroid", "copy of highest", "loop", "table"}
-    unique = {(r["row"], r["col"]) for r in sweep}
+    unique = {(r["row"], r["col"]) for r in sweep if r["row"] is not None}
     assert info["simulated"] == len(unique) < len(sweep)
     assert by["copy of highest"]["success_physics"] == by["highest"]["success_physics"]
     assert by["loop"]["success_physics"] is True and by["table"]["success_physics"] is False
@@ -92,7 +92,7 @@ def test_physics_rows_judge_each_unique_grasp_once_in_one_model():
         assert r["family"] == "tiny"
     grasps = {gr["strategy"]: gr for gr in info["grasps"]}
     assert grasps["loop"]["held"] and grasps["loop"]["layers_pinched"] == 1
-    assert grasps["table"]["source"] == "table" and grasps["loop"]["seconds"] > 0
+    assert grasps["table"]["source"] == "table" and grasps["loop"]["physics_seconds"] > 0
 
 
 def test_stability_summary_and_table():
@@ -109,7 +109,7 @@ def test_cli_families_file_without_physics_and_its_errors(tmp_path):
     path = tmp_path / "tiny.npz"
     save_scenes([_fold_scene()], path)
     script = str(ROOT / "benchmarks" / "evaluate_families.py")
-    done = subprocess.run([sys.executable, script, "--families-file", str(path), "--shape", "48", "64",
+    done = subprocess.run([sys.executable, script, "--families-file", str(path), "--shape", "96", "128",
                            "--strategies", "highest", "centroid", "--backend", "numpy", "--out",
                            str(tmp_path / "out"), "--figure", ""], capture_output=True, text=True, cwd=ROOT)
     assert done.returncode == 0, done.stderr

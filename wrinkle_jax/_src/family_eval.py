@@ -1,5 +1,5 @@
 """The grasp benchmark end to end on scene families: each strategy's chosen pixel grasped by the simulated
-hand (issue 35, item 2 into item 3).
+hand, the physics verdict beside the geometric label.
 
     scenes = load_family_set("plateau.npz")                      # ClothScenes (cloth/families.py)
     items = family_items(scenes, shape=(240, 320))               # rendered + labelled on first access
@@ -182,7 +182,8 @@ def physics_rows(scenes, items, sweep_rows, *, hand="three_finger", batch=8, sta
     """Report rows with the physics verdict of every sweep row's grasp, and the details.
 
     Returns (rows, info): rows as `report.FIELDS` (family = the scene's family, seconds = the strategy's
-    time); info = dict(grasps: per row its target, verdict fields and physics seconds; simulated: how
+    time); info = dict(grasps: per row its target, verdict fields and physics_seconds (its model's wall
+    time over its grasps); simulated: how
     many grasps ran; physics_s: their total wall time; rows_per_grasp)."""
     from .cloth.scene import as_scene
 
@@ -204,7 +205,8 @@ def physics_rows(scenes, items, sweep_rows, *, hand="three_finger", batch=8, sta
         g = dict(rows[-1], pixel=t["pixel"], point=t["point"], source=t["source"])
         if v is not None:
             g.update({k: v[k] for k in ("held", "towels_lifted", "layers_pinched", "lifted_share",
-                                        "off_table_share", "seconds") if k in v})
+                                        "off_table_share") if k in v})
+            g["physics_seconds"] = v["seconds"]
             if stability:
                 g["agreement"] = v["agreement"]
         grasps.append(g)
