@@ -119,3 +119,27 @@ def test_cli_families_file_without_physics_and_its_errors(tmp_path):
     bad = subprocess.run([sys.executable, script, "--sweep-csv", "a=b.csv", "--physics"], capture_output=True,
                          text=True, cwd=ROOT)
     assert bad.returncode == 2 and "--families-file" in bad.stderr
+
+
+def test_physics_rows_with_stability_report_the_agreement_per_strategy():
+    # One grasp placed by hand with its four 2 mm shifts (tilt and yaw left out to keep it small), on the
+    # bare table 10 cm from the cloth, where no shift can lift anything: all five verdicts agree.
+    # (The loop's verdicts under perturbation are judge.py's to test.)
+    pytest.importorskip("newton")
+    from wrinkle_jax._src.cloth import judge as jd
+
+    scene = _fold_scene()
+    items = fe.family_items([scene], shape=SHAPE, noise=False)
+    items[0].depth  # noqa: B018 (renders the scene)
+    s = items[0].surfaces["fold"]
+    px = _nearest_pixel(s, (0.25, 0.0), cloth=False)
+    sweep = [_row("fold", "table", px, success=True), _row("fold", "again", px)]
+    g = dataclasses.replace(jd.JUDGE_GRIPPER, t_descend=0.15, t_close=0.2, t_lift=0.3, t_hold=0.2)
+    rows, info = fe.physics_rows([scene], items, sweep, stability=True, gripper=g, device="cpu", substeps=4,
+                                 shift=0.002, tilt_deg=0, yaw_deg=0)
+    assert info["simulated"] == 1 and info["stability"]
+    assert [r["success_physics"] for r in rows] == [False, False] and rows[0]["success_label"] is True
+    summ = {(x["family"], x["strategy"]): x for x in fe.stability_summary(info["grasps"])}
+    assert summ[("tiny", "table")]["agreement"] == 1.0 and summ[("tiny", "table")]["grasps"] == 1
+    assert summ[("all", "again")]["fully_stable"] == 1
+    assert [p["name"] for p in info["grasps"][0]["perturbed"]] == ["shift x+", "shift x-", "shift y+", "shift y-"]

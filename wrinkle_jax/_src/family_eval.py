@@ -208,7 +208,7 @@ def physics_rows(scenes, items, sweep_rows, *, hand="three_finger", batch=8, sta
                                         "off_table_share") if k in v})
             g["physics_seconds"] = v["seconds"]
             if stability:
-                g["agreement"] = v["agreement"]
+                g["agreement"], g["perturbed"] = v["agreement"], v["perturbed"]
         grasps.append(g)
     info = dict(grasps=grasps, simulated=len(verdicts), physics_s=physics_s, hand=hand, stability=bool(stability),
                 rows_per_grasp=len(rows) / len(verdicts) if verdicts else float("nan"))
