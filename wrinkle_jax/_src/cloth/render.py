@@ -382,10 +382,7 @@ def render(state: ClothState | ClothScene, *, shape=(480, 640), camera_height: f
                                                      noise, seed)
     intr = check_intrinsics(intrinsics, shape)
     scene = state if isinstance(state, ClothScene) else None
-    points, faces, vnormals, uv, mesh, n_cloth, starts = _render_mesh(state, int(subdivision), device)
-    if float(points[:, 2].max()) >= camera_height - 0.05:
-        raise ValueError(f"the scene reaches z = {float(points[:, 2].max()):.3f} m, within 5 cm of the "
-                         f"camera at {camera_height} m; raise camera_height.")
+    points, faces, vnormals, uv, mesh, n_cloth, starts = _render_mesh(state, int(subdivision), device, camera_height)
     state = scene.towel if scene is not None else state
     from wrinkle_jax.kernels import render as _k  # Warp: imported only when rendering
 
@@ -431,9 +428,15 @@ def render(state: ClothState | ClothScene, *, shape=(480, 640), camera_height: f
                          subdivision=int(subdivision), scene=scene, **arrays)
 
 
-def _render_mesh(state, subdivision, device):
+def _render_mesh(state, subdivision, device, camera_height):
     """(points, faces, normals, uv, wp.Mesh, n_cloth_faces, towel_face_starts) of a ClothState or a
-    ClothScene; a scene of one towel and no obstacle uses that towel's own (cached) mesh."""
+    ClothScene, checked to stay 5 cm below the camera; a scene of one towel and no obstacle uses that
+    towel's own (cached) mesh."""
+    top = max(float(np.max(t.vertices[:, 2])) for t in getattr(state, "towels", (state,)))
+    top = max([top] + [o.height for o in getattr(state, "obstacles", ())])
+    if top >= camera_height - 0.05:
+        raise ValueError(f"the scene reaches z = {top:.3f} m, within 5 cm of the camera at {camera_height} m; "
+                         f"raise camera_height.")
     if isinstance(state, ClothScene) and (len(state.towels) > 1 or state.obstacles):
         points, faces, vnormals, uv, n_cloth, starts = scene_mesh(state, subdivision)
         return points, faces, vnormals, uv, scene_warp_mesh(state, subdivision, device), n_cloth, starts
