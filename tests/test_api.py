@@ -88,7 +88,11 @@ ANG = np.zeros((40, 50))
         (lambda: wj.select_grasp(DEPTH, rgb=np.zeros((40, 51, 3), np.uint8)), ValueError, ["rgb", "size"]),
         (lambda: wj.select_grasp(DEPTH, rgb=np.zeros((40, 50), np.uint8)), ValueError, ["rgb", "[H, W, 3]"]),
         (lambda: wj.select_grasp(DEPTH, strategy="random"), ValueError, ["strategy", "wrinkledness", "highest"]),
-        (lambda: wj.select_grasp(np.stack([DEPTH, DEPTH])), ValueError, ["one frame"]),
+        # a batch [N, H, W] is taken (tests/test_select_grasp_batch.py); its colour images and masks must match it
+        (lambda: wj.select_grasp(np.stack([DEPTH, DEPTH]), rgb=np.zeros((3, 40, 50, 3), np.uint8)), ValueError,
+         ["rgb", "(2, 40, 50)", "(3, 40, 50)"]),
+        (lambda: wj.select_grasp(np.stack([DEPTH, DEPTH]), mask=np.ones((3, 40, 50), bool)), ValueError,
+         ["mask", "(2, 40, 50)"]),
         (lambda: wj.select_grasp(DEPTH, mask=np.zeros((40, 50), bool)), ValueError, ["mask is empty"]),
     ],
 )

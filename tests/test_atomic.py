@@ -101,12 +101,16 @@ def _check_npz(path, n):
 
 
 def test_sigkill_during_large_writes_leaves_the_old_or_the_new_file(tmp_path):
-    n = 50_000_000  # ~50 MB per write, so most kills land inside one
+    n = 50_000_000  # ~50 MB per write: a write lasts long enough for a kill to land inside it
     path = tmp_path / "big.npz"
     atomic.save_npz(path, compressed=False, gen=np.array(0), data=np.zeros(n, np.uint8))
     rng = random.Random(33)
     gens, mid_write = [0], 0
-    for _ in range(5):
+    # Kills at random moments until two have landed inside a write (the temporary file's window is
+    # only part of each rewrite; on a fast disk five kills could all miss it), at most 25.
+    for _ in range(25):
+        if mid_write >= 2:
+            break
         p = subprocess.Popen([sys.executable, "-c", WRITER, str(path), str(n)], stdout=subprocess.PIPE, text=True)
         assert p.stdout.readline().strip() == "ready"
         time.sleep(rng.uniform(0.05, 1.5))
