@@ -20,7 +20,6 @@ docs/evaluation_families.png) and the Markdown between the markers of `--doc` (o
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shlex
 import sys
@@ -31,6 +30,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
 from wrinkle_jax._src import report as rep  # noqa: E402
+from wrinkle_jax._src.atomic import write_json  # noqa: E402
 
 
 def camera_items(states, shape=None):
@@ -160,7 +160,7 @@ def _physics_summary(infos, out) -> dict:
     grasps = [g for i in infos for g in i["grasps"]]
     simulated = sum(i["simulated"] for i in infos)
     seconds = sum(i["physics_s"] for i in infos)
-    (out / "families-grasps.json").write_text(json.dumps(grasps, indent=1, default=str))
+    write_json(out / "families-grasps.json", grasps, indent=1, default=str)
     stab = fe.stability_summary(grasps)
     hand = infos[0]["hand"] if infos else None
     per = seconds / simulated if simulated else float("nan")
@@ -245,8 +245,8 @@ def main(argv=None):
         text = rep.markdown_report(report, figure=figure_ref, command=command)
         if physics is not None:
             text += "\n\n" + physics.pop("markdown")
-        (out / "families-report.json").write_text(json.dumps(dict(report, command=command, physics=physics,
-                                                                  wall_s=time.perf_counter() - t0), indent=1))
+        write_json(out / "families-report.json", dict(report, command=command, physics=physics,
+                                                       wall_s=time.perf_counter() - t0), indent=1)
         if args.doc:
             rep.write_between_markers(args.doc, text)
             print(f"{len(rows)} rows, {len(report['families'])} families -> {args.doc}")

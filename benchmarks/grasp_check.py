@@ -80,6 +80,7 @@ def main(argv=None):
     from wrinkle_jax._src.cloth.gripper import Gripper
     from wrinkle_jax._src.cloth.sceneset import load_scene_set
     from wrinkle_jax._src.evaluate import wilson_interval
+    from wrinkle_jax._src.report import cohen_kappa
 
     rng = np.random.default_rng(args.seed)
     if args.scenes_file:
@@ -109,8 +110,7 @@ def main(argv=None):
     tp, tn = int(np.sum(lab & phys)), int(np.sum(~lab & ~phys))
     fp, fn = int(np.sum(lab & ~phys)), int(np.sum(~lab & phys))
     agree = tp + tn
-    pe = ((tp + fp) * (tp + fn) + (tn + fn) * (tn + fp)) / n ** 2 if n else float("nan")
-    kappa = (agree / n - pe) / (1 - pe) if n and pe < 1 else float("nan")
+    kappa = cohen_kappa(lab, phys)
     summary = {
         "grasps": n, "scenes": len(states), "agreement": agree / n if n else float("nan"),
         "agreement_ci95": wilson_interval(agree, n), "cohen_kappa": kappa,

@@ -34,6 +34,7 @@ sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
 from _provenance import RESULTS  # noqa: E402
 
+from wrinkle_jax._src.atomic import write_json  # noqa: E402
 from wrinkle_jax._src.cloth.cases import draped_state  # noqa: E402
 
 
@@ -89,8 +90,7 @@ def main(argv=None):
 
     def save():
         os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-        with open(args.out, "w") as f:
-            json.dump(info, f, indent=1)
+        write_json(args.out, info, indent=1)
 
     for hand in args.hands if "nominal" in args.stage else []:
         groups = {}  # one model per gripper (the through-pinch has its own floor)

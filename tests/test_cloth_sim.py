@@ -302,7 +302,7 @@ def test_merge_state_files_copies_stored_states(tmp_path):
     verts = np.stack([s.vertices for s in old]).astype(np.float64)
     centre = verts.mean(axis=1).astype(np.float32)  # the earlier encoding: exact means
     meta = [{"seed": s.seed, "config": {}, "scene_id": s.scene_id} for s in old]
-    state_mod._write(tmp_path / "old.npz", (verts - centre[:, None]).astype(np.float16), centre, (9, 11), meta)
+    state_mod.write_npz(tmp_path / "old.npz", (verts - centre[:, None]).astype(np.float16), centre, (9, 11), meta)
     save_states(_towels(3), tmp_path / "new.npz")
     before = {s.scene_id: s.vertices.tobytes() for p in ("old", "new") for s in load_states(tmp_path / f"{p}.npz")}
     state_mod.merge_state_files([tmp_path / "old.npz", tmp_path / "new.npz"], tmp_path / "old.npz")

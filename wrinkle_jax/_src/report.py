@@ -172,8 +172,10 @@ def read_rows(path) -> list[dict]:
 
 
 def write_rows(rows, path) -> None:
-    """Write report rows as CSV (success_physics empty where missing)."""
-    with open(path, "w", newline="") as f:
+    """Write report rows as CSV (success_physics empty where missing), atomically."""
+    from .atomic import atomic_open
+
+    with atomic_open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=FIELDS)
         w.writeheader()
         for r in rows:

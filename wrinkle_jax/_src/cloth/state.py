@@ -134,9 +134,6 @@ def write_npz(path, offsets, centre, grid_shape, meta) -> Path:
     return path
 
 
-_write = write_npz  # the name tests that write old-format files use
-
-
 def read_npz(path):
     """The stored arrays of a file written by save_states: (offsets, centre, grid_shape, meta)."""
     path = Path(path)
