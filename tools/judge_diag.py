@@ -20,8 +20,9 @@ def main():
     ap.add_argument("--hand", default="three_finger")
     ap.add_argument("--depth", type=float, default=None,
                     help="override Gripper.depth (e.g. -0.05: the hand stays clear of the cloth; a control)")
-    ap.add_argument("--scene-friction", action="store_true",
-                    help="the towel config's friction_epsilon instead of the judge's 1 mm/s")
+    ap.add_argument("--fixed-friction", type=float, default=None, metavar="EPS",
+                    help="one friction_epsilon [m/s] throughout, instead of the judge's (the scene's until "
+                         "the hand is closed, then 1 mm/s); 1e-3 is the judge before the fix")
     a = ap.parse_args()
     scenes = [load_scenes(f)[0] for f in a.files]
     pts = []
@@ -30,8 +31,8 @@ def main():
         k = int(np.argmax(v[:, 2]))
         pts.append((float(v[k, 0]), float(v[k, 1])))
     g = dataclasses.replace(JUDGE_GRIPPER, hand=a.hand)
-    if a.scene_friction:
-        g = dataclasses.replace(g, friction_epsilon=None)
+    if a.fixed_friction is not None:
+        g = dataclasses.replace(g, friction_epsilon=a.fixed_friction, hold_friction_epsilon=None)
     if a.depth is not None:
         g = dataclasses.replace(g, depth=a.depth)
     ends = g.phase_ends()

@@ -69,6 +69,8 @@ class Gripper:
     tilt_azimuth: float = 0.0      # direction the axis leans towards (its top end)
     friction: float = 1.0
     friction_epsilon: float | None = None  # the solver's friction smoothing [m/s]; None: the towel's
+    hold_friction_epsilon: float | None = None  # ... switched to this once the hand is closed (lift and
+                                                # hold); None: friction_epsilon throughout
     t_descend: float = 0.3
     t_close: float = 0.3
     t_lift: float = 0.4
@@ -87,6 +89,10 @@ class Gripper:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"Gripper.{name} must be a finite number > 0, got {v!r}.")
+        for name in ("friction_epsilon", "hold_friction_epsilon"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise ValueError(f"Gripper.{name} must be None or a finite speed > 0 [m/s], got {v!r}.")
         if not (0 <= self.t_hold and 0 <= self.t_judge and abs(self.tilt) < math.pi / 4):
             raise ValueError(f"Gripper needs t_hold, t_judge >= 0 and |tilt| < 45 degrees, got "
                              f"{self.t_hold}, {self.t_judge}, {self.tilt}.")
@@ -330,6 +336,9 @@ def _run(model, solver, cfg: TowelConfig, g: Gripper, poses, snaps: dict, verbos
     at = {}
     for name, t in snaps.items():
         at.setdefault(min(n_steps, int(round(t / dt))), []).append(name)
+    # the scene came to rest under the towel's friction smoothing: descend and close under it, so the
+    # cloth stays where the hand was planned; switch (if asked) once the fingers are shut
+    closed_step = int(round((g.t_descend + g.t_close) / dt))
     prev = poses(0.0)
     s0.body_q.assign(prev)
     s1.body_q.assign(prev)
@@ -340,6 +349,8 @@ def _run(model, solver, cfg: TowelConfig, g: Gripper, poses, snaps: dict, verbos
         qd[:, :3] = (cur[:, :3] - prev[:, :3]) / dt  # (linear, angular) spatial velocity
         s1.body_q.assign(cur)
         s1.body_qd.assign(qd)
+        if step == closed_step + 1 and g.hold_friction_epsilon is not None:
+            solver.friction_epsilon = g.hold_friction_epsilon
         s0.clear_forces()
         solver.step(s0, s1, control, None, dt)
         s0, s1 = s1, s0

@@ -55,10 +55,14 @@ __all__ = ["JudgeCriteria", "judge_grasps", "stability", "perturbations", "JUDGE
 # The issue's grasp: 10 cm lift, a second's hold.
 # newton's friction is viscous below friction_epsilon (1 cm/s by default): under that smoothing a held
 # fold creeps out between the fingers within the hold, which a rubber fingertip's static friction does
-# not allow; at 1 mm/s it stays (docs/judge.md).
+# not allow; at 1 mm/s it stays (docs/judge.md). But the scenes came to rest at 1 cm/s: starting the
+# grasp at 1 mm/s unsettles them (a crumpled peak sagged 1.6 cm before the fingers shut, below the
+# fingertips: an empty hand in 23 of 24 pilot grasps, tools/judge_diag.py). So the hand descends and
+# closes under the scene's own smoothing and switches to 1 mm/s once closed.
 # A judgement lift (judge_lift=None: 0.3 m for a 40 cm towel) is there to be asked for; its t_judge
 # rises at the lift's mean speed.
-JUDGE_GRIPPER = Gripper(t_hold=1.0, judge_lift=0.0, t_judge=1.6, friction_epsilon=1e-3)
+JUDGE_GRIPPER = Gripper(t_hold=1.0, judge_lift=0.0, t_judge=1.6, friction_epsilon=None,
+                        hold_friction_epsilon=1e-3)
 
 
 @dataclasses.dataclass(frozen=True)
