@@ -35,8 +35,6 @@ PAPER_VARIANTS = (
     ("2D hard w15", dict(joint=True, voting="hard", window=15)),
     ("2D hard w65", dict(joint=True, voting="hard", window=65)),
 )
-# Strategies whose score needs no entropy map: the backend is irrelevant to them.
-_NO_MAP = ("highest", "centroid")
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
@@ -144,6 +142,7 @@ def strategy_settings(shape=(240, 320), *, backend="warp", probe_item=None, stra
         this install (e.g. learned scorers without trained weights); they are left out.
     """
     from .grasp import STRATEGIES
+    from .strategies import MAPLESS
 
     strategies = STRATEGIES if strategies is None else tuple(strategies)
     w33 = scale_window(33, shape)
@@ -155,7 +154,7 @@ def strategy_settings(shape=(240, 320), *, backend="warp", probe_item=None, stra
                 label = label.replace(f"w{opts['window']}", window_label(opts["window"], shape))
                 out.append(dict(label=f"wrinkledness {label}", strategy="wrinkledness", backend=backend, **o))
             continue
-        if s in _NO_MAP:
+        if s in MAPLESS:
             out.append(dict(label=s, strategy=s, backend="numpy"))
             continue
         try:

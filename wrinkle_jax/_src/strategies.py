@@ -196,3 +196,6 @@ REGISTRY: dict[str, Callable[[GraspContext], Scores]] = {
     "learned_frozen": _learned_scores("frozen"),
     "learned_nofeatures": _learned_scores("nofeatures"),
 }
+# Strategies that read only the depth and the mask: no entropy map, so no backend choice matters to them
+# (evaluate.py runs them once, on NumPy). A new strategy of that kind is named here as well.
+MAPLESS: frozenset[str] = frozenset({"highest", "centroid"})
