@@ -126,15 +126,26 @@ def test_judge_and_gripper_errors():
         gr._check_scenes([flat], [(float("nan"), 0)], gr.Gripper())
     with pytest.raises(ValueError, match="tilt"):
         gr.Gripper(tilt=1.0)
+    for bad in (0.0, -1e-3, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="hold_friction_epsilon must be None or a finite speed > 0"):
+            gr.Gripper(hold_friction_epsilon=bad)
+        with pytest.raises(ValueError, match="Gripper.friction_epsilon must be None or a finite speed > 0"):
+            gr.Gripper(friction_epsilon=bad)
+    stiff = _flat(scene_id="stiff")
+    stiff = dataclasses.replace(stiff, config={**stiff.config, "bending_rigidity": 1e-4})
+    with pytest.raises(ValueError, match=r"one material: the towels' configs differ in \['bending_rigidity'\]"):
+        gr._check_scenes([flat, stiff], [(0, 0), (0, 0)], gr.Gripper())
     with pytest.raises(ValueError, match="one point per scene"):
         jd.stability([flat], [(0, 0), (1, 1)])
 
 
 def _fold(n, size, fold_x, scene_id="fold"):
+    """A 2 cm fold (loop radius 1 cm) at x = fold_x; n and size: a side, or (rows, cols) and (x, y)."""
     from wrinkle_jax._src.cloth.cases import folded_state
 
-    return folded_state(lambda x, y: 0.0025 + 0 * x, fold_x=fold_x, loop_radius=0.01, size=(size, size),
-                        grid_shape=(n, n), scene_id=scene_id)
+    grid, extent = ((n, n) if np.isscalar(n) else n), ((size, size) if np.isscalar(size) else size)
+    return folded_state(lambda x, y: 0.0025 + 0 * x, fold_x=fold_x, loop_radius=0.01, size=extent,
+                        grid_shape=grid, scene_id=scene_id)
 
 
 def test_judge_lifts_one_fold_takes_the_top_towel_of_a_pile_and_fails_cloth_on_a_box():
@@ -164,3 +175,72 @@ def test_judge_lifts_one_fold_takes_the_top_towel_of_a_pile_and_fails_cloth_on_a
     assert two["towels"][0]["lifted_share_hold"] == 0 and two["towels"][0]["in_hand"] == 0
     assert not flat["success"] and flat["towels_lifted"] == 0 and flat["in_hand_at_hold_end"] == 0
     assert flat["tip_grip"] > 0.04 and flat["towels"][0]["below_support_share"] == 0.0  # still on the box
+
+
+def _rectangle_scene():
+    """Two 12 x 8 towels (22 x 14 cm, 2 cm cells, 12 columns along x): a 2 cm fold at x = 2 cm (9 cm of
+    cloth beyond it; with 7 cm the hand closes on nothing, as on a 12 x 12 towel) and, clear of the
+    hand, a flat one beside it."""
+    fold = _fold((8, 12), (0.22, 0.14), 0.02, scene_id="rect_fold")
+    flat = heightfield_state(lambda x, y: 0.0025 + 0 * x, size=(0.22, 0.14), grid_shape=(8, 12), scene_id="rect_flat")
+    flat = dataclasses.replace(flat, vertices=flat.vertices + np.float32([0.0, 0.2, 0.0]))
+    return ClothScene((fold, flat))
+
+
+@pytest.fixture(scope="module")
+def rectangle_grasp():
+    """A real newton grasp (the judge's hand on a quick path) on the fold of `_rectangle_scene`, with the
+    solver's friction_epsilon recorded at every step."""
+    pytest.importorskip("newton")
+    g = dataclasses.replace(jd.JUDGE_GRIPPER, t_descend=0.15, t_close=0.2, t_lift=0.3, t_hold=0.2)
+    seen, real = [], gr._grasp_model
+
+    def spied(*a, **kw):
+        model, solver = real(*a, **kw)
+        step = solver.step
+
+        def recorded(*args):
+            seen.append(solver.friction_epsilon)
+            return step(*args)
+        solver.step = recorded
+        return model, solver
+
+    scene = _rectangle_scene()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(gr, "_grasp_model", spied)
+        res = gr.run_grasps([scene], [(0.025, 0.0)], g, device="cpu", substeps=4)
+    return g, scene, res, seen
+
+
+def test_rectangular_towels_get_their_own_grid_and_particle_ranges(rectangle_grasp):
+    g, scene, res, _ = rectangle_grasp
+    cfg = res["config"]
+    assert cfg.grid_shape == (8, 12) and cfg.extent == pytest.approx((0.22, 0.14))
+    (plan,) = res["grasps"]
+    assert plan["towels"] == [(0, 96), (96, 192)]
+    start = res["snapshots"]["start"][0]
+    assert start.shape == (192, 3)
+    for (a, b), towel in zip(plan["towels"], scene.towels):  # each towel's particles, row-major, in order
+        np.testing.assert_allclose(start[a:b], towel.vertices, atol=1e-6)
+    v = jd._verdict(scene, plan, res["snapshots"], 0, g, jd.JudgeCriteria(), cfg)
+    assert v["finite"] and v["held"] and v["success"], v
+    assert v["towel"] == 0 and v["towels_lifted"] == 1 and v["layers_pinched"] == 1
+    assert v["towels"][1]["lifted_share_hold"] == 0 and v["towels"][1]["in_hand"] == 0
+    rest = np.array(v["towels"][0]["in_hand_rest_xy"])  # the pinched cloth: the fold's loop, rest x 0.13-0.16
+    assert len(rest) and np.all((rest[:, 0] > 0.10) & (rest[:, 0] < 0.19)), rest
+    assert np.all(rest[:, 1] <= 0.14) and np.all(rest[:, 1] >= 0)
+
+
+def test_hold_friction_smoothing_is_switched_in_once_the_hand_is_closed(rectangle_grasp):
+    # The scene came to rest under the towel's friction smoothing (1 cm/s): the hand descends and closes
+    # under it, and only the lift and the hold run at the hand's 1 mm/s (JUDGE_GRIPPER).
+    g, _, res, seen = rectangle_grasp
+    cfg = res["config"]
+    dt = 1.0 / (cfg.fps * cfg.substeps)
+    assert cfg.friction_epsilon == 1e-2 and g.hold_friction_epsilon == 1e-3
+    assert len(seen) == round(g.duration / dt)
+    closed = g.t_descend + g.t_close
+    step_start = np.arange(len(seen)) * dt
+    seen = np.array(seen)
+    assert np.all(seen[step_start < closed - dt / 2] == cfg.friction_epsilon)
+    assert np.all(seen[step_start > closed - dt / 2] == g.hold_friction_epsilon)

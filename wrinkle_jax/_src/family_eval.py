@@ -39,12 +39,6 @@ __all__ = ["family_items", "grasp_targets", "judge_targets", "physics_rows", "st
            "stability_table", "OFF_CLOTH"]
 
 OFF_CLOTH = ("grasp", "fail")
-# The TowelConfig fields the grasp model takes from its first towel: scenes that differ in one of these
-# are simulated in separate models.
-_MODEL_KEYS = ("size", "size_y", "particles", "particles_y", "areal_density", "bending_rigidity",
-               "bending_damping", "stretch_stiffness", "stretch_damping", "particle_radius",
-               "self_contact_margin", "table_friction", "self_friction", "friction_epsilon", "contact_ke",
-               "contact_kd", "fps", "substeps", "iterations")
 
 
 def _scene_id(sc, i) -> str:
@@ -126,9 +120,11 @@ def grasp_targets(items, sweep_rows, *, off_cloth: str = "grasp") -> dict:
 
 
 def _model_key(sc) -> tuple:
-    cfg = sc.towel.config
-    return (tuple(t.grid_shape for t in sc.towels[:1]), len({t.grid_shape for t in sc.towels}),
-            tuple(repr(cfg.get(k)) for k in _MODEL_KEYS))
+    """What one grasp model shares (`gripper.MODEL_KEYS`: grid, material, solver): scenes that differ in it
+    are simulated in separate models."""
+    from .cloth.gripper import MODEL_KEYS, _grasp_config
+
+    return tuple(sorted({(t.grid_shape, tuple(getattr(_grasp_config(t), k) for k in MODEL_KEYS)) for t in sc.towels}))
 
 
 def _batches(keys, scenes_by_id, batch):

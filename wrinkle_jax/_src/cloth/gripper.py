@@ -27,7 +27,8 @@ prescribed (kinematic: the cloth cannot push it back):
    off the table (`judge.py` says why).
 
 Towels start from their settled states (flat rest shape) with the material of the drop (TowelConfig
-from the first towel's config). Many grasps share one model: each grasp gets its own copy of its
+from the first towel's config; every towel of a call must share it and its grid shape, square or
+not). Many grasps share one model: each grasp gets its own copy of its
 scene (towels and obstacles, as static newton shapes: a box on the table, a bump as a sphere sunk into
 it) and its own hand, spaced apart on one table. Particle order of one grasp: its scene's towels in
 order, each row-major. `run_grasps` returns the particle positions at the end of the lift, the hold
@@ -76,7 +77,7 @@ class Gripper:
     t_lift: float = 0.4
     t_hold: float = 0.3            # the judge's hand: a second (judge.JUDGE_GRIPPER)
     judge_lift: float | None = 0.0  # rise after the hold for the judgement; 0: none; None: the towel's
-                                    # edge less `lift` (judge.py)
+                                    # (longer) edge less `lift` (judge.py)
     t_judge: float = 0.8           # time for that rise (the last quarter of it at rest); the judge's hand
                                    # rises at the lift's mean speed (a faster rise shook a fold loose)
     min_lifted: float = 0.02       # simulate_grasps: share of particles risen > lift / 2 for success
@@ -209,14 +210,25 @@ def _support_under_hand(scene: ClothScene, g: Gripper, pose: HandPose) -> float:
     return float(np.max(scene.support_height(xy[:, 0], xy[:, 1])))
 
 
-def _grasp_config(state: ClothState, substeps, iterations, friction_epsilon=None) -> TowelConfig:
-    """The towels' material from the (first) towel's config, with the grid and solver overrides."""
-    kw = {"particles": state.grid_shape[0]}
+# The TowelConfig fields one grasp model takes from its first towel (grid, material, solver): towels that
+# differ in one of these cannot share a model (family_eval groups scenes by them).
+MODEL_KEYS = ("size", "size_y", "particles", "particles_y", "areal_density", "bending_rigidity",
+              "bending_damping", "stretch_stiffness", "stretch_damping", "particle_radius",
+              "self_contact_margin", "table_friction", "self_friction", "friction_epsilon", "contact_ke",
+              "contact_kd", "fps", "substeps", "iterations")
+
+
+def _grasp_config(state: ClothState, substeps=None, iterations=None, friction_epsilon=None) -> TowelConfig:
+    """A towel's material from its config, its grid from its own grid_shape (rows along y; a rectangle
+    keeps its two extents), with the solver overrides."""
+    rows, cols = state.grid_shape
+    kw = {"particles": cols, "particles_y": None if rows == cols else rows}
     if friction_epsilon:
         kw["friction_epsilon"] = friction_epsilon
     size = state.config.get("size")
-    if isinstance(size, (list, tuple)):  # constructed states store (width, height); towels are square
+    if isinstance(size, (list, tuple)):  # constructed states store (x extent, y extent)
         kw["size"] = float(size[0])
+        kw["size_y"] = None if float(size[1]) == float(size[0]) else float(size[1])
     if substeps:
         kw["substeps"] = substeps
     if iterations:
@@ -231,11 +243,15 @@ def _check_scenes(scenes, poses, g: Gripper):
              for p in poses]
     if not scenes or len(scenes) != len(poses):
         raise ValueError(f"a grasp needs one point per scene, got {len(scenes)} scenes and {len(poses)} points.")
-    shapes = {t.grid_shape for s in scenes for t in s.towels}
-    if len(shapes) != 1 or shapes.pop()[0] != scenes[0].towel.grid_shape[1]:
-        raise ValueError(f"one newton model of grasps needs square towels of one grid shape, got "
-                         f"{sorted({t.grid_shape for s in scenes for t in s.towels})}; simulate the "
-                         f"others in their own call.")
+    shapes = sorted({t.grid_shape for s in scenes for t in s.towels})
+    if len(shapes) != 1:
+        raise ValueError(f"one newton model of grasps needs towels of one grid shape (rows, cols), got {shapes}; "
+                         f"simulate the others in their own call.")
+    models = {tuple(getattr(_grasp_config(t), k) for k in MODEL_KEYS) for s in scenes for t in s.towels}
+    if len(models) != 1:
+        raise ValueError(f"one newton model of grasps takes one material: the towels' configs differ in "
+                         f"{sorted({k for i, k in enumerate(MODEL_KEYS) if len({m[i] for m in models}) > 1})}; "
+                         f"simulate them in separate calls (family_eval groups scenes by these keys).")
     if not all(math.isfinite(v) for p in poses for v in (p.x, p.y, p.rotation, p.tilt, p.tilt_azimuth)):
         raise ValueError("grasp points, yaws and tilts must be finite.")
     return scenes, poses
@@ -259,16 +275,8 @@ def _grasp_model(scenes, offsets, cfg: TowelConfig, g: Gripper, quats):
     poses = [t.vertices.astype(np.float64) + off for s, off in zip(scenes, offsets) for t in s.towels]
     builder, _ = build_model(poses, cfg, spacing=0.0, device=None, finalize=False)
     for s, off in zip(scenes, offsets):
-        for o in s.obstacles:
-            if o.kind == "box":
-                q = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), o.yaw)
-                pos = wp.vec3(o.centre[0] + off[0], o.centre[1] + off[1], o.size[2] / 2)
-                builder.add_shape_box(-1, xform=wp.transform(pos, q), hx=o.size[0] / 2, hy=o.size[1] / 2,
-                                      hz=o.size[2] / 2)
-            else:  # a bump: the sphere through its base circle and apex, its centre below the table
-                (cx, cy, cz), radius = o.sphere()
-                builder.add_shape_sphere(-1, xform=wp.transform(wp.vec3(cx + off[0], cy + off[1], cz),
-                                                                wp.quat_identity()), radius=radius)
+        for o in s.obstacles:  # static shapes (a box on the table, a bump as a sphere sunk into it)
+            o.add_to_builder(builder, wp, off)
     finger_cfg = newton.ModelBuilder.ShapeConfig(mu=g.friction, ke=cfg.contact_ke, kd=cfg.contact_kd)
     for i in range(len(scenes)):
         for k in range(g.n_fingers):
@@ -308,7 +316,7 @@ def _plan(scenes, poses, g: Gripper, cfg: TowelConfig):
         tip_grip = max(top - g.depth, support + floor_above - lowest)
         dirs, quats = _finger_layout(g, p)
         frame = p.frame()
-        judge_lift = max(cfg.size - g.lift, 0.0) if g.judge_lift is None else float(g.judge_lift)
+        judge_lift = max(max(cfg.extent) - g.lift, 0.0) if g.judge_lift is None else float(g.judge_lift)
         plans.append({"pose": p, "top": top, "support": support, "tip_grip": tip_grip,
                       "approach": max(top + g.approach - tip_grip, g.approach), "frame": frame,
                       "dirs": dirs @ frame.T, "quats": quats, "judge_lift": judge_lift})
@@ -367,7 +375,7 @@ def run_grasps(scenes, points, gripper: Gripper = Gripper(), *, device=None, spa
     """Simulate one grasp per (scene, point) in one newton model; the raw outcome.
 
     Args:
-        scenes: ClothScenes (or ClothStates); all towels of one square grid shape and material.
+        scenes: ClothScenes (or ClothStates); all towels of one grid shape (square or not) and material.
         points: per scene a HandPose (its own yaw and tilt) or a world point (x, y) (the Gripper's).
         gripper: the hand and its path.
 
@@ -388,15 +396,14 @@ def run_grasps(scenes, points, gripper: Gripper = Gripper(), *, device=None, spa
         model, solver = _grasp_model(scenes, offsets, cfg, gripper, np.stack([p["quats"] for p in plans]))
         q = _run(model, solver, cfg, gripper, lambda t: _finger_poses(gripper, t, plans, offsets), snaps,
                  verbose, t0)
-    n_per = cfg.particles ** 2
     first, out = 0, {k: [] for k in q}
     for s, pl, off in zip(scenes, plans, offsets):
-        n = n_per * len(s.towels)
+        ends = np.cumsum([0] + [t.grid_shape[0] * t.grid_shape[1] for t in s.towels])
         for k in q:
-            out[k].append(q[k][first:first + n].astype(np.float64) - off)
-        pl["towels"] = [(j * n_per, (j + 1) * n_per) for j in range(len(s.towels))]
+            out[k].append(q[k][first:first + ends[-1]].astype(np.float64) - off)
+        pl["towels"] = [(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:])]
         pl["offset"] = off
-        first += n
+        first += int(ends[-1])
     return {"grasps": plans, "snapshots": out, "config": cfg, "wall_s": time.perf_counter() - t0}
 
 

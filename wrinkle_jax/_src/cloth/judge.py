@@ -110,9 +110,12 @@ def _layers(rest_xy: np.ndarray, link: float) -> int:
     return int(len(np.unique(_groups(rest_xy, link))))
 
 
-def _rest_grid(grid_shape, size: float) -> np.ndarray:
+def _rest_grid(grid_shape, extent) -> np.ndarray:
+    """[rows * cols, 2] flat rest positions of a towel's particles (row-major, rows along y) for its
+    (x, y) extent (a number: square)."""
     rows, cols = grid_shape
-    yy, xx = np.meshgrid(np.linspace(0, size, rows), np.linspace(0, size, cols), indexing="ij")
+    sx, sy = (extent, extent) if np.isscalar(extent) else extent
+    yy, xx = np.meshgrid(np.linspace(0, sy, rows), np.linspace(0, sx, cols), indexing="ij")
     return np.stack([xx, yy], -1).reshape(-1, 2)
 
 
@@ -120,7 +123,7 @@ def _verdict(scene, plan, snaps, i, g: Gripper, crit: JudgeCriteria, cfg) -> dic
     """The verdict of grasp i from its snapshots."""
     start, lift, hold = snaps["start"][i], snaps["lift"][i], snaps["hold"][i]
     final = snaps["judge"][i] if "judge" in snaps else hold
-    rest = _rest_grid(scene.towel.grid_shape, cfg.size)
+    rest = _rest_grid(scene.towel.grid_shape, cfg.extent)
     in_lift = _in_hand(lift, g, plan, g.lift, crit.hand_margin)
     in_hold = _in_hand(hold, g, plan, g.lift, crit.hand_margin)
     above = final[:, 2] - scene.support_height(final[:, 0], final[:, 1])
@@ -169,7 +172,7 @@ def judge_grasps(scenes, points, hand: str = "three_finger", *, gripper: Gripper
     """Simulate one grasp per (scene, point), all in one newton model, and judge each.
 
     Args:
-        scenes: ClothScenes or ClothStates (towels of one square grid shape and material).
+        scenes: ClothScenes or ClothStates (towels of one grid shape, square or not, and material).
         points: per scene a world point (x, y) [m] or a `gripper.HandPose` (point, yaw, tilt).
         hand: "three_finger" (the paper's hand) or "parallel_jaw".
         gripper: the hand's geometry and path (default `JUDGE_GRIPPER`: the issue's grasp); its `hand`
