@@ -6,9 +6,10 @@
     # or from rows made elsewhere (physics verdicts included), or from evaluation CSVs
     python benchmarks/evaluate_families.py --rows rows.csv --doc docs/evaluation.md
     python benchmarks/evaluate_families.py --sweep-csv plateau=eval-plateau.csv piles=eval-piles.csv --doc ...
-    # scene families (benchmarks/make_families.py), success judged by the simulated hand
+    # scene families (benchmarks/make_families.py), success judged by the simulated hand; --cameras:
+    # each scene seen by its own sampled camera (--camera-shapes: at the camera's own image size)
     python benchmarks/evaluate_families.py --families-file plateau.npz pile.npz --physics \
-        --hand three_finger [--stability] --strategies highest graspability wrinkledness centroid
+        --hand three_finger [--stability] [--cameras [--camera-shapes]] --strategies highest graspability
 
 Rows (one per grasp): scene_id, family, strategy, success_label, success_physics (empty until the
 physics judge has run), seconds; `wrinkle_jax._src.report` has the statistics (Wilson intervals,
@@ -33,35 +34,31 @@ from wrinkle_jax._src import report as rep  # noqa: E402
 from wrinkle_jax._src.atomic import write_json  # noqa: E402
 
 
-def camera_items(states, shape=None):
-    """Sweep items of `states`, each rendered from its own sampled camera (held-out camera seeds, one per
-    scene in order); the image size fixed to `shape`, or the camera's own with None."""
-    import dataclasses
+def _sweep_by_shape(items, args, tag):
+    """Sweep rows of `items` (resumable CSVs under args.out), one sweep per frame size: the windows scale
+    with it."""
+    from wrinkle_jax._src.evaluate import evaluate, strategy_settings
 
-    from wrinkle_jax._src.cloth import labels as lab
-    from wrinkle_jax._src.cloth import render as ren
-    from wrinkle_jax._src.cloth.cameras import sample_cameras
-    from wrinkle_jax._src.sweep_scenes import SceneItem
-
-    def make(state, cam):
-        sc = ren.render(state, **cam.render_kwargs())
-        labels = lab.grasp_labels(sc)
-        return dict(depth=sc.depth, rgb=sc.rgb, intrinsics=sc.intrinsics, mask=sc.cloth_mask,
-                    judge=lambda px: lab.judge(labels, px), rendered=sc, labels=labels)
-
-    items = []
-    for st, cam in zip(states, sample_cameras(len(states), held_out=True)):
-        cam = cam if shape is None else dataclasses.replace(cam, shape=tuple(shape))
-        fp = ["cloth-camera", st.vertices, list(st.grid_shape), int(st.seed), st.scene_id, cam.to_dict()]
-        items.append(SceneItem(st.scene_id, factory=lambda st=st, cam=cam: make(st, cam), fingerprint=fp,
-                               shape=tuple(cam.shape)))
-    return items
+    groups: dict = {}
+    for it in items:
+        groups.setdefault(tuple(it.frame_shape), []).append(it)
+    rows = []
+    for hw, group in groups.items():
+        settings = strategy_settings(hw, backend=args.backend, probe_item=group[0], strategies=args.strategies)
+        if args.wrinkledness_variants:
+            keep = {f"wrinkledness {v}" for v in args.wrinkledness_variants}
+            settings = [st for st in settings
+                        if st["strategy"] != "wrinkledness" or rep.strategy_name(st["label"]) in keep]
+        rows += evaluate(group, settings, out=Path(args.out) / f"families-{tag}-{hw[0]}x{hw[1]}.csv",
+                         progress=False)[0]
+    return rows
 
 
 def _evaluate_set(name, args, out, cameras=False):
     """Sweep rows of the evaluation on stored set `name` (resumable CSV under out); with `cameras`, each
-    scene seen by its sampled camera."""
-    from wrinkle_jax._src.evaluate import evaluate, scene_items, strategy_settings
+    scene seen by its sampled camera (held-out camera seeds, `family_eval.scene_camera`)."""
+    from wrinkle_jax._src import family_eval as fe
+    from wrinkle_jax._src.evaluate import scene_items
 
     shape = tuple(args.shape)
     if cameras:
@@ -69,20 +66,13 @@ def _evaluate_set(name, args, out, cameras=False):
 
         states = load_scenes(name)
         states = states if args.split == "all" else split_scene_set(states)[args.split]
-        items = camera_items(states[: args.limit], None if args.camera_shapes else shape)
+        items = fe.family_items(states[: args.limit], cameras=True, held_out=True,
+                                shape=None if args.camera_shapes else shape)
     else:
         items = scene_items(name, shape=shape, limit=args.limit, split=args.split)
     if not items:
         raise ValueError(f"--sets {name} --split {args.split} holds no scenes.")
-    groups: dict = {}
-    for it in items:  # one sweep per frame size: the windows scale with it
-        groups.setdefault(tuple(it.frame_shape), []).append(it)
-    rows = []
-    for hw, group in groups.items():
-        settings = strategy_settings(hw, backend=args.backend, probe_item=group[0], strategies=args.strategies)
-        tag = f"{Path(name).stem}{'+cameras' if cameras else ''}-{hw[0]}x{hw[1]}"
-        rows += evaluate(group, settings, out=out / f"families-{tag}.csv", progress=False)[0]
-    return rows
+    return _sweep_by_shape(items, args, f"{Path(name).stem}{'+cameras' if cameras else ''}")
 
 
 def _sweep_csv(spec):
@@ -96,24 +86,21 @@ def _sweep_csv(spec):
 
 def _sweep_families_file(source, args, out):
     """(scenes, items, sweep rows) of the ClothScenes of `source` (a stored family set name or an .npz of
-    save_scenes): every strategy's chosen pixel and its geometric label."""
+    save_scenes): every strategy's chosen pixel and its geometric label; with --cameras each scene seen by
+    its sampled camera (held-out camera seeds for --split test, training ones for train / val, by the
+    family's test seeds for all)."""
     from wrinkle_jax._src import family_eval as fe
     from wrinkle_jax._src.cloth.sceneset import load_family_set, split_scene_set
-    from wrinkle_jax._src.evaluate import evaluate, strategy_settings
 
     scenes = load_family_set(source)
     scenes = scenes if args.split == "all" else split_scene_set(scenes)[args.split]
     scenes = scenes[: args.limit]
     if not scenes:
         raise ValueError(f"--families-file {source} --split {args.split} holds no scenes.")
-    shape = tuple(args.shape)
-    items = fe.family_items(scenes, shape=shape)
-    settings = strategy_settings(shape, backend=args.backend, probe_item=items[0], strategies=args.strategies)
-    if args.wrinkledness_variants:
-        keep = {f"wrinkledness {v}" for v in args.wrinkledness_variants}
-        settings = [st for st in settings if st["strategy"] != "wrinkledness" or rep.strategy_name(st["label"]) in keep]
-    sweep = evaluate(items, settings, out=out / f"families-{Path(str(source)).stem}-{shape[0]}x{shape[1]}.csv",
-                     progress=False)[0]
+    shape = None if args.cameras and args.camera_shapes else tuple(args.shape)
+    held_out = None if args.split == "all" else args.split == "test"
+    items = fe.family_items(scenes, shape=shape, cameras=True if args.cameras else None, held_out=held_out)
+    sweep = _sweep_by_shape(items, args, f"{Path(str(source)).stem}{'+cameras' if args.cameras else ''}")
     return scenes, items, sweep
 
 
@@ -128,6 +115,8 @@ def _evaluate_families_files(args, out, physics_info):
         scenes, items, sweep = scenes + sc, items + it, sweep + sw
     if len({sc.scene_id for sc in scenes}) != len(scenes):
         raise ValueError("--families-file: a scene id occurs in two files; scene ids must be unique.")
+    if args.cameras:  # each scene's view (height, tilt, shape, sensor, seed); with --physics also per grasp
+        write_json(out / "families-cameras.json", {it.scene_id: it.camera for it in items}, indent=1)
     if not args.physics:
         fam = {sc.scene_id: sc.family or "scenes" for sc in scenes}
         return [dict(r, family=fam[r["scene_id"]]) for r in rep.rows_from_sweep(sweep, "")]
@@ -195,9 +184,12 @@ def build_parser():
     phys.add_argument("--off-cloth", default="grasp", choices=("grasp", "fail"), help="a pixel on the table "
                       "or an obstacle: grasped there (default) or a failure without simulation")
     phys.add_argument("--device", default=None, help="newton's device (default: Warp's default)")
-    p.add_argument("--cameras", action="store_true", help="--sets: also each set seen by sampled cameras "
-                   "(cloth/cameras.py: held-out seeds, 0.6-1.2 m, tilt 0-20 degrees, Kinect v1 or ToF; the image "
-                   "size stays --shape), family <set>+cameras")
+    p.add_argument("--cameras", action="store_true", help="each scene seen by its own sampled camera "
+                   "(cloth/cameras.py: 0.6-1.2 m, tilt 0-20 degrees, Kinect v1 or ToF; fixed by the scene's seed; "
+                   "the image size stays --shape). --sets: also, as family <set>+cameras, with held-out camera "
+                   "seeds; --families-file: instead of the fixed camera, held-out camera seeds for held-out "
+                   "scenes (--split test, or the family's test seeds with --split all); the views in "
+                   "<out>/families-cameras.json and, with --physics, per grasp")
     p.add_argument("--camera-shapes", action="store_true", help="--cameras: each frame at its camera's own size "
                    "(320 x 240 to 1280 x 960; windows scaled per size) instead of --shape")
     p.add_argument("--limit", type=int, default=None, help="--sets: the first N scenes of each")
@@ -206,7 +198,7 @@ def build_parser():
     p.add_argument("--backend", default="warp", choices=("numpy", "jax", "warp"))
     p.add_argument("--strategies", nargs="+", default=None, help="subset of STRATEGIES (default: all)")
     p.add_argument("--wrinkledness-variants", nargs="+", metavar="VARIANT", default=None,
-                   help="--families-file: only these of the paper's six variants (e.g. '2D hard w33'; default all)")
+                   help="only these of the paper's six variants (e.g. '2D hard w33'; default all)")
     p.add_argument("--reference", default="highest", help="the strategy paired differences are taken to")
     p.add_argument("--out", default="wrinkle-jax-results/families", help="folder for rows, JSON, evaluation CSVs")
     p.add_argument("--doc", default=None, help="Markdown file with the report markers to write into (else: print)")

@@ -106,16 +106,24 @@ def test_stability_summary_and_table():
 
 
 def test_cli_families_file_without_physics_and_its_errors(tmp_path):
+    # --cameras: the scene seen by its sampled camera (family_items(cameras=True) at --shape); without it
+    # the CLI passes cameras=None, the fixed camera of the other tests
+    import json
+
     path = tmp_path / "tiny.npz"
     save_scenes([_fold_scene()], path)
     script = str(ROOT / "benchmarks" / "evaluate_families.py")
     done = subprocess.run([sys.executable, script, "--families-file", str(path), "--shape", "96", "128",
                            "--strategies", "highest", "centroid", "--backend", "numpy", "--out",
-                           str(tmp_path / "out"), "--figure", ""], capture_output=True, text=True, cwd=ROOT)
+                           str(tmp_path / "out"), "--figure", "", "--cameras"], capture_output=True, text=True,
+                          cwd=ROOT)
     assert done.returncode == 0, done.stderr
     assert "tiny" in done.stdout and "highest" in done.stdout
     text = (tmp_path / "out" / "families-rows.csv").read_text()
     assert text.count("\n") == 3 and ",tiny,highest," in text
+    views = json.loads((tmp_path / "out" / "families-cameras.json").read_text())
+    assert views == {"fold": dict(fe.scene_camera(_fold_scene()).to_dict(), shape=[96, 128])}
+    assert (tmp_path / "out" / "families-tiny+cameras-96x128.csv").exists()
     bad = subprocess.run([sys.executable, script, "--sweep-csv", "a=b.csv", "--physics"], capture_output=True,
                          text=True, cwd=ROOT)
     assert bad.returncode == 2 and "--families-file" in bad.stderr
@@ -143,3 +151,73 @@ def test_physics_rows_with_stability_report_the_agreement_per_strategy():
     assert summ[("tiny", "table")]["agreement"] == 1.0 and summ[("tiny", "table")]["grasps"] == 1
     assert summ[("all", "again")]["fully_stable"] == 1
     assert [p["name"] for p in info["grasps"][0]["perturbed"]] == ["shift x+", "shift x-", "shift y+", "shift y-"]
+
+
+def _wave_scene(scene_id="wave"):
+    """A 30 cm towel over a smooth wave (1 cm high, 15 cm long): its surface is z = _wave(x, y)."""
+    from wrinkle_jax._src.cloth.state import heightfield_state
+
+    st = heightfield_state(_wave, size=(0.3, 0.3), grid_shape=(48, 48), scene_id=scene_id)
+    return ClothScene((st,), (), family="tiny", seed=7, scene_id=scene_id)
+
+
+def _wave(x, y):
+    return 0.012 + 0.01 * np.sin(2 * np.pi * x / 0.15) * np.cos(2 * np.pi * y / 0.2)
+
+
+def test_a_tilted_camera_grasps_the_surface_point_seen_at_the_pixel():
+    # Under a camera tilted 20 degrees, the grasp point of a pixel is the cloth surface point on that
+    # pixel's ray (not the point below the pixel as a camera looking straight down would see it).
+    from wrinkle_jax._src.cloth.cameras import Camera
+
+    cam = Camera(height=0.7, tilt_deg=20.0, tilt_axis_deg=30.0, shape=SHAPE, sensor="kinect_v1", seed=5)
+    (item,) = fe.family_items([_wave_scene()], cameras=[cam], shape=None)
+    assert item.frame_shape == SHAPE and item.camera == cam.to_dict()
+    r = item._get("rendered")
+    rot, origin = r.camera_to_world[:3, :3], r.camera_to_world[:3, 3]
+    assert np.degrees(np.arccos(-rot[2, 2])) == pytest.approx(20.0, abs=1e-6)
+    s = item.surfaces["wave"]
+    wp = s["world_points"][s["cloth_mask"]]
+    assert len(wp) > 500 and np.max(np.abs(wp[:, 2] - _wave(wp[:, 0], wp[:, 1]))) < 1e-3
+    px = _nearest_pixel(s, (0.0375, 0.0))  # on a crest of the wave
+    t = fe.grasp_targets([item], [_row("wave", "a", px)])[("wave", "a")]
+    p = np.asarray(s["world_points"][px], np.float64)
+    assert t["source"] == "cloth" and t["point"] == pytest.approx(tuple(p[:2]))
+    assert abs(p[2] - _wave(p[0], p[1])) < 1e-3
+    fx, fy, cx, cy = tuple(r.intrinsics)
+    ray = rot @ np.array([(px[1] - cx) / fx, (px[0] - cy) / fy, 1.0])
+    off_ray = np.linalg.norm(np.cross(p - origin, ray)) / np.linalg.norm(ray)
+    assert off_ray < 1e-4  # on the pixel's own ray
+
+
+def test_sampled_cameras_are_fixed_by_the_scene_seed_and_held_out_for_test_scenes():
+    from wrinkle_jax._src.cloth.cameras import HELD_OUT_START
+    from wrinkle_jax._src.cloth.families import FAMILIES
+
+    crumpled = FAMILIES["crumpled"]
+    train = dataclasses.replace(_wave_scene("train"), family="crumpled", seed=crumpled.train_seeds.start + 4)
+    test = dataclasses.replace(_wave_scene("test"), family="crumpled", seed=crumpled.test_seeds.start + 4)
+    large = dataclasses.replace(_wave_scene("large"), family="large_material", seed=FAMILIES["large_material"].train_seeds.start)
+    items = fe.family_items([train, test, large], cameras="sampled", shape=None)
+    cams = [it.camera for it in items]
+    assert cams[0]["seed"] == train.seed and cams[1]["seed"] == HELD_OUT_START + test.seed
+    assert cams[2]["height"] >= 0.9  # the large cloth's cameras (cameras.FAMILY_RANGES["large"])
+    assert cams == [it.camera for it in fe.family_items([train, test, large], cameras=True, shape=None)]
+    assert [it.frame_shape for it in items] == [tuple(c["shape"]) for c in cams]
+    assert all(set(c) == {"height", "tilt_deg", "tilt_axis_deg", "shape", "sensor", "seed"} for c in cams)
+    fixed = fe.family_items([train, test], cameras=True, shape=SHAPE, held_out=True)
+    assert [it.frame_shape for it in fixed] == [SHAPE, SHAPE]
+    assert [it.camera["seed"] for it in fixed] == [HELD_OUT_START + train.seed, HELD_OUT_START + test.seed]
+    plain = fe.family_items([train], shape=SHAPE)[0].camera
+    assert plain == dict(height=0.75, tilt_deg=0.0, tilt_axis_deg=0.0, shape=list(SHAPE), sensor="kinect_v1", seed=None)
+    # the view rides along into physics_rows' details (rows without a pixel: nothing to simulate)
+    rows, info = fe.physics_rows([train, test], items[:2], [_row("train", "a", None), _row("test", "a", None)])
+    assert [g["camera"] for g in info["grasps"]] == cams[:2] and info["simulated"] == 0
+    with pytest.raises(ValueError, match="cameras must be None, True"):
+        fe.family_items([train], cameras="tilted")
+    with pytest.raises(ValueError, match="one Camera per scene"):
+        fe.family_items([train, test], cameras=[fe.scene_camera(train)])
+    with pytest.raises(ValueError, match="needs shape="):
+        fe.family_items([train], shape=None)
+    with pytest.raises(ValueError, match="scene seed in 0.."):
+        fe.scene_camera(dataclasses.replace(train, seed=HELD_OUT_START))

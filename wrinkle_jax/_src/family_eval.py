@@ -3,6 +3,7 @@ hand, the physics verdict beside the geometric label.
 
     scenes = load_family_set("plateau.npz")                      # ClothScenes (cloth/families.py)
     items = family_items(scenes, shape=(240, 320))               # rendered + labelled on first access
+                                                                 # (cameras=True: sampled per scene)
     sweep = evaluate(items, strategy_settings((240, 320)))[0]    # select_grasp per scene and strategy
     rows, info = physics_rows(scenes, items, sweep, hand="three_finger")
 
@@ -13,7 +14,11 @@ From pixel to grasp (the decisions):
 
 * The grasp point of a chosen pixel is the true surface point seen there (`RenderedScene.world_points`,
   the noiseless ray hit: defined at depth holes too, so a hole the strategy picked still has the point
-  the camera looked at). The hand descends vertically at its (x, y), as the geometric label assumes.
+  the camera looked at; under a tilted camera too). The hand descends vertically at its (x, y), as the
+  geometric label assumes.
+* `family_items(cameras=True)`: each scene seen by its own sampled camera (`scene_camera`: fixed by the
+  scene's seed, held-out camera seeds for held-out scenes); `item.camera` records the view, and
+  `physics_rows` passes it into each grasp's details.
 * A pixel whose surface is the table or an obstacle is grasped there all the same (`off_cloth="grasp"`):
   that is where the robot would go, and fingers closing beside a towel's edge may still catch it, which
   only the simulation can tell. `off_cloth="fail"` calls it a failure without simulating.
@@ -35,7 +40,7 @@ import numpy as np
 
 from .report import strategy_name
 
-__all__ = ["family_items", "grasp_targets", "judge_targets", "physics_rows", "stability_summary",
+__all__ = ["family_items", "grasp_targets", "judge_targets", "physics_rows", "scene_camera", "stability_summary",
            "stability_table", "OFF_CLOTH"]
 
 OFF_CLOTH = ("grasp", "fail")
@@ -45,36 +50,110 @@ def _scene_id(sc, i) -> str:
     return sc.scene_id or f"scene{i}"
 
 
-def family_items(scenes, *, shape=(240, 320), noise=True, camera_height=0.75):
-    """ClothScenes (or ClothStates) as sweep items, rendered (`cloth.render`, Kinect noise seeded with the
-    scene's seed) and labelled (`cloth.labels.grasp_labels`) on first access; the render's surface
-    (world points, cloth mask, towel id) stays in `item.surfaces[scene_id]` (one dict shared by the
-    items) for `grasp_targets` after the sweep has released the frames."""
+# Scene families whose cloths need the cameras of another `cameras.FAMILY_RANGES` entry.
+_CAMERA_RANGES = {"large_material": "large"}
+
+
+def scene_camera(scene, held_out: bool | None = None):
+    """The sampled camera (`cloth.cameras`) of one scene, fixed by its seed: camera seed = the scene's seed,
+    in the held-out camera range (`HELD_OUT_START` + seed) when the scene is held out. held_out None:
+    held out when the seed lies in its family's test seeds (`families.FAMILIES`); a scene of no family
+    takes a training camera."""
+    from .cloth.cameras import HELD_OUT_START, sample_camera
+    from .cloth.families import FAMILIES
+    from .cloth.scene import as_scene
+
+    sc = as_scene(scene)
+    seed = int(sc.seed)
+    if not 0 <= seed < HELD_OUT_START:
+        raise ValueError(f"scene {sc.scene_id!r}: a sampled camera needs a scene seed in 0..{HELD_OUT_START - 1}, "
+                         f"got {seed}; pass cameras= a list of cameras.Camera instead.")
+    if held_out is None:
+        spec = FAMILIES.get(sc.family)
+        held_out = spec is not None and seed in spec.test_seeds
+    ranges = _CAMERA_RANGES.get(sc.family, sc.family or "default")
+    return sample_camera(seed + (HELD_OUT_START if held_out else 0), ranges, held_out=bool(held_out))
+
+
+def _fixed_camera_record(shape, noise, camera_height) -> dict:
+    """The camera record (as `Camera.to_dict`) of family_items' fixed camera (straight down)."""
+    from .cloth.noise import SENSORS, KinectNoise, noise_model
+
+    model = noise_model(noise, KinectNoise())
+    sensor = None if model is None else next(k for k, v in SENSORS.items() if isinstance(model, v))
+    return dict(height=float(camera_height), tilt_deg=0.0, tilt_axis_deg=0.0, shape=list(shape), sensor=sensor,
+                seed=None)
+
+
+def _scene_cameras(scenes, cameras, held_out, shape):
+    """Per scene its Camera (or None: the fixed camera) at the image shape asked for."""
+    import dataclasses
+
+    from .cloth.cameras import Camera
+
+    if cameras is None or cameras is False:
+        if shape is None:
+            raise ValueError("family_items needs shape= (H, W) with the fixed camera (cameras=None).")
+        return [None] * len(scenes)
+    if cameras is True or cameras == "sampled":
+        cams = [scene_camera(sc, held_out) for sc in scenes]
+    elif isinstance(cameras, (list, tuple)) and all(isinstance(c, Camera) for c in cameras):
+        if len(cameras) != len(scenes):
+            raise ValueError(f"cameras= needs one Camera per scene, got {len(cameras)} for {len(scenes)} scenes.")
+        cams = list(cameras)
+    else:
+        raise ValueError(f"cameras must be None, True / 'sampled' or a list of cameras.Camera, got {cameras!r}.")
+    return cams if shape is None else [dataclasses.replace(c, shape=tuple(int(v) for v in shape)) for c in cams]
+
+
+def family_items(scenes, *, shape=(240, 320), noise=True, camera_height=0.75, cameras=None, held_out=None):
+    """ClothScenes (or ClothStates) as sweep items, rendered (`cloth.render`) and labelled
+    (`cloth.labels.grasp_labels`) on first access; the render's surface (world points, cloth mask, towel
+    id) stays in `item.surfaces[scene_id]` (one dict shared by the items) for `grasp_targets` after the
+    sweep has released the frames. `item.camera`: the view's record (height, tilt_deg, tilt_axis_deg,
+    shape, sensor, seed).
+
+    Args:
+        cameras: None: every scene from one camera `camera_height` above the table, straight down, with
+            `noise` (Kinect noise seeded with the scene's seed); True or "sampled": each scene seen by its
+            own sampled camera (`scene_camera`: height, tilt, sensor and noise seed fixed by the scene's
+            seed; held-out camera seeds for held-out scenes, as `held_out` says); or one
+            `cameras.Camera` per scene.
+        shape: (H, W) of every image; None with cameras: each camera's own.
+        held_out: sampled cameras: None: per scene by its family's test seeds; True / False: every scene.
+    """
     from .cloth.scene import as_scene
     from .sweep_scenes import SceneItem
 
+    scenes = [as_scene(s) for s in scenes]
+    cams = _scene_cameras(scenes, cameras, held_out, shape)
     surfaces: dict = {}
 
-    def make(sid, sc):
+    def make(sid, sc, cam):
         from .cloth import labels as lab
         from .cloth import render as ren
 
-        r = ren.render(sc, shape=tuple(shape), camera_height=camera_height, noise=noise, seed=int(sc.seed))
+        kw = (dict(shape=tuple(shape), camera_height=camera_height, noise=noise, seed=int(sc.seed)) if cam is None
+              else cam.render_kwargs())
+        r = ren.render(sc, **kw)
         labels = lab.grasp_labels(r)
         surfaces[sid] = dict(world_points=r.world_points, cloth_mask=r.cloth_mask, towel_id=r.towel_id)
         return dict(depth=r.depth, rgb=r.rgb, intrinsics=r.intrinsics, mask=r.cloth_mask,
                     judge=lambda px: lab.judge(labels, px), rendered=r, labels=labels)
 
     items, seen = [], set()
-    for i, sc in enumerate(as_scene(s) for s in scenes):
+    for i, (sc, cam) in enumerate(zip(scenes, cams)):
         sid = _scene_id(sc, i)
         if sid in seen:
             raise ValueError(f"two scenes are called {sid!r}; scene ids must be unique in a family set.")
         seen.add(sid)
+        view = [list(shape), repr(noise), float(camera_height)] if cam is None else ["camera", cam.to_dict()]
         fp = ["cloth-scene", np.asarray(sc.vertices), [list(t.grid_shape) for t in sc.towels], int(sc.seed), sid,
-              [o.to_dict() for o in sc.obstacles], list(shape), repr(noise), float(camera_height)]
-        item = SceneItem(sid, fingerprint=fp, shape=tuple(shape), factory=lambda sid=sid, sc=sc: make(sid, sc))
+              [o.to_dict() for o in sc.obstacles], *view]
+        hw = tuple(shape) if cam is None else tuple(cam.shape)
+        item = SceneItem(sid, fingerprint=fp, shape=hw, factory=lambda sid=sid, sc=sc, cam=cam: make(sid, sc, cam))
         item.surfaces = surfaces
+        item.camera = _fixed_camera_record(shape, noise, camera_height) if cam is None else cam.to_dict()
         items.append(item)
     return items
 
@@ -186,6 +265,7 @@ def physics_rows(scenes, items, sweep_rows, *, hand="three_finger", batch=8, sta
     scenes = [as_scene(s) for s in scenes]
     family = {_scene_id(sc, i): sc.family or "scenes" for i, sc in enumerate(scenes)}
     targets = grasp_targets(items, sweep_rows, off_cloth=off_cloth)
+    by_item = {it.scene_id: it for it in items}
     t0 = time.perf_counter()
     verdicts = judge_targets(scenes, targets, hand=hand, batch=batch, stability=stability, device=device,
                              verbose=verbose, **judge_kw)
@@ -198,7 +278,8 @@ def physics_rows(scenes, items, sweep_rows, *, hand="three_finger", batch=8, sta
         ok = bool(v["success"]) if v is not None else False
         rows.append(dict(scene_id=r["scene_id"], family=family[r["scene_id"]], strategy=name,
                          success_label=bool(r["success"]), success_physics=ok, seconds=float(r["time_s"])))
-        g = dict(rows[-1], pixel=t["pixel"], point=t["point"], source=t["source"])
+        g = dict(rows[-1], pixel=t["pixel"], point=t["point"], source=t["source"],
+                 camera=getattr(by_item.get(r["scene_id"]), "camera", None))
         if v is not None:
             g.update({k: v[k] for k in ("held", "towels_lifted", "layers_pinched", "lifted_share", "off_table_share",
                                         "in_hand_at_lift", "in_hand_at_hold_end", "top", "tip_grip") if k in v})
