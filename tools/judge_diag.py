@@ -1,8 +1,10 @@
 """Diagnose the physics judge on scenes: per grasp the plan heights and the particles in the closed
 hand at the end of the close, the lift and the hold (the judge's `_in_hand`, and with wider margins).
 
-    python tools/judge_diag.py /tmp/f1_plateau.npz /tmp/f1_crumpled.npz [--hand three_finger]
-Grasps the highest particle of the first scene of each file.
+    python tools/judge_diag.py /tmp/f1_plateau.npz /tmp/f1_crumpled.npz [--hand three_finger] [--scene K]
+Grasps the highest particle of scene K (default the first) of each file. With --verdicts: the judge's
+verdict (judge.judge_grasps, JUDGE_GRIPPER) of every scene of every file at its highest particle, one
+newton model per grid and material (family_eval's grouping), one JSON line per scene.
 """
 import argparse
 import dataclasses
@@ -14,22 +16,52 @@ from wrinkle_jax._src.cloth.judge import JUDGE_GRIPPER, _in_hand
 from wrinkle_jax._src.cloth.scene import load_scenes
 
 
+def _highest(scene):
+    v = np.concatenate([t.vertices for t in scene.towels])
+    k = int(np.argmax(v[:, 2]))
+    return float(v[k, 0]), float(v[k, 1])
+
+
+def verdicts(files, hand):
+    """Print the judge's verdict of every scene of `files` at its highest particle."""
+    import json
+    import time
+    from collections import defaultdict
+
+    from wrinkle_jax._src.cloth.judge import judge_grasps
+    from wrinkle_jax._src.family_eval import _model_key
+
+    scenes = [s for f in files for s in load_scenes(f)]
+    groups = defaultdict(list)
+    for i, s in enumerate(scenes):
+        groups[_model_key(s)].append(i)
+    for idx in groups.values():
+        t0 = time.perf_counter()
+        vs = judge_grasps([scenes[i] for i in idx], [_highest(scenes[i]) for i in idx], hand)
+        for i, v in zip(idx, vs):
+            keep = ("success", "held", "towels_lifted", "layers_pinched", "lifted_share", "in_hand_at_lift",
+                    "in_hand_at_hold_end", "off_table_share_at_hold", "top", "support", "tip_grip", "finite")
+            print(json.dumps(dict(scene=scenes[i].scene_id, family=scenes[i].family, point=v["point"],
+                                  **{k: round(v[k], 4) if isinstance(v[k], float) else v[k] for k in keep},
+                                  model_wall_s=round(time.perf_counter() - t0, 1))), flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("files", nargs="+")
     ap.add_argument("--hand", default="three_finger")
+    ap.add_argument("--scene", type=int, default=0, help="which scene of each file (default the first)")
+    ap.add_argument("--verdicts", action="store_true", help="the judge's verdict of every scene instead")
     ap.add_argument("--depth", type=float, default=None,
                     help="override Gripper.depth (e.g. -0.05: the hand stays clear of the cloth; a control)")
     ap.add_argument("--fixed-friction", type=float, default=None, metavar="EPS",
                     help="one friction_epsilon [m/s] throughout, instead of the judge's (the scene's until "
                          "the hand is closed, then 1 mm/s); 1e-3 is the judge before the fix")
     a = ap.parse_args()
-    scenes = [load_scenes(f)[0] for f in a.files]
-    pts = []
-    for s in scenes:
-        v = s.towel.vertices
-        k = int(np.argmax(v[:, 2]))
-        pts.append((float(v[k, 0]), float(v[k, 1])))
+    if a.verdicts:
+        return verdicts(a.files, a.hand)
+    scenes = [load_scenes(f)[a.scene] for f in a.files]
+    pts = [_highest(s) for s in scenes]
     g = dataclasses.replace(JUDGE_GRIPPER, hand=a.hand)
     if a.fixed_friction is not None:
         g = dataclasses.replace(g, friction_epsilon=a.fixed_friction, hold_friction_epsilon=None)
