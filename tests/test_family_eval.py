@@ -132,11 +132,12 @@ def test_cli_families_file_without_physics_and_its_errors(tmp_path):
 def test_physics_rows_with_stability_report_the_agreement_per_strategy():
     # One grasp placed by hand with its four 2 mm shifts (tilt and yaw left out to keep it small), on the
     # bare table 10 cm from the cloth, where no shift can lift anything: all five verdicts agree.
-    # (The loop's verdicts under perturbation are judge.py's to test.)
+    # (The loop's verdicts under perturbation are judge.py's to test.) An 8 x 8 towel: cloth far from
+    # the hand costs steps, nothing else.
     pytest.importorskip("newton")
     from wrinkle_jax._src.cloth import judge as jd
 
-    scene = _fold_scene()
+    scene = _fold_scene(n=8)
     items = fe.family_items([scene], shape=SHAPE, noise=False)
     items[0].depth  # noqa: B018 (renders the scene)
     s = items[0].surfaces["fold"]
