@@ -67,6 +67,13 @@ def test_verdict_counts_towels_and_layers_in_the_hand():
     none = _synthetic_verdict(_up(()))
     assert not none["success"] and not none["held"] and none["towels_lifted"] == 0
 
+    def diagonal(k, q, tip):  # two diagonal grid neighbours (2.9 cm cells: 4 cm apart, over layer_link)
+        if k == 0:
+            q[[27, 36], 2] = tip + 0.01
+        return q
+    diag = _synthetic_verdict(diagonal)
+    assert diag["in_hand_at_hold_end"] == 2 and diag["layers_pinched"] == 1 and diag["success"], diag
+
 
 def test_perturbations_move_the_point_tilt_and_turn_the_hand():
     ps = jd.perturbations((0.1, -0.05), shift=0.002, tilt_deg=10, yaw_deg=10)

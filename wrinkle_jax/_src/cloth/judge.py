@@ -18,7 +18,7 @@ table), measured so:
   came along).
 * **layers pinched**: the particles in the closed hand, grouped by their positions in the towel's
   rest grid (the flat towel: geodesic distance on the cloth), linked when at most `layer_link`
-  (3 cm) apart there; each group of each towel is one layer. A fold's crest gathered by the fingers is
+  (3 cm, and never less than a grid cell's diagonal: grid neighbours are one piece of cloth) apart there; each group of each towel is one layer. A fold's crest gathered by the fingers is
   one connected piece of cloth (one layer folded); the two layers of a flat two-layer fold, pinched
   together, lie far apart in the rest grid (mirror images across the hinge) while touching in space:
   two groups, two layers. More than one is a failure.
@@ -71,7 +71,8 @@ class JudgeCriteria:
 
     min_lifted: float = 0.02      # share of a towel's particles risen > lift / 2: that towel is lifted
     hand_margin: float = 0.01     # the closed hand's volume grown by this to find the cloth in it
-    layer_link: float = 0.03      # rest-grid distance that links pinched particles into one layer
+    layer_link: float = 0.03      # rest-grid distance that links pinched particles into one layer (at
+                                  # least a cell's diagonal: on coarser grids diagonal neighbours are linked)
     off_height: float = 0.01      # a particle this far above its support is off the table
     min_off_table: float | None = None  # if set: share of the held towel off the table at the end
                                         # (after the judgement lift, if any) needed for success
@@ -124,6 +125,8 @@ def _verdict(scene, plan, snaps, i, g: Gripper, crit: JudgeCriteria, cfg) -> dic
     start, lift, hold = snaps["start"][i], snaps["lift"][i], snaps["hold"][i]
     final = snaps["judge"][i] if "judge" in snaps else hold
     rest = _rest_grid(scene.towel.grid_shape, cfg.extent)
+    (rows, cols), (sx, sy) = scene.towel.grid_shape, cfg.extent
+    link = max(crit.layer_link, 1.001 * math.hypot(sx / (cols - 1), sy / (rows - 1)))
     in_lift = _in_hand(lift, g, plan, g.lift, crit.hand_margin)
     in_hold = _in_hand(hold, g, plan, g.lift, crit.hand_margin)
     above = final[:, 2] - scene.support_height(final[:, 0], final[:, 1])
@@ -135,7 +138,7 @@ def _verdict(scene, plan, snaps, i, g: Gripper, crit: JudgeCriteria, cfg) -> dic
         share_hold = float(np.mean(hold[a:b, 2] - start[a:b, 2] > g.lift / 2))
         towels.append({"lifted_share_lift": share_lift, "lifted_share_hold": share_hold,
                        "in_hand": int(in_hold[a:b].sum()),
-                       "layers": _layers(rest[in_hold[a:b]], crit.layer_link),
+                       "layers": _layers(rest[in_hold[a:b]], link),
                        "in_hand_rest_xy": [[round(float(c), 3) for c in xy] for xy in rest[in_hold[a:b]]],
                        "off_table_share": float(np.mean(off[a:b])),
                        "off_table_share_at_hold": float(np.mean(off_hold[a:b])),
