@@ -69,3 +69,40 @@ def stage_modules(xp):
         from .jax_impl import angles, camera, concavity, continuity, descriptors, graspability, multiscale
     return types.SimpleNamespace(angles=angles, camera=camera, concavity=concavity, continuity=continuity,
                                  descriptors=descriptors, graspability=graspability, multiscale=multiscale)
+
+
+def warp_placement(default_backend: str | None = None, cuda: bool | None = None) -> str:
+    """Where the "warp" backend of `select_grasp` and `graspability` runs its kernels: the one decision site.
+
+    "jax" when JAX's default backend is a GPU and Warp sees CUDA: the arrays go to JAX's default device
+    (`warp_arrays`) and the kernels run there through their JAX path, on the device the "jax" backend
+    uses. Otherwise "numpy": the kernels' NumPy path on Warp's CPU, which cuts each pass into row bands
+    launched from threads (its JAX-callable path on the CPU runs one launch, on one core).
+
+    Args:
+      default_backend: JAX's default backend name ("cpu", "gpu", ...); None asks `jax.default_backend()`.
+      cuda: whether Warp sees a CUDA device; None asks Warp (only when default_backend is "gpu").
+    """
+    if default_backend is None:
+        import jax
+
+        default_backend = jax.default_backend()
+    if default_backend != "gpu":
+        return "numpy"
+    if cuda is None:
+        cuda = bool(warp_kernels("_runtime").wp.is_cuda_available())
+    return "jax" if cuda else "numpy"
+
+
+def warp_arrays(placement: str, *arrays):
+    """The arrays as the Warp kernels of `placement` (see `warp_placement`) take them: JAX arrays on JAX's
+    default device for "jax", NumPy for "numpy" (a JAX tracer stays as it is); None passes through."""
+    if placement not in ("jax", "numpy"):
+        raise ValueError(f"placement must be 'jax' or 'numpy' (see warp_placement), got {placement!r}.")
+    from .validation import is_tracer
+
+    if placement == "jax":
+        import jax.numpy as jnp
+
+        return tuple(None if a is None else jnp.asarray(a) for a in arrays)
+    return tuple(None if a is None or is_tracer(a) else np.asarray(a) for a in arrays)

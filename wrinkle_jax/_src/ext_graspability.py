@@ -9,7 +9,7 @@ import numpy as np
 
 from . import api
 from . import validation as v
-from .dispatch import batched, run, stage_modules
+from .dispatch import batched, run, stage_modules, warp_arrays, warp_placement
 from .ext_concavity import DEFAULT_CONCAVITY_SCALE, concavity_of, concavity_options, curvature_stage
 from .ext_wrinkledness import DEFAULT_CONTINUITY_TOLERANCE, continuity_options, continuous_stage, continuous_warp
 from .frame import make_frame
@@ -243,16 +243,19 @@ def graspability(
                            plane=plane, reference_depth=reference_depth, backend=backend)
 
 
-def graspability_of(frame, nopts, eopts, *, sigma, scale, weights, reach, copts, plane, reference_depth, backend):
-    """`graspability` of a validated Frame (a NumPy frame for backend "warp") with its checked options."""
+def graspability_of(frame, nopts, eopts, *, sigma, scale, weights, reach, copts, plane, reference_depth, backend,
+                    placement=None):
+    """`graspability` of a validated Frame (a NumPy frame for backend "warp") with its checked options;
+    placement: where the Warp kernels run (`dispatch.warp_placement`; None decides it now)."""
     normal, offset, radius = _plane_and_radius(frame, frame.user_mask, plane, reference_depth, reach)
     given = curv = None
     host = False
     if backend == "warp":
-        # Entropy and curvature in Warp kernels; height, volume and the rescaling in JAX on the same
-        # device (no Warp kernel of their own); NumPy results for NumPy input, as before.
-        wframe = dataclasses.replace(frame, depth=np.asarray(frame.depth), z=None, valid=None, mask=frame.user_mask,
-                                     backend="warp")
+        # Entropy and curvature in Warp kernels; height, volume and the rescaling in JAX on JAX's default
+        # device (no Warp kernel of their own); the kernels on that device too where it is a GPU, and the
+        # results as NumPy.
+        depth, wmask = warp_arrays(warp_placement() if placement is None else placement, frame.depth, frame.user_mask)
+        wframe = dataclasses.replace(frame, depth=depth, z=None, valid=None, mask=wmask, backend="warp")
         given = (api.wrinkledness_of(wframe, nopts, eopts) if copts is None
                  else continuous_warp(wframe, nopts, eopts, copts))
         curv = concavity_of(wframe, sigma)

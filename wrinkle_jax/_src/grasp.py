@@ -32,6 +32,7 @@ import numpy as np
 
 from . import validation as v
 from .ext_concavity import DEFAULT_CONCAVITY_SCALE
+from .dispatch import warp_placement
 from .frame import make_frame, to_bool
 from .reference.camera import depth_to_points
 from .strategies import REGISTRY, GraspContext
@@ -248,6 +249,7 @@ def select_grasp(
     concavity_scale: float = DEFAULT_CONCAVITY_SCALE,
     continuity: str | None = None,
     backend: str = "numpy",
+    _warp_placement: str | None = None,
 ) -> GraspResult | list[GraspResult]:
     """Choose where to grasp the cloth in one depth frame, or in each frame of a batch.
 
@@ -280,7 +282,9 @@ def select_grasp(
         and the weight's scale in 1/m (see `concavity_weight`).
       continuity: None, "connected" or "depth": the entropy cue of "wrinkledness", "reweighted" and
         "graspability" keeps each window to its centre's layer (`continuous_wrinkledness`).
-      backend: backend of the maps ("numpy", "jax" or "warp").
+      backend: backend of the maps ("numpy", "jax" or "warp"). "jax" runs on JAX's default device, and
+        so does "warp" where that is a GPU Warp sees, else on Warp's CPU (`dispatch.warp_placement`).
+      _warp_placement: internal (tests): "jax" or "numpy" in place of `warp_placement()`'s decision.
 
     Returns:
       GraspResult with .pixel, .point, .score, .candidates and .maps; for a batch, a list of N of them.
@@ -294,13 +298,19 @@ def select_grasp(
                    normal_method=normal_method, normal_window=normal_window, weights=weights, reach=reach,
                    concavity_sigma=concavity_sigma, concavity_scale=concavity_scale, continuity=continuity)
     pick = dict(strategy=strategy, top_k=top_k, nms_radius=nms, margin=margin)
+    placement = "numpy" if backend != "warp" else warp_placement() if _warp_placement is None else _warp_placement
+    return _select(frame, rgb, mask, backend, options, placement, pick)
+
+
+def _select(frame, rgb, mask, backend, options, placement, pick):
+    """`select_grasp` of a validated Frame: one GraspResult, or a list for a batch."""
     if frame.batched:
         from .grasp_batch import select_batch
 
-        return select_batch(frame, rgb, mask, backend, options, **pick)
-    ctx = grasp_context(frame, rgb, mask, backend, options)
-    check_stride_on_cloth(stride, ctx.frame.mask, strategy)
-    return grasp_result(ctx, REGISTRY[strategy](ctx), **pick)
+        return select_batch(frame, rgb, mask, backend, options, placement=placement, **pick)
+    ctx = grasp_context(frame, rgb, mask, backend, options, placement)
+    check_stride_on_cloth(options["stride"], ctx.frame.mask, pick["strategy"])
+    return grasp_result(ctx, REGISTRY[pick["strategy"]](ctx), **pick)
 
 
 def grasp_result(ctx: GraspContext, out, *, strategy, top_k, nms_radius, margin) -> GraspResult:
@@ -351,10 +361,11 @@ def _check_inputs(depth, rgb, mask, strategy, top_k, window, nms_radius, margin,
     return shape, top_k, window, nms
 
 
-def grasp_context(frame, rgb, mask, backend, options) -> GraspContext:
-    """The strategies' context: the cloth mask (given, or segmented), the table plane and the height."""
+def grasp_context(frame, rgb, mask, backend, options, placement="numpy") -> GraspContext:
+    """The strategies' context: the cloth mask (given, or segmented), the table plane and the height;
+    placement: where "warp" runs its kernels (`dispatch.warp_placement`)."""
     if backend != "numpy":
-        return _device_context(frame, rgb, mask, backend, options)
+        return _device_context(frame, rgb, mask, backend, options, placement)
     from . import segmentation
 
     valid, intr = frame.valid, frame.intrinsics
@@ -379,7 +390,7 @@ def grasp_context(frame, rgb, mask, backend, options) -> GraspContext:
     return GraspContext(frame=frame, backend=backend, points=points, height=height, plane=plane, options=options)
 
 
-def _device_context(frame, rgb, mask, backend, options) -> GraspContext:
+def _device_context(frame, rgb, mask, backend, options, placement="numpy") -> GraspContext:
     """`grasp_context` for the "jax" and "warp" backends: segmentation, plane and height in one jitted JAX call
     (jax_impl/segmentation.py, tested equal to the NumPy path); the results come back once."""
     mask, normal, offset, height, points, ref_depth = device_scene(frame, rgb, mask)
@@ -388,7 +399,7 @@ def _device_context(frame, rgb, mask, backend, options) -> GraspContext:
     frame = dataclasses.replace(frame, mask=mask, has_mask=True)
     options = dict(options, reference_depth=float(ref_depth))
     return GraspContext(frame=frame, backend=backend, points=points, height=height,
-                        plane=(normal.astype(np.float64), float(offset)), options=options)
+                        plane=(normal.astype(np.float64), float(offset)), options=options, placement=placement)
 
 
 def device_scene(frame, rgb, mask):

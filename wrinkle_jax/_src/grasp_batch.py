@@ -42,20 +42,22 @@ def _at(a, i):
     return a[i]
 
 
-def select_batch(frame, rgb, mask, backend, options, *, strategy, top_k, nms_radius, margin) -> list[GraspResult]:
-    """`select_grasp` of a validated batch Frame [N, H, W] (NumPy): one GraspResult a frame."""
+def select_batch(frame, rgb, mask, backend, options, *, strategy, top_k, nms_radius, margin,
+                 placement="numpy") -> list[GraspResult]:
+    """`select_grasp` of a validated batch Frame [N, H, W] (NumPy): one GraspResult a frame; placement:
+    where "warp" runs its kernels (`dispatch.warp_placement`)."""
     n = frame.shape[0]
     pick = dict(strategy=strategy, top_k=top_k, nms_radius=nms_radius, margin=margin)
     if backend == "numpy" or n == 1:  # a batch of one takes the single-frame call (see _batched_scores)
         results = []
         for i in range(n):
             with frame_errors(i, n):
-                ctx = grasp_context(frame.take(i), _at(rgb, i), _at(mask, i), backend, options)
+                ctx = grasp_context(frame.take(i), _at(rgb, i), _at(mask, i), backend, options, placement)
                 check_stride_on_cloth(options["stride"], ctx.frame.mask, strategy)
                 results.append(grasp_result(ctx, REGISTRY[strategy](ctx), **pick))
         return results
     scene = device_scene(frame, rgb, mask)
-    ctxs = _device_contexts(frame, scene, backend, options)
+    ctxs = _device_contexts(frame, scene, backend, options, placement)
     for i, ctx in enumerate(ctxs):
         with frame_errors(i, n):
             check_stride_on_cloth(options["stride"], ctx.frame.mask, strategy)
@@ -73,7 +75,7 @@ def select_batch(frame, rgb, mask, backend, options, *, strategy, top_k, nms_rad
     return results
 
 
-def _device_contexts(frame, scene, backend, options) -> list[GraspContext]:
+def _device_contexts(frame, scene, backend, options, placement) -> list[GraspContext]:
     """Each frame's GraspContext, from the batched scene call's outputs (`grasp.device_scene`)."""
     masks, normal, offset, height, points, ref = scene
     empty = np.flatnonzero(~masks.any(axis=(1, 2)))
@@ -83,7 +85,7 @@ def _device_contexts(frame, scene, backend, options) -> list[GraspContext]:
     return [GraspContext(frame=dataclasses.replace(frame.take(i), mask=masks[i], has_mask=True), backend=backend,
                          points=points[i], height=height[i],
                          plane=(normal[i].astype(np.float64), float(offset[i])),
-                         options=dict(options, reference_depth=float(ref[i])))
+                         options=dict(options, reference_depth=float(ref[i])), placement=placement)
             for i in range(frame.shape[0])]
 
 
@@ -114,7 +116,7 @@ def _batched_scores(frame, scene, ctxs: list[GraspContext], strategy: str) -> li
         bctx = GraspContext(
             frame=dataclasses.replace(frame.take(idx), mask=masks[sel], has_mask=True), backend=first.backend,
             points=points[sel], height=height[sel], plane=(normal[sel].astype(np.float64), offset[sel].astype(np.float64)),
-            options=first.options)  # the group's reach in pixels is its first frame's
+            options=first.options, placement=first.placement)  # the group's reach in pixels is its first frame's
         out = REGISTRY[strategy](bctx)
         for j, i in enumerate(idx):
             per[i] = Scores(out.score[j], out.stride, maps={k: m[j] for k, m in out.maps.items()},

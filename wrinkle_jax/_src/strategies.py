@@ -18,7 +18,7 @@ from . import validation as v
 from .ext_concavity import _weight_core, concavity_of
 from .ext_wrinkledness import DEFAULT_CONTINUITY_BLOCK, DEFAULT_CONTINUITY_TOLERANCE, continuity_options, continuous_of
 from .ext_graspability import _check_grasp_weights, graspability_of
-from .dispatch import run
+from .dispatch import run, warp_arrays
 from .frame import Frame
 from .options import DEFAULT_INCLINATION_RANGE, DEFAULT_POLAR_CAP_DEG, EntropyOptions, NormalOptions
 
@@ -39,6 +39,8 @@ class GraspContext:
       points: [H, W, 3] camera-frame points in metres (0 where not valid).
       height: [H, W] metres above the table (NaN at holes); plane: (normal [3], offset).
       options: select_grasp's remaining keywords (window, bins, ..., weights, reach, continuity).
+      placement: for "warp", the arrays its kernels take (`dispatch.warp_placement`): "jax" (JAX's
+        default device) or "numpy" (Warp's CPU).
     """
 
     frame: Frame
@@ -47,6 +49,7 @@ class GraspContext:
     height: np.ndarray
     plane: tuple
     options: dict
+    placement: str = "numpy"
 
     @functools.cached_property
     def nopts(self) -> NormalOptions:
@@ -73,7 +76,8 @@ class GraspContext:
         if self.backend == "numpy":
             return f
         if self.backend == "warp":
-            return dataclasses.replace(f, z=None, valid=None, mask=f.mask, backend="warp")
+            depth, mask = warp_arrays(self.placement, f.depth, f.mask)
+            return dataclasses.replace(f, depth=depth, z=None, valid=None, mask=mask, backend="warp")
         import jax.numpy as jnp
 
         return dataclasses.replace(f, z=jnp.asarray(f.z), valid=jnp.asarray(f.valid), mask=jnp.asarray(f.mask),
@@ -122,7 +126,8 @@ def reweighted_scores(ctx: GraspContext) -> Scores:
     sigma = o["window"] / 5 if o["concavity_sigma"] is None else o["concavity_sigma"]
     curv = concavity_of(ctx.backend_frame, v.check_positive_float("sigma", sigma))
     scale = v.check_positive_float("scale", o["concavity_scale"])
-    be = "jax" if ctx.backend == "jax" else "numpy"  # the weight is one tanh: NumPy after the Warp curvature
+    # The weight is one tanh: on the curvature's device (JAX) after a Warp curvature placed there, else NumPy.
+    be = "jax" if ctx.backend == "jax" or (ctx.backend == "warp" and ctx.placement == "jax") else "numpy"
     weight = np.asarray(run(_weight_core, be, (curv,), scale=scale))
     r = w * weight[..., ::ctx.eopts.stride, ::ctx.eopts.stride]
     return Scores(r, ctx.eopts.stride, maps=dict(wrinkledness=w, reweighted=r),
@@ -139,7 +144,7 @@ def _cue_scores(cue: str) -> Callable[[GraspContext], Scores]:
         g = graspability_of(f, ctx.nopts, ctx.eopts, sigma=sigma,
                             scale=v.check_positive_float("concavity_scale", o["concavity_scale"]), weights=wts,
                             reach=v.check_positive_float("reach", o["reach"]), copts=ctx.copts, plane=ctx.plane,
-                            reference_depth=o.get("reference_depth"), backend=ctx.backend)
+                            reference_depth=o.get("reference_depth"), backend=ctx.backend, placement=ctx.placement)
         maps = dict(wrinkledness=np.asarray(g.raw_entropy, np.float64), graspability=np.asarray(g.score, np.float64),
                     convexity=np.asarray(g.convexity, np.float64), volume=np.asarray(g.volume, np.float64),
                     curvature=np.asarray(g.curvature, np.float64))
