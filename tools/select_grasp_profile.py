@@ -1,0 +1,129 @@
+"""Time the whole `select_grasp` call per backend on the sample scene, and where "warp" runs its kernels.
+
+    python tools/select_grasp_profile.py sg.json                       # 480x640, batch 8, jax and warp
+    python tools/select_grasp_profile.py sg.json --profile             # and a cProfile of one warp call
+    python tools/select_grasp_profile.py sg.json --shape 120 160 --batch 2 --repeats 3   # a quick check
+
+Each case is select_grasp with its defaults (the "graspability" strategy, the cloth segmented from the
+colour image) on NumPy inputs and on JAX inputs (jnp.asarray of the same arrays), one frame [H, W] and a
+batch [N, H, W] of sample frames (seeds 0..N-1). Two warm-up calls, then the median of --repeats; the
+call returns NumPy maps, so its time includes every transfer back. The JSON names the JAX devices,
+Warp's CUDA device if any, where the warp backend placed its kernels (`dispatch.warp_placement`) and the
+commit (benchmarks/_provenance.py).
+"""
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import json
+import os
+import pstats
+import statistics
+import sys
+import time
+import warnings
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, ".."))
+sys.path.insert(0, os.path.join(HERE, "..", "benchmarks"))
+from _provenance import provenance  # noqa: E402
+
+
+def _scenes(shape, n):
+    import numpy as np
+
+    import wrinkle_jax as wj
+
+    scenes = [wj.sample_scene("default", seed=i, shape=tuple(shape)) for i in range(max(n, 1))]
+    return scenes[0], np.stack([s.depth for s in scenes[:n]]), np.stack([s.rgb for s in scenes[:n]])
+
+
+def _timed(fn, repeats):
+    fn()
+    fn()
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return times
+
+
+def _devices():
+    import jax
+
+    info = {"jax_backend": jax.default_backend(), "jax_devices": [str(d) for d in jax.devices()],
+            "device": getattr(jax.devices()[0], "device_kind", str(jax.devices()[0]))}
+    from wrinkle_jax._src.dispatch import warp_kernels
+
+    try:
+        wp = warp_kernels("_runtime").wp  # Warp as the library loads it (its log level, initialised)
+        info["warp_cuda"] = wp.get_device("cuda:0").name if wp.is_cuda_available() else None
+    except ImportError:
+        info["warp_cuda"] = None
+    return info
+
+
+def _cases(args):
+    import jax.numpy as jnp
+
+    import wrinkle_jax as wj
+
+    one, depth, rgb = _scenes(args.shape, args.batch)
+    inputs = {"numpy": (one.depth, one.rgb, depth, rgb),
+              "jax": tuple(jnp.asarray(a) for a in (one.depth, one.rgb, depth, rgb))}
+    for backend in args.backends:
+        for kind, (d1, c1, dn, cn) in inputs.items():
+            for frames, d, c in ((1, d1, c1), (args.batch, dn, cn)):
+                def call(d=d, c=c, backend=backend):
+                    return wj.select_grasp(d, rgb=c, intrinsics=one.intrinsics, backend=backend)
+
+                yield dict(backend=backend, input=kind, frames=frames), call
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("out", help="JSON file to write")
+    p.add_argument("--shape", type=int, nargs=2, default=(480, 640), metavar=("H", "W"))
+    p.add_argument("--batch", type=int, default=8, help="frames of the batch case (default 8)")
+    p.add_argument("--repeats", type=int, default=5, help="timed calls after the warm-up (median; default 5)")
+    p.add_argument("--backends", nargs="+", default=["jax", "warp"], choices=["numpy", "jax", "warp"])
+    p.add_argument("--profile", action="store_true", help="print a cProfile of one warp call (one frame, NumPy)")
+    args = p.parse_args(argv)
+    if args.batch < 2 or args.repeats < 1:
+        p.error("--batch must be >= 2 and --repeats >= 1")
+    warnings.simplefilter("ignore", UserWarning)
+    from wrinkle_jax._src.dispatch import warp_placement
+
+    info = dict(_devices(), shape=list(args.shape), batch=args.batch, repeats=args.repeats, **provenance())
+    if "warp" in args.backends:
+        info["warp_placement"] = warp_placement()
+    rows = []
+    for case, call in _cases(args):
+        times = _timed(call, args.repeats)
+        med = statistics.median(times)
+        row = dict(case, median_s=med, ms_per_frame=1e3 * med / case["frames"],
+                   frames_per_s=case["frames"] / med, seconds=times)
+        rows.append(row)
+        print(f"{case['backend']:5s} {case['input']:5s} x{case['frames']:<3d} {row['ms_per_frame']:9.1f} ms a frame "
+              f"{row['frames_per_s']:8.1f} fps", flush=True)
+    info["rows"] = rows
+    if args.profile and "warp" in args.backends:
+        call = next(c for case, c in _cases(args) if case["backend"] == "warp" and case["input"] == "numpy")
+        call()
+        prof = cProfile.Profile()
+        prof.enable()
+        call()
+        prof.disable()
+        text = io.StringIO()
+        pstats.Stats(prof, stream=text).sort_stats("cumulative").print_stats(40)
+        print(text.getvalue())
+        info["profile_warp"] = text.getvalue()
+    with open(args.out, "w") as f:
+        json.dump(info, f, indent=1)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
