@@ -76,8 +76,9 @@ def warp_placement(default_backend: str | None = None, cuda: bool | None = None)
 
     "jax" when JAX's default backend is a GPU and Warp sees CUDA: the arrays go to JAX's default device
     (`warp_arrays`) and the kernels run there through their JAX path, on the device the "jax" backend
-    uses. Otherwise "numpy": the kernels' NumPy path on Warp's CPU, which cuts each pass into row bands
-    launched from threads (its JAX-callable path on the CPU runs one launch, on one core).
+    uses. Otherwise "numpy": the kernels' NumPy path on Warp's CPU. Both paths run the same launches
+    (row bands from threads on the CPU); on the CPU the JAX-callable path only adds the FFI call and
+    its copies, so it is kept for the GPU, where it saves the transfers to and from the host.
 
     Args:
       default_backend: JAX's default backend name ("cpu", "gpu", ...); None asks `jax.default_backend()`.
