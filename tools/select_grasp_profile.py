@@ -3,13 +3,16 @@
     python tools/select_grasp_profile.py sg.json                       # 480x640, batch 8, jax and warp
     python tools/select_grasp_profile.py sg.json --profile             # and a cProfile of one warp call
     python tools/select_grasp_profile.py sg.json --shape 120 160 --batch 2 --repeats 3   # a quick check
+    python tools/select_grasp_profile.py sg.json --kernels             # and two kernels on each placement
 
 Each case is select_grasp with its defaults (the "graspability" strategy, the cloth segmented from the
 colour image) on NumPy inputs and on JAX inputs (jnp.asarray of the same arrays), one frame [H, W] and a
 batch [N, H, W] of sample frames (seeds 0..N-1). Two warm-up calls, then the median of --repeats; the
 call returns NumPy maps, so its time includes every transfer back. The JSON names the JAX devices,
 Warp's CUDA device if any, where the warp backend placed its kernels (`dispatch.warp_placement`) and the
-commit (benchmarks/_provenance.py).
+commit (benchmarks/_provenance.py). --kernels also times the Warp wrinkledness (select_grasp's defaults)
+and concavity (sigma window / 5) on one frame of float32 metres, given NumPy arrays (Warp's CPU) and given
+JAX arrays (their JAX-callable path on JAX's default device): what `warp_placement` chooses between.
 """
 from __future__ import annotations
 
@@ -82,6 +85,30 @@ def _cases(args):
                 yield dict(backend=backend, input=kind, frames=frames), call
 
 
+def _kernel_rows(args):
+    import jax.numpy as jnp
+    import numpy as np
+
+    from wrinkle_jax._src.dispatch import warp_kernels
+
+    one = _scenes(args.shape, 1)[0]
+    z = np.asarray(one.depth).astype(np.float32) / np.float32(1000.0)
+    intr = tuple(one.intrinsics)
+    k, kc = warp_kernels(), warp_kernels("concavity")
+    opts = dict(intrinsics=intr, normal_method="gradient", normal_window=9, depth_change_factor=0.02, window=33,
+                bins=(64, 64), voting="hard", joint=True, base=float(np.e), stride=1,
+                inclination_range=(0.0, float(np.pi / 2)), polar_cap=float(np.radians(10.0)))
+    calls = {"wrinkledness": lambda d: k.wrinkledness(d, **opts),
+             "concavity": lambda d: kc.concavity(d, intrinsics=intr, sigma=33 / 5)}
+    rows = []
+    for name, fn in calls.items():
+        for kind, d in (("numpy", z), ("jax", jnp.asarray(z))):
+            times = _timed(lambda fn=fn, d=d: np.asarray(fn(d)), args.repeats)
+            rows.append(dict(kernel=name, input=kind, median_s=statistics.median(times), seconds=times))
+            print(f"kernel {name:12s} {kind:5s} {1e3 * statistics.median(times):9.1f} ms", flush=True)
+    return rows
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("out", help="JSON file to write")
@@ -90,6 +117,7 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=5, help="timed calls after the warm-up (median; default 5)")
     p.add_argument("--backends", nargs="+", default=["jax", "warp"], choices=["numpy", "jax", "warp"])
     p.add_argument("--profile", action="store_true", help="print a cProfile of one warp call (one frame, NumPy)")
+    p.add_argument("--kernels", action="store_true", help="time two Warp kernels on NumPy and on JAX arrays")
     args = p.parse_args(argv)
     if args.batch < 2 or args.repeats < 1:
         p.error("--batch must be >= 2 and --repeats >= 1")
@@ -109,6 +137,8 @@ def main(argv=None):
         print(f"{case['backend']:5s} {case['input']:5s} x{case['frames']:<3d} {row['ms_per_frame']:9.1f} ms a frame "
               f"{row['frames_per_s']:8.1f} fps", flush=True)
     info["rows"] = rows
+    if args.kernels:
+        info["kernels"] = _kernel_rows(args)
     if args.profile and "warp" in args.backends:
         call = next(c for case, c in _cases(args) if case["backend"] == "warp" and case["input"] == "numpy")
         call()
