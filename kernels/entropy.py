@@ -23,7 +23,7 @@ import numpy as np
 
 from . import _runtime as rt
 from . import angles as ang
-from ._runtime import FLOATS, check_jax_device, is_jax, jax_callable, resolve_device, to_warp, wp
+from ._runtime import FLOATS, check_jax_device, eager_cached, is_jax, jax_callable, resolve_device, to_warp, wp
 from .entropy_block import BLOCK_BACKWARD_BINS, BLOCK_BINS, BLOCK_HOLD, BLOCK_MAX_COLS  # noqa: F401 (tests)
 from .entropy_block import BlockScratch, block_backward_kernel, block_forward_kernel, grad_f64_kernel, sums_map_kernel
 from .entropy_engine import BACKWARD, HARD, SOFT, Window, logs_kernel, q_unit, qtable_kernel, walk_kernel
@@ -290,7 +290,7 @@ def _jax_fn(dtype, opts_key, config):
         return adj_inc, adj_az, None
 
     entropy_fn.defvjp(fwd, bwd)
-    return entropy_fn
+    return eager_cached(entropy_fn)
 
 
 def angle_entropy(inclination, azimuth, *, valid=None, window, bins, voting, joint, base, stride,

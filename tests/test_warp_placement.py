@@ -135,3 +135,20 @@ def test_kernels_receive_device_arrays_on_a_gpu(scene):
     assert isinstance(entropy, jax.Array) and {d.platform for d in entropy.devices()} == {"gpu"}
     r = wj.select_grasp(scene.depth, rgb=scene.rgb, intrinsics=scene.intrinsics, backend="warp", **OPTS)
     assert r.params["backend"] == "warp" and isinstance(r.maps["graspability"], np.ndarray)
+
+
+def test_eager_jax_path_compiles_once_per_shape(scene, caplog):
+    """The kernels' JAX functions are jitted where they are made: a second eager select_grasp on device
+    arrays compiles nothing. Before, every eager call traced and compiled each kernel's ffi_call again
+    (about 10 ms a kernel on this CPU; on an H200 it made the GPU placement slower than the host's)."""
+    import logging
+
+    run = lambda: wj.select_grasp(scene.depth, rgb=scene.rgb, intrinsics=scene.intrinsics, backend="warp",
+                                  _warp_placement="jax", **OPTS)
+    first = run()
+    with jax.log_compiles(True), caplog.at_level(logging.WARNING):
+        caplog.clear()
+        second = run()
+    compiled = [r.getMessage() for r in caplog.records if r.getMessage().startswith("Compiling")]
+    assert compiled == [], compiled
+    assert second.pixel == first.pixel
