@@ -35,7 +35,9 @@ def items_of(args):
         from wrinkle_jax._src.cloth.scene import load_scenes
 
         scenes = [s for f in args.families_file for s in load_scenes(f)[:args.limit]]
-        return family_items(scenes, shape=tuple(args.shape)), {s.scene_id: s.family for s in scenes}
+        cams = True if args.cameras else None
+        return (family_items(scenes, shape=tuple(args.shape), cameras=cams),
+                {s.scene_id: s.family for s in scenes})
     from wrinkle_jax._src.cloth.sceneset import load_scene_set
 
     scenes = [s for name in args.sets for s in load_scene_set(name)[:args.limit]]
@@ -75,6 +77,8 @@ def main(argv=None):
     ap.add_argument("--strategies", nargs="+", default=list(STRATEGIES), choices=list(STRATEGIES))
     ap.add_argument("--shape", type=int, nargs=2, default=(240, 320), metavar=("H", "W"))
     ap.add_argument("--backend", default="warp", choices=("numpy", "jax", "warp"))
+    ap.add_argument("--cameras", action="store_true", help="--families-file: each scene under its sampled camera "
+                    "(held-out cameras for held-out scenes), as evaluate_families.py --cameras")
     ap.add_argument("--out", default="wrinkle-jax-results/edge")
     args = ap.parse_args(argv)
     if any(m < 0 for m in args.margins):
