@@ -252,7 +252,10 @@ def _result(proc):
 
 def test_sharded_frames_identical_on_four_host_devices():
     pytest.importorskip("warp")
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    # four host devices added to the session's XLA_FLAGS (conftest's optimisation level kept: replacing
+    # the flags compiled this child's programs at full LLVM optimisation)
+    flags = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4").strip()
+    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu")
     atol, rtol = ENTROPY[("float32", "jax")]
     assert ENTROPY[("float32", "warp")] == (atol, rtol)
     proc = subprocess.run([sys.executable, "-c", _SHARDED_SCRIPT, str(atol), str(rtol)], env=env,
