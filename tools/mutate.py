@@ -61,11 +61,11 @@ TARGETS = {
     "jax_descriptors": ("wrinkle_jax/_src/jax_impl/descriptors.py", "tests/test_descriptors.py -k 'not warp'"),
     "jax_graspability": ("wrinkle_jax/_src/jax_impl/graspability.py", "tests/test_graspability.py -k 'not warp'"),
     "jax_multiscale": ("wrinkle_jax/_src/jax_impl/multiscale.py", "tests/test_multiscale.py -k 'not warp'"),
-    "warp_engine": ("kernels/entropy_engine.py", "tests/test_entropy.py -k warp"),
-    "warp_votes": ("kernels/entropy_votes.py", "tests/test_entropy.py -k warp"),
-    "warp_block": ("kernels/entropy_block.py", "tests/test_entropy.py -k warp"),
-    "warp_plan": ("kernels/entropy_plan.py", "tests/test_entropy.py -k warp"),
-    "warp_entropy": ("kernels/entropy.py", "tests/test_entropy.py -k warp"),
+    "warp_engine": ("kernels/entropy_engine.py", "tests/test_entropy.py tests/test_entropy_warp.py -k warp"),
+    "warp_votes": ("kernels/entropy_votes.py", "tests/test_entropy.py tests/test_entropy_warp.py -k warp"),
+    "warp_block": ("kernels/entropy_block.py", "tests/test_entropy.py tests/test_entropy_warp.py -k warp"),
+    "warp_plan": ("kernels/entropy_plan.py", "tests/test_entropy.py tests/test_entropy_warp.py -k warp"),
+    "warp_entropy": ("kernels/entropy.py", "tests/test_entropy.py tests/test_entropy_warp.py -k warp"),
     "wrinkledness_stage": ("wrinkle_jax/_src/ext_wrinkledness.py", "tests/test_wrinkledness.py tests/test_api.py"),
 }
 
