@@ -21,6 +21,14 @@ def run(args, capsys):
     return rc, out.out, out.err
 
 
+class Ran:
+    """main(args) in this process, read as a finished process is (returncode, stdout, stderr), for the
+    checks a subprocess needs no fresh interpreter for (what the command prints, writes and refuses)."""
+
+    def __init__(self, args, capsys):
+        self.returncode, self.stdout, self.stderr = run(list(map(str, args)), capsys)
+
+
 def test_default_runs_on_the_sample_scene_and_writes_json_and_figure(tmp_path, capsys):
     rc, out, err = run(["--out", str(tmp_path), "--window", "17", "--bins", "32"], capsys)
     assert rc == 0, err
@@ -96,7 +104,10 @@ def test_console_script_installed():
 
 
 # ------------------------------------------------------------------------------------ as a user runs it
-# Real subprocesses of `python -m wrinkle_jax`, from a folder outside the repository.
+# Real subprocesses of `python -m wrinkle_jax`, from a folder outside the repository, where a fresh
+# interpreter is what is checked: the default command, warnings printed once, a child's file-size limit,
+# hidden optional packages, Warp's start-up lines. What the command prints, writes and refuses is
+# checked through main() in this process (Ran), which the subprocess runs too.
 
 FAST = ["--window", "9", "--bins", "16"]
 
@@ -137,13 +148,14 @@ def two_frames(frames, tmp_path_factory):
     return cli([frames / "a.npy", str(frames / "b*.npy"), "--out", out, *FAST], tmp), out
 
 
-def test_version_and_module_entry_point(tmp_path):
+def test_version_and_module_entry_point(tmp_path, capsys):
     from importlib.metadata import version
 
-    p = cli(["--version"], tmp_path)
-    assert p.returncode == 0 and p.stdout.strip() == f"wrinkle-jax {wj.__version__}", p
+    with pytest.raises(SystemExit) as e:  # argparse's version action: main() in this process
+        main(["--version"])
+    assert e.value.code in (0, None) and capsys.readouterr().out.strip() == f"wrinkle-jax {wj.__version__}"
     assert wj.__version__ == version("wrinkle-jax")
-    p = cli(["--help"], tmp_path)
+    p = cli(["--help"], tmp_path)  # `python -m wrinkle_jax`: a real subprocess
     assert p.returncode == 0 and "--depth-unit" in p.stdout and "--intrinsics" in p.stdout
 
 
@@ -155,8 +167,8 @@ def test_default_command_gives_the_readme_grasp(tmp_path):
     assert "pixel (row 291, col 369)" in p.stdout and "score 0.9851" in p.stdout
 
 
-def test_grasp_json_describes_itself(frames, tmp_path):
-    p = cli([frames / "a.npy", "--out", tmp_path, "--no-figure", "--intrinsics", frames / "K.json", *FAST], tmp_path)
+def test_grasp_json_describes_itself(frames, tmp_path, capsys):
+    p = Ran([frames / "a.npy", "--out", tmp_path, "--no-figure", "--intrinsics", frames / "K.json", *FAST], capsys)
     assert p.returncode == 0, p.stderr
     d = json.loads((tmp_path / "grasp.json").read_text())
     assert d["version"] == wj.__version__ and d["depth_unit"] == 0.001  # uint16 frame: millimetres
@@ -193,14 +205,14 @@ def test_several_files_and_globs_write_one_result_each_and_jsonl(frames, two_fra
     assert lines[1]["pixel"] == [lines[0]["pixel"][0], 159 - lines[0]["pixel"][1]]
 
 
-def test_unmatched_glob_and_bad_intrinsics_are_one_line(frames, tmp_path):
-    one_line_error(cli([str(tmp_path / "nothing*.npy"), "--out", tmp_path / "o"], tmp_path), "no file matches")
-    one_line_error(cli([frames / "a.npy", "--intrinsics", "1", "2", "--out", tmp_path / "o"], tmp_path),
+def test_unmatched_glob_and_bad_intrinsics_are_one_line(frames, tmp_path, capsys):
+    one_line_error(Ran([str(tmp_path / "nothing*.npy"), "--out", tmp_path / "o"], capsys), "no file matches")
+    one_line_error(Ran([frames / "a.npy", "--intrinsics", "1", "2", "--out", tmp_path / "o"], capsys),
                    "four numbers")
 
 
 @pytest.mark.parametrize("case", ["existing file", "under a file", "no permission"])
-def test_bad_out_is_refused_before_any_work(case, frames, tmp_path):
+def test_bad_out_is_refused_before_any_work(case, frames, tmp_path, capsys):
     (tmp_path / "f").write_text("keep me")
     out = {"existing file": tmp_path / "f", "under a file": tmp_path / "f" / "sub"}.get(case)
     words = [repr(str(out)), "existing file" if case == "existing file" else "which is a file"]
@@ -210,7 +222,7 @@ def test_bad_out_is_refused_before_any_work(case, frames, tmp_path):
         else:
             (tmp_path / "ro").mkdir(mode=0o555)
             out, words = tmp_path / "ro" / "out", ["cannot be created", "denied"]
-    p = cli([frames / "a.npy", "--out", out, *FAST], tmp_path)
+    p = Ran([frames / "a.npy", "--out", out, *FAST], capsys)
     one_line_error(p, *words)
     assert (tmp_path / "f").read_text() == "keep me"
 
