@@ -284,13 +284,14 @@ def test_scales_dry_run_on_cpu(tmp_path, capsys, monkeypatch):
     import scales
 
     # the interleaved blocks shortened from 0.25 s to 0.02 s of calls (still an untimed call and at
-    # least one timed one each): 12 ratios x 3 rounds x 2 blocks of 0.25 s were 18 s of timing alone
+    # least one timed one each): 12 ratios x 3 rounds x 2 blocks of 0.25 s were 18 s of timing alone;
+    # two rounds (a b, then b a: both orders, the medians over rounds) instead of three
     monkeypatch.setattr(scales, "interleaved", functools.partial(scales.interleaved, block_s=0.02))
     out = tmp_path / "res"
     assert scales.main(["--sections", "window,targets,memory", "--backends", "jax,warp", "--peers", "skimage",
                         "--sweep-size", "72x88", "--windows", "15,65", "--target-size", "72x88", "--memory-size", "72x88",
                         "--scenes", "masked,full",
-                        "--repeats", "1", "--budget", "0.2", "--interleave", "3", "--out", str(out), "--tag", "t"]) == 0
+                        "--repeats", "1", "--budget", "0.2", "--interleave", "2", "--out", str(out), "--tag", "t"]) == 0
     (js,) = out.glob("scales-cpu-t-*.json")
     assert js.with_suffix(".png").exists()
     rec = json.loads(js.read_text())
@@ -306,7 +307,7 @@ def test_scales_dry_run_on_cpu(tmp_path, capsys, monkeypatch):
     m2 = [c for c in rec["targets"] if c["target"].startswith("M2 CPU")]
     assert len(m2) == 4 and all(c["status"] == "not measured" for c in m2)
     for c in ratios:
-        assert c["interleaved_rounds"] == 3 and c["ratio"] == pytest.approx(c["interleaved_s"][0] / c["interleaved_s"][1])
+        assert c["interleaved_rounds"] == 2 and c["ratio"] == pytest.approx(c["interleaved_s"][0] / c["interleaved_s"][1])
         faster = "faster" in c["target"]
         assert c["status"] == ("pass" if (c["ratio"] >= c["limit"] if faster else c["ratio"] <= c["limit"]) else "miss")
     mem = {c["target"].split(": ")[1].split(" (")[0]: c for c in rec["targets"] if c["target"].startswith("peak memory")}
