@@ -34,9 +34,14 @@ import os
 # the environment): the suite's time is mostly XLA compiling many small programs once each, and the LLVM
 # optimisation is most of that. The programs are the same (HLO passes and fast-math settings unchanged;
 # rounding can differ in the last bit where LLVM would have fused a multiply-add, which every tolerance
-# already allows). Set before JAX creates its CPU client; a level already in XLA_FLAGS wins.
-if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+# already allows). For the same reason XLA:CPU's elemental IR emitters instead of its MLIR fusion
+# emitters (--xla_cpu_use_fusion_emitters=false): the same HLO fusions, emitted straight to LLVM IR
+# without the MLIR pipeline, the larger part of compiling the suite's small programs (rounding can
+# differ in the last bits, as above).
+# Set before JAX creates its CPU client; a setting already in XLA_FLAGS wins.
+for _flag, _value in (("--xla_backend_optimization_level", "0"), ("--xla_cpu_use_fusion_emitters", "false")):
+    if _flag not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" {_flag}={_value}").strip()
 
 import jax  # noqa: E402
 import numpy as np

@@ -1,4 +1,7 @@
 """select_grasp on a batch [N, H, W]: per-frame results equal to the single-frame calls, on every backend."""
+import os
+import subprocess
+import sys
 import warnings
 
 import numpy as np
@@ -39,6 +42,16 @@ CASES = [(be, s, {}) for be in ("numpy", "jax", "warp") for s in ("graspability"
 ]
 
 
+# The batch's maps equal the single-frame calls' bit for bit in the programs XLA:CPU builds with its MLIR
+# fusion emitters, its default and what users run. tests/conftest.py turns them off for the suite's
+# compile time, and under the elemental emitters a batched float32 graspability or volume map can differ
+# from the single frame's in the last bit (the batched program is another program). Under that setting
+# the check runs in one child pytest with the emitters on (the session's other flags kept), not here.
+_FUSION_EMITTERS_OFF = "--xla_cpu_use_fusion_emitters=false" in os.environ.get("XLA_FLAGS", "")
+
+
+@pytest.mark.skipif(_FUSION_EMITTERS_OFF, reason="run with XLA's fusion emitters by "
+                    "test_each_frame_is_its_single_frame_call_under_the_default_xla_emitters")
 @pytest.mark.parametrize("backend,strategy,kw", CASES, ids=[f"{b}-{s}" for b, s, _ in CASES])
 def test_each_frame_of_a_batch_is_its_single_frame_call(batch, backend, strategy, kw):
     depth, rgb, intr = batch
@@ -49,6 +62,16 @@ def test_each_frame_of_a_batch_is_its_single_frame_call(batch, backend, strategy
         one = wj.select_grasp(depth[i], rgb=rgb[i], **kw)
         assert isinstance(one, wj.GraspResult)
         assert_same_result(one, got)
+
+
+@pytest.mark.skipif(not _FUSION_EMITTERS_OFF, reason="the check runs in this process")
+def test_each_frame_is_its_single_frame_call_under_the_default_xla_emitters():
+    flags = os.environ["XLA_FLAGS"].replace("--xla_cpu_use_fusion_emitters=false", "--xla_cpu_use_fusion_emitters=true")
+    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", __file__, "-k",
+                        "test_each_frame_of_a_batch_is_its_single_frame_call"], env=dict(os.environ, XLA_FLAGS=flags),
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-6000:] + r.stderr[-2000:]
+    assert f"{len(CASES)} passed" in r.stdout, r.stdout[-3000:]
 
 
 def test_a_mask_for_every_frame_or_one_for_all(batch):
