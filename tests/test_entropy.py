@@ -365,3 +365,16 @@ def test_import_wrinkle_jax_does_not_import_warp_and_missing_warp_says_how_to_in
         "    assert 'pip install warp-lang' in str(e), e\nelse:\n    raise SystemExit('no ImportError')\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_soft_vote_share_below_the_count_floor_is_no_vote_in_jax_as_in_the_reference():
+    """A soft vote this close to an azimuth bin's edge leaves a share of about 1.7e-9 in the next bin;
+    the spec drops counts <= COUNT_FLOOR (1e-9) after the window sum. JAX kept them: 3.7e-9 apart from
+    the reference (hypothesis found it, tolerance 1e-9)."""
+    inc = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)
+    for az0 in (3.639e-9, 1e-10, 5e-10):
+        az = np.full((3, 3), az0)
+        opts = dict(window=3, bins=(3, 3), voting="soft", joint=True, polar_cap=0.0)
+        ref = wj.angle_entropy(inc, az, backend="numpy", **opts)
+        out = wj.angle_entropy(jnp.asarray(inc), jnp.asarray(az), backend="jax", chunk=5, **opts)
+        assert_close(ENTROPY, np.float64, "jax", out, ref)

@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..reference.entropy import COUNT_FLOOR
 from . import angles
 from .entropy_config import JaxEntropyConfig, default_config
 
@@ -288,14 +289,14 @@ def _clogc_whole(c):
 
 
 def _clogc(c):
-    pos = c > 0
+    pos = c > COUNT_FLOOR
     # Double where: d(c log c)/dc = log c + 1 is -inf at c = 0.
     return jnp.where(pos, c * jnp.log(jnp.where(pos, c, 1)), 0)
 
 
 def _dclogc(c):
-    """d(c log c)/dc = log c + 1, taken as 0 where c = 0 (no vote of the bin in the window)."""
-    pos = c > 0
+    """d(c log c)/dc = log c + 1, taken as 0 where c <= COUNT_FLOOR (no vote of the bin in the window)."""
+    pos = c > COUNT_FLOOR
     return jnp.where(pos, jnp.log(jnp.where(pos, c, 1)) + 1, 0)
 
 

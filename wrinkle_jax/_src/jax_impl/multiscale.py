@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..reference.multiscale import GEOMETRIC_ZERO
-from .entropy import box_sum, entropy_from_sums, strided_grid
+from .entropy import COUNT_FLOOR, box_sum, entropy_from_sums, strided_grid
 
 
 def integral_image(img):
@@ -61,7 +61,7 @@ def sum_clogc_multi(codes, weights, n_codes, windows, stride, chunk):
             votes = jnp.sum(jnp.where(hit, weights[:, None], 0), axis=0)
             for win in windows:
                 c = box_sum(votes, win, stride)
-                pos = c > 0
+                pos = c > COUNT_FLOOR
                 # Double where: d(c log c)/dc = log c + 1 is -inf at c = 0.
                 out.append(jnp.sum(jnp.where(pos, c * jnp.log(jnp.where(pos, c, 1)), 0), axis=0))
         return acc + jnp.stack(out), None

@@ -20,6 +20,12 @@ import numpy as np
 from . import angles
 
 
+# A bin count at or below this is no vote (the spec, for every backend): the integral image leaves
+# round-off of about 1e-13 in empty bins; a real soft-vote share that small adds at most 2.1e-8 to the
+# window's sum of c log c. JAX (jax_impl.entropy) and Warp (kernels/entropy_engine.py) apply it too.
+COUNT_FLOOR = 1e-9
+
+
 def strided_grid(n, stride):
     return np.arange(0, n, stride)
 
@@ -88,7 +94,7 @@ def sum_clogc_multi(codes, weights, n_codes, windows, stride):
         for si, win in enumerate(windows):
             c = box_from_integral(integral, win, oi * stride, oj * stride, origin=(ra, ca))
             # Round-off in the integral image can leave -1e-13 where a bin is empty.
-            c = np.where(c > 1e-9, c, 0.0)
+            c = np.where(c > COUNT_FLOOR, c, 0.0)
             acc[si, oi[0] : oi[-1] + 1, oj[0] : oj[-1] + 1] += c * np.log(np.where(c > 0, c, 1.0))
     return acc
 
