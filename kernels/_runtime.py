@@ -202,8 +202,8 @@ def differentiable(forward, backward, save=None):
 
 def eager_cached(fn):
     """`fn` under jax.jit. Called eagerly (select_grasp's stages on device arrays), a jax_callable's
-    ffi_call is traced and compiled again at every call (about 10 ms on the CPU, more for CUDA, per
-    kernel); a jit around the cached function compiles once per shape. Inside a caller's jit it inlines."""
+    ffi_call is traced and compiled again at every call, per kernel; a jit around the cached function
+    compiles once per shape. Inside a caller's jit it inlines."""
     return jax.jit(fn)
 
 

@@ -31,6 +31,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, ".."))
 sys.path.insert(0, os.path.join(HERE, "..", "benchmarks"))
 from _provenance import provenance  # noqa: E402
+from extensions_warp import timed  # noqa: E402
 
 
 def _scenes(shape, n):
@@ -43,14 +44,10 @@ def _scenes(shape, n):
 
 
 def _timed(fn, repeats):
+    """Seconds of `repeats` calls after two warm-ups (extensions_warp.timed adds the second: its own
+    warm-up, then the timed calls, each waiting for JAX results)."""
     fn()
-    fn()
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return times
+    return timed(fn, repeats)[1]
 
 
 def _devices():
