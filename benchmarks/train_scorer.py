@@ -31,6 +31,8 @@ def main(argv=None):
     ap.add_argument("--device", choices=("cpu", "gpu"), default="cpu")
     ap.add_argument("--shape", type=int, nargs=2, default=(120, 160), metavar=("H", "W"))
     ap.add_argument("--scenes", default="default", help="stored scene set name (load_scene_set)")
+    ap.add_argument("--family", default=None, help="instead of --scenes: a stored family (cloth_families_<F>_train "
+                    "split 80/20 into train and val by seed order, cloth_families_<F>_test the test split)")
     ap.add_argument("--limit", type=int, default=None, help="use only the first N scenes (quick runs)")
     ap.add_argument("--variants", nargs="+", default=["frozen", "nofeatures", "learned"])
     ap.add_argument("--epochs", type=int, default=40)
@@ -64,16 +66,27 @@ def main(argv=None):
 
     if args.device == "gpu" and jax.devices()[0].platform != "gpu":
         raise SystemExit(f"--device gpu but JAX sees {jax.devices()}")
-    states = load_scene_set(args.scenes)
-    if args.limit:
-        states = states[: args.limit]
-    splits = split_scene_set(states, seed=0)
+    if args.family:
+        from wrinkle_jax._src.cloth.sceneset import load_family_set
+
+        train, test = load_family_set(f"{args.family}_train"), load_family_set(f"{args.family}_test")
+        if args.limit:
+            train, test = train[: args.limit], test[: args.limit]
+        n_val = max(1, len(train) // 5)
+        splits = {"train": train[:-n_val], "val": train[-n_val:], "test": test}
+        states = train + test
+        args.scenes = f"families:{args.family}"
+    else:
+        states = load_scene_set(args.scenes)
+        if args.limit:
+            states = states[: args.limit]
+        splits = split_scene_set(states, seed=0)
     shape = tuple(args.shape)
     command = "python benchmarks/train_scorer.py " + " ".join(argv if argv is not None else sys.argv[1:])
     record = dict(command=command, machine=platform.node(), processor=platform.processor(),
                   jax=jax.__version__, device=str(jax.devices()[0]), scenes=args.scenes,
                   n_scenes=len(states), started=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), runs={})
-    stem = f"train_scorer-{args.device}-{shape[0]}x{shape[1]}" + (
+    stem = f"train_scorer-{args.device}-{shape[0]}x{shape[1]}" + (f"-{args.family}" if args.family else "") + (
         ("-eval" if args.scenes == "default" else f"-eval-{os.path.basename(args.scenes)}") if args.eval_only else "")
     results = args.results or os.path.join(RESULTS, stem + ".json")
     os.makedirs(os.path.dirname(results) or ".", exist_ok=True)
