@@ -40,11 +40,9 @@ def items_of(args):
                 {s.scene_id: s.family for s in scenes})
     from wrinkle_jax._src.cloth.sceneset import load_scene_set
 
-    scenes = [s for name in args.sets for s in load_scene_set(name)[:args.limit]]
-    fam = {}
-    for name in args.sets:
-        for s in load_scene_set(name)[:args.limit]:
-            fam[s.scene_id] = name
+    sets = {name: load_scene_set(name)[:args.limit] for name in args.sets}
+    scenes = [s for states in sets.values() for s in states]
+    fam = {s.scene_id: name for name, states in sets.items() for s in states}
     return family_items(scenes, shape=tuple(args.shape)), fam
 
 

@@ -35,7 +35,7 @@ from .ext_concavity import DEFAULT_CONCAVITY_SCALE
 from .dispatch import warp_placement
 from .frame import make_frame, to_bool
 from .reference.camera import depth_to_points
-from .strategies import REGISTRY, GraspContext
+from .strategies import MAPLESS, REGISTRY, GraspContext
 from .validation import Intrinsics
 
 STRATEGIES = tuple(REGISTRY)
@@ -331,7 +331,7 @@ def grasp_result(ctx: GraspContext, out, *, strategy, top_k, nms_radius, margin)
 
 def check_stride_on_cloth(stride, mask, strategy):
     """A stride grid with no pixel on the cloth would leave the grasp to an arbitrary pixel."""
-    if strategy in ("highest", "centroid") or strategy.startswith("learned"):
+    if strategy in MAPLESS or strategy.startswith("learned"):
         return  # full-resolution maps: the stride is not used
     stride = v.check_stride(stride, mask.shape)
     if stride > 1 and not mask[::stride, ::stride].any():

@@ -126,8 +126,9 @@ def reweighted_scores(ctx: GraspContext) -> Scores:
     sigma = o["window"] / 5 if o["concavity_sigma"] is None else o["concavity_sigma"]
     curv = concavity_of(ctx.backend_frame, v.check_positive_float("sigma", sigma))
     scale = v.check_positive_float("scale", o["concavity_scale"])
-    # The weight is one tanh: on the curvature's device (JAX) after a Warp curvature placed there, else NumPy.
-    be = "jax" if ctx.backend == "jax" or (ctx.backend == "warp" and ctx.placement == "jax") else "numpy"
+    # The weight is one tanh: where the curvature is (JAX for the JAX backend and a Warp curvature placed
+    # on JAX's device, NumPy for Warp's CPU).
+    be = "numpy" if isinstance(curv, np.ndarray) else "jax"
     weight = np.asarray(run(_weight_core, be, (curv,), scale=scale))
     r = w * weight[..., ::ctx.eopts.stride, ::ctx.eopts.stride]
     return Scores(r, ctx.eopts.stride, maps=dict(wrinkledness=w, reweighted=r),

@@ -18,8 +18,9 @@ table), measured so:
   came along).
 * **layers pinched**: the particles in the closed hand, grouped by their positions in the towel's
   rest grid (the flat towel: geodesic distance on the cloth), linked when at most `layer_link`
-  (3 cm, and never less than a grid cell's diagonal: grid neighbours are one piece of cloth) apart there; each group of each towel is one layer. A fold's crest gathered by the fingers is
-  one connected piece of cloth (one layer folded); the two layers of a flat two-layer fold, pinched
+  (3 cm, and never less than a grid cell's diagonal: grid neighbours are one piece of cloth) apart
+  there; each group of each towel is one layer. A fold's crest gathered by the fingers is one
+  connected piece of cloth (one layer folded); the two layers of a flat two-layer fold, pinched
   together, lie far apart in the rest grid (mirror images across the hinge) while touching in space:
   two groups, two layers. More than one is a failure.
 * **off the table** (reported; judged only when `min_off_table` is set): the share of the held towel's
