@@ -24,6 +24,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
 from _provenance import RESULTS  # noqa: E402
+from wrinkle_jax._src.atomic import write_json  # noqa: E402
 
 
 def main(argv=None):
@@ -110,8 +111,7 @@ def main(argv=None):
         for row in record["paired_ap"]:
             print(split + " AP {a} - {b}: {mean_diff:+.4f} (95 % bootstrap {ci95[0]:+.4f} .. {ci95[1]:+.4f}), "
                   "{a} better on {wins} of {n} scenes".format(**row), flush=True)
-        with open(results, "w") as f:
-            json.dump(record, f, indent=1)
+        write_json(results, record, indent=1)
         print("wrote", results)
         return
     models = {}
@@ -150,8 +150,7 @@ def main(argv=None):
         print("  val", {k: rep["metrics"]["val"][k] for k in ("success_rate", "n")},
               "test", {k: rep["metrics"]["test"][k] for k in ("success_rate", "n")}, flush=True)
         os.makedirs(os.path.dirname(results), exist_ok=True)
-        with open(results, "w") as f:
-            json.dump(record, f, indent=1)
+        write_json(results, record, indent=1)
     if "baselines" not in record:
         baselines()
     print("wrote", results)
@@ -187,8 +186,7 @@ def run_baselines(args, T, data, record, results):
         record["baselines"][name] = r
         print(f"baseline {name}: " + " ".join(f"{k} {r[k]['success_rate']:.3f} (mean AP {r[k]['mean_ap']:.3f})"
                                               for k in data), flush=True)
-    with open(results, "w") as f:
-        json.dump(record, f, indent=1)
+    write_json(results, record, indent=1)
 
 
 if __name__ == "__main__":
