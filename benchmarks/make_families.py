@@ -49,6 +49,7 @@ def build_parser():
     ap.add_argument("--max-frames", type=int, default=None)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--out", required=True)
+    ap.add_argument("--verbose", action="store_true", help="print the simulation's progress")
     return ap
 
 
@@ -69,7 +70,8 @@ def main(argv=None):
     for i in range(0, len(seeds), args.batch):
         chunk = list(seeds[i:i + args.batch])
         t0 = time.perf_counter()
-        scenes = simulate_scenes(args.family, chunk, cfg=cfg, batch=args.batch, device=args.device)
+        scenes = simulate_scenes(args.family, chunk, cfg=cfg, batch=args.batch, device=args.device,
+                                 verbose=args.verbose)
         wall = time.perf_counter() - t0
         batches.append({"seeds": [chunk[0], chunk[-1]], "scenes": len(chunk), "wall_s": round(wall, 2),
                         "s_per_scene": round(wall / len(chunk), 2)})
