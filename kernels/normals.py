@@ -204,7 +204,8 @@ def covariance_normals_kernel(
     row0: int,
     normals: wp.array3d(dtype=Any),
 ):
-    """Smallest eigenvector of the covariance of the window's same-surface points (>= 3 needed).
+    """Smallest eigenvector of the covariance of the window's same-surface points; NaN unless those
+    pixels span two image directions (the reference's normals_covariance says why).
 
     Offsets from the centre keep the sums small (as in the reference); the 3x3 eigenproblem is solved
     in float64 (wp.eig3, Jacobi). One thread per pixel, O(window^2) work.
@@ -216,6 +217,9 @@ def covariance_normals_kernel(
     s1 = type(p)(zero, zero, zero)
     s2 = wp.outer(s1, s1)
     count = int(0)
+    first_r = int(0)
+    first_c = int(0)
+    plane = bool(False)
     for dr in range(-half_window, half_window + 1):
         for dc in range(-half_window, half_window + 1):
             take = False
@@ -228,7 +232,13 @@ def covariance_normals_kernel(
                 count += 1
                 s1 = s1 + d
                 s2 = s2 + wp.outer(d, d)
-    ok = valid[n, r, c] != wp.uint8(0) and count >= 3
+                # The reference's off_line: a taken pixel off the image line through the centre and the first.
+                if first_r * dc - first_c * dr != 0:
+                    plane = True
+                if first_r == 0 and first_c == 0:
+                    first_r = dr
+                    first_c = dc
+    ok = valid[n, r, c] != wp.uint8(0) and plane
     if not ok:
         normals[n, r, c] = orient_and_normalize(s1, p, False)
         return

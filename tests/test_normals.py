@@ -173,6 +173,35 @@ def test_jax_normals_match_reference(method, data):
     assert_close(NORMALS, np.float64, "jax", np.abs(np.sum(ref_ok * out_ok, -1)), np.ones(len(ref_ok)))
 
 
+# Hypothesis' failing draw of test_jax_normals_match_reference[covariance] (window 3): a flat 0.7 m
+# frame with one raised column, cut off from its neighbours by a 2.3 cm step, whose depth steps by
+# 1e-14 m (the random walk's rounding) between rows 9 and 10.
+RIDGE = np.full((12, 16), 0.7)
+RIDGE[:, 13] = [0.7231249999999999] * 10 + [0.72312500000001] * 2
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_covariance_normals_need_pixels_off_one_image_line(backend):
+    """A window whose same-surface pixels lie on one image line has no covariance normal: the ridge's
+    three points per window are collinear in 3-D, so the smallest eigenvalue is (near) double and the
+    eigenvector was picked by the points' last ulp, which JAX and NumPy round differently (the ridge's
+    rows 9 and 10 differed by 6e-6 in n . n'). A two-pixel-wide ridge and the flat frame keep theirs."""
+    n = np.asarray(normals_on(backend, RIDGE, method="covariance", window=3))
+    assert np.all(np.isnan(n[:, 13]))
+    flat = np.ones(RIDGE.shape, bool)
+    flat[:, 13] = False
+    assert np.all(np.isfinite(n[flat]))
+    assert_close(NORMALS, np.float64, "jax", n[flat], wj.estimate_normals(RIDGE, method="covariance", window=3)[flat])
+    wide = RIDGE.copy()
+    wide[:, 12] = wide[:, 13]
+    n = np.asarray(normals_on(backend, wide, method="covariance", window=3))
+    np.testing.assert_allclose(n[1:-1, 12:14], np.broadcast_to([0.0, 0.0, -1.0], (10, 2, 3)), atol=1e-6)
+    diagonal = np.full((12, 16), 0.7)
+    diagonal[np.arange(12), np.arange(12)] = 0.75
+    assert np.all(np.isnan(np.asarray(normals_on(backend, diagonal, method="covariance", window=5))[np.arange(12),
+                                                                                                      np.arange(12)]))
+
+
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_normal_angles_conventions(backend):
     n = np.array([[0, 0, -1.0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0], [np.nan] * 3,

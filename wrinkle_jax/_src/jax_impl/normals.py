@@ -120,21 +120,28 @@ def normals_covariance(points, valid, window, depth_change_factor):
         return jax.lax.dynamic_slice(a, start, (h, w) + a.shape[2:])
 
     def body(k, carry):
-        cnt, s1, s2 = carry
+        cnt, s1, s2, first_r, first_c, plane = carry
         dr, dc = k // window - r, k % window - r
         dist = jnp.maximum(jnp.abs(dr), jnp.abs(dc)).astype(z.dtype)
         zn, vn = read(zp, dr, dc), read(vp, dr, dc)
         centre = (dr == 0) & (dc == 0)
         take = jnp.where(centre, valid, valid & vn & (jnp.abs(zn - z) <= depth_change_factor * z * dist))
         d = jnp.where(take[..., None], read(pp, dr, dc) - points, 0)
-        return cnt + take, s1 + d, s2 + d[..., :, None] * d[..., None, :]
+        # The reference's off_line: is a taken pixel off the image line through the centre and the first?
+        off = take & (first_r * dc - first_c * dr != 0)
+        new = take & (first_r == 0) & (first_c == 0)
+        first_r = jnp.where(new, dr, first_r).astype(jnp.int32)
+        first_c = jnp.where(new, dc, first_c).astype(jnp.int32)
+        return cnt + take, s1 + d, s2 + d[..., :, None] * d[..., None, :], first_r, first_c, plane | off
 
+    zeros = jnp.zeros(z.shape, jnp.int32)
     init = (jnp.zeros(z.shape, points.dtype), jnp.zeros(points.shape, points.dtype),
-            jnp.zeros(points.shape[:2] + (3, 3), points.dtype))
-    cnt, s1, s2 = jax.lax.fori_loop(0, window * window, body, init)
+            jnp.zeros(points.shape[:2] + (3, 3), points.dtype), zeros, zeros, jnp.zeros(z.shape, bool))
+    cnt, s1, s2, _, _, plane = jax.lax.fori_loop(0, window * window, body, init)
     mean = s1 / jnp.maximum(cnt, 1)[..., None]
     cov = s2 / jnp.maximum(cnt, 1)[..., None, None] - mean[..., :, None] * mean[..., None, :]
-    ok = valid & (cnt >= 3)
+    # As the reference: NaN unless the same-surface pixels span two image directions (not one line).
+    ok = valid & plane
     # Distinct eigenvalues where invalid: eigh's gradient divides by eigenvalue gaps.
     cov = jnp.where(ok[..., None, None], cov, jnp.diag(jnp.array([1.0, 2.0, 3.0], points.dtype)))
     _, vecs = jnp.linalg.eigh(cov)

@@ -80,13 +80,34 @@ def normals_gradient(points, valid, window, depth_change_factor):
     return orient_and_normalize(n, points, ok)
 
 
+def off_line(first_r, first_c, take, dr, dc):
+    """One step of the covariance normal's support test over a window's offsets (dr, dc).
+
+    (first_r, first_c) is the first taken offset other than the centre so far ((0, 0): none yet). Returns (first_r, first_c,
+    off): `off` where `take` and (dr, dc) is not on the line through the centre and the first taken
+    offset. Integer cross products of window offsets: exact in every backend and dtype.
+    """
+    off = take & (first_r * dc - first_c * dr != 0)
+    new = take & (first_r == 0) & (first_c == 0)
+    return np.where(new, dr, first_r), np.where(new, dc, first_c), off
+
+
 def normals_covariance(points, valid, window, depth_change_factor):
-    """Covariance (local PCA) normals over a window x window neighbourhood; needs >= 3 points."""
+    """Covariance (local PCA) normals over a window x window neighbourhood.
+
+    Needs same-surface pixels that do not all lie on one image line (so >= 3 points): points back-projected
+    from one image line lie in a plane through the camera, so their PCA normal is either that plane's,
+    seen edge-on (n . p = 0, the orientation undefined), or, where they are also collinear in 3-D, any
+    vector of a two-dimensional eigenspace that the points' last rounding picks. NaN there, as where
+    the gradient method has no differences in both image directions.
+    """
     z = points[..., 2]
     h = window // 2
     cnt = np.zeros(z.shape, points.dtype)
     s1 = np.zeros(points.shape, points.dtype)
     s2 = np.zeros(points.shape[:2] + (3, 3), points.dtype)
+    first_r = first_c = np.zeros(z.shape, np.int64)
+    plane = np.zeros(z.shape, bool)
     for dr in range(-h, h + 1):
         for dc in range(-h, h + 1):
             take = valid if not (dr or dc) else continuous(z, valid, dr, dc, depth_change_factor)
@@ -95,9 +116,11 @@ def normals_covariance(points, valid, window, depth_change_factor):
             cnt += take
             s1 += d
             s2 += d[..., :, None] * d[..., None, :]
+            first_r, first_c, off = off_line(first_r, first_c, take, dr, dc)
+            plane |= off
     mean = s1 / np.maximum(cnt, 1)[..., None]
     cov = s2 / np.maximum(cnt, 1)[..., None, None] - mean[..., :, None] * mean[..., None, :]
-    ok = valid & (cnt >= 3)
+    ok = valid & plane
     cov = np.where(ok[..., None, None], cov, np.eye(3, dtype=points.dtype))
     _, vecs = np.linalg.eigh(cov.astype(np.float64))
     n = vecs[..., :, 0].astype(points.dtype)
