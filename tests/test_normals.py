@@ -197,9 +197,11 @@ def test_covariance_normals_need_pixels_off_one_image_line(backend):
     n = np.asarray(normals_on(backend, wide, method="covariance", window=3))
     np.testing.assert_allclose(n[1:-1, 12:14], np.broadcast_to([0.0, 0.0, -1.0], (10, 2, 3)), atol=1e-6)
     diagonal = np.full((12, 16), 0.7)
-    diagonal[np.arange(12), np.arange(12)] = 0.75
-    assert np.all(np.isnan(np.asarray(normals_on(backend, diagonal, method="covariance", window=5))[np.arange(12),
-                                                                                                      np.arange(12)]))
+    on = np.arange(12), np.arange(12)
+    diagonal[on] = 0.75
+    n = np.asarray(normals_on(backend, diagonal, method="covariance", window=5))
+    assert np.all(np.isnan(n[on]))
+    assert np.all(np.isfinite(n[:, 13:]))
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

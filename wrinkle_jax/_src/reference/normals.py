@@ -83,9 +83,10 @@ def normals_gradient(points, valid, window, depth_change_factor):
 def off_line(first_r, first_c, take, dr, dc):
     """One step of the covariance normal's support test over a window's offsets (dr, dc).
 
-    (first_r, first_c) is the first taken offset other than the centre so far ((0, 0): none yet). Returns (first_r, first_c,
-    off): `off` where `take` and (dr, dc) is not on the line through the centre and the first taken
-    offset. Integer cross products of window offsets: exact in every backend and dtype.
+    (first_r, first_c) is the first taken offset other than the centre so far ((0, 0): none yet).
+    Returns (first_r, first_c, off): `off` where `take` and (dr, dc) is not on the image line through
+    the centre and the first taken offset. Integer cross products of window offsets: exact in every
+    backend and dtype, so every backend gives NaN at the same pixels.
     """
     off = take & (first_r * dc - first_c * dr != 0)
     new = take & (first_r == 0) & (first_c == 0)
