@@ -81,6 +81,9 @@ class Gripper:
     t_judge: float = 0.8           # time for that rise (the last quarter of it at rest); the judge's hand
                                    # rises at the lift's mean speed (a faster rise shook a fold loose)
     min_lifted: float = 0.02       # simulate_grasps: share of particles risen > lift / 2 for success
+    reach_tilt: float | None = math.radians(25)  # an approach an obstacle blocks is replanned with the
+                                   # axis tilted up to this (and turned); None: every pose as given
+    reach_tolerance: float = 0.003  # blocked: an obstacle holds the fingers this much above their grip
 
     def __post_init__(self):
         if self.hand not in HANDS:
@@ -94,6 +97,10 @@ class Gripper:
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
                 raise ValueError(f"Gripper.{name} must be None or a finite speed > 0 [m/s], got {v!r}.")
+        if self.reach_tilt is not None and not (0 <= self.reach_tilt < math.pi / 4):
+            raise ValueError(f"Gripper.reach_tilt must be None or in [0, 45) degrees [rad], got {self.reach_tilt!r}.")
+        if not (math.isfinite(self.reach_tolerance) and self.reach_tolerance >= 0):
+            raise ValueError(f"Gripper.reach_tolerance must be a finite length >= 0 [m], got {self.reach_tolerance!r}.")
         if not (0 <= self.t_hold and 0 <= self.t_judge and abs(self.tilt) < math.pi / 4):
             raise ValueError(f"Gripper needs t_hold, t_judge >= 0 and |tilt| < 45 degrees, got "
                              f"{self.t_hold}, {self.t_judge}, {self.tilt}.")
@@ -197,17 +204,112 @@ def _lowest_tip(g: Gripper, pose: HandPose, r: float) -> float:
     return float(lowest)
 
 
-def _support_under_hand(scene: ClothScene, g: Gripper, pose: HandPose) -> float:
-    """The highest support (table, obstacle) under the point and the fingertips' closing paths."""
-    dirs, _ = _finger_layout(g, pose)
-    frame = pose.frame()
-    pts = [(pose.x, pose.y)]
-    for d in dirs:
-        for r in np.linspace(g.closed_radius, g.opening / 2 + g.finger_radius, 6):
-            p = frame @ (r * d)
-            pts.append((pose.x + p[0], pose.y + p[1]))
-    xy = np.array(pts)
-    return float(np.max(scene.support_height(xy[:, 0], xy[:, 1])))
+# Unit vectors of a sphere's lower half (world frame): the points of a fingertip sphere that can meet a
+# support below it (the bottom, three rings out to the equator).
+_LOWER = np.concatenate([[[0.0, 0.0, -1.0]]] + [
+    np.stack([rho * np.cos(a), rho * np.sin(a), np.full_like(a, -math.sqrt(1 - rho * rho))], 1)
+    for rho in (0.5, 0.866, 1.0) for a in [np.linspace(0, 2 * np.pi, 8, endpoint=False)]])
+_REACH_TILT_STEP = math.radians(5)
+_REACH_AZIMUTHS = 16
+_REACH_YAWS = 8  # yaw offsets tried within the hand's symmetry (120 degrees; the jaw's 180)
+
+
+def _hand_points(g: Gripper, rotations, frames) -> np.ndarray:
+    """[C, N, 3] offsets (world axes) from the hand's origin of points on its fingers' surfaces along
+    the whole close (finger radius from open to closed), for C orientations (yaws [C], frames [C, 3, 3]).
+    A finger capsule is the spheres along its axis, each by its lower half; a pad is its box's corners,
+    edges and faces on a grid (thickness x width x length)."""
+    fr, length, n = g.finger_radius, g.finger_length, g.n_fingers
+    radii = np.linspace(g.closed_radius, g.opening / 2, 6)
+    heights = np.array([0.0, 0.01, 0.02, 0.035, 0.05, length])  # along the finger from its tip
+    ang = np.asarray(rotations, float)[:, None] + 2 * np.pi / n * np.arange(n)
+    d = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], -1)  # [C, F, 3]
+    side = np.stack([-np.sin(ang), np.cos(ang), np.zeros_like(ang)], -1)
+    up = np.array([0.0, 0.0, 1.0])
+    if g.hand == "three_finger":  # [C, F, radius, height, 3]: sphere centres on the finger's axis
+        h = np.clip(heights, fr, length - fr)[:, None] * up
+        local = radii[None, None, :, None, None] * d[:, :, None, None, :] + h[None, None, None]
+    else:  # [C, F, radius, thickness, width, height, 3]
+        r = radii[:, None] + np.array([-fr, 0.0, fr])
+        b = np.linspace(-1, 1, 5) * g.pad_width / 2
+        local = (r[None, None, :, :, None, None, None] * d[:, :, None, None, None, None, :]
+                 + b[None, None, None, None, :, None, None] * side[:, :, None, None, None, None, :]
+                 + (heights[:, None] * up)[None, None, None, None, None])
+    local = local.reshape(len(ang), -1, 3)
+    world = np.einsum("cij,cnj->cni", np.asarray(frames, float), local)
+    if g.hand == "three_finger":
+        world = (world[:, :, None, :] + g.finger_radius * _LOWER[None, None]).reshape(len(ang), -1, 3)
+    return world
+
+
+def _reach_heights(scene: ClothScene, g: Gripper, x, y, rotations, frames, top, floor_above):
+    """Per hand orientation (yaws [C], frames [C, 3, 3]) at (x, y): (the lowest collision-free grip
+    height, the grip height were the supports higher than the one under the closed hand no higher than
+    it (the obstacles beside the pick taken away), the highest support under the hand) [C] each.
+
+    Collision-free: every point of the fingers along the close one cloth thickness + clearance
+    (`floor_above`) above the support under it; never lower than `depth` below the top cloth."""
+    pts = _hand_points(g, rotations, frames)
+    sup = scene.support_height(x + pts[..., 0], y + pts[..., 1])
+    reach = g.closed_radius + g.finger_radius  # the cloth the closed fingers pinch lies on this support
+    a = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    ring = np.concatenate([[[x, y]]] + [np.stack([x + f * reach * np.cos(a), y + f * reach * np.sin(a)], 1)
+                                        for f in (0.5, 1.0)])
+    local = float(np.max(scene.support_height(ring[:, 0], ring[:, 1])))
+    low = top - g.depth
+    free = np.maximum(low, np.max(sup + floor_above - pts[..., 2], axis=1))
+    want = np.maximum(low, np.max(np.minimum(sup, local) + floor_above - pts[..., 2], axis=1))
+    return free, want, np.max(sup, axis=1)
+
+
+def _reach_candidates(g: Gripper, p: HandPose) -> list[HandPose]:
+    """The approaches tried when the given one is blocked: yaws within the hand's symmetry, and the
+    axis tilted up to `reach_tilt` (steps of 5 degrees) towards 16 azimuths."""
+    yaws = p.rotation + (2 * np.pi / g.n_fingers) / _REACH_YAWS * np.arange(_REACH_YAWS)
+    tilts = np.arange(_REACH_TILT_STEP, g.reach_tilt + 1e-9, _REACH_TILT_STEP)
+    az = 2 * np.pi / _REACH_AZIMUTHS * np.arange(_REACH_AZIMUTHS)
+    out = [HandPose(p.x, p.y, float(w)) for w in yaws]
+    out += [HandPose(p.x, p.y, float(w), float(t), float(a)) for t in tilts for a in az for w in yaws]
+    return out
+
+
+def _descent_clear(scene: ClothScene, g: Gripper, pose: HandPose, grip: float, top: float, floor_above) -> bool:
+    """Whether the open hand comes down along its (tilted) axis to `grip` without meeting a support."""
+    pts = _hand_points(g, [pose.rotation], pose.frame()[None])[0]
+    axis = pose.frame()[:, 2]
+    along = max(top + g.approach - grip, g.approach)
+    for f in (0.25, 0.5, 1.0):
+        o = np.array([pose.x, pose.y, grip]) + f * along * axis
+        sup = scene.support_height(o[0] + pts[:, 0], o[1] + pts[:, 1])
+        if np.any(o[2] + pts[:, 2] < sup + floor_above - 1e-9):
+            return False
+    return True
+
+
+def _reach(scene: ClothScene, g: Gripper, p: HandPose, top: float, floor_above: float) -> dict:
+    """The approach a rigid hand takes to grasp at p: the given pose where no obstacle beside the pick
+    holds its fingers more than `reach_tolerance` above the grip it would have without them ("as
+    given"); else the free approach nearest to it ("replanned": the least change of the axis, then the
+    least lift, then the least turn), the open hand coming down along the axis clear of every support;
+    else "unreachable" (the given pose, stopped on the obstacle)."""
+    free, want, sup = _reach_heights(scene, g, p.x, p.y, [p.rotation], p.frame()[None], top, floor_above)
+    given = dict(pose=p, tip_grip=float(free[0]), support=float(sup[0]), reach_gap=float(free[0] - want[0]))
+    if g.reach_tilt is None or given["reach_gap"] <= g.reach_tolerance:
+        return dict(given, reach="as given")
+    cands = _reach_candidates(g, p)
+    frames = np.stack([c.frame() for c in cands])
+    free, want, sup = _reach_heights(scene, g, p.x, p.y, [c.rotation for c in cands], frames, top, floor_above)
+    gap = free - want
+    angle = np.degrees(np.arccos(np.clip(frames[:, :, 2] @ p.frame()[:, 2], -1.0, 1.0)))
+    step = 2 * np.pi / g.n_fingers
+    turn = np.abs((np.array([c.rotation for c in cands]) - p.rotation + step / 2) % step - step / 2)
+    for k in np.lexsort((turn, gap, np.round(angle, 3))):
+        if gap[k] > g.reach_tolerance:
+            continue
+        if _descent_clear(scene, g, cands[k], float(free[k]), top, floor_above):
+            return dict(pose=cands[k], tip_grip=float(free[k]), support=float(sup[k]), reach_gap=float(gap[k]),
+                        reach="replanned")
+    return dict(given, reach="unreachable")
 
 
 # The TowelConfig fields one grasp model takes from its first towel (grid, material, solver): towels that
@@ -306,19 +408,19 @@ def _grasp_model(scenes, offsets, cfg: TowelConfig, g: Gripper, quats):
 
 
 def _plan(scenes, poses, g: Gripper, cfg: TowelConfig):
-    """Per grasp: grip point, hand frame, finger layout, top, support and the judgement lift."""
+    """Per grasp: the approach (`_reach`: pose, grip height, support, reach), hand frame, finger layout,
+    top and the judgement lift."""
     floor_above = g.min_tip_height if g.min_tip_height is not None else 2 * cfg.particle_radius + g.tip_clearance
     plans = []
-    for s, p in zip(scenes, poses):
-        top = top_height(s, p.x, p.y)
-        support = _support_under_hand(s, g, p)
-        lowest = min(_lowest_tip(g, p, g.opening / 2), _lowest_tip(g, p, g.closed_radius))
-        tip_grip = max(top - g.depth, support + floor_above - lowest)
+    for s, given in zip(scenes, poses):
+        top = top_height(s, given.x, given.y)
+        r = _reach(s, g, given, top, floor_above)
+        p = r["pose"]
         dirs, quats = _finger_layout(g, p)
         frame = p.frame()
         judge_lift = max(max(cfg.extent) - g.lift, 0.0) if g.judge_lift is None else float(g.judge_lift)
-        plans.append({"pose": p, "top": top, "support": support, "tip_grip": tip_grip,
-                      "approach": max(top + g.approach - tip_grip, g.approach), "frame": frame,
+        plans.append({**r, "requested": given, "top": top,
+                      "approach": max(top + g.approach - r["tip_grip"], g.approach), "frame": frame,
                       "dirs": dirs @ frame.T, "quats": quats, "judge_lift": judge_lift})
     return plans
 
@@ -392,18 +494,23 @@ def run_grasps(scenes, points, gripper: Gripper = Gripper(), *, device=None, spa
     plans = _plan(scenes, points, gripper, cfg)
     offsets = _offsets(scenes, spacing)
     snaps = {k: v for k, v in gripper.phase_ends().items() if k != "judge" or gripper.judge_lift != 0}
-    with wp.ScopedDevice(device):
-        model, solver = _grasp_model(scenes, offsets, cfg, gripper, np.stack([p["quats"] for p in plans]))
-        q = _run(model, solver, cfg, gripper, lambda t: _finger_poses(gripper, t, plans, offsets), snaps,
-                 verbose, t0)
-    first, out = 0, {k: [] for k in q}
-    for s, pl, off in zip(scenes, plans, offsets):
+    live = [i for i, pl in enumerate(plans) if pl["reach"] != "unreachable"]  # the others stay as they lie
+    q = {}
+    if live:
+        with wp.ScopedDevice(device):
+            model, solver = _grasp_model([scenes[i] for i in live], offsets[live], cfg, gripper,
+                                         np.stack([plans[i]["quats"] for i in live]))
+            q = _run(model, solver, cfg, gripper,
+                     lambda t: _finger_poses(gripper, t, [plans[i] for i in live], offsets[live]), snaps, verbose, t0)
+    first, out = 0, {k: [] for k in ("start", *snaps)}
+    for i, (s, pl, off) in enumerate(zip(scenes, plans, offsets)):
         ends = np.cumsum([0] + [t.grid_shape[0] * t.grid_shape[1] for t in s.towels])
-        for k in q:
-            out[k].append(q[k][first:first + ends[-1]].astype(np.float64) - off)
+        rest = np.concatenate([t.vertices for t in s.towels]).astype(np.float64)
+        for k in out:
+            out[k].append(q[k][first:first + ends[-1]].astype(np.float64) - off if i in live else rest.copy())
         pl["towels"] = [(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:])]
         pl["offset"] = off
-        first += int(ends[-1])
+        first += int(ends[-1]) if i in live else 0
     return {"grasps": plans, "snapshots": out, "config": cfg, "wall_s": time.perf_counter() - t0}
 
 
