@@ -204,61 +204,71 @@ def _lowest_tip(g: Gripper, pose: HandPose, r: float) -> float:
     return float(lowest)
 
 
-# Unit vectors of a sphere's lower half (world frame): the points of a fingertip sphere that can meet a
-# support below it (the bottom, three rings out to the equator).
-_LOWER = np.concatenate([[[0.0, 0.0, -1.0]]] + [
-    np.stack([rho * np.cos(a), rho * np.sin(a), np.full_like(a, -math.sqrt(1 - rho * rho))], 1)
-    for rho in (0.5, 0.866, 1.0) for a in [np.linspace(0, 2 * np.pi, 8, endpoint=False)]])
 _REACH_TILT_STEP = math.radians(5)
 _REACH_AZIMUTHS = 16
 _REACH_YAWS = 8  # yaw offsets tried within the hand's symmetry (120 degrees; the jaw's 180)
 
 
-def _hand_points(g: Gripper, rotations, frames) -> np.ndarray:
-    """[C, N, 3] offsets (world axes) from the hand's origin of points on its fingers' surfaces along
-    the whole close (finger radius from open to closed), for C orientations (yaws [C], frames [C, 3, 3]).
-    A finger capsule is the spheres along its axis, each by its lower half; a pad is its box's corners,
-    edges and faces on a grid (thickness x width x length)."""
+def _hand_points(g: Gripper, rotations, frames) -> tuple[np.ndarray, float]:
+    """([C, N, 3] offsets (world axes) from the hand's origin, their radius): the fingers along the
+    whole close (finger radius from open to closed) for C orientations (yaws [C], frames [C, 3, 3]).
+    A capsule is the centres of its spheres along the axis (radius: the finger's); a pad is its box's
+    corners, edges and faces on a grid (thickness x width x length; radius 0)."""
     fr, length, n = g.finger_radius, g.finger_length, g.n_fingers
-    radii = np.linspace(g.closed_radius, g.opening / 2, 6)
+    radii = np.linspace(g.closed_radius, g.opening / 2, 8)
     heights = np.array([0.0, 0.01, 0.02, 0.035, 0.05, length])  # along the finger from its tip
     ang = np.asarray(rotations, float)[:, None] + 2 * np.pi / n * np.arange(n)
     d = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], -1)  # [C, F, 3]
     side = np.stack([-np.sin(ang), np.cos(ang), np.zeros_like(ang)], -1)
     up = np.array([0.0, 0.0, 1.0])
-    if g.hand == "three_finger":  # [C, F, radius, height, 3]: sphere centres on the finger's axis
+    if g.hand == "three_finger":  # [C, F, radius, height, 3]
         h = np.clip(heights, fr, length - fr)[:, None] * up
-        local = radii[None, None, :, None, None] * d[:, :, None, None, :] + h[None, None, None]
+        local, radius = radii[None, None, :, None, None] * d[:, :, None, None, :] + h[None, None, None], fr
     else:  # [C, F, radius, thickness, width, height, 3]
         r = radii[:, None] + np.array([-fr, 0.0, fr])
         b = np.linspace(-1, 1, 5) * g.pad_width / 2
         local = (r[None, None, :, :, None, None, None] * d[:, :, None, None, None, None, :]
                  + b[None, None, None, None, :, None, None] * side[:, :, None, None, None, None, :]
                  + (heights[:, None] * up)[None, None, None, None, None])
+        radius = 0.0
     local = local.reshape(len(ang), -1, 3)
-    world = np.einsum("cij,cnj->cni", np.asarray(frames, float), local)
-    if g.hand == "three_finger":
-        world = (world[:, :, None, :] + g.finger_radius * _LOWER[None, None]).reshape(len(ang), -1, 3)
-    return world
+    return np.einsum("cij,cnj->cni", np.asarray(frames, float), local), radius
+
+
+def _clear_height(scene: ClothScene, x, y, radius: float) -> np.ndarray:
+    """The lowest height of the centre of a ball of `radius` at (x, y) that keeps it off the table and
+    out of every obstacle grown by nothing else (the caller adds the cloth to the radius): a box's
+    rounded top edge, a bump's sphere."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    z = np.full(np.broadcast(x, y).shape, radius)
+    for o in scene.obstacles:
+        if o.kind == "box":
+            c, s = math.cos(o.yaw), math.sin(o.yaw)
+            dx, dy = x - o.centre[0], y - o.centre[1]
+            u = np.maximum(np.abs(c * dx + s * dy) - o.size[0] / 2, 0.0)
+            v = np.maximum(np.abs(-s * dx + c * dy) - o.size[1] / 2, 0.0)
+            h2, top, reach = u * u + v * v, o.size[2], radius
+        else:
+            (cx, cy, top), big = o.sphere()
+            h2, reach = (x - cx) ** 2 + (y - cy) ** 2, big + radius
+        z = np.where(h2 < reach * reach, np.maximum(z, top + np.sqrt(np.maximum(reach * reach - h2, 0.0))), z)
+    return z
 
 
 def _reach_heights(scene: ClothScene, g: Gripper, x, y, rotations, frames, top, floor_above):
     """Per hand orientation (yaws [C], frames [C, 3, 3]) at (x, y): (the lowest collision-free grip
-    height, the grip height were the supports higher than the one under the closed hand no higher than
-    it (the obstacles beside the pick taken away), the highest support under the hand) [C] each.
+    height, the grip height were no support higher than the one at the pick (the obstacles beside it
+    taken away), the highest support under the hand) [C] each.
 
-    Collision-free: every point of the fingers along the close one cloth thickness + clearance
-    (`floor_above`) above the support under it; never lower than `depth` below the top cloth."""
-    pts = _hand_points(g, rotations, frames)
-    sup = scene.support_height(x + pts[..., 0], y + pts[..., 1])
-    reach = g.closed_radius + g.finger_radius  # the cloth the closed fingers pinch lies on this support
-    a = np.linspace(0, 2 * np.pi, 8, endpoint=False)
-    ring = np.concatenate([[[x, y]]] + [np.stack([x + f * reach * np.cos(a), y + f * reach * np.sin(a)], 1)
-                                        for f in (0.5, 1.0)])
-    local = float(np.max(scene.support_height(ring[:, 0], ring[:, 1])))
+    Collision-free: the fingers along the whole close keep one cloth thickness + clearance
+    (`floor_above`) off the table and every obstacle; never lower than `depth` below the top cloth."""
+    pts, radius = _hand_points(g, rotations, frames)
+    px, py = x + pts[..., 0], y + pts[..., 1]
+    sup = scene.support_height(px, py)
+    local = float(scene.support_height(x, y))  # what the cloth at the pick lies on (or hangs beside)
     low = top - g.depth
-    free = np.maximum(low, np.max(sup + floor_above - pts[..., 2], axis=1))
-    want = np.maximum(low, np.max(np.minimum(sup, local) + floor_above - pts[..., 2], axis=1))
+    free = np.maximum(low, np.max(_clear_height(scene, px, py, radius + floor_above) - pts[..., 2], axis=1))
+    want = np.maximum(low, np.max(np.minimum(sup, local) + radius + floor_above - pts[..., 2], axis=1))
     return free, want, np.max(sup, axis=1)
 
 
@@ -274,14 +284,14 @@ def _reach_candidates(g: Gripper, p: HandPose) -> list[HandPose]:
 
 
 def _descent_clear(scene: ClothScene, g: Gripper, pose: HandPose, grip: float, top: float, floor_above) -> bool:
-    """Whether the open hand comes down along its (tilted) axis to `grip` without meeting a support."""
-    pts = _hand_points(g, [pose.rotation], pose.frame()[None])[0]
+    """Whether the open hand comes down along its (tilted) axis to `grip` clear of the table and obstacles."""
+    pts, radius = _hand_points(g, [pose.rotation], pose.frame()[None])
     axis = pose.frame()[:, 2]
     along = max(top + g.approach - grip, g.approach)
     for f in (0.25, 0.5, 1.0):
         o = np.array([pose.x, pose.y, grip]) + f * along * axis
-        sup = scene.support_height(o[0] + pts[:, 0], o[1] + pts[:, 1])
-        if np.any(o[2] + pts[:, 2] < sup + floor_above - 1e-9):
+        need = _clear_height(scene, o[0] + pts[0, :, 0], o[1] + pts[0, :, 1], radius + floor_above)
+        if np.any(o[2] + pts[0, :, 2] < need - 1e-9):
             return False
     return True
 

@@ -2,9 +2,12 @@
 
 `judge_grasps(scenes, points, hand)` simulates one grasp per (scene, point) with a kinematic hand in
 newton (`gripper.py`: the paper's three fingers or a parallel jaw; it descends at the point to 1.5 cm
-below the top cloth, never nearer than one cloth thickness + 1 mm to the support under its fingers,
-closes, lifts 10 cm, holds one second; optionally rises on, below), and says per grasp whether it
-succeeded and why. Success is one layer of one towel lifted and held (`held`, one towel lifted, one
+below the top cloth, no part of its fingers nearer than one cloth thickness + 1 mm to the support
+under it, closes, lifts 10 cm, holds one second; optionally rises on, below), and says per grasp
+whether it succeeded and why (`reason`). The hand is rigid: where an obstacle beside the pick would
+hold its fingers up, the approach is turned and tilted (up to `Gripper.reach_tilt`, 25 degrees) to
+one that reaches the cloth clear of it (`reach` "replanned"); where none does, the grasp is
+"unreachable", a failure that is not simulated (gripper.py). Success is one layer of one towel lifted and held (`held`, one towel lifted, one
 layer pinched; and, when `JudgeCriteria.min_off_table` is set, that share of the towel off the
 table), measured so:
 
@@ -154,14 +157,31 @@ def _verdict(scene, plan, snaps, i, g: Gripper, crit: JudgeCriteria, cfg) -> dic
                "held_share": t["lifted_share_hold"] / t["lifted_share_lift"] if t["lifted_share_lift"] else 0.0,
                "off_table_share": t["off_table_share"],
                "off_table_share_at_hold": t["off_table_share_at_hold"], "in_hand_at_lift": int(in_lift.sum()), "in_hand_at_hold_end": int(in_hold.sum())}
-    success = bool(held and len(lifted) == 1 and layers == 1
-                   and (crit.min_off_table is None or t["off_table_share"] >= crit.min_off_table))
-    pose = plan["pose"]
-    return {"success": success, **reasons, "towel": main, "towels": towels,
+    off_ok = crit.min_off_table is None or t["off_table_share"] >= crit.min_off_table
+    success = bool(held and len(lifted) == 1 and layers == 1 and off_ok)
+    pose, asked = plan["pose"], plan["requested"]
+    return {"success": success, "reason": _reason(plan, reasons, off_ok), **reasons, "towel": main, "towels": towels,
+            "reach": plan["reach"], "reach_gap": plan["reach_gap"],
+            "requested": [asked.x, asked.y, asked.rotation, asked.tilt, asked.tilt_azimuth],
             "point": [pose.x, pose.y], "rotation": pose.rotation, "tilt": pose.tilt,
             "tilt_azimuth": pose.tilt_azimuth, "top": plan["top"], "support": plan["support"],
             "tip_grip": plan["tip_grip"], "judge_lift": plan["judge_lift"],
             "finite": bool(np.all(np.isfinite(final)))}
+
+
+def _reason(plan, r: dict, off_ok: bool) -> str | None:
+    """Why a grasp failed (None: it succeeded), the first that applies."""
+    if plan["reach"] == "unreachable":
+        return "unreachable"  # no collision-free approach within the hand's tilt: not simulated
+    if not r["held"]:
+        if r["in_hand_at_lift"] == 0:
+            return "empty hand"
+        return "dropped" if r["in_hand_at_hold_end"] == 0 else "not lifted"
+    if r["towels_lifted"] > 1:
+        return "two towels"
+    if r["layers_pinched"] > 1:
+        return "two layers"
+    return None if off_ok else "not off the table"
 
 
 def _gripper(hand: str, gripper: Gripper | None) -> Gripper:
@@ -185,10 +205,14 @@ def judge_grasps(scenes, points, hand: str = "three_finger", *, gripper: Gripper
         device, substeps, iterations: newton's device and solver overrides (default: the towel's config).
 
     Returns:
-        per grasp: success; the reasons (held, towels_lifted, layers_pinched, lifted_share: the held
-        towel's share risen > lift / 2 at the end of the hold, off_table_share_at_hold and off_table_share
-        at the end, particles in the hand); per towel the same numbers ("towels"); the hand's pose, top, support
-        and grip height; finite.
+        per grasp: success; reason (None, "unreachable", "empty hand", "dropped", "not lifted", "two
+        towels", "two layers", "not off the table"); the reasons (held, towels_lifted, layers_pinched,
+        lifted_share: the held towel's share risen > lift / 2 at the end of the hold,
+        off_table_share_at_hold and off_table_share at the end, particles in the hand); per towel the
+        same numbers ("towels"); the approach (reach: "as given", "replanned" or "unreachable";
+        reach_gap: how far the obstacles hold the fingers above their grip; requested: the given x, y,
+        rotation, tilt, tilt_azimuth; point, rotation, tilt, tilt_azimuth: the pose grasped with), top,
+        support and grip height; finite.
     """
     g = _gripper(hand, gripper)
     scenes = [as_scene(s) for s in scenes]
