@@ -15,12 +15,17 @@ about itself (`rotation`, the yaw); it comes down along its axis and lifts verti
 prescribed (kinematic: the cloth cannot push it back):
 
 1. descend: fingertips from `approach` above the cloth along the axis to `depth` below the top surface
-   at the point, but the lowest fingertip never lower than one cloth thickness (2 particle radii) plus
-   `tip_clearance` (1 mm) above the highest support (table or obstacle) under the fingertips' closing
-   paths: the hand stops above cloth that lies flat on its support. (The fingers are kinematic, so a
-   fingertip pressed into cloth on a rigid support meets the penalty contact's full stiffness, a force
-   no real, force-limited hand applies; its friction then drags flat cloth into a bunch that the
-   closing fingers carry off.)
+   at the point, but no part of a finger, anywhere along the close, nearer than one cloth thickness (2
+   particle radii) plus `tip_clearance` (1 mm) to the table or an obstacle (the cloth lies on them and
+   drapes down their sides): the hand stops above cloth that lies flat on its support. (The fingers are
+   kinematic, so a fingertip pressed into cloth on a rigid support meets the penalty contact's full
+   stiffness, a force no real, force-limited hand applies; its friction then drags flat cloth into a
+   bunch that the closing fingers carry off.) The hand is rigid: where an obstacle beside the point
+   would hold the fingers more than `reach_tolerance` above the grip they would take without it, the
+   approach is replanned (`_reach`): the hand turned about its axis and its axis tilted up to
+   `reach_tilt` (25 degrees), the pose nearest the given one that reaches its grip clear of the
+   obstacle, coming down along its axis; where none does the grasp is "unreachable" and is not
+   simulated (its cloth stays as it lies; the judge's verdict says so).
 2. close: the fingers move in to `closed_radius` from the axis (their surfaces 1.5 mm from it);
 3. lift: up by `lift` (10 cm); 4. hold for `t_hold` (the judge's hand holds a second, `judge.JUDGE_GRIPPER`);
 5. optionally (`judge_lift`) on up by that much more, for the judgement of how much of the towel is
@@ -237,8 +242,8 @@ def _hand_points(g: Gripper, rotations, frames) -> tuple[np.ndarray, float]:
 
 def _clear_height(scene: ClothScene, x, y, radius: float) -> np.ndarray:
     """The lowest height of the centre of a ball of `radius` at (x, y) that keeps it off the table and
-    out of every obstacle grown by nothing else (the caller adds the cloth to the radius): a box's
-    rounded top edge, a bump's sphere."""
+    out of every obstacle (the caller adds the cloth's thickness to the radius): over a box's top, its
+    rounded edge, and a bump's sphere grown by the radius."""
     x, y = np.asarray(x, float), np.asarray(y, float)
     z = np.full(np.broadcast(x, y).shape, radius)
     for o in scene.obstacles:
@@ -492,10 +497,12 @@ def run_grasps(scenes, points, gripper: Gripper = Gripper(), *, device=None, spa
         gripper: the hand and its path.
 
     Returns:
-        {"grasps": per grasp the plan (pose, top, support, tip_grip, frame, judge_lift, towels: particle
-        index ranges of its towels in the snapshots) and "offset"; "snapshots": {"start", "lift",
-        "hold"[, "judge"]}: each a list, per grasp its particles [P, 3] in its scene's own frame;
-        "config": the TowelConfig; "wall_s"}.
+        {"grasps": per grasp the plan (pose: the one grasped with, requested: the one given, reach: "as
+        given", "replanned" or "unreachable", reach_gap, top, support, tip_grip, frame, judge_lift,
+        towels: particle index ranges of its towels in the snapshots) and "offset"; "snapshots":
+        {"start", "lift", "hold"[, "judge"]}: each a list, per grasp its particles [P, 3] in its scene's
+        own frame (an unreachable grasp's: its scene as it lies, not simulated); "config": the
+        TowelConfig; "wall_s"}.
     """
     _, wp = _import_newton()
     scenes, points = _check_scenes(scenes, points, gripper)
