@@ -143,3 +143,39 @@ def test_reach_settings_are_checked():
     for bad in (-1e-3, float("inf"), float("nan")):
         with pytest.raises(ValueError, match="reach_tolerance must be a finite length"):
             gr.Gripper(reach_tolerance=bad)
+
+
+def test_a_tilt_perturbation_leans_the_replanned_axis_further():
+    p = gr.HandPose(0.0, 0.0, rotation=0.3, tilt=math.radians(20), tilt_azimuth=0.0)
+    tilted = dict(jd.perturbations(p, shift=0, tilt_deg=10, yaw_deg=0))
+    assert math.degrees(tilted["tilt +x"].tilt) == pytest.approx(30)
+    assert math.degrees(tilted["tilt -x"].tilt) == pytest.approx(10)
+    for name, q in tilted.items():
+        if name != "nominal":
+            angle = math.degrees(math.acos(np.clip(q.frame()[:, 2] @ p.frame()[:, 2], -1, 1)))
+            assert angle == pytest.approx(10) and q.rotation == p.rotation
+
+
+def test_stability_perturbs_the_replanned_approach():
+    # A fold beside a box (9 x 9 towel, a quick path): the nominal grasp is replanned, and its shifts
+    # and yaws are of the replanned pose, not of the vertical one asked for.
+    pytest.importorskip("newton")
+    scene, _ = _beside_box(0.03, n=9, size=0.2)
+    g = dataclasses.replace(jd.JUDGE_GRIPPER, t_descend=0.02, t_close=0.02, t_lift=0.02, t_hold=0.0)
+    plan, _ = _plan(scene, g)
+    assert plan["reach"] == "replanned"
+    want = plan["pose"]
+    rep = jd.stability([scene], [(0.0, 0.0)], gripper=g, device="cpu", substeps=1, tilt_deg=0)
+    (row,) = rep["points"]
+    nominal = row["nominal"]
+    assert nominal["reach"] == "replanned" and nominal["requested"] == [0.0, 0.0, 0.0, 0.0, 0.0]
+    assert [nominal["rotation"], nominal["tilt"], nominal["tilt_azimuth"]] == [want.rotation, want.tilt, want.tilt_azimuth]
+    for p in row["perturbed"]:
+        x, y, rotation, tilt, azimuth = p["pose"]
+        if p["reach"] != "as given":
+            continue  # a perturbed pose an obstacle blocks is planned anew
+        if p["name"].startswith("shift"):
+            assert math.hypot(x, y) == pytest.approx(0.002) and (rotation, tilt) == (want.rotation, want.tilt)
+        else:
+            assert abs(rotation - want.rotation) == pytest.approx(math.radians(10)) and tilt == want.tilt
+    assert sum(p["reach"] == "as given" for p in row["perturbed"]) >= 3

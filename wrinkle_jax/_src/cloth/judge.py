@@ -51,7 +51,8 @@ import math
 
 import numpy as np
 
-from wrinkle_jax._src.cloth.gripper import HANDS, Gripper, HandPose, run_grasps
+from wrinkle_jax._src.cloth.gripper import (HANDS, Gripper, HandPose, _check_scenes, _grasp_config, _plan,
+                                             run_grasps)
 from wrinkle_jax._src.cloth.scene import as_scene
 
 __all__ = ["JudgeCriteria", "judge_grasps", "stability", "perturbations", "JUDGE_GRIPPER"]
@@ -226,8 +227,20 @@ def judge_grasps(scenes, points, hand: str = "three_finger", *, gripper: Gripper
     return out
 
 
+def _lean(p: HandPose, angle: float, azimuth: float) -> HandPose:
+    """p with its axis leant `angle` further towards `azimuth` (from the vertical: that tilt)."""
+    from scipy.spatial.transform import Rotation
+
+    axis = p.frame()[:, 2]
+    about = np.cross(axis, [math.cos(azimuth), math.sin(azimuth), 0.0])  # the axis's top moves towards azimuth
+    axis = Rotation.from_rotvec(about / np.linalg.norm(about) * angle).apply(axis)
+    tilt = math.acos(min(1.0, float(axis[2])))
+    return dataclasses.replace(p, tilt=tilt, tilt_azimuth=math.atan2(axis[1], axis[0]) if tilt > 1e-12 else 0.0)
+
+
 def perturbations(point, *, shift=0.002, tilt_deg=10.0, yaw_deg=10.0) -> list[tuple[str, HandPose]]:
-    """The nominal grasp and its perturbations as (name, HandPose); a zero amount leaves its kind out."""
+    """The nominal grasp and its perturbations as (name, HandPose); a zero amount leaves its kind out.
+    A tilt leans the nominal axis `tilt_deg` further towards +x, +y, -x, -y (a vertical one: by that)."""
     p = point if isinstance(point, HandPose) else HandPose(float(point[0]), float(point[1]))
     out = [("nominal", p)]
     if shift:
@@ -235,8 +248,7 @@ def perturbations(point, *, shift=0.002, tilt_deg=10.0, yaw_deg=10.0) -> list[tu
             out.append((f"shift {name}", dataclasses.replace(p, x=p.x + dx * shift, y=p.y + dy * shift)))
     if tilt_deg:
         for k, name in enumerate(("+x", "+y", "-x", "-y")):
-            out.append((f"tilt {name}", dataclasses.replace(p, tilt=math.radians(tilt_deg),
-                                                             tilt_azimuth=k * math.pi / 2)))
+            out.append((f"tilt {name}", _lean(p, math.radians(tilt_deg), k * math.pi / 2)))
     if yaw_deg:
         for sign in (1, -1):
             out.append((f"yaw {'+' if sign > 0 else '-'}", dataclasses.replace(
@@ -246,26 +258,39 @@ def perturbations(point, *, shift=0.002, tilt_deg=10.0, yaw_deg=10.0) -> list[tu
 
 def stability(scenes, points, hand: str = "three_finger", *, shift=0.002, tilt_deg=10.0, yaw_deg=10.0,
               **kw) -> dict:
-    """Judge each grasp and its perturbations (`perturbations`) in one newton model.
+    """Judge each grasp and its perturbations (`perturbations`) in one newton model. Where an obstacle
+    makes the hand replan its approach (gripper.py), the perturbations are of the replanned pose (the
+    nominal verdict keeps `reach` and `requested` of the point given); each perturbed pose is planned
+    in its turn (an obstacle may replan it, or make it unreachable).
 
     Returns:
-        {"points": per point {nominal: the verdict, perturbed: [{name, success, layers_pinched,
-        towels_lifted, held}], agreement: share of perturbed verdicts equal to the nominal one},
+        {"points": per point {nominal: the verdict, perturbed: [{name, success, reason, reach, pose
+        (x, y, rotation, tilt, tilt_azimuth grasped with), held, towels_lifted, layers_pinched,
+        off_table_share}], agreement: share of perturbed verdicts equal to the nominal one},
         "agreement": that share over all points' perturbations, "grasps": how many were simulated}.
     """
     scenes = [as_scene(s) for s in scenes]
     if len(scenes) != len(points):
         raise ValueError(f"stability needs one point per scene, got {len(scenes)} scenes and {len(points)} points.")
-    sets = [perturbations(p, shift=shift, tilt_deg=tilt_deg, yaw_deg=yaw_deg) for p in points]
+    # perturb the approach the hand takes (replanned beside an obstacle), not the one asked for
+    g = _gripper(hand, kw.get("gripper"))
+    scenes, poses = _check_scenes(scenes, points, g)
+    cfg = _grasp_config(scenes[0].towel, kw.get("substeps"), kw.get("iterations"))
+    plans = _plan(scenes, poses, g, cfg)
+    sets = [perturbations(pl["pose"], shift=shift, tilt_deg=tilt_deg, yaw_deg=yaw_deg) for pl in plans]
     flat_scenes = [s for s, ps in zip(scenes, sets) for _ in ps]
     flat_poses = [pose for ps in sets for _, pose in ps]
     verdicts = iter(judge_grasps(flat_scenes, flat_poses, hand, **kw))
     rows, agree, total = [], 0, 0
-    for ps in sets:
+    for ps, pl in zip(sets, plans):
         vs = [next(verdicts) for _ in ps]
-        nominal = vs[0]
-        pert = [{"name": name, "success": v["success"], "held": v["held"], "towels_lifted": v["towels_lifted"],
-                 "layers_pinched": v["layers_pinched"], "off_table_share": v["off_table_share"]}
+        nominal, asked = vs[0], pl["requested"]
+        nominal.update(reach=pl["reach"], reach_gap=pl["reach_gap"],
+                       requested=[asked.x, asked.y, asked.rotation, asked.tilt, asked.tilt_azimuth])
+        pert = [{"name": name, "success": v["success"], "reason": v["reason"], "reach": v["reach"],
+                 "pose": v["point"] + [v["rotation"], v["tilt"], v["tilt_azimuth"]], "held": v["held"],
+                 "towels_lifted": v["towels_lifted"], "layers_pinched": v["layers_pinched"],
+                 "off_table_share": v["off_table_share"]}
                 for (name, _), v in zip(ps[1:], vs[1:])]
         same = sum(p["success"] == nominal["success"] for p in pert)
         agree, total = agree + same, total + len(pert)
