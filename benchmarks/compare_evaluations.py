@@ -12,7 +12,6 @@ move of the grasp in pixels. Rows with an error are left out of the pairing.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -21,6 +20,7 @@ import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
+from wrinkle_jax._src.atomic import write_json  # noqa: E402
 
 
 def mcnemar_p(a_only: int, b_only: int) -> float:
@@ -82,8 +82,7 @@ def main(argv=None):
     print(f"{res['scenes']} scenes in both tables")
     print(markdown(res))
     if args.out:
-        with open(args.out, "w") as f:
-            json.dump(res, f, indent=1)
+        write_json(args.out, res, indent=1)
     return res
 
 

@@ -21,6 +21,7 @@ import argparse
 import json
 
 import numpy as np
+from wrinkle_jax._src.atomic import write_json
 
 
 def rows_by_seed(summary: dict) -> dict[int, dict]:
@@ -103,8 +104,7 @@ def main(argv=None):
               f"(towels {m['min'] * 1e3:.2f}-{m['max'] * 1e3:.2f}), farthest {f['median'] * 1e3:.1f} mm "
               f"(towels {f['min'] * 1e3:.1f}-{f['max'] * 1e3:.1f})")
     if args.out:
-        with open(args.out, "w") as f:
-            json.dump(res, f, indent=1)
+        write_json(args.out, res, indent=1)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,6 @@ Results go to wrinkle-jax-results/extensions_<backend>_<H>x<W>.json with the mac
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -19,6 +18,7 @@ import time
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _provenance import RESULTS, commit_label  # noqa: E402
+from wrinkle_jax._src.atomic import write_json  # noqa: E402
 
 
 def timed(fn, repeat):
@@ -105,8 +105,7 @@ def main():
                 devices=[str(d) for d in jax.devices()], commit=commit_label(), seconds=results)
     out = os.path.join(args.out, f"extensions_{args.backend}_{args.shape[0]}x{args.shape[1]}.json")
     os.makedirs(os.path.dirname(out), exist_ok=True)
-    with open(out, "w") as f:
-        json.dump(meta, f, indent=2)
+    write_json(out, meta, indent=2)
     print("wrote", out)
 
 

@@ -15,7 +15,6 @@ with the machine and the commit.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import platform
@@ -27,6 +26,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _provenance import RESULTS, provenance  # noqa: E402
 from extensions import add_common_args, paper_windows  # noqa: E402
+from wrinkle_jax._src.atomic import write_json  # noqa: E402
 
 
 def timed(fn, repeat):
@@ -169,9 +169,8 @@ def main():
     out = args.out or os.path.join(RESULTS,
                                    f"extensions_warp_{dev.replace(':', '')}_{args.shape[0]}x{args.shape[1]}.json")
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
-    with open(out, "w") as f:
-        json.dump(dict(machine=machine, **provenance(short=True), shape=list(args.shape), window=w, windows=list(windows),
-                       bins=args.bins, repeat=args.repeat, device=dev, results=results), f, indent=1)
+    write_json(out, dict(machine=machine, **provenance(short=True), shape=list(args.shape), window=w, windows=list(windows),
+                       bins=args.bins, repeat=args.repeat, device=dev, results=results), indent=1)
     print("wrote", out)
 
 

@@ -14,7 +14,6 @@ wrinkle-jax-results/grasp_check_<set>.json and .md: every grasp, the confusion m
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -27,6 +26,7 @@ sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
 from _parallel import run_tasks  # noqa: E402
 from _provenance import RESULTS  # noqa: E402
+from wrinkle_jax._src.atomic import write_json, write_text  # noqa: E402
 
 
 def choose_points(states, per_scene, rng):
@@ -124,8 +124,7 @@ def main(argv=None):
             "grid_shape": list(states[0].grid_shape), "summary": summary, "grasps": rows}
     os.makedirs(args.out, exist_ok=True)
     stem = os.path.join(args.out, f"grasp_check_{args.set}" + (f"_judge_{args.judge}" if args.judge else ""))
-    with open(stem + ".json", "w") as f:
-        json.dump(info, f, indent=1)
+    write_json(stem + ".json", info, indent=1)
     lo, hi = summary["agreement_ci95"]
     md = [f"# Geometric label vs simulated grasp ({args.set} set, {n} grasps on {len(states)} scenes)", "",
           f"Command: `{info['command']}` on {info['machine']} ({args.device}); towel grid "
@@ -134,8 +133,7 @@ def main(argv=None):
           f"| label: graspable | {tp} | {fp} |", f"| label: not graspable | {fn} | {tn} |", "",
           f"Agreement {agree}/{n} = {agree / n:.2f} (95 % Wilson {lo:.2f}-{hi:.2f}), Cohen's kappa {kappa:.2f}.",
           ""]
-    with open(stem + ".md", "w") as f:
-        f.write("\n".join(md))
+    write_text(stem + ".md", "\n".join(md))
     print("\n".join(md))
 
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
 import platform
 import statistics
@@ -29,6 +28,7 @@ ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 sys.path.insert(0, HERE)
 from _provenance import RESULTS, provenance  # noqa: E402
+from wrinkle_jax._src.atomic import write_json  # noqa: E402
 
 
 def parse_size(s):
@@ -292,8 +292,7 @@ def main(argv=None):
     os.makedirs(args.results, exist_ok=True)
     stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ")
     path = os.path.join(args.results, f"render_scenes-cpu-{stamp}.json")
-    with open(path, "w") as f:
-        json.dump(out, f, indent=1)
+    write_json(path, out, indent=1)
     print("wrote", path)
 
 

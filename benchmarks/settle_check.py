@@ -26,7 +26,6 @@ chosen evenly over the set (`--count`), or given (`--seeds`).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -39,6 +38,7 @@ sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
 from _provenance import RESULTS, provenance  # noqa: E402
 from _parallel import run_tasks  # noqa: E402
+from wrinkle_jax._src.atomic import write_json  # noqa: E402
 
 _SIM = {}
 
@@ -236,8 +236,7 @@ def main(argv=None):
     out = args.out or os.path.join(RESULTS, f"settle_check-{name}{tag}-"
                                    f"{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}.json")
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
-    with open(out, "w") as f:
-        json.dump(result, f, indent=1)
+    write_json(out, result, indent=1)
     print(f"{len(rows)} scenes, {result['wall_s']} s; strict rest reached by {result['strict_rest_reached']}, "
           f"net-motion rest by {result['motion_rest_reached']}; "
           f"wrote {out}")

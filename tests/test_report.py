@@ -169,7 +169,7 @@ def test_the_command_writes_between_the_markers(small_evaluation, tmp_path):
     assert np.all([doc.read_text() == "no markers here\n"])
 
 
-@pytest.mark.parametrize("name", ["grasp_check_p48s8_rested-gpu-seed0.json", "grasp_check_p48s8.json"])
+@pytest.mark.parametrize("name", ["grasp_check_p48s8_rested-gpu.json", "grasp_check_p48s8.json"])
 def test_kappa_reproduces_the_stored_gripper_check(name):
     """The stored label-vs-gripper checks (benchmarks/grasp_check.py, its own kappa code) as report rows."""
     import json

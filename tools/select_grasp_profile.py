@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import cProfile
 import io
-import json
 import os
 import pstats
 import statistics
@@ -32,6 +31,7 @@ sys.path.insert(0, os.path.join(HERE, ".."))
 sys.path.insert(0, os.path.join(HERE, "..", "benchmarks"))
 from _provenance import provenance  # noqa: E402
 from extensions_warp import timed  # noqa: E402
+from wrinkle_jax._src.atomic import write_json  # noqa: E402
 
 
 def _scenes(shape, n):
@@ -147,8 +147,7 @@ def main(argv=None):
         pstats.Stats(prof, stream=text).sort_stats("cumulative").print_stats(40)
         print(text.getvalue())
         info["profile_warp"] = text.getvalue()
-    with open(args.out, "w") as f:
-        json.dump(info, f, indent=1)
+    write_json(args.out, info, indent=1)
     print(f"wrote {args.out}")
 
 
