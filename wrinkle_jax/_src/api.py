@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from . import validation as v
-from .dispatch import batched, run, warp_kernels
+from .dispatch import batched, run, warp_frame, warp_inputs, warp_kernels
 from .frame import make_frame, mask_array, to_bool, xp_of
 from .options import DEFAULT_INCLINATION_RANGE, DEFAULT_POLAR_CAP_DEG, EntropyOptions, NormalOptions
 from .validation import Intrinsics
@@ -122,6 +122,7 @@ def estimate_normals(
     window: int = 9,
     depth_change_factor: float = 0.02,
     backend: str = "numpy",
+    _warp_placement: str | None = None,
 ):
     """Surface normals of a depth image, unit length, facing the camera.
 
@@ -138,7 +139,11 @@ def estimate_normals(
       window: odd side of the neighbourhood (1 = plain central differences, gradient method only).
       depth_change_factor: a neighbour is on the centre's surface when their depths differ by at
         most this fraction of the centre's depth per pixel of distance; larger jumps are edges.
-      backend: "numpy", "jax" or "warp".
+      backend: "numpy", "jax" or "warp". "warp" runs on JAX's default device where that is a GPU Warp
+        sees (NumPy input comes back as NumPy), else on Warp's CPU (`dispatch.warp_placement`); JAX input
+        runs where it lives. The same for every public function.
+      _warp_placement: internal (tests): "jax" or "numpy" in place of `warp_placement()`'s decision; the
+        same for every public function.
 
     Returns:
       [..., H, W, 3] normals in the camera frame with n . p < 0; NaN where no normal can be
@@ -154,8 +159,9 @@ def estimate_normals(
     nopts = v.normal_options(frame.shape, method, window, depth_change_factor, names=("method", "window"))
     intr = tuple(frame.intrinsics)
     if backend == "warp":
-        return warp_kernels().estimate_normals(depth, intrinsics=intr, method=nopts.method, window=nopts.window,
-                                               depth_change_factor=nopts.depth_change_factor)
+        (depth,), back = warp_inputs(_warp_placement, frame.depth)
+        return back(warp_kernels().estimate_normals(depth, intrinsics=intr, method=nopts.method, window=nopts.window,
+                                                    depth_change_factor=nopts.depth_change_factor))
     n, ok = run(_normals_core, backend, (frame.z, frame.valid), intr=intr, nopts=nopts)
     xp = xp_of(backend)
     return xp.where(ok[..., None], n, xp.nan)
@@ -164,12 +170,12 @@ def estimate_normals(
 # ---------------------------------------------------------------------------------------- angles
 
 
-def normal_angles(normals, *, backend: str = "numpy"):
+def normal_angles(normals, *, backend: str = "numpy", _warp_placement: str | None = None):
     """Spherical angles of unit normals (see docs/conventions.md).
 
     Args:
       normals: [..., 3] unit normals facing the camera, NaN where missing.
-      backend: "numpy", "jax" or "warp".
+      backend: "numpy", "jax" or "warp" (see `estimate_normals`).
 
     Returns:
       (inclination, azimuth), each [...]: inclination = arccos(-n_z) in [0, pi] (0 = facing the
@@ -186,7 +192,8 @@ def normal_angles(normals, *, backend: str = "numpy"):
     if normals.ndim < 1 or normals.shape[-1] != 3:
         raise ValueError(f"normals must have 3 channels last ([..., H, W, 3]), got shape {tuple(normals.shape)}.")
     if backend == "warp":
-        return warp_kernels().normal_angles(normals)
+        (normals,), back = warp_inputs(_warp_placement, normals)
+        return back(warp_kernels().normal_angles(normals))
     if backend == "jax":
         import jax.numpy as jnp
 
@@ -220,6 +227,7 @@ def angle_entropy(
     chunk: int = 64,
     backend: str = "numpy",
     config=None,
+    _warp_placement: str | None = None,
 ):
     """Local entropy of the distribution of normal angles (paper section 1.1, eq. 3).
 
@@ -247,7 +255,7 @@ def angle_entropy(
       chunk: the JAX backend's memory knob: each step of its loop over occupied (tile, bin) pairs
         holds about chunk x H x W vote entries on a GPU, chunk x 4096 on the CPU (larger: fewer,
         bigger steps). Ignored by the numpy and warp backends.
-      backend: "numpy", "jax" or "warp".
+      backend: "numpy", "jax" or "warp" (see `estimate_normals`).
       config: how the backend's entropy engine runs, never what it computes: a
         `jax_impl.entropy.JaxEntropyConfig` (backend="jax") or `kernels.WarpEntropyConfig`
         (backend="warp"); None = the default of the device (`default_config`). numpy takes none.
@@ -272,7 +280,8 @@ def angle_entropy(
         if valid is not None:
             vxp = np if isinstance(valid, np.ndarray) else xp_of("jax")
             valid = to_bool(vxp, vxp.asarray(valid))
-        return warp_kernels().angle_entropy(inclination, azimuth, valid=valid, **eopts.kwargs(), config=config)
+        (inclination, azimuth, valid), back = warp_inputs(_warp_placement, inclination, azimuth, valid)
+        return back(warp_kernels().angle_entropy(inclination, azimuth, valid=valid, **eopts.kwargs(), config=config))
     xp = xp_of(backend)
     extra = {} if config is None else {"config": config}
     return run(_entropy_core, backend, (inclination, azimuth, mask_array(xp, valid, shape)), eopts=eopts, **extra)
@@ -301,6 +310,7 @@ def wrinkledness(
     stride: int = 1,
     chunk: int = 64,
     backend: str = "numpy",
+    _warp_placement: str | None = None,
 ):
     """The paper's wrinkledness map: depth -> normals -> angles -> local angle entropy.
 
@@ -314,7 +324,7 @@ def wrinkledness(
       normal_method, normal_window, depth_change_factor: see `estimate_normals` (method, window).
       polar_cap: radians; None = the default of 5 degrees (the literal grid rates noisy flat cloth
         as wrinkled, see docs/conventions.md); 0 = the paper's literal grid.
-      backend: "numpy", "jax" or "warp".
+      backend: "numpy", "jax" or "warp" (see `estimate_normals`).
 
     Returns:
       [..., H', W'] wrinkledness (entropy) map, defined at every pixel, holes included.
@@ -327,7 +337,8 @@ def wrinkledness(
     nopts = v.normal_options(frame.shape, normal_method, normal_window, depth_change_factor)
     eopts = v.entropy_options(frame.shape, window, bins, voting, joint, polar_cap, inclination_range, base, stride,
                               chunk, default_cap=math.radians(DEFAULT_POLAR_CAP_DEG))
-    return wrinkledness_of(frame, nopts, eopts)
+    frame, back = warp_frame(frame, _warp_placement)
+    return back(wrinkledness_of(frame, nopts, eopts))
 
 
 def wrinkledness_of(frame, nopts: NormalOptions, eopts: EntropyOptions):

@@ -8,6 +8,7 @@ caller's jit the compositions inline.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import importlib
 
@@ -72,13 +73,15 @@ def stage_modules(xp):
 
 
 def warp_placement(default_backend: str | None = None, cuda: bool | None = None) -> str:
-    """Where the "warp" backend of `select_grasp` and `graspability` runs its kernels: the one decision site.
+    """Where the "warp" backend of every public function runs its kernels: the one decision site.
 
     "jax" when JAX's default backend is a GPU and Warp sees CUDA: the arrays go to JAX's default device
     (`warp_arrays`) and the kernels run there through their JAX path, on the device the "jax" backend
     uses. Otherwise "numpy": the kernels' NumPy path on Warp's CPU. Both paths run the same launches
     (row bands from threads on the CPU); on the CPU the JAX-callable path only adds the FFI call and
     its copies, so it is kept for the GPU, where it saves the transfers to and from the host.
+    `select_grasp` and `graspability` move their frame with `warp_arrays`; the other public functions move
+    their host inputs with `warp_inputs` (NumPy in, NumPy out).
 
     Args:
       default_backend: JAX's default backend name ("cpu", "gpu", ...); None asks `jax.default_backend()`.
@@ -107,3 +110,52 @@ def warp_arrays(placement: str, *arrays):
 
         return tuple(None if a is None else jnp.asarray(a) for a in arrays)
     return tuple(None if a is None or is_tracer(a) else np.asarray(a) for a in arrays)
+
+
+def warp_inputs(placement: str | None, *arrays):
+    """The inputs of a public backend="warp" call, moved to where `placement` runs the Warp kernels.
+
+    Args:
+      placement: "jax" or "numpy" (see `warp_placement`); None decides it now (`warp_placement()`).
+      arrays: the call's arrays (None entries pass through).
+
+    Returns:
+      (arrays, back). With "jax" and host inputs only (NumPy, none of them a JAX array), the arrays as JAX
+      arrays on JAX's default device, and back(out) the kernels' output (an array or a tuple of arrays) as
+      NumPy again: NumPy in, NumPy out. Otherwise the arrays as given and back the identity: JAX inputs run
+      where they live, under jit, vmap and grad as before; a host array whose dtype JAX would narrow
+      (float64 without jax_enable_x64) keeps the whole call on Warp's CPU, where its dtype is kept.
+    """
+    import jax
+
+    placement = warp_placement() if placement is None else placement
+    present = [a for a in arrays if a is not None]
+    if placement not in ("jax", "numpy"):
+        raise ValueError(f"placement must be 'jax' or 'numpy' (see warp_placement), got {placement!r}.")
+    if placement == "numpy" or any(isinstance(a, jax.Array) for a in present):
+        return arrays, _same
+    host = [np.asarray(a) for a in present]
+    if any(jax.dtypes.canonicalize_dtype(a.dtype) != a.dtype for a in host):
+        return arrays, _same
+    return warp_arrays("jax", *arrays), _to_host
+
+
+def warp_frame(frame, placement: str | None):
+    """(frame, back): `warp_inputs` of a validated Frame's depth and mask for backend "warp"; any other
+    backend's frame as it is, with back the identity."""
+    if frame.backend != "warp":
+        return frame, _same
+    (depth, mask), back = warp_inputs(placement, frame.depth, frame.mask)
+    return dataclasses.replace(frame, depth=depth, mask=mask), back
+
+
+def _same(out):
+    return out
+
+
+def _to_host(out):
+    """Kernel outputs (an array, a tuple or a NamedTuple of them) as NumPy."""
+    if isinstance(out, tuple):
+        parts = [_to_host(o) for o in out]
+        return type(out)(*parts) if hasattr(out, "_fields") else tuple(parts)
+    return np.asarray(out)

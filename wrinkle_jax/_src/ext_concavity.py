@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import validation as v
-from .dispatch import batched, run, stage_modules, warp_kernels
+from .dispatch import batched, run, stage_modules, warp_frame, warp_inputs, warp_kernels
 from .frame import make_frame
 
 # A fifth of the paper's window at 480 x 640, as `reweighted_wrinkledness` derives it by default (window / 5).
@@ -35,7 +35,7 @@ def _concavity_core(xp, z, valid, mask, *, intr, sigma):
 
 
 def concavity(depth, *, intrinsics=None, depth_unit: float | None = None, mask=None,
-              sigma: float = DEFAULT_CONCAVITY_SIGMA, backend: str = "numpy"):
+              sigma: float = DEFAULT_CONCAVITY_SIGMA, backend: str = "numpy", _warp_placement: str | None = None):
     """Signed mean curvature of the smoothed depth surface, seen from the camera (1/m).
 
     The depth (holes and, with `mask`, everything outside the cloth left out) is smoothed by a
@@ -48,7 +48,7 @@ def concavity(depth, *, intrinsics=None, depth_unit: float | None = None, mask=N
       intrinsics, depth_unit: as `estimate_normals`; mask: optional cloth mask [H, W].
       sigma: Gaussian sigma in pixels (default 33 / 5 = 6.6: a fifth of the paper's window, the
         support scale that `reweighted_wrinkledness` uses by default).
-      backend: "numpy", "jax" or "warp".
+      backend: "numpy", "jax" or "warp" (where "warp" runs: see `estimate_normals`).
 
     Returns:
       [..., H, W] curvature in 1/m, NaN where undefined (the smoothed surface or a neighbour missing).
@@ -60,7 +60,9 @@ def concavity(depth, *, intrinsics=None, depth_unit: float | None = None, mask=N
     """
     v.check_backend(backend)
     frame = make_frame(depth, intrinsics=intrinsics, depth_unit=depth_unit, mask=mask, backend=backend)
-    return concavity_of(frame, v.check_positive_float("sigma", sigma))
+    sigma = v.check_positive_float("sigma", sigma)
+    frame, back = warp_frame(frame, _warp_placement)
+    return back(concavity_of(frame, sigma))
 
 
 def concavity_of(frame, sigma: float):
@@ -76,7 +78,8 @@ def _weight_core(xp, curv, *, scale):
     return stage_modules(xp).concavity.concavity_weight(c, scale)
 
 
-def concavity_weight(curvature, *, scale: float = DEFAULT_CONCAVITY_SCALE, backend: str = "numpy"):
+def concavity_weight(curvature, *, scale: float = DEFAULT_CONCAVITY_SCALE, backend: str = "numpy",
+                     _warp_placement: str | None = None):
     """The re-weighting factor 1 / (1 + exp(H / scale)) in (0, 1) of a curvature map.
 
     0.5 where flat or undefined (NaN), towards 1 on convex folds, towards 0 in concavities.
@@ -84,14 +87,15 @@ def concavity_weight(curvature, *, scale: float = DEFAULT_CONCAVITY_SCALE, backe
     Args:
       curvature: [...] 1/m, as `concavity` returns.
       scale: 1/m (default 20: a 5 cm radius of curvature changes the weight by e).
-      backend: "numpy", "jax" or "warp".
+      backend: "numpy", "jax" or "warp" (where "warp" runs: see `estimate_normals`).
     """
     v.check_backend(backend)
     if not hasattr(curvature, "dtype") or np.dtype(curvature.dtype).kind != "f":
         raise TypeError(f"curvature must be a float array (1/m), got {type(curvature).__name__}.")
     scale = v.check_positive_float("scale", scale)
     if backend == "warp":
-        return warp_kernels("concavity").concavity_weight(curvature, scale=scale)
+        (curvature,), back = warp_inputs(_warp_placement, curvature)
+        return back(warp_kernels("concavity").concavity_weight(curvature, scale=scale))
     return run(_weight_core, backend, (curvature,), scale=scale)
 
 

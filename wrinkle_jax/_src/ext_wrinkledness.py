@@ -11,7 +11,7 @@ import numpy as np
 
 from . import api
 from . import validation as v
-from .dispatch import batched, run, stage_modules, warp_kernels
+from .dispatch import batched, run, stage_modules, warp_frame, warp_inputs, warp_kernels
 from .ext_concavity import DEFAULT_CONCAVITY_SCALE, concavity_options, curvature_stage
 from .frame import make_frame, mask_array
 from .options import DEFAULT_INCLINATION_RANGE, DEFAULT_POLAR_CAP_DEG
@@ -101,6 +101,7 @@ def multiscale_wrinkledness(
     stride: int = 1,
     chunk: int = 64,
     backend: str = "numpy",
+    _warp_placement: str | None = None,
 ) -> Multiscale:
     """Wrinkledness at several support sizes (paper section 1.1, figure 3: 15, 33 and 65 pixels).
 
@@ -116,7 +117,7 @@ def multiscale_wrinkledness(
         (`python benchmarks/extensions.py` times it); the effective windows are reported.
       min_window: smallest window side on a pyramid level (odd, >= 3).
       backend: "numpy", "jax" or "warp" (one sliding-window entropy pass per window; for JAX input
-        differentiable in the depth).
+        differentiable in the depth; where it runs: see `estimate_normals`).
 
     Returns:
       Multiscale(maps [S, H', W'] (or [N, S, H', W']), windows, levels, bounds).
@@ -145,8 +146,9 @@ def multiscale_wrinkledness(
     if backend == "warp":
         kw = eopts.kwargs()
         kw.pop("window")
-        maps = warp_kernels("multiscale").multiscale_wrinkledness(depth, mask=mask, plan=plan,
-                                                                  **api.warp_normal_kw(frame, nopts), **kw)
+        wframe, back = warp_frame(frame, _warp_placement)
+        maps = back(warp_kernels("multiscale").multiscale_wrinkledness(wframe.depth, mask=wframe.user_mask, plan=plan,
+                                                                       **api.warp_normal_kw(frame, nopts), **kw))
     else:
         maps = run(_multiscale_core, backend, (frame.z, frame.valid, frame.mask), intr=tuple(frame.intrinsics),
                    nopts=nopts, eopts=eopts, plan=plan)
@@ -158,7 +160,8 @@ def _combine_core(xp, maps, *, method, weights, bounds):
     return stage_modules(xp).multiscale.combine_scales(maps, method, weights, bounds)
 
 
-def combine_scales(stack, *, method: str = "geometric", weights=None, bounds=None, backend: str = "numpy"):
+def combine_scales(stack, *, method: str = "geometric", weights=None, bounds=None, backend: str = "numpy",
+                   _warp_placement: str | None = None):
     """Combine a multiscale stack into one map.
 
     Every scale is divided by its bound first (so each lies in [0, 1]); then
@@ -173,7 +176,7 @@ def combine_scales(stack, *, method: str = "geometric", weights=None, bounds=Non
       method: "geometric", "mean" or "max".
       weights: S non-negative weights (normalised to sum 1); None = equal.
       bounds: S positive numbers to divide the scales by.
-      backend: "numpy", "jax" or "warp".
+      backend: "numpy", "jax" or "warp" (where "warp" runs: see `estimate_normals`).
 
     Returns:
       [..., H, W] combined map, in [0, 1] when the bounds are the scales' largest entropies.
@@ -193,7 +196,8 @@ def combine_scales(stack, *, method: str = "geometric", weights=None, bounds=Non
     if len(bounds) != s or not all(b > 0 and math.isfinite(b) for b in bounds):
         raise ValueError(f"bounds must be {s} positive numbers (one per scale), got {bounds!r}.")
     if backend == "warp":
-        return warp_kernels("multiscale").combine_scales(maps, method=method, weights=weights, bounds=bounds)
+        (maps,), back = warp_inputs(_warp_placement, maps)
+        return back(warp_kernels("multiscale").combine_scales(maps, method=method, weights=weights, bounds=bounds))
     return run(_combine_core, backend, (maps,), method=method, weights=weights, bounds=bounds)
 
 
@@ -276,6 +280,7 @@ def continuous_wrinkledness(
     continuity_tolerance: float = DEFAULT_CONTINUITY_TOLERANCE,
     block: int = DEFAULT_CONTINUITY_BLOCK,
     backend: str = "numpy",
+    _warp_placement: str | None = None,
 ):
     """Wrinkledness whose windows keep to the centre's layer of cloth (paper section 2, test 4).
 
@@ -296,7 +301,8 @@ def continuous_wrinkledness(
       continuity_tolerance: metres ("depth").
       block: centre rows per step (memory K w^2 x block x W').
       backend: "numpy", "jax" or "warp" (a breadth-first search per centre; for JAX input
-        differentiable through soft votes, the layers carrying no gradient).
+        differentiable through soft votes, the layers carrying no gradient; where it runs: see
+        `estimate_normals`).
 
     Returns:
       [..., H', W'] entropy map.
@@ -307,7 +313,8 @@ def continuous_wrinkledness(
     eopts = v.entropy_options(frame.shape, window, bins, voting, joint, polar_cap, inclination_range, base, stride,
                               default_cap=math.radians(DEFAULT_POLAR_CAP_DEG))
     copts = continuity_options(continuity, continuity_factor, continuity_tolerance, nopts.depth_change_factor, block)
-    return continuous_of(frame, nopts, eopts, copts)
+    frame, back = warp_frame(frame, _warp_placement)
+    return back(continuous_of(frame, nopts, eopts, copts))
 
 
 def continuous_of(frame, nopts, eopts, copts):
@@ -364,6 +371,7 @@ def reweighted_wrinkledness(
     concavity_scale: float = DEFAULT_CONCAVITY_SCALE,
     chunk: int = 64,
     backend: str = "numpy",
+    _warp_placement: str | None = None,
 ):
     """Wrinkledness times the concavity weight: concave folds stop winning (paper section 2, test 5).
 
@@ -372,7 +380,7 @@ def reweighted_wrinkledness(
         depth_change_factor, polar_cap, inclination_range, base, stride, chunk: as `wrinkledness`.
       concavity_sigma: pixels; the curvature's support scale (None = window / 5).
       concavity_scale: 1/m, as `concavity_weight`.
-      backend: "numpy", "jax" or "warp".
+      backend: "numpy", "jax" or "warp" (where "warp" runs: see `estimate_normals`).
 
     Returns:
       [..., H', W'] map in [0, the wrinkledness) (nats times a weight in (0, 1)).
@@ -384,7 +392,8 @@ def reweighted_wrinkledness(
                               chunk, default_cap=math.radians(DEFAULT_POLAR_CAP_DEG))
     sigma, scale = concavity_options(eopts, concavity_sigma, concavity_scale)
     if backend == "warp":
-        return _reweighted_warp(frame, nopts, eopts, sigma, scale)
+        frame, back = warp_frame(frame, _warp_placement)
+        return back(_reweighted_warp(frame, nopts, eopts, sigma, scale))
     return run(_reweighted_core, backend, (frame.z, frame.valid, frame.mask), intr=tuple(frame.intrinsics),
                nopts=nopts, eopts=eopts, sigma=sigma, scale=scale)
 
@@ -458,6 +467,7 @@ def angle_descriptors(
     polar_cap: float = 0.0,
     chunk: int = 16,
     backend: str = "numpy",
+    _warp_placement: str | None = None,
 ):
     """Dense spatially subdivided orientation descriptors (FINDDD-like, Ramisa et al. IROS 2013).
 
@@ -475,7 +485,7 @@ def angle_descriptors(
       normalize: "none" (vote counts), "l1", "l2" or "hellinger" (sqrt of l1: unit L2 norm whose
         Euclidean distances are Hellinger distances); an empty window stays 0.
       stride, inclination_range, polar_cap: as `angle_entropy`; chunk: bins per JAX scan step.
-      backend: "numpy", "jax" or "warp".
+      backend: "numpy", "jax" or "warp" (where "warp" runs: see `estimate_normals`).
 
     Returns:
       [..., H', W', cells^2 n_codes] descriptor field (float64 for numpy, the angles' dtype for jax and
@@ -492,7 +502,9 @@ def angle_descriptors(
                             polar_cap, 0.0, chunk)
     v.check_mask("valid", valid, shape)
     if backend == "warp":
-        return warp_kernels("descriptors").angle_descriptors(inclination, azimuth, valid=valid, **_warp_opts(opts))
+        (inclination, azimuth, valid), back = warp_inputs(_warp_placement, inclination, azimuth, valid)
+        return back(warp_kernels("descriptors").angle_descriptors(inclination, azimuth, valid=valid,
+                                                                  **_warp_opts(opts)))
     xp = api.xp_of(backend)
     return run(_descriptor_core, backend, (inclination, azimuth, mask_array(xp, valid, shape)), opts=opts)
 
@@ -516,9 +528,11 @@ def depth_descriptors(
     inclination_range=DEFAULT_INCLINATION_RANGE,
     chunk: int = 16,
     backend: str = "numpy",
+    _warp_placement: str | None = None,
 ):
     """`angle_descriptors` of a depth image's normals (normals as `estimate_normals`, mask as
-    `wrinkledness`; polar_cap None = 5 degrees, as `wrinkledness`).
+    `wrinkledness`; polar_cap None = 5 degrees, as `wrinkledness`; where backend "warp" runs: see
+    `estimate_normals`).
 
     Returns:
       [..., H', W', cells^2 n_codes] descriptor field.
@@ -529,8 +543,10 @@ def depth_descriptors(
     opts = _descriptor_opts(frame.shape, window, cells, bins, voting, normalize, stride, inclination_range,
                             polar_cap, math.radians(DEFAULT_POLAR_CAP_DEG), chunk)
     if backend == "warp":
-        return warp_kernels("descriptors").depth_descriptors(depth, mask=mask, **api.warp_normal_kw(frame, nopts),
-                                                             **_warp_opts(opts))
+        wframe, back = warp_frame(frame, _warp_placement)
+        return back(warp_kernels("descriptors").depth_descriptors(wframe.depth, mask=wframe.user_mask,
+                                                                  **api.warp_normal_kw(frame, nopts),
+                                                                  **_warp_opts(opts)))
     return run(_depth_descriptor_core, backend, (frame.z, frame.valid, frame.mask), intr=tuple(frame.intrinsics),
                nopts=nopts, opts=opts)
 
@@ -540,7 +556,7 @@ def _descriptor_entropy_core(xp, desc, *, cells, mode, base):
 
 
 def descriptor_entropy(descriptors, *, cells: int, mode: str = "mean", base: float | None = None,
-                       backend: str = "numpy"):
+                       backend: str = "numpy", _warp_placement: str | None = None):
     """Entropies derived from a descriptor field (counts, or l1 / l2 normalised: any per-descriptor
     scale; square hellinger descriptors first).
 
@@ -552,7 +568,7 @@ def descriptor_entropy(descriptors, *, cells: int, mode: str = "mean", base: flo
         entropy of the whole descriptor as one histogram: H(cell) + H(bin | cell)). With cells=1 all
         three equal `angle_entropy` (joint mode) on the same votes.
       base: logarithm base (None = e, nats).
-      backend: "numpy", "jax" or "warp".
+      backend: "numpy", "jax" or "warp" (where "warp" runs: see `estimate_normals`).
     """
     v.check_backend(backend)
     v.check_choice("mode", mode, ENTROPY_MODES)
@@ -564,6 +580,7 @@ def descriptor_entropy(descriptors, *, cells: int, mode: str = "mean", base: flo
             f"for cells={cells}, got shape {getattr(descriptors, 'shape', None)}."
         )
     if backend == "warp":
-        return warp_kernels("descriptors").descriptor_entropy(descriptors, cells=int(cells), mode=mode,
-                                                              base=v.check_base(base))
+        (descriptors,), back = warp_inputs(_warp_placement, descriptors)
+        return back(warp_kernels("descriptors").descriptor_entropy(descriptors, cells=int(cells), mode=mode,
+                                                                   base=v.check_base(base)))
     return run(_descriptor_entropy_core, backend, (descriptors,), cells=int(cells), mode=mode, base=v.check_base(base))
