@@ -2,6 +2,8 @@
 default device where it is a GPU that Warp sees, else Warp's CPU through NumPy arrays), and both
 placements give the same grasp. CI has no GPU: the JAX-array path is forced on the CPU through the
 internal `_warp_placement` keyword; the CUDA test is skipped without CUDA."""
+import functools
+
 import jax
 import numpy as np
 import pytest
@@ -152,3 +154,188 @@ def test_eager_jax_path_compiles_once_per_shape(scene, caplog):
     compiled = [r.getMessage() for r in caplog.records if r.getMessage().startswith("Compiling")]
     assert compiled == [], compiled
     assert second.pixel == first.pixel
+
+
+# ------------------------------------------------------------------ every public backend="warp" function
+# Each follows warp_placement() as select_grasp does: NumPy input on a GPU machine runs on JAX's default
+# device and comes back as NumPy; JAX input runs where it lives. On this CPU both placements are forced
+# with the internal `_warp_placement` keyword and run the same Warp launches.
+
+_R, _C = np.mgrid[:40, :48]
+WAVY = (0.7 + 0.012 * np.sin(2 * np.pi * _C / 7) + 0.008 * np.cos(2 * np.pi * _R / 5)).astype(np.float32)
+WAVY[5:8, 30:34] = 0.0  # a hole
+K = (60.0, 60.0, 23.5, 19.5)
+SMALL = dict(window=9, bins=8)
+MS = dict(windows=(5, 9), bins=8)
+
+
+@functools.cache
+def _inputs():
+    """NumPy inputs of the array-taking functions, from the Warp backend on the NumPy placement."""
+    wp_ = dict(backend="warp", _warp_placement="numpy")
+    normals = wj.estimate_normals(WAVY, intrinsics=K, **wp_)
+    inc, az = wj.normal_angles(normals, **wp_)
+    ms = wj.multiscale_wrinkledness(WAVY, intrinsics=K, **MS, **wp_)
+    return dict(depth=(WAVY,), depth_mm=((WAVY * 1000).astype(np.uint16),), batch=(np.stack([WAVY, WAVY[::-1]]),),
+                normals=(normals,), angles=(inc, az, WAVY > 0.7),
+                curvature=(wj.concavity(WAVY, intrinsics=K, sigma=2.0, **wp_),), maps=(ms.maps,),
+                descriptors=(wj.angle_descriptors(inc, az, window=5, **wp_),), bounds=ms.bounds)
+
+
+MASK = WAVY > 0.69
+# name: (inputs key, call(*arrays, **kw), tolerance row of tests/tolerances.py for the CUDA comparison)
+CASES = {
+    "estimate_normals": ("depth", lambda d, **k: wj.estimate_normals(d, intrinsics=K, **k), "normals"),
+    "normal_angles": ("normals", lambda n, **k: wj.normal_angles(n, **k), "angles"),
+    "angle_entropy": ("angles", lambda i, a, m, **k: wj.angle_entropy(i, a, valid=m, **SMALL, **k), "entropy"),
+    "wrinkledness": ("depth", lambda d, **k: wj.wrinkledness(d, intrinsics=K, mask=MASK, **SMALL, **k), "entropy"),
+    "wrinkledness_uint16": ("depth_mm", lambda d, **k: wj.wrinkledness(d, intrinsics=K, **SMALL, **k), "entropy"),
+    "wrinkledness_batch": ("batch", lambda d, **k: wj.wrinkledness(d, intrinsics=K, **SMALL, **k), "entropy"),
+    "concavity": ("depth", lambda d, **k: wj.concavity(d, intrinsics=K, mask=MASK, sigma=2.0, **k), "curvature"),
+    "concavity_weight": ("curvature", lambda c, **k: wj.concavity_weight(c, **k), "grasp"),
+    "multiscale_wrinkledness": ("depth", lambda d, **k: wj.multiscale_wrinkledness(d, intrinsics=K, mask=MASK, **MS,
+                                                                                   **k).maps, "entropy"),
+    "combine_scales": ("maps", lambda s, **k: wj.combine_scales(s, bounds=_inputs()["bounds"], **k), "grasp"),
+    "continuous_wrinkledness": ("depth", lambda d, **k: wj.continuous_wrinkledness(d, intrinsics=K, mask=MASK,
+                                                                                   **SMALL, **k), "entropy"),
+    "reweighted_wrinkledness": ("depth", lambda d, **k: wj.reweighted_wrinkledness(d, intrinsics=K, mask=MASK,
+                                                                                   **SMALL, **k), "entropy"),
+    "angle_descriptors": ("angles", lambda i, a, m, **k: wj.angle_descriptors(i, a, valid=m, window=5, **k),
+                          "descriptors"),
+    "depth_descriptors": ("depth", lambda d, **k: wj.depth_descriptors(d, intrinsics=K, mask=MASK, window=5, **k),
+                          "descriptors"),
+    "descriptor_entropy": ("descriptors", lambda d, **k: wj.descriptor_entropy(d, cells=2, **k), "entropy"),
+}
+
+
+def _jax_path_calls():
+    """Calls of the kernels' JAX-callable factories (each JAX-path launch asks its factory once)."""
+    from wrinkle_jax.kernels import angles, concavity, continuity, descriptors, entropy, multiscale, normals, pipeline
+
+    fns = [getattr(m, n) for m in (angles, concavity, continuity, descriptors, entropy, multiscale, normals, pipeline)
+           for n in dir(m) if n.endswith("_jax_fn") and hasattr(getattr(m, n), "cache_info")]
+    return sum(_calls(f) for f in fns)
+
+
+def _parts(out):
+    return out if isinstance(out, tuple) else (out,)
+
+
+def _host(a):
+    return isinstance(a, np.ndarray) and not isinstance(a, jax.Array)
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_numpy_input_same_on_both_placements_and_stays_numpy(name):
+    key, call, _ = CASES[name]
+    arrays = _inputs()[key]
+    before = _jax_path_calls()
+    on_numpy = _parts(call(*arrays, backend="warp", _warp_placement="numpy"))
+    assert _jax_path_calls() == before, "the NumPy placement launched through the JAX path"
+    on_jax = _parts(call(*arrays, backend="warp", _warp_placement="jax"))
+    assert _jax_path_calls() > before, "the JAX placement did not run the kernels' JAX path"
+    assert len(on_jax) == len(on_numpy)
+    for a, b in zip(on_jax, on_numpy):
+        assert _host(a) and _host(b), (type(a), type(b))
+        assert a.dtype == b.dtype and a.shape == b.shape
+        assert np.isfinite(b).any()
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7, equal_nan=True)
+
+
+@pytest.mark.parametrize("name", ["angle_entropy", "wrinkledness", "concavity_weight", "depth_descriptors"])
+def test_jax_input_stays_jax_on_both_placements(name):
+    key, call, _ = CASES[name]
+    arrays = _inputs()[key]
+    want = _parts(call(*arrays, backend="warp", _warp_placement="numpy"))
+    for placement in ("numpy", "jax"):
+        got = _parts(call(*[jax.numpy.asarray(a) for a in arrays], backend="warp", _warp_placement=placement))
+        for a, b in zip(got, want):
+            assert isinstance(a, jax.Array), (placement, type(a))
+            np.testing.assert_allclose(np.asarray(a), b, rtol=1e-6, atol=1e-7, equal_nan=True)
+
+
+def test_jax_input_keeps_its_gradient_and_jit():
+    """A JAX depth runs the kernels' JAX path on either placement: jit and grad as before."""
+    depth = jax.numpy.asarray(WAVY.astype(np.float64))
+
+    def total(d, placement):
+        return wj.wrinkledness(d, intrinsics=K, voting="soft", backend="warp", _warp_placement=placement,
+                               **SMALL).sum()
+
+    g_numpy = jax.grad(total)(depth, "numpy")
+    g_jax = jax.jit(jax.grad(total), static_argnums=1)(depth, "jax")
+    assert isinstance(g_jax, jax.Array) and bool(jax.numpy.any(g_jax != 0))
+    np.testing.assert_allclose(np.asarray(g_jax), np.asarray(g_numpy), rtol=1e-9, atol=1e-12)
+
+
+def test_float64_without_x64_stays_on_warps_cpu():
+    """JAX without x64 would narrow float64 to float32: such a call keeps to Warp's CPU and its float64."""
+    depth = WAVY.astype(np.float64)
+    want = wj.wrinkledness(depth, intrinsics=K, backend="warp", _warp_placement="numpy", **SMALL)
+    old = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", False)
+    try:
+        before = _jax_path_calls()
+        got = wj.wrinkledness(depth, intrinsics=K, backend="warp", _warp_placement="jax", **SMALL)
+        assert _jax_path_calls() == before
+    finally:
+        jax.config.update("jax_enable_x64", old)
+    assert _host(got) and got.dtype == np.float64
+    np.testing.assert_array_equal(got, want)
+    # With x64 (this suite's setting) float64 moves and is kept.
+    moved = wj.wrinkledness(depth, intrinsics=K, backend="warp", _warp_placement="jax", **SMALL)
+    assert _host(moved) and moved.dtype == np.float64
+    np.testing.assert_allclose(moved, want, rtol=1e-12, atol=1e-12)
+
+
+def test_warp_inputs_contract():
+    from wrinkle_jax._src.dispatch import warp_inputs
+
+    a = np.ones((3, 4), np.float32)
+    (m, none), back = warp_inputs("jax", a, None)
+    assert isinstance(m, jax.Array) and none is None
+    out = back((m, m * 2))
+    assert isinstance(out, tuple) and all(_host(o) for o in out)
+    j = jax.numpy.asarray(a)
+    (same_j, same_a), back = warp_inputs("jax", j, a)  # one JAX input: nothing moves, nothing comes back
+    assert same_j is j and same_a is a and back(j) is j
+    (same,), back = warp_inputs("numpy", a)
+    assert same is a and back(a) is a
+    with pytest.raises(ValueError, match="placement must be 'jax' or 'numpy'"):
+        warp_inputs("gpu", a)
+
+
+def test_graspability_same_on_both_placements():
+    """graspability follows the placement already (graspability_of's placement=); NumPy cues either way."""
+    from wrinkle_jax._src import validation as v
+    from wrinkle_jax._src.ext_graspability import _check_grasp_weights, graspability_of
+
+    frame = make_frame(WAVY, intrinsics=K, mask=MASK, backend="numpy")
+    nopts = v.normal_options(frame.shape, "gradient", 9, 0.02)
+    eopts = v.entropy_options(frame.shape, 9, 8, "hard", True, 0.05, (0.0, np.pi / 2), None, 1, 64)
+    kw = dict(sigma=2.0, scale=DEFAULT_CONCAVITY_SCALE, weights=_check_grasp_weights(None), reach=0.03, copts=None,
+              plane=None, reference_depth=None, backend="warp")
+    on_numpy = graspability_of(frame, nopts, eopts, placement="numpy", **kw)
+    on_jax = graspability_of(frame, nopts, eopts, placement="jax", **kw)
+    for name, a, b in zip(on_numpy._fields, on_jax, on_numpy):
+        assert _host(a), name
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7, equal_nan=True, err_msg=name)
+
+
+@pytest.mark.skipif(not (jax.default_backend() == "gpu" and wp.is_cuda_available()),
+                    reason="needs a CUDA GPU seen by both JAX and Warp")
+@pytest.mark.parametrize("name", CASES)
+def test_numpy_input_runs_on_the_gpu_and_matches_the_cpu(name):
+    import tolerances
+
+    key, call, quantity = CASES[name]
+    arrays = _inputs()[key]
+    assert warp_placement() == "jax"
+    before = _jax_path_calls()
+    on_gpu = _parts(call(*arrays, backend="warp"))  # the default placement: this machine's GPU
+    assert _jax_path_calls() > before
+    on_cpu = _parts(call(*arrays, backend="warp", _warp_placement="numpy"))
+    for a, b in zip(on_gpu, on_cpu):
+        assert _host(a) and a.dtype == b.dtype, (type(a), a.dtype)
+        atol, rtol = tolerances.TOLERANCES[quantity][b.dtype.name]
+        np.testing.assert_allclose(a, b, atol=atol, rtol=rtol, equal_nan=True)
