@@ -276,7 +276,8 @@ def test_float64_without_x64_stays_on_warps_cpu():
     jax.config.update("jax_enable_x64", False)
     try:
         before = _jax_path_calls()
-        got = wj.wrinkledness(depth, intrinsics=K, backend="warp", _warp_placement="jax", **SMALL)
+        with pytest.warns(UserWarning, match="float64 input: JAX would narrow it"):
+            got = wj.wrinkledness(depth, intrinsics=K, backend="warp", _warp_placement="jax", **SMALL)
         assert _jax_path_calls() == before
     finally:
         jax.config.update("jax_enable_x64", old)
@@ -286,6 +287,24 @@ def test_float64_without_x64_stays_on_warps_cpu():
     moved = wj.wrinkledness(depth, intrinsics=K, backend="warp", _warp_placement="jax", **SMALL)
     assert _host(moved) and moved.dtype == np.float64
     np.testing.assert_allclose(moved, want, rtol=1e-12, atol=1e-12)
+
+
+def test_numpy_input_inside_a_jit_trace_stays_a_host_constant():
+    """NumPy depth inside a caller's jax.jit runs the kernels' host path at trace time, as before: a NumPy
+    constant, not a tracer that could not come back as NumPy."""
+    want = wj.wrinkledness(WAVY, intrinsics=K, backend="warp", _warp_placement="numpy", **SMALL)
+    seen = []
+
+    @jax.jit
+    def shifted(x):
+        m = wj.wrinkledness(WAVY, intrinsics=K, backend="warp", _warp_placement="jax", **SMALL)
+        seen.append(m)
+        return x + m
+
+    out = shifted(jax.numpy.float32(1.0))
+    assert _host(seen[0])
+    np.testing.assert_array_equal(seen[0], want)
+    np.testing.assert_allclose(np.asarray(out), want + 1, rtol=1e-6)
 
 
 def test_warp_inputs_contract():

@@ -140,8 +140,9 @@ def estimate_normals(
       depth_change_factor: a neighbour is on the centre's surface when their depths differ by at
         most this fraction of the centre's depth per pixel of distance; larger jumps are edges.
       backend: "numpy", "jax" or "warp". "warp" runs on JAX's default device where that is a GPU Warp
-        sees (NumPy input comes back as NumPy), else on Warp's CPU (`dispatch.warp_placement`); JAX input
-        runs where it lives. The same for every public function.
+        sees (NumPy input comes back as NumPy; float64 needs jax_enable_x64 there, else it stays on the
+        CPU with a warning), else on Warp's CPU (`dispatch.warp_placement`, `dispatch.warp_inputs`); JAX
+        input runs where it lives. The same for every public function.
       _warp_placement: internal (tests): "jax" or "numpy" in place of `warp_placement()`'s decision; the
         same for every public function.
 

@@ -112,32 +112,47 @@ def warp_arrays(placement: str, *arrays):
     return tuple(None if a is None or is_tracer(a) else np.asarray(a) for a in arrays)
 
 
-def warp_inputs(placement: str | None, *arrays):
+def warp_inputs(placement: str | None, *arrays, stacklevel: int = 3):
     """The inputs of a public backend="warp" call, moved to where `placement` runs the Warp kernels.
 
     Args:
       placement: "jax" or "numpy" (see `warp_placement`); None decides it now (`warp_placement()`).
       arrays: the call's arrays (None entries pass through).
+      stacklevel: of the warning below, for `warnings.warn` (3: the public function's caller).
 
     Returns:
       (arrays, back). With "jax" and host inputs only (NumPy, none of them a JAX array), the arrays as JAX
       arrays on JAX's default device, and back(out) the kernels' output (an array or a tuple of arrays) as
       NumPy again: NumPy in, NumPy out. Otherwise the arrays as given and back the identity: JAX inputs run
-      where they live, under jit, vmap and grad as before; a host array whose dtype JAX would narrow
-      (float64 without jax_enable_x64) keeps the whole call on Warp's CPU, where its dtype is kept.
+      where they live, under jit, vmap and grad as before; NumPy inputs inside a caller's jax.jit trace run
+      on Warp's CPU at trace time, as constants; a host array whose dtype JAX would narrow (float64 without
+      jax_enable_x64) keeps the call on Warp's CPU, where its dtype is kept, with a UserWarning saying how
+      to reach the device.
     """
     import jax
 
     placement = warp_placement() if placement is None else placement
-    present = [a for a in arrays if a is not None]
     if placement not in ("jax", "numpy"):
         raise ValueError(f"placement must be 'jax' or 'numpy' (see warp_placement), got {placement!r}.")
+    present = [a for a in arrays if a is not None]
     if placement == "numpy" or any(isinstance(a, jax.Array) for a in present):
         return arrays, _same
-    host = [np.asarray(a) for a in present]
-    if any(jax.dtypes.canonicalize_dtype(a.dtype) != a.dtype for a in host):
+    dtypes = {np.asarray(a).dtype for a in present}
+    narrowed = sorted(str(d) for d in dtypes if jax.dtypes.canonicalize_dtype(d) != d)
+    if narrowed:
+        import warnings
+
+        warnings.warn(f"backend='warp' ran on Warp's CPU for this {'/'.join(narrowed)} input: JAX would narrow it "
+                      "on the way to its default device (jax_enable_x64 is off). Pass float32 arrays (or uint16 "
+                      "millimetres of depth), or enable jax_enable_x64, to run on the device.", UserWarning,
+                      stacklevel=stacklevel)
         return arrays, _same
-    return warp_arrays("jax", *arrays), _to_host
+    from .validation import is_tracer
+
+    moved = warp_arrays("jax", *arrays)
+    if any(is_tracer(a) for a in moved):
+        return arrays, _same  # inside a caller's trace: the kernels' host path, at trace time
+    return moved, _to_host
 
 
 def warp_frame(frame, placement: str | None):
@@ -145,7 +160,7 @@ def warp_frame(frame, placement: str | None):
     backend's frame as it is, with back the identity."""
     if frame.backend != "warp":
         return frame, _same
-    (depth, mask), back = warp_inputs(placement, frame.depth, frame.mask)
+    (depth, mask), back = warp_inputs(placement, frame.depth, frame.mask, stacklevel=4)
     return dataclasses.replace(frame, depth=depth, mask=mask), back
 
 
