@@ -6,8 +6,9 @@ the NumPy reference and in JAX, with the same stage names side by side
 its public function lives in one module by topic (ext_wrinkledness: the measures sharing
 `wrinkledness`' option block; ext_concavity: curvature; ext_graspability: the combined cues). Public functions validate once, building a `Frame` and option
 records, then dispatch on `backend=` through `dispatch.run`. `backend="warp"` runs the Warp kernels of
-the same stage names (kernels/{multiscale,descriptors,concavity,continuity}.py), on Warp's CPU device
-for NumPy inputs and where the arrays live for JAX inputs. This module re-exports them all.
+the same stage names (kernels/{multiscale,descriptors,concavity,continuity}.py), where
+`dispatch.warp_placement` puts them for NumPy inputs and where the arrays live for JAX inputs. This
+module re-exports them all.
 """
 from __future__ import annotations
 
