@@ -358,3 +358,15 @@ def test_numpy_input_runs_on_the_gpu_and_matches_the_cpu(name):
         assert _host(a) and a.dtype == b.dtype, (type(a), a.dtype)
         atol, rtol = tolerances.TOLERANCES[quantity][b.dtype.name]
         np.testing.assert_allclose(a, b, atol=atol, rtol=rtol, equal_nan=True)
+
+
+@pytest.mark.parametrize("name", ["multiscale_wrinkledness", "depth_descriptors"])
+def test_warp_depth_functions_read_the_validated_mask(name):
+    """The Warp kernels get the Frame's mask (as wrinkledness always did): a float mask reads as finite and
+    non-zero, so 0.5 is cloth and NaN is not (the raw mask cast to uint8 read 0.5 as no cloth)."""
+    fmask = np.where(MASK, 0.5, np.nan)
+    fn = {"multiscale_wrinkledness": lambda m: wj.multiscale_wrinkledness(WAVY, intrinsics=K, mask=m, backend="warp",
+                                                                          **MS).maps,
+          "depth_descriptors": lambda m: wj.depth_descriptors(WAVY, intrinsics=K, mask=m, window=5, backend="warp")}[name]
+    np.testing.assert_array_equal(fn(fmask), fn(MASK))
+    assert not np.array_equal(fn(MASK), fn(None))
