@@ -180,7 +180,10 @@ def build_parser():
     phys.add_argument("--hand", default="three_finger", choices=("three_finger", "parallel_jaw"))
     phys.add_argument("--stability", action="store_true", help="each grasp with its ten perturbations (+-2 mm, "
                       "10 degrees of tilt and yaw); the agreement with the nominal verdict per strategy")
-    phys.add_argument("--batch", type=int, default=8, help="scenes per newton model")
+    phys.add_argument("--batch", type=int, default=8, help="scenes per newton model (default 8): each scene "
+                      "brings its distinct chosen pixels (at most one per strategy) as grasps, each grasp a copy "
+                      "of its scene with its own hand (x11 with --stability); lower it when the device runs out "
+                      "of memory")
     phys.add_argument("--off-cloth", default="grasp", choices=("grasp", "fail"), help="a pixel on the table "
                       "or an obstacle: grasped there (default) or a failure without simulation")
     phys.add_argument("--device", default=None, help="newton's device (default: Warp's default)")
@@ -219,6 +222,11 @@ def main(argv=None):
         p.error(f"--batch must be >= 1, got {args.batch}.")
     if args.limit is not None and args.limit < 1:
         p.error(f"--limit must be >= 1, got {args.limit}.")
+    if args.physics and str(args.device or "").lower() != "cpu" and "jax" not in sys.modules:
+        # The sweep runs JAX first, in this process: by default JAX takes 75 % of the GPU's memory when it
+        # starts, and newton (Warp) then allocates the physics from what is left; on demand, JAX holds only
+        # what it uses. Set here, before anything imports JAX (the sweep imports it lazily).
+        os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -244,7 +252,7 @@ def main(argv=None):
             print(f"{len(rows)} rows, {len(report['families'])} families -> {args.doc}")
         else:
             print(text)
-    except (ValueError, OSError) as e:
+    except (ValueError, OSError, MemoryError) as e:  # MemoryError: a grasp model too big for its device
         print(f"{p.prog}: error: {e}", file=sys.stderr)
         return 1
     return 0

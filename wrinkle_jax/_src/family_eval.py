@@ -218,6 +218,17 @@ def _batches(keys, scenes_by_id, batch):
             yield [k for k in ks if k[0] in chunk]
 
 
+def _out_of_memory(keys, scenes, stability, batch, device, err) -> MemoryError:
+    """The error for a grasp model that did not fit on its device: its size and what to do."""
+    grasps = f"{len(keys)} grasps" + (" (each with its perturbations)" if stability else "")
+    return MemoryError(
+        f"the newton model of {grasps} on {len(set(k[0] for k in keys))} scenes "
+        f"({sum(len(s.towels) for s in scenes)} towels, one copy of its scene per grasp) did not fit on "
+        f"device {device or 'default'}: {err}. Lower batch (now {batch} scenes per model; --batch of "
+        f"benchmarks/evaluate_families.py), or free that device's memory (another process, or JAX "
+        f"preallocating it in this one: XLA_PYTHON_CLIENT_PREALLOCATE=false before JAX is imported).")
+
+
 def judge_targets(scenes, targets, *, hand="three_finger", batch=8, stability=False, device=None,
                   verbose=False, **judge_kw) -> dict:
     """Simulate the targets of `grasp_targets` (each unique (scene, pixel) once, `batch` scenes a model).
@@ -241,11 +252,16 @@ def judge_targets(scenes, targets, *, hand="three_finger", batch=8, stability=Fa
     for keys in _batches(list(points), scenes_by_id, int(batch)):
         sc, pts = [scenes_by_id[k[0]] for k in keys], [points[k] for k in keys]
         t0 = time.perf_counter()
-        if stability:
-            res = jd.stability(sc, pts, hand, device=device, verbose=verbose, **judge_kw)["points"]
-            vs = [dict(p["nominal"], agreement=p["agreement"], perturbed=p["perturbed"]) for p in res]
-        else:
-            vs = jd.judge_grasps(sc, pts, hand, device=device, verbose=verbose, **judge_kw)
+        try:
+            if stability:
+                res = jd.stability(sc, pts, hand, device=device, verbose=verbose, **judge_kw)["points"]
+                vs = [dict(p["nominal"], agreement=p["agreement"], perturbed=p["perturbed"]) for p in res]
+            else:
+                vs = jd.judge_grasps(sc, pts, hand, device=device, verbose=verbose, **judge_kw)
+        except RuntimeError as e:  # Warp reports a failed device allocation as a RuntimeError
+            if "allocate" not in str(e) and "out of memory" not in str(e):
+                raise
+            raise _out_of_memory(keys, sc, stability, batch, device, e) from e
         per = (time.perf_counter() - t0) / len(keys)
         for k, v in zip(keys, vs):
             verdicts[k] = dict(v, seconds=per)
