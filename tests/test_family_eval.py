@@ -222,3 +222,78 @@ def test_sampled_cameras_are_fixed_by_the_scene_seed_and_held_out_for_test_scene
         fe.family_items([train], shape=None)
     with pytest.raises(ValueError, match="scene seed in 0.."):
         fe.scene_camera(dataclasses.replace(train, seed=HELD_OUT_START))
+
+
+def _grasp_model(scenes, points, hand="three_finger"):
+    """The newton model and solver of one grasp per (scene, point), as run_grasps builds them."""
+    from wrinkle_jax._src.cloth import gripper as gr
+
+    g = gr.Gripper(hand=hand)
+    scenes, poses = gr._check_scenes(scenes, points, g)
+    cfg = gr._grasp_config(scenes[0].towel)
+    plans = gr._plan(scenes, poses, g, cfg)
+    return gr._grasp_model(scenes, gr._offsets(scenes, None), cfg, g, np.stack([p["quats"] for p in plans]))
+
+
+def test_each_grasp_is_its_own_newton_world_so_contact_candidates_grow_with_the_grasps():
+    # A grasp's particles, edges and faces are contact candidates of its own obstacles and fingers and of
+    # the shared table only (a global model paired them with every grasp's shapes: grasps squared).
+    pytest.importorskip("newton")
+    from wrinkle_jax._src.cloth.scene import Obstacle
+
+    n = 6
+    one = _fold_scene(n, 0.1, "one")
+    two = ClothScene((one.towel, dataclasses.replace(one.towel, scene_id="b")), (Obstacle("box", (0.2, 0.0),
+                     (0.05, 0.05, 0.03)),), scene_id="two")
+    bump = ClothScene((one.towel,), (Obstacle("bump", (-0.2, 0.0), (0.03, 0.03, 0.02)),), scene_id="bump")
+    scenes = [one, two, bump]
+    model, solver = _grasp_model(scenes, [(0.0, 0.0)] * 3)
+    pipe = solver.collision_pipeline
+    towels, shapes = [len(s.towels) for s in scenes], [3 + len(s.obstacles) for s in scenes]
+    assert model.world_count == 3
+    assert model.particle_world.numpy().tolist() == sum(([i] * t * n * n for i, t in enumerate(towels)), [])
+    assert model.shape_world.numpy().tolist() == [-1] + sum(([i] * s for i, s in enumerate(shapes)), [])
+    per_towel = (model.particle_count + len(model.edge_indices) + len(model.tri_indices)) // sum(towels)
+    assert pipe.soft_contact_pair_count == sum(t * n * n * (s + 1) for t, s in zip(towels, shapes))
+    assert pipe.soft_contact_max == sum(t * per_towel * (s + 1) for t, s in zip(towels, shapes))
+    everything = (model.particle_count + len(model.edge_indices) + len(model.tri_indices)) * model.shape_count
+    assert pipe.soft_contact_max < everything / 2
+
+
+def test_a_grasp_model_too_big_for_its_device_says_lower_batch(monkeypatch):
+    # A real Warp allocation that cannot succeed stands for a model too big for the device.
+    pytest.importorskip("newton")
+    import warp as wp
+
+    from wrinkle_jax._src.cloth import gripper as gr
+
+    scene = _fold_scene(6, 0.1)
+    targets = {("fold", "highest"): dict(pixel=(1, 2), point=(0.0, 0.0), source="cloth")}
+
+    def too_big(*a, **kw):
+        wp.zeros((2 ** 30, 2 ** 27), dtype=wp.float32, device="cpu")
+
+    monkeypatch.setattr(gr, "_grasp_model", too_big)
+    with pytest.raises(MemoryError, match=r"1 grasps on 1 scenes .*Failed to allocate.*Lower batch \(now 3 "):
+        fe.judge_targets([scene], targets, batch=3, device="cpu")
+
+    def broken(*a, **kw):
+        raise RuntimeError("a bug, not memory")
+
+    monkeypatch.setattr(gr, "_grasp_model", broken)
+    with pytest.raises(RuntimeError, match="a bug, not memory"):
+        fe.judge_targets([scene], targets, batch=3, device="cpu")
+
+
+@pytest.mark.parametrize("args, expect", [(["--physics"], "false"), (["--physics", "--device", "cpu"], None),
+                                          ([], None)])
+def test_cli_lets_jax_allocate_on_demand_before_a_gpu_physics_run(tmp_path, args, expect):
+    # The sweep's JAX and the physics share the process: with --physics on a GPU JAX must not take most of
+    # its memory at start. The variable is set before JAX is imported (a missing file stops the run early).
+    code = ("import os, sys; sys.path.insert(0, 'benchmarks'); import evaluate_families as ef; "
+            f"rc = ef.main(['--families-file', {str(tmp_path / 'none.npz')!r}, '--out', {str(tmp_path)!r}] + {args!r}); "
+            "print(rc, os.environ.get('XLA_PYTHON_CLIENT_PREALLOCATE'), 'jax' in sys.modules)")
+    env = {k: v for k, v in __import__("os").environ.items() if k != "XLA_PYTHON_CLIENT_PREALLOCATE"}
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, env=env, timeout=300)
+    assert done.stdout.split()[-3:] == ["1", str(expect), "False"], done.stdout + done.stderr
+    assert "no stored family set" in done.stderr
