@@ -224,42 +224,6 @@ def test_sampled_cameras_are_fixed_by_the_scene_seed_and_held_out_for_test_scene
         fe.scene_camera(dataclasses.replace(train, seed=HELD_OUT_START))
 
 
-def _grasp_model(scenes, points, hand="three_finger"):
-    """The newton model and solver of one grasp per (scene, point), as run_grasps builds them."""
-    from wrinkle_jax._src.cloth import gripper as gr
-
-    g = gr.Gripper(hand=hand)
-    scenes, poses = gr._check_scenes(scenes, points, g)
-    cfg = gr._grasp_config(scenes[0].towel)
-    plans = gr._plan(scenes, poses, g, cfg)
-    return gr._grasp_model(scenes, gr._offsets(scenes, None), cfg, g, np.stack([p["quats"] for p in plans]))
-
-
-def test_each_grasp_is_its_own_newton_world_so_contact_candidates_grow_with_the_grasps():
-    # A grasp's particles, edges and faces are contact candidates of its own obstacles and fingers and of
-    # the shared table only (a global model paired them with every grasp's shapes: grasps squared).
-    pytest.importorskip("newton")
-    from wrinkle_jax._src.cloth.scene import Obstacle
-
-    n = 6
-    one = _fold_scene(n, 0.1, "one")
-    two = ClothScene((one.towel, dataclasses.replace(one.towel, scene_id="b")), (Obstacle("box", (0.2, 0.0),
-                     (0.05, 0.05, 0.03)),), scene_id="two")
-    bump = ClothScene((one.towel,), (Obstacle("bump", (-0.2, 0.0), (0.03, 0.03, 0.02)),), scene_id="bump")
-    scenes = [one, two, bump]
-    model, solver = _grasp_model(scenes, [(0.0, 0.0)] * 3)
-    pipe = solver.collision_pipeline
-    towels, shapes = [len(s.towels) for s in scenes], [3 + len(s.obstacles) for s in scenes]
-    assert model.world_count == 3
-    assert model.particle_world.numpy().tolist() == sum(([i] * t * n * n for i, t in enumerate(towels)), [])
-    assert model.shape_world.numpy().tolist() == [-1] + sum(([i] * s for i, s in enumerate(shapes)), [])
-    per_towel = (model.particle_count + len(model.edge_indices) + len(model.tri_indices)) // sum(towels)
-    assert pipe.soft_contact_pair_count == sum(t * n * n * (s + 1) for t, s in zip(towels, shapes))
-    assert pipe.soft_contact_max == sum(t * per_towel * (s + 1) for t, s in zip(towels, shapes))
-    everything = (model.particle_count + len(model.edge_indices) + len(model.tri_indices)) * model.shape_count
-    assert pipe.soft_contact_max < everything / 2
-
-
 def test_a_grasp_model_too_big_for_its_device_says_lower_batch(monkeypatch):
     # A real Warp allocation that cannot succeed stands for a model too big for the device.
     pytest.importorskip("newton")

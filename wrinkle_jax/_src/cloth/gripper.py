@@ -387,24 +387,15 @@ def _offsets(scenes, spacing):
 
 
 def _grasp_model(scenes, offsets, cfg: TowelConfig, g: Gripper, quats):
-    """(model, solver): every scene's towels and obstacles at its offset, and one hand per scene; each
-    grasp its own newton world (the table's plane shared), so its particles are tested only against its
-    own obstacles and fingers: the contact candidates (and their buffers) grow with the grasps, not with
-    their square."""
+    """(model, solver): every scene's towels and obstacles at its offset, and one hand per scene."""
     newton, wp = _import_newton()
     poses = [t.vertices.astype(np.float64) + off for s, off in zip(scenes, offsets) for t in s.towels]
     builder, _ = build_model(poses, cfg, spacing=0.0, device=None, finalize=False)
-    # build_model adds every towel (and the table's plane) to the global world: hand each grasp's particles
-    # to its world (grasps are contiguous in particle order; the plane stays global, shape 0)
-    counts = [sum(t.grid_shape[0] * t.grid_shape[1] for t in s.towels) for s in scenes]
-    if sum(counts) != len(builder.particle_world):
-        raise RuntimeError(f"grasp model: {len(builder.particle_world)} particles built, {sum(counts)} expected.")
-    builder.particle_world[:] = np.repeat(np.arange(len(scenes)), counts).tolist()
-    finger_cfg = newton.ModelBuilder.ShapeConfig(mu=g.friction, ke=cfg.contact_ke, kd=cfg.contact_kd)
-    for i, (s, off) in enumerate(zip(scenes, offsets)):
-        builder.begin_world(label=f"grasp_{i}")
+    for s, off in zip(scenes, offsets):
         for o in s.obstacles:  # static shapes (a box on the table, a bump as a sphere sunk into it)
             o.add_to_builder(builder, wp, off)
+    finger_cfg = newton.ModelBuilder.ShapeConfig(mu=g.friction, ke=cfg.contact_ke, kd=cfg.contact_kd)
+    for i in range(len(scenes)):
         for k in range(g.n_fingers):
             b = builder.add_body(xform=wp.transform(wp.vec3(0.0, 0.0, 1.0), wp.quat(*quats[i, k])),
                                  is_kinematic=True, label=f"finger_{i}_{k}")
@@ -414,7 +405,6 @@ def _grasp_model(scenes, offsets, cfg: TowelConfig, g: Gripper, quats):
             else:
                 builder.add_shape_box(b, hx=g.finger_radius, hy=g.pad_width / 2, hz=g.finger_length / 2,
                                       cfg=finger_cfg)
-        builder.end_world()
     model = builder.finalize()
     model.soft_contact_ke = cfg.contact_ke
     model.soft_contact_kd = cfg.contact_kd
