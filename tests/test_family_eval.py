@@ -224,6 +224,41 @@ def test_sampled_cameras_are_fixed_by_the_scene_seed_and_held_out_for_test_scene
         fe.scene_camera(dataclasses.replace(train, seed=HELD_OUT_START))
 
 
+def _grasp_model(scenes, points, hand="three_finger"):
+    """The newton model and solver of one grasp per (scene, point), as run_grasps builds them."""
+    from wrinkle_jax._src.cloth import gripper as gr
+
+    g = gr.Gripper(hand=hand)
+    scenes, poses = gr._check_scenes(scenes, points, g)
+    cfg = gr._grasp_config(scenes[0].towel)
+    plans = gr._plan(scenes, poses, g, cfg)
+    return gr._grasp_model(scenes, gr._offsets(scenes, None), cfg, g, np.stack([p["quats"] for p in plans]))
+
+
+def test_the_soft_contact_capacity_of_a_grasp_model_counts_each_grasps_own_shapes():
+    # A grasp's particles, edges and faces can touch only the table and its own obstacles and fingers
+    # (grasps lie far apart): the capacity counts those pairs, not every feature with every shape
+    # (newton's default, which grows with the grasps squared). The judge's verdicts with it are
+    # tests/test_cloth_judge.py's.
+    pytest.importorskip("newton")
+    from wrinkle_jax._src.cloth.scene import Obstacle
+
+    n = 6
+    one = _fold_scene(n, 0.1, "one")
+    two = ClothScene((one.towel, dataclasses.replace(one.towel, scene_id="b")),
+                     (Obstacle("box", (0.2, 0.0), (0.05, 0.05, 0.03)),), scene_id="two")
+    bump = ClothScene((one.towel,), (Obstacle("bump", (-0.2, 0.0), (0.03, 0.03, 0.02)),), scene_id="bump")
+    scenes = [one, two, bump]
+    model, solver = _grasp_model(scenes, [(0.0, 0.0)] * 3, hand="parallel_jaw")
+    towels, shapes = [len(s.towels) for s in scenes], [1 + len(s.obstacles) + 2 for s in scenes]
+    assert model.shape_count == 1 + sum(s - 1 for s in shapes)  # the table, obstacles, two pads a grasp
+    features = (model.particle_count + model.edge_count + model.tri_count) // sum(towels)
+    assert features == n * n + 3 * (n - 1) ** 2 + 2 * (n - 1) + 2 * (n - 1) ** 2  # particles, edges, faces
+    capacity = solver.collision_pipeline.soft_contact_max
+    assert capacity == features * sum(t * s for t, s in zip(towels, shapes))
+    assert capacity < features * sum(towels) * model.shape_count / 2
+
+
 def test_a_grasp_model_too_big_for_its_device_says_lower_batch(monkeypatch):
     # A real Warp allocation that cannot succeed stands for a model too big for the device.
     pytest.importorskip("newton")
