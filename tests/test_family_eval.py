@@ -296,3 +296,22 @@ def test_cli_lets_jax_allocate_on_demand_before_a_gpu_physics_run(tmp_path, args
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, env=env, timeout=300)
     assert done.stdout.split()[-3:] == ["1", str(expect), "False"], done.stdout + done.stderr
     assert "no stored family set" in done.stderr
+
+
+def test_the_grasp_models_self_contact_filter_is_newtons_own_copied_per_towel():
+    # newton builds its filter of topologically near pairs (threshold 2) edge by edge in Python; the
+    # grasp model builds one towel's and copies it: the same pairs, vertex-triangle and edge-edge.
+    pytest.importorskip("newton")
+    from wrinkle_jax._src.cloth.sim import collision_pipeline
+
+    one = _fold_scene(7, 0.1, "one")
+    two = ClothScene((one.towel, dataclasses.replace(one.towel, scene_id="b")), scene_id="two")
+    model, solver = _grasp_model([one, two], [(0.0, 0.0)] * 2)
+    ours = solver.collision_pipeline._soft_self_contact_detector
+    reference = collision_pipeline(model)
+    reference.init_soft_self_contact(topological_filter_threshold=2)
+    ref = reference._soft_self_contact_detector
+    for name in ("vertex_triangle_filtering_list", "vertex_triangle_filtering_list_offsets", "edge_filtering_list",
+                 "edge_filtering_list_offsets"):
+        a, b = getattr(ours, name).numpy(), getattr(ref, name).numpy()
+        assert len(a) > model.particle_count and np.array_equal(a, b), name

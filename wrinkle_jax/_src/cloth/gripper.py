@@ -47,6 +47,7 @@ import time
 
 import numpy as np
 
+from wrinkle_jax._src.cloth.contact_filter import ring_filters
 from wrinkle_jax._src.cloth.scene import ClothScene, as_scene
 from wrinkle_jax._src.cloth.sim import TowelConfig, _import_newton, build_model, collision_pipeline
 from wrinkle_jax._src.cloth.state import ClothState
@@ -419,10 +420,16 @@ def _grasp_model(scenes, offsets, cfg: TowelConfig, g: Gripper, quats):
     soft_max = per_towel * sum(len(s.towels) * (1 + len(s.obstacles) + g.n_fingers) for s in scenes)
     pipeline = collision_pipeline(model, soft_contact_gap=cfg.particle_radius, soft_contact_max=soft_max,
                                   enable_rigid_soft_full_surface_contact=True)
+    # newton's self-contact filter of topological neighbours (threshold 2), built once for one towel and
+    # copied to the others (its own build runs in Python over every edge of the model)
+    vertex_filter, edge_filter = ring_filters(model, towels)
     solver = newton.solvers.SolverVBD(
         model, iterations=cfg.iterations, particle_enable_self_contact=True,
         particle_self_contact_margin=cfg.self_contact_margin,
         particle_self_contact_gap=cfg.self_contact_margin,
+        particle_topological_contact_filter_threshold=0,
+        particle_external_vertex_contact_filtering_map=vertex_filter,
+        particle_external_edge_contact_filtering_map=edge_filter,
         friction_epsilon=cfg.friction_epsilon, integrate_with_external_rigid_solver=True,
         collision_pipeline=pipeline)
     return model, solver
