@@ -410,14 +410,14 @@ def _grasp_model(scenes, offsets, cfg: TowelConfig, g: Gripper, quats):
     model.soft_contact_ke = cfg.contact_ke
     model.soft_contact_kd = cfg.contact_kd
     model.soft_contact_mu = cfg.self_friction
-    # full-surface contact: the fingers meet the cloth's faces and edges, not only its particles, which
-    # lie farther apart than a finger is thick
     # soft-contact capacity: newton's default is one record per candidate pair, every particle, edge and
     # face of every grasp with every shape (grasps squared); a feature meets only its own grasp's
     # obstacles and fingers and the table (grasps lie far apart), so that many records are the most
     towels = sum(len(s.towels) for s in scenes)
     per_towel = (model.particle_count + model.edge_count + model.tri_count) // towels
     soft_max = per_towel * sum(len(s.towels) * (1 + len(s.obstacles) + g.n_fingers) for s in scenes)
+    # full-surface contact: the fingers meet the cloth's faces and edges, not only its particles, which
+    # lie farther apart than a finger is thick
     pipeline = collision_pipeline(model, soft_contact_gap=cfg.particle_radius, soft_contact_max=soft_max,
                                   enable_rigid_soft_full_surface_contact=True)
     # newton's self-contact filter of topological neighbours (threshold 2), built once for one towel and
