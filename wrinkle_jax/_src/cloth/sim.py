@@ -374,6 +374,11 @@ class DropSimulator:
             st.particle_q.assign(q)
             st.particle_qd.zero_()
 
+    def _rebuild_contact_bvh(self):
+        """Rebuild newton's self-contact BVH at the start poses just set (a refit keeps the tree built
+        from the model's first positions)."""
+        self.solver.rebuild_bvh(self.s0)
+
     def _step(self):
         """One frame: the captured graph if there is one, else the substeps."""
         _, wp = _import_newton()
