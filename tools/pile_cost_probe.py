@@ -7,7 +7,8 @@
 Builds `sim.DropSimulator` for the first 2-towel pile seed of the test split, one slot, and times
 `--frames` frames (after one untimed frame that compiles and warms up): the pile slot (2 towels) and a
 slot of the pile's first towel alone (same particles per towel). `--no-rebuild` skips the rebuild of
-the self-contact BVH at the start poses (what `DropSimulator` did before), to measure its effect.
+the self-contact BVH at the start poses that `DropSimulator` does for multi-towel slots (what it did
+before), to measure its effect.
 Also prints the number of vertex-triangle and edge-edge contact candidates newton found.
 """
 from __future__ import annotations
@@ -23,9 +24,9 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def _time_frames(sim, poses, frames, rebuild):
+    if not rebuild:
+        sim._rebuild_contact_bvh = lambda: None  # as before the fix: the tree of the flat towels, refitted
     sim._set(poses)
-    if rebuild:
-        sim._rebuild_contact_bvh()
     sim._step()  # warm-up (kernel load), untimed
     t0 = time.perf_counter()
     for _ in range(frames):
@@ -53,7 +54,7 @@ def main(argv=None):
     for k, slot in ((1, poses[:1]), (2, poses)):
         sim = DropSimulator(1, cfg, spacing=spacing, capture=False, towels_per_slot=k)
         per, vt, ee = _time_frames(sim, list(slot), args.frames, not args.no_rebuild)
-        print(f"seed {seed} particles {args.particles} towels {k} rebuild {not args.no_rebuild}: "
+        print(f"seed {seed} particles {args.particles} towels {k} BVH rebuilt {k > 1 and not args.no_rebuild}: "
               f"{per:.3f} s/frame, contacts vt {vt} ee {ee}", flush=True)
 
 

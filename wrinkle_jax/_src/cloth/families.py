@@ -35,7 +35,7 @@ from .scene import ClothScene, Obstacle
 from .sim import TowelConfig, flat_towel, initial_pose, rotation
 
 __all__ = ["FAMILIES", "FamilySpec", "family_config", "family_of_seed", "make_scene", "scene_build_args",
-           "scene_poses", "simulate_scenes"]
+           "scene_poses", "simulate_scenes", "towel_crossings"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -227,8 +227,64 @@ def _scene(family, seed, towels, mats, infos, obstacles, params, rec, cfg):
     sc = ClothScene(states, obstacles, family=family, seed=int(seed), scene_id=scene_id,
                     config={"params": params, "sim": rec, "towel_config": cfg.to_dict()})
     below = int(sum(np.count_nonzero(t.vertices[:, 2] < 0) for t in states))
-    sc.config["sim"].update(below_table=below, inside_obstacle=sc.particles_inside_obstacles())
+    sc.config["sim"].update(below_table=below, inside_obstacle=sc.particles_inside_obstacles(),
+                            towel_crossings=towel_crossings(sc))
     return sc
+
+
+def towel_crossings(scene: ClothScene) -> int:
+    """How many pairs of triangles of different towels of `scene` intersect (0 for one towel): towels
+    that rest on each other touch, towels that passed through each other cross. The triangles are the simulated ones (newton's
+    `add_cloth_grid` splits each cell along its (0,1)-(1,0) diagonal; the other diagonal would put a
+    coarse bent cell millimetres elsewhere, about the gap between resting towels)."""
+    from scipy.spatial import cKDTree
+
+    tris = [_grid_triangles(t.vertices, t.grid_shape) for t in scene.towels]
+    pairs = 0
+    for a in range(len(tris)):
+        for b in range(a + 1, len(tris)):
+            ta, tb = tris[a], tris[b]
+            ca, cb = ta.mean(1), tb.mean(1)
+            reach = max(np.linalg.norm(t - c[:, None], axis=-1).max() for t, c in ((ta, ca), (tb, cb)))
+            near = cKDTree(ca).query_ball_tree(cKDTree(cb), 2 * reach)
+            ia = np.repeat(np.arange(len(near)), [len(n) for n in near])
+            ib = np.fromiter((j for n in near for j in n), int, len(ia))
+            if len(ia):
+                pairs += int(np.count_nonzero(_tri_tri_intersect(ta[ia], tb[ib])))
+    return pairs
+
+
+def _grid_triangles(v, grid_shape) -> np.ndarray:
+    """[2 (rows-1)(cols-1), 3, 3] triangles of a row-major grid of vertices."""
+    rows, cols = grid_shape
+    g = np.asarray(v, np.float64).reshape(rows, cols, 3)
+    p00, p01, p10, p11 = g[:-1, :-1], g[:-1, 1:], g[1:, :-1], g[1:, 1:]
+    return np.concatenate([np.stack([p00, p01, p10], -2).reshape(-1, 3, 3),
+                           np.stack([p01, p11, p10], -2).reshape(-1, 3, 3)])
+
+
+def _segments_hit(p0, p1, tri) -> np.ndarray:
+    """Whether segment p0-p1 crosses triangle tri (Moller-Trumbore), batched over the first axis."""
+    d, e1, e2 = p1 - p0, tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    h = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, h)
+    ok = np.abs(det) > 1e-14
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    s = p0 - tri[:, 0]
+    u = inv * np.einsum("ij,ij->i", s, h)
+    q = np.cross(s, e1)
+    w = inv * np.einsum("ij,ij->i", d, q)
+    t = inv * np.einsum("ij,ij->i", e2, q)
+    return ok & (u >= 0) & (w >= 0) & (u + w <= 1) & (t >= 0) & (t <= 1)
+
+
+def _tri_tri_intersect(ta, tb) -> np.ndarray:
+    """Whether triangles ta[i] and tb[i] intersect: an edge of one crosses the other (non-coplanar)."""
+    hit = np.zeros(len(ta), bool)
+    for x, y in ((ta, tb), (tb, ta)):
+        for i, j in ((0, 1), (1, 2), (2, 0)):
+            hit |= _segments_hit(x[:, i], x[:, j], y)
+    return hit
 
 
 def _towel_state(v, mat, info, seed, scene_id):
