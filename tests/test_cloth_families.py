@@ -4,7 +4,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from wrinkle_jax._src.cloth.families import FAMILIES, family_config, scene_build_args, scene_poses, simulate_scenes
+from wrinkle_jax._src.cloth.families import (FAMILIES, family_config, scene_build_args, scene_poses, simulate_scenes,
+                                             towel_crossings)
 from wrinkle_jax._src.cloth.scene import ClothScene, Obstacle, load_scenes, save_scenes
 from wrinkle_jax._src.cloth.sim import TowelConfig, flat_towel
 from wrinkle_jax._src.cloth.state import heightfield_state, load_states, save_states
@@ -69,22 +70,37 @@ def test_plateau_cloth_rests_on_the_box(tmp_path):
     assert args["cfg"] == _tiny("plateau") and args["obstacles"] == [sc.obstacles] and args["towels_per_slot"] == 1
 
 
-def test_pile_simulated_layers_counted():
-    from wrinkle_jax._src.cloth.labels import mesh_labels
-
-    spec = FAMILIES["pile"]
-    (sc,) = simulate_scenes("pile", [spec.train_seeds.start], cfg=_tiny("pile"))
-    assert len(sc.towels) in (2, 3) and all(t.grid_shape == (8, 8) for t in sc.towels)
-    grid = mesh_labels(sc)
-    single = max(mesh_labels(t).layers.max() for t in sc.towels)
-    assert grid.layers.max() > single  # the towels overlap: more surfaces than any towel alone
-
-
 def _two_towels():
     a = heightfield_state(lambda x, y: 0.003 + 0 * x, size=(0.2, 0.2), grid_shape=(9, 9), scene_id="a")
     b = heightfield_state(lambda x, y: 0.009 + 0 * x, size=(0.2, 0.2), grid_shape=(9, 9), scene_id="b")
     b = dataclasses.replace(b, vertices=b.vertices + np.float32([0.1, 0, 0]))
     return ClothScene((a, b), (), family="pile", seed=1, scene_id="p1")
+
+
+def test_towel_crossings_tells_crossing_from_resting():
+    sc = _two_towels()  # the upper towel 6 mm over the lower where they overlap
+    assert towel_crossings(sc) == 0 and towel_crossings(ClothScene(sc.towels[:1], ())) == 0
+    a, b = sc.towels
+    tilted = heightfield_state(lambda x, y: 0.003 + 0.1 * (x + 0.05), size=(0.2, 0.2), grid_shape=(9, 9))
+    tilted = dataclasses.replace(tilted, vertices=tilted.vertices + np.float32([0.1, 0, 0]))
+    crossing = towel_crossings(ClothScene((a, tilted), ()))  # through the lower towel along x = 0.05
+    assert crossing >= 8 and crossing == towel_crossings(ClothScene((tilted, a), ()))
+
+
+def test_pile_comes_to_rest_on_each_other_not_through():
+    """Two towels dropped onto each other (the self-contact BVH rebuilt for the pile's start poses):
+    they settle and rest, the upper on the lower, with no triangle of one through the other."""
+    from wrinkle_jax._src.cloth.labels import mesh_labels
+
+    seed = FAMILIES["pile"].train_seeds.start + 4  # a 2-towel pile that rests in 150 frames at 8 a side
+    cfg = family_config("pile", 8, max_frames=160)
+    (sc,) = simulate_scenes("pile", [seed], cfg=cfg)
+    assert len(sc.towels) == 2 and all(t.grid_shape == (8, 8) for t in sc.towels)
+    rec = sc.config["sim"]
+    assert rec["at_rest"] and rec["frames"] < cfg.max_frames and rec["below_table"] == 0
+    assert rec["towel_crossings"] == 0 == towel_crossings(sc)
+    # they overlap: more surfaces than any towel alone (the upper lies on the lower, not beside it)
+    assert mesh_labels(sc).layers.max() > max(mesh_labels(t).layers.max() for t in sc.towels)
 
 
 def test_pile_layers_and_towel_id():
