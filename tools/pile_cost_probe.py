@@ -25,7 +25,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 def _time_frames(sim, poses, frames, rebuild):
     if not rebuild:
-        sim._rebuild_contact_bvh = lambda: None  # as before the fix: the tree of the flat towels, refitted
+        sim.solver.rebuild_bvh = lambda state: None  # as before the fix: the tree of the flat towels, refitted
     sim._set(poses)
     sim._step()  # warm-up (kernel load), untimed
     t0 = time.perf_counter()

@@ -374,16 +374,10 @@ class DropSimulator:
             st.particle_q.assign(q)
             st.particle_qd.zero_()
         if self.towels_per_slot > 1:
-            self._rebuild_contact_bvh()
-
-    def _rebuild_contact_bvh(self):
-        """Rebuild newton's self-contact BVH at the start poses just set. The solver only refits the
-        tree it built from the model's first positions, the flat towels, where the towels of a slot lie
-        on top of each other: refitted to a pile, its nodes pair triangles of different towels that are
-        a pile offset apart, and every contact query wades through them. A one-towel slot's flat tree
-        stays a good one when the towel folds (neighbours stay neighbours), and is left as it was, so
-        one-towel scenes simulate as before."""
-        self.solver.rebuild_bvh(self.s0)
+            # newton only refits the self-contact BVH it built at the model's flat towels, where a slot's
+            # towels coincide: refitted to a pile, its nodes pair triangles a pile offset apart and every
+            # query wades through them. One towel's tree stays good as it folds, and is kept (as before).
+            self.solver.rebuild_bvh(self.s0)
 
     def _step(self):
         """One frame: the captured graph if there is one, else the substeps."""
