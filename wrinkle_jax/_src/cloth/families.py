@@ -246,11 +246,10 @@ def towel_crossings(scene: ClothScene) -> int:
             ta, tb = tris[a], tris[b]
             ca, cb = ta.mean(1), tb.mean(1)
             reach = max(np.linalg.norm(t - c[:, None], axis=-1).max() for t, c in ((ta, ca), (tb, cb)))
-            near = cKDTree(ca).query_ball_tree(cKDTree(cb), 2 * reach)
-            ia = np.repeat(np.arange(len(near)), [len(n) for n in near])
-            ib = np.fromiter((j for n in near for j in n), int, len(ia))
-            if len(ia):
-                pairs += int(np.count_nonzero(_tri_tri_intersect(ta[ia], tb[ib])))
+            near = cKDTree(ca).sparse_distance_matrix(cKDTree(cb), 2 * reach, output_type="ndarray")
+            i, j = near["i"], near["j"]
+            keep = np.all((ta.min(1)[i] <= tb.max(1)[j]) & (tb.min(1)[j] <= ta.max(1)[i]), axis=1)  # boxes meet
+            pairs += int(np.count_nonzero(_tri_tri_intersect(ta[i[keep]], tb[j[keep]])))
     return pairs
 
 
