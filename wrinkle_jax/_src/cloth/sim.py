@@ -373,6 +373,11 @@ class DropSimulator:
         for st in (self.s0, self.s1):
             st.particle_q.assign(q)
             st.particle_qd.zero_()
+        if self.towels_per_slot > 1:
+            # newton only refits the self-contact BVH it built at the model's flat towels, where a slot's
+            # towels coincide: refitted to a pile, its nodes pair triangles a pile offset apart and every
+            # query wades through them. One towel's tree stays good as it folds, and is kept (as before).
+            self.solver.rebuild_bvh(self.s0)
 
     def _step(self):
         """One frame: the captured graph if there is one, else the substeps."""
