@@ -9,7 +9,8 @@ range (`--split test`), `--first` seeds in, `--count` of them. Each batch of `--
 number of towels) is one newton model. The set is written after every batch (`scene.save_scenes`), with
 a JSON summary beside it: per scene the family, seed, towels, obstacles, frames, whether it came to
 rest, the highest point and the support height under it, the sim wall time per batch, and how many
-scenes were rejected (a particle below the table or inside an obstacle: not stored).
+scenes were rejected (a particle below the table or inside an obstacle, or one towel through another:
+not stored).
 """
 from __future__ import annotations
 
@@ -35,7 +36,14 @@ def scene_row(sc) -> dict:
     return {"scene_id": sc.scene_id, "seed": sc.seed, "family": sc.family, "towels": len(sc.towels),
             "obstacles": [o.to_dict() for o in sc.obstacles], "frames": rec["frames"], "at_rest": rec["at_rest"],
             "z_max": float(v[top, 2]), "support_under_top": float(sc.support_height(v[top, 0], v[top, 1])),
-            "below_table": rec["below_table"], "inside_obstacle": rec["inside_obstacle"]}
+            "below_table": rec["below_table"], "inside_obstacle": rec["inside_obstacle"],
+            "towel_crossings": rec.get("towel_crossings", 0)}
+
+
+def rejected(row) -> bool:
+    """A scene is not stored when particles fell through the table, sit inside an obstacle, or one towel
+    passed through another (crossing triangles): the simulation failed there, not the grasp."""
+    return bool(row["below_table"] or row["inside_obstacle"] or row["towel_crossings"])
 
 
 def build_parser():
@@ -66,7 +74,7 @@ def main(argv=None):
         raise SystemExit(f"--first {args.first} --count {args.count} leaves the {args.split} range of {len(seeds)} seeds")
     over = {"max_frames": args.max_frames} if args.max_frames else {}
     cfg = family_config(args.family, args.particles, **over)
-    kept, rows, rejected, batches = [], [], [], []
+    kept, rows, dropped, batches = [], [], [], []
     for i in range(0, len(seeds), args.batch):
         chunk = list(seeds[i:i + args.batch])
         t0 = time.perf_counter()
@@ -77,18 +85,18 @@ def main(argv=None):
                         "s_per_scene": round(wall / len(chunk), 2)})
         for sc in scenes:
             row = scene_row(sc)
-            (rejected if row["below_table"] or row["inside_obstacle"] else rows).append(row)
-            if not (row["below_table"] or row["inside_obstacle"]):
+            (dropped if rejected(row) else rows).append(row)
+            if not rejected(row):
                 kept.append(sc)
         if kept:
             save_scenes(kept, args.out)
         info = {"command": " ".join(sys.argv), "family": spec.to_dict(), "config": cfg.to_dict(),
-                "device": args.device, "host": platform.node(), "stored": len(kept), "rejected": rejected,
+                "device": args.device, "host": platform.node(), "stored": len(kept), "rejected": dropped,
                 "batches": batches, "scenes": rows,
                 "s_per_scene": round(sum(b["wall_s"] for b in batches) / sum(b["scenes"] for b in batches), 2),
                 "at_rest": sum(r["at_rest"] for r in rows)}
         write_json(os.path.splitext(args.out)[0] + "_summary.json", info, indent=1)
-        print(f"{len(kept) + len(rejected)}/{len(seeds)} scenes, {len(rejected)} rejected, "
+        print(f"{len(kept) + len(dropped)}/{len(seeds)} scenes, {len(dropped)} rejected, "
               f"{wall:.1f} s this batch", flush=True)
     return info
 

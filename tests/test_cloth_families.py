@@ -182,3 +182,19 @@ def test_one_towel_scene_renders_as_the_towel():
     b = render(as_scene(towel), shape=(48, 64), camera_height=0.6, seed=3)
     assert np.array_equal(a.depth, b.depth) and np.array_equal(a.rgb, b.rgb) and b.scene is not None
     assert a.scene is None and np.array_equal(a.towel_id, b.towel_id)
+
+
+def test_make_families_rejects_towels_through_each_other():
+    """make_families.py stores no scene whose towels cross (families.towel_crossings), as none below the
+    table or inside an obstacle."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "make_families.py"
+    spec = importlib.util.spec_from_file_location("make_families", path)
+    mf = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mf)
+    ok = {"below_table": 0, "inside_obstacle": 0, "towel_crossings": 0}
+    assert not mf.rejected(ok)
+    for key in ok:
+        assert mf.rejected({**ok, key: 3}), key
