@@ -235,6 +235,31 @@ def _grasp_model(scenes, points, hand="three_finger"):
     return gr._grasp_model(scenes, gr._offsets(scenes, None), cfg, g, np.stack([p["quats"] for p in plans]))
 
 
+def test_each_grasp_is_its_own_newton_world_so_contact_candidates_grow_with_the_grasps():
+    # A grasp's particles, edges and faces are contact candidates of its own obstacles and fingers and of
+    # the shared table only (a global model paired them with every grasp's shapes: grasps squared).
+    pytest.importorskip("newton")
+    from wrinkle_jax._src.cloth.scene import Obstacle
+
+    n = 6
+    one = _fold_scene(n, 0.1, "one")
+    two = ClothScene((one.towel, dataclasses.replace(one.towel, scene_id="b")), (Obstacle("box", (0.2, 0.0),
+                     (0.05, 0.05, 0.03)),), scene_id="two")
+    bump = ClothScene((one.towel,), (Obstacle("bump", (-0.2, 0.0), (0.03, 0.03, 0.02)),), scene_id="bump")
+    scenes = [one, two, bump]
+    model, solver = _grasp_model(scenes, [(0.0, 0.0)] * 3)
+    pipe = solver.collision_pipeline
+    towels, shapes = [len(s.towels) for s in scenes], [3 + len(s.obstacles) for s in scenes]
+    assert model.world_count == 3
+    assert model.particle_world.numpy().tolist() == sum(([i] * t * n * n for i, t in enumerate(towels)), [])
+    assert model.shape_world.numpy().tolist() == [-1] + sum(([i] * s for i, s in enumerate(shapes)), [])
+    per_towel = (model.particle_count + len(model.edge_indices) + len(model.tri_indices)) // sum(towels)
+    assert pipe.soft_contact_pair_count == sum(t * n * n * (s + 1) for t, s in zip(towels, shapes))
+    assert pipe.soft_contact_max == sum(t * per_towel * (s + 1) for t, s in zip(towels, shapes))
+    everything = (model.particle_count + len(model.edge_indices) + len(model.tri_indices)) * model.shape_count
+    assert pipe.soft_contact_max < everything / 2
+
+
 def test_the_soft_contact_capacity_of_a_grasp_model_counts_each_grasps_own_shapes():
     # A grasp's particles, edges and faces can touch only the table and its own obstacles and fingers
     # (grasps lie far apart): the capacity counts those pairs, not every feature with every shape

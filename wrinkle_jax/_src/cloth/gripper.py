@@ -388,15 +388,24 @@ def _offsets(scenes, spacing):
 
 
 def _grasp_model(scenes, offsets, cfg: TowelConfig, g: Gripper, quats):
-    """(model, solver): every scene's towels and obstacles at its offset, and one hand per scene."""
+    """(model, solver): every scene's towels and obstacles at its offset, and one hand per scene; each
+    grasp its own newton world (the table's plane shared), so its particles are tested only against its
+    own obstacles and fingers: the contact candidates (and their buffers) grow with the grasps, not with
+    their square."""
     newton, wp = _import_newton()
     poses = [t.vertices.astype(np.float64) + off for s, off in zip(scenes, offsets) for t in s.towels]
     builder, _ = build_model(poses, cfg, spacing=0.0, device=None, finalize=False)
-    for s, off in zip(scenes, offsets):
+    # build_model adds every towel (and the table's plane) to the global world: hand each grasp's particles
+    # to its world (grasps are contiguous in particle order; the plane stays global, shape 0)
+    counts = [sum(t.grid_shape[0] * t.grid_shape[1] for t in s.towels) for s in scenes]
+    if sum(counts) != len(builder.particle_world):
+        raise RuntimeError(f"grasp model: {len(builder.particle_world)} particles built, {sum(counts)} expected.")
+    builder.particle_world[:] = np.repeat(np.arange(len(scenes)), counts).tolist()
+    finger_cfg = newton.ModelBuilder.ShapeConfig(mu=g.friction, ke=cfg.contact_ke, kd=cfg.contact_kd)
+    for i, (s, off) in enumerate(zip(scenes, offsets)):
+        builder.begin_world(label=f"grasp_{i}")
         for o in s.obstacles:  # static shapes (a box on the table, a bump as a sphere sunk into it)
             o.add_to_builder(builder, wp, off)
-    finger_cfg = newton.ModelBuilder.ShapeConfig(mu=g.friction, ke=cfg.contact_ke, kd=cfg.contact_kd)
-    for i in range(len(scenes)):
         for k in range(g.n_fingers):
             b = builder.add_body(xform=wp.transform(wp.vec3(0.0, 0.0, 1.0), wp.quat(*quats[i, k])),
                                  is_kinematic=True, label=f"finger_{i}_{k}")
@@ -406,18 +415,18 @@ def _grasp_model(scenes, offsets, cfg: TowelConfig, g: Gripper, quats):
             else:
                 builder.add_shape_box(b, hx=g.finger_radius, hy=g.pad_width / 2, hz=g.finger_length / 2,
                                       cfg=finger_cfg)
+        builder.end_world()
     model = builder.finalize()
     model.soft_contact_ke = cfg.contact_ke
     model.soft_contact_kd = cfg.contact_kd
     model.soft_contact_mu = cfg.self_friction
-    # full-surface contact: the fingers meet the cloth's faces and edges, not only its particles, which
-    # lie farther apart than a finger is thick
-    # soft-contact capacity: newton's default is one record per candidate pair, every particle, edge and
-    # face of every grasp with every shape (grasps squared); a feature meets only its own grasp's
-    # obstacles and fingers and the table (grasps lie far apart), so that many records are the most
+    # soft-contact capacity: a feature (particle, edge, face) meets only its own grasp's obstacles and
+    # fingers and the table, so that many records are the most (newton's default with the worlds)
     towels = sum(len(s.towels) for s in scenes)
     per_towel = (model.particle_count + model.edge_count + model.tri_count) // towels
     soft_max = per_towel * sum(len(s.towels) * (1 + len(s.obstacles) + g.n_fingers) for s in scenes)
+    # full-surface contact: the fingers meet the cloth's faces and edges, not only its particles, which
+    # lie farther apart than a finger is thick
     pipeline = collision_pipeline(model, soft_contact_gap=cfg.particle_radius, soft_contact_max=soft_max,
                                   enable_rigid_soft_full_surface_contact=True)
     # newton's self-contact filter of topological neighbours (threshold 2), built once for one towel and
