@@ -156,7 +156,7 @@ def _fold(n, size, fold_x, scene_id="fold"):
 
 
 def test_judge_lifts_one_fold_takes_the_top_towel_of_a_pile_and_fails_cloth_on_a_box():
-    # Real newton grasps, three of them in one model, on 16 x 16 towels of 30 cm (the stored sets' 24 x
+    # Real newton grasps, in two models, on 16 x 16 towels of 30 cm (the stored sets' 24 x
     # 24 of 40 cm have 1.7 cm cells, these 2 cm) and a quicker path than the judge's (0.15 + 0.2 + 0.3
     # s, a 0.2 s hold: steps are the cost; benchmarks/judge_check.py runs the issue's 1 s hold, which
     # this coarse fold does not survive, docs/judge.md). A hand on a 2 cm fold's loop
@@ -170,11 +170,13 @@ def test_judge_lifts_one_fold_takes_the_top_towel_of_a_pile_and_fails_cloth_on_a
     other = draped_state(n, size, x0=-0.02)
     box = Obstacle("box", (0.0, 0.0), (0.36, 0.36, 0.04))
     on_box = _flat(n=n, size=size, z=0.0425, scene_id="on_box")
-    scenes = [ClothScene((fold,)), ClothScene((fold, other), family="pile"), ClothScene((on_box,), (box,))]
+    # The lone fold in its own model: its lifted share sits near the hold's threshold, where rounding
+    # that differs with the model's other grasps decides it (0.168 alone, 0.176 beside the pile; success
+    # or dropped beside both); the two others share one model.
     g = dataclasses.replace(jd.JUDGE_GRIPPER, t_descend=0.15, t_close=0.2, t_lift=0.3, t_hold=0.2)
-    verdicts = jd.judge_grasps(scenes, [(0.055, 0.0), (0.055, 0.0), (0.0, 0.0)], gripper=g, device="cpu",
-                               substeps=4)
-    one, two, flat = verdicts
+    (one,) = jd.judge_grasps([ClothScene((fold,))], [(0.055, 0.0)], gripper=g, device="cpu", substeps=4)
+    two, flat = jd.judge_grasps([ClothScene((fold, other), family="pile"), ClothScene((on_box,), (box,))],
+                                [(0.055, 0.0), (0.0, 0.0)], gripper=g, device="cpu", substeps=4)
     assert all(v["finite"] for v in (one, two, flat))
     assert one["success"] and one["held"] and one["towels_lifted"] == 1 and one["layers_pinched"] == 1
     assert one["off_table_share_at_hold"] > 0.3  # the held towel hangs from the hand
