@@ -253,7 +253,7 @@ def main(argv=None):
         else:
             print(text)
     except (ValueError, OSError, MemoryError) as e:  # MemoryError: a grasp model too big for its device
-        print(f"{p.prog}: error: {e}", file=sys.stderr)
+        print(f"{p.prog}: error: {e or 'out of host memory; lower --batch'}", file=sys.stderr)
         return 1
     return 0
 

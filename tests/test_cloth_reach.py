@@ -179,3 +179,17 @@ def test_stability_perturbs_the_replanned_approach():
         else:
             assert abs(rotation - want.rotation) == pytest.approx(math.radians(10)) and tilt == want.tilt
     assert sum(p["reach"] == "as given" for p in row["perturbed"]) >= 3
+
+
+def test_a_blocked_tilted_request_tries_its_own_axis_at_every_yaw_first():
+    """The candidates of a tilted request keep its axis at each turn (a stability tilt that an obstacle
+    blocks is not snapped to the vertical), then the upright axis, then the leans from the vertical."""
+    g = gr.Gripper()
+    p = gr.HandPose(0.01, -0.02, 0.3, math.radians(10), 1.0)
+    cands = gr._reach_candidates(g, p)
+    own = [c for c in cands if (c.tilt, c.tilt_azimuth) == (p.tilt, p.tilt_azimuth)]
+    assert len(own) == gr._REACH_YAWS and own[0] == p and cands[:len(own)] == own
+    assert sum(c.tilt == 0 for c in cands) == gr._REACH_YAWS
+    assert all((c.x, c.y) == (p.x, p.y) and c.tilt <= g.reach_tilt + 1e-12 for c in cands)
+    upright = gr._reach_candidates(g, gr.HandPose(0.0, 0.0))
+    assert len(upright) == len(cands) - gr._REACH_YAWS  # an upright request's own axis is the vertical

@@ -237,7 +237,7 @@ def test_numpy_input_same_on_both_placements_and_stays_numpy(name):
     assert len(on_jax) == len(on_numpy)
     for a, b in zip(on_jax, on_numpy):
         assert _host(a) and _host(b), (type(a), type(b))
-        assert a.dtype == b.dtype and a.shape == b.shape
+        assert a.dtype == b.dtype and a.shape == b.shape and a.flags.writeable  # a: moved back to the host
         assert np.isfinite(b).any()
         np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7, equal_nan=True)
 
@@ -268,25 +268,30 @@ def test_jax_input_keeps_its_gradient_and_jit():
     np.testing.assert_allclose(np.asarray(g_jax), np.asarray(g_numpy), rtol=1e-9, atol=1e-12)
 
 
-def test_float64_without_x64_stays_on_warps_cpu():
-    """JAX without x64 would narrow float64 to float32: such a call keeps to Warp's CPU and its float64."""
+def test_float64_without_x64_is_computed_as_float32_on_the_device():
+    """JAX without x64 narrows float64 on the way to the device (as the "jax" backend and select_grasp do):
+    the kernels run there on the float32 depth and the map comes back as float64 NumPy, no warning."""
+    import warnings
+
     depth = WAVY.astype(np.float64)
-    want = wj.wrinkledness(depth, intrinsics=K, backend="warp", _warp_placement="numpy", **SMALL)
     old = jax.config.jax_enable_x64
     jax.config.update("jax_enable_x64", False)
     try:
+        want = wj.wrinkledness(depth.astype(np.float32), intrinsics=K, backend="warp", _warp_placement="jax", **SMALL)
         before = _jax_path_calls()
-        with pytest.warns(UserWarning, match="float64 input: JAX would narrow it"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
             got = wj.wrinkledness(depth, intrinsics=K, backend="warp", _warp_placement="jax", **SMALL)
-        assert _jax_path_calls() == before
+        assert _jax_path_calls() > before
     finally:
         jax.config.update("jax_enable_x64", old)
-    assert _host(got) and got.dtype == np.float64
-    np.testing.assert_array_equal(got, want)
+    assert _host(got) and got.dtype == np.float64 and got.flags.writeable and want.dtype == np.float32
+    np.testing.assert_array_equal(got, want.astype(np.float64))
     # With x64 (this suite's setting) float64 moves and is kept.
+    ref = wj.wrinkledness(depth, intrinsics=K, backend="warp", _warp_placement="numpy", **SMALL)
     moved = wj.wrinkledness(depth, intrinsics=K, backend="warp", _warp_placement="jax", **SMALL)
     assert _host(moved) and moved.dtype == np.float64
-    np.testing.assert_allclose(moved, want, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(moved, ref, rtol=1e-12, atol=1e-12)
 
 
 def test_numpy_input_inside_a_jit_trace_stays_a_host_constant():

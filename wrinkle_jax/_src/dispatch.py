@@ -112,22 +112,21 @@ def warp_arrays(placement: str, *arrays):
     return tuple(None if a is None or is_tracer(a) else np.asarray(a) for a in arrays)
 
 
-def warp_inputs(placement: str | None, *arrays, stacklevel: int = 3):
+def warp_inputs(placement: str | None, *arrays):
     """The inputs of a public backend="warp" call, moved to where `placement` runs the Warp kernels.
 
     Args:
       placement: "jax" or "numpy" (see `warp_placement`); None decides it now (`warp_placement()`).
       arrays: the call's arrays (None entries pass through).
-      stacklevel: of the warning below, for `warnings.warn` (3: the public function's caller).
 
     Returns:
       (arrays, back). With "jax" and host inputs only (NumPy, none of them a JAX array), the arrays as JAX
       arrays on JAX's default device, and back(out) the kernels' output (an array or a tuple of arrays) as
       NumPy again: NumPy in, NumPy out. Otherwise the arrays as given and back the identity: JAX inputs run
       where they live, under jit, vmap and grad as before; NumPy inputs inside a caller's jax.jit trace run
-      on Warp's CPU at trace time, as constants; a host array whose dtype JAX would narrow (float64 without
-      jax_enable_x64) keeps the call on Warp's CPU, where its dtype is kept, with a UserWarning saying how
-      to reach the device.
+      on Warp's CPU at trace time, as constants; a host array whose dtype JAX narrows (float64 without
+      jax_enable_x64) is computed in float32 on the device, as the "jax" backend computes it, and its
+      floating outputs come back in the input's dtype.
     """
     import jax
 
@@ -137,22 +136,17 @@ def warp_inputs(placement: str | None, *arrays, stacklevel: int = 3):
     present = [a for a in arrays if a is not None]
     if placement == "numpy" or any(isinstance(a, jax.Array) for a in present):
         return arrays, _same
-    dtypes = {np.asarray(a).dtype for a in present}
-    narrowed = sorted(str(d) for d in dtypes if jax.dtypes.canonicalize_dtype(d) != d)
-    if narrowed:
-        import warnings
-
-        warnings.warn(f"backend='warp' ran on Warp's CPU for this {'/'.join(narrowed)} input: JAX would narrow it "
-                      "on the way to its default device (jax_enable_x64 is off). Pass float32 arrays (or uint16 "
-                      "millimetres of depth), or enable jax_enable_x64, to run on the device.", UserWarning,
-                      stacklevel=stacklevel)
-        return arrays, _same
+    # JAX without x64 narrows float64 on the way to the device, as the "jax" backend and select_grasp do:
+    # the kernels compute in float32 there and the outputs come back in the input's float dtype.
+    wide = [d for d in {np.asarray(a).dtype for a in present}
+            if np.issubdtype(d, np.floating) and jax.dtypes.canonicalize_dtype(d) != d]
+    back = functools.partial(_to_host, dtype=max(wide, key=lambda d: d.itemsize)) if wide else _to_host
     from .validation import is_tracer
 
     moved = warp_arrays("jax", *arrays)
     if any(is_tracer(a) for a in moved):
         return arrays, _same  # inside a caller's trace: the kernels' host path, at trace time
-    return moved, _to_host
+    return moved, back
 
 
 def warp_frame(frame, placement: str | None):
@@ -160,7 +154,7 @@ def warp_frame(frame, placement: str | None):
     backend's frame as it is, with back the identity."""
     if frame.backend != "warp":
         return frame, _same
-    (depth, mask), back = warp_inputs(placement, frame.depth, frame.mask, stacklevel=4)
+    (depth, mask), back = warp_inputs(placement, frame.depth, frame.mask)
     return dataclasses.replace(frame, depth=depth, mask=mask), back
 
 
@@ -168,9 +162,11 @@ def _same(out):
     return out
 
 
-def _to_host(out):
-    """Kernel outputs (an array, a tuple or a NamedTuple of them) as NumPy."""
+def _to_host(out, dtype=None):
+    """Kernel outputs (an array, a tuple or a NamedTuple of them) as writeable NumPy arrays; floating ones in
+    `dtype` where given (the input's, which JAX narrowed on the way to the device)."""
     if isinstance(out, tuple):
-        parts = [_to_host(o) for o in out]
+        parts = [_to_host(o, dtype) for o in out]
         return type(out)(*parts) if hasattr(out, "_fields") else tuple(parts)
-    return np.asarray(out)
+    a = np.array(out)
+    return a.astype(dtype) if dtype is not None and np.issubdtype(a.dtype, np.floating) else a

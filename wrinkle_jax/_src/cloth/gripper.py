@@ -279,12 +279,15 @@ def _reach_heights(scene: ClothScene, g: Gripper, x, y, rotations, frames, top, 
 
 
 def _reach_candidates(g: Gripper, p: HandPose) -> list[HandPose]:
-    """The approaches tried when the given one is blocked: yaws within the hand's symmetry, and the
-    axis tilted up to `reach_tilt` (steps of 5 degrees) towards 16 azimuths."""
+    """The approaches tried when the given one is blocked: the given axis turned to yaws within the hand's
+    symmetry, the upright axis at those yaws, and the axis tilted from the vertical up to `reach_tilt`
+    (steps of 5 degrees) towards 16 azimuths."""
     yaws = p.rotation + (2 * np.pi / g.n_fingers) / _REACH_YAWS * np.arange(_REACH_YAWS)
     tilts = np.arange(_REACH_TILT_STEP, g.reach_tilt + 1e-9, _REACH_TILT_STEP)
     az = 2 * np.pi / _REACH_AZIMUTHS * np.arange(_REACH_AZIMUTHS)
-    out = [HandPose(p.x, p.y, float(w)) for w in yaws]
+    out = [HandPose(p.x, p.y, float(w), p.tilt, p.tilt_azimuth) for w in yaws]
+    if p.tilt:
+        out += [HandPose(p.x, p.y, float(w)) for w in yaws]
     out += [HandPose(p.x, p.y, float(w), float(t), float(a)) for t in tilts for a in az for w in yaws]
     return out
 
