@@ -1,4 +1,4 @@
-"""The rigid hand's approach beside an obstacle (cloth/gripper.py `_reach`): turned and tilted clear of
+"""The rigid hand's approach beside an obstacle (cloth/reach.py `_reach`): turned and tilted clear of
 it, or unreachable."""
 import dataclasses
 import math
@@ -8,6 +8,7 @@ import pytest
 
 from wrinkle_jax._src.cloth import gripper as gr
 from wrinkle_jax._src.cloth import judge as jd
+from wrinkle_jax._src.cloth import reach as rc
 from wrinkle_jax._src.cloth.scene import ClothScene, Obstacle
 from wrinkle_jax._src.cloth.state import heightfield_state
 
@@ -56,6 +57,19 @@ def _finger_surface(g, plan):
                                       np.linspace(0, length, 40), indexing="ij")
                 out.append(origin + (r + a.reshape(-1, 1)) * d + b.reshape(-1, 1) * side + h.reshape(-1, 1) * axis)
     return np.concatenate(out)
+
+
+def test_run_grasps_takes_the_plans_of_its_points_only():
+    # plan_grasps' plans go to run_grasps unchanged (an unreachable grasp: no model is built); plans of
+    # other points are refused.
+    pytest.importorskip("newton")
+    tall, _ = _beside_box(0.06, edge=-0.015, n=9, size=0.2)
+    plans = gr.plan_grasps([tall], [(0.0, 0.0)], jd.JUDGE_GRIPPER)
+    res = gr.run_grasps([tall], [(0.0, 0.0)], jd.JUDGE_GRIPPER, device="cpu", plans=plans)
+    assert res["grasps"][0]["reach"] == "unreachable" and res["grasps"][0] is not plans[0] and "towels" not in plans[0]
+    assert {k: v for k, v in res["grasps"][0].items() if k not in ("towels", "offset")} == plans[0]
+    with pytest.raises(ValueError, match="plans of these points"):
+        gr.run_grasps([tall], [(0.001, 0.0)], jd.JUDGE_GRIPPER, device="cpu", plans=plans)
 
 
 @pytest.mark.parametrize("hand", gr.HANDS)
@@ -156,16 +170,24 @@ def test_a_tilt_perturbation_leans_the_replanned_axis_further():
             assert angle == pytest.approx(10) and q.rotation == p.rotation
 
 
-def test_stability_perturbs_the_replanned_approach():
+def test_stability_perturbs_the_replanned_approach(monkeypatch):
     # A fold beside a box (9 x 9 towel, a quick path): the nominal grasp is replanned, and its shifts
-    # and yaws are of the replanned pose, not of the vertical one asked for.
+    # and yaws are of the replanned pose, not of the vertical one asked for. Each grasp is planned once
+    # (the nominal one's plan is the one simulated).
     pytest.importorskip("newton")
     scene, _ = _beside_box(0.03, n=9, size=0.2)
     g = dataclasses.replace(jd.JUDGE_GRIPPER, t_descend=0.02, t_close=0.02, t_lift=0.02, t_hold=0.0)
     plan, _ = _plan(scene, g)
     assert plan["reach"] == "replanned"
     want = plan["pose"]
+    planned = []
+
+    def counted(scene, g, p, *a):
+        planned.append(p)
+        return rc._reach(scene, g, p, *a)
+    monkeypatch.setattr(gr, "_reach", counted)
     rep = jd.stability([scene], [(0.0, 0.0)], gripper=g, device="cpu", substeps=1, tilt_deg=0)
+    assert len(planned) == rep["grasps"] == 7 and planned[0] == gr.HandPose(0.0, 0.0)
     (row,) = rep["points"]
     nominal = row["nominal"]
     assert nominal["reach"] == "replanned" and nominal["requested"] == [0.0, 0.0, 0.0, 0.0, 0.0]
@@ -186,10 +208,10 @@ def test_a_blocked_tilted_request_tries_its_own_axis_at_every_yaw_first():
     blocks is not snapped to the vertical), then the upright axis, then the leans from the vertical."""
     g = gr.Gripper()
     p = gr.HandPose(0.01, -0.02, 0.3, math.radians(10), 1.0)
-    cands = gr._reach_candidates(g, p)
+    cands = rc._reach_candidates(g, p)
     own = [c for c in cands if (c.tilt, c.tilt_azimuth) == (p.tilt, p.tilt_azimuth)]
-    assert len(own) == gr._REACH_YAWS and own[0] == p and cands[:len(own)] == own
-    assert sum(c.tilt == 0 for c in cands) == gr._REACH_YAWS
+    assert len(own) == rc._REACH_YAWS and own[0] == p and cands[:len(own)] == own
+    assert sum(c.tilt == 0 for c in cands) == rc._REACH_YAWS
     assert all((c.x, c.y) == (p.x, p.y) and c.tilt <= g.reach_tilt + 1e-12 for c in cands)
-    upright = gr._reach_candidates(g, gr.HandPose(0.0, 0.0))
-    assert len(upright) == len(cands) - gr._REACH_YAWS  # an upright request's own axis is the vertical
+    upright = rc._reach_candidates(g, gr.HandPose(0.0, 0.0))
+    assert len(upright) == len(cands) - rc._REACH_YAWS  # an upright request's own axis is the vertical

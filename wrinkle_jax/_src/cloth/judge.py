@@ -51,8 +51,7 @@ import math
 
 import numpy as np
 
-from wrinkle_jax._src.cloth.gripper import (HANDS, Gripper, HandPose, _check_scenes, _grasp_config, _plan,
-                                             run_grasps)
+from wrinkle_jax._src.cloth.gripper import HANDS, Gripper, HandPose, plan_grasps, run_grasps
 from wrinkle_jax._src.cloth.scene import as_scene
 
 __all__ = ["JudgeCriteria", "judge_grasps", "stability", "perturbations", "JUDGE_GRIPPER"]
@@ -193,7 +192,7 @@ def _gripper(hand: str, gripper: Gripper | None) -> Gripper:
 
 def judge_grasps(scenes, points, hand: str = "three_finger", *, gripper: Gripper | None = None,
                  criteria: JudgeCriteria = JudgeCriteria(), device=None, substeps=None, iterations=None,
-                 spacing=None, verbose=False) -> list[dict]:
+                 spacing=None, verbose=False, plans=None) -> list[dict]:
     """Simulate one grasp per (scene, point), all in one newton model, and judge each.
 
     Args:
@@ -204,6 +203,7 @@ def judge_grasps(scenes, points, hand: str = "three_finger", *, gripper: Gripper
             is replaced by `hand`.
         criteria: the thresholds of the verdict.
         device, substeps, iterations: newton's device and solver overrides (default: the towel's config).
+        plans: optional, `gripper.plan_grasps`' plans of these points with this hand (not planned again).
 
     Returns:
         per grasp: success; reason (None, "unreachable", "empty hand", "dropped", "not lifted", "two
@@ -218,7 +218,7 @@ def judge_grasps(scenes, points, hand: str = "three_finger", *, gripper: Gripper
     g = _gripper(hand, gripper)
     scenes = [as_scene(s) for s in scenes]
     res = run_grasps(scenes, points, g, device=device, spacing=spacing, substeps=substeps,
-                     iterations=iterations, verbose=verbose)
+                     iterations=iterations, verbose=verbose, plans=plans)
     out = [_verdict(s, pl, res["snapshots"], i, g, criteria, res["config"])
            for i, (s, pl) in enumerate(zip(scenes, res["grasps"]))]
     for o in out:
@@ -261,7 +261,8 @@ def stability(scenes, points, hand: str = "three_finger", *, shift=0.002, tilt_d
     """Judge each grasp and its perturbations (`perturbations`) in one newton model. Where an obstacle
     makes the hand replan its approach (gripper.py), the perturbations are of the replanned pose (the
     nominal verdict keeps `reach` and `requested` of the point given); each perturbed pose is planned
-    in its turn (an obstacle may replan it, or make it unreachable).
+    in its turn (an obstacle may replan it, or make it unreachable). Every grasp is planned once: the
+    nominal one's plan is the simulation's.
 
     Returns:
         {"points": per point {nominal: the verdict, perturbed: [{name, success, reason, reach, pose
@@ -274,19 +275,18 @@ def stability(scenes, points, hand: str = "three_finger", *, shift=0.002, tilt_d
         raise ValueError(f"stability needs one point per scene, got {len(scenes)} scenes and {len(points)} points.")
     # perturb the approach the hand takes (replanned beside an obstacle), not the one asked for
     g = _gripper(hand, kw.get("gripper"))
-    scenes, poses = _check_scenes(scenes, points, g)
-    cfg = _grasp_config(scenes[0].towel, kw.get("substeps"), kw.get("iterations"))
-    plans = _plan(scenes, poses, g, cfg)
+    plans = plan_grasps(scenes, points, g)
     sets = [perturbations(pl["pose"], shift=shift, tilt_deg=tilt_deg, yaw_deg=yaw_deg) for pl in plans]
+    pert = [(s, pose) for s, ps in zip(scenes, sets) for _, pose in ps[1:]]
+    moved = iter(plan_grasps(*zip(*pert), g) if pert else [])
     flat_scenes = [s for s, ps in zip(scenes, sets) for _ in ps]
-    flat_poses = [pose for ps in sets for _, pose in ps]
-    verdicts = iter(judge_grasps(flat_scenes, flat_poses, hand, **kw))
+    flat_plans = [p for pl, ps in zip(plans, sets) for p in [pl] + [next(moved) for _ in ps[1:]]]
+    # the nominal grasp is simulated with its own plan: its verdict keeps `reach` and `requested` as asked
+    verdicts = iter(judge_grasps(flat_scenes, [p["requested"] for p in flat_plans], hand, plans=flat_plans, **kw))
     rows, agree, total = [], 0, 0
-    for ps, pl in zip(sets, plans):
+    for ps in sets:
         vs = [next(verdicts) for _ in ps]
-        nominal, asked = vs[0], pl["requested"]
-        nominal.update(reach=pl["reach"], reach_gap=pl["reach_gap"],
-                       requested=[asked.x, asked.y, asked.rotation, asked.tilt, asked.tilt_azimuth])
+        nominal = vs[0]
         pert = [{"name": name, "success": v["success"], "reason": v["reason"], "reach": v["reach"],
                  "pose": v["point"] + [v["rotation"], v["tilt"], v["tilt_azimuth"]], "held": v["held"],
                  "towels_lifted": v["towels_lifted"], "layers_pinched": v["layers_pinched"],
@@ -295,5 +295,5 @@ def stability(scenes, points, hand: str = "three_finger", *, shift=0.002, tilt_d
         same = sum(p["success"] == nominal["success"] for p in pert)
         agree, total = agree + same, total + len(pert)
         rows.append({"nominal": nominal, "perturbed": pert, "agreement": same / len(pert) if pert else float("nan")})
-    return {"points": rows, "agreement": agree / total if total else float("nan"), "grasps": len(flat_poses),
+    return {"points": rows, "agreement": agree / total if total else float("nan"), "grasps": len(flat_plans),
             "shift": shift, "tilt_deg": tilt_deg, "yaw_deg": yaw_deg}
