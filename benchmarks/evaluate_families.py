@@ -15,7 +15,8 @@ Rows (one per grasp): scene_id, family, strategy, success_label, success_physics
 physics judge has run), seconds; `wrinkle_jax._src.report` has the statistics (Wilson intervals,
 McNemar's exact test against `--reference`, Cohen's kappa of label against physics). Writes
 `<out>/families-rows.csv`, `<out>/families-report.json` (with --physics also `<out>/families-grasps.json`:
-per grasp its pixel, world point, verdict and physics seconds; `wrinkle_jax._src.family_eval`), the figure (`--figure`, default
+per grasp its pixel, world point, verdict and physics seconds; `wrinkle_jax._src.family_eval`; and,
+rewritten after every newton model, `<out>/families-verdicts-partial.json`), the figure (`--figure`, default
 docs/evaluation_families.png) and the Markdown between the markers of `--doc` (or prints it).
 """
 from __future__ import annotations
@@ -104,6 +105,10 @@ def _sweep_families_file(source, args, out):
     return scenes, items, sweep
 
 
+# the verdict fields kept per grasp while the physics runs (families-verdicts-partial.json)
+PARTIAL_FIELDS = ("success", "reason", "reach", "held", "towels_lifted", "layers_pinched", "lifted_share", "seconds")
+
+
 def _evaluate_families_files(args, out, physics_info):
     """Report rows of every --families-file (family = each scene's family); with --physics the hand's
     verdicts, the grasps of all files batched together (details appended to physics_info)."""
@@ -120,8 +125,13 @@ def _evaluate_families_files(args, out, physics_info):
     if not args.physics:
         fam = {sc.scene_id: sc.family or "scenes" for sc in scenes}
         return [dict(r, family=fam[r["scene_id"]]) for r in rep.rows_from_sweep(sweep, "")]
+    def keep(verdicts):  # after every model: a cut run keeps what it judged
+        write_json(out / "families-verdicts-partial.json",
+                   [dict(scene_id=sid, pixel=px, **{k: v.get(k) for k in PARTIAL_FIELDS}) for (sid, px), v in verdicts.items()],
+                   indent=1, default=str)
+
     rows, info = fe.physics_rows(scenes, items, sweep, hand=args.hand, batch=args.batch, stability=args.stability,
-                                 off_cloth=args.off_cloth, device=args.device)
+                                 off_cloth=args.off_cloth, device=args.device, on_model=keep)
     physics_info.append(info)
     return rows
 

@@ -80,9 +80,12 @@ def test_physics_rows_judge_each_unique_grasp_once_in_one_model():
     sweep += [dict(high, label="copy of highest"), _row("fold", "loop", _nearest_pixel(s, (0.055, 0.0))),
               _row("fold", "table", _nearest_pixel(s, (0.25, 0.0), cloth=False))]
     g = dataclasses.replace(jd.JUDGE_GRIPPER, t_descend=0.15, t_close=0.2, t_lift=0.3, t_hold=0.2)
-    rows, info = fe.physics_rows([scene], items, sweep, gripper=g, device="cpu", substeps=4)
+    seen = []
+    rows, info = fe.physics_rows([scene], items, sweep, gripper=g, device="cpu", substeps=4, on_model=seen.append)
     by = {r["strategy"]: r for r in rows}
     assert set(by) == {"highest", "centroid", "copy of highest", "loop", "table"}
+    assert len(seen) == 1 and len(seen[0]) == info["simulated"]  # one model: its verdicts, once
+    assert all("success" in v and v["seconds"] > 0 for v in seen[0].values())
     unique = {(r["row"], r["col"]) for r in sweep if r["row"] is not None}
     assert info["simulated"] == len(unique) < len(sweep)
     assert by["copy of highest"]["success_physics"] == by["highest"]["success_physics"]

@@ -230,8 +230,10 @@ def _out_of_memory(keys, scenes, stability, batch, device, err) -> MemoryError:
 
 
 def judge_targets(scenes, targets, *, hand="three_finger", batch=8, stability=False, device=None,
-                  verbose=False, **judge_kw) -> dict:
+                  verbose=False, on_model=None, **judge_kw) -> dict:
     """Simulate the targets of `grasp_targets` (each unique (scene, pixel) once, `batch` scenes a model).
+    `on_model`: called with the verdicts so far after every model, so a caller can keep them when a long
+    run is cut.
 
     Returns per unique (scene_id, pixel): the judge's verdict (`judge.judge_grasps`; with stability, the
     nominal verdict with "agreement" and "perturbed" added) and "seconds", its model's wall time over
@@ -265,12 +267,15 @@ def judge_targets(scenes, targets, *, hand="three_finger", batch=8, stability=Fa
         per = (time.perf_counter() - t0) / len(keys)
         for k, v in zip(keys, vs):
             verdicts[k] = dict(v, seconds=per)
+        if on_model is not None:
+            on_model(dict(verdicts))
     return verdicts
 
 
 def physics_rows(scenes, items, sweep_rows, *, hand="three_finger", batch=8, stability=False,
-                 off_cloth="grasp", device=None, verbose=False, **judge_kw) -> tuple[list[dict], dict]:
-    """Report rows with the physics verdict of every sweep row's grasp, and the details.
+                 off_cloth="grasp", device=None, verbose=False, on_model=None, **judge_kw) -> tuple[list[dict], dict]:
+    """Report rows with the physics verdict of every sweep row's grasp, and the details (`on_model`: see
+    `judge_targets`).
 
     Returns (rows, info): rows as `report.FIELDS` (family = the scene's family, seconds = the strategy's
     time); info = dict(grasps: per row its target, verdict fields and physics_seconds (its model's wall
@@ -284,7 +289,7 @@ def physics_rows(scenes, items, sweep_rows, *, hand="three_finger", batch=8, sta
     by_item = {it.scene_id: it for it in items}
     t0 = time.perf_counter()
     verdicts = judge_targets(scenes, targets, hand=hand, batch=batch, stability=stability, device=device,
-                             verbose=verbose, **judge_kw)
+                             verbose=verbose, on_model=on_model, **judge_kw)
     physics_s = time.perf_counter() - t0
     rows, grasps = [], []
     for r in sweep_rows:
