@@ -105,10 +105,6 @@ def _sweep_families_file(source, args, out):
     return scenes, items, sweep
 
 
-# the verdict fields kept per grasp while the physics runs (families-verdicts-partial.json)
-PARTIAL_FIELDS = ("success", "reason", "reach", "held", "towels_lifted", "layers_pinched", "lifted_share", "seconds")
-
-
 def _evaluate_families_files(args, out, physics_info):
     """Report rows of every --families-file (family = each scene's family); with --physics the hand's
     verdicts, the grasps of all files batched together (details appended to physics_info)."""
@@ -127,7 +123,8 @@ def _evaluate_families_files(args, out, physics_info):
         return [dict(r, family=fam[r["scene_id"]]) for r in rep.rows_from_sweep(sweep, "")]
     def keep(verdicts):  # after every model: a cut run keeps what it judged
         write_json(out / "families-verdicts-partial.json",
-                   [dict(scene_id=sid, pixel=px, **{k: v.get(k) for k in PARTIAL_FIELDS}) for (sid, px), v in verdicts.items()],
+                   [dict(scene_id=sid, pixel=px, success=v.get("success"), seconds=v.get("seconds"),
+                        **{k: v.get(k) for k in fe.VERDICT_FIELDS}) for (sid, px), v in verdicts.items()],
                    indent=1, default=str)
 
     rows, info = fe.physics_rows(scenes, items, sweep, hand=args.hand, batch=args.batch, stability=args.stability,

@@ -272,6 +272,11 @@ def judge_targets(scenes, targets, *, hand="three_finger", batch=8, stability=Fa
     return verdicts
 
 
+# the verdict fields each grasp's record keeps (physics_rows' info["grasps"])
+VERDICT_FIELDS = ("reason", "reach", "held", "towels_lifted", "layers_pinched", "lifted_share", "off_table_share",
+                  "in_hand_at_lift", "in_hand_at_hold_end", "top", "tip_grip")
+
+
 def physics_rows(scenes, items, sweep_rows, *, hand="three_finger", batch=8, stability=False,
                  off_cloth="grasp", device=None, verbose=False, on_model=None, **judge_kw) -> tuple[list[dict], dict]:
     """Report rows with the physics verdict of every sweep row's grasp, and the details (`on_model`: see
@@ -302,9 +307,7 @@ def physics_rows(scenes, items, sweep_rows, *, hand="three_finger", batch=8, sta
         g = dict(rows[-1], pixel=t["pixel"], point=t["point"], source=t["source"],
                  camera=getattr(by_item.get(r["scene_id"]), "camera", None))
         if v is not None:
-            g.update({k: v[k] for k in ("reason", "reach", "held", "towels_lifted", "layers_pinched", "lifted_share",
-                                        "off_table_share", "in_hand_at_lift", "in_hand_at_hold_end", "top",
-                                        "tip_grip") if k in v})
+            g.update({k: v[k] for k in VERDICT_FIELDS if k in v})
             g["physics_seconds"] = v["seconds"]
             if stability:
                 g["agreement"], g["perturbed"] = v["agreement"], v["perturbed"]
