@@ -9,7 +9,8 @@
     # scene families (benchmarks/make_families.py), success judged by the simulated hand; --cameras:
     # each scene seen by its own sampled camera (--camera-shapes: at the camera's own image size)
     python benchmarks/evaluate_families.py --families-file plateau.npz pile.npz --physics \
-        --hand three_finger [--stability] [--cameras [--camera-shapes]] --strategies highest graspability
+        --hand three_finger [--stability] [--cameras [--camera-shapes]] --strategies highest graspability \
+        [--verbose]   # progress: the sweep, each newton model built, each phase of the hand's path
 
 Rows (one per grasp): scene_id, family, strategy, success_label, success_physics (empty until the
 physics judge has run), seconds; `wrinkle_jax._src.report` has the statistics (Wilson intervals,
@@ -50,8 +51,13 @@ def _sweep_by_shape(items, args, tag):
             keep = {f"wrinkledness {v}" for v in args.wrinkledness_variants}
             settings = [st for st in settings
                         if st["strategy"] != "wrinkledness" or rep.strategy_name(st["label"]) in keep]
-        rows += evaluate(group, settings, out=Path(args.out) / f"families-{tag}-{hw[0]}x{hw[1]}.csv",
-                         progress=False)[0]
+        t0 = time.perf_counter()
+        got = evaluate(group, settings, out=Path(args.out) / f"families-{tag}-{hw[0]}x{hw[1]}.csv",
+                       progress="always" if args.verbose else False)[0]
+        if args.verbose:
+            print(f"sweep {tag} {hw[0]}x{hw[1]}: {len(got)} rows ({len(group)} scenes x {len(settings)} strategies) "
+                  f"in {time.perf_counter() - t0:.1f} s", flush=True)
+        rows += got
     return rows
 
 
@@ -128,7 +134,8 @@ def _evaluate_families_files(args, out, physics_info):
                    indent=1, default=str)
 
     rows, info = fe.physics_rows(scenes, items, sweep, hand=args.hand, batch=args.batch, stability=args.stability,
-                                 off_cloth=args.off_cloth, device=args.device, on_model=keep)
+                                 off_cloth=args.off_cloth, device=args.device, on_model=keep,
+                                 verbose=args.verbose)
     physics_info.append(info)
     return rows
 
@@ -194,6 +201,9 @@ def build_parser():
     phys.add_argument("--off-cloth", default="grasp", choices=("grasp", "fail"), help="a pixel on the table "
                       "or an obstacle: grasped there (default) or a failure without simulation")
     phys.add_argument("--device", default=None, help="newton's device (default: Warp's default)")
+    p.add_argument("--verbose", action="store_true", help="progress on stdout: the sweep's rows (and its "
+                   "progress line on stderr), per newton model of the physics its grasps, particles and build "
+                   "seconds, its first step (Warp's kernel compilation) and each phase of the hand's path")
     p.add_argument("--cameras", action="store_true", help="each scene seen by its own sampled camera "
                    "(cloth/cameras.py: 0.6-1.2 m, tilt 0-20 degrees, Kinect v1 or ToF; fixed by the scene's seed; "
                    "the image size stays --shape). --sets: also, as family <set>+cameras, with held-out camera "

@@ -199,7 +199,7 @@ def _rectangle_scene():
 @pytest.fixture(scope="module")
 def rectangle_grasp():
     """A real newton grasp (the judge's hand on a quick path) on the fold of `_rectangle_scene`, with the
-    solver's friction_epsilon recorded at every step."""
+    solver's friction_epsilon recorded at every step and the progress events of run_grasps."""
     pytest.importorskip("newton")
     g = dataclasses.replace(jd.JUDGE_GRIPPER, t_descend=0.15, t_close=0.2, t_lift=0.3, t_hold=0.2)
     seen, real = [], gr._grasp_model
@@ -215,14 +215,15 @@ def rectangle_grasp():
         return model, solver
 
     scene = _rectangle_scene()
+    events = []
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(gr, "_grasp_model", spied)
-        res = gr.run_grasps([scene], [(0.025, 0.0)], g, device="cpu", substeps=4)
-    return g, scene, res, seen
+        res = gr.run_grasps([scene], [(0.025, 0.0)], g, device="cpu", substeps=4, progress=events.append)
+    return g, scene, res, seen, events
 
 
 def test_rectangular_towels_get_their_own_grid_and_particle_ranges(rectangle_grasp):
-    g, scene, res, _ = rectangle_grasp
+    g, scene, res, _, _ = rectangle_grasp
     cfg = res["config"]
     assert cfg.grid_shape == (8, 12) and cfg.extent == pytest.approx((0.22, 0.14))
     (plan,) = res["grasps"]
@@ -243,7 +244,7 @@ def test_rectangular_towels_get_their_own_grid_and_particle_ranges(rectangle_gra
 def test_hold_friction_smoothing_is_switched_in_once_the_hand_is_closed(rectangle_grasp):
     # The scene came to rest under the towel's friction smoothing (1 cm/s): the hand descends and closes
     # under it, and only the lift and the hold run at the hand's 1 mm/s (JUDGE_GRIPPER).
-    g, _, res, seen = rectangle_grasp
+    g, _, res, seen, _ = rectangle_grasp
     cfg = res["config"]
     dt = 1.0 / (cfg.fps * cfg.substeps)
     assert cfg.friction_epsilon == 1e-2 and g.hold_friction_epsilon == 1e-3
@@ -253,3 +254,27 @@ def test_hold_friction_smoothing_is_switched_in_once_the_hand_is_closed(rectangl
     seen = np.array(seen)
     assert np.all(seen[step_start < closed - dt / 2] == cfg.friction_epsilon)
     assert np.all(seen[step_start > closed - dt / 2] == g.hold_friction_epsilon)
+
+
+def test_progress_reports_the_model_the_first_step_and_each_phase(rectangle_grasp, capsys):
+    # the progress callback (evaluate_families --verbose prints it): the model once, the first step, then
+    # one event per phase of the path, in order, whose steps add up to the simulated ones
+    g, _, res, seen, events = rectangle_grasp
+    cfg = res["config"]
+    assert [e["event"] for e in events] == ["model", "first_step"] + ["phase"] * 4
+    model = events[0]
+    assert model["grasps"] == 1 and model["unreachable"] == 0 and model["particles"] == 192
+    assert set(model["parts"]) == {"builder", "finalize", "filters", "solver"}
+    assert 0 < sum(model["parts"].values()) <= model["seconds"]
+    phases = events[2:]
+    assert [e["phase"] for e in phases] == ["descend", "close", "lift", "hold"]
+    assert sum(e["steps"] for e in phases) == len(seen)
+    for e, t in zip(phases, (g.t_descend, g.t_close, g.t_lift, g.t_hold)):
+        assert e["frames"] == pytest.approx(t * cfg.fps) and e["steps"] == round(t * cfg.fps) * cfg.substeps
+        assert e["seconds"] > 0
+    assert [e["first_step"] for e in phases] == [True, False, False, False]
+    assert all(a["elapsed"] < b["elapsed"] for a, b in zip(phases, phases[1:]))
+    for e in events:  # verbose=True prints the same events, one line each
+        gr.print_progress(e)
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == len(events) and "192 particles" in lines[0] and lines[-1].startswith("grasp hold: 12 frames")

@@ -233,7 +233,8 @@ def judge_targets(scenes, targets, *, hand="three_finger", batch=8, stability=Fa
                   verbose=False, on_model=None, **judge_kw) -> dict:
     """Simulate the targets of `grasp_targets` (each unique (scene, pixel) once, `batch` scenes a model).
     `on_model`: called with the verdicts so far after every model, so a caller can keep them when a long
-    run is cut.
+    run is cut. `verbose`: a line per model (before and after) and the simulation's progress
+    (`gripper.print_progress`: the model's build, the first step, each phase of the path).
 
     Returns per unique (scene_id, pixel): the judge's verdict (`judge.judge_grasps`; with stability, the
     nominal verdict with "agreement" and "perturbed" added) and "seconds", its model's wall time over
@@ -251,8 +252,12 @@ def judge_targets(scenes, targets, *, hand="three_finger", batch=8, stability=Fa
                 raise ValueError(f"a grasp on scene {sid!r}, which is not among the scenes.")
             points.setdefault((sid, t["pixel"]), t["point"])
     verdicts = {}
-    for keys in _batches(list(points), scenes_by_id, int(batch)):
+    batches = list(_batches(list(points), scenes_by_id, int(batch)))
+    for m, keys in enumerate(batches):
         sc, pts = [scenes_by_id[k[0]] for k in keys], [points[k] for k in keys]
+        if verbose:
+            print(f"physics model {m + 1}/{len(batches)}: {len(keys)} grasps on {len(set(k[0] for k in keys))} "
+                  f"scenes{' (each with its ten perturbations)' if stability else ''}", flush=True)
         t0 = time.perf_counter()
         try:
             if stability:
@@ -267,6 +272,9 @@ def judge_targets(scenes, targets, *, hand="three_finger", batch=8, stability=Fa
         per = (time.perf_counter() - t0) / len(keys)
         for k, v in zip(keys, vs):
             verdicts[k] = dict(v, seconds=per)
+        if verbose:
+            print(f"physics model {m + 1}/{len(batches)} judged: {sum(bool(v['success']) for v in vs)} of "
+                  f"{len(vs)} succeed, {per * len(keys):.1f} s ({per:.1f} s a grasp)", flush=True)
         if on_model is not None:
             on_model(dict(verdicts))
     return verdicts

@@ -270,12 +270,15 @@ def _offsets(scenes, spacing):
                      for i in range(len(scenes))])
 
 
-def _grasp_model(scenes, offsets, cfg: TowelConfig, g: Gripper, quats):
+def _grasp_model(scenes, offsets, cfg: TowelConfig, g: Gripper, quats, times=None):
     """(model, solver): every scene's towels and obstacles at its offset, and one hand per scene; each
     grasp its own newton world (the table's plane shared), so its particles are tested only against its
     own obstacles and fingers: the contact candidates (and their buffers) grow with the grasps, not with
-    their square."""
+    their square. `times` (a dict, optional) gets the seconds of its parts: builder, finalize, filters,
+    solver."""
     newton, wp = _import_newton()
+    times = {} if times is None else times
+    tick = time.perf_counter()
     poses = [t.vertices.astype(np.float64) + off for s, off in zip(scenes, offsets) for t in s.towels]
     builder, _ = build_model(poses, cfg, spacing=0.0, device=None, finalize=False)
     # build_model adds every towel (and the table's plane) to the global world: hand each grasp's particles
@@ -299,7 +302,9 @@ def _grasp_model(scenes, offsets, cfg: TowelConfig, g: Gripper, quats):
                 builder.add_shape_box(b, hx=g.finger_radius, hy=g.pad_width / 2, hz=g.finger_length / 2,
                                       cfg=finger_cfg)
         builder.end_world()
+    times["builder"], tick = time.perf_counter() - tick, time.perf_counter()
     model = builder.finalize()
+    times["finalize"], tick = time.perf_counter() - tick, time.perf_counter()
     model.soft_contact_ke = cfg.contact_ke
     model.soft_contact_kd = cfg.contact_kd
     model.soft_contact_mu = cfg.self_friction
@@ -315,6 +320,7 @@ def _grasp_model(scenes, offsets, cfg: TowelConfig, g: Gripper, quats):
     # newton's self-contact filter of topological neighbours (threshold 2), built once for one towel and
     # copied to the others (its own build runs in Python over every edge of the model)
     vertex_filter, edge_filter = ring_filters(model, towels)
+    times["filters"], tick = time.perf_counter() - tick, time.perf_counter()
     solver = newton.solvers.SolverVBD(
         model, iterations=cfg.iterations, particle_enable_self_contact=True,
         particle_self_contact_margin=cfg.self_contact_margin,
@@ -324,6 +330,7 @@ def _grasp_model(scenes, offsets, cfg: TowelConfig, g: Gripper, quats):
         particle_external_edge_contact_filtering_map=edge_filter,
         friction_epsilon=cfg.friction_epsilon, integrate_with_external_rigid_solver=True,
         collision_pipeline=pipeline)
+    times["solver"] = time.perf_counter() - tick
     return model, solver
 
 
@@ -369,14 +376,41 @@ def _finger_poses(g: Gripper, t, plans, offsets):
     return q.reshape(-1, 7)
 
 
-def _run(model, solver, cfg: TowelConfig, g: Gripper, poses, snaps: dict, verbose, t0):
-    """Step the model along the hands' path; particle positions at each snapshot time (and "start")."""
+def _phase_steps(g: Gripper, dt: float, n_steps: int) -> list[tuple[str, int]]:
+    """(phase, its last step) of the hand's path in order: descend, close, lift, hold[, judge]."""
+    ends = {"descend": g.t_descend, "close": g.t_descend + g.t_close, **g.phase_ends()}
+    if g.judge_lift == 0:
+        ends.pop("judge")
+    return [(name, min(n_steps, int(round(t / dt)))) for name, t in ends.items()]
+
+
+def print_progress(event: dict) -> None:
+    """The `progress` callback of `verbose=True`: one line per model built, first step and phase."""
+    kind = event["event"]
+    if kind == "model":
+        parts = ", ".join(f"{k} {v:.1f}" for k, v in event["parts"].items())
+        line = (f"grasp model: {event['grasps']} grasps ({event['unreachable']} unreachable, not simulated), "
+                f"{event['particles']} particles, built in {event['seconds']:.1f} s ({parts})")
+    elif kind == "first_step":
+        line = (f"grasp first step: {event['seconds']:.1f} s (Warp compiles or loads its kernels on first use; "
+                f"{event['steps']} steps of {event['dt'] * 1e3:.2f} ms to go)")
+    else:
+        line = (f"grasp {event['phase']}: {event['frames']:g} frames, {event['steps']} steps in "
+                f"{event['seconds']:.1f} s ({event['elapsed']:.1f} s since the start)")
+    print(line, flush=True)
+
+
+def _run(model, solver, cfg: TowelConfig, g: Gripper, poses, snaps: dict, progress, t0):
+    """Step the model along the hands' path; particle positions at each snapshot time (and "start").
+    `progress` (or None) is called after the first step and at the end of each phase."""
+    _, wp = _import_newton()
     s0, s1, control = model.state(), model.state(), model.control()
     dt = 1.0 / (cfg.fps * cfg.substeps)
     n_steps = int(round(g.duration * cfg.fps)) * cfg.substeps
     at = {}
     for name, t in snaps.items():
         at.setdefault(min(n_steps, int(round(t / dt))), []).append(name)
+    phases = dict((end, name) for name, end in _phase_steps(g, dt, n_steps))
     # the scene came to rest under the towel's friction smoothing: descend and close under it, so the
     # cloth stays where the hand was planned; switch (if asked) once the fingers are shut
     closed_step = int(round((g.t_descend + g.t_close) / dt))
@@ -384,6 +418,7 @@ def _run(model, solver, cfg: TowelConfig, g: Gripper, poses, snaps: dict, verbos
     s0.body_q.assign(prev)
     s1.body_q.assign(prev)
     out = {"start": s0.particle_q.numpy().copy()}
+    tick, last = time.perf_counter(), 0
     for step in range(1, n_steps + 1):
         cur = poses(step * dt)
         qd = np.zeros((len(cur), 6), np.float32)
@@ -398,13 +433,21 @@ def _run(model, solver, cfg: TowelConfig, g: Gripper, poses, snaps: dict, verbos
         prev = cur
         for name in at.get(step, ()):
             out[name] = s0.particle_q.numpy().copy()
-        if verbose and step % (20 * cfg.substeps) == 0:
-            print(f"grasp step {step}/{n_steps} ({time.perf_counter() - t0:.1f} s)", flush=True)
+        if progress is not None and (step == 1 or step in phases):
+            wp.synchronize_device()  # launches are asynchronous on a GPU: time what ran
+            now = time.perf_counter()
+            if step == 1:
+                progress({"event": "first_step", "seconds": now - tick, "steps": n_steps - 1, "dt": dt})
+            if step in phases:
+                progress({"event": "phase", "phase": phases[step], "steps": step - last,
+                          "frames": round((step - last) / cfg.substeps, 2), "seconds": now - tick, "elapsed": now - t0,
+                          "first_step": last == 0})
+                tick, last = now, step
     return out
 
 
 def run_grasps(scenes, points, gripper: Gripper = Gripper(), *, device=None, spacing=None, substeps=None,
-               iterations=None, verbose=False, plans=None) -> dict:
+               iterations=None, verbose=False, plans=None, progress=None) -> dict:
     """Simulate one grasp per (scene, point) in one newton model; the raw outcome.
 
     Args:
@@ -413,6 +456,10 @@ def run_grasps(scenes, points, gripper: Gripper = Gripper(), *, device=None, spa
         gripper: the hand and its path.
         plans: optional, per grasp its plan from `plan_grasps` for these points and this gripper (the
             grasps are then not planned again); None: planned here.
+        progress: optional, called with a dict when the model is built ("event": "model": grasps,
+            unreachable, particles, seconds, parts), after the first step ("first_step": seconds, with
+            Warp's kernel compilation or load) and at the end of each phase of the path ("phase": phase,
+            frames, steps, seconds, elapsed since the call); verbose=True: `print_progress`.
 
     Returns:
         {"grasps": per grasp the plan (pose: the one grasped with, requested: the one given, reach: "as
@@ -436,13 +483,17 @@ def run_grasps(scenes, points, gripper: Gripper = Gripper(), *, device=None, spa
     offsets = _offsets(scenes, spacing)
     snaps = {k: v for k, v in gripper.phase_ends().items() if k != "judge" or gripper.judge_lift != 0}
     live = [i for i, pl in enumerate(plans) if pl["reach"] != "unreachable"]  # the others stay as they lie
-    q = {}
+    q, progress = {}, print_progress if verbose and progress is None else progress
     if live:
         with wp.ScopedDevice(device):
+            tick, parts = time.perf_counter(), {}
             model, solver = _grasp_model([scenes[i] for i in live], offsets[live], cfg, gripper,
-                                         np.stack([plans[i]["quats"] for i in live]))
+                                         np.stack([plans[i]["quats"] for i in live]), parts)
+            if progress is not None:
+                progress({"event": "model", "grasps": len(live), "unreachable": len(plans) - len(live),
+                          "particles": model.particle_count, "seconds": time.perf_counter() - tick, "parts": parts})
             q = _run(model, solver, cfg, gripper,
-                     lambda t: _finger_poses(gripper, t, [plans[i] for i in live], offsets[live]), snaps, verbose, t0)
+                     lambda t: _finger_poses(gripper, t, [plans[i] for i in live], offsets[live]), snaps, progress, t0)
     first, out = 0, {k: [] for k in ("start", *snaps)}
     for i, (s, pl, off) in enumerate(zip(scenes, plans, offsets)):
         ends = np.cumsum([0] + [t.grid_shape[0] * t.grid_shape[1] for t in s.towels])
@@ -456,7 +507,7 @@ def run_grasps(scenes, points, gripper: Gripper = Gripper(), *, device=None, spa
 
 
 def simulate_grasps(states, points, gripper: Gripper = Gripper(), *, device=None, spacing=0.8,
-                    substeps=None, iterations=None, verbose=False) -> list[dict]:
+                    substeps=None, iterations=None, verbose=False, progress=None) -> list[dict]:
     """One grasp per (state or scene, point), all in one newton model; the first towel's lifted share.
 
     Returns:
@@ -465,7 +516,7 @@ def simulate_grasps(states, points, gripper: Gripper = Gripper(), *, device=None
         top (m), point, finite.
     """
     res = run_grasps(states, points, gripper, device=device, spacing=spacing, substeps=substeps,
-                     iterations=iterations, verbose=verbose)
+                     iterations=iterations, verbose=verbose, progress=progress)
     out = []
     for i, pl in enumerate(res["grasps"]):
         a, b = pl["towels"][0]

@@ -192,7 +192,7 @@ def _gripper(hand: str, gripper: Gripper | None) -> Gripper:
 
 def judge_grasps(scenes, points, hand: str = "three_finger", *, gripper: Gripper | None = None,
                  criteria: JudgeCriteria = JudgeCriteria(), device=None, substeps=None, iterations=None,
-                 spacing=None, verbose=False, plans=None) -> list[dict]:
+                 spacing=None, verbose=False, plans=None, progress=None) -> list[dict]:
     """Simulate one grasp per (scene, point), all in one newton model, and judge each.
 
     Args:
@@ -204,6 +204,8 @@ def judge_grasps(scenes, points, hand: str = "three_finger", *, gripper: Gripper
         criteria: the thresholds of the verdict.
         device, substeps, iterations: newton's device and solver overrides (default: the towel's config).
         plans: optional, `gripper.plan_grasps`' plans of these points with this hand (not planned again).
+        verbose, progress: the simulation's progress, printed (`gripper.print_progress`) or to a
+            callback (`gripper.run_grasps`).
 
     Returns:
         per grasp: success; reason (None, "unreachable", "empty hand", "dropped", "not lifted", "two
@@ -218,7 +220,7 @@ def judge_grasps(scenes, points, hand: str = "three_finger", *, gripper: Gripper
     g = _gripper(hand, gripper)
     scenes = [as_scene(s) for s in scenes]
     res = run_grasps(scenes, points, g, device=device, spacing=spacing, substeps=substeps,
-                     iterations=iterations, verbose=verbose, plans=plans)
+                     iterations=iterations, verbose=verbose, plans=plans, progress=progress)
     out = [_verdict(s, pl, res["snapshots"], i, g, criteria, res["config"])
            for i, (s, pl) in enumerate(zip(scenes, res["grasps"]))]
     for o in out:
