@@ -14,7 +14,10 @@ starts as stored) and judge the snapshots (`judge._verdict`). Prints per phase t
 it Warp spent compiling (or loading from its cache) modules, the frames and substeps; with --out also
 as JSON. --cold points Warp's kernel cache at a new temporary directory before Warp starts (so every
 module this run needs is compiled: the cost on a fresh machine), and removes it at the end.
---profile N: also the N slowest functions (cumulative) of the stepping, by cProfile.
+--profile N: also the N slowest functions (cumulative) of the stepping, by cProfile. --preload JSON
+--workers N: Warp's modules compiled in N threads once the model is built (the list from an earlier
+run's --out), to see what a parallel warm-up would save on a cold cache. --build-only: the model of
+--grasps copies built (its parts timed), nothing stepped.
 """
 from __future__ import annotations
 
@@ -93,6 +96,11 @@ def _parse(argv):
     ap.add_argument("--cold", action="store_true", help="a fresh temporary Warp kernel cache")
     ap.add_argument("--warp-log", action="store_true", help="also print Warp's module-load lines")
     ap.add_argument("--profile", type=int, default=0, metavar="N", help="cProfile the stepping, top N")
+    ap.add_argument("--build-only", action="store_true", help="build the model of --grasps and stop (its parts)")
+    ap.add_argument("--build-profile", type=int, default=0, metavar="N", help="--build-only: cProfile it, top N")
+    ap.add_argument("--preload", default=None, metavar="JSON", help="once the model is built, load (compile) the "
+                    "modules a previous run's --out lists, in --workers threads (wp.force_load), before stepping")
+    ap.add_argument("--workers", type=int, default=4, help="--preload: threads (default 4)")
     ap.add_argument("--out", default=None, help="JSON of the phases")
     return ap.parse_args(argv)
 
@@ -115,6 +123,51 @@ def main(argv=None):
             shutil.rmtree(cache, ignore_errors=True)
 
 
+def _preload(wp, args):
+    """(start, end) of loading the modules of args.preload's run in args.workers threads."""
+    from warp._src import context
+
+    with open(args.preload) as f:
+        names = [m["module"] for m in json.load(f)["modules"]]
+    t = time.perf_counter()
+    mods = [context.user_modules[n] for n in names if n in context.user_modules]
+    wp.force_load(device=args.device, modules=mods, max_workers=args.workers)
+    return t, time.perf_counter()
+
+
+def _build_only(args, wp, log, gr, sc, plans, marks, g):
+    """--build-only: the model of the grasps built (as run_grasps builds it), its parts timed."""
+    import numpy as np
+
+    cfg = gr._grasp_config(sc[0].towel, friction_epsilon=g.friction_epsilon)
+    offsets = gr._offsets(sc, None)
+    parts = {}
+    prof = None
+    if args.build_profile:
+        import cProfile
+
+        prof = cProfile.Profile()
+        prof.enable()
+    t = time.perf_counter()
+    with wp.ScopedDevice(args.device):
+        model, _ = gr._grasp_model(sc, offsets, cfg, g, np.stack([pl["quats"] for pl in plans]), parts)
+        wp.synchronize_device()
+    if prof:
+        import pstats
+
+        prof.disable()
+        pstats.Stats(prof, stream=log.out).sort_stats("tottime").print_stats(args.build_profile)
+    marks.append(("build model", t, time.perf_counter(), {k: round(v, 3) for k, v in parts.items()}))
+    rows = _rows(marks, log.loads)
+    print(json.dumps(dict(grasps=args.grasps, device=args.device, particles=model.particle_count)))
+    print(_table(rows))
+    print(json.dumps(rows[-1]))
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(dict(grasps=args.grasps, device=args.device, phases=rows), f, indent=1)
+    return 0
+
+
 def _measure(args, wp, log, t_start, cache):
     import dataclasses
 
@@ -134,6 +187,8 @@ def _measure(args, wp, log, t_start, cache):
     t = time.perf_counter()
     plans = gr.plan_grasps(sc, pts, g)
     marks.append(("plan", t, time.perf_counter(), {}))
+    if args.build_only:
+        return _build_only(args, wp, log, gr, sc, plans, marks, g)
     events = []
     prof = None
     if args.profile:
@@ -142,8 +197,14 @@ def _measure(args, wp, log, t_start, cache):
         prof = cProfile.Profile()
         prof.enable()
     t_run = time.perf_counter()
-    res = gr.run_grasps(sc, pts, g, device=args.device, plans=plans,
-                        progress=lambda e: events.append(dict(e, at=time.perf_counter())))
+    pre = []
+
+    def progress(e):
+        events.append(dict(e, at=time.perf_counter()))
+        if e["event"] == "model" and args.preload:
+            pre.append(_preload(wp, args))
+
+    res = gr.run_grasps(sc, pts, g, device=args.device, plans=plans, progress=progress)
     if prof:
         prof.disable()
     t = time.perf_counter()
@@ -154,6 +215,9 @@ def _measure(args, wp, log, t_start, cache):
     marks.append(("build model", model["at"] - model["seconds"], model["at"],
                   {k: round(v, 3) for k, v in model["parts"].items()}))
     prev = model["at"]
+    if pre:
+        marks.append((f"preload ({args.workers} threads)", pre[0][0], pre[0][1], {}))
+        prev = pre[0][1]
     for e in (e for e in events if e["event"] in ("first_step", "phase")):
         if e["event"] == "first_step":
             marks.append(("first substep", prev, e["at"], dict(steps=1)))
