@@ -449,3 +449,41 @@ def test_load_scenes_takes_a_set_name_or_an_npz(tmp_path):
     np.testing.assert_array_equal(two[1].vertices, again[1].vertices)
     with pytest.raises(FileNotFoundError, match="make_scenes"):
         sceneset.load_scenes("no_such_set")
+
+
+def test_towels_copied_from_one_built_towel_make_the_model_of_the_one_by_one_build():
+    # build_model adds towels by copying one towel per material (towel_builder.add_towels: newton's
+    # add_cloth_grid costs O(n^2) over n towels of one builder). The finalized model must be the one of
+    # adding each towel by add_cloth_grid: every array, two materials in turn, posed towels.
+    pytest.importorskip("newton")
+    from wrinkle_jax._src.cloth.sim import _import_newton
+    from wrinkle_jax._src.cloth.towel_builder import add_towel_grid, add_towels
+
+    newton, wp = _import_newton()
+    cfg = TowelConfig(particles=6, size=0.1, particles_y=5, size_y=0.08)
+    soft = dataclasses.replace(cfg, bending_rigidity=1e-5, areal_density=0.3)
+    rng = np.random.default_rng(0)
+    poses = [flat_towel(cfg) + rng.normal(0, 0.003, (cfg.n_particles, 3)) for _ in range(3)]
+    offsets = np.array([[0.0, 0.0, 0.02], [0.3, 0.0, 0.02], [0.0, 0.3, 0.05]])
+    materials = [cfg, soft, cfg]
+    ref = newton.ModelBuilder()
+    for pose, off, mat in zip(poses, offsets, materials):
+        s = len(ref.particle_q)
+        add_towel_grid(ref, cfg, mat, wp)
+        for j, q in enumerate(pose + off):
+            ref.particle_q[s + j] = wp.vec3(*q)
+    ours = newton.ModelBuilder()
+    assert add_towels(ours, poses, offsets, cfg, materials, newton, wp) == [0, 30, 60]
+    assert ours.surface_label == ref.surface_label == ["surface_0", "surface_1", "surface_2"]
+    for b in (ref, ours):
+        b.color(include_bending=True)
+    a, b = ref.finalize(device="cpu"), ours.finalize(device="cpu")
+    arrays = [k for k, v in vars(a).items() if isinstance(v, wp.array)]
+    assert {"particle_q", "particle_mass", "tri_indices", "tri_poses", "edge_indices", "edge_rest_angle",
+            "edge_bending_properties", "tri_materials"} <= set(arrays)
+    for k in arrays:
+        x, y = getattr(a, k), getattr(b, k)
+        assert isinstance(y, wp.array) and x.shape == y.shape and np.array_equal(x.numpy(), y.numpy()), k
+    assert [g.numpy().tolist() for g in a.particle_color_groups] == [g.numpy().tolist() for g in b.particle_color_groups]
+    np.testing.assert_allclose(b.particle_q.numpy()[30:60], (poses[1] + offsets[1]).astype(np.float32))
+    assert not np.allclose(b.particle_mass.numpy()[:30], b.particle_mass.numpy()[30:60])  # two materials

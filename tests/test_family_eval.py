@@ -343,3 +343,26 @@ def test_the_grasp_models_self_contact_filter_is_newtons_own_copied_per_towel():
                  "edge_filtering_list_offsets"):
         a, b = getattr(ours, name).numpy(), getattr(ref, name).numpy()
         assert len(a) > model.particle_count and np.array_equal(a, b), name
+
+
+def test_judge_targets_verbose_prints_each_model_and_the_phases_of_its_path(capsys):
+    # evaluate_families --verbose: a line per model before and after it, and the simulation's own
+    # progress in between (the model built, its first step, each phase of the hand's path). Real newton,
+    # a tiny scene on a short path.
+    pytest.importorskip("newton")
+    from wrinkle_jax._src.cloth import judge as jd
+
+    scene = _fold_scene(6, 0.1)
+    targets = {("fold", "highest"): dict(pixel=(1, 2), point=(0.0, 0.0), source="cloth")}
+    g = dataclasses.replace(jd.JUDGE_GRIPPER, t_descend=0.05, t_close=0.05, t_lift=0.05, t_hold=0.05)
+    quiet = fe.judge_targets([scene], targets, batch=3, device="cpu", gripper=g, substeps=1)
+    assert capsys.readouterr().out == ""  # quiet by default
+    loud = fe.judge_targets([scene], targets, batch=3, device="cpu", gripper=g, substeps=1, verbose=True)
+    lines = capsys.readouterr().out.splitlines()
+    assert [v["success"] for v in loud.values()] == [v["success"] for v in quiet.values()]
+    assert lines[0] == "physics model 1/1: 1 grasps on 1 scenes"
+    assert lines[1].startswith("grasp model: 1 grasps (0 unreachable, not simulated), 36 particles, built in ")
+    assert lines[2].startswith("grasp first step: ")
+    assert [ln.split(":")[0] for ln in lines[3:7]] == ["grasp descend", "grasp close", "grasp lift", "grasp hold"]
+    assert lines[3].startswith("grasp descend: 3 frames, 3 steps in ")
+    assert lines[7].startswith("physics model 1/1 judged: ") and len(lines) == 8

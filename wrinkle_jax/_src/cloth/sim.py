@@ -38,6 +38,7 @@ import time
 import numpy as np
 
 from wrinkle_jax._src.cloth.state import ClothState
+from wrinkle_jax._src.cloth.towel_builder import add_towels
 
 
 @dataclasses.dataclass(frozen=True)
@@ -289,7 +290,6 @@ def build_model(poses: list[np.ndarray], cfg: TowelConfig, *, spacing: float, de
     if len(materials) != len(poses) or any(m.grid_shape != cfg.grid_shape for m in materials):
         raise ValueError(f"materials must be one TowelConfig per pose ({len(poses)}), each with the grid "
                          f"{cfg.grid_shape} of cfg.")
-    (rows, cols), (sx, sy) = cfg.grid_shape, cfg.extent
     builder = newton.ModelBuilder()
     builder.default_shape_cfg.mu = cfg.table_friction
     builder.default_shape_cfg.ke = cfg.contact_ke
@@ -298,20 +298,7 @@ def build_model(poses: list[np.ndarray], cfg: TowelConfig, *, spacing: float, de
     slot_offsets = np.array([[(i % side - (side - 1) / 2) * spacing, (i // side - (side - 1) / 2) * spacing, 0.0]
                              for i in range(slots)]).reshape(-1, 3)
     offsets = np.repeat(slot_offsets, k, axis=0)
-    starts = []
-    for pose, off, mat in zip(poses, offsets, materials):
-        starts.append(len(builder.particle_q))
-        builder.add_cloth_grid(
-            pos=wp.vec3(-sx / 2, -sy / 2, 0.0), rot=wp.quat_identity(), vel=wp.vec3(0.0, 0.0, 0.0),
-            dim_x=cols - 1, dim_y=rows - 1, cell_x=cfg.cell, cell_y=cfg.cell_y,
-            mass=mat.areal_density * sx * sy / (rows * cols),
-            tri_ke=mat.stretch_stiffness, tri_ka=mat.stretch_stiffness, tri_kd=mat.stretch_damping,
-            edge_ke=mat.bending_rigidity / cfg.cell, edge_kd=mat.bending_damping,
-            particle_radius=cfg.particle_radius)
-        # rest shape (triangles, hinges) comes from the flat grid above; the start pose replaces positions
-        s = starts[-1]
-        for j, q in enumerate(pose + off):
-            builder.particle_q[s + j] = wp.vec3(*q)
+    starts = add_towels(builder, poses, offsets, cfg, materials, newton, wp)  # one towel built, copied
     for off, obs in zip(slot_offsets, obstacles or ()):
         for o in obs:
             o.add_to_builder(builder, wp, off)
