@@ -360,9 +360,10 @@ def test_judge_targets_verbose_prints_each_model_and_the_phases_of_its_path(caps
     loud = fe.judge_targets([scene], targets, batch=3, device="cpu", gripper=g, substeps=1, verbose=True)
     lines = capsys.readouterr().out.splitlines()
     assert [v["success"] for v in loud.values()] == [v["success"] for v in quiet.values()]
-    assert lines[0] == "physics model 1/1: 1 grasps on 1 scenes"
-    assert lines[1].startswith("grasp model: 1 grasps (0 unreachable, not simulated), 36 particles, built in ")
-    assert lines[2].startswith("grasp first step: ")
-    assert [ln.split(":")[0] for ln in lines[3:7]] == ["grasp descend", "grasp close", "grasp lift", "grasp hold"]
-    assert lines[3].startswith("grasp descend: 3 frames, 3 steps in ")
-    assert lines[7].startswith("physics model 1/1 judged: ") and len(lines) == 8
+    assert lines[0] == "physics: 1 grasps to simulate (of 1 chosen) in 1 newton models"
+    assert lines[1] == "physics model 1/1: 1 grasps on 1 scenes"
+    assert lines[2].startswith("grasp model: 1 grasps (0 unreachable, not simulated), 36 particles, built in ")
+    assert lines[3].startswith("grasp first step: ")
+    assert [ln.split(":")[0] for ln in lines[4:8]] == ["grasp descend", "grasp close", "grasp lift", "grasp hold"]
+    assert lines[4].startswith("grasp descend: 3 frames, 3 steps in ")
+    assert lines[8].startswith("physics model 1/1 judged: ") and len(lines) == 9

@@ -253,6 +253,9 @@ def judge_targets(scenes, targets, *, hand="three_finger", batch=8, stability=Fa
             points.setdefault((sid, t["pixel"]), t["point"])
     verdicts = {}
     batches = list(_batches(list(points), scenes_by_id, int(batch)))
+    if verbose:
+        print(f"physics: {len(points)} grasps to simulate (of {len(targets)} chosen) in {len(batches)} newton models",
+              flush=True)
     for m, keys in enumerate(batches):
         sc, pts = [scenes_by_id[k[0]] for k in keys], [points[k] for k in keys]
         if verbose:
