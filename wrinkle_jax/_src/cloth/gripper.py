@@ -393,7 +393,7 @@ def print_progress(event: dict) -> None:
                 f"{event['particles']} particles, built in {event['seconds']:.1f} s ({parts})")
     elif kind == "first_step":
         line = (f"grasp first step: {event['seconds']:.1f} s (Warp compiles or loads its kernels on first use; "
-                f"{event['steps']} steps of {event['dt'] * 1e3:.2f} ms to go)")
+                f"{event['steps']} more substeps of dt {event['dt'] * 1e3:.2f} ms to go)")
     else:
         line = (f"grasp {event['phase']}: {event['frames']:g} frames, {event['steps']} steps in "
                 f"{event['seconds']:.1f} s ({event['elapsed']:.1f} s since the start)")
