@@ -17,7 +17,8 @@ module this run needs is compiled: the cost on a fresh machine), and removes it 
 --profile N: also the N slowest functions (cumulative) of the stepping, by cProfile. --preload JSON
 --workers N: Warp's modules compiled in N threads once the model is built (the list from an earlier
 run's --out), to see what a parallel warm-up would save on a cold cache. --build-only: the model of
---grasps copies built (its parts timed), nothing stepped.
+--grasps copies built (its parts timed), nothing stepped. --kernels N: the N kernels that took longest
+in the stepping after the first substep, with their share.
 """
 from __future__ import annotations
 
@@ -101,6 +102,9 @@ def _parse(argv):
     ap.add_argument("--preload", default=None, metavar="JSON", help="once the model is built, load (compile) the "
                     "modules a previous run's --out lists, in --workers threads (wp.force_load), before stepping")
     ap.add_argument("--workers", type=int, default=4, help="--preload: threads (default 4)")
+    ap.add_argument("--kernels", type=int, default=0, metavar="N", help="the N kernels that took longest after "
+                    "the first substep (CPU: each launch timed, launches are synchronous there; CUDA: Warp's "
+                    "kernel activity timing)")
     ap.add_argument("--out", default=None, help="JSON of the phases")
     return ap.parse_args(argv)
 
@@ -121,6 +125,42 @@ def main(argv=None):
         sys.stdout = log.out
         if cache:
             shutil.rmtree(cache, ignore_errors=True)
+
+
+class _KernelTimes:
+    """Seconds per kernel name between start() and stop(): on a CPU every wp.launch timed (synchronous
+    there), on CUDA Warp's activity timing of the kernels."""
+
+    def __init__(self, wp, device):
+        self.wp, self.cuda = wp, str(device).startswith("cuda")
+        self.seconds, self.count, self._real = {}, {}, None
+
+    def _add(self, name, dt):
+        self.seconds[name] = self.seconds.get(name, 0.0) + dt
+        self.count[name] = self.count.get(name, 0) + 1
+
+    def start(self):
+        if self.cuda:
+            self.wp.timing_begin(cuda_filter=self.wp.TIMING_KERNEL)
+            return
+        self._real = real = self.wp.launch
+
+        def timed(kernel, *a, **kw):
+            t = time.perf_counter()
+            out = real(kernel, *a, **kw)
+            self._add(getattr(kernel, "key", str(kernel)), time.perf_counter() - t)
+            return out
+        self.wp.launch = timed
+
+    def stop(self, top):
+        if self.cuda:
+            for r in self.wp.timing_end():
+                self._add(r.name, r.elapsed / 1e3)  # ms
+        elif self._real is not None:
+            self.wp.launch = self._real
+        total = sum(self.seconds.values()) or float("nan")
+        rows = sorted(self.seconds.items(), key=lambda kv: -kv[1])[:top]
+        return [dict(kernel=k, seconds=round(v, 3), share=round(v / total, 3), launches=self.count[k]) for k, v in rows]
 
 
 def _preload(wp, args):
@@ -168,6 +208,27 @@ def _build_only(args, wp, log, gr, sc, plans, marks, g):
     return 0
 
 
+def _run_marks(events, pre, args, marks):
+    """The build, preload, first-substep and phase marks of run_grasps' progress events (appended to
+    marks); returns when the last phase ended."""
+    model = next(e for e in events if e["event"] == "model")
+    marks.append(("build model", model["at"] - model["seconds"], model["at"],
+                  {k: round(v, 3) for k, v in model["parts"].items()}))
+    prev = model["at"]
+    if pre:
+        marks.append((f"preload ({args.workers} threads)", pre[0][0], pre[0][1], {}))
+        prev = pre[0][1]
+    for e in (e for e in events if e["event"] in ("first_step", "phase")):
+        if e["event"] == "first_step":
+            marks.append(("first substep", prev, e["at"], dict(steps=1)))
+        else:
+            first = e["first_step"]
+            marks.append((e["phase"] + (" (less the first substep)" if first else ""), prev, e["at"],
+                          dict(frames=e["frames"], steps=e["steps"] - first)))
+        prev = e["at"]
+    return prev
+
+
 def _measure(args, wp, log, t_start, cache):
     import dataclasses
 
@@ -197,35 +258,25 @@ def _measure(args, wp, log, t_start, cache):
         prof = cProfile.Profile()
         prof.enable()
     t_run = time.perf_counter()
-    pre = []
+    pre, kernels = [], _KernelTimes(wp, args.device)
 
     def progress(e):
         events.append(dict(e, at=time.perf_counter()))
         if e["event"] == "model" and args.preload:
             pre.append(_preload(wp, args))
+        if e["event"] == "first_step" and args.kernels:
+            kernels.start()
 
     res = gr.run_grasps(sc, pts, g, device=args.device, plans=plans, progress=progress)
     if prof:
         prof.disable()
+    top = kernels.stop(args.kernels) if args.kernels else []
     t = time.perf_counter()
     verdicts = [jd._verdict(s, pl, res["snapshots"], i, g, jd.JudgeCriteria(), res["config"])
                 for i, (s, pl) in enumerate(zip(sc, res["grasps"]))]
     t_end = time.perf_counter()
     model = next(e for e in events if e["event"] == "model")
-    marks.append(("build model", model["at"] - model["seconds"], model["at"],
-                  {k: round(v, 3) for k, v in model["parts"].items()}))
-    prev = model["at"]
-    if pre:
-        marks.append((f"preload ({args.workers} threads)", pre[0][0], pre[0][1], {}))
-        prev = pre[0][1]
-    for e in (e for e in events if e["event"] in ("first_step", "phase")):
-        if e["event"] == "first_step":
-            marks.append(("first substep", prev, e["at"], dict(steps=1)))
-        else:
-            first = e["first_step"]
-            marks.append((e["phase"] + (" (less the first substep)" if first else ""), prev, e["at"],
-                          dict(frames=e["frames"], steps=e["steps"] - first)))
-        prev = e["at"]
+    prev = _run_marks(events, pre, args, marks)
     marks.append(("snapshots out", prev, t, {}))
     marks.append(("verdict", t, t_end, {}))
     rows = _rows(marks, log.loads)
@@ -238,13 +289,15 @@ def _measure(args, wp, log, t_start, cache):
                 in_hand_at_hold_end=[v["in_hand_at_hold_end"] for v in verdicts])
     print(json.dumps(head))
     print(_table(rows))
+    for k in top:
+        print(f"{k['seconds']:9.3f} s {100 * k['share']:5.1f} % {k['launches']:7d} launches  {k['kernel']}")
     if prof:
         import pstats
 
         pstats.Stats(prof, stream=log.out).sort_stats("cumulative").print_stats(args.profile)
     if args.out:
         with open(args.out, "w") as f:
-            json.dump(dict(head, phases=rows, modules=[dict(module=m, seconds=round(s, 3), compiled=c)
+            json.dump(dict(head, phases=rows, kernels=top, modules=[dict(module=m, seconds=round(s, 3), compiled=c)
                                                        for _, m, s, c in log.loads]), f, indent=1)
     return 0
 
