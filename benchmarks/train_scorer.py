@@ -32,8 +32,9 @@ def main(argv=None):
     ap.add_argument("--device", choices=("cpu", "gpu"), default="cpu")
     ap.add_argument("--shape", type=int, nargs=2, default=(120, 160), metavar=("H", "W"))
     ap.add_argument("--scenes", default="default", help="stored scene set name (load_scene_set)")
-    ap.add_argument("--family", default=None, help="instead of --scenes: a stored family (cloth_families_<F>_train "
-                    "split 80/20 into train and val by seed order, cloth_families_<F>_test the test split)")
+    ap.add_argument("--family", nargs="+", default=None, help="instead of --scenes: stored families (each "
+                    "cloth_families_<F>_train split 80/20 into train and val by seed order, cloth_families_<F>_test "
+                    "its test split; several families pooled, val and test also reported per family)")
     ap.add_argument("--limit", type=int, default=None, help="use only the first N scenes (quick runs)")
     ap.add_argument("--variants", nargs="+", default=["frozen", "nofeatures", "learned"])
     ap.add_argument("--epochs", type=int, default=40)
@@ -68,15 +69,9 @@ def main(argv=None):
     if args.device == "gpu" and jax.devices()[0].platform != "gpu":
         raise SystemExit(f"--device gpu but JAX sees {jax.devices()}")
     if args.family:
-        from wrinkle_jax._src.cloth.sceneset import load_family_set
-
-        train, test = load_family_set(f"{args.family}_train"), load_family_set(f"{args.family}_test")
-        if args.limit:
-            train, test = train[: args.limit], test[: args.limit]
-        n_val = max(1, len(train) // 5)
-        splits = {"train": train[:-n_val], "val": train[-n_val:], "test": test}
-        states = train + test
-        args.scenes = f"families:{args.family}"
+        splits = family_splits(args.family, args.limit)
+        states = splits["train"] + splits["val"] + splits["test"]
+        args.scenes = "families:" + "+".join(args.family)
     else:
         states = load_scene_set(args.scenes)
         if args.limit:
@@ -87,7 +82,7 @@ def main(argv=None):
     record = dict(command=command, machine=platform.node(), processor=platform.processor(),
                   jax=jax.__version__, device=str(jax.devices()[0]), scenes=args.scenes,
                   n_scenes=len(states), started=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), runs={})
-    stem = f"train_scorer-{args.device}-{shape[0]}x{shape[1]}" + (f"-{args.family}" if args.family else "") + (
+    stem = f"train_scorer-{args.device}-{shape[0]}x{shape[1]}" + (f"-{'-'.join(args.family)}" if args.family else "") + (
         ("-eval" if args.scenes == "default" else f"-eval-{os.path.basename(args.scenes)}") if args.eval_only else "")
     results = args.results or os.path.join(RESULTS, stem + ".json")
     os.makedirs(os.path.dirname(results) or ".", exist_ok=True)
@@ -153,7 +148,50 @@ def main(argv=None):
         write_json(results, record, indent=1)
     if "baselines" not in record:
         baselines()
+    if args.family:
+        record["per_family"] = per_family(record, splits)
+        for fam, r in record["per_family"].items():
+            print(fam, {k: f"{v['test']['successes']}/{v['test']['n']}" for k, v in r.items()}, flush=True)
+        write_json(results, record, indent=1)
     print("wrote", results)
+
+
+def family_splits(families, limit=None):
+    """{train, val, test} lists of ClothScenes of the stored `families`: each family's training split
+    (cloth_families_<F>_train) cut 80/20 into train and val by seed order, its held-out split the test."""
+    from wrinkle_jax._src.cloth.sceneset import load_family_set
+
+    splits = {"train": [], "val": [], "test": []}
+    for fam in families:
+        train, test = load_family_set(f"{fam}_train"), load_family_set(f"{fam}_test")
+        if limit:
+            train, test = train[:limit], test[:limit]
+        if len(train) < 2:
+            raise SystemExit(f"--family {fam}: its training split holds {len(train)} scene(s); at least 2 are "
+                             "needed (one for validation).")
+        n_val = max(1, len(train) // 5)
+        splits["train"] += train[:-n_val]
+        splits["val"] += train[-n_val:]
+        splits["test"] += test
+    return splits
+
+
+def per_family(record, splits):
+    """{family: {variant or baseline:<name>: {split: dict(successes, n, success_rate)}}} for val and test,
+    from the per-scene successes of the runs and baselines (in the split's scene order)."""
+    models = {v: r["metrics"] for v, r in record["runs"].items()}
+    models.update({f"baseline:{k}": b for k, b in record.get("baselines", {}).items()})
+    out: dict = {}
+    for split in ("val", "test"):
+        fams = [sc.family or "scenes" for sc in splits[split]]
+        for name, m in models.items():
+            if split not in m:
+                continue
+            for fam in dict.fromkeys(fams):
+                hits = [s for s, f in zip(m[split]["successes"], fams) if f == fam]
+                out.setdefault(fam, {}).setdefault(name, {})[split] = dict(
+                    successes=int(sum(hits)), n=len(hits), success_rate=float(sum(hits) / len(hits)))
+    return out
 
 
 def paired_ap(record, split="test", n_boot=4000, seed=0):
