@@ -174,3 +174,57 @@ def test_segment_cloth_depth_takes_depth_unit():
     np.testing.assert_array_equal(wj.segment_cloth_depth(quarter, K, depth_unit=0.00025), ref)
     with pytest.raises(ValueError, match="depth_unit=0.001"):
         wj.segment_cloth_depth((METRES * 1000).astype(np.float32), K)
+
+
+def _outcome(check, raw, unit):
+    try:
+        check(raw, unit, False)
+    except ValueError as e:
+        return str(e)
+    return None
+
+
+def _edge_depths():
+    """Depths whose median sits on, just inside and just outside each limit, in odd and even counts, with
+    holes, NaN and inf; as float32/float64/float16 metres and uint16 millimetres."""
+    rng = np.random.default_rng(7)
+    for limit in (0.1, 10.0):
+        for rel in (-1e-3, -1e-6, 0.0, 1e-6, 1e-3, 0.05):
+            for n in (1, 2, 5, 6, 1001, 1002):
+                m = limit * (1 + rel)
+                vals = np.concatenate([rng.uniform(0.5 * m, m, n // 2), [m] * (n % 2), rng.uniform(m, 2 * m, n // 2)])
+                holes = np.array([0.0, np.nan, np.inf, -1.0])
+                yield np.concatenate([vals, holes]), 1.0
+                yield np.concatenate([vals, holes]).astype(np.float32), 1.0
+                yield np.concatenate([vals, holes]).astype(np.float16), 1.0
+                yield np.round(np.concatenate([vals, [0.0]]) * 1000).astype(np.uint16), 0.001
+    # the two middle values of an even count on either side of a limit: the median is their mean
+    yield np.array([0.05, 0.0999, 0.1001, 0.2]), 1.0
+    yield np.array([0.05, 0.0995, 0.1001, 0.2]), 1.0
+    yield np.array([99, 100, 101, 101], np.uint16), 0.001
+    yield np.array([5, 9, 12, 20], np.int32), 0.01
+
+
+def test_plausibility_by_counting_decides_as_the_median():
+    """check_plausible counts instead of sorting where the median is clearly inside the range; every depth,
+    the ones at the limits included, gets the exact median's decision and message."""
+    from wrinkle_jax._src import units
+
+    for raw, unit in _edge_depths():
+        assert _outcome(units.check_plausible, raw, unit) == _outcome(units._check_median, raw, unit), (raw, unit)
+    fast = [units._median_surely_plausible(raw, unit) for raw, unit in _edge_depths()]
+    assert any(fast) and not all(fast)  # both paths taken
+    # never "surely" for a median within the margin of a limit, whatever the dtype
+    for raw, unit in _edge_depths():
+        vals = raw[(raw > 0) & np.isfinite(raw)].astype(np.float64) * unit
+        if vals.size and not 0.1 * (1 + 1e-3) <= np.median(vals) <= 10 * (1 - 1e-3):
+            assert not units._median_surely_plausible(raw, unit), (raw, unit)
+
+
+def test_plausibility_by_counting_on_the_sample_scene():
+    from wrinkle_jax._src import units
+
+    assert units._median_surely_plausible(SCENE.depth, 0.001)
+    assert units._median_surely_plausible(METRES, 1.0)
+    assert not units._median_surely_plausible(METRES * 1000, 1.0)  # millimetres read as metres: the median says
+    assert not units._median_surely_plausible(np.zeros((4, 4), np.uint16), 0.001)  # no valid pixel

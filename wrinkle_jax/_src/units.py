@@ -48,6 +48,45 @@ def _describe(dtype: np.dtype, unit: float, given: bool) -> str:
 def check_plausible(raw: np.ndarray, unit: float, given: bool) -> None:
     """ValueError when the median valid depth in metres is outside PLAUSIBLE_M; `raw` is concrete."""
     raw = np.asarray(raw)
+    if _median_surely_plausible(raw, unit):
+        return
+    _check_median(raw, unit, given)
+
+
+# Relative margin of the counting test below: a median this close to a limit takes the exact median.
+_MARGIN = 1e-3
+
+
+def _median_surely_plausible(raw: np.ndarray, unit: float) -> bool:
+    """True when the median valid value lies inside PLAUSIBLE_M (in the applied unit) with a margin, decided
+    by counting instead of sorting: the median of n values is >= t when at most (n - 1) // 2 of them are
+    below t (both middle values of an even count are then >= t, and so is their mean), and <= t likewise.
+
+    Exact, not sampled: False sends every other depth (outside, near a limit, no valid pixel) to the exact
+    median, so the check accepts and refuses what the median alone decides. Counting takes a few passes of
+    comparisons, where the median partitions a float64 copy of every valid value.
+    """
+    lo, hi = (x / unit * f for x, f in zip(PLAUSIBLE_M, (1 + _MARGIN, 1 - _MARGIN)))
+    if raw.dtype.kind == "f":
+        valid = (raw > 0) & np.isfinite(raw)
+        lo, hi = np.float64(lo), np.float64(hi)  # compared in float64: no limit rounded to the depth's dtype
+    elif raw.dtype.kind in "iu":
+        valid = raw > 0
+        # integers: v < ceil(t) is v < t and v > floor(t) is v > t; thresholds kept inside the dtype's range
+        lo, hi = math.ceil(lo), min(math.floor(hi), int(np.iinfo(raw.dtype).max))
+        if lo > hi:
+            return False
+    else:
+        return False
+    n = int(np.count_nonzero(valid))
+    half = (n - 1) // 2
+    if n == 0 or int(np.count_nonzero(valid & (raw < lo))) > half:
+        return False
+    return int(np.count_nonzero(valid & (raw > hi))) <= half
+
+
+def _check_median(raw: np.ndarray, unit: float, given: bool) -> None:
+    """`check_plausible` by the median itself (the decision and the message)."""
     vals = raw[(raw > 0) & np.isfinite(raw)] if raw.dtype.kind == "f" else raw[raw > 0]
     if vals.size == 0:
         return  # check_depth reports depth without a valid pixel
