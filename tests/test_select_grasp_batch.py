@@ -108,9 +108,9 @@ def test_the_batch_runs_as_one_device_call(batch, monkeypatch):
     calls = {"scene": [], "graspability": []}
     scene, grasp_of = grasp_batch.device_scene, strategies.graspability_of
 
-    def spy_scene(frame, *a):
+    def spy_scene(frame, *a, **k):
         calls["scene"].append(frame.shape)
-        return scene(frame, *a)
+        return scene(frame, *a, **k)
 
     def spy_grasp(frame, *a, **k):
         calls["graspability"].append(frame.shape)

@@ -12,7 +12,7 @@ wp = pytest.importorskip("warp")
 
 import wrinkle_jax as wj  # noqa: E402
 from wrinkle_jax._src import api  # noqa: E402
-from wrinkle_jax._src.dispatch import warp_arrays, warp_placement  # noqa: E402
+from wrinkle_jax._src.dispatch import warp_inputs, warp_placement  # noqa: E402
 from wrinkle_jax._src.ext_concavity import DEFAULT_CONCAVITY_SCALE  # noqa: E402
 from wrinkle_jax._src.frame import make_frame  # noqa: E402
 from wrinkle_jax._src.grasp import grasp_context  # noqa: E402
@@ -47,15 +47,19 @@ def test_placement_of_this_machine():
     assert warp_placement() == want
 
 
-def test_warp_arrays_kinds():
+def test_warp_inputs_placed_whatever_they_are():
+    """follow=False (select_grasp, graspability): the placement alone decides where the arrays go."""
     a = np.arange(6.0).reshape(2, 3)
-    j, none = warp_arrays("jax", a, None)
+    (j, none), back = warp_inputs("jax", a, None, follow=False)
     assert isinstance(j, jax.Array) and none is None
     np.testing.assert_array_equal(np.asarray(j), a)
-    (n,) = warp_arrays("numpy", j)
-    assert isinstance(n, np.ndarray) and not isinstance(n, jax.Array)
+    assert _host(back(j))
+    (n,), back = warp_inputs("numpy", j, follow=False)  # a JAX array goes to Warp's CPU as NumPy
+    assert isinstance(n, np.ndarray) and not isinstance(n, jax.Array) and back(n) is n
+    (j2, n2), _ = warp_inputs("jax", j, a, follow=False)  # one JAX input moves the others all the same
+    assert isinstance(j2, jax.Array) and isinstance(n2, jax.Array)
     with pytest.raises(ValueError, match="placement must be 'jax' or 'numpy'"):
-        warp_arrays("cuda", a)
+        warp_inputs("cuda", a, follow=False)
 
 
 def test_context_moves_the_frame_by_placement(scene):
@@ -66,6 +70,21 @@ def test_context_moves_the_frame_by_placement(scene):
         assert isinstance(f.depth, kind) and isinstance(f.mask, kind), placement
         if placement == "numpy":
             assert not isinstance(f.depth, jax.Array)
+        else:
+            assert f.mask is ctx.device[2]  # the scene program's mask, not a second upload of the host copy
+        np.testing.assert_array_equal(np.asarray(f.mask), ctx.frame.mask)
+
+
+def test_context_keeps_the_scene_arrays_on_the_device(scene):
+    """The JAX backend's frame is the scene program's own depth, validity and mask (nothing uploaded twice),
+    equal to the host copies the result reports."""
+    frame = make_frame(scene.depth, intrinsics=scene.intrinsics)
+    ctx = grasp_context(frame, scene.rgb, None, "jax", _options())
+    f = ctx.backend_frame
+    assert all(a is b for a, b in zip((f.z, f.valid, f.mask), ctx.device))
+    for dev, host in zip(ctx.device, (ctx.frame.z, ctx.frame.valid, ctx.frame.mask)):
+        assert isinstance(dev, jax.Array)
+        np.testing.assert_array_equal(np.asarray(dev), host)
 
 
 def _calls(fn):
@@ -115,7 +134,7 @@ def test_batch_same_pixels_on_both_placements(scene):
 
 def test_graspability_jax_input_equals_numpy_input(scene):
     """JAX depth to graspability(backend="warp") takes the same placement as NumPy depth (the frame's depth
-    is moved by warp_arrays, not converted by hand)."""
+    is moved by warp_inputs, not converted by hand)."""
     mask = scene.depth > 0
     g_np = wj.graspability(scene.depth, intrinsics=scene.intrinsics, mask=mask, backend="warp", **OPTS)
     g_jx = wj.graspability(jax.numpy.asarray(scene.depth), intrinsics=scene.intrinsics, mask=mask, backend="warp",

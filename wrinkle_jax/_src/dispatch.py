@@ -76,12 +76,11 @@ def warp_placement(default_backend: str | None = None, cuda: bool | None = None)
     """Where the "warp" backend of every public function runs its kernels: the one decision site.
 
     "jax" when JAX's default backend is a GPU and Warp sees CUDA: the arrays go to JAX's default device
-    (`warp_arrays`) and the kernels run there through their JAX path, on the device the "jax" backend
+    (`warp_inputs`) and the kernels run there through their JAX path, on the device the "jax" backend
     uses. Otherwise "numpy": the kernels' NumPy path on Warp's CPU. Both paths run the same launches
     (row bands from threads on the CPU); on the CPU the JAX-callable path only adds the FFI call and
     its copies, so it is kept for the GPU, where it saves the transfers to and from the host.
-    `select_grasp` and `graspability` move their frame with `warp_arrays`; the other public functions move
-    their host inputs with `warp_inputs` (NumPy in, NumPy out).
+    Every backend="warp" call moves its inputs with `warp_inputs` (`warp_frame` for a validated Frame).
 
     Args:
       default_backend: JAX's default backend name ("cpu", "gpu", ...); None asks `jax.default_backend()`.
@@ -98,11 +97,9 @@ def warp_placement(default_backend: str | None = None, cuda: bool | None = None)
     return "jax" if cuda else "numpy"
 
 
-def warp_arrays(placement: str, *arrays):
-    """The arrays as the Warp kernels of `placement` (see `warp_placement`) take them: JAX arrays on JAX's
-    default device for "jax", NumPy for "numpy" (a JAX tracer stays as it is); None passes through."""
-    if placement not in ("jax", "numpy"):
-        raise ValueError(f"placement must be 'jax' or 'numpy' (see warp_placement), got {placement!r}.")
+def _moved(placement: str, arrays):
+    """The arrays as the Warp kernels of `placement` take them: JAX arrays on JAX's default device for "jax",
+    NumPy for "numpy" (a JAX tracer stays as it is); None passes through."""
     from .validation import is_tracer
 
     if placement == "jax":
@@ -112,16 +109,20 @@ def warp_arrays(placement: str, *arrays):
     return tuple(None if a is None or is_tracer(a) else np.asarray(a) for a in arrays)
 
 
-def warp_inputs(placement: str | None, *arrays):
-    """The inputs of a public backend="warp" call, moved to where `placement` runs the Warp kernels.
+def warp_inputs(placement: str | None, *arrays, follow: bool = True):
+    """The inputs of a backend="warp" call, moved to where `placement` runs the Warp kernels: the one mover.
 
     Args:
       placement: "jax" or "numpy" (see `warp_placement`); None decides it now (`warp_placement()`).
       arrays: the call's arrays (None entries pass through).
+      follow: True for the public functions: JAX inputs run where they live (below). False for
+        `select_grasp` and `graspability`, whose validated frame the placement alone places: every array
+        goes to JAX's default device for "jax" and to NumPy for "numpy", whatever it was (a JAX tracer
+        stays as it is), and back is the conversion to NumPy for "jax".
 
     Returns:
-      (arrays, back). With "jax" and host inputs only (NumPy, none of them a JAX array), the arrays as JAX
-      arrays on JAX's default device, and back(out) the kernels' output (an array or a tuple of arrays) as
+      (arrays, back). With follow, "jax" and host inputs only (NumPy, none of them a JAX array), the arrays as
+      JAX arrays on JAX's default device, and back(out) the kernels' output (an array or a tuple of arrays) as
       NumPy again: NumPy in, NumPy out. Otherwise the arrays as given and back the identity: JAX inputs run
       where they live, under jit, vmap and grad as before; NumPy inputs inside a caller's jax.jit trace run
       on Warp's CPU at trace time, as constants; a host array whose dtype JAX narrows (float64 without
@@ -133,6 +134,8 @@ def warp_inputs(placement: str | None, *arrays):
     placement = warp_placement() if placement is None else placement
     if placement not in ("jax", "numpy"):
         raise ValueError(f"placement must be 'jax' or 'numpy' (see warp_placement), got {placement!r}.")
+    if not follow:
+        return _moved(placement, arrays), (_to_host if placement == "jax" else _same)
     present = [a for a in arrays if a is not None]
     if placement == "numpy" or any(isinstance(a, jax.Array) for a in present):
         return arrays, _same
@@ -143,18 +146,18 @@ def warp_inputs(placement: str | None, *arrays):
     back = functools.partial(_to_host, dtype=max(wide, key=lambda d: d.itemsize)) if wide else _to_host
     from .validation import is_tracer
 
-    moved = warp_arrays("jax", *arrays)
+    moved = _moved("jax", arrays)
     if any(is_tracer(a) for a in moved):
         return arrays, _same  # inside a caller's trace: the kernels' host path, at trace time
     return moved, back
 
 
-def warp_frame(frame, placement: str | None):
-    """(frame, back): `warp_inputs` of a validated Frame's depth and mask for backend "warp"; any other
-    backend's frame as it is, with back the identity."""
+def warp_frame(frame, placement: str | None, follow: bool = True):
+    """(frame, back): `warp_inputs` of a validated Frame's depth and mask for backend "warp" (its user mask;
+    `follow` as there); any other backend's frame as it is, with back the identity."""
     if frame.backend != "warp":
         return frame, _same
-    (depth, mask), back = warp_inputs(placement, frame.depth, frame.mask)
+    (depth, mask), back = warp_inputs(placement, frame.depth, frame.user_mask, follow=follow)
     return dataclasses.replace(frame, depth=depth, mask=mask), back
 
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from . import api
 from . import validation as v
-from .dispatch import batched, run, stage_modules, warp_arrays, warp_placement
+from .dispatch import batched, run, stage_modules, warp_frame
 from .ext_concavity import DEFAULT_CONCAVITY_SCALE, concavity_of, concavity_options, curvature_stage
 from .ext_wrinkledness import DEFAULT_CONTINUITY_TOLERANCE, continuity_options, continuous_stage, continuous_warp
 from .frame import make_frame
@@ -140,7 +140,9 @@ def _plane_and_radius(frame, mask, plane, reference_depth, reach):
         if zc is None:
             raise ValueError("graspability under a JAX trace needs plane= and reference_depth= (the table plane "
                              "fit and the median cloth depth need concrete depth values).")
-    m_np = None if mask is None or v.is_tracer(mask) else np.broadcast_to(np.asarray(mask).astype(bool), shape)
+    # the mask on the host only where a fit reads it (a device mask would be a transfer for nothing)
+    m_np = (None if mask is None or v.is_tracer(mask) or zc is None
+            else np.broadcast_to(np.asarray(mask).astype(bool), shape))
     if reference_depth is None:
         cloth = np.isfinite(zc) & (True if m_np is None else m_np)
         reference_depth = float(np.median(zc[cloth])) if cloth.any() else float(np.nanmedian(zc))
@@ -244,27 +246,34 @@ def graspability(
 
 
 def graspability_of(frame, nopts, eopts, *, sigma, scale, weights, reach, copts, plane, reference_depth, backend,
-                    placement=None):
+                    placement=None, device=None):
     """`graspability` of a validated Frame (a NumPy frame for backend "warp") with its checked options;
-    placement: where the Warp kernels run (`dispatch.warp_placement`; None decides it now)."""
+    placement: where the Warp kernels run (`dispatch.warp_placement`; None decides it now); device: None, or
+    the frame's (z, valid, mask) already on JAX's default device (`strategies.GraspContext.device`)."""
     normal, offset, radius = _plane_and_radius(frame, frame.user_mask, plane, reference_depth, reach)
     given = curv = None
     host = False
+    arrays = (frame.z, frame.valid, frame.mask) if device is None else device
     if backend == "warp":
         # Entropy and curvature in Warp kernels; height, volume and the rescaling in JAX on JAX's default
         # device (no Warp kernel of their own); the kernels on that device too where it is a GPU, and the
-        # results as NumPy.
-        depth, wmask = warp_arrays(warp_placement() if placement is None else placement, frame.depth, frame.user_mask)
-        wframe = dataclasses.replace(frame, depth=depth, z=None, valid=None, mask=wmask, backend="warp")
+        # results as NumPy, fetched in one transfer.
+        wframe, _ = warp_frame(dataclasses.replace(frame, z=None, valid=None, backend="warp"), placement, follow=False)
+        if device is not None and not isinstance(wframe.depth, np.ndarray):
+            wframe = dataclasses.replace(wframe, mask=device[2])  # the kernels read the mask where it is
         given = (api.wrinkledness_of(wframe, nopts, eopts) if copts is None
                  else continuous_warp(wframe, nopts, eopts, copts))
         curv = concavity_of(wframe, sigma)
         backend, host = "jax", True
     normal, offset = _checked_plane(api.xp_of(backend), normal, offset, frame.shape)
-    out = run(_graspability_core, backend, (frame.z, frame.valid, frame.mask, normal, offset, given, curv),
+    out = run(_graspability_core, backend, (*arrays, normal, offset, given, curv),
               intr=tuple(frame.intrinsics), nopts=nopts, eopts=eopts, sigma=sigma, scale=scale, radius=radius,
               weights=weights, copts=copts)
-    return Graspability(*(np.asarray(a) for a in out)) if host else Graspability(*out)
+    if host:
+        import jax
+
+        return Graspability(*jax.device_get(tuple(out)))
+    return Graspability(*out)
 
 
 def fit_planes(zc, mask, intr):

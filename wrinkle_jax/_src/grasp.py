@@ -392,26 +392,32 @@ def grasp_context(frame, rgb, mask, backend, options, placement="numpy") -> Gras
 
 def _device_context(frame, rgb, mask, backend, options, placement="numpy") -> GraspContext:
     """`grasp_context` for the "jax" and "warp" backends: segmentation, plane and height in one jitted JAX call
-    (jax_impl/segmentation.py, tested equal to the NumPy path); the results come back once."""
-    mask, normal, offset, height, points, ref_depth = device_scene(frame, rgb, mask)
+    (jax_impl/segmentation.py, tested equal to the NumPy path); the results come back in one transfer, and
+    the program's depth, validity and mask stay on the device for the stages that run there."""
+    (mask, normal, offset, height, points, ref_depth), device = device_scene(frame, rgb, mask, keep=True)
     if not mask.any():
         raise ValueError(EMPTY_MASK_MESSAGE)
     frame = dataclasses.replace(frame, mask=mask, has_mask=True)
     options = dict(options, reference_depth=float(ref_depth))
     return GraspContext(frame=frame, backend=backend, points=points, height=height,
-                        plane=(normal.astype(np.float64), float(offset)), options=options, placement=placement)
+                        plane=(normal.astype(np.float64), float(offset)), options=options, placement=placement,
+                        device=device)
 
 
-def device_scene(frame, rgb, mask):
+def device_scene(frame, rgb, mask, *, keep=False):
     """(cloth mask, plane normal, offset, height, points, median cloth depth) of a NumPy frame [H, W] or a
-    batch [N, H, W] (each output with the batch axis first), from one jitted JAX call, as NumPy arrays."""
+    batch [N, H, W] (each output with the batch axis first), from one jitted JAX call, as NumPy arrays
+    fetched in one transfer; keep: (those, (z, valid, mask)), the last as the JAX arrays on JAX's default
+    device that the program read and made."""
+    import jax
     import jax.numpy as jnp
 
     rgb01 = None if rgb is None or mask is not None else jnp.asarray(_rgb01(rgb))  # uint8 as it is
     m = None if mask is None else jnp.asarray(np.broadcast_to(to_bool(np, np.asarray(mask)), frame.shape))
-    out = _scene_fn(tuple(frame.intrinsics), rgb01 is not None, m is not None, frame.batched)(
-        jnp.asarray(frame.z), jnp.asarray(frame.valid), rgb01, m)
-    return tuple(np.asarray(a) for a in out)
+    z, valid = jnp.asarray(frame.z), jnp.asarray(frame.valid)
+    out = _scene_fn(tuple(frame.intrinsics), rgb01 is not None, m is not None, frame.batched)(z, valid, rgb01, m)
+    host = tuple(jax.device_get(tuple(out)))
+    return (host, (z, valid, out[0])) if keep else host
 
 
 def _rgb01(rgb):

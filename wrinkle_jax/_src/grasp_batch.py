@@ -56,13 +56,13 @@ def select_batch(frame, rgb, mask, backend, options, *, strategy, top_k, nms_rad
                 check_stride_on_cloth(options["stride"], ctx.frame.mask, strategy)
                 results.append(grasp_result(ctx, REGISTRY[strategy](ctx), **pick))
         return results
-    scene = device_scene(frame, rgb, mask)
+    scene, device = device_scene(frame, rgb, mask, keep=True)
     ctxs = _device_contexts(frame, scene, backend, options, placement)
     for i, ctx in enumerate(ctxs):
         with frame_errors(i, n):
             check_stride_on_cloth(options["stride"], ctx.frame.mask, strategy)
     if strategy in BATCHED:
-        scores = _batched_scores(frame, scene, ctxs, strategy)
+        scores = _batched_scores(frame, scene, ctxs, strategy, device)
     else:
         scores = []
         for i, ctx in enumerate(ctxs):
@@ -100,9 +100,10 @@ def _group_key(ctx: GraspContext, strategy: str):
         return None  # a bad reach: the strategy's own check says so
 
 
-def _batched_scores(frame, scene, ctxs: list[GraspContext], strategy: str) -> list[Scores]:
+def _batched_scores(frame, scene, ctxs: list[GraspContext], strategy: str, device=None) -> list[Scores]:
     """The strategy's Scores of every frame, from one call per group of frames (`_group_key`; one group
-    unless the frames' reach in pixels differs)."""
+    unless the frames' reach in pixels differs); device: the scene program's (z, valid, mask) on the device,
+    which a group of every frame reads."""
     masks, normal, offset, height, points, _ = scene
     keys = [_group_key(c, strategy) for c in ctxs]
     per: list[Scores | None] = [None] * len(ctxs)
@@ -116,7 +117,8 @@ def _batched_scores(frame, scene, ctxs: list[GraspContext], strategy: str) -> li
         bctx = GraspContext(
             frame=dataclasses.replace(frame.take(idx), mask=masks[sel], has_mask=True), backend=first.backend,
             points=points[sel], height=height[sel], plane=(normal[sel].astype(np.float64), offset[sel].astype(np.float64)),
-            options=first.options, placement=first.placement)  # the group's reach in pixels is its first frame's
+            options=first.options, placement=first.placement,  # the group's reach in pixels is its first frame's
+            device=device if len(idx) == len(ctxs) else None)
         out = REGISTRY[strategy](bctx)
         for j, i in enumerate(idx):
             per[i] = Scores(out.score[j], out.stride, maps={k: m[j] for k, m in out.maps.items()},

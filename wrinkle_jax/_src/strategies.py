@@ -18,7 +18,7 @@ from . import validation as v
 from .ext_concavity import _weight_core, concavity_of
 from .ext_wrinkledness import DEFAULT_CONTINUITY_BLOCK, DEFAULT_CONTINUITY_TOLERANCE, continuity_options, continuous_of
 from .ext_graspability import _check_grasp_weights, graspability_of
-from .dispatch import run, warp_arrays
+from .dispatch import run, warp_frame
 from .frame import Frame
 from .options import DEFAULT_INCLINATION_RANGE, DEFAULT_POLAR_CAP_DEG, EntropyOptions, NormalOptions
 
@@ -41,6 +41,9 @@ class GraspContext:
       options: select_grasp's remaining keywords (window, bins, ..., weights, reach, continuity).
       placement: for "warp", the arrays its kernels take (`dispatch.warp_placement`): "jax" (JAX's
         default device) or "numpy" (Warp's CPU).
+      device: None, or (z, valid, mask) as JAX arrays on JAX's default device (the scene program's inputs
+        and its mask, `grasp.device_scene`): what the device stages read instead of uploading the host
+        copies again.
     """
 
     frame: Frame
@@ -50,6 +53,7 @@ class GraspContext:
     plane: tuple
     options: dict
     placement: str = "numpy"
+    device: tuple | None = None
 
     @functools.cached_property
     def nopts(self) -> NormalOptions:
@@ -71,17 +75,25 @@ class GraspContext:
 
     @functools.cached_property
     def backend_frame(self) -> Frame:
-        """The frame on the strategy backend (its arrays moved, not checked again)."""
+        """The frame on the strategy backend (its arrays moved, not checked again; the scene program's own
+        device arrays where the context has them)."""
         f = self.frame
         if self.backend == "numpy":
             return f
+        z, valid, mask = self.device or (None, None, None)
         if self.backend == "warp":
-            depth, mask = warp_arrays(self.placement, f.depth, f.mask)
-            return dataclasses.replace(f, depth=depth, z=None, valid=None, mask=mask, backend="warp")
+            wf, _ = warp_frame(warp_view(f), self.placement, follow=False)
+            return wf if mask is None or self.placement != "jax" else dataclasses.replace(wf, mask=mask)
         import jax.numpy as jnp
 
-        return dataclasses.replace(f, z=jnp.asarray(f.z), valid=jnp.asarray(f.valid), mask=jnp.asarray(f.mask),
-                                   backend="jax")
+        return dataclasses.replace(f, z=jnp.asarray(f.z) if z is None else z,
+                                   valid=jnp.asarray(f.valid) if valid is None else valid,
+                                   mask=jnp.asarray(f.mask) if mask is None else mask, backend="jax")
+
+
+def warp_view(frame: Frame) -> Frame:
+    """A host Frame as the Warp kernels read it (the raw depth and the mask; no z and valid)."""
+    return dataclasses.replace(frame, z=None, valid=None, backend="warp")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,6 +107,16 @@ class Scores:
     zero_score: bool = False
 
 
+def fetched(out):
+    """A tuple (or NamedTuple) of maps as NumPy: JAX arrays fetched in one transfer (`jax.device_get`), NumPy
+    ones as they are (the NumPy backend imports no JAX)."""
+    if all(isinstance(a, np.ndarray) for a in out):
+        return out
+    import jax
+
+    return jax.device_get(out)
+
+
 def _entropy_params(ctx: GraspContext) -> dict:
     o = ctx.options
     p = dict(window=o["window"], bins=o["bins"] if isinstance(o["bins"], int) else list(o["bins"]),
@@ -105,12 +127,17 @@ def _entropy_params(ctx: GraspContext) -> dict:
     return p
 
 
-def _entropy_map(ctx: GraspContext) -> np.ndarray:
-    """The wrinkledness map on the stride grid, float64 (continuous when options["continuity"] is set)."""
+def _entropy_raw(ctx: GraspContext):
+    """The wrinkledness map on the stride grid where the backend made it (continuous when
+    options["continuity"] is set)."""
     f = ctx.backend_frame
-    w = (api.wrinkledness_of(f, ctx.nopts, ctx.eopts) if ctx.copts is None
-         else continuous_of(f, ctx.nopts, ctx.eopts, ctx.copts))
-    return np.asarray(w, dtype=np.float64)
+    return (api.wrinkledness_of(f, ctx.nopts, ctx.eopts) if ctx.copts is None
+            else continuous_of(f, ctx.nopts, ctx.eopts, ctx.copts))
+
+
+def _entropy_map(ctx: GraspContext) -> np.ndarray:
+    """The wrinkledness map on the stride grid, float64 NumPy."""
+    return np.asarray(_entropy_raw(ctx), dtype=np.float64)
 
 
 def wrinkledness_scores(ctx: GraspContext) -> Scores:
@@ -122,14 +149,15 @@ def wrinkledness_scores(ctx: GraspContext) -> Scores:
 def reweighted_scores(ctx: GraspContext) -> Scores:
     """Wrinkledness times the concavity weight (concave folds stop winning)."""
     o = ctx.options
-    w = _entropy_map(ctx)
+    w = _entropy_raw(ctx)
     sigma = o["window"] / 5 if o["concavity_sigma"] is None else o["concavity_sigma"]
     curv = concavity_of(ctx.backend_frame, v.check_positive_float("sigma", sigma))
     scale = v.check_positive_float("scale", o["concavity_scale"])
     # The weight is one tanh: where the curvature is (JAX for the JAX backend and a Warp curvature placed
-    # on JAX's device, NumPy for Warp's CPU).
+    # on JAX's device, NumPy for Warp's CPU); both maps come back in one transfer.
     be = "numpy" if isinstance(curv, np.ndarray) else "jax"
-    weight = np.asarray(run(_weight_core, be, (curv,), scale=scale))
+    w, weight = fetched((w, run(_weight_core, be, (curv,), scale=scale)))
+    w = np.asarray(w, dtype=np.float64)
     r = w * weight[..., ::ctx.eopts.stride, ::ctx.eopts.stride]
     return Scores(r, ctx.eopts.stride, maps=dict(wrinkledness=w, reweighted=r),
                   params=dict(_entropy_params(ctx), concavity_sigma=sigma, concavity_scale=o["concavity_scale"]))
@@ -145,10 +173,11 @@ def _cue_scores(cue: str) -> Callable[[GraspContext], Scores]:
         g = graspability_of(f, ctx.nopts, ctx.eopts, sigma=sigma,
                             scale=v.check_positive_float("concavity_scale", o["concavity_scale"]), weights=wts,
                             reach=v.check_positive_float("reach", o["reach"]), copts=ctx.copts, plane=ctx.plane,
-                            reference_depth=o.get("reference_depth"), backend=ctx.backend, placement=ctx.placement)
-        maps = dict(wrinkledness=np.asarray(g.raw_entropy, np.float64), graspability=np.asarray(g.score, np.float64),
-                    convexity=np.asarray(g.convexity, np.float64), volume=np.asarray(g.volume, np.float64),
-                    curvature=np.asarray(g.curvature, np.float64))
+                            reference_depth=o.get("reference_depth"), backend=ctx.backend, placement=ctx.placement,
+                            device=ctx.device if ctx.backend == "warp" else None)
+        kept = fetched((g.raw_entropy, g.score, g.convexity, g.volume, g.curvature))  # the maps reported, at once
+        maps = {k: np.asarray(a, np.float64) for k, a in
+                zip(("wrinkledness", "graspability", "convexity", "volume", "curvature"), kept)}
         params = dict(_entropy_params(ctx), reach=o["reach"], concavity_scale=o["concavity_scale"],
                       concavity_sigma=o["concavity_sigma"], weights=dict(wts))
         return Scores(maps[cue], ctx.eopts.stride, maps=maps, params=params)
