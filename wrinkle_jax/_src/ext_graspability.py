@@ -245,6 +245,16 @@ def graspability(
                            plane=plane, reference_depth=reference_depth, backend=backend)
 
 
+def warp_view(frame, placement, device_mask=None):
+    """A validated host Frame as the Warp kernels of `placement` read it (the raw depth and the mask, no z
+    and valid; `dispatch.warp_frame`), with `device_mask`, the scene program's mask on JAX's default device,
+    in place of the host mask where the kernels run there."""
+    wframe, _ = warp_frame(dataclasses.replace(frame, z=None, valid=None, backend="warp"), placement, follow=False)
+    if device_mask is not None and not isinstance(wframe.depth, np.ndarray):
+        wframe = dataclasses.replace(wframe, mask=device_mask)
+    return wframe
+
+
 def graspability_of(frame, nopts, eopts, *, sigma, scale, weights, reach, copts, plane, reference_depth, backend,
                     placement=None, device=None):
     """`graspability` of a validated Frame (a NumPy frame for backend "warp") with its checked options;
@@ -258,9 +268,7 @@ def graspability_of(frame, nopts, eopts, *, sigma, scale, weights, reach, copts,
         # Entropy and curvature in Warp kernels; height, volume and the rescaling in JAX on JAX's default
         # device (no Warp kernel of their own); the kernels on that device too where it is a GPU, and the
         # results as NumPy, fetched in one transfer.
-        wframe, _ = warp_frame(dataclasses.replace(frame, z=None, valid=None, backend="warp"), placement, follow=False)
-        if device is not None and not isinstance(wframe.depth, np.ndarray):
-            wframe = dataclasses.replace(wframe, mask=device[2])  # the kernels read the mask where it is
+        wframe = warp_view(frame, placement, None if device is None else device[2])
         given = (api.wrinkledness_of(wframe, nopts, eopts) if copts is None
                  else continuous_warp(wframe, nopts, eopts, copts))
         curv = concavity_of(wframe, sigma)

@@ -17,8 +17,8 @@ from . import api
 from . import validation as v
 from .ext_concavity import _weight_core, concavity_of
 from .ext_wrinkledness import DEFAULT_CONTINUITY_BLOCK, DEFAULT_CONTINUITY_TOLERANCE, continuity_options, continuous_of
-from .ext_graspability import _check_grasp_weights, graspability_of
-from .dispatch import run, warp_frame
+from .ext_graspability import _check_grasp_weights, graspability_of, warp_view
+from .dispatch import run
 from .frame import Frame
 from .options import DEFAULT_INCLINATION_RANGE, DEFAULT_POLAR_CAP_DEG, EntropyOptions, NormalOptions
 
@@ -82,18 +82,12 @@ class GraspContext:
             return f
         z, valid, mask = self.device or (None, None, None)
         if self.backend == "warp":
-            wf, _ = warp_frame(warp_view(f), self.placement, follow=False)
-            return wf if mask is None or self.placement != "jax" else dataclasses.replace(wf, mask=mask)
+            return warp_view(f, self.placement, mask)
         import jax.numpy as jnp
 
         return dataclasses.replace(f, z=jnp.asarray(f.z) if z is None else z,
                                    valid=jnp.asarray(f.valid) if valid is None else valid,
                                    mask=jnp.asarray(f.mask) if mask is None else mask, backend="jax")
-
-
-def warp_view(frame: Frame) -> Frame:
-    """A host Frame as the Warp kernels read it (the raw depth and the mask; no z and valid)."""
-    return dataclasses.replace(frame, z=None, valid=None, backend="warp")
 
 
 @dataclasses.dataclass(frozen=True)
