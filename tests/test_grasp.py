@@ -3,6 +3,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import wrinkle_jax as wj
 from wrinkle_jax._src.reference.camera import depth_to_metres, depth_to_points
@@ -247,6 +249,16 @@ def test_allowed_score_defaults_are_stride_1_and_a_margin_of_3():
     want = np.full((20, 20), np.nan)
     want[5:15, 5:15] = score[5:15, 5:15]  # the 16 x 16 square eroded by 3 pixels, every pixel kept
     np.testing.assert_array_equal(_grasp.allowed_score(score, mask=mask), want)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 12), st.integers(1, 12), st.integers(0, 5), st.integers(0, 2**32 - 1), st.floats(0.2, 0.95))
+def test_erode_cross_is_scipys_iterated_binary_erosion(h, w, iterations, seed, fill):
+    from scipy import ndimage
+
+    mask = np.random.default_rng(seed).random((h, w)) < fill
+    want = ndimage.binary_erosion(mask, iterations=iterations) if iterations else mask
+    np.testing.assert_array_equal(_grasp.erode_cross(mask, iterations), want)
 
 
 def test_select_grasp_tells_a_point_cloud_from_a_batch_and_a_narrow_frame(scenes):

@@ -158,6 +158,22 @@ EMPTY_MASK_MESSAGE = (
 NO_CANDIDATE_MESSAGE = "no valid grasp candidate inside the cloth mask (is the mask all holes?)."
 
 
+def erode_cross(mask, iterations):
+    """scipy.ndimage.binary_erosion(mask, iterations=...) with its default cross and False outside the image,
+    by shifted ANDs: the same pixels, about 5x faster (it runs in every select_grasp call)."""
+    e = np.asarray(mask, bool)
+    for _ in range(iterations):
+        n = e.copy()
+        n[1:] &= e[:-1]
+        n[:-1] &= e[1:]
+        n[:, 1:] &= e[:, :-1]
+        n[:, :-1] &= e[:, 1:]
+        n[0] = n[-1] = False
+        n[:, 0] = n[:, -1] = False
+        e = n
+    return e
+
+
 def allowed_score(score, *, mask, stride=1, margin=3):
     """A score map on the stride grid -> [H, W], NaN wherever a grasp is not allowed.
 
@@ -177,9 +193,7 @@ def allowed_score(score, *, mask, stride=1, margin=3):
         raise ValueError(EMPTY_MASK_MESSAGE)
     allowed = mask
     if margin > 0:
-        from scipy import ndimage
-
-        eroded = ndimage.binary_erosion(mask, iterations=margin)
+        eroded = erode_cross(mask, margin)
         allowed = eroded if eroded.any() else mask
     score = upsample_nearest(np.asarray(score), stride, mask.shape)
     if stride > 1:

@@ -159,11 +159,11 @@ def _trainable_labels(state, learn_module):
 
 def select_pixel(logits, mask, margin=1):
     """(row, col) of the peak logit inside the mask eroded by margin pixels (the mask if that empties it)."""
-    from scipy import ndimage
+    from ..grasp import erode_cross
 
     allowed = mask
     if margin > 0:
-        er = ndimage.binary_erosion(mask, iterations=margin)
+        er = erode_cross(mask, margin)
         allowed = er if er.any() else mask
     s = np.where(allowed, logits, -np.inf)
     return divmod(int(np.argmax(s)), s.shape[1])
