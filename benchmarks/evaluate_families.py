@@ -23,6 +23,7 @@ docs/evaluation_families.png) and the Markdown between the markers of `--doc` (o
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shlex
 import sys
@@ -127,17 +128,37 @@ def _evaluate_families_files(args, out, physics_info):
     if not args.physics:
         fam = {sc.scene_id: sc.family or "scenes" for sc in scenes}
         return [dict(r, family=fam[r["scene_id"]]) for r in rep.rows_from_sweep(sweep, "")]
-    def keep(verdicts):  # after every model: a cut run keeps what it judged
-        write_json(out / "families-verdicts-partial.json",
-                   [dict(scene_id=sid, pixel=px, success=v.get("success"), seconds=v.get("seconds"),
-                        **{k: v.get(k) for k in fe.VERDICT_FIELDS}) for (sid, px), v in verdicts.items()],
+    partial = out / "families-verdicts-partial.json"
+    judged = _judged_before(partial, args) if args.resume else None
+
+    def keep(verdicts):  # after every model: a cut run keeps what it judged (--resume reads it)
+        extra = ("agreement", "perturbed") if args.stability else ()
+        write_json(partial, dict(hand=args.hand, stability=bool(args.stability), verdicts=[
+            dict(scene_id=sid, pixel=list(px), success=v.get("success"), seconds=v.get("seconds"),
+                 **{k: v.get(k) for k in fe.VERDICT_FIELDS + extra}) for (sid, px), v in verdicts.items()]),
                    indent=1, default=str)
 
     rows, info = fe.physics_rows(scenes, items, sweep, hand=args.hand, batch=args.batch, stability=args.stability,
-                                 off_cloth=args.off_cloth, device=args.device, on_model=keep,
+                                 off_cloth=args.off_cloth, device=args.device, on_model=keep, judged=judged,
                                  verbose=args.verbose)
     physics_info.append(info)
     return rows
+
+
+def _judged_before(path, args) -> dict:
+    """--resume: the verdicts of `path` keyed (scene_id, pixel); none when the file is absent."""
+    if not path.exists():
+        return {}
+    kept = json.loads(path.read_text())
+    if not isinstance(kept, dict) or "verdicts" not in kept:
+        raise ValueError(f"--resume: {path} is not a verdicts file of this script (a dict with 'verdicts'); "
+                         f"move it away to start afresh.")
+    if (kept.get("hand"), bool(kept.get("stability"))) != (args.hand, bool(args.stability)):
+        raise ValueError(f"--resume: {path} holds verdicts of hand {kept.get('hand')!r}, stability "
+                         f"{bool(kept.get('stability'))}; this run asks for hand {args.hand!r}, stability "
+                         f"{bool(args.stability)}. Use the same settings, or another --out.")
+    return {(v["scene_id"], tuple(v["pixel"])): {k: x for k, x in v.items() if k not in ("scene_id", "pixel")}
+            for v in kept["verdicts"]}
 
 
 def collect_rows(args, out, physics_info=None) -> list[dict]:
@@ -201,6 +222,8 @@ def build_parser():
     phys.add_argument("--off-cloth", default="grasp", choices=("grasp", "fail"), help="a pixel on the table "
                       "or an obstacle: grasped there (default) or a failure without simulation")
     phys.add_argument("--device", default=None, help="newton's device (default: Warp's default)")
+    phys.add_argument("--resume", action="store_true", help="take the verdicts of a cut run from "
+                      "<out>/families-verdicts-partial.json (same hand and --stability) and simulate only the rest")
     p.add_argument("--verbose", action="store_true", help="progress on stdout: the sweep's rows (and its "
                    "progress line on stderr), per newton model of the physics its grasps, particles and build "
                    "seconds, its first step (Warp's kernel compilation) and each phase of the hand's path")

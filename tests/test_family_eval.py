@@ -90,6 +90,17 @@ def test_physics_rows_judge_each_unique_grasp_once_in_one_model():
     assert info["simulated"] == len(unique) < len(sweep)
     assert by["copy of highest"]["success_physics"] == by["highest"]["success_physics"]
     assert by["loop"]["success_physics"] is True and by["table"]["success_physics"] is False
+    # resumed from the verdicts kept after the model: nothing simulated again, the same rows
+    again, info2 = fe.physics_rows([scene], items, sweep, gripper=g, device="cpu", substeps=4, judged=seen[0],
+                                   on_model=seen.append)
+    assert again == rows and len(seen) == 1 and info2["simulated"] == info["simulated"]
+    # resumed with one verdict missing: only that grasp is simulated, in a model of its own
+    loop = next(r for r in sweep if r["label"] == "loop")
+    part = {k: v for k, v in seen[0].items() if k != ("fold", (loop["row"], loop["col"]))}
+    assert len(part) == len(seen[0]) - 1
+    third, _ = fe.physics_rows([scene], items, sweep, gripper=g, device="cpu", substeps=4, judged=part,
+                               on_model=seen.append)
+    assert len(seen) == 2 and set(seen[1]) == set(seen[0]) and third == rows
     for r, sw in zip(rows, sweep):  # the geometric label and the strategy's time ride along
         assert r["success_label"] == bool(sw["success"]) and r["seconds"] == sw["time_s"]
         assert r["family"] == "tiny"
@@ -130,6 +141,22 @@ def test_cli_families_file_without_physics_and_its_errors(tmp_path):
     bad = subprocess.run([sys.executable, script, "--sweep-csv", "a=b.csv", "--physics"], capture_output=True,
                          text=True, cwd=ROOT)
     assert bad.returncode == 2 and "--families-file" in bad.stderr
+
+
+def test_cli_resume_refuses_verdicts_of_other_settings(tmp_path):
+    import json
+
+    path, out = tmp_path / "tiny.npz", tmp_path / "out"
+    save_scenes([_fold_scene()], path)
+    out.mkdir()
+    (out / "families-verdicts-partial.json").write_text(json.dumps(dict(hand="parallel_jaw", stability=False,
+                                                                        verdicts=[])))
+    script = str(ROOT / "benchmarks" / "evaluate_families.py")
+    done = subprocess.run([sys.executable, script, "--families-file", str(path), "--shape", "96", "128",
+                           "--strategies", "highest", "--backend", "numpy", "--out", str(out), "--figure", "",
+                           "--physics", "--resume", "--device", "cpu"], capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode != 0
+    assert "holds verdicts of hand 'parallel_jaw'" in done.stderr and "Traceback" not in done.stderr
 
 
 def test_physics_rows_with_stability_report_the_agreement_per_strategy():

@@ -230,11 +230,13 @@ def _out_of_memory(keys, scenes, stability, batch, device, err) -> MemoryError:
 
 
 def judge_targets(scenes, targets, *, hand="three_finger", batch=8, stability=False, device=None,
-                  verbose=False, on_model=None, **judge_kw) -> dict:
+                  verbose=False, on_model=None, judged=None, **judge_kw) -> dict:
     """Simulate the targets of `grasp_targets` (each unique (scene, pixel) once, `batch` scenes a model).
     `on_model`: called with the verdicts so far after every model, so a caller can keep them when a long
-    run is cut. `verbose`: a line per model (before and after) and the simulation's progress
-    (`gripper.print_progress`: the model's build, the first step, each phase of the path).
+    run is cut. `judged`: verdicts of an earlier, cut run with the same hand and settings, keyed as the
+    result; those grasps are taken as they are and not simulated again. `verbose`: a line per model
+    (before and after) and the simulation's progress (`gripper.print_progress`: the model's build, the
+    first step, each phase of the path).
 
     Returns per unique (scene_id, pixel): the judge's verdict (`judge.judge_grasps`; with stability, the
     nominal verdict with "agreement" and "perturbed" added) and "seconds", its model's wall time over
@@ -251,11 +253,14 @@ def judge_targets(scenes, targets, *, hand="three_finger", batch=8, stability=Fa
             if sid not in scenes_by_id:
                 raise ValueError(f"a grasp on scene {sid!r}, which is not among the scenes.")
             points.setdefault((sid, t["pixel"]), t["point"])
-    verdicts = {}
-    batches = list(_batches(list(points), scenes_by_id, int(batch)))
+    verdicts = {k: v for k, v in (judged or {}).items() if k in points}
+    if stability and any("agreement" not in v for v in verdicts.values()):
+        raise ValueError("judged= holds verdicts without stability, but stability=True: resume a run made with "
+                         "the same settings, or start afresh.")
+    batches = list(_batches([k for k in points if k not in verdicts], scenes_by_id, int(batch)))
     if verbose:
-        print(f"physics: {len(points)} grasps to simulate (of {len(targets)} chosen) in {len(batches)} newton models",
-              flush=True)
+        print(f"physics: {len(points) - len(verdicts)} grasps to simulate (of {len(targets)} chosen; "
+              f"{len(verdicts)} judged before) in {len(batches)} newton models", flush=True)
     for m, keys in enumerate(batches):
         sc, pts = [scenes_by_id[k[0]] for k in keys], [points[k] for k in keys]
         if verbose:
@@ -289,24 +294,24 @@ VERDICT_FIELDS = ("reason", "reach", "held", "towels_lifted", "layers_pinched", 
 
 
 def physics_rows(scenes, items, sweep_rows, *, hand="three_finger", batch=8, stability=False,
-                 off_cloth="grasp", device=None, verbose=False, on_model=None, **judge_kw) -> tuple[list[dict], dict]:
-    """Report rows with the physics verdict of every sweep row's grasp, and the details (`on_model`: see
-    `judge_targets`).
+                 off_cloth="grasp", device=None, verbose=False, on_model=None, judged=None,
+                 **judge_kw) -> tuple[list[dict], dict]:
+    """Report rows with the physics verdict of every sweep row's grasp, and the details (`on_model`,
+    `judged`: see `judge_targets`).
 
     Returns (rows, info): rows as `report.FIELDS` (family = the scene's family, seconds = the strategy's
     time); info = dict(grasps: per row its target, verdict fields and physics_seconds (its model's wall
     time over its grasps); simulated: how
-    many grasps ran; physics_s: their total wall time; rows_per_grasp)."""
+    many grasps ran, `judged` ones included; physics_s: their models' wall time; rows_per_grasp)."""
     from .cloth.scene import as_scene
 
     scenes = [as_scene(s) for s in scenes]
     family = {_scene_id(sc, i): sc.family or "scenes" for i, sc in enumerate(scenes)}
     targets = grasp_targets(items, sweep_rows, off_cloth=off_cloth)
     by_item = {it.scene_id: it for it in items}
-    t0 = time.perf_counter()
     verdicts = judge_targets(scenes, targets, hand=hand, batch=batch, stability=stability, device=device,
-                             verbose=verbose, on_model=on_model, **judge_kw)
-    physics_s = time.perf_counter() - t0
+                             verbose=verbose, on_model=on_model, judged=judged, **judge_kw)
+    physics_s = sum(v["seconds"] for v in verdicts.values())  # the models' wall time, resumed ones included
     rows, grasps = [], []
     for r in sweep_rows:
         name = strategy_name(r["label"])
