@@ -160,7 +160,7 @@ NO_CANDIDATE_MESSAGE = "no valid grasp candidate inside the cloth mask (is the m
 
 def erode_cross(mask, iterations):
     """scipy.ndimage.binary_erosion(mask, iterations=...) with its default cross and False outside the image,
-    by shifted ANDs: the same pixels, about 5x faster (it runs in every select_grasp call)."""
+    by shifted ANDs: the same pixels in a fraction of the time (it runs in every select_grasp call)."""
     e = np.asarray(mask, bool)
     for _ in range(iterations):
         n = e.copy()
