@@ -1,7 +1,7 @@
 """Time the whole `select_grasp` call per backend on the sample scene, and where "warp" runs its kernels.
 
     python tools/select_grasp_profile.py sg.json                       # 480x640, batch 8, jax and warp
-    python tools/select_grasp_profile.py sg.json --profile             # and a cProfile of one warp call
+    python tools/select_grasp_profile.py sg.json --profile             # and cProfiles: warp x1, each backend's batch
     python tools/select_grasp_profile.py sg.json --shape 120 160 --batch 2 --repeats 3   # a quick check
     python tools/select_grasp_profile.py sg.json --kernels             # and two kernels on each placement
 
@@ -106,6 +106,18 @@ def _kernel_rows(args):
     return rows
 
 
+def _profiled(call, lines=40):
+    """cProfile of one call after a warm-up, sorted by cumulative time: its text."""
+    call()
+    prof = cProfile.Profile()
+    prof.enable()
+    call()
+    prof.disable()
+    text = io.StringIO()
+    pstats.Stats(prof, stream=text).sort_stats("cumulative").print_stats(lines)
+    return text.getvalue()
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("out", help="JSON file to write")
@@ -113,7 +125,8 @@ def main(argv=None):
     p.add_argument("--batch", type=int, default=8, help="frames of the batch case (default 8)")
     p.add_argument("--repeats", type=int, default=5, help="timed calls after the warm-up (median; default 5)")
     p.add_argument("--backends", nargs="+", default=["jax", "warp"], choices=["numpy", "jax", "warp"])
-    p.add_argument("--profile", action="store_true", help="print a cProfile of one warp call (one frame, NumPy)")
+    p.add_argument("--profile", action="store_true", help="print a cProfile of one warp call (one frame, NumPy) "
+                   "and of one batch call per backend")
     p.add_argument("--kernels", action="store_true", help="time two Warp kernels on NumPy and on JAX arrays")
     args = p.parse_args(argv)
     if args.batch < 2 or args.repeats < 1:
@@ -136,17 +149,14 @@ def main(argv=None):
     info["rows"] = rows
     if args.kernels:
         info["kernels"] = _kernel_rows(args)
-    if args.profile and "warp" in args.backends:
-        call = next(c for case, c in _cases(args) if case["backend"] == "warp" and case["input"] == "numpy")
-        call()
-        prof = cProfile.Profile()
-        prof.enable()
-        call()
-        prof.disable()
-        text = io.StringIO()
-        pstats.Stats(prof, stream=text).sort_stats("cumulative").print_stats(40)
-        print(text.getvalue())
-        info["profile_warp"] = text.getvalue()
+    if args.profile:  # one frame on warp, and the batch on every backend asked for (NumPy inputs)
+        for key, pick in (("profile_warp", lambda c: c["backend"] == "warp" and c["frames"] == 1),
+                          *((f"profile_{b}_batch", lambda c, b=b: c["backend"] == b and c["frames"] > 1)
+                            for b in args.backends if b != "numpy")):
+            call = next((c for case, c in _cases(args) if case["input"] == "numpy" and pick(case)), None)
+            if call is not None:
+                info[key] = _profiled(call)
+                print(f"== {key}\n{info[key]}")
     write_json(args.out, info, indent=1)
     print(f"wrote {args.out}")
 
