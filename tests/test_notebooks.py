@@ -15,6 +15,9 @@ TINY = {
                         bins=16, other_strategies=("highest",)),
     "learned_vs_hand.ipynb": dict(scene_source="sample", seeds=1, limit=2, shape=(60, 80), backend="numpy",
                                   strategies=("highest", "convexity")),
+    # 96 x 128: smaller frames leave the cloth segmentation empty (tests/test_family_eval.py)
+    "families.ipynb": dict(families=("plateau", "crumpled"), limit=1, shape=(96, 128), backend="numpy",
+                           strategies=("highest", "graspability")),
 }
 
 
@@ -78,3 +81,17 @@ def test_sweep_notebook_runs_on_a_stored_scene_set(tmp_path):
     assert "2 scenes x" in text
     table = (tmp_path / "table.csv").read_text()
     assert "hard w5" in table and "w33" not in table  # window 33 at 480 x 640 is 5 px at 60 x 80
+
+
+def test_families_notebook_uses_the_public_report_functions():
+    """The families notebook reaches the family evaluation through wrinkle_jax.evaluate (no _src import),
+    whose re-exports are the library's own functions, the ones benchmarks/evaluate_families.py runs."""
+    from wrinkle_jax import evaluate
+    from wrinkle_jax._src import family_eval, report
+
+    nb = nbformat.read(NOTEBOOKS / "families.ipynb", as_version=4)
+    assert not any("_src" in c.source for c in nb.cells if c.cell_type == "code")
+    for name, src in (("family_items", family_eval), ("family_report", report), ("family_table", report),
+                      ("overview_table", report), ("rows_from_sweep", report), ("strategy_name", report)):
+        assert name in evaluate.__all__ and getattr(evaluate, name) is getattr(src, name), name
+    assert evaluate.strategy_name("wrinkledness 2D hard w7 (w33 at 480x640)") == "wrinkledness 2D hard w33"
