@@ -46,8 +46,8 @@ def test_committed_notebook_has_no_outputs(name):
             assert c.outputs == [] and c.execution_count is None, f"{name}: strip outputs before committing"
 
 
-@pytest.mark.parametrize("name", all_notebooks())
-def test_notebook_runs_at_reduced_size(name, tmp_path):
+def _execute_at_reduced_size(name, tmp_path):
+    """The notebook executed with TINY's parameters injected after its parameters cell."""
     nb = nbformat.read(NOTEBOOKS / name, as_version=4)
     i = next(i for i, c in enumerate(nb.cells) if "parameters" in c.metadata.get("tags", []))
     inject = dict(TINY[name])
@@ -59,10 +59,35 @@ def test_notebook_runs_at_reduced_size(name, tmp_path):
     client = nbclient.NotebookClient(nb, timeout=240, kernel_name="python3",
                                      resources={"metadata": {"path": str(tmp_path)}})
     client.execute()  # raises CellExecutionError on any error
+    return nb
+
+
+def _check_families(nb):
+    """At TINY's 96 x 128 every scene of the reduced run has a chosen pixel (at 60 x 80 the colour
+    segmentation finds no cloth in these sampled views), and the report holds each family and "all"."""
+    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs)
+    tiny = TINY["families.ipynb"]
+    n = len(tiny["families"]) * tiny["limit"] * len(tiny["strategies"])
+    assert f"{n} grasps chosen:" in text and ", 0 without a pixel" in text, text
+    tables = "".join(o["data"].get("text/markdown", "") for c in nb.cells if c.cell_type == "code"
+                     for o in c.outputs if "data" in o)
+    for fam in (*tiny["families"], "all"):
+        assert f"**{fam}**" in tables, fam
+
+
+# What a notebook's reduced run must show beyond running and drawing (checked on the same execution).
+CHECKS = {"families.ipynb": _check_families}
+
+
+@pytest.mark.parametrize("name", all_notebooks())
+def test_notebook_runs_at_reduced_size(name, tmp_path):
+    nb = _execute_at_reduced_size(name, tmp_path)
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"]
     assert not errors
     images = sum(1 for c in nb.cells if c.cell_type == "code" for o in c.outputs if "image/png" in o.get("data", {}))
     assert images >= 1, f"{name}: no figure was drawn"
+    if name in CHECKS:
+        CHECKS[name](nb)
 
 
 def test_sweep_notebook_runs_on_a_stored_scene_set(tmp_path):
@@ -95,3 +120,4 @@ def test_families_notebook_uses_the_public_report_functions():
                       ("overview_table", report), ("rows_from_sweep", report), ("strategy_name", report)):
         assert name in evaluate.__all__ and getattr(evaluate, name) is getattr(src, name), name
     assert evaluate.strategy_name("wrinkledness 2D hard w7 (w33 at 480x640)") == "wrinkledness 2D hard w33"
+
