@@ -17,7 +17,8 @@ physics judge has run), seconds; `wrinkle_jax._src.report` has the statistics (W
 McNemar's exact test against `--reference`, Cohen's kappa of label against physics). Writes
 `<out>/families-rows.csv`, `<out>/families-report.json` (with --physics also `<out>/families-grasps.json`:
 per grasp its pixel, world point, verdict and physics seconds; `wrinkle_jax._src.family_eval`; and,
-rewritten after every newton model, `<out>/families-verdicts-partial.json`), the figure (`--figure`, default
+rewritten after every newton model, `<out>/families-verdicts-partial.json`, which `--resume` takes up after a
+cut run), the figure (`--figure`, default
 docs/evaluation_families.png) and the Markdown between the markers of `--doc` (or prints it).
 """
 from __future__ import annotations
