@@ -170,7 +170,7 @@ def collect_rows(args, out, physics_info=None) -> list[dict]:
         rows += rep.read_rows(path)
     for spec in args.sweep_csv or ():
         rows += _sweep_csv(spec)
-    for name in args.sets or ():
+    for name in () if args.cameras_only else args.sets or ():
         rows += rep.rows_from_sweep(_evaluate_set(name, args, out), Path(name).stem)
     for name in (args.sets or ()) if args.cameras else ():
         rows += rep.rows_from_sweep(_evaluate_set(name, args, out, cameras=True), f"{Path(name).stem}+cameras")
@@ -234,6 +234,8 @@ def build_parser():
                    "seeds; --families-file: instead of the fixed camera, held-out camera seeds for held-out "
                    "scenes (--split test, or the family's test seeds with --split all); the views in "
                    "<out>/families-cameras.json and, with --physics, per grasp")
+    p.add_argument("--cameras-only", action="store_true", help="--sets --cameras: only the <set>+cameras "
+                   "families (the stored sets under their sampled cameras), not the sets under the fixed camera")
     p.add_argument("--camera-shapes", action="store_true", help="--cameras: each frame at its camera's own size "
                    "(320 x 240 to 1280 x 960; windows scaled per size) instead of --shape")
     p.add_argument("--limit", type=int, default=None, help="--sets: the first N scenes of each")
@@ -259,6 +261,8 @@ def main(argv=None):
         p.error("--physics and --stability judge the scenes of --families-file; give it.")
     if args.stability and not args.physics:
         p.error("--stability needs --physics.")
+    if args.cameras_only and not (args.cameras and args.sets):
+        p.error("--cameras-only selects the <set>+cameras families: give --sets and --cameras.")
     if args.batch < 1:
         p.error(f"--batch must be >= 1, got {args.batch}.")
     if args.limit is not None and args.limit < 1:
