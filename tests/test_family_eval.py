@@ -143,6 +143,20 @@ def test_cli_families_file_without_physics_and_its_errors(tmp_path):
     assert bad.returncode == 2 and "--families-file" in bad.stderr
 
 
+def test_cli_cameras_only_sweeps_the_stored_set_under_its_sampled_cameras_alone(tmp_path):
+    script = str(ROOT / "benchmarks" / "evaluate_families.py")
+    args = [sys.executable, script, "--sets", "p48", "--limit", "1", "--shape", "96", "128", "--strategies",
+            "highest", "--backend", "numpy", "--out", str(tmp_path), "--figure", ""]
+    done = subprocess.run(args + ["--cameras", "--cameras-only"], capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    from wrinkle_jax._src import report as rep
+
+    families = {r["family"] for r in rep.read_rows(tmp_path / "families-rows.csv")}
+    assert families == {"p48+cameras"}
+    bad = subprocess.run(args + ["--cameras-only"], capture_output=True, text=True, cwd=ROOT)
+    assert bad.returncode == 2 and "give --sets and --cameras" in bad.stderr
+
+
 def test_cli_resume_refuses_verdicts_of_other_settings(tmp_path):
     import json
 
