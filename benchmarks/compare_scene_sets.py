@@ -1,7 +1,7 @@
 """Compare two scene sets made from the same seeds (e.g. one time step against another), seed by seed.
 
     python benchmarks/compare_scene_sets.py wrinkle_jax/data/cloth_scenes_p48_summary.json \
-        wrinkle_jax/data/cloth_scenes_p48s8_summary.json --out benchmarks/results/scene_sets_p48_vs_p48s8.json
+        wrinkle_jax/data/cloth_scenes_p48s8_summary.json --out p48_vs_p48s8.json   (stored: results/scene_sets_comparisons.json)
 
 Reads the JSON summaries that make_scenes.py writes beside each set (stored scenes and the ones rejected
 because a particle ended under the table, each with its seed) and, on the seeds both sets simulated,
@@ -13,7 +13,7 @@ seed by seed (median and largest particle distance; the median and range over to
 
     python benchmarks/compare_scene_sets.py wrinkle_jax/data/cloth_scenes_p48s8_summary.json \
         wrinkle_jax/data/cloth_scenes_p48s8_rested_summary.json --states wrinkle_jax/data/cloth_scenes_p48s8.npz \
-        wrinkle_jax/data/cloth_scenes_p48s8_rested.npz --out benchmarks/results/scene_sets_p48s8_vs_rested.json
+        wrinkle_jax/data/cloth_scenes_p48s8_rested.npz --out p48s8_vs_rested.json   (stored there too)
 """
 from __future__ import annotations
 
