@@ -23,8 +23,8 @@ from wrinkle_jax._src.jax_impl import concavity as jconc
 from wrinkle_jax._src.reference.concavity import gaussian_kernel
 
 from . import camera
-from ._runtime import (FLOATS, check_jax_device, differentiable, float_dtype, is_jax, jax_callable, launch_rows,
-                       resolve_device, stage_vjp, to_warp, wp)
+from ._runtime import (DEFAULT, FLOATS, check_jax_device, differentiable, float_dtype, is_jax, jax_callable, launch_rows,
+                       native_loops, resolve_device, stage_vjp, to_warp, wp)
 
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
@@ -76,6 +76,139 @@ def moments_rows_kernel(z: wp.array3d(dtype=Any), valid: wp.array3d(dtype=wp.uin
     a2[n, r, c] = s2
     b0[n, r, c] = t0
     b1[n, r, c] = t1
+
+
+# The two correlation passes as C++ snippets (wp.func_native) for the CPU: one thread per row and
+# block of NATIVE_BLOCK columns, each tap's products added to the block's accumulators column by column,
+# so every pixel's sum runs over its taps in the same order with the same float operations as the
+# Warp-language kernels above (bit-identical: tests/test_concavity.py checks it) while the compiler
+# vectorizes across the block's columns. A tap outside the image is skipped where those kernels add
+# its 0: a sum that starts at +0 never becomes -0, and x + 0 is x. The arrays are the contiguous
+# scratch arrays of curvature_map.
+NATIVE_BLOCK = 64
+
+_MOMENTS_ROWS_NATIVE = """
+typedef decltype(zero) S;
+const int B = 64;
+const int height = vw.shape[1], width = vw.shape[2];
+const int rad = k0.shape[0] / 2;
+const int c0 = blk * B;
+const int nc = width - c0 < B ? width - c0 : B;
+S s0[B], s1[B], s2[B], t0[B], t1[B];
+for (int j = 0; j < B; ++j) { s0[j] = zero; s1[j] = zero; s2[j] = zero; t0[j] = zero; t1[j] = zero; }
+const S* K0 = (const S*)k0.data;
+const S* K1 = (const S*)k1.data;
+const S* K2 = (const S*)k2.data;
+for (int t = -rad; t <= rad; ++t) {
+    const int rr = r + t;
+    if (rr < 0 || rr >= height) continue;
+    const S* v = (const S*)((const char*)vw.data + n * vw.strides[0] + rr * vw.strides[1]) + c0;
+    const S* u = (const S*)((const char*)vz.data + n * vz.strides[0] + rr * vz.strides[1]) + c0;
+    const S w0 = K0[t + rad], w1 = K1[t + rad], w2 = K2[t + rad];
+    for (int j = 0; j < nc; ++j) {
+        s0[j] = s0[j] + w0 * v[j];
+        s1[j] = s1[j] + w1 * v[j];
+        s2[j] = s2[j] + w2 * v[j];
+        t0[j] = t0[j] + w0 * u[j];
+        t1[j] = t1[j] + w1 * u[j];
+    }
+}
+S* o0 = (S*)((char*)a0.data + n * a0.strides[0] + r * a0.strides[1]) + c0;
+S* o1 = (S*)((char*)a1.data + n * a1.strides[0] + r * a1.strides[1]) + c0;
+S* o2 = (S*)((char*)a2.data + n * a2.strides[0] + r * a2.strides[1]) + c0;
+S* p0 = (S*)((char*)b0.data + n * b0.strides[0] + r * b0.strides[1]) + c0;
+S* p1 = (S*)((char*)b1.data + n * b1.strides[0] + r * b1.strides[1]) + c0;
+for (int j = 0; j < nc; ++j) { o0[j] = s0[j]; o1[j] = s1[j]; o2[j] = s2[j]; p0[j] = t0[j]; p1[j] = t1[j]; }
+"""
+
+_SMOOTH_COLS_NATIVE = """
+typedef decltype(min_weight) S;
+const int B = 64;
+const int width = a0.shape[2];
+const int rad = k0.shape[0] / 2;
+const int c0 = blk * B;
+const int nc = width - c0 < B ? width - c0 : B;
+const S zero = S(0.0);
+S s00[B], s10[B], s01[B], s20[B], s02[B], s11[B], z00[B], z10[B], z01[B];
+for (int j = 0; j < B; ++j) {
+    s00[j] = zero; s10[j] = zero; s01[j] = zero; s20[j] = zero; s02[j] = zero; s11[j] = zero;
+    z00[j] = zero; z10[j] = zero; z01[j] = zero;
+}
+const S* K0 = (const S*)k0.data;
+const S* K1 = (const S*)k1.data;
+const S* K2 = (const S*)k2.data;
+const S* q0 = (const S*)((const char*)a0.data + n * a0.strides[0] + r * a0.strides[1]);
+const S* q1 = (const S*)((const char*)a1.data + n * a1.strides[0] + r * a1.strides[1]);
+const S* q2 = (const S*)((const char*)a2.data + n * a2.strides[0] + r * a2.strides[1]);
+const S* g0 = (const S*)((const char*)b0.data + n * b0.strides[0] + r * b0.strides[1]);
+const S* g1 = (const S*)((const char*)b1.data + n * b1.strides[0] + r * b1.strides[1]);
+for (int t = -rad; t <= rad; ++t) {
+    const int o = c0 + t;  // column of lane j: o + j, inside the image for jlo <= j < jhi
+    const int jlo = o < 0 ? -o : 0;
+    const int jhi = width - o < nc ? width - o : nc;
+    const S w0 = K0[t + rad], w1 = K1[t + rad], w2 = K2[t + rad];
+    for (int j = jlo; j < jhi; ++j) {
+        const S p0 = q0[o + j], p1 = q1[o + j], p2 = q2[o + j], u0 = g0[o + j], u1 = g1[o + j];
+        s00[j] = s00[j] + w0 * p0;
+        s10[j] = s10[j] + w1 * p0;
+        s01[j] = s01[j] + w0 * p1;
+        s20[j] = s20[j] + w2 * p0;
+        s02[j] = s02[j] + w0 * p2;
+        s11[j] = s11[j] + w1 * p1;
+        z00[j] = z00[j] + w0 * u0;
+        z10[j] = z10[j] + w1 * u0;
+        z01[j] = z01[j] + w0 * u1;
+    }
+}
+S* zrow = (S*)((char*)zs.data + n * zs.strides[0] + r * zs.strides[1]) + c0;
+wp::uint8* okrow = (wp::uint8*)((char*)ok.data + n * ok.strides[0] + r * ok.strides[1]) + c0;
+for (int j = 0; j < nc; ++j) {
+    const S det = s00[j] * (s20[j] * s02[j] - s11[j] * s11[j]) - s10[j] * (s10[j] * s02[j] - s11[j] * s01[j])
+        + s01[j] * (s10[j] * s11[j] - s20[j] * s01[j]);
+    const S det_a = z00[j] * (s20[j] * s02[j] - s11[j] * s11[j]) - s10[j] * (z10[j] * s02[j] - s11[j] * z01[j])
+        + s01[j] * (z10[j] * s11[j] - s20[j] * z01[j]);
+    if (s00[j] >= min_weight && det > det_min) {
+        zrow[j] = det_a / det + zc;
+        okrow[j] = wp::uint8(1);
+    } else {
+        zrow[j] = zero;
+        okrow[j] = wp::uint8(0);
+    }
+}
+"""
+
+for _t in (wp.float32, wp.float64):
+    _f3, _k = wp.array3d(dtype=_t), wp.array(dtype=_t)
+
+    @wp.func_native(_MOMENTS_ROWS_NATIVE)
+    def moments_rows_native(vw: _f3, vz: _f3, k0: _k, k1: _k, k2: _k, a0: _f3, a1: _f3, a2: _f3, b0: _f3, b1: _f3,
+                            n: int, r: int, blk: int, zero: _t): ...
+
+    @wp.func_native(_SMOOTH_COLS_NATIVE)
+    def smooth_cols_native(a0: _f3, a1: _f3, a2: _f3, b0: _f3, b1: _f3, k0: _k, k1: _k, k2: _k, min_weight: _t,
+                           det_min: _t, zc: _t, zs: _f3, ok: wp.array3d(dtype=wp.uint8), n: int, r: int, blk: int): ...
+
+
+@wp.kernel
+def moments_rows_native_kernel(vw: wp.array3d(dtype=Any), vz: wp.array3d(dtype=Any), k0: wp.array(dtype=Any),
+                               k1: wp.array(dtype=Any), k2: wp.array(dtype=Any), a0: wp.array3d(dtype=Any),
+                               a1: wp.array3d(dtype=Any), a2: wp.array3d(dtype=Any), b0: wp.array3d(dtype=Any),
+                               b1: wp.array3d(dtype=Any), row0: int):
+    """`moments_rows_kernel` by moments_rows_native: one thread per row and block of columns."""
+    n, r, blk = wp.tid()
+    moments_rows_native(vw, vz, k0, k1, k2, a0, a1, a2, b0, b1, n, r + row0, blk, vw.dtype(0.0))
+
+
+@wp.kernel
+def smooth_depth_native_kernel(a0: wp.array3d(dtype=Any), a1: wp.array3d(dtype=Any), a2: wp.array3d(dtype=Any),
+                               b0: wp.array3d(dtype=Any), b1: wp.array3d(dtype=Any),
+                               sums: wp.array2d(dtype=wp.float64), k0: wp.array(dtype=Any), k1: wp.array(dtype=Any),
+                               k2: wp.array(dtype=Any), min_weight: Any, det_min: Any, zs: wp.array3d(dtype=Any),
+                               ok: wp.array3d(dtype=wp.uint8), row0: int):
+    """`smooth_depth_kernel` by smooth_cols_native: one thread per row and block of columns."""
+    n, r, blk = wp.tid()
+    zc = type(min_weight)(sums[n, 0] / wp.max(sums[n, 1], wp.float64(1.0)))
+    smooth_cols_native(a0, a1, a2, b0, b1, k0, k1, k2, min_weight, det_min, zc, zs, ok, n, r + row0, blk)
 
 
 @wp.kernel
@@ -229,6 +362,8 @@ for _t in (wp.float32, wp.float64):
     wp.overload(centre_kernel, [_f3, _u8, _s, _f3, _f3])
     wp.overload(moments_rows_kernel, [_f3, _u8, _s, _k, _k, _k, _f3, _f3, _f3, _f3, _f3, _f3, _f3, int])
     wp.overload(smooth_depth_kernel, [_f3, _f3, _f3, _f3, _f3, _s, _k, _k, _k, _t, _t, _f3, _u8, int])
+    wp.overload(moments_rows_native_kernel, [_f3, _f3, _k, _k, _k, _f3, _f3, _f3, _f3, _f3, int])
+    wp.overload(smooth_depth_native_kernel, [_f3, _f3, _f3, _f3, _f3, _s, _k, _k, _k, _t, _t, _f3, _u8, int])
     wp.overload(mean_curvature_kernel, [_f3, _u8, _t, _t, _t, _t, int, _f3, int])
     wp.overload(weight_kernel, [_k, _t, _k])
 
@@ -242,8 +377,9 @@ def _taps(sigma, dtype):
     return k0, t * k0, t * t * k0  # as reference smooth_depth forms them
 
 
-def curvature_map(z, valid, intrinsics, sigma, nan_undefined=True, out=None, min_weight=0.5):
-    """[N, H, W] wp.arrays (depth in metres, uint8 validity) -> [N, H, W] mean curvature (1/m)."""
+def curvature_map(z, valid, intrinsics, sigma, nan_undefined=True, out=None, min_weight=0.5, config=DEFAULT):
+    """[N, H, W] wp.arrays (depth in metres, uint8 validity) -> [N, H, W] mean curvature (1/m); config: how
+    the kernels run (_runtime.Config: CPU threads, native loops), no effect on the result."""
     dev = z.device
     scalar = z.dtype
     dt = np.float64 if scalar == wp.float64 else np.float32
@@ -256,13 +392,20 @@ def curvature_map(z, valid, intrinsics, sigma, nan_undefined=True, out=None, min
     wp.launch(centre_kernel, dim=z.shape, inputs=[z, valid, sums], outputs=[vw, vz], device=dev)
     # The three per-pixel passes in row bands, at once on CPU threads (one launch elsewhere); the
     # outputs are passed as inputs because launch_rows appends the row offset after the inputs.
-    launch_rows(moments_rows_kernel, z.shape, [z, valid, sums, k0, k1, k2, vw, vz, a0, a1, a2, b0, b1], [], dev)
-    launch_rows(smooth_depth_kernel, z.shape,
-                [a0, a1, a2, b0, b1, sums, k0, k1, k2, scalar(min_weight), scalar(1e-3 * sigma**4), zs, ok], [], dev)
+    fit = [scalar(min_weight), scalar(1e-3 * sigma**4), zs, ok]
+    if native_loops(dev, config):
+        blocks = (z.shape[0], z.shape[1], -(-z.shape[2] // NATIVE_BLOCK))
+        launch_rows(moments_rows_native_kernel, blocks, [vw, vz, k0, k1, k2, a0, a1, a2, b0, b1], [], dev, config)
+        launch_rows(smooth_depth_native_kernel, blocks, [a0, a1, a2, b0, b1, sums, k0, k1, k2, *fit], [], dev, config)
+    else:
+        launch_rows(moments_rows_kernel, z.shape, [z, valid, sums, k0, k1, k2, vw, vz, a0, a1, a2, b0, b1], [], dev,
+                    config)
+        launch_rows(smooth_depth_kernel, z.shape, [a0, a1, a2, b0, b1, sums, k0, k1, k2, *fit], [], dev, config)
     if out is None:
         out = wp.empty(z.shape, dtype=scalar, device=dev)
     fx, fy, cx, cy = (scalar(v) for v in intrinsics)
-    launch_rows(mean_curvature_kernel, z.shape, [zs, ok, fx, fy, cx, cy, int(bool(nan_undefined)), out], [], dev)
+    launch_rows(mean_curvature_kernel, z.shape, [zs, ok, fx, fy, cx, cy, int(bool(nan_undefined)), out], [], dev,
+                config)
     return out
 
 

@@ -256,3 +256,25 @@ def test_on_device(device):
     out = kconc.concavity(d, device=device, **o)
     np.testing.assert_array_equal(np.isnan(out), np.isnan(wj.concavity(d, **o)))
     assert_close(CURVATURE, np.float64, "warp", out, wj.concavity(d, **o))
+
+
+@needs_warp
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**16), h=st.integers(20, 90), w=st.sampled_from([17, 63, 64, 65, 128, 150]),
+       sigma=st.sampled_from([0.7, 2.0, 6.6]), dtype=st.sampled_from([np.float32, np.float64]),
+       threads=st.sampled_from([1, 2]))
+def test_warp_native_correlations_equal_warp_language_loops(seed, h, w, sigma, dtype, threads):
+    """curvature_map's native correlation passes (Config.native_loops "all": blocks of columns, taps
+    outside the image skipped) and its Warp-language kernels ("none") give bit-identical curvatures
+    (NaN where the same), on images narrower and wider than a block, two frames, one or two row bands."""
+    from wrinkle_jax.kernels import _runtime
+    from wrinkle_jax.kernels import concavity as kconc
+
+    d = np.stack([layered(seed, (h, w)), layered(seed + 1, (h, w))]).astype(dtype)
+    valid = d > 0
+    z, ok = _runtime.to_warp(d, dtype, "cpu"), _runtime.to_warp(valid, np.uint8, "cpu")
+    out = {loops: kconc.curvature_map(z, ok, (525.0, 525.0, w / 2, h / 2), sigma,
+                                      config=_runtime.Config(cpu_threads=threads, native_loops=loops)).numpy()
+           for loops in ("none", "all")}
+    assert np.isfinite(out["all"]).any()
+    np.testing.assert_array_equal(out["none"], out["all"])
