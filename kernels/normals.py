@@ -5,7 +5,8 @@ Mirrors reference/normals.py (same methods, names and border policy; see there f
                `gradient_normals_kernel` (window average over same-surface neighbours, cross product);
   covariance - `covariance_normals_kernel` (window covariance, smallest eigenvector via wp.eig3).
 One thread per pixel; work per pixel O(window^2); on CPU the rows run in bands on several cores
-(_runtime.launch_rows, _runtime.Config.cpu_threads). Sums run in the reference's order (rows
+(_runtime.launch_rows, _runtime.Config.cpu_threads) and, where Config.native_loops says, the gradient
+method as native C++ loops over blocks of columns (`gradient_planes_kernel`, `gradient_normals_block_kernel`). Sums run in the reference's order (rows
 outer, columns inner) in the input's float type, so float32 normals match the reference to rounding.
 """
 import functools
@@ -68,56 +69,151 @@ def orient_and_normalize(v: Any, p: Any, ok: bool):
     return u
 
 
-# The window sum of gradient_normals_kernel as a C++ snippet (wp.func_native) on raw pointers: the
-# same float operations in the same order, so the normals are bit-identical (tests/test_normals.py
-# checks it). On the CPU most of that kernel's time is Warp's indexing of 3-D arrays (a negative-index
-# wrap and three stride multiplies per access, four arrays a neighbour), which the snippet skips; it
-# runs where _runtime.Config.native_loops says (default: the CPU). Returns cross(sum du, sum dv), the
-# zero vector when no neighbour is taken (which orient_and_normalize turns into NaN, as for count 0).
-_GRADIENT_SUM_NATIVE = """
-typedef decltype(fz) S;
+# The gradient method on the CPU as two C++ snippets (wp.func_native) over a row's block of
+# NATIVE_BLOCK columns, on planes [N, 7, H, W] (du's and dv's components, the depth) and ok_d, so that
+# the window loop reads contiguous rows and the compiler vectorizes it across the block's columns:
+# gradient_planes_native is gradient_derivatives_kernel, gradient_block_native gradient_normals_kernel
+# (each window offset, rows outer and columns inner as in the reference, adds its du, dv to the
+# block's per-column sums where taken; then the cross product and orient_and_normalize's steps). The
+# same float operations in the same order, so the normals are bit-identical (tests/test_normals.py);
+# a neighbour not taken adds a select of 0 where the Warp-language loop skips it (a sum that starts at
+# +0 never becomes -0, and x + 0 is x).
+NATIVE_BLOCK = 64
+
+_GRADIENT_PLANES_NATIVE = """
+typedef decltype(factor) S;
 typedef wp::vec_t<3, S> V;
-V su(S(0.0)), sv(S(0.0));
+const int B = 64;
+const int height = points.shape[1], width = points.shape[2];
+const int c0 = blk * B;
+const int nc = width - c0 < B ? width - c0 : B;
+const S half = S(0.5), zero = S(0.0);
+const V vzero(zero);
+const char* pbase = (const char*)points.data + n * points.strides[0];
+const char* vbase = (const char*)valid.data + n * valid.strides[0];
+const V* prow = (const V*)(pbase + r * points.strides[1]);
+const V* pn = r > 0 ? (const V*)(pbase + (r - 1) * points.strides[1]) : nullptr;
+const V* ps = r + 1 < height ? (const V*)(pbase + (r + 1) * points.strides[1]) : nullptr;
+const wp::uint8* vrow = (const wp::uint8*)(vbase + r * valid.strides[1]);
+const wp::uint8* vn = r > 0 ? (const wp::uint8*)(vbase + (r - 1) * valid.strides[1]) : nullptr;
+const wp::uint8* vs = r + 1 < height ? (const wp::uint8*)(vbase + (r + 1) * valid.strides[1]) : nullptr;
+S* pl[7];
+for (int k = 0; k < 7; ++k)
+    pl[k] = (S*)((char*)planes.data + n * planes.strides[0] + k * planes.strides[1] + r * planes.strides[2]);
+wp::uint8* okrow = (wp::uint8*)((char*)ok_d.data + n * ok_d.strides[0] + r * ok_d.strides[1]);
+for (int c = c0; c < c0 + nc; ++c) {
+    const V p = prow[c];
+    const V pe = c + 1 < width ? prow[c + 1] : vzero;
+    const V pw = c > 0 ? prow[c - 1] : vzero;
+    const V pss = ps ? ps[c] : vzero;
+    const V pnn = pn ? pn[c] : vzero;
+    const V u = (pe - pw) * half;
+    const V v = (pss - pnn) * half;
+    pl[0][c] = u[0]; pl[1][c] = u[1]; pl[2][c] = u[2];
+    pl[3][c] = v[0]; pl[4][c] = v[1]; pl[5][c] = v[2];
+    pl[6][c] = p[2];
+    const S z = p[2];
+    const S fz = factor * z * S(1);
+    bool good = vrow[c] != 0 && c + 1 < width && c > 0 && ps && pn;
+    good = good && vrow[c + 1] != 0 && wp::abs(pe[2] - z) <= fz;
+    good = good && vrow[c - 1] != 0 && wp::abs(pw[2] - z) <= fz;
+    good = good && vs[c] != 0 && wp::abs(pss[2] - z) <= fz;
+    good = good && vn[c] != 0 && wp::abs(pnn[2] - z) <= fz;
+    okrow[c] = good ? wp::uint8(1) : wp::uint8(0);
+}
+"""
+
+_GRADIENT_BLOCK_NATIVE = """
+typedef decltype(factor) S;
+typedef wp::vec_t<3, S> V;
+const int B = 64;
 const int height = ok_d.shape[1], width = ok_d.shape[2];
+const int c0 = blk * B;
+const int nc = width - c0 < B ? width - c0 : B;
+const S zero = S(0.0);
+S ux[B], uy[B], uz[B], vx[B], vy[B], vz[B], zc[B], fz[B];
+const char* base = (const char*)planes.data + n * planes.strides[0];
+const S* zrow0 = (const S*)(base + 6 * planes.strides[1] + r * planes.strides[2]) + c0;
+for (int j = 0; j < B; ++j) {
+    ux[j] = zero; uy[j] = zero; uz[j] = zero; vx[j] = zero; vy[j] = zero; vz[j] = zero;
+    zc[j] = j < nc ? zrow0[j] : zero;
+    fz[j] = factor * zc[j];
+}
 const int r0 = r - half_window > 0 ? r - half_window : 0;
 const int r1 = r + half_window + 1 < height ? r + half_window + 1 : height;
-const int c0 = c - half_window > 0 ? c - half_window : 0;
-const int c1 = c + half_window + 1 < width ? c + half_window + 1 : width;
 for (int rr = r0; rr < r1; ++rr) {
-    const char* prow = (const char*)points.data + n * points.strides[0] + rr * points.strides[1];
-    const char* urow = (const char*)du.data + n * du.strides[0] + rr * du.strides[1];
-    const char* vrow = (const char*)dv.data + n * dv.strides[0] + rr * dv.strides[1];
-    const char* orow = (const char*)ok_d.data + n * ok_d.strides[0] + rr * ok_d.strides[1];
+    const S* q[7];
+    for (int k = 0; k < 7; ++k) q[k] = (const S*)(base + k * planes.strides[1] + rr * planes.strides[2]);
+    const S *qux = q[0], *quy = q[1], *quz = q[2], *qvx = q[3], *qvy = q[4], *qvz = q[5], *qz = q[6];
+    const wp::uint8* orow = (const wp::uint8*)((const char*)ok_d.data + n * ok_d.strides[0] + rr * ok_d.strides[1]);
     const int adr = rr - r < 0 ? r - rr : rr - r;
-    for (int cc = c0; cc < c1; ++cc) {
-        if (*(const wp::uint8*)(orow + cc * ok_d.strides[2]) != 0) {
-            bool take = rr == r && cc == c;
-            if (!take) {
-                const int adc = cc - c < 0 ? c - cc : cc - c;
-                const int dist = adr > adc ? adr : adc;
-                take = wp::abs((*(const V*)(prow + cc * points.strides[2]))[2] - z) <= fz * S(dist);
-            }
-            if (take) {
-                su = su + *(const V*)(urow + cc * du.strides[2]);
-                sv = sv + *(const V*)(vrow + cc * dv.strides[2]);
-            }
+    for (int dc = -half_window; dc <= half_window; ++dc) {
+        const int o = c0 + dc;  // column of lane j: o + j, inside the image for jlo <= j < jhi
+        const int jlo = o < 0 ? -o : 0;
+        const int jhi = width - o < nc ? width - o : nc;
+        const int adc = dc < 0 ? -dc : dc;
+        const S dist = S(adr > adc ? adr : adc);
+        const bool centre = rr == r && dc == 0;
+        for (int j = jlo; j < jhi; ++j) {
+            const int cc = o + j;
+            // Loaded unconditionally (a select of two values, not a conditional load): no masked memory ops.
+            const S a0 = qux[cc], a1 = quy[cc], a2 = quz[cc], b0 = qvx[cc], b1 = qvy[cc], b2 = qvz[cc];
+            const bool take = (orow[cc] != 0) & (centre | (wp::abs(qz[cc] - zc[j]) <= fz[j] * dist));
+            ux[j] = ux[j] + (take ? a0 : zero);
+            uy[j] = uy[j] + (take ? a1 : zero);
+            uz[j] = uz[j] + (take ? a2 : zero);
+            vx[j] = vx[j] + (take ? b0 : zero);
+            vy[j] = vy[j] + (take ? b1 : zero);
+            vz[j] = vz[j] + (take ? b2 : zero);
         }
     }
 }
-return wp::cross(su, sv);
+const wp::uint8* crow = (const wp::uint8*)((const char*)valid.data + n * valid.strides[0] + r * valid.strides[1]) + c0;
+const V* prow = (const V*)((const char*)points.data + n * points.strides[0] + r * points.strides[1]) + c0;
+V* out = (V*)((char*)normals.data + n * normals.strides[0] + r * normals.strides[1]) + c0;
+const S nan = S(NAN);
+for (int j = 0; j < nc; ++j) {
+    const V w = wp::cross(V(ux[j], uy[j], uz[j]), V(vx[j], vy[j], vz[j]));
+    const S norm = wp::sqrt((w[0] * w[0] + w[1] * w[1]) + w[2] * w[2]);
+    if (crow[j] == 0 || !(norm > zero)) {
+        out[j] = V(nan, nan, nan);
+        continue;
+    }
+    V u(w[0] / norm, w[1] / norm, w[2] / norm);
+    const V p = prow[j];
+    if ((u[0] * p[0] + u[1] * p[1]) + u[2] * p[2] > zero) u = -u;
+    out[j] = u;
+}
 """
 
+for _t, _v in ((wp.float32, wp.vec3f), (wp.float64, wp.vec3d)):
+    _p3, _u8, _pl = wp.array3d(dtype=_v), wp.array3d(dtype=wp.uint8), wp.array4d(dtype=_t)
 
-@wp.func_native(_GRADIENT_SUM_NATIVE)
-def gradient_sum_native(points: wp.array3d(dtype=wp.vec3f), du: wp.array3d(dtype=wp.vec3f),
-                        dv: wp.array3d(dtype=wp.vec3f), ok_d: wp.array3d(dtype=wp.uint8), n: int, r: int, c: int,
-                        half_window: int, fz: wp.float32, z: wp.float32) -> wp.vec3f: ...
+    @wp.func_native(_GRADIENT_PLANES_NATIVE)
+    def gradient_planes_native(points: _p3, valid: _u8, factor: _t, n: int, r: int, blk: int, planes: _pl,
+                               ok_d: _u8): ...
+
+    @wp.func_native(_GRADIENT_BLOCK_NATIVE)
+    def gradient_block_native(points: _p3, valid: _u8, planes: _pl, ok_d: _u8, n: int, r: int, blk: int,
+                              half_window: int, factor: _t, normals: _p3): ...
 
 
-@wp.func_native(_GRADIENT_SUM_NATIVE)
-def gradient_sum_native(points: wp.array3d(dtype=wp.vec3d), du: wp.array3d(dtype=wp.vec3d),  # noqa: F811
-                        dv: wp.array3d(dtype=wp.vec3d), ok_d: wp.array3d(dtype=wp.uint8), n: int, r: int, c: int,
-                        half_window: int, fz: wp.float64, z: wp.float64) -> wp.vec3d: ...
+@wp.kernel
+def gradient_planes_kernel(points: wp.array3d(dtype=Any), valid: wp.array3d(dtype=wp.uint8), factor: Any, row0: int,
+                           planes: wp.array4d(dtype=Any), ok_d: wp.array3d(dtype=wp.uint8)):
+    """`gradient_derivatives_kernel` into planes by gradient_planes_native: one thread per row and block."""
+    n, r, blk = wp.tid()
+    gradient_planes_native(points, valid, factor, n, r + row0, blk, planes, ok_d)
+
+
+@wp.kernel
+def gradient_normals_block_kernel(points: wp.array3d(dtype=Any), valid: wp.array3d(dtype=wp.uint8),
+                                  planes: wp.array4d(dtype=Any), ok_d: wp.array3d(dtype=wp.uint8), half_window: int,
+                                  factor: Any, row0: int, normals: wp.array3d(dtype=Any)):
+    """`gradient_normals_kernel` (half_window > 0) on the planes by gradient_block_native: one thread
+    per row and block of NATIVE_BLOCK columns."""
+    n, r, blk = wp.tid()
+    gradient_block_native(points, valid, planes, ok_d, n, r + row0, blk, half_window, factor, normals)
 
 
 @wp.kernel
@@ -151,13 +247,12 @@ def gradient_normals_kernel(
     ok_d: wp.array3d(dtype=wp.uint8),
     half_window: int,
     factor: Any,
-    native: int,
     row0: int,
     normals: wp.array3d(dtype=Any),
 ):
     """Sum du, dv over the (2 half_window + 1)^2 neighbours that have differences and lie on the
     centre's surface, cross them, orient and normalise. half_window 0 = plain central differences.
-    One thread per pixel, O(window^2) work; native != 0: the sum by gradient_sum_native.
+    One thread per pixel, O(window^2) work (gradient_normals_block_kernel where native loops run).
 
     The window is clipped to the image once, and `continuous` is unrolled for the window: a
     neighbour with differences (ok_d) is valid, the centre's validity and its depth tolerance
@@ -173,11 +268,6 @@ def gradient_normals_kernel(
     su = type(p)(zero, zero, zero)
     sv = type(p)(zero, zero, zero)
     count = int(0)
-    if valid[n, r, c] != wp.uint8(0) and native != 0:
-        z = p[2]
-        normals[n, r, c] = orient_and_normalize(gradient_sum_native(points, du, dv, ok_d, n, r, c, half_window,
-                                                                    factor * z, z), p, True)
-        return
     if valid[n, r, c] != wp.uint8(0):
         z = p[2]
         fz = factor * z
@@ -262,7 +352,9 @@ for _t, _v in ((wp.float32, wp.vec3f), (wp.float64, wp.vec3d)):
     _pts = wp.array3d(dtype=_v)
     _u8 = wp.array3d(dtype=wp.uint8)
     wp.overload(gradient_derivatives_kernel, [_pts, _u8, _t, int, _pts, _pts, _u8])
-    wp.overload(gradient_normals_kernel, [_pts, _u8, _pts, _pts, _u8, int, _t, int, int, _pts])
+    wp.overload(gradient_normals_kernel, [_pts, _u8, _pts, _pts, _u8, int, _t, int, _pts])
+    wp.overload(gradient_planes_kernel, [_pts, _u8, _t, int, wp.array4d(dtype=_t), _u8])
+    wp.overload(gradient_normals_block_kernel, [_pts, _u8, wp.array4d(dtype=_t), _u8, int, _t, int, _pts])
     wp.overload(covariance_normals_kernel, [_pts, _u8, int, _t, int, _pts])
 
 
@@ -276,14 +368,20 @@ def normals_from_points(points, valid, method, window, depth_change_factor, norm
     dev = points.device
     if normals is None:
         normals = wp.empty(points.shape, dtype=points.dtype, device=dev)
-    if method == "gradient":
+    if method == "gradient" and window > 1 and native_loops(dev, config):
+        planes = wp.empty((points.shape[0], 7) + points.shape[1:], dtype=scalar, device=dev)
+        ok_d = wp.empty(points.shape, dtype=wp.uint8, device=dev)
+        blocks = (points.shape[0], points.shape[1], -(-points.shape[2] // NATIVE_BLOCK))
+        launch_rows(gradient_planes_kernel, blocks, [points, valid, factor], [planes, ok_d], dev, config)
+        launch_rows(gradient_normals_block_kernel, blocks, [points, valid, planes, ok_d, window // 2, factor],
+                    [normals], dev, config)
+    elif method == "gradient":
         du = wp.empty_like(points)
         dv = wp.empty_like(points)
         ok_d = wp.empty(points.shape, dtype=wp.uint8, device=dev)
         launch_rows(gradient_derivatives_kernel, points.shape, [points, valid, factor], [du, dv, ok_d], dev, config)
-        launch_rows(gradient_normals_kernel, points.shape,
-                    [points, valid, du, dv, ok_d, window // 2, factor, native_loops(dev, config)], [normals], dev,
-                    config)
+        launch_rows(gradient_normals_kernel, points.shape, [points, valid, du, dv, ok_d, window // 2, factor],
+                    [normals], dev, config)
     else:
         launch_rows(covariance_normals_kernel, points.shape, [points, valid, window // 2, factor], [normals], dev,
                     config)

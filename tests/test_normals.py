@@ -13,7 +13,7 @@ from hypothesis.extra import numpy as hnp
 
 import wrinkle_jax as wj
 from conftest import bool_maps, float_maps, tiled
-from helpers_warp import DEVICES, needs_cuda, needs_warp  # Warp devices: NumPy inputs run on the one named
+from helpers_warp import DEVICES, layered, needs_cuda, needs_warp  # Warp devices: NumPy inputs run on the one named
 from tolerances import ANGLES, NORMALS, assert_close
 
 # Every backend, Warp once per device.
@@ -322,10 +322,11 @@ def test_warp_config_is_checked_and_hashable():
 
 @pytest.mark.parametrize("device", DEVICES)
 @settings(max_examples=40, deadline=None)
-@given(edge_depth_case(), st.sampled_from([1, 2]))
+@given(edge_depth_case(max_side=150), st.sampled_from([1, 2]))
 def test_warp_native_window_sum_equals_warp_language_loop(device, case, threads):
-    """gradient_normals_kernel's native window sum (Config.native_loops "all") and its Warp-language
-    loop ("none") give bit-identical normals (NaN where the same), on one or two row bands."""
+    """The gradient method's native planes and block window sum (Config.native_loops "all") and its
+    Warp-language kernels ("none") give bit-identical normals (NaN where the same), on one or two row
+    bands, images narrower and wider than a block of columns."""
     from wrinkle_jax.kernels import _runtime
 
     depth, opts = case
@@ -335,6 +336,21 @@ def test_warp_native_window_sum_equals_warp_language_loop(device, case, threads)
            for loops in ("none", "all")}
     np.testing.assert_array_equal(out["none"], out["all"])
 
+
+
+@needs_warp
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("window", [3, 9])
+def test_warp_native_gradient_normals_on_a_batch(dtype, window):
+    """The native gradient path on a batch of two frames 50 x 130 (three column blocks, the last
+    partial) equals the Warp-language kernels bit for bit, and is not all NaN."""
+    from wrinkle_jax.kernels import _runtime
+
+    depth = np.stack([layered(3, (50, 130)), layered(4, (50, 130))]).astype(dtype)
+    out = {loops: normals_on("warp:cpu", depth, window=window, config=_runtime.Config(native_loops=loops))
+           for loops in ("none", "all")}
+    assert np.isfinite(out["all"]).mean() > 0.5
+    np.testing.assert_array_equal(out["none"], out["all"])
 
 def _grazing(depth, ref):
     """Pixels seen edge-on (|n . p| < 1e-9 |p|): there the orientation rule n . p < 0 turns on the
