@@ -5,7 +5,8 @@ the valid depth (nine moments, each a separable correlation: `moments_rows_kerne
 `smooth_depth_kernel` along the columns and the 3 x 3 solve), then `mean_curvature_kernel` from the
 fundamental forms of the back-projected grid, and `weight_kernel` for 1 / (1 + exp(H / scale)).
 One thread per pixel; each correlation sums its taps in the reference's order, in the depth's float
-type. The depths are taken relative to their mean over the valid pixels first (`valid_sum_kernel`,
+type. Where _runtime.Config.native_loops says (default: the CPU) the three per-pixel passes run as C++
+loops over a row's block of columns instead (`*_native_kernel`), bit-identical. The depths are taken relative to their mean over the valid pixels first (`valid_sum_kernel`,
 a float64 sum: it only shifts what the fit sees, and cancels in its result).
 
 Gradients (JAX inputs) are the JAX stage's VJP (jax_impl/concavity.py) at the same depth, as the
@@ -345,6 +346,82 @@ def mean_curvature_kernel(zs: wp.array3d(dtype=Any), ok: wp.array3d(dtype=wp.uin
         out[n, r, c] = zero
 
 
+# mean_curvature_kernel for a row's block of NATIVE_BLOCK columns as a C++ snippet: the same float
+# operations in the same order per pixel (bit-identical: tests/test_concavity.py). Neighbours are
+# read at indices clamped into the image and then selected (0 where outside or not ok), so that
+# no load is conditional.
+_CURVATURE_NATIVE = """
+typedef decltype(fx) S;
+typedef wp::vec_t<3, S> V;
+const int B = 64;
+const int height = zs.shape[1], width = zs.shape[2];
+const int c0 = blk * B;
+const int nc = width - c0 < B ? width - c0 : B;
+const S zero = S(0.0), half = S(0.5), two = S(2.0), quarter = S(0.25);
+const S* zrow[3];
+const wp::uint8* orow[3];
+bool rin[3];
+for (int k = 0; k < 3; ++k) {
+    const int rr = r + k - 1;
+    rin[k] = rr >= 0 && rr < height;
+    const int rc = rr < 0 ? 0 : (rr >= height ? height - 1 : rr);
+    zrow[k] = (const S*)((const char*)zs.data + n * zs.strides[0] + rc * zs.strides[1]);
+    orow[k] = (const wp::uint8*)((const char*)ok.data + n * ok.strides[0] + rc * ok.strides[1]);
+}
+S* dst = (S*)((char*)out.data + n * out.strides[0] + r * out.strides[1]) + c0;
+const S undefined = nan_undefined != 0 ? S(NAN) : zero;
+for (int j = 0; j < nc; ++j) {
+    const int c = c0 + j;
+    V q[3][3];
+    bool all = true;
+    for (int k = 0; k < 3; ++k) {
+        for (int l = 0; l < 3; ++l) {
+            const int cc = c + l - 1;
+            const int ci = cc < 0 ? 0 : (cc >= width ? width - 1 : cc);
+            const S d = zrow[k][ci];
+            const bool good = rin[k] && cc >= 0 && cc < width && orow[k][ci] != 0;
+            all = all && good;
+            const V g((S(cc) - cx) / fx * d, (S(r + k - 1) - cy) / fy * d, d);
+            q[k][l] = good ? g : V(zero);
+        }
+    }
+    const V p = q[1][1], e_ = q[1][2], w_ = q[1][0], s_ = q[2][1], n_ = q[0][1];
+    const V se = q[2][2], sw = q[2][0], ne = q[0][2], nw = q[0][0];
+    const V pu = (e_ - w_) * half;
+    const V pv = (s_ - n_) * half;
+    const V puu = e_ - p * two + w_;
+    const V pvv = s_ - p * two + n_;
+    const V puv = (se - sw - ne + nw) * quarter;
+    V nv = wp::cross(pu, pv);
+    const S nn = wp::sqrt((nv[0] * nv[0] + nv[1] * nv[1]) + nv[2] * nv[2]);
+    if (nn > zero) nv = V(nv[0] / nn, nv[1] / nn, nv[2] / nn);
+    if ((nv[0] * p[0] + nv[1] * p[1]) + nv[2] * p[2] > zero) nv = -nv;
+    const S e = (pu[0] * pu[0] + pu[1] * pu[1]) + pu[2] * pu[2];
+    const S f = (pu[0] * pv[0] + pu[1] * pv[1]) + pu[2] * pv[2];
+    const S g = (pv[0] * pv[0] + pv[1] * pv[1]) + pv[2] * pv[2];
+    const S l_ = (puu[0] * nv[0] + puu[1] * nv[1]) + puu[2] * nv[2];
+    const S m = (puv[0] * nv[0] + puv[1] * nv[1]) + puv[2] * nv[2];
+    const S nn2 = (pvv[0] * nv[0] + pvv[1] * nv[1]) + pvv[2] * nv[2];
+    const S det = e * g - f * f;
+    const bool defined = nn > zero && det > zero && all;
+    dst[j] = defined ? (e * nn2 - two * f * m + g * l_) / (two * det) : undefined;
+}
+"""
+
+for _t in (wp.float32, wp.float64):
+    @wp.func_native(_CURVATURE_NATIVE)
+    def curvature_native(zs: wp.array3d(dtype=_t), ok: wp.array3d(dtype=wp.uint8), fx: _t, fy: _t, cx: _t, cy: _t,
+                         nan_undefined: int, out: wp.array3d(dtype=_t), n: int, r: int, blk: int): ...
+
+
+@wp.kernel
+def mean_curvature_native_kernel(zs: wp.array3d(dtype=Any), ok: wp.array3d(dtype=wp.uint8), fx: Any, fy: Any,
+                                 cx: Any, cy: Any, nan_undefined: int, out: wp.array3d(dtype=Any), row0: int):
+    """`mean_curvature_kernel` by curvature_native: one thread per row and block of columns."""
+    n, r, blk = wp.tid()
+    curvature_native(zs, ok, fx, fy, cx, cy, nan_undefined, out, n, r + row0, blk)
+
+
 @wp.kernel
 def weight_kernel(curvature: wp.array(dtype=Any), scale: Any, out: wp.array(dtype=Any)):
     """0.5 (1 - tanh(H / (2 scale))): 1 / (1 + exp(H / scale)); NaN (undefined) counts as flat."""
@@ -365,6 +442,7 @@ for _t in (wp.float32, wp.float64):
     wp.overload(moments_rows_native_kernel, [_f3, _f3, _k, _k, _k, _f3, _f3, _f3, _f3, _f3, int])
     wp.overload(smooth_depth_native_kernel, [_f3, _f3, _f3, _f3, _f3, _s, _k, _k, _k, _t, _t, _f3, _u8, int])
     wp.overload(mean_curvature_kernel, [_f3, _u8, _t, _t, _t, _t, int, _f3, int])
+    wp.overload(mean_curvature_native_kernel, [_f3, _u8, _t, _t, _t, _t, int, _f3, int])
     wp.overload(weight_kernel, [_k, _t, _k])
 
 
@@ -393,8 +471,8 @@ def curvature_map(z, valid, intrinsics, sigma, nan_undefined=True, out=None, min
     # The three per-pixel passes in row bands, at once on CPU threads (one launch elsewhere); the
     # outputs are passed as inputs because launch_rows appends the row offset after the inputs.
     fit = [scalar(min_weight), scalar(1e-3 * sigma**4), zs, ok]
+    blocks = (z.shape[0], z.shape[1], -(-z.shape[2] // NATIVE_BLOCK))  # the native kernels' threads
     if native_loops(dev, config):
-        blocks = (z.shape[0], z.shape[1], -(-z.shape[2] // NATIVE_BLOCK))
         launch_rows(moments_rows_native_kernel, blocks, [vw, vz, k0, k1, k2, a0, a1, a2, b0, b1], [], dev, config)
         launch_rows(smooth_depth_native_kernel, blocks, [a0, a1, a2, b0, b1, sums, k0, k1, k2, *fit], [], dev, config)
     else:
@@ -404,8 +482,11 @@ def curvature_map(z, valid, intrinsics, sigma, nan_undefined=True, out=None, min
     if out is None:
         out = wp.empty(z.shape, dtype=scalar, device=dev)
     fx, fy, cx, cy = (scalar(v) for v in intrinsics)
-    launch_rows(mean_curvature_kernel, z.shape, [zs, ok, fx, fy, cx, cy, int(bool(nan_undefined)), out], [], dev,
-                config)
+    curvature_inputs = [zs, ok, fx, fy, cx, cy, int(bool(nan_undefined)), out]
+    if native_loops(dev, config):
+        launch_rows(mean_curvature_native_kernel, blocks, curvature_inputs, [], dev, config)
+    else:
+        launch_rows(mean_curvature_kernel, z.shape, curvature_inputs, [], dev, config)
     return out
 
 

@@ -264,7 +264,7 @@ def test_on_device(device):
        sigma=st.sampled_from([0.7, 2.0, 6.6]), dtype=st.sampled_from([np.float32, np.float64]),
        threads=st.sampled_from([1, 2]))
 def test_warp_native_correlations_equal_warp_language_loops(seed, h, w, sigma, dtype, threads):
-    """curvature_map's native correlation passes (Config.native_loops "all": blocks of columns, taps
+    """curvature_map's native passes (Config.native_loops "all": blocks of columns, correlation taps
     outside the image skipped) and its Warp-language kernels ("none") give bit-identical curvatures
     (NaN where the same), on images narrower and wider than a block, two frames, one or two row bands."""
     from wrinkle_jax.kernels import _runtime
