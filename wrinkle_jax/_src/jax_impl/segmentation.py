@@ -56,7 +56,9 @@ def rgb_to_lab(img):
     white = colorconv.xyz_tristimulus_values(illuminant="D65", observer="2")
     arr = [(lin[0] * float(mat[i, 0]) + lin[1] * float(mat[i, 1]) + lin[2] * float(mat[i, 2])) / float(white[i])
            for i in range(3)]
-    x, y, z = (jnp.where(a > 0.008856, jnp.cbrt(a), 7.787 * a + 16.0 / 116.0) for a in arr)
+    # x, y, z made by a loop over the three planes (lax.map), so they exist as arrays: fused into the
+    # stack below, XLA evaluates them per output channel, five cube roots a pixel instead of three.
+    x, y, z = jax.lax.map(lambda a: jnp.where(a > 0.008856, jnp.cbrt(a), 7.787 * a + 16.0 / 116.0), jnp.stack(arr))
     return jnp.stack([116.0 * y - 16.0, 500.0 * (x - y), 200.0 * (y - z)], axis=-1)
 
 
