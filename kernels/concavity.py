@@ -483,7 +483,7 @@ def curvature_map(z, valid, intrinsics, sigma, nan_undefined=True, out=None, min
         out = wp.empty(z.shape, dtype=scalar, device=dev)
     fx, fy, cx, cy = (scalar(v) for v in intrinsics)
     curvature_inputs = [zs, ok, fx, fy, cx, cy, int(bool(nan_undefined)), out]
-    if native_loops(dev, config):
+    if native_loops(dev, config) and out.is_contiguous:  # the snippet steps along a row by the element size
         launch_rows(mean_curvature_native_kernel, blocks, curvature_inputs, [], dev, config)
     else:
         launch_rows(mean_curvature_kernel, z.shape, curvature_inputs, [], dev, config)

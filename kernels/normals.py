@@ -368,7 +368,9 @@ def normals_from_points(points, valid, method, window, depth_change_factor, norm
     dev = points.device
     if normals is None:
         normals = wp.empty(points.shape, dtype=points.dtype, device=dev)
-    if method == "gradient" and window > 1 and native_loops(dev, config):
+    # The native snippets step along a row by the element size: contiguous arrays only.
+    contiguous = all(a.is_contiguous for a in (points, valid, normals))
+    if method == "gradient" and window > 1 and contiguous and native_loops(dev, config):
         planes = wp.empty((points.shape[0], 7) + points.shape[1:], dtype=scalar, device=dev)
         ok_d = wp.empty(points.shape, dtype=wp.uint8, device=dev)
         blocks = (points.shape[0], points.shape[1], -(-points.shape[2] // NATIVE_BLOCK))
