@@ -346,65 +346,72 @@ def mean_curvature_kernel(zs: wp.array3d(dtype=Any), ok: wp.array3d(dtype=wp.uin
         out[n, r, c] = zero
 
 
-# mean_curvature_kernel for a row's block of NATIVE_BLOCK columns as a C++ snippet: the same float
-# operations in the same order per pixel (bit-identical: tests/test_concavity.py). Neighbours are
-# read at indices clamped into the image and then selected (0 where outside or not ok), so that
-# no load is conditional.
+# mean_curvature_kernel for a row's block of NATIVE_BLOCK columns as a C++ snippet: the grid points
+# of the three rows around it staged first (0 outside the image or where not ok; read at indices
+# clamped into the image, so no load is conditional), then the same float operations per pixel in the
+# same order, every branch a select, so that the compiler vectorizes across the block (bit-identical:
+# tests/test_concavity.py).
 _CURVATURE_NATIVE = """
 typedef decltype(fx) S;
-typedef wp::vec_t<3, S> V;
 const int B = 64;
 const int height = zs.shape[1], width = zs.shape[2];
 const int c0 = blk * B;
 const int nc = width - c0 < B ? width - c0 : B;
 const S zero = S(0.0), half = S(0.5), two = S(2.0), quarter = S(0.25);
-const S* zrow[3];
-const wp::uint8* orow[3];
-bool rin[3];
+S gx[3][B + 2], gy[3][B + 2], gz[3][B + 2];
+wp::uint8 go[3][B + 2];
 for (int k = 0; k < 3; ++k) {
     const int rr = r + k - 1;
-    rin[k] = rr >= 0 && rr < height;
+    const bool rin = rr >= 0 && rr < height;
     const int rc = rr < 0 ? 0 : (rr >= height ? height - 1 : rr);
-    zrow[k] = (const S*)((const char*)zs.data + n * zs.strides[0] + rc * zs.strides[1]);
-    orow[k] = (const wp::uint8*)((const char*)ok.data + n * ok.strides[0] + rc * ok.strides[1]);
+    const S* zrow = (const S*)((const char*)zs.data + n * zs.strides[0] + rc * zs.strides[1]);
+    const wp::uint8* orow = (const wp::uint8*)((const char*)ok.data + n * ok.strides[0] + rc * ok.strides[1]);
+    const S yk = (S(rr) - cy) / fy;
+    for (int i = 0; i < nc + 2; ++i) {  // image column c0 - 1 + i
+        const int cc = c0 - 1 + i;
+        const int ci = cc < 0 ? 0 : (cc >= width ? width - 1 : cc);
+        const S d = zrow[ci];
+        const bool good = rin & (cc >= 0) & (cc < width) & (orow[ci] != 0);
+        const S xd = (S(cc) - cx) / fx * d, yd = yk * d;
+        gx[k][i] = good ? xd : zero;
+        gy[k][i] = good ? yd : zero;
+        gz[k][i] = good ? d : zero;
+        go[k][i] = good ? wp::uint8(1) : wp::uint8(0);
+    }
 }
 S* dst = (S*)((char*)out.data + n * out.strides[0] + r * out.strides[1]) + c0;
 const S undefined = nan_undefined != 0 ? S(NAN) : zero;
 for (int j = 0; j < nc; ++j) {
-    const int c = c0 + j;
-    V q[3][3];
-    bool all = true;
-    for (int k = 0; k < 3; ++k) {
-        for (int l = 0; l < 3; ++l) {
-            const int cc = c + l - 1;
-            const int ci = cc < 0 ? 0 : (cc >= width ? width - 1 : cc);
-            const S d = zrow[k][ci];
-            const bool good = rin[k] && cc >= 0 && cc < width && orow[k][ci] != 0;
-            all = all && good;
-            const V g((S(cc) - cx) / fx * d, (S(r + k - 1) - cy) / fy * d, d);
-            q[k][l] = good ? g : V(zero);
-        }
-    }
-    const V p = q[1][1], e_ = q[1][2], w_ = q[1][0], s_ = q[2][1], n_ = q[0][1];
-    const V se = q[2][2], sw = q[2][0], ne = q[0][2], nw = q[0][0];
-    const V pu = (e_ - w_) * half;
-    const V pv = (s_ - n_) * half;
-    const V puu = e_ - p * two + w_;
-    const V pvv = s_ - p * two + n_;
-    const V puv = (se - sw - ne + nw) * quarter;
-    V nv = wp::cross(pu, pv);
-    const S nn = wp::sqrt((nv[0] * nv[0] + nv[1] * nv[1]) + nv[2] * nv[2]);
-    if (nn > zero) nv = V(nv[0] / nn, nv[1] / nn, nv[2] / nn);
-    if ((nv[0] * p[0] + nv[1] * p[1]) + nv[2] * p[2] > zero) nv = -nv;
-    const S e = (pu[0] * pu[0] + pu[1] * pu[1]) + pu[2] * pu[2];
-    const S f = (pu[0] * pv[0] + pu[1] * pv[1]) + pu[2] * pv[2];
-    const S g = (pv[0] * pv[0] + pv[1] * pv[1]) + pv[2] * pv[2];
-    const S l_ = (puu[0] * nv[0] + puu[1] * nv[1]) + puu[2] * nv[2];
-    const S m = (puv[0] * nv[0] + puv[1] * nv[1]) + puv[2] * nv[2];
-    const S nn2 = (pvv[0] * nv[0] + pvv[1] * nv[1]) + pvv[2] * nv[2];
+    const S p0 = gx[1][j + 1], p1 = gy[1][j + 1], p2 = gz[1][j + 1];
+    const S pu0 = (gx[1][j + 2] - gx[1][j]) * half, pu1 = (gy[1][j + 2] - gy[1][j]) * half;
+    const S pu2 = (gz[1][j + 2] - gz[1][j]) * half;
+    const S pv0 = (gx[2][j + 1] - gx[0][j + 1]) * half, pv1 = (gy[2][j + 1] - gy[0][j + 1]) * half;
+    const S pv2 = (gz[2][j + 1] - gz[0][j + 1]) * half;
+    const S puu0 = gx[1][j + 2] - p0 * two + gx[1][j], puu1 = gy[1][j + 2] - p1 * two + gy[1][j];
+    const S puu2 = gz[1][j + 2] - p2 * two + gz[1][j];
+    const S pvv0 = gx[2][j + 1] - p0 * two + gx[0][j + 1], pvv1 = gy[2][j + 1] - p1 * two + gy[0][j + 1];
+    const S pvv2 = gz[2][j + 1] - p2 * two + gz[0][j + 1];
+    const S puv0 = (gx[2][j + 2] - gx[2][j] - gx[0][j + 2] + gx[0][j]) * quarter;
+    const S puv1 = (gy[2][j + 2] - gy[2][j] - gy[0][j + 2] + gy[0][j]) * quarter;
+    const S puv2 = (gz[2][j + 2] - gz[2][j] - gz[0][j + 2] + gz[0][j]) * quarter;
+    S n0 = pu1 * pv2 - pu2 * pv1, n1 = pu2 * pv0 - pu0 * pv2, n2 = pu0 * pv1 - pu1 * pv0;  // wp::cross
+    const S nn = wp::sqrt((n0 * n0 + n1 * n1) + n2 * n2);
+    const bool pos = nn > zero;
+    const S q0 = n0 / nn, q1 = n1 / nn, q2 = n2 / nn;
+    n0 = pos ? q0 : n0; n1 = pos ? q1 : n1; n2 = pos ? q2 : n2;
+    const bool flip = (n0 * p0 + n1 * p1) + n2 * p2 > zero;
+    n0 = flip ? -n0 : n0; n1 = flip ? -n1 : n1; n2 = flip ? -n2 : n2;
+    const S e = (pu0 * pu0 + pu1 * pu1) + pu2 * pu2;
+    const S f = (pu0 * pv0 + pu1 * pv1) + pu2 * pv2;
+    const S g = (pv0 * pv0 + pv1 * pv1) + pv2 * pv2;
+    const S l_ = (puu0 * n0 + puu1 * n1) + puu2 * n2;
+    const S m = (puv0 * n0 + puv1 * n1) + puv2 * n2;
+    const S nn2 = (pvv0 * n0 + pvv1 * n1) + pvv2 * n2;
     const S det = e * g - f * f;
-    const bool defined = nn > zero && det > zero && all;
-    dst[j] = defined ? (e * nn2 - two * f * m + g * l_) / (two * det) : undefined;
+    const bool all = (go[0][j] & go[0][j + 1] & go[0][j + 2] & go[1][j] & go[1][j + 1] & go[1][j + 2] & go[2][j]
+                      & go[2][j + 1] & go[2][j + 2]) != 0;
+    const S value = (e * nn2 - two * f * m + g * l_) / (two * det);
+    dst[j] = (pos & (det > zero) & all) ? value : undefined;
 }
 """
 
