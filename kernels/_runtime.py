@@ -19,6 +19,7 @@ import concurrent.futures
 import dataclasses
 import functools
 import os
+import pathlib
 import sys
 
 import jax
@@ -276,6 +277,14 @@ def cpu_threads(config=DEFAULT):
 def native_loops(device, config=DEFAULT):
     """1 if the kernels launched on `device` run their native inner loops, else 0."""
     return int(config.native_loops == "all" or (config.native_loops == "cpu" and device.is_cpu))
+
+
+NATIVE_DIR = pathlib.Path(__file__).parent / "native"
+
+
+def native_source(*names):
+    """The C++ of kernels/native/<names>, in order, as one wp.func_native body (the files include nothing)."""
+    return "".join((NATIVE_DIR / name).read_text() for name in names)
 
 
 @functools.cache

@@ -25,7 +25,7 @@ from wrinkle_jax._src.reference.concavity import gaussian_kernel
 
 from . import camera
 from ._runtime import (DEFAULT, FLOATS, check_jax_device, differentiable, float_dtype, is_jax, jax_callable, launch_rows,
-                       native_loops, resolve_device, stage_vjp, to_warp, wp)
+                       native_loops, native_source, resolve_device, stage_vjp, to_warp, wp)
 
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
@@ -88,95 +88,9 @@ def moments_rows_kernel(z: wp.array3d(dtype=Any), valid: wp.array3d(dtype=wp.uin
 # scratch arrays of curvature_map.
 NATIVE_BLOCK = 64
 
-_MOMENTS_ROWS_NATIVE = """
-typedef decltype(zero) S;
-const int B = 64;
-const int height = vw.shape[1], width = vw.shape[2];
-const int rad = k0.shape[0] / 2;
-const int c0 = blk * B;
-const int nc = width - c0 < B ? width - c0 : B;
-S s0[B], s1[B], s2[B], t0[B], t1[B];
-for (int j = 0; j < B; ++j) { s0[j] = zero; s1[j] = zero; s2[j] = zero; t0[j] = zero; t1[j] = zero; }
-const S* K0 = (const S*)k0.data;
-const S* K1 = (const S*)k1.data;
-const S* K2 = (const S*)k2.data;
-for (int t = -rad; t <= rad; ++t) {
-    const int rr = r + t;
-    if (rr < 0 || rr >= height) continue;
-    const S* v = (const S*)((const char*)vw.data + n * vw.strides[0] + rr * vw.strides[1]) + c0;
-    const S* u = (const S*)((const char*)vz.data + n * vz.strides[0] + rr * vz.strides[1]) + c0;
-    const S w0 = K0[t + rad], w1 = K1[t + rad], w2 = K2[t + rad];
-    for (int j = 0; j < nc; ++j) {
-        s0[j] = s0[j] + w0 * v[j];
-        s1[j] = s1[j] + w1 * v[j];
-        s2[j] = s2[j] + w2 * v[j];
-        t0[j] = t0[j] + w0 * u[j];
-        t1[j] = t1[j] + w1 * u[j];
-    }
-}
-S* o0 = (S*)((char*)a0.data + n * a0.strides[0] + r * a0.strides[1]) + c0;
-S* o1 = (S*)((char*)a1.data + n * a1.strides[0] + r * a1.strides[1]) + c0;
-S* o2 = (S*)((char*)a2.data + n * a2.strides[0] + r * a2.strides[1]) + c0;
-S* p0 = (S*)((char*)b0.data + n * b0.strides[0] + r * b0.strides[1]) + c0;
-S* p1 = (S*)((char*)b1.data + n * b1.strides[0] + r * b1.strides[1]) + c0;
-for (int j = 0; j < nc; ++j) { o0[j] = s0[j]; o1[j] = s1[j]; o2[j] = s2[j]; p0[j] = t0[j]; p1[j] = t1[j]; }
-"""
+_MOMENTS_ROWS_NATIVE = native_source("concavity_moments_rows.h")
 
-_SMOOTH_COLS_NATIVE = """
-typedef decltype(min_weight) S;
-const int B = 64;
-const int width = a0.shape[2];
-const int rad = k0.shape[0] / 2;
-const int c0 = blk * B;
-const int nc = width - c0 < B ? width - c0 : B;
-const S zero = S(0.0);
-S s00[B], s10[B], s01[B], s20[B], s02[B], s11[B], z00[B], z10[B], z01[B];
-for (int j = 0; j < B; ++j) {
-    s00[j] = zero; s10[j] = zero; s01[j] = zero; s20[j] = zero; s02[j] = zero; s11[j] = zero;
-    z00[j] = zero; z10[j] = zero; z01[j] = zero;
-}
-const S* K0 = (const S*)k0.data;
-const S* K1 = (const S*)k1.data;
-const S* K2 = (const S*)k2.data;
-const S* q0 = (const S*)((const char*)a0.data + n * a0.strides[0] + r * a0.strides[1]);
-const S* q1 = (const S*)((const char*)a1.data + n * a1.strides[0] + r * a1.strides[1]);
-const S* q2 = (const S*)((const char*)a2.data + n * a2.strides[0] + r * a2.strides[1]);
-const S* g0 = (const S*)((const char*)b0.data + n * b0.strides[0] + r * b0.strides[1]);
-const S* g1 = (const S*)((const char*)b1.data + n * b1.strides[0] + r * b1.strides[1]);
-for (int t = -rad; t <= rad; ++t) {
-    const int o = c0 + t;  // column of lane j: o + j, inside the image for jlo <= j < jhi
-    const int jlo = o < 0 ? -o : 0;
-    const int jhi = width - o < nc ? width - o : nc;
-    const S w0 = K0[t + rad], w1 = K1[t + rad], w2 = K2[t + rad];
-    for (int j = jlo; j < jhi; ++j) {
-        const S p0 = q0[o + j], p1 = q1[o + j], p2 = q2[o + j], u0 = g0[o + j], u1 = g1[o + j];
-        s00[j] = s00[j] + w0 * p0;
-        s10[j] = s10[j] + w1 * p0;
-        s01[j] = s01[j] + w0 * p1;
-        s20[j] = s20[j] + w2 * p0;
-        s02[j] = s02[j] + w0 * p2;
-        s11[j] = s11[j] + w1 * p1;
-        z00[j] = z00[j] + w0 * u0;
-        z10[j] = z10[j] + w1 * u0;
-        z01[j] = z01[j] + w0 * u1;
-    }
-}
-S* zrow = (S*)((char*)zs.data + n * zs.strides[0] + r * zs.strides[1]) + c0;
-wp::uint8* okrow = (wp::uint8*)((char*)ok.data + n * ok.strides[0] + r * ok.strides[1]) + c0;
-for (int j = 0; j < nc; ++j) {
-    const S det = s00[j] * (s20[j] * s02[j] - s11[j] * s11[j]) - s10[j] * (s10[j] * s02[j] - s11[j] * s01[j])
-        + s01[j] * (s10[j] * s11[j] - s20[j] * s01[j]);
-    const S det_a = z00[j] * (s20[j] * s02[j] - s11[j] * s11[j]) - s10[j] * (z10[j] * s02[j] - s11[j] * z01[j])
-        + s01[j] * (z10[j] * s11[j] - s20[j] * z01[j]);
-    if (s00[j] >= min_weight && det > det_min) {
-        zrow[j] = det_a / det + zc;
-        okrow[j] = wp::uint8(1);
-    } else {
-        zrow[j] = zero;
-        okrow[j] = wp::uint8(0);
-    }
-}
-"""
+_SMOOTH_COLS_NATIVE = native_source("concavity_smooth_cols.h")
 
 for _t in (wp.float32, wp.float64):
     _f3, _k = wp.array3d(dtype=_t), wp.array(dtype=_t)
@@ -351,69 +265,7 @@ def mean_curvature_kernel(zs: wp.array3d(dtype=Any), ok: wp.array3d(dtype=wp.uin
 # clamped into the image, so no load is conditional), then the same float operations per pixel in the
 # same order, every branch a select, so that the compiler vectorizes across the block (bit-identical:
 # tests/test_concavity.py).
-_CURVATURE_NATIVE = """
-typedef decltype(fx) S;
-const int B = 64;
-const int height = zs.shape[1], width = zs.shape[2];
-const int c0 = blk * B;
-const int nc = width - c0 < B ? width - c0 : B;
-const S zero = S(0.0), half = S(0.5), two = S(2.0), quarter = S(0.25);
-S gx[3][B + 2], gy[3][B + 2], gz[3][B + 2];
-wp::uint8 go[3][B + 2];
-for (int k = 0; k < 3; ++k) {
-    const int rr = r + k - 1;
-    const bool rin = rr >= 0 && rr < height;
-    const int rc = rr < 0 ? 0 : (rr >= height ? height - 1 : rr);
-    const S* zrow = (const S*)((const char*)zs.data + n * zs.strides[0] + rc * zs.strides[1]);
-    const wp::uint8* orow = (const wp::uint8*)((const char*)ok.data + n * ok.strides[0] + rc * ok.strides[1]);
-    const S yk = (S(rr) - cy) / fy;
-    for (int i = 0; i < nc + 2; ++i) {  // image column c0 - 1 + i
-        const int cc = c0 - 1 + i;
-        const int ci = cc < 0 ? 0 : (cc >= width ? width - 1 : cc);
-        const S d = zrow[ci];
-        const bool good = rin & (cc >= 0) & (cc < width) & (orow[ci] != 0);
-        const S xd = (S(cc) - cx) / fx * d, yd = yk * d;
-        gx[k][i] = good ? xd : zero;
-        gy[k][i] = good ? yd : zero;
-        gz[k][i] = good ? d : zero;
-        go[k][i] = good ? wp::uint8(1) : wp::uint8(0);
-    }
-}
-S* dst = (S*)((char*)out.data + n * out.strides[0] + r * out.strides[1]) + c0;
-const S undefined = nan_undefined != 0 ? S(NAN) : zero;
-for (int j = 0; j < nc; ++j) {
-    const S p0 = gx[1][j + 1], p1 = gy[1][j + 1], p2 = gz[1][j + 1];
-    const S pu0 = (gx[1][j + 2] - gx[1][j]) * half, pu1 = (gy[1][j + 2] - gy[1][j]) * half;
-    const S pu2 = (gz[1][j + 2] - gz[1][j]) * half;
-    const S pv0 = (gx[2][j + 1] - gx[0][j + 1]) * half, pv1 = (gy[2][j + 1] - gy[0][j + 1]) * half;
-    const S pv2 = (gz[2][j + 1] - gz[0][j + 1]) * half;
-    const S puu0 = gx[1][j + 2] - p0 * two + gx[1][j], puu1 = gy[1][j + 2] - p1 * two + gy[1][j];
-    const S puu2 = gz[1][j + 2] - p2 * two + gz[1][j];
-    const S pvv0 = gx[2][j + 1] - p0 * two + gx[0][j + 1], pvv1 = gy[2][j + 1] - p1 * two + gy[0][j + 1];
-    const S pvv2 = gz[2][j + 1] - p2 * two + gz[0][j + 1];
-    const S puv0 = (gx[2][j + 2] - gx[2][j] - gx[0][j + 2] + gx[0][j]) * quarter;
-    const S puv1 = (gy[2][j + 2] - gy[2][j] - gy[0][j + 2] + gy[0][j]) * quarter;
-    const S puv2 = (gz[2][j + 2] - gz[2][j] - gz[0][j + 2] + gz[0][j]) * quarter;
-    S n0 = pu1 * pv2 - pu2 * pv1, n1 = pu2 * pv0 - pu0 * pv2, n2 = pu0 * pv1 - pu1 * pv0;  // wp::cross
-    const S nn = wp::sqrt((n0 * n0 + n1 * n1) + n2 * n2);
-    const bool pos = nn > zero;
-    const S q0 = n0 / nn, q1 = n1 / nn, q2 = n2 / nn;
-    n0 = pos ? q0 : n0; n1 = pos ? q1 : n1; n2 = pos ? q2 : n2;
-    const bool flip = (n0 * p0 + n1 * p1) + n2 * p2 > zero;
-    n0 = flip ? -n0 : n0; n1 = flip ? -n1 : n1; n2 = flip ? -n2 : n2;
-    const S e = (pu0 * pu0 + pu1 * pu1) + pu2 * pu2;
-    const S f = (pu0 * pv0 + pu1 * pv1) + pu2 * pv2;
-    const S g = (pv0 * pv0 + pv1 * pv1) + pv2 * pv2;
-    const S l_ = (puu0 * n0 + puu1 * n1) + puu2 * n2;
-    const S m = (puv0 * n0 + puv1 * n1) + puv2 * n2;
-    const S nn2 = (pvv0 * n0 + pvv1 * n1) + pvv2 * n2;
-    const S det = e * g - f * f;
-    const bool all = (go[0][j] & go[0][j + 1] & go[0][j + 2] & go[1][j] & go[1][j + 1] & go[1][j + 2] & go[2][j]
-                      & go[2][j + 1] & go[2][j + 2]) != 0;
-    const S value = (e * nn2 - two * f * m + g * l_) / (two * det);
-    dst[j] = (pos & (det > zero) & all) ? value : undefined;
-}
-"""
+_CURVATURE_NATIVE = native_source("concavity_curvature.h")
 
 for _t in (wp.float32, wp.float64):
     @wp.func_native(_CURVATURE_NATIVE)

@@ -27,20 +27,13 @@ config's native_loops picks (WarpEntropyConfig); both give bit-identical results
 """
 import functools
 import math
-import pathlib
 import re
 from typing import Any
 
-from ._runtime import wp
+from ._runtime import native_source, wp
 
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
-NATIVE_DIR = pathlib.Path(__file__).parent / "native"
-
-
-def native_source(*names):
-    """The C++ of kernels/native/<names>, in order, as one wp.func_native body (the files include nothing)."""
-    return "".join((NATIVE_DIR / name).read_text() for name in names)
 
 
 def native_constants(name):

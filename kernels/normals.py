@@ -21,7 +21,7 @@ from wrinkle_jax._src.jax_impl import normals as jnormals
 
 from . import camera
 from ._runtime import (DEFAULT, FLOATS, check_jax_device, differentiable, float_dtype, is_jax, jax_callable,
-                       launch_rows, native_loops, resolve_device, stage_vjp, to_warp, wp)
+                       launch_rows, native_loops, native_source, resolve_device, stage_vjp, to_warp, wp)
 
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
@@ -80,111 +80,9 @@ def orient_and_normalize(v: Any, p: Any, ok: bool):
 # +0 never becomes -0, and x + 0 is x).
 NATIVE_BLOCK = 64
 
-_GRADIENT_PLANES_NATIVE = """
-typedef decltype(factor) S;
-typedef wp::vec_t<3, S> V;
-const int B = 64;
-const int height = points.shape[1], width = points.shape[2];
-const int c0 = blk * B;
-const int nc = width - c0 < B ? width - c0 : B;
-const S half = S(0.5), zero = S(0.0);
-const V vzero(zero);
-const char* pbase = (const char*)points.data + n * points.strides[0];
-const char* vbase = (const char*)valid.data + n * valid.strides[0];
-const V* prow = (const V*)(pbase + r * points.strides[1]);
-const V* pn = r > 0 ? (const V*)(pbase + (r - 1) * points.strides[1]) : nullptr;
-const V* ps = r + 1 < height ? (const V*)(pbase + (r + 1) * points.strides[1]) : nullptr;
-const wp::uint8* vrow = (const wp::uint8*)(vbase + r * valid.strides[1]);
-const wp::uint8* vn = r > 0 ? (const wp::uint8*)(vbase + (r - 1) * valid.strides[1]) : nullptr;
-const wp::uint8* vs = r + 1 < height ? (const wp::uint8*)(vbase + (r + 1) * valid.strides[1]) : nullptr;
-S* pl[7];
-for (int k = 0; k < 7; ++k)
-    pl[k] = (S*)((char*)planes.data + n * planes.strides[0] + k * planes.strides[1] + r * planes.strides[2]);
-wp::uint8* okrow = (wp::uint8*)((char*)ok_d.data + n * ok_d.strides[0] + r * ok_d.strides[1]);
-for (int c = c0; c < c0 + nc; ++c) {
-    const V p = prow[c];
-    const V pe = c + 1 < width ? prow[c + 1] : vzero;
-    const V pw = c > 0 ? prow[c - 1] : vzero;
-    const V pss = ps ? ps[c] : vzero;
-    const V pnn = pn ? pn[c] : vzero;
-    const V u = (pe - pw) * half;
-    const V v = (pss - pnn) * half;
-    pl[0][c] = u[0]; pl[1][c] = u[1]; pl[2][c] = u[2];
-    pl[3][c] = v[0]; pl[4][c] = v[1]; pl[5][c] = v[2];
-    pl[6][c] = p[2];
-    const S z = p[2];
-    const S fz = factor * z * S(1);
-    bool good = vrow[c] != 0 && c + 1 < width && c > 0 && ps && pn;
-    good = good && vrow[c + 1] != 0 && wp::abs(pe[2] - z) <= fz;
-    good = good && vrow[c - 1] != 0 && wp::abs(pw[2] - z) <= fz;
-    good = good && vs[c] != 0 && wp::abs(pss[2] - z) <= fz;
-    good = good && vn[c] != 0 && wp::abs(pnn[2] - z) <= fz;
-    okrow[c] = good ? wp::uint8(1) : wp::uint8(0);
-}
-"""
+_GRADIENT_PLANES_NATIVE = native_source("normals_gradient_planes.h")
 
-_GRADIENT_BLOCK_NATIVE = """
-typedef decltype(factor) S;
-typedef wp::vec_t<3, S> V;
-const int B = 64;
-const int height = ok_d.shape[1], width = ok_d.shape[2];
-const int c0 = blk * B;
-const int nc = width - c0 < B ? width - c0 : B;
-const S zero = S(0.0);
-S ux[B], uy[B], uz[B], vx[B], vy[B], vz[B], zc[B], fz[B];
-const char* base = (const char*)planes.data + n * planes.strides[0];
-const S* zrow0 = (const S*)(base + 6 * planes.strides[1] + r * planes.strides[2]) + c0;
-for (int j = 0; j < B; ++j) {
-    ux[j] = zero; uy[j] = zero; uz[j] = zero; vx[j] = zero; vy[j] = zero; vz[j] = zero;
-    zc[j] = j < nc ? zrow0[j] : zero;
-    fz[j] = factor * zc[j];
-}
-const int r0 = r - half_window > 0 ? r - half_window : 0;
-const int r1 = r + half_window + 1 < height ? r + half_window + 1 : height;
-for (int rr = r0; rr < r1; ++rr) {
-    const S* q[7];
-    for (int k = 0; k < 7; ++k) q[k] = (const S*)(base + k * planes.strides[1] + rr * planes.strides[2]);
-    const S *qux = q[0], *quy = q[1], *quz = q[2], *qvx = q[3], *qvy = q[4], *qvz = q[5], *qz = q[6];
-    const wp::uint8* orow = (const wp::uint8*)((const char*)ok_d.data + n * ok_d.strides[0] + rr * ok_d.strides[1]);
-    const int adr = rr - r < 0 ? r - rr : rr - r;
-    for (int dc = -half_window; dc <= half_window; ++dc) {
-        const int o = c0 + dc;  // column of lane j: o + j, inside the image for jlo <= j < jhi
-        const int jlo = o < 0 ? -o : 0;
-        const int jhi = width - o < nc ? width - o : nc;
-        const int adc = dc < 0 ? -dc : dc;
-        const S dist = S(adr > adc ? adr : adc);
-        const bool centre = rr == r && dc == 0;
-        for (int j = jlo; j < jhi; ++j) {
-            const int cc = o + j;
-            // Loaded unconditionally (a select of two values, not a conditional load): no masked memory ops.
-            const S a0 = qux[cc], a1 = quy[cc], a2 = quz[cc], b0 = qvx[cc], b1 = qvy[cc], b2 = qvz[cc];
-            const bool take = (orow[cc] != 0) & (centre | (wp::abs(qz[cc] - zc[j]) <= fz[j] * dist));
-            ux[j] = ux[j] + (take ? a0 : zero);
-            uy[j] = uy[j] + (take ? a1 : zero);
-            uz[j] = uz[j] + (take ? a2 : zero);
-            vx[j] = vx[j] + (take ? b0 : zero);
-            vy[j] = vy[j] + (take ? b1 : zero);
-            vz[j] = vz[j] + (take ? b2 : zero);
-        }
-    }
-}
-const wp::uint8* crow = (const wp::uint8*)((const char*)valid.data + n * valid.strides[0] + r * valid.strides[1]) + c0;
-const V* prow = (const V*)((const char*)points.data + n * points.strides[0] + r * points.strides[1]) + c0;
-V* out = (V*)((char*)normals.data + n * normals.strides[0] + r * normals.strides[1]) + c0;
-const S nan = S(NAN);
-for (int j = 0; j < nc; ++j) {
-    const V w = wp::cross(V(ux[j], uy[j], uz[j]), V(vx[j], vy[j], vz[j]));
-    const S norm = wp::sqrt((w[0] * w[0] + w[1] * w[1]) + w[2] * w[2]);
-    if (crow[j] == 0 || !(norm > zero)) {
-        out[j] = V(nan, nan, nan);
-        continue;
-    }
-    V u(w[0] / norm, w[1] / norm, w[2] / norm);
-    const V p = prow[j];
-    if ((u[0] * p[0] + u[1] * p[1]) + u[2] * p[2] > zero) u = -u;
-    out[j] = u;
-}
-"""
+_GRADIENT_BLOCK_NATIVE = native_source("normals_gradient_block.h")
 
 for _t, _v in ((wp.float32, wp.vec3f), (wp.float64, wp.vec3d)):
     _p3, _u8, _pl = wp.array3d(dtype=_v), wp.array3d(dtype=wp.uint8), wp.array4d(dtype=_t)
