@@ -261,6 +261,21 @@ def test_erode_cross_is_scipys_iterated_binary_erosion(h, w, iterations, seed, f
     np.testing.assert_array_equal(_grasp.erode_cross(mask, iterations), want)
 
 
+def test_points_at_gathers_what_point_at_gives_on_numpy_and_device_points():
+    import jax.numpy as jnp
+
+    rng = np.random.default_rng(4)
+    points = rng.normal(size=(12, 15, 3)).astype(np.float32)
+    valid = rng.random((12, 15)) > 0.3
+    valid[5, 7] = False  # a hole among the pixels: the median of its box
+    pixels = [(0, 0), (5, 7), (11, 14), (3, 9)]
+    want = [_grasp.point_at(points, valid, px) for px in pixels]
+    assert _grasp.points_at(points, valid, pixels) == want
+    got = _grasp.points_at(jnp.asarray(points), valid, pixels)
+    np.testing.assert_array_equal(np.array(got), np.array(want))
+    assert _grasp.points_at(points, valid, []) == []
+
+
 def test_select_grasp_tells_a_point_cloud_from_a_batch_and_a_narrow_frame(scenes):
     with pytest.raises(ValueError, match="pass points="):
         wj.select_grasp(np.full((4, 9, 3), 0.7))  # [H, W, 3] as depth: an organised point cloud

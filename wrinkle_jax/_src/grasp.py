@@ -131,16 +131,28 @@ def peaks(score, *, top_k=1, nms_radius=16):
 
 
 def point_at(points, valid, pixel, search=7):
-    """3-D point at pixel; at a hole, the median of the valid points in a (2 search + 1)^2 box around it."""
+    """3-D point at pixel; at a hole, the median of the valid points in a (2 search + 1)^2 box around it.
+    points: NumPy, or a JAX array left on its device (only the pixel or the box is fetched)."""
     r, c = pixel
     if valid[r, c]:
-        return tuple(float(x) for x in points[r, c])
+        return tuple(float(x) for x in np.asarray(points[r, c]))
     for rad in (search, 3 * search, max(points.shape[:2])):
         sl = (slice(max(0, r - rad), r + rad + 1), slice(max(0, c - rad), c + rad + 1))
         ok = valid[sl]
         if ok.any():
-            return tuple(float(x) for x in np.median(points[sl][ok], axis=0))
+            return tuple(float(x) for x in np.median(np.asarray(points[sl])[ok], axis=0))
     return (float("nan"),) * 3  # pragma: no cover - check_depth rejects all-invalid depth
+
+
+def points_at(points, valid, pixels, search=7):
+    """`point_at` of each pixel; the valid pixels' points in one gather (one transfer for device points)."""
+    rows = np.array([p[0] for p in pixels], int)
+    cols = np.array([p[1] for p in pixels], int)
+    ok = np.asarray(valid)[rows, cols] if len(pixels) else np.zeros(0, bool)
+    got = np.asarray(points[rows[ok], cols[ok]]) if ok.any() else np.zeros((0, 3))
+    it = iter(got)
+    return [tuple(float(x) for x in next(it)) if k else point_at(points, valid, px, search)
+            for px, k in zip(pixels, ok)]
 
 
 def upsample_nearest(m, stride, shape):
@@ -209,9 +221,8 @@ def _pick(score, points, valid, *, top_k, nms_radius, zero_score):
     if not found:
         raise ValueError(NO_CANDIDATE_MESSAGE)
     return tuple(
-        Candidate(pixel=(int(r), int(c)), point=point_at(points, valid, (r, c)),
-                  score=0.0 if zero_score else float(score[r, c]))
-        for r, c in found
+        Candidate(pixel=(int(r), int(c)), point=pt, score=0.0 if zero_score else float(score[r, c]))
+        for (r, c), pt in zip(found, points_at(points, valid, found))
     )
 
 
@@ -421,7 +432,8 @@ def _device_context(frame, rgb, mask, backend, options, placement="numpy") -> Gr
 def device_scene(frame, rgb, mask, *, keep=False):
     """(cloth mask, plane normal, offset, height, points, median cloth depth) of a NumPy frame [H, W] or a
     batch [N, H, W] (each output with the batch axis first), from one jitted JAX call, as NumPy arrays
-    fetched in one transfer; keep: (those, (z, valid, mask)), the last as the JAX arrays on JAX's default
+    fetched in one transfer, but the points, which stay a JAX array on the device (the candidates fetch
+    their few, `points_at`); keep: (those, (z, valid, mask)), the last as the JAX arrays on JAX's default
     device that the program read and made."""
     import jax
     import jax.numpy as jnp
@@ -430,7 +442,8 @@ def device_scene(frame, rgb, mask, *, keep=False):
     m = None if mask is None else jnp.asarray(np.broadcast_to(to_bool(np, np.asarray(mask)), frame.shape))
     z, valid = jnp.asarray(frame.z), jnp.asarray(frame.valid)
     out = _scene_fn(tuple(frame.intrinsics), rgb01 is not None, m is not None, frame.batched)(z, valid, rgb01, m)
-    host = tuple(jax.device_get(tuple(out)))
+    fetched = jax.device_get(tuple(out[:4]) + (out[5],))
+    host = tuple(fetched[:4]) + (out[4], fetched[4])
     return (host, (z, valid, out[0])) if keep else host
 
 

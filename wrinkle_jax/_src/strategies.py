@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -36,7 +36,8 @@ class GraspContext:
     Attributes:
       frame: the depth as a NumPy Frame (mask: the cloth mask).
       backend: the backend of the entropy maps.
-      points: [H, W, 3] camera-frame points in metres (0 where not valid).
+      points: [H, W, 3] camera-frame points in metres (0 where not valid); NumPy, or on the "jax" and
+        "warp" backends the scene program's JAX array, left on its device (read only by the candidates).
       height: [H, W] metres above the table (NaN at holes); plane: (normal [3], offset).
       options: select_grasp's remaining keywords (window, bins, ..., weights, reach, continuity).
       placement: for "warp", the arrays its kernels take (`dispatch.warp_placement`): "jax" (JAX's
@@ -48,7 +49,7 @@ class GraspContext:
 
     frame: Frame
     backend: str
-    points: np.ndarray
+    points: Any
     height: np.ndarray
     plane: tuple
     options: dict
