@@ -80,9 +80,9 @@ def orient_and_normalize(v: Any, p: Any, ok: bool):
 # +0 never becomes -0, and x + 0 is x).
 NATIVE_BLOCK = 64
 
-_GRADIENT_PLANES_NATIVE = native_source("normals_gradient_planes.h")
+_GRADIENT_PLANES_NATIVE = native_source("normals_block_prelude.h", "normals_gradient_planes.h")
 
-_GRADIENT_BLOCK_NATIVE = native_source("normals_gradient_block.h")
+_GRADIENT_BLOCK_NATIVE = native_source("normals_block_prelude.h", "normals_gradient_block.h")
 
 for _t, _v in ((wp.float32, wp.vec3f), (wp.float64, wp.vec3d)):
     _p3, _u8, _pl = wp.array3d(dtype=_v), wp.array3d(dtype=wp.uint8), wp.array4d(dtype=_t)

@@ -1,10 +1,4 @@
-// normals_gradient_block.h: the body of a wp.func_native snippet (kernels/normals.py; see the comment above _GRADIENT_BLOCK_NATIVE there).
-typedef decltype(factor) S;
-typedef wp::vec_t<3, S> V;
-const int B = 64;
-const int height = ok_d.shape[1], width = ok_d.shape[2];
-const int c0 = blk * B;
-const int nc = width - c0 < B ? width - c0 : B;
+// normals_gradient_block.h: the body of a wp.func_native snippet after normals_block_prelude.h (kernels/normals.py; see the comment above _GRADIENT_BLOCK_NATIVE there).
 const S zero = S(0.0);
 S ux[B], uy[B], uz[B], vx[B], vy[B], vz[B], zc[B], fz[B];
 const char* base = (const char*)planes.data + n * planes.strides[0];

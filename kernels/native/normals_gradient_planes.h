@@ -1,10 +1,4 @@
-// normals_gradient_planes.h: the body of a wp.func_native snippet (kernels/normals.py; see the comment above _GRADIENT_PLANES_NATIVE there).
-typedef decltype(factor) S;
-typedef wp::vec_t<3, S> V;
-const int B = 64;
-const int height = points.shape[1], width = points.shape[2];
-const int c0 = blk * B;
-const int nc = width - c0 < B ? width - c0 : B;
+// normals_gradient_planes.h: the body of a wp.func_native snippet after normals_block_prelude.h (kernels/normals.py; see the comment above _GRADIENT_PLANES_NATIVE there).
 const S half = S(0.5), zero = S(0.0);
 const V vzero(zero);
 const char* pbase = (const char*)points.data + n * points.strides[0];
