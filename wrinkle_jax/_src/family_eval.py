@@ -259,8 +259,9 @@ def judge_targets(scenes, targets, *, hand="three_finger", batch=8, stability=Fa
                          "the same settings, or start afresh.")
     batches = list(_batches([k for k in points if k not in verdicts], scenes_by_id, int(batch)))
     if verbose:
-        print(f"physics: {len(points) - len(verdicts)} grasps to simulate (of {len(targets)} chosen; "
-              f"{len(verdicts)} judged before) in {len(batches)} newton models", flush=True)
+        before = f"; {len(verdicts)} judged before" if verdicts else ""
+        print(f"physics: {len(points) - len(verdicts)} grasps to simulate (of {len(targets)} chosen{before}) in "
+              f"{len(batches)} newton models", flush=True)
     for m, keys in enumerate(batches):
         sc, pts = [scenes_by_id[k[0]] for k in keys], [points[k] for k in keys]
         if verbose:
