@@ -9,8 +9,8 @@ after another: the CPU tests of their logic (WarpEntropyConfig.block_forward / b
 """
 from typing import Any
 
-from ._runtime import wp
-from .entropy_engine import SOFT, Window, entropy_value, native_constants, native_source
+from ._runtime import native_source, wp
+from .entropy_engine import SOFT, Window, entropy_value, native_constants
 
 wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
