@@ -8,7 +8,9 @@ Rows (each the median of timed calls after a warm-up call, on the sample scene a
                         batched device call), N = --grasp-batch (CPU default 8, GPU 32)
   wrinkledness batch    `wrinkledness` on [N, H, W] depth with its defaults, N = --batch
   normals + entropy     its two stages called apart on the same batch (estimate_normals + normal_angles,
-                        then angle_entropy), the floor the whole `wrinkledness` call is held to
+                        then angle_entropy with wrinkledness's polar cap), the floor the whole
+                        `wrinkledness` call is held to: the same map (checked before timing), so the
+                        same work
 """
 from __future__ import annotations
 
@@ -43,6 +45,7 @@ def pipeline_rows(args, backends, timed, log):
         depth_b, depth_g, rgb_g, depth_1, rgb_1 = jax.device_put((depth_b, depth_g, rgb_g, depth_1, rgb_1))
     rows = []
     for be in backends:
+        check_same_map(wj, depth_b, sc.intrinsics, be)
         calls = {
             "select_grasp": lambda be=be: wj.select_grasp(depth_1, rgb=rgb_1, intrinsics=sc.intrinsics, backend=be),
             "select_grasp batch": lambda be=be: wj.select_grasp(depth_g, rgb=rgb_g, intrinsics=sc.intrinsics,
@@ -69,9 +72,24 @@ def pipeline_rows(args, backends, timed, log):
 
 
 def _two_stages(wj, depth_b, intrinsics, backend):
+    """`wrinkledness`'s map from its stages called apart, with its defaults: angle_entropy's own polar cap
+    is 0, wrinkledness's 5 degrees, which sends near-vertical normals to a cap bin and changes the work."""
+    import math
+
+    from wrinkle_jax._src.options import DEFAULT_POLAR_CAP_DEG
+
     n = wj.estimate_normals(depth_b, intrinsics=intrinsics, backend=backend)
     inc, az = wj.normal_angles(n, backend=backend)
-    return wj.angle_entropy(inc, az, backend=backend)
+    return wj.angle_entropy(inc, az, backend=backend, polar_cap=math.radians(DEFAULT_POLAR_CAP_DEG))
+
+
+def check_same_map(wj, depth_b, intrinsics, backend):
+    """The two rows time the same work only if they make the same map: raise if they do not."""
+    whole = np.asarray(wj.wrinkledness(depth_b, intrinsics=intrinsics, backend=backend))
+    parts = np.asarray(_two_stages(wj, depth_b, intrinsics, backend))
+    if not np.array_equal(whole, parts, equal_nan=True):
+        raise AssertionError(f"wrinkledness and its stages called apart differ on {backend} (largest difference "
+                             f"{np.nanmax(np.abs(whole - parts)):.3g}): the two rows would time different work")
 
 
 def pipeline_checks(rows, args, verdict):
