@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -67,7 +68,9 @@ class GraspResult:
         for the entropy-based strategies the raw map "wrinkledness" [H', W'] on its stride grid,
         for "reweighted" also "reweighted", and for "graspability", "convexity" and "volume" the
         cues "graspability", "convexity", "volume" and "curvature" (1/m) on the stride grid, for the
-        "learned" strategies "learned", the network's probability [H, W].
+        "learned" strategies "learned", the network's probability [H, W]. A dict on "numpy"; on "jax" and
+        "warp" a read-only Mapping of the same NumPy arrays, fetched from the device when first read
+        (`grasp_maps.Maps`).
       params: the options that produced it, as applied (polar_cap in radians, the default filled in).
       intrinsics: the Intrinsics used (given, recovered from points=, or the assumed Kinect v1 default).
       depth_unit: the metres per stored unit applied to the depth.
@@ -79,7 +82,7 @@ class GraspResult:
     score: float
     strategy: str
     candidates: tuple[Candidate, ...]
-    maps: dict[str, np.ndarray]
+    maps: Mapping[str, np.ndarray]
     params: dict[str, Any]
     intrinsics: Intrinsics | None = None
     depth_unit: float | None = None
@@ -335,6 +338,10 @@ def _select(frame, rgb, mask, backend, options, placement, pick):
         return select_batch(frame, rgb, mask, backend, options, placement=placement, **pick)
     ctx = grasp_context(frame, rgb, mask, backend, options, placement)
     check_stride_on_cloth(options["stride"], ctx.frame.mask, pick["strategy"])
+    if backend != "numpy":  # the maps stay on the device, the peaks run there (grasp_batch.lazy_result)
+        from .grasp_batch import lazy_result
+
+        return lazy_result(dataclasses.replace(ctx, lazy=True), **pick)
     return grasp_result(ctx, REGISTRY[pick["strategy"]](ctx), **pick)
 
 
@@ -343,11 +350,17 @@ def grasp_result(ctx: GraspContext, out, *, strategy, top_k, nms_radius, margin)
     frame = ctx.frame
     maps: dict[str, np.ndarray] = {"mask": frame.mask, "height": ctx.height,
                                    "depth": np.where(frame.valid, frame.z, np.nan), **out.maps}
-    params: dict[str, Any] = {"strategy": strategy, "backend": ctx.backend, "top_k": top_k,
-                              "nms_radius": nms_radius, **out.params}
     score = allowed_score(out.score, mask=frame.mask, stride=out.stride, margin=margin)
     maps["score"] = score
     cands = _pick(score, ctx.points, frame.valid, top_k=top_k, nms_radius=nms_radius, zero_score=out.zero_score)
+    return make_result(ctx, out, cands, maps, strategy=strategy, top_k=top_k, nms_radius=nms_radius)
+
+
+def make_result(ctx: GraspContext, out, cands, maps, *, strategy, top_k, nms_radius) -> GraspResult:
+    """The GraspResult of a frame's context, its strategy's Scores, its candidates (best first) and maps."""
+    frame = ctx.frame
+    params: dict[str, Any] = {"strategy": strategy, "backend": ctx.backend, "top_k": top_k,
+                              "nms_radius": nms_radius, **out.params}
     best = cands[0]
     return GraspResult(pixel=best.pixel, point=best.point, score=best.score, strategy=strategy,
                        candidates=cands, maps=maps, params=params, intrinsics=frame.intrinsics,

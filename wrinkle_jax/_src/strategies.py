@@ -45,6 +45,8 @@ class GraspContext:
       device: None, or (z, valid, mask) as JAX arrays on JAX's default device (the scene program's inputs
         and its mask, `grasp.device_scene`): what the device stages read instead of uploading the host
         copies again.
+      lazy: the strategy may leave its maps JAX arrays on their device, each standing for its float64 host
+        copy (`grasp_maps.Maps` fetches them when a user reads them).
     """
 
     frame: Frame
@@ -55,6 +57,7 @@ class GraspContext:
     options: dict
     placement: str = "numpy"
     device: tuple | None = None
+    lazy: bool = False
 
     @functools.cached_property
     def nopts(self) -> NormalOptions:
@@ -131,8 +134,13 @@ def _entropy_raw(ctx: GraspContext):
 
 
 def _entropy_map(ctx: GraspContext) -> np.ndarray:
-    """The wrinkledness map on the stride grid, float64 NumPy."""
-    return np.asarray(_entropy_raw(ctx), dtype=np.float64)
+    """The wrinkledness map on the stride grid, float64 NumPy (a JAX array left on its device if ctx.lazy)."""
+    return _host64(_entropy_raw(ctx), ctx.lazy)
+
+
+def _host64(a, lazy):
+    """A map as float64 NumPy, or, lazy, a JAX array as it is (`GraspContext.lazy`)."""
+    return a if lazy and not isinstance(a, np.ndarray) else np.asarray(a, dtype=np.float64)
 
 
 def wrinkledness_scores(ctx: GraspContext) -> Scores:
@@ -170,9 +178,9 @@ def _cue_scores(cue: str) -> Callable[[GraspContext], Scores]:
                             reach=v.check_positive_float("reach", o["reach"]), copts=ctx.copts, plane=ctx.plane,
                             reference_depth=o.get("reference_depth"), backend=ctx.backend, placement=ctx.placement,
                             device=ctx.device if ctx.backend == "warp" else None)
-        kept = fetched((g.raw_entropy, g.score, g.convexity, g.volume, g.curvature))  # the maps reported, at once
-        maps = {k: np.asarray(a, np.float64) for k, a in
-                zip(("wrinkledness", "graspability", "convexity", "volume", "curvature"), kept)}
+        kept = (g.raw_entropy, g.score, g.convexity, g.volume, g.curvature)  # the maps reported, fetched at once
+        maps = {k: _host64(a, ctx.lazy) for k, a in zip(("wrinkledness", "graspability", "convexity", "volume",
+                                                          "curvature"), kept if ctx.lazy else fetched(kept))}
         params = dict(_entropy_params(ctx), reach=o["reach"], concavity_scale=o["concavity_scale"],
                       concavity_sigma=o["concavity_sigma"], weights=dict(wts))
         return Scores(maps[cue], ctx.eopts.stride, maps=maps, params=params)

@@ -1,0 +1,118 @@
+"""The last step of `select_grasp` on the device ("jax" and "warp"): the allowed score and its greedy peaks in
+one jitted JAX program over a frame or a batch, fetching only the candidates.
+
+`grasp.allowed_score`, `grasp.peaks` and `grasp.points_at` on the host are the specification (the "numpy"
+backend runs them); this program gives the same pixels in the same order with the same scores
+(`tests/test_grasp_device.py`): the mask's erosion by shifted ANDs with False outside the image (the whole
+mask where erosion empties it), the stride grid (unless it misses the allowed pixels), NaN outside; then,
+top_k times, the first maximum in row-major order (`jnp.argmax`, as `np.argmax`) of the finite scores and
+-inf over its Chebyshev box of nms_radius. It only selects and compares values, so a float32 score gives
+exactly the host's float64 comparisons of the same values. The score map itself stays on the device for
+the lazy maps (`grasp_maps.Maps`).
+"""
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from .grasp import NO_CANDIDATE_MESSAGE, Candidate, point_at
+
+
+def runs_on_device(score) -> bool:
+    """True where the device program gives the host's result exactly: a JAX array, or a NumPy array of a dtype
+    JAX keeps (float32; float64 only with jax_enable_x64). Other scores take the host path."""
+    import jax
+
+    if isinstance(score, jax.Array):
+        return True
+    return np.dtype(jax.dtypes.canonicalize_dtype(score.dtype)) == score.dtype
+
+
+def _erode_cross(mask, iterations):
+    """grasp.erode_cross in JAX: the cross-shaped erosion, False outside the image."""
+    import jax
+    import jax.numpy as jnp
+
+    def step(_, e):
+        p = jnp.pad(e, 1, constant_values=False)
+        return e & p[:-2, 1:-1] & p[2:, 1:-1] & p[1:-1, :-2] & p[1:-1, 2:]
+
+    return jax.lax.fori_loop(0, iterations, step, mask)
+
+
+def _frame_pick(score, mask, valid, points, *, stride, margin, top_k, nms_radius):
+    """One frame: (allowed score [H, W], flat pixel indices [top_k], found [top_k], scores, points [top_k, 3],
+    validity at the pixels)."""
+    import jax
+    import jax.numpy as jnp
+
+    h, w = mask.shape
+    rows, cols = jnp.arange(h)[:, None], jnp.arange(w)[None, :]
+    allowed = mask
+    if margin > 0:
+        eroded = _erode_cross(mask, margin)
+        allowed = jnp.where(jnp.any(eroded), eroded, mask)
+    full = score
+    if stride > 1:
+        full = jnp.repeat(jnp.repeat(score, stride, axis=0), stride, axis=1)[:h, :w]
+        on_grid = allowed & (rows % stride == 0) & (cols % stride == 0)
+        allowed = jnp.where(jnp.any(on_grid), on_grid, allowed)
+    full = jnp.where(allowed, full, jnp.asarray(jnp.nan, full.dtype))
+    neg = jnp.asarray(-jnp.inf, full.dtype)
+
+    def body(k, carry):
+        s, idx, found = carry
+        i = jnp.argmax(s)
+        r, c = i // w, i % w
+        idx, found = idx.at[k].set(i), found.at[k].set(jnp.isfinite(s.reshape(-1)[i]))
+        box = (jnp.abs(rows - r) <= nms_radius) & (jnp.abs(cols - c) <= nms_radius)
+        return jnp.where(box, neg, s), idx, found
+
+    init = (jnp.where(jnp.isfinite(full), full, neg), jnp.zeros(top_k, jnp.int32), jnp.zeros(top_k, bool))
+    _, idx, found = jax.lax.fori_loop(0, top_k, body, init)
+    return (full, idx, found, full.reshape(-1)[idx], points.reshape(-1, 3)[idx], valid.reshape(-1)[idx])
+
+
+@functools.cache
+def _pick_fn(batched, stride, margin, top_k, nms_radius):
+    import jax
+
+    fn = functools.partial(_frame_pick, stride=stride, margin=margin, top_k=top_k, nms_radius=nms_radius)
+    return jax.jit(jax.vmap(fn) if batched else fn)
+
+
+def device_pick(score, mask, valid, points, *, stride, margin, top_k, nms_radius):
+    """The allowed score (left on the device) and each frame's candidates before their points' holes are
+    filled: a frame [H', W'] / [H, W] or a batch [N, ...] of score, mask, valid and points [..., H, W, 3]
+    (JAX or NumPy; NumPy goes to JAX's default device). Returns (allowed score, pixels, scores, points, valid)
+    with the last four fetched in one transfer: per frame a list of (row, col), and the found candidates'
+    scores, points [k, 3] and validity."""
+    import jax
+    import jax.numpy as jnp
+
+    batched = np.ndim(mask) == 3
+    fn = _pick_fn(batched, int(stride), int(margin), int(top_k), int(nms_radius))
+    full, *small = fn(jnp.asarray(score), jnp.asarray(mask), jnp.asarray(valid), jnp.asarray(points))
+    idx, found, scores, pts, ok = jax.device_get(small)
+    w = np.shape(mask)[-1]
+    if not batched:
+        idx, found, scores, pts, ok = (a[None] for a in (idx, found, scores, pts, ok))
+    frames = []
+    for f in range(idx.shape[0]):
+        k = int(found[f].sum())  # found is a prefix: once the maximum is -inf it stays so
+        frames.append(([divmod(int(i), w) for i in idx[f, :k]], scores[f, :k], pts[f, :k], ok[f, :k]))
+    return full, frames
+
+
+def candidates_of(picked, points, valid, *, zero_score) -> tuple[Candidate, ...]:
+    """A frame's Candidates from `device_pick`'s per-frame tuple: the gathered point at a valid pixel, and at a
+    hole `grasp.point_at`'s box median over that frame's points (device or host) and host validity."""
+    pixels, scores, pts, ok = picked
+    if not pixels:
+        raise ValueError(NO_CANDIDATE_MESSAGE)
+    return tuple(
+        Candidate(pixel=(int(r), int(c)),
+                  point=tuple(float(x) for x in p) if k else point_at(points, valid, (r, c)),
+                  score=0.0 if zero_score else float(s))
+        for (r, c), s, p, k in zip(pixels, scores, pts, ok))

@@ -1,0 +1,109 @@
+"""`GraspResult.maps` on the "jax" and "warp" backends: a read-only mapping whose maps stay on the device
+until a user reads them.
+
+Why lazy: the maps are most of the bytes a `select_grasp` call makes (several [H, W] float maps a frame),
+and a caller that reads only `.pixel`, `.point` and `.candidates` (a robot's control loop, a sweep) never
+needs them on the host; on a GPU their copy to the host costs more than computing them. So a result holds
+the device arrays, and the first read of any map (one key, `in` excepted, iterating over the values,
+`.items()`, `dict(maps)`, pickling) fetches every pending map of that frame in one `jax.device_get` and
+keeps the NumPy arrays; later reads return those. A frame of a batch holds its batch's device arrays (and
+its index) until its maps are fetched or the result is dropped.
+
+What a user sees is the NumPy path's dict: the same keys in the same order, NumPy arrays of the same
+values and dtypes (a JAX float map a strategy left on the device stands for its float64 host copy, the
+conversion the NumPy path applies), writable copies. It is read-only (a `Mapping`; `dict(maps)` gives a
+dict to change) and pickles as its fetched arrays.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable, Iterator, Mapping
+from typing import Any
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class OnDevice:
+    """A map left on the device: array (a JAX array, or a NumPy one), frame `index` of it (None: all of it),
+    and the dtype of its host copy (None: its own)."""
+
+    array: Any
+    index: int | None = None
+    dtype: Any = None
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Deferred:
+    """A host map computed on first read (fn: no arguments -> NumPy array)."""
+
+    fn: Callable[[], np.ndarray]
+
+
+def host_dtype(a):
+    """The dtype of a strategy map's host copy on the NumPy path: float64 for a JAX array (which a strategy
+    returns only where the NumPy path converts to float64), the array's own for a NumPy one."""
+    return a.dtype if isinstance(a, np.ndarray) else np.dtype(np.float64)
+
+
+@functools.cache
+def _frame_of():
+    import jax
+
+    return jax.jit(lambda arrays, i: [a[i] for a in arrays])
+
+
+class Maps(Mapping):
+    """The maps a grasp was chosen from, NumPy arrays fetched from the device on first read (module docstring:
+    why, and when). entries: name -> NumPy array, `OnDevice` or `Deferred`, in the order users see."""
+
+    __slots__ = ("_entries",)
+
+    def __init__(self, entries: Mapping[str, Any]):
+        self._entries = dict(entries)
+
+    def _fetch(self) -> None:
+        pending = {k: e for k, e in self._entries.items() if isinstance(e, OnDevice)}
+        if pending:
+            import jax
+
+            whole = [k for k, e in pending.items() if e.index is None]
+            parts = [k for k, e in pending.items() if e.index is not None]
+            sliced = []
+            for i in dict.fromkeys(pending[k].index for k in parts):  # one slicing call per frame index
+                keys = [k for k in parts if pending[k].index == i]
+                sliced += list(zip(keys, _frame_of()([pending[k].array for k in keys], i)))
+            got = jax.device_get([pending[k].array for k in whole] + [a for _, a in sliced])
+            for k, a in zip(whole + [k for k, _ in sliced], got):
+                self._entries[k] = np.array(a, dtype=pending[k].dtype)  # a writable copy, as the dict held
+        for k, e in self._entries.items():
+            if isinstance(e, Deferred):
+                self._entries[k] = np.asarray(e.fn())
+
+    @property
+    def fetched(self) -> bool:
+        """True once every map is a NumPy array on the host."""
+        return all(isinstance(e, np.ndarray) for e in self._entries.values())
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        if not isinstance(self._entries[key], np.ndarray):
+            self._fetch()
+        return self._entries[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._entries)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def __contains__(self, key) -> bool:
+        return key in self._entries
+
+    def __reduce__(self):
+        self._fetch()
+        return (Maps, (dict(self._entries),))
+
+    def __repr__(self) -> str:
+        state = "fetched" if self.fetched else "on the device until read"
+        return f"Maps({list(self._entries)}, {state})"
