@@ -63,7 +63,7 @@ def _frame_pick(score, mask, valid, points, *, stride, margin, top_k, nms_radius
 
     def body(k, carry):
         s, idx, found = carry
-        i = jnp.argmax(s)
+        i = jnp.argmax(s).astype(jnp.int32)
         r, c = i // w, i % w
         idx, found = idx.at[k].set(i), found.at[k].set(jnp.isfinite(s.reshape(-1)[i]))
         box = (jnp.abs(rows - r) <= nms_radius) & (jnp.abs(cols - c) <= nms_radius)
