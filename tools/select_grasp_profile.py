@@ -6,9 +6,12 @@
     python tools/select_grasp_profile.py sg.json --kernels             # and two kernels on each placement
 
 Each case is select_grasp with its defaults (the "graspability" strategy, the cloth segmented from the
-colour image) on NumPy inputs and on JAX inputs (jnp.asarray of the same arrays), one frame [H, W] and a
-batch [N, H, W] of sample frames (seeds 0..N-1). Two warm-up calls, then the median of --repeats; the
-call returns NumPy maps, so its time includes every transfer back. The JSON names the JAX devices,
+colour image) on NumPy inputs and on JAX inputs (jnp.asarray of the same arrays; --inputs picks), one frame
+[H, W] and a batch [N, H, W] of sample frames (seeds 0..N-1). Two warm-up calls, then the median of
+--repeats. On "jax" and "warp" the call returns its grasps with the maps left on the device (fetched when
+read, `grasp_maps.Maps`; they come out of the programs the grasp waits for, so nothing is left running):
+its time is what a caller of .pixel/.point/.candidates waits for; --read-maps adds a row per case ("maps":
+"read") timing the call and a read of every map of every result. The JSON names the JAX devices,
 Warp's CUDA device if any, where the warp backend placed its kernels (`dispatch.warp_placement`) and the
 commit (benchmarks/_provenance.py). --kernels also times the Warp wrinkledness (select_grasp's defaults)
 and concavity (sigma window / 5) on one frame of float32 metres, given NumPy arrays (Warp's CPU) and given
@@ -74,12 +77,20 @@ def _cases(args):
     inputs = {"numpy": (one.depth, one.rgb, depth, rgb),
               "jax": tuple(jnp.asarray(a) for a in (one.depth, one.rgb, depth, rgb))}
     for backend in args.backends:
-        for kind, (d1, c1, dn, cn) in inputs.items():
+        for kind in args.inputs:
+            d1, c1, dn, cn = inputs[kind]
             for frames, d, c in ((1, d1, c1), (args.batch, dn, cn)):
                 def call(d=d, c=c, backend=backend):
                     return wj.select_grasp(d, rgb=c, intrinsics=one.intrinsics, backend=backend)
 
                 yield dict(backend=backend, input=kind, frames=frames), call
+                if args.read_maps:
+                    yield dict(backend=backend, input=kind, frames=frames, maps="read"), lambda call=call: _read(call())
+
+
+def _read(results):
+    """Every map of every result, as a user reading them gets them."""
+    return [dict(r.maps) for r in (results if isinstance(results, list) else [results])]
 
 
 def _kernel_rows(args):
@@ -125,6 +136,9 @@ def main(argv=None):
     p.add_argument("--batch", type=int, default=8, help="frames of the batch case (default 8)")
     p.add_argument("--repeats", type=int, default=5, help="timed calls after the warm-up (median; default 5)")
     p.add_argument("--backends", nargs="+", default=["jax", "warp"], choices=["numpy", "jax", "warp"])
+    p.add_argument("--inputs", nargs="+", default=["numpy", "jax"], choices=["numpy", "jax"],
+                   help="the inputs' kinds: NumPy arrays, JAX arrays (default both)")
+    p.add_argument("--read-maps", action="store_true", help="also time each case with every map read")
     p.add_argument("--profile", action="store_true", help="print a cProfile of one warp call (one frame, NumPy) "
                    "and of one batch call per backend")
     p.add_argument("--kernels", action="store_true", help="time two Warp kernels on NumPy and on JAX arrays")
@@ -145,7 +159,7 @@ def main(argv=None):
                    frames_per_s=case["frames"] / med, seconds=times)
         rows.append(row)
         print(f"{case['backend']:5s} {case['input']:5s} x{case['frames']:<3d} {row['ms_per_frame']:9.1f} ms a frame "
-              f"{row['frames_per_s']:8.1f} fps", flush=True)
+              f"{row['frames_per_s']:8.1f} fps{'  (maps read)' if case.get('maps') else ''}", flush=True)
     info["rows"] = rows
     if args.kernels:
         info["kernels"] = _kernel_rows(args)
@@ -153,7 +167,8 @@ def main(argv=None):
         for key, pick in (("profile_warp", lambda c: c["backend"] == "warp" and c["frames"] == 1),
                           *((f"profile_{b}_batch", lambda c, b=b: c["backend"] == b and c["frames"] > 1)
                             for b in args.backends if b != "numpy")):
-            call = next((c for case, c in _cases(args) if case["input"] == "numpy" and pick(case)), None)
+            call = next((c for case, c in _cases(args) if case["input"] == args.inputs[0] and not case.get("maps")
+                         and pick(case)), None)
             if call is not None:
                 info[key] = _profiled(call)
                 print(f"== {key}\n{info[key]}")
