@@ -4,6 +4,7 @@
     python tools/select_grasp_profile.py sg.json --profile             # and cProfiles: warp x1, each backend's batch
     python tools/select_grasp_profile.py sg.json --shape 120 160 --batch 2 --repeats 3   # a quick check
     python tools/select_grasp_profile.py sg.json --kernels             # and two kernels on each placement
+    python tools/select_grasp_profile.py sg.json --last-step --backends jax --inputs numpy  # the last step alone
 
 Each case is select_grasp with its defaults (the "graspability" strategy, the cloth segmented from the
 colour image) on NumPy inputs and on JAX inputs (jnp.asarray of the same arrays; --inputs picks), one frame
@@ -117,6 +118,51 @@ def _kernel_rows(args):
     return rows
 
 
+def _last_step_rows(args):
+    """The last step of a batch alone, host against device, alternated call by call on one batch's maps (the
+    "jax" backend's, "graspability", top_k 5, nms_radius 33, margin 3): "host" fetches the score maps and
+    runs grasp.allowed_score and grasp._pick frame by frame, as the eager path did; "device" runs
+    grasp_device.device_pick over the batch and fetches the candidates only."""
+    import jax
+    import numpy as np
+
+    from wrinkle_jax._src import grasp
+    from wrinkle_jax._src.grasp_device import candidates_of, device_pick
+
+    _, depth, rgb = _scenes(args.shape, args.batch)
+    one = _scenes(args.shape, 1)[0]
+    from wrinkle_jax._src.frame import make_frame
+
+    frame = make_frame(depth, intrinsics=one.intrinsics)
+    (masks, _, _, _, points, _), (z, valid, mask) = grasp.device_scene(frame, rgb, None, keep=True)
+    score = jax.numpy.asarray(np.stack([r.maps["graspability"] for r in
+                                        grasp.select_grasp(depth, rgb=rgb, intrinsics=one.intrinsics, backend="jax")]),
+                              jax.numpy.float32)
+    hvalid = np.asarray(frame.valid)
+    pick = dict(top_k=5, nms_radius=33)
+
+    def host():
+        maps = np.asarray(jax.device_get(score), np.float64)
+        return [grasp._pick(grasp.allowed_score(maps[i], mask=masks[i], margin=3), points[i], hvalid[i],
+                            zero_score=False, **pick) for i in range(len(maps))]
+
+    def device():
+        _, picked = device_pick(score, mask, valid, points, stride=1, margin=3, **pick)
+        return [candidates_of(p, points[i], hvalid[i], zero_score=False) for i, p in enumerate(picked)]
+
+    assert host() == device()  # the same candidates (also the warm-up of both)
+    times = {"host": [], "device": []}
+    for _ in range(args.repeats):
+        for name, fn in (("host", host), ("device", device)):
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    rows = [dict(last_step=k, frames=args.batch, median_s=statistics.median(t), seconds=t) for k, t in times.items()]
+    for r in rows:
+        print(f"last step {r['last_step']:6s} x{args.batch:<3d} {1e3 * r['median_s']:9.1f} ms a batch", flush=True)
+    return rows
+
+
 def _profiled(call, lines=40):
     """cProfile of one call after a warm-up, sorted by cumulative time: its text."""
     call()
@@ -139,6 +185,7 @@ def main(argv=None):
     p.add_argument("--inputs", nargs="+", default=["numpy", "jax"], choices=["numpy", "jax"],
                    help="the inputs' kinds: NumPy arrays, JAX arrays (default both)")
     p.add_argument("--read-maps", action="store_true", help="also time each case with every map read")
+    p.add_argument("--last-step", action="store_true", help="time a batch's last step alone, host against device")
     p.add_argument("--profile", action="store_true", help="print a cProfile of one warp call (one frame, NumPy) "
                    "and of one batch call per backend")
     p.add_argument("--kernels", action="store_true", help="time two Warp kernels on NumPy and on JAX arrays")
@@ -163,6 +210,8 @@ def main(argv=None):
     info["rows"] = rows
     if args.kernels:
         info["kernels"] = _kernel_rows(args)
+    if args.last_step:
+        info["last_step"] = _last_step_rows(args)
     if args.profile:  # one frame on warp, and the batch on every backend asked for (NumPy inputs)
         for key, pick in (("profile_warp", lambda c: c["backend"] == "warp" and c["frames"] == 1),
                           *((f"profile_{b}_batch", lambda c, b=b: c["backend"] == b and c["frames"] > 1)

@@ -61,16 +61,21 @@ def _frame_pick(score, mask, valid, points, *, stride, margin, top_k, nms_radius
     full = jnp.where(allowed, full, jnp.asarray(jnp.nan, full.dtype))
     neg = jnp.asarray(-jnp.inf, full.dtype)
 
-    def body(k, carry):
-        s, idx, found = carry
+    def body(carry):
+        k, s, idx, found = carry
         i = jnp.argmax(s).astype(jnp.int32)
         r, c = i // w, i % w
         idx, found = idx.at[k].set(i), found.at[k].set(jnp.isfinite(s.reshape(-1)[i]))
         box = (jnp.abs(rows - r) <= nms_radius) & (jnp.abs(cols - c) <= nms_radius)
-        return jnp.where(box, neg, s), idx, found
+        return k + 1, jnp.where(box, neg, s), idx, found
 
-    init = (jnp.where(jnp.isfinite(full), full, neg), jnp.zeros(top_k, jnp.int32), jnp.zeros(top_k, bool))
-    _, idx, found = jax.lax.fori_loop(0, top_k, body, init)
+    def more(carry):  # as peaks' loop: top_k times, or until the map runs out of finite values
+        k, _, _, found = carry
+        return (k < top_k) & ((k == 0) | found[jnp.maximum(k - 1, 0)])
+
+    init = (jnp.int32(0), jnp.where(jnp.isfinite(full), full, neg), jnp.zeros(top_k, jnp.int32),
+            jnp.zeros(top_k, bool))
+    _, _, idx, found = jax.lax.while_loop(more, body, init)
     return (full, idx, found, full.reshape(-1)[idx], points.reshape(-1, 3)[idx], valid.reshape(-1)[idx])
 
 
