@@ -30,25 +30,21 @@ def runs_on_device(score) -> bool:
 
 
 def _erode_cross(mask, iterations):
-    """grasp.erode_cross in JAX: the cross-shaped erosion, False outside the image."""
-    import jax
+    """grasp.erode_cross in JAX: the cross-shaped erosion, False outside the image (padded once, each
+    iteration one pixel smaller: what XLA fuses best)."""
     import jax.numpy as jnp
 
-    def step(_, e):
-        p = jnp.pad(e, 1, constant_values=False)
-        return e & p[:-2, 1:-1] & p[2:, 1:-1] & p[1:-1, :-2] & p[1:-1, 2:]
+    e = jnp.pad(mask, iterations, constant_values=False)
+    for _ in range(iterations):
+        e = e[1:-1, 1:-1] & e[:-2, 1:-1] & e[2:, 1:-1] & e[1:-1, :-2] & e[1:-1, 2:]
+    return e
 
-    return jax.lax.fori_loop(0, iterations, step, mask)
 
-
-def _frame_pick(score, mask, valid, points, *, stride, margin, top_k, nms_radius):
-    """One frame: (allowed score [H, W], flat pixel indices [top_k], found [top_k], scores, points [top_k, 3],
-    validity at the pixels)."""
-    import jax
+def _allowed(score, mask, *, stride, margin):
+    """grasp.allowed_score in JAX: [H, W], NaN outside the allowed pixels."""
     import jax.numpy as jnp
 
     h, w = mask.shape
-    rows, cols = jnp.arange(h)[:, None], jnp.arange(w)[None, :]
     allowed = mask
     if margin > 0:
         eroded = _erode_cross(mask, margin)
@@ -56,26 +52,48 @@ def _frame_pick(score, mask, valid, points, *, stride, margin, top_k, nms_radius
     full = score
     if stride > 1:
         full = jnp.repeat(jnp.repeat(score, stride, axis=0), stride, axis=1)[:h, :w]
-        on_grid = allowed & (rows % stride == 0) & (cols % stride == 0)
+        on_grid = allowed & (jnp.arange(h)[:, None] % stride == 0) & (jnp.arange(w)[None, :] % stride == 0)
         allowed = jnp.where(jnp.any(on_grid), on_grid, allowed)
-    full = jnp.where(allowed, full, jnp.asarray(jnp.nan, full.dtype))
+    return jnp.where(allowed, full, jnp.asarray(jnp.nan, full.dtype))
+
+
+def _peaks(full, *, top_k, nms_radius):
+    """grasp.peaks in JAX: (flat indices [top_k], found [top_k], a prefix). The map is padded with nms_radius
+    rows of -inf above and below and keeps each row's maximum: the first maximum in row-major order is the
+    first row holding the largest row maximum, then the first column of it holding that value; a peak's
+    suppression rewrites its 2 nms_radius + 1 rows and their maxima only."""
+    import jax
+    import jax.numpy as jnp
+
+    h, w = full.shape
+    pad, side = nms_radius, 2 * nms_radius + 1
     neg = jnp.asarray(-jnp.inf, full.dtype)
+    s = jnp.pad(jnp.where(jnp.isfinite(full), full, neg), ((pad, pad), (0, 0)), constant_values=neg)
+    cols = jnp.arange(w)[None, :]
 
-    def body(carry):
-        k, s, idx, found = carry
-        i = jnp.argmax(s).astype(jnp.int32)
-        r, c = i // w, i % w
-        idx, found = idx.at[k].set(i), found.at[k].set(jnp.isfinite(s.reshape(-1)[i]))
-        box = (jnp.abs(rows - r) <= nms_radius) & (jnp.abs(cols - c) <= nms_radius)
-        return k + 1, jnp.where(box, neg, s), idx, found
+    def body(k, carry):
+        s, rmax, idx, found = carry
+        pr = jnp.argmax(rmax).astype(jnp.int32)  # a padded row: row pr - pad
+        c = jnp.argmax(jax.lax.dynamic_index_in_dim(s, pr, 0, keepdims=False)).astype(jnp.int32)
+        r = pr - pad
+        idx, found = idx.at[k].set(r * w + c), found.at[k].set(jnp.isfinite(rmax[pr]))
+        slab = jax.lax.dynamic_slice_in_dim(s, r, side, 0)  # padded rows r .. r + 2 pad: rows r - pad .. r + pad
+        slab = jnp.where(jnp.abs(cols - c) <= nms_radius, neg, slab)
+        return (jax.lax.dynamic_update_slice_in_dim(s, slab, r, 0),
+                jax.lax.dynamic_update_slice_in_dim(rmax, slab.max(axis=1), r, 0), idx, found)
 
-    def more(carry):  # as peaks' loop: top_k times, or until the map runs out of finite values
-        k, _, _, found = carry
-        return (k < top_k) & ((k == 0) | found[jnp.maximum(k - 1, 0)])
+    # top_k steps (a fori_loop: under vmap a while_loop would select every frame's whole map at each step).
+    # Once the map runs out of finite values every later step finds none (peaks stops there): a prefix.
+    init = (s, s.max(axis=1), jnp.zeros(top_k, jnp.int32), jnp.zeros(top_k, bool))
+    _, _, idx, found = jax.lax.fori_loop(0, top_k, body, init)
+    return idx, found
 
-    init = (jnp.int32(0), jnp.where(jnp.isfinite(full), full, neg), jnp.zeros(top_k, jnp.int32),
-            jnp.zeros(top_k, bool))
-    _, _, idx, found = jax.lax.while_loop(more, body, init)
+
+def _frame_pick(score, mask, valid, points, *, stride, margin, top_k, nms_radius):
+    """One frame: (allowed score [H, W], flat pixel indices [top_k], found [top_k], scores, points [top_k, 3],
+    validity at the pixels)."""
+    full = _allowed(score, mask, stride=stride, margin=margin)
+    idx, found = _peaks(full, top_k=top_k, nms_radius=nms_radius)
     return (full, idx, found, full.reshape(-1)[idx], points.reshape(-1, 3)[idx], valid.reshape(-1)[idx])
 
 
