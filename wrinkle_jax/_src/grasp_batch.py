@@ -84,19 +84,17 @@ def select_batch(frame, rgb, mask, backend, options, *, strategy, top_k, nms_rad
     return results
 
 
-def lazy_result(ctx: GraspContext, out: Scores | None = None, *, strategy, top_k, nms_radius, margin,
-                device=None) -> GraspResult:
+def lazy_result(ctx: GraspContext, out: Scores | None = None, *, strategy, top_k, nms_radius, margin) -> GraspResult:
     """The GraspResult of one frame on "jax" or "warp" (ctx.lazy): its strategy's Scores (out, or computed),
-    the allowed score and its peaks on the device (`grasp_device`), the maps left there (`grasp_maps.Maps`);
-    a score the device program cannot take exactly takes the host's `grasp_result`. device: (mask, valid) on
-    the device (default: the context's own, or its host copies uploaded)."""
+    the allowed score and its peaks on the device (`grasp_device`; the mask and validity the context holds
+    there, else its host copies), the maps left there (`grasp_maps.Maps`); a score the device program cannot
+    take exactly takes the host's `grasp_result`."""
     out = REGISTRY[strategy](ctx) if out is None else out
     pick = dict(strategy=strategy, top_k=top_k, nms_radius=nms_radius)
     if not runs_on_device(out.score):
         res = grasp_result(ctx, out, margin=margin, **pick)
         return dataclasses.replace(res, maps=Maps(res.maps))
-    if device is None:
-        device = (ctx.device[2], ctx.device[1]) if ctx.device is not None else (ctx.frame.mask, ctx.frame.valid)
+    device = (ctx.device[2], ctx.device[1]) if ctx.device is not None else (ctx.frame.mask, ctx.frame.valid)
     full, (picked,) = device_pick(out.score, *device, ctx.points, stride=out.stride, margin=margin, top_k=top_k,
                                   nms_radius=nms_radius)
     cands = candidates_of(picked, ctx.points, ctx.frame.valid, zero_score=out.zero_score)
@@ -121,8 +119,8 @@ def _group_results(ctxs, out: Scores, device, points, idx, n, *, strategy, top_k
     for j, (i, ctx) in enumerate(zip(idx, ctxs)):
         with frame_errors(i, n):
             cands = candidates_of(picked[j], ctx.points, ctx.frame.valid, zero_score=out.zero_score)
-        one = Scores(out.score, out.stride, params=copy.deepcopy(out.params), zero_score=out.zero_score)
-        results.append(make_result(ctx, one, cands, Maps(_entries(ctx, out, full, j)), **pick))
+        own = dataclasses.replace(out, params=copy.deepcopy(out.params))  # each result its own params
+        results.append(make_result(ctx, own, cands, Maps(_entries(ctx, out, full, j)), **pick))
     return results
 
 

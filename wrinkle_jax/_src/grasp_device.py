@@ -5,10 +5,12 @@ one jitted JAX program over a frame or a batch, fetching only the candidates.
 backend runs them); this program gives the same pixels in the same order with the same scores
 (`tests/test_grasp_device.py`): the mask's erosion by shifted ANDs with False outside the image (the whole
 mask where erosion empties it), the stride grid (unless it misses the allowed pixels), NaN outside; then,
-top_k times, the first maximum in row-major order (`jnp.argmax`, as `np.argmax`) of the finite scores and
--inf over its Chebyshev box of nms_radius. It only selects and compares values, so a float32 score gives
-exactly the host's float64 comparisons of the same values. The score map itself stays on the device for
-the lazy maps (`grasp_maps.Maps`).
+top_k times, the first maximum in row-major order of the finite scores (np.argmax's tie-break: the first
+row holding the largest row maximum, its first column holding it) and -inf over its Chebyshev box of
+nms_radius. It only selects and compares values, so a float32 score gives exactly the host's float64
+comparisons of the same values; a score it cannot hold exactly (float64 without jax_enable_x64) takes the
+host path (`runs_on_device`). The score map itself stays on the device for the lazy maps
+(`grasp_maps.Maps`).
 """
 from __future__ import annotations
 
