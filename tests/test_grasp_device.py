@@ -7,8 +7,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import bool_maps, paint, rectangles
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 import wrinkle_jax as wj
 from wrinkle_jax._src import grasp as _grasp
@@ -18,29 +20,31 @@ from wrinkle_jax._src.grasp_maps import Deferred, Maps, OnDevice
 SHAPES = [(7, 9), (12, 10), (16, 21)]  # few shapes: each (shape, option) set compiles once
 
 
+SPECIAL = {-1: np.nan, -2: np.inf, -3: -np.inf}
+
+
 @st.composite
 def cases(draw):
+    """Frames of drawn arrays (so a failure shrinks): scores from a few levels (equal maxima planted) or many,
+    NaN / inf / -inf among them, float32 or float64; masks drawn sparse, dense or per pixel plus painted
+    blobs (erosion keeps their inside); holes in the validity; points distinct at every pixel."""
     n = draw(st.integers(1, 3))
     h, w = draw(st.sampled_from(SHAPES))
     stride = draw(st.integers(1, 4))
     hs, ws = -(-h // stride), -(-w // stride)
-    seed = draw(st.integers(0, 2**32 - 1))
-    rng = np.random.default_rng(seed)
-    # Ties: scores from a few levels (equal maxima planted), a few NaN / inf, in float32 or float64.
     levels = draw(st.sampled_from([2, 3, 50]))
-    score = rng.integers(0, levels, size=(n, hs, ws)).astype(draw(st.sampled_from([np.float32, np.float64])))
-    score[rng.random(score.shape) < draw(st.sampled_from([0.0, 0.1, 0.6]))] = np.nan
-    score[rng.random(score.shape) < 0.03] = np.inf
-    score[rng.random(score.shape) < 0.03] = -np.inf
-    mask = rng.random((n, h, w)) < draw(st.sampled_from([0.1, 0.5, 0.95]))
-    if draw(st.booleans()):  # a blob: erosion keeps its inside
-        r0, c0 = rng.integers(0, h // 2), rng.integers(0, w // 2)
-        mask[:, r0:r0 + h // 2, c0:c0 + w // 2] = True
+    codes = draw(hnp.arrays(np.int8, (n, hs, ws), elements=st.integers(-3, levels - 1)))
+    score = codes.astype(draw(st.sampled_from([np.float32, np.float64])))
+    for code, value in SPECIAL.items():
+        score[codes == code] = value
+    mask = draw(bool_maps((n, h, w), sparse=draw(st.sampled_from([None, True, False]))))
+    mask |= paint((h, w), draw(rectangles((h, w), max_count=2)))
     for f in range(n):
-        mask[f, rng.integers(h), rng.integers(w)] = True  # never empty (the caller's check)
-    valid = rng.random((n, h, w)) < draw(st.sampled_from([0.3, 0.9, 1.0]))  # holes
+        if not mask[f].any():
+            mask[f, draw(st.integers(0, h - 1)), draw(st.integers(0, w - 1))] = True  # never empty (the caller's check)
+    valid = draw(bool_maps((n, h, w), sparse=draw(st.sampled_from([None, False]))))
     valid[:, 0, 0] = True  # the box median always finds a point (check_depth rejects an all-hole frame)
-    points = rng.normal(size=(n, h, w, 3)).astype(np.float32)
+    points = np.arange(n * h * w * 3, dtype=np.float32).reshape(n, h, w, 3) / 7
     opts = dict(stride=stride, margin=draw(st.integers(0, 4)), top_k=draw(st.integers(1, 6)),
                 nms_radius=draw(st.integers(0, 5)))
     return score, mask, valid, points, opts
@@ -67,7 +71,7 @@ def device_last_step(score, mask, valid, points, *, zero_score=False, **opts):
     return np.asarray(full), out
 
 
-@settings(max_examples=60)
+@settings(max_examples=min(60, 2 * settings.default.max_examples))
 @given(cases())
 def test_device_last_step_is_the_hosts(case):
     score, mask, valid, points, opts = case

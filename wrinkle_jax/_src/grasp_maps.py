@@ -7,7 +7,8 @@ needs them on the host; on a GPU their copy to the host costs more than computin
 the device arrays, and the first read of any map (one key, `in` excepted, iterating over the values,
 `.items()`, `dict(maps)`, pickling) fetches every pending map of that frame in one `jax.device_get` and
 keeps the NumPy arrays; later reads return those. A frame of a batch holds its batch's device arrays (and
-its index) until its maps are fetched or the result is dropped.
+its index) until its maps are fetched or the result is dropped: a caller that keeps many results without
+reading their maps keeps that device memory (`dict(res.maps)` moves a result's maps to the host).
 
 What a user sees is the NumPy path's dict: the same keys in the same order, NumPy arrays of the same
 values and dtypes (a JAX float map a strategy left on the device stands for its float64 host copy, the
