@@ -4,11 +4,15 @@
     python tools/select_grasp_profile.py sg.json --profile             # and cProfiles: warp x1, each backend's batch
     python tools/select_grasp_profile.py sg.json --shape 120 160 --batch 2 --repeats 3   # a quick check
     python tools/select_grasp_profile.py sg.json --kernels             # and two kernels on each placement
+    python tools/select_grasp_profile.py sg.json --last-step --backends jax --inputs numpy  # the last step alone
 
 Each case is select_grasp with its defaults (the "graspability" strategy, the cloth segmented from the
-colour image) on NumPy inputs and on JAX inputs (jnp.asarray of the same arrays), one frame [H, W] and a
-batch [N, H, W] of sample frames (seeds 0..N-1). Two warm-up calls, then the median of --repeats; the
-call returns NumPy maps, so its time includes every transfer back. The JSON names the JAX devices,
+colour image) on NumPy inputs and on JAX inputs (jnp.asarray of the same arrays; --inputs picks), one frame
+[H, W] and a batch [N, H, W] of sample frames (seeds 0..N-1). Two warm-up calls, then the median of
+--repeats. On "jax" and "warp" the call returns its grasps with the maps left on the device (fetched when
+read, `grasp_maps.Maps`; they come out of the programs the grasp waits for, so nothing is left running):
+its time is what a caller of .pixel/.point/.candidates waits for; --read-maps adds a row per case ("maps":
+"read") timing the call and a read of every map of every result. The JSON names the JAX devices,
 Warp's CUDA device if any, where the warp backend placed its kernels (`dispatch.warp_placement`) and the
 commit (benchmarks/_provenance.py). --kernels also times the Warp wrinkledness (select_grasp's defaults)
 and concavity (sigma window / 5) on one frame of float32 metres, given NumPy arrays (Warp's CPU) and given
@@ -74,12 +78,20 @@ def _cases(args):
     inputs = {"numpy": (one.depth, one.rgb, depth, rgb),
               "jax": tuple(jnp.asarray(a) for a in (one.depth, one.rgb, depth, rgb))}
     for backend in args.backends:
-        for kind, (d1, c1, dn, cn) in inputs.items():
+        for kind in args.inputs:
+            d1, c1, dn, cn = inputs[kind]
             for frames, d, c in ((1, d1, c1), (args.batch, dn, cn)):
                 def call(d=d, c=c, backend=backend):
                     return wj.select_grasp(d, rgb=c, intrinsics=one.intrinsics, backend=backend)
 
                 yield dict(backend=backend, input=kind, frames=frames), call
+                if args.read_maps:
+                    yield dict(backend=backend, input=kind, frames=frames, maps="read"), lambda call=call: _read(call())
+
+
+def _read(results):
+    """Every map of every result, as a user reading them gets them."""
+    return [dict(r.maps) for r in (results if isinstance(results, list) else [results])]
 
 
 def _kernel_rows(args):
@@ -106,6 +118,51 @@ def _kernel_rows(args):
     return rows
 
 
+def _last_step_rows(args):
+    """The last step of a batch alone, host against device, alternated call by call on one batch's maps (the
+    "jax" backend's, "graspability", top_k 5, nms_radius 33, margin 3): "host" fetches the score maps and
+    runs grasp.allowed_score and grasp._pick frame by frame, as the eager path did; "device" runs
+    grasp_device.device_pick over the batch and fetches the candidates only."""
+    import jax
+    import numpy as np
+
+    from wrinkle_jax._src import grasp
+    from wrinkle_jax._src.grasp_device import candidates_of, device_pick
+
+    _, depth, rgb = _scenes(args.shape, args.batch)
+    one = _scenes(args.shape, 1)[0]
+    from wrinkle_jax._src.frame import make_frame
+
+    frame = make_frame(depth, intrinsics=one.intrinsics)
+    (masks, _, _, _, points, _), (z, valid, mask) = grasp.device_scene(frame, rgb, None, keep=True)
+    score = jax.numpy.asarray(np.stack([r.maps["graspability"] for r in
+                                        grasp.select_grasp(depth, rgb=rgb, intrinsics=one.intrinsics, backend="jax")]),
+                              jax.numpy.float32)
+    hvalid = np.asarray(frame.valid)
+    pick = dict(top_k=5, nms_radius=33)
+
+    def host():
+        maps = np.asarray(jax.device_get(score), np.float64)
+        return [grasp._pick(grasp.allowed_score(maps[i], mask=masks[i], margin=3), points[i], hvalid[i],
+                            zero_score=False, **pick) for i in range(len(maps))]
+
+    def device():
+        _, picked = device_pick(score, mask, valid, points, stride=1, margin=3, **pick)
+        return [candidates_of(p, points[i], hvalid[i], zero_score=False) for i, p in enumerate(picked)]
+
+    assert host() == device()  # the same candidates (also the warm-up of both)
+    times = {"host": [], "device": []}
+    for _ in range(args.repeats):
+        for name, fn in (("host", host), ("device", device)):
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    rows = [dict(last_step=k, frames=args.batch, median_s=statistics.median(t), seconds=t) for k, t in times.items()]
+    for r in rows:
+        print(f"last step {r['last_step']:6s} x{args.batch:<3d} {1e3 * r['median_s']:9.1f} ms a batch", flush=True)
+    return rows
+
+
 def _profiled(call, lines=40):
     """cProfile of one call after a warm-up, sorted by cumulative time: its text."""
     call()
@@ -125,6 +182,10 @@ def main(argv=None):
     p.add_argument("--batch", type=int, default=8, help="frames of the batch case (default 8)")
     p.add_argument("--repeats", type=int, default=5, help="timed calls after the warm-up (median; default 5)")
     p.add_argument("--backends", nargs="+", default=["jax", "warp"], choices=["numpy", "jax", "warp"])
+    p.add_argument("--inputs", nargs="+", default=["numpy", "jax"], choices=["numpy", "jax"],
+                   help="the inputs' kinds: NumPy arrays, JAX arrays (default both)")
+    p.add_argument("--read-maps", action="store_true", help="also time each case with every map read")
+    p.add_argument("--last-step", action="store_true", help="time a batch's last step alone, host against device")
     p.add_argument("--profile", action="store_true", help="print a cProfile of one warp call (one frame, NumPy) "
                    "and of one batch call per backend")
     p.add_argument("--kernels", action="store_true", help="time two Warp kernels on NumPy and on JAX arrays")
@@ -145,15 +206,18 @@ def main(argv=None):
                    frames_per_s=case["frames"] / med, seconds=times)
         rows.append(row)
         print(f"{case['backend']:5s} {case['input']:5s} x{case['frames']:<3d} {row['ms_per_frame']:9.1f} ms a frame "
-              f"{row['frames_per_s']:8.1f} fps", flush=True)
+              f"{row['frames_per_s']:8.1f} fps{'  (maps read)' if case.get('maps') else ''}", flush=True)
     info["rows"] = rows
     if args.kernels:
         info["kernels"] = _kernel_rows(args)
+    if args.last_step:
+        info["last_step"] = _last_step_rows(args)
     if args.profile:  # one frame on warp, and the batch on every backend asked for (NumPy inputs)
         for key, pick in (("profile_warp", lambda c: c["backend"] == "warp" and c["frames"] == 1),
                           *((f"profile_{b}_batch", lambda c, b=b: c["backend"] == b and c["frames"] > 1)
                             for b in args.backends if b != "numpy")):
-            call = next((c for case, c in _cases(args) if case["input"] == "numpy" and pick(case)), None)
+            call = next((c for case, c in _cases(args) if case["input"] == args.inputs[0] and not case.get("maps")
+                         and pick(case)), None)
             if call is not None:
                 info[key] = _profiled(call)
                 print(f"== {key}\n{info[key]}")
