@@ -487,3 +487,23 @@ def test_towels_copied_from_one_built_towel_make_the_model_of_the_one_by_one_bui
     assert [g.numpy().tolist() for g in a.particle_color_groups] == [g.numpy().tolist() for g in b.particle_color_groups]
     np.testing.assert_allclose(b.particle_q.numpy()[30:60], (poses[1] + offsets[1]).astype(np.float32))
     assert not np.allclose(b.particle_mass.numpy()[:30], b.particle_mass.numpy()[30:60])  # two materials
+
+
+def test_newton_modules_compile_without_adjoints_and_others_keep_theirs(small_drop):
+    """forward_only_newton: after a drop every Warp module holding a newton kernel has no backward pass
+    (its compile is several times faster); a module of another package keeps its own option."""
+    import warp as wp
+    from warp._src.context import user_modules
+
+    from wrinkle_jax._src.cloth.sim import forward_only_newton
+
+    @wp.kernel(module="unique")
+    def _not_newtons(a: wp.array(dtype=float)):
+        a[wp.tid()] = 1.0
+
+    forward_only_newton(wp)
+    newtons = [m for m in user_modules.values()
+               if any(k.func.__module__.startswith("newton.") for k in m.kernels.values())]
+    assert len(newtons) > 5  # the solver's, the contacts', the collision pipeline's
+    assert not [m.name for m in newtons if m.options["enable_backward"]]
+    assert _not_newtons.module.options["enable_backward"] == wp.config.enable_backward

@@ -50,7 +50,7 @@ import numpy as np
 from wrinkle_jax._src.cloth.contact_filter import ring_filters
 from wrinkle_jax._src.cloth.reach import _reach
 from wrinkle_jax._src.cloth.scene import ClothScene, as_scene
-from wrinkle_jax._src.cloth.sim import TowelConfig, _import_newton, build_model, collision_pipeline
+from wrinkle_jax._src.cloth.sim import TowelConfig, _import_newton, build_model, collision_pipeline, forward_only_newton
 from wrinkle_jax._src.cloth.state import ClothState
 
 HANDS = ("three_finger", "parallel_jaw")
@@ -330,6 +330,7 @@ def _grasp_model(scenes, offsets, cfg: TowelConfig, g: Gripper, quats, times=Non
         particle_external_edge_contact_filtering_map=edge_filter,
         friction_epsilon=cfg.friction_epsilon, integrate_with_external_rigid_solver=True,
         collision_pipeline=pipeline)
+    forward_only_newton(wp)
     times["solver"] = time.perf_counter() - tick
     return model, solver
 

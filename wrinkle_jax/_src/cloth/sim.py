@@ -254,6 +254,26 @@ def _import_newton():
     return require("newton", "sim", "cloth simulation"), wp
 
 
+def forward_only_newton(wp):
+    """Compile newton's Warp modules without their adjoints (backward kernels); call once the solver and
+    its collision pipeline exist (newton makes some of its kernels there), before the first step.
+
+    Nothing here differentiates a simulation, and the adjoint is most of what a contact kernel costs to
+    compile: newton's soft edge contacts took 49 s with it and 10 s without on a CPU, and about four
+    minutes with it on CUDA, before a grasp's first substep. The forward code is the same, so the results
+    are too (tests/test_family_eval.py checks a grasp and a drop bit for bit). Warp lists its modules only
+    in a private table; where that is missing the kernels compile as newton made them."""
+    try:
+        from warp._src.context import user_modules
+    except ImportError:
+        return
+    for m in list(user_modules.values()):
+        if m.options.get("enable_backward") and any(
+                getattr(getattr(k, "func", None), "__module__", "").startswith("newton.")
+                for k in list(m.kernels.values())):
+            wp.set_module_options({"enable_backward": False}, module=m)
+
+
 def collision_pipeline(model, **kw):
     """newton.CollisionPipeline for `model`, with the same contacts on newton 1.8 and 1.9+: 1.9 asks for
     `include_static_kinematic_pairs` (omitting it is deprecated, its default will turn to False) and
@@ -345,6 +365,7 @@ class DropSimulator:
                 particle_self_contact_margin=cfg.self_contact_margin,
                 particle_self_contact_gap=cfg.self_contact_margin,
                 friction_epsilon=cfg.friction_epsilon, collision_pipeline=pipeline)
+            forward_only_newton(wp)
             self.s0, self.s1, self.control = self.model.state(), self.model.state(), self.model.control()
         self.dt = 1.0 / (cfg.fps * cfg.substeps)
         self.capture, self.graph = capture, None
