@@ -495,7 +495,7 @@ def test_newton_modules_compile_without_adjoints_and_others_keep_theirs(small_dr
     import warp as wp
     from warp._src.context import user_modules
 
-    from wrinkle_jax._src.cloth.sim import forward_only_newton
+    from wrinkle_jax._src.cloth.newton_modules import forward_only_newton
 
     @wp.kernel(module="unique")
     def _not_newtons(a: wp.array(dtype=float)):

@@ -50,7 +50,8 @@ import numpy as np
 from wrinkle_jax._src.cloth.contact_filter import ring_filters
 from wrinkle_jax._src.cloth.reach import _reach
 from wrinkle_jax._src.cloth.scene import ClothScene, as_scene
-from wrinkle_jax._src.cloth.sim import TowelConfig, _import_newton, build_model, collision_pipeline, forward_only_newton
+from wrinkle_jax._src.cloth.newton_modules import forward_only_newton
+from wrinkle_jax._src.cloth.sim import TowelConfig, _import_newton, build_model, collision_pipeline
 from wrinkle_jax._src.cloth.state import ClothState
 
 HANDS = ("three_finger", "parallel_jaw")

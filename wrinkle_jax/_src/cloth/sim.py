@@ -37,6 +37,7 @@ import time
 
 import numpy as np
 
+from wrinkle_jax._src.cloth.newton_modules import forward_only_newton
 from wrinkle_jax._src.cloth.state import ClothState
 from wrinkle_jax._src.cloth.towel_builder import add_towels
 
@@ -252,26 +253,6 @@ def _import_newton():
     from ...kernels import _runtime  # noqa: F401  (Warp initialised quiet unless set_verbose)
 
     return require("newton", "sim", "cloth simulation"), wp
-
-
-def forward_only_newton(wp):
-    """Compile newton's Warp modules without their adjoints (backward kernels); call once the solver and
-    its collision pipeline exist (newton makes some of its kernels there), before the first step.
-
-    Nothing here differentiates a simulation, and the adjoint is most of what a contact kernel costs to
-    compile: newton's soft edge contacts took 49 s with it and 10 s without on a CPU, and about four
-    minutes with it on CUDA, before a grasp's first substep. The forward code is the same, so the results
-    are too (tests/test_family_eval.py checks a grasp and a drop bit for bit). Warp lists its modules only
-    in a private table; where that is missing the kernels compile as newton made them."""
-    try:
-        from warp._src.context import user_modules
-    except ImportError:
-        return
-    for m in list(user_modules.values()):
-        if m.options.get("enable_backward") and any(
-                getattr(getattr(k, "func", None), "__module__", "").startswith("newton.")
-                for k in list(m.kernels.values())):
-            wp.set_module_options({"enable_backward": False}, module=m)
 
 
 def collision_pipeline(model, **kw):
