@@ -190,6 +190,34 @@ MAX_DIRECTIONS = 48
 _vec_dirs = wp.types.vector(length=MAX_DIRECTIONS, dtype=wp.float32)
 
 
+@wp.func
+def _best_rotation(drops: _vec_dirs, sups: _vec_dirs, n_dir: int, allowed: float):
+    """(max over the hand's rotations of its three fingers' smallest drop, the same over the rotations
+    whose fingers' highest support is at most `allowed`; -1e30 where none is)."""
+    third = n_dir / 3
+    best_h = float(-1.0e30)
+    best_f = float(-1.0e30)
+    for a in range(third):
+        hk = wp.min(wp.min(drops[a], drops[a + third]), drops[a + 2 * third])
+        best_h = wp.max(best_h, hk)
+        if wp.max(wp.max(sups[a], sups[a + third]), sups[a + 2 * third]) <= allowed:
+            best_f = wp.max(best_f, hk)
+    return wp.vec2(best_h, best_f)
+
+
+@wp.func
+def _narrowest_pair(cross: _vec_dirs, n_dir: int):
+    """min over opposite directions (k, k + n_dir / 2) with both crossings of their sum; -1 if none."""
+    half = n_dir / 2
+    best_w = float(1.0e30)
+    for k in range(half):
+        if cross[k] >= 0.0 and cross[k + half] >= 0.0:
+            best_w = wp.min(best_w, cross[k] + cross[k + half])
+    if best_w > 1.0e29:
+        return -1.0
+    return best_w
+
+
 @wp.kernel
 def ridge_profiles_kernel(
     top: wp.array2d(dtype=float),
@@ -198,9 +226,12 @@ def ridge_profiles_kernel(
     search_steps: int,
     step: float,
     min_height: float,
+    support: wp.array2d(dtype=float),
+    tip_floor: float,
     ridge_height: wp.array2d(dtype=float),
     width: wp.array2d(dtype=float),
     disk_max: wp.array2d(dtype=float),
+    ridge_floor: wp.array2d(dtype=float),
 ):
     """One thread per world-grid cell: the three-finger closing and the fold's width at the cell.
 
@@ -213,7 +244,12 @@ def ridge_profiles_kernel(
       width = min over opposite pairs (k, k + n_dir / 2) of s_k + s_(k + n/2), s_k the distance (cells)
         to where the profile first falls to h - min_height (linear between samples; -1 when no
         pair has both);
-      disk_max = the highest sample inside the opening (the palm's clearance).
+      disk_max = the highest sample inside the opening (the palm's clearance);
+      ridge_floor = ridge_height over the rotations whose fingers reach h - min_height over the rigid
+        support (`support`, the obstacles' tops; 0 on the table): the highest support within the
+        opening along the three fingers, plus `tip_floor`, is at most h - min_height, or no higher
+        than the support at the cell itself (no obstacle beside the cell holds the hand up);
+        -1e30 when no rotation does. Where support is 0 everywhere it equals ridge_height.
     """
     i, j = wp.tid()
     h = top[i, j]
@@ -221,9 +257,11 @@ def ridge_profiles_kernel(
         ridge_height[i, j] = 0.0
         width[i, j] = -1.0
         disk_max[i, j] = 0.0
+        ridge_floor[i, j] = 0.0
         return
     drops = _vec_dirs()
     cross = _vec_dirs()
+    sups = _vec_dirs()
     zmax = h
     level = h - min_height
     n_steps = search_steps
@@ -234,6 +272,7 @@ def ridge_profiles_kernel(
         di = wp.sin(ang) * step
         dj = wp.cos(ang) * step
         zmin = h
+        smax = float(0.0)
         s_cross = float(-1.0)
         z_prev = h
         for m in range(1, n_steps + 1):
@@ -241,6 +280,7 @@ def ridge_profiles_kernel(
             if m <= reach_steps:
                 zmin = wp.min(zmin, z)
                 zmax = wp.max(zmax, z)
+                smax = wp.max(smax, sample_height(support, float(i) + float(m) * di, float(j) + float(m) * dj))
             if s_cross < 0.0 and z <= level:
                 # linear between the last sample above the level and this one
                 s_cross = (float(m) - (level - z) / wp.max(z_prev - z, 1.0e-12)) * step
@@ -249,22 +289,12 @@ def ridge_profiles_kernel(
                 break
         drops[k] = h - zmin
         cross[k] = s_cross
-    third = n_dir / 3
-    best_h = float(-1.0e30)
-    for a in range(third):
-        hk = wp.min(wp.min(drops[a], drops[a + third]), drops[a + 2 * third])
-        best_h = wp.max(best_h, hk)
-    half = n_dir / 2
-    best_w = float(1.0e30)
-    for k in range(half):
-        if cross[k] >= 0.0 and cross[k + half] >= 0.0:
-            best_w = wp.min(best_w, cross[k] + cross[k + half])
-    ridge_height[i, j] = best_h
-    if best_w > 1.0e29:
-        width[i, j] = -1.0
-    else:
-        width[i, j] = best_w
+        sups[k] = smax
+    best = _best_rotation(drops, sups, n_dir, wp.max(level - tip_floor, support[i, j]))
+    ridge_height[i, j] = best[0]
+    width[i, j] = _narrowest_pair(cross, n_dir)
     disk_max[i, j] = zmax
+    ridge_floor[i, j] = best[1]
 
 
 def build_mesh(points, indices, device="cpu"):
@@ -313,11 +343,17 @@ def cast_vertical_rays(mesh, x0, y0, res, shape, z_start, eps=5e-4, max_hits=16)
     return top.numpy(), layers.numpy()
 
 
-def ridge_profiles(top, n_dir, reach_steps, search_steps, step, min_height, device="cpu"):
-    """Host side of ridge_profiles_kernel: (ridge_height, width, disk_max), width in cells (-1: none)."""
+def ridge_profiles(top, n_dir, reach_steps, search_steps, step, min_height, device="cpu", support=None,
+                   tip_floor=0.0):
+    """Host side of ridge_profiles_kernel: (ridge_height, width, disk_max, ridge_floor), width in cells
+    (-1: none). support: the rigid support's height on the same grid (None: the table, 0)."""
     t = wp.array(np.ascontiguousarray(top, np.float32), dtype=float, device=device)
-    outs = [wp.empty(top.shape, dtype=float, device=device) for _ in range(3)]
+    sup = np.zeros(top.shape, np.float32) if support is None else np.ascontiguousarray(support, np.float32)
+    if sup.shape != top.shape:
+        raise ValueError(f"support must have the top grid's shape {top.shape}, got {sup.shape}.")
+    outs = [wp.empty(top.shape, dtype=float, device=device) for _ in range(4)]
     wp.launch(ridge_profiles_kernel, dim=top.shape,
-              inputs=[t, int(n_dir), int(reach_steps), int(search_steps), float(step), float(min_height)],
+              inputs=[t, int(n_dir), int(reach_steps), int(search_steps), float(step), float(min_height),
+                      wp.array(sup, dtype=float, device=device), float(tip_floor)],
               outputs=outs, device=device)
     return tuple(o.numpy() for o in outs)

@@ -10,6 +10,7 @@ import wrinkle_jax as wj  # noqa: E402
 from wrinkle_jax._src.cloth.cases import CASE_FEATURES, CASE_NAMES, THICKNESS, folded_state, paper_cases  # noqa: E402
 from wrinkle_jax._src.cloth.labels import JUDGE_TOLERANCE, Hand, grasp_labels, judge, mesh_labels  # noqa: E402
 from wrinkle_jax._src.cloth.render import render  # noqa: E402
+from wrinkle_jax._src.cloth.scene import ClothScene, Obstacle  # noqa: E402
 from wrinkle_jax._src.cloth.state import ClothState, heightfield_state  # noqa: E402
 
 SMALL = (96, 128)
@@ -218,3 +219,66 @@ def test_max_layers_excludes_a_fold_lying_on_a_lower_layer():
     assert lab.graspable.any() and np.all(lab.layers[lab.graspable] == 2)
     assert not grasp_labels(s, Hand(max_layers=1)).graspable.any()
     assert np.array_equal(grasp_labels(s, Hand(max_layers=2)).graspable, lab.graspable)
+
+
+BOX_TOP = 0.04  # a box on the table for x < 0 (its wall at x = 0)
+
+
+def _towel_beside_box(crest_x, crest=0.03, on_box=0.0, box_x=0.0):
+    """A towel lying over a 4 cm box (x < box_x) and the table, with a 3 cm fold (5 mm sigma) at
+    x = crest_x on the table beside it and, when on_box > 0, one as high on the box's top at x = -5 cm."""
+    box = Obstacle("box", (box_x - 0.05, 0.0), (0.1, 0.3, BOX_TOP))
+
+    def height(x, y):
+        fold = THICKNESS + crest * np.exp(-0.5 * ((x - crest_x) / 0.005) ** 2)
+        top = BOX_TOP + THICKNESS + on_box * np.exp(-0.5 * ((x - box_x + 0.05) / 0.005) ** 2)
+        return np.where(x < box_x, top, fold) + 0 * y
+    towel = heightfield_state(height, size=(0.24, 0.24), grid_shape=(49, 97), scene_id="beside_box")
+    return towel, ClothScene((towel,), (box,))
+
+
+def _at(grid, x, y=0.0):
+    i, j = grid.cell(x, y)
+    return int(i), int(j)
+
+
+def test_fold_at_a_box_wall_is_not_graspable_where_the_fingers_meet_the_box():
+    # the fold's crest 12 mm from a 4 cm wall, 3.25 cm high: every rotation of three fingers 120 degrees
+    # apart has one within 60 degrees of the box, over it within 35 mm (the physics judge's hand stops
+    # on the box's top, above the cloth at the pick: an empty hand)
+    towel, scene = _towel_beside_box(0.012)
+    grid, bare = mesh_labels(scene), mesh_labels(towel)
+    crest = _at(grid, 0.012)
+    assert bare.graspable[crest] and bare.ridge_height[crest] > 0.025  # the fold, without the box
+    assert grid.ridge_height[crest] > 0.025  # the drop alone still sees the fold beside the box
+    assert grid.ridge_floor[crest] < 0 and not grid.reachable[crest] and not grid.graspable[crest]
+    near = grid.cell(np.full(9, 0.012), np.linspace(-0.02, 0.02, 9))
+    assert not grid.graspable[near].any()
+
+
+def test_fold_beside_a_box_with_the_fingers_clear_of_it_stays_graspable():
+    # 6 cm from the wall (more than the 35 mm fingers' reach) and a fold on the box's top: the box
+    # holds no finger above the level it needs
+    towel, scene = _towel_beside_box(0.06, on_box=0.03)
+    grid = mesh_labels(scene)
+    for x in (0.06, -0.05):
+        c = _at(grid, x)
+        assert grid.graspable[c] and grid.reachable[c], x
+        assert grid.ridge_floor[c] == grid.ridge_height[c] > 0.025
+    # the same fold 12 mm from the wall is refused (as in the test above): the rule is what differs
+    near = mesh_labels(_towel_beside_box(0.012, on_box=0.03)[1])
+    assert not near.graspable[_at(near, 0.012)] and near.graspable[_at(near, -0.05)]
+
+
+def test_labels_without_obstacles_under_the_hand_are_unchanged():
+    # an obstacle-free scene: the floor term is inactive (ridge_floor is ridge_height, bit for bit),
+    # and a box beyond the label grid (support 0 on all of it) gives the towel's labels exactly
+    towel = _towel_beside_box(0.012)[0]
+    grid = mesh_labels(towel)
+    assert grid.graspable.any()
+    assert np.array_equal(grid.ridge_floor, grid.ridge_height)
+    assert np.array_equal(grid.graspable, (grid.layers > 0) & (grid.ridge_height >= grid.hand.min_height)
+                          & grid.reachable)
+    far = mesh_labels(ClothScene((towel,), (Obstacle("box", (1.0, 0.0), (0.1, 0.1, BOX_TOP)),)))
+    for name in ("top", "layers", "ridge_height", "width", "reachable", "graspable", "ridge_floor"):
+        assert np.array_equal(getattr(far, name), getattr(grid, name)), name

@@ -21,8 +21,19 @@ hand model, centred on a point p of the top surface:
   top surface first falls to h(p) - min_height (searched up to `opening` per side; inf if no pair
   finds it): the fold's width at the fingertips' level, to compare with the opening.
 * Reachable from above: the palm, `finger_length` above the fingertips at h(p) - min_height, must
-  clear the cloth inside the opening: max h within R <= h(p) - min_height + finger_length.
-* graspable(p) = p on the cloth, ridge_height(p) >= min_height, reachable, and, when
+  clear the cloth inside the opening: max h within R <= h(p) - min_height + finger_length; and at
+  least one rotation's fingers reach that level over the obstacles (next item).
+* Over an obstacle the rigid hand's fingers cannot go below its top (the physics judge's floor,
+  docs/judge.md): a rotation of the hand reaches the fingertips' level h(p) - min_height only if the
+  highest rigid support (`ClothScene.support_height`, obstacles' tops) under its three finger paths
+  within R, plus `tip_floor` (one cloth thickness + 1 mm, the judge's gap between a fingertip and a
+  support), is at most that level, or is no higher than the support at p itself (no obstacle beside
+  p holds the hand up: on a box's top or the bare table the hand goes on as without obstacles).
+  ridge_floor(p) = ridge_height(p) over those rotations alone. The judge's hand also tilts (up to 25
+  degrees) and its fingers are 6 mm balls, not lines; the label's hand stays vertical and its finger
+  paths are the lines of the drop, so a pick 2-12 mm off a box's wall may pass here and not there.
+  Without obstacles (support 0 everywhere) every rotation passes and ridge_floor = ridge_height.
+* graspable(p) = p on the cloth, ridge_floor(p) >= min_height, reachable, and, when
   `max_layers` is set, layers(p) <= max_layers (default: any; a fold lying on a lower layer can still
   be lifted, but the caller may want single-layer grasps).
 
@@ -66,6 +77,9 @@ class Hand:
         n_directions: finger directions sampled over [0, 2 pi), a multiple of 6 (so that the
             three fingers and opposite directions fall on samples), at most 48.
         resolution: spacing of the world grid on which the label is computed.
+        tip_floor: how far a fingertip stays above a rigid support (an obstacle's top) under it: one
+            cloth thickness (2 x the towel's 2.5 mm particle radius) + 1 mm, the physics judge's
+            floor (`gripper.Gripper.tip_clearance`); only beside obstacles does it matter.
     """
 
     opening: float = 0.07
@@ -74,12 +88,15 @@ class Hand:
     max_layers: int | None = None
     n_directions: int = 24
     resolution: float = 0.0025
+    tip_floor: float = 0.006
 
     def __post_init__(self):
         for name in ("opening", "finger_length", "min_height", "resolution"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"Hand.{name} must be a positive number of metres, got {v!r}.")
+        if not (isinstance(self.tip_floor, (int, float)) and math.isfinite(self.tip_floor) and self.tip_floor >= 0):
+            raise ValueError(f"Hand.tip_floor must be a non-negative number of metres, got {self.tip_floor!r}.")
         if self.resolution > self.opening / 8:
             raise ValueError(f"Hand.resolution ({self.resolution} m) must be at most opening / 8 "
                              f"({self.opening / 8} m) to resolve the fold inside the opening.")
@@ -101,9 +118,10 @@ class LabelGrid:
     layers: np.ndarray  # int32 mesh surfaces on the vertical line
     ridge_height: np.ndarray  # float32 metres
     width: np.ndarray  # float32 metres, inf where the cloth does not fall min_height within opening
-    reachable: np.ndarray  # bool
+    reachable: np.ndarray  # bool: the palm clears the cloth and some rotation's fingers clear the obstacles
     graspable: np.ndarray  # bool
     hand: Hand
+    ridge_floor: np.ndarray | None = None  # float32 metres: ridge_height over the rotations that clear them
 
     def cell(self, x, y):
         """Nearest cell indices (i, j) of world points, clipped to the grid."""
@@ -169,24 +187,27 @@ def mesh_labels(state: ClothState, hand: Hand = Hand(), *, subdivision: int = 3,
     ny = int(math.ceil((hi[1] - y0) / res)) + 1
     mesh = scene_warp_mesh(scene, subdivision, device, obstacles=False) if multi else warp_mesh(state, subdivision, device)
     top, layers = _k.cast_vertical_rays(mesh, x0, y0, res, (ny, nx), float(points[:, 2].max()) + 0.05)
+    support = None
     if scene is not None and scene.obstacles:
         xx, yy = np.meshgrid(x0 + res * np.arange(nx), y0 + res * np.arange(ny))
-        top = np.maximum(top, scene.support_height(xx, yy)).astype(np.float32)
+        support = scene.support_height(xx, yy).astype(np.float32)
+        top = np.maximum(top, support).astype(np.float32)
     reach = int(math.floor(hand.opening / 2 / res + 1e-9))
     search = int(math.ceil(hand.opening / res))
-    ridge, width, disk_max = _k.ridge_profiles(top, hand.n_directions, reach, search, 1.0, hand.min_height,
-                                              device=mesh.device)
+    ridge, width, disk_max, ridge_floor = _k.ridge_profiles(
+        top, hand.n_directions, reach, search, 1.0, hand.min_height, device=mesh.device, support=support,
+        tip_floor=hand.tip_floor)
     width = np.where(width < 0, np.inf, width * res).astype(np.float32)
     cloth = layers > 0
-    reachable = disk_max <= top - hand.min_height + hand.finger_length
-    ok = cloth & (ridge >= hand.min_height) & reachable
+    reachable = (disk_max <= top - hand.min_height + hand.finger_length) & (ridge_floor > -1e29)
+    ok = cloth & (ridge_floor >= hand.min_height) & reachable
     if hand.max_layers is not None:
         ok &= layers <= hand.max_layers
-    for a in (top, layers, ridge, width, reachable, ok):
+    ridge, ridge_floor = ridge.astype(np.float32), ridge_floor.astype(np.float32)
+    for a in (top, layers, ridge, width, reachable, ok, ridge_floor):
         a.setflags(write=False)
-    return LabelGrid(x0=float(x0), y0=float(y0), res=res, top=top, layers=layers,
-                     ridge_height=ridge.astype(np.float32), width=width, reachable=reachable, graspable=ok,
-                     hand=hand)
+    return LabelGrid(x0=float(x0), y0=float(y0), res=res, top=top, layers=layers, ridge_height=ridge,
+                     width=width, reachable=reachable, graspable=ok, hand=hand, ridge_floor=ridge_floor)
 
 
 def _cached_grid(state, hand, subdivision):
