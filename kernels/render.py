@@ -227,6 +227,7 @@ def ridge_profiles_kernel(
     step: float,
     min_height: float,
     support: wp.array2d(dtype=float),
+    local_support: wp.array2d(dtype=float),
     tip_floor: float,
     ridge_height: wp.array2d(dtype=float),
     width: wp.array2d(dtype=float),
@@ -246,9 +247,9 @@ def ridge_profiles_kernel(
         pair has both);
       disk_max = the highest sample inside the opening (the palm's clearance);
       ridge_floor = ridge_height over the rotations whose fingers reach h - min_height over the rigid
-        support (`support`, the obstacles' tops; 0 on the table): the highest support within the
-        opening along the three fingers, plus `tip_floor`, is at most h - min_height, or no higher
-        than the support at the cell itself (no obstacle beside the cell holds the hand up);
+        support (`support`: under a finger's footprint, 0 on the table): the highest support within
+        the opening along the three fingers, plus `tip_floor`, is at most h - min_height, or no
+        higher than `local_support` at the cell itself (no obstacle beside it holds the hand up);
         -1e30 when no rotation does. Where support is 0 everywhere it equals ridge_height.
     """
     i, j = wp.tid()
@@ -290,7 +291,7 @@ def ridge_profiles_kernel(
         drops[k] = h - zmin
         cross[k] = s_cross
         sups[k] = smax
-    best = _best_rotation(drops, sups, n_dir, wp.max(level - tip_floor, support[i, j]))
+    best = _best_rotation(drops, sups, n_dir, wp.max(level - tip_floor, local_support[i, j]))
     ridge_height[i, j] = best[0]
     width[i, j] = _narrowest_pair(cross, n_dir)
     disk_max[i, j] = zmax
@@ -344,16 +345,20 @@ def cast_vertical_rays(mesh, x0, y0, res, shape, z_start, eps=5e-4, max_hits=16)
 
 
 def ridge_profiles(top, n_dir, reach_steps, search_steps, step, min_height, device="cpu", support=None,
-                   tip_floor=0.0):
+                   tip_floor=0.0, local_support=None):
     """Host side of ridge_profiles_kernel: (ridge_height, width, disk_max, ridge_floor), width in cells
-    (-1: none). support: the rigid support's height on the same grid (None: the table, 0)."""
+    (-1: none). support: the rigid support's height under a finger on the same grid (None: the table,
+    0); local_support: the support under the cell itself (None: `support`)."""
     t = wp.array(np.ascontiguousarray(top, np.float32), dtype=float, device=device)
-    sup = np.zeros(top.shape, np.float32) if support is None else np.ascontiguousarray(support, np.float32)
-    if sup.shape != top.shape:
-        raise ValueError(f"support must have the top grid's shape {top.shape}, got {sup.shape}.")
+    sup, loc = (np.zeros(top.shape, np.float32) if a is None else np.ascontiguousarray(a, np.float32)
+                for a in (support, support if local_support is None else local_support))
+    if sup.shape != top.shape or loc.shape != top.shape:
+        raise ValueError(f"support and local_support must have the top grid's shape {top.shape}, got "
+                         f"{sup.shape} and {loc.shape}.")
     outs = [wp.empty(top.shape, dtype=float, device=device) for _ in range(4)]
     wp.launch(ridge_profiles_kernel, dim=top.shape,
               inputs=[t, int(n_dir), int(reach_steps), int(search_steps), float(step), float(min_height),
-                      wp.array(sup, dtype=float, device=device), float(tip_floor)],
+                      wp.array(sup, dtype=float, device=device), wp.array(loc, dtype=float, device=device),
+                      float(tip_floor)],
               outputs=outs, device=device)
     return tuple(o.numpy() for o in outs)

@@ -25,13 +25,15 @@ hand model, centred on a point p of the top surface:
   least one rotation's fingers reach that level over the obstacles (next item).
 * Over an obstacle the rigid hand's fingers cannot go below its top (the physics judge's floor,
   docs/judge.md): a rotation of the hand reaches the fingertips' level h(p) - min_height only if the
-  highest rigid support (`ClothScene.support_height`, obstacles' tops) under its three finger paths
-  within R, plus `tip_floor` (one cloth thickness + 1 mm, the judge's gap between a fingertip and a
-  support), is at most that level, or is no higher than the support at p itself (no obstacle beside
-  p holds the hand up: on a box's top or the bare table the hand goes on as without obstacles).
-  ridge_floor(p) = ridge_height(p) over those rotations alone. The judge's hand also tilts (up to 25
-  degrees) and its fingers are 6 mm balls, not lines; the label's hand stays vertical and its finger
-  paths are the lines of the drop, so a pick 2-12 mm off a box's wall may pass here and not there.
+  highest rigid support (`ClothScene.support_height`, obstacles' tops) under its three fingers
+  (within `finger_radius` of each finger's path within R), plus `tip_floor` (one cloth thickness +
+  1 mm, the judge's gap between a fingertip and a support), is at most that level, or is no higher
+  than the support at p itself (no obstacle beside p holds the hand up: on a box's top or the bare
+  table the hand goes on as without obstacles). ridge_floor(p) = ridge_height(p) over those
+  rotations alone. The judge's fingertips are balls (a box's edge rounded by their radius + the
+  floor, where the label's footprint is flat) and its hand may also tilt up to 25 degrees off the
+  obstacle; the label's hand stays vertical. So the two may differ for picks within about 12 mm of a
+  wall (the balls' reach) and where a tilt clears the obstacle.
   Without obstacles (support 0 everywhere) every rotation passes and ridge_floor = ridge_height.
 * graspable(p) = p on the cloth, ridge_floor(p) >= min_height, reachable, and, when
   `max_layers` is set, layers(p) <= max_layers (default: any; a fold lying on a lower layer can still
@@ -80,6 +82,8 @@ class Hand:
         tip_floor: how far a fingertip stays above a rigid support (an obstacle's top) under it: one
             cloth thickness (2 x the towel's 2.5 mm particle radius) + 1 mm, the physics judge's
             floor (`gripper.Gripper.tip_clearance`); only beside obstacles does it matter.
+        finger_radius: a fingertip's radius (the judge's capsules'): the support under a finger is
+            the highest within this distance of its path.
     """
 
     opening: float = 0.07
@@ -89,14 +93,17 @@ class Hand:
     n_directions: int = 24
     resolution: float = 0.0025
     tip_floor: float = 0.006
+    finger_radius: float = 0.006
 
     def __post_init__(self):
         for name in ("opening", "finger_length", "min_height", "resolution"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"Hand.{name} must be a positive number of metres, got {v!r}.")
-        if not (isinstance(self.tip_floor, (int, float)) and math.isfinite(self.tip_floor) and self.tip_floor >= 0):
-            raise ValueError(f"Hand.tip_floor must be a non-negative number of metres, got {self.tip_floor!r}.")
+        for name in ("tip_floor", "finger_radius"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"Hand.{name} must be a non-negative number of metres, got {v!r}.")
         if self.resolution > self.opening / 8:
             raise ValueError(f"Hand.resolution ({self.resolution} m) must be at most opening / 8 "
                              f"({self.opening / 8} m) to resolve the fold inside the opening.")
@@ -187,16 +194,17 @@ def mesh_labels(state: ClothState, hand: Hand = Hand(), *, subdivision: int = 3,
     ny = int(math.ceil((hi[1] - y0) / res)) + 1
     mesh = scene_warp_mesh(scene, subdivision, device, obstacles=False) if multi else warp_mesh(state, subdivision, device)
     top, layers = _k.cast_vertical_rays(mesh, x0, y0, res, (ny, nx), float(points[:, 2].max()) + 0.05)
-    support = None
+    support = under = None
     if scene is not None and scene.obstacles:
         xx, yy = np.meshgrid(x0 + res * np.arange(nx), y0 + res * np.arange(ny))
         support = scene.support_height(xx, yy).astype(np.float32)
         top = np.maximum(top, support).astype(np.float32)
+        under = _under_finger(support, hand.finger_radius / res)
     reach = int(math.floor(hand.opening / 2 / res + 1e-9))
     search = int(math.ceil(hand.opening / res))
     ridge, width, disk_max, ridge_floor = _k.ridge_profiles(
-        top, hand.n_directions, reach, search, 1.0, hand.min_height, device=mesh.device, support=support,
-        tip_floor=hand.tip_floor)
+        top, hand.n_directions, reach, search, 1.0, hand.min_height, device=mesh.device, support=under,
+        tip_floor=hand.tip_floor, local_support=support)
     width = np.where(width < 0, np.inf, width * res).astype(np.float32)
     cloth = layers > 0
     reachable = (disk_max <= top - hand.min_height + hand.finger_length) & (ridge_floor > -1e29)
@@ -208,6 +216,15 @@ def mesh_labels(state: ClothState, hand: Hand = Hand(), *, subdivision: int = 3,
         a.setflags(write=False)
     return LabelGrid(x0=float(x0), y0=float(y0), res=res, top=top, layers=layers, ridge_height=ridge,
                      width=width, reachable=reachable, graspable=ok, hand=hand, ridge_floor=ridge_floor)
+
+
+def _under_finger(support, radius_cells: float) -> np.ndarray:
+    """The highest support under a finger's disc of `radius_cells` around each cell (a grey dilation)."""
+    from scipy import ndimage
+
+    r = int(math.floor(radius_cells + 1e-9))
+    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+    return ndimage.grey_dilation(support, footprint=xx ** 2 + yy ** 2 <= radius_cells ** 2 + 1e-9).astype(np.float32)
 
 
 def _cached_grid(state, hand, subdivision):
