@@ -282,3 +282,14 @@ def test_labels_without_obstacles_under_the_hand_are_unchanged():
     far = mesh_labels(ClothScene((towel,), (Obstacle("box", (1.0, 0.0), (0.1, 0.1, BOX_TOP)),)))
     for name in ("top", "layers", "ridge_height", "width", "reachable", "graspable", "ridge_floor"):
         assert np.array_equal(getattr(far, name), getattr(grid, name)), name
+
+
+def test_a_finger_is_as_wide_as_its_radius_beside_a_box():
+    # crest 22 mm from the wall: the fingers 60 degrees off the box end 4.5 mm short of it, inside the
+    # finger's 6 mm radius (the judge's capsules meet the box's edge); 26 mm: 8.5 mm short, clear
+    for crest_x, near in ((0.022, True), (0.026, False)):
+        scene = _towel_beside_box(crest_x)[1]
+        lines, discs = mesh_labels(scene, Hand(finger_radius=0.0)), mesh_labels(scene)
+        c = _at(discs, crest_x)
+        assert lines.graspable[c], crest_x
+        assert discs.graspable[c] != near, crest_x
