@@ -293,3 +293,13 @@ def test_a_finger_is_as_wide_as_its_radius_beside_a_box():
         c = _at(discs, crest_x)
         assert lines.graspable[c], crest_x
         assert discs.graspable[c] != near, crest_x
+
+
+def test_a_fold_on_the_box_top_is_not_held_up_by_the_box_under_it():
+    # the support under the pick itself holds no finger up (the judge's "as given" on a box's top), even
+    # with a floor (3 cm) that the fold's level over the box would not clear
+    scene = _towel_beside_box(0.06, on_box=0.03)[1]
+    grid = mesh_labels(scene, Hand(tip_floor=0.03))
+    c = _at(grid, -0.05)
+    assert grid.ridge_height[c] > 0.025 and grid.graspable[c]
+    assert grid.graspable[_at(grid, 0.06)]  # the table under the fold beside: support 0, as without the box
