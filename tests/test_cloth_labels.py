@@ -303,3 +303,16 @@ def test_a_fold_on_the_box_top_is_not_held_up_by_the_box_under_it():
     c = _at(grid, -0.05)
     assert grid.ridge_height[c] > 0.025 and grid.graspable[c]
     assert grid.graspable[_at(grid, 0.06)]  # the table under the fold beside: support 0, as without the box
+
+
+def test_label_hand_has_the_judge_grippers_dimensions():
+    """labels.Hand mirrors the physics judge's Gripper by value (the label is its fast proxy): opening,
+    finger length, fingertip radius, and the fingertip floor over a support (one cloth thickness +
+    the gripper's tip clearance). A change to one without the other would part the two judges."""
+    from wrinkle_jax._src.cloth.gripper import Gripper
+    from wrinkle_jax._src.cloth.sim import TowelConfig
+
+    g, h = Gripper(), Hand()
+    assert (h.opening, h.finger_length, h.finger_radius) == (g.opening, g.finger_length, g.finger_radius)
+    assert g.min_tip_height is None
+    assert h.tip_floor == pytest.approx(2 * TowelConfig().particle_radius + g.tip_clearance, abs=1e-12)

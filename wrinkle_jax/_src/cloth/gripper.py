@@ -63,14 +63,14 @@ class Gripper:
 
     hand: str = "three_finger"     # or "parallel_jaw"
     opening: float = 0.07          # fingertip circle diameter (jaw: pad gap) when open (labels.Hand.opening)
-    finger_radius: float = 0.006   # capsule radius; a pad is twice this thick
+    finger_radius: float = 0.006   # capsule radius; a pad is twice this thick (labels.Hand.finger_radius)
     finger_length: float = 0.08    # tip to top (labels.Hand.finger_length)
     pad_width: float = 0.02        # parallel jaw: pad extent across the closing direction
     closed_radius: float = 0.0075  # finger (pad) axis distance from the hand's axis when closed
     depth: float = 0.015           # fingertips this far below the top surface at the point
     min_tip_height: float | None = None  # ... but the lowest tip never lower than this above the
                                          # support; None: one cloth thickness + tip_clearance
-    tip_clearance: float = 0.001
+    tip_clearance: float = 0.001   # with one cloth thickness: labels.Hand.tip_floor
     approach: float = 0.03         # fingertips start this far (along the axis) above the grip height
     lift: float = 0.10
     rotation: float = 0.0          # yaw: the first finger's (the jaw's closing) direction
