@@ -84,12 +84,30 @@ def _two_stages(wj, depth_b, intrinsics, backend):
 
 
 def check_same_map(wj, depth_b, intrinsics, backend):
-    """The two rows time the same work only if they make the same map: raise if they do not."""
-    whole = np.asarray(wj.wrinkledness(depth_b, intrinsics=intrinsics, backend=backend))
-    parts = np.asarray(_two_stages(wj, depth_b, intrinsics, backend))
-    if not np.array_equal(whole, parts, equal_nan=True):
-        raise AssertionError(f"wrinkledness and its stages called apart differ on {backend} (largest difference "
-                             f"{np.nanmax(np.abs(whole - parts)):.3g}): the two rows would time different work")
+    """The two rows time the same work only if they make the same map, to float32 rounding: raise if not.
+
+    Same means the README's agreement: within 5e-5 nats, except where rounding moved a vote across a bin
+    edge (at most 0.015 nats at window 33, on a few per cent of the pixels). On a GPU the whole call and
+    its stages are different XLA programs, fused differently, so bit equality is too strict there; the
+    polar cap's 5 degrees against 0 (the bug this check caught) moves far more pixels than that.
+    """
+    whole = wj.wrinkledness(depth_b, intrinsics=intrinsics, backend=backend)
+    problem = map_difference(whole, _two_stages(wj, depth_b, intrinsics, backend))
+    if problem:
+        raise AssertionError(f"wrinkledness and its stages called apart differ on {backend} ({problem}): the two "
+                             "rows would time different work")
+
+
+def map_difference(a, b):
+    """None if the two maps are one to float32 rounding (`check_same_map`), else what differs."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    same_nan = np.array_equal(np.isnan(a), np.isnan(b))
+    d = np.abs(np.nan_to_num(a) - np.nan_to_num(b))
+    moved, largest = float(np.mean(d > 5e-5)), float(d.max(initial=0.0))
+    if same_nan and moved <= 0.03 and largest <= 0.015:
+        return None
+    return (f"largest difference {largest:.3g}, {100 * moved:.2f} % of pixels beyond 5e-5 nats, holes "
+            f"{'alike' if same_nan else 'differ'}")
 
 
 def pipeline_checks(rows, args, verdict):

@@ -435,7 +435,7 @@ def test_pipeline_two_stages_make_the_wrinkledness_map(backend):
     """The 'normals + entropy' row is the floor of the 'wrinkledness batch' row only if both make one map
     (angle_entropy's default polar cap is 0, wrinkledness's 5 degrees: without it they differ)."""
     import wrinkle_jax as wj
-    from _pipeline import _two_stages, check_same_map
+    from _pipeline import _two_stages, check_same_map, map_difference
 
     sc = wj.sample_scene("default", seed=0, shape=(48, 64))
     depth = np.stack([sc.depth] * 2)
@@ -443,5 +443,5 @@ def test_pipeline_two_stages_make_the_wrinkledness_map(backend):
     n = wj.estimate_normals(depth, intrinsics=sc.intrinsics, backend=backend)
     plain = np.asarray(wj.angle_entropy(*wj.normal_angles(n, backend=backend), backend=backend))
     whole = np.asarray(wj.wrinkledness(depth, intrinsics=sc.intrinsics, backend=backend))
-    assert not np.array_equal(plain, whole, equal_nan=True)  # the cap matters: the check can fail
+    assert map_difference(plain, whole) is not None  # the cap matters beyond rounding: the check can fail
     np.testing.assert_array_equal(np.asarray(_two_stages(wj, depth, sc.intrinsics, backend)), whole)
