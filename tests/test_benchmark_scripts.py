@@ -445,3 +445,54 @@ def test_pipeline_two_stages_make_the_wrinkledness_map(backend):
     whole = np.asarray(wj.wrinkledness(depth, intrinsics=sc.intrinsics, backend=backend))
     assert map_difference(plain, whole) is not None  # the cap matters beyond rounding: the check can fail
     np.testing.assert_array_equal(np.asarray(_two_stages(wj, depth, sc.intrinsics, backend)), whole)
+
+
+def _physics_run(folder, family, verdicts, *, stability=False):
+    """A tiny evaluate_families.py --physics --out folder: verdicts = {(scene, strategy): (label, physics, pixel)}."""
+    from wrinkle_jax._src.report import write_rows
+
+    folder.mkdir()
+    rows = [dict(scene_id=s, family=family, strategy=k, success_label=lab, success_physics=phy, seconds=0.1)
+            for (s, k), (lab, phy, _) in verdicts.items()]
+    write_rows(rows, folder / "families-rows.csv")
+    grasps = [dict(r, pixel=list(verdicts[(r["scene_id"], r["strategy"])][2]), reason=None if r["success_physics"]
+                   else "empty hand", physics_seconds=2.0, **({"agreement": 0.9} if stability else {}))
+              for r in rows]
+    (folder / "families-grasps.json").write_text(json.dumps(grasps))
+    physics = dict(hand="three_finger", grasps=len(rows), simulated=len(rows), physics_s=2.0 * len(rows),
+                   s_per_grasp=2.0, stability=[dict(family=family, strategy="highest", grasps=1, agreement=0.9,
+                                                    fully_stable=0)] if stability else [])
+    (folder / "families-report.json").write_text(json.dumps(dict(families=[family], command=f"run {family}",
+                                                                 physics=physics)))
+    return folder
+
+
+def test_physics_results_pools_runs_and_pairs_an_earlier_file(tmp_path):
+    from physics_results import build, load_run
+
+    a = {("a0", "highest"): (False, False, (1, 1)), ("a0", "graspability"): (True, True, (2, 2)),
+         ("a1", "highest"): (False, False, (3, 3)), ("a1", "graspability"): (True, True, (4, 4))}
+    b = {("b0", "highest"): (True, True, (5, 5)), ("b0", "graspability"): (True, False, (6, 6))}
+    runs = [load_run(_physics_run(tmp_path / "a", "fa", a)), load_run(_physics_run(tmp_path / "b", "fb", b))]
+    stab = load_run(_physics_run(tmp_path / "s", "fa", {("a0", "highest"): (False, False, (1, 1))}, stability=True))
+    earlier = {"commit": "old", "grasps": {"fa": [
+        dict(family="fa", scene_id="a0", strategy="graspability", pixel=[2, 2], label=True, physics=False),  # differs
+        dict(family="fa", scene_id="a1", strategy="highest", pixel=[3, 3], label=False, physics=False),  # agrees
+        dict(family="fa", scene_id="a1", strategy="graspability", pixel=[9, 9], label=True, physics=True),  # moved
+        dict(family="fz", scene_id="z0", strategy="highest", pixel=[0, 0], label=True, physics=True)]}}  # unpaired
+    out = build(runs, stability=stab, earlier=earlier, machine="m", commit="c")
+    fa, fb, pooled = out["summary"]["fa"], out["summary"]["fb"], out["summary"]["all"]
+    assert fa["per_strategy"]["graspability"]["physics"] == 2 and fa["per_strategy"]["highest"]["physics"] == 0
+    assert fa["per_strategy"]["graspability"]["vs_highest"]["a_only"] == 2
+    assert fb["agree"] == 1 and fb["grasps"] == 2 and fb["physics"]["s_per_grasp"] == 2.0
+    assert pooled["scenes"] == 3 and pooled["per_strategy"]["graspability"]["physics"] == 2
+    assert pooled["per_strategy"]["highest"]["vs_graspability"]["b_only"] == 2  # a0, a1: only graspability
+    assert pooled["physics"]["simulated"] == 6 and out["command"] == ["run fa", "run fb"]
+    cmp = out["compare_with_earlier"]
+    assert (cmp["pairs"], cmp["same_pixel"], cmp["physics_agree"], cmp["unpaired_earlier"]) == (3, 2, 1, 1)
+    assert [(d["scene_id"], d["earlier"]["physics"], d["later"]["physics"]) for d in cmp["physics_differ"]] == [
+        ("a0", False, True)]
+    assert out["stability"]["nominal_vs_runs"]["physics_agree"] == 1 and out["stability"]["table"][0]["agreement"] == 0.9
+    (tmp_path / "b" / "families-grasps.json").unlink()
+    with pytest.raises(ValueError, match="lacks"):
+        load_run(tmp_path / "b")

@@ -1,0 +1,153 @@
+"""Curate the physics judge's runs of `evaluate_families.py --physics` into one results JSON.
+
+    python benchmarks/physics_results.py RUN_DIR... [--stability RUN_DIR] [--compare EARLIER.json] \
+        --machine "..." --card "..." --commit fda3ff0 --out benchmarks/results/families-physics-gpu-h200.json
+
+Each RUN_DIR is an `--out` folder of one run (one family or several): its `families-rows.csv`,
+`families-report.json` and `families-grasps.json`. The rows of every run are pooled into one report
+(`wrinkle_jax._src.report.family_report`: per family and over all, each strategy's success with its 95 %
+Wilson interval, the paired difference to `highest` with McNemar's exact p, kappa of the label against
+physics), with each run's physics time. `--stability` adds a `--stability` run's table, and checks its
+nominal verdicts against the pooled runs' on the same (scene, pixel). `--compare` pairs the grasps of an
+earlier file of this kind (its `grasps`) with these by (family, scene, strategy): how many chose the same
+pixel and, on those, how many verdicts agree (the physics on two machines, or two commits).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+from wrinkle_jax._src import report  # noqa: E402
+from wrinkle_jax._src.atomic import write_json  # noqa: E402
+
+RUN_FILES = ("families-rows.csv", "families-report.json", "families-grasps.json")
+
+
+def _round(x):
+    """Floats to 6 significant digits (enough that the tables round as from the run), NaN as null, recursively."""
+    if isinstance(x, float):
+        return None if x != x else float(f"{x:.6g}")
+    if isinstance(x, dict):
+        return {k: _round(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_round(v) for v in x]
+    return x
+
+
+def load_run(folder) -> dict:
+    missing = [f for f in RUN_FILES if not os.path.isfile(os.path.join(folder, f))]
+    if missing:
+        raise ValueError(f"{folder} is not an evaluate_families.py --physics --out folder: it lacks {missing}.")
+    with open(os.path.join(folder, "families-report.json")) as f:
+        rep = json.load(f)
+    if "physics" not in rep:
+        raise ValueError(f"{folder}/families-report.json has no physics section; was the run made with --physics?")
+    with open(os.path.join(folder, "families-grasps.json")) as f:
+        grasps = json.load(f)
+    return dict(rows=report.read_rows(os.path.join(folder, "families-rows.csv")), report=rep, grasps=grasps)
+
+
+def compact_grasp(g) -> dict:
+    """One grasp as the results file keeps it (the keys of the earlier CPU file, plus what pile needs)."""
+    keys = ("reason", "reach", "towels_lifted", "layers_pinched", "in_hand_at_lift", "in_hand_at_hold_end",
+            "off_table_share", "top", "tip_grip")
+    out = dict(family=g["family"], scene_id=g["scene_id"], strategy=g["strategy"], pixel=g["pixel"],
+               label=g["success_label"], physics=g["success_physics"], **{k: g.get(k) for k in keys},
+               seconds=g.get("physics_seconds"))
+    if "agreement" in g:
+        out["agreement"] = g["agreement"]
+    return out
+
+
+def compare_grasps(earlier, later) -> dict:
+    """Pair two lists of compact grasps by (family, scene, strategy); on the pairs with the same pixel,
+    count equal physics verdicts and equal labels, and list the pairs that differ."""
+    by = {(g["family"], g["scene_id"], g["strategy"]): g for g in later}
+    pairs = [(g, by[k]) for g in earlier if (k := (g["family"], g["scene_id"], g["strategy"])) in by]
+    same = [(a, b) for a, b in pairs if list(a["pixel"]) == list(b["pixel"])]
+    differ = [dict(family=a["family"], scene_id=a["scene_id"], strategy=a["strategy"], pixel=a["pixel"],
+                   earlier=dict(physics=a["physics"], reason=a.get("reason"), in_hand_at_hold_end=a.get("in_hand_at_hold_end")),
+                   later=dict(physics=b["physics"], reason=b.get("reason"), in_hand_at_hold_end=b.get("in_hand_at_hold_end")))
+              for a, b in same if a["physics"] != b["physics"]]
+    return dict(pairs=len(pairs), same_pixel=len(same), physics_agree=len(same) - len(differ),
+                label_agree=sum(a["label"] == b["label"] for a, b in same),
+                kappa=report.cohen_kappa([a["physics"] for a, _ in same], [b["physics"] for _, b in same]),
+                unpaired_earlier=len(earlier) - len(pairs), physics_differ=differ)
+
+
+def _per_family(rep, rep_default, runs, family):
+    """The report's numbers of one family, in the earlier file's summary shape plus the report's; each
+    strategy paired with `highest` (the report's reference) and with the default, `graspability`."""
+    fam = rep["by_family"][family]
+    vs_default = {s["strategy"]: s["paired"] for s in rep_default["by_family"][family]["strategies"]}
+    phys = [r["report"]["physics"] for r in runs if family == report.OVERALL or family in r["report"]["families"]]
+    simulated, seconds = sum(p["simulated"] for p in phys), sum(p["physics_s"] for p in phys)
+    k = fam["kappa"]
+    return dict(scenes=fam["scenes"], judge=fam["judge"], grasps=k["n"],
+                agree=round(k["agree"] * k["n"]) if k["n"] else 0, kappa=k["kappa"],
+                per_strategy={s["strategy"]: dict(grasps=s["n"], physics=s["successes"], rate=s["rate"],
+                                                  ci95=[s["ci_low"], s["ci_high"]], vs_highest=s["paired"],
+                                                  vs_graspability=vs_default.get(s["strategy"]))
+                              for s in fam["strategies"]},
+                physics=dict(chosen=sum(p["grasps"] for p in phys), simulated=simulated, physics_s=seconds,
+                             s_per_grasp=seconds / simulated if simulated else None))
+
+
+def build(runs, *, stability=None, earlier=None, **meta) -> dict:
+    rows = [r for run in runs for r in run["rows"]]
+    rep = report.family_report(rows)
+    rep_default = report.family_report(rows, reference="graspability")
+    grasps = [compact_grasp(g) for run in runs for g in run["grasps"]]
+    label_by_key = {(r["family"], r["scene_id"], r["strategy"]): r["success_label"] for r in rows}
+    for g in grasps:  # the grasps file and the rows are one run's: they must say the same
+        if label_by_key.get((g["family"], g["scene_id"], g["strategy"])) != g["label"]:
+            raise ValueError(f"grasp {g['family']}/{g['scene_id']}/{g['strategy']} has no matching row.")
+    out = dict(command=[run["report"]["command"] for run in runs], **meta,
+               summary={f: _per_family(rep, rep_default, runs, f) for f in rep["families"]}, grasps={})
+    for g in grasps:
+        out["grasps"].setdefault(g["family"], []).append(g)
+    if stability is not None:
+        nominal = [compact_grasp(g) for g in stability["grasps"]]
+        out["stability"] = dict(command=stability["report"]["command"], table=stability["report"]["physics"]["stability"],
+                                s_per_grasp=stability["report"]["physics"]["s_per_grasp"],
+                                nominal_vs_runs=compare_grasps(nominal, grasps),
+                                grasps=[dict(scene_id=g["scene_id"], strategy=g["strategy"], physics=g["physics"],
+                                             agreement=g.get("agreement")) for g in nominal])
+    if earlier is not None:
+        old = [g for fam in earlier["grasps"].values() for g in fam]
+        out["compare_with_earlier"] = dict(commit=earlier.get("commit"), machine=earlier.get("machine"),
+                                           **compare_grasps(old, grasps))
+    return _round(out)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("runs", nargs="+", help="evaluate_families.py --physics --out folders")
+    ap.add_argument("--stability", default=None, help="the --out folder of a --stability run")
+    ap.add_argument("--compare", default=None, help="an earlier results JSON of this kind")
+    ap.add_argument("--machine", required=True)
+    ap.add_argument("--card", default=None)
+    ap.add_argument("--commit", required=True, help="the commit the runs ran at")
+    ap.add_argument("--note", default=None)
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args(argv)
+    earlier = None
+    if args.compare:
+        with open(args.compare) as f:
+            earlier = json.load(f)
+        if "grasps" not in earlier:
+            raise SystemExit(f"{args.compare} has no `grasps`: not a physics results file.")
+    meta = dict(machine=args.machine, card=args.card, commit=args.commit, note=args.note)
+    out = build([load_run(d) for d in args.runs], stability=load_run(args.stability) if args.stability else None,
+                earlier=earlier, **meta)
+    write_json(args.out, out, indent=1)
+    for f, s in out["summary"].items():
+        print(f, s["scenes"], {k: v["physics"] for k, v in s["per_strategy"].items()}, "kappa", s["kappa"])
+
+
+if __name__ == "__main__":
+    main()
