@@ -1,7 +1,10 @@
 """Combined graspability: cues, their rescaling and weights, select_grasp strategies, jit/grad."""
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+from wrinkle_jax._src.ext_graspability import DEFAULT_PINCH_HEIGHT
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -86,11 +89,21 @@ def test_weights_pick_cues_and_default_is_documented():
     d, mask = cloth(1)
     opts = dict(intrinsics=INTR, mask=mask, plane=PLANE, window=5, bins=6)
     g = wj.graspability(d, **opts)
-    np.testing.assert_allclose(g.score, 0.48 * (g.entropy + g.convexity) + 0.02 * (g.height + g.volume))
+    mean = 0.48 * (g.entropy + g.convexity) + 0.02 * (g.height + g.volume)
+    np.testing.assert_allclose(g.score, g.pinch * mean)
+    np.testing.assert_allclose(g.pinch, np.clip(g.raw_drop / 0.03, 0, 1))
+    assert 0 < g.pinch[mask].mean() < 1  # the factor is neither all 0 nor all 1 here: the check can fail
     assert wj.GRASP_WEIGHTS == {"entropy": 0.48, "convexity": 0.48, "height": 0.02, "volume": 0.02}
+    assert DEFAULT_PINCH_HEIGHT == 0.03
+    plain = wj.graspability(d, pinch_height=None, **opts)
+    np.testing.assert_allclose(plain.score, mean)
+    assert np.all(plain.pinch == 1)
     for cue in ("entropy", "convexity", "height", "volume"):
-        one = wj.graspability(d, weights={cue: 2.0}, **opts)
+        one = wj.graspability(d, weights={cue: 2.0}, pinch_height=None, **opts)
         np.testing.assert_allclose(one.score, getattr(one, cue))
+    for bad in (0.0, -0.01, float("nan"), "3 cm"):
+        with pytest.raises((ValueError, TypeError), match="pinch_height"):
+            wj.graspability(d, pinch_height=bad, **opts)
     with pytest.raises(ValueError, match="weights"):
         wj.graspability(d, weights={"colour": 1.0}, **opts)
     with pytest.raises(ValueError, match="weights"):
@@ -115,6 +128,54 @@ def test_disk_sum_and_volume_oracles():
     assert vol[15, 15] == pytest.approx(0.01 * n_pix * (0.7 / 525.0) ** 2)
 
 
+def _drop_oracle(h, ok, radius):
+    """three_finger_drop pixel by pixel, with plain loops (the rays from ray_offsets)."""
+    H, W = h.shape
+    rays = ref_g.ray_offsets(radius)
+    n3 = len(rays) // 3
+    out = np.zeros((H, W))
+    for r in range(H):
+        for c in range(W):
+            if not ok[r, c]:
+                continue
+            drops = []
+            for offs in rays:
+                seen = [h[r + dy, c + dx] for dy, dx in offs
+                        if 0 <= r + dy < H and 0 <= c + dx < W and ok[r + dy, c + dx]]
+                drops.append(h[r, c] - min(seen) if seen else 0.0)
+            out[r, c] = max(min(drops[a], drops[a + n3], drops[a + 2 * n3]) for a in range(n3))
+    return out
+
+
+def test_three_finger_drop_oracles():
+    from wrinkle_jax._src.jax_impl import graspability as jax_g
+
+    rng = np.random.default_rng(1)
+    for shape, radius in (((9, 11), 3), ((14, 13), 12), ((16, 18), 25)):
+        h = rng.random(shape) * 0.05
+        ok = rng.random(shape) > 0.2
+        want = _drop_oracle(h, ok, radius)
+        np.testing.assert_allclose(ref_g.three_finger_drop(h, ok, radius), want, atol=1e-15)
+        np.testing.assert_allclose(np.asarray(jax_g.three_finger_drop(jnp.asarray(h), jnp.asarray(ok), radius)),
+                                   want, atol=1e-15)
+    rays = ref_g.ray_offsets(40)
+    assert len(rays) == 12 and all(len(o) == 10 for o in rays)  # 10 samples a ray at any radius
+    assert ref_g.ray_offsets(40)[0][-1] == (0, 40) and ref_g.ray_offsets(4)[0] == [(0, 1), (0, 2), (0, 3), (0, 4)]
+    # the cases the factor is for: a fold on the table stands its height above its surroundings; flat
+    # cloth, a box's top and the cloth's edge over the box (one finger points over the box) give 0
+    yy, xx = np.mgrid[0:40, 0:60]
+    ok = np.ones((40, 60), bool)
+    fold = 0.03 * np.exp(-(((xx - 30) / 3.0) ** 2))
+    d = ref_g.three_finger_drop(fold, ok, 12)
+    assert d[20, 30] == pytest.approx(0.03, abs=2e-3) and abs(d[20, 5]) < 1e-12
+    box = np.where(xx < 30, 0.05, 0.0)
+    d = ref_g.three_finger_drop(box, ok, 12)
+    assert np.all(d[:, :30] == 0) and np.all(d <= 0)
+    holes = ok & (xx != 33)  # a column of holes beside the fold is skipped, not read as a drop
+    assert ref_g.three_finger_drop(fold, holes, 12)[20, 30] == pytest.approx(d_fold := 0.03, abs=2e-3)
+    assert d_fold and ref_g.three_finger_drop(fold, holes, 12)[20, 33] == 0
+
+
 def test_jit_vmap_and_grad():
     d, mask = cloth(2)
     opts = dict(intrinsics=INTR, mask=mask, plane=PLANE, reference_depth=0.7, reach=0.004, window=5, bins=6,
@@ -136,12 +197,21 @@ def test_jit_vmap_and_grad():
 
     every = {"entropy": 1, "convexity": 1, "height": 1, "volume": 1}
 
-    @jax.jit  # one compiled forward for jax.grad, check_grads's vjp and its finite differences
-    def f(x):
-        return wj.graspability(x, **{**opts, "weights": every}).score.sum()
+    @functools.partial(jax.jit, static_argnums=1)  # one forward for jax.grad, check_grads's vjp and its FDs
+    def f(x, pinch):
+        return wj.graspability(x, **{**opts, "weights": every, "pinch_height": pinch}).score.sum()
 
-    assert bool(jnp.all(jnp.isfinite(jax.grad(f)(x))))
-    check_grads(f, (x,), order=1, modes=["rev"], **GRAD_FD)
+    assert bool(jnp.all(jnp.isfinite(jax.grad(f)(x, 0.03))))
+    # The pinch factor is piecewise linear in the heights (mins along rays, a clip): finite differences
+    # are checked on the smooth cues here and on the factor's own drop below, away from its ties.
+    check_grads(lambda x: f(x, None), (x,), order=1, modes=["rev"], **GRAD_FD)
+    from wrinkle_jax._src.jax_impl import graspability as jax_g
+
+    yy, xx = np.mgrid[0:12, 0:14]
+    h = 0.03 * np.exp(-((xx - 6.3) ** 2 + (yy - 5.7) ** 2) / 8.0) + 1e-3 * np.random.default_rng(3).random((12, 14))
+    ok = jnp.ones((12, 14), bool)
+    check_grads(lambda h: jax_g.three_finger_drop(h, ok, 4).sum(), (jnp.asarray(h),), order=1, modes=["rev"],
+                **GRAD_FD)
 
 
 @pytest.fixture(scope="module")

@@ -69,7 +69,10 @@ def build_parser():
                    "convexity, highest, volume, centroid, learned (needs wrinkle-jax[nn])")
     p.add_argument("--continuity", default="none", choices=("none", "connected", "depth"),
                    help="keep each window to its centre's layer of cloth (slower; default none)")
-    p.add_argument("--reach", type=float, default=0.03, help="hand reach in metres for the volume cue")
+    p.add_argument("--reach", type=float, default=0.03, help="hand reach in metres for the volume cue and the pinch "
+                   "factor")
+    p.add_argument("--pinch-height", type=float, default=0.03, help="graspability: metres of three-finger drop at "
+                   "which the pinch factor reaches 1 (0: no pinch factor)")
     p.add_argument("--window", type=int, default=33, help="odd window side in pixels (paper: 33)")
     p.add_argument("--bins", type=int, nargs="+", default=[64], metavar="N",
                    help="bins per angle, or two numbers n_phi n_theta (default 64)")
@@ -167,6 +170,7 @@ def grasp_options(args):
     return dict(
         strategy=args.strategy, top_k=args.top_k, window=args.window, bins=bins, voting=args.voting,
         joint=args.mode == "joint", stride=args.stride, backend=args.backend, reach=args.reach,
+        pinch_height=args.pinch_height or None,
         continuity=None if args.continuity == "none" else args.continuity,
         polar_cap=None if args.polar_cap is None else math.radians(args.polar_cap),
     )
@@ -180,7 +184,7 @@ def applied_options(args):
         strategy=args.strategy, backend=args.backend, window=args.window, bins=list(args.bins),
         voting=args.voting, mode=args.mode, stride=args.stride,
         polar_cap_degrees=DEFAULT_POLAR_CAP_DEG if args.polar_cap is None else args.polar_cap,
-        top_k=args.top_k, reach=args.reach, continuity=args.continuity,
+        top_k=args.top_k, reach=args.reach, pinch_height=args.pinch_height or None, continuity=args.continuity,
     )
 
 

@@ -24,18 +24,30 @@ from .options import DEFAULT_INCLINATION_RANGE, DEFAULT_POLAR_CAP_DEG
 # between folds of similar entropy and convexity.
 GRASP_WEIGHTS = {"entropy": 0.48, "convexity": 0.48, "height": 0.02, "volume": 0.02}
 
+# The pinch factor's full height: a fold 3 cm above its surroundings (for the three-finger hand within
+# `reach`) keeps its whole score, a lower one a share of it. Chosen on the families' training scenes
+# (label-judged, 240 x 320, each scene under its sampled camera; benchmarks/evaluate_families.py) among
+# none, 1, 1.5, 2, 3 and 4 cm: plateau 16 / 22 / 29 / 32 / 35 / 35 of 68, pile 29 / 29 / 31 / 31 / 31 /
+# 31 of 31, large_material 31 / 31 / 31 / 30 / 31 / 31 of 31. Without it the default took the cloth's
+# edge over a box (convex, wrinkled, and the fingertips cannot get under it): 2 of 32 held-out plateau
+# scenes lifted by the simulated hand (docs/evaluation.md).
+DEFAULT_PINCH_HEIGHT = 0.03
+
 
 class Graspability(NamedTuple):
     """The combined graspability score and its cues, each [H', W'] on the stride grid.
 
     Attributes:
-      score: sum_k weights[k] * cue_k, in [0, 1] on the cloth.
+      score: pinch x sum_k weights[k] * cue_k, in [0, 1] on the cloth.
       entropy: wrinkledness rescaled to [0, 1] on the cloth (raw nats in `raw_entropy`).
       convexity: the concavity weight rescaled to [0, 1] on the cloth (1 = sharpest convex fold).
       height: height above the table rescaled to [0, 1] on the cloth.
       volume: cloth volume above the table within reach, rescaled to [0, 1] on the cloth.
       raw_entropy: nats; curvature: mean curvature, 1/m (concave > 0; 0 where undefined);
       raw_height: metres; raw_volume: cubic metres.
+      pinch: the pinch factor clip(raw_drop / pinch_height, 0, 1) (1 everywhere when pinch_height is None).
+      raw_drop: metres the surface stands above its surroundings for a three-finger hand within reach
+        (`three_finger_drop`).
     """
 
     score: Any
@@ -47,10 +59,13 @@ class Graspability(NamedTuple):
     curvature: Any
     raw_height: Any
     raw_volume: Any
+    pinch: Any
+    raw_drop: Any
 
 
 def _cues(xp, z, valid, m, pn, pd, given_curv, intr, sigma, scale, radius):
-    """The raw cues of one frame: (curvature (0 where undefined), height, on the cloth, volume, convexity).
+    """The raw cues of one frame: (curvature (0 where undefined), height, on the cloth, volume, convexity,
+    three-finger drop).
 
     given_curv: the curvature map computed by another backend (NaN where undefined), or None.
     """
@@ -65,11 +80,12 @@ def _cues(xp, z, valid, m, pn, pd, given_curv, intr, sigma, scale, radius):
     on = valid & m
     vol = M.graspability.local_volume(height, z, on, intr[0], intr[1], radius)
     conv = M.concavity.concavity_weight(xp.where(defined, curv, 0), scale)
-    return xp.where(defined, curv, 0), height, on, vol, conv
+    drop = M.graspability.three_finger_drop(height, valid, radius)
+    return xp.where(defined, curv, 0), height, on, vol, conv, drop
 
 
 def _graspability_single(xp, z, valid, m, pn, pd, given, given_curv, *, intr, nopts, eopts, sigma, scale, radius,
-                         weights, copts):
+                         weights, copts, pinch_height):
     g = stage_modules(xp).graspability
     if given is not None:
         ent = given
@@ -77,7 +93,7 @@ def _graspability_single(xp, z, valid, m, pn, pd, given, given_curv, *, intr, no
         ent = api.wrinkledness_stage(xp, z, valid, m, intr, nopts, eopts)
     else:
         ent = continuous_stage(xp, z, valid, m, intr, nopts, eopts, copts)
-    curv, height, on, vol, conv = _cues(xp, z, valid, m, pn, pd, given_curv, intr, sigma, scale, radius)
+    curv, height, on, vol, conv, drop = _cues(xp, z, valid, m, pn, pd, given_curv, intr, sigma, scale, radius)
 
     def grid(a):
         return a[::eopts.stride, ::eopts.stride]
@@ -87,9 +103,11 @@ def _graspability_single(xp, z, valid, m, pn, pd, given, given_curv, *, intr, no
     cues = dict(entropy=g.rescale_on(ent, g_m), convexity=g.rescale_on(grid(conv), g_m),
                 height=g.rescale_on(grid(height), g_on), volume=g.rescale_on(grid(vol), g_m))
     cues = {k: c.astype(dt) for k, c in cues.items()}
-    score = g.combine_cues(cues, dict(weights))
+    drop = grid(drop).astype(dt)
+    pinch = (xp.ones_like(drop) if pinch_height is None else g.pinch_factor(drop, pinch_height)).astype(dt)
+    score = pinch * g.combine_cues(cues, dict(weights))
     return (score, cues["entropy"], cues["convexity"], cues["height"], cues["volume"], ent,
-            grid(curv).astype(dt), grid(height).astype(dt), grid(vol).astype(dt))
+            grid(curv).astype(dt), grid(height).astype(dt), grid(vol).astype(dt), pinch, drop)
 
 
 def _graspability_core(xp, z, valid, mask, normal, offset, entropy, curvature=None, **opts):
@@ -182,6 +200,7 @@ def graspability(
     plane=None,
     weights=None,
     reach: float = 0.03,
+    pinch_height: float | None = DEFAULT_PINCH_HEIGHT,
     reference_depth: float | None = None,
     window: int = 33,
     bins: Any = 64,
@@ -204,7 +223,9 @@ def graspability(
 
     Each cue is rescaled to [0, 1] by its minimum and maximum over the cloth (`mask`); the score is
     their weighted mean, default weights GRASP_WEIGHTS = entropy 0.48, convexity 0.48, height 0.02,
-    volume 0.02 (chosen on the sample scenes: see GRASP_WEIGHTS).
+    volume 0.02 (chosen on the sample scenes: see GRASP_WEIGHTS), times the pinch factor: how far the
+    point stands above its surroundings for a three-finger hand within `reach`, over `pinch_height`,
+    clipped to [0, 1] (`three_finger_drop`; a point no finger gets under scores 0).
 
     Args:
       depth: [H, W] or [N, H, W], float metres or uint16 millimetres.
@@ -215,7 +236,10 @@ def graspability(
         `fit_table_plane` returns ([N, 3] and [N] for a batch). None: fitted (RANSAC) to the valid
         pixels outside the mask, which needs concrete (not traced) depth.
       weights: dict with keys among entropy, convexity, height, volume (missing = 0), normalised.
-      reach: radius in metres of the disk within which cloth volume counts (the hand's reach).
+      reach: radius in metres of the disk within which cloth volume counts, and of the fingers' rays of
+        the pinch factor (the hand's reach).
+      pinch_height: metres of three-finger drop at which the pinch factor reaches 1 (DEFAULT_PINCH_HEIGHT,
+        3 cm); None: no pinch factor (the score is the cues' weighted mean alone).
       reference_depth: metres; the reach in pixels is reach * fx / reference_depth (None = the
         median depth of the cloth, which needs concrete depth).
       concavity_sigma, concavity_scale: as `reweighted_wrinkledness`.
@@ -227,7 +251,7 @@ def graspability(
 
     Returns:
       Graspability(score, entropy, convexity, height, volume, raw_entropy, curvature, raw_height,
-      raw_volume), each [..., H', W'].
+      raw_volume, pinch, raw_drop), each [..., H', W'].
     """
     v.check_backend(backend)
     frame = make_frame(depth, intrinsics=intrinsics, depth_unit=depth_unit, mask=mask,
@@ -238,11 +262,17 @@ def graspability(
     sigma, scale = concavity_options(eopts, concavity_sigma, concavity_scale)
     wts = _check_grasp_weights(weights)
     reach = v.check_positive_float("reach", reach)
+    pinch_height = check_pinch_height(pinch_height)
     copts = None
     if continuity is not None:
         copts = continuity_options(continuity, continuity_factor, continuity_tolerance, nopts.depth_change_factor, 8)
     return graspability_of(frame, nopts, eopts, sigma=sigma, scale=scale, weights=wts, reach=reach, copts=copts,
-                           plane=plane, reference_depth=reference_depth, backend=backend)
+                           plane=plane, reference_depth=reference_depth, backend=backend, pinch_height=pinch_height)
+
+
+def check_pinch_height(pinch_height):
+    """None, or a positive number of metres."""
+    return None if pinch_height is None else v.check_positive_float("pinch_height", pinch_height)
 
 
 def warp_view(frame, placement, device_mask=None):
@@ -256,7 +286,7 @@ def warp_view(frame, placement, device_mask=None):
 
 
 def graspability_of(frame, nopts, eopts, *, sigma, scale, weights, reach, copts, plane, reference_depth, backend,
-                    placement=None, device=None):
+                    placement=None, device=None, pinch_height=DEFAULT_PINCH_HEIGHT):
     """`graspability` of a validated Frame (a NumPy frame for backend "warp") with its checked options;
     placement: where the Warp kernels run (`dispatch.warp_placement`; None decides it now); device: None, or
     the frame's (z, valid, mask) already on JAX's default device (`strategies.GraspContext.device`)."""
@@ -276,7 +306,7 @@ def graspability_of(frame, nopts, eopts, *, sigma, scale, weights, reach, copts,
     normal, offset = _checked_plane(api.xp_of(backend), normal, offset, frame.shape)
     out = run(_graspability_core, backend, (*arrays, normal, offset, given, curv),
               intr=tuple(frame.intrinsics), nopts=nopts, eopts=eopts, sigma=sigma, scale=scale, radius=radius,
-              weights=weights, copts=copts)
+              weights=weights, copts=copts, pinch_height=pinch_height)
     if host:
         import jax
 

@@ -33,6 +33,7 @@ import numpy as np
 
 from . import validation as v
 from .ext_concavity import DEFAULT_CONCAVITY_SCALE
+from .ext_graspability import DEFAULT_PINCH_HEIGHT
 from .dispatch import warp_placement
 from .frame import make_frame, to_bool
 from .reference.camera import depth_to_points
@@ -273,6 +274,7 @@ def select_grasp(
     margin: int = 3,
     weights: dict | None = None,
     reach: float = 0.03,
+    pinch_height: float | None = DEFAULT_PINCH_HEIGHT,
     concavity_sigma: float | None = None,
     concavity_scale: float = DEFAULT_CONCAVITY_SCALE,
     continuity: str | None = None,
@@ -305,7 +307,9 @@ def select_grasp(
       margin: candidates keep this many pixels from the cloth's outline (its edge to the table is a
         3-D step, not a graspable wrinkle); 0 to allow the outline.
       weights: graspability cue weights (keys entropy, convexity, height, volume; None: GRASP_WEIGHTS).
-      reach: metres, the hand's reach for the "volume" cue.
+      reach: metres, the hand's reach for the "volume" cue and graspability's pinch factor.
+      pinch_height: "graspability": metres of three-finger drop at which its pinch factor reaches 1
+        (`graspability`; None: no pinch factor).
       concavity_sigma, concavity_scale: the curvature's support scale in pixels (None = window / 5)
         and the weight's scale in 1/m (see `concavity_weight`).
       continuity: None, "connected" or "depth": the entropy cue of "wrinkledness", "reweighted" and
@@ -324,7 +328,7 @@ def select_grasp(
     frame = make_frame(depth, intrinsics=intrinsics, backend="numpy", checked_shape=shape, depth_unit=depth_unit)
     options = dict(window=window, bins=bins, voting=voting, joint=joint, stride=stride, polar_cap=polar_cap,
                    normal_method=normal_method, normal_window=normal_window, weights=weights, reach=reach,
-                   concavity_sigma=concavity_sigma, concavity_scale=concavity_scale, continuity=continuity)
+                   pinch_height=pinch_height, concavity_sigma=concavity_sigma, concavity_scale=concavity_scale, continuity=continuity)
     pick = dict(strategy=strategy, top_k=top_k, nms_radius=nms, margin=margin)
     placement = "numpy" if backend != "warp" else warp_placement() if _warp_placement is None else _warp_placement
     return _select(frame, rgb, mask, backend, options, placement, pick)

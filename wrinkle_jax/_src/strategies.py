@@ -17,7 +17,7 @@ from . import api
 from . import validation as v
 from .ext_concavity import _weight_core, concavity_of
 from .ext_wrinkledness import DEFAULT_CONTINUITY_BLOCK, DEFAULT_CONTINUITY_TOLERANCE, continuity_options, continuous_of
-from .ext_graspability import _check_grasp_weights, graspability_of, warp_view
+from .ext_graspability import _check_grasp_weights, check_pinch_height, graspability_of, warp_view
 from .dispatch import run
 from .frame import Frame
 from .options import DEFAULT_INCLINATION_RANGE, DEFAULT_POLAR_CAP_DEG, EntropyOptions, NormalOptions
@@ -177,11 +177,13 @@ def _cue_scores(cue: str) -> Callable[[GraspContext], Scores]:
                             scale=v.check_positive_float("concavity_scale", o["concavity_scale"]), weights=wts,
                             reach=v.check_positive_float("reach", o["reach"]), copts=ctx.copts, plane=ctx.plane,
                             reference_depth=o.get("reference_depth"), backend=ctx.backend, placement=ctx.placement,
-                            device=ctx.device if ctx.backend == "warp" else None)
-        kept = (g.raw_entropy, g.score, g.convexity, g.volume, g.curvature)  # the maps reported, fetched at once
+                            device=ctx.device if ctx.backend == "warp" else None,
+                            pinch_height=check_pinch_height(o["pinch_height"]))
+        kept = (g.raw_entropy, g.score, g.convexity, g.volume, g.curvature, g.pinch)  # the maps reported, fetched at once
         maps = {k: _host64(a, ctx.lazy) for k, a in zip(("wrinkledness", "graspability", "convexity", "volume",
-                                                          "curvature"), kept if ctx.lazy else fetched(kept))}
-        params = dict(_entropy_params(ctx), reach=o["reach"], concavity_scale=o["concavity_scale"],
+                                                          "curvature", "pinch"), kept if ctx.lazy else fetched(kept))}
+        params = dict(_entropy_params(ctx), reach=o["reach"], pinch_height=o["pinch_height"],
+                      concavity_scale=o["concavity_scale"],
                       concavity_sigma=o["concavity_sigma"], weights=dict(wts))
         return Scores(maps[cue], ctx.eopts.stride, maps=maps, params=params)
 

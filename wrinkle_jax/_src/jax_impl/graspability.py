@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..reference.graspability import disk_offsets
+from ..reference.graspability import PINCH_DIRECTIONS, PINCH_SAMPLES, disk_offsets, ray_offsets
 
 
 def disk_sum(img, radius):
@@ -32,6 +32,34 @@ def disk_sum(img, radius):
 def local_volume(height, z, ok, fx, fy, radius):
     cell = jnp.where(ok, jnp.maximum(height, 0) * z * z / (fx * fy), 0)
     return disk_sum(cell, radius)
+
+
+def shifted(img, dy, dx, fill):
+    h, w = img.shape
+    p = jnp.pad(img, ((abs(dy), abs(dy)), (abs(dx), abs(dx))), constant_values=fill)
+    return p[abs(dy) + dy: abs(dy) + dy + h, abs(dx) + dx: abs(dx) + dx + w]
+
+
+def three_finger_drop(height, ok, radius, n_directions=PINCH_DIRECTIONS, samples=PINCH_SAMPLES):
+    hh = jnp.where(ok, height, jnp.inf)
+    drops = []
+    for offs in ray_offsets(radius, n_directions, samples):
+        m = jnp.full(hh.shape, jnp.inf, hh.dtype)
+        for dy, dx in offs:
+            m = jnp.minimum(m, shifted(hh, dy, dx, jnp.inf))
+        fin = jnp.isfinite(m)
+        # the double where keeps inf - inf out of the gradient
+        drops.append(jnp.where(fin, jnp.where(ok, height, 0) - jnp.where(fin, m, 0), 0.0))
+    third = n_directions // 3
+    best = None
+    for a in range(third):
+        d = jnp.minimum(jnp.minimum(drops[a], drops[a + third]), drops[a + 2 * third])
+        best = d if best is None else jnp.maximum(best, d)
+    return jnp.where(ok, best, 0.0)
+
+
+def pinch_factor(drop, pinch_height):
+    return jnp.clip(drop / pinch_height, 0, 1)
 
 
 def rescale_on(x, on):
