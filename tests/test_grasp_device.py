@@ -152,9 +152,9 @@ def test_maps_pickle_and_copy_as_their_arrays():
             assert back[k].dtype == maps[k].dtype
 
 
-def _host_path(depth, rgb, intr, backend, strategy, **kw):
+def _host_path(depth, rgb, intr, backend, strategy, placement="numpy", **kw):
     """The eager path select_grasp took before the lazy maps: the strategy's maps fetched, the last step on the
-    host (grasp.grasp_result), the maps a dict."""
+    host (grasp.grasp_result), the maps a dict; placement: where "warp" runs its kernels."""
     from wrinkle_jax._src.frame import make_frame
     from wrinkle_jax._src.strategies import REGISTRY
 
@@ -162,21 +162,31 @@ def _host_path(depth, rgb, intr, backend, strategy, **kw):
     options = dict(window=9, bins=64, voting="hard", joint=True, stride=kw.get("stride", 1), polar_cap=None,
                    normal_method="gradient", normal_window=9, weights=None, reach=0.03, concavity_sigma=None,
                    concavity_scale=_grasp.DEFAULT_CONCAVITY_SCALE, continuity=None)
-    ctx = _grasp.grasp_context(frame, rgb, None, backend, options, "numpy")
+    ctx = _grasp.grasp_context(frame, rgb, None, backend, options, placement)
     return _grasp.grasp_result(ctx, REGISTRY[strategy](ctx), strategy=strategy, top_k=5, nms_radius=9, margin=3)
 
 
-@pytest.mark.parametrize("backend,strategy,kw", [("jax", "graspability", {}), ("warp", "wrinkledness", dict(stride=2)),
-                                                 ("jax", "highest", {}), ("warp", "centroid", {})])
-def test_select_grasp_lazy_maps_equal_the_eager_paths(backend, strategy, kw):
+CUES = {"wrinkledness", "graspability", "convexity", "volume", "curvature"}
+
+
+# held: the strategy's maps a lazy result leaves on the device (grasp_maps.OnDevice) until read: the JAX arrays
+# it made; Warp on its CPU (placement "numpy") makes NumPy ones. Graspability's height, volume and rescaling run
+# in JAX on every backend, so all its maps stay there.
+@pytest.mark.parametrize("backend,strategy,kw,placement,held", [
+    ("jax", "graspability", {}, "numpy", CUES), ("warp", "wrinkledness", dict(stride=2), "numpy", set()),
+    ("jax", "highest", {}, "numpy", set()), ("warp", "centroid", {}, "numpy", set()),
+    ("warp", "wrinkledness", {}, "jax", {"wrinkledness"}),
+    ("warp", "graspability", {}, "numpy", CUES), ("warp", "graspability", dict(stride=2), "jax", CUES)])
+def test_select_grasp_lazy_maps_equal_the_eager_paths(backend, strategy, kw, placement, held):
     sc = wj.sample_scene("default", seed=0, shape=(48, 64))
     call = dict(intrinsics=sc.intrinsics, window=9, strategy=strategy, nms_radius=9, **kw)
-    want = _host_path(sc.depth, sc.rgb, sc.intrinsics, backend, strategy, **kw)
+    want = _host_path(sc.depth, sc.rgb, sc.intrinsics, backend, strategy, placement, **kw)
     assert isinstance(want.maps, dict)
-    got = wj.select_grasp(sc.depth, rgb=sc.rgb, backend=backend, **call)
+    got = wj.select_grasp(sc.depth, rgb=sc.rgb, backend=backend, _warp_placement=placement, **call)
     assert isinstance(got.maps, Maps) and list(got.maps) == list(want.maps) and "score" in got.maps
     if strategy != "centroid":  # (centroid's score is made on the host: nothing waits on the device)
         assert not got.maps.fetched  # nothing fetched before a user reads a map
+    assert {k for k, e in got.maps._entries.items() if isinstance(e, OnDevice)} - {"score"} == held
     assert got.to_dict() == want.to_dict()
     back = pickle.loads(pickle.dumps(got))
     for k, m in want.maps.items():
@@ -186,7 +196,7 @@ def test_select_grasp_lazy_maps_equal_the_eager_paths(backend, strategy, kw):
 
 
 @pytest.mark.parametrize("backend,strategy,kw", [("jax", "graspability", {}), ("warp", "wrinkledness", dict(stride=2)),
-                                                 ("jax", "highest", dict(top_k=3))])
+                                                 ("jax", "highest", dict(top_k=3)), ("warp", "graspability", {})])
 def test_a_batchs_lazy_maps_and_candidates_are_the_host_last_step_of_its_maps(backend, strategy, kw):
     """(The batch against the single frame, maps and all: test_select_grasp_batch.py, under XLA's default flags,
     where the batched programs give the single frame's bits.)"""

@@ -256,10 +256,13 @@ def warp_view(frame, placement, device_mask=None):
 
 
 def graspability_of(frame, nopts, eopts, *, sigma, scale, weights, reach, copts, plane, reference_depth, backend,
-                    placement=None, device=None):
+                    placement=None, device=None, fetch: bool = True):
     """`graspability` of a validated Frame (a NumPy frame for backend "warp") with its checked options;
     placement: where the Warp kernels run (`dispatch.warp_placement`; None decides it now); device: None, or
-    the frame's (z, valid, mask) already on JAX's default device (`strategies.GraspContext.device`)."""
+    the frame's (z, valid, mask) already on JAX's default device (`strategies.GraspContext.device`); fetch:
+    on "warp", the nine maps as NumPy in one transfer (the public function's NumPy results), else the JAX
+    arrays its last part made, left on JAX's default device (what "jax" returns: the strategies fetch the
+    maps they keep, or leave them lazy)."""
     normal, offset, radius = _plane_and_radius(frame, frame.user_mask, plane, reference_depth, reach)
     given = curv = None
     host = False
@@ -267,12 +270,12 @@ def graspability_of(frame, nopts, eopts, *, sigma, scale, weights, reach, copts,
     if backend == "warp":
         # Entropy and curvature in Warp kernels; height, volume and the rescaling in JAX on JAX's default
         # device (no Warp kernel of their own); the kernels on that device too where it is a GPU, and the
-        # results as NumPy, fetched in one transfer.
+        # results as NumPy, fetched in one transfer, unless the caller keeps them there (fetch=False).
         wframe = warp_view(frame, placement, None if device is None else device[2])
         given = (api.wrinkledness_of(wframe, nopts, eopts) if copts is None
                  else continuous_warp(wframe, nopts, eopts, copts))
         curv = concavity_of(wframe, sigma)
-        backend, host = "jax", True
+        backend, host = "jax", fetch
     normal, offset = _checked_plane(api.xp_of(backend), normal, offset, frame.shape)
     out = run(_graspability_core, backend, (*arrays, normal, offset, given, curv),
               intr=tuple(frame.intrinsics), nopts=nopts, eopts=eopts, sigma=sigma, scale=scale, radius=radius,

@@ -177,8 +177,10 @@ def _cue_scores(cue: str) -> Callable[[GraspContext], Scores]:
                             scale=v.check_positive_float("concavity_scale", o["concavity_scale"]), weights=wts,
                             reach=v.check_positive_float("reach", o["reach"]), copts=ctx.copts, plane=ctx.plane,
                             reference_depth=o.get("reference_depth"), backend=ctx.backend, placement=ctx.placement,
-                            device=ctx.device if ctx.backend == "warp" else None)
-        kept = (g.raw_entropy, g.score, g.convexity, g.volume, g.curvature)  # the maps reported, fetched at once
+                            device=ctx.device if ctx.backend == "warp" else None, fetch=False)
+        # The maps reported, fetched at once (on "warp" too: fetch=False leaves graspability's JAX outputs
+        # on the device, so lazy maps stay there and the last step runs there, as on "jax").
+        kept = (g.raw_entropy, g.score, g.convexity, g.volume, g.curvature)
         maps = {k: _host64(a, ctx.lazy) for k, a in zip(("wrinkledness", "graspability", "convexity", "volume",
                                                           "curvature"), kept if ctx.lazy else fetched(kept))}
         params = dict(_entropy_params(ctx), reach=o["reach"], concavity_scale=o["concavity_scale"],
