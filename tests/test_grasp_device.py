@@ -167,7 +167,7 @@ def _host_path(depth, rgb, intr, backend, strategy, placement="numpy", **kw):
     return _grasp.grasp_result(ctx, REGISTRY[strategy](ctx), strategy=strategy, top_k=5, nms_radius=9, margin=3)
 
 
-CUES = {"wrinkledness", "graspability", "convexity", "volume", "curvature"}
+CUES = {"wrinkledness", "graspability", "convexity", "volume", "curvature", "pinch"}
 
 
 # held: the strategy's maps a lazy result leaves on the device (grasp_maps.OnDevice) until read: the JAX arrays
