@@ -444,6 +444,14 @@ def test_pipeline_two_stages_make_the_wrinkledness_map(backend):
     plain = np.asarray(wj.angle_entropy(*wj.normal_angles(n, backend=backend), backend=backend))
     whole = np.asarray(wj.wrinkledness(depth, intrinsics=sc.intrinsics, backend=backend))
     assert map_difference(plain, whole) is not None  # the cap matters beyond rounding: the check can fail
+    w = np.asarray(whole, dtype=np.float64)
+    assert map_difference(w + 1e-6, w) is None  # float32 rounding passes
+    moved = w.copy()
+    moved.flat[: int(0.04 * moved.size)] += 0.01  # 4 % of the pixels moved a vote: more than rounding
+    assert map_difference(moved, w) is not None
+    holes = w.copy()
+    holes.flat[0] = np.nan
+    assert map_difference(holes, w) is not None
     np.testing.assert_array_equal(np.asarray(_two_stages(wj, depth, sc.intrinsics, backend)), whole)
 
 

@@ -312,3 +312,21 @@ def test_select_grasp_candidates_are_the_candidates_of_its_score_map(scenes):
     c = _grasp.candidates(g.maps["wrinkledness"], mask=g.maps["mask"], points=points, valid=valid, stride=2,
                           nms_radius=WIN)
     assert c == g.candidates
+
+
+def test_select_grasp_pinch_height_reaches_the_score_and_the_command():
+    """pinch_height goes from select_grasp (and the command's --pinch-height, 0 = off) to the score."""
+    from wrinkle_jax._src.cli import build_parser, grasp_options
+
+    sc = wj.sample_scene("default", seed=0, shape=(96, 128))
+    kw = dict(rgb=sc.rgb, intrinsics=sc.intrinsics, window=9)
+    on, off, low = (wj.select_grasp(sc.depth, pinch_height=p, **kw) for p in (0.03, None, 0.005))
+    assert on.params["pinch_height"] == 0.03 and off.params["pinch_height"] is None
+    assert np.all(off.maps["pinch"] == 1) and not np.array_equal(low.maps["pinch"], on.maps["pinch"])
+    from wrinkle_jax._src.ext_graspability import PINCH_FLOOR
+
+    np.testing.assert_allclose(on.maps["graspability"],
+                               np.maximum(on.maps["pinch"], PINCH_FLOOR) * off.maps["graspability"], rtol=1e-12)
+    assert "pinch" not in wj.select_grasp(sc.depth, strategy="convexity", **kw).maps  # graspability's alone
+    assert grasp_options(build_parser().parse_args(["--pinch-height", "0"]))["pinch_height"] is None
+    assert grasp_options(build_parser().parse_args([]))["pinch_height"] == 0.03

@@ -4,7 +4,7 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from wrinkle_jax._src.ext_graspability import DEFAULT_PINCH_HEIGHT
+from wrinkle_jax._src.ext_graspability import DEFAULT_PINCH_HEIGHT, PINCH_FLOOR
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -90,14 +90,18 @@ def test_weights_pick_cues_and_default_is_documented():
     opts = dict(intrinsics=INTR, mask=mask, plane=PLANE, window=5, bins=6)
     g = wj.graspability(d, **opts)
     mean = 0.48 * (g.entropy + g.convexity) + 0.02 * (g.height + g.volume)
-    np.testing.assert_allclose(g.score, g.pinch * mean)
+    np.testing.assert_allclose(g.score, np.maximum(g.pinch, PINCH_FLOOR) * mean)
     np.testing.assert_allclose(g.pinch, np.clip(g.raw_drop / 0.03, 0, 1))
     assert 0 < g.pinch[mask].mean() < 1  # the factor is neither all 0 nor all 1 here: the check can fail
     assert wj.GRASP_WEIGHTS == {"entropy": 0.48, "convexity": 0.48, "height": 0.02, "volume": 0.02}
     assert DEFAULT_PINCH_HEIGHT == 0.03
     plain = wj.graspability(d, pinch_height=None, **opts)
     np.testing.assert_allclose(plain.score, mean)
-    assert np.all(plain.pinch == 1)
+    assert np.all(plain.pinch == 1) and np.all(plain.raw_drop == 0)  # off: the drop is not computed
+    flat = wj.graspability(np.full_like(d, 0.7), **{**opts, "mask": np.ones_like(mask)})
+    assert np.all(flat.pinch == 0)  # nothing to get under: the floor keeps the mean's order
+    np.testing.assert_allclose(flat.score, PINCH_FLOOR * wj.graspability(
+        np.full_like(d, 0.7), pinch_height=None, **{**opts, "mask": np.ones_like(mask)}).score)
     for cue in ("entropy", "convexity", "height", "volume"):
         one = wj.graspability(d, weights={cue: 2.0}, pinch_height=None, **opts)
         np.testing.assert_allclose(one.score, getattr(one, cue))
@@ -160,7 +164,12 @@ def test_three_finger_drop_oracles():
                                    want, atol=1e-15)
     rays = ref_g.ray_offsets(40)
     assert len(rays) == 12 and all(len(o) == 10 for o in rays)  # 10 samples a ray at any radius
-    assert ref_g.ray_offsets(40)[0][-1] == (0, 40) and ref_g.ray_offsets(4)[0] == [(0, 1), (0, 2), (0, 3), (0, 4)]
+    for k, offs in enumerate(rays):  # each ray ends at the reach, 30 degrees after the last
+        phi = 2 * np.pi * k / 12
+        assert offs[-1] == (round(40 * np.sin(phi)), round(40 * np.cos(phi)))
+    assert ref_g.ray_offsets(4)[0] == [(0, 1), (0, 2), (0, 3), (0, 4)]
+    with pytest.raises(ValueError, match="multiple of 3"):
+        ref_g.three_finger_drop(np.zeros((5, 5)), np.ones((5, 5), bool), 2, n_directions=8)
     # the cases the factor is for: a fold on the table stands its height above its surroundings; flat
     # cloth, a box's top and the cloth's edge over the box (one finger points over the box) give 0
     yy, xx = np.mgrid[0:40, 0:60]
@@ -171,9 +180,11 @@ def test_three_finger_drop_oracles():
     box = np.where(xx < 30, 0.05, 0.0)
     d = ref_g.three_finger_drop(box, ok, 12)
     assert np.all(d[:, :30] == 0) and np.all(d <= 0)
-    holes = ok & (xx != 33)  # a column of holes beside the fold is skipped, not read as a drop
-    assert ref_g.three_finger_drop(fold, holes, 12)[20, 30] == pytest.approx(d_fold := 0.03, abs=2e-3)
-    assert d_fold and ref_g.three_finger_drop(fold, holes, 12)[20, 33] == 0
+    # holes (height 0 where the camera saw nothing) on a box's top are skipped, not read as a drop
+    grid = ok & ~((yy % 4 == 0) | (xx % 4 == 0))
+    top = np.where(grid, 0.05, 0.0)
+    assert ref_g.three_finger_drop(top, grid, 6)[21, 15] == 0
+    assert ref_g.three_finger_drop(top, ok, 6)[21, 15] == pytest.approx(0.05)  # read, they would drop
 
 
 def test_jit_vmap_and_grad():

@@ -32,13 +32,18 @@ GRASP_WEIGHTS = {"entropy": 0.48, "convexity": 0.48, "height": 0.02, "volume": 0
 # edge over a box (convex, wrinkled, and the fingertips cannot get under it): 2 of 32 held-out plateau
 # scenes lifted by the simulated hand (docs/evaluation.md).
 DEFAULT_PINCH_HEIGHT = 0.03
+# The score takes max(pinch, PINCH_FLOOR): where no finger gets under any point (flat cloth) the cue
+# mean still orders the points (else every score is 0 and the peaks fall in scan order); 1e-6 is a drop
+# of 3e-8 m, so no point any finger gets under ranks below one it does not. No chosen pixel of the
+# evaluation had a score below 0.26.
+PINCH_FLOOR = 1e-6
 
 
 class Graspability(NamedTuple):
     """The combined graspability score and its cues, each [H', W'] on the stride grid.
 
     Attributes:
-      score: pinch x sum_k weights[k] * cue_k, in [0, 1] on the cloth.
+      score: max(pinch, PINCH_FLOOR) x sum_k weights[k] * cue_k, in [0, 1] on the cloth.
       entropy: wrinkledness rescaled to [0, 1] on the cloth (raw nats in `raw_entropy`).
       convexity: the concavity weight rescaled to [0, 1] on the cloth (1 = sharpest convex fold).
       height: height above the table rescaled to [0, 1] on the cloth.
@@ -47,7 +52,7 @@ class Graspability(NamedTuple):
       raw_height: metres; raw_volume: cubic metres.
       pinch: the pinch factor clip(raw_drop / pinch_height, 0, 1) (1 everywhere when pinch_height is None).
       raw_drop: metres the surface stands above its surroundings for a three-finger hand within reach
-        (`three_finger_drop`).
+        (`three_finger_drop`; 0 everywhere when pinch_height is None: not computed).
     """
 
     score: Any
@@ -63,7 +68,7 @@ class Graspability(NamedTuple):
     raw_drop: Any
 
 
-def _cues(xp, z, valid, m, pn, pd, given_curv, intr, sigma, scale, radius):
+def _cues(xp, z, valid, m, pn, pd, given_curv, intr, sigma, scale, radius, with_drop=True):
     """The raw cues of one frame: (curvature (0 where undefined), height, on the cloth, volume, convexity,
     three-finger drop).
 
@@ -80,7 +85,7 @@ def _cues(xp, z, valid, m, pn, pd, given_curv, intr, sigma, scale, radius):
     on = valid & m
     vol = M.graspability.local_volume(height, z, on, intr[0], intr[1], radius)
     conv = M.concavity.concavity_weight(xp.where(defined, curv, 0), scale)
-    drop = M.graspability.three_finger_drop(height, valid, radius)
+    drop = M.graspability.three_finger_drop(height, valid, radius) if with_drop else xp.zeros_like(height)
     return xp.where(defined, curv, 0), height, on, vol, conv, drop
 
 
@@ -93,7 +98,8 @@ def _graspability_single(xp, z, valid, m, pn, pd, given, given_curv, *, intr, no
         ent = api.wrinkledness_stage(xp, z, valid, m, intr, nopts, eopts)
     else:
         ent = continuous_stage(xp, z, valid, m, intr, nopts, eopts, copts)
-    curv, height, on, vol, conv, drop = _cues(xp, z, valid, m, pn, pd, given_curv, intr, sigma, scale, radius)
+    curv, height, on, vol, conv, drop = _cues(xp, z, valid, m, pn, pd, given_curv, intr, sigma, scale, radius,
+                                              with_drop=pinch_height is not None)
 
     def grid(a):
         return a[::eopts.stride, ::eopts.stride]
@@ -105,7 +111,7 @@ def _graspability_single(xp, z, valid, m, pn, pd, given, given_curv, *, intr, no
     cues = {k: c.astype(dt) for k, c in cues.items()}
     drop = grid(drop).astype(dt)
     pinch = (xp.ones_like(drop) if pinch_height is None else g.pinch_factor(drop, pinch_height)).astype(dt)
-    score = pinch * g.combine_cues(cues, dict(weights))
+    score = xp.maximum(pinch, PINCH_FLOOR) * g.combine_cues(cues, dict(weights))
     return (score, cues["entropy"], cues["convexity"], cues["height"], cues["volume"], ent,
             grid(curv).astype(dt), grid(height).astype(dt), grid(vol).astype(dt), pinch, drop)
 
@@ -239,7 +245,7 @@ def graspability(
       reach: radius in metres of the disk within which cloth volume counts, and of the fingers' rays of
         the pinch factor (the hand's reach).
       pinch_height: metres of three-finger drop at which the pinch factor reaches 1 (DEFAULT_PINCH_HEIGHT,
-        3 cm); None: no pinch factor (the score is the cues' weighted mean alone).
+        3 cm); None: no pinch factor (the score is the cues' weighted mean alone, the drop not computed).
       reference_depth: metres; the reach in pixels is reach * fx / reference_depth (None = the
         median depth of the cloth, which needs concrete depth).
       concavity_sigma, concavity_scale: as `reweighted_wrinkledness`.

@@ -3,7 +3,8 @@
 Strategies (paper section 2, its baselines, and the cues its conclusions propose):
   "graspability" - the default: the weighted mean of the four cues below rescaled to [0, 1] on the
                    cloth (default weights entropy 0.48, convexity 0.48, height 0.02, volume 0.02:
-                   see extensions.GRASP_WEIGHTS);
+                   see extensions.GRASP_WEIGHTS), times the pinch factor (how far a three-finger
+                   hand's fingers get under the point, `three_finger_drop`);
   "wrinkledness" - the highest wrinkledness inside the cloth (the paper's method);
   "reweighted"   - wrinkledness times the concavity weight (concave folds stop winning);
   "convexity"    - the sharpest convex fold (the concavity weight alone);
@@ -68,7 +69,8 @@ class GraspResult:
         "height" [H, W] metres above the table (NaN at holes), "depth" [H, W] metres (NaN at holes),
         for the entropy-based strategies the raw map "wrinkledness" [H', W'] on its stride grid,
         for "reweighted" also "reweighted", and for "graspability", "convexity" and "volume" the
-        cues "graspability", "convexity", "volume" and "curvature" (1/m) on the stride grid, for the
+        cues "graspability", "convexity", "volume" and "curvature" (1/m) on the stride grid (and for
+        "graspability" its pinch factor "pinch"), for the
         "learned" strategies "learned", the network's probability [H, W]. A dict on "numpy"; on "jax" and
         "warp" a read-only Mapping of the same NumPy arrays, fetched from the device when first read
         (`grasp_maps.Maps`).

@@ -178,12 +178,14 @@ def _cue_scores(cue: str) -> Callable[[GraspContext], Scores]:
                             reach=v.check_positive_float("reach", o["reach"]), copts=ctx.copts, plane=ctx.plane,
                             reference_depth=o.get("reference_depth"), backend=ctx.backend, placement=ctx.placement,
                             device=ctx.device if ctx.backend == "warp" else None, fetch=False,
-                            pinch_height=check_pinch_height(o["pinch_height"]))
+                            # the pinch factor is graspability's alone: the single cues skip its drop
+                            pinch_height=check_pinch_height(o["pinch_height"]) if cue == "graspability" else None)
         # The maps reported, fetched at once (on "warp" too: fetch=False leaves graspability's JAX outputs
         # on the device, so lazy maps stay there and the last step runs there, as on "jax").
-        kept = (g.raw_entropy, g.score, g.convexity, g.volume, g.curvature, g.pinch)
-        maps = {k: _host64(a, ctx.lazy) for k, a in zip(("wrinkledness", "graspability", "convexity", "volume",
-                                                          "curvature", "pinch"), kept if ctx.lazy else fetched(kept))}
+        names = ("wrinkledness", "graspability", "convexity", "volume", "curvature") + (
+            ("pinch",) if cue == "graspability" else ())
+        kept = (g.raw_entropy, g.score, g.convexity, g.volume, g.curvature, g.pinch)[:len(names)]
+        maps = {k: _host64(a, ctx.lazy) for k, a in zip(names, kept if ctx.lazy else fetched(kept))}
         params = dict(_entropy_params(ctx), reach=o["reach"], pinch_height=o["pinch_height"],
                       concavity_scale=o["concavity_scale"],
                       concavity_sigma=o["concavity_sigma"], weights=dict(wts))

@@ -41,6 +41,9 @@ def shifted(img, dy, dx, fill):
 
 
 def three_finger_drop(height, ok, radius, n_directions=PINCH_DIRECTIONS, samples=PINCH_SAMPLES):
+    if n_directions % 3:
+        raise ValueError(f"three_finger_drop needs n_directions a multiple of 3 (fingers 120 degrees apart), "
+                         f"got {n_directions}.")
     hh = jnp.where(ok, height, jnp.inf)
     drops = []
     for offs in ray_offsets(radius, n_directions, samples):

@@ -18,7 +18,8 @@ Output channels (`WrinkleFeatures.names`), [..., H, W, C]:
   score              sum_k mix_k cue_k.
 At the default parameters each channel equals the package's non-learned functions (tests/test_nn.py):
 `combine_scales(multiscale_wrinkledness(voting="soft"), method="mean")`, `concavity_weight(concavity)`,
-and with one scale `graspability(voting="soft", weights={"entropy": .5, "convexity": .5}).score`.
+and with one scale `graspability(voting="soft", weights={"entropy": .5, "convexity": .5},
+pinch_height=None).score` (the learned score has no pinch factor).
 
 Mixed precision: the features are computed in float32 (see features.py: normals and entropies of
 counts are not sound in half precision); `dtype=jnp.bfloat16` runs the normalisation and mixing

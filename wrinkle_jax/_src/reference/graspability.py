@@ -103,6 +103,9 @@ def three_finger_drop(height, ok, radius, n_directions=PINCH_DIRECTIONS, samples
       height: [H, W] metres above the table; ok: [H, W] bool, the pixels with depth (table included:
         the table is what the fingers get down to).
     """
+    if n_directions % 3:
+        raise ValueError(f"three_finger_drop needs n_directions a multiple of 3 (fingers 120 degrees apart), "
+                         f"got {n_directions}.")
     hh = np.where(ok, height, np.inf)
     drops = []
     for offs in ray_offsets(radius, n_directions, samples):
