@@ -103,7 +103,8 @@ def map_difference(a, b):
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     same_nan = np.array_equal(np.isnan(a), np.isnan(b))
     d = np.abs(np.nan_to_num(a) - np.nan_to_num(b))
-    moved, largest = float(np.mean(d > 5e-5)), float(d.max(initial=0.0))
+    fin = np.isfinite(a) & np.isfinite(b)  # the share is of the pixels both maps define
+    moved, largest = float(np.mean(d[fin] > 5e-5)) if fin.any() else 0.0, float(d.max(initial=0.0))
     if same_nan and moved <= 0.03 and largest <= 0.015:
         return None
     return (f"largest difference {largest:.3g}, {100 * moved:.2f} % of pixels beyond 5e-5 nats, holes "

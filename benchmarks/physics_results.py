@@ -99,6 +99,12 @@ def _per_family(rep, rep_default, runs, family):
 
 def build(runs, *, stability=None, earlier=None, **meta) -> dict:
     rows = [r for run in runs for r in run["rows"]]
+    seen = set()
+    for r in rows:  # two runs of one family's scene would be counted twice
+        key = (r["family"], r["scene_id"], r["strategy"])
+        if key in seen:
+            raise ValueError(f"{'/'.join(key)} is in more than one run: give each (family, scene) one run folder.")
+        seen.add(key)
     rep = report.family_report(rows)
     rep_default = report.family_report(rows, reference="graspability")
     grasps = [compact_grasp(g) for run in runs for g in run["grasps"]]

@@ -501,6 +501,8 @@ def test_physics_results_pools_runs_and_pairs_an_earlier_file(tmp_path):
     assert [(d["scene_id"], d["earlier"]["physics"], d["later"]["physics"]) for d in cmp["physics_differ"]] == [
         ("a0", False, True)]
     assert out["stability"]["nominal_vs_runs"]["physics_agree"] == 1 and out["stability"]["table"][0]["agreement"] == 0.9
+    with pytest.raises(ValueError, match="more than one run"):
+        build(runs + runs[:1], machine="m", commit="c")
     (tmp_path / "b" / "families-grasps.json").unlink()
     with pytest.raises(ValueError, match="lacks"):
         load_run(tmp_path / "b")
