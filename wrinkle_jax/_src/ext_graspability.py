@@ -28,7 +28,8 @@ GRASP_WEIGHTS = {"entropy": 0.48, "convexity": 0.48, "height": 0.02, "volume": 0
 # `reach`) keeps its whole score, a lower one a share of it. Chosen on the families' training scenes
 # (label-judged, 240 x 320, each scene under its sampled camera; benchmarks/evaluate_families.py) among
 # none, 1, 1.5, 2, 3 and 4 cm: plateau 16 / 22 / 29 / 32 / 35 / 35 of 68, pile 29 / 29 / 31 / 31 / 31 /
-# 31 of 31, large_material 31 / 31 / 31 / 30 / 31 / 31 of 31. Without it the default took the cloth's
+# 31 of 31, large_material 31 / 31 / 31 / 30 / 31 / 31 of 31 (rays of 3.5 cm at every pixel; as built,
+# 3 cm rays of 10 samples, plateau 37 of 68). Without it the default took the cloth's
 # edge over a box (convex, wrinkled, and the fingertips cannot get under it): 2 of 32 held-out plateau
 # scenes lifted by the simulated hand (docs/evaluation.md).
 DEFAULT_PINCH_HEIGHT = 0.03
@@ -231,7 +232,8 @@ def graspability(
     their weighted mean, default weights GRASP_WEIGHTS = entropy 0.48, convexity 0.48, height 0.02,
     volume 0.02 (chosen on the sample scenes: see GRASP_WEIGHTS), times the pinch factor: how far the
     point stands above its surroundings for a three-finger hand within `reach`, over `pinch_height`,
-    clipped to [0, 1] (`three_finger_drop`; a point no finger gets under scores 0).
+    clipped to [0, 1] (`three_finger_drop`; a point no finger gets under keeps PINCH_FLOOR = 1e-6 of its
+    mean, so only flat cloth is ordered by the mean alone).
 
     Args:
       depth: [H, W] or [N, H, W], float metres or uint16 millimetres.
