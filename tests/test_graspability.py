@@ -266,3 +266,20 @@ def test_graspability_warp_with_continuity():
         for a, b in zip(out, ref):
             assert_close(GRASP, np.float64, "warp", a, b)
         assert ref.score.max() > ref.score.min()  # the cues vary over the frame
+
+
+def test_the_pinch_factor_takes_the_fold_beside_a_box_not_the_box_edge():
+    """Cloth over a 6 cm box (its edge a convex, wrinkled drape) and a 1.5 cm fold on the table beside it:
+    without the pinch factor the default takes the box's edge, where no finger gets under the cloth (the
+    plateau family's failure under the simulated hand); with it, the fold."""
+    H, W = 96, 128
+    yy, xx = np.mgrid[0:H, 0:W].astype(float)
+    fx = 525.0 * W / 640
+    intr = (fx, fx, W / 2 - 0.5, H / 2 - 0.5)
+    height = (0.06 / (1 + np.exp(xx - 50)) + 0.015 * np.exp(-(((xx - 95) / 5) ** 2) - ((yy - 48) / 25) ** 2)
+              + 0.002 * np.exp(-(((xx - 25) / 6) ** 2)))
+    mask = (xx > 5) & (xx < 122) & (yy > 5) & (yy < 90)
+    on, off = (wj.select_grasp(0.75 - height, intrinsics=intr, mask=mask, window=9, pinch_height=p)
+               for p in (DEFAULT_PINCH_HEIGHT, None))
+    assert abs(on.pixel[1] - 95) <= 4 and abs(off.pixel[1] - 50) <= 6
+    assert on.maps["pinch"][off.pixel] == 0 < on.maps["pinch"][on.pixel]
