@@ -34,22 +34,21 @@ def local_volume(height, z, ok, fx, fy, radius):
     return disk_sum(cell, radius)
 
 
-def shifted(img, dy, dx, fill):
-    h, w = img.shape
-    p = jnp.pad(img, ((abs(dy), abs(dy)), (abs(dx), abs(dx))), constant_values=fill)
-    return p[abs(dy) + dy: abs(dy) + dy + h, abs(dx) + dx: abs(dx) + dx + w]
-
-
 def three_finger_drop(height, ok, radius, n_directions=PINCH_DIRECTIONS, samples=PINCH_SAMPLES):
     if n_directions % 3:
         raise ValueError(f"three_finger_drop needs n_directions a multiple of 3 (fingers 120 degrees apart), "
                          f"got {n_directions}.")
+    h, w = height.shape
     hh = jnp.where(ok, height, jnp.inf)
+    rays = ray_offsets(radius, n_directions, samples)
+    # one padding by the longest offset, then a static slice per ray sample (inf outside the image)
+    p = max([max(abs(dy), abs(dx)) for offs in rays for dy, dx in offs] + [0])
+    hp = jnp.pad(hh, p, constant_values=jnp.inf)
     drops = []
-    for offs in ray_offsets(radius, n_directions, samples):
+    for offs in rays:
         m = jnp.full(hh.shape, jnp.inf, hh.dtype)
         for dy, dx in offs:
-            m = jnp.minimum(m, shifted(hh, dy, dx, jnp.inf))
+            m = jnp.minimum(m, hp[p + dy: p + dy + h, p + dx: p + dx + w])
         fin = jnp.isfinite(m)
         # the double where keeps inf - inf out of the gradient
         drops.append(jnp.where(fin, jnp.where(ok, height, 0) - jnp.where(fin, m, 0), 0.0))
