@@ -215,3 +215,23 @@ def test_a_batchs_lazy_maps_and_candidates_are_the_host_last_step_of_its_maps(ba
         assert all(a.dtype == np.float64 for k, a in m.items() if k not in ("mask", "height", "depth", "score"))
         assert [c.pixel for c in got.candidates] == _grasp.peaks(full, top_k=kw.get("top_k", 5), nms_radius=9)
         assert [c.score for c in got.candidates] == [float(full[c.pixel]) for c in got.candidates]
+
+
+def test_a_batchs_frames_fetch_their_device_maps_in_one_transfer():
+    """Every result of a batched group reads its device maps from one BatchHost: the first read of any
+    frame's maps fetches the group's, and each frame then converts only its own slice."""
+    from wrinkle_jax._src.grasp_maps import BatchHost
+
+    scs = [wj.sample_scene("default", seed=s, shape=(48, 64)) for s in (0, 1, 2)]
+    res = wj.select_grasp(np.stack([s.depth for s in scs]), rgb=np.stack([s.rgb for s in scs]),
+                          intrinsics=scs[0].intrinsics, window=9, backend="jax")
+    hosts = {id(e.batch): e.batch for r in res for e in r.maps._entries.values() if isinstance(e, OnDevice)}
+    assert len(hosts) == 1 and isinstance(next(iter(hosts.values())), BatchHost)
+    host = next(iter(hosts.values()))
+    assert not host.fetched and all(e.array is None for r in res for e in r.maps._entries.values()
+                                    if isinstance(e, OnDevice))  # only the BatchHost holds the device arrays
+    one = res[1].maps["graspability"]
+    assert host.fetched and res[1].maps.fetched and not res[0].maps.fetched
+    np.testing.assert_array_equal(one, np.asarray(host.get("graspability")[1], dtype=np.float64))
+    for j, r in enumerate(res):
+        np.testing.assert_array_equal(r.maps["score"], host.get("score")[j])

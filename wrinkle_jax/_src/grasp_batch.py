@@ -23,7 +23,7 @@ from .ext_graspability import reach_pixels
 from .grasp import (EMPTY_MASK_MESSAGE, GraspResult, check_stride_on_cloth, device_scene, grasp_context, grasp_result,
                     make_result)
 from .grasp_device import candidates_of, device_pick, runs_on_device
-from .grasp_maps import Deferred, Maps, OnDevice, host_dtype
+from .grasp_maps import BatchHost, Deferred, Maps, OnDevice, host_dtype
 from .strategies import REGISTRY, GraspContext, Scores
 
 # Strategies whose score maps take the whole batch at once.
@@ -115,26 +115,31 @@ def _group_results(ctxs, out: Scores, device, points, idx, n, *, strategy, top_k
     sel = slice(None) if len(idx) == n else np.asarray(idx)
     full, picked = device_pick(out.score, device[2][sel], device[1][sel], points[sel], stride=out.stride,
                                margin=margin, top_k=top_k, nms_radius=nms_radius)
+    shared = BatchHost({**{k: m for k, m in out.maps.items() if not isinstance(m, np.ndarray)}, "score": full})
     results = []
     for j, (i, ctx) in enumerate(zip(idx, ctxs)):
         with frame_errors(i, n):
             cands = candidates_of(picked[j], ctx.points, ctx.frame.valid, zero_score=out.zero_score)
         own = dataclasses.replace(out, params=copy.deepcopy(out.params))  # each result its own params
-        results.append(make_result(ctx, own, cands, Maps(_entries(ctx, out, full, j)), **pick))
+        results.append(make_result(ctx, own, cands, Maps(_entries(ctx, out, full, j, shared)), **pick))
     return results
 
 
-def _entries(ctx: GraspContext, out: Scores, full, index):
+def _entries(ctx: GraspContext, out: Scores, full, index, shared=None):
     """A frame's map entries for `Maps`, in the order of `grasp_result`'s dict: the scene's (host), the
-    strategy's (frame `index` of a group's, None: the frame's own) and the allowed score (device)."""
+    strategy's (frame `index` of a group's, None: the frame's own) and the allowed score (device); shared:
+    the group's `BatchHost`, which fetches every frame's device maps at once."""
     f = ctx.frame
     entries = {"mask": f.mask, "height": ctx.height, "depth": Deferred(functools.partial(np.where, f.valid, f.z, np.nan))}
     for k, m in out.maps.items():
         if isinstance(m, np.ndarray):
             entries[k] = m if index is None else m[index]
+        elif shared is not None:
+            entries[k] = OnDevice(None, index, host_dtype(m), batch=shared, name=k)
         else:
             entries[k] = OnDevice(m, index, host_dtype(m))
-    entries["score"] = OnDevice(full, index, host_dtype(out.score))
+    entries["score"] = (OnDevice(None, index, host_dtype(out.score), batch=shared, name="score") if shared is not None
+                        else OnDevice(full, index, host_dtype(out.score)))
     return entries
 
 

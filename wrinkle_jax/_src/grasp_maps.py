@@ -6,9 +6,12 @@ and a caller that reads only `.pixel`, `.point` and `.candidates` (a robot's con
 needs them on the host; on a GPU their copy to the host costs more than computing them. So a result holds
 the device arrays, and the first read of any map (one key, `in` excepted, iterating over the values,
 `.items()`, `dict(maps)`, pickling) fetches every pending map of that frame in one `jax.device_get` and
-keeps the NumPy arrays; later reads return those. A frame of a batch holds its batch's device arrays (and
-its index) until its maps are fetched or the result is dropped: a caller that keeps many results without
-reading their maps keeps that device memory (`dict(res.maps)` moves a result's maps to the host).
+keeps the NumPy arrays; later reads return those. The frames of a batch share their group's maps
+(`BatchHost`): the first read of any frame's maps fetches every frame's in one `jax.device_get` (a batch
+read whole costs one transfer, not one slicing program and one transfer a frame; a caller who reads one
+frame of a large batch pays for the others too), and the host copies stay while a result of the group
+does. Until then the group's device arrays stay: a caller that keeps many results without reading their
+maps keeps that device memory (`dict(res.maps)` moves a result's maps to the host).
 
 What a user sees is the NumPy path's dict: the same keys in the same order, NumPy arrays of the same
 values and dtypes (a JAX float map a strategy left on the device stands for its float64 host copy, the
@@ -25,14 +28,39 @@ from typing import Any
 import numpy as np
 
 
+class BatchHost:
+    """A group's device maps (name -> [N, ...] array), fetched to the host together on the first `get`."""
+
+    __slots__ = ("_arrays", "_host")
+
+    def __init__(self, arrays: Mapping[str, Any]):
+        self._arrays, self._host = dict(arrays), None
+
+    @property
+    def fetched(self) -> bool:
+        return self._host is not None
+
+    def get(self, name: str):
+        if self._host is None:
+            import jax
+
+            keys = list(self._arrays)
+            self._host = dict(zip(keys, jax.device_get([self._arrays[k] for k in keys])))
+            self._arrays = None  # the device copies may go
+        return self._host[name]
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class OnDevice:
     """A map left on the device: array (a JAX array, or a NumPy one), frame `index` of it (None: all of it),
-    and the dtype of its host copy (None: its own)."""
+    and the dtype of its host copy (None: its own); or, with `batch`, frame `index` of the group's map
+    `name` in that `BatchHost` (array None)."""
 
     array: Any
     index: int | None = None
     dtype: Any = None
+    batch: BatchHost | None = None
+    name: str | None = None
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -69,6 +97,10 @@ class Maps(Mapping):
         if pending:
             import jax
 
+            for k, e in list(pending.items()):  # a group's maps: fetched once for all its frames
+                if e.batch is not None:
+                    self._entries[k] = np.array(e.batch.get(e.name)[e.index], dtype=e.dtype)
+                    del pending[k]
             whole = [k for k, e in pending.items() if e.index is None]
             parts = [k for k, e in pending.items() if e.index is not None]
             sliced = []
