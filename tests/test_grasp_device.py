@@ -15,7 +15,7 @@ from hypothesis.extra import numpy as hnp
 import wrinkle_jax as wj
 from wrinkle_jax._src import grasp as _grasp
 from wrinkle_jax._src.grasp_device import candidates_of, device_pick, runs_on_device
-from wrinkle_jax._src.grasp_maps import Deferred, Maps, OnDevice
+from wrinkle_jax._src.grasp_maps import BatchHost, Deferred, Maps, OnDevice
 
 SHAPES = [(7, 9), (12, 10), (16, 21)]  # few shapes: each (shape, option) set compiles once
 
@@ -121,7 +121,8 @@ def _maps():
     dev = jnp.arange(24, dtype=jnp.float32).reshape(2, 3, 4)
     calls = []
     entries = {"mask": np.ones((3, 4), bool), "depth": Deferred(lambda: calls.append(1) or np.full((3, 4), 2.0)),
-               "cue": OnDevice(dev, 1, np.dtype(np.float64)), "score": OnDevice(dev[0])}
+               "cue": OnDevice(None, 1, np.dtype(np.float64), batch=BatchHost({"cue": dev}), name="cue"),
+               "score": OnDevice(dev[0])}
     return Maps(entries), dev, calls
 
 

@@ -121,25 +121,25 @@ def _group_results(ctxs, out: Scores, device, points, idx, n, *, strategy, top_k
         with frame_errors(i, n):
             cands = candidates_of(picked[j], ctx.points, ctx.frame.valid, zero_score=out.zero_score)
         own = dataclasses.replace(out, params=copy.deepcopy(out.params))  # each result its own params
-        results.append(make_result(ctx, own, cands, Maps(_entries(ctx, out, full, j, shared)), **pick))
+        results.append(make_result(ctx, own, cands, Maps(_entries(ctx, out, full, (shared, j))), **pick))
     return results
 
 
-def _entries(ctx: GraspContext, out: Scores, full, index, shared=None):
+def _entries(ctx: GraspContext, out: Scores, full, group=None):
     """A frame's map entries for `Maps`, in the order of `grasp_result`'s dict: the scene's (host), the
-    strategy's (frame `index` of a group's, None: the frame's own) and the allowed score (device); shared:
-    the group's `BatchHost`, which fetches every frame's device maps at once."""
+    strategy's and the allowed score (device); group: None (the frame's own maps), or (the group's
+    `BatchHost`, which fetches every frame's device maps at once, this frame's index)."""
+    shared, index = group or (None, None)
     f = ctx.frame
     entries = {"mask": f.mask, "height": ctx.height, "depth": Deferred(functools.partial(np.where, f.valid, f.z, np.nan))}
     for k, m in out.maps.items():
         if isinstance(m, np.ndarray):
             entries[k] = m if index is None else m[index]
-        elif shared is not None:
-            entries[k] = OnDevice(None, index, host_dtype(m), batch=shared, name=k)
         else:
-            entries[k] = OnDevice(m, index, host_dtype(m))
-    entries["score"] = (OnDevice(None, index, host_dtype(out.score), batch=shared, name="score") if shared is not None
-                        else OnDevice(full, index, host_dtype(out.score)))
+            entries[k] = (OnDevice(m, dtype=host_dtype(m)) if shared is None
+                          else OnDevice(None, index, host_dtype(m), batch=shared, name=k))
+    entries["score"] = (OnDevice(full, dtype=host_dtype(out.score)) if shared is None
+                        else OnDevice(None, index, host_dtype(out.score), batch=shared, name="score"))
     return entries
 
 

@@ -21,7 +21,6 @@ dict to change) and pickles as its fetched arrays.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
@@ -52,9 +51,9 @@ class BatchHost:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class OnDevice:
-    """A map left on the device: array (a JAX array, or a NumPy one), frame `index` of it (None: all of it),
-    and the dtype of its host copy (None: its own); or, with `batch`, frame `index` of the group's map
-    `name` in that `BatchHost` (array None)."""
+    """A map left on the device, and the dtype of its host copy (None: its own): a single frame's `array`
+    (a JAX array, or a NumPy one), or frame `index` of the group's map `name` in the `BatchHost` `batch`
+    (array None)."""
 
     array: Any
     index: int | None = None
@@ -76,13 +75,6 @@ def host_dtype(a):
     return a.dtype if isinstance(a, np.ndarray) else np.dtype(np.float64)
 
 
-@functools.cache
-def _frame_of():
-    import jax
-
-    return jax.jit(lambda arrays, i: [a[i] for a in arrays])
-
-
 class Maps(Mapping):
     """The maps a grasp was chosen from, NumPy arrays fetched from the device on first read (module docstring:
     why, and when). entries: name -> NumPy array, `OnDevice` or `Deferred`, in the order users see."""
@@ -97,19 +89,11 @@ class Maps(Mapping):
         if pending:
             import jax
 
-            for k, e in list(pending.items()):  # a group's maps: fetched once for all its frames
-                if e.batch is not None:
-                    self._entries[k] = np.array(e.batch.get(e.name)[e.index], dtype=e.dtype)
-                    del pending[k]
-            whole = [k for k, e in pending.items() if e.index is None]
-            parts = [k for k, e in pending.items() if e.index is not None]
-            sliced = []
-            for i in dict.fromkeys(pending[k].index for k in parts):  # one slicing call per frame index
-                keys = [k for k in parts if pending[k].index == i]
-                sliced += list(zip(keys, _frame_of()([pending[k].array for k in keys], i)))
-            got = jax.device_get([pending[k].array for k in whole] + [a for _, a in sliced])
-            for k, a in zip(whole + [k for k, _ in sliced], got):
-                self._entries[k] = np.array(a, dtype=pending[k].dtype)  # a writable copy, as the dict held
+            own = [k for k, e in pending.items() if e.batch is None]
+            got = dict(zip(own, jax.device_get([pending[k].array for k in own])))  # one transfer
+            for k, e in pending.items():  # a group's maps: its BatchHost fetches every frame's at once
+                a = got[k] if e.batch is None else e.batch.get(e.name)[e.index]
+                self._entries[k] = np.array(a, dtype=e.dtype)  # a writable copy, as the dict held
         for k, e in self._entries.items():
             if isinstance(e, Deferred):
                 self._entries[k] = np.asarray(e.fn())

@@ -35,9 +35,6 @@ def local_volume(height, z, ok, fx, fy, radius):
 
 
 def three_finger_drop(height, ok, radius, n_directions=PINCH_DIRECTIONS, samples=PINCH_SAMPLES):
-    if n_directions % 3:
-        raise ValueError(f"three_finger_drop needs n_directions a multiple of 3 (fingers 120 degrees apart), "
-                         f"got {n_directions}.")
     h, w = height.shape
     hh = jnp.where(ok, height, jnp.inf)
     rays = ray_offsets(radius, n_directions, samples)

@@ -63,7 +63,11 @@ PINCH_SAMPLES = 10
 
 def ray_offsets(radius, n_directions=PINCH_DIRECTIONS, samples=PINCH_SAMPLES):
     """Per finger direction phi_k = 2 pi k / n_directions, the distinct pixel offsets (dy, dx) of its ray:
-    `samples` points spread evenly over 1..radius pixels (every pixel when radius <= samples)."""
+    `samples` points spread evenly over 1..radius pixels (every pixel when radius <= samples); n_directions
+    a multiple of 3, so that three fingers 120 degrees apart fall on directions."""
+    if n_directions % 3:
+        raise ValueError(f"three_finger_drop needs n_directions a multiple of 3 (fingers 120 degrees apart), "
+                         f"got {n_directions}.")
     radius = int(radius)
     ts = (range(1, radius + 1) if radius <= samples
           else sorted({max(1, int(round(radius * (i + 1) / samples))) for i in range(samples)}))
@@ -103,9 +107,6 @@ def three_finger_drop(height, ok, radius, n_directions=PINCH_DIRECTIONS, samples
       height: [H, W] metres above the table; ok: [H, W] bool, the pixels with depth (table included:
         the table is what the fingers get down to).
     """
-    if n_directions % 3:
-        raise ValueError(f"three_finger_drop needs n_directions a multiple of 3 (fingers 120 degrees apart), "
-                         f"got {n_directions}.")
     hh = np.where(ok, height, np.inf)
     drops = []
     for offs in ray_offsets(radius, n_directions, samples):
