@@ -283,3 +283,81 @@ def test_the_pinch_factor_takes_the_fold_beside_a_box_not_the_box_edge():
                for p in (DEFAULT_PINCH_HEIGHT, None))
     assert abs(on.pixel[1] - 95) <= 4 and abs(off.pixel[1] - 50) <= 6
     assert on.maps["pinch"][off.pixel] == 0 < on.maps["pinch"][on.pixel]
+
+
+def _floor_oracle(h, ok, flat_radius, sweep):
+    """support_floor pixel by pixel: the smoothed height's range over the square (its good pixels), the
+    ramp of SUPPORT_TOLERANCE, the support, and its max over the disk, with plain loops."""
+    from wrinkle_jax._src.reference.concavity import smooth_depth
+
+    hs, fit = smooth_depth(np.where(ok, h, 0.0), ok, flat_radius / 2)
+    good = ok & fit
+    H, W = h.shape
+    t0, t1 = ref_g.SUPPORT_TOLERANCE
+    support = np.zeros((H, W))
+    for r in range(H):
+        for c in range(W):
+            if good[r, c]:
+                win = (slice(max(0, r - flat_radius), r + flat_radius + 1), slice(max(0, c - flat_radius), c + flat_radius + 1))
+                vals = hs[win][good[win]]
+                share = min(max((t1 - (vals.max() - vals.min())) / (t1 - t0), 0.0), 1.0)
+                support[r, c] = share * max(hs[r, c] - ref_g.CLOTH_THICKNESS, 0.0)
+    floor = np.zeros((H, W))
+    for r in range(H):
+        for c in range(W):
+            floor[r, c] = max(support[a, b] for a in range(H) for b in range(W) if (a - r) ** 2 + (b - c) ** 2 <= sweep ** 2)
+    return floor
+
+
+def test_support_floor_oracles_and_cases():
+    from wrinkle_jax._src.jax_impl import graspability as jax_g
+
+    rng = np.random.default_rng(4)
+    yy, xx = np.mgrid[0:24, 0:30]
+    for flat_radius, sweep in ((2, 5), (3, 9)):
+        # a plateau with noise and holes, beside a fold: flat, ramped and not flat pixels all occur
+        h = np.where(xx < 14, 0.05, 0.0) + 0.02 * np.exp(-(((xx - 22) / 2.0) ** 2)) + 0.002 * rng.random((24, 30))
+        ok = rng.random((24, 30)) > 0.1
+        want = _floor_oracle(h, ok, flat_radius, sweep)
+        assert want.max() > 0.04 and (want == 0).any()
+        np.testing.assert_allclose(ref_g.support_floor(h, ok, flat_radius, sweep), want, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(jax_g.support_floor(jnp.asarray(h), jnp.asarray(ok), flat_radius, sweep)),
+                                   want, atol=1e-9)
+    img = rng.random((13, 17))
+    for radius in (1, 4, 20):
+        np.testing.assert_array_equal(np.asarray(jax_g.disk_max(jnp.asarray(img), radius)), ref_g.disk_max(img, radius))
+    # The cases the floor is for, at 2.5 mm a pixel: a 6 cm box under the cloth and a narrow 5 cm fold 8 px
+    # (2 cm) beside it. Every finger drops 5 cm around the fold (three_finger_drop), but a rigid hand
+    # sweeping 4.1 cm stops on the box first: the drop it can take is 0. The fold far from the box and
+    # a fold on the table keep their drop; flat cloth on the table is no support.
+    H, W = 60, 160
+    yy, xx = np.mgrid[0:H, 0:W].astype(float)
+    box = 0.06 / (1 + np.exp(2 * (xx - 50)))
+    fold = 0.05 * np.exp(-(((xx - 58) / 2.0) ** 2)) + 0.05 * np.exp(-(((xx - 130) / 2.0) ** 2))
+    h, ok = np.maximum(box, fold), np.ones((H, W), bool)
+    flat_radius, sweep, reach = 4, 16, 12
+    floor = ref_g.support_floor(h, ok, flat_radius, sweep)
+    drop = ref_g.three_finger_drop(h, ok, reach)
+    kept = ref_g.supported_drop(drop, h, floor)
+    assert floor[30, 58] == pytest.approx(0.06 - ref_g.CLOTH_THICKNESS, abs=1e-3)
+    assert drop[30, 58] > 0.04 and kept[30, 58] == 0
+    assert floor[30, 130] == 0 and kept[30, 130] == drop[30, 130] > 0.04
+    assert ref_g.support_floor(np.full((H, W), 0.004), ok, flat_radius, sweep).max() == 0
+
+
+def test_the_default_leaves_a_fold_beside_a_box_for_one_on_the_table():
+    """select_grasp on the case above (a 1.5 cm fold on the table, far from the box): the fold beside the
+    box stands higher and as sharp, but a rigid hand cannot reach under it; the default takes the other."""
+    H, W = 120, 200
+    yy, xx = np.mgrid[0:H, 0:W].astype(float)
+    fx = 300.0
+    intr = (fx, fx, W / 2 - 0.5, H / 2 - 0.5)  # 2.5 mm a pixel at 0.75 m
+    box = 0.06 / (1 + np.exp(2 * (xx - 60))) * ((yy > 10) & (yy < 110))
+    fold = (0.05 * np.exp(-(((xx - 66) / 2.5) ** 2)) + 0.02 * np.exp(-(((xx - 160) / 3.0) ** 2))) * np.exp(-((yy - 60) / 30) ** 2)
+    h = np.maximum(box, fold)
+    mask = (xx > 4) & (xx < W - 4) & (yy > 4) & (yy < H - 4)
+    g = wj.select_grasp(0.75 - h, intrinsics=intr, mask=mask, window=9)
+    assert abs(g.pixel[1] - 160) <= 4, g.pixel
+    # along the box, the crest (66) and 2 px each side; the floor is seen from where the box top reads flat
+    # (about 1 cm inside its edge) out to the sweep, 4.1 cm: not past column 68 here
+    assert g.maps["pinch"][20:100, 64:69].max() == 0 < g.maps["pinch"][g.pixel]

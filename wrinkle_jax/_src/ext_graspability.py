@@ -14,6 +14,7 @@ from .ext_concavity import DEFAULT_CONCAVITY_SCALE, concavity_of, concavity_opti
 from .ext_wrinkledness import DEFAULT_CONTINUITY_TOLERANCE, continuity_options, continuous_stage, continuous_warp
 from .frame import make_frame
 from .options import DEFAULT_INCLINATION_RANGE, DEFAULT_POLAR_CAP_DEG
+from .reference.graspability import SUPPORT_FLAT_RADIUS, SUPPORT_SWEEP
 
 # Graspability cue weights (normalised to sum 1), chosen with the cues of select_grasp on the sample
 # scenes at 240 x 320 (6 variants x seeds 0-13 = 84 frames, window 17) by the frames whose grasp lands
@@ -69,9 +70,11 @@ class Graspability(NamedTuple):
     raw_drop: Any
 
 
-def _cues(xp, z, valid, m, pn, pd, given_curv, intr, sigma, scale, radius, with_drop=True):
+def _cues(xp, z, valid, m, pn, pd, given_curv, intr, sigma, scale, radius, support=None):
     """The raw cues of one frame: (curvature (0 where undefined), height, on the cloth, volume, convexity,
-    three-finger drop).
+    three-finger drop down to the support floor).
+
+    support: None (no drop: 0), or (flat radius, sweep) in pixels (`support_pixels`).
 
     given_curv: the curvature map computed by another backend (NaN where undefined), or None.
     """
@@ -86,12 +89,17 @@ def _cues(xp, z, valid, m, pn, pd, given_curv, intr, sigma, scale, radius, with_
     on = valid & m
     vol = M.graspability.local_volume(height, z, on, intr[0], intr[1], radius)
     conv = M.concavity.concavity_weight(xp.where(defined, curv, 0), scale)
-    drop = M.graspability.three_finger_drop(height, valid, radius) if with_drop else xp.zeros_like(height)
+    if support is None:
+        drop = xp.zeros_like(height)
+    else:
+        g = M.graspability
+        drop = g.supported_drop(g.three_finger_drop(height, valid, radius), height,
+                                g.support_floor(height, valid, *support))
     return xp.where(defined, curv, 0), height, on, vol, conv, drop
 
 
 def _graspability_single(xp, z, valid, m, pn, pd, given, given_curv, *, intr, nopts, eopts, sigma, scale, radius,
-                         weights, copts, pinch_height):
+                         weights, copts, pinch_height, support):
     g = stage_modules(xp).graspability
     if given is not None:
         ent = given
@@ -100,7 +108,7 @@ def _graspability_single(xp, z, valid, m, pn, pd, given, given_curv, *, intr, no
     else:
         ent = continuous_stage(xp, z, valid, m, intr, nopts, eopts, copts)
     curv, height, on, vol, conv, drop = _cues(xp, z, valid, m, pn, pd, given_curv, intr, sigma, scale, radius,
-                                              with_drop=pinch_height is not None)
+                                              support=None if pinch_height is None else support)
 
     def grid(a):
         return a[::eopts.stride, ::eopts.stride]
@@ -157,7 +165,8 @@ def concrete_depth_m(depth):
 
 
 def _plane_and_radius(frame, mask, plane, reference_depth, reach):
-    """(table normal, offset, reach in pixels), fitting the plane and the median cloth depth if not given."""
+    """(table normal, offset, (reach, support_pixels) in pixels), fitting the plane and the median cloth depth if
+    not given."""
     shape = frame.shape
     zc = None
     if plane is None or reference_depth is None:
@@ -172,7 +181,7 @@ def _plane_and_radius(frame, mask, plane, reference_depth, reach):
         cloth = np.isfinite(zc) & (True if m_np is None else m_np)
         reference_depth = float(np.median(zc[cloth])) if cloth.any() else float(np.nanmedian(zc))
     reference_depth = v.check_positive_float("reference_depth", reference_depth)
-    radius = reach_pixels(reach, frame.intrinsics[0], reference_depth)
+    radius = reach_pixels(reach, frame.intrinsics[0], reference_depth), support_pixels(frame.intrinsics[0], reference_depth)
     if plane is None:
         normal, offset = fit_planes(zc, m_np, tuple(frame.intrinsics))
     else:
@@ -186,6 +195,11 @@ def _plane_and_radius(frame, mask, plane, reference_depth, reach):
 def reach_pixels(reach: float, fx: float, reference_depth: float) -> int:
     """The hand's reach in pixels at the reference depth: the radius of the volume cue's disk."""
     return max(1, int(round(reach * fx / reference_depth)))
+
+
+def support_pixels(fx: float, reference_depth: float) -> tuple[int, int]:
+    """The support floor's sizes in pixels at the reference depth: (flat radius, the fingers' sweep)."""
+    return tuple(max(1, int(round(m * fx / reference_depth))) for m in (SUPPORT_FLAT_RADIUS, SUPPORT_SWEEP))
 
 
 def _checked_plane(xp, normal, offset, shape):
@@ -301,7 +315,7 @@ def graspability_of(frame, nopts, eopts, *, sigma, scale, weights, reach, copts,
     on "warp", the eleven maps as NumPy in one transfer (the public function's NumPy results), else the JAX
     arrays its last part made, left on JAX's default device (what "jax" returns: the strategies fetch the
     maps they keep, or leave them lazy)."""
-    normal, offset, radius = _plane_and_radius(frame, frame.user_mask, plane, reference_depth, reach)
+    normal, offset, (radius, support) = _plane_and_radius(frame, frame.user_mask, plane, reference_depth, reach)
     given = curv = None
     host = False
     arrays = (frame.z, frame.valid, frame.mask) if device is None else device
@@ -317,7 +331,7 @@ def graspability_of(frame, nopts, eopts, *, sigma, scale, weights, reach, copts,
     normal, offset = _checked_plane(api.xp_of(backend), normal, offset, frame.shape)
     out = run(_graspability_core, backend, (*arrays, normal, offset, given, curv),
               intr=tuple(frame.intrinsics), nopts=nopts, eopts=eopts, sigma=sigma, scale=scale, radius=radius,
-              weights=weights, copts=copts, pinch_height=pinch_height)
+              weights=weights, copts=copts, pinch_height=pinch_height, support=support)
     if host:
         import jax
 

@@ -19,7 +19,7 @@ import functools
 import numpy as np
 
 from . import validation as v
-from .ext_graspability import reach_pixels
+from .ext_graspability import reach_pixels, support_pixels
 from .grasp import (EMPTY_MASK_MESSAGE, GraspResult, check_stride_on_cloth, device_scene, grasp_context, grasp_result,
                     make_result)
 from .grasp_device import candidates_of, device_pick, runs_on_device
@@ -164,12 +164,14 @@ def _device_contexts(frame, scene, backend, options, placement) -> list[GraspCon
 
 
 def _group_key(ctx: GraspContext, strategy: str):
-    """Frames with one key share a batched call: the reach in pixels, where the strategy reads it."""
+    """Frames with one key share a batched call: the reach and the support floor's sizes in pixels, where
+    the strategy reads them."""
     if strategy not in _REACH:
         return None
     o = ctx.options
+    fx, ref = ctx.frame.intrinsics[0], o["reference_depth"]
     try:
-        return reach_pixels(v.check_positive_float("reach", o["reach"]), ctx.frame.intrinsics[0], o["reference_depth"])
+        return reach_pixels(v.check_positive_float("reach", o["reach"]), fx, ref), support_pixels(fx, ref)
     except (TypeError, ValueError):
         return None  # a bad reach: the strategy's own check says so
 

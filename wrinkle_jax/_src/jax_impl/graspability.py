@@ -10,7 +10,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..reference.graspability import PINCH_DIRECTIONS, PINCH_SAMPLES, disk_offsets, ray_offsets
+from ..reference.graspability import (CLOTH_THICKNESS, PINCH_DIRECTIONS, PINCH_SAMPLES, SUPPORT_TOLERANCE,
+                                      disk_offsets, ray_offsets)
+from .concavity import smooth_depth
 
 
 def disk_sum(img, radius):
@@ -55,6 +57,61 @@ def three_finger_drop(height, ok, radius, n_directions=PINCH_DIRECTIONS, samples
         d = jnp.minimum(jnp.minimum(drops[a], drops[a + third]), drops[a + 2 * third])
         best = d if best is None else jnp.maximum(best, d)
     return jnp.where(ok, best, 0.0)
+
+
+def flat_share(height, ok, flat_radius):
+    hs, fit = smooth_depth(jnp.where(ok, height, 0.0), ok, flat_radius / 2)
+    good = ok & fit
+    side = 2 * int(flat_radius) + 1
+    hi = jnp.where(good, hs, -jnp.inf)
+    lo = jnp.where(good, hs, jnp.inf)
+    for dims in ((side, 1), (1, side)):  # 'SAME' pads with the init value: outside the image ignored
+        hi = jax.lax.reduce_window(hi, -jnp.inf, jax.lax.max, dims, (1, 1), "SAME")
+        lo = jax.lax.reduce_window(lo, jnp.inf, jax.lax.min, dims, (1, 1), "SAME")
+    t0, t1 = SUPPORT_TOLERANCE
+    # where not good, hi - lo may be inf - inf: the double where keeps NaN out of the map and its gradient
+    span = jnp.where(good, hi - lo, t1)
+    share = jnp.clip((t1 - span) / (t1 - t0), 0, 1)
+    return jnp.where(good, share, 0.0), jnp.where(good, hs, 0.0)
+
+
+def _running_max_cols(levels, c0, n, w):
+    """max over columns [c, c + n) of the original image for c = c0 .. c0 + w - 1, from the sparse
+    table `levels` (levels[k][:, c] = max of 2^k columns from c, of the image padded on the left by
+    `pad` columns of -inf, c0 counted in the padded image): two overlapping power-of-two blocks."""
+    k = n.bit_length() - 1
+    lv = levels[k]
+    return jnp.maximum(lv[:, c0: c0 + w], lv[:, c0 + n - (1 << k): c0 + n - (1 << k) + w])
+
+
+def disk_max(img, radius):
+    # The reference's rows, each row's 1-D running max from a sparse table of maxima over 1, 2, 4, ...
+    # columns (log2 of the width levels, then two slices a row): reduce_window costs its window's width
+    # a pixel on XLA's CPU, about the disk's area here.
+    h, w = img.shape
+    halves = sorted({half for _, half in disk_offsets(radius)})
+    pad = halves[-1]
+    x = jnp.pad(img, ((0, 0), (pad, pad + 1)), constant_values=-jnp.inf)
+    levels = [x]
+    while (1 << len(levels)) <= 2 * pad + 1:
+        prev, step = levels[-1], 1 << (len(levels) - 1)
+        levels.append(jnp.maximum(prev, jnp.pad(prev[:, step:], ((0, 0), (0, step)), constant_values=-jnp.inf)))
+    rows = {half: _running_max_cols(levels, pad - half, 2 * half + 1, w) for half in halves}
+    rp = {half: jnp.pad(r, ((radius, radius), (0, 0)), constant_values=-jnp.inf) for half, r in rows.items()}
+    out = None
+    for dr, half in disk_offsets(radius):
+        term = rp[half][radius + dr: radius + dr + h]
+        out = term if out is None else jnp.maximum(out, term)
+    return out
+
+
+def support_floor(height, ok, flat_radius, sweep):
+    share, hs = flat_share(height, ok, flat_radius)
+    return disk_max(share * jnp.maximum(hs - CLOTH_THICKNESS, 0.0), sweep)
+
+
+def supported_drop(drop, height, floor):
+    return jnp.minimum(drop, jnp.maximum(height - floor, 0.0))
 
 
 def pinch_factor(drop, pinch_height):

@@ -11,11 +11,15 @@ concavity measure combined with the entropy-based measure"):
 Each cue is rescaled to [0, 1] by its minimum and maximum over the cloth; the score is the weighted
 arithmetic mean of the rescaled cues (weights sum to 1; defaults and why in
 extensions.GRASP_WEIGHTS). The score is then scaled by the pinch factor (`three_finger_drop`): a
-point the hand's fingers cannot get under scores 0, however wrinkled or convex it is.
+point the hand's fingers cannot get under scores 0, however wrinkled or convex it is; nor one where
+they would stop on a support under the cloth before they got under it (`support_floor`).
 """
 from __future__ import annotations
 
 import numpy as np
+from scipy import ndimage
+
+from .concavity import smooth_depth
 
 
 def disk_offsets(radius):
@@ -83,13 +87,14 @@ def ray_offsets(radius, n_directions=PINCH_DIRECTIONS, samples=PINCH_SAMPLES):
     return out
 
 
-def _min_shifted(m, img, dy, dx):
-    """m[r, c] = min(m[r, c], img[r + dy, c + dx]) where that lies inside the image, in place."""
+def _shifted(op, m, img, dy, dx):
+    """m[r, c] = op(m[r, c], img[r + dy, c + dx]) where that lies inside the image, in place (op: np.minimum
+    or np.maximum)."""
     h, w = img.shape
     if abs(dy) >= h or abs(dx) >= w:
         return  # the whole ray sample lies outside the image
     dst = m[max(0, -dy):min(h, h - dy), max(0, -dx):min(w, w - dx)]
-    np.minimum(dst, img[max(0, dy):min(h, h + dy), max(0, dx):min(w, w + dx)], out=dst)
+    op(dst, img[max(0, dy):min(h, h + dy), max(0, dx):min(w, w + dx)], out=dst)
 
 
 def three_finger_drop(height, ok, radius, n_directions=PINCH_DIRECTIONS, samples=PINCH_SAMPLES):
@@ -112,7 +117,7 @@ def three_finger_drop(height, ok, radius, n_directions=PINCH_DIRECTIONS, samples
     for offs in ray_offsets(radius, n_directions, samples):
         m = np.full(hh.shape, np.inf)
         for dy, dx in offs:
-            _min_shifted(m, hh, dy, dx)
+            _shifted(np.minimum, m, hh, dy, dx)
         fin = np.isfinite(m)
         drops.append(np.where(fin, np.where(ok, height, 0) - np.where(fin, m, 0), 0.0))
     third = n_directions // 3
@@ -121,6 +126,71 @@ def three_finger_drop(height, ok, radius, n_directions=PINCH_DIRECTIONS, samples
         d = np.minimum(np.minimum(drops[a], drops[a + third]), drops[a + 2 * third])
         best = d if best is None else np.maximum(best, d)
     return np.where(ok, best, 0.0)
+
+
+# The support floor (`support_floor`): a rigid hand's fingers stop on what holds the cloth up, which the
+# camera does not see; cloth that lies flat above the table is taken to lie on such a support (a box, a
+# lower layer), cloth that folds is not. The sizes are the judge's hand (cloth/gripper.py): its fingers
+# sweep from opening / 2 = 3.5 cm inwards, 6 mm thick; the cloth is 5 mm (two 2.5 mm particle radii).
+# Flat: the height, smoothed (a local linear fit of sigma = half the window), varies by less than the
+# tolerance over a square of 2 x 1 cm; between 3 and 5 mm the surface counts partly (a ramp, so that the
+# NumPy and JAX maps do not flip at a threshold). Chosen on the plateau family's 68 training scenes (the
+# label, and whether the judge's hand reaches the pick at all: cloth/reach.py, no physics): unreachable
+# picks 27 -> 1, label and reachable 20 -> 39 (benchmarks/README: the probe's command).
+SUPPORT_SWEEP = 0.041
+SUPPORT_FLAT_RADIUS = 0.01
+SUPPORT_TOLERANCE = (0.003, 0.005)
+CLOTH_THICKNESS = 0.005
+
+
+def flat_share(height, ok, flat_radius):
+    """How flat the surface is around each pixel, in [0, 1]: 1 where the smoothed height varies by less
+    than SUPPORT_TOLERANCE[0] over the square of half-side `flat_radius` pixels (its valid pixels), 0
+    above SUPPORT_TOLERANCE[1], linear between; 0 where not `ok` or the smoothing has too few neighbours.
+    Returns (share, smoothed height)."""
+    hs, fit = smooth_depth(np.where(ok, height, 0.0), ok, flat_radius / 2)
+    good = ok & fit
+    side = 2 * int(flat_radius) + 1
+    hi = np.where(good, hs, -np.inf)
+    lo = np.where(good, hs, np.inf)
+    for axis in (0, 1):  # a square's max and min, one axis after the other; outside the image ignored
+        hi = ndimage.maximum_filter1d(hi, side, axis=axis, mode="constant", cval=-np.inf)
+        lo = ndimage.minimum_filter1d(lo, side, axis=axis, mode="constant", cval=np.inf)
+    t0, t1 = SUPPORT_TOLERANCE
+    share = np.clip((t1 - (hi - lo)) / (t1 - t0), 0, 1)
+    return np.where(good, share, 0.0), np.where(good, hs, 0.0)
+
+
+def disk_max(img, radius):
+    """Max of img over the disk of `radius` pixels centred on every pixel (outside the image ignored).
+
+    One row of the disk at a time: a 1-D running max along the row (its half-width), shifted by the row.
+    """
+    h, w = img.shape
+    rows = {half: ndimage.maximum_filter1d(img, 2 * half + 1, axis=1, mode="constant", cval=-np.inf)
+            for half in {half for _, half in disk_offsets(radius)}}
+    out = np.full((h, w), -np.inf)
+    for dr, half in disk_offsets(radius):
+        _shifted(np.maximum, out, rows[half], dr, 0)
+    return out
+
+
+def support_floor(height, ok, flat_radius, sweep):
+    """The highest support under the hand's fingers around each pixel: [H, W] metres above the table.
+
+    The support under a pixel: flat_share x (smoothed height - CLOTH_THICKNESS), at least 0 (the table);
+    the floor: its max over the disk of radius `sweep` (the fingers' sweep: the hand may turn, and its
+    three fingers, 6 mm thick, cover much of the circle as they close). Folds, which are not flat, hold
+    nothing up; the cloth over a box's top does, and so does a towel lying flat on another. (Rays of 12
+    directions instead of the disk missed parts of a box: 14 of the 68 training picks unreachable, not 3.)
+    """
+    share, hs = flat_share(height, ok, flat_radius)
+    return disk_max(share * np.maximum(hs - CLOTH_THICKNESS, 0.0), sweep)
+
+
+def supported_drop(drop, height, floor):
+    """The drop the fingers can take: no lower than the floor under them, min(drop, height - floor) >= 0."""
+    return np.minimum(drop, np.maximum(height - floor, 0.0))
 
 
 def pinch_factor(drop, pinch_height):
