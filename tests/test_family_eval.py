@@ -408,3 +408,40 @@ def test_judge_targets_verbose_prints_each_model_and_the_phases_of_its_path(caps
     assert [ln.split(":")[0] for ln in lines[4:8]] == ["grasp descend", "grasp close", "grasp lift", "grasp hold"]
     assert lines[4].startswith("grasp descend: 3 frames, 3 steps in ")
     assert lines[8].startswith("physics model 1/1 judged: ") and len(lines) == 9
+
+
+def test_reach_check_plans_every_sweep_row_and_counts_them(tmp_path):
+    """tools/reach_check.py: each row's reach is the judge's plan of its grasp point; the summary counts
+    them. A 5 cm box beside the towel: a pick on the table at the box's foot is blocked as given."""
+    import csv
+    import json
+
+    from wrinkle_jax._src.cloth.gripper import plan_grasps
+    from wrinkle_jax._src.cloth.scene import Obstacle
+
+    sys.path.insert(0, str(ROOT / "tools"))
+    import reach_check
+
+    base = _fold_scene()
+    scene = ClothScene(base.towels, (Obstacle("box", (0.27, 0.0), (0.06, 0.2, 0.05)),), family="tiny", seed=3,
+                       scene_id="fold")
+    path = tmp_path / "tiny.npz"
+    save_scenes([scene], path)
+    items = fe.family_items([scene], shape=(240, 320), cameras=True, held_out=None)
+    items[0].depth  # noqa: B018 (renders the scene)
+    s = items[0].surfaces["fold"]
+    picks = {"fold": _nearest_pixel(s, (0.0, 0.0)), "foot": _nearest_pixel(s, (0.235, 0.0), cloth=False)}
+    sweep = tmp_path / "sweep.csv"
+    with open(sweep, "w", newline="") as f:
+        w = csv.DictWriter(f, ["scene_id", "label", "row", "col", "success"])
+        w.writeheader()
+        for name, px in picks.items():
+            w.writerow(dict(scene_id="fold", label=name, row=px[0], col=px[1], success="true"))
+    reach_check.main([str(path), str(sweep), "--json", str(tmp_path / "r.json")])
+    got = json.loads((tmp_path / "r.json").read_text())
+    want = {n: plan_grasps([scene], [tuple(s["world_points"][px][:2])])[0]["reach"] for n, px in picks.items()}
+    assert {r["strategy"]: r["reach"] for r in got["rows"]} == want
+    assert want["fold"] == "as given" and want["foot"] != "as given"
+    table = {t["strategy"]: t for t in got["summary"]}
+    assert table["fold"]["label_and_reachable"] == 1 and table["fold"]["as given"] == 1
+    assert table["foot"]["label_and_reachable"] == (want["foot"] != "unreachable")

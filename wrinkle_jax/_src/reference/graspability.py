@@ -135,8 +135,10 @@ def three_finger_drop(height, ok, radius, n_directions=PINCH_DIRECTIONS, samples
 # Flat: the height, smoothed (a local linear fit of sigma = half the window), varies by less than the
 # tolerance over a square of 2 x 1 cm; between 3 and 5 mm the surface counts partly (a ramp, so that the
 # NumPy and JAX maps do not flip at a threshold). Chosen on the plateau family's 68 training scenes (the
-# label, and whether the judge's hand reaches the pick at all: cloth/reach.py, no physics): unreachable
-# picks 27 -> 1, label and reachable 20 -> 39 (benchmarks/README: the probe's command).
+# label, and whether the judge's hand reaches the pick at all: tools/reach_check.py, its planner alone):
+# unreachable picks 27 -> 3, label 37 -> 43, label and reachable 20 -> 41; the other families' training
+# labels unchanged (pile 30, crumpled 48, large_material 31 of as many). Tried there: rays of 12
+# directions for the sweep (14 unreachable), a Gaussian mean and a hard 4 mm threshold (1, label 39).
 SUPPORT_SWEEP = 0.041
 SUPPORT_FLAT_RADIUS = 0.01
 SUPPORT_TOLERANCE = (0.003, 0.005)
