@@ -65,7 +65,9 @@ def flat_share(height, ok, flat_radius):
     side = 2 * int(flat_radius) + 1
     hi = jnp.where(good, hs, -jnp.inf)
     lo = jnp.where(good, hs, jnp.inf)
-    for dims in ((side, 1), (1, side)):  # 'SAME' pads with the init value: outside the image ignored
+    # the square one axis after the other; 'SAME' pads with the init value, so outside the image is
+    # ignored (XLA's reduce_window: 1.4 ms at 15 px, 480 x 640, this CPU; the sparse table 2.7 ms)
+    for dims in ((side, 1), (1, side)):
         hi = jax.lax.reduce_window(hi, -jnp.inf, jax.lax.max, dims, (1, 1), "SAME")
         lo = jax.lax.reduce_window(lo, jnp.inf, jax.lax.min, dims, (1, 1), "SAME")
     t0, t1 = SUPPORT_TOLERANCE
@@ -75,28 +77,32 @@ def flat_share(height, ok, flat_radius):
     return jnp.where(good, share, 0.0), jnp.where(good, hs, 0.0)
 
 
-def _running_max_cols(levels, c0, n, w):
-    """max over columns [c, c + n) of the original image for c = c0 .. c0 + w - 1, from the sparse
-    table `levels` (levels[k][:, c] = max of 2^k columns from c, of the image padded on the left by
-    `pad` columns of -inf, c0 counted in the padded image): two overlapping power-of-two blocks."""
-    k = n.bit_length() - 1
-    lv = levels[k]
-    return jnp.maximum(lv[:, c0: c0 + w], lv[:, c0 + n - (1 << k): c0 + n - (1 << k) + w])
+def _running_max(x, halves):
+    """{half: max of x over columns [c - half, c + half]} for each half (outside the image ignored).
 
-
-def disk_max(img, radius):
-    # The reference's rows, each row's 1-D running max from a sparse table of maxima over 1, 2, 4, ...
-    # columns (log2 of the width levels, then two slices a row): reduce_window costs its window's width
-    # a pixel on XLA's CPU, about the disk's area here.
-    h, w = img.shape
-    halves = sorted({half for _, half in disk_offsets(radius)})
-    pad = halves[-1]
-    x = jnp.pad(img, ((0, 0), (pad, pad + 1)), constant_values=-jnp.inf)
-    levels = [x]
+    A sparse table of maxima over 1, 2, 4, ... columns (log2 of the widest window levels), then two
+    overlapping power-of-two blocks a window. reduce_window costs its window's width a pixel on XLA's
+    CPU, which for disk_max's rows is the disk's area: at radius 29, 480 x 640 on this CPU, 55 ms
+    against 6.6 ms (a single 15 px window is the other way round, 1.4 against 2.7 ms: flat_share)."""
+    h, w = x.shape
+    pad = max(halves)
+    levels = [jnp.pad(x, ((0, 0), (pad, pad + 1)), constant_values=-jnp.inf)]
     while (1 << len(levels)) <= 2 * pad + 1:
         prev, step = levels[-1], 1 << (len(levels) - 1)
         levels.append(jnp.maximum(prev, jnp.pad(prev[:, step:], ((0, 0), (0, step)), constant_values=-jnp.inf)))
-    rows = {half: _running_max_cols(levels, pad - half, 2 * half + 1, w) for half in halves}
+    out = {}
+    for half in halves:
+        n, c0 = 2 * half + 1, pad - half
+        k = n.bit_length() - 1
+        lv = levels[k]
+        out[half] = jnp.maximum(lv[:, c0: c0 + w], lv[:, c0 + n - (1 << k): c0 + n - (1 << k) + w])
+    return out
+
+
+def disk_max(img, radius):
+    # the reference's rows: each row's 1-D running max, shifted by the row
+    h, w = img.shape
+    rows = _running_max(img, sorted({half for _, half in disk_offsets(radius)}))
     rp = {half: jnp.pad(r, ((radius, radius), (0, 0)), constant_values=-jnp.inf) for half, r in rows.items()}
     out = None
     for dr, half in disk_offsets(radius):
