@@ -138,7 +138,9 @@ def three_finger_drop(height, ok, radius, n_directions=PINCH_DIRECTIONS, samples
 # label, and whether the judge's hand reaches the pick at all: tools/reach_check.py, its planner alone):
 # unreachable picks 27 -> 3, label 37 -> 43, label and reachable 20 -> 41; the other families' training
 # labels unchanged (pile 30, crumpled 48, large_material 31 of as many). Tried there: rays of 12
-# directions for the sweep (14 unreachable), a Gaussian mean and a hard 4 mm threshold (1, label 39).
+# directions for the sweep (14 unreachable), a Gaussian mean and a hard 4 mm threshold (1, label 39),
+# half-sides of 1.5 and 2 cm with the sweep grown by the difference (15-28 unreachable; they spare the
+# stored set default's 3 scenes where a tent of flat cloth over a fold reads as a support).
 SUPPORT_SWEEP = 0.041
 SUPPORT_FLAT_RADIUS = 0.01
 SUPPORT_TOLERANCE = (0.003, 0.005)
