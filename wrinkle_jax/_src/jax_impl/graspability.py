@@ -66,7 +66,7 @@ def flat_share(height, ok, flat_radius):
     hi = jnp.where(good, hs, -jnp.inf)
     lo = jnp.where(good, hs, jnp.inf)
     # the square one axis after the other; 'SAME' pads with the init value, so outside the image is
-    # ignored (XLA's reduce_window: 1.4 ms at 15 px, 480 x 640, this CPU; the sparse table 2.7 ms)
+    # ignored. One narrow window: reduce_window is cheaper here than _running_max's table.
     for dims in ((side, 1), (1, side)):
         hi = jax.lax.reduce_window(hi, -jnp.inf, jax.lax.max, dims, (1, 1), "SAME")
         lo = jax.lax.reduce_window(lo, jnp.inf, jax.lax.min, dims, (1, 1), "SAME")
@@ -82,8 +82,7 @@ def _running_max(x, halves):
 
     A sparse table of maxima over 1, 2, 4, ... columns (log2 of the widest window levels), then two
     overlapping power-of-two blocks a window. reduce_window costs its window's width a pixel on XLA's
-    CPU, which for disk_max's rows is the disk's area: at radius 29, 480 x 640 on this CPU, 55 ms
-    against 6.6 ms (a single 15 px window is the other way round, 1.4 against 2.7 ms: flat_share)."""
+    CPU, which for disk_max's rows adds up to the disk's area; the table costs log2 of the widest."""
     h, w = x.shape
     pad = max(halves)
     levels = [jnp.pad(x, ((0, 0), (pad, pad + 1)), constant_values=-jnp.inf)]
