@@ -133,7 +133,7 @@ def three_finger_drop(height, ok, radius, n_directions=PINCH_DIRECTIONS, samples
 # lower layer), cloth that folds is not. The sizes are the judge's hand (cloth/gripper.py): its fingers
 # sweep from opening / 2 = 3.5 cm inwards, 6 mm thick; the cloth is 5 mm (two 2.5 mm particle radii).
 # Flat: the height, smoothed (a local linear fit of sigma = half the window), varies by less than the
-# tolerance over a square of 2 x 1 cm; between 3 and 5 mm the surface counts partly (a ramp, so that the
+# tolerance over a 2 cm square (half-side 1 cm); between 3 and 5 mm the surface counts partly (a ramp, so that the
 # NumPy and JAX maps do not flip at a threshold). Chosen on the plateau family's 68 training scenes (the
 # label, and whether the judge's hand reaches the pick at all: tools/reach_check.py, its planner alone):
 # unreachable picks 27 -> 3, label 37 -> 43, label and reachable 20 -> 41; the other families' training
