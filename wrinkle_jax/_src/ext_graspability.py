@@ -53,8 +53,9 @@ class Graspability(NamedTuple):
       raw_entropy: nats; curvature: mean curvature, 1/m (concave > 0; 0 where undefined);
       raw_height: metres; raw_volume: cubic metres.
       pinch: the pinch factor clip(raw_drop / pinch_height, 0, 1) (1 everywhere when pinch_height is None).
-      raw_drop: metres the surface stands above its surroundings for a three-finger hand within reach
-        (`three_finger_drop`; 0 everywhere when pinch_height is None: not computed).
+      raw_drop: metres the surface stands above its surroundings for a three-finger hand within reach,
+        down to the support floor (`three_finger_drop`, `support_floor`; 0 everywhere when pinch_height
+        is None: not computed).
     """
 
     score: Any
@@ -245,8 +246,9 @@ def graspability(
     Each cue is rescaled to [0, 1] by its minimum and maximum over the cloth (`mask`); the score is
     their weighted mean, default weights GRASP_WEIGHTS = entropy 0.48, convexity 0.48, height 0.02,
     volume 0.02 (chosen on the sample scenes: see GRASP_WEIGHTS), times the pinch factor: how far the
-    point stands above its surroundings for a three-finger hand within `reach`, over `pinch_height`,
-    clipped to [0, 1] (`three_finger_drop`; a point no finger gets under keeps PINCH_FLOOR = 1e-6 of its
+    point stands above its surroundings for a three-finger hand within `reach`, the fingers stopping on
+    any support the flat cloth around shows (`support_floor`), over `pinch_height`, clipped to [0, 1]
+    (`three_finger_drop`; a point no finger gets under keeps PINCH_FLOOR = 1e-6 of its
     mean, so only flat cloth is ordered by the mean alone).
 
     Args:

@@ -4,7 +4,8 @@ Strategies (paper section 2, its baselines, and the cues its conclusions propose
   "graspability" - the default: the weighted mean of the four cues below rescaled to [0, 1] on the
                    cloth (default weights entropy 0.48, convexity 0.48, height 0.02, volume 0.02:
                    see extensions.GRASP_WEIGHTS), times the pinch factor (how far a three-finger
-                   hand's fingers get under the point, `three_finger_drop`);
+                   hand's fingers get under the point, `three_finger_drop`, no lower than a support
+                   under the cloth, `support_floor`);
   "wrinkledness" - the highest wrinkledness inside the cloth (the paper's method);
   "reweighted"   - wrinkledness times the concavity weight (concave folds stop winning);
   "convexity"    - the sharpest convex fold (the concavity weight alone);
