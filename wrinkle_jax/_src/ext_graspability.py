@@ -75,7 +75,7 @@ def _cues(xp, z, valid, m, pn, pd, given_curv, intr, sigma, scale, radius, suppo
     """The raw cues of one frame: (curvature (0 where undefined), height, on the cloth, volume, convexity,
     three-finger drop down to the support floor).
 
-    support: None (no drop: 0), or (flat radius, sweep) in pixels (`support_pixels`).
+    support: None (no drop: 0), or (flat radius, sweep) in pixels (`hand_pixels`).
 
     given_curv: the curvature map computed by another backend (NaN where undefined), or None.
     """
@@ -166,8 +166,7 @@ def concrete_depth_m(depth):
 
 
 def _plane_and_radius(frame, mask, plane, reference_depth, reach):
-    """(table normal, offset, (reach, support_pixels) in pixels), fitting the plane and the median cloth depth if
-    not given."""
+    """(table normal, offset, `hand_pixels`), fitting the plane and the median cloth depth if not given."""
     shape = frame.shape
     zc = None
     if plane is None or reference_depth is None:
@@ -182,7 +181,7 @@ def _plane_and_radius(frame, mask, plane, reference_depth, reach):
         cloth = np.isfinite(zc) & (True if m_np is None else m_np)
         reference_depth = float(np.median(zc[cloth])) if cloth.any() else float(np.nanmedian(zc))
     reference_depth = v.check_positive_float("reference_depth", reference_depth)
-    radius = reach_pixels(reach, frame.intrinsics[0], reference_depth), support_pixels(frame.intrinsics[0], reference_depth)
+    pixels = hand_pixels(reach, frame.intrinsics[0], reference_depth)
     if plane is None:
         normal, offset = fit_planes(zc, m_np, tuple(frame.intrinsics))
     else:
@@ -190,7 +189,7 @@ def _plane_and_radius(frame, mask, plane, reference_depth, reach):
             normal, offset = plane
         except (TypeError, ValueError):
             raise TypeError(f"plane must be (normal [3], offset), as fit_table_plane returns, got {plane!r}.") from None
-    return normal, offset, radius
+    return normal, offset, pixels
 
 
 def reach_pixels(reach: float, fx: float, reference_depth: float) -> int:
@@ -198,9 +197,11 @@ def reach_pixels(reach: float, fx: float, reference_depth: float) -> int:
     return max(1, int(round(reach * fx / reference_depth)))
 
 
-def support_pixels(fx: float, reference_depth: float) -> tuple[int, int]:
-    """The support floor's sizes in pixels at the reference depth: (flat radius, the fingers' sweep)."""
-    return tuple(max(1, int(round(m * fx / reference_depth))) for m in (SUPPORT_FLAT_RADIUS, SUPPORT_SWEEP))
+def hand_pixels(reach: float, fx: float, reference_depth: float) -> tuple[int, tuple[int, int]]:
+    """The hand's sizes in pixels at the reference depth, the static sizes of a graspability call: (reach,
+    (the support floor's flat radius, the fingers' sweep))."""
+    support = tuple(max(1, int(round(m * fx / reference_depth))) for m in (SUPPORT_FLAT_RADIUS, SUPPORT_SWEEP))
+    return reach_pixels(reach, fx, reference_depth), support
 
 
 def _checked_plane(xp, normal, offset, shape):

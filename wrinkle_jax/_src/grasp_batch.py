@@ -19,7 +19,7 @@ import functools
 import numpy as np
 
 from . import validation as v
-from .ext_graspability import reach_pixels, support_pixels
+from .ext_graspability import hand_pixels
 from .grasp import (EMPTY_MASK_MESSAGE, GraspResult, check_stride_on_cloth, device_scene, grasp_context, grasp_result,
                     make_result)
 from .grasp_device import candidates_of, device_pick, runs_on_device
@@ -132,14 +132,16 @@ def _entries(ctx: GraspContext, out: Scores, full, group=None):
     shared, index = group or (None, None)
     f = ctx.frame
     entries = {"mask": f.mask, "height": ctx.height, "depth": Deferred(functools.partial(np.where, f.valid, f.z, np.nan))}
+
+    def on_device(name, a, dtype):
+        return OnDevice(a, dtype=dtype) if shared is None else OnDevice(None, index, dtype, batch=shared, name=name)
+
     for k, m in out.maps.items():
         if isinstance(m, np.ndarray):
             entries[k] = m if index is None else m[index]
         else:
-            entries[k] = (OnDevice(m, dtype=host_dtype(m)) if shared is None
-                          else OnDevice(None, index, host_dtype(m), batch=shared, name=k))
-    entries["score"] = (OnDevice(full, dtype=host_dtype(out.score)) if shared is None
-                        else OnDevice(None, index, host_dtype(out.score), batch=shared, name="score"))
+            entries[k] = on_device(k, m, host_dtype(m))
+    entries["score"] = on_device("score", full, host_dtype(out.score))
     return entries
 
 
@@ -169,9 +171,8 @@ def _group_key(ctx: GraspContext, strategy: str):
     if strategy not in _REACH:
         return None
     o = ctx.options
-    fx, ref = ctx.frame.intrinsics[0], o["reference_depth"]
     try:
-        return reach_pixels(v.check_positive_float("reach", o["reach"]), fx, ref), support_pixels(fx, ref)
+        return hand_pixels(v.check_positive_float("reach", o["reach"]), ctx.frame.intrinsics[0], o["reference_depth"])
     except (TypeError, ValueError):
         return None  # a bad reach: the strategy's own check says so
 
