@@ -18,7 +18,7 @@ McNemar's exact test against `--reference`, Cohen's kappa of label against physi
 `<out>/families-rows.csv`, `<out>/families-report.json` (with --physics also `<out>/families-grasps.json`:
 per grasp its pixel, world point, verdict and physics seconds; `wrinkle_jax._src.family_eval`; and,
 rewritten after every newton model, `<out>/families-verdicts-partial.json`, which `--resume` takes up after a
-cut run), the figure (`--figure`, default
+cut run; `--resume-from` adds the verdicts of other runs or of a curated results file), the figure (`--figure`, default
 docs/evaluation_families.png) and the Markdown between the markers of `--doc` (or prints it).
 """
 from __future__ import annotations
@@ -130,9 +130,13 @@ def _evaluate_families_files(args, out, physics_info):
         fam = {sc.scene_id: sc.family or "scenes" for sc in scenes}
         return [dict(r, family=fam[r["scene_id"]]) for r in rep.rows_from_sweep(sweep, "")]
     partial = out / "families-verdicts-partial.json"
-    judged = _judged_before(partial, args) if args.resume else None
+    judged = None
+    if args.resume or args.resume_from:  # the files given first, then this --out folder's own (newest)
+        judged = {}
+        for spec in (args.resume_from or []) + ([str(partial)] if args.resume and partial.exists() else []):
+            judged.update(fe.load_verdicts(spec, hand=args.hand, stability=args.stability))
 
-    def keep(verdicts):  # after every model: a cut run keeps what it judged (--resume reads it)
+    def keep(verdicts):  # after every model: every verdict known, given ones included (--resume reads it)
         extra = ("agreement", "perturbed") if args.stability else ()
         write_json(partial, dict(hand=args.hand, stability=bool(args.stability), verdicts=[
             dict(scene_id=sid, pixel=list(px), success=v.get("success"), seconds=v.get("seconds"),
@@ -144,22 +148,6 @@ def _evaluate_families_files(args, out, physics_info):
                                  verbose=args.verbose)
     physics_info.append(info)
     return rows
-
-
-def _judged_before(path, args) -> dict:
-    """--resume: the verdicts of `path` keyed (scene_id, pixel); none when the file is absent."""
-    if not path.exists():
-        return {}
-    kept = json.loads(path.read_text())
-    if not isinstance(kept, dict) or "verdicts" not in kept:
-        raise ValueError(f"--resume: {path} is not a verdicts file of this script (a dict with 'verdicts'); "
-                         f"move it away to start afresh.")
-    if (kept.get("hand"), bool(kept.get("stability"))) != (args.hand, bool(args.stability)):
-        raise ValueError(f"--resume: {path} holds verdicts of hand {kept.get('hand')!r}, stability "
-                         f"{bool(kept.get('stability'))}; this run asks for hand {args.hand!r}, stability "
-                         f"{bool(args.stability)}. Use the same settings, or another --out.")
-    return {(v["scene_id"], tuple(v["pixel"])): {k: x for k, x in v.items() if k not in ("scene_id", "pixel")}
-            for v in kept["verdicts"]}
 
 
 def collect_rows(args, out, physics_info=None) -> list[dict]:
@@ -225,6 +213,11 @@ def build_parser():
     phys.add_argument("--device", default=None, help="newton's device (default: Warp's default)")
     phys.add_argument("--resume", action="store_true", help="take the verdicts of a cut run from "
                       "<out>/families-verdicts-partial.json (same hand and --stability) and simulate only the rest")
+    phys.add_argument("--resume-from", nargs="+", metavar="PATH[:KEY]", default=None,
+                      help="also take the verdicts of these files: verdicts files of other --out folders, or "
+                      "physics_results.py results files (a key of one as PATH:KEY, e.g. benchmarks/results/"
+                      "families-physics-gpu-h200.json:with_support_floor); same hand. With --resume, "
+                      "<out>'s own file is read last. The verdicts file this run keeps holds them all")
     p.add_argument("--verbose", action="store_true", help="progress on stdout: the sweep's rows (and its "
                    "progress line on stderr), per newton model of the physics its grasps, particles and build "
                    "seconds, its first step (Warp's kernel compilation) and each phase of the hand's path")

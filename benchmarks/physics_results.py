@@ -112,7 +112,10 @@ def build(runs, *, stability=None, earlier=None, **meta) -> dict:
     for g in grasps:  # the grasps file and the rows are one run's: they must say the same
         if label_by_key.get((g["family"], g["scene_id"], g["strategy"])) != g["label"]:
             raise ValueError(f"grasp {g['family']}/{g['scene_id']}/{g['strategy']} has no matching row.")
-    out = dict(command=[run["report"]["command"] for run in runs], **meta,
+    hands = {run["report"]["physics"].get("hand") for run in runs}
+    if len(hands) != 1 or None in hands:  # a results file names the one hand of its verdicts (--resume-from)
+        raise ValueError(f"the runs were judged by hands {sorted(map(str, hands))}: give runs of one hand.")
+    out = dict(command=[run["report"]["command"] for run in runs], hand=hands.pop(), **meta,
                summary={f: _per_family(rep, rep_default, runs, f) for f in rep["families"]}, grasps={})
     for g in grasps:
         out["grasps"].setdefault(g["family"], []).append(g)

@@ -503,6 +503,14 @@ def test_physics_results_pools_runs_and_pairs_an_earlier_file(tmp_path):
     assert out["stability"]["nominal_vs_runs"]["physics_agree"] == 1 and out["stability"]["table"][0]["agreement"] == 0.9
     with pytest.raises(ValueError, match="more than one run"):
         build(runs + runs[:1], machine="m", commit="c")
+    assert out["hand"] == "three_finger"  # named, so evaluate_families.py --resume-from can check it
+    jaw = tmp_path / "j"
+    _physics_run(jaw, "fj", {("j0", "highest"): (True, True, (7, 7))})
+    rep = json.loads((jaw / "families-report.json").read_text())
+    rep["physics"]["hand"] = "parallel_jaw"
+    (jaw / "families-report.json").write_text(json.dumps(rep))
+    with pytest.raises(ValueError, match="give runs of one hand"):
+        build(runs + [load_run(jaw)], machine="m", commit="c")
     (tmp_path / "b" / "families-grasps.json").unlink()
     with pytest.raises(ValueError, match="lacks"):
         load_run(tmp_path / "b")

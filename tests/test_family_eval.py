@@ -98,9 +98,12 @@ def test_physics_rows_judge_each_unique_grasp_once_in_one_model():
     loop = next(r for r in sweep if r["label"] == "loop")
     part = {k: v for k, v in seen[0].items() if k != ("fold", (loop["row"], loop["col"]))}
     assert len(part) == len(seen[0]) - 1
-    third, _ = fe.physics_rows([scene], items, sweep, gripper=g, device="cpu", substeps=4, judged=part,
-                               on_model=seen.append)
-    assert len(seen) == 2 and set(seen[1]) == set(seen[0]) and third == rows
+    # a verdict of a grasp this run did not choose is passed on to on_model too (a kept file loses none)
+    other = {("elsewhere", (0, 0)): dict(success=True, seconds=1.0)}
+    third, _ = fe.physics_rows([scene], items, sweep, gripper=g, device="cpu", substeps=4,
+                               judged={**part, **other}, on_model=seen.append)
+    assert len(seen) == 2 and set(seen[1]) == set(seen[0]) | set(other) and third == rows
+    assert seen[1][("elsewhere", (0, 0))] == other[("elsewhere", (0, 0))]
     for r, sw in zip(rows, sweep):  # the geometric label and the strategy's time ride along
         assert r["success_label"] == bool(sw["success"]) and r["seconds"] == sw["time_s"]
         assert r["family"] == "tiny"
@@ -171,6 +174,48 @@ def test_cli_resume_refuses_verdicts_of_other_settings(tmp_path):
                            "--physics", "--resume", "--device", "cpu"], capture_output=True, text=True, cwd=ROOT)
     assert done.returncode != 0
     assert "holds verdicts of hand 'parallel_jaw'" in done.stderr and "Traceback" not in done.stderr
+    (out / "families-verdicts-partial.json").unlink()  # --resume-from: a results file's key, checked the same way
+    (tmp_path / "r.json").write_text(json.dumps(dict(jaw=dict(hand="parallel_jaw", grasps={}))))
+    done = subprocess.run([sys.executable, script, "--families-file", str(path), "--shape", "96", "128",
+                           "--strategies", "highest", "--backend", "numpy", "--out", str(out), "--figure", "",
+                           "--physics", "--resume-from", f"{tmp_path / 'r.json'}:jaw", "--device", "cpu"],
+                          capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode != 0
+    assert "holds verdicts of hand 'parallel_jaw'" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_load_verdicts_takes_verdicts_files_and_results_keys_of_the_same_hand(tmp_path):
+    import json
+
+    v = dict(scene_id="s0", pixel=[3, 4], success=True, seconds=2.0, reason=None)
+    (tmp_path / "v.json").write_text(json.dumps(dict(hand="three_finger", stability=False, verdicts=[v])))
+    got = fe.load_verdicts(tmp_path / "v.json", hand="three_finger")
+    assert got == {("s0", (3, 4)): dict(success=True, seconds=2.0, reason=None)}
+    grasp = dict(family="f", scene_id="s1", strategy="highest", pixel=[5, 6], label=True, physics=False,
+                 reason="empty hand", towels_lifted=0, seconds=3.0)
+    results = dict(hand="three_finger", grasps={"f": [grasp, dict(grasp, scene_id="s2", pixel=None),
+                                                      dict(grasp, scene_id="s3", physics=None)]},
+                   later=dict(hand="parallel_jaw", grasps={}, cut=dict(hand="parallel_jaw", stability=True,
+                                                                        verdicts=[dict(v, agreement=0.9)])))
+    (tmp_path / "r.json").write_text(json.dumps(results))
+    got = fe.load_verdicts(tmp_path / "r.json", hand="three_finger")
+    assert list(got) == [("s1", (5, 6))]  # no pixel, no verdict: left out
+    assert got[("s1", (5, 6))]["success"] is False and got[("s1", (5, 6))]["reason"] == "empty hand"
+    assert set(fe.VERDICT_FIELDS) <= set(got[("s1", (5, 6))])
+    assert fe.load_verdicts(f"{tmp_path / 'r.json'}:later", hand="parallel_jaw") == {}
+    cut = fe.load_verdicts(f"{tmp_path / 'r.json'}:later/cut", hand="parallel_jaw", stability=True)
+    assert cut[("s0", (3, 4))]["agreement"] == 0.9
+    for spec, kw, msg in [("r.json", dict(hand="parallel_jaw"), "holds verdicts of hand 'three_finger'"),
+                          ("r.json:later", dict(hand="three_finger"), "holds verdicts of hand 'parallel_jaw'"),
+                          ("r.json", dict(hand="three_finger", stability=True), "nominal verdicts only"),
+                          ("r.json:nope", dict(hand="three_finger"), "no object under key 'nope'"),
+                          ("v.json", dict(hand="three_finger", stability=True), "stability False"),
+                          ("absent.json", dict(hand="three_finger"), "no file")]:
+        with pytest.raises(ValueError, match=msg):
+            fe.load_verdicts(f"{tmp_path / spec}", **kw)
+    (tmp_path / "n.json").write_text(json.dumps(dict(grasps={"f": [grasp]})))
+    with pytest.raises(ValueError, match="does not name its hand"):
+        fe.load_verdicts(tmp_path / "n.json", hand="three_finger")
 
 
 def test_physics_rows_with_stability_report_the_agreement_per_strategy():

@@ -232,9 +232,10 @@ def _out_of_memory(keys, scenes, stability, batch, device, err) -> MemoryError:
 def judge_targets(scenes, targets, *, hand="three_finger", batch=8, stability=False, device=None,
                   verbose=False, on_model=None, judged=None, **judge_kw) -> dict:
     """Simulate the targets of `grasp_targets` (each unique (scene, pixel) once, `batch` scenes a model).
-    `on_model`: called with the verdicts so far after every model, so a caller can keep them when a long
-    run is cut. `judged`: verdicts of an earlier, cut run with the same hand and settings, keyed as the
-    result; those grasps are taken as they are and not simulated again. `verbose`: a line per model
+    `on_model`: called after every model with every verdict known so far (this run's and all of `judged`,
+    those of grasps this run did not choose included), so a caller that keeps them when a long run is cut
+    loses nothing it was given. `judged`: verdicts of an earlier run with the same hand and settings,
+    keyed as the result (`load_verdicts`); those grasps are taken as they are and not simulated again. `verbose`: a line per model
     (before and after) and the simulation's progress (`gripper.print_progress`: the model's build, the
     first step, each phase of the path).
 
@@ -285,13 +286,62 @@ def judge_targets(scenes, targets, *, hand="three_finger", batch=8, stability=Fa
             print(f"physics model {m + 1}/{len(batches)} judged: {sum(bool(v['success']) for v in vs)} of "
                   f"{len(vs)} succeed, {per * len(keys):.1f} s ({per:.1f} s a grasp)", flush=True)
         if on_model is not None:
-            on_model(dict(verdicts))
+            on_model({**(judged or {}), **verdicts})
     return verdicts
 
 
 # the verdict fields each grasp's record keeps (physics_rows' info["grasps"])
 VERDICT_FIELDS = ("reason", "reach", "held", "towels_lifted", "layers_pinched", "lifted_share", "off_table_share",
                   "in_hand_at_lift", "in_hand_at_hold_end", "top", "tip_grip")
+
+
+def load_verdicts(spec, *, hand, stability=False) -> dict:
+    """Verdicts to resume from, keyed (scene_id, (row, col)) as `judge_targets` takes them as `judged`.
+
+    `spec` is a path, or "path:key" for a key of a JSON file (e.g. a results file's
+    "with_support_floor"; "a/b" for key b inside key a). The file (or key) is either a verdicts file of `evaluate_families.py`
+    (`{"hand", "stability", "verdicts": [...]}`, what a cut run leaves in its --out folder), or a results
+    file of `benchmarks/physics_results.py` (`{"hand", "grasps": {family: [...]}}`): its grasps' physics
+    verdicts, those of grasps with no pixel or no verdict left out. Either must name the hand it was
+    judged with, and it must be `hand`; results files hold nominal verdicts only, so they cannot resume a
+    `stability` run."""
+    import json
+    import os
+
+    path, key = str(spec), None
+    if not os.path.isfile(path) and ":" in path:
+        path, key = path.rsplit(":", 1)
+    if not os.path.isfile(path):
+        raise ValueError(f"verdicts {spec!r}: no file {path!r}; give a verdicts or results JSON, "
+                         f"optionally as PATH:KEY.")
+    with open(path) as f:
+        obj = json.load(f)
+    for part in key.split("/") if key is not None else ():
+        if not isinstance(obj, dict) or not isinstance(obj.get(part), dict):
+            keys = sorted(k for k, v in obj.items() if isinstance(v, dict)) if isinstance(obj, dict) else []
+            raise ValueError(f"verdicts {spec!r}: {path} has no object under key {part!r}; there: {keys}.")
+        obj = obj[part]
+    if not isinstance(obj, dict) or not ("verdicts" in obj or isinstance(obj.get("grasps"), dict)):
+        raise ValueError(f"verdicts {spec!r} is neither a verdicts file (a dict with 'verdicts') nor a physics "
+                         f"results file (a dict with 'grasps' per family).")
+    results = "verdicts" not in obj
+    if obj.get("hand") is None:
+        raise ValueError(f"verdicts {spec!r} does not name its hand (key 'hand'); only verdicts of the hand "
+                         f"{hand!r} can be resumed: add it if you know it, or judge afresh.")
+    if obj["hand"] != hand or (not results and bool(obj.get("stability")) != bool(stability)):
+        raise ValueError(f"verdicts {spec!r} holds verdicts of hand {obj['hand']!r}, stability "
+                         f"{False if results else bool(obj.get('stability'))}; this run asks for hand {hand!r}, "
+                         f"stability {bool(stability)}. Use the same settings, or another --out.")
+    if results and stability:
+        raise ValueError(f"verdicts {spec!r}: a results file keeps nominal verdicts only, without the ten "
+                         f"perturbations a --stability run needs; resume it from its own verdicts file.")
+    if not results:
+        return {(v["scene_id"], tuple(v["pixel"])): {k: x for k, x in v.items() if k not in ("scene_id", "pixel")}
+                for v in obj["verdicts"]}
+    return {(g["scene_id"], tuple(g["pixel"])): dict(success=bool(g["physics"]), seconds=g.get("seconds"),
+                                                      **{k: g.get(k) for k in VERDICT_FIELDS})
+            for fam in obj["grasps"].values() for g in fam
+            if g.get("pixel") is not None and g.get("physics") is not None}
 
 
 def physics_rows(scenes, items, sweep_rows, *, hand="three_finger", batch=8, stability=False,
