@@ -24,7 +24,6 @@ docs/evaluation_families.png) and the Markdown between the markers of `--doc` (o
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shlex
 import sys

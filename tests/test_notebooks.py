@@ -8,6 +8,7 @@ nbformat = pytest.importorskip("nbformat")
 nbclient = pytest.importorskip("nbclient")
 
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
+PHYSICS = str(NOTEBOOKS.parent / "benchmarks" / "results" / "families-physics-gpu-h200.json")
 TINY = {
     "tour.ipynb": dict(shape=(60, 80), scenes=("center_wrinkle",), backend="numpy", bins=16, windows=(15, 65)),
     "sweep.ipynb": dict(scene_source="sample", sample_names=("center_wrinkle", "high_flat"), seeds=1,
@@ -17,7 +18,7 @@ TINY = {
                                   strategies=("highest", "convexity")),
     # 96 x 128: smaller frames leave the cloth segmentation empty (tests/test_family_eval.py)
     "families.ipynb": dict(families=("plateau", "crumpled"), limit=1, shape=(96, 128), backend="numpy",
-                           strategies=("highest", "graspability")),
+                           strategies=("highest", "graspability"), physics_results=PHYSICS),
 }
 
 
@@ -73,6 +74,7 @@ def _check_families(nb):
                      for o in c.outputs if "data" in o)
     for fam in (*tiny["families"], "all"):
         assert f"**{fam}**" in tables, fam
+    assert f"0 of {n} chosen grasps have a stored verdict" in text  # 96 x 128: no stored pixel matches
 
 
 # What a notebook's reduced run must show beyond running and drawing (checked on the same execution).
@@ -108,6 +110,29 @@ def test_sweep_notebook_runs_on_a_stored_scene_set(tmp_path):
     assert "hard w5" in table and "w33" not in table  # window 33 at 480 x 640 is 5 px at 60 x 80
 
 
+def test_families_notebook_reports_the_stored_hand_verdicts_of_its_picks(tmp_path):
+    """At the stored runs' size and cameras the notebook's picks are the judged ones: the hand's table
+    shows the stored verdicts (plateau's first 2 held-out scenes: highest lifts neither)."""
+    pytest.importorskip("warp")
+    import json
+
+    nb = nbformat.read(NOTEBOOKS / "families.ipynb", as_version=4)
+    i = next(i for i, c in enumerate(nb.cells) if "parameters" in c.metadata.get("tags", []))
+    inject = dict(families=("plateau",), limit=2, shape=(240, 320), backend="warp", cameras=True,
+                  strategies=("highest", "graspability"), physics_results=PHYSICS)
+    nb.cells.insert(i + 1, nbformat.v4.new_code_cell("\n".join(f"{k} = {v!r}" for k, v in inject.items())))
+    nbclient.NotebookClient(nb, timeout=240, kernel_name="python3",
+                            resources={"metadata": {"path": str(tmp_path)}}).execute()
+    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs)
+    assert "4 of 4 chosen grasps have a stored verdict" in text, text
+    tables = "".join(o["data"].get("text/markdown", "") for c in nb.cells if c.cell_type == "code"
+                     for o in c.outputs if "data" in o)
+    assert "plateau (2, physics)" in tables
+    stored = json.load(open(PHYSICS))["with_support_floor"]["grasps"]["plateau"]
+    lifted = {g["scene_id"]: g["physics"] for g in stored if g["strategy"] == "highest"}
+    assert not any(lifted[s] for s in ("pl180000", "pl180001")) and "| highest | 0/2 = 0.0 %" in tables
+
+
 def test_families_notebook_uses_the_public_report_functions():
     """The families notebook reaches the family evaluation through wrinkle_jax.evaluate (no _src import),
     whose re-exports are the library's own functions, the ones benchmarks/evaluate_families.py runs."""
@@ -116,7 +141,8 @@ def test_families_notebook_uses_the_public_report_functions():
 
     nb = nbformat.read(NOTEBOOKS / "families.ipynb", as_version=4)
     assert not any("_src" in c.source for c in nb.cells if c.cell_type == "code")
-    for name, src in (("family_items", family_eval), ("family_report", report), ("family_table", report),
+    for name, src in (("family_items", family_eval), ("load_verdicts", family_eval), ("family_report", report),
+                      ("family_table", report),
                       ("overview_table", report), ("rows_from_sweep", report), ("strategy_name", report)):
         assert name in evaluate.__all__ and getattr(evaluate, name) is getattr(src, name), name
     assert evaluate.strategy_name("wrinkledness 2D hard w7 (w33 at 480x640)") == "wrinkledness 2D hard w33"

@@ -5,7 +5,8 @@ time per scene, a table and a figure; the paper's five cases with each strategy'
 The scene families' report (benchmarks/evaluate_families.py): `family_items` makes sweep items of
 ClothScenes (cloth.load_family_set), `rows_from_sweep` turns the sweep's rows into report rows,
 `family_report` gives per family success with 95 % intervals and the paired test to "highest",
-`overview_table` and `family_table` its Markdown; `strategy_name` a setting's name in the report.
+`overview_table` and `family_table` its Markdown; `strategy_name` a setting's name in the report;
+`load_verdicts` the hand's stored verdicts (a results file's, or a cut run's) keyed by scene and pixel.
 """
 import sys
 
@@ -24,7 +25,7 @@ from ._src.evaluate import (
     summarize,
     wilson_interval,
 )
-from ._src.family_eval import family_items
+from ._src.family_eval import family_items, load_verdicts
 from ._src.report import family_report, family_table, overview_table, rows_from_sweep, strategy_name
 
 __all__ = [
@@ -35,6 +36,7 @@ __all__ = [
     "family_items",
     "family_report",
     "family_table",
+    "load_verdicts",
     "main",
     "markdown_table",
     "overview_table",
