@@ -213,6 +213,12 @@ def test_load_verdicts_takes_verdicts_files_and_results_keys_of_the_same_hand(tm
                           ("absent.json", dict(hand="three_finger"), "no file")]:
         with pytest.raises(ValueError, match=msg):
             fe.load_verdicts(f"{tmp_path / spec}", **kw)
+    (tmp_path / "bad.json").write_text("{not json")
+    with pytest.raises(ValueError, match="is not JSON"):
+        fe.load_verdicts(tmp_path / "bad.json", hand="three_finger")
+    (tmp_path / "short.json").write_text(json.dumps(dict(hand="three_finger", verdicts=[dict(pixel=[1, 2])])))
+    with pytest.raises(ValueError, match="an entry lacks"):
+        fe.load_verdicts(tmp_path / "short.json", hand="three_finger")
     (tmp_path / "n.json").write_text(json.dumps(dict(grasps={"f": [grasp]})))
     with pytest.raises(ValueError, match="does not name its hand"):
         fe.load_verdicts(tmp_path / "n.json", hand="three_finger")

@@ -235,9 +235,9 @@ def judge_targets(scenes, targets, *, hand="three_finger", batch=8, stability=Fa
     `on_model`: called after every model with every verdict known so far (this run's and all of `judged`,
     those of grasps this run did not choose included), so a caller that keeps them when a long run is cut
     loses nothing it was given. `judged`: verdicts of an earlier run with the same hand and settings,
-    keyed as the result (`load_verdicts`); those grasps are taken as they are and not simulated again. `verbose`: a line per model
-    (before and after) and the simulation's progress (`gripper.print_progress`: the model's build, the
-    first step, each phase of the path).
+    keyed as the result (`load_verdicts`); those grasps are taken as they are and not simulated again.
+    `verbose`: a line per model (before and after) and the simulation's progress
+    (`gripper.print_progress`: the model's build, the first step, each phase of the path).
 
     Returns per unique (scene_id, pixel): the judge's verdict (`judge.judge_grasps`; with stability, the
     nominal verdict with "agreement" and "perturbed" added) and "seconds", its model's wall time over
@@ -299,8 +299,9 @@ def load_verdicts(spec, *, hand, stability=False) -> dict:
     """Verdicts to resume from, keyed (scene_id, (row, col)) as `judge_targets` takes them as `judged`.
 
     `spec` is a path, or "path:key" for a key of a JSON file (e.g. a results file's
-    "with_support_floor"; "a/b" for key b inside key a). The file (or key) is either a verdicts file of `evaluate_families.py`
-    (`{"hand", "stability", "verdicts": [...]}`, what a cut run leaves in its --out folder), or a results
+    "with_support_floor"; "a/b" for key b inside key a). The file (or key) is either a verdicts file of
+    `evaluate_families.py` (`{"hand", "stability", "verdicts": [...]}`, what a cut run leaves in its --out
+    folder), or a results
     file of `benchmarks/physics_results.py` (`{"hand", "grasps": {family: [...]}}`): its grasps' physics
     verdicts, those of grasps with no pixel or no verdict left out. Either must name the hand it was
     judged with, and it must be `hand`; results files hold nominal verdicts only, so they cannot resume a
@@ -314,8 +315,11 @@ def load_verdicts(spec, *, hand, stability=False) -> dict:
     if not os.path.isfile(path):
         raise ValueError(f"verdicts {spec!r}: no file {path!r}; give a verdicts or results JSON, "
                          f"optionally as PATH:KEY.")
-    with open(path) as f:
-        obj = json.load(f)
+    try:
+        with open(path) as f:
+            obj = json.load(f)
+    except ValueError as e:
+        raise ValueError(f"verdicts {spec!r}: {path} is not JSON ({e}).") from None
     for part in key.split("/") if key is not None else ():
         if not isinstance(obj, dict) or not isinstance(obj.get(part), dict):
             keys = sorted(k for k, v in obj.items() if isinstance(v, dict)) if isinstance(obj, dict) else []
@@ -335,13 +339,16 @@ def load_verdicts(spec, *, hand, stability=False) -> dict:
     if results and stability:
         raise ValueError(f"verdicts {spec!r}: a results file keeps nominal verdicts only, without the ten "
                          f"perturbations a --stability run needs; resume it from its own verdicts file.")
-    if not results:
-        return {(v["scene_id"], tuple(v["pixel"])): {k: x for k, x in v.items() if k not in ("scene_id", "pixel")}
-                for v in obj["verdicts"]}
-    return {(g["scene_id"], tuple(g["pixel"])): dict(success=bool(g["physics"]), seconds=g.get("seconds"),
-                                                      **{k: g.get(k) for k in VERDICT_FIELDS})
-            for fam in obj["grasps"].values() for g in fam
-            if g.get("pixel") is not None and g.get("physics") is not None}
+    try:
+        if not results:
+            return {(v["scene_id"], tuple(v["pixel"])): {k: x for k, x in v.items() if k not in ("scene_id", "pixel")}
+                    for v in obj["verdicts"]}
+        return {(g["scene_id"], tuple(g["pixel"])): dict(success=bool(g["physics"]), seconds=g.get("seconds"),
+                                                          **{k: g.get(k) for k in VERDICT_FIELDS})
+                for fam in obj["grasps"].values() for g in fam
+                if g.get("pixel") is not None and g.get("physics") is not None}
+    except (KeyError, TypeError, AttributeError) as e:
+        raise ValueError(f"verdicts {spec!r}: an entry lacks scene_id, pixel or its verdict ({e!r}).") from None
 
 
 def physics_rows(scenes, items, sweep_rows, *, hand="three_finger", batch=8, stability=False,
