@@ -62,6 +62,11 @@ def _sweep_by_shape(items, args, tag):
     return rows
 
 
+def _views(args) -> str:
+    """The sweep CSV's name part for sampled cameras (a forced sensor named: its rows differ)."""
+    return "+cameras" + (f"+{args.sensor}" if args.sensor else "")
+
+
 def _evaluate_set(name, args, out, cameras=False):
     """Sweep rows of the evaluation on stored set `name` (resumable CSV under out); with `cameras`, each
     scene seen by its sampled camera (held-out camera seeds, `family_eval.scene_camera`)."""
@@ -75,12 +80,12 @@ def _evaluate_set(name, args, out, cameras=False):
         states = load_scenes(name)
         states = states if args.split == "all" else split_scene_set(states)[args.split]
         items = fe.family_items(states[: args.limit], cameras=True, held_out=True,
-                                shape=None if args.camera_shapes else shape)
+                                shape=None if args.camera_shapes else shape, sensor=args.sensor)
     else:
         items = scene_items(name, shape=shape, limit=args.limit, split=args.split)
     if not items:
         raise ValueError(f"--sets {name} --split {args.split} holds no scenes.")
-    return _sweep_by_shape(items, args, f"{Path(name).stem}{'+cameras' if cameras else ''}")
+    return _sweep_by_shape(items, args, f"{Path(name).stem}{_views(args) if cameras else ''}")
 
 
 def _sweep_csv(spec):
@@ -107,8 +112,9 @@ def _sweep_families_file(source, args, out):
         raise ValueError(f"--families-file {source} --split {args.split} holds no scenes.")
     shape = None if args.cameras and args.camera_shapes else tuple(args.shape)
     held_out = None if args.split == "all" else args.split == "test"
-    items = fe.family_items(scenes, shape=shape, cameras=True if args.cameras else None, held_out=held_out)
-    sweep = _sweep_by_shape(items, args, f"{Path(str(source)).stem}{'+cameras' if args.cameras else ''}")
+    items = fe.family_items(scenes, shape=shape, cameras=True if args.cameras else None, held_out=held_out,
+                            sensor=args.sensor)
+    sweep = _sweep_by_shape(items, args, f"{Path(str(source)).stem}{_views(args) if args.cameras else ''}")
     return scenes, items, sweep
 
 
@@ -226,6 +232,9 @@ def build_parser():
                    "seeds; --families-file: instead of the fixed camera, held-out camera seeds for held-out "
                    "scenes (--split test, or the family's test seeds with --split all); the views in "
                    "<out>/families-cameras.json and, with --physics, per grasp")
+    p.add_argument("--sensor", default=None, choices=("kinect_v1", "tof"), help="--cameras: every view with "
+                   "this sensor in place of its sampled one (height, tilt, size and noise seed kept): the same "
+                   "scenes under each sensor; tools/reach_check.py --sensor judges such a sweep's reach")
     p.add_argument("--cameras-only", action="store_true", help="--sets --cameras: only the <set>+cameras "
                    "families (the stored sets under their sampled cameras), not the sets under the fixed camera")
     p.add_argument("--camera-shapes", action="store_true", help="--cameras: each frame at its camera's own size "
@@ -253,6 +262,8 @@ def main(argv=None):
         p.error("--physics and --stability judge the scenes of --families-file; give it.")
     if args.stability and not args.physics:
         p.error("--stability needs --physics.")
+    if args.sensor and not args.cameras:
+        p.error("--sensor replaces the sampled cameras' sensor: give --cameras too.")
     if args.cameras_only and not (args.cameras and args.sets):
         p.error("--cameras-only selects the <set>+cameras families: give --sets and --cameras.")
     if args.batch < 1:

@@ -158,6 +158,8 @@ def test_cli_cameras_only_sweeps_the_stored_set_under_its_sampled_cameras_alone(
     assert families == {"p48+cameras"}
     bad = subprocess.run(args + ["--cameras-only"], capture_output=True, text=True, cwd=ROOT)
     assert bad.returncode == 2 and "give --sets and --cameras" in bad.stderr
+    bad = subprocess.run(args + ["--sensor", "tof"], capture_output=True, text=True, cwd=ROOT)
+    assert bad.returncode == 2 and "give --cameras too" in bad.stderr
 
 
 def test_cli_resume_refuses_verdicts_of_other_settings(tmp_path):
@@ -317,6 +319,28 @@ def test_sampled_cameras_are_fixed_by_the_scene_seed_and_held_out_for_test_scene
         fe.family_items([train], shape=None)
     with pytest.raises(ValueError, match="scene seed in 0.."):
         fe.scene_camera(dataclasses.replace(train, seed=HELD_OUT_START))
+
+
+def test_a_forced_sensor_keeps_each_view_but_its_sensor_and_changes_the_frame():
+    from wrinkle_jax._src.cloth.families import FAMILIES
+
+    plateau = FAMILIES["plateau"]
+    scenes = [dataclasses.replace(_wave_scene(f"s{i}"), family="plateau", seed=plateau.train_seeds.start + i)
+              for i in range(4)]
+    own = fe.family_items(scenes, cameras=True, shape=SHAPE)
+    assert {it.camera["sensor"] for it in own} == {"kinect_v1", "tof"}  # these seeds draw both
+    for sensor in ("kinect_v1", "tof"):
+        forced = fe.family_items(scenes, cameras=True, shape=SHAPE, sensor=sensor)
+        for a, b in zip(own, forced):
+            assert b.camera == dict(a.camera, sensor=sensor)  # height, tilt, shape and noise seed kept
+            same = a.camera["sensor"] == sensor
+            assert (a.content_hash == b.content_hash) == same  # a sweep CSV does not mix the two views
+            depth_a, depth_b = (np.asarray(it.depth) for it in (a, b))
+            assert np.array_equal(depth_a, depth_b, equal_nan=True) == same
+    with pytest.raises(ValueError, match="sensor must be one of"):
+        fe.family_items(scenes, cameras=True, shape=SHAPE, sensor="lidar")
+    with pytest.raises(ValueError, match="the fixed camera"):
+        fe.family_items(scenes, shape=SHAPE, sensor="tof")
 
 
 def _grasp_model(scenes, points, hand="three_finger"):

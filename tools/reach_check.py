@@ -10,7 +10,13 @@ or not at all ("unreachable", a failure without simulation). That plan takes a f
 so it can judge a training split's every pick where the physics cannot (minutes a grasp on a CPU). Per
 strategy of the sweep CSV (evaluate_families.py --cameras writes one per family file and frame size):
 grasps, label successes, reach as given / replanned / unreachable, and label successes the hand can
-reach. The scenes' cameras must be those of the sweep (--cameras, and --camera-shapes if it had it).
+reach. The scenes' cameras must be those of the sweep (--cameras, and --camera-shapes and --sensor if it
+had them). The same scenes under each sensor:
+
+    python benchmarks/evaluate_families.py --families-file plateau_train --cameras --sensor tof \
+        --strategies graspability --figure '' --out ev_tof
+    python tools/reach_check.py wrinkle_jax/data/cloth_families_plateau_train.npz --sensor tof \
+        ev_tof/families-cloth_families_plateau_train+cameras+tof-240x320.csv
 """
 from __future__ import annotations
 
@@ -24,7 +30,7 @@ import sys
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 
-def reach_rows(families_file, sweep_csv, camera_shapes=False):
+def reach_rows(families_file, sweep_csv, camera_shapes=False, sensor=None):
     """Per sweep row: scene_id, strategy, pixel, label success, reach (None: no grasp point)."""
     from wrinkle_jax._src import family_eval as fe
     from wrinkle_jax._src.cloth.gripper import plan_grasps
@@ -32,7 +38,8 @@ def reach_rows(families_file, sweep_csv, camera_shapes=False):
     from wrinkle_jax._src.cloth.sceneset import load_family_set
 
     scenes = [as_scene(s) for s in load_family_set(families_file)]
-    items = fe.family_items(scenes, shape=None if camera_shapes else (240, 320), cameras=True, held_out=None)
+    items = fe.family_items(scenes, shape=None if camera_shapes else (240, 320), cameras=True, held_out=None,
+                            sensor=sensor)
     rows = [dict(r, row=float(r["row"]) if r["row"] else None, col=float(r["col"]) if r["col"] else None)
             for r in csv.DictReader(open(sweep_csv))]
     by_id = {fe._scene_id(s, i): s for i, s in enumerate(scenes)}
@@ -61,9 +68,10 @@ def main(argv=None):
     p.add_argument("families_file")
     p.add_argument("sweep_csv")
     p.add_argument("--camera-shapes", action="store_true", help="the sweep ran with --camera-shapes")
+    p.add_argument("--sensor", default=None, choices=("kinect_v1", "tof"), help="the sweep ran with --sensor")
     p.add_argument("--json", default=None, help="write the rows and the summary here")
     args = p.parse_args(argv)
-    rows = reach_rows(args.families_file, args.sweep_csv, args.camera_shapes)
+    rows = reach_rows(args.families_file, args.sweep_csv, args.camera_shapes, args.sensor)
     table = summary(rows)
     print("| strategy | grasps | label | as given | replanned | unreachable | label and reachable |")
     print("|---|---:|---:|---:|---:|---:|---:|")

@@ -85,15 +85,21 @@ def _fixed_camera_record(shape, noise, camera_height) -> dict:
                 seed=None)
 
 
-def _scene_cameras(scenes, cameras, held_out, shape):
-    """Per scene its Camera (or None: the fixed camera) at the image shape asked for."""
+def _scene_cameras(scenes, cameras, held_out, shape, sensor=None):
+    """Per scene its Camera (or None: the fixed camera) at the image shape (and sensor) asked for."""
     import dataclasses
 
     from .cloth.cameras import Camera
+    from .cloth.noise import SENSORS
 
+    if sensor is not None and sensor not in SENSORS:
+        raise ValueError(f"sensor must be one of {sorted(SENSORS)} or None, got {sensor!r}.")
     if cameras is None or cameras is False:
         if shape is None:
             raise ValueError("family_items needs shape= (H, W) with the fixed camera (cameras=None).")
+        if sensor is not None:
+            raise ValueError("sensor= replaces the sensor of sampled or given cameras; the fixed camera "
+                             "(cameras=None) is always Kinect v1. Pass cameras=True with it.")
         return [None] * len(scenes)
     if cameras is True or cameras == "sampled":
         cams = [scene_camera(sc, held_out) for sc in scenes]
@@ -103,10 +109,13 @@ def _scene_cameras(scenes, cameras, held_out, shape):
         cams = list(cameras)
     else:
         raise ValueError(f"cameras must be None, True / 'sampled' or a list of cameras.Camera, got {cameras!r}.")
+    if sensor is not None:
+        cams = [dataclasses.replace(c, sensor=sensor) for c in cams]
     return cams if shape is None else [dataclasses.replace(c, shape=tuple(int(v) for v in shape)) for c in cams]
 
 
-def family_items(scenes, *, shape=(240, 320), noise=True, camera_height=0.75, cameras=None, held_out=None):
+def family_items(scenes, *, shape=(240, 320), noise=True, camera_height=0.75, cameras=None, held_out=None,
+                 sensor=None):
     """ClothScenes (or ClothStates) as sweep items, rendered (`cloth.render`) and labelled
     (`cloth.labels.grasp_labels`) on first access; the render's surface (world points, cloth mask, towel
     id) stays in `item.surfaces[scene_id]` (one dict shared by the items) for `grasp_targets` after the
@@ -121,12 +130,14 @@ def family_items(scenes, *, shape=(240, 320), noise=True, camera_height=0.75, ca
             `cameras.Camera` per scene.
         shape: (H, W) of every image; None with cameras: each camera's own.
         held_out: sampled cameras: None: per scene by its family's test seeds; True / False: every scene.
+        sensor: None, or "kinect_v1" / "tof" (`noise.SENSORS`) for every view in place of its camera's own,
+            the view otherwise kept (height, tilt, shape, noise seed): the same scenes seen by each sensor.
     """
     from .cloth.scene import as_scene
     from .sweep_scenes import SceneItem
 
     scenes = [as_scene(s) for s in scenes]
-    cams = _scene_cameras(scenes, cameras, held_out, shape)
+    cams = _scene_cameras(scenes, cameras, held_out, shape, sensor)
     surfaces: dict = {}
 
     def make(sid, sc, cam):
