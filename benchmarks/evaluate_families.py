@@ -181,15 +181,21 @@ def _physics_summary(infos, out) -> dict:
     write_json(out / "families-grasps.json", grasps, indent=1, default=str)
     stab = fe.stability_summary(grasps)
     hand = infos[0]["hand"] if infos else None
+    resumed = sum(i.get("resumed", 0) for i in infos)
+    run_s = sum(i.get("run_s", i["physics_s"]) for i in infos)
     per = seconds / simulated if simulated else float("nan")
-    md = (f"Physics judge: hand {hand}; {len(grasps)} chosen grasps, {simulated} simulated (identical pixels of "
-          f"one scene once), {seconds:.0f} s in all, {per:.1f} s per simulated grasp"
-          f"{' (each with its ten perturbations)' if infos and infos[0]['stability'] else ''}; "
+    ran = simulated - resumed
+    # resumed verdicts keep the seconds of the run that made them: this run's own time is told apart
+    resumed_md = (f"; {resumed} resumed, {ran} simulated in this run in {run_s:.0f} s"
+                  f"{f' ({run_s / ran:.1f} s a grasp)' if ran else ''}" if resumed else "")
+    md = (f"Physics judge: hand {hand}; {len(grasps)} chosen grasps, {simulated} judged (identical pixels of "
+          f"one scene once), {seconds:.0f} s in all, {per:.1f} s per judged grasp"
+          f"{' (each with its ten perturbations)' if infos and infos[0]['stability'] else ''}{resumed_md}; "
           f"off the cloth: {sum(g['source'] != 'cloth' for g in grasps)}.")
     if stab:
         md += "\n\n" + fe.stability_table(stab)
     return dict(hand=hand, grasps=len(grasps), simulated=simulated, physics_s=seconds, s_per_grasp=per,
-                stability=stab, markdown=md)
+                resumed=resumed, run_s=run_s, stability=stab, markdown=md)
 
 
 def build_parser():

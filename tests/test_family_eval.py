@@ -94,14 +94,17 @@ def test_physics_rows_judge_each_unique_grasp_once_in_one_model():
     again, info2 = fe.physics_rows([scene], items, sweep, gripper=g, device="cpu", substeps=4, judged=seen[0],
                                    on_model=seen.append)
     assert again == rows and len(seen) == 1 and info2["simulated"] == info["simulated"]
+    assert (info["resumed"], info2["resumed"], info2["run_s"]) == (0, info["simulated"], 0.0)
+    assert info["run_s"] == pytest.approx(info["physics_s"]) and info["run_s"] > 0
     # resumed with one verdict missing: only that grasp is simulated, in a model of its own
     loop = next(r for r in sweep if r["label"] == "loop")
     part = {k: v for k, v in seen[0].items() if k != ("fold", (loop["row"], loop["col"]))}
     assert len(part) == len(seen[0]) - 1
     # a verdict of a grasp this run did not choose is passed on to on_model too (a kept file loses none)
     other = {("elsewhere", (0, 0)): dict(success=True, seconds=1.0)}
-    third, _ = fe.physics_rows([scene], items, sweep, gripper=g, device="cpu", substeps=4,
-                               judged={**part, **other}, on_model=seen.append)
+    third, info3 = fe.physics_rows([scene], items, sweep, gripper=g, device="cpu", substeps=4,
+                                   judged={**part, **other}, on_model=seen.append)
+    assert info3["resumed"] == len(part) and 0 < info3["run_s"] < info3["physics_s"]
     assert len(seen) == 2 and set(seen[1]) == set(seen[0]) | set(other) and third == rows
     assert seen[1][("elsewhere", (0, 0))] == other[("elsewhere", (0, 0))]
     for r, sw in zip(rows, sweep):  # the geometric label and the strategy's time ride along

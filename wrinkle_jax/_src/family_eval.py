@@ -370,8 +370,9 @@ def physics_rows(scenes, items, sweep_rows, *, hand="three_finger", batch=8, sta
 
     Returns (rows, info): rows as `report.FIELDS` (family = the scene's family, seconds = the strategy's
     time); info = dict(grasps: per row its target, verdict fields and physics_seconds (its model's wall
-    time over its grasps); simulated: how
-    many grasps ran, `judged` ones included; physics_s: their models' wall time; rows_per_grasp)."""
+    time over its grasps); simulated: how many unique grasps have a verdict, `judged` ones included;
+    physics_s: their models' wall time, as stored with each verdict; resumed: how many of them came
+    from `judged`; run_s: the wall time of this call's own models; rows_per_grasp)."""
     from .cloth.scene import as_scene
 
     scenes = [as_scene(s) for s in scenes]
@@ -380,7 +381,9 @@ def physics_rows(scenes, items, sweep_rows, *, hand="three_finger", batch=8, sta
     by_item = {it.scene_id: it for it in items}
     verdicts = judge_targets(scenes, targets, hand=hand, batch=batch, stability=stability, device=device,
                              verbose=verbose, on_model=on_model, judged=judged, **judge_kw)
-    physics_s = sum(v["seconds"] for v in verdicts.values())  # the models' wall time, resumed ones included
+    physics_s = sum(v["seconds"] or 0.0 for v in verdicts.values())  # the models' wall time, resumed ones included
+    resumed = [k for k in verdicts if k in (judged or {})]  # judge_targets never simulates a judged grasp again
+    run_s = physics_s - sum(verdicts[k]["seconds"] or 0.0 for k in resumed)
     rows, grasps = [], []
     for r in sweep_rows:
         name = strategy_name(r["label"])
@@ -397,7 +400,8 @@ def physics_rows(scenes, items, sweep_rows, *, hand="three_finger", batch=8, sta
             if stability:
                 g["agreement"], g["perturbed"] = v["agreement"], v["perturbed"]
         grasps.append(g)
-    info = dict(grasps=grasps, simulated=len(verdicts), physics_s=physics_s, hand=hand, stability=bool(stability),
+    info = dict(grasps=grasps, simulated=len(verdicts), physics_s=physics_s, resumed=len(resumed), run_s=run_s,
+                hand=hand, stability=bool(stability),
                 rows_per_grasp=len(rows) / len(verdicts) if verdicts else float("nan"))
     return rows, info
 
