@@ -268,6 +268,8 @@ def main(argv=None):
         p.error("--physics and --stability judge the scenes of --families-file; give it.")
     if args.stability and not args.physics:
         p.error("--stability needs --physics.")
+    if (args.resume or args.resume_from) and not args.physics:
+        p.error("--resume and --resume-from take up the hand's verdicts: they need --physics.")
     if args.sensor and not args.cameras:
         p.error("--sensor replaces the sampled cameras' sensor: give --cameras too.")
     if args.cameras_only and not (args.cameras and args.sets):

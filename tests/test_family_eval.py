@@ -163,6 +163,8 @@ def test_cli_cameras_only_sweeps_the_stored_set_under_its_sampled_cameras_alone(
     assert bad.returncode == 2 and "give --sets and --cameras" in bad.stderr
     bad = subprocess.run(args + ["--sensor", "tof"], capture_output=True, text=True, cwd=ROOT)
     assert bad.returncode == 2 and "give --cameras too" in bad.stderr
+    bad = subprocess.run(args + ["--resume-from", "r.json"], capture_output=True, text=True, cwd=ROOT)
+    assert bad.returncode == 2 and "they need --physics" in bad.stderr  # not a silent label-only run
 
 
 def test_cli_resume_refuses_verdicts_of_other_settings(tmp_path):
