@@ -1,13 +1,13 @@
 """Curate the physics judge's runs of `evaluate_families.py --physics` into one results JSON.
 
-    python benchmarks/physics_results.py RUN_DIR... [--stability RUN_DIR] [--compare EARLIER.json] \
+    python benchmarks/physics_results.py RUN_DIR... [--stability RUN_DIR...] [--compare EARLIER.json] \
         --machine "..." --card "..." --commit fda3ff0 --out benchmarks/results/families-physics-gpu-h200.json
 
 Each RUN_DIR is an `--out` folder of one run (one family or several): its `families-rows.csv`,
 `families-report.json` and `families-grasps.json`. The rows of every run are pooled into one report
 (`wrinkle_jax._src.report.family_report`: per family and over all, each strategy's success with its 95 %
 Wilson interval, the paired difference to `highest` with McNemar's exact p, kappa of the label against
-physics), with each run's physics time. `--stability` adds a `--stability` run's table, and checks its
+physics), with each run's physics time. `--stability` adds the pooled table of `--stability` runs, and checks their
 nominal verdicts against the pooled runs' on the same (scene, pixel). `--compare` pairs the grasps of an
 earlier file of this kind (its `grasps`) with these by (family, scene, strategy): how many chose the same
 pixel and, on those, how many verdicts agree (the physics on two machines, or two commits).
@@ -23,6 +23,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 from wrinkle_jax._src import report  # noqa: E402
 from wrinkle_jax._src.atomic import write_json  # noqa: E402
+from wrinkle_jax._src.family_eval import stability_summary  # noqa: E402
 
 RUN_FILES = ("families-rows.csv", "families-report.json", "families-grasps.json")
 
@@ -119,13 +120,21 @@ def build(runs, *, stability=None, earlier=None, **meta) -> dict:
                summary={f: _per_family(rep, rep_default, runs, f) for f in rep["families"]}, grasps={})
     for g in grasps:
         out["grasps"].setdefault(g["family"], []).append(g)
-    if stability is not None:
-        nominal = [compact_grasp(g) for g in stability["grasps"]]
-        out["stability"] = dict(command=stability["report"]["command"], table=stability["report"]["physics"]["stability"],
-                                s_per_grasp=stability["report"]["physics"]["s_per_grasp"],
+    if stability:  # one or more --stability runs (a family each, or several), pooled like the runs
+        nominal = [compact_grasp(g) for run in stability for g in run["grasps"]]
+        keys = [(g["family"], g["scene_id"], g["strategy"]) for g in nominal]
+        if len(set(keys)) != len(keys):
+            raise ValueError("a (family, scene, strategy) is in more than one --stability run: give each one folder.")
+        if {run["report"]["physics"].get("hand") for run in stability} != {out["hand"]}:
+            raise ValueError(f"the --stability runs must be judged by the runs' hand, {out['hand']}.")
+        phys = [run["report"]["physics"] for run in stability]
+        simulated, seconds = sum(p["simulated"] for p in phys), sum(p["physics_s"] for p in phys)
+        out["stability"] = dict(command=[run["report"]["command"] for run in stability],
+                                table=stability_summary(nominal),
+                                s_per_grasp=seconds / simulated if simulated else None,
                                 nominal_vs_runs=compare_grasps(nominal, grasps),
-                                grasps=[dict(scene_id=g["scene_id"], strategy=g["strategy"], physics=g["physics"],
-                                             agreement=g.get("agreement")) for g in nominal])
+                                grasps=[dict(family=g["family"], scene_id=g["scene_id"], strategy=g["strategy"],
+                                             physics=g["physics"], agreement=g.get("agreement")) for g in nominal])
     if earlier is not None:
         old = [g for fam in earlier["grasps"].values() for g in fam]
         out["compare_with_earlier"] = dict(commit=earlier.get("commit"), machine=earlier.get("machine"),
@@ -136,7 +145,8 @@ def build(runs, *, stability=None, earlier=None, **meta) -> dict:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("runs", nargs="+", help="evaluate_families.py --physics --out folders")
-    ap.add_argument("--stability", default=None, help="the --out folder of a --stability run")
+    ap.add_argument("--stability", nargs="+", default=None,
+                    help="the --out folders of --stability runs (pooled: give each (family, scene) one folder)")
     ap.add_argument("--compare", default=None, help="an earlier results JSON of this kind")
     ap.add_argument("--machine", required=True)
     ap.add_argument("--card", default=None)
@@ -151,7 +161,7 @@ def main(argv=None):
         if "grasps" not in earlier:
             raise SystemExit(f"{args.compare} has no `grasps`: not a physics results file.")
     meta = dict(machine=args.machine, card=args.card, commit=args.commit, note=args.note)
-    out = build([load_run(d) for d in args.runs], stability=load_run(args.stability) if args.stability else None,
+    out = build([load_run(d) for d in args.runs], stability=[load_run(d) for d in args.stability or ()],
                 earlier=earlier, **meta)
     write_json(args.out, out, indent=1)
     for f, s in out["summary"].items():

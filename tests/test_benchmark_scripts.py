@@ -482,7 +482,8 @@ def test_physics_results_pools_runs_and_pairs_an_earlier_file(tmp_path):
          ("a1", "highest"): (False, False, (3, 3)), ("a1", "graspability"): (True, True, (4, 4))}
     b = {("b0", "highest"): (True, True, (5, 5)), ("b0", "graspability"): (True, False, (6, 6))}
     runs = [load_run(_physics_run(tmp_path / "a", "fa", a)), load_run(_physics_run(tmp_path / "b", "fb", b))]
-    stab = load_run(_physics_run(tmp_path / "s", "fa", {("a0", "highest"): (False, False, (1, 1))}, stability=True))
+    stab = [load_run(_physics_run(tmp_path / "s", "fa", {("a0", "highest"): (False, False, (1, 1))}, stability=True)),
+            load_run(_physics_run(tmp_path / "t", "fb", {("b0", "highest"): (True, True, (5, 5))}, stability=True))]
     earlier = {"commit": "old", "grasps": {"fa": [
         dict(family="fa", scene_id="a0", strategy="graspability", pixel=[2, 2], label=True, physics=False),  # differs
         dict(family="fa", scene_id="a1", strategy="highest", pixel=[3, 3], label=False, physics=False),  # agrees
@@ -500,7 +501,13 @@ def test_physics_results_pools_runs_and_pairs_an_earlier_file(tmp_path):
     assert (cmp["pairs"], cmp["same_pixel"], cmp["physics_agree"], cmp["unpaired_earlier"]) == (3, 2, 1, 1)
     assert [(d["scene_id"], d["earlier"]["physics"], d["later"]["physics"]) for d in cmp["physics_differ"]] == [
         ("a0", False, True)]
-    assert out["stability"]["nominal_vs_runs"]["physics_agree"] == 1 and out["stability"]["table"][0]["agreement"] == 0.9
+    st = out["stability"]  # the --stability runs pooled: a row per family and one over all
+    assert st["nominal_vs_runs"]["physics_agree"] == 2 and st["command"] == ["run fa", "run fb"]
+    assert [(t["family"], t["grasps"], t["agreement"]) for t in st["table"]] == [
+        ("all", 2, 0.9), ("fa", 1, 0.9), ("fb", 1, 0.9)]
+    assert st["s_per_grasp"] == 2.0 and [g["family"] for g in st["grasps"]] == ["fa", "fb"]
+    with pytest.raises(ValueError, match="more than one --stability run"):
+        build(runs, stability=stab + stab[:1], machine="m", commit="c")
     with pytest.raises(ValueError, match="more than one run"):
         build(runs + runs[:1], machine="m", commit="c")
     assert out["hand"] == "three_finger"  # named, so evaluate_families.py --resume-from can check it
