@@ -245,7 +245,8 @@ def build_parser():
                    "families (the stored sets under their sampled cameras), not the sets under the fixed camera")
     p.add_argument("--camera-shapes", action="store_true", help="--cameras: each frame at its camera's own size "
                    "(320 x 240 to 1280 x 960; windows scaled per size) instead of --shape")
-    p.add_argument("--limit", type=int, default=None, help="--sets: the first N scenes of each")
+    p.add_argument("--limit", type=int, default=None, help="the first N scenes of each --sets or "
+                   "--families-file source (after --split)")
     p.add_argument("--split", default="all", choices=("all", "train", "val", "test"))
     p.add_argument("--shape", type=int, nargs=2, default=(240, 320), metavar=("H", "W"))
     p.add_argument("--backend", default="warp", choices=("numpy", "jax", "warp"))

@@ -6,11 +6,12 @@
 Each RUN_DIR is an `--out` folder of one run (one family or several): its `families-rows.csv`,
 `families-report.json` and `families-grasps.json`. The rows of every run are pooled into one report
 (`wrinkle_jax._src.report.family_report`: per family and over all, each strategy's success with its 95 %
-Wilson interval, the paired difference to `highest` with McNemar's exact p, kappa of the label against
-physics), with each run's physics time. `--stability` adds the pooled table of `--stability` runs, and checks their
-nominal verdicts against the pooled runs' on the same (scene, pixel). `--compare` pairs the grasps of an
-earlier file of this kind (its `grasps`) with these by (family, scene, strategy): how many chose the same
-pixel and, on those, how many verdicts agree (the physics on two machines, or two commits).
+Wilson interval, the paired difference to `highest` with McNemar's exact p, its median seconds a scene in
+the sweep, kappa of the label against physics), with each run's physics time. `--stability` adds the
+pooled table of `--stability` runs, and checks their nominal verdicts against the pooled runs' on the
+same (scene, pixel). `--compare` pairs the grasps of an earlier file of this kind (its `grasps`) with
+these by (family, scene, strategy): how many chose the same pixel and, on those, how many verdicts agree
+(the physics on two machines, or two commits).
 """
 from __future__ import annotations
 
@@ -92,7 +93,8 @@ def _per_family(rep, rep_default, runs, family):
                 agree=round(k["agree"] * k["n"]) if k["n"] else 0, kappa=k["kappa"],
                 per_strategy={s["strategy"]: dict(grasps=s["n"], physics=s["successes"], rate=s["rate"],
                                                   ci95=[s["ci_low"], s["ci_high"]], vs_highest=s["paired"],
-                                                  vs_graspability=vs_default.get(s["strategy"]))
+                                                  vs_graspability=vs_default.get(s["strategy"]),
+                                                  seconds_median=s.get("seconds_median"))
                               for s in fam["strategies"]},
                 physics=dict(chosen=sum(p["grasps"] for p in phys), simulated=simulated, physics_s=seconds,
                              s_per_grasp=seconds / simulated if simulated else None))

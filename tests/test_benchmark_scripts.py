@@ -460,7 +460,8 @@ def _physics_run(folder, family, verdicts, *, stability=False):
     from wrinkle_jax._src.report import write_rows
 
     folder.mkdir()
-    rows = [dict(scene_id=s, family=family, strategy=k, success_label=lab, success_physics=phy, seconds=0.1)
+    rows = [dict(scene_id=s, family=family, strategy=k, success_label=lab, success_physics=phy,
+                 seconds=0.3 if k == "graspability" else 0.1)
             for (s, k), (lab, phy, _) in verdicts.items()]
     write_rows(rows, folder / "families-rows.csv")
     grasps = [dict(r, pixel=list(verdicts[(r["scene_id"], r["strategy"])][2]), reason=None if r["success_physics"]
@@ -496,6 +497,7 @@ def test_physics_results_pools_runs_and_pairs_an_earlier_file(tmp_path):
     assert fb["agree"] == 1 and fb["grasps"] == 2 and fb["physics"]["s_per_grasp"] == 2.0
     assert pooled["scenes"] == 3 and pooled["per_strategy"]["graspability"]["physics"] == 2
     assert pooled["per_strategy"]["highest"]["vs_graspability"]["b_only"] == 2  # a0, a1: only graspability
+    assert [pooled["per_strategy"][k]["seconds_median"] for k in ("highest", "graspability")] == [0.1, 0.3]
     assert pooled["physics"]["simulated"] == 6 and out["command"] == ["run fa", "run fb"]
     cmp = out["compare_with_earlier"]
     assert (cmp["pairs"], cmp["same_pixel"], cmp["physics_agree"], cmp["unpaired_earlier"]) == (3, 2, 1, 1)

@@ -110,32 +110,40 @@ def test_sweep_notebook_runs_on_a_stored_scene_set(tmp_path):
     assert "hard w5" in table and "w33" not in table  # window 33 at 480 x 640 is 5 px at 60 x 80
 
 
-@pytest.mark.parametrize("hand, key", [("three_finger", "with_support_floor"), ("parallel_jaw", "parallel_jaw")])
-def test_families_notebook_reports_the_stored_hand_verdicts_of_its_picks(tmp_path, hand, key):
+@pytest.mark.parametrize("hand, key, others", [("three_finger", "with_support_floor", ("reweighted",)),
+                                              ("parallel_jaw", "parallel_jaw", ())])
+def test_families_notebook_reports_the_stored_hand_verdicts_of_its_picks(tmp_path, hand, key, others):
     """At the stored runs' size and cameras the notebook's picks are the judged ones: the hand's table
     shows the stored verdicts of the hand asked for (plateau's first 5 held-out scenes, the paper's
-    measure: the hands differ on pl180004)."""
+    measure: the hands differ on pl180004; for the fingers also `reweighted`, whose verdicts are in
+    key plateau_every_strategy)."""
     pytest.importorskip("warp")
     import json
 
     nb = nbformat.read(NOTEBOOKS / "families.ipynb", as_version=4)
     i = next(i for i, c in enumerate(nb.cells) if "parameters" in c.metadata.get("tags", []))
     inject = dict(families=("plateau",), limit=5, shape=(240, 320), backend="warp", cameras=True,
-                  strategies=("wrinkledness",), wrinkledness_variants=("2D hard w33",), physics_results=PHYSICS,
-                  hand=hand)
+                  strategies=("wrinkledness",) + others, wrinkledness_variants=("2D hard w33",),
+                  physics_results=PHYSICS, hand=hand)
     nb.cells.insert(i + 1, nbformat.v4.new_code_cell("\n".join(f"{k} = {v!r}" for k, v in inject.items())))
     nbclient.NotebookClient(nb, timeout=240, kernel_name="python3",
                             resources={"metadata": {"path": str(tmp_path)}}).execute()
     text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs)
-    assert f"5 of 5 chosen grasps have a stored verdict of the hand ({hand})" in text, text
+    chosen = 5 * (1 + len(others))
+    assert f"{chosen} of {chosen} chosen grasps have a stored verdict of the hand ({hand})" in text, text
     tables = "".join(o["data"].get("text/markdown", "") for c in nb.cells if c.cell_type == "code"
                      for o in c.outputs if "data" in o)
     assert "plateau (5, physics)" in tables
-    stored = json.load(open(PHYSICS))[key]["grasps"]["plateau"]
-    lifted = {g["scene_id"]: g["physics"] for g in stored if g["strategy"] == "wrinkledness 2D hard w33"}
+    stored = json.load(open(PHYSICS))
+    lifted = {g["scene_id"]: g["physics"] for g in stored[key]["grasps"]["plateau"]
+              if g["strategy"] == "wrinkledness 2D hard w33"}
     n = sum(lifted[f"pl18000{i}"] for i in range(5))
     assert n == {"three_finger": 3, "parallel_jaw": 2}[hand]  # pl180004: the fingers lift, the jaw does not
     assert f"| wrinkledness 2D hard w33 | {n}/5 = {20.0 * n:.1f} %" in tables, tables
+    for s in others:  # reweighted takes the box's top on these five: the hand closes on nothing
+        m = sum(g["physics"] for g in stored["plateau_every_strategy"]["grasps"]["plateau"]
+                if g["strategy"] == s and g["scene_id"] < "pl180005")
+        assert f"| {s} | {m}/5 = {20.0 * m:.1f} %" in tables, tables
 
 
 def test_families_notebook_uses_the_public_report_functions():
