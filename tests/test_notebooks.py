@@ -110,13 +110,13 @@ def test_sweep_notebook_runs_on_a_stored_scene_set(tmp_path):
     assert "hard w5" in table and "w33" not in table  # window 33 at 480 x 640 is 5 px at 60 x 80
 
 
-@pytest.mark.parametrize("hand, key, others", [("three_finger", "with_support_floor", ("reweighted",)),
+@pytest.mark.parametrize("hand, key, others", [("three_finger", "with_support_floor", ("reweighted", "learned_nofeatures")),
                                               ("parallel_jaw", "parallel_jaw", ())])
 def test_families_notebook_reports_the_stored_hand_verdicts_of_its_picks(tmp_path, hand, key, others):
     """At the stored runs' size and cameras the notebook's picks are the judged ones: the hand's table
     shows the stored verdicts of the hand asked for (plateau's first 5 held-out scenes, the paper's
-    measure: the hands differ on pl180004; for the fingers also `reweighted`, whose verdicts are in
-    key plateau_every_strategy)."""
+    measure: the hands differ on pl180004; for the fingers also `reweighted` and `learned_nofeatures`
+    with the shipped weights, whose verdicts are in key every_strategy)."""
     pytest.importorskip("warp")
     import json
 
@@ -141,7 +141,7 @@ def test_families_notebook_reports_the_stored_hand_verdicts_of_its_picks(tmp_pat
     assert n == {"three_finger": 3, "parallel_jaw": 2}[hand]  # pl180004: the fingers lift, the jaw does not
     assert f"| wrinkledness 2D hard w33 | {n}/5 = {20.0 * n:.1f} %" in tables, tables
     for s in others:  # reweighted takes the box's top on these five: the hand closes on nothing
-        m = sum(g["physics"] for g in stored["plateau_every_strategy"]["grasps"]["plateau"]
+        m = sum(g["physics"] for g in stored["every_strategy"]["grasps"]["plateau"]
                 if g["strategy"] == s and g["scene_id"] < "pl180005")
         assert f"| {s} | {m}/5 = {20.0 * m:.1f} %" in tables, tables
 
