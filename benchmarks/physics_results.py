@@ -81,13 +81,28 @@ def compare_grasps(earlier, later) -> dict:
                 unpaired_earlier=len(earlier) - len(pairs), physics_differ=differ)
 
 
+def _physics_time(runs):
+    """Grasps simulated and their seconds, summed over runs' physics reports."""
+    phys = [r["report"]["physics"] for r in runs]
+    return sum(p["simulated"] for p in phys), sum(p["physics_s"] for p in phys)
+
+
+def _refuse_repeats(keys, message):
+    """A (family, scene, strategy) in two runs would be counted twice: refuse it."""
+    seen = set()
+    for key in keys:
+        if key in seen:
+            raise ValueError(message.format("/".join(key)))
+        seen.add(key)
+
+
 def _per_family(rep, rep_default, runs, family):
     """The report's numbers of one family, in the earlier file's summary shape plus the report's; each
     strategy paired with `highest` (the report's reference) and with the default, `graspability`."""
     fam = rep["by_family"][family]
     vs_default = {s["strategy"]: s["paired"] for s in rep_default["by_family"][family]["strategies"]}
-    phys = [r["report"]["physics"] for r in runs if family == report.OVERALL or family in r["report"]["families"]]
-    simulated, seconds = sum(p["simulated"] for p in phys), sum(p["physics_s"] for p in phys)
+    runs = [r for r in runs if family == report.OVERALL or family in r["report"]["families"]]
+    simulated, seconds = _physics_time(runs)
     k = fam["kappa"]
     return dict(scenes=fam["scenes"], judge=fam["judge"], grasps=k["n"],
                 agree=round(k["agree"] * k["n"]) if k["n"] else 0, kappa=k["kappa"],
@@ -96,18 +111,15 @@ def _per_family(rep, rep_default, runs, family):
                                                   vs_graspability=vs_default.get(s["strategy"]),
                                                   seconds_median=s.get("seconds_median"))
                               for s in fam["strategies"]},
-                physics=dict(chosen=sum(p["grasps"] for p in phys), simulated=simulated, physics_s=seconds,
+                physics=dict(chosen=sum(r["report"]["physics"]["grasps"] for r in runs), simulated=simulated,
+                             physics_s=seconds,
                              s_per_grasp=seconds / simulated if simulated else None))
 
 
 def build(runs, *, stability=None, earlier=None, **meta) -> dict:
     rows = [r for run in runs for r in run["rows"]]
-    seen = set()
-    for r in rows:  # two runs of one family's scene would be counted twice
-        key = (r["family"], r["scene_id"], r["strategy"])
-        if key in seen:
-            raise ValueError(f"{'/'.join(key)} is in more than one run: give each (family, scene) one run folder.")
-        seen.add(key)
+    _refuse_repeats(((r["family"], r["scene_id"], r["strategy"]) for r in rows),
+                    "{} is in more than one run: give each (family, scene) one run folder.")
     rep = report.family_report(rows)
     rep_default = report.family_report(rows, reference="graspability")
     grasps = [compact_grasp(g) for run in runs for g in run["grasps"]]
@@ -124,13 +136,11 @@ def build(runs, *, stability=None, earlier=None, **meta) -> dict:
         out["grasps"].setdefault(g["family"], []).append(g)
     if stability:  # one or more --stability runs (a family each, or several), pooled like the runs
         nominal = [compact_grasp(g) for run in stability for g in run["grasps"]]
-        keys = [(g["family"], g["scene_id"], g["strategy"]) for g in nominal]
-        if len(set(keys)) != len(keys):
-            raise ValueError("a (family, scene, strategy) is in more than one --stability run: give each one folder.")
+        _refuse_repeats(((g["family"], g["scene_id"], g["strategy"]) for g in nominal),
+                        "{} is in more than one --stability run: give each (family, scene) one folder.")
         if {run["report"]["physics"].get("hand") for run in stability} != {out["hand"]}:
             raise ValueError(f"the --stability runs must be judged by the runs' hand, {out['hand']}.")
-        phys = [run["report"]["physics"] for run in stability]
-        simulated, seconds = sum(p["simulated"] for p in phys), sum(p["physics_s"] for p in phys)
+        simulated, seconds = _physics_time(stability)
         out["stability"] = dict(command=[run["report"]["command"] for run in stability],
                                 table=stability_summary(nominal),
                                 s_per_grasp=seconds / simulated if simulated else None,
