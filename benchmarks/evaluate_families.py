@@ -6,6 +6,9 @@
     # or from rows made elsewhere (physics verdicts included), or from evaluation CSVs
     python benchmarks/evaluate_families.py --rows rows.csv --doc docs/evaluation.md
     python benchmarks/evaluate_families.py --sweep-csv plateau=eval-plateau.csv piles=eval-piles.csv --doc ...
+    # the same rows judged by stored hand verdicts (by scene and pixel), into a second section of the page
+    python benchmarks/evaluate_families.py --sweep-csv ... --verdicts results.json:KEY --strategies highest \
+        graspability --doc docs/evaluation.md --doc-section families-physics-report --figure ''
     # scene families (benchmarks/make_families.py), success judged by the simulated hand; --cameras:
     # each scene seen by its own sampled camera (--camera-shapes: at the camera's own image size)
     python benchmarks/evaluate_families.py --families-file plateau.npz pile.npz --physics \
@@ -88,13 +91,30 @@ def _evaluate_set(name, args, out, cameras=False):
     return _sweep_by_shape(items, args, f"{Path(name).stem}{_views(args) if cameras else ''}")
 
 
-def _sweep_csv(spec):
+def _sweep_csv(spec, args, verdicts):
+    """Report rows of one --sweep-csv FAMILY=PATH: its sweep rows of the strategies asked for
+    (--strategies, --wrinkledness-variants), each with the stored hand verdict of its (scene, pixel)
+    where --verdicts has one."""
     from wrinkle_jax._src.sweep_table import read_results
 
     family, sep, path = spec.partition("=")
     if not sep or not family or not path:
         raise ValueError(f"--sweep-csv takes FAMILY=PATH, got {spec!r}.")
-    return rep.rows_from_sweep(read_results(path), family)
+    sweep = read_results(path)
+    if args.strategies:
+        sweep = [r for r in sweep if r["strategy"] in args.strategies]
+    if args.wrinkledness_variants:
+        keep = {f"wrinkledness {v}" for v in args.wrinkledness_variants}
+        sweep = [r for r in sweep if r["strategy"] != "wrinkledness" or rep.strategy_name(r["label"]) in keep]
+    physics = {}
+    for r in sweep:  # a verdict belongs to a (scene, pixel) and a hand, not to the strategy that chose it
+        row, col = r.get("row"), r.get("col")
+        if row is None or col is None or row != row or col != col:  # no grasp chosen (NaN): no verdict
+            continue
+        v = verdicts.get((r["scene_id"], (int(row), int(col))))
+        if v is not None:
+            physics[(r["scene_id"], rep.strategy_name(r["label"]))] = bool(v["success"])
+    return rep.rows_from_sweep(sweep, family, physics)
 
 
 def _sweep_families_file(source, args, out):
@@ -161,8 +181,14 @@ def collect_rows(args, out, physics_info=None) -> list[dict]:
         rows += _evaluate_families_files(args, out, physics_info if physics_info is not None else [])
     for path in args.rows or ():
         rows += rep.read_rows(path)
+    verdicts = {}
+    if args.verdicts:
+        from wrinkle_jax._src import family_eval as fe
+
+        for spec in args.verdicts:  # later files win, as --resume-from's
+            verdicts.update(fe.load_verdicts(spec, hand=args.hand))
     for spec in args.sweep_csv or ():
-        rows += _sweep_csv(spec)
+        rows += _sweep_csv(spec, args, verdicts)
     for name in () if args.cameras_only else args.sets or ():
         rows += rep.rows_from_sweep(_evaluate_set(name, args, out), Path(name).stem)
     for name in (args.sets or ()) if args.cameras else ():
@@ -209,6 +235,11 @@ def build_parser():
     src.add_argument("--families-file", nargs="+", metavar="PATH",
                      help="stored family sets (a name of data/cloth_families_<name>.npz or an .npz of "
                      "benchmarks/make_families.py); family = each scene's family")
+    src.add_argument("--verdicts", nargs="+", metavar="PATH[:KEY]", default=None,
+                     help="--sweep-csv: the stored verdicts of --hand (verdicts files, or physics_results.py "
+                     "files and their keys, e.g. benchmarks/results/families-physics-gpu-h200.json:every_strategy) "
+                     "for the rows whose (scene, pixel) they judged; a family is judged by physics where all "
+                     "its rows have one (--strategies and --wrinkledness-variants select the rows)")
     phys = p.add_argument_group("physics judge (--families-file)")
     phys.add_argument("--physics", action="store_true", help="judge every chosen grasp with the simulated hand "
                       "(cloth/judge.py): success_physics, kappa of the label against it")
@@ -256,6 +287,8 @@ def build_parser():
     p.add_argument("--reference", default="highest", help="the strategy paired differences are taken to")
     p.add_argument("--out", default="wrinkle-jax-results/families", help="folder for rows, JSON, evaluation CSVs")
     p.add_argument("--doc", default=None, help="Markdown file with the report markers to write into (else: print)")
+    p.add_argument("--doc-section", default="families-report", help="--doc: the name of the markers to write "
+                   "between (<!-- NAME:begin ... --> and <!-- NAME:end -->), so a page can hold several reports")
     p.add_argument("--figure", default="docs/evaluation_families.png", help="the figure's path ('' for none)")
     return p
 
@@ -269,6 +302,12 @@ def main(argv=None):
         p.error("--physics and --stability judge the scenes of --families-file; give it.")
     if args.stability and not args.physics:
         p.error("--stability needs --physics.")
+    try:  # a bad section name is refused before anything runs or is written
+        rep.markers(args.doc_section)
+    except ValueError as e:
+        p.error(str(e))
+    if args.verdicts and not args.sweep_csv:
+        p.error("--verdicts attaches stored verdicts to --sweep-csv rows; give --sweep-csv.")
     if (args.resume or args.resume_from) and not args.physics:
         p.error("--resume and --resume-from take up the hand's verdicts: they need --physics.")
     if args.sensor and not args.cameras:
@@ -305,7 +344,7 @@ def main(argv=None):
         write_json(out / "families-report.json", dict(report, command=command, physics=physics,
                                                        wall_s=time.perf_counter() - t0), indent=1)
         if args.doc:
-            rep.write_between_markers(args.doc, text)
+            rep.write_between_markers(args.doc, text, section=args.doc_section)
             print(f"{len(rows)} rows, {len(report['families'])} families -> {args.doc}")
         else:
             print(text)

@@ -181,3 +181,40 @@ def test_kappa_reproduces_the_stored_gripper_check(name):
     assert k["n"] == d["summary"]["grasps"]
     assert k["kappa"] == pytest.approx(d["summary"]["cohen_kappa"], abs=1e-12)
     assert k["agree"] == pytest.approx(d["summary"]["agreement"], abs=1e-12)
+
+
+def test_stored_verdicts_judge_the_sweep_rows_into_a_named_section(small_evaluation, tmp_path):
+    """--verdicts attaches the stored hand verdicts of each row's (scene, pixel) (a verdict belongs to
+    the pixel, not to the strategy), so a family whose selected rows all have one is judged by physics;
+    --doc-section writes between its own markers and leaves the label report's section alone."""
+    import json
+
+    rows, _, csv_path = small_evaluation
+    picks = [r for r in rows if r["label"] in ("highest", "graspability") and r["row"] is not None]
+    flip = {(r["scene_id"], (int(r["row"]), int(r["col"]))): not r["success"] for r in picks}
+    verdicts = [dict(scene_id=s, pixel=list(px), success=ok, seconds=1.0, reason=None) for (s, px), ok in flip.items()]
+    (tmp_path / "v.json").write_text(json.dumps(dict(hand="three_finger", stability=False, verdicts=verdicts)))
+    begin, end = rep.markers("families-physics-report")
+    assert rep.markers() == (rep.BEGIN_MARKER, rep.END_MARKER)
+    doc = tmp_path / "doc.md"
+    doc.write_text(f"{rep.BEGIN_MARKER}\nlabel report\n{rep.END_MARKER}\n\n{begin}\nold\n{end}\n")
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "evaluate_families.py"), "--sweep-csv", f"sample={csv_path}",
+           "--verdicts", str(tmp_path / "v.json"), "--strategies", "highest", "graspability", "--doc", str(doc),
+           "--doc-section", "families-physics-report", "--out", str(tmp_path / "out"), "--figure", ""]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    text = doc.read_text()
+    assert "label report" in text and "old" not in text.split(begin)[1]
+    assert "#### Family `sample` (6 scenes, judged by physics)" in text
+    back = rep.read_rows(tmp_path / "out" / "families-rows.csv")
+    assert {r["strategy"] for r in back} == {"highest", "graspability"} and len(back) == 12
+    for r in back:  # every row took the verdict stored for its pixel (here the label's opposite)
+        assert r["success_physics"] is (not r["success_label"])
+    before = doc.read_text()
+    bad = subprocess.run([c if c != "families-physics-report" else "no markers!" for c in cmd], capture_output=True,
+                         text=True, timeout=300)
+    assert bad.returncode == 2 and "section name" in bad.stderr and "Traceback" not in bad.stderr
+    assert doc.read_text() == before
+    wrong = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "evaluate_families.py"), "--rows", "x.csv",
+                            "--verdicts", "v.json"], capture_output=True, text=True, timeout=300)
+    assert wrong.returncode != 0 and "give --sweep-csv" in wrong.stderr

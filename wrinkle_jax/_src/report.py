@@ -349,19 +349,28 @@ def plot_report(report, path=None):
     return finish_figure(fig, path=path)
 
 
-def write_between_markers(doc_path, text: str) -> None:
-    """Replace what lies between `BEGIN_MARKER` and `END_MARKER` in `doc_path` by `text`."""
+def markers(section: str = "families-report") -> tuple[str, str]:
+    """The (begin, end) lines of a written section named `section` (`BEGIN_MARKER`, `END_MARKER` for the
+    default): one document can hold several reports, each between its own pair."""
+    if not section or not all(c.isalnum() or c in "-_" for c in section):
+        raise ValueError(f"a report section name is letters, digits, '-' and '_', got {section!r}.")
+    return (f"<!-- {section}:begin (written by benchmarks/evaluate_families.py) -->", f"<!-- {section}:end -->")
+
+
+def write_between_markers(doc_path, text: str, section: str = "families-report") -> None:
+    """Replace what lies between the begin and end lines of `section` (`markers`) in `doc_path` by `text`."""
     doc = Path(doc_path)
     old = doc.read_text()
-    i, j = old.find(BEGIN_MARKER), old.find(END_MARKER)
+    begin, end = markers(section)
+    i, j = old.find(begin), old.find(end)
     if i < 0 or j < i:
-        raise ValueError(f"{doc} has no section to write into: it needs the lines\n{BEGIN_MARKER}\n{END_MARKER}\n"
+        raise ValueError(f"{doc} has no section to write into: it needs the lines\n{begin}\n{end}\n"
                          "(in this order) where the report goes.")
     from .atomic import write_text
 
-    write_text(doc, old[: i + len(BEGIN_MARKER)] + "\n\n" + text.strip() + "\n\n" + old[j:])
+    write_text(doc, old[: i + len(begin)] + "\n\n" + text.strip() + "\n\n" + old[j:])
 
 
 __all__ = ["BEGIN_MARKER", "END_MARKER", "FIELDS", "check_rows", "cohen_kappa", "family_report", "family_table",
            "kappa_table", "markdown_report", "mcnemar_exact", "overview_table", "plot_report", "read_rows",
-           "rows_from_sweep", "strategy_name", "write_between_markers", "write_rows"]
+           "rows_from_sweep", "strategy_name", "markers", "write_between_markers", "write_rows"]
