@@ -235,11 +235,11 @@ def build_parser():
     src.add_argument("--families-file", nargs="+", metavar="PATH",
                      help="stored family sets (a name of data/cloth_families_<name>.npz or an .npz of "
                      "benchmarks/make_families.py); family = each scene's family")
-    src.add_argument("--verdicts", nargs="+", metavar="PATH[:KEY]", default=None,
-                     help="--sweep-csv: the stored verdicts of --hand (verdicts files, or physics_results.py "
-                     "files and their keys, e.g. benchmarks/results/families-physics-gpu-h200.json:every_strategy) "
-                     "for the rows whose (scene, pixel) they judged; a family is judged by physics where all "
-                     "its rows have one (--strategies and --wrinkledness-variants select the rows)")
+    verdicts_help = ("--sweep-csv: each row takes the stored verdict of --hand for its (scene, pixel), from "
+                     "verdicts files or physics_results.py files (PATH:KEY, as --resume-from takes them); a family "
+                     "is judged by physics where all its rows have one (--strategies, --wrinkledness-variants "
+                     "select the rows)")
+    src.add_argument("--verdicts", nargs="+", metavar="PATH[:KEY]", default=None, help=verdicts_help)
     phys = p.add_argument_group("physics judge (--families-file)")
     phys.add_argument("--physics", action="store_true", help="judge every chosen grasp with the simulated hand "
                       "(cloth/judge.py): success_physics, kappa of the label against it")
