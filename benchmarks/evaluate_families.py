@@ -40,6 +40,15 @@ from wrinkle_jax._src import report as rep  # noqa: E402
 from wrinkle_jax._src.atomic import write_json  # noqa: E402
 
 
+def _variants(entries, args):
+    """Settings or sweep rows (both name their "strategy" and "label") less the paper's variants that
+    --wrinkledness-variants leaves out."""
+    if not args.wrinkledness_variants:
+        return list(entries)
+    keep = {f"wrinkledness {v}" for v in args.wrinkledness_variants}
+    return [e for e in entries if e["strategy"] != "wrinkledness" or rep.strategy_name(e["label"]) in keep]
+
+
 def _sweep_by_shape(items, args, tag):
     """Sweep rows of `items` (resumable CSVs under args.out), one sweep per frame size: the windows scale
     with it."""
@@ -50,11 +59,8 @@ def _sweep_by_shape(items, args, tag):
         groups.setdefault(tuple(it.frame_shape), []).append(it)
     rows = []
     for hw, group in groups.items():
-        settings = strategy_settings(hw, backend=args.backend, probe_item=group[0], strategies=args.strategies)
-        if args.wrinkledness_variants:
-            keep = {f"wrinkledness {v}" for v in args.wrinkledness_variants}
-            settings = [st for st in settings
-                        if st["strategy"] != "wrinkledness" or rep.strategy_name(st["label"]) in keep]
+        settings = _variants(strategy_settings(hw, backend=args.backend, probe_item=group[0],
+                                               strategies=args.strategies), args)
         t0 = time.perf_counter()
         got = evaluate(group, settings, out=Path(args.out) / f"families-{tag}-{hw[0]}x{hw[1]}.csv",
                        progress="always" if args.verbose else False)[0]
@@ -100,21 +106,10 @@ def _sweep_csv(spec, args, verdicts):
     family, sep, path = spec.partition("=")
     if not sep or not family or not path:
         raise ValueError(f"--sweep-csv takes FAMILY=PATH, got {spec!r}.")
-    sweep = read_results(path)
-    if args.strategies:
-        sweep = [r for r in sweep if r["strategy"] in args.strategies]
-    if args.wrinkledness_variants:
-        keep = {f"wrinkledness {v}" for v in args.wrinkledness_variants}
-        sweep = [r for r in sweep if r["strategy"] != "wrinkledness" or rep.strategy_name(r["label"]) in keep]
-    physics = {}
-    for r in sweep:  # a verdict belongs to a (scene, pixel) and a hand, not to the strategy that chose it
-        row, col = r.get("row"), r.get("col")
-        if row is None or col is None or row != row or col != col:  # no grasp chosen (NaN): no verdict
-            continue
-        v = verdicts.get((r["scene_id"], (int(row), int(col))))
-        if v is not None:
-            physics[(r["scene_id"], rep.strategy_name(r["label"]))] = bool(v["success"])
-    return rep.rows_from_sweep(sweep, family, physics)
+    from wrinkle_jax._src.family_eval import stored_physics
+
+    sweep = _variants([r for r in read_results(path) if not args.strategies or r["strategy"] in args.strategies], args)
+    return rep.rows_from_sweep(sweep, family, stored_physics(sweep, verdicts))
 
 
 def _sweep_families_file(source, args, out):

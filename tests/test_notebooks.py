@@ -154,7 +154,8 @@ def test_families_notebook_uses_the_public_report_functions():
 
     nb = nbformat.read(NOTEBOOKS / "families.ipynb", as_version=4)
     assert not any("_src" in c.source for c in nb.cells if c.cell_type == "code")
-    for name, src in (("family_items", family_eval), ("load_verdicts", family_eval), ("family_report", report),
+    for name, src in (("family_items", family_eval), ("load_verdicts", family_eval), ("stored_physics", family_eval),
+                      ("family_report", report),
                       ("family_table", report),
                       ("overview_table", report), ("rows_from_sweep", report), ("strategy_name", report)):
         assert name in evaluate.__all__ and getattr(evaluate, name) is getattr(src, name), name

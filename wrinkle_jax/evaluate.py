@@ -6,7 +6,8 @@ The scene families' report (benchmarks/evaluate_families.py): `family_items` mak
 ClothScenes (cloth.load_family_set), `rows_from_sweep` turns the sweep's rows into report rows,
 `family_report` gives per family success with 95 % intervals and the paired test to "highest",
 `overview_table` and `family_table` its Markdown; `strategy_name` a setting's name in the report;
-`load_verdicts` the hand's stored verdicts (a results file's, or a cut run's) keyed by scene and pixel.
+`load_verdicts` the hand's stored verdicts (a results file's, or a cut run's) keyed by scene and pixel,
+`stored_physics` those of a sweep's chosen pixels, for `rows_from_sweep`.
 """
 import sys
 
@@ -25,7 +26,7 @@ from ._src.evaluate import (
     summarize,
     wilson_interval,
 )
-from ._src.family_eval import family_items, load_verdicts
+from ._src.family_eval import family_items, load_verdicts, stored_physics
 from ._src.report import family_report, family_table, overview_table, rows_from_sweep, strategy_name
 
 __all__ = [
@@ -46,6 +47,7 @@ __all__ = [
     "rows_from_sweep",
     "scene_items",
     "strategy_name",
+    "stored_physics",
     "strategy_settings",
     "summarize",
     "wilson_interval",

@@ -306,6 +306,21 @@ VERDICT_FIELDS = ("reason", "reach", "held", "towels_lifted", "layers_pinched", 
                   "in_hand_at_lift", "in_hand_at_hold_end", "top", "tip_grip")
 
 
+def stored_physics(sweep_rows, verdicts) -> dict:
+    """{(scene_id, strategy name): success} for the sweep rows whose chosen (scene, pixel) has a verdict in
+    `verdicts` (`load_verdicts`): a verdict belongs to a pixel and a hand, not to the strategy that chose
+    it. Rows without a grasp (no pixel, or NaN) get none. `report.rows_from_sweep` takes the result."""
+    out = {}
+    for r in sweep_rows:
+        row, col = r.get("row"), r.get("col")
+        if row is None or col is None or not np.isfinite(float(row)) or not np.isfinite(float(col)):
+            continue
+        v = verdicts.get((r["scene_id"], (int(row), int(col))))
+        if v is not None:
+            out[(r["scene_id"], strategy_name(r["label"]))] = bool(v["success"])
+    return out
+
+
 def load_verdicts(spec, *, hand, stability=False) -> dict:
     """Verdicts to resume from, keyed (scene_id, (row, col)) as `judge_targets` takes them as `judged`.
 

@@ -32,8 +32,6 @@ from .evaluate import wilson_interval
 
 FIELDS = ("scene_id", "family", "strategy", "success_label", "success_physics", "seconds")
 OVERALL = "all"
-BEGIN_MARKER = "<!-- families-report:begin (written by benchmarks/evaluate_families.py) -->"
-END_MARKER = "<!-- families-report:end -->"
 
 
 # ---------------------------------------------------------------------------------------------- statistics
@@ -350,11 +348,14 @@ def plot_report(report, path=None):
 
 
 def markers(section: str = "families-report") -> tuple[str, str]:
-    """The (begin, end) lines of a written section named `section` (`BEGIN_MARKER`, `END_MARKER` for the
-    default): one document can hold several reports, each between its own pair."""
+    """The (begin, end) lines of a written section named `section` (`BEGIN_MARKER`, `END_MARKER`: the
+    default's): one document can hold several reports, each between its own pair."""
     if not section or not all(c.isalnum() or c in "-_" for c in section):
         raise ValueError(f"a report section name is letters, digits, '-' and '_', got {section!r}.")
     return (f"<!-- {section}:begin (written by benchmarks/evaluate_families.py) -->", f"<!-- {section}:end -->")
+
+
+BEGIN_MARKER, END_MARKER = markers()  # the label report's pair, docs/evaluation.md
 
 
 def write_between_markers(doc_path, text: str, section: str = "families-report") -> None:
