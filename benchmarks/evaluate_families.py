@@ -88,13 +88,23 @@ def _evaluate_set(name, args, out, cameras=False):
 
         states = load_scenes(name)
         states = states if args.split == "all" else split_scene_set(states)[args.split]
-        items = fe.family_items(states[: args.limit], cameras=True, held_out=True,
+        items = fe.family_items(_slice(states, args), cameras=True, held_out=True,
                                 shape=None if args.camera_shapes else shape, sensor=args.sensor)
     else:
-        items = scene_items(name, shape=shape, limit=args.limit, split=args.split)
+        items = _slice(scene_items(name, shape=shape, limit=_end(args), split=args.split), args)
     if not items:
         raise ValueError(f"--sets {name} --split {args.split} holds no scenes.")
     return _sweep_by_shape(items, args, f"{Path(name).stem}{_views(args) if cameras else ''}")
+
+
+def _end(args):
+    """Scenes a source must give for --skip and --limit (None: all)."""
+    return None if args.limit is None else args.skip + args.limit
+
+
+def _slice(scenes, args):
+    """The scenes --skip and --limit select, in their stored order."""
+    return scenes[args.skip:_end(args)]
 
 
 def _sweep_csv(spec, args, verdicts):
@@ -122,7 +132,7 @@ def _sweep_families_file(source, args, out):
 
     scenes = load_family_set(source)
     scenes = scenes if args.split == "all" else split_scene_set(scenes)[args.split]
-    scenes = scenes[: args.limit]
+    scenes = _slice(scenes, args)
     if not scenes:
         raise ValueError(f"--families-file {source} --split {args.split} holds no scenes.")
     shape = None if args.cameras and args.camera_shapes else tuple(args.shape)
@@ -272,7 +282,10 @@ def build_parser():
     p.add_argument("--camera-shapes", action="store_true", help="--cameras: each frame at its camera's own size "
                    "(320 x 240 to 1280 x 960; windows scaled per size) instead of --shape")
     p.add_argument("--limit", type=int, default=None, help="the first N scenes of each --sets or "
-                   "--families-file source (after --split)")
+                   "--families-file source (after --split and --skip)")
+    p.add_argument("--skip", type=int, default=0, help="leave out the first N scenes of each source (after "
+                   "--split): with --limit, a slice, so one set's physics can be split over runs or machines "
+                   "(a scene's camera and noise follow its own seed, not its place)")
     p.add_argument("--split", default="all", choices=("all", "train", "val", "test"))
     p.add_argument("--shape", type=int, nargs=2, default=(240, 320), metavar=("H", "W"))
     p.add_argument("--backend", default="warp", choices=("numpy", "jax", "warp"))
@@ -313,6 +326,8 @@ def main(argv=None):
         p.error(f"--batch must be >= 1, got {args.batch}.")
     if args.limit is not None and args.limit < 1:
         p.error(f"--limit must be >= 1, got {args.limit}.")
+    if args.skip < 0:
+        p.error(f"--skip must be >= 0, got {args.skip}.")
     if args.physics and str(args.device or "").lower() != "cpu" and "jax" not in sys.modules:
         # The sweep runs JAX first, in this process: by default JAX takes 75 % of the GPU's memory when it
         # starts, and newton (Warp) then allocates the physics from what is left; on demand, JAX holds only

@@ -167,6 +167,24 @@ def test_cli_cameras_only_sweeps_the_stored_set_under_its_sampled_cameras_alone(
     assert bad.returncode == 2 and "they need --physics" in bad.stderr  # not a silent label-only run
 
 
+def test_cli_skip_and_limit_take_a_slice_of_the_scenes_with_their_own_cameras(tmp_path):
+    from wrinkle_jax._src.sweep_table import read_results
+
+    script = str(ROOT / "benchmarks" / "evaluate_families.py")
+    base = [sys.executable, script, "--sets", "p48", "--shape", "96", "128", "--strategies", "highest", "--backend",
+            "numpy", "--figure", "", "--cameras", "--cameras-only"]
+    rows = {}
+    for name, extra in (("both", ["--limit", "2"]), ("second", ["--skip", "1", "--limit", "1"])):
+        done = subprocess.run(base + extra + ["--out", str(tmp_path / name)], capture_output=True, text=True, cwd=ROOT)
+        assert done.returncode == 0, done.stderr
+        rows[name] = [(r["scene_id"], r["scene_hash"], r["row"], r["col"])
+                      for r in read_results(tmp_path / name / "families-p48+cameras-96x128.csv")]
+    assert len(rows["both"]) == 2 and rows["second"] == rows["both"][1:]
+    bad = subprocess.run(base + ["--skip", "-1", "--out", str(tmp_path / "bad")], capture_output=True, text=True,
+                         cwd=ROOT)
+    assert bad.returncode == 2 and "--skip must be >= 0" in bad.stderr
+
+
 def test_cli_resume_refuses_verdicts_of_other_settings(tmp_path):
     import json
 
