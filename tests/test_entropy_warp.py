@@ -260,6 +260,30 @@ def test_warp_cuda_matches_cpu(voting, block):
 
 
 @needs_cuda
+@pytest.mark.parametrize("voting,joint", [("hard", True), ("soft", True), ("soft", False), ("hard", False)])
+def test_warp_cuda_block_kernel_equals_thread_kernels(voting, joint):
+    """On CUDA the block kernel groups a warp's votes by bin before its shared atomics: the map stays
+    bit-identical to the thread kernels' (integer counts, fixed-point Q telescoping whatever the order
+    and grouping), on a frame where neighbours share bins (smooth) and one where they do not (noise)."""
+    smooth = _angles((2, 60, 75), 9)
+    inc = np.repeat(np.repeat(smooth[0][:, ::4, ::4], 4, axis=1), 4, axis=2)[:, :60, :75]  # blocks of one bin
+    az = np.repeat(np.repeat(smooth[1][:, ::4, ::4], 4, axis=1), 4, axis=2)[:, :60, :75]
+    for i, a in (smooth, (inc, az)):
+        opts = dict(window=11, bins=(16, 16), voting=voting, joint=joint, polar_cap=0.1)
+        block = entropy(i, a, "warp", "cuda:0", config=warp_config("cuda:0", block_forward=True), **opts)
+        thread = entropy(i, a, "warp", "cuda:0", config=warp_config("cuda:0", block_forward=False), **opts)
+        np.testing.assert_array_equal(block, thread)
+
+
+@needs_cuda
+def test_warp_cuda_block_dim_must_be_whole_warps():
+    inc, az = _angles((1, 20, 24), 9)
+    with pytest.raises(ValueError, match="multiple of 32"):
+        entropy(inc, az, "warp", "cuda:0", config=warp_config("cuda:0", block_forward=True, block_dim=48),
+                window=5, bins=8, voting="soft")
+
+
+@needs_cuda
 def test_warp_cuda_jax_gradient(x64):
     if not any(d.platform == "gpu" for d in jax.devices()):
         pytest.skip("JAX has no GPU here")
