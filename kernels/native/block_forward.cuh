@@ -8,15 +8,9 @@
 // lists per image column, dealt round-robin so every thread gets its turn). Each update is an atomic
 // add on the shared count that returns the old count, so f(new) - f(old) (f the fixed-point c log c,
 // as the thread kernels) is known at once. A step's differences telescope per bin whatever order the
-// atomics take, and whatever grouping: on CUDA the lanes of a warp that vote into one bin first add
-// their votes (__match_any_sync, then a warp reduction), and only the group's first lane updates the
-// count and takes f(old + sum) - f(old). A 64-bit add in shared memory is a compare-and-swap loop on
-// the GPU (ATOMS.CAST.SPIN.64 in the SASS), so lanes on one bin, common on smooth cloth and on the
-// table, would spin one after another, each with its two logs; grouped, a distinct bin costs one
-// atomic and two logs a warp. The step's dQ stays exact; a warp reduction and one shared slot a warp
-// give it to thread 0, which stores the window's (S, Q) after one __syncthreads (the slots alternate
-// between two sets, so one barrier a step suffices: a warp writes a set again only after the next
-// barrier, which thread 0 reaches after reading it; steps with no vote leaving or entering take none);
+// atomics take, so its dQ is exact; a warp reduction and one shared accumulator give it to thread 0,
+// which stores the window's (S, Q) after one __syncthreads (the accumulators rotate through three
+// slots, so one barrier a step suffices; steps with no vote leaving or entering take none);
 // sums_map_kernel turns the sums into the map with the thread kernels' entropy_value. Hard and soft,
 // joint and marginal, any stride; the map is bit-identical to the thread kernels' (both exact).
 //
@@ -24,10 +18,10 @@
 // .. lane1), its shared state in the CPU scratch: the CPU tests of this kernel's logic.
 #if defined(__CUDA_ARCH__)
     __shared__ long long hist[kBlockBins];
-    __shared__ long long wacc[2][2][32];  // [set][d1, d2][warp of the block]
-    const int wlane = lane0 & 31;
+    __shared__ long long accs[6];
 #else
     long long* hist = scratch.data;  // one block at a time: Warp's CPU launches are serial
+    long long accs[6];
 #endif
 
     int* h32 = (int*)hist;
@@ -35,6 +29,8 @@
     const int n_words = soft ? n_codes : (n_codes + 1) / 2;
     for (int lane = lane0; lane < lane1; ++lane)
         for (int i = lane; i < n_words; i += bd) hist[i] = 0;
+    if (lane0 == 0)
+        for (int i = 0; i < 6; ++i) accs[i] = 0;
 
     sync_block();
 
@@ -69,16 +65,12 @@
                     const int b = cp[v];
                     long long df = 0;
                     if (soft) {
-                        long long m = wv[v];
+                        const long long m = sg * wv[v];
                         if (m == 0) return;
 #if defined(__CUDA_ARCH__)
-                        const unsigned grp = __match_any_sync(__activemask(), b);
-                        m = sg * group_sum(grp, m);
-                        if (wlane != __ffs(grp) - 1) return;
                         const long long old = (long long)atomicAdd((unsigned long long*)(hist + b),
                                                                    (unsigned long long)m);
 #else
-                        m *= sg;
                         const long long old = hist[b];
                         hist[b] = old + m;
 #endif
@@ -90,16 +82,12 @@
                         df = fn - fo;
                     } else {
 #if defined(__CUDA_ARCH__)
-                        const unsigned grp = __match_any_sync(__activemask(), b);
-                        if (wlane != __ffs(grp) - 1) return;
-                        const int k = sg * __popc(grp);
-                        const int old = atomicAdd(h32 + b, k);
+                        const int old = atomicAdd(h32 + b, sg);
 #else
-                        const int k = sg;
                         const int old = h32[b];
-                        h32[b] = old + k;
+                        h32[b] = old + sg;
 #endif
-                        df = qt[old + k] - qt[old];
+                        df = qt[old + sg] - qt[old];
                     }
                     if (b < split) d1 += df; else d2 += df;
                 });
@@ -112,19 +100,21 @@
 #if defined(__CUDA_ARCH__)
             for (int o = 16; o > 0; o >>= 1) {
                 d1 += __shfl_down_sync(0xffffffffu, d1, o);
-                if (marginal) d2 += __shfl_down_sync(0xffffffffu, d2, o);  // joint: every bin below split
+                d2 += __shfl_down_sync(0xffffffffu, d2, o);
             }
-            if (wlane == 0) {
-                wacc[phase][0][lane0 >> 5] = d1;
-                wacc[phase][1][lane0 >> 5] = d2;
+            if ((lane0 & 31) == 0) {
+                if (d1 != 0) atomicAdd((unsigned long long*)(accs + 2 * phase), (unsigned long long)d1);
+                if (d2 != 0) atomicAdd((unsigned long long*)(accs + 2 * phase + 1), (unsigned long long)d2);
             }
             __syncthreads();
-            if (lane0 == 0)
-                for (int w = 0; w < (bd >> 5); ++w) {
-                    q1 += wacc[phase][0][w];
-                    q2 += wacc[phase][1][w];
-                }
-            phase ^= 1;
+            if (lane0 == 0) {
+                q1 += accs[2 * phase];
+                q2 += accs[2 * phase + 1];
+                const int z = (phase + 2) % 3;  // read a step ago; written again only after the next barrier
+                accs[2 * z] = 0;
+                accs[2 * z + 1] = 0;
+            }
+            phase = (phase + 1) % 3;
 #else
             q1 += d1;
             q2 += d2;

@@ -37,16 +37,6 @@
         __syncthreads();
 #endif
     };
-#if defined(__CUDA_ARCH__)
-    // The sum of u (0 <= u < 2^48: a vote's fixed-point weight is at most 2^40) over the lanes of
-    // group grp (each lane of grp calls it with the same grp), exact: the warp reduction adds 32-bit
-    // words, so the low 24 and the high 24 bits are summed apart (32 lanes: each sum below 2^29).
-    auto group_sum = [](unsigned grp, long long u) {
-        const unsigned lo = __reduce_add_sync(grp, (unsigned)(u & 0xffffff));
-        const unsigned hi = __reduce_add_sync(grp, (unsigned)(u >> 24));
-        return ((long long)hi << 24) + (long long)lo;
-    };
-#endif
     // Step ox's window columns [nl, nr). A window holding no vote (total 0) jumps to the first step whose
     // window reaches a column with votes (found from the column ranges), skipped(ox, ox1) told of the
     // steps jumped over, and enters whole (cl = cr = 0). False when no step is left.
