@@ -543,3 +543,18 @@ def test_reach_check_plans_every_sweep_row_and_counts_them(tmp_path):
     table = {t["strategy"]: t for t in got["summary"]}
     assert table["fold"]["label_and_reachable"] == 1 and table["fold"]["as given"] == 1
     assert table["foot"]["label_and_reachable"] == (want["foot"] != "unreachable")
+
+
+def test_curated_stability_all_pools_the_two_stability_keys():
+    """The stored stability of today's default: its pooled table is stability_summary of the two runs'
+    grasps, and no scene is in both."""
+    import json
+
+    wsf = json.loads((ROOT / "benchmarks" / "results" / "families-physics-gpu-h200.json").read_text())["with_support_floor"]
+    first, rest = wsf["stability"]["grasps"], wsf["stability_rest"]["grasps"]
+    assert not {g["scene_id"] for g in first} & {g["scene_id"] for g in rest}
+    pooled = fe.stability_summary(first + rest)
+    assert [(s["family"], s["grasps"], s["fully_stable"]) for s in pooled] == \
+        [(s["family"], s["grasps"], s["fully_stable"]) for s in wsf["stability_all"]["table"]]
+    assert [round(s["agreement"], 4) for s in pooled] == [round(s["agreement"], 4) for s in wsf["stability_all"]["table"]]
+    assert wsf["stability_all"]["grasps"] == len(first) + len(rest) == 90
