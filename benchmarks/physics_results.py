@@ -2,6 +2,8 @@
 
     python benchmarks/physics_results.py RUN_DIR... [--stability RUN_DIR...] [--compare EARLIER.json] \
         --machine "..." --card "..." --commit fda3ff0 --out benchmarks/results/families-physics-gpu-h200.json
+    python benchmarks/physics_results.py --stability RUN_DIR... --machine "..." --card "..." --commit C \
+        --into benchmarks/results/families-physics-gpu-h200.json:with_support_floor/stability_rest
 
 Each RUN_DIR is an `--out` folder of one run (one family or several): its `families-rows.csv`,
 `families-report.json` and `families-grasps.json`. The rows of every run are pooled into one report
@@ -11,7 +13,8 @@ the sweep, kappa of the label against physics), with each run's physics time. `-
 pooled table of `--stability` runs, and checks their nominal verdicts against the pooled runs' on the
 same (scene, pixel). `--compare` pairs the grasps of an earlier file of this kind (its `grasps`) with
 these by (family, scene, strategy): how many chose the same pixel and, on those, how many verdicts agree
-(the physics on two machines, or two commits).
+(the physics on two machines, or two commits). `--into PATH:KEY/NAME` writes the entry of `--stability`
+runs alone under NAME of an existing results file's KEY (a later batch of scenes), the rest unchanged.
 """
 from __future__ import annotations
 
@@ -116,6 +119,28 @@ def _per_family(rep, rep_default, runs, family):
                              s_per_grasp=seconds / simulated if simulated else None))
 
 
+def stability_key(stability, grasps, hand) -> dict:
+    """The results entry of --stability runs (pooled; each (family, scene) in one run): their commands,
+    the table (`stability_summary`, per kind of perturbation too), seconds a grasp with its ten
+    perturbations (of the runs' own time; resumed verdicts keep the seconds of the run that made them),
+    their nominal verdicts against `grasps` (compact grasps of the plain runs, same scene and pixel), and
+    each grasp's nominal verdict, agreement and perturbed verdicts (name, success, reason)."""
+    nominal = [compact_grasp(g) for run in stability for g in run["grasps"]]
+    _refuse_repeats(((g["family"], g["scene_id"], g["strategy"]) for g in nominal),
+                    "{} is in more than one --stability run: give each (family, scene) one folder.")
+    if {run["report"]["physics"].get("hand") for run in stability} != {hand}:
+        raise ValueError(f"the --stability runs must be judged by the runs' hand, {hand}.")
+    raw = [g for run in stability for g in run["grasps"]]
+    seconds = [g["physics_seconds"] for g in raw if g.get("physics_seconds") is not None]
+    return dict(command=[run["report"]["command"] for run in stability], table=stability_summary(raw),
+                s_per_grasp=sum(seconds) / len(seconds) if seconds else None,
+                nominal_vs_runs=compare_grasps(nominal, grasps),
+                grasps=[dict(family=g["family"], scene_id=g["scene_id"], strategy=g["strategy"],
+                             physics=g["success_physics"], agreement=g.get("agreement"),
+                             perturbed=[dict(name=p["name"], success=p["success"], reason=p.get("reason"))
+                                        for p in g.get("perturbed") or ()]) for g in raw])
+
+
 def build(runs, *, stability=None, earlier=None, **meta) -> dict:
     rows = [r for run in runs for r in run["rows"]]
     _refuse_repeats(((r["family"], r["scene_id"], r["strategy"]) for r in rows),
@@ -135,18 +160,7 @@ def build(runs, *, stability=None, earlier=None, **meta) -> dict:
     for g in grasps:
         out["grasps"].setdefault(g["family"], []).append(g)
     if stability:  # one or more --stability runs (a family each, or several), pooled like the runs
-        nominal = [compact_grasp(g) for run in stability for g in run["grasps"]]
-        _refuse_repeats(((g["family"], g["scene_id"], g["strategy"]) for g in nominal),
-                        "{} is in more than one --stability run: give each (family, scene) one folder.")
-        if {run["report"]["physics"].get("hand") for run in stability} != {out["hand"]}:
-            raise ValueError(f"the --stability runs must be judged by the runs' hand, {out['hand']}.")
-        simulated, seconds = _physics_time(stability)
-        out["stability"] = dict(command=[run["report"]["command"] for run in stability],
-                                table=stability_summary(nominal),
-                                s_per_grasp=seconds / simulated if simulated else None,
-                                nominal_vs_runs=compare_grasps(nominal, grasps),
-                                grasps=[dict(family=g["family"], scene_id=g["scene_id"], strategy=g["strategy"],
-                                             physics=g["physics"], agreement=g.get("agreement")) for g in nominal])
+        out["stability"] = stability_key(stability, grasps, out["hand"])
     if earlier is not None:
         old = [g for fam in earlier["grasps"].values() for g in fam]
         out["compare_with_earlier"] = dict(commit=earlier.get("commit"), machine=earlier.get("machine"),
@@ -154,9 +168,32 @@ def build(runs, *, stability=None, earlier=None, **meta) -> dict:
     return _round(out)
 
 
+def merge_stability(into, stability, meta):
+    """Write the stability entry of `stability` runs under into = PATH:KEY of an existing results file."""
+    path, _, key = into.rpartition(":")
+    parts = key.split("/")
+    if not path or not os.path.isfile(path) or len(parts) < 2:
+        raise SystemExit(f"--into {into!r}: give PATH:KEY/SUBKEY of an existing results file (the plain runs' "
+                         f"key, then the new entry's name).")
+    with open(path) as f:
+        whole = json.load(f)
+    parent = whole
+    for part in parts[:-1]:
+        parent = parent.get(part) if isinstance(parent, dict) else None
+        if not isinstance(parent, dict):
+            raise SystemExit(f"--into {into!r}: {path} has no object under {part!r}.")
+    if not isinstance(parent.get("grasps"), dict) or "hand" not in parent:
+        raise SystemExit(f"--into {into!r}: {'/'.join(parts[:-1])} is not a results entry (no grasps and hand).")
+    stored = [g for fam in parent["grasps"].values() for g in fam]
+    parent[parts[-1]] = _round(dict(stability_key(stability, stored, parent["hand"]), **meta))
+    write_json(path, whole, indent=1)
+    print(f"{path}: {key}", *(f"{s['family']} {s['grasps']} {100 * s['agreement']:.0f} %" for s in
+                               parent[parts[-1]]["table"]), sep="\n  ")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("runs", nargs="+", help="evaluate_families.py --physics --out folders")
+    ap.add_argument("runs", nargs="*", help="evaluate_families.py --physics --out folders")
     ap.add_argument("--stability", nargs="+", default=None,
                     help="the --out folders of --stability runs (pooled: give each (family, scene) one folder)")
     ap.add_argument("--compare", default=None, help="an earlier results JSON of this kind")
@@ -164,8 +201,19 @@ def main(argv=None):
     ap.add_argument("--card", default=None)
     ap.add_argument("--commit", required=True, help="the commit the runs ran at")
     ap.add_argument("--note", default=None)
-    ap.add_argument("--out", required=True)
+    ap.add_argument("--out", default=None, help="the results JSON to write (whole)")
+    ap.add_argument("--into", metavar="PATH:KEY", default=None,
+                    help="--stability runs only: write their entry under KEY (a/b nested) of the existing results "
+                         "file PATH, the rest of it unchanged; their nominal verdicts are compared with the grasps "
+                         "of KEY's parent (e.g. PATH:with_support_floor/stability_rest)")
     args = ap.parse_args(argv)
+    if args.into:
+        if args.runs or not args.stability or args.out or args.compare:
+            ap.error("--into takes --stability folders only (no runs, --out or --compare).")
+        return merge_stability(args.into, [load_run(d) for d in args.stability],
+                               dict(machine=args.machine, card=args.card, commit=args.commit, note=args.note))
+    if not args.runs or not args.out:
+        ap.error("give the run folders and --out (or --stability folders with --into).")
     earlier = None
     if args.compare:
         with open(args.compare) as f:

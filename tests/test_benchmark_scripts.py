@@ -476,6 +476,32 @@ def _physics_run(folder, family, verdicts, *, stability=False):
     return folder
 
 
+def test_physics_results_into_writes_a_stability_entry_under_an_existing_key(tmp_path):
+    from physics_results import build, load_run, main
+
+    a = {("a0", "highest"): (False, False, (1, 1)), ("a1", "highest"): (True, True, (3, 3))}
+    results = tmp_path / "r.json"
+    results.write_text(json.dumps(dict(other=1, plain=build([load_run(_physics_run(tmp_path / "a", "fa", a))],
+                                                              machine="m", commit="c"))))
+    s = _physics_run(tmp_path / "s", "fa", {("a1", "highest"): (True, True, (3, 3))}, stability=True)
+    grasps = json.loads((s / "families-grasps.json").read_text())
+    grasps[0]["perturbed"] = [dict(name="shift x+", success=True, reason=None),
+                              dict(name="tilt +x", success=False, reason="dropped")]
+    (s / "families-grasps.json").write_text(json.dumps(grasps))
+    main(["--stability", str(s), "--machine", "m2", "--commit", "c2", "--into", f"{results}:plain/stability_more"])
+    whole = json.loads(results.read_text())
+    entry = whole["plain"]["stability_more"]
+    assert whole["other"] == 1 and entry["commit"] == "c2" and entry["nominal_vs_runs"]["physics_agree"] == 1
+    assert entry["table"][0]["by_kind"] == {"shift": 1.0, "tilt": 0.0}
+    assert entry["grasps"][0]["perturbed"][1] == dict(name="tilt +x", success=False, reason="dropped")
+    for bad in ([f"{results}:stability_more"], [f"{results}:nothing/x"], [f"{tmp_path / 'no.json'}:plain/x"]):
+        with pytest.raises(SystemExit):
+            main(["--stability", str(s), "--machine", "m", "--commit", "c", "--into", *bad])
+    with pytest.raises(SystemExit):  # --into takes stability runs alone
+        main([str(tmp_path / "a"), "--stability", str(s), "--machine", "m", "--commit", "c", "--into",
+              f"{results}:plain/x"])
+
+
 def test_physics_results_pools_runs_and_pairs_an_earlier_file(tmp_path):
     from physics_results import build, load_run
 

@@ -122,7 +122,15 @@ def test_stability_summary_and_table():
     assert summ[("a", "s")]["agreement"] == pytest.approx(0.75) and summ[("a", "s")]["fully_stable"] == 1
     assert summ[("all", "s")]["grasps"] == 3 and ("b", "t") not in summ
     assert "| a | s | 2 | 75 % | 1/2 |" in fe.stability_table(fe.stability_summary(grasps))
-    assert "not measured" in fe.stability_table([])
+    assert "not measured" in fe.stability_table([]) and "by_kind" not in summ[("a", "s")]
+    # with their perturbed verdicts: the share agreeing per kind (the first word of the name)
+    pert = [dict(name="shift x+", success=True), dict(name="shift x-", success=False), dict(name="yaw +", success=False)]
+    grasps += [dict(family="c", strategy="s", success_physics=False, agreement=2 / 3, perturbed=pert)]
+    summ = {(x["family"], x["strategy"]): x for x in fe.stability_summary(grasps)}
+    assert summ[("c", "s")]["by_kind"] == {"shift": 0.5, "yaw": 1.0} == summ[("all", "s")]["by_kind"]
+    table = fe.stability_table(fe.stability_summary(grasps))
+    assert "| fully stable | shift | yaw |" in table and "| c | s | 1 | 67 % | 0/1 | 50 % | 100 % |" in table
+    assert "| a | s | 2 | 75 % | 1/2 | - | - |" in table
 
 
 def test_cli_families_file_without_physics_and_its_errors(tmp_path):

@@ -423,25 +423,40 @@ def physics_rows(scenes, items, sweep_rows, *, hand="three_finger", batch=8, sta
 
 def stability_summary(grasps) -> list[dict]:
     """Per (family, strategy) of `physics_rows`' info["grasps"] (with stability): the simulated grasps,
-    the mean share of perturbed verdicts agreeing with the nominal one, and how many agreed fully."""
-    by = defaultdict(list)
+    the mean share of perturbed verdicts agreeing with the nominal one, how many agreed fully, and, where
+    the grasps keep their perturbed verdicts, that share per kind of perturbation (`by_kind`: "shift",
+    "tilt", "yaw", the first word of judge.stability's names)."""
+    by, kinds = defaultdict(list), defaultdict(lambda: defaultdict(list))
     for g in grasps:
         if "agreement" in g:
-            by[(g["family"], g["strategy"])].append(float(g["agreement"]))
-            by[("all", g["strategy"])].append(float(g["agreement"]))
-    return [dict(family=f, strategy=s, grasps=len(a), agreement=float(np.mean(a)),
-                 fully_stable=int(sum(x == 1.0 for x in a))) for (f, s), a in sorted(by.items())]
+            for key in ((g["family"], g["strategy"]), ("all", g["strategy"])):
+                by[key].append(float(g["agreement"]))
+                nominal = next((g[k] for k in ("success_physics", "physics", "success") if k in g), None)
+                for p in g.get("perturbed") or ():
+                    kinds[key][p["name"].split()[0]].append(bool(p["success"]) == bool(nominal))
+    out = []
+    for (f, s), a in sorted(by.items()):
+        row = dict(family=f, strategy=s, grasps=len(a), agreement=float(np.mean(a)),
+                   fully_stable=int(sum(x == 1.0 for x in a)))
+        if kinds.get((f, s)):
+            row["by_kind"] = {k: float(np.mean(v)) for k, v in sorted(kinds[(f, s)].items())}
+        out.append(row)
+    return out
 
 
 def stability_table(summary) -> str:
-    """`stability_summary` as a Markdown table."""
+    """`stability_summary` as a Markdown table (a column a kind of perturbation where it has them)."""
     if not summary:
         return "Stability: not measured (run with --stability)."
+    kinds = sorted({k for s in summary for k in s.get("by_kind", {})})
     lines = ["Stability of the physics verdict (ten perturbations per grasp: +-2 mm in x and y, 10 degrees "
              "of approach tilt four ways, +-10 degrees of yaw):", "",
-             "| family | strategy | grasps | agreement with the nominal verdict | fully stable |",
-             "|---|---|---:|---:|---:|"]
+             "| family | strategy | grasps | agreement with the nominal verdict | fully stable |"
+             + "".join(f" {k} |" for k in kinds),
+             "|---|---|---:|---:|---:|" + "---:|" * len(kinds)]
     for s in summary:
         lines.append(f"| {s['family']} | {s['strategy']} | {s['grasps']} | {100 * s['agreement']:.0f} % | "
-                     f"{s['fully_stable']}/{s['grasps']} |")
+                     f"{s['fully_stable']}/{s['grasps']} |"
+                     + "".join(f" {100 * s['by_kind'][k]:.0f} % |" if k in s.get("by_kind", {}) else " - |"
+                               for k in kinds))
     return "\n".join(lines)
