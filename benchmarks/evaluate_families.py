@@ -93,7 +93,7 @@ def _evaluate_set(name, args, out, cameras=False):
     else:
         items = _slice(scene_items(name, shape=shape, limit=_end(args), split=args.split), args)
     if not items:
-        raise ValueError(f"--sets {name} --split {args.split} holds no scenes.")
+        raise ValueError(f"--sets {name} --split {args.split} holds no scenes{_sliced(args)}.")
     return _sweep_by_shape(items, args, f"{Path(name).stem}{_views(args) if cameras else ''}")
 
 
@@ -105,6 +105,11 @@ def _end(args):
 def _slice(scenes, args):
     """The scenes --skip and --limit select, in their stored order."""
     return scenes[args.skip:_end(args)]
+
+
+def _sliced(args):
+    """Where --skip selected nothing: said in the error."""
+    return f" from scene {args.skip + 1} on (--skip {args.skip}); lower --skip" if args.skip else ""
 
 
 def _sweep_csv(spec, args, verdicts):
@@ -134,7 +139,7 @@ def _sweep_families_file(source, args, out):
     scenes = scenes if args.split == "all" else split_scene_set(scenes)[args.split]
     scenes = _slice(scenes, args)
     if not scenes:
-        raise ValueError(f"--families-file {source} --split {args.split} holds no scenes.")
+        raise ValueError(f"--families-file {source} --split {args.split} holds no scenes{_sliced(args)}.")
     shape = None if args.cameras and args.camera_shapes else tuple(args.shape)
     held_out = None if args.split == "all" else args.split == "test"
     items = fe.family_items(scenes, shape=shape, cameras=True if args.cameras else None, held_out=held_out,

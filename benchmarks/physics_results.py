@@ -184,6 +184,9 @@ def merge_stability(into, stability, meta):
             raise SystemExit(f"--into {into!r}: {path} has no object under {part!r}.")
     if not isinstance(parent.get("grasps"), dict) or "hand" not in parent:
         raise SystemExit(f"--into {into!r}: {'/'.join(parts[:-1])} is not a results entry (no grasps and hand).")
+    if not parts[-1] or parts[-1] in parent:  # never over a stored entry (or a field of the plain runs' key)
+        raise SystemExit(f"--into {into!r}: {'/'.join(parts[:-1])} already has {parts[-1]!r}" if parts[-1] else
+                         f"--into {into!r}: name the new entry after the last '/'.")
     stored = [g for fam in parent["grasps"].values() for g in fam]
     parent[parts[-1]] = _round(dict(stability_key(stability, stored, parent["hand"]), **meta))
     write_json(path, whole, indent=1)

@@ -144,7 +144,7 @@ def _block_pass(dev, config, mode, grad, out, votes, layout, shape, *, window, b
     bd = config.block_dim
     if not dev.is_cpu and (bd % 32 or not 32 <= bd <= 1024):  # the CPU emulates any number of lanes (tests)
         raise ValueError(f"block_dim must be a multiple of 32 from 32 to 1024 on CUDA (whole warps: the block "
-                         f"kernels reduce a warp at a time and keep one slot a warp), got {bd}.")
+                         f"kernels' warp reductions shuffle over the full warp), got {bd}.")
     per_task = 1 if dev.is_cpu else bd
     if mode == BACKWARD:
         chunk = min(config.block_backward_chunk, BLOCK_BACKWARD_BINS)

@@ -494,7 +494,8 @@ def test_physics_results_into_writes_a_stability_entry_under_an_existing_key(tmp
     assert whole["other"] == 1 and entry["commit"] == "c2" and entry["nominal_vs_runs"]["physics_agree"] == 1
     assert entry["table"][0]["by_kind"] == {"shift": 1.0, "tilt": 0.0}
     assert entry["grasps"][0]["perturbed"][1] == dict(name="tilt +x", success=False, reason="dropped")
-    for bad in ([f"{results}:stability_more"], [f"{results}:nothing/x"], [f"{tmp_path / 'no.json'}:plain/x"]):
+    for bad in ([f"{results}:stability_more"], [f"{results}:nothing/x"], [f"{tmp_path / 'no.json'}:plain/x"],
+                [f"{results}:plain/stability_more"], [f"{results}:plain/grasps"], [f"{results}:plain/"]):
         with pytest.raises(SystemExit):
             main(["--stability", str(s), "--machine", "m", "--commit", "c", "--into", *bad])
     with pytest.raises(SystemExit):  # --into takes stability runs alone

@@ -262,13 +262,13 @@ def test_warp_cuda_matches_cpu(voting, block):
 @needs_cuda
 @pytest.mark.parametrize("voting,joint", [("hard", True), ("soft", True), ("soft", False), ("hard", False)])
 def test_warp_cuda_block_kernel_equals_thread_kernels(voting, joint):
-    """On CUDA the block kernel groups a warp's votes by bin before its shared atomics: the map stays
-    bit-identical to the thread kernels' (integer counts, fixed-point Q telescoping whatever the order
-    and grouping), on a frame where neighbours share bins (smooth) and one where they do not (noise)."""
-    smooth = _angles((2, 60, 75), 9)
-    inc = np.repeat(np.repeat(smooth[0][:, ::4, ::4], 4, axis=1), 4, axis=2)[:, :60, :75]  # blocks of one bin
-    az = np.repeat(np.repeat(smooth[1][:, ::4, ::4], 4, axis=1), 4, axis=2)[:, :60, :75]
-    for i, a in (smooth, (inc, az)):
+    """On CUDA the block kernel's map is bit-identical to the thread kernels' (integer counts, fixed-point
+    Q telescoping whatever the order of the shared atomics), on a frame where neighbours share bins
+    (blocks of 4 x 4 equal angles: lanes of a warp update one bin at once) and on noise."""
+    noise = _angles((2, 60, 75), 9)
+    inc = np.repeat(np.repeat(noise[0][:, ::4, ::4], 4, axis=1), 4, axis=2)[:, :60, :75]  # blocks of one bin
+    az = np.repeat(np.repeat(noise[1][:, ::4, ::4], 4, axis=1), 4, axis=2)[:, :60, :75]
+    for i, a in (noise, (inc, az)):
         opts = dict(window=11, bins=(16, 16), voting=voting, joint=joint, polar_cap=0.1)
         block = entropy(i, a, "warp", "cuda:0", config=warp_config("cuda:0", block_forward=True), **opts)
         thread = entropy(i, a, "warp", "cuda:0", config=warp_config("cuda:0", block_forward=False), **opts)

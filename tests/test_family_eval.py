@@ -127,10 +127,13 @@ def test_stability_summary_and_table():
     pert = [dict(name="shift x+", success=True), dict(name="shift x-", success=False), dict(name="yaw +", success=False)]
     grasps += [dict(family="c", strategy="s", success_physics=False, agreement=2 / 3, perturbed=pert)]
     summ = {(x["family"], x["strategy"]): x for x in fe.stability_summary(grasps)}
-    assert summ[("c", "s")]["by_kind"] == {"shift": 0.5, "yaw": 1.0} == summ[("all", "s")]["by_kind"]
+    assert summ[("c", "s")]["by_kind"] == {"shift": 0.5, "yaw": 1.0}
+    assert "by_kind" not in summ[("all", "s")]  # not a share over the few grasps of "all" that keep them
     table = fe.stability_table(fe.stability_summary(grasps))
     assert "| fully stable | shift | yaw |" in table and "| c | s | 1 | 67 % | 0/1 | 50 % | 100 % |" in table
-    assert "| a | s | 2 | 75 % | 1/2 | - | - |" in table
+    assert "| a | s | 2 | 75 % | 1/2 | - | - |" in table and "| all | s | 4 | 77 % | 1/4 | - | - |" in table
+    with pytest.raises(ValueError, match="no nominal"):
+        fe.stability_summary([dict(family="c", strategy="s", agreement=1.0, perturbed=pert)])
 
 
 def test_cli_families_file_without_physics_and_its_errors(tmp_path):
@@ -191,6 +194,22 @@ def test_cli_skip_and_limit_take_a_slice_of_the_scenes_with_their_own_cameras(tm
     bad = subprocess.run(base + ["--skip", "-1", "--out", str(tmp_path / "bad")], capture_output=True, text=True,
                          cwd=ROOT)
     assert bad.returncode == 2 and "--skip must be >= 0" in bad.stderr
+
+
+def test_cli_skip_on_a_families_file_and_past_its_end(tmp_path):
+    from wrinkle_jax._src import report as rep
+
+    path = tmp_path / "two.npz"
+    save_scenes([_fold_scene(scene_id="f0"), _fold_scene(size=0.25, scene_id="f1")], path)
+    script = str(ROOT / "benchmarks" / "evaluate_families.py")
+    base = [sys.executable, script, "--families-file", str(path), "--shape", "96", "128", "--strategies", "highest",
+            "--backend", "numpy", "--figure", "", "--out", str(tmp_path / "out")]
+    done = subprocess.run(base + ["--skip", "1"], capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    assert [r["scene_id"] for r in rep.read_rows(tmp_path / "out" / "families-rows.csv")] == ["f1"]
+    done = subprocess.run(base + ["--skip", "2"], capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 1 and "holds no scenes from scene 3 on (--skip 2)" in done.stderr
+    assert "Traceback" not in done.stderr
 
 
 def test_cli_resume_refuses_verdicts_of_other_settings(tmp_path):

@@ -424,21 +424,27 @@ def physics_rows(scenes, items, sweep_rows, *, hand="three_finger", batch=8, sta
 def stability_summary(grasps) -> list[dict]:
     """Per (family, strategy) of `physics_rows`' info["grasps"] (with stability): the simulated grasps,
     the mean share of perturbed verdicts agreeing with the nominal one, how many agreed fully, and, where
-    the grasps keep their perturbed verdicts, that share per kind of perturbation (`by_kind`: "shift",
-    "tilt", "yaw", the first word of judge.stability's names)."""
-    by, kinds = defaultdict(list), defaultdict(lambda: defaultdict(list))
+    every grasp of the row keeps its perturbed verdicts, that share per kind of perturbation (`by_kind`:
+    "shift", "tilt", "yaw", the first word of judge.stability's names; not over a subset of the row)."""
+    by, kinds, partial = defaultdict(list), defaultdict(lambda: defaultdict(list)), set()
     for g in grasps:
         if "agreement" in g:
             for key in ((g["family"], g["strategy"]), ("all", g["strategy"])):
                 by[key].append(float(g["agreement"]))
+                if not g.get("perturbed"):
+                    partial.add(key)
+                    continue
                 nominal = next((g[k] for k in ("success_physics", "physics", "success") if k in g), None)
-                for p in g.get("perturbed") or ():
+                if nominal is None:
+                    raise ValueError(f"stability: grasp {g.get('scene_id')!r} has perturbed verdicts but no nominal "
+                                     f"one (success_physics, physics or success).")
+                for p in g["perturbed"]:
                     kinds[key][p["name"].split()[0]].append(bool(p["success"]) == bool(nominal))
     out = []
     for (f, s), a in sorted(by.items()):
         row = dict(family=f, strategy=s, grasps=len(a), agreement=float(np.mean(a)),
                    fully_stable=int(sum(x == 1.0 for x in a)))
-        if kinds.get((f, s)):
+        if kinds.get((f, s)) and (f, s) not in partial:
             row["by_kind"] = {k: float(np.mean(v)) for k, v in sorted(kinds[(f, s)].items())}
         out.append(row)
     return out
