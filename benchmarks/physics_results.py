@@ -2,6 +2,7 @@
 
     python benchmarks/physics_results.py RUN_DIR... [--stability RUN_DIR...] [--compare EARLIER.json] \
         --machine "..." --card "..." --commit fda3ff0 --out benchmarks/results/families-physics-gpu-h200.json
+    python benchmarks/physics_results.py RUN_DIR... --machine ... --commit C --into RESULTS.json:NEW_KEY
     python benchmarks/physics_results.py --stability RUN_DIR... --machine "..." --card "..." --commit C \
         --into benchmarks/results/families-physics-gpu-h200.json:with_support_floor/stability_rest
 
@@ -13,8 +14,9 @@ the sweep, kappa of the label against physics), with each run's physics time. `-
 pooled table of `--stability` runs, and checks their nominal verdicts against the pooled runs' on the
 same (scene, pixel). `--compare` pairs the grasps of an earlier file of this kind (its `grasps`) with
 these by (family, scene, strategy): how many chose the same pixel and, on those, how many verdicts agree
-(the physics on two machines, or two commits). `--into PATH:KEY/NAME` writes the entry of `--stability`
-runs alone under NAME of an existing results file's KEY (a later batch of scenes), the rest unchanged.
+(the physics on two machines, or two commits). `--into PATH:NAME` writes the result as a new entry NAME
+(or KEY/NAME, inside KEY) of an existing results file instead of a whole file, the rest unchanged; with
+`--stability` runs alone it writes their entry under KEY, a plain runs' entry (a later batch of scenes).
 """
 from __future__ import annotations
 
@@ -168,13 +170,14 @@ def build(runs, *, stability=None, earlier=None, **meta) -> dict:
     return _round(out)
 
 
-def merge_stability(into, stability, meta):
-    """Write the stability entry of `stability` runs under into = PATH:KEY of an existing results file."""
+def write_under(into, make_entry):
+    """Write make_entry(parent) as a new entry of an existing results file: into = PATH:KEY, KEY a name
+    at the top level or a/b/name inside an object (the name must be free: no stored entry is replaced)."""
     path, _, key = into.rpartition(":")
     parts = key.split("/")
-    if not path or not os.path.isfile(path) or len(parts) < 2:
-        raise SystemExit(f"--into {into!r}: give PATH:KEY/SUBKEY of an existing results file (the plain runs' "
-                         f"key, then the new entry's name).")
+    if not path or not os.path.isfile(path) or not parts[-1]:
+        raise SystemExit(f"--into {into!r}: give PATH:NAME (or PATH:KEY/NAME) of an existing results file, the "
+                         f"new entry's name last.")
     with open(path) as f:
         whole = json.load(f)
     parent = whole
@@ -182,16 +185,26 @@ def merge_stability(into, stability, meta):
         parent = parent.get(part) if isinstance(parent, dict) else None
         if not isinstance(parent, dict):
             raise SystemExit(f"--into {into!r}: {path} has no object under {part!r}.")
-    if not isinstance(parent.get("grasps"), dict) or "hand" not in parent:
-        raise SystemExit(f"--into {into!r}: {'/'.join(parts[:-1])} is not a results entry (no grasps and hand).")
-    if not parts[-1] or parts[-1] in parent:  # never over a stored entry (or a field of the plain runs' key)
-        raise SystemExit(f"--into {into!r}: {'/'.join(parts[:-1])} already has {parts[-1]!r}" if parts[-1] else
-                         f"--into {into!r}: name the new entry after the last '/'.")
-    stored = [g for fam in parent["grasps"].values() for g in fam]
-    parent[parts[-1]] = _round(dict(stability_key(stability, stored, parent["hand"]), **meta))
+    if parts[-1] in parent:
+        raise SystemExit(f"--into {into!r}: {'/'.join(parts[:-1]) or path} already has {parts[-1]!r}; choose a "
+                         f"new name.")
+    parent[parts[-1]] = make_entry(parent)
     write_json(path, whole, indent=1)
-    print(f"{path}: {key}", *(f"{s['family']} {s['grasps']} {100 * s['agreement']:.0f} %" for s in
-                               parent[parts[-1]]["table"]), sep="\n  ")
+    return parent[parts[-1]]
+
+
+def merge_stability(into, stability, meta):
+    """The stability entry of `stability` runs alone under into = PATH:KEY/NAME, KEY the plain runs' entry
+    (its grasps and hand: the nominal verdicts are checked against its grasps)."""
+    def entry(parent):
+        if not isinstance(parent.get("grasps"), dict) or "hand" not in parent:
+            raise SystemExit(f"--into {into!r}: --stability runs alone go under a results entry (with grasps and "
+                             f"hand), as KEY/NAME.")
+        stored = [g for fam in parent["grasps"].values() for g in fam]
+        return _round(dict(stability_key(stability, stored, parent["hand"]), **meta))
+
+    out = write_under(into, entry)
+    print(into, *(f"{s['family']} {s['grasps']} {100 * s['agreement']:.0f} %" for s in out["table"]), sep="\n  ")
 
 
 def main(argv=None):
@@ -205,28 +218,33 @@ def main(argv=None):
     ap.add_argument("--commit", required=True, help="the commit the runs ran at")
     ap.add_argument("--note", default=None)
     ap.add_argument("--out", default=None, help="the results JSON to write (whole)")
-    ap.add_argument("--into", metavar="PATH:KEY", default=None,
-                    help="--stability runs only: write their entry under KEY (a/b nested) of the existing results "
-                         "file PATH, the rest of it unchanged; their nominal verdicts are compared with the grasps "
-                         "of KEY's parent (e.g. PATH:with_support_floor/stability_rest)")
+    ap.add_argument("--into", metavar="PATH:NAME", default=None,
+                    help="write the result as a new entry NAME (or KEY/NAME) of the existing results file PATH, "
+                         "the rest unchanged; --stability folders alone: their entry under KEY, a plain runs' "
+                         "entry whose grasps their nominal verdicts are compared with "
+                         "(PATH:with_support_floor/stability_rest)")
     args = ap.parse_args(argv)
-    if args.into:
-        if args.runs or not args.stability or args.out or args.compare:
-            ap.error("--into takes --stability folders only (no runs, --out or --compare).")
-        return merge_stability(args.into, [load_run(d) for d in args.stability],
-                               dict(machine=args.machine, card=args.card, commit=args.commit, note=args.note))
-    if not args.runs or not args.out:
-        ap.error("give the run folders and --out (or --stability folders with --into).")
+    meta = dict(machine=args.machine, card=args.card, commit=args.commit, note=args.note)
+    if args.into and args.out:
+        ap.error("give --out (a whole file) or --into (an entry of an existing one), not both.")
+    if args.into and not args.runs:
+        if not args.stability or args.compare:
+            ap.error("--into without run folders takes --stability folders alone (no --compare).")
+        return merge_stability(args.into, [load_run(d) for d in args.stability], meta)
+    if not args.runs or not (args.out or args.into):
+        ap.error("give the run folders and --out or --into (or --stability folders alone with --into).")
     earlier = None
     if args.compare:
         with open(args.compare) as f:
             earlier = json.load(f)
         if "grasps" not in earlier:
             raise SystemExit(f"{args.compare} has no `grasps`: not a physics results file.")
-    meta = dict(machine=args.machine, card=args.card, commit=args.commit, note=args.note)
     out = build([load_run(d) for d in args.runs], stability=[load_run(d) for d in args.stability or ()],
                 earlier=earlier, **meta)
-    write_json(args.out, out, indent=1)
+    if args.into:
+        write_under(args.into, lambda parent: out)
+    else:
+        write_json(args.out, out, indent=1)
     for f, s in out["summary"].items():
         print(f, s["scenes"], {k: v["physics"] for k, v in s["per_strategy"].items()}, "kappa", s["kappa"])
 

@@ -498,9 +498,14 @@ def test_physics_results_into_writes_a_stability_entry_under_an_existing_key(tmp
                 [f"{results}:plain/stability_more"], [f"{results}:plain/grasps"], [f"{results}:plain/"]):
         with pytest.raises(SystemExit):
             main(["--stability", str(s), "--machine", "m", "--commit", "c", "--into", *bad])
-    with pytest.raises(SystemExit):  # --into takes stability runs alone
-        main([str(tmp_path / "a"), "--stability", str(s), "--machine", "m", "--commit", "c", "--into",
-              f"{results}:plain/x"])
+    # with run folders: the whole result as a new entry, here at the top level; never over a stored one
+    main([str(tmp_path / "a"), "--machine", "m3", "--commit", "c3", "--into", f"{results}:again"])
+    whole = json.loads(results.read_text())
+    assert whole["again"]["commit"] == "c3" and whole["again"]["grasps"] == whole["plain"]["grasps"]
+    assert whole["plain"]["stability_more"] == entry and whole["other"] == 1
+    for bad in ([f"{results}:again"], [f"{results}:x", "--out", str(tmp_path / "o.json")]):
+        with pytest.raises(SystemExit):
+            main([str(tmp_path / "a"), "--machine", "m", "--commit", "c", "--into", *bad])
 
 
 def test_physics_results_pools_runs_and_pairs_an_earlier_file(tmp_path):
