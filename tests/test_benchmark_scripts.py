@@ -555,3 +555,42 @@ def test_physics_results_pools_runs_and_pairs_an_earlier_file(tmp_path):
     (tmp_path / "b" / "families-grasps.json").unlink()
     with pytest.raises(ValueError, match="lacks"):
         load_run(tmp_path / "b")
+
+
+def test_trace_summary_counts_device_busy_time_and_own_python_time(tmp_path):
+    """tools/select_grasp_profile.py --trace: a device's busy time is the union of its events inside the
+    call (overlaps once, gaps not), its ops are summed by name, and a Python function's own time leaves out
+    its callees'."""
+    import gzip
+
+    sys.path.insert(0, os.path.join(ROOT, "tools"))
+    import select_grasp_profile as sgp
+
+    lib = sorted(sgp._library_functions())  # "file.py:line" of the library's functions
+    top, pick = next(n for n in lib if n.startswith("grasp.py:")), next(n for n in lib if n.startswith("strategies.py:"))
+    assert "array.py:615" not in lib
+
+    def x(pid, tid, ts, dur, name):
+        return dict(ph="X", pid=pid, tid=tid, ts=ts, dur=dur, name=name)
+
+    events = [dict(ph="M", pid=1, name="process_name", args=dict(name="/host:CPU")),
+              dict(ph="M", pid=1, tid=7, name="thread_name", args=dict(name="python")),
+              dict(ph="M", pid=2, name="process_name", args=dict(name="/device:GPU:0")),
+              x(1, 7, 0, 1000, f"${top} select_grasp"),     # the call: 1 ms
+              x(1, 7, 100, 600, f"${pick} scores"),
+              x(1, 7, 200, 300, "$array.py:615 _value"),
+              x(2, 9, 100, 200, "fusion"), x(2, 9, 250, 100, "fusion"),  # overlapping: 250 us busy
+              x(2, 9, 600, 100, "entropy_kernel"),
+              x(2, 9, 5000, 100, "later")]                      # after the call: not counted
+    folder = tmp_path / "plugins" / "profile" / "run"
+    folder.mkdir(parents=True)
+    with gzip.open(folder / "vm.trace.json.gz", "wt") as f:
+        json.dump({"traceEvents": events}, f)
+    s = sgp._trace_summary(str(tmp_path))
+    assert s["span_ms"] == 1.0
+    gpu = s["devices"]["/device:GPU:0"]
+    assert gpu["busy_ms"] == pytest.approx(0.35) and gpu["events"] == 3
+    assert gpu["ops_ms"] == {"fusion": 0.3, "entropy_kernel": 0.1}
+    assert s["python_self_ms"] == {f"{top} select_grasp": 0.4, f"{pick} scores": 0.3, "array.py:615 _value": 0.3}
+    # the library's functions only, by file and def line (array.py is jax's)
+    assert s["python_inclusive_ms"] == {f"{top} select_grasp": 1.0, f"{pick} scores": 0.6}

@@ -5,6 +5,7 @@
     python tools/select_grasp_profile.py sg.json --shape 120 160 --batch 2 --repeats 3   # a quick check
     python tools/select_grasp_profile.py sg.json --kernels             # and two kernels on each placement
     python tools/select_grasp_profile.py sg.json --last-step --backends jax --inputs numpy  # the last step alone
+    python tools/select_grasp_profile.py sg.json --trace tr --batch 32  # where a batch call's time goes, per device
 
 Each case is select_grasp with its defaults (the "graspability" strategy, the cloth segmented from the
 colour image) on NumPy inputs and on JAX inputs (jnp.asarray of the same arrays; --inputs picks), one frame
@@ -175,6 +176,93 @@ def _profiled(call, lines=40):
     return text.getvalue()
 
 
+def _trace_summary(folder, top=25):
+    """What one traced call spent, from the trace `jax.profiler` wrote under folder: its span (the first to
+    the last event of the calling Python thread), each device's busy time (the union of its events'
+    intervals: idle device time is the host's), the device ops by summed time, the library's Python
+    functions by inclusive time and every Python function by its own time."""
+    import glob
+    import gzip
+    import json
+
+    path = sorted(glob.glob(os.path.join(folder, "**", "*.trace.json.gz"), recursive=True))[-1]
+    events = json.load(gzip.open(path))["traceEvents"]
+    names = {e["pid"]: e["args"]["name"] for e in events if e.get("ph") == "M" and e.get("name") == "process_name"}
+    threads = {(e["pid"], e["tid"]): e["args"]["name"] for e in events
+               if e.get("ph") == "M" and e.get("name") == "thread_name"}
+    spans = [e for e in events if e.get("ph") == "X"]
+    ours = _library_functions()
+    py = [e for e in spans if threads.get((e["pid"], e.get("tid"))) == "python" and e["name"].startswith("$")]
+    call = [e for e in spans if threads.get((e["pid"], e.get("tid"))) == "python"
+            and "select_grasp" in e["name"]]
+    t0 = min(e["ts"] for e in call) if call else min(e["ts"] for e in spans)
+    t1 = max(e["ts"] + e["dur"] for e in call) if call else max(e["ts"] + e["dur"] for e in spans)
+    out = dict(span_ms=(t1 - t0) / 1e3, devices={})
+    for pid, pname in names.items():
+        if not pname.startswith("/device:"):
+            continue
+        evs = sorted((e["ts"], e["ts"] + e["dur"], e["name"]) for e in spans if e["pid"] == pid
+                     and t0 <= e["ts"] <= t1)
+        busy, end = 0.0, -1e30
+        for a, b, _ in evs:  # the union of the intervals
+            if b > end:
+                busy += b - max(a, end)
+                end = b
+        ops: dict[str, float] = {}
+        for a, b, n in evs:
+            ops[n] = ops.get(n, 0.0) + (b - a)
+        out["devices"][pname] = dict(busy_ms=busy / 1e3, events=len(evs), ops_ms={
+            n[:120]: round(t / 1e3, 3) for n, t in sorted(ops.items(), key=lambda kv: -kv[1])[:top]})
+    incl: dict[str, float] = {}
+    own: dict[str, float] = {}
+    stack: list[list] = []  # [end, name, children's time] of the open calls
+    for e in sorted((e for e in py if t0 <= e["ts"] <= t1), key=lambda e: (e["ts"], -e["dur"])):
+        while stack and stack[-1][0] <= e["ts"]:
+            end, n, kids, dur = stack.pop()
+            own[n] = own.get(n, 0.0) + dur - kids
+        if stack:
+            stack[-1][2] += e["dur"]
+        stack.append([e["ts"] + e["dur"], e["name"][1:], 0.0, e["dur"]])
+        if e["name"][1:].split(" ")[0] in ours:
+            incl[e["name"][1:]] = incl.get(e["name"][1:], 0.0) + e["dur"]
+    for end, n, kids, dur in stack:
+        own[n] = own.get(n, 0.0) + dur - kids
+
+    def ranked(d):
+        return {n[:120]: round(t / 1e3, 3) for n, t in sorted(d.items(), key=lambda kv: -kv[1])[:top]}
+
+    out["python_inclusive_ms"] = ranked(incl)  # the library's functions (a recursive one counts per level)
+    out["python_self_ms"] = ranked(own)  # any function's own time, outside its callees
+    return out
+
+
+def _library_functions():
+    """"file.py:line" of every function the library defines (the tracer's name of a Python call, which
+    carries no folder: jax has an api.py too), at its def line and at its first decorator's."""
+    import ast
+
+    found = set()
+    for root, _, files in os.walk(os.path.join(HERE, "..", "wrinkle_jax")):
+        for f in files:
+            if f.endswith(".py"):
+                with open(os.path.join(root, f)) as src:
+                    tree = ast.parse(src.read())
+                for node in ast.walk(tree):
+                    if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                        found.update(f"{f}:{n.lineno}" for n in (node, *node.decorator_list))
+    return found
+
+
+def _traced(call, folder):
+    """One call after a warm-up under `jax.profiler.trace` (folder), and its `_trace_summary`."""
+    import jax
+
+    call()
+    with jax.profiler.trace(folder, create_perfetto_trace=False):
+        call()
+    return _trace_summary(folder)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("out", help="JSON file to write")
@@ -189,6 +277,8 @@ def main(argv=None):
     p.add_argument("--profile", action="store_true", help="print a cProfile of one warp call (one frame, NumPy) "
                    "and of one batch call per backend")
     p.add_argument("--kernels", action="store_true", help="time two Warp kernels on NumPy and on JAX arrays")
+    p.add_argument("--trace", metavar="DIR", help="trace one batch call per backend (jax.profiler, under DIR) and "
+                   "summarise it: its span, each device's busy time and top ops, the library's Python functions")
     args = p.parse_args(argv)
     if args.batch < 2 or args.repeats < 1:
         p.error("--batch must be >= 2 and --repeats >= 1")
@@ -221,6 +311,21 @@ def main(argv=None):
             if call is not None:
                 info[key] = _profiled(call)
                 print(f"== {key}\n{info[key]}")
+    if args.trace:  # the batch call of every backend asked for, on the first kind of inputs
+        for b in args.backends:
+            call = next((c for case, c in _cases(args) if case["input"] == args.inputs[0] and not case.get("maps")
+                         and case["backend"] == b and case["frames"] > 1), None)
+            if call is not None and b != "numpy":
+                info[f"trace_{b}_batch"] = s = _traced(call, os.path.join(args.trace, b))
+                print(f"== trace {b} x{args.batch}: span {s['span_ms']:.1f} ms; " + "; ".join(
+                    f"{d} busy {x['busy_ms']:.1f} ms" for d, x in s["devices"].items()))
+                for d, x in s["devices"].items():
+                    for n, t in list(x["ops_ms"].items())[:12]:
+                        print(f"   {t:9.3f} ms  {n}")
+                for key in ("python_inclusive_ms", "python_self_ms"):
+                    print(f"  {key}")
+                    for n, t in list(s[key].items())[:20]:
+                        print(f"   {t:9.3f} ms  {n}")
     write_json(args.out, info, indent=1)
     print(f"wrote {args.out}")
 
