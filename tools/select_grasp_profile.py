@@ -201,18 +201,33 @@ def _trace_summary(folder, top=25):
     for pid, pname in names.items():
         if not pname.startswith("/device:"):
             continue
-        evs = sorted((e["ts"], e["ts"] + e["dur"], e["name"]) for e in spans if e["pid"] == pid
-                     and t0 <= e["ts"] <= t1)
+        mine = [e for e in spans if e["pid"] == pid and t0 <= e["ts"] <= t1]
+        evs = sorted((e["ts"], e["ts"] + e["dur"], e["name"]) for e in mine)
         busy, end = 0.0, -1e30
         for a, b, _ in evs:  # the union of the intervals
             if b > end:
                 busy += b - max(a, end)
                 end = b
         ops: dict[str, float] = {}
-        for a, b, n in evs:
-            ops[n] = ops.get(n, 0.0) + (b - a)
-        out["devices"][pname] = dict(busy_ms=busy / 1e3, events=len(evs), ops_ms={
-            n[:120]: round(t / 1e3, 3) for n, t in sorted(ops.items(), key=lambda kv: -kv[1])[:top]})
+        modules: dict[str, float] = {}  # the program (XLA module) each op belongs to, where the trace says
+        scopes: dict[str, float] = {}  # the JAX name stack of the op (its first levels), where the trace says
+        for e in mine:
+            ops[e["name"]] = ops.get(e["name"], 0.0) + e["dur"]
+            args = e.get("args", {})
+            mod = str(args.get("hlo_module", "?"))
+            modules[mod] = modules.get(mod, 0.0) + e["dur"]
+            stack = str(args.get("tf_op") or args.get("long_name") or args.get("name_scope") or "?")
+            scope = "/".join(stack.split("/")[:4])
+            scopes[scope] = scopes.get(scope, 0.0) + e["dur"]
+        longest = sorted(mine, key=lambda e: -e["dur"])[:3]
+
+        def ranked_us(d):
+            return {n[:120]: round(t / 1e3, 3) for n, t in sorted(d.items(), key=lambda kv: -kv[1])[:top]}
+
+        out["devices"][pname] = dict(busy_ms=busy / 1e3, events=len(evs), ops_ms=ranked_us(ops),
+                                     modules_ms=ranked_us(modules), scopes_ms=ranked_us(scopes),
+                                     longest=[dict(name=e["name"], dur_ms=e["dur"] / 1e3, args=e.get("args", {}))
+                                              for e in longest])
     incl: dict[str, float] = {}
     own: dict[str, float] = {}
     stack: list[list] = []  # [end, name, children's time] of the open calls
@@ -320,8 +335,10 @@ def main(argv=None):
                 print(f"== trace {b} x{args.batch}: span {s['span_ms']:.1f} ms; " + "; ".join(
                     f"{d} busy {x['busy_ms']:.1f} ms" for d, x in s["devices"].items()))
                 for d, x in s["devices"].items():
-                    for n, t in list(x["ops_ms"].items())[:12]:
-                        print(f"   {t:9.3f} ms  {n}")
+                    for key in ("modules_ms", "scopes_ms", "ops_ms"):
+                        print(f"  {d} {key}")
+                        for n, t in list(x[key].items())[:15]:
+                            print(f"   {t:9.3f} ms  {n}")
                 for key in ("python_inclusive_ms", "python_self_ms"):
                     print(f"  {key}")
                     for n, t in list(s[key].items())[:20]:
