@@ -5,6 +5,8 @@
     python benchmarks/physics_results.py RUN_DIR... --machine ... --commit C --into RESULTS.json:NEW_KEY
     python benchmarks/physics_results.py --stability RUN_DIR... --machine "..." --card "..." --commit C \
         --into benchmarks/results/families-physics-gpu-h200.json:with_support_floor/stability_rest
+    python benchmarks/physics_results.py --pool-stability stability stability_rest --machine ... --commit C \
+        --into benchmarks/results/families-physics-gpu-h200.json:with_support_floor/stability_all --replace
 
 Each RUN_DIR is an `--out` folder of one run (one family or several): its `families-rows.csv`,
 `families-report.json` and `families-grasps.json`. The rows of every run are pooled into one report
@@ -16,7 +18,9 @@ same (scene, pixel). `--compare` pairs the grasps of an earlier file of this kin
 these by (family, scene, strategy): how many chose the same pixel and, on those, how many verdicts agree
 (the physics on two machines, or two commits). `--into PATH:NAME` writes the result as a new entry NAME
 (or KEY/NAME, inside KEY) of an existing results file instead of a whole file, the rest unchanged; with
-`--stability` runs alone it writes their entry under KEY, a plain runs' entry (a later batch of scenes).
+`--stability` runs alone it writes their entry under KEY, a plain runs' entry (a later batch of scenes);
+`--pool-stability NAME... --into PATH:KEY/NAME` pools stability entries under KEY into one table.
+`--replace` lets `--into` replace a stored entry (a key grown to more scenes).
 """
 from __future__ import annotations
 
@@ -170,9 +174,10 @@ def build(runs, *, stability=None, earlier=None, **meta) -> dict:
     return _round(out)
 
 
-def write_under(into, make_entry):
+def write_under(into, make_entry, replace=False):
     """Write make_entry(parent) as a new entry of an existing results file: into = PATH:KEY, KEY a name
-    at the top level or a/b/name inside an object (the name must be free: no stored entry is replaced)."""
+    at the top level or a/b/name inside an object (the name must be free unless replace: a stored entry
+    is replaced only when asked, as when a key grows to more scenes; git keeps the old one)."""
     path, _, key = into.rpartition(":")
     parts = key.split("/")
     if not path or not os.path.isfile(path) or not parts[-1]:
@@ -185,15 +190,32 @@ def write_under(into, make_entry):
         parent = parent.get(part) if isinstance(parent, dict) else None
         if not isinstance(parent, dict):
             raise SystemExit(f"--into {into!r}: {path} has no object under {part!r}.")
-    if parts[-1] in parent:
+    if parts[-1] in parent and not replace:
         raise SystemExit(f"--into {into!r}: {'/'.join(parts[:-1]) or path} already has {parts[-1]!r}; choose a "
-                         f"new name.")
+                         f"new name (or --replace it).")
     parent[parts[-1]] = make_entry(parent)
     write_json(path, whole, indent=1)
     return parent[parts[-1]]
 
 
-def merge_stability(into, stability, meta):
+def pool_stability(into, names, meta, replace=False):
+    """The pooled stability entry of sibling stability entries: into = PATH:KEY/NAME, names the entries
+    under KEY (each (family, scene) in one of them): `stability_summary` of all their grasps (per kind of
+    perturbation only where every grasp kept its perturbed verdicts)."""
+    def entry(parent):
+        missing = [n for n in names if not isinstance(parent.get(n), dict) or "grasps" not in parent[n]]
+        if missing:
+            raise SystemExit(f"--into {into!r}: no stability entries {missing} beside it.")
+        grasps = [g for n in names for g in parent[n]["grasps"]]
+        _refuse_repeats(((g["family"], g["scene_id"], g["strategy"]) for g in grasps),
+                        "{} is in more than one of the pooled entries.")
+        return _round(dict(pooled=list(names), grasps=len(grasps), table=stability_summary(grasps), **meta))
+
+    out = write_under(into, entry, replace)
+    print(into, *(f"{s['family']} {s['grasps']} {100 * s['agreement']:.0f} %" for s in out["table"]), sep="\n  ")
+
+
+def merge_stability(into, stability, meta, replace=False):
     """The stability entry of `stability` runs alone under into = PATH:KEY/NAME, KEY the plain runs' entry
     (its grasps and hand: the nominal verdicts are checked against its grasps)."""
     def entry(parent):
@@ -203,7 +225,7 @@ def merge_stability(into, stability, meta):
         stored = [g for fam in parent["grasps"].values() for g in fam]
         return _round(dict(stability_key(stability, stored, parent["hand"]), **meta))
 
-    out = write_under(into, entry)
+    out = write_under(into, entry, replace)
     print(into, *(f"{s['family']} {s['grasps']} {100 * s['agreement']:.0f} %" for s in out["table"]), sep="\n  ")
 
 
@@ -223,14 +245,22 @@ def main(argv=None):
                          "the rest unchanged; --stability folders alone: their entry under KEY, a plain runs' "
                          "entry whose grasps their nominal verdicts are compared with "
                          "(PATH:with_support_floor/stability_rest)")
+    ap.add_argument("--pool-stability", nargs="+", metavar="NAME", default=None,
+                    help="with --into PATH:KEY/NAME alone: pool these stability entries under KEY into NAME "
+                         "(e.g. --pool-stability stability stability_rest --into PATH:with_support_floor/stability_all)")
+    ap.add_argument("--replace", action="store_true", help="let --into replace an entry of that name")
     args = ap.parse_args(argv)
     meta = dict(machine=args.machine, card=args.card, commit=args.commit, note=args.note)
     if args.into and args.out:
         ap.error("give --out (a whole file) or --into (an entry of an existing one), not both.")
+    if args.pool_stability:
+        if not args.into or args.runs or args.stability or args.compare:
+            ap.error("--pool-stability takes --into PATH:KEY/NAME alone (no run folders, --stability or --compare).")
+        return pool_stability(args.into, args.pool_stability, meta, args.replace)
     if args.into and not args.runs:
         if not args.stability or args.compare:
             ap.error("--into without run folders takes --stability folders alone (no --compare).")
-        return merge_stability(args.into, [load_run(d) for d in args.stability], meta)
+        return merge_stability(args.into, [load_run(d) for d in args.stability], meta, args.replace)
     if not args.runs or not (args.out or args.into):
         ap.error("give the run folders and --out or --into (or --stability folders alone with --into).")
     earlier = None
@@ -242,7 +272,7 @@ def main(argv=None):
     out = build([load_run(d) for d in args.runs], stability=[load_run(d) for d in args.stability or ()],
                 earlier=earlier, **meta)
     if args.into:
-        write_under(args.into, lambda parent: out)
+        write_under(args.into, lambda parent: out, args.replace)
     else:
         write_json(args.out, out, indent=1)
     for f, s in out["summary"].items():

@@ -508,6 +508,35 @@ def test_physics_results_into_writes_a_stability_entry_under_an_existing_key(tmp
             main([str(tmp_path / "a"), "--machine", "m", "--commit", "c", "--into", *bad])
 
 
+def test_physics_results_pools_stability_entries_and_replaces_only_when_asked(tmp_path):
+    from physics_results import build, load_run, main
+
+    a = {("a0", "highest"): (False, False, (1, 1)), ("a1", "highest"): (True, True, (3, 3))}
+    results = tmp_path / "r.json"
+    results.write_text(json.dumps(dict(plain=build([load_run(_physics_run(tmp_path / "a", "fa", a))],
+                                                   machine="m", commit="c"))))
+    for name, scene, agree in (("one", "a0", 0.5), ("two", "a1", 1.0)):
+        s = _physics_run(tmp_path / name, "fa", {(scene, "highest"): a[(scene, "highest")]}, stability=True)
+        grasps = json.loads((s / "families-grasps.json").read_text())
+        grasps[0]["agreement"] = agree
+        (s / "families-grasps.json").write_text(json.dumps(grasps))
+        main(["--stability", str(s), "--machine", "m", "--commit", "c", "--into", f"{results}:plain/{name}"])
+    main(["--pool-stability", "one", "two", "--machine", "m", "--commit", "c", "--into", f"{results}:plain/all"])
+    pooled = json.loads(results.read_text())["plain"]["all"]
+    assert pooled["grasps"] == 2 and pooled["pooled"] == ["one", "two"]
+    rows = {r["family"]: r for r in pooled["table"]}
+    assert rows["fa"]["agreement"] == 0.75 and rows["fa"]["fully_stable"] == 1
+    with pytest.raises(SystemExit):  # a taken name, an entry that is not there, a scene in two entries
+        main(["--pool-stability", "one", "--machine", "m", "--commit", "c", "--into", f"{results}:plain/all"])
+    with pytest.raises(SystemExit):
+        main(["--pool-stability", "one", "three", "--machine", "m", "--commit", "c", "--into", f"{results}:plain/x"])
+    with pytest.raises(ValueError):
+        main(["--pool-stability", "one", "one", "--machine", "m", "--commit", "c", "--into", f"{results}:plain/x"])
+    main(["--pool-stability", "one", "--machine", "m", "--commit", "c2", "--into", f"{results}:plain/all", "--replace"])
+    pooled = json.loads(results.read_text())["plain"]["all"]
+    assert pooled["grasps"] == 1 and pooled["commit"] == "c2" and pooled["table"][0]["agreement"] == 0.5
+
+
 def test_physics_results_pools_runs_and_pairs_an_earlier_file(tmp_path):
     from physics_results import build, load_run
 
