@@ -6,6 +6,7 @@
     python tools/select_grasp_profile.py sg.json --kernels             # and two kernels on each placement
     python tools/select_grasp_profile.py sg.json --last-step --backends jax --inputs numpy  # the last step alone
     python tools/select_grasp_profile.py sg.json --trace tr --batch 32  # where a batch call's time goes, per device
+    python tools/select_grasp_profile.py sg.json --scene-parts --batch 32  # the scene program's parts on a batch
 
 Each case is select_grasp with its defaults (the "graspability" strategy, the cloth segmented from the
 colour image) on NumPy inputs and on JAX inputs (jnp.asarray of the same arrays; --inputs picks), one frame
@@ -176,6 +177,48 @@ def _profiled(call, lines=40):
     return text.getvalue()
 
 
+def _scene_part_rows(args):
+    """The scene program (`grasp._scene_fn`: segmentation, table plane, height, median cloth depth) and its
+    parts, each jitted and vmapped over the batch of sample frames on JAX's default device, median of
+    --repeats after a warm-up: ms a batch. The median cloth depth also by `jnp.nanmedian` (a sort), the
+    choice `jax_impl/order.py` made for the CPU."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from wrinkle_jax._src.frame import make_frame
+    from wrinkle_jax._src.grasp import _rgb01, _scene_fn
+    from wrinkle_jax._src.jax_impl import camera as jcam
+    from wrinkle_jax._src.jax_impl import order as jorder
+    from wrinkle_jax._src.jax_impl import segmentation as jseg
+
+    one, depth, rgb = _scenes(args.shape, args.batch)
+    frame = make_frame(depth, intrinsics=one.intrinsics)
+    intr = tuple(frame.intrinsics)
+    z, valid, rgb = jnp.asarray(frame.z), jnp.asarray(frame.valid), jnp.asarray(_rgb01(rgb))
+    pts = jax.jit(jax.vmap(lambda z, v: jnp.where(v[..., None], jcam.depth_to_points(z, v, intr), jnp.nan)))(z, valid)
+    rows = []
+
+    def part(name, fn, *a):
+        f = jax.jit(jax.vmap(fn))
+        times = _timed(lambda: jax.block_until_ready(f(*a)), args.repeats)
+        rows.append(dict(part=name, frames=args.batch, median_s=statistics.median(times), seconds=times))
+        print(f"scene part {name:26s} {1e3 * statistics.median(times):9.2f} ms a batch of {args.batch}", flush=True)
+        return f(*a)
+
+    part("scene program", lambda z, v, r: _scene_fn(intr, True, False, False)(z, v, r, None), z, valid, rgb)
+    mask = part("colour_mask", jseg.colour_mask, rgb, pts)
+    part("fit_plane", jseg.fit_plane, pts, valid)
+    part("rgb_to_lab", jseg.rgb_to_lab, rgb)
+    part("clean_mask", lambda m: jseg.clean_mask(m, 2, 4, 500, True), mask)
+    part("components", jseg.components, mask)
+    part("otsu_threshold", lambda x: jseg.otsu_threshold(x), pts[..., 2])
+    cloth = jnp.where(mask, pts[..., 2], jnp.nan)
+    part("nanmedian (radix select)", jorder.nanmedian, cloth)
+    part("jnp.nanmedian (sort)", jnp.nanmedian, cloth)
+    return rows
+
+
 def _trace_summary(folder, top=25):
     """What one traced call spent, from the trace `jax.profiler` wrote under folder: its span (the first to
     the last event of the calling Python thread), each device's busy time (the union of its events'
@@ -292,6 +335,7 @@ def main(argv=None):
     p.add_argument("--profile", action="store_true", help="print a cProfile of one warp call (one frame, NumPy) "
                    "and of one batch call per backend")
     p.add_argument("--kernels", action="store_true", help="time two Warp kernels on NumPy and on JAX arrays")
+    p.add_argument("--scene-parts", action="store_true", help="time the scene program and its parts on the batch")
     p.add_argument("--trace", metavar="DIR", help="trace one batch call per backend (jax.profiler, under DIR) and "
                    "summarise it: its span, each device's busy time and top ops, the library's Python functions")
     args = p.parse_args(argv)
@@ -326,6 +370,8 @@ def main(argv=None):
             if call is not None:
                 info[key] = _profiled(call)
                 print(f"== {key}\n{info[key]}")
+    if args.scene_parts:
+        info["scene_parts"] = _scene_part_rows(args)
     if args.trace:  # the batch call of every backend asked for, on the first kind of inputs
         for b in args.backends:
             call = next((c for case, c in _cases(args) if case["input"] == args.inputs[0] and not case.get("maps")
