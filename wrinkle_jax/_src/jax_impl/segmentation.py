@@ -234,7 +234,11 @@ def components(fg, seeds=None):
         for dr, dc in ((0, 1), (0, -1), (1, 0), (-1, 0)):
             m = jnp.where(fg, jnp.minimum(m, _shift(lab, dr, dc, big)), big)
         t = table.at[1 : h * w + 1].set(m.reshape(-1))
-        t = t.at[lab.reshape(-1)].min(m.reshape(-1))  # hook: a label's root takes the smaller label
+        # hook: a label's root takes the smaller label. Only where a neighbour's is smaller: a table entry
+        # is never above its index, so the other updates change nothing, and on a GPU they are atomics
+        # on a few addresses (the background's, a grown component's root) that queue behind each other.
+        hook = jnp.where(m < lab, lab, h * w + 2).reshape(-1)  # h * w + 2: out of range, dropped
+        t = t.at[hook].min(m.reshape(-1), mode="drop")
         t = t[t]
         return t[t]
 
@@ -254,9 +258,11 @@ def clean_mask(mask, opening_radius, closing_radius, min_size, fill_holes, prefe
         padded = jnp.pad(mask, r, mode="edge")
         mask = erode(dilate(padded, r), r)[r:-r, r:-r]
     lab = components(mask).reshape(-1)
-    sizes = jnp.zeros(h * w + 1, jnp.int32).at[lab].add(1).at[0].set(0)
+    # the background (label 0) counts nowhere: its updates are dropped, not queued on one address
+    sizes = jnp.zeros(h * w + 1, jnp.int32).at[jnp.where(lab > 0, lab, h * w + 1)].add(1, mode="drop")
     if prefer is not None:
-        touching = jnp.zeros(h * w + 1, bool).at[jnp.where(prefer.reshape(-1), lab, 0)].set(True).at[0].set(False)
+        touching = jnp.zeros(h * w + 1, bool).at[jnp.where(prefer.reshape(-1) & (lab > 0), lab, h * w + 1)].set(
+            True, mode="drop")
         sizes = jnp.where(jnp.any(touching), jnp.where(touching, sizes, 0), sizes)
     best = jnp.argmax(sizes)
     out = ((lab == best) & (best > 0)).reshape(h, w)
