@@ -203,8 +203,9 @@ def pool_stability(into, names, meta, replace=False):
     under KEY (each (family, scene) in one of them): `stability_summary` of all their grasps (per kind of
     perturbation only where every grasp kept its perturbed verdicts)."""
     def entry(parent):
-        missing = [n for n in names if not isinstance(parent.get(n), dict) or "grasps" not in parent[n]]
-        if missing:
+        missing = [n for n in names if not isinstance(parent.get(n), dict) or "table" not in parent[n]
+                   or not isinstance(parent[n].get("grasps"), list)]
+        if missing:  # a plain runs' entry has grasps by family and no stability table: not one to pool
             raise SystemExit(f"--into {into!r}: no stability entries {missing} beside it.")
         grasps = [g for n in names for g in parent[n]["grasps"]]
         _refuse_repeats(((g["family"], g["scene_id"], g["strategy"]) for g in grasps),

@@ -530,6 +530,8 @@ def test_physics_results_pools_stability_entries_and_replaces_only_when_asked(tm
         main(["--pool-stability", "one", "--machine", "m", "--commit", "c", "--into", f"{results}:plain/all"])
     with pytest.raises(SystemExit):
         main(["--pool-stability", "one", "three", "--machine", "m", "--commit", "c", "--into", f"{results}:plain/x"])
+    with pytest.raises(SystemExit):  # a plain runs' entry is not a stability entry
+        main(["--pool-stability", "plain", "--machine", "m", "--commit", "c", "--into", f"{results}:x"])
     with pytest.raises(ValueError):
         main(["--pool-stability", "one", "one", "--machine", "m", "--commit", "c", "--into", f"{results}:plain/x"])
     main(["--pool-stability", "one", "--machine", "m", "--commit", "c2", "--into", f"{results}:plain/all", "--replace"])
@@ -606,8 +608,11 @@ def test_trace_summary_counts_device_busy_time_and_own_python_time(tmp_path):
               dict(ph="M", pid=1, tid=7, name="thread_name", args=dict(name="python")),
               dict(ph="M", pid=2, name="process_name", args=dict(name="/device:GPU:0")),
               x(1, 7, 0, 1000, f"${top} select_grasp"),     # the call: 1 ms
+              x(1, 7, 0, 50, "$x.py:1 first"),               # a child at its parent's start
+              x(1, 7, 50, 50, "$x.py:2 second"),             # a sibling where the first ends
               x(1, 7, 100, 600, f"${pick} scores"),
               x(1, 7, 200, 300, "$array.py:615 _value"),
+              x(1, 7, 2000, 100, "$select_grasp_profile.py:86 call"),  # not the library's: outside the call
               x(2, 9, 100, 200, "fusion"), x(2, 9, 250, 100, "fusion"),  # overlapping: 250 us busy
               x(2, 9, 600, 100, "entropy_kernel"),
               x(2, 9, 5000, 100, "later")]                      # after the call: not counted
@@ -619,7 +624,8 @@ def test_trace_summary_counts_device_busy_time_and_own_python_time(tmp_path):
     assert s["span_ms"] == 1.0
     gpu = s["devices"]["/device:GPU:0"]
     assert gpu["busy_ms"] == pytest.approx(0.35) and gpu["events"] == 3
-    assert gpu["ops_ms"] == {"fusion": 0.3, "entropy_kernel": 0.1}
-    assert s["python_self_ms"] == {f"{top} select_grasp": 0.4, f"{pick} scores": 0.3, "array.py:615 _value": 0.3}
+    assert gpu["ops_ms"] == {"fusion": 0.3, "entropy_kernel": 0.1} and gpu["after_call_ms"] == 0.1
+    assert s["python_self_ms"] == {f"{top} select_grasp": 0.3, f"{pick} scores": 0.3, "array.py:615 _value": 0.3,
+                                   "x.py:1 first": 0.05, "x.py:2 second": 0.05}
     # the library's functions only, by file and def line (array.py is jax's)
     assert s["python_inclusive_ms"] == {f"{top} select_grasp": 1.0, f"{pick} scores": 0.6}

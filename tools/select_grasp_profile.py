@@ -210,9 +210,11 @@ def _scene_part_rows(args):
     mask = part("colour_mask", jseg.colour_mask, rgb, pts)
     part("fit_plane", jseg.fit_plane, pts, valid)
     part("rgb_to_lab", jseg.rgb_to_lab, rgb)
-    part("clean_mask", lambda m: jseg.clean_mask(m, 2, 4, 500, True), mask)
-    part("components", jseg.components, mask)
-    part("otsu_threshold", lambda x: jseg.otsu_threshold(x), pts[..., 2])
+    # the clean-up's parts on what colour_mask gives them: the colour distance, its Otsu threshold
+    dist = part("colour_distance", jseg.colour_distance, rgb, pts)
+    raw = part("otsu_threshold", lambda d: d > jseg.otsu_threshold(d), dist)
+    part("clean_mask", lambda m: jseg.clean_mask(m, 2, 4, 500, True), raw)
+    part("components", jseg.components, raw)
     cloth = jnp.where(mask, pts[..., 2], jnp.nan)
     part("nanmedian (radix select)", jorder.nanmedian, cloth)
     part("jnp.nanmedian (sort)", jnp.nanmedian, cloth)
@@ -220,24 +222,29 @@ def _scene_part_rows(args):
 
 
 def _trace_summary(folder, top=25):
-    """What one traced call spent, from the trace `jax.profiler` wrote under folder: its span (the first to
-    the last event of the calling Python thread), each device's busy time (the union of its events'
-    intervals: idle device time is the host's), the device ops by summed time, the library's Python
-    functions by inclusive time and every Python function by its own time."""
+    """What one traced call spent, from the trace `jax.profiler` wrote under folder: its span (the library's
+    select_grasp event), each device's busy time in it (the union of its events' intervals: idle device
+    time is the host's), per stream, by program, by JAX name stack and by op, the device time it queued
+    that ran after it returned, the library's Python functions by inclusive time and every Python function
+    by its own time."""
     import glob
     import gzip
     import json
 
-    path = sorted(glob.glob(os.path.join(folder, "**", "*.trace.json.gz"), recursive=True))[-1]
-    events = json.load(gzip.open(path))["traceEvents"]
+    paths = sorted(glob.glob(os.path.join(folder, "**", "*.trace.json.gz"), recursive=True))
+    if not paths:
+        raise SystemExit(f"no *.trace.json.gz under {folder}: jax.profiler wrote no trace there.")
+    events = json.load(gzip.open(paths[-1]))["traceEvents"]
     names = {e["pid"]: e["args"]["name"] for e in events if e.get("ph") == "M" and e.get("name") == "process_name"}
     threads = {(e["pid"], e["tid"]): e["args"]["name"] for e in events
                if e.get("ph") == "M" and e.get("name") == "thread_name"}
-    spans = [e for e in events if e.get("ph") == "X"]
+    spans = [dict(e, dur=e.get("dur", 0.0), order=i) for i, e in enumerate(events) if e.get("ph") == "X"]
+    if not spans:
+        raise SystemExit(f"{paths[-1]} holds no timed events.")
     ours = _library_functions()
     py = [e for e in spans if threads.get((e["pid"], e.get("tid"))) == "python" and e["name"].startswith("$")]
-    call = [e for e in spans if threads.get((e["pid"], e.get("tid"))) == "python"
-            and "select_grasp" in e["name"]]
+    # the call: the library's select_grasp (grasp.py), not a caller whose name holds the word
+    call = [e for e in py if e["name"][1:].startswith("grasp.py:") and e["name"].endswith(" select_grasp")]
     t0 = min(e["ts"] for e in call) if call else min(e["ts"] for e in spans)
     t1 = max(e["ts"] + e["dur"] for e in call) if call else max(e["ts"] + e["dur"] for e in spans)
     out = dict(span_ms=(t1 - t0) / 1e3, devices={})
@@ -245,12 +252,11 @@ def _trace_summary(folder, top=25):
         if not pname.startswith("/device:"):
             continue
         mine = [e for e in spans if e["pid"] == pid and t0 <= e["ts"] <= t1]
-        evs = sorted((e["ts"], e["ts"] + e["dur"], e["name"]) for e in mine)
-        busy, end = 0.0, -1e30
-        for a, b, _ in evs:  # the union of the intervals
-            if b > end:
-                busy += b - max(a, end)
-                end = b
+        late = [e for e in spans if e["pid"] == pid and e["ts"] > t1]  # queued by the call, run after it returned
+        busy = _union(mine)
+        lanes: dict[str, list] = {}  # each stream (thread) of the device: its busy time, to see copies apart
+        for e in mine:
+            lanes.setdefault(str(threads.get((pid, e.get("tid")), e.get("tid"))), []).append(e)
         ops: dict[str, float] = {}
         modules: dict[str, float] = {}  # the program (XLA module) each op belongs to, where the trace says
         scopes: dict[str, float] = {}  # the JAX name stack of the op (its first levels), where the trace says
@@ -267,14 +273,18 @@ def _trace_summary(folder, top=25):
         def ranked_us(d):
             return {n[:120]: round(t / 1e3, 3) for n, t in sorted(d.items(), key=lambda kv: -kv[1])[:top]}
 
-        out["devices"][pname] = dict(busy_ms=busy / 1e3, events=len(evs), ops_ms=ranked_us(ops),
+        out["devices"][pname] = dict(busy_ms=busy / 1e3, events=len(mine),
+                                     after_call_ms=sum(e["dur"] for e in late) / 1e3,
+                                     streams_ms={n: round(_union(es) / 1e3, 3) for n, es in lanes.items()},
+                                     ops_ms=ranked_us(ops),
                                      modules_ms=ranked_us(modules), scopes_ms=ranked_us(scopes),
                                      longest=[dict(name=e["name"], dur_ms=e["dur"] / 1e3, args=e.get("args", {}))
                                               for e in longest])
     incl: dict[str, float] = {}
     own: dict[str, float] = {}
-    stack: list[list] = []  # [end, name, children's time] of the open calls
-    for e in sorted((e for e in py if t0 <= e["ts"] <= t1), key=lambda e: (e["ts"], -e["dur"])):
+    stack: list[list] = []  # [end, name, children's time, duration] of the open calls
+    # by start, the longer first at one start, the file's order last (a tracer writes a parent first)
+    for e in sorted((e for e in py if t0 <= e["ts"] <= t1), key=lambda e: (e["ts"], -e["dur"], e["order"])):
         while stack and stack[-1][0] <= e["ts"]:
             end, n, kids, dur = stack.pop()
             own[n] = own.get(n, 0.0) + dur - kids
@@ -292,6 +302,16 @@ def _trace_summary(folder, top=25):
     out["python_inclusive_ms"] = ranked(incl)  # the library's functions (a recursive one counts per level)
     out["python_self_ms"] = ranked(own)  # any function's own time, outside its callees
     return out
+
+
+def _union(events):
+    """Microseconds covered by the union of the events' [ts, ts + dur] intervals."""
+    busy, end = 0.0, -1e30
+    for a, b in sorted((e["ts"], e["ts"] + e["dur"]) for e in events):
+        if b > end:
+            busy += b - max(a, end)
+            end = b
+    return busy
 
 
 def _library_functions():
@@ -318,6 +338,8 @@ def _traced(call, folder):
     call()
     with jax.profiler.trace(folder, create_perfetto_trace=False):
         call()
+        # device work the call queued but did not wait for lands in the trace (after_call_ms), not lost
+        time.sleep(0.5)
     return _trace_summary(folder)
 
 

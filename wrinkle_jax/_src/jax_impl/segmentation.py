@@ -152,6 +152,13 @@ def colour_mask(rgb, pts, *, lightness_weight=0.5, border=0.05, opening_radius=2
 
     rgb: [H, W, 3] uint8, or float in [0, 1]; pts: [H, W, 3] camera-frame points, NaN where invalid.
     """
+    dist = colour_distance(rgb, pts, lightness_weight=lightness_weight, border=border)
+    return clean_mask(dist > otsu_threshold(dist), opening_radius, closing_radius, min_size, True)
+
+
+def colour_distance(rgb, pts, *, lightness_weight=0.5, border=0.05):
+    """Each pixel's distance in weighted Lab to the table's colour (the median of the border band's table
+    pixels): what `colour_mask` thresholds by Otsu before its clean-up."""
     hw = rgb.shape[:2]
     rows, cols = np.nonzero(border_band(hw, border))
     valid = jnp.isfinite(pts[..., 2])
@@ -164,9 +171,7 @@ def colour_mask(rgb, pts, *, lightness_weight=0.5, border=0.05, opening_radius=2
     feats = rgb_to_lab(rgb) * jnp.asarray([lightness_weight, 1.0, 1.0], jnp.float32)
     band_feats = jnp.where(keep[:, None], feats[rows, cols], jnp.nan)
     reference = jax.vmap(nanmedian, in_axes=1)(band_feats)
-    dist = jnp.sqrt(jnp.sum((feats - reference) ** 2, axis=-1))
-    cloth = dist > otsu_threshold(dist)
-    return clean_mask(cloth, opening_radius, closing_radius, min_size, True)
+    return jnp.sqrt(jnp.sum((feats - reference) ** 2, axis=-1))
 
 
 # ------------------------------------------------------------------------------------ morphology
@@ -234,9 +239,10 @@ def components(fg, seeds=None):
         for dr, dc in ((0, 1), (0, -1), (1, 0), (-1, 0)):
             m = jnp.where(fg, jnp.minimum(m, _shift(lab, dr, dc, big)), big)
         t = table.at[1 : h * w + 1].set(m.reshape(-1))
-        # hook: a label's root takes the smaller label. Only where a neighbour's is smaller: a table entry
-        # is never above its index, so the other updates change nothing, and on a GPU they are atomics
-        # on a few addresses (the background's, a grown component's root) that queue behind each other.
+        # hook: a label's root takes the smaller label. Only where a neighbour's is smaller: a foreground
+        # entry is never above its index (and off fg, m = lab = big hooks big onto itself), so the other
+        # updates change nothing, and on a GPU they are atomics on a few addresses (the background's, a
+        # grown component's root) that queue behind each other.
         hook = jnp.where(m < lab, lab, h * w + 2).reshape(-1)  # h * w + 2: out of range, dropped
         t = t.at[hook].min(m.reshape(-1), mode="drop")
         t = t[t]
