@@ -198,6 +198,10 @@ def write_under(into, make_entry, replace=False):
     return parent[parts[-1]]
 
 
+def _print_stability(into, entry):
+    print(into, *(f"{s['family']} {s['grasps']} {100 * s['agreement']:.0f} %" for s in entry["table"]), sep="\n  ")
+
+
 def pool_stability(into, names, meta, replace=False):
     """The pooled stability entry of sibling stability entries: into = PATH:KEY/NAME, names the entries
     under KEY (each (family, scene) in one of them): `stability_summary` of all their grasps (per kind of
@@ -212,8 +216,7 @@ def pool_stability(into, names, meta, replace=False):
                         "{} is in more than one of the pooled entries.")
         return _round(dict(pooled=list(names), grasps=len(grasps), table=stability_summary(grasps), **meta))
 
-    out = write_under(into, entry, replace)
-    print(into, *(f"{s['family']} {s['grasps']} {100 * s['agreement']:.0f} %" for s in out["table"]), sep="\n  ")
+    _print_stability(into, write_under(into, entry, replace))
 
 
 def merge_stability(into, stability, meta, replace=False):
@@ -226,8 +229,7 @@ def merge_stability(into, stability, meta, replace=False):
         stored = [g for fam in parent["grasps"].values() for g in fam]
         return _round(dict(stability_key(stability, stored, parent["hand"]), **meta))
 
-    out = write_under(into, entry, replace)
-    print(into, *(f"{s['family']} {s['grasps']} {100 * s['agreement']:.0f} %" for s in out["table"]), sep="\n  ")
+    _print_stability(into, write_under(into, entry, replace))
 
 
 def main(argv=None):

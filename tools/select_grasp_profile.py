@@ -249,37 +249,8 @@ def _trace_summary(folder, top=25):
     t1 = max(e["ts"] + e["dur"] for e in call) if call else max(e["ts"] + e["dur"] for e in spans)
     out = dict(span_ms=(t1 - t0) / 1e3, devices={})
     for pid, pname in names.items():
-        if not pname.startswith("/device:"):
-            continue
-        mine = [e for e in spans if e["pid"] == pid and t0 <= e["ts"] <= t1]
-        late = [e for e in spans if e["pid"] == pid and e["ts"] > t1]  # queued by the call, run after it returned
-        busy = _union(mine)
-        lanes: dict[str, list] = {}  # each stream (thread) of the device: its busy time, to see copies apart
-        for e in mine:
-            lanes.setdefault(str(threads.get((pid, e.get("tid")), e.get("tid"))), []).append(e)
-        ops: dict[str, float] = {}
-        modules: dict[str, float] = {}  # the program (XLA module) each op belongs to, where the trace says
-        scopes: dict[str, float] = {}  # the JAX name stack of the op (its first levels), where the trace says
-        for e in mine:
-            ops[e["name"]] = ops.get(e["name"], 0.0) + e["dur"]
-            args = e.get("args", {})
-            mod = str(args.get("hlo_module", "?"))
-            modules[mod] = modules.get(mod, 0.0) + e["dur"]
-            stack = str(args.get("tf_op") or args.get("long_name") or args.get("name_scope") or "?")
-            scope = "/".join(stack.split("/")[:4])
-            scopes[scope] = scopes.get(scope, 0.0) + e["dur"]
-        longest = sorted(mine, key=lambda e: -e["dur"])[:3]
-
-        def ranked_us(d):
-            return {n[:120]: round(t / 1e3, 3) for n, t in sorted(d.items(), key=lambda kv: -kv[1])[:top]}
-
-        out["devices"][pname] = dict(busy_ms=busy / 1e3, events=len(mine),
-                                     after_call_ms=sum(e["dur"] for e in late) / 1e3,
-                                     streams_ms={n: round(_union(es) / 1e3, 3) for n, es in lanes.items()},
-                                     ops_ms=ranked_us(ops),
-                                     modules_ms=ranked_us(modules), scopes_ms=ranked_us(scopes),
-                                     longest=[dict(name=e["name"], dur_ms=e["dur"] / 1e3, args=e.get("args", {}))
-                                              for e in longest])
+        if pname.startswith("/device:"):
+            out["devices"][pname] = _device_summary([e for e in spans if e["pid"] == pid], t0, t1, threads, top)
     incl: dict[str, float] = {}
     own: dict[str, float] = {}
     stack: list[list] = []  # [end, name, children's time, duration] of the open calls
@@ -295,13 +266,38 @@ def _trace_summary(folder, top=25):
             incl[e["name"][1:]] = incl.get(e["name"][1:], 0.0) + e["dur"]
     for end, n, kids, dur in stack:
         own[n] = own.get(n, 0.0) + dur - kids
-
-    def ranked(d):
-        return {n[:120]: round(t / 1e3, 3) for n, t in sorted(d.items(), key=lambda kv: -kv[1])[:top]}
-
-    out["python_inclusive_ms"] = ranked(incl)  # the library's functions (a recursive one counts per level)
-    out["python_self_ms"] = ranked(own)  # any function's own time, outside its callees
+    out["python_inclusive_ms"] = _ranked(incl, top)  # the library's functions (a recursive one counts per level)
+    out["python_self_ms"] = _ranked(own, top)  # any function's own time, outside its callees
     return out
+
+
+def _device_summary(events, t0, t1, threads, top):
+    """One device's part of `_trace_summary`: of its events that start within [t0, t1], the busy time
+    (their union), per stream (thread), by op, by program (XLA module) and by the JAX name stack's first
+    levels where the trace says, the three longest; and the time of those it ran after t1."""
+    mine = [e for e in events if t0 <= e["ts"] <= t1]
+    lanes: dict[str, list] = {}  # its streams, to see copies apart from kernels
+    ops: dict[str, float] = {}
+    modules: dict[str, float] = {}
+    scopes: dict[str, float] = {}
+    for e in mine:
+        lanes.setdefault(str(threads.get((e["pid"], e.get("tid")), e.get("tid"))), []).append(e)
+        args = e.get("args", {})
+        stack = str(args.get("tf_op") or args.get("long_name") or args.get("name_scope") or "?")
+        for table, key in ((ops, e["name"]), (modules, str(args.get("hlo_module", "?"))),
+                           (scopes, "/".join(stack.split("/")[:4]))):
+            table[key] = table.get(key, 0.0) + e["dur"]
+    return dict(busy_ms=_union(mine) / 1e3, events=len(mine),
+                after_call_ms=sum(e["dur"] for e in events if e["ts"] > t1) / 1e3,  # queued, run after the call
+                streams_ms={n: round(_union(es) / 1e3, 3) for n, es in lanes.items()},
+                ops_ms=_ranked(ops, top), modules_ms=_ranked(modules, top), scopes_ms=_ranked(scopes, top),
+                longest=[dict(name=e["name"], dur_ms=e["dur"] / 1e3, args=e.get("args", {}))
+                         for e in sorted(mine, key=lambda e: -e["dur"])[:3]])
+
+
+def _ranked(times, top):
+    """The top entries of {name: microseconds}, longest first, as {name (120 characters): ms}."""
+    return {n[:120]: round(t / 1e3, 3) for n, t in sorted(times.items(), key=lambda kv: -kv[1])[:top]}
 
 
 def _union(events):
